@@ -1,0 +1,178 @@
+//! Cost terms and their named, weighted sum.
+//!
+//! A [`CostTerm`] is small: its value at a state and input, and its gradients with
+//! respect to both. A [`CostSum`] holds named, weighted running terms (integrated by
+//! the trapezoid rule over the horizon) and terminal terms (evaluated at the final
+//! state), and every solver works with the same sum. Users add their own term by
+//! implementing the trait; [`EdgeLengthPenalty`] is written only through the public
+//! API to show the path.
+
+mod edge_length;
+mod quadratic;
+mod rigidity;
+
+pub use edge_length::EdgeLengthPenalty;
+pub use quadratic::{InputEffort, StateError};
+pub use rigidity::RigidityPenalty;
+
+use std::sync::Arc;
+
+/// One term of the cost: `l(x, u)` with its gradient.
+///
+/// `x` is the full (not shifted) state and `u` the input of one time step. Terminal
+/// terms are called with an empty `u` and `gu`.
+pub trait CostTerm: Send + Sync {
+    /// The value `l(x, u)`.
+    fn value(&self, x: &[f64], u: &[f64]) -> f64;
+
+    /// Returns `l(x, u)` and adds `scale * dl/dx` to `gx` and `scale * dl/du` to `gu`.
+    fn value_and_gradient(&self, x: &[f64], u: &[f64], scale: f64, gx: &mut [f64], gu: &mut [f64]) -> f64;
+}
+
+/// Where a term is evaluated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// At every grid point, weighted by the trapezoid rule and the step.
+    Running,
+    /// At the final state only.
+    Terminal,
+}
+
+/// A named, weighted term.
+#[derive(Clone)]
+pub struct Entry {
+    pub name: String,
+    pub weight: f64,
+    pub stage: Stage,
+    pub term: Arc<dyn CostTerm>,
+}
+
+impl std::fmt::Debug for Entry {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Entry").field("name", &self.name).field("weight", &self.weight).field("stage", &self.stage).finish()
+    }
+}
+
+/// The cost `J = sum_terminal w l(x_N) + h sum_k c_k sum_running w l(x_k, u_k)` with
+/// trapezoid weights `c_0 = c_N = 1/2`, else 1 (spec §4).
+#[derive(Clone, Debug, Default)]
+pub struct CostSum {
+    entries: Vec<Entry>,
+}
+
+impl CostSum {
+    /// An empty sum.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a running term. A name already in the sum is refused.
+    pub fn add_running(&mut self, name: impl Into<String>, weight: f64, term: impl CostTerm + 'static) -> Result<&mut Self, String> {
+        self.push(name.into(), weight, Stage::Running, Arc::new(term))
+    }
+
+    /// Adds a terminal term. A name already in the sum is refused.
+    pub fn add_terminal(&mut self, name: impl Into<String>, weight: f64, term: impl CostTerm + 'static) -> Result<&mut Self, String> {
+        self.push(name.into(), weight, Stage::Terminal, Arc::new(term))
+    }
+
+    fn push(&mut self, name: String, weight: f64, stage: Stage, term: Arc<dyn CostTerm>) -> Result<&mut Self, String> {
+        if self.entries.iter().any(|e| e.name == name) {
+            return Err(format!("a cost term named `{name}` is already in the sum"));
+        }
+        if !(weight.is_finite() && weight >= 0.0) {
+            return Err(format!("cost term `{name}`: expected a finite weight >= 0, found {weight}"));
+        }
+        self.entries.push(Entry { name, weight, stage, term });
+        Ok(self)
+    }
+
+    /// All entries, in the order they were added (this is the order of the parts).
+    pub fn entries(&self) -> &[Entry] {
+        &self.entries
+    }
+
+    /// The entry names, in part order.
+    pub fn names(&self) -> Vec<String> {
+        self.entries.iter().map(|e| e.name.clone()).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! One loop over every cost term: value gradients against central finite differences.
+    use super::*;
+    use crate::linalg::SymWeight;
+    use crate::model::StateLayout;
+
+    fn lcg(seed: &mut u64) -> f64 {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+
+    fn every_term(layout: StateLayout, seed: &mut u64) -> Vec<(&'static str, Arc<dyn CostTerm>, bool)> {
+        let (nx, nu) = (layout.nx(), layout.nu());
+        let xref: Vec<f64> = (0..nx).map(|_| lcg(seed)).collect();
+        let dense = |n: usize, seed: &mut u64| {
+            let a = crate::linalg::ColMat::from_fn(n, n, |_, _| lcg(seed));
+            let mut w = crate::linalg::ColMat::zeros(n, n);
+            crate::linalg::gemm(w.view_mut(), false, a.view(), a.view().transpose(), 1.0);
+            SymWeight::from_matrix(w, false).unwrap()
+        };
+        let edges = vec![(0, 1), (0, layout.robots - 1)];
+        let goal: Vec<Vec<f64>> = (0..layout.robots).map(|_| (0..layout.dim).map(|_| lcg(seed)).collect()).collect();
+        let formation = crate::model::Formation { edges: edges.clone(), goal };
+        vec![
+            ("state (diagonal)", Arc::new(StateError::new(SymWeight::Diagonal((0..nx).map(|i| 0.5 + i as f64 * 0.1).collect()), xref.clone())) as Arc<dyn CostTerm>, false),
+            ("state (dense)", Arc::new(StateError::new(dense(nx, seed), xref)), false),
+            ("input (diagonal)", Arc::new(InputEffort::new(SymWeight::scaled_identity(nu, 2.0))), true),
+            ("input (dense)", Arc::new(InputEffort::new(dense(nu, seed))), true),
+            ("rigidity", Arc::new(RigidityPenalty::new(layout, edges.clone(), vec![5.0, 0.7])), false),
+            ("edge length", Arc::new(EdgeLengthPenalty::from_goal(layout, &formation, vec![3.0, 0.2])), false),
+        ]
+    }
+
+    #[test]
+    fn every_cost_term_gradient_matches_central_differences() {
+        let mut seed = 7u64;
+        for (robots, dim) in [(2, 1), (3, 2), (3, 3), (4, 3)] {
+            let layout = StateLayout { robots, dim };
+            let (nx, nu) = (layout.nx(), layout.nu());
+            for (name, term, uses_u) in every_term(layout, &mut seed) {
+                let x: Vec<f64> = (0..nx).map(|_| lcg(&mut seed)).collect();
+                let u: Vec<f64> = (0..nu).map(|_| lcg(&mut seed)).collect();
+                let (mut gx, mut gu) = (vec![0.0; nx], vec![0.0; nu]);
+                let v = term.value_and_gradient(&x, &u, 0.5, &mut gx, &mut gu);
+                assert!((v - term.value(&x, &u)).abs() <= 1e-14 * v.abs().max(1.0), "{name}: value mismatch");
+                let eps = 1e-6;
+                let check = |g: &[f64], len: usize, which: &str, perturb: &dyn Fn(usize, f64) -> f64| {
+                    let scale = g.iter().fold(1e-300_f64, |m, v| m.max(v.abs()));
+                    for i in 0..len {
+                        let fd = 0.5 * (perturb(i, eps) - perturb(i, -eps)) / (2.0 * eps);
+                        assert!((fd - g[i]).abs() <= 1e-7 * scale.max(1.0), "{name} d/d{which}[{i}] ({robots} robots, n = {dim}): adjoint {} vs fd {fd}", g[i]);
+                    }
+                };
+                check(&gx, nx, "x", &|i, d| {
+                    let mut xp = x.clone();
+                    xp[i] += d;
+                    term.value(&xp, &u)
+                });
+                check(&gu, nu, "u", &|i, d| {
+                    let mut up = u.clone();
+                    up[i] += d;
+                    term.value(&x, &up)
+                });
+                assert_eq!(gu.iter().any(|v| *v != 0.0), uses_u, "{name}: input dependence");
+            }
+        }
+    }
+
+    #[test]
+    fn duplicate_names_and_bad_weights_are_refused() {
+        let mut sum = CostSum::new();
+        sum.add_running("input", 1.0, InputEffort::new(SymWeight::scaled_identity(2, 1.0))).unwrap();
+        assert!(sum.add_running("input", 1.0, InputEffort::new(SymWeight::scaled_identity(2, 1.0))).is_err());
+        assert!(sum.add_terminal("t", -1.0, InputEffort::new(SymWeight::scaled_identity(2, 1.0))).is_err());
+        assert_eq!(sum.names(), vec!["input".to_string()]);
+    }
+}

@@ -1,0 +1,74 @@
+//! The crate's one error type.
+//!
+//! Every error a user can cause names where it came from (file, field) and what was
+//! expected, on one line; outside errors are wrapped with `#[from]`.
+
+use std::path::PathBuf;
+
+/// Result alias used throughout the crate.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Everything that can go wrong in trajbench.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A problem file could not be read.
+    #[error("{path}: cannot read file: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A problem file is not valid TOML or has unknown/missing keys (the message carries line and key).
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    /// A field of an input has a value that is not allowed.
+    #[error("{source_name}: {field}: {message}")]
+    Invalid {
+        /// The file (or "command line") the value came from.
+        source_name: String,
+        /// Dotted path of the field, e.g. `cost.input`.
+        field: String,
+        message: String,
+    },
+    /// A matrix or vector has the wrong shape.
+    #[error("{what}: expected {expected}, found {found}")]
+    Shape {
+        what: String,
+        expected: String,
+        found: String,
+    },
+    /// An output file could not be written.
+    #[error("{path}: cannot write: {source}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A solver reported a failure.
+    #[error("solver {solver}: {message}")]
+    Solver { solver: String, message: String },
+    #[error(transparent)]
+    Csv(#[from] csv::Error),
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+}
+
+impl Error {
+    /// Shorthand for [`Error::Invalid`].
+    pub fn invalid(source_name: impl Into<String>, field: impl Into<String>, message: impl Into<String>) -> Self {
+        Error::Invalid {
+            source_name: source_name.into(),
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Shape`].
+    pub fn shape(what: impl Into<String>, expected: impl Into<String>, found: impl Into<String>) -> Self {
+        Error::Shape {
+            what: what.into(),
+            expected: expected.into(),
+            found: found.into(),
+        }
+    }
+}

@@ -1,0 +1,21 @@
+//! # trajbench
+//!
+//! Optimal static-feedback synthesis and open-loop trajectory optimisation under
+//! nonquadratic costs, built around the relaxed-rigidity multi-robot problem of Sieber,
+//! Deroo and Hirche (see `README.md` and the spec in `shared/spec/problem.md`).
+//!
+//! Data flows one way: a problem file becomes a validated [`scenario::Scenario`]; it
+//! yields a [`model`] (A, B, then the sampled Ad, Bd), a [`cost::CostSum`] of named
+//! terms, and starts; a [`rollout::Rollout`] simulates the closed loop and runs the
+//! discrete adjoint; an [`objective::Objective`] exposes cost and exact gradient over a
+//! flat parameter vector to every solver.
+
+pub mod cost;
+pub mod error;
+pub mod linalg;
+pub mod model;
+pub mod objective;
+pub mod rollout;
+pub mod scenario;
+
+pub use error::{Error, Result};

@@ -1,0 +1,118 @@
+//! Small dense linear algebra: a column-major matrix that views as faer and nalgebra,
+//! symmetric weights that remember when they are diagonal, and the multiversioned
+//! time-stepping kernels of the rollout.
+
+mod kernels;
+mod weight;
+
+pub use kernels::{propagate_adjoint, propagate_forward};
+pub use weight::SymWeight;
+
+use faer::{Accum, MatMut, MatRef, Par};
+
+/// A dense column-major matrix (`data[i + j * rows]` is entry (i, j)).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ColMat {
+    pub rows: usize,
+    pub cols: usize,
+    pub data: Vec<f64>,
+}
+
+impl ColMat {
+    /// The zero matrix.
+    pub fn zeros(rows: usize, cols: usize) -> Self {
+        ColMat { rows, cols, data: vec![0.0; rows * cols] }
+    }
+
+    /// Builds a matrix from an entry function.
+    pub fn from_fn(rows: usize, cols: usize, mut f: impl FnMut(usize, usize) -> f64) -> Self {
+        let mut m = Self::zeros(rows, cols);
+        for j in 0..cols {
+            for i in 0..rows {
+                m.data[i + j * rows] = f(i, j);
+            }
+        }
+        m
+    }
+
+    /// Converts from a nalgebra matrix.
+    pub fn from_nalgebra(m: &nalgebra::DMatrix<f64>) -> Self {
+        ColMat { rows: m.nrows(), cols: m.ncols(), data: m.as_slice().to_vec() }
+    }
+
+    /// Converts to a nalgebra matrix.
+    pub fn to_nalgebra(&self) -> nalgebra::DMatrix<f64> {
+        nalgebra::DMatrix::from_column_slice(self.rows, self.cols, &self.data)
+    }
+
+    /// Entry (i, j).
+    #[inline]
+    pub fn get(&self, i: usize, j: usize) -> f64 {
+        self.data[i + j * self.rows]
+    }
+
+    /// Sets entry (i, j).
+    #[inline]
+    pub fn set(&mut self, i: usize, j: usize, v: f64) {
+        self.data[i + j * self.rows] = v;
+    }
+
+    /// The transpose, as a new matrix.
+    pub fn transpose(&self) -> Self {
+        Self::from_fn(self.cols, self.rows, |i, j| self.get(j, i))
+    }
+
+    /// A faer view.
+    pub fn view(&self) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice(&self.data, self.rows, self.cols)
+    }
+
+    /// A mutable faer view.
+    pub fn view_mut(&mut self) -> MatMut<'_, f64> {
+        MatMut::from_column_major_slice_mut(&mut self.data, self.rows, self.cols)
+    }
+
+    /// Largest absolute entry (0 for an empty matrix).
+    pub fn max_abs(&self) -> f64 {
+        self.data.iter().fold(0.0_f64, |m, v| m.max(v.abs()))
+    }
+}
+
+/// `dst (+)= alpha * lhs * rhs`, sequential (callers parallelise at a coarser level).
+#[inline]
+pub fn gemm(dst: MatMut<'_, f64>, accumulate: bool, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>, alpha: f64) {
+    let accum = if accumulate { Accum::Add } else { Accum::Replace };
+    faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, Par::Seq);
+}
+
+/// A column-major view of `cols` columns of height `rows` starting at column `first`.
+#[inline]
+pub fn columns(data: &[f64], rows: usize, first: usize, cols: usize) -> MatRef<'_, f64> {
+    MatRef::from_column_major_slice(&data[first * rows..(first + cols) * rows], rows, cols)
+}
+
+/// Mutable version of [`columns`].
+#[inline]
+pub fn columns_mut(data: &mut [f64], rows: usize, first: usize, cols: usize) -> MatMut<'_, f64> {
+    MatMut::from_column_major_slice_mut(&mut data[first * rows..(first + cols) * rows], rows, cols)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gemm_matches_naive_product() {
+        let a = ColMat::from_fn(3, 4, |i, j| (i * 4 + j) as f64 - 5.0);
+        let b = ColMat::from_fn(4, 2, |i, j| (i as f64) * 0.5 - j as f64);
+        let mut c = ColMat::zeros(3, 2);
+        gemm(c.view_mut(), false, a.view(), b.view(), 2.0);
+        for i in 0..3 {
+            for j in 0..2 {
+                let want: f64 = (0..4).map(|k| a.get(i, k) * b.get(k, j)).sum::<f64>() * 2.0;
+                assert!((c.get(i, j) - want).abs() < 1e-12);
+            }
+        }
+        assert_eq!(a.transpose().get(3, 2), a.get(2, 3));
+    }
+}

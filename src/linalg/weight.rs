@@ -1,0 +1,179 @@
+//! Symmetric weight matrices (Q, R, S) that keep a diagonal as a diagonal.
+
+use super::ColMat;
+
+/// A symmetric positive (semi-)definite weight. Diagonal weights cost O(n) per use.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SymWeight {
+    /// `diag(d)`.
+    Diagonal(Vec<f64>),
+    /// A full symmetric matrix (column-major).
+    Dense(ColMat),
+}
+
+/// Why a matrix is not an admissible weight.
+#[derive(Clone, Debug, PartialEq)]
+pub enum WeightDefect {
+    NotFinite,
+    NotSquare { rows: usize, cols: usize },
+    NotSymmetric { i: usize, j: usize, asymmetry: f64 },
+    Indefinite { smallest_eigenvalue: f64, definite: bool },
+}
+
+impl std::fmt::Display for WeightDefect {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            WeightDefect::NotFinite => write!(f, "expected finite numbers, found NaN or infinity"),
+            WeightDefect::NotSquare { rows, cols } => write!(f, "expected a square matrix, found {rows}x{cols}"),
+            WeightDefect::NotSymmetric { i, j, asymmetry } => {
+                write!(f, "expected a symmetric matrix, entries ({i},{j}) and ({j},{i}) differ by {asymmetry:e}")
+            }
+            WeightDefect::Indefinite { smallest_eigenvalue, definite } => write!(
+                f,
+                "expected a positive {}definite matrix, smallest eigenvalue is {smallest_eigenvalue:e}",
+                if *definite { "" } else { "semi-" }
+            ),
+        }
+    }
+}
+
+impl SymWeight {
+    /// `c * I_n`.
+    pub fn scaled_identity(n: usize, c: f64) -> Self {
+        SymWeight::Diagonal(vec![c; n])
+    }
+
+    /// Dimension.
+    pub fn dim(&self) -> usize {
+        match self {
+            SymWeight::Diagonal(d) => d.len(),
+            SymWeight::Dense(m) => m.rows,
+        }
+    }
+
+    /// Checks a full matrix and stores it as diagonal when every off-diagonal entry is zero.
+    /// `definite` asks for positive definiteness instead of semi-definiteness.
+    pub fn from_matrix(m: ColMat, definite: bool) -> Result<Self, WeightDefect> {
+        if m.rows != m.cols {
+            return Err(WeightDefect::NotSquare { rows: m.rows, cols: m.cols });
+        }
+        if m.data.iter().any(|v| !v.is_finite()) {
+            return Err(WeightDefect::NotFinite);
+        }
+        let n = m.rows;
+        let scale = m.max_abs().max(f64::MIN_POSITIVE);
+        let mut diagonal = true;
+        for j in 0..n {
+            for i in 0..j {
+                let d = (m.get(i, j) - m.get(j, i)).abs();
+                if d > 1e-12 * scale {
+                    return Err(WeightDefect::NotSymmetric { i, j, asymmetry: d });
+                }
+                diagonal &= m.get(i, j) == 0.0 && m.get(j, i) == 0.0;
+            }
+        }
+        if diagonal {
+            return Self::from_diagonal((0..n).map(|i| m.get(i, i)).collect(), definite);
+        }
+        let eig = nalgebra::SymmetricEigen::new(m.to_nalgebra());
+        let smallest = eig.eigenvalues.iter().cloned().fold(f64::INFINITY, f64::min);
+        let tol = 1e-12 * scale;
+        if smallest < -tol || (definite && smallest <= tol) {
+            return Err(WeightDefect::Indefinite { smallest_eigenvalue: smallest, definite });
+        }
+        Ok(SymWeight::Dense(m))
+    }
+
+    /// Checks a diagonal.
+    pub fn from_diagonal(d: Vec<f64>, definite: bool) -> Result<Self, WeightDefect> {
+        if d.iter().any(|v| !v.is_finite()) {
+            return Err(WeightDefect::NotFinite);
+        }
+        let smallest = d.iter().cloned().fold(f64::INFINITY, f64::min);
+        if smallest < 0.0 || (definite && smallest <= 0.0) {
+            return Err(WeightDefect::Indefinite { smallest_eigenvalue: smallest, definite });
+        }
+        Ok(SymWeight::Diagonal(d))
+    }
+
+    /// `v^T W v`.
+    #[inline]
+    pub fn quad(&self, v: &[f64]) -> f64 {
+        match self {
+            SymWeight::Diagonal(d) => d.iter().zip(v).map(|(w, x)| w * x * x).sum(),
+            SymWeight::Dense(m) => {
+                let mut s = 0.0;
+                for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
+                    let cv: f64 = col.iter().zip(v).map(|(a, x)| a * x).sum();
+                    s += cv * v[j];
+                }
+                s
+            }
+        }
+    }
+
+    /// Returns `v^T W v` and adds `scale * 2 W v` to `g`.
+    #[inline]
+    pub fn quad_and_gradient(&self, v: &[f64], scale: f64, g: &mut [f64]) -> f64 {
+        match self {
+            SymWeight::Diagonal(d) => {
+                let mut s = 0.0;
+                for ((w, x), gi) in d.iter().zip(v).zip(g.iter_mut()) {
+                    let wx = w * x;
+                    s += wx * x;
+                    *gi += 2.0 * scale * wx;
+                }
+                s
+            }
+            SymWeight::Dense(m) => {
+                let mut s = 0.0;
+                for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
+                    // W symmetric: column j of W is row j.
+                    let wv: f64 = col.iter().zip(v).map(|(a, x)| a * x).sum();
+                    s += wv * v[j];
+                    g[j] += 2.0 * scale * wv;
+                }
+                s
+            }
+        }
+    }
+
+    /// The full matrix.
+    pub fn to_dense(&self) -> ColMat {
+        match self {
+            SymWeight::Diagonal(d) => ColMat::from_fn(d.len(), d.len(), |i, j| if i == j { d[i] } else { 0.0 }),
+            SymWeight::Dense(m) => m.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejects_bad_matrices_and_keeps_diagonals() {
+        let asym = ColMat { rows: 2, cols: 2, data: vec![1.0, 0.5, 0.0, 1.0] };
+        assert!(matches!(SymWeight::from_matrix(asym, false), Err(WeightDefect::NotSymmetric { .. })));
+        let indef = ColMat { rows: 2, cols: 2, data: vec![1.0, 2.0, 2.0, 1.0] };
+        assert!(matches!(SymWeight::from_matrix(indef, false), Err(WeightDefect::Indefinite { .. })));
+        let diag = ColMat { rows: 2, cols: 2, data: vec![1.0, 0.0, 0.0, 3.0] };
+        assert_eq!(SymWeight::from_matrix(diag, true).unwrap(), SymWeight::Diagonal(vec![1.0, 3.0]));
+        assert!(SymWeight::from_diagonal(vec![1.0, 0.0], true).is_err());
+        assert!(SymWeight::from_diagonal(vec![1.0, 0.0], false).is_ok());
+    }
+
+    #[test]
+    fn dense_and_diagonal_quadratic_forms_agree_with_their_matrix() {
+        let m = ColMat { rows: 2, cols: 2, data: vec![2.0, 0.5, 0.5, 1.0] };
+        let w = SymWeight::from_matrix(m, true).unwrap();
+        let v = [0.3, -1.2];
+        let want = 2.0 * 0.09 + 2.0 * 0.5 * 0.3 * -1.2 + 1.44;
+        assert!((w.quad(&v) - want).abs() < 1e-14);
+        let mut g = [0.0; 2];
+        let val = w.quad_and_gradient(&v, 0.5, &mut g);
+        assert!((val - want).abs() < 1e-14);
+        assert!((g[0] - (2.0 * 0.3 + 0.5 * -1.2)).abs() < 1e-14);
+        assert!((g[1] - (0.5 * 0.3 + -1.2)).abs() < 1e-14);
+    }
+}

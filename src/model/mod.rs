@@ -1,0 +1,287 @@
+//! The robot team's LTI model (paper eqs. 1-7, spec §1) and its zero-order-hold
+//! discretisation.
+//!
+//! State of robot i: `x_i = [xi_d_i; xi_i; dxi_i]` (3n), input `u_i = [dxi_d_i; f_d_i]`
+//! (2n), stacked robot by robot.
+
+mod formation;
+mod zoh;
+
+pub use formation::{centroid, Formation, StateLayout};
+pub use zoh::{zoh, Discrete};
+
+use crate::error::{Error, Result};
+use nalgebra::DMatrix;
+
+/// Which reading of eqs. (4)-(6) to build.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    /// The model as printed: `-(1/N) Mi^-1 Di` in A_ii, `-Mi^-1` on the force in B_ii.
+    #[default]
+    Paper,
+    /// Derived from (1)+(2): `-Mi^-1 Di` in A_ii, `+Mi^-1` on the force, and the
+    /// stiffness block of A_ii as `Mi^-1 Ro Gi_pinv Gi Rw Ki` (equal to the printed one
+    /// for the default grasp).
+    Derived,
+}
+
+impl std::str::FromStr for Variant {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "paper" => Ok(Variant::Paper),
+            "derived" => Ok(Variant::Derived),
+            other => Err(format!("expected `paper` or `derived`, found `{other}`")),
+        }
+    }
+}
+
+/// One robot's impedance parameters and grasp block (all n x n).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Robot {
+    pub mass: DMatrix<f64>,
+    pub damping: DMatrix<f64>,
+    pub stiffness: DMatrix<f64>,
+    pub grasp: DMatrix<f64>,
+}
+
+impl Robot {
+    /// `M = m I`, `D = d I`, `K = k I`, `G_i = I`.
+    pub fn isotropic(n: usize, m: f64, d: f64, k: f64) -> Self {
+        Robot {
+            mass: DMatrix::identity(n, n) * m,
+            damping: DMatrix::identity(n, n) * d,
+            stiffness: DMatrix::identity(n, n) * k,
+            grasp: DMatrix::identity(n, n),
+        }
+    }
+}
+
+/// A team of N robots in R^n holding one object.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Team {
+    pub dim: usize,
+    pub robots: Vec<Robot>,
+    /// `Ro` of eqs. (2)/(5).
+    pub rotation_object: DMatrix<f64>,
+    /// `Rw` of eqs. (2)/(5).
+    pub rotation_world: DMatrix<f64>,
+    pub variant: Variant,
+}
+
+/// Continuous-time model `dx/dt = A x + B u`.
+#[derive(Clone, Debug)]
+pub struct Continuous {
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+}
+
+impl Team {
+    /// N identical isotropic robots with the default grasp and rotations.
+    pub fn identical(count: usize, dim: usize, m: f64, d: f64, k: f64, variant: Variant) -> Self {
+        Team {
+            dim,
+            robots: vec![Robot::isotropic(dim, m, d, k); count],
+            rotation_object: DMatrix::identity(dim, dim),
+            rotation_world: DMatrix::identity(dim, dim),
+            variant,
+        }
+    }
+
+    /// State and input layout.
+    pub fn layout(&self) -> StateLayout {
+        StateLayout { robots: self.robots.len(), dim: self.dim }
+    }
+
+    /// Checks shapes and definiteness; `source` names the file for messages.
+    pub fn validate(&self, source: &str) -> Result<()> {
+        let n = self.dim;
+        if !(1..=3).contains(&n) {
+            return Err(Error::invalid(source, "model.dim", format!("expected 1, 2 or 3, found {n}")));
+        }
+        if self.robots.len() < 2 {
+            return Err(Error::invalid(source, "model.robots", format!("expected at least 2 robots, found {}", self.robots.len())));
+        }
+        for (i, r) in self.robots.iter().enumerate() {
+            for (name, m, definite) in [("mass", &r.mass, true), ("damping", &r.damping, false), ("stiffness", &r.stiffness, false)] {
+                let field = format!("model.robot[{i}].{name}");
+                check_square(source, &field, m, n)?;
+                let sym = (m - m.transpose()).abs().max();
+                if sym > 1e-12 * m.abs().max().max(1.0) {
+                    return Err(Error::invalid(source, &field, "expected a symmetric matrix"));
+                }
+                let smallest = nalgebra::SymmetricEigen::new(m.clone()).eigenvalues.min();
+                if smallest < 0.0 || (definite && smallest <= 0.0) {
+                    return Err(Error::invalid(
+                        source,
+                        &field,
+                        format!("expected a positive {}definite matrix, smallest eigenvalue is {smallest:e}", if definite { "" } else { "semi-" }),
+                    ));
+                }
+            }
+            check_square(source, &format!("model.robot[{i}].grasp"), &r.grasp, n)?;
+        }
+        for (name, r) in [("model.rotation_object", &self.rotation_object), ("model.rotation_world", &self.rotation_world)] {
+            check_square(source, name, r, n)?;
+            let dev = (r.transpose() * r - DMatrix::<f64>::identity(n, n)).abs().max();
+            if dev > 1e-9 {
+                return Err(Error::invalid(source, name, format!("expected an orthonormal matrix, |R^T R - I| = {dev:e}")));
+            }
+        }
+        let g = self.grasp_matrix();
+        if (&g * g.transpose()).try_inverse().is_none() {
+            return Err(Error::invalid(source, "model.grasp", "expected a grasp matrix G with G G^T invertible"));
+        }
+        Ok(())
+    }
+
+    /// `G = [G_1 ... G_N]` (n x nN).
+    pub fn grasp_matrix(&self) -> DMatrix<f64> {
+        let n = self.dim;
+        let mut g = DMatrix::zeros(n, n * self.robots.len());
+        for (i, r) in self.robots.iter().enumerate() {
+            g.view_mut((0, i * n), (n, n)).copy_from(&r.grasp);
+        }
+        g
+    }
+
+    /// Builds A and B (spec §1). Call [`Team::validate`] first: singular mass matrices
+    /// or grasps are reported there, here they would be an error.
+    pub fn continuous(&self) -> Result<Continuous> {
+        let n = self.dim;
+        let count = self.robots.len();
+        let layout = self.layout();
+        let (nx, nu) = (layout.nx(), layout.nu());
+        let nn = count as f64;
+        let g = self.grasp_matrix();
+        let ggt_inv = (&g * g.transpose())
+            .try_inverse()
+            .ok_or_else(|| Error::invalid("model", "model.grasp", "G G^T is singular"))?;
+        let g_pinv = g.transpose() * ggt_inv; // nN x n
+        let eye = DMatrix::<f64>::identity(n, n);
+        let mut a = DMatrix::zeros(nx, nx);
+        let mut b = DMatrix::zeros(nx, nu);
+        let minv: Vec<DMatrix<f64>> = self
+            .robots
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                r.mass
+                    .clone()
+                    .try_inverse()
+                    .ok_or_else(|| Error::invalid("model", format!("model.robot[{i}].mass"), "matrix is singular"))
+            })
+            .collect::<Result<_>>()?;
+        for (i, r) in self.robots.iter().enumerate() {
+            let (row, ucol) = (i * 3 * n, i * 2 * n);
+            let mi = &minv[i];
+            // A_ii
+            a.view_mut((row + n, row + 2 * n), (n, n)).copy_from(&eye);
+            let gi_pinv = g_pinv.view((i * n, 0), (n, n)).into_owned();
+            let (stiff, damp) = match self.variant {
+                Variant::Paper => (mi * &r.stiffness / nn, -(mi * &r.damping) / nn),
+                Variant::Derived => (
+                    mi * &self.rotation_object * &gi_pinv * &r.grasp * &self.rotation_world * &r.stiffness,
+                    -(mi * &r.damping),
+                ),
+            };
+            a.view_mut((row + 2 * n, row), (n, n)).copy_from(&stiff);
+            a.view_mut((row + 2 * n, row + n), (n, n)).copy_from(&(-&stiff));
+            a.view_mut((row + 2 * n, row + 2 * n), (n, n)).copy_from(&damp);
+            // A_ij, j != i
+            let coupling = mi * &self.rotation_object * &gi_pinv;
+            for (j, rj) in self.robots.iter().enumerate() {
+                if j == i {
+                    continue;
+                }
+                let blk = &coupling * &rj.grasp * &self.rotation_world * &rj.stiffness;
+                let col = j * 3 * n;
+                a.view_mut((row + 2 * n, col), (n, n)).copy_from(&blk);
+                a.view_mut((row + 2 * n, col + n), (n, n)).copy_from(&(-&blk));
+            }
+            // B_ii
+            b.view_mut((row, ucol), (n, n)).copy_from(&eye);
+            b.view_mut((row + 2 * n, ucol), (n, n)).copy_from(&(mi * &r.damping));
+            let force = match self.variant {
+                Variant::Paper => -mi,
+                Variant::Derived => mi.clone(),
+            };
+            b.view_mut((row + 2 * n, ucol + n), (n, n)).copy_from(&force);
+        }
+        Ok(Continuous { a, b })
+    }
+}
+
+fn check_square(source: &str, field: &str, m: &DMatrix<f64>, n: usize) -> Result<()> {
+    if m.nrows() != n || m.ncols() != n {
+        return Err(Error::invalid(source, field, format!("expected a {n}x{n} matrix, found {}x{}", m.nrows(), m.ncols())));
+    }
+    if m.iter().any(|v| !v.is_finite()) {
+        return Err(Error::invalid(source, field, "expected finite numbers, found NaN or infinity"));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_team(variant: Variant) -> Team {
+        Team::identical(3, 3, 1.0, 2.0 * 3f64.sqrt(), 3.0, variant)
+    }
+
+    #[test]
+    fn paper_blocks_are_as_printed() {
+        let m = paper_team(Variant::Paper).continuous().unwrap();
+        assert_eq!(m.a.shape(), (27, 27));
+        assert_eq!(m.b.shape(), (27, 18));
+        // robot 0, third block row: (1/3) K, -(1/3) K, -(1/3) D
+        assert!((m.a[(6, 0)] - 1.0).abs() < 1e-15);
+        assert!((m.a[(6, 3)] + 1.0).abs() < 1e-15);
+        assert!((m.a[(6, 6)] + 2.0 * 3f64.sqrt() / 3.0).abs() < 1e-15);
+        assert_eq!(m.a[(3, 6)], 1.0);
+        // A_01 = M^-1 (I/3) [K, -K, 0] in the third block row
+        assert!((m.a[(6, 9)] - 1.0).abs() < 1e-15);
+        assert!((m.a[(6, 12)] + 1.0).abs() < 1e-15);
+        assert_eq!(m.a[(6, 15)], 0.0);
+        assert_eq!(m.a[(6, 1)], 0.0);
+        // B_00
+        assert_eq!(m.b[(0, 0)], 1.0);
+        assert!((m.b[(6, 0)] - 2.0 * 3f64.sqrt()).abs() < 1e-15);
+        assert_eq!(m.b[(6, 3)], -1.0);
+        assert_eq!(m.b[(6, 6)], 0.0);
+    }
+
+    #[test]
+    fn derived_variant_differs_only_where_the_spec_says() {
+        let p = paper_team(Variant::Paper).continuous().unwrap();
+        let d = paper_team(Variant::Derived).continuous().unwrap();
+        let diff_a: Vec<(usize, usize)> = (0..27).flat_map(|i| (0..27).map(move |j| (i, j))).filter(|&(i, j)| (p.a[(i, j)] - d.a[(i, j)]).abs() > 1e-14).collect();
+        assert!(diff_a.iter().all(|&(i, j)| i / 9 == j / 9 && i % 9 >= 6 && j % 9 >= 6 && i == j));
+        assert_eq!(diff_a.len(), 9);
+        assert!((d.a[(6, 6)] + 2.0 * 3f64.sqrt()).abs() < 1e-14);
+        assert_eq!(d.b[(6, 3)], 1.0);
+    }
+
+    #[test]
+    fn goal_states_are_equilibria() {
+        let team = paper_team(Variant::Paper);
+        let m = team.continuous().unwrap();
+        let layout = team.layout();
+        let xe = layout.rest_state(&[vec![0.0, 2.0, 0.0], vec![0.0, 3.0, 0.0], vec![0.8, 2.5, 0.1]]);
+        let ax = &m.a * nalgebra::DVector::from_vec(xe);
+        assert!(ax.amax() < 1e-14);
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let mut team = paper_team(Variant::Paper);
+        team.robots[1].mass[(0, 0)] = -1.0;
+        let err = team.validate("x.toml").unwrap_err().to_string();
+        assert!(err.contains("x.toml") && err.contains("model.robot[1].mass"), "{err}");
+        let mut team = paper_team(Variant::Paper);
+        team.rotation_world[(0, 1)] = 0.5;
+        assert!(team.validate("x.toml").unwrap_err().to_string().contains("rotation_world"));
+    }
+}

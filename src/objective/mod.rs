@@ -1,0 +1,23 @@
+//! The one problem trait every solver of trajbench takes, and its static-feedback
+//! implementation.
+//!
+//! An [`Objective`] is a smooth function of a flat parameter vector with an exact
+//! gradient. [`FeedbackGain`] maps the free entries of K (under the structure mask) to
+//! the mean of `J_h` over the design starts, with the discrete-adjoint gradient.
+
+mod feedback;
+
+pub use feedback::{FeedbackGain, GainBreakdown};
+
+/// A cost over a flat parameter vector, with its exact gradient.
+///
+/// `cost` may return `+inf` (e.g. a gain whose closed loop diverges); it never returns
+/// NaN. Implementations are `Sync` so that sweeps can share them across threads.
+pub trait Objective: Send + Sync {
+    /// Number of parameters.
+    fn dim(&self) -> usize;
+    /// The cost at `p`.
+    fn cost(&self, p: &[f64]) -> f64;
+    /// The cost at `p`; writes the gradient into `grad` (length [`Objective::dim`]).
+    fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64;
+}

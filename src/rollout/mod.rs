@@ -1,0 +1,182 @@
+//! Closed-loop simulation of `u = -K (x - x_e)` and the exact discrete adjoint of the
+//! trapezoid cost `J_h` (spec §4).
+//!
+//! With `e_k = x_k - x_e` (x_e an equilibrium, so `Ad x_e = x_e`) the loop is
+//! `e_{k+1} = A_cl e_k`, `A_cl = Ad - Bd K`. For per-step cost gradients
+//! `gx_k = c_k dl/dx`, `gu_k = c_k dl/du` (c_k the trapezoid weight times h; the
+//! terminal gradient added to `gx_N`), the adjoint is
+//!
+//! ```text
+//! lambda_N = gx_N - K^T gu_N,   lambda_k = gx_k - K^T gu_k + A_cl^T lambda_{k+1},
+//! dJ/dK    = -sum_k v_k e_k^T,  v_k = gu_k + Bd^T lambda_{k+1}  (lambda_{N+1} = 0).
+//! ```
+//!
+//! Only the two recursions are sequential (L1-resident matrix-vector products, see
+//! [`crate::linalg::propagate_forward`]); `U = -K E`, `K^T GU`, `Bd^T Lambda` and
+//! `V E^T` are GEMMs over the whole horizon. A [`Workspace`] holds every buffer, so an
+//! evaluation allocates nothing per time step (and nothing at all once warmed up).
+
+use crate::cost::{CostSum, Stage};
+use crate::linalg::{columns, columns_mut, gemm, propagate_adjoint, propagate_forward, ColMat};
+use crate::model::Discrete;
+
+/// Everything a rollout needs: the sampled plant, the goal, the cost and the horizon.
+#[derive(Clone, Debug)]
+pub struct Rollout {
+    pub plant: Discrete,
+    /// The goal state `x_e` (an equilibrium of the open-loop plant).
+    pub goal: Vec<f64>,
+    pub costs: CostSum,
+    /// Number of steps `N_h = T / h`; the grid has `steps + 1` points.
+    pub steps: usize,
+}
+
+/// Cost of one rollout, split by term.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Evaluation {
+    /// `J_h`; `+inf` when the closed loop diverged.
+    pub total: f64,
+    /// One part per cost entry, in [`CostSum::entries`] order.
+    pub parts: Vec<f64>,
+    /// The first step at which the state left every reasonable bound, if it did.
+    pub diverged_at: Option<usize>,
+}
+
+/// Reusable buffers for one rollout of a given size.
+#[derive(Clone, Debug)]
+pub struct Workspace {
+    e: Vec<f64>,
+    u: Vec<f64>,
+    gx: Vec<f64>,
+    gu: Vec<f64>,
+    x: Vec<f64>,
+    acl: ColMat,
+    aclt: ColMat,
+}
+
+/// States (`nx x (steps+1)`) and inputs (`nu x (steps+1)`) of one rollout, column-major.
+#[derive(Clone, Debug)]
+pub struct Trajectory {
+    pub states: ColMat,
+    pub inputs: ColMat,
+}
+
+/// Bound on `|e_k|_inf`, relative to `max(1, |e_0|_inf)`, past which a rollout is divergent.
+pub const DIVERGENCE_FACTOR: f64 = 1e50;
+
+impl Rollout {
+    /// Number of states.
+    pub fn nx(&self) -> usize {
+        self.plant.ad.rows
+    }
+
+    /// Number of inputs.
+    pub fn nu(&self) -> usize {
+        self.plant.bd.cols
+    }
+
+    /// Buffers sized for this rollout.
+    pub fn workspace(&self) -> Workspace {
+        let (nx, nu, m) = (self.nx(), self.nu(), self.steps + 1);
+        Workspace {
+            e: vec![0.0; nx * m],
+            u: vec![0.0; nu * m],
+            gx: vec![0.0; nx * m],
+            gu: vec![0.0; nu * m],
+            x: vec![0.0; nx],
+            acl: ColMat::zeros(nx, nx),
+            aclt: ColMat::zeros(nx, nx),
+        }
+    }
+
+    /// Loads gain K (`nu x nx`) into the workspace: `A_cl = Ad - Bd K` and its transpose.
+    /// Call once per gain, then [`Rollout::run`] for each start.
+    pub fn load_gain(&self, gain: &ColMat, ws: &mut Workspace) {
+        assert_eq!((gain.rows, gain.cols), (self.nu(), self.nx()), "gain shape");
+        ws.acl.data.copy_from_slice(&self.plant.ad.data);
+        gemm(ws.acl.view_mut(), true, self.plant.bd.view(), gain.view(), -1.0);
+        let nx = self.nx();
+        for j in 0..nx {
+            for i in 0..nx {
+                ws.aclt.data[j + i * nx] = ws.acl.data[i + j * nx];
+            }
+        }
+    }
+
+    /// Simulates from `x0` with the gain loaded by [`Rollout::load_gain`] and returns
+    /// the cost. With `grad = Some((g, w))`, adds `w * dJ/dK` to `g` (`nu x nx`).
+    pub fn run(&self, gain: &ColMat, x0: &[f64], ws: &mut Workspace, grad: Option<(&mut ColMat, f64)>) -> Evaluation {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let entries = self.costs.entries();
+        for (e, (x, g)) in ws.e[..nx].iter_mut().zip(x0.iter().zip(&self.goal)) {
+            *e = x - g;
+        }
+        let e0 = ws.e[..nx].iter().fold(1.0_f64, |m, v| m.max(v.abs()));
+        if let Some(k) = propagate_forward(&ws.acl.data, nx, &mut ws.e, n, DIVERGENCE_FACTOR * e0) {
+            return Evaluation { total: f64::INFINITY, parts: vec![f64::INFINITY; entries.len()], diverged_at: Some(k) };
+        }
+        // U = -K E
+        gemm(columns_mut(&mut ws.u, nu, 0, n + 1), false, gain.view(), columns(&ws.e, nx, 0, n + 1), -1.0);
+
+        let want_grad = grad.is_some();
+        if want_grad {
+            ws.gx.fill(0.0);
+            ws.gu.fill(0.0);
+        }
+        let h = self.plant.step;
+        let mut parts = vec![0.0; entries.len()];
+        for k in 0..=n {
+            let c = if k == 0 || k == n { 0.5 * h } else { h };
+            for ((xi, ei), gi) in ws.x.iter_mut().zip(&ws.e[k * nx..(k + 1) * nx]).zip(&self.goal) {
+                *xi = ei + gi;
+            }
+            let u = &ws.u[k * nu..(k + 1) * nu];
+            for (p, entry) in parts.iter_mut().zip(entries) {
+                let (scale, uk): (f64, &[f64]) = match entry.stage {
+                    Stage::Running => (c * entry.weight, u),
+                    Stage::Terminal if k == n => (entry.weight, &[]),
+                    Stage::Terminal => continue,
+                };
+                let v = if want_grad {
+                    let gx = &mut ws.gx[k * nx..(k + 1) * nx];
+                    let gu: &mut [f64] = if uk.is_empty() { &mut [] } else { &mut ws.gu[k * nu..(k + 1) * nu] };
+                    entry.term.value_and_gradient(&ws.x, uk, scale, gx, gu)
+                } else {
+                    entry.term.value(&ws.x, uk)
+                };
+                *p += scale * v;
+            }
+        }
+        let total = parts.iter().sum();
+
+        if let Some((g, w)) = grad {
+            // sources: gx_k - K^T gu_k, then lambda in place of gx.
+            gemm(columns_mut(&mut ws.gx, nx, 0, n + 1), true, gain.view().transpose(), columns(&ws.gu, nu, 0, n + 1), -1.0);
+            propagate_adjoint(&ws.aclt.data, nx, &mut ws.gx, n);
+            // v_k = gu_k + Bd^T lambda_{k+1}, k < N (in place of gu)
+            gemm(columns_mut(&mut ws.gu, nu, 0, n), true, self.plant.bd.view().transpose(), columns(&ws.gx, nx, 1, n), 1.0);
+            gemm(g.view_mut(), true, columns(&ws.gu, nu, 0, n + 1), columns(&ws.e, nx, 0, n + 1).transpose(), -w);
+        }
+        Evaluation { total, parts, diverged_at: None }
+    }
+
+    /// The states and inputs of the rollout from `x0` under `gain`.
+    pub fn trajectory(&self, gain: &ColMat, x0: &[f64]) -> Trajectory {
+        let mut ws = self.workspace();
+        self.load_gain(gain, &mut ws);
+        let (nx, nu, m) = (self.nx(), self.nu(), self.steps + 1);
+        for (e, (x, g)) in ws.e[..nx].iter_mut().zip(x0.iter().zip(&self.goal)) {
+            *e = x - g;
+        }
+        // No bound: a diverging trajectory is returned as it is (its cost says inf).
+        let _ = propagate_forward(&ws.acl.data, nx, &mut ws.e, self.steps, f64::INFINITY);
+        gemm(columns_mut(&mut ws.u, nu, 0, m), false, gain.view(), columns(&ws.e, nx, 0, m), -1.0);
+        let mut states = ColMat { rows: nx, cols: m, data: ws.e };
+        for col in states.data.chunks_exact_mut(nx) {
+            for (xi, gi) in col.iter_mut().zip(&self.goal) {
+                *xi += gi;
+            }
+        }
+        Trajectory { states, inputs: ColMat { rows: nu, cols: m, data: ws.u } }
+    }
+}

@@ -1,0 +1,169 @@
+//! The problem-file schema (TOML), exactly as a user writes it. Unknown keys are errors.
+//! Validation into checked numbers is in `super`.
+
+use serde::Deserialize;
+
+/// A whole problem file.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProblemFile {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub model: ModelSection,
+    pub formation: FormationSection,
+    /// Design starts, concatenated in order.
+    pub starts: Vec<StartGroup>,
+    /// Starts a designed gain is also evaluated on, never designed for.
+    #[serde(default)]
+    pub holdout: Vec<StartGroup>,
+    pub cost: CostSection,
+    pub time: TimeSection,
+    #[serde(default)]
+    pub synthesis: SynthesisSection,
+}
+
+/// `[model]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSection {
+    pub robots: usize,
+    pub dim: usize,
+    #[serde(default)]
+    pub variant: crate::model::Variant,
+    pub mass: toml::Value,
+    pub damping: toml::Value,
+    pub stiffness: toml::Value,
+    /// Grasp block G_i for every robot (default identity).
+    pub grasp: Option<toml::Value>,
+    pub rotation_object: Option<toml::Value>,
+    pub rotation_world: Option<toml::Value>,
+    /// Per-robot overrides.
+    #[serde(default)]
+    pub robot: Vec<RobotOverride>,
+}
+
+/// `[[model.robot]]`: parameters of one robot that differ from the defaults.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotOverride {
+    pub index: usize,
+    pub mass: Option<toml::Value>,
+    pub damping: Option<toml::Value>,
+    pub stiffness: Option<toml::Value>,
+    pub grasp: Option<toml::Value>,
+}
+
+/// `[formation]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FormationSection {
+    /// Pairs of robot indices (from 0).
+    pub edges: Vec<[usize; 2]>,
+    /// Goal position of each robot.
+    pub goal: Vec<Vec<f64>>,
+}
+
+/// One `[[starts]]` or `[[holdout]]` group.
+#[derive(Debug, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum StartGroup {
+    /// The goal formation, rotated in the plane about its centroid by `rotation`
+    /// radians, moved so that its centroid is at each point.
+    Centroids {
+        centroids: Vec<Vec<f64>>,
+        #[serde(default)]
+        rotation: f64,
+    },
+    /// As `centroids`, at the points at arc length 0, spacing, 2 spacing, ... along the
+    /// closed polygon through `corners`, starting at the first corner.
+    Boundary {
+        corners: Vec<Vec<f64>>,
+        spacing: f64,
+        #[serde(default)]
+        rotation: f64,
+    },
+    /// Every robot's position given explicitly, one list per start.
+    Positions { positions: Vec<Vec<Vec<f64>>> },
+}
+
+/// `[cost]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CostSection {
+    /// Q: scalar (times I), diagonal list, or full matrix.
+    pub state: toml::Value,
+    /// R.
+    pub input: toml::Value,
+    /// S.
+    pub terminal: toml::Value,
+    /// q_k: one number for every edge, or one per edge.
+    pub rigidity: toml::Value,
+    pub edge_length: Option<EdgeLengthSection>,
+}
+
+/// `[cost.edge_length]`: the optional edge-length penalty.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EdgeLengthSection {
+    /// w_k: one number, or one per edge.
+    pub weight: toml::Value,
+    /// Target lengths d_k (default: the goal formation's).
+    pub lengths: Option<Vec<f64>>,
+}
+
+/// `[time]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeSection {
+    pub horizon: f64,
+    #[serde(default = "default_step")]
+    pub step: f64,
+}
+
+fn default_step() -> f64 {
+    0.01
+}
+
+/// `[synthesis]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SynthesisSection {
+    /// `"zero"` or the path of a gain file (relative to the problem file).
+    #[serde(default = "default_init")]
+    pub initial_gain: String,
+    #[serde(default)]
+    pub rule: crate::scenario::StopRule,
+    #[serde(default = "default_tol")]
+    pub tolerance: f64,
+    #[serde(default = "default_max_iter")]
+    pub max_iter: u64,
+    /// `"full"` or the path of a 0/1 mask file shaped like a gain.
+    #[serde(default = "default_mask")]
+    pub mask: String,
+}
+
+fn default_init() -> String {
+    "zero".into()
+}
+fn default_tol() -> f64 {
+    1e-3
+}
+fn default_max_iter() -> u64 {
+    10_000
+}
+fn default_mask() -> String {
+    "full".into()
+}
+
+impl Default for SynthesisSection {
+    fn default() -> Self {
+        SynthesisSection {
+            initial_gain: default_init(),
+            rule: Default::default(),
+            tolerance: default_tol(),
+            max_iter: default_max_iter(),
+            mask: default_mask(),
+        }
+    }
+}
