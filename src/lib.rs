@@ -10,6 +10,7 @@
 //! discrete adjoint; an [`objective::Objective`] exposes cost and exact gradient over a
 //! flat parameter vector to every solver.
 
+pub mod cli;
 pub mod cost;
 pub mod error;
 pub mod linalg;

@@ -14,7 +14,11 @@ pub struct StateError {
 impl StateError {
     /// A state-error term; `weight` and `reference` must have the state dimension.
     pub fn new(weight: SymWeight, reference: Vec<f64>) -> Self {
-        assert_eq!(weight.dim(), reference.len(), "StateError: weight and reference dimensions differ");
+        assert_eq!(
+            weight.dim(),
+            reference.len(),
+            "StateError: weight and reference dimensions differ"
+        );
         StateError { weight, reference }
     }
 
@@ -29,33 +33,21 @@ impl StateError {
     }
 }
 
-// Stack buffer for the error vector: no allocation per call up to this size.
-const STACK: usize = 256;
-
-impl StateError {
-    #[inline]
-    fn with_error<R>(&self, x: &[f64], f: impl FnOnce(&[f64]) -> R) -> R {
-        let n = x.len();
-        if n <= STACK {
-            let mut buf = [0.0; STACK];
-            for ((b, xi), ri) in buf.iter_mut().zip(x).zip(&self.reference) {
-                *b = xi - ri;
-            }
-            f(&buf[..n])
-        } else {
-            let e: Vec<f64> = x.iter().zip(&self.reference).map(|(a, b)| a - b).collect();
-            f(&e)
-        }
-    }
-}
-
 impl CostTerm for StateError {
     fn value(&self, x: &[f64], _u: &[f64]) -> f64 {
-        self.with_error(x, |e| self.weight.quad(e))
+        self.weight.quad_shifted(x, &self.reference)
     }
 
-    fn value_and_gradient(&self, x: &[f64], _u: &[f64], scale: f64, gx: &mut [f64], _gu: &mut [f64]) -> f64 {
-        self.with_error(x, |e| self.weight.quad_and_gradient(e, scale, gx))
+    fn value_and_gradient(
+        &self,
+        x: &[f64],
+        _u: &[f64],
+        scale: f64,
+        gx: &mut [f64],
+        _gu: &mut [f64],
+    ) -> f64 {
+        self.weight
+            .quad_shifted_and_gradient(x, &self.reference, scale, gx)
     }
 }
 
@@ -82,7 +74,14 @@ impl CostTerm for InputEffort {
         self.weight.quad(u)
     }
 
-    fn value_and_gradient(&self, _x: &[f64], u: &[f64], scale: f64, _gx: &mut [f64], gu: &mut [f64]) -> f64 {
+    fn value_and_gradient(
+        &self,
+        _x: &[f64],
+        u: &[f64],
+        scale: f64,
+        _gx: &mut [f64],
+        gu: &mut [f64],
+    ) -> f64 {
         self.weight.quad_and_gradient(u, scale, gu)
     }
 }

@@ -7,16 +7,38 @@ use crate::model::StateLayout;
 /// the relaxed form of the rigidity condition (8). Note the weight inside the square.
 #[derive(Clone, Debug)]
 pub struct RigidityPenalty {
-    layout: StateLayout,
+    dim: usize,
     edges: Vec<(usize, usize)>,
     weights: Vec<f64>,
+    /// Per edge: first index of (position i, position j, velocity i, velocity j).
+    offsets: Vec<[usize; 4]>,
 }
 
 impl RigidityPenalty {
     /// One weight `q_k` per edge.
     pub fn new(layout: StateLayout, edges: Vec<(usize, usize)>, weights: Vec<f64>) -> Self {
-        assert_eq!(edges.len(), weights.len(), "RigidityPenalty: one weight per edge");
-        RigidityPenalty { layout, edges, weights }
+        assert_eq!(
+            edges.len(),
+            weights.len(),
+            "RigidityPenalty: one weight per edge"
+        );
+        let offsets = edges
+            .iter()
+            .map(|&(i, j)| {
+                [
+                    layout.position(i),
+                    layout.position(j),
+                    layout.velocity(i),
+                    layout.velocity(j),
+                ]
+            })
+            .collect();
+        RigidityPenalty {
+            dim: layout.dim,
+            edges,
+            weights,
+            offsets,
+        }
     }
 
     /// The edges.
@@ -30,13 +52,12 @@ impl RigidityPenalty {
     }
 
     /// The residual `r_k(x)` of edge k.
-    #[inline]
+    #[inline(always)]
     pub fn residual(&self, x: &[f64], k: usize) -> f64 {
-        let (i, j) = self.edges[k];
-        let n = self.layout.dim;
-        let (pi, pj) = (self.layout.position(i), self.layout.position(j));
-        let (vi, vj) = (self.layout.velocity(i), self.layout.velocity(j));
-        (0..n).map(|a| (x[pi + a] - x[pj + a]) * (x[vi + a] - x[vj + a])).sum()
+        let [pi, pj, vi, vj] = self.offsets[k];
+        (0..self.dim)
+            .map(|a| (x[pi + a] - x[pj + a]) * (x[vi + a] - x[vj + a]))
+            .sum()
     }
 }
 
@@ -50,17 +71,20 @@ impl CostTerm for RigidityPenalty {
             .sum()
     }
 
-    fn value_and_gradient(&self, x: &[f64], _u: &[f64], scale: f64, gx: &mut [f64], _gu: &mut [f64]) -> f64 {
-        let n = self.layout.dim;
+    fn value_and_gradient(
+        &self,
+        x: &[f64],
+        _u: &[f64],
+        scale: f64,
+        gx: &mut [f64],
+        _gu: &mut [f64],
+    ) -> f64 {
         let mut total = 0.0;
-        for (k, &(i, j)) in self.edges.iter().enumerate() {
-            let q = self.weights[k];
+        for (k, (&[pi, pj, vi, vj], &q)) in self.offsets.iter().zip(&self.weights).enumerate() {
             let r = self.residual(x, k);
             total += q * q * r * r;
             let c = scale * 2.0 * q * q * r;
-            let (pi, pj) = (self.layout.position(i), self.layout.position(j));
-            let (vi, vj) = (self.layout.velocity(i), self.layout.velocity(j));
-            for a in 0..n {
+            for a in 0..self.dim {
                 let dp = x[pi + a] - x[pj + a];
                 let dv = x[vi + a] - x[vj + a];
                 gx[pi + a] += c * dv;

@@ -1,115 +1,262 @@
-//! The two sequential loops of a rollout, compiled for AVX-512, AVX2+FMA and a portable
-//! fallback, dispatched once per call at run time (`multiversion`).
+//! The two sequential loops of a rollout, vectorised explicitly with `pulp` (AVX-512,
+//! AVX2+FMA, or scalar, chosen once per call at run time).
 //!
 //! Both loops are a chain of matrix-vector products with one small dense matrix that
-//! stays in L1; everything else in a rollout is batched into GEMMs by the caller.
+//! stays in L1; everything else in a rollout is batched into GEMMs by the caller. The
+//! matrix is stored column-major with its rows padded to a multiple of [`TILE`] (see
+//! [`PaddedMat`]), so that each tile of `TILE` rows is accumulated in registers over
+//! all columns, in two interleaved sets (even and odd columns) to hide FMA latency.
 
-use multiversion::multiversion;
-use multiversion::target::target_cfg_f;
+use pulp::{Arch, Simd, WithSimd};
 
-/// Forward recursion `e[k+1] = M e[k]`, k = 0..steps-1, on column-major `e` (`n` x
-/// `steps + 1`), `m` column-major `n x n`. Column 0 must hold the initial value.
-///
-/// Returns the first step at which `|e[k+1]|_inf` exceeds `limit` (or is not finite):
-/// the remaining columns are then left unspecified.
-#[multiversion(targets("x86_64+avx512f+avx512vl+fma", "x86_64+avx2+fma"))]
-pub fn propagate_forward(m: &[f64], n: usize, e: &mut [f64], steps: usize, limit: f64) -> Option<usize> {
-    debug_assert_eq!(m.len(), n * n);
-    debug_assert!(e.len() >= n * (steps + 1));
-    let fused = target_cfg_f!(target_feature = "fma");
-    for k in 0..steps {
-        let (done, rest) = e.split_at_mut((k + 1) * n);
-        let x = &done[k * n..];
-        let y = &mut rest[..n];
-        y.fill(0.0);
-        for (col, &xj) in m.chunks_exact(n).zip(x) {
-            if fused {
-                for (yi, &a) in y.iter_mut().zip(col) {
-                    *yi = a.mul_add(xj, *yi);
-                }
-            } else {
-                for (yi, &a) in y.iter_mut().zip(col) {
-                    *yi += a * xj;
-                }
-            }
-        }
-        // `v.abs() <= limit` is false for NaN too.
-        if !y.iter().all(|v| v.abs() <= limit) {
-            return Some(k + 1);
-        }
-    }
-    None
+/// Rows per block: four 8-lane AVX-512 registers. Narrower SIMD splits a block into
+/// sub-tiles of four of its own registers.
+pub const TILE: usize = 32;
+
+/// An `n x n` matrix cut into blocks of [`TILE`] rows: `blocks[t * n + j]` holds rows
+/// `t*TILE .. (t+1)*TILE` of column j, zero-padded past row n. Fixed-size blocks let
+/// the kernel run without bounds checks.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PaddedMat {
+    pub n: usize,
+    pub blocks: Vec<[f64; TILE]>,
 }
 
-/// Backward recursion `l[k] += Mt l[k+1]`, k = steps-1 down to 0, on column-major `l`
-/// (`n` x `steps + 1`) that holds the per-step sources on entry; `mt` is the
-/// column-major transpose of the closed-loop matrix.
-#[multiversion(targets("x86_64+avx512f+avx512vl+fma", "x86_64+avx2+fma"))]
-pub fn propagate_adjoint(mt: &[f64], n: usize, l: &mut [f64], steps: usize) {
-    debug_assert_eq!(mt.len(), n * n);
-    debug_assert!(l.len() >= n * (steps + 1));
-    let fused = target_cfg_f!(target_feature = "fma");
-    for k in (0..steps).rev() {
-        let (head, tail) = l.split_at_mut((k + 1) * n);
-        let y = &mut head[k * n..];
-        let x = &tail[..n];
-        for (col, &xj) in mt.chunks_exact(n).zip(x) {
-            if fused {
-                for (yi, &a) in y.iter_mut().zip(col) {
-                    *yi = a.mul_add(xj, *yi);
-                }
-            } else {
-                for (yi, &a) in y.iter_mut().zip(col) {
-                    *yi += a * xj;
-                }
+impl PaddedMat {
+    /// The zero matrix.
+    pub fn zeros(n: usize) -> Self {
+        PaddedMat {
+            n,
+            blocks: vec![[0.0; TILE]; n.div_ceil(TILE) * n],
+        }
+    }
+
+    /// Copies a column-major `n x n` matrix in (`transpose` stores its transpose).
+    pub fn load(&mut self, m: &[f64], transpose: bool) {
+        let n = self.n;
+        assert_eq!(m.len(), n * n, "PaddedMat::load: expected an n x n matrix");
+        for j in 0..n {
+            for i in 0..n {
+                let v = if transpose {
+                    m[j + i * n]
+                } else {
+                    m[i + j * n]
+                };
+                self.blocks[(i / TILE) * n + j][i % TILE] = v;
             }
         }
     }
+}
+
+/// Registers per accumulator set: a sub-tile is `ACC * lanes` rows.
+const ACC: usize = 4;
+
+/// `y = M x`, or `y += M x` when `accumulate`, for `n` rows. Each tile of rows is
+/// written only after all of it is computed, and reads only its own rows of `y`.
+#[inline(always)]
+fn tile_matvec<S: Simd>(simd: S, m: &PaddedMat, x: &[f64], accumulate: bool, y: &mut [f64]) {
+    let n = m.n;
+    let x = &x[..n];
+    let sub = ACC * S::F64_LANES;
+    let zero = simd.splat_f64s(0.0);
+    for (t, cols) in m.blocks.chunks_exact(n).enumerate() {
+        for s0 in (0..TILE).step_by(sub) {
+            let r0 = t * TILE + s0;
+            if r0 >= n {
+                break;
+            }
+            // Four interleaved accumulator sets (columns j mod 4) keep four independent
+            // FMA chains per register.
+            let mut acc = [[zero; ACC]; 4];
+            let part = |blk: &[f64; TILE]| -> [S::f64s; ACC] {
+                let (v, _) = S::as_simd_f64s(&blk[s0..s0 + sub]);
+                core::array::from_fn(|i| v[i])
+            };
+            let mut quads = cols.chunks_exact(4);
+            let mut xs = x.chunks_exact(4);
+            for (qc, qx) in (&mut quads).zip(&mut xs) {
+                for q in 0..4 {
+                    let (c, xq) = (part(&qc[q]), simd.splat_f64s(qx[q]));
+                    for v in 0..ACC {
+                        acc[q][v] = simd.mul_add_f64s(c[v], xq, acc[q][v]);
+                    }
+                }
+            }
+            for (q, (c, &xj)) in quads.remainder().iter().zip(xs.remainder()).enumerate() {
+                let (c, xj) = (part(c), simd.splat_f64s(xj));
+                for v in 0..ACC {
+                    acc[q][v] = simd.mul_add_f64s(c[v], xj, acc[q][v]);
+                }
+            }
+            let mut out = [0.0; TILE];
+            {
+                let (ov, _) = S::as_mut_simd_f64s(&mut out[..sub]);
+                for v in 0..ACC {
+                    ov[v] = simd.add_f64s(
+                        simd.add_f64s(acc[0][v], acc[1][v]),
+                        simd.add_f64s(acc[2][v], acc[3][v]),
+                    );
+                }
+            }
+            let rows = sub.min(n - r0);
+            for (yi, oi) in y[r0..r0 + rows].iter_mut().zip(&out) {
+                *yi = if accumulate { *yi + oi } else { *oi };
+            }
+        }
+    }
+}
+
+/// Steps between divergence checks. A state inside the bound grows by at most
+/// `|M|^CHECK_EVERY` before the next check, far from overflow for any gain a solver
+/// tries, and NaN or infinity, once there, stay until the check sees them.
+const CHECK_EVERY: usize = 32;
+
+/// True when every entry is finite and at most `limit` in magnitude.
+#[inline]
+fn within(col: &[f64], limit: f64) -> bool {
+    // `v.abs() <= limit` is false for NaN too.
+    col.iter().all(|v| v.abs() <= limit)
+}
+
+struct Forward<'a> {
+    m: &'a PaddedMat,
+    e: &'a mut [f64],
+    steps: usize,
+    limit: f64,
+}
+
+impl WithSimd for Forward<'_> {
+    type Output = Option<usize>;
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) -> Option<usize> {
+        let n = self.m.n;
+        let mut checked = 0;
+        for k in 0..self.steps {
+            let (done, rest) = self.e.split_at_mut((k + 1) * n);
+            tile_matvec(simd, self.m, &done[k * n..], false, &mut rest[..n]);
+            if (k + 1) % CHECK_EVERY == 0 || k + 1 == self.steps {
+                // Check the newest column; if it is out of bounds, find the first one
+                // since the last check that is.
+                if !within(&self.e[(k + 1) * n..(k + 2) * n], self.limit) {
+                    let block = &self.e[(checked + 1) * n..(k + 2) * n];
+                    let first = block
+                        .chunks_exact(n)
+                        .position(|c| !within(c, self.limit))
+                        .unwrap_or(k - checked);
+                    return Some(checked + 1 + first);
+                }
+                checked = k + 1;
+            }
+        }
+        None
+    }
+}
+
+struct Adjoint<'a> {
+    mt: &'a PaddedMat,
+    l: &'a mut [f64],
+    steps: usize,
+}
+
+impl WithSimd for Adjoint<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        let n = self.mt.n;
+        for k in (0..self.steps).rev() {
+            let (head, tail) = self.l.split_at_mut((k + 1) * n);
+            tile_matvec(simd, self.mt, &tail[..n], true, &mut head[k * n..]);
+        }
+    }
+}
+
+/// Forward recursion `e[k+1] = M e[k]`, k = 0..steps-1, on column-major `e` (`n` x
+/// `steps + 1`). Column 0 must hold the initial value.
+///
+/// Returns the first step at which some `|e[k+1]_i|` exceeds `limit` (or is not
+/// finite); the remaining columns are then left unspecified.
+pub fn propagate_forward(m: &PaddedMat, e: &mut [f64], steps: usize, limit: f64) -> Option<usize> {
+    assert!(
+        e.len() >= m.n * (steps + 1),
+        "propagate_forward: buffer too short"
+    );
+    Arch::new().dispatch(Forward { m, e, steps, limit })
+}
+
+/// Backward recursion `l[k] = l[k] + Mt l[k+1]`, k = steps-1 down to 0, on column-major
+/// `l` (`n` x `steps + 1`) that holds the per-step sources on entry; `mt` is the
+/// transpose of the closed-loop matrix.
+pub fn propagate_adjoint(mt: &PaddedMat, l: &mut [f64], steps: usize) {
+    assert!(
+        l.len() >= mt.n * (steps + 1),
+        "propagate_adjoint: buffer too short"
+    );
+    Arch::new().dispatch(Adjoint { mt, l, steps })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn forward_and_adjoint_match_naive_loops() {
-        let n = 5;
-        let m: Vec<f64> = (0..n * n).map(|i| ((i * 7 % 11) as f64 - 5.0) * 0.05).collect();
-        let steps = 9;
+    fn check(n: usize, steps: usize) {
+        let m: Vec<f64> = (0..n * n)
+            .map(|i| ((i * 7 % 11) as f64 - 5.0) * 0.3 / n as f64)
+            .collect();
+        let mut pm = PaddedMat::zeros(n);
+        pm.load(&m, false);
         let mut e = vec![0.0; n * (steps + 1)];
         for i in 0..n {
             e[i] = i as f64 - 2.0;
         }
-        assert_eq!(propagate_forward(&m, n, &mut e, steps, 1e10), None);
+        assert_eq!(propagate_forward(&pm, &mut e, steps, 1e10), None);
         let mut want = e[..n].to_vec();
         for k in 0..steps {
-            let next: Vec<f64> = (0..n).map(|i| (0..n).map(|j| m[i + j * n] * want[j]).sum()).collect();
+            let next: Vec<f64> = (0..n)
+                .map(|i| (0..n).map(|j| m[i + j * n] * want[j]).sum())
+                .collect();
             for i in 0..n {
-                assert!((e[(k + 1) * n + i] - next[i]).abs() < 1e-12);
+                assert!(
+                    (e[(k + 1) * n + i] - next[i]).abs() < 1e-12 * (1.0 + next[i].abs()),
+                    "n = {n}"
+                );
             }
             want = next;
         }
-        let mt: Vec<f64> = (0..n * n).map(|idx| m[(idx / n) + (idx % n) * n]).collect();
+        let mut pt = PaddedMat::zeros(n);
+        pt.load(&m, true);
         let src: Vec<f64> = (0..n * (steps + 1)).map(|i| (i % 3) as f64).collect();
         let mut l = src.clone();
-        propagate_adjoint(&mt, n, &mut l, steps);
+        propagate_adjoint(&pt, &mut l, steps);
         let mut next = src[steps * n..].to_vec();
         for k in (0..steps).rev() {
-            let cur: Vec<f64> = (0..n).map(|i| src[k * n + i] + (0..n).map(|j| m[j + i * n] * next[j]).sum::<f64>()).collect();
+            let cur: Vec<f64> = (0..n)
+                .map(|i| src[k * n + i] + (0..n).map(|j| m[j + i * n] * next[j]).sum::<f64>())
+                .collect();
             for i in 0..n {
-                assert!((l[k * n + i] - cur[i]).abs() < 1e-12);
+                assert!(
+                    (l[k * n + i] - cur[i]).abs() < 1e-12 * (1.0 + cur[i].abs()),
+                    "n = {n}"
+                );
             }
             next = cur;
         }
     }
 
     #[test]
+    fn forward_and_adjoint_match_naive_loops() {
+        for n in [1, 2, 5, 27, 32, 33, 70] {
+            check(n, 9);
+        }
+    }
+
+    #[test]
     fn forward_flags_divergence() {
-        let m = vec![2.0];
+        let mut m = PaddedMat::zeros(1);
+        m.load(&[2.0], false);
         let mut e = vec![0.0; 200];
         e[0] = 1.0;
-        assert_eq!(propagate_forward(&m, 1, &mut e, 199, 1e10), Some(34));
+        assert_eq!(propagate_forward(&m, &mut e, 199, 1e10), Some(34));
         e[0] = f64::NAN;
-        assert_eq!(propagate_forward(&m, 1, &mut e, 199, 1e10), Some(1));
+        assert_eq!(propagate_forward(&m, &mut e, 199, 1e10), Some(1));
     }
 }

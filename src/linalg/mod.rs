@@ -5,7 +5,7 @@
 mod kernels;
 mod weight;
 
-pub use kernels::{propagate_adjoint, propagate_forward};
+pub use kernels::{propagate_adjoint, propagate_forward, PaddedMat};
 pub use weight::SymWeight;
 
 use faer::{Accum, MatMut, MatRef, Par};
@@ -21,7 +21,11 @@ pub struct ColMat {
 impl ColMat {
     /// The zero matrix.
     pub fn zeros(rows: usize, cols: usize) -> Self {
-        ColMat { rows, cols, data: vec![0.0; rows * cols] }
+        ColMat {
+            rows,
+            cols,
+            data: vec![0.0; rows * cols],
+        }
     }
 
     /// Builds a matrix from an entry function.
@@ -37,7 +41,11 @@ impl ColMat {
 
     /// Converts from a nalgebra matrix.
     pub fn from_nalgebra(m: &nalgebra::DMatrix<f64>) -> Self {
-        ColMat { rows: m.nrows(), cols: m.ncols(), data: m.as_slice().to_vec() }
+        ColMat {
+            rows: m.nrows(),
+            cols: m.ncols(),
+            data: m.as_slice().to_vec(),
+        }
     }
 
     /// Converts to a nalgebra matrix.
@@ -80,8 +88,18 @@ impl ColMat {
 
 /// `dst (+)= alpha * lhs * rhs`, sequential (callers parallelise at a coarser level).
 #[inline]
-pub fn gemm(dst: MatMut<'_, f64>, accumulate: bool, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>, alpha: f64) {
-    let accum = if accumulate { Accum::Add } else { Accum::Replace };
+pub fn gemm(
+    dst: MatMut<'_, f64>,
+    accumulate: bool,
+    lhs: MatRef<'_, f64>,
+    rhs: MatRef<'_, f64>,
+    alpha: f64,
+) {
+    let accum = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
     faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, Par::Seq);
 }
 

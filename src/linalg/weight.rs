@@ -15,9 +15,19 @@ pub enum SymWeight {
 #[derive(Clone, Debug, PartialEq)]
 pub enum WeightDefect {
     NotFinite,
-    NotSquare { rows: usize, cols: usize },
-    NotSymmetric { i: usize, j: usize, asymmetry: f64 },
-    Indefinite { smallest_eigenvalue: f64, definite: bool },
+    NotSquare {
+        rows: usize,
+        cols: usize,
+    },
+    NotSymmetric {
+        i: usize,
+        j: usize,
+        asymmetry: f64,
+    },
+    Indefinite {
+        smallest_eigenvalue: f64,
+        definite: bool,
+    },
 }
 
 impl std::fmt::Display for WeightDefect {
@@ -55,7 +65,10 @@ impl SymWeight {
     /// `definite` asks for positive definiteness instead of semi-definiteness.
     pub fn from_matrix(m: ColMat, definite: bool) -> Result<Self, WeightDefect> {
         if m.rows != m.cols {
-            return Err(WeightDefect::NotSquare { rows: m.rows, cols: m.cols });
+            return Err(WeightDefect::NotSquare {
+                rows: m.rows,
+                cols: m.cols,
+            });
         }
         if m.data.iter().any(|v| !v.is_finite()) {
             return Err(WeightDefect::NotFinite);
@@ -76,10 +89,17 @@ impl SymWeight {
             return Self::from_diagonal((0..n).map(|i| m.get(i, i)).collect(), definite);
         }
         let eig = nalgebra::SymmetricEigen::new(m.to_nalgebra());
-        let smallest = eig.eigenvalues.iter().cloned().fold(f64::INFINITY, f64::min);
+        let smallest = eig
+            .eigenvalues
+            .iter()
+            .cloned()
+            .fold(f64::INFINITY, f64::min);
         let tol = 1e-12 * scale;
         if smallest < -tol || (definite && smallest <= tol) {
-            return Err(WeightDefect::Indefinite { smallest_eigenvalue: smallest, definite });
+            return Err(WeightDefect::Indefinite {
+                smallest_eigenvalue: smallest,
+                definite,
+            });
         }
         Ok(SymWeight::Dense(m))
     }
@@ -91,7 +111,10 @@ impl SymWeight {
         }
         let smallest = d.iter().cloned().fold(f64::INFINITY, f64::min);
         if smallest < 0.0 || (definite && smallest <= 0.0) {
-            return Err(WeightDefect::Indefinite { smallest_eigenvalue: smallest, definite });
+            return Err(WeightDefect::Indefinite {
+                smallest_eigenvalue: smallest,
+                definite,
+            });
         }
         Ok(SymWeight::Diagonal(d))
     }
@@ -138,10 +161,75 @@ impl SymWeight {
         }
     }
 
+    /// `(x - r)^T W (x - r)`, without forming `x - r`.
+    #[inline]
+    pub fn quad_shifted(&self, x: &[f64], r: &[f64]) -> f64 {
+        match self {
+            SymWeight::Diagonal(d) => d
+                .iter()
+                .zip(x)
+                .zip(r)
+                .map(|((w, xi), ri)| w * (xi - ri) * (xi - ri))
+                .sum(),
+            SymWeight::Dense(m) => {
+                let mut s = 0.0;
+                for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
+                    let wv: f64 = col
+                        .iter()
+                        .zip(x)
+                        .zip(r)
+                        .map(|((a, xi), ri)| a * (xi - ri))
+                        .sum();
+                    s += wv * (x[j] - r[j]);
+                }
+                s
+            }
+        }
+    }
+
+    /// Returns `(x - r)^T W (x - r)` and adds `scale * 2 W (x - r)` to `g`.
+    #[inline]
+    pub fn quad_shifted_and_gradient(
+        &self,
+        x: &[f64],
+        r: &[f64],
+        scale: f64,
+        g: &mut [f64],
+    ) -> f64 {
+        match self {
+            SymWeight::Diagonal(d) => {
+                let mut s = 0.0;
+                for (((w, xi), ri), gi) in d.iter().zip(x).zip(r).zip(g.iter_mut()) {
+                    let e = xi - ri;
+                    let we = w * e;
+                    s += we * e;
+                    *gi += 2.0 * scale * we;
+                }
+                s
+            }
+            SymWeight::Dense(m) => {
+                let mut s = 0.0;
+                for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
+                    let wv: f64 = col
+                        .iter()
+                        .zip(x)
+                        .zip(r)
+                        .map(|((a, xi), ri)| a * (xi - ri))
+                        .sum();
+                    s += wv * (x[j] - r[j]);
+                    g[j] += 2.0 * scale * wv;
+                }
+                s
+            }
+        }
+    }
+
     /// The full matrix.
     pub fn to_dense(&self) -> ColMat {
         match self {
-            SymWeight::Diagonal(d) => ColMat::from_fn(d.len(), d.len(), |i, j| if i == j { d[i] } else { 0.0 }),
+            SymWeight::Diagonal(d) => {
+                ColMat::from_fn(d.len(), d.len(), |i, j| if i == j { d[i] } else { 0.0 })
+            }
             SymWeight::Dense(m) => m.clone(),
         }
     }
@@ -153,19 +241,44 @@ mod tests {
 
     #[test]
     fn rejects_bad_matrices_and_keeps_diagonals() {
-        let asym = ColMat { rows: 2, cols: 2, data: vec![1.0, 0.5, 0.0, 1.0] };
-        assert!(matches!(SymWeight::from_matrix(asym, false), Err(WeightDefect::NotSymmetric { .. })));
-        let indef = ColMat { rows: 2, cols: 2, data: vec![1.0, 2.0, 2.0, 1.0] };
-        assert!(matches!(SymWeight::from_matrix(indef, false), Err(WeightDefect::Indefinite { .. })));
-        let diag = ColMat { rows: 2, cols: 2, data: vec![1.0, 0.0, 0.0, 3.0] };
-        assert_eq!(SymWeight::from_matrix(diag, true).unwrap(), SymWeight::Diagonal(vec![1.0, 3.0]));
+        let asym = ColMat {
+            rows: 2,
+            cols: 2,
+            data: vec![1.0, 0.5, 0.0, 1.0],
+        };
+        assert!(matches!(
+            SymWeight::from_matrix(asym, false),
+            Err(WeightDefect::NotSymmetric { .. })
+        ));
+        let indef = ColMat {
+            rows: 2,
+            cols: 2,
+            data: vec![1.0, 2.0, 2.0, 1.0],
+        };
+        assert!(matches!(
+            SymWeight::from_matrix(indef, false),
+            Err(WeightDefect::Indefinite { .. })
+        ));
+        let diag = ColMat {
+            rows: 2,
+            cols: 2,
+            data: vec![1.0, 0.0, 0.0, 3.0],
+        };
+        assert_eq!(
+            SymWeight::from_matrix(diag, true).unwrap(),
+            SymWeight::Diagonal(vec![1.0, 3.0])
+        );
         assert!(SymWeight::from_diagonal(vec![1.0, 0.0], true).is_err());
         assert!(SymWeight::from_diagonal(vec![1.0, 0.0], false).is_ok());
     }
 
     #[test]
     fn dense_and_diagonal_quadratic_forms_agree_with_their_matrix() {
-        let m = ColMat { rows: 2, cols: 2, data: vec![2.0, 0.5, 0.5, 1.0] };
+        let m = ColMat {
+            rows: 2,
+            cols: 2,
+            data: vec![2.0, 0.5, 0.5, 1.0],
+        };
         let w = SymWeight::from_matrix(m, true).unwrap();
         let v = [0.3, -1.2];
         let want = 2.0 * 0.09 + 2.0 * 0.5 * 0.3 * -1.2 + 1.44;

@@ -91,25 +91,44 @@ impl Team {
 
     /// State and input layout.
     pub fn layout(&self) -> StateLayout {
-        StateLayout { robots: self.robots.len(), dim: self.dim }
+        StateLayout {
+            robots: self.robots.len(),
+            dim: self.dim,
+        }
     }
 
     /// Checks shapes and definiteness; `source` names the file for messages.
     pub fn validate(&self, source: &str) -> Result<()> {
         let n = self.dim;
         if !(1..=3).contains(&n) {
-            return Err(Error::invalid(source, "model.dim", format!("expected 1, 2 or 3, found {n}")));
+            return Err(Error::invalid(
+                source,
+                "model.dim",
+                format!("expected 1, 2 or 3, found {n}"),
+            ));
         }
         if self.robots.len() < 2 {
-            return Err(Error::invalid(source, "model.robots", format!("expected at least 2 robots, found {}", self.robots.len())));
+            return Err(Error::invalid(
+                source,
+                "model.robots",
+                format!("expected at least 2 robots, found {}", self.robots.len()),
+            ));
         }
         for (i, r) in self.robots.iter().enumerate() {
-            for (name, m, definite) in [("mass", &r.mass, true), ("damping", &r.damping, false), ("stiffness", &r.stiffness, false)] {
+            for (name, m, definite) in [
+                ("mass", &r.mass, true),
+                ("damping", &r.damping, false),
+                ("stiffness", &r.stiffness, false),
+            ] {
                 let field = format!("model.robot[{i}].{name}");
                 check_square(source, &field, m, n)?;
                 let sym = (m - m.transpose()).abs().max();
                 if sym > 1e-12 * m.abs().max().max(1.0) {
-                    return Err(Error::invalid(source, &field, "expected a symmetric matrix"));
+                    return Err(Error::invalid(
+                        source,
+                        &field,
+                        "expected a symmetric matrix",
+                    ));
                 }
                 let smallest = nalgebra::SymmetricEigen::new(m.clone()).eigenvalues.min();
                 if smallest < 0.0 || (definite && smallest <= 0.0) {
@@ -122,16 +141,29 @@ impl Team {
             }
             check_square(source, &format!("model.robot[{i}].grasp"), &r.grasp, n)?;
         }
-        for (name, r) in [("model.rotation_object", &self.rotation_object), ("model.rotation_world", &self.rotation_world)] {
+        for (name, r) in [
+            ("model.rotation_object", &self.rotation_object),
+            ("model.rotation_world", &self.rotation_world),
+        ] {
             check_square(source, name, r, n)?;
-            let dev = (r.transpose() * r - DMatrix::<f64>::identity(n, n)).abs().max();
+            let dev = (r.transpose() * r - DMatrix::<f64>::identity(n, n))
+                .abs()
+                .max();
             if dev > 1e-9 {
-                return Err(Error::invalid(source, name, format!("expected an orthonormal matrix, |R^T R - I| = {dev:e}")));
+                return Err(Error::invalid(
+                    source,
+                    name,
+                    format!("expected an orthonormal matrix, |R^T R - I| = {dev:e}"),
+                ));
             }
         }
         let g = self.grasp_matrix();
         if (&g * g.transpose()).try_inverse().is_none() {
-            return Err(Error::invalid(source, "model.grasp", "expected a grasp matrix G with G G^T invertible"));
+            return Err(Error::invalid(
+                source,
+                "model.grasp",
+                "expected a grasp matrix G with G G^T invertible",
+            ));
         }
         Ok(())
     }
@@ -167,10 +199,13 @@ impl Team {
             .iter()
             .enumerate()
             .map(|(i, r)| {
-                r.mass
-                    .clone()
-                    .try_inverse()
-                    .ok_or_else(|| Error::invalid("model", format!("model.robot[{i}].mass"), "matrix is singular"))
+                r.mass.clone().try_inverse().ok_or_else(|| {
+                    Error::invalid(
+                        "model",
+                        format!("model.robot[{i}].mass"),
+                        "matrix is singular",
+                    )
+                })
             })
             .collect::<Result<_>>()?;
         for (i, r) in self.robots.iter().enumerate() {
@@ -182,13 +217,19 @@ impl Team {
             let (stiff, damp) = match self.variant {
                 Variant::Paper => (mi * &r.stiffness / nn, -(mi * &r.damping) / nn),
                 Variant::Derived => (
-                    mi * &self.rotation_object * &gi_pinv * &r.grasp * &self.rotation_world * &r.stiffness,
+                    mi * &self.rotation_object
+                        * &gi_pinv
+                        * &r.grasp
+                        * &self.rotation_world
+                        * &r.stiffness,
                     -(mi * &r.damping),
                 ),
             };
             a.view_mut((row + 2 * n, row), (n, n)).copy_from(&stiff);
-            a.view_mut((row + 2 * n, row + n), (n, n)).copy_from(&(-&stiff));
-            a.view_mut((row + 2 * n, row + 2 * n), (n, n)).copy_from(&damp);
+            a.view_mut((row + 2 * n, row + n), (n, n))
+                .copy_from(&(-&stiff));
+            a.view_mut((row + 2 * n, row + 2 * n), (n, n))
+                .copy_from(&damp);
             // A_ij, j != i
             let coupling = mi * &self.rotation_object * &gi_pinv;
             for (j, rj) in self.robots.iter().enumerate() {
@@ -198,16 +239,19 @@ impl Team {
                 let blk = &coupling * &rj.grasp * &self.rotation_world * &rj.stiffness;
                 let col = j * 3 * n;
                 a.view_mut((row + 2 * n, col), (n, n)).copy_from(&blk);
-                a.view_mut((row + 2 * n, col + n), (n, n)).copy_from(&(-&blk));
+                a.view_mut((row + 2 * n, col + n), (n, n))
+                    .copy_from(&(-&blk));
             }
             // B_ii
             b.view_mut((row, ucol), (n, n)).copy_from(&eye);
-            b.view_mut((row + 2 * n, ucol), (n, n)).copy_from(&(mi * &r.damping));
+            b.view_mut((row + 2 * n, ucol), (n, n))
+                .copy_from(&(mi * &r.damping));
             let force = match self.variant {
                 Variant::Paper => -mi,
                 Variant::Derived => mi.clone(),
             };
-            b.view_mut((row + 2 * n, ucol + n), (n, n)).copy_from(&force);
+            b.view_mut((row + 2 * n, ucol + n), (n, n))
+                .copy_from(&force);
         }
         Ok(Continuous { a, b })
     }
@@ -215,10 +259,22 @@ impl Team {
 
 fn check_square(source: &str, field: &str, m: &DMatrix<f64>, n: usize) -> Result<()> {
     if m.nrows() != n || m.ncols() != n {
-        return Err(Error::invalid(source, field, format!("expected a {n}x{n} matrix, found {}x{}", m.nrows(), m.ncols())));
+        return Err(Error::invalid(
+            source,
+            field,
+            format!(
+                "expected a {n}x{n} matrix, found {}x{}",
+                m.nrows(),
+                m.ncols()
+            ),
+        ));
     }
     if m.iter().any(|v| !v.is_finite()) {
-        return Err(Error::invalid(source, field, "expected finite numbers, found NaN or infinity"));
+        return Err(Error::invalid(
+            source,
+            field,
+            "expected finite numbers, found NaN or infinity",
+        ));
     }
     Ok(())
 }
@@ -257,8 +313,13 @@ mod tests {
     fn derived_variant_differs_only_where_the_spec_says() {
         let p = paper_team(Variant::Paper).continuous().unwrap();
         let d = paper_team(Variant::Derived).continuous().unwrap();
-        let diff_a: Vec<(usize, usize)> = (0..27).flat_map(|i| (0..27).map(move |j| (i, j))).filter(|&(i, j)| (p.a[(i, j)] - d.a[(i, j)]).abs() > 1e-14).collect();
-        assert!(diff_a.iter().all(|&(i, j)| i / 9 == j / 9 && i % 9 >= 6 && j % 9 >= 6 && i == j));
+        let diff_a: Vec<(usize, usize)> = (0..27)
+            .flat_map(|i| (0..27).map(move |j| (i, j)))
+            .filter(|&(i, j)| (p.a[(i, j)] - d.a[(i, j)]).abs() > 1e-14)
+            .collect();
+        assert!(diff_a
+            .iter()
+            .all(|&(i, j)| i / 9 == j / 9 && i % 9 >= 6 && j % 9 >= 6 && i == j));
         assert_eq!(diff_a.len(), 9);
         assert!((d.a[(6, 6)] + 2.0 * 3f64.sqrt()).abs() < 1e-14);
         assert_eq!(d.b[(6, 3)], 1.0);
@@ -269,7 +330,11 @@ mod tests {
         let team = paper_team(Variant::Paper);
         let m = team.continuous().unwrap();
         let layout = team.layout();
-        let xe = layout.rest_state(&[vec![0.0, 2.0, 0.0], vec![0.0, 3.0, 0.0], vec![0.8, 2.5, 0.1]]);
+        let xe = layout.rest_state(&[
+            vec![0.0, 2.0, 0.0],
+            vec![0.0, 3.0, 0.0],
+            vec![0.8, 2.5, 0.1],
+        ]);
         let ax = &m.a * nalgebra::DVector::from_vec(xe);
         assert!(ax.amax() < 1e-14);
     }
@@ -279,9 +344,16 @@ mod tests {
         let mut team = paper_team(Variant::Paper);
         team.robots[1].mass[(0, 0)] = -1.0;
         let err = team.validate("x.toml").unwrap_err().to_string();
-        assert!(err.contains("x.toml") && err.contains("model.robot[1].mass"), "{err}");
+        assert!(
+            err.contains("x.toml") && err.contains("model.robot[1].mass"),
+            "{err}"
+        );
         let mut team = paper_team(Variant::Paper);
         team.rotation_world[(0, 1)] = 0.5;
-        assert!(team.validate("x.toml").unwrap_err().to_string().contains("rotation_world"));
+        assert!(team
+            .validate("x.toml")
+            .unwrap_err()
+            .to_string()
+            .contains("rotation_world"));
     }
 }

@@ -5,7 +5,10 @@
 //! gradient. [`FeedbackGain`] maps the free entries of K (under the structure mask) to
 //! the mean of `J_h` over the design starts, with the discrete-adjoint gradient.
 
+mod check;
 mod feedback;
+
+pub use check::{gradient_check, GradientCheck};
 
 pub use feedback::{FeedbackGain, GainBreakdown};
 

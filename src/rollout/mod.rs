@@ -16,8 +16,11 @@
 //! `V E^T` are GEMMs over the whole horizon. A [`Workspace`] holds every buffer, so an
 //! evaluation allocates nothing per time step (and nothing at all once warmed up).
 
-use crate::cost::{CostSum, Stage};
-use crate::linalg::{columns, columns_mut, gemm, propagate_adjoint, propagate_forward, ColMat};
+use crate::cost::Entry;
+use crate::cost::{CostSum, Horizon, Stage};
+use crate::linalg::{
+    columns, columns_mut, gemm, propagate_adjoint, propagate_forward, ColMat, PaddedMat,
+};
 use crate::model::Discrete;
 
 /// Everything a rollout needs: the sampled plant, the goal, the cost and the horizon.
@@ -49,9 +52,13 @@ pub struct Workspace {
     u: Vec<f64>,
     gx: Vec<f64>,
     gu: Vec<f64>,
+    /// States `x_k = e_k + x_e` for the cost terms.
     x: Vec<f64>,
+    /// Trapezoid weights times h.
+    quadrature: Vec<f64>,
     acl: ColMat,
-    aclt: ColMat,
+    acl_tiled: PaddedMat,
+    aclt_tiled: PaddedMat,
 }
 
 /// States (`nx x (steps+1)`) and inputs (`nu x (steps+1)`) of one rollout, column-major.
@@ -65,6 +72,16 @@ pub struct Trajectory {
 pub const DIVERGENCE_FACTOR: f64 = 1e50;
 
 impl Rollout {
+    /// A rollout of `steps` steps of `plant` towards `goal` under `costs`.
+    pub fn new(plant: Discrete, goal: Vec<f64>, costs: CostSum, steps: usize) -> Self {
+        Rollout {
+            plant,
+            goal,
+            costs,
+            steps,
+        }
+    }
+
     /// Number of states.
     pub fn nx(&self) -> usize {
         self.plant.ad.rows
@@ -83,9 +100,19 @@ impl Rollout {
             u: vec![0.0; nu * m],
             gx: vec![0.0; nx * m],
             gu: vec![0.0; nu * m],
-            x: vec![0.0; nx],
+            x: vec![0.0; nx * m],
+            quadrature: (0..m)
+                .map(|k| {
+                    if k == 0 || k == m - 1 {
+                        0.5 * self.plant.step
+                    } else {
+                        self.plant.step
+                    }
+                })
+                .collect(),
             acl: ColMat::zeros(nx, nx),
-            aclt: ColMat::zeros(nx, nx),
+            acl_tiled: PaddedMat::zeros(nx),
+            aclt_tiled: PaddedMat::zeros(nx),
         }
     }
 
@@ -94,70 +121,102 @@ impl Rollout {
     pub fn load_gain(&self, gain: &ColMat, ws: &mut Workspace) {
         assert_eq!((gain.rows, gain.cols), (self.nu(), self.nx()), "gain shape");
         ws.acl.data.copy_from_slice(&self.plant.ad.data);
-        gemm(ws.acl.view_mut(), true, self.plant.bd.view(), gain.view(), -1.0);
-        let nx = self.nx();
-        for j in 0..nx {
-            for i in 0..nx {
-                ws.aclt.data[j + i * nx] = ws.acl.data[i + j * nx];
-            }
-        }
+        gemm(
+            ws.acl.view_mut(),
+            true,
+            self.plant.bd.view(),
+            gain.view(),
+            -1.0,
+        );
+        ws.acl_tiled.load(&ws.acl.data, false);
+        ws.aclt_tiled.load(&ws.acl.data, true);
     }
 
     /// Simulates from `x0` with the gain loaded by [`Rollout::load_gain`] and returns
     /// the cost. With `grad = Some((g, w))`, adds `w * dJ/dK` to `g` (`nu x nx`).
-    pub fn run(&self, gain: &ColMat, x0: &[f64], ws: &mut Workspace, grad: Option<(&mut ColMat, f64)>) -> Evaluation {
+    pub fn run(
+        &self,
+        gain: &ColMat,
+        x0: &[f64],
+        ws: &mut Workspace,
+        grad: Option<(&mut ColMat, f64)>,
+    ) -> Evaluation {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let entries = self.costs.entries();
         for (e, (x, g)) in ws.e[..nx].iter_mut().zip(x0.iter().zip(&self.goal)) {
             *e = x - g;
         }
         let e0 = ws.e[..nx].iter().fold(1.0_f64, |m, v| m.max(v.abs()));
-        if let Some(k) = propagate_forward(&ws.acl.data, nx, &mut ws.e, n, DIVERGENCE_FACTOR * e0) {
-            return Evaluation { total: f64::INFINITY, parts: vec![f64::INFINITY; entries.len()], diverged_at: Some(k) };
+        if let Some(k) = propagate_forward(&ws.acl_tiled, &mut ws.e, n, DIVERGENCE_FACTOR * e0) {
+            return Evaluation {
+                total: f64::INFINITY,
+                parts: vec![f64::INFINITY; entries.len()],
+                diverged_at: Some(k),
+            };
         }
         // U = -K E
-        gemm(columns_mut(&mut ws.u, nu, 0, n + 1), false, gain.view(), columns(&ws.e, nx, 0, n + 1), -1.0);
+        gemm(
+            columns_mut(&mut ws.u, nu, 0, n + 1),
+            false,
+            gain.view(),
+            columns(&ws.e, nx, 0, n + 1),
+            -1.0,
+        );
 
-        let want_grad = grad.is_some();
-        if want_grad {
+        for (x, e) in ws.x.chunks_exact_mut(nx).zip(ws.e.chunks_exact(nx)) {
+            for ((xi, ei), gi) in x.iter_mut().zip(e).zip(&self.goal) {
+                *xi = ei + gi;
+            }
+        }
+        if grad.is_some() {
             ws.gx.fill(0.0);
             ws.gu.fill(0.0);
         }
-        let h = self.plant.step;
-        let mut parts = vec![0.0; entries.len()];
-        for k in 0..=n {
-            let c = if k == 0 || k == n { 0.5 * h } else { h };
-            for ((xi, ei), gi) in ws.x.iter_mut().zip(&ws.e[k * nx..(k + 1) * nx]).zip(&self.goal) {
-                *xi = ei + gi;
-            }
-            let u = &ws.u[k * nu..(k + 1) * nu];
-            for (p, entry) in parts.iter_mut().zip(entries) {
-                let (scale, uk): (f64, &[f64]) = match entry.stage {
-                    Stage::Running => (c * entry.weight, u),
-                    Stage::Terminal if k == n => (entry.weight, &[]),
-                    Stage::Terminal => continue,
-                };
-                let v = if want_grad {
-                    let gx = &mut ws.gx[k * nx..(k + 1) * nx];
-                    let gu: &mut [f64] = if uk.is_empty() { &mut [] } else { &mut ws.gu[k * nu..(k + 1) * nu] };
-                    entry.term.value_and_gradient(&ws.x, uk, scale, gx, gu)
-                } else {
-                    entry.term.value(&ws.x, uk)
-                };
-                *p += scale * v;
-            }
-        }
+        let horizon = Horizon {
+            nx,
+            nu,
+            states: &ws.x,
+            inputs: &ws.u,
+            weights: &ws.quadrature,
+        };
+        let parts = accumulate(
+            entries,
+            &horizon,
+            grad.is_some().then_some((&mut ws.gx[..], &mut ws.gu[..])),
+        );
         let total = parts.iter().sum();
 
         if let Some((g, w)) = grad {
             // sources: gx_k - K^T gu_k, then lambda in place of gx.
-            gemm(columns_mut(&mut ws.gx, nx, 0, n + 1), true, gain.view().transpose(), columns(&ws.gu, nu, 0, n + 1), -1.0);
-            propagate_adjoint(&ws.aclt.data, nx, &mut ws.gx, n);
+            gemm(
+                columns_mut(&mut ws.gx, nx, 0, n + 1),
+                true,
+                gain.view().transpose(),
+                columns(&ws.gu, nu, 0, n + 1),
+                -1.0,
+            );
+            propagate_adjoint(&ws.aclt_tiled, &mut ws.gx, n);
             // v_k = gu_k + Bd^T lambda_{k+1}, k < N (in place of gu)
-            gemm(columns_mut(&mut ws.gu, nu, 0, n), true, self.plant.bd.view().transpose(), columns(&ws.gx, nx, 1, n), 1.0);
-            gemm(g.view_mut(), true, columns(&ws.gu, nu, 0, n + 1), columns(&ws.e, nx, 0, n + 1).transpose(), -w);
+            gemm(
+                columns_mut(&mut ws.gu, nu, 0, n),
+                true,
+                self.plant.bd.view().transpose(),
+                columns(&ws.gx, nx, 1, n),
+                1.0,
+            );
+            gemm(
+                g.view_mut(),
+                true,
+                columns(&ws.gu, nu, 0, n + 1),
+                columns(&ws.e, nx, 0, n + 1).transpose(),
+                -w,
+            );
         }
-        Evaluation { total, parts, diverged_at: None }
+        Evaluation {
+            total,
+            parts,
+            diverged_at: None,
+        }
     }
 
     /// The states and inputs of the rollout from `x0` under `gain`.
@@ -169,14 +228,61 @@ impl Rollout {
             *e = x - g;
         }
         // No bound: a diverging trajectory is returned as it is (its cost says inf).
-        let _ = propagate_forward(&ws.acl.data, nx, &mut ws.e, self.steps, f64::INFINITY);
-        gemm(columns_mut(&mut ws.u, nu, 0, m), false, gain.view(), columns(&ws.e, nx, 0, m), -1.0);
-        let mut states = ColMat { rows: nx, cols: m, data: ws.e };
+        let _ = propagate_forward(&ws.acl_tiled, &mut ws.e, self.steps, f64::INFINITY);
+        gemm(
+            columns_mut(&mut ws.u, nu, 0, m),
+            false,
+            gain.view(),
+            columns(&ws.e, nx, 0, m),
+            -1.0,
+        );
+        let mut states = ColMat {
+            rows: nx,
+            cols: m,
+            data: ws.e,
+        };
         for col in states.data.chunks_exact_mut(nx) {
             for (xi, gi) in col.iter_mut().zip(&self.goal) {
                 *xi += gi;
             }
         }
-        Trajectory { states, inputs: ColMat { rows: nu, cols: m, data: ws.u } }
+        Trajectory {
+            states,
+            inputs: ColMat {
+                rows: nu,
+                cols: m,
+                data: ws.u,
+            },
+        }
     }
+}
+
+/// Every entry's part over `horizon` (running terms) or at its last column (terminal
+/// terms). With `grad`, adds the gradients into its columns.
+fn accumulate(
+    entries: &[Entry],
+    horizon: &Horizon<'_>,
+    mut grad: Option<(&mut [f64], &mut [f64])>,
+) -> Vec<f64> {
+    let nx = horizon.nx;
+    let m = horizon.weights.len();
+    let last = (m - 1) * nx..m * nx;
+    entries
+        .iter()
+        .map(|entry| {
+            let w = entry.weight;
+            let g = grad.as_mut().map(|(gx, gu)| (&mut gx[..], &mut gu[..]));
+            w * match (entry.stage, g) {
+                (Stage::Running, g) => entry.term.accumulate(horizon, w, g),
+                (Stage::Terminal, None) => entry.term.value(&horizon.states[last.clone()], &[]),
+                (Stage::Terminal, Some((gx, _))) => entry.term.value_and_gradient(
+                    &horizon.states[last.clone()],
+                    &[],
+                    w,
+                    &mut gx[last.clone()],
+                    &mut [],
+                ),
+            }
+        })
+        .collect()
 }

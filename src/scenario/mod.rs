@@ -110,7 +110,10 @@ impl Scenario {
     /// Reads and validates a problem file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.into(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.into(),
+            source,
+        })?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         Self::from_toml(&text, &path.display().to_string(), &base)
     }
@@ -118,7 +121,10 @@ impl Scenario {
     /// Parses and validates problem-file text; `source` names it in errors and `base`
     /// is the folder relative paths in it are taken from.
     pub fn from_toml(text: &str, source: &str, base: &Path) -> Result<Self> {
-        let file: ProblemFile = toml::from_str(text).map_err(|e| Error::Parse { path: source.into(), message: one_line(&e.to_string()) })?;
+        let file: ProblemFile = toml::from_str(text).map_err(|e| Error::Parse {
+            path: source.into(),
+            message: one_line(&e.to_string()),
+        })?;
         Self::from_file(file, source, base)
     }
 
@@ -131,7 +137,10 @@ impl Scenario {
         }
         let count = f.model.robots;
         if count < 2 {
-            return Err(bad("model.robots", format!("expected at least 2 robots, found {count}")));
+            return Err(bad(
+                "model.robots",
+                format!("expected at least 2 robots, found {count}"),
+            ));
         }
         let mat = |v: &toml::Value, field: &str| matrix(v, n, source, field);
         let mass = mat(&f.model.mass, "model.mass")?;
@@ -142,11 +151,22 @@ impl Scenario {
             None => ColMat::from_fn(n, n, |i, j| if i == j { 1.0 } else { 0.0 }),
         };
         let na = |m: &ColMat| m.to_nalgebra();
-        let mut robots = vec![Robot { mass: na(&mass), damping: na(&damping), stiffness: na(&stiffness), grasp: na(&grasp) }; count];
+        let mut robots = vec![
+            Robot {
+                mass: na(&mass),
+                damping: na(&damping),
+                stiffness: na(&stiffness),
+                grasp: na(&grasp)
+            };
+            count
+        ];
         for (k, o) in f.model.robot.iter().enumerate() {
-            let r = robots
-                .get_mut(o.index)
-                .ok_or_else(|| bad(&format!("model.robot[{k}].index"), format!("expected a robot index below {count}, found {}", o.index)))?;
+            let r = robots.get_mut(o.index).ok_or_else(|| {
+                bad(
+                    &format!("model.robot[{k}].index"),
+                    format!("expected a robot index below {count}, found {}", o.index),
+                )
+            })?;
             let field = |name: &str| format!("model.robot[{k}].{name}");
             if let Some(v) = &o.mass {
                 r.mass = na(&mat(v, &field("mass"))?);
@@ -179,17 +199,38 @@ impl Scenario {
 
         // formation
         if f.formation.goal.len() != count {
-            return Err(bad("formation.goal", format!("expected {count} positions (one per robot), found {}", f.formation.goal.len())));
+            return Err(bad(
+                "formation.goal",
+                format!(
+                    "expected {count} positions (one per robot), found {}",
+                    f.formation.goal.len()
+                ),
+            ));
         }
-        let goal: Vec<Vec<f64>> = f.formation.goal.iter().enumerate().map(|(i, p)| point(p, n, source, &format!("formation.goal[{i}]"), false)).collect::<Result<_>>()?;
+        let goal: Vec<Vec<f64>> = f
+            .formation
+            .goal
+            .iter()
+            .enumerate()
+            .map(|(i, p)| point(p, n, source, &format!("formation.goal[{i}]"), false))
+            .collect::<Result<_>>()?;
         let mut edges = Vec::new();
         for (k, &[a, b]) in f.formation.edges.iter().enumerate() {
             let field = format!("formation.edges[{k}]");
             if a >= count || b >= count {
-                return Err(bad(&field, format!("edge ({a}, {b}) names a robot that does not exist (robots are 0..{})", count - 1)));
+                return Err(bad(
+                    &field,
+                    format!(
+                        "edge ({a}, {b}) names a robot that does not exist (robots are 0..{})",
+                        count - 1
+                    ),
+                ));
             }
             if a == b {
-                return Err(bad(&field, format!("edge ({a}, {b}) joins a robot to itself")));
+                return Err(bad(
+                    &field,
+                    format!("edge ({a}, {b}) joins a robot to itself"),
+                ));
             }
             let e = (a.min(b), a.max(b));
             if edges.contains(&e) {
@@ -212,10 +253,11 @@ impl Scenario {
         // cost
         let nx = 3 * n * count;
         let nu = 2 * n * count;
-        let weight = |v: &toml::Value, dim: usize, field: &str, definite: bool| -> Result<SymWeight> {
-            let m = matrix(v, dim, source, field)?;
-            SymWeight::from_matrix(m, definite).map_err(|d| bad(field, d.to_string()))
-        };
+        let weight =
+            |v: &toml::Value, dim: usize, field: &str, definite: bool| -> Result<SymWeight> {
+                let m = matrix(v, dim, source, field)?;
+                SymWeight::from_matrix(m, definite).map_err(|d| bad(field, d.to_string()))
+            };
         let ne = formation.edges.len();
         let edge_length = match &f.cost.edge_length {
             None => None,
@@ -224,11 +266,18 @@ impl Scenario {
                 let d = match &el.lengths {
                     Some(l) => {
                         if l.len() != ne || l.iter().any(|v| !v.is_finite() || *v < 0.0) {
-                            return Err(bad("cost.edge_length.lengths", format!("expected {ne} finite lengths >= 0 (one per edge)")));
+                            return Err(bad(
+                                "cost.edge_length.lengths",
+                                format!("expected {ne} finite lengths >= 0 (one per edge)"),
+                            ));
                         }
                         l.clone()
                     }
-                    None => formation.goal_lengths_squared().iter().map(|d| d.sqrt()).collect(),
+                    None => formation
+                        .goal_lengths_squared()
+                        .iter()
+                        .map(|d| d.sqrt())
+                        .collect(),
                 };
                 Some((w, d))
             }
@@ -244,14 +293,20 @@ impl Scenario {
         // time
         let horizon = f.time.horizon;
         if !(horizon.is_finite() && horizon > 0.0) {
-            return Err(bad("time.horizon", format!("expected a finite number > 0, found {horizon}")));
+            return Err(bad(
+                "time.horizon",
+                format!("expected a finite number > 0, found {horizon}"),
+            ));
         }
         check_step(horizon, f.time.step, source)?;
 
         // synthesis
         let s = &f.synthesis;
         if !(s.tolerance.is_finite() && s.tolerance > 0.0) {
-            return Err(bad("synthesis.tolerance", format!("expected a finite number > 0, found {}", s.tolerance)));
+            return Err(bad(
+                "synthesis.tolerance",
+                format!("expected a finite number > 0, found {}", s.tolerance),
+            ));
         }
         let initial_gain = match s.initial_gain.as_str() {
             "zero" => InitialGain::Zero,
@@ -266,7 +321,10 @@ impl Scenario {
             p => {
                 let m = gain_file::read_mask(&base.join(p), nu, nx)?;
                 if !m.iter().any(|v| *v) {
-                    return Err(bad("synthesis.mask", format!("the mask `{p}` frees no entry of K")));
+                    return Err(bad(
+                        "synthesis.mask",
+                        format!("the mask `{p}` frees no entry of K"),
+                    ));
                 }
                 Some(m)
             }
@@ -282,7 +340,13 @@ impl Scenario {
             weights,
             horizon,
             step: f.time.step,
-            synthesis: Synthesis { initial_gain, rule: s.rule, tolerance: s.tolerance, max_iter: s.max_iter, mask },
+            synthesis: Synthesis {
+                initial_gain,
+                rule: s.rule,
+                tolerance: s.tolerance,
+                max_iter: s.max_iter,
+                mask,
+            },
         })
     }
 
@@ -332,12 +396,34 @@ impl Scenario {
         let w = &self.weights;
         let mut sum = CostSum::new();
         let fresh = "cost names are distinct and weights are 1";
-        sum.add_terminal("terminal", 1.0, StateError::new(w.terminal.clone(), goal.clone())).expect(fresh);
-        sum.add_running("rigidity", 1.0, RigidityPenalty::new(layout, self.formation.edges.clone(), w.rigidity.clone())).expect(fresh);
-        sum.add_running("input", 1.0, InputEffort::new(w.input.clone())).expect(fresh);
-        sum.add_running("state", 1.0, StateError::new(w.state.clone(), goal)).expect(fresh);
+        sum.add_terminal(
+            "terminal",
+            1.0,
+            StateError::new(w.terminal.clone(), goal.clone()),
+        )
+        .expect(fresh);
+        sum.add_running(
+            "rigidity",
+            1.0,
+            RigidityPenalty::new(layout, self.formation.edges.clone(), w.rigidity.clone()),
+        )
+        .expect(fresh);
+        sum.add_running("input", 1.0, InputEffort::new(w.input.clone()))
+            .expect(fresh);
+        sum.add_running("state", 1.0, StateError::new(w.state.clone(), goal))
+            .expect(fresh);
         if let Some((weights, lengths)) = &w.edge_length {
-            sum.add_running("edge_length", 1.0, EdgeLengthPenalty::new(layout, self.formation.edges.clone(), lengths.clone(), weights.clone())).expect(fresh);
+            sum.add_running(
+                "edge_length",
+                1.0,
+                EdgeLengthPenalty::new(
+                    layout,
+                    self.formation.edges.clone(),
+                    lengths.clone(),
+                    weights.clone(),
+                ),
+            )
+            .expect(fresh);
         }
         sum
     }
@@ -350,7 +436,7 @@ impl Scenario {
     /// The sampled problem with another cost (e.g. one with a user's own term added).
     pub fn rollout_with(&self, costs: CostSum) -> Result<Rollout> {
         let plant = zoh(&self.team.continuous()?, self.step);
-        Ok(Rollout { plant, goal: self.goal_state(), costs, steps: self.steps() })
+        Ok(Rollout::new(plant, self.goal_state(), costs, self.steps()))
     }
 
     /// The feedback objective over the design starts (or only `only`), with the mask.
@@ -363,7 +449,14 @@ impl Scenario {
         let starts: Vec<Vec<f64>> = match only {
             Some(i) => {
                 let s = self.starts.get(i).ok_or_else(|| {
-                    Error::invalid("command line", "--start", format!("expected a start index below {}, found {i}", self.starts.len()))
+                    Error::invalid(
+                        "command line",
+                        "--start",
+                        format!(
+                            "expected a start index below {}, found {i}",
+                            self.starts.len()
+                        ),
+                    )
                 })?;
                 vec![self.start_state(s)]
             }
@@ -383,18 +476,32 @@ impl Scenario {
 
 fn check_step(horizon: f64, h: f64, source: &str) -> Result<()> {
     if !(h.is_finite() && h > 0.0) {
-        return Err(Error::invalid(source, "time.step", format!("expected a finite number > 0, found {h}")));
+        return Err(Error::invalid(
+            source,
+            "time.step",
+            format!("expected a finite number > 0, found {h}"),
+        ));
     }
     let ratio = horizon / h;
     if (ratio - ratio.round()).abs() > 1e-9 * ratio.max(1.0) || ratio.round() < 1.0 {
-        return Err(Error::invalid(source, "time.step", format!("expected horizon / step to be a whole number, found {horizon} / {h} = {ratio}")));
+        return Err(Error::invalid(
+            source,
+            "time.step",
+            format!(
+                "expected horizon / step to be a whole number, found {horizon} / {h} = {ratio}"
+            ),
+        ));
     }
     Ok(())
 }
 
 /// toml's messages span several lines (with a source excerpt); keep them on one.
 fn one_line(msg: &str) -> String {
-    let mut parts: Vec<&str> = msg.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('|') && *l != "|").collect();
+    let mut parts: Vec<&str> = msg
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('|') && *l != "|")
+        .collect();
     parts.retain(|l| !l.chars().all(|c| c == '^' || c == ' ' || c == '|'));
     parts.join(": ").replace(": :", ":")
 }
@@ -409,9 +516,16 @@ fn number(v: &toml::Value) -> Option<f64> {
 
 /// A scalar (times I), a diagonal list, or a full list of rows.
 fn matrix(v: &toml::Value, n: usize, source: &str, field: &str) -> Result<ColMat> {
-    let expected = format!("expected a number, a list of {n} numbers (diagonal) or {n} rows of {n} numbers");
+    let expected =
+        format!("expected a number, a list of {n} numbers (diagonal) or {n} rows of {n} numbers");
     let bad = |msg: String| Error::invalid(source, field, msg);
-    let finite = |x: f64| if x.is_finite() { Ok(x) } else { Err(bad(format!("expected finite numbers, found {x}"))) };
+    let finite = |x: f64| {
+        if x.is_finite() {
+            Ok(x)
+        } else {
+            Err(bad(format!("expected finite numbers, found {x}")))
+        }
+    };
     if let Some(c) = number(v) {
         let c = finite(c)?;
         return Ok(ColMat::from_fn(n, n, |i, j| if i == j { c } else { 0.0 }));
@@ -421,10 +535,20 @@ fn matrix(v: &toml::Value, n: usize, source: &str, field: &str) -> Result<ColMat
     };
     if items.iter().all(|x| number(x).is_some()) {
         if items.len() != n {
-            return Err(bad(format!("{expected}, found a list of {} numbers", items.len())));
+            return Err(bad(format!(
+                "{expected}, found a list of {} numbers",
+                items.len()
+            )));
         }
-        let d: Vec<f64> = items.iter().map(|x| finite(number(x).unwrap_or(f64::NAN))).collect::<Result<_>>()?;
-        return Ok(ColMat::from_fn(n, n, |i, j| if i == j { d[i] } else { 0.0 }));
+        let d: Vec<f64> = items
+            .iter()
+            .map(|x| finite(number(x).unwrap_or(f64::NAN)))
+            .collect::<Result<_>>()?;
+        return Ok(ColMat::from_fn(
+            n,
+            n,
+            |i, j| if i == j { d[i] } else { 0.0 },
+        ));
     }
     if items.len() != n {
         return Err(bad(format!("{expected}, found {} rows", items.len())));
@@ -432,13 +556,27 @@ fn matrix(v: &toml::Value, n: usize, source: &str, field: &str) -> Result<ColMat
     let mut m = ColMat::zeros(n, n);
     for (i, row) in items.iter().enumerate() {
         let toml::Value::Array(row) = row else {
-            return Err(bad(format!("{expected}, found a {} in row {}", row.type_str(), i + 1)));
+            return Err(bad(format!(
+                "{expected}, found a {} in row {}",
+                row.type_str(),
+                i + 1
+            )));
         };
         if row.len() != n {
-            return Err(bad(format!("{expected}, found {} numbers in row {}", row.len(), i + 1)));
+            return Err(bad(format!(
+                "{expected}, found {} numbers in row {}",
+                row.len(),
+                i + 1
+            )));
         }
         for (j, x) in row.iter().enumerate() {
-            let x = number(x).ok_or_else(|| bad(format!("{expected}, found a {} in row {}", x.type_str(), i + 1)))?;
+            let x = number(x).ok_or_else(|| {
+                bad(format!(
+                    "{expected}, found a {} in row {}",
+                    x.type_str(),
+                    i + 1
+                ))
+            })?;
             m.set(i, j, finite(x)?);
         }
     }
@@ -452,9 +590,15 @@ fn per_edge(v: &toml::Value, edges: usize, source: &str, field: &str) -> Result<
         (Some(x), _) => vec![x; edges],
         (None, toml::Value::Array(items)) if items.len() == edges => items
             .iter()
-            .map(|x| number(x).ok_or_else(|| bad(format!("expected numbers, found a {}", x.type_str()))))
+            .map(|x| {
+                number(x).ok_or_else(|| bad(format!("expected numbers, found a {}", x.type_str())))
+            })
             .collect::<Result<_>>()?,
-        _ => return Err(bad(format!("expected a number or a list of {edges} numbers (one per edge)"))),
+        _ => {
+            return Err(bad(format!(
+                "expected a number or a list of {edges} numbers (one per edge)"
+            )))
+        }
     };
     if let Some(x) = vals.iter().find(|x| !(x.is_finite() && **x >= 0.0)) {
         return Err(bad(format!("expected finite weights >= 0, found {x}")));
@@ -465,7 +609,11 @@ fn per_edge(v: &toml::Value, edges: usize, source: &str, field: &str) -> Result<
 /// A point of dimension n; for n = 3, `planar` also accepts 2 coordinates (z = 0).
 fn point(p: &[f64], n: usize, source: &str, field: &str, planar: bool) -> Result<Vec<f64>> {
     if let Some(x) = p.iter().find(|x| !x.is_finite()) {
-        return Err(Error::invalid(source, field, format!("expected finite coordinates, found {x}")));
+        return Err(Error::invalid(
+            source,
+            field,
+            format!("expected finite coordinates, found {x}"),
+        ));
     }
     if p.len() == n {
         return Ok(p.to_vec());
@@ -473,17 +621,35 @@ fn point(p: &[f64], n: usize, source: &str, field: &str, planar: bool) -> Result
     if planar && n == 3 && p.len() == 2 {
         return Ok(vec![p[0], p[1], 0.0]);
     }
-    let also = if planar && n == 3 { " (or 2: z = 0)" } else { "" };
-    Err(Error::invalid(source, field, format!("expected {n} coordinates{also}, found {}", p.len())))
+    let also = if planar && n == 3 {
+        " (or 2: z = 0)"
+    } else {
+        ""
+    };
+    Err(Error::invalid(
+        source,
+        field,
+        format!("expected {n} coordinates{also}, found {}", p.len()),
+    ))
 }
 
-fn start_groups(groups: &[StartGroup], formation: &Formation, n: usize, source: &str, key: &str) -> Result<Vec<Start>> {
+fn start_groups(
+    groups: &[StartGroup],
+    formation: &Formation,
+    n: usize,
+    source: &str,
+    key: &str,
+) -> Result<Vec<Start>> {
     let mut out = Vec::new();
     for (g, group) in groups.iter().enumerate() {
         let field = |name: &str| format!("{key}[{g}].{name}");
         let check_rotation = |r: f64| -> Result<()> {
             if !r.is_finite() || (n == 1 && r != 0.0) {
-                return Err(Error::invalid(source, field("rotation"), format!("expected a finite angle (0 when dim = 1), found {r}")));
+                return Err(Error::invalid(
+                    source,
+                    field("rotation"),
+                    format!("expected a finite angle (0 when dim = 1), found {r}"),
+                ));
             }
             Ok(())
         };
@@ -492,27 +658,52 @@ fn start_groups(groups: &[StartGroup], formation: &Formation, n: usize, source: 
                 .enumerate()
                 .map(|(i, c)| {
                     let c = point(c, n, source, &format!("{}[{i}]", field(name)), true)?;
-                    Ok(Start { positions: place_formation(&formation.goal, rotation, &c) })
+                    Ok(Start {
+                        positions: place_formation(&formation.goal, rotation, &c),
+                    })
                 })
                 .collect()
         };
         match group {
-            StartGroup::Centroids { centroids, rotation } => {
+            StartGroup::Centroids {
+                centroids,
+                rotation,
+            } => {
                 check_rotation(*rotation)?;
                 out.extend(centred(centroids, *rotation, "centroids")?);
             }
-            StartGroup::Boundary { corners, spacing, rotation } => {
+            StartGroup::Boundary {
+                corners,
+                spacing,
+                rotation,
+            } => {
                 check_rotation(*rotation)?;
                 if corners.len() < 2 {
-                    return Err(Error::invalid(source, field("corners"), format!("expected at least 2 corners, found {}", corners.len())));
+                    return Err(Error::invalid(
+                        source,
+                        field("corners"),
+                        format!("expected at least 2 corners, found {}", corners.len()),
+                    ));
                 }
                 if !(spacing.is_finite() && *spacing > 0.0) {
-                    return Err(Error::invalid(source, field("spacing"), format!("expected a finite number > 0, found {spacing}")));
+                    return Err(Error::invalid(
+                        source,
+                        field("spacing"),
+                        format!("expected a finite number > 0, found {spacing}"),
+                    ));
                 }
-                let cs: Vec<Vec<f64>> = corners.iter().enumerate().map(|(i, c)| point(c, n, source, &format!("{}[{i}]", field("corners")), true)).collect::<Result<_>>()?;
+                let cs: Vec<Vec<f64>> = corners
+                    .iter()
+                    .enumerate()
+                    .map(|(i, c)| point(c, n, source, &format!("{}[{i}]", field("corners")), true))
+                    .collect::<Result<_>>()?;
                 let pts = boundary_points(&cs, *spacing);
                 if pts.len() > 1_000_000 {
-                    return Err(Error::invalid(source, field("spacing"), format!("{} starts is more than 1000000", pts.len())));
+                    return Err(Error::invalid(
+                        source,
+                        field("spacing"),
+                        format!("{} starts is more than 1000000", pts.len()),
+                    ));
                 }
                 out.extend(centred(&pts, *rotation, "corners")?);
             }
@@ -520,9 +711,21 @@ fn start_groups(groups: &[StartGroup], formation: &Formation, n: usize, source: 
                 for (i, s) in positions.iter().enumerate() {
                     let f = format!("{}[{i}]", field("positions"));
                     if s.len() != formation.goal.len() {
-                        return Err(Error::invalid(source, &f, format!("expected {} positions (one per robot), found {}", formation.goal.len(), s.len())));
+                        return Err(Error::invalid(
+                            source,
+                            &f,
+                            format!(
+                                "expected {} positions (one per robot), found {}",
+                                formation.goal.len(),
+                                s.len()
+                            ),
+                        ));
                     }
-                    let ps = s.iter().enumerate().map(|(r, p)| point(p, n, source, &format!("{f}[{r}]"), false)).collect::<Result<_>>()?;
+                    let ps = s
+                        .iter()
+                        .enumerate()
+                        .map(|(r, p)| point(p, n, source, &format!("{f}[{r}]"), false))
+                        .collect::<Result<_>>()?;
                     out.push(Start { positions: ps });
                 }
             }
