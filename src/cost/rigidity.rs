@@ -79,18 +79,48 @@ impl CostTerm for RigidityPenalty {
         gx: &mut [f64],
         _gu: &mut [f64],
     ) -> f64 {
+        let n = self.dim;
         let mut total = 0.0;
-        for (k, (&[pi, pj, vi, vj], &q)) in self.offsets.iter().zip(&self.weights).enumerate() {
-            let r = self.residual(x, k);
+        let mut dp = [0.0; 3];
+        let mut dv = [0.0; 3];
+        for (&[pi, pj, vi, vj], &q) in self.offsets.iter().zip(&self.weights) {
+            if n > 3 {
+                // Not reached for the model's n <= 3; kept general for hand-built layouts.
+                let r: f64 = (0..n)
+                    .map(|a| (x[pi + a] - x[pj + a]) * (x[vi + a] - x[vj + a]))
+                    .sum();
+                total += q * q * r * r;
+                let c = scale * 2.0 * q * q * r;
+                for a in 0..n {
+                    let (p, v) = (x[pi + a] - x[pj + a], x[vi + a] - x[vj + a]);
+                    gx[pi + a] += c * v;
+                    gx[pj + a] -= c * v;
+                    gx[vi + a] += c * p;
+                    gx[vj + a] -= c * p;
+                }
+                continue;
+            }
+            let (dp, dv) = (&mut dp[..n], &mut dv[..n]);
+            for (d, (a, b)) in dp.iter_mut().zip(x[pi..pi + n].iter().zip(&x[pj..pj + n])) {
+                *d = a - b;
+            }
+            for (d, (a, b)) in dv.iter_mut().zip(x[vi..vi + n].iter().zip(&x[vj..vj + n])) {
+                *d = a - b;
+            }
+            let r: f64 = dp.iter().zip(dv.iter()).map(|(a, b)| a * b).sum();
             total += q * q * r * r;
             let c = scale * 2.0 * q * q * r;
-            for a in 0..self.dim {
-                let dp = x[pi + a] - x[pj + a];
-                let dv = x[vi + a] - x[vj + a];
-                gx[pi + a] += c * dv;
-                gx[pj + a] -= c * dv;
-                gx[vi + a] += c * dp;
-                gx[vj + a] -= c * dp;
+            for (g, d) in gx[pi..pi + n].iter_mut().zip(dv.iter()) {
+                *g += c * d;
+            }
+            for (g, d) in gx[pj..pj + n].iter_mut().zip(dv.iter()) {
+                *g -= c * d;
+            }
+            for (g, d) in gx[vi..vi + n].iter_mut().zip(dp.iter()) {
+                *g += c * d;
+            }
+            for (g, d) in gx[vj..vj + n].iter_mut().zip(dp.iter()) {
+                *g -= c * d;
             }
         }
         total
