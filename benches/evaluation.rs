@@ -10,15 +10,9 @@ use trajbench::objective::Objective;
 use trajbench::scenario::Scenario;
 
 fn evaluation(c: &mut Criterion) {
-    let s = Scenario::load(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/problems/paper-table1.toml"
-    ))
-    .expect("bundled problem");
+    let s = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).expect("bundled problem");
     let fb = s.feedback(Some(0)).expect("start 0");
-    let k = ColMat::from_fn(s.nu(), s.nx(), |a, b| {
-        0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0)
-    });
+    let k = ColMat::from_fn(s.nu(), s.nx(), |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0));
     let p = fb.params(&k);
     let mut g = vec![0.0; fb.dim()];
     let mut group = c.benchmark_group("table1_start0");

@@ -18,14 +18,7 @@ impl CostTerm for Fence {
         self.w * x[self.index].min(0.0).powi(2)
     }
 
-    fn value_and_gradient(
-        &self,
-        x: &[f64],
-        _u: &[f64],
-        scale: f64,
-        gx: &mut [f64],
-        _gu: &mut [f64],
-    ) -> f64 {
+    fn value_and_gradient(&self, x: &[f64], _u: &[f64], scale: f64, gx: &mut [f64], _gu: &mut [f64]) -> f64 {
         let y = x[self.index].min(0.0);
         gx[self.index] += scale * 2.0 * self.w * y;
         self.w * y * y
@@ -33,10 +26,7 @@ impl CostTerm for Fence {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let scenario = Scenario::load(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/problems/paper-table1.toml"
-    ))?;
+    let scenario = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml"))?;
     let layout = scenario.team.layout();
     let mut costs = scenario.costs();
     // robot 0's y position (index 1 of its position block) stays above 0
@@ -49,21 +39,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
     )?;
     let objective = scenario.feedback_with(scenario.rollout_with(costs)?, Some(0))?;
-    let gain = ColMat::from_fn(scenario.nu(), scenario.nx(), |a, b| {
-        0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0)
-    });
+    let gain = ColMat::from_fn(scenario.nu(), scenario.nx(), |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0));
     let b = objective.breakdown(&gain);
     for (name, part) in objective.rollout().costs.names().iter().zip(&b.parts) {
         println!("{name:>10} {part:.6}");
     }
     println!("{:>10} {:.6}", "J", b.total);
     let p = objective.params(&gain);
-    let check = gradient_check(
-        &objective,
-        &p,
-        Some(&(0..objective.dim()).step_by(17).collect::<Vec<_>>()),
-        1e-5,
-    );
+    let check = gradient_check(&objective, &p, Some(&(0..objective.dim()).step_by(17).collect::<Vec<_>>()), 1e-5);
     println!(
         "gradient check over {} entries: worst relative error {:.2e}",
         check.checked, check.normwise

@@ -32,11 +32,7 @@ pub enum Error {
     },
     /// A matrix or vector has the wrong shape.
     #[error("{what}: expected {expected}, found {found}")]
-    Shape {
-        what: String,
-        expected: String,
-        found: String,
-    },
+    Shape { what: String, expected: String, found: String },
     /// An output file could not be written.
     #[error("{path}: cannot write: {source}")]
     Write {
@@ -55,11 +51,7 @@ pub enum Error {
 
 impl Error {
     /// Shorthand for [`Error::Invalid`].
-    pub fn invalid(
-        source_name: impl Into<String>,
-        field: impl Into<String>,
-        message: impl Into<String>,
-    ) -> Self {
+    pub fn invalid(source_name: impl Into<String>, field: impl Into<String>, message: impl Into<String>) -> Self {
         Error::Invalid {
             source_name: source_name.into(),
             field: field.into(),
@@ -68,11 +60,7 @@ impl Error {
     }
 
     /// Shorthand for [`Error::Shape`].
-    pub fn shape(
-        what: impl Into<String>,
-        expected: impl Into<String>,
-        found: impl Into<String>,
-    ) -> Self {
+    pub fn shape(what: impl Into<String>, expected: impl Into<String>, found: impl Into<String>) -> Self {
         Error::Shape {
             what: what.into(),
             expected: expected.into(),

@@ -9,9 +9,7 @@ fn bin() -> Command {
 }
 
 fn problem(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("problems")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems").join(name)
 }
 
 fn scratch(tag: &str) -> PathBuf {
@@ -33,15 +31,8 @@ fn eval(args: &[&str]) -> (i32, String, String) {
 fn expect_error(args: &[&str], needles: &[&str]) {
     let (code, _, err) = eval(args);
     assert_eq!(code, 2, "args {args:?}: stderr {err}");
-    assert!(
-        !err.contains("panicked") && !err.contains("backtrace"),
-        "{err}"
-    );
-    assert_eq!(
-        err.trim_end().lines().count(),
-        1,
-        "one line expected: {err}"
-    );
+    assert!(!err.contains("panicked") && !err.contains("backtrace"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line expected: {err}");
     assert!(err.starts_with("error: "), "{err}");
     for n in needles {
         assert!(err.contains(n), "`{n}` missing from: {err}");
@@ -59,11 +50,7 @@ fn mutated(tag: &str, from: &str, to: &str) -> String {
 
 #[test]
 fn json_output_has_the_spec_fields() {
-    let (code, out, err) = eval(&[
-        problem("paper-openloop.toml").to_str().unwrap(),
-        "--format",
-        "json",
-    ]);
+    let (code, out, err) = eval(&[problem("paper-openloop.toml").to_str().unwrap(), "--format", "json"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     for k in ["J", "terminal", "rigidity", "input", "state"] {
@@ -76,9 +63,7 @@ fn json_output_has_the_spec_fields() {
 #[test]
 fn gain_file_is_read_and_checked() {
     let d = scratch("gain");
-    let row: Vec<String> = (0..27)
-        .map(|b| format!("{}", 0.001 * (((3 * b) % 11) as f64 - 5.0)))
-        .collect();
+    let row: Vec<String> = (0..27).map(|b| format!("{}", 0.001 * (((3 * b) % 11) as f64 - 5.0))).collect();
     let good: String = (0..18).map(|_| row.join(",") + "\n").collect();
     std::fs::write(d.join("k.csv"), &good).unwrap();
     let k = d.join("k.csv").display().to_string();
@@ -93,11 +78,7 @@ fn gain_file_is_read_and_checked() {
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(out.starts_with("start,J,terminal,rigidity,input,state"));
-    std::fs::write(
-        d.join("short.csv"),
-        good.lines().take(17).collect::<Vec<_>>().join("\n"),
-    )
-    .unwrap();
+    std::fs::write(d.join("short.csv"), good.lines().take(17).collect::<Vec<_>>().join("\n")).unwrap();
     expect_error(
         &[
             problem("paper-table1.toml").to_str().unwrap(),
@@ -129,31 +110,11 @@ fn gain_file_is_read_and_checked() {
 #[test]
 fn bad_problem_files_get_one_line_errors() {
     let cases: &[(&str, &str, &str, &[&str])] = &[
-        (
-            "unknown",
-            "[time]",
-            "[time]\nhorizn = 3",
-            &["unknown field `horizn`", "line"],
-        ),
+        ("unknown", "[time]", "[time]\nhorizn = 3", &["unknown field `horizn`", "line"]),
         ("syntax", "robots = 3", "robots = = 3", &["p.toml", "line"]),
-        (
-            "toplevel",
-            "name = ",
-            "colour = \"red\"\nname = ",
-            &["unknown field `colour`"],
-        ),
-        (
-            "step",
-            "step = 0.01",
-            "step = 0.03",
-            &["time.step", "whole number"],
-        ),
-        (
-            "negative",
-            "state = 1.0",
-            "state = -1.0",
-            &["cost.state", "positive semi-definite"],
-        ),
+        ("toplevel", "name = ", "colour = \"red\"\nname = ", &["unknown field `colour`"]),
+        ("step", "step = 0.01", "step = 0.03", &["time.step", "whole number"]),
+        ("negative", "state = 1.0", "state = -1.0", &["cost.state", "positive semi-definite"]),
         (
             "asym",
             "input = 1.0",
@@ -202,54 +163,19 @@ fn bad_problem_files_get_one_line_errors() {
             ),
             &["cost.terminal", "smallest eigenvalue"],
         ),
-        (
-            "edge",
-            "[1, 2]]",
-            "[1, 3]]",
-            &["formation.edges[2]", "does not exist"],
-        ),
-        (
-            "inf",
-            "rigidity = 5.0",
-            "rigidity = inf",
-            &["cost.rigidity", "finite"],
-        ),
-        (
-            "qneg",
-            "rigidity = 5.0",
-            "rigidity = -5.0",
-            &["cost.rigidity", ">= 0"],
-        ),
-        (
-            "mass",
-            "mass = 1.0",
-            "mass = 0.0",
-            &["model.robot[0].mass", "positive definite"],
-        ),
+        ("edge", "[1, 2]]", "[1, 3]]", &["formation.edges[2]", "does not exist"]),
+        ("inf", "rigidity = 5.0", "rigidity = inf", &["cost.rigidity", "finite"]),
+        ("qneg", "rigidity = 5.0", "rigidity = -5.0", &["cost.rigidity", ">= 0"]),
+        ("mass", "mass = 1.0", "mass = 0.0", &["model.robot[0].mass", "positive definite"]),
         (
             "goal",
             "[0.8660254037844386, 2.5, 0.0]]",
             "[0.8660254037844386, 2.5]]",
             &["formation.goal[2]", "expected 3 coordinates"],
         ),
-        (
-            "spacing",
-            "spacing = 0.5",
-            "spacing = 0.0",
-            &["starts[0].spacing", "> 0"],
-        ),
-        (
-            "tol",
-            "tolerance = 1e-3",
-            "tolerance = 0.0",
-            &["synthesis.tolerance", "> 0"],
-        ),
-        (
-            "kind",
-            "kind = \"boundary\"",
-            "kind = \"spiral\"",
-            &["unknown variant `spiral`"],
-        ),
+        ("spacing", "spacing = 0.5", "spacing = 0.0", &["starts[0].spacing", "> 0"]),
+        ("tol", "tolerance = 1e-3", "tolerance = 0.0", &["synthesis.tolerance", "> 0"]),
+        ("kind", "kind = \"boundary\"", "kind = \"spiral\"", &["unknown variant `spiral`"]),
     ];
     for (tag, from, to, needles) in cases {
         let p = mutated(tag, from, to);
@@ -257,24 +183,13 @@ fn bad_problem_files_get_one_line_errors() {
         all.extend(needles.iter());
         expect_error(&[&p], &all);
     }
+    expect_error(&["does/not/exist.toml"], &["does/not/exist.toml", "cannot read"]);
     expect_error(
-        &["does/not/exist.toml"],
-        &["does/not/exist.toml", "cannot read"],
-    );
-    expect_error(
-        &[
-            problem("paper-table1.toml").to_str().unwrap(),
-            "--step",
-            "0.03",
-        ],
+        &[problem("paper-table1.toml").to_str().unwrap(), "--step", "0.03"],
         &["whole number"],
     );
     expect_error(
-        &[
-            problem("paper-table1.toml").to_str().unwrap(),
-            "--start",
-            "99",
-        ],
+        &[problem("paper-table1.toml").to_str().unwrap(), "--start", "99"],
         &["--start", "below 40"],
     );
 }
@@ -324,8 +239,5 @@ fn gradient_check_flag_reports_a_small_error() {
     ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
-    assert!(
-        v["gradient_check"]["normwise"].as_f64().unwrap() < 1e-6,
-        "{out}"
-    );
+    assert!(v["gradient_check"]["normwise"].as_f64().unwrap() < 1e-6, "{out}");
 }

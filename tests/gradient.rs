@@ -11,10 +11,7 @@ use trajbench::scenario::Scenario;
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     }
     fn below(&mut self, n: usize) -> usize {
@@ -23,13 +20,7 @@ impl Lcg {
     fn spd(&mut self, n: usize, floor: f64) -> ColMat {
         let a = ColMat::from_fn(n, n, |_, _| self.next());
         let mut w = ColMat::zeros(n, n);
-        gemm(
-            w.view_mut(),
-            false,
-            a.view(),
-            a.view().transpose(),
-            1.0 / n as f64,
-        );
+        gemm(w.view_mut(), false, a.view(), a.view().transpose(), 1.0 / n as f64);
         for i in 0..n {
             w.data[i + i * n] += floor;
         }
@@ -38,9 +29,7 @@ impl Lcg {
 }
 
 fn k_ref(rows: usize, cols: usize) -> ColMat {
-    ColMat::from_fn(rows, cols, |a, b| {
-        0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0)
-    })
+    ColMat::from_fn(rows, cols, |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0))
 }
 
 #[test]
@@ -67,27 +56,20 @@ fn gradient_of_random_small_systems_matches_central_differences() {
     for case in 0..24 {
         let robots = 2 + rng.below(3);
         let dim = 1 + rng.below(3);
-        let variant = if rng.next() > 0.0 {
-            Variant::Paper
-        } else {
-            Variant::Derived
-        };
+        let variant = if rng.next() > 0.0 { Variant::Paper } else { Variant::Derived };
         let mut team = Team::identical(robots, dim, 1.0, 1.0, 1.0, variant);
         for r in team.robots.iter_mut() {
             *r = Robot {
                 mass: rng.spd(dim, 0.5).to_nalgebra(),
                 damping: rng.spd(dim, 0.5).to_nalgebra(),
                 stiffness: rng.spd(dim, 0.5).to_nalgebra(),
-                grasp: (nalgebra::DMatrix::identity(dim, dim)
-                    + rng.spd(dim, 0.0).to_nalgebra() * 0.3),
+                grasp: (nalgebra::DMatrix::identity(dim, dim) + rng.spd(dim, 0.0).to_nalgebra() * 0.3),
             };
         }
         team.validate("random").unwrap();
         let layout = team.layout();
         let (nx, nu) = (layout.nx(), layout.nu());
-        let goal: Vec<Vec<f64>> = (0..robots)
-            .map(|_| (0..dim).map(|_| rng.next()).collect())
-            .collect();
+        let goal: Vec<Vec<f64>> = (0..robots).map(|_| (0..dim).map(|_| rng.next()).collect()).collect();
         let mut edges: Vec<(usize, usize)> = (1..robots).map(|j| (0, j)).collect();
         if robots > 2 {
             edges.push((1, robots - 1));
@@ -102,19 +84,12 @@ fn gradient_of_random_small_systems_matches_central_differences() {
             .add_terminal(
                 "terminal",
                 1.0,
-                StateError::new(
-                    SymWeight::from_matrix(rng.spd(nx, 0.0), false).unwrap(),
-                    xe.clone(),
-                ),
+                StateError::new(SymWeight::from_matrix(rng.spd(nx, 0.0), false).unwrap(), xe.clone()),
             )
             .unwrap();
         let q: Vec<f64> = edges.iter().map(|_| 1.0 + 4.0 * rng.next().abs()).collect();
         costs
-            .add_running(
-                "rigidity",
-                1.0,
-                RigidityPenalty::new(layout, edges.clone(), q),
-            )
+            .add_running("rigidity", 1.0, RigidityPenalty::new(layout, edges.clone(), q))
             .unwrap();
         costs
             .add_running(
@@ -127,38 +102,22 @@ fn gradient_of_random_small_systems_matches_central_differences() {
             .add_running(
                 "state",
                 1.0,
-                StateError::new(
-                    SymWeight::from_matrix(rng.spd(nx, 0.0), false).unwrap(),
-                    xe.clone(),
-                ),
+                StateError::new(SymWeight::from_matrix(rng.spd(nx, 0.0), false).unwrap(), xe.clone()),
             )
             .unwrap();
         if case % 2 == 0 {
             let w = edges.iter().map(|_| 2.0).collect();
             costs
-                .add_running(
-                    "edge_length",
-                    1.0,
-                    EdgeLengthPenalty::from_goal(layout, &formation, w),
-                )
+                .add_running("edge_length", 1.0, EdgeLengthPenalty::from_goal(layout, &formation, w))
                 .unwrap();
         }
         let h = [0.05, 0.1][case % 2];
         let plant = zoh(&team.continuous().unwrap(), h);
         let rollout = Rollout::new(plant, xe, costs, 30);
         let starts: Vec<Vec<f64>> = (0..1 + rng.below(3))
-            .map(|_| {
-                layout.rest_state(
-                    &goal
-                        .iter()
-                        .map(|p| p.iter().map(|v| v + rng.next()).collect())
-                        .collect::<Vec<_>>(),
-                )
-            })
+            .map(|_| layout.rest_state(&goal.iter().map(|p| p.iter().map(|v| v + rng.next()).collect()).collect::<Vec<_>>()))
             .collect();
-        let mask: Vec<bool> = (0..nx * nu)
-            .map(|_| case % 3 != 0 || rng.next() > -0.3)
-            .collect();
+        let mask: Vec<bool> = (0..nx * nu).map(|_| case % 3 != 0 || rng.next() > -0.3).collect();
         let fb = FeedbackGain::new(rollout, starts, Some(&mask)).unwrap();
         let p: Vec<f64> = (0..fb.dim()).map(|_| 0.2 * rng.next()).collect();
         assert!(fb.cost(&p).is_finite());
@@ -177,49 +136,28 @@ fn gradient_of_random_small_systems_matches_central_differences() {
 fn zero_gain_cost_equals_its_closed_form() {
     // At K = 0 every start is an equilibrium at rest: e stays e_0, the rigidity and
     // input parts vanish and J = e0' S e0 + T e0' Q e0 exactly.
-    for file in [
-        "paper-table1.toml",
-        "paper-fig1.toml",
-        "paper-openloop.toml",
-    ] {
+    for file in ["paper-table1.toml", "paper-fig1.toml", "paper-openloop.toml"] {
         let s = Scenario::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap();
         let fb = s.feedback(None).unwrap();
         let b = fb.breakdown(&ColMat::zeros(s.nu(), s.nx()));
         let xe = s.goal_state();
         let mut want = 0.0;
         for st in &s.starts {
-            let e: Vec<f64> = s
-                .start_state(st)
-                .iter()
-                .zip(&xe)
-                .map(|(a, b)| a - b)
-                .collect();
+            let e: Vec<f64> = s.start_state(st).iter().zip(&xe).map(|(a, b)| a - b).collect();
             want += s.weights.terminal.quad(&e) + s.horizon * s.weights.state.quad(&e);
         }
         want /= s.starts.len() as f64;
-        assert!(
-            (b.total - want).abs() <= 1e-12 * want,
-            "{file}: {} vs {want}",
-            b.total
-        );
+        assert!((b.total - want).abs() <= 1e-12 * want, "{file}: {} vs {want}", b.total);
         assert!(b.parts[1].abs() < 1e-20 && b.parts[2] == 0.0);
     }
 }
 
 #[test]
 fn divergent_gain_gives_infinite_cost_with_a_flag_never_nan() {
-    let s = Scenario::load(format!(
-        "{}/problems/paper-openloop.toml",
-        env!("CARGO_MANIFEST_DIR")
-    ))
-    .unwrap();
+    let s = Scenario::load(format!("{}/problems/paper-openloop.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
     let fb = s.feedback(None).unwrap();
     // A large positive-feedback gain destabilises the loop.
-    let k = ColMat::from_fn(
-        s.nu(),
-        s.nx(),
-        |i, j| if i % 6 == j % 9 { -1e3 } else { 0.0 },
-    );
+    let k = ColMat::from_fn(s.nu(), s.nx(), |i, j| if i % 6 == j % 9 { -1e3 } else { 0.0 });
     let b = fb.breakdown(&k);
     assert!(b.diverged() && b.total == f64::INFINITY);
     let mut g = vec![1.0; fb.dim()];

@@ -37,9 +37,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         s = s.with_step(h)?;
     }
     if let Some(v) = &a.variant {
-        let v: Variant = v
-            .parse()
-            .map_err(|m| Error::invalid("command line", "--variant", m))?;
+        let v: Variant = v.parse().map_err(|m| Error::invalid("command line", "--variant", m))?;
         s = s.with_variant(v);
     }
     let fb = s.feedback(a.start)?;
@@ -65,30 +63,23 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     } else {
         None
     };
-    let gain_label = a.gain.as_ref().map_or_else(
-        || "initial gain of the problem".to_string(),
-        |p| p.display().to_string(),
-    );
+    let gain_label = a
+        .gain
+        .as_ref()
+        .map_or_else(|| "initial gain of the problem".to_string(), |p| p.display().to_string());
     match a.format {
         Format::Json => {
             let mut obj = serde_json::Map::new();
             obj.insert("problem".into(), s.name.clone().into());
             obj.insert("gain".into(), gain_label.into());
             obj.insert("step".into(), s.step.into());
-            obj.insert(
-                "variant".into(),
-                format!("{:?}", s.team.variant).to_lowercase().into(),
-            );
+            obj.insert("variant".into(), format!("{:?}", s.team.variant).to_lowercase().into());
             obj.insert("J".into(), json_num(b.total));
             for (n, v) in names.iter().zip(&b.parts) {
                 obj.insert(n.clone(), json_num(*v));
             }
             obj.insert("diverged".into(), b.diverged().into());
-            let starts: Vec<serde_json::Value> = indices
-                .iter()
-                .zip(&b.starts)
-                .map(|(i, ev)| start_json(*i, ev, &names))
-                .collect();
+            let starts: Vec<serde_json::Value> = indices.iter().zip(&b.starts).map(|(i, ev)| start_json(*i, ev, &names)).collect();
             obj.insert("starts".into(), starts.into());
             if let Some(c) = &check {
                 obj.insert(
@@ -96,10 +87,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                     serde_json::json!({"normwise": c.normwise, "entrywise": c.entrywise, "worst_index": c.worst_index, "checked": c.checked}),
                 );
             }
-            println!(
-                "{}",
-                serde_json::to_string_pretty(&serde_json::Value::Object(obj))?
-            );
+            println!("{}", serde_json::to_string_pretty(&serde_json::Value::Object(obj))?);
         }
         Format::Csv => {
             let mut w = csv::Writer::from_writer(std::io::stdout());
@@ -149,9 +137,9 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                 line("mean".into(), b.total, &b.parts, String::new());
             }
             for (i, ev) in indices.iter().zip(&b.starts) {
-                let note = ev.diverged_at.map_or(String::new(), |k| {
-                    format!("  closed loop diverged at step {k}")
-                });
+                let note = ev
+                    .diverged_at
+                    .map_or(String::new(), |k| format!("  closed loop diverged at step {k}"));
                 line(i.to_string(), ev.total, &ev.parts, note);
             }
             if let Some(c) = &check {

@@ -18,12 +18,7 @@ pub struct EdgeLengthPenalty {
 
 impl EdgeLengthPenalty {
     /// Target lengths `d_k` given explicitly (one per edge), weights `w_k` per edge.
-    pub fn new(
-        layout: StateLayout,
-        edges: Vec<(usize, usize)>,
-        lengths: Vec<f64>,
-        weights: Vec<f64>,
-    ) -> Self {
+    pub fn new(layout: StateLayout, edges: Vec<(usize, usize)>, lengths: Vec<f64>, weights: Vec<f64>) -> Self {
         assert!(
             edges.len() == lengths.len() && edges.len() == weights.len(),
             "EdgeLengthPenalty: one length and weight per edge"
@@ -38,40 +33,23 @@ impl EdgeLengthPenalty {
 
     /// Target lengths taken from the goal formation.
     pub fn from_goal(layout: StateLayout, formation: &Formation, weights: Vec<f64>) -> Self {
-        let lengths = formation
-            .goal_lengths_squared()
-            .iter()
-            .map(|d2| d2.sqrt())
-            .collect();
+        let lengths = formation.goal_lengths_squared().iter().map(|d2| d2.sqrt()).collect();
         Self::new(layout, formation.edges.clone(), lengths, weights)
     }
 
     fn stretch(&self, x: &[f64], k: usize) -> f64 {
         let (i, j) = self.edges[k];
         let (pi, pj) = (self.layout.position_of(x, i), self.layout.position_of(x, j));
-        pi.iter()
-            .zip(pj)
-            .map(|(a, b)| (a - b) * (a - b))
-            .sum::<f64>()
-            - self.lengths_squared[k]
+        pi.iter().zip(pj).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() - self.lengths_squared[k]
     }
 }
 
 impl CostTerm for EdgeLengthPenalty {
     fn value(&self, x: &[f64], _u: &[f64]) -> f64 {
-        (0..self.edges.len())
-            .map(|k| self.weights[k] * self.stretch(x, k).powi(2))
-            .sum()
+        (0..self.edges.len()).map(|k| self.weights[k] * self.stretch(x, k).powi(2)).sum()
     }
 
-    fn value_and_gradient(
-        &self,
-        x: &[f64],
-        _u: &[f64],
-        scale: f64,
-        gx: &mut [f64],
-        _gu: &mut [f64],
-    ) -> f64 {
+    fn value_and_gradient(&self, x: &[f64], _u: &[f64], scale: f64, gx: &mut [f64], _gu: &mut [f64]) -> f64 {
         let mut total = 0.0;
         for (k, &(i, j)) in self.edges.iter().enumerate() {
             let s = self.stretch(x, k);

@@ -26,26 +26,14 @@ pub trait CostTerm: Send + Sync {
     fn value(&self, x: &[f64], u: &[f64]) -> f64;
 
     /// Returns `l(x, u)` and adds `scale * dl/dx` to `gx` and `scale * dl/du` to `gu`.
-    fn value_and_gradient(
-        &self,
-        x: &[f64],
-        u: &[f64],
-        scale: f64,
-        gx: &mut [f64],
-        gu: &mut [f64],
-    ) -> f64;
+    fn value_and_gradient(&self, x: &[f64], u: &[f64], scale: f64, gx: &mut [f64], gu: &mut [f64]) -> f64;
 
     /// A running term over a whole horizon: returns `sum_k w_k l(x_k, u_k)` and, with
     /// `grad = Some((gx, gu))`, adds `scale * w_k * dl/dx_k` to column k of `gx` (and
     /// likewise `gu`). The default loops over the grid with the two methods above; as a
     /// default method it is compiled for each term, so the per-step calls are static
     /// and inlined. Override it only to batch across steps.
-    fn accumulate(
-        &self,
-        horizon: &Horizon<'_>,
-        scale: f64,
-        grad: Option<(&mut [f64], &mut [f64])>,
-    ) -> f64 {
+    fn accumulate(&self, horizon: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
         let (nx, nu) = (horizon.nx, horizon.nu);
         let points = horizon
             .states
@@ -56,9 +44,7 @@ pub trait CostTerm: Send + Sync {
             None => points.map(|((x, u), w)| w * self.value(x, u)).sum(),
             Some((gx, gu)) => points
                 .zip(gx.chunks_exact_mut(nx).zip(gu.chunks_exact_mut(nu)))
-                .map(|(((x, u), w), (gxk, guk))| {
-                    w * self.value_and_gradient(x, u, scale * w, gxk, guk)
-                })
+                .map(|(((x, u), w), (gxk, guk))| w * self.value_and_gradient(x, u, scale * w, gxk, guk))
                 .sum(),
         }
     }
@@ -120,46 +106,23 @@ impl CostSum {
     }
 
     /// Adds a running term. A name already in the sum is refused.
-    pub fn add_running(
-        &mut self,
-        name: impl Into<String>,
-        weight: f64,
-        term: impl CostTerm + 'static,
-    ) -> Result<&mut Self, String> {
+    pub fn add_running(&mut self, name: impl Into<String>, weight: f64, term: impl CostTerm + 'static) -> Result<&mut Self, String> {
         self.push(name.into(), weight, Stage::Running, Arc::new(term))
     }
 
     /// Adds a terminal term. A name already in the sum is refused.
-    pub fn add_terminal(
-        &mut self,
-        name: impl Into<String>,
-        weight: f64,
-        term: impl CostTerm + 'static,
-    ) -> Result<&mut Self, String> {
+    pub fn add_terminal(&mut self, name: impl Into<String>, weight: f64, term: impl CostTerm + 'static) -> Result<&mut Self, String> {
         self.push(name.into(), weight, Stage::Terminal, Arc::new(term))
     }
 
-    fn push(
-        &mut self,
-        name: String,
-        weight: f64,
-        stage: Stage,
-        term: Arc<dyn CostTerm>,
-    ) -> Result<&mut Self, String> {
+    fn push(&mut self, name: String, weight: f64, stage: Stage, term: Arc<dyn CostTerm>) -> Result<&mut Self, String> {
         if self.entries.iter().any(|e| e.name == name) {
             return Err(format!("a cost term named `{name}` is already in the sum"));
         }
         if !(weight.is_finite() && weight >= 0.0) {
-            return Err(format!(
-                "cost term `{name}`: expected a finite weight >= 0, found {weight}"
-            ));
+            return Err(format!("cost term `{name}`: expected a finite weight >= 0, found {weight}"));
         }
-        self.entries.push(Entry {
-            name,
-            weight,
-            stage,
-            term,
-        });
+        self.entries.push(Entry { name, weight, stage, term });
         Ok(self)
     }
 
@@ -182,16 +145,11 @@ mod tests {
     use crate::model::StateLayout;
 
     fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     }
 
-    fn every_term(
-        layout: StateLayout,
-        seed: &mut u64,
-    ) -> Vec<(&'static str, Arc<dyn CostTerm>, bool)> {
+    fn every_term(layout: StateLayout, seed: &mut u64) -> Vec<(&'static str, Arc<dyn CostTerm>, bool)> {
         let (nx, nu) = (layout.nx(), layout.nu());
         let xref: Vec<f64> = (0..nx).map(|_| lcg(seed)).collect();
         let dense = |n: usize, seed: &mut u64| {
@@ -201,9 +159,7 @@ mod tests {
             SymWeight::from_matrix(w, false).unwrap()
         };
         let edges = vec![(0, 1), (0, layout.robots - 1)];
-        let goal: Vec<Vec<f64>> = (0..layout.robots)
-            .map(|_| (0..layout.dim).map(|_| lcg(seed)).collect())
-            .collect();
+        let goal: Vec<Vec<f64>> = (0..layout.robots).map(|_| (0..layout.dim).map(|_| lcg(seed)).collect()).collect();
         let formation = crate::model::Formation {
             edges: edges.clone(),
             goal,
@@ -217,21 +173,13 @@ mod tests {
                 )) as Arc<dyn CostTerm>,
                 false,
             ),
-            (
-                "state (dense)",
-                Arc::new(StateError::new(dense(nx, seed), xref)),
-                false,
-            ),
+            ("state (dense)", Arc::new(StateError::new(dense(nx, seed), xref)), false),
             (
                 "input (diagonal)",
                 Arc::new(InputEffort::new(SymWeight::scaled_identity(nu, 2.0))),
                 true,
             ),
-            (
-                "input (dense)",
-                Arc::new(InputEffort::new(dense(nu, seed))),
-                true,
-            ),
+            ("input (dense)", Arc::new(InputEffort::new(dense(nu, seed))), true),
             (
                 "rigidity",
                 Arc::new(RigidityPenalty::new(layout, edges.clone(), vec![5.0, 0.7])),
@@ -239,11 +187,7 @@ mod tests {
             ),
             (
                 "edge length",
-                Arc::new(EdgeLengthPenalty::from_goal(
-                    layout,
-                    &formation,
-                    vec![3.0, 0.2],
-                )),
+                Arc::new(EdgeLengthPenalty::from_goal(layout, &formation, vec![3.0, 0.2])),
                 false,
             ),
         ]
@@ -260,19 +204,17 @@ mod tests {
                 let u: Vec<f64> = (0..nu).map(|_| lcg(&mut seed)).collect();
                 let (mut gx, mut gu) = (vec![0.0; nx], vec![0.0; nu]);
                 let v = term.value_and_gradient(&x, &u, 0.5, &mut gx, &mut gu);
-                assert!(
-                    (v - term.value(&x, &u)).abs() <= 1e-14 * v.abs().max(1.0),
-                    "{name}: value mismatch"
-                );
+                assert!((v - term.value(&x, &u)).abs() <= 1e-14 * v.abs().max(1.0), "{name}: value mismatch");
                 let eps = 1e-6;
-                let check = |g: &[f64],
-                             len: usize,
-                             which: &str,
-                             perturb: &dyn Fn(usize, f64) -> f64| {
+                let check = |g: &[f64], len: usize, which: &str, perturb: &dyn Fn(usize, f64) -> f64| {
                     let scale = g.iter().fold(1e-300_f64, |m, v| m.max(v.abs()));
                     for i in 0..len {
                         let fd = 0.5 * (perturb(i, eps) - perturb(i, -eps)) / (2.0 * eps);
-                        assert!((fd - g[i]).abs() <= 1e-7 * scale.max(1.0), "{name} d/d{which}[{i}] ({robots} robots, n = {dim}): adjoint {} vs fd {fd}", g[i]);
+                        assert!(
+                            (fd - g[i]).abs() <= 1e-7 * scale.max(1.0),
+                            "{name} d/d{which}[{i}] ({robots} robots, n = {dim}): adjoint {} vs fd {fd}",
+                            g[i]
+                        );
                     }
                 };
                 check(&gx, nx, "x", &|i, d| {
@@ -285,11 +227,7 @@ mod tests {
                     up[i] += d;
                     term.value(&x, &up)
                 });
-                assert_eq!(
-                    gu.iter().any(|v| *v != 0.0),
-                    uses_u,
-                    "{name}: input dependence"
-                );
+                assert_eq!(gu.iter().any(|v| *v != 0.0), uses_u, "{name}: input dependence");
             }
         }
     }
@@ -297,25 +235,13 @@ mod tests {
     #[test]
     fn duplicate_names_and_bad_weights_are_refused() {
         let mut sum = CostSum::new();
-        sum.add_running(
-            "input",
-            1.0,
-            InputEffort::new(SymWeight::scaled_identity(2, 1.0)),
-        )
-        .unwrap();
+        sum.add_running("input", 1.0, InputEffort::new(SymWeight::scaled_identity(2, 1.0)))
+            .unwrap();
         assert!(sum
-            .add_running(
-                "input",
-                1.0,
-                InputEffort::new(SymWeight::scaled_identity(2, 1.0))
-            )
+            .add_running("input", 1.0, InputEffort::new(SymWeight::scaled_identity(2, 1.0)))
             .is_err());
         assert!(sum
-            .add_terminal(
-                "t",
-                -1.0,
-                InputEffort::new(SymWeight::scaled_identity(2, 1.0))
-            )
+            .add_terminal("t", -1.0, InputEffort::new(SymWeight::scaled_identity(2, 1.0)))
             .is_err());
         assert_eq!(sum.names(), vec!["input".to_string()]);
     }

@@ -14,11 +14,7 @@ pub struct StateError {
 impl StateError {
     /// A state-error term; `weight` and `reference` must have the state dimension.
     pub fn new(weight: SymWeight, reference: Vec<f64>) -> Self {
-        assert_eq!(
-            weight.dim(),
-            reference.len(),
-            "StateError: weight and reference dimensions differ"
-        );
+        assert_eq!(weight.dim(), reference.len(), "StateError: weight and reference dimensions differ");
         StateError { weight, reference }
     }
 
@@ -38,16 +34,8 @@ impl CostTerm for StateError {
         self.weight.quad_shifted(x, &self.reference)
     }
 
-    fn value_and_gradient(
-        &self,
-        x: &[f64],
-        _u: &[f64],
-        scale: f64,
-        gx: &mut [f64],
-        _gu: &mut [f64],
-    ) -> f64 {
-        self.weight
-            .quad_shifted_and_gradient(x, &self.reference, scale, gx)
+    fn value_and_gradient(&self, x: &[f64], _u: &[f64], scale: f64, gx: &mut [f64], _gu: &mut [f64]) -> f64 {
+        self.weight.quad_shifted_and_gradient(x, &self.reference, scale, gx)
     }
 }
 
@@ -74,14 +62,7 @@ impl CostTerm for InputEffort {
         self.weight.quad(u)
     }
 
-    fn value_and_gradient(
-        &self,
-        _x: &[f64],
-        u: &[f64],
-        scale: f64,
-        _gx: &mut [f64],
-        gu: &mut [f64],
-    ) -> f64 {
+    fn value_and_gradient(&self, _x: &[f64], u: &[f64], scale: f64, _gx: &mut [f64], gu: &mut [f64]) -> f64 {
         self.weight.quad_and_gradient(u, scale, gu)
     }
 }

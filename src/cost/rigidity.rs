@@ -17,21 +17,10 @@ pub struct RigidityPenalty {
 impl RigidityPenalty {
     /// One weight `q_k` per edge.
     pub fn new(layout: StateLayout, edges: Vec<(usize, usize)>, weights: Vec<f64>) -> Self {
-        assert_eq!(
-            edges.len(),
-            weights.len(),
-            "RigidityPenalty: one weight per edge"
-        );
+        assert_eq!(edges.len(), weights.len(), "RigidityPenalty: one weight per edge");
         let offsets = edges
             .iter()
-            .map(|&(i, j)| {
-                [
-                    layout.position(i),
-                    layout.position(j),
-                    layout.velocity(i),
-                    layout.velocity(j),
-                ]
-            })
+            .map(|&(i, j)| [layout.position(i), layout.position(j), layout.velocity(i), layout.velocity(j)])
             .collect();
         RigidityPenalty {
             dim: layout.dim,
@@ -55,9 +44,7 @@ impl RigidityPenalty {
     #[inline(always)]
     pub fn residual(&self, x: &[f64], k: usize) -> f64 {
         let [pi, pj, vi, vj] = self.offsets[k];
-        (0..self.dim)
-            .map(|a| (x[pi + a] - x[pj + a]) * (x[vi + a] - x[vj + a]))
-            .sum()
+        (0..self.dim).map(|a| (x[pi + a] - x[pj + a]) * (x[vi + a] - x[vj + a])).sum()
     }
 }
 
@@ -71,14 +58,7 @@ impl CostTerm for RigidityPenalty {
             .sum()
     }
 
-    fn value_and_gradient(
-        &self,
-        x: &[f64],
-        _u: &[f64],
-        scale: f64,
-        gx: &mut [f64],
-        _gu: &mut [f64],
-    ) -> f64 {
+    fn value_and_gradient(&self, x: &[f64], _u: &[f64], scale: f64, gx: &mut [f64], _gu: &mut [f64]) -> f64 {
         let n = self.dim;
         let mut total = 0.0;
         let mut dp = [0.0; 3];
@@ -86,9 +66,7 @@ impl CostTerm for RigidityPenalty {
         for (&[pi, pj, vi, vj], &q) in self.offsets.iter().zip(&self.weights) {
             if n > 3 {
                 // Not reached for the model's n <= 3; kept general for hand-built layouts.
-                let r: f64 = (0..n)
-                    .map(|a| (x[pi + a] - x[pj + a]) * (x[vi + a] - x[vj + a]))
-                    .sum();
+                let r: f64 = (0..n).map(|a| (x[pi + a] - x[pj + a]) * (x[vi + a] - x[vj + a])).sum();
                 total += q * q * r * r;
                 let c = scale * 2.0 * q * q * r;
                 for a in 0..n {

@@ -37,11 +37,7 @@ impl PaddedMat {
         assert_eq!(m.len(), n * n, "PaddedMat::load: expected an n x n matrix");
         for j in 0..n {
             for i in 0..n {
-                let v = if transpose {
-                    m[j + i * n]
-                } else {
-                    m[i + j * n]
-                };
+                let v = if transpose { m[j + i * n] } else { m[i + j * n] };
                 self.blocks[(i / TILE) * n + j][i % TILE] = v;
             }
         }
@@ -92,10 +88,7 @@ fn tile_matvec<S: Simd>(simd: S, m: &PaddedMat, x: &[f64], accumulate: bool, y: 
             {
                 let (ov, _) = S::as_mut_simd_f64s(&mut out[..sub]);
                 for v in 0..ACC {
-                    ov[v] = simd.add_f64s(
-                        simd.add_f64s(acc[0][v], acc[1][v]),
-                        simd.add_f64s(acc[2][v], acc[3][v]),
-                    );
+                    ov[v] = simd.add_f64s(simd.add_f64s(acc[0][v], acc[1][v]), simd.add_f64s(acc[2][v], acc[3][v]));
                 }
             }
             let rows = sub.min(n - r0);
@@ -139,10 +132,7 @@ impl WithSimd for Forward<'_> {
                 // since the last check that is.
                 if !within(&self.e[(k + 1) * n..(k + 2) * n], self.limit) {
                     let block = &self.e[(checked + 1) * n..(k + 2) * n];
-                    let first = block
-                        .chunks_exact(n)
-                        .position(|c| !within(c, self.limit))
-                        .unwrap_or(k - checked);
+                    let first = block.chunks_exact(n).position(|c| !within(c, self.limit)).unwrap_or(k - checked);
                     return Some(checked + 1 + first);
                 }
                 checked = k + 1;
@@ -176,10 +166,7 @@ impl WithSimd for Adjoint<'_> {
 /// Returns the first step at which some `|e[k+1]_i|` exceeds `limit` (or is not
 /// finite); the remaining columns are then left unspecified.
 pub fn propagate_forward(m: &PaddedMat, e: &mut [f64], steps: usize, limit: f64) -> Option<usize> {
-    assert!(
-        e.len() >= m.n * (steps + 1),
-        "propagate_forward: buffer too short"
-    );
+    assert!(e.len() >= m.n * (steps + 1), "propagate_forward: buffer too short");
     Arch::new().dispatch(Forward { m, e, steps, limit })
 }
 
@@ -187,10 +174,7 @@ pub fn propagate_forward(m: &PaddedMat, e: &mut [f64], steps: usize, limit: f64)
 /// `l` (`n` x `steps + 1`) that holds the per-step sources on entry; `mt` is the
 /// transpose of the closed-loop matrix.
 pub fn propagate_adjoint(mt: &PaddedMat, l: &mut [f64], steps: usize) {
-    assert!(
-        l.len() >= mt.n * (steps + 1),
-        "propagate_adjoint: buffer too short"
-    );
+    assert!(l.len() >= mt.n * (steps + 1), "propagate_adjoint: buffer too short");
     Arch::new().dispatch(Adjoint { mt, l, steps })
 }
 
@@ -199,9 +183,7 @@ mod tests {
     use super::*;
 
     fn check(n: usize, steps: usize) {
-        let m: Vec<f64> = (0..n * n)
-            .map(|i| ((i * 7 % 11) as f64 - 5.0) * 0.3 / n as f64)
-            .collect();
+        let m: Vec<f64> = (0..n * n).map(|i| ((i * 7 % 11) as f64 - 5.0) * 0.3 / n as f64).collect();
         let mut pm = PaddedMat::zeros(n);
         pm.load(&m, false);
         let mut e = vec![0.0; n * (steps + 1)];
@@ -211,14 +193,9 @@ mod tests {
         assert_eq!(propagate_forward(&pm, &mut e, steps, 1e10), None);
         let mut want = e[..n].to_vec();
         for k in 0..steps {
-            let next: Vec<f64> = (0..n)
-                .map(|i| (0..n).map(|j| m[i + j * n] * want[j]).sum())
-                .collect();
+            let next: Vec<f64> = (0..n).map(|i| (0..n).map(|j| m[i + j * n] * want[j]).sum()).collect();
             for i in 0..n {
-                assert!(
-                    (e[(k + 1) * n + i] - next[i]).abs() < 1e-12 * (1.0 + next[i].abs()),
-                    "n = {n}"
-                );
+                assert!((e[(k + 1) * n + i] - next[i]).abs() < 1e-12 * (1.0 + next[i].abs()), "n = {n}");
             }
             want = next;
         }
@@ -233,10 +210,7 @@ mod tests {
                 .map(|i| src[k * n + i] + (0..n).map(|j| m[j + i * n] * next[j]).sum::<f64>())
                 .collect();
             for i in 0..n {
-                assert!(
-                    (l[k * n + i] - cur[i]).abs() < 1e-12 * (1.0 + cur[i].abs()),
-                    "n = {n}"
-                );
+                assert!((l[k * n + i] - cur[i]).abs() < 1e-12 * (1.0 + cur[i].abs()), "n = {n}");
             }
             next = cur;
         }

@@ -88,18 +88,8 @@ impl ColMat {
 
 /// `dst (+)= alpha * lhs * rhs`, sequential (callers parallelise at a coarser level).
 #[inline]
-pub fn gemm(
-    dst: MatMut<'_, f64>,
-    accumulate: bool,
-    lhs: MatRef<'_, f64>,
-    rhs: MatRef<'_, f64>,
-    alpha: f64,
-) {
-    let accum = if accumulate {
-        Accum::Add
-    } else {
-        Accum::Replace
-    };
+pub fn gemm(dst: MatMut<'_, f64>, accumulate: bool, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>, alpha: f64) {
+    let accum = if accumulate { Accum::Add } else { Accum::Replace };
     faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, Par::Seq);
 }
 

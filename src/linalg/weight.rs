@@ -15,19 +15,9 @@ pub enum SymWeight {
 #[derive(Clone, Debug, PartialEq)]
 pub enum WeightDefect {
     NotFinite,
-    NotSquare {
-        rows: usize,
-        cols: usize,
-    },
-    NotSymmetric {
-        i: usize,
-        j: usize,
-        asymmetry: f64,
-    },
-    Indefinite {
-        smallest_eigenvalue: f64,
-        definite: bool,
-    },
+    NotSquare { rows: usize, cols: usize },
+    NotSymmetric { i: usize, j: usize, asymmetry: f64 },
+    Indefinite { smallest_eigenvalue: f64, definite: bool },
 }
 
 impl std::fmt::Display for WeightDefect {
@@ -36,9 +26,15 @@ impl std::fmt::Display for WeightDefect {
             WeightDefect::NotFinite => write!(f, "expected finite numbers, found NaN or infinity"),
             WeightDefect::NotSquare { rows, cols } => write!(f, "expected a square matrix, found {rows}x{cols}"),
             WeightDefect::NotSymmetric { i, j, asymmetry } => {
-                write!(f, "expected a symmetric matrix, entries ({i},{j}) and ({j},{i}) differ by {asymmetry:e}")
+                write!(
+                    f,
+                    "expected a symmetric matrix, entries ({i},{j}) and ({j},{i}) differ by {asymmetry:e}"
+                )
             }
-            WeightDefect::Indefinite { smallest_eigenvalue, definite } => write!(
+            WeightDefect::Indefinite {
+                smallest_eigenvalue,
+                definite,
+            } => write!(
                 f,
                 "expected a positive {}definite matrix, smallest eigenvalue is {smallest_eigenvalue:e}",
                 if *definite { "" } else { "semi-" }
@@ -89,11 +85,7 @@ impl SymWeight {
             return Self::from_diagonal((0..n).map(|i| m.get(i, i)).collect(), definite);
         }
         let eig = nalgebra::SymmetricEigen::new(m.to_nalgebra());
-        let smallest = eig
-            .eigenvalues
-            .iter()
-            .cloned()
-            .fold(f64::INFINITY, f64::min);
+        let smallest = eig.eigenvalues.iter().cloned().fold(f64::INFINITY, f64::min);
         let tol = 1e-12 * scale;
         if smallest < -tol || (definite && smallest <= tol) {
             return Err(WeightDefect::Indefinite {
@@ -165,21 +157,11 @@ impl SymWeight {
     #[inline]
     pub fn quad_shifted(&self, x: &[f64], r: &[f64]) -> f64 {
         match self {
-            SymWeight::Diagonal(d) => d
-                .iter()
-                .zip(x)
-                .zip(r)
-                .map(|((w, xi), ri)| w * (xi - ri) * (xi - ri))
-                .sum(),
+            SymWeight::Diagonal(d) => d.iter().zip(x).zip(r).map(|((w, xi), ri)| w * (xi - ri) * (xi - ri)).sum(),
             SymWeight::Dense(m) => {
                 let mut s = 0.0;
                 for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
-                    let wv: f64 = col
-                        .iter()
-                        .zip(x)
-                        .zip(r)
-                        .map(|((a, xi), ri)| a * (xi - ri))
-                        .sum();
+                    let wv: f64 = col.iter().zip(x).zip(r).map(|((a, xi), ri)| a * (xi - ri)).sum();
                     s += wv * (x[j] - r[j]);
                 }
                 s
@@ -189,13 +171,7 @@ impl SymWeight {
 
     /// Returns `(x - r)^T W (x - r)` and adds `scale * 2 W (x - r)` to `g`.
     #[inline]
-    pub fn quad_shifted_and_gradient(
-        &self,
-        x: &[f64],
-        r: &[f64],
-        scale: f64,
-        g: &mut [f64],
-    ) -> f64 {
+    pub fn quad_shifted_and_gradient(&self, x: &[f64], r: &[f64], scale: f64, g: &mut [f64]) -> f64 {
         match self {
             SymWeight::Diagonal(d) => {
                 let mut s = 0.0;
@@ -210,12 +186,7 @@ impl SymWeight {
             SymWeight::Dense(m) => {
                 let mut s = 0.0;
                 for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
-                    let wv: f64 = col
-                        .iter()
-                        .zip(x)
-                        .zip(r)
-                        .map(|((a, xi), ri)| a * (xi - ri))
-                        .sum();
+                    let wv: f64 = col.iter().zip(x).zip(r).map(|((a, xi), ri)| a * (xi - ri)).sum();
                     s += wv * (x[j] - r[j]);
                     g[j] += 2.0 * scale * wv;
                 }
@@ -227,9 +198,7 @@ impl SymWeight {
     /// The full matrix.
     pub fn to_dense(&self) -> ColMat {
         match self {
-            SymWeight::Diagonal(d) => {
-                ColMat::from_fn(d.len(), d.len(), |i, j| if i == j { d[i] } else { 0.0 })
-            }
+            SymWeight::Diagonal(d) => ColMat::from_fn(d.len(), d.len(), |i, j| if i == j { d[i] } else { 0.0 }),
             SymWeight::Dense(m) => m.clone(),
         }
     }
@@ -255,19 +224,13 @@ mod tests {
             cols: 2,
             data: vec![1.0, 2.0, 2.0, 1.0],
         };
-        assert!(matches!(
-            SymWeight::from_matrix(indef, false),
-            Err(WeightDefect::Indefinite { .. })
-        ));
+        assert!(matches!(SymWeight::from_matrix(indef, false), Err(WeightDefect::Indefinite { .. })));
         let diag = ColMat {
             rows: 2,
             cols: 2,
             data: vec![1.0, 0.0, 0.0, 3.0],
         };
-        assert_eq!(
-            SymWeight::from_matrix(diag, true).unwrap(),
-            SymWeight::Diagonal(vec![1.0, 3.0])
-        );
+        assert_eq!(SymWeight::from_matrix(diag, true).unwrap(), SymWeight::Diagonal(vec![1.0, 3.0]));
         assert!(SymWeight::from_diagonal(vec![1.0, 0.0], true).is_err());
         assert!(SymWeight::from_diagonal(vec![1.0, 0.0], false).is_ok());
     }

@@ -57,13 +57,7 @@ impl Formation {
     pub fn goal_lengths_squared(&self) -> Vec<f64> {
         self.edges
             .iter()
-            .map(|&(i, j)| {
-                self.goal[i]
-                    .iter()
-                    .zip(&self.goal[j])
-                    .map(|(a, b)| (a - b) * (a - b))
-                    .sum()
-            })
+            .map(|&(i, j)| self.goal[i].iter().zip(&self.goal[j]).map(|(a, b)| (a - b) * (a - b)).sum())
             .collect()
     }
 

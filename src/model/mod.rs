@@ -101,11 +101,7 @@ impl Team {
     pub fn validate(&self, source: &str) -> Result<()> {
         let n = self.dim;
         if !(1..=3).contains(&n) {
-            return Err(Error::invalid(
-                source,
-                "model.dim",
-                format!("expected 1, 2 or 3, found {n}"),
-            ));
+            return Err(Error::invalid(source, "model.dim", format!("expected 1, 2 or 3, found {n}")));
         }
         if self.robots.len() < 2 {
             return Err(Error::invalid(
@@ -124,18 +120,17 @@ impl Team {
                 check_square(source, &field, m, n)?;
                 let sym = (m - m.transpose()).abs().max();
                 if sym > 1e-12 * m.abs().max().max(1.0) {
-                    return Err(Error::invalid(
-                        source,
-                        &field,
-                        "expected a symmetric matrix",
-                    ));
+                    return Err(Error::invalid(source, &field, "expected a symmetric matrix"));
                 }
                 let smallest = nalgebra::SymmetricEigen::new(m.clone()).eigenvalues.min();
                 if smallest < 0.0 || (definite && smallest <= 0.0) {
                     return Err(Error::invalid(
                         source,
                         &field,
-                        format!("expected a positive {}definite matrix, smallest eigenvalue is {smallest:e}", if definite { "" } else { "semi-" }),
+                        format!(
+                            "expected a positive {}definite matrix, smallest eigenvalue is {smallest:e}",
+                            if definite { "" } else { "semi-" }
+                        ),
                     ));
                 }
             }
@@ -146,9 +141,7 @@ impl Team {
             ("model.rotation_world", &self.rotation_world),
         ] {
             check_square(source, name, r, n)?;
-            let dev = (r.transpose() * r - DMatrix::<f64>::identity(n, n))
-                .abs()
-                .max();
+            let dev = (r.transpose() * r - DMatrix::<f64>::identity(n, n)).abs().max();
             if dev > 1e-9 {
                 return Err(Error::invalid(
                     source,
@@ -199,13 +192,10 @@ impl Team {
             .iter()
             .enumerate()
             .map(|(i, r)| {
-                r.mass.clone().try_inverse().ok_or_else(|| {
-                    Error::invalid(
-                        "model",
-                        format!("model.robot[{i}].mass"),
-                        "matrix is singular",
-                    )
-                })
+                r.mass
+                    .clone()
+                    .try_inverse()
+                    .ok_or_else(|| Error::invalid("model", format!("model.robot[{i}].mass"), "matrix is singular"))
             })
             .collect::<Result<_>>()?;
         for (i, r) in self.robots.iter().enumerate() {
@@ -217,19 +207,13 @@ impl Team {
             let (stiff, damp) = match self.variant {
                 Variant::Paper => (mi * &r.stiffness / nn, -(mi * &r.damping) / nn),
                 Variant::Derived => (
-                    mi * &self.rotation_object
-                        * &gi_pinv
-                        * &r.grasp
-                        * &self.rotation_world
-                        * &r.stiffness,
+                    mi * &self.rotation_object * &gi_pinv * &r.grasp * &self.rotation_world * &r.stiffness,
                     -(mi * &r.damping),
                 ),
             };
             a.view_mut((row + 2 * n, row), (n, n)).copy_from(&stiff);
-            a.view_mut((row + 2 * n, row + n), (n, n))
-                .copy_from(&(-&stiff));
-            a.view_mut((row + 2 * n, row + 2 * n), (n, n))
-                .copy_from(&damp);
+            a.view_mut((row + 2 * n, row + n), (n, n)).copy_from(&(-&stiff));
+            a.view_mut((row + 2 * n, row + 2 * n), (n, n)).copy_from(&damp);
             // A_ij, j != i
             let coupling = mi * &self.rotation_object * &gi_pinv;
             for (j, rj) in self.robots.iter().enumerate() {
@@ -239,19 +223,16 @@ impl Team {
                 let blk = &coupling * &rj.grasp * &self.rotation_world * &rj.stiffness;
                 let col = j * 3 * n;
                 a.view_mut((row + 2 * n, col), (n, n)).copy_from(&blk);
-                a.view_mut((row + 2 * n, col + n), (n, n))
-                    .copy_from(&(-&blk));
+                a.view_mut((row + 2 * n, col + n), (n, n)).copy_from(&(-&blk));
             }
             // B_ii
             b.view_mut((row, ucol), (n, n)).copy_from(&eye);
-            b.view_mut((row + 2 * n, ucol), (n, n))
-                .copy_from(&(mi * &r.damping));
+            b.view_mut((row + 2 * n, ucol), (n, n)).copy_from(&(mi * &r.damping));
             let force = match self.variant {
                 Variant::Paper => -mi,
                 Variant::Derived => mi.clone(),
             };
-            b.view_mut((row + 2 * n, ucol + n), (n, n))
-                .copy_from(&force);
+            b.view_mut((row + 2 * n, ucol + n), (n, n)).copy_from(&force);
         }
         Ok(Continuous { a, b })
     }
@@ -262,19 +243,11 @@ fn check_square(source: &str, field: &str, m: &DMatrix<f64>, n: usize) -> Result
         return Err(Error::invalid(
             source,
             field,
-            format!(
-                "expected a {n}x{n} matrix, found {}x{}",
-                m.nrows(),
-                m.ncols()
-            ),
+            format!("expected a {n}x{n} matrix, found {}x{}", m.nrows(), m.ncols()),
         ));
     }
     if m.iter().any(|v| !v.is_finite()) {
-        return Err(Error::invalid(
-            source,
-            field,
-            "expected finite numbers, found NaN or infinity",
-        ));
+        return Err(Error::invalid(source, field, "expected finite numbers, found NaN or infinity"));
     }
     Ok(())
 }
@@ -317,9 +290,7 @@ mod tests {
             .flat_map(|i| (0..27).map(move |j| (i, j)))
             .filter(|&(i, j)| (p.a[(i, j)] - d.a[(i, j)]).abs() > 1e-14)
             .collect();
-        assert!(diff_a
-            .iter()
-            .all(|&(i, j)| i / 9 == j / 9 && i % 9 >= 6 && j % 9 >= 6 && i == j));
+        assert!(diff_a.iter().all(|&(i, j)| i / 9 == j / 9 && i % 9 >= 6 && j % 9 >= 6 && i == j));
         assert_eq!(diff_a.len(), 9);
         assert!((d.a[(6, 6)] + 2.0 * 3f64.sqrt()).abs() < 1e-14);
         assert_eq!(d.b[(6, 3)], 1.0);
@@ -330,11 +301,7 @@ mod tests {
         let team = paper_team(Variant::Paper);
         let m = team.continuous().unwrap();
         let layout = team.layout();
-        let xe = layout.rest_state(&[
-            vec![0.0, 2.0, 0.0],
-            vec![0.0, 3.0, 0.0],
-            vec![0.8, 2.5, 0.1],
-        ]);
+        let xe = layout.rest_state(&[vec![0.0, 2.0, 0.0], vec![0.0, 3.0, 0.0], vec![0.8, 2.5, 0.1]]);
         let ax = &m.a * nalgebra::DVector::from_vec(xe);
         assert!(ax.amax() < 1e-14);
     }
@@ -344,16 +311,9 @@ mod tests {
         let mut team = paper_team(Variant::Paper);
         team.robots[1].mass[(0, 0)] = -1.0;
         let err = team.validate("x.toml").unwrap_err().to_string();
-        assert!(
-            err.contains("x.toml") && err.contains("model.robot[1].mass"),
-            "{err}"
-        );
+        assert!(err.contains("x.toml") && err.contains("model.robot[1].mass"), "{err}");
         let mut team = paper_team(Variant::Paper);
         team.rotation_world[(0, 1)] = 0.5;
-        assert!(team
-            .validate("x.toml")
-            .unwrap_err()
-            .to_string()
-            .contains("rotation_world"));
+        assert!(team.validate("x.toml").unwrap_err().to_string().contains("rotation_world"));
     }
 }

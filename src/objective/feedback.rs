@@ -42,38 +42,22 @@ impl FeedbackGain {
     pub fn new(rollout: Rollout, starts: Vec<Vec<f64>>, mask: Option<&[bool]>) -> Result<Self> {
         let (nx, nu) = (rollout.nx(), rollout.nu());
         if starts.is_empty() {
-            return Err(Error::invalid(
-                "problem",
-                "starts",
-                "expected at least one start",
-            ));
+            return Err(Error::invalid("problem", "starts", "expected at least one start"));
         }
         if let Some(s) = starts.iter().find(|s| s.len() != nx) {
-            return Err(Error::shape(
-                "start state",
-                format!("{nx} entries"),
-                format!("{}", s.len()),
-            ));
+            return Err(Error::shape("start state", format!("{nx} entries"), format!("{}", s.len())));
         }
         let free: Vec<usize> = match mask {
             None => (0..nx * nu).collect(),
             Some(m) => {
                 if m.len() != nx * nu {
-                    return Err(Error::shape(
-                        "gain mask",
-                        format!("{nu}x{nx} entries"),
-                        format!("{}", m.len()),
-                    ));
+                    return Err(Error::shape("gain mask", format!("{nu}x{nx} entries"), format!("{}", m.len())));
                 }
                 (0..nx * nu).filter(|&i| m[i]).collect()
             }
         };
         if free.is_empty() {
-            return Err(Error::invalid(
-                "problem",
-                "synthesis.mask",
-                "the mask frees no entry of K",
-            ));
+            return Err(Error::invalid("problem", "synthesis.mask", "the mask frees no entry of K"));
         }
         Ok(FeedbackGain {
             rollout,
@@ -120,19 +104,10 @@ impl FeedbackGain {
     }
 
     fn with_workspace<R>(&self, f: impl FnOnce(&mut (Workspace, ColMat, ColMat)) -> R) -> R {
-        let mut ws = self
-            .pool
-            .lock()
-            .ok()
-            .and_then(|mut p| p.pop())
-            .unwrap_or_else(|| {
-                let (nx, nu) = (self.rollout.nx(), self.rollout.nu());
-                (
-                    self.rollout.workspace(),
-                    ColMat::zeros(nu, nx),
-                    ColMat::zeros(nu, nx),
-                )
-            });
+        let mut ws = self.pool.lock().ok().and_then(|mut p| p.pop()).unwrap_or_else(|| {
+            let (nx, nu) = (self.rollout.nx(), self.rollout.nu());
+            (self.rollout.workspace(), ColMat::zeros(nu, nx), ColMat::zeros(nu, nx))
+        });
         let r = f(&mut ws);
         if let Ok(mut p) = self.pool.lock() {
             p.push(ws);
@@ -149,15 +124,10 @@ impl FeedbackGain {
     pub fn breakdown_on(&self, gain: &ColMat, starts: &[Vec<f64>]) -> GainBreakdown {
         self.with_workspace(|(ws, _, _)| {
             self.rollout.load_gain(gain, ws);
-            let evals: Vec<Evaluation> = starts
-                .iter()
-                .map(|x0| self.rollout.run(gain, x0, ws, None))
-                .collect();
+            let evals: Vec<Evaluation> = starts.iter().map(|x0| self.rollout.run(gain, x0, ws, None)).collect();
             let m = evals.len() as f64;
             let nparts = self.rollout.costs.entries().len();
-            let parts: Vec<f64> = (0..nparts)
-                .map(|i| evals.iter().map(|e| e.parts[i]).sum::<f64>() / m)
-                .collect();
+            let parts: Vec<f64> = (0..nparts).map(|i| evals.iter().map(|e| e.parts[i]).sum::<f64>() / m).collect();
             let total = evals.iter().map(|e| e.total).sum::<f64>() / m;
             GainBreakdown {
                 parts,
@@ -182,9 +152,7 @@ impl FeedbackGain {
         let w = 1.0 / self.starts.len() as f64;
         let mut total = 0.0;
         for x0 in &self.starts {
-            let ev = self
-                .rollout
-                .run(gain, x0, ws, grad.as_deref_mut().map(|g| (g, w)));
+            let ev = self.rollout.run(gain, x0, ws, grad.as_deref_mut().map(|g| (g, w)));
             if ev.diverged_at.is_some() {
                 if let Some(g) = grad.as_deref_mut() {
                     g.data.fill(0.0);

@@ -18,9 +18,7 @@
 
 use crate::cost::Entry;
 use crate::cost::{CostSum, Horizon, Stage};
-use crate::linalg::{
-    columns, columns_mut, gemm, propagate_adjoint, propagate_forward, ColMat, PaddedMat,
-};
+use crate::linalg::{columns, columns_mut, gemm, propagate_adjoint, propagate_forward, ColMat, PaddedMat};
 use crate::model::Discrete;
 
 /// Everything a rollout needs: the sampled plant, the goal, the cost and the horizon.
@@ -74,12 +72,7 @@ pub const DIVERGENCE_FACTOR: f64 = 1e50;
 impl Rollout {
     /// A rollout of `steps` steps of `plant` towards `goal` under `costs`.
     pub fn new(plant: Discrete, goal: Vec<f64>, costs: CostSum, steps: usize) -> Self {
-        Rollout {
-            plant,
-            goal,
-            costs,
-            steps,
-        }
+        Rollout { plant, goal, costs, steps }
     }
 
     /// Number of states.
@@ -121,26 +114,14 @@ impl Rollout {
     pub fn load_gain(&self, gain: &ColMat, ws: &mut Workspace) {
         assert_eq!((gain.rows, gain.cols), (self.nu(), self.nx()), "gain shape");
         ws.acl.data.copy_from_slice(&self.plant.ad.data);
-        gemm(
-            ws.acl.view_mut(),
-            true,
-            self.plant.bd.view(),
-            gain.view(),
-            -1.0,
-        );
+        gemm(ws.acl.view_mut(), true, self.plant.bd.view(), gain.view(), -1.0);
         ws.acl_tiled.load(&ws.acl.data, false);
         ws.aclt_tiled.load(&ws.acl.data, true);
     }
 
     /// Simulates from `x0` with the gain loaded by [`Rollout::load_gain`] and returns
     /// the cost. With `grad = Some((g, w))`, adds `w * dJ/dK` to `g` (`nu x nx`).
-    pub fn run(
-        &self,
-        gain: &ColMat,
-        x0: &[f64],
-        ws: &mut Workspace,
-        grad: Option<(&mut ColMat, f64)>,
-    ) -> Evaluation {
+    pub fn run(&self, gain: &ColMat, x0: &[f64], ws: &mut Workspace, grad: Option<(&mut ColMat, f64)>) -> Evaluation {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let entries = self.costs.entries();
         for (e, (x, g)) in ws.e[..nx].iter_mut().zip(x0.iter().zip(&self.goal)) {
@@ -179,11 +160,7 @@ impl Rollout {
             inputs: &ws.u,
             weights: &ws.quadrature,
         };
-        let parts = accumulate(
-            entries,
-            &horizon,
-            grad.is_some().then_some((&mut ws.gx[..], &mut ws.gu[..])),
-        );
+        let parts = accumulate(entries, &horizon, grad.is_some().then_some((&mut ws.gx[..], &mut ws.gu[..])));
         let total = parts.iter().sum();
 
         if let Some((g, w)) = grad {
@@ -229,13 +206,7 @@ impl Rollout {
         }
         // No bound: a diverging trajectory is returned as it is (its cost says inf).
         let _ = propagate_forward(&ws.acl_tiled, &mut ws.e, self.steps, f64::INFINITY);
-        gemm(
-            columns_mut(&mut ws.u, nu, 0, m),
-            false,
-            gain.view(),
-            columns(&ws.e, nx, 0, m),
-            -1.0,
-        );
+        gemm(columns_mut(&mut ws.u, nu, 0, m), false, gain.view(), columns(&ws.e, nx, 0, m), -1.0);
         let mut states = ColMat {
             rows: nx,
             cols: m,
@@ -259,11 +230,7 @@ impl Rollout {
 
 /// Every entry's part over `horizon` (running terms) or at its last column (terminal
 /// terms). With `grad`, adds the gradients into its columns.
-fn accumulate(
-    entries: &[Entry],
-    horizon: &Horizon<'_>,
-    mut grad: Option<(&mut [f64], &mut [f64])>,
-) -> Vec<f64> {
+fn accumulate(entries: &[Entry], horizon: &Horizon<'_>, mut grad: Option<(&mut [f64], &mut [f64])>) -> Vec<f64> {
     let nx = horizon.nx;
     let m = horizon.weights.len();
     let last = (m - 1) * nx..m * nx;
@@ -275,13 +242,11 @@ fn accumulate(
             w * match (entry.stage, g) {
                 (Stage::Running, g) => entry.term.accumulate(horizon, w, g),
                 (Stage::Terminal, None) => entry.term.value(&horizon.states[last.clone()], &[]),
-                (Stage::Terminal, Some((gx, _))) => entry.term.value_and_gradient(
-                    &horizon.states[last.clone()],
-                    &[],
-                    w,
-                    &mut gx[last.clone()],
-                    &mut [],
-                ),
+                (Stage::Terminal, Some((gx, _))) => {
+                    entry
+                        .term
+                        .value_and_gradient(&horizon.states[last.clone()], &[], w, &mut gx[last.clone()], &mut [])
+                }
             }
         })
         .collect()

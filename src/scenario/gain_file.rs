@@ -8,10 +8,7 @@ use std::path::Path;
 
 /// Reads a `rows x cols` matrix of finite numbers.
 pub fn read_matrix(path: &Path, rows: usize, cols: usize) -> Result<ColMat> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-        path: path.into(),
-        source,
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.into(), source })?;
     parse_matrix(&text, &path.display().to_string(), rows, cols)
 }
 
@@ -25,8 +22,7 @@ pub fn parse_matrix(text: &str, source: &str, rows: usize, cols: usize) -> Resul
     let mut m = ColMat::zeros(rows, cols);
     let mut count = 0;
     for (i, record) in reader.records().enumerate() {
-        let record =
-            record.map_err(|e| Error::invalid(source, format!("row {}", i + 1), e.to_string()))?;
+        let record = record.map_err(|e| Error::invalid(source, format!("row {}", i + 1), e.to_string()))?;
         if record.len() == 1 && record[0].is_empty() {
             continue;
         }
@@ -110,14 +106,8 @@ pub fn write_matrix(path: &Path, m: &ColMat) -> Result<()> {
 /// Writes bytes to `path` through a temporary file and a rename, so a reader never
 /// sees half a file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let err = |source| Error::Write {
-        path: path.into(),
-        source,
-    };
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
+    let err = |source| Error::Write { path: path.into(), source };
+    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
     let mut f = std::fs::File::create(&tmp).map_err(err)?;
     f.write_all(bytes).map_err(err)?;
     f.sync_all().map_err(err)?;
@@ -134,20 +124,10 @@ mod tests {
         let text = format_matrix(&m);
         assert_eq!(parse_matrix(&text, "g.csv", 2, 3).unwrap(), m);
         let e = parse_matrix(&text, "g.csv", 3, 3).unwrap_err().to_string();
-        assert!(
-            e.contains("expected 3 rows of 3 columns, found 2 rows"),
-            "{e}"
-        );
-        let e = parse_matrix("1,2\n3,4,5\n", "g.csv", 2, 2)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("row 2") && e.contains("expected 2 columns, found 3 columns"),
-            "{e}"
-        );
-        let e = parse_matrix("1,x\n", "g.csv", 1, 2)
-            .unwrap_err()
-            .to_string();
+        assert!(e.contains("expected 3 rows of 3 columns, found 2 rows"), "{e}");
+        let e = parse_matrix("1,2\n3,4,5\n", "g.csv", 2, 2).unwrap_err().to_string();
+        assert!(e.contains("row 2") && e.contains("expected 2 columns, found 3 columns"), "{e}");
+        let e = parse_matrix("1,x\n", "g.csv", 1, 2).unwrap_err().to_string();
         assert!(e.contains("row 1, column 2") && e.contains("`x`"), "{e}");
         assert!(parse_matrix("1,inf\n", "g.csv", 1, 2).is_err());
         assert!(parse_matrix("1,NaN\n", "g.csv", 1, 2).is_err());

@@ -8,12 +8,7 @@ pub fn boundary_points(corners: &[Vec<f64>], spacing: f64) -> Vec<Vec<f64>> {
     let m = corners.len();
     let seg = |i: usize| -> (Vec<f64>, Vec<f64>, f64) {
         let (a, b) = (&corners[i], &corners[(i + 1) % m]);
-        let len = a
-            .iter()
-            .zip(b)
-            .map(|(x, y)| (y - x) * (y - x))
-            .sum::<f64>()
-            .sqrt();
+        let len = a.iter().zip(b).map(|(x, y)| (y - x) * (y - x)).sum::<f64>().sqrt();
         (a.clone(), b.clone(), len)
     };
     let perimeter: f64 = (0..m).map(|i| seg(i).2).sum();
@@ -61,12 +56,7 @@ mod tests {
 
     #[test]
     fn rectangle_boundary_has_forty_points_at_half_spacing() {
-        let corners = vec![
-            vec![2.0, -2.0],
-            vec![2.0, 4.0],
-            vec![-2.0, 4.0],
-            vec![-2.0, -2.0],
-        ];
+        let corners = vec![vec![2.0, -2.0], vec![2.0, 4.0], vec![-2.0, 4.0], vec![-2.0, -2.0]];
         let pts = boundary_points(&corners, 0.5);
         assert_eq!(pts.len(), 40);
         assert_eq!(pts[0], vec![2.0, -2.0]);
@@ -79,20 +69,11 @@ mod tests {
 
     #[test]
     fn placed_formation_keeps_shape_and_hits_target() {
-        let tri = vec![
-            vec![0.0, 2.0, 0.0],
-            vec![0.0, 3.0, 0.0],
-            vec![3f64.sqrt() / 2.0, 2.5, 0.0],
-        ];
+        let tri = vec![vec![0.0, 2.0, 0.0], vec![0.0, 3.0, 0.0], vec![3f64.sqrt() / 2.0, 2.5, 0.0]];
         let placed = place_formation(&tri, std::f64::consts::FRAC_PI_2, &[0.0, 0.0, 0.0]);
         let c = centroid(&placed);
         assert!(c.iter().all(|v| v.abs() < 1e-15));
-        let d = |p: &[Vec<f64>], i: usize, j: usize| {
-            p[i].iter()
-                .zip(&p[j])
-                .map(|(a, b)| (a - b) * (a - b))
-                .sum::<f64>()
-        };
+        let d = |p: &[Vec<f64>], i: usize, j: usize| p[i].iter().zip(&p[j]).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
         for (i, j) in [(0, 1), (0, 2), (1, 2)] {
             assert!((d(&placed, i, j) - d(&tri, i, j)).abs() < 1e-14);
         }

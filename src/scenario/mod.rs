@@ -110,10 +110,7 @@ impl Scenario {
     /// Reads and validates a problem file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.into(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.into(), source })?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         Self::from_toml(&text, &path.display().to_string(), &base)
     }
@@ -137,10 +134,7 @@ impl Scenario {
         }
         let count = f.model.robots;
         if count < 2 {
-            return Err(bad(
-                "model.robots",
-                format!("expected at least 2 robots, found {count}"),
-            ));
+            return Err(bad("model.robots", format!("expected at least 2 robots, found {count}")));
         }
         let mat = |v: &toml::Value, field: &str| matrix(v, n, source, field);
         let mass = mat(&f.model.mass, "model.mass")?;
@@ -201,10 +195,7 @@ impl Scenario {
         if f.formation.goal.len() != count {
             return Err(bad(
                 "formation.goal",
-                format!(
-                    "expected {count} positions (one per robot), found {}",
-                    f.formation.goal.len()
-                ),
+                format!("expected {count} positions (one per robot), found {}", f.formation.goal.len()),
             ));
         }
         let goal: Vec<Vec<f64>> = f
@@ -220,17 +211,11 @@ impl Scenario {
             if a >= count || b >= count {
                 return Err(bad(
                     &field,
-                    format!(
-                        "edge ({a}, {b}) names a robot that does not exist (robots are 0..{})",
-                        count - 1
-                    ),
+                    format!("edge ({a}, {b}) names a robot that does not exist (robots are 0..{})", count - 1),
                 ));
             }
             if a == b {
-                return Err(bad(
-                    &field,
-                    format!("edge ({a}, {b}) joins a robot to itself"),
-                ));
+                return Err(bad(&field, format!("edge ({a}, {b}) joins a robot to itself")));
             }
             let e = (a.min(b), a.max(b));
             if edges.contains(&e) {
@@ -253,11 +238,10 @@ impl Scenario {
         // cost
         let nx = 3 * n * count;
         let nu = 2 * n * count;
-        let weight =
-            |v: &toml::Value, dim: usize, field: &str, definite: bool| -> Result<SymWeight> {
-                let m = matrix(v, dim, source, field)?;
-                SymWeight::from_matrix(m, definite).map_err(|d| bad(field, d.to_string()))
-            };
+        let weight = |v: &toml::Value, dim: usize, field: &str, definite: bool| -> Result<SymWeight> {
+            let m = matrix(v, dim, source, field)?;
+            SymWeight::from_matrix(m, definite).map_err(|d| bad(field, d.to_string()))
+        };
         let ne = formation.edges.len();
         let edge_length = match &f.cost.edge_length {
             None => None,
@@ -273,11 +257,7 @@ impl Scenario {
                         }
                         l.clone()
                     }
-                    None => formation
-                        .goal_lengths_squared()
-                        .iter()
-                        .map(|d| d.sqrt())
-                        .collect(),
+                    None => formation.goal_lengths_squared().iter().map(|d| d.sqrt()).collect(),
                 };
                 Some((w, d))
             }
@@ -293,10 +273,7 @@ impl Scenario {
         // time
         let horizon = f.time.horizon;
         if !(horizon.is_finite() && horizon > 0.0) {
-            return Err(bad(
-                "time.horizon",
-                format!("expected a finite number > 0, found {horizon}"),
-            ));
+            return Err(bad("time.horizon", format!("expected a finite number > 0, found {horizon}")));
         }
         check_step(horizon, f.time.step, source)?;
 
@@ -321,10 +298,7 @@ impl Scenario {
             p => {
                 let m = gain_file::read_mask(&base.join(p), nu, nx)?;
                 if !m.iter().any(|v| *v) {
-                    return Err(bad(
-                        "synthesis.mask",
-                        format!("the mask `{p}` frees no entry of K"),
-                    ));
+                    return Err(bad("synthesis.mask", format!("the mask `{p}` frees no entry of K")));
                 }
                 Some(m)
             }
@@ -396,32 +370,21 @@ impl Scenario {
         let w = &self.weights;
         let mut sum = CostSum::new();
         let fresh = "cost names are distinct and weights are 1";
-        sum.add_terminal(
-            "terminal",
-            1.0,
-            StateError::new(w.terminal.clone(), goal.clone()),
-        )
-        .expect(fresh);
+        sum.add_terminal("terminal", 1.0, StateError::new(w.terminal.clone(), goal.clone()))
+            .expect(fresh);
         sum.add_running(
             "rigidity",
             1.0,
             RigidityPenalty::new(layout, self.formation.edges.clone(), w.rigidity.clone()),
         )
         .expect(fresh);
-        sum.add_running("input", 1.0, InputEffort::new(w.input.clone()))
-            .expect(fresh);
-        sum.add_running("state", 1.0, StateError::new(w.state.clone(), goal))
-            .expect(fresh);
+        sum.add_running("input", 1.0, InputEffort::new(w.input.clone())).expect(fresh);
+        sum.add_running("state", 1.0, StateError::new(w.state.clone(), goal)).expect(fresh);
         if let Some((weights, lengths)) = &w.edge_length {
             sum.add_running(
                 "edge_length",
                 1.0,
-                EdgeLengthPenalty::new(
-                    layout,
-                    self.formation.edges.clone(),
-                    lengths.clone(),
-                    weights.clone(),
-                ),
+                EdgeLengthPenalty::new(layout, self.formation.edges.clone(), lengths.clone(), weights.clone()),
             )
             .expect(fresh);
         }
@@ -452,10 +415,7 @@ impl Scenario {
                     Error::invalid(
                         "command line",
                         "--start",
-                        format!(
-                            "expected a start index below {}, found {i}",
-                            self.starts.len()
-                        ),
+                        format!("expected a start index below {}, found {i}", self.starts.len()),
                     )
                 })?;
                 vec![self.start_state(s)]
@@ -487,9 +447,7 @@ fn check_step(horizon: f64, h: f64, source: &str) -> Result<()> {
         return Err(Error::invalid(
             source,
             "time.step",
-            format!(
-                "expected horizon / step to be a whole number, found {horizon} / {h} = {ratio}"
-            ),
+            format!("expected horizon / step to be a whole number, found {horizon} / {h} = {ratio}"),
         ));
     }
     Ok(())
@@ -516,8 +474,7 @@ fn number(v: &toml::Value) -> Option<f64> {
 
 /// A scalar (times I), a diagonal list, or a full list of rows.
 fn matrix(v: &toml::Value, n: usize, source: &str, field: &str) -> Result<ColMat> {
-    let expected =
-        format!("expected a number, a list of {n} numbers (diagonal) or {n} rows of {n} numbers");
+    let expected = format!("expected a number, a list of {n} numbers (diagonal) or {n} rows of {n} numbers");
     let bad = |msg: String| Error::invalid(source, field, msg);
     let finite = |x: f64| {
         if x.is_finite() {
@@ -535,20 +492,10 @@ fn matrix(v: &toml::Value, n: usize, source: &str, field: &str) -> Result<ColMat
     };
     if items.iter().all(|x| number(x).is_some()) {
         if items.len() != n {
-            return Err(bad(format!(
-                "{expected}, found a list of {} numbers",
-                items.len()
-            )));
+            return Err(bad(format!("{expected}, found a list of {} numbers", items.len())));
         }
-        let d: Vec<f64> = items
-            .iter()
-            .map(|x| finite(number(x).unwrap_or(f64::NAN)))
-            .collect::<Result<_>>()?;
-        return Ok(ColMat::from_fn(
-            n,
-            n,
-            |i, j| if i == j { d[i] } else { 0.0 },
-        ));
+        let d: Vec<f64> = items.iter().map(|x| finite(number(x).unwrap_or(f64::NAN))).collect::<Result<_>>()?;
+        return Ok(ColMat::from_fn(n, n, |i, j| if i == j { d[i] } else { 0.0 }));
     }
     if items.len() != n {
         return Err(bad(format!("{expected}, found {} rows", items.len())));
@@ -556,27 +503,13 @@ fn matrix(v: &toml::Value, n: usize, source: &str, field: &str) -> Result<ColMat
     let mut m = ColMat::zeros(n, n);
     for (i, row) in items.iter().enumerate() {
         let toml::Value::Array(row) = row else {
-            return Err(bad(format!(
-                "{expected}, found a {} in row {}",
-                row.type_str(),
-                i + 1
-            )));
+            return Err(bad(format!("{expected}, found a {} in row {}", row.type_str(), i + 1)));
         };
         if row.len() != n {
-            return Err(bad(format!(
-                "{expected}, found {} numbers in row {}",
-                row.len(),
-                i + 1
-            )));
+            return Err(bad(format!("{expected}, found {} numbers in row {}", row.len(), i + 1)));
         }
         for (j, x) in row.iter().enumerate() {
-            let x = number(x).ok_or_else(|| {
-                bad(format!(
-                    "{expected}, found a {} in row {}",
-                    x.type_str(),
-                    i + 1
-                ))
-            })?;
+            let x = number(x).ok_or_else(|| bad(format!("{expected}, found a {} in row {}", x.type_str(), i + 1)))?;
             m.set(i, j, finite(x)?);
         }
     }
@@ -590,15 +523,9 @@ fn per_edge(v: &toml::Value, edges: usize, source: &str, field: &str) -> Result<
         (Some(x), _) => vec![x; edges],
         (None, toml::Value::Array(items)) if items.len() == edges => items
             .iter()
-            .map(|x| {
-                number(x).ok_or_else(|| bad(format!("expected numbers, found a {}", x.type_str())))
-            })
+            .map(|x| number(x).ok_or_else(|| bad(format!("expected numbers, found a {}", x.type_str()))))
             .collect::<Result<_>>()?,
-        _ => {
-            return Err(bad(format!(
-                "expected a number or a list of {edges} numbers (one per edge)"
-            )))
-        }
+        _ => return Err(bad(format!("expected a number or a list of {edges} numbers (one per edge)"))),
     };
     if let Some(x) = vals.iter().find(|x| !(x.is_finite() && **x >= 0.0)) {
         return Err(bad(format!("expected finite weights >= 0, found {x}")));
@@ -609,11 +536,7 @@ fn per_edge(v: &toml::Value, edges: usize, source: &str, field: &str) -> Result<
 /// A point of dimension n; for n = 3, `planar` also accepts 2 coordinates (z = 0).
 fn point(p: &[f64], n: usize, source: &str, field: &str, planar: bool) -> Result<Vec<f64>> {
     if let Some(x) = p.iter().find(|x| !x.is_finite()) {
-        return Err(Error::invalid(
-            source,
-            field,
-            format!("expected finite coordinates, found {x}"),
-        ));
+        return Err(Error::invalid(source, field, format!("expected finite coordinates, found {x}")));
     }
     if p.len() == n {
         return Ok(p.to_vec());
@@ -621,11 +544,7 @@ fn point(p: &[f64], n: usize, source: &str, field: &str, planar: bool) -> Result
     if planar && n == 3 && p.len() == 2 {
         return Ok(vec![p[0], p[1], 0.0]);
     }
-    let also = if planar && n == 3 {
-        " (or 2: z = 0)"
-    } else {
-        ""
-    };
+    let also = if planar && n == 3 { " (or 2: z = 0)" } else { "" };
     Err(Error::invalid(
         source,
         field,
@@ -633,13 +552,7 @@ fn point(p: &[f64], n: usize, source: &str, field: &str, planar: bool) -> Result
     ))
 }
 
-fn start_groups(
-    groups: &[StartGroup],
-    formation: &Formation,
-    n: usize,
-    source: &str,
-    key: &str,
-) -> Result<Vec<Start>> {
+fn start_groups(groups: &[StartGroup], formation: &Formation, n: usize, source: &str, key: &str) -> Result<Vec<Start>> {
     let mut out = Vec::new();
     for (g, group) in groups.iter().enumerate() {
         let field = |name: &str| format!("{key}[{g}].{name}");
@@ -665,10 +578,7 @@ fn start_groups(
                 .collect()
         };
         match group {
-            StartGroup::Centroids {
-                centroids,
-                rotation,
-            } => {
+            StartGroup::Centroids { centroids, rotation } => {
                 check_rotation(*rotation)?;
                 out.extend(centred(centroids, *rotation, "centroids")?);
             }
@@ -714,11 +624,7 @@ fn start_groups(
                         return Err(Error::invalid(
                             source,
                             &f,
-                            format!(
-                                "expected {} positions (one per robot), found {}",
-                                formation.goal.len(),
-                                s.len()
-                            ),
+                            format!("expected {} positions (one per robot), found {}", formation.goal.len(), s.len()),
                         ));
                     }
                     let ps = s
