@@ -40,9 +40,6 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
-    /// A solver reported a failure.
-    #[error("solver {solver}: {message}")]
-    Solver { solver: String, message: String },
     #[error(transparent)]
     Csv(#[from] csv::Error),
     #[error(transparent)]

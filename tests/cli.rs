@@ -78,33 +78,24 @@ fn gain_file_is_read_and_checked() {
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(out.starts_with("start,J,terminal,rigidity,input,state"));
-    std::fs::write(d.join("short.csv"), good.lines().take(17).collect::<Vec<_>>().join("\n")).unwrap();
-    expect_error(
-        &[
-            problem("paper-table1.toml").to_str().unwrap(),
-            "--gain",
-            d.join("short.csv").to_str().unwrap(),
-        ],
-        &["short.csv", "expected 18 rows of 27 columns, found 17 rows"],
-    );
-    std::fs::write(d.join("wide.csv"), good.replacen('\n', ",0\n", 1)).unwrap();
-    expect_error(
-        &[
-            problem("paper-table1.toml").to_str().unwrap(),
-            "--gain",
-            d.join("wide.csv").to_str().unwrap(),
-        ],
-        &["row 1", "expected 27 columns, found 28"],
-    );
-    std::fs::write(d.join("nan.csv"), good.replacen("-0.005", "NaN", 1)).unwrap();
-    expect_error(
-        &[
-            problem("paper-table1.toml").to_str().unwrap(),
-            "--gain",
-            d.join("nan.csv").to_str().unwrap(),
-        ],
-        &["nan.csv", "finite"],
-    );
+    let table1 = problem("paper-table1.toml");
+    let bad: [(&str, String, &[&str]); 3] = [
+        (
+            "short.csv",
+            good.lines().take(17).collect::<Vec<_>>().join("\n"),
+            &["short.csv", "expected 18 rows of 27 columns, found 17 rows"],
+        ),
+        (
+            "wide.csv",
+            good.replacen('\n', ",0\n", 1),
+            &["row 1", "expected 27 columns, found 28"],
+        ),
+        ("nan.csv", good.replacen("-0.005", "NaN", 1), &["nan.csv", "finite"]),
+    ];
+    for (name, text, needles) in bad {
+        std::fs::write(d.join(name), text).unwrap();
+        expect_error(&[table1.to_str().unwrap(), "--gain", d.join(name).to_str().unwrap()], needles);
+    }
 }
 
 #[test]

@@ -43,12 +43,15 @@ impl CostTerm for StateError {
 #[derive(Clone, Debug)]
 pub struct InputEffort {
     weight: SymWeight,
+    /// The zero reference of the shared quadratic form.
+    zero: Vec<f64>,
 }
 
 impl InputEffort {
     /// An input-effort term with weight R.
     pub fn new(weight: SymWeight) -> Self {
-        InputEffort { weight }
+        let zero = vec![0.0; weight.dim()];
+        InputEffort { weight, zero }
     }
 
     /// The weight matrix.
@@ -59,10 +62,10 @@ impl InputEffort {
 
 impl CostTerm for InputEffort {
     fn value(&self, _x: &[f64], u: &[f64]) -> f64 {
-        self.weight.quad(u)
+        self.weight.quad_shifted(u, &self.zero)
     }
 
     fn value_and_gradient(&self, _x: &[f64], u: &[f64], scale: f64, _gx: &mut [f64], gu: &mut [f64]) -> f64 {
-        self.weight.quad_and_gradient(u, scale, gu)
+        self.weight.quad_shifted_and_gradient(u, &self.zero, scale, gu)
     }
 }

@@ -111,88 +111,49 @@ impl SymWeight {
         Ok(SymWeight::Diagonal(d))
     }
 
-    /// `v^T W v`.
-    #[inline]
+    /// `v^T W v` (a convenience: it allocates a zero reference; hot paths use
+    /// [`SymWeight::quad_shifted`]).
     pub fn quad(&self, v: &[f64]) -> f64 {
-        match self {
-            SymWeight::Diagonal(d) => d.iter().zip(v).map(|(w, x)| w * x * x).sum(),
-            SymWeight::Dense(m) => {
-                let mut s = 0.0;
-                for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
-                    let cv: f64 = col.iter().zip(v).map(|(a, x)| a * x).sum();
-                    s += cv * v[j];
-                }
-                s
-            }
-        }
-    }
-
-    /// Returns `v^T W v` and adds `scale * 2 W v` to `g`.
-    #[inline]
-    pub fn quad_and_gradient(&self, v: &[f64], scale: f64, g: &mut [f64]) -> f64 {
-        match self {
-            SymWeight::Diagonal(d) => {
-                let mut s = 0.0;
-                for ((w, x), gi) in d.iter().zip(v).zip(g.iter_mut()) {
-                    let wx = w * x;
-                    s += wx * x;
-                    *gi += 2.0 * scale * wx;
-                }
-                s
-            }
-            SymWeight::Dense(m) => {
-                let mut s = 0.0;
-                for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
-                    // W symmetric: column j of W is row j.
-                    let wv: f64 = col.iter().zip(v).map(|(a, x)| a * x).sum();
-                    s += wv * v[j];
-                    g[j] += 2.0 * scale * wv;
-                }
-                s
-            }
-        }
+        self.quad_shifted(v, &vec![0.0; v.len()])
     }
 
     /// `(x - r)^T W (x - r)`, without forming `x - r`.
     #[inline]
     pub fn quad_shifted(&self, x: &[f64], r: &[f64]) -> f64 {
-        match self {
-            SymWeight::Diagonal(d) => d.iter().zip(x).zip(r).map(|((w, xi), ri)| w * (xi - ri) * (xi - ri)).sum(),
-            SymWeight::Dense(m) => {
-                let mut s = 0.0;
-                for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
-                    let wv: f64 = col.iter().zip(x).zip(r).map(|((a, xi), ri)| a * (xi - ri)).sum();
-                    s += wv * (x[j] - r[j]);
-                }
-                s
-            }
-        }
+        self.form(x, r, |_, _| {})
     }
 
     /// Returns `(x - r)^T W (x - r)` and adds `scale * 2 W (x - r)` to `g`.
     #[inline]
     pub fn quad_shifted_and_gradient(&self, x: &[f64], r: &[f64], scale: f64, g: &mut [f64]) -> f64 {
+        self.form(x, r, |i, we| g[i] += 2.0 * scale * we)
+    }
+
+    /// The quadratic form behind both methods above: `e^T W e` with `e = x - r`,
+    /// handing `(i, (W e)_i)` to `add` for the gradient. Generic and always inlined,
+    /// so each caller gets its own loop.
+    #[inline(always)]
+    fn form(&self, x: &[f64], r: &[f64], mut add: impl FnMut(usize, f64)) -> f64 {
+        let mut s = 0.0;
         match self {
             SymWeight::Diagonal(d) => {
-                let mut s = 0.0;
-                for (((w, xi), ri), gi) in d.iter().zip(x).zip(r).zip(g.iter_mut()) {
+                for (i, ((w, xi), ri)) in d.iter().zip(x).zip(r).enumerate() {
                     let e = xi - ri;
                     let we = w * e;
                     s += we * e;
-                    *gi += 2.0 * scale * we;
+                    add(i, we);
                 }
-                s
             }
             SymWeight::Dense(m) => {
-                let mut s = 0.0;
-                for (j, col) in m.data.chunks_exact(m.rows).enumerate() {
+                for (j, ((col, xj), rj)) in m.data.chunks_exact(m.rows).zip(x).zip(r).enumerate() {
+                    // W symmetric: column j of W is row j.
                     let wv: f64 = col.iter().zip(x).zip(r).map(|((a, xi), ri)| a * (xi - ri)).sum();
-                    s += wv * (x[j] - r[j]);
-                    g[j] += 2.0 * scale * wv;
+                    s += wv * (xj - rj);
+                    add(j, wv);
                 }
-                s
             }
         }
+        s
     }
 
     /// The full matrix.
@@ -247,7 +208,7 @@ mod tests {
         let want = 2.0 * 0.09 + 2.0 * 0.5 * 0.3 * -1.2 + 1.44;
         assert!((w.quad(&v) - want).abs() < 1e-14);
         let mut g = [0.0; 2];
-        let val = w.quad_and_gradient(&v, 0.5, &mut g);
+        let val = w.quad_shifted_and_gradient(&v, &[0.0; 2], 0.5, &mut g);
         assert!((val - want).abs() < 1e-14);
         assert!((g[0] - (2.0 * 0.3 + 0.5 * -1.2)).abs() < 1e-14);
         assert!((g[1] - (0.5 * 0.3 + -1.2)).abs() < 1e-14);

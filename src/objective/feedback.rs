@@ -85,9 +85,7 @@ impl FeedbackGain {
     /// Parameters to the full gain.
     pub fn gain(&self, p: &[f64]) -> ColMat {
         let mut k = ColMat::zeros(self.rollout.nu(), self.rollout.nx());
-        for (&i, &v) in self.free.iter().zip(p) {
-            k.data[i] = v;
-        }
+        self.load_params(p, &mut k);
         k
     }
 

@@ -119,15 +119,21 @@ impl Rollout {
         ws.aclt_tiled.load(&ws.acl.data, true);
     }
 
+    /// Writes `e_0 = x0 - x_e` into the first column and returns `max(1, |e_0|_inf)`.
+    fn set_initial_error(&self, x0: &[f64], ws: &mut Workspace) -> f64 {
+        let nx = self.nx();
+        for (e, (x, g)) in ws.e[..nx].iter_mut().zip(x0.iter().zip(&self.goal)) {
+            *e = x - g;
+        }
+        ws.e[..nx].iter().fold(1.0_f64, |m, v| m.max(v.abs()))
+    }
+
     /// Simulates from `x0` with the gain loaded by [`Rollout::load_gain`] and returns
     /// the cost. With `grad = Some((g, w))`, adds `w * dJ/dK` to `g` (`nu x nx`).
     pub fn run(&self, gain: &ColMat, x0: &[f64], ws: &mut Workspace, grad: Option<(&mut ColMat, f64)>) -> Evaluation {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let entries = self.costs.entries();
-        for (e, (x, g)) in ws.e[..nx].iter_mut().zip(x0.iter().zip(&self.goal)) {
-            *e = x - g;
-        }
-        let e0 = ws.e[..nx].iter().fold(1.0_f64, |m, v| m.max(v.abs()));
+        let e0 = self.set_initial_error(x0, ws);
         if let Some(k) = propagate_forward(&ws.acl_tiled, &mut ws.e, n, DIVERGENCE_FACTOR * e0) {
             return Evaluation {
                 total: f64::INFINITY,
@@ -201,9 +207,7 @@ impl Rollout {
         let mut ws = self.workspace();
         self.load_gain(gain, &mut ws);
         let (nx, nu, m) = (self.nx(), self.nu(), self.steps + 1);
-        for (e, (x, g)) in ws.e[..nx].iter_mut().zip(x0.iter().zip(&self.goal)) {
-            *e = x - g;
-        }
+        self.set_initial_error(x0, &mut ws);
         // No bound: a diverging trajectory is returned as it is (its cost says inf).
         let _ = propagate_forward(&ws.acl_tiled, &mut ws.e, self.steps, f64::INFINITY);
         gemm(columns_mut(&mut ws.u, nu, 0, m), false, gain.view(), columns(&ws.e, nx, 0, m), -1.0);

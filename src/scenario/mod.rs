@@ -455,13 +455,12 @@ fn check_step(horizon: f64, h: f64, source: &str) -> Result<()> {
 
 /// toml's messages span several lines (with a source excerpt); keep them on one.
 fn one_line(msg: &str) -> String {
-    let mut parts: Vec<&str> = msg
-        .lines()
+    // Drop the excerpt's gutter and caret lines (`|`, `^^^`), keep the rest.
+    msg.lines()
         .map(str::trim)
-        .filter(|l| !l.is_empty() && !l.starts_with('|') && *l != "|")
-        .collect();
-    parts.retain(|l| !l.chars().all(|c| c == '^' || c == ' ' || c == '|'));
-    parts.join(": ").replace(": :", ":")
+        .filter(|l| !l.is_empty() && !l.chars().all(|c| c == '^' || c == ' ' || c == '|'))
+        .collect::<Vec<_>>()
+        .join(": ")
 }
 
 fn number(v: &toml::Value) -> Option<f64> {
