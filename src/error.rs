@@ -40,10 +40,19 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A solver failed in a way the run could not recover from.
+    #[error("solver: {0}")]
+    Solver(String),
     #[error(transparent)]
     Csv(#[from] csv::Error),
     #[error(transparent)]
     Json(#[from] serde_json::Error),
+}
+
+impl From<argmin::core::Error> for Error {
+    fn from(e: argmin::core::Error) -> Self {
+        Error::Solver(e.to_string())
+    }
 }
 
 impl Error {

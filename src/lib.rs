@@ -18,5 +18,7 @@ pub mod model;
 pub mod objective;
 pub mod rollout;
 pub mod scenario;
+pub mod solvers;
+pub mod synthesis;
 
 pub use error::{Error, Result};

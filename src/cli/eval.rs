@@ -1,6 +1,6 @@
 //! `trajbench eval`.
 
-use super::{num, Format};
+use super::{json_num, num, Format};
 use crate::error::{Error, Result};
 use crate::model::Variant;
 use crate::objective::gradient_check;
@@ -153,9 +153,6 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-fn json_num(x: f64) -> serde_json::Value {
-    serde_json::Number::from_f64(x).map_or(serde_json::Value::Null, serde_json::Value::Number)
-}
 
 fn start_json(index: usize, ev: &Evaluation, names: &[String]) -> serde_json::Value {
     let mut o = serde_json::Map::new();

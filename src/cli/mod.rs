@@ -1,6 +1,7 @@
 //! The command line: parses arguments, calls the library, prints. No numerics here.
 
 mod eval;
+mod synthesize;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use std::process::ExitCode;
@@ -25,6 +26,8 @@ pub enum Format {
 pub enum Command {
     /// Cost of a gain on a problem: J and its parts, per start and mean.
     Eval(eval::EvalArgs),
+    /// Design a static gain by iterative optimisation; writes gain.csv, log.csv, summary.json.
+    Synthesize(synthesize::SynthesizeArgs),
 }
 
 /// Runs the program; errors are printed as one line on stderr with exit code 2.
@@ -32,6 +35,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(a) => eval::run(&a),
+        Command::Synthesize(a) => synthesize::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -48,4 +52,21 @@ pub(crate) fn num(x: f64) -> String {
         return if x > 0.0 { "inf".into() } else { "-inf".into() };
     }
     format!("{x:?}")
+}
+
+/// A JSON number, or `null` for a non-finite value.
+pub(crate) fn json_num(x: f64) -> serde_json::Value {
+    serde_json::Number::from_f64(x).map_or(serde_json::Value::Null, serde_json::Value::Number)
+}
+
+/// First Ctrl-C: ask the running solvers to stop after their iteration (results and
+/// logs are written as usual). Second Ctrl-C: exit at once.
+pub(crate) fn install_interrupt_handler() {
+    let _ = ctrlc::set_handler(|| {
+        if crate::solvers::stop_requested() {
+            std::process::exit(130);
+        }
+        eprintln!("interrupted: stopping after the current iteration (Ctrl-C again to quit now)");
+        crate::solvers::request_stop();
+    });
 }

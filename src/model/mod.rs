@@ -4,9 +4,11 @@
 //! State of robot i: `x_i = [xi_d_i; xi_i; dxi_i]` (3n), input `u_i = [dxi_d_i; f_d_i]`
 //! (2n), stacked robot by robot.
 
+mod closed_loop;
 mod formation;
 mod zoh;
 
+pub use closed_loop::ClosedLoop;
 pub use formation::{centroid, Formation, StateLayout};
 pub use zoh::{zoh, Discrete};
 

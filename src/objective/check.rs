@@ -22,7 +22,7 @@ pub struct GradientCheck {
 /// `d = step * max(1, |p_i|)` and `d / 2`, `(4 D(d/2) - D(d)) / 3`, so its truncation
 /// error is O(d^4) and a step near 1e-5 keeps both truncation and round-off far below
 /// the 1e-6 the tests ask for.
-pub fn gradient_check(obj: &dyn Objective, p: &[f64], indices: Option<&[usize]>, step: f64) -> GradientCheck {
+pub fn gradient_check<O: Objective + ?Sized>(obj: &O, p: &[f64], indices: Option<&[usize]>, step: f64) -> GradientCheck {
     let mut g = vec![0.0; obj.dim()];
     obj.cost_and_gradient(p, &mut g);
     let all: Vec<usize> = (0..obj.dim()).collect();

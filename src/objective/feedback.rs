@@ -3,7 +3,7 @@
 use super::Objective;
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::rollout::{Evaluation, Rollout, Workspace};
+use crate::rollout::{Evaluation, Rollout, Trajectory, Workspace};
 use std::sync::Mutex;
 
 /// Mean of `J_h` over several starts as a function of the free entries of K.
@@ -113,6 +113,11 @@ impl FeedbackGain {
         r
     }
 
+    /// Closed-loop trajectories of a full gain from every design start.
+    pub fn trajectories(&self, gain: &ColMat) -> Vec<Trajectory> {
+        self.starts.iter().map(|x0| self.rollout.trajectory(gain, x0)).collect()
+    }
+
     /// Cost of a full gain on every design start, with the parts.
     pub fn breakdown(&self, gain: &ColMat) -> GainBreakdown {
         self.breakdown_on(gain, &self.starts)
@@ -170,7 +175,22 @@ impl FeedbackGain {
     }
 }
 
+/// A gain with its cost on the design starts.
+#[derive(Clone, Debug)]
+pub struct GainSolution {
+    pub gain: ColMat,
+    pub breakdown: GainBreakdown,
+}
+
 impl Objective for FeedbackGain {
+    type Solution = GainSolution;
+
+    fn solution(&self, p: &[f64]) -> GainSolution {
+        let gain = self.gain(p);
+        let breakdown = self.breakdown(&gain);
+        GainSolution { gain, breakdown }
+    }
+
     fn dim(&self) -> usize {
         self.free.len()
     }

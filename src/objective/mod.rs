@@ -10,17 +10,21 @@ mod feedback;
 
 pub use check::{gradient_check, GradientCheck};
 
-pub use feedback::{FeedbackGain, GainBreakdown};
+pub use feedback::{FeedbackGain, GainBreakdown, GainSolution};
 
 /// A cost over a flat parameter vector, with its exact gradient.
 ///
 /// `cost` may return `+inf` (e.g. a gain whose closed loop diverges); it never returns
 /// NaN. Implementations are `Sync` so that sweeps can share them across threads.
 pub trait Objective: Send + Sync {
+    /// What a parameter vector means to a user (e.g. a gain with its cost parts).
+    type Solution;
     /// Number of parameters.
     fn dim(&self) -> usize;
     /// The cost at `p`.
     fn cost(&self, p: &[f64]) -> f64;
     /// The cost at `p`; writes the gradient into `grad` (length [`Objective::dim`]).
     fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64;
+    /// Turns parameters back into a result.
+    fn solution(&self, p: &[f64]) -> Self::Solution;
 }

@@ -21,27 +21,7 @@ use file::StartGroup;
 use nalgebra::DMatrix;
 use std::path::{Path, PathBuf};
 
-/// Stopping rule on the change in cost between iterations (spec §6).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum StopRule {
-    /// `|J_k - J_{k-1}| < tol` (paper section IV).
-    #[default]
-    Abs,
-    /// `|J_k - J_{k-1}| / |J_{k-1}| < tol` (paper algorithms 1 and 2).
-    Rel,
-}
-
-impl std::str::FromStr for StopRule {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "abs" => Ok(StopRule::Abs),
-            "rel" => Ok(StopRule::Rel),
-            other => Err(format!("expected `abs` or `rel`, found `{other}`")),
-        }
-    }
-}
+pub use crate::solvers::StopRule;
 
 /// Where the first gain comes from.
 #[derive(Clone, Debug, PartialEq)]
@@ -360,6 +340,25 @@ impl Scenario {
     /// The state of a start.
     pub fn start_state(&self, s: &Start) -> Vec<f64> {
         self.team.layout().rest_state(&s.positions)
+    }
+
+    /// States whose coordinate (x, y or z) is excited: some design start differs from
+    /// the goal in it. The others stay at the goal under any gain the design can reach.
+    pub fn excited_states(&self) -> Vec<usize> {
+        let layout = self.team.layout();
+        let n = self.team.dim;
+        let goal = &self.formation.goal;
+        let moved: Vec<bool> = (0..n)
+            .map(|c| self.starts.iter().any(|s| s.positions.iter().zip(goal).any(|(p, g)| p[c] != g[c])))
+            .collect();
+        (0..layout.nx()).filter(|&i| moved[i % n]).collect()
+    }
+
+    /// Closed-loop eigenvalue facts of a gain on this problem's model.
+    pub fn closed_loop(&self, gain: &ColMat) -> Result<crate::model::ClosedLoop> {
+        let model = self.team.continuous()?;
+        let plant = zoh(&model, self.step);
+        crate::model::ClosedLoop::of(&model, &plant, gain, &self.excited_states())
     }
 
     /// The cost terms, named `terminal`, `rigidity`, `input`, `state` (and

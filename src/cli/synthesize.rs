@@ -1,0 +1,266 @@
+//! `trajbench synthesize`: one static-feedback design, written to a folder.
+
+use super::{json_num, num, Format};
+use crate::error::{Error, Result};
+use crate::linalg::ColMat;
+use crate::scenario::{gain_file, Scenario, StopRule};
+use crate::solvers::{LineSearch, Method, Record, Settings};
+use crate::synthesis::{design, settings_of, Design, Starts};
+use clap::Args;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Args)]
+pub struct SynthesizeArgs {
+    /// Problem file (TOML).
+    pub problem: PathBuf,
+    /// bb | sd | lbfgs | bfgs.
+    #[arg(long, default_value = "bfgs")]
+    pub method: String,
+    /// Design on this start only (0-based); default: the mean over every design start.
+    #[arg(long)]
+    pub start: Option<usize>,
+    /// Initial gain: `zero` or a gain file; default: the problem's.
+    #[arg(long)]
+    pub init: Option<String>,
+    /// Tolerance of the cost-change rule (> 0); default: the problem's.
+    #[arg(long)]
+    pub tol: Option<f64>,
+    /// abs | rel; default: the problem's.
+    #[arg(long)]
+    pub rule: Option<String>,
+    /// Also stop when the gradient norm is at or below this.
+    #[arg(long)]
+    pub gradient_tol: Option<f64>,
+    /// Iteration limit; default: the problem's.
+    #[arg(long)]
+    pub max_iter: Option<u64>,
+    /// L-BFGS memory.
+    #[arg(long)]
+    pub memory: Option<usize>,
+    /// more-thuente | hager-zhang (sd and lbfgs).
+    #[arg(long)]
+    pub line_search: Option<String>,
+    /// Output folder for gain.csv, log.csv and summary.json; default runs/PROBLEM-METHOD.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "table")]
+    pub format: Format,
+}
+
+/// Settings from the problem file with the command line's overrides.
+pub(crate) struct Overrides<'a> {
+    pub tol: Option<f64>,
+    pub rule: Option<&'a str>,
+    pub gradient_tol: Option<f64>,
+    pub max_iter: Option<u64>,
+    pub memory: Option<usize>,
+    pub line_search: Option<&'a str>,
+}
+
+pub(crate) fn settings(s: &Scenario, o: &Overrides) -> Result<Settings> {
+    let cl = |field: &str, e: Error| match e {
+        Error::Invalid { message, .. } => Error::invalid("command line", field, message),
+        other => other,
+    };
+    let mut st = settings_of(s)?;
+    if let Some(r) = o.rule {
+        st.rule = r.parse::<StopRule>().map_err(|m| Error::invalid("command line", "--rule", m))?;
+    }
+    if let Some(t) = o.tol {
+        st = st.with_tolerance(t).map_err(|e| cl("--tol", e))?;
+    }
+    if let Some(t) = o.gradient_tol {
+        st = st.with_gradient_tolerance(t).map_err(|e| cl("--gradient-tol", e))?;
+    }
+    if let Some(m) = o.max_iter {
+        st = st.with_max_iter(m).map_err(|e| cl("--max-iter", e))?;
+    }
+    if let Some(m) = o.memory {
+        st = st.with_memory(m).map_err(|e| cl("--memory", e))?;
+    }
+    if let Some(l) = o.line_search {
+        st = st.with_line_search(l.parse::<LineSearch>().map_err(|m| Error::invalid("command line", "--line-search", m))?);
+    }
+    Ok(st)
+}
+
+pub(crate) fn parse_method(m: &str, field: &str) -> Result<Method> {
+    m.parse().map_err(|msg| Error::invalid("command line", field, msg))
+}
+
+/// The log file: one CSV row per iteration, flushed as it is written, so an
+/// interrupted run keeps every row it made.
+struct LogFile {
+    path: PathBuf,
+    file: std::io::BufWriter<std::fs::File>,
+    error: Option<Error>,
+}
+
+impl LogFile {
+    fn create(path: &Path) -> Result<Self> {
+        let file = std::fs::File::create(path).map_err(|source| Error::Write { path: path.into(), source })?;
+        let mut log = LogFile {
+            path: path.into(),
+            file: std::io::BufWriter::new(file),
+            error: None,
+        };
+        log.line("iteration,J,gradient_norm,step_norm,evaluations,diverged_trials,seconds,note");
+        Ok(log)
+    }
+
+    fn line(&mut self, text: &str) {
+        if self.error.is_some() {
+            return;
+        }
+        if let Err(source) = writeln!(self.file, "{text}").and_then(|_| self.file.flush()) {
+            self.error = Some(Error::Write { path: self.path.clone(), source });
+        }
+    }
+
+    fn row(&mut self, r: &Record) {
+        let note = if r.note.contains([',', '"']) { format!("\"{}\"", r.note.replace('"', "\"\"")) } else { r.note.clone() };
+        self.line(&format!(
+            "{},{},{},{},{},{},{:.6},{}",
+            r.iteration,
+            num(r.cost),
+            num(r.gradient_norm),
+            num(r.step_norm),
+            r.evaluations,
+            r.diverged_trials,
+            r.seconds,
+            note
+        ));
+    }
+}
+
+pub fn run(a: &SynthesizeArgs) -> Result<()> {
+    let s = Scenario::load(&a.problem)?;
+    let method = parse_method(&a.method, "--method")?;
+    let st = settings(
+        &s,
+        &Overrides {
+            tol: a.tol,
+            rule: a.rule.as_deref(),
+            gradient_tol: a.gradient_tol,
+            max_iter: a.max_iter,
+            memory: a.memory,
+            line_search: a.line_search.as_deref(),
+        },
+    )?;
+    let initial: Option<ColMat> = match a.init.as_deref() {
+        None => None,
+        Some("zero") => Some(ColMat::zeros(s.nu(), s.nx())),
+        Some(path) => Some(gain_file::read_matrix(Path::new(path), s.nu(), s.nx())?),
+    };
+    let starts = match a.start {
+        Some(i) => Starts::One(i),
+        None => Starts::All,
+    };
+    // Check the start index before creating any file.
+    s.feedback(a.start)?;
+    let out = a.out.clone().unwrap_or_else(|| {
+        let mut name = format!("{}-{}", s.name, method);
+        if let Some(i) = a.start {
+            name.push_str(&format!("-start{i}"));
+        }
+        PathBuf::from("runs").join(name)
+    });
+    std::fs::create_dir_all(&out).map_err(|source| Error::Write { path: out.clone(), source })?;
+    let mut log = LogFile::create(&out.join("log.csv"))?;
+    super::install_interrupt_handler();
+    let d = design(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?;
+    if let Some(e) = log.error.take() {
+        eprintln!("warning: {e}");
+    }
+    gain_file::write_matrix(&out.join("gain.csv"), &d.gain)?;
+    let summary = summary_json(&s, &d, &out);
+    gain_file::write_atomic(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    match a.format {
+        Format::Json => println!("{}", serde_json::to_string_pretty(&summary)?),
+        Format::Csv | Format::Table => print_table(&s, &d, &out),
+    }
+    Ok(())
+}
+
+pub(crate) fn summary_json(s: &Scenario, d: &Design, out: &Path) -> serde_json::Value {
+    let o = &d.outcome;
+    let mut m = serde_json::Map::new();
+    m.insert("problem".into(), s.name.clone().into());
+    m.insert("method".into(), o.method.name().into());
+    m.insert(
+        "start".into(),
+        match d.starts {
+            Starts::All => "all".into(),
+            Starts::One(i) => i.into(),
+        },
+    );
+    m.insert("J".into(), json_num(d.breakdown.total));
+    for (n, v) in d.part_names.iter().zip(&d.breakdown.parts) {
+        m.insert(n.clone(), json_num(*v));
+    }
+    m.insert("iterations".into(), o.iterations.into());
+    m.insert("cost_evaluations".into(), o.cost_evaluations.into());
+    m.insert("gradient_evaluations".into(), o.gradient_evaluations.into());
+    m.insert("diverged_trials".into(), o.diverged_trials.into());
+    m.insert("resets".into(), o.resets.into());
+    m.insert("seconds".into(), json_num(o.seconds));
+    m.insert("termination".into(), o.termination.name().into());
+    m.insert("termination_detail".into(), o.termination.to_string().into());
+    m.insert("gradient_norm".into(), json_num(o.gradient_norm));
+    let cl = &d.closed_loop;
+    m.insert(
+        "closed_loop".into(),
+        serde_json::json!({
+            "continuous_abscissa": json_num(cl.abscissa),
+            "discrete_radius": json_num(cl.radius),
+            "excited_continuous_abscissa": json_num(cl.abscissa_excited),
+            "excited_discrete_radius": json_num(cl.radius_excited),
+            "excited_states": cl.excited.len(),
+            "coupling": json_num(cl.coupling),
+        }),
+    );
+    if let Some(h) = &d.holdout {
+        let per: Vec<serde_json::Value> = h.starts.iter().enumerate().map(|(i, e)| serde_json::json!({"index": i, "J": json_num(e.total)})).collect();
+        m.insert("holdout".into(), serde_json::json!({"J": json_num(h.total), "starts": per}));
+    }
+    m.insert("gain_file".into(), out.join("gain.csv").display().to_string().into());
+    m.insert("log_file".into(), out.join("log.csv").display().to_string().into());
+    serde_json::Value::Object(m)
+}
+
+fn print_table(s: &Scenario, d: &Design, out: &Path) {
+    let o = &d.outcome;
+    println!("problem      {} ({})", s.name, s.source);
+    println!("method       {}", o.method);
+    println!(
+        "starts       {}",
+        match d.starts {
+            Starts::All => format!("mean over {} design starts", s.starts.len()),
+            Starts::One(i) => format!("start {i}"),
+        }
+    );
+    println!("J            {}", num(d.breakdown.total));
+    for (n, v) in d.part_names.iter().zip(&d.breakdown.parts) {
+        println!("  {n:<10} {}", num(*v));
+    }
+    println!(
+        "iterations   {} ({} evaluations, {} diverged trials, {} resets) in {:.3} s",
+        o.iterations, o.cost_evaluations, o.diverged_trials, o.resets, o.seconds
+    );
+    println!("termination  {} (gradient norm {:.3e})", o.termination, o.gradient_norm);
+    let cl = &d.closed_loop;
+    println!(
+        "closed loop  max Re eig(A-BK) = {:.4e}, max |eig(Ad-BdK)| = {:.10}; excited subsystem ({} states): {:.4e}, {:.10}",
+        cl.abscissa,
+        cl.radius,
+        cl.excited.len(),
+        cl.abscissa_excited,
+        cl.radius_excited
+    );
+    if let Some(h) = &d.holdout {
+        let each: Vec<String> = h.starts.iter().map(|e| num(e.total)).collect();
+        println!("held out     J = {} (per start: {})", num(h.total), each.join(", "));
+    }
+    println!("wrote        {}/{{gain.csv, log.csv, summary.json}}", out.display());
+}

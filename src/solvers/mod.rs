@@ -1,0 +1,208 @@
+//! Iterative minimisers of an [`Objective`]: the paper's gradient descent with the
+//! Barzilai-Borwein step (Alg. 1, eq. 20), steepest descent with a Wolfe line search
+//! (eq. 19), L-BFGS, and dense BFGS (Alg. 2).
+//!
+//! Every method runs as an argmin [`Solver`](argmin::core::Solver) inside one
+//! [`Monitor`](monitor) that applies the stopping rules of spec §6, writes one
+//! [`Record`] per iteration, counts evaluations and turns argmin's line-search failures
+//! into a logged recovery (quasi-Newton memory reset) or a [`Termination`] value.
+//! Two methods are argmin's own (`SteepestDescent`, `LBFGS`); two are ours, written as
+//! argmin solvers: [`BarzilaiBorwein`] (argmin has none) and [`Bfgs`] (argmin's dense
+//! BFGS multiplies n x n matrices each iteration, O(n^3); ours updates in O(n^2)).
+
+mod adapter;
+mod bb;
+mod bfgs;
+mod monitor;
+mod settings;
+
+pub use adapter::DIVERGED_COST;
+pub use bb::BarzilaiBorwein;
+pub use bfgs::Bfgs;
+pub use settings::{LineSearch, Method, Settings, StopRule};
+
+use crate::error::Result;
+use crate::objective::Objective;
+use adapter::{Counted, Evaluations};
+use argmin::core::{Executor, IterState, Solver};
+use argmin::solver::gradientdescent::SteepestDescent;
+use argmin::solver::linesearch::{HagerZhangLineSearch, MoreThuenteLineSearch};
+use argmin::solver::quasinewton::LBFGS;
+use monitor::Monitor;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// Why a run stopped.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Termination {
+    /// The change in cost met the stopping rule.
+    CostChange,
+    /// The gradient norm fell below the gradient tolerance.
+    GradientNorm,
+    /// The iteration limit was reached.
+    MaxIterations,
+    /// The process was interrupted (Ctrl-C); the result is the last accepted iterate.
+    Interrupted,
+    /// The line search (or the step-size search) could not make progress.
+    LineSearchFailed(String),
+}
+
+impl Termination {
+    /// Short machine-readable name (`cost_change`, `gradient_norm`, ...).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Termination::CostChange => "cost_change",
+            Termination::GradientNorm => "gradient_norm",
+            Termination::MaxIterations => "max_iterations",
+            Termination::Interrupted => "interrupted",
+            Termination::LineSearchFailed(_) => "line_search_failed",
+        }
+    }
+}
+
+impl std::fmt::Display for Termination {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Termination::LineSearchFailed(why) => write!(f, "line_search_failed ({why})"),
+            other => f.write_str(other.name()),
+        }
+    }
+}
+
+/// One row of the iteration log (iteration 0 is the initial point).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Record {
+    pub iteration: u64,
+    /// Cost at the accepted iterate.
+    pub cost: f64,
+    /// Euclidean norm of the gradient there.
+    pub gradient_norm: f64,
+    /// Euclidean norm of the accepted step.
+    pub step_norm: f64,
+    /// Evaluations so far (each evaluation is one forward simulation and one adjoint pass).
+    pub evaluations: u64,
+    /// Trial points whose closed loop diverged, so far.
+    pub diverged_trials: u64,
+    /// Wall time since the start of the run.
+    pub seconds: f64,
+    /// What the solver did beyond a plain step (resets, fallbacks), empty otherwise.
+    pub note: String,
+}
+
+/// The result of a run.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    pub method: Method,
+    /// The last accepted iterate.
+    pub params: Vec<f64>,
+    pub cost: f64,
+    pub gradient_norm: f64,
+    pub iterations: u64,
+    /// Points at which the cost was evaluated (forward simulations).
+    pub cost_evaluations: u64,
+    /// Points at which the gradient was evaluated (adjoint passes). Every evaluation
+    /// computes both, so this equals `cost_evaluations`.
+    pub gradient_evaluations: u64,
+    pub diverged_trials: u64,
+    /// Quasi-Newton memory resets after a non-descent direction.
+    pub resets: u64,
+    pub seconds: f64,
+    pub termination: Termination,
+    pub log: Vec<Record>,
+}
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Asks every running minimisation to stop after its current iteration (what a Ctrl-C
+/// handler calls). The runs end with [`Termination::Interrupted`] and keep their log.
+pub fn request_stop() {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+/// True once [`request_stop`] was called.
+pub fn stop_requested() -> bool {
+    INTERRUPTED.load(Ordering::SeqCst)
+}
+
+type State = IterState<Vec<f64>, Vec<f64>, (), (), (), f64>;
+
+/// Minimises `obj` from `x0` with `method`; `sink` sees every log row as it is made
+/// (so a caller can stream it to a file that survives an interruption).
+pub fn minimize<O: Objective + ?Sized>(
+    obj: &O,
+    method: Method,
+    x0: Vec<f64>,
+    settings: &Settings,
+    sink: &mut dyn FnMut(&Record),
+) -> Result<Outcome> {
+    if x0.len() != obj.dim() {
+        return Err(crate::Error::shape("initial parameters", format!("{} entries", obj.dim()), x0.len().to_string()));
+    }
+    let evals = Evaluations::default();
+    let started = Instant::now();
+    let problem = Counted::new(obj, &evals);
+    let s = settings;
+    let mut outcome = match (method, s.line_search) {
+        (Method::Bb, _) => run(problem, s.barzilai_borwein.clone(), None, x0, s, &evals, sink, started),
+        (Method::Bfgs, _) => {
+            let bfgs = s.bfgs.clone().with_wolfe(s.wolfe.0, s.wolfe.1)?;
+            run(problem, bfgs, None, x0, s, &evals, sink, started)
+        }
+        (Method::Sd, LineSearch::MoreThuente) => {
+            run(problem, SteepestDescent::new(more_thuente(s)?), None, x0, s, &evals, sink, started)
+        }
+        (Method::Sd, LineSearch::HagerZhang) => {
+            run(problem, SteepestDescent::new(HagerZhangLineSearch::new()), None, x0, s, &evals, sink, started)
+        }
+        (Method::Lbfgs, LineSearch::MoreThuente) => {
+            let ls = more_thuente(s)?;
+            let fresh = move || lbfgs(ls.clone(), s.memory);
+            run(problem, fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
+        }
+        (Method::Lbfgs, LineSearch::HagerZhang) => {
+            let fresh = move || lbfgs(HagerZhangLineSearch::new(), s.memory);
+            run(problem, fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
+        }
+    }?;
+    outcome.method = method;
+    Ok(outcome)
+}
+
+fn more_thuente(s: &Settings) -> Result<MoreThuenteLineSearch<Vec<f64>, Vec<f64>, f64>> {
+    Ok(MoreThuenteLineSearch::new().with_c(s.wolfe.0, s.wolfe.1)?)
+}
+
+fn lbfgs<L>(ls: L, memory: usize) -> LBFGS<L, Vec<f64>, Vec<f64>, f64> {
+    // Our monitor owns every stopping test: switch off L-BFGS's own ones (0 never passes `<`).
+    LBFGS::new(ls, memory)
+        .with_tolerance_grad(0.0)
+        .and_then(|l| l.with_tolerance_cost(0.0))
+        .expect("zero tolerances are valid for argmin's L-BFGS")
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run<'a, O, S>(
+    problem: Counted<'a, O>,
+    solver: S,
+    fresh: Option<Box<dyn Fn() -> S + 'a>>,
+    x0: Vec<f64>,
+    settings: &Settings,
+    evals: &'a Evaluations,
+    sink: &'a mut dyn FnMut(&Record),
+    started: Instant,
+) -> Result<Outcome>
+where
+    O: Objective + ?Sized,
+    S: Solver<Counted<'a, O>, State>,
+{
+    let monitor = Monitor::new(solver, fresh, settings.clone(), evals, sink, started);
+    let result = Executor::new(problem, monitor)
+        .configure(|c| c.param(x0).max_iters(settings.max_iter))
+        .ctrlc(false)
+        .run()?;
+    let monitor = result.solver;
+    Ok(monitor.finish(&result.state))
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,221 @@
+//! The wrapper every method runs in: stopping rules, the iteration log, evaluation
+//! counts and recovery from argmin's non-descent failures.
+
+use super::adapter::{Counted, Evaluations, DIVERGED_COST};
+use super::{stop_requested, Method, Outcome, Record, Settings, State, Termination};
+use crate::objective::Objective;
+use argmin::core::{Error, Problem, Solver, TerminationReason, TerminationStatus, KV};
+use std::time::Instant;
+
+/// Runs `inner` one iteration at a time and decides when to stop.
+///
+/// After each iteration it evaluates (from the cache, normally) the cost and gradient
+/// at the accepted point, appends a [`Record`] and applies, in order: the
+/// interruption flag, the gradient-norm test, the cost-change rule. When `inner` fails
+/// because its direction is not a descent direction and `fresh` can rebuild it (the
+/// quasi-Newton memory is then empty and the next direction is `-g`), the failure is
+/// logged and the iteration is retried once with the fresh solver.
+pub(crate) struct Monitor<'a, S> {
+    inner: S,
+    fresh: Option<Box<dyn Fn() -> S + 'a>>,
+    settings: Settings,
+    evals: &'a Evaluations,
+    sink: &'a mut dyn FnMut(&Record),
+    started: Instant,
+    /// Last accepted point, its cost and gradient.
+    point: Vec<f64>,
+    cost: f64,
+    grad: Vec<f64>,
+    iteration: u64,
+    resets: u64,
+    log: Vec<Record>,
+    stop: Option<Termination>,
+}
+
+impl<'a, S> Monitor<'a, S> {
+    pub fn new(
+        inner: S,
+        fresh: Option<Box<dyn Fn() -> S + 'a>>,
+        settings: Settings,
+        evals: &'a Evaluations,
+        sink: &'a mut dyn FnMut(&Record),
+        started: Instant,
+    ) -> Self {
+        Monitor {
+            inner,
+            fresh,
+            settings,
+            evals,
+            sink,
+            started,
+            point: Vec::new(),
+            cost: f64::INFINITY,
+            grad: Vec::new(),
+            iteration: 0,
+            resets: 0,
+            log: Vec::new(),
+            stop: None,
+        }
+    }
+
+    fn record(&mut self, step_norm: f64, note: String) {
+        let r = Record {
+            iteration: self.iteration,
+            cost: self.cost,
+            gradient_norm: norm(&self.grad),
+            step_norm,
+            evaluations: self.evals.count.get(),
+            diverged_trials: self.evals.diverged.get(),
+            seconds: self.started.elapsed().as_secs_f64(),
+            note,
+        };
+        (self.sink)(&r);
+        self.log.push(r);
+    }
+
+    /// Sets `self.stop` from the tests that do not need the previous cost.
+    fn check_gradient(&mut self) {
+        if stop_requested() {
+            self.stop = Some(Termination::Interrupted);
+        } else if norm(&self.grad) <= self.settings.gradient_tolerance {
+            self.stop = Some(Termination::GradientNorm);
+        }
+    }
+
+    /// The outcome, from the last accepted point and argmin's final state.
+    pub fn finish(self, state: &State) -> Outcome {
+        let termination = match (&self.stop, &state.termination_status) {
+            (Some(t), _) => t.clone(),
+            (None, TerminationStatus::Terminated(TerminationReason::MaxItersReached)) => Termination::MaxIterations,
+            (None, TerminationStatus::Terminated(TerminationReason::SolverExit(why))) => Termination::LineSearchFailed(why.clone()),
+            (None, TerminationStatus::Terminated(TerminationReason::Interrupt)) => Termination::Interrupted,
+            (None, other) => Termination::LineSearchFailed(format!("argmin stopped: {other:?}")),
+        };
+        let evaluations = self.evals.count.get();
+        Outcome {
+            method: Method::Bb,
+            gradient_norm: norm(&self.grad),
+            params: self.point,
+            cost: self.cost,
+            iterations: self.iteration,
+            cost_evaluations: evaluations,
+            gradient_evaluations: evaluations,
+            diverged_trials: self.evals.diverged.get(),
+            resets: self.resets,
+            seconds: self.started.elapsed().as_secs_f64(),
+            termination,
+            log: self.log,
+        }
+    }
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+fn is_descent_failure(msg: &str) -> bool {
+    msg.contains("descent direction")
+}
+
+impl<'a, O, S> Solver<Counted<'a, O>, State> for Monitor<'a, S>
+where
+    O: Objective + ?Sized,
+    S: Solver<Counted<'a, O>, State>,
+{
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    fn init(&mut self, problem: &mut Problem<Counted<'a, O>>, state: State) -> Result<(State, Option<KV>), Error> {
+        let p = state.param.clone().ok_or_else(|| Error::msg("no initial parameters"))?;
+        let (c, g) = evaluate(problem, &p)?;
+        if !c.is_finite() {
+            return Err(Error::msg("the closed loop diverges at the initial gain: its cost is infinite"));
+        }
+        (self.point, self.cost, self.grad) = (p, c, g.clone());
+        self.record(0.0, String::new());
+        self.check_gradient();
+        let state = state.cost(c).gradient(g);
+        self.inner.init(problem, state)
+    }
+
+    fn next_iter(&mut self, problem: &mut Problem<Counted<'a, O>>, state: State) -> Result<(State, Option<KV>), Error> {
+        let mut note = String::new();
+        let mut outcome = self.inner.next_iter(problem, state.clone());
+        let failure = match &outcome {
+            Err(e) => Some(e.to_string()),
+            Ok((s, _)) => match &s.termination_status {
+                TerminationStatus::Terminated(TerminationReason::SolverExit(why)) => Some(why.clone()),
+                _ => None,
+            },
+        };
+        if let Some(why) = failure {
+            match &self.fresh {
+                Some(fresh) if is_descent_failure(&why) => {
+                    self.resets += 1;
+                    note = "not a descent direction: quasi-Newton memory reset, step along -g".into();
+                    self.inner = fresh();
+                    let restored = state.clone().param(self.point.clone()).cost(self.cost).gradient(self.grad.clone());
+                    outcome = self.inner.next_iter(problem, restored);
+                }
+                _ => {}
+            }
+        }
+        let (mut state, kv) = match outcome {
+            Ok(r) => r,
+            Err(e) => {
+                // Keep the last accepted point: the failure ends the run, not the result.
+                self.stop = Some(Termination::LineSearchFailed(e.to_string()));
+                return Ok((state.param(self.point.clone()), None));
+            }
+        };
+        if let TerminationStatus::Terminated(TerminationReason::SolverExit(why)) = &state.termination_status {
+            // The solver gave up in this iteration: the last accepted point stands.
+            self.stop = Some(Termination::LineSearchFailed(why.clone()));
+            return Ok((state.param(self.point.clone()), kv));
+        }
+        let p = match state.param.clone() {
+            Some(p) => p,
+            None => {
+                self.stop.get_or_insert(Termination::LineSearchFailed("the solver returned no point".into()));
+                return Ok((state.param(self.point.clone()), kv));
+            }
+        };
+        let (c, g) = evaluate(problem, &p)?;
+        if !c.is_finite() || c >= DIVERGED_COST {
+            // A line search that ended on a diverged trial: keep the last accepted point.
+            self.stop = Some(Termination::LineSearchFailed("the step ended at a gain whose closed loop diverges".into()));
+            return Ok((state.param(self.point.clone()), kv));
+        }
+        if let Some(extra) = kv.as_ref().and_then(|kv| kv.get("note")).and_then(|v| v.get_string()) {
+            if !extra.is_empty() {
+                note = if note.is_empty() { extra } else { format!("{note}; {extra}") };
+            }
+        }
+        let step: f64 = p.iter().zip(&self.point).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+        let previous = self.cost;
+        (self.point, self.cost, self.grad) = (p, c, g);
+        self.iteration += 1;
+        self.record(step, note);
+        if self.stop.is_none() {
+            self.check_gradient();
+        }
+        if self.stop.is_none() && self.settings.rule.met(previous, c, self.settings.tolerance) {
+            self.stop = Some(Termination::CostChange);
+        }
+        state.cost = c;
+        Ok((state, kv))
+    }
+
+    fn terminate(&mut self, state: &State) -> TerminationStatus {
+        if self.stop.is_some() {
+            return TerminationStatus::Terminated(TerminationReason::SolverConverged);
+        }
+        self.inner.terminate(state)
+    }
+}
+
+fn evaluate<O: Objective + ?Sized>(problem: &Problem<Counted<'_, O>>, p: &[f64]) -> Result<(f64, Vec<f64>), Error> {
+    let counted = problem.problem.as_ref().ok_or_else(|| Error::msg("argmin lost the problem"))?;
+    Ok(counted.evaluate(p))
+}

@@ -1,0 +1,189 @@
+//! What to run and when to stop: the method, the stopping rules of spec §6 and the
+//! solver constants, validated when they are set.
+
+use super::{BarzilaiBorwein, Bfgs};
+use crate::error::{Error, Result};
+
+/// Stopping rule on the change in cost between iterations (spec §6).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopRule {
+    /// `|J_k - J_{k-1}| < tol` (paper section IV).
+    #[default]
+    Abs,
+    /// `|J_k - J_{k-1}| / |J_{k-1}| < tol` (paper algorithms 1 and 2).
+    Rel,
+}
+
+impl StopRule {
+    /// True when the step from `previous` to `current` meets the rule.
+    pub fn met(self, previous: f64, current: f64, tolerance: f64) -> bool {
+        let change = (previous - current).abs();
+        match self {
+            StopRule::Abs => change < tolerance,
+            StopRule::Rel => change < tolerance * previous.abs(),
+        }
+    }
+}
+
+impl std::str::FromStr for StopRule {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "abs" => Ok(StopRule::Abs),
+            "rel" => Ok(StopRule::Rel),
+            other => Err(format!("expected `abs` or `rel`, found `{other}`")),
+        }
+    }
+}
+
+/// The minimisers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Method {
+    /// Gradient descent with the Barzilai-Borwein step (paper Alg. 1 with eq. 20).
+    Bb,
+    /// Steepest descent with a Wolfe line search (paper Alg. 1 with eq. 19).
+    Sd,
+    /// argmin's L-BFGS.
+    Lbfgs,
+    /// Dense BFGS, the paper's Alg. 2.
+    Bfgs,
+}
+
+impl Method {
+    pub const ALL: [Method; 4] = [Method::Bb, Method::Sd, Method::Lbfgs, Method::Bfgs];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Bb => "bb",
+            Method::Sd => "sd",
+            Method::Lbfgs => "lbfgs",
+            Method::Bfgs => "bfgs",
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| format!("expected one of bb, sd, lbfgs, bfgs, found `{s}`"))
+    }
+}
+
+/// The Wolfe line search used by `sd` and `lbfgs`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum LineSearch {
+    #[default]
+    MoreThuente,
+    HagerZhang,
+}
+
+impl std::str::FromStr for LineSearch {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "more-thuente" => Ok(LineSearch::MoreThuente),
+            "hager-zhang" => Ok(LineSearch::HagerZhang),
+            other => Err(format!("expected `more-thuente` or `hager-zhang`, found `{other}`")),
+        }
+    }
+}
+
+/// Stopping rules and solver constants.
+#[derive(Clone, Debug)]
+pub struct Settings {
+    pub rule: StopRule,
+    pub tolerance: f64,
+    /// Stop when the gradient norm is at or below this (0 = off).
+    pub gradient_tolerance: f64,
+    pub max_iter: u64,
+    /// L-BFGS memory.
+    pub memory: usize,
+    pub line_search: LineSearch,
+    /// Wolfe constants `(c1, c2)` of the More-Thuente line search (`sd`, `lbfgs`, `bfgs`).
+    pub wolfe: (f64, f64),
+    pub barzilai_borwein: BarzilaiBorwein,
+    pub bfgs: Bfgs,
+}
+
+impl Settings {
+    /// The cost-change rule with `tolerance > 0`; everything else at its default
+    /// (no gradient test, 10 000 iterations, memory 10, More-Thuente with c = (1e-4, 0.9)).
+    pub fn new(rule: StopRule, tolerance: f64) -> Result<Self> {
+        Settings {
+            rule,
+            tolerance: 1.0,
+            gradient_tolerance: 0.0,
+            max_iter: 10_000,
+            memory: 10,
+            line_search: LineSearch::default(),
+            wolfe: (1e-4, 0.9),
+            barzilai_borwein: BarzilaiBorwein::new(),
+            bfgs: Bfgs::new(),
+        }
+        .with_tolerance(tolerance)
+    }
+
+    /// Tolerance of the cost-change rule, finite and > 0.
+    pub fn with_tolerance(mut self, tolerance: f64) -> Result<Self> {
+        if !(tolerance.is_finite() && tolerance > 0.0) {
+            return Err(Error::invalid("settings", "tolerance", format!("expected a finite number > 0, found {tolerance}")));
+        }
+        self.tolerance = tolerance;
+        Ok(self)
+    }
+
+    /// Gradient-norm tolerance, finite and >= 0 (0 switches the test off).
+    pub fn with_gradient_tolerance(mut self, tolerance: f64) -> Result<Self> {
+        if !(tolerance.is_finite() && tolerance >= 0.0) {
+            return Err(Error::invalid(
+                "settings",
+                "gradient_tolerance",
+                format!("expected a finite number >= 0, found {tolerance}"),
+            ));
+        }
+        self.gradient_tolerance = tolerance;
+        Ok(self)
+    }
+
+    /// Iteration limit, >= 1.
+    pub fn with_max_iter(mut self, max_iter: u64) -> Result<Self> {
+        if max_iter == 0 {
+            return Err(Error::invalid("settings", "max_iter", "expected at least 1 iteration, found 0"));
+        }
+        self.max_iter = max_iter;
+        Ok(self)
+    }
+
+    /// L-BFGS memory, >= 1.
+    pub fn with_memory(mut self, memory: usize) -> Result<Self> {
+        if memory == 0 {
+            return Err(Error::invalid("settings", "memory", "expected at least 1 stored pair, found 0"));
+        }
+        self.memory = memory;
+        Ok(self)
+    }
+
+    /// Wolfe constants, `0 < c1 < c2 < 1`.
+    pub fn with_wolfe(mut self, c1: f64, c2: f64) -> Result<Self> {
+        if !(0.0 < c1 && c1 < c2 && c2 < 1.0) {
+            return Err(Error::invalid("settings", "wolfe", format!("expected 0 < c1 < c2 < 1, found c1 = {c1}, c2 = {c2}")));
+        }
+        self.wolfe = (c1, c2);
+        Ok(self)
+    }
+
+    pub fn with_line_search(mut self, line_search: LineSearch) -> Self {
+        self.line_search = line_search;
+        self
+    }
+}
