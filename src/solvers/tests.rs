@@ -1,0 +1,272 @@
+//! Every method on small problems with known optima, the stopping rules, divergence
+//! handling, the non-descent recovery, and the adapter's gradient under a mask.
+
+use super::adapter::{Counted, Evaluations};
+use super::*;
+use crate::objective::{gradient_check, Objective};
+use argmin::core::{CostFunction, Gradient, Problem, Solver, KV};
+
+/// `f(x) = 1/2 (x - c)^T A (x - c)` with a fixed SPD `A`; minimiser `c`, minimum 0.
+struct Quadratic {
+    a: Vec<f64>,
+    c: Vec<f64>,
+    /// `f = inf` outside the ball of this radius (a stand-in for a diverging closed loop).
+    radius: f64,
+    /// Added to f (the relative rule needs a minimum away from 0).
+    offset: f64,
+}
+
+impl Quadratic {
+    fn new(n: usize, radius: f64) -> Self {
+        // A = diag(1..n) plus a small symmetric coupling: condition number ~ n.
+        let mut a = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                a[i + j * n] = if i == j { 1.0 + i as f64 } else { 0.1 / (1.0 + (i as f64 - j as f64).abs()) };
+            }
+        }
+        let c = (0..n).map(|i| 0.5 - 0.2 * i as f64).collect();
+        Quadratic { a, c, radius, offset: 0.0 }
+    }
+}
+
+impl Objective for Quadratic {
+    type Solution = Vec<f64>;
+    fn dim(&self) -> usize {
+        self.c.len()
+    }
+    fn cost(&self, p: &[f64]) -> f64 {
+        let mut g = vec![0.0; p.len()];
+        self.cost_and_gradient(p, &mut g)
+    }
+    fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
+        let n = p.len();
+        if p.iter().map(|v| v * v).sum::<f64>().sqrt() > self.radius {
+            grad.fill(0.0);
+            return f64::INFINITY;
+        }
+        let e: Vec<f64> = p.iter().zip(&self.c).map(|(a, b)| a - b).collect();
+        let mut f = 0.0;
+        for i in 0..n {
+            grad[i] = (0..n).map(|j| self.a[i + j * n] * e[j]).sum();
+            f += 0.5 * e[i] * grad[i];
+        }
+        f + self.offset
+    }
+    fn solution(&self, p: &[f64]) -> Vec<f64> {
+        p.to_vec()
+    }
+}
+
+/// The Rosenbrock function in 2-D, minimiser (1, 1).
+struct Rosenbrock;
+
+impl Objective for Rosenbrock {
+    type Solution = Vec<f64>;
+    fn dim(&self) -> usize {
+        2
+    }
+    fn cost(&self, p: &[f64]) -> f64 {
+        (1.0 - p[0]).powi(2) + 100.0 * (p[1] - p[0] * p[0]).powi(2)
+    }
+    fn cost_and_gradient(&self, p: &[f64], g: &mut [f64]) -> f64 {
+        g[0] = -2.0 * (1.0 - p[0]) - 400.0 * p[0] * (p[1] - p[0] * p[0]);
+        g[1] = 200.0 * (p[1] - p[0] * p[0]);
+        self.cost(p)
+    }
+    fn solution(&self, p: &[f64]) -> Vec<f64> {
+        p.to_vec()
+    }
+}
+
+fn tight() -> Settings {
+    Settings::new(StopRule::Rel, 1e-300)
+        .unwrap()
+        .with_gradient_tolerance(1e-9)
+        .unwrap()
+        .with_max_iter(100_000)
+        .unwrap()
+}
+
+fn run<O: Objective>(obj: &O, m: Method, x0: Vec<f64>, s: &Settings) -> Outcome {
+    let mut rows = 0u64;
+    let out = minimize(obj, m, x0, s, &mut |_| rows += 1).unwrap();
+    assert_eq!(rows, out.iterations + 1, "{m}: one log row per iteration plus the start");
+    assert_eq!(out.log.len() as u64, rows);
+    out
+}
+
+#[test]
+fn every_method_finds_the_minimiser_of_a_quadratic() {
+    let q = Quadratic::new(8, f64::INFINITY);
+    for m in Method::ALL {
+        for ls in [LineSearch::MoreThuente, LineSearch::HagerZhang] {
+            let out = run(&q, m, vec![2.0; 8], &tight().with_line_search(ls));
+            assert_eq!(out.termination, Termination::GradientNorm, "{m} {ls:?}: {out:?}");
+            let err = out.params.iter().zip(&q.c).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            assert!(err < 1e-8, "{m} {ls:?}: |x - x*| = {err}");
+            assert!(out.cost < 1e-16, "{m}: {}", out.cost);
+            assert!(out.cost_evaluations >= out.iterations);
+        }
+    }
+}
+
+#[test]
+fn quasi_newton_methods_need_few_iterations_on_a_quadratic() {
+    let q = Quadratic::new(8, f64::INFINITY);
+    let bfgs = run(&q, Method::Bfgs, vec![2.0; 8], &tight());
+    let sd = run(&q, Method::Sd, vec![2.0; 8], &tight());
+    // BFGS with exact-enough line searches terminates in about n steps on a quadratic.
+    assert!(bfgs.iterations <= 20, "{}", bfgs.iterations);
+    assert!(sd.iterations > bfgs.iterations);
+}
+
+#[test]
+fn every_method_solves_rosenbrock() {
+    for m in Method::ALL {
+        let out = run(&Rosenbrock, m, vec![-1.2, 1.0], &tight().with_gradient_tolerance(1e-7).unwrap());
+        assert_eq!(out.termination, Termination::GradientNorm, "{m}: {out:?}");
+        assert!((out.params[0] - 1.0).abs() < 1e-6 && (out.params[1] - 1.0).abs() < 1e-6, "{m}: {:?}", out.params);
+    }
+}
+
+#[test]
+fn diverging_trials_are_rejected_and_counted() {
+    // The minimiser sits inside the ball, the start near its edge: long first steps land outside.
+    let q = Quadratic::new(4, 3.0);
+    for m in Method::ALL {
+        let s = tight();
+        let s = Settings {
+            barzilai_borwein: BarzilaiBorwein::new().with_first_step(50.0).unwrap(),
+            bfgs: Bfgs::new().with_first_step(50.0).unwrap(),
+            ..s
+        };
+        let out = run(&q, m, vec![1.4; 4], &s);
+        assert_eq!(out.termination, Termination::GradientNorm, "{m}: {out:?}");
+        assert!(out.cost.is_finite() && out.cost < 1e-16);
+        if matches!(m, Method::Bb | Method::Bfgs) {
+            assert!(out.diverged_trials > 0, "{m}: the 50-long first step must leave the ball");
+        }
+        assert!(out.log.iter().all(|r| r.cost.is_finite()), "{m}: only accepted (finite) points are logged");
+    }
+}
+
+#[test]
+fn stopping_rules_do_what_they_say() {
+    let q = Quadratic::new(6, f64::INFINITY);
+    for m in Method::ALL {
+        let abs = run(&q, m, vec![2.0; 6], &Settings::new(StopRule::Abs, 1e-3).unwrap());
+        assert_eq!(abs.termination, Termination::CostChange, "{m}");
+        let last = &abs.log[abs.log.len() - 1];
+        let before = &abs.log[abs.log.len() - 2];
+        assert!((before.cost - last.cost).abs() < 1e-3);
+        assert!(abs.log.windows(2).take(abs.log.len() - 2).all(|w| (w[0].cost - w[1].cost).abs() >= 1e-3));
+
+        let shifted = Quadratic { offset: 10.0, ..Quadratic::new(6, f64::INFINITY) };
+        let rel = run(&shifted, m, vec![2.0; 6], &Settings::new(StopRule::Rel, 1e-4).unwrap());
+        assert_eq!(rel.termination, Termination::CostChange, "{m}: {:?}", rel.log);
+        let n = rel.log.len();
+        assert!((rel.log[n - 2].cost - rel.log[n - 1].cost).abs() < 1e-4 * rel.log[n - 2].cost.abs());
+
+        let capped = run(&q, m, vec![2.0; 6], &tight().with_max_iter(2).unwrap());
+        assert_eq!(capped.termination, Termination::MaxIterations);
+        assert_eq!(capped.iterations, 2);
+    }
+    // Already optimal: no iteration at all.
+    let at = run(&q, Method::Bfgs, q.c.clone(), &tight());
+    assert_eq!((at.iterations, at.termination), (0, Termination::GradientNorm));
+}
+
+#[test]
+fn settings_reject_bad_values() {
+    assert!(Settings::new(StopRule::Abs, 0.0).is_err());
+    assert!(Settings::new(StopRule::Abs, -1.0).is_err());
+    assert!(Settings::new(StopRule::Abs, f64::NAN).is_err());
+    let s = Settings::new(StopRule::Abs, 1e-3).unwrap();
+    assert!(s.clone().with_max_iter(0).is_err());
+    assert!(s.clone().with_memory(0).is_err());
+    assert!(s.clone().with_gradient_tolerance(-1.0).is_err());
+    assert!(s.clone().with_wolfe(0.5, 0.1).is_err());
+    assert!("newton".parse::<Method>().unwrap_err().contains("expected one of bb, sd, lbfgs, bfgs"));
+    assert_eq!("lbfgs".parse::<Method>(), Ok(Method::Lbfgs));
+    let q = Quadratic::new(3, f64::INFINITY);
+    assert!(minimize(&q, Method::Bb, vec![0.0; 2], &s, &mut |_| {}).is_err());
+}
+
+/// A solver that fails like argmin's line searches do on a non-descent direction the
+/// first time it is built, and takes plain gradient steps afterwards.
+struct Flaky {
+    fail: bool,
+}
+
+type St = argmin::core::IterState<Vec<f64>, Vec<f64>, (), (), (), f64>;
+
+impl<O> Solver<O, St> for Flaky
+where
+    O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>>,
+{
+    fn name(&self) -> &str {
+        "flaky"
+    }
+    fn next_iter(&mut self, problem: &mut Problem<O>, mut state: St) -> std::result::Result<(St, Option<KV>), argmin::core::Error> {
+        if self.fail {
+            return Err(argmin::core::Error::msg("Search direction must be a descent direction."));
+        }
+        let x = state.take_param().unwrap();
+        let g = state.take_gradient().unwrap();
+        let x1: Vec<f64> = x.iter().zip(&g).map(|(a, b)| a - 0.1 * b).collect();
+        let (c, g1) = (problem.cost(&x1)?, problem.gradient(&x1)?);
+        Ok((state.param(x1).cost(c).gradient(g1), None))
+    }
+}
+
+#[test]
+fn a_non_descent_failure_resets_the_solver_and_is_logged() {
+    let q = Quadratic::new(3, f64::INFINITY);
+    let builds = std::cell::Cell::new(0);
+    let make = || {
+        builds.set(builds.get() + 1);
+        Flaky { fail: builds.get() == 1 }
+    };
+    let evals = Evaluations::default();
+    let mut sink = |_: &Record| {};
+    let settings = tight().with_max_iter(3).unwrap();
+    let out = super::run(Counted::new(&q, &evals), make(), Some(Box::new(make)), vec![1.0; 3], &settings, &evals, &mut sink, Instant::now())
+        .unwrap();
+    assert_eq!(out.resets, 1);
+    assert_eq!(out.iterations, 3);
+    assert!(out.log[1].note.contains("not a descent direction"), "{:?}", out.log[1]);
+    assert_eq!(builds.get(), 2);
+    // Without a way to rebuild, the same failure ends the run and keeps the start point.
+    let evals = Evaluations::default();
+    let mut sink = |_: &Record| {};
+    let flaky = Flaky { fail: true };
+    let out = super::run(Counted::new(&q, &evals), flaky, None, vec![1.0; 3], &settings, &evals, &mut sink, Instant::now()).unwrap();
+    assert!(matches!(out.termination, Termination::LineSearchFailed(ref w) if w.contains("descent")), "{:?}", out.termination);
+    assert_eq!(out.params, vec![1.0; 3]);
+}
+
+#[test]
+fn the_argmin_adapter_gives_the_masked_core_gradient() {
+    let path = format!("{}/problems/paper-table1.toml", env!("CARGO_MANIFEST_DIR"));
+    let s = crate::scenario::Scenario::load(path).unwrap();
+    let s = s.with_step(0.05).unwrap();
+    let (nu, nx) = (s.nu(), s.nx());
+    // Free every third entry of K only.
+    let mask: Vec<bool> = (0..nu * nx).map(|i| i % 3 == 0).collect();
+    let fb = crate::objective::FeedbackGain::new(s.rollout().unwrap(), vec![s.start_state(&s.starts[5])], Some(&mask)).unwrap();
+    let k = crate::linalg::ColMat::from_fn(nu, nx, |a, b| if (a + b * nu) % 3 == 0 { 0.002 * (((5 * a + b) % 7) as f64 - 3.0) } else { 0.0 });
+    let p = fb.params(&k);
+    let evals = Evaluations::default();
+    let adapter = Counted::new(&fb, &evals);
+    let g = adapter.gradient(&p).unwrap();
+    assert_eq!(evals.count.get(), 1);
+    assert_eq!(adapter.cost(&p).unwrap(), fb.cost(&p), "cached cost");
+    assert_eq!(evals.count.get(), 1, "cost after gradient at the same point is free");
+    let mut full = crate::linalg::ColMat::zeros(nu, nx);
+    fb.cost_and_full_gradient(&k, &mut full);
+    let core: Vec<f64> = fb.free_entries().iter().map(|&i| full.data[i]).collect();
+    assert_eq!(g, core);
+    let c = gradient_check(&fb, &p, None, 1e-5);
+    assert!(c.normwise < 1e-6 && c.entrywise < 1e-6, "{c:?}");
+}
