@@ -17,6 +17,7 @@ pub mod linalg;
 pub mod model;
 pub mod objective;
 pub mod rollout;
+pub mod report;
 pub mod scenario;
 pub mod solvers;
 pub mod synthesis;

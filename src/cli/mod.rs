@@ -1,6 +1,7 @@
 //! The command line: parses arguments, calls the library, prints. No numerics here.
 
 mod eval;
+mod sweep;
 mod synthesize;
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -28,6 +29,8 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Design a static gain by iterative optimisation; writes gain.csv, log.csv, summary.json.
     Synthesize(synthesize::SynthesizeArgs),
+    /// One design per start and method, in parallel; writes runs.csv and summary.md (Table I).
+    Sweep(sweep::SweepArgs),
 }
 
 /// Runs the program; errors are printed as one line on stderr with exit code 2.
@@ -36,6 +39,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Eval(a) => eval::run(&a),
         Command::Synthesize(a) => synthesize::run(&a),
+        Command::Sweep(a) => sweep::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,8 @@
+//! Reports: CSV and Markdown tables of cost, iterations and runtime, beside the
+//! paper's figures from `baselines/`.
+
+mod baselines;
+mod sweep_table;
+
+pub use baselines::{Baseline, Baselines};
+pub use sweep_table::{runs_csv, summary_markdown};
