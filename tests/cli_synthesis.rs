@@ -1,0 +1,175 @@
+//! `synthesize` and `sweep` through the binary: written gains re-evaluate to the same J,
+//! bad input gets one-line errors, Ctrl-C keeps the log, sweeps are deterministic.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_trajbench"))
+}
+
+fn problem(name: &str) -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems").join(name).display().to_string()
+}
+
+fn scratch(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("trajbench-syn-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The Table I problem made small: 4 starts, h = 0.05.
+fn small_problem(dir: &Path) -> String {
+    let text = std::fs::read_to_string(problem("paper-table1.toml")).unwrap();
+    let text = text.replacen("spacing = 0.5", "spacing = 5.0", 1).replacen("step = 0.01", "step = 0.05", 1);
+    let p = dir.join("small.toml");
+    std::fs::write(&p, text).unwrap();
+    p.display().to_string()
+}
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let out = bin().args(args).output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+fn json(text: &str) -> serde_json::Value {
+    serde_json::from_str(text).unwrap_or_else(|e| panic!("{e}: {text}"))
+}
+
+#[test]
+fn every_method_writes_a_gain_that_eval_reproduces() {
+    let dir = scratch("eval");
+    let p = small_problem(&dir);
+    for m in ["bb", "sd", "lbfgs", "bfgs"] {
+        let out = dir.join(m).display().to_string();
+        let (code, stdout, err) = run(&["synthesize", &p, "--method", m, "--start", "1", "--max-iter", "40", "--out", &out, "--format", "json"]);
+        assert_eq!(code, 0, "{m}: {err}");
+        let s = json(&stdout);
+        for key in ["method", "J", "iterations", "cost_evaluations", "gradient_evaluations", "seconds", "termination"] {
+            assert!(s.get(key).is_some(), "{m}: `{key}` missing in {s}");
+        }
+        assert_eq!(s["method"], m);
+        let j = s["J"].as_f64().unwrap();
+        assert!(j < 5701.0 * 0.9, "{m}: the design must improve on K = 0");
+        let log = std::fs::read_to_string(dir.join(m).join("log.csv")).unwrap();
+        assert_eq!(log.lines().count() as u64, s["iterations"].as_u64().unwrap() + 2, "{m}: header + start + one row per iteration");
+        let gain = dir.join(m).join("gain.csv").display().to_string();
+        let (code, stdout, err) = run(&["eval", &p, "--gain", &gain, "--start", "1", "--format", "json"]);
+        assert_eq!(code, 0, "{err}");
+        let again = json(&stdout)["J"].as_f64().unwrap();
+        assert!(((again - j) / j).abs() <= 1e-12, "{m}: synthesize J {j} vs eval J {again}");
+        assert_eq!(json(&std::fs::read_to_string(dir.join(m).join("summary.json")).unwrap())["J"], s["J"]);
+    }
+}
+
+fn expect_error(args: &[&str], needles: &[&str]) {
+    let (code, _, err) = run(args);
+    assert_eq!(code, 2, "args {args:?}: stderr {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line expected: {err}");
+    for n in needles {
+        assert!(err.contains(n), "`{n}` missing from: {err}");
+    }
+}
+
+#[test]
+fn bad_synthesis_input_gets_one_line_errors() {
+    let dir = scratch("bad");
+    let p = small_problem(&dir);
+    let out = dir.join("o").display().to_string();
+    expect_error(&["synthesize", &p, "--method", "newton", "--out", &out], &["--method", "expected one of bb, sd, lbfgs, bfgs", "newton"]);
+    expect_error(&["synthesize", &p, "--tol", "0", "--out", &out], &["--tol", "expected a finite number > 0"]);
+    expect_error(&["synthesize", &p, "--tol=-1e-3", "--out", &out], &["--tol", "> 0"]);
+    expect_error(&["synthesize", &p, "--rule", "sometimes", "--out", &out], &["--rule", "`abs` or `rel`"]);
+    expect_error(&["synthesize", &p, "--max-iter", "0", "--out", &out], &["--max-iter"]);
+    expect_error(&["synthesize", &p, "--start", "9", "--out", &out], &["--start", "below 4"]);
+    let bad_gain = dir.join("g.csv");
+    std::fs::write(&bad_gain, "1,2,3\n4,5,6\n").unwrap();
+    expect_error(
+        &["synthesize", &p, "--init", &bad_gain.display().to_string(), "--out", &out],
+        &["g.csv", "expected 27 columns, found 3 columns"],
+    );
+    expect_error(&["sweep", &p, "--methods", "bb,foo", "--out", &out], &["--methods", "foo"]);
+    expect_error(&["sweep", &p, "--methods", "bb,bb", "--out", &out], &["--methods", "twice"]);
+    // A mask that frees nothing.
+    let zeros = dir.join("mask.csv");
+    std::fs::write(&zeros, vec![vec!["0"; 27].join(","); 18].join("\n") + "\n").unwrap();
+    let text = std::fs::read_to_string(&p).unwrap().replacen("rule = \"abs\"", &format!("rule = \"abs\"\nmask = \"{}\"", zeros.display()), 1);
+    let masked = dir.join("masked.toml");
+    std::fs::write(&masked, text).unwrap();
+    expect_error(&["synthesize", &masked.display().to_string(), "--out", &out], &["synthesis.mask", "frees no entry"]);
+}
+
+#[test]
+fn ctrl_c_keeps_the_log_and_writes_the_result() {
+    let dir = scratch("int");
+    let out = dir.join("o");
+    // Steepest descent to a tight tolerance on IV-C runs for minutes unless stopped.
+    let child = bin()
+        .args(["synthesize", &problem("paper-openloop.toml"), "--method", "sd", "--rule", "rel", "--tol", "1e-15"])
+        .args(["--out", &out.display().to_string(), "--format", "json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let log = out.join("log.csv");
+    let t0 = std::time::Instant::now();
+    let rows_seen = loop {
+        let n = std::fs::read_to_string(&log).map(|t| t.lines().count()).unwrap_or(0);
+        if n >= 6 {
+            break n;
+        }
+        assert!(t0.elapsed().as_secs() < 60, "no log rows after 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let output = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "stderr: {}", String::from_utf8_lossy(&output.stderr));
+    let s = json(&stdout);
+    assert_eq!(s["termination"], "interrupted");
+    let rows = std::fs::read_to_string(&log).unwrap().lines().count();
+    assert!(rows >= rows_seen);
+    assert_eq!(rows as u64, s["iterations"].as_u64().unwrap() + 2);
+    assert!(out.join("gain.csv").exists());
+}
+
+#[test]
+fn sweeps_are_deterministic_and_ordered() {
+    let dir = scratch("sweep");
+    let p = small_problem(&dir);
+    let strip = |path: PathBuf| -> Vec<String> {
+        // Drop the wall-time column; everything else must match to the bit.
+        let text = std::fs::read_to_string(path).unwrap();
+        let head: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+        let t = head.iter().position(|h| *h == "seconds").unwrap();
+        text.lines()
+            .map(|l| l.split(',').enumerate().filter(|(i, _)| *i != t).map(|(_, v)| v).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    let mut tables = Vec::new();
+    for jobs in ["1", "2"] {
+        let out = dir.join(format!("j{jobs}"));
+        let (code, stdout, err) = run(&["sweep", &p, "--methods", "bfgs,bb", "--jobs", jobs, "--max-iter", "30", "--out", &out.display().to_string()]);
+        assert_eq!(code, 0, "{err}");
+        assert!(stdout.contains("| median iterations |"), "{stdout}");
+        assert!(out.join("summary.md").exists() && out.join("gains/start03-bb.csv").exists());
+        tables.push(strip(out.join("runs.csv")));
+    }
+    assert_eq!(tables[0], tables[1]);
+    let order: Vec<(String, String)> = tables[0][1..]
+        .iter()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].to_string(), f[3].to_string())
+        })
+        .collect();
+    let expected: Vec<(String, String)> = (0..4).flat_map(|s| ["bfgs", "bb"].map(|m| (s.to_string(), m.to_string()))).collect();
+    assert_eq!(order, expected);
+}
