@@ -27,7 +27,14 @@ fn designs(c: &mut Criterion) {
     group.sample_size(10);
     for m in [Method::Bb, Method::Bfgs] {
         group.bench_function(format!("table1_start0_{m}"), |b| {
-            b.iter(|| black_box(design(&s, m, Starts::One(0), None, &st, &mut |_| {}).expect("design").breakdown.total))
+            b.iter(|| {
+                black_box(
+                    design(&s, m, Starts::One(0), None, &st, &mut |_| {})
+                        .expect("design")
+                        .breakdown
+                        .total,
+                )
+            })
         });
     }
     group.finish();
@@ -109,7 +116,9 @@ fn quasi_newton(c: &mut Criterion) {
             black_box(r.state.best_cost)
         })
     });
-    let st = Settings::new(StopRule::Rel, 1e-300).and_then(|s| s.with_max_iter(iters)).expect("settings");
+    let st = Settings::new(StopRule::Rel, 1e-300)
+        .and_then(|s| s.with_max_iter(iters))
+        .expect("settings");
     group.bench_function("trajbench_bfgs_5_iterations", |b| {
         b.iter(|| black_box(minimize(&f, Method::Bfgs, vec![0.0; n], &st, &mut |_| {}).expect("bfgs").cost))
     });

@@ -10,14 +10,15 @@
 //! discrete adjoint; an [`objective::Objective`] exposes cost and exact gradient over a
 //! flat parameter vector to every solver.
 
+pub mod baseline;
 pub mod cli;
 pub mod cost;
 pub mod error;
 pub mod linalg;
 pub mod model;
 pub mod objective;
-pub mod rollout;
 pub mod report;
+pub mod rollout;
 pub mod scenario;
 pub mod solvers;
 pub mod synthesis;

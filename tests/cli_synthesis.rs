@@ -9,7 +9,11 @@ fn bin() -> Command {
 }
 
 fn problem(name: &str) -> String {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("problems").join(name).display().to_string()
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("problems")
+        .join(name)
+        .display()
+        .to_string()
 }
 
 fn scratch(tag: &str) -> PathBuf {
@@ -22,7 +26,9 @@ fn scratch(tag: &str) -> PathBuf {
 /// The Table I problem made small: 4 starts, h = 0.05.
 fn small_problem(dir: &Path) -> String {
     let text = std::fs::read_to_string(problem("paper-table1.toml")).unwrap();
-    let text = text.replacen("spacing = 0.5", "spacing = 5.0", 1).replacen("step = 0.01", "step = 0.05", 1);
+    let text = text
+        .replacen("spacing = 0.5", "spacing = 5.0", 1)
+        .replacen("step = 0.01", "step = 0.05", 1);
     let p = dir.join("small.toml");
     std::fs::write(&p, text).unwrap();
     p.display().to_string()
@@ -47,23 +53,51 @@ fn every_method_writes_a_gain_that_eval_reproduces() {
     let p = small_problem(&dir);
     for m in ["bb", "sd", "lbfgs", "bfgs"] {
         let out = dir.join(m).display().to_string();
-        let (code, stdout, err) = run(&["synthesize", &p, "--method", m, "--start", "1", "--max-iter", "40", "--out", &out, "--format", "json"]);
+        let (code, stdout, err) = run(&[
+            "synthesize",
+            &p,
+            "--method",
+            m,
+            "--start",
+            "1",
+            "--max-iter",
+            "40",
+            "--out",
+            &out,
+            "--format",
+            "json",
+        ]);
         assert_eq!(code, 0, "{m}: {err}");
         let s = json(&stdout);
-        for key in ["method", "J", "iterations", "cost_evaluations", "gradient_evaluations", "seconds", "termination"] {
+        for key in [
+            "method",
+            "J",
+            "iterations",
+            "cost_evaluations",
+            "gradient_evaluations",
+            "seconds",
+            "termination",
+        ] {
             assert!(s.get(key).is_some(), "{m}: `{key}` missing in {s}");
         }
         assert_eq!(s["method"], m);
         let j = s["J"].as_f64().unwrap();
         assert!(j < 5701.0 * 0.9, "{m}: the design must improve on K = 0");
         let log = std::fs::read_to_string(dir.join(m).join("log.csv")).unwrap();
-        assert_eq!(log.lines().count() as u64, s["iterations"].as_u64().unwrap() + 2, "{m}: header + start + one row per iteration");
+        assert_eq!(
+            log.lines().count() as u64,
+            s["iterations"].as_u64().unwrap() + 2,
+            "{m}: header + start + one row per iteration"
+        );
         let gain = dir.join(m).join("gain.csv").display().to_string();
         let (code, stdout, err) = run(&["eval", &p, "--gain", &gain, "--start", "1", "--format", "json"]);
         assert_eq!(code, 0, "{err}");
         let again = json(&stdout)["J"].as_f64().unwrap();
         assert!(((again - j) / j).abs() <= 1e-12, "{m}: synthesize J {j} vs eval J {again}");
-        assert_eq!(json(&std::fs::read_to_string(dir.join(m).join("summary.json")).unwrap())["J"], s["J"]);
+        assert_eq!(
+            json(&std::fs::read_to_string(dir.join(m).join("summary.json")).unwrap())["J"],
+            s["J"]
+        );
     }
 }
 
@@ -82,10 +116,19 @@ fn bad_synthesis_input_gets_one_line_errors() {
     let dir = scratch("bad");
     let p = small_problem(&dir);
     let out = dir.join("o").display().to_string();
-    expect_error(&["synthesize", &p, "--method", "newton", "--out", &out], &["--method", "expected one of bb, sd, lbfgs, bfgs", "newton"]);
-    expect_error(&["synthesize", &p, "--tol", "0", "--out", &out], &["--tol", "expected a finite number > 0"]);
+    expect_error(
+        &["synthesize", &p, "--method", "newton", "--out", &out],
+        &["--method", "expected one of bb, sd, lbfgs, bfgs", "newton"],
+    );
+    expect_error(
+        &["synthesize", &p, "--tol", "0", "--out", &out],
+        &["--tol", "expected a finite number > 0"],
+    );
     expect_error(&["synthesize", &p, "--tol=-1e-3", "--out", &out], &["--tol", "> 0"]);
-    expect_error(&["synthesize", &p, "--rule", "sometimes", "--out", &out], &["--rule", "`abs` or `rel`"]);
+    expect_error(
+        &["synthesize", &p, "--rule", "sometimes", "--out", &out],
+        &["--rule", "`abs` or `rel`"],
+    );
     expect_error(&["synthesize", &p, "--max-iter", "0", "--out", &out], &["--max-iter"]);
     expect_error(&["synthesize", &p, "--start", "9", "--out", &out], &["--start", "below 4"]);
     let bad_gain = dir.join("g.csv");
@@ -99,10 +142,16 @@ fn bad_synthesis_input_gets_one_line_errors() {
     // A mask that frees nothing.
     let zeros = dir.join("mask.csv");
     std::fs::write(&zeros, vec![vec!["0"; 27].join(","); 18].join("\n") + "\n").unwrap();
-    let text = std::fs::read_to_string(&p).unwrap().replacen("rule = \"abs\"", &format!("rule = \"abs\"\nmask = \"{}\"", zeros.display()), 1);
+    let text =
+        std::fs::read_to_string(&p)
+            .unwrap()
+            .replacen("rule = \"abs\"", &format!("rule = \"abs\"\nmask = \"{}\"", zeros.display()), 1);
     let masked = dir.join("masked.toml");
     std::fs::write(&masked, text).unwrap();
-    expect_error(&["synthesize", &masked.display().to_string(), "--out", &out], &["synthesis.mask", "frees no entry"]);
+    expect_error(
+        &["synthesize", &masked.display().to_string(), "--out", &out],
+        &["synthesis.mask", "frees no entry"],
+    );
 }
 
 #[test]
@@ -111,7 +160,16 @@ fn ctrl_c_keeps_the_log_and_writes_the_result() {
     let out = dir.join("o");
     // Steepest descent to a tight tolerance on IV-C runs for minutes unless stopped.
     let child = bin()
-        .args(["synthesize", &problem("paper-openloop.toml"), "--method", "sd", "--rule", "rel", "--tol", "1e-15"])
+        .args([
+            "synthesize",
+            &problem("paper-openloop.toml"),
+            "--method",
+            "sd",
+            "--rule",
+            "rel",
+            "--tol",
+            "1e-15",
+        ])
         .args(["--out", &out.display().to_string(), "--format", "json"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -150,13 +208,31 @@ fn sweeps_are_deterministic_and_ordered() {
         let head: Vec<&str> = text.lines().next().unwrap().split(',').collect();
         let t = head.iter().position(|h| *h == "seconds").unwrap();
         text.lines()
-            .map(|l| l.split(',').enumerate().filter(|(i, _)| *i != t).map(|(_, v)| v).collect::<Vec<_>>().join(","))
+            .map(|l| {
+                l.split(',')
+                    .enumerate()
+                    .filter(|(i, _)| *i != t)
+                    .map(|(_, v)| v)
+                    .collect::<Vec<_>>()
+                    .join(",")
+            })
             .collect()
     };
     let mut tables = Vec::new();
     for jobs in ["1", "2"] {
         let out = dir.join(format!("j{jobs}"));
-        let (code, stdout, err) = run(&["sweep", &p, "--methods", "bfgs,bb", "--jobs", jobs, "--max-iter", "30", "--out", &out.display().to_string()]);
+        let (code, stdout, err) = run(&[
+            "sweep",
+            &p,
+            "--methods",
+            "bfgs,bb",
+            "--jobs",
+            jobs,
+            "--max-iter",
+            "30",
+            "--out",
+            &out.display().to_string(),
+        ]);
         assert_eq!(code, 0, "{err}");
         assert!(stdout.contains("| median iterations |"), "{stdout}");
         assert!(out.join("summary.md").exists() && out.join("gains/start03-bb.csv").exists());
@@ -170,6 +246,8 @@ fn sweeps_are_deterministic_and_ordered() {
             (f[0].to_string(), f[3].to_string())
         })
         .collect();
-    let expected: Vec<(String, String)> = (0..4).flat_map(|s| ["bfgs", "bb"].map(|m| (s.to_string(), m.to_string()))).collect();
+    let expected: Vec<(String, String)> = (0..4)
+        .flat_map(|s| ["bfgs", "bb"].map(|m| (s.to_string(), m.to_string())))
+        .collect();
     assert_eq!(order, expected);
 }

@@ -30,7 +30,11 @@ fn dare(ad: &DMatrix<f64>, bd: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>
 
 /// Relative distance of each method's optimal static gain from the Riccati gain.
 fn lqr_gap(h: f64, method: Method) -> f64 {
-    let a = DMatrix::from_row_slice(4, 4, &[0.0, 1.0, 0.0, 0.0, -1.0, -0.5, 0.3, 0.0, 0.0, 0.0, 0.0, 1.0, 0.2, 0.0, -2.0, -0.3]);
+    let a = DMatrix::from_row_slice(
+        4,
+        4,
+        &[0.0, 1.0, 0.0, 0.0, -1.0, -0.5, 0.3, 0.0, 0.0, 0.0, 0.0, 1.0, 0.2, 0.0, -2.0, -0.3],
+    );
     let b = DMatrix::from_row_slice(4, 2, &[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
     let (q, r) = (DMatrix::<f64>::identity(4, 4), DMatrix::<f64>::identity(2, 2) * 0.5);
     let plant = zoh(&Continuous { a, b }, h);

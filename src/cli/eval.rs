@@ -153,7 +153,6 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-
 fn start_json(index: usize, ev: &Evaluation, names: &[String]) -> serde_json::Value {
     let mut o = serde_json::Map::new();
     o.insert("index".into(), index.into());

@@ -1,6 +1,7 @@
 //! The command line: parses arguments, calls the library, prints. No numerics here.
 
 mod eval;
+mod openloop;
 mod sweep;
 mod synthesize;
 
@@ -31,6 +32,8 @@ pub enum Command {
     Synthesize(synthesize::SynthesizeArgs),
     /// One design per start and method, in parallel; writes runs.csv and summary.md (Table I).
     Sweep(sweep::SweepArgs),
+    /// Optimise the open-loop input of one start (transcription with Clarabel, or shooting).
+    Openloop(openloop::OpenLoopArgs),
 }
 
 /// Runs the program; errors are printed as one line on stderr with exit code 2.
@@ -40,6 +43,7 @@ pub fn main() -> ExitCode {
         Command::Eval(a) => eval::run(&a),
         Command::Synthesize(a) => synthesize::run(&a),
         Command::Sweep(a) => sweep::run(&a),
+        Command::Openloop(a) => openloop::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -70,17 +70,34 @@ pub fn run(a: &SweepArgs) -> Result<()> {
             Baselines::default()
         }
     };
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-sweep", s.name)));
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-sweep", s.name)));
     let gains = out.join("gains");
-    std::fs::create_dir_all(&gains).map_err(|source| Error::Write { path: gains.clone(), source })?;
+    std::fs::create_dir_all(&gains).map_err(|source| Error::Write {
+        path: gains.clone(),
+        source,
+    })?;
     let total = (s.starts.len() * methods.len()) as u64;
     let bar = ProgressBar::with_draw_target(
         Some(total),
-        if std::io::stderr().is_terminal() { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() },
+        if std::io::stderr().is_terminal() {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        },
     );
-    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} designs, {elapsed} elapsed, ~{eta} left").unwrap_or(ProgressStyle::default_bar()));
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} designs, {elapsed} elapsed, ~{eta} left")
+            .unwrap_or(ProgressStyle::default_bar()),
+    );
     super::install_interrupt_handler();
-    let jobs = if a.jobs == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { a.jobs };
+    let jobs = if a.jobs == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        a.jobs
+    };
     let started = Instant::now();
     let rows = sweep(&s, &methods, &st, jobs, &|| bar.inc(1))?;
     let wall = started.elapsed().as_secs_f64();
@@ -98,7 +115,10 @@ pub fn run(a: &SweepArgs) -> Result<()> {
     println!("\nwrote {}/{{runs.csv, summary.md, gains/}}", out.display());
     let failed = rows.iter().filter(|r| r.design.is_err()).count();
     if failed > 0 {
-        return Err(Error::Solver(format!("{failed} of {} designs failed (rows kept in runs.csv)", rows.len())));
+        return Err(Error::Solver(format!(
+            "{failed} of {} designs failed (rows kept in runs.csv)",
+            rows.len()
+        )));
     }
     Ok(())
 }

@@ -80,7 +80,10 @@ pub(crate) fn settings(s: &Scenario, o: &Overrides) -> Result<Settings> {
         st = st.with_memory(m).map_err(|e| cl("--memory", e))?;
     }
     if let Some(l) = o.line_search {
-        st = st.with_line_search(l.parse::<LineSearch>().map_err(|m| Error::invalid("command line", "--line-search", m))?);
+        st = st.with_line_search(
+            l.parse::<LineSearch>()
+                .map_err(|m| Error::invalid("command line", "--line-search", m))?,
+        );
     }
     Ok(st)
 }
@@ -114,12 +117,19 @@ impl LogFile {
             return;
         }
         if let Err(source) = writeln!(self.file, "{text}").and_then(|_| self.file.flush()) {
-            self.error = Some(Error::Write { path: self.path.clone(), source });
+            self.error = Some(Error::Write {
+                path: self.path.clone(),
+                source,
+            });
         }
     }
 
     fn row(&mut self, r: &Record) {
-        let note = if r.note.contains([',', '"']) { format!("\"{}\"", r.note.replace('"', "\"\"")) } else { r.note.clone() };
+        let note = if r.note.contains([',', '"']) {
+            format!("\"{}\"", r.note.replace('"', "\"\""))
+        } else {
+            r.note.clone()
+        };
         self.line(&format!(
             "{},{},{},{},{},{},{:.6},{}",
             r.iteration,
@@ -221,7 +231,12 @@ pub(crate) fn summary_json(s: &Scenario, d: &Design, out: &Path) -> serde_json::
         }),
     );
     if let Some(h) = &d.holdout {
-        let per: Vec<serde_json::Value> = h.starts.iter().enumerate().map(|(i, e)| serde_json::json!({"index": i, "J": json_num(e.total)})).collect();
+        let per: Vec<serde_json::Value> = h
+            .starts
+            .iter()
+            .enumerate()
+            .map(|(i, e)| serde_json::json!({"index": i, "J": json_num(e.total)}))
+            .collect();
         m.insert("holdout".into(), serde_json::json!({"J": json_num(h.total), "starts": per}));
     }
     m.insert("gain_file".into(), out.join("gain.csv").display().to_string().into());

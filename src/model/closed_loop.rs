@@ -35,7 +35,11 @@ impl ClosedLoop {
     pub fn of(model: &Continuous, plant: &Discrete, gain: &ColMat, excited: &[usize]) -> Result<Self> {
         let nx = model.a.nrows();
         if gain.rows != model.b.ncols() || gain.cols != nx {
-            return Err(Error::shape("gain", format!("{}x{nx}", model.b.ncols()), format!("{}x{}", gain.rows, gain.cols)));
+            return Err(Error::shape(
+                "gain",
+                format!("{}x{nx}", model.b.ncols()),
+                format!("{}x{}", gain.rows, gain.cols),
+            ));
         }
         let k = gain.to_nalgebra();
         let cont = &model.a - &model.b * &k;
@@ -66,7 +70,8 @@ fn eigenvalues(m: &Mat<f64>) -> Result<Vec<faer::c64>> {
     if m.nrows() == 0 {
         return Ok(Vec::new());
     }
-    m.eigenvalues().map_err(|e| Error::Solver(format!("closed-loop eigenvalues did not converge: {e:?}")))
+    m.eigenvalues()
+        .map_err(|e| Error::Solver(format!("closed-loop eigenvalues did not converge: {e:?}")))
 }
 
 fn abscissa(m: &Mat<f64>) -> Result<f64> {

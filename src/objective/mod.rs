@@ -7,10 +7,12 @@
 
 mod check;
 mod feedback;
+mod open_loop;
 
 pub use check::{gradient_check, GradientCheck};
 
 pub use feedback::{FeedbackGain, GainBreakdown, GainSolution};
+pub use open_loop::{OpenLoop, OpenLoopSolution};
 
 /// A cost over a flat parameter vector, with its exact gradient.
 ///

@@ -29,7 +29,11 @@ impl Baselines {
                 message: format!("row {}: {e}", i + 2),
             })?;
             if !b.value.is_finite() {
-                return Err(Error::invalid(path.display().to_string(), format!("row {} value", i + 2), "expected a finite number"));
+                return Err(Error::invalid(
+                    path.display().to_string(),
+                    format!("row {} value", i + 2),
+                    "expected a finite number",
+                ));
             }
             rows.push(b);
         }

@@ -10,7 +10,11 @@ use crate::synthesis::{SweepRow, SweepSummary};
 const MARGIN: f64 = 1e-9;
 
 fn num(x: f64) -> String {
-    if x.is_finite() { format!("{x:?}") } else { String::new() }
+    if x.is_finite() {
+        format!("{x:?}")
+    } else {
+        String::new()
+    }
 }
 
 /// One CSV row per (start, method), in the sweep's order.
@@ -37,7 +41,12 @@ pub fn runs_csv(scenario: &Scenario, rows: &[SweepRow]) -> Result<Vec<u8>> {
     w.write_record(&head)?;
     for r in rows {
         let c = scenario.starts[r.start].centroid();
-        let mut rec = vec![r.start.to_string(), num(c[0]), num(c.get(1).copied().unwrap_or(0.0)), r.method.to_string()];
+        let mut rec = vec![
+            r.start.to_string(),
+            num(c[0]),
+            num(c.get(1).copied().unwrap_or(0.0)),
+            r.method.to_string(),
+        ];
         match &r.design {
             Ok(d) => {
                 let o = &d.outcome;
@@ -101,7 +110,11 @@ pub fn summary_markdown(
         methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
         scenario.step,
         scenario.horizon,
-        if settings.gradient_tolerance > 0.0 { format!(" or |g| <= {:e}", settings.gradient_tolerance) } else { String::new() },
+        if settings.gradient_tolerance > 0.0 {
+            format!(" or |g| <= {:e}", settings.gradient_tolerance)
+        } else {
+            String::new()
+        },
         settings.max_iter,
         wall_seconds
     ));
@@ -115,7 +128,13 @@ pub fn summary_markdown(
         _ => None,
     };
     let is_table1 = scenario.name == "paper-table1";
-    let paper = |q: &str, m: Method| if is_table1 { paper_key(m).and_then(|k| baselines.get("IV-A", q, k)) } else { None };
+    let paper = |q: &str, m: Method| {
+        if is_table1 {
+            paper_key(m).and_then(|k| baselines.get("IV-A", q, k))
+        } else {
+            None
+        }
+    };
     md.push_str("| figure |");
     for m in methods {
         md.push_str(&format!(" {m} (ours) |"));
@@ -124,7 +143,10 @@ pub fn summary_markdown(
         }
     }
     md.push('\n');
-    let ncols = methods.iter().map(|m| 1 + (paper_key(*m).is_some() && is_table1) as usize).sum::<usize>();
+    let ncols = methods
+        .iter()
+        .map(|m| 1 + (paper_key(*m).is_some() && is_table1) as usize)
+        .sum::<usize>();
     md.push_str(&format!("|---|{}\n", "---:|".repeat(ncols)));
     type Pick = fn(&SweepSummary) -> Option<f64>;
     let lines: [(&str, &str, usize, Pick); 7] = [
@@ -133,8 +155,12 @@ pub fn summary_markdown(
         ("mean cost", "mean_cost", 2, |s| Some(s.mean_cost)),
         ("median cost", "", 2, |s| Some(s.median_cost)),
         ("median time per design [s]", "median_seconds", 3, |s| Some(s.median_seconds)),
-        ("mean cost decrease vs bb [%]", "mean_cost_decrease_vs_bb", 1, |s| s.mean_decrease_percent),
-        ("median cost decrease vs bb [%]", "median_cost_decrease_vs_bb", 1, |s| s.median_decrease_percent),
+        ("mean cost decrease vs bb [%]", "mean_cost_decrease_vs_bb", 1, |s| {
+            s.mean_decrease_percent
+        }),
+        ("median cost decrease vs bb [%]", "median_cost_decrease_vs_bb", 1, |s| {
+            s.median_decrease_percent
+        }),
     ];
     for (label, key, digits, pick) in lines {
         md.push_str(&format!("| {label} |"));
@@ -164,10 +190,17 @@ pub fn summary_markdown(
     let stability: Vec<String> = methods
         .iter()
         .map(|&m| {
-            let ds: Vec<_> = rows.iter().filter(|r| r.method == m).filter_map(|r| r.design.as_ref().ok()).collect();
+            let ds: Vec<_> = rows
+                .iter()
+                .filter(|r| r.method == m)
+                .filter_map(|r| r.design.as_ref().ok())
+                .collect();
             let unstable = ds.iter().filter(|d| d.closed_loop.abscissa_excited > MARGIN).count();
             let marginal = ds.iter().filter(|d| d.closed_loop.abscissa_excited.abs() <= MARGIN).count();
-            format!("{m}: {} stable, {marginal} marginal, {unstable} unstable", ds.len() - unstable - marginal)
+            format!(
+                "{m}: {} stable, {marginal} marginal, {unstable} unstable",
+                ds.len() - unstable - marginal
+            )
         })
         .collect();
     md.push_str(&format!(

@@ -16,6 +16,8 @@
 //! `V E^T` are GEMMs over the whole horizon. A [`Workspace`] holds every buffer, so an
 //! evaluation allocates nothing per time step (and nothing at all once warmed up).
 
+mod open_loop;
+
 use crate::cost::Entry;
 use crate::cost::{CostSum, Horizon, Stage};
 use crate::linalg::{columns, columns_mut, gemm, propagate_adjoint, propagate_forward, ColMat, PaddedMat};

@@ -424,6 +424,18 @@ impl Scenario {
         FeedbackGain::new(rollout, starts, self.synthesis.mask.as_deref())
     }
 
+    /// The open-loop objective from design start `index` (0-based).
+    pub fn open_loop(&self, index: usize) -> Result<crate::objective::OpenLoop> {
+        let s = self.starts.get(index).ok_or_else(|| {
+            Error::invalid(
+                "command line",
+                "--start",
+                format!("expected a start index below {}, found {index}", self.starts.len()),
+            )
+        })?;
+        crate::objective::OpenLoop::new(self.rollout()?, self.start_state(s))
+    }
+
     /// The initial gain named by the file.
     pub fn initial_gain(&self) -> Result<ColMat> {
         match &self.synthesis.initial_gain {

@@ -77,7 +77,11 @@ impl BarzilaiBorwein {
     /// Length `|x_1 - x_0|` of the first trial step, finite and > 0.
     pub fn with_first_step(mut self, length: f64) -> Result<Self> {
         if !(length.is_finite() && length > 0.0) {
-            return Err(Error::invalid("bb", "first_step", format!("expected a finite number > 0, found {length}")));
+            return Err(Error::invalid(
+                "bb",
+                "first_step",
+                format!("expected a finite number > 0, found {length}"),
+            ));
         }
         self.first_step = length;
         Ok(self)
@@ -109,7 +113,11 @@ impl BarzilaiBorwein {
     /// Bounds on the step, `0 < step_min < step_max`.
     pub fn with_bounds(mut self, step_min: f64, step_max: f64) -> Result<Self> {
         if !(0.0 < step_min && step_min < step_max && step_max.is_finite()) {
-            return Err(Error::invalid("bb", "bounds", format!("expected 0 < min < max < inf, found [{step_min}, {step_max}]")));
+            return Err(Error::invalid(
+                "bb",
+                "bounds",
+                format!("expected 0 < min < max < inf, found [{step_min}, {step_max}]"),
+            ));
         }
         self.step_min = step_min;
         self.step_max = step_max;
@@ -134,7 +142,9 @@ where
     }
 
     fn init(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
-        let x = state.take_param().ok_or_else(|| argmin::core::Error::msg("Barzilai-Borwein needs an initial point"))?;
+        let x = state
+            .take_param()
+            .ok_or_else(|| argmin::core::Error::msg("Barzilai-Borwein needs an initial point"))?;
         let cost = if state.cost.is_finite() { state.cost } else { problem.cost(&x)? };
         let grad = match state.take_gradient() {
             Some(g) => g,
@@ -147,8 +157,12 @@ where
     }
 
     fn next_iter(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
-        let x = state.take_param().ok_or_else(|| argmin::core::Error::msg("Barzilai-Borwein: no current point"))?;
-        let g = state.take_gradient().ok_or_else(|| argmin::core::Error::msg("Barzilai-Borwein: no current gradient"))?;
+        let x = state
+            .take_param()
+            .ok_or_else(|| argmin::core::Error::msg("Barzilai-Borwein: no current point"))?;
+        let g = state
+            .take_gradient()
+            .ok_or_else(|| argmin::core::Error::msg("Barzilai-Borwein: no current gradient"))?;
         let gg = dot(&g, &g);
         let mut step = match self.step {
             Some(a) => a,
@@ -187,7 +201,11 @@ where
             ss / sy
         } else {
             notes.push("s'y <= 0: step |s|/|y|".to_string());
-            if yy > 0.0 { (ss / yy).sqrt() } else { step }
+            if yy > 0.0 {
+                (ss / yy).sqrt()
+            } else {
+                step
+            }
         };
         self.step = Some(self.clamp(next));
         self.history.push_back(cost);

@@ -68,7 +68,11 @@ impl Bfgs {
     /// Length of the first trial step along `-g_0`, finite and > 0.
     pub fn with_first_step(mut self, length: f64) -> Result<Self> {
         if !(length.is_finite() && length > 0.0) {
-            return Err(Error::invalid("bfgs", "first_step", format!("expected a finite number > 0, found {length}")));
+            return Err(Error::invalid(
+                "bfgs",
+                "first_step",
+                format!("expected a finite number > 0, found {length}"),
+            ));
         }
         self.first_step = length;
         Ok(self)
@@ -77,7 +81,11 @@ impl Bfgs {
     /// Wolfe constants of the line search, `0 < c1 < c2 < 1`.
     pub fn with_wolfe(mut self, c1: f64, c2: f64) -> Result<Self> {
         if !(0.0 < c1 && c1 < c2 && c2 < 1.0) {
-            return Err(Error::invalid("bfgs", "wolfe", format!("expected 0 < c1 < c2 < 1, found c1 = {c1}, c2 = {c2}")));
+            return Err(Error::invalid(
+                "bfgs",
+                "wolfe",
+                format!("expected 0 < c1 < c2 < 1, found c1 = {c1}, c2 = {c2}"),
+            ));
         }
         self.wolfe = (c1, c2);
         Ok(self)
@@ -146,7 +154,9 @@ where
     }
 
     fn init(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
-        let x = state.take_param().ok_or_else(|| argmin::core::Error::msg("BFGS needs an initial point"))?;
+        let x = state
+            .take_param()
+            .ok_or_else(|| argmin::core::Error::msg("BFGS needs an initial point"))?;
         let cost = if state.cost.is_finite() { state.cost } else { problem.cost(&x)? };
         let grad = match state.take_gradient() {
             Some(g) => g,
@@ -158,8 +168,12 @@ where
     }
 
     fn next_iter(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
-        let x = state.take_param().ok_or_else(|| argmin::core::Error::msg("BFGS: no current point"))?;
-        let g = state.take_gradient().ok_or_else(|| argmin::core::Error::msg("BFGS: no current gradient"))?;
+        let x = state
+            .take_param()
+            .ok_or_else(|| argmin::core::Error::msg("BFGS: no current point"))?;
+        let g = state
+            .take_gradient()
+            .ok_or_else(|| argmin::core::Error::msg("BFGS: no current gradient"))?;
         let cost = state.cost;
         let mut notes = Vec::new();
         let mut d = self.direction(&g);
@@ -171,7 +185,9 @@ where
         let mut ls = MoreThuenteLineSearch::new().with_c(self.wolfe.0, self.wolfe.1)?;
         ls.search_direction(d);
         ls.initial_step_length(1.0)?;
-        let inner = problem.take_problem().ok_or_else(|| argmin::core::Error::msg("BFGS: problem taken"))?;
+        let inner = problem
+            .take_problem()
+            .ok_or_else(|| argmin::core::Error::msg("BFGS: problem taken"))?;
         let result = Executor::new(inner, ls)
             .configure(|c| c.param(x.clone()).gradient(g.clone()).cost(cost))
             .ctrlc(false)
@@ -187,7 +203,9 @@ where
                 return Ok((state.param(x).gradient(g).terminate_with(TerminationReason::SolverExit(why)), None));
             }
         };
-        let x1 = ls_state.take_param().ok_or_else(|| argmin::core::Error::msg("BFGS: line search returned no point"))?;
+        let x1 = ls_state
+            .take_param()
+            .ok_or_else(|| argmin::core::Error::msg("BFGS: line search returned no point"))?;
         let g1 = match ls_state.take_gradient() {
             Some(g1) => g1,
             None => problem.gradient(&x1)?,
@@ -214,7 +232,11 @@ mod tests {
         let h0: Vec<f64> = (0..n * n)
             .map(|k| {
                 let (i, j) = (k % n, k / n);
-                if i == j { 2.0 + i as f64 } else { 0.1 / (1.0 + (i + j) as f64) }
+                if i == j {
+                    2.0 + i as f64
+                } else {
+                    0.1 / (1.0 + (i + j) as f64)
+                }
             })
             .collect();
         b.inverse_hessian = Some(h0.clone());

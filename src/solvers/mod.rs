@@ -136,7 +136,11 @@ pub fn minimize<O: Objective + ?Sized>(
     sink: &mut dyn FnMut(&Record),
 ) -> Result<Outcome> {
     if x0.len() != obj.dim() {
-        return Err(crate::Error::shape("initial parameters", format!("{} entries", obj.dim()), x0.len().to_string()));
+        return Err(crate::Error::shape(
+            "initial parameters",
+            format!("{} entries", obj.dim()),
+            x0.len().to_string(),
+        ));
     }
     let evals = Evaluations::default();
     let started = Instant::now();
@@ -148,12 +152,17 @@ pub fn minimize<O: Objective + ?Sized>(
             let bfgs = s.bfgs.clone().with_wolfe(s.wolfe.0, s.wolfe.1)?;
             run(problem, bfgs, None, x0, s, &evals, sink, started)
         }
-        (Method::Sd, LineSearch::MoreThuente) => {
-            run(problem, SteepestDescent::new(more_thuente(s)?), None, x0, s, &evals, sink, started)
-        }
-        (Method::Sd, LineSearch::HagerZhang) => {
-            run(problem, SteepestDescent::new(HagerZhangLineSearch::new()), None, x0, s, &evals, sink, started)
-        }
+        (Method::Sd, LineSearch::MoreThuente) => run(problem, SteepestDescent::new(more_thuente(s)?), None, x0, s, &evals, sink, started),
+        (Method::Sd, LineSearch::HagerZhang) => run(
+            problem,
+            SteepestDescent::new(HagerZhangLineSearch::new()),
+            None,
+            x0,
+            s,
+            &evals,
+            sink,
+            started,
+        ),
         (Method::Lbfgs, LineSearch::MoreThuente) => {
             let ls = more_thuente(s)?;
             let fresh = move || lbfgs(ls.clone(), s.memory);

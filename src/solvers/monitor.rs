@@ -177,14 +177,17 @@ where
         let p = match state.param.clone() {
             Some(p) => p,
             None => {
-                self.stop.get_or_insert(Termination::LineSearchFailed("the solver returned no point".into()));
+                self.stop
+                    .get_or_insert(Termination::LineSearchFailed("the solver returned no point".into()));
                 return Ok((state.param(self.point.clone()), kv));
             }
         };
         let (c, g) = evaluate(problem, &p)?;
         if !c.is_finite() || c >= DIVERGED_COST {
             // A line search that ended on a diverged trial: keep the last accepted point.
-            self.stop = Some(Termination::LineSearchFailed("the step ended at a gain whose closed loop diverges".into()));
+            self.stop = Some(Termination::LineSearchFailed(
+                "the step ended at a gain whose closed loop diverges".into(),
+            ));
             return Ok((state.param(self.point.clone()), kv));
         }
         if let Some(extra) = kv.as_ref().and_then(|kv| kv.get("note")).and_then(|v| v.get_string()) {

@@ -136,7 +136,11 @@ impl Settings {
     /// Tolerance of the cost-change rule, finite and > 0.
     pub fn with_tolerance(mut self, tolerance: f64) -> Result<Self> {
         if !(tolerance.is_finite() && tolerance > 0.0) {
-            return Err(Error::invalid("settings", "tolerance", format!("expected a finite number > 0, found {tolerance}")));
+            return Err(Error::invalid(
+                "settings",
+                "tolerance",
+                format!("expected a finite number > 0, found {tolerance}"),
+            ));
         }
         self.tolerance = tolerance;
         Ok(self)
@@ -176,7 +180,11 @@ impl Settings {
     /// Wolfe constants, `0 < c1 < c2 < 1`.
     pub fn with_wolfe(mut self, c1: f64, c2: f64) -> Result<Self> {
         if !(0.0 < c1 && c1 < c2 && c2 < 1.0) {
-            return Err(Error::invalid("settings", "wolfe", format!("expected 0 < c1 < c2 < 1, found c1 = {c1}, c2 = {c2}")));
+            return Err(Error::invalid(
+                "settings",
+                "wolfe",
+                format!("expected 0 < c1 < c2 < 1, found c1 = {c1}, c2 = {c2}"),
+            ));
         }
         self.wolfe = (c1, c2);
         Ok(self)

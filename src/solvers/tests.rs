@@ -22,7 +22,11 @@ impl Quadratic {
         let mut a = vec![0.0; n * n];
         for i in 0..n {
             for j in 0..n {
-                a[i + j * n] = if i == j { 1.0 + i as f64 } else { 0.1 / (1.0 + (i as f64 - j as f64).abs()) };
+                a[i + j * n] = if i == j {
+                    1.0 + i as f64
+                } else {
+                    0.1 / (1.0 + (i as f64 - j as f64).abs())
+                };
             }
         }
         let c = (0..n).map(|i| 0.5 - 0.2 * i as f64).collect();
@@ -126,7 +130,11 @@ fn every_method_solves_rosenbrock() {
     for m in Method::ALL {
         let out = run(&Rosenbrock, m, vec![-1.2, 1.0], &tight().with_gradient_tolerance(1e-7).unwrap());
         assert_eq!(out.termination, Termination::GradientNorm, "{m}: {out:?}");
-        assert!((out.params[0] - 1.0).abs() < 1e-6 && (out.params[1] - 1.0).abs() < 1e-6, "{m}: {:?}", out.params);
+        assert!(
+            (out.params[0] - 1.0).abs() < 1e-6 && (out.params[1] - 1.0).abs() < 1e-6,
+            "{m}: {:?}",
+            out.params
+        );
     }
 }
 
@@ -147,7 +155,10 @@ fn diverging_trials_are_rejected_and_counted() {
         if matches!(m, Method::Bb | Method::Bfgs) {
             assert!(out.diverged_trials > 0, "{m}: the 50-long first step must leave the ball");
         }
-        assert!(out.log.iter().all(|r| r.cost.is_finite()), "{m}: only accepted (finite) points are logged");
+        assert!(
+            out.log.iter().all(|r| r.cost.is_finite()),
+            "{m}: only accepted (finite) points are logged"
+        );
     }
 }
 
@@ -160,9 +171,16 @@ fn stopping_rules_do_what_they_say() {
         let last = &abs.log[abs.log.len() - 1];
         let before = &abs.log[abs.log.len() - 2];
         assert!((before.cost - last.cost).abs() < 1e-3);
-        assert!(abs.log.windows(2).take(abs.log.len() - 2).all(|w| (w[0].cost - w[1].cost).abs() >= 1e-3));
+        assert!(abs
+            .log
+            .windows(2)
+            .take(abs.log.len() - 2)
+            .all(|w| (w[0].cost - w[1].cost).abs() >= 1e-3));
 
-        let shifted = Quadratic { offset: 10.0, ..Quadratic::new(6, f64::INFINITY) };
+        let shifted = Quadratic {
+            offset: 10.0,
+            ..Quadratic::new(6, f64::INFINITY)
+        };
         let rel = run(&shifted, m, vec![2.0; 6], &Settings::new(StopRule::Rel, 1e-4).unwrap());
         assert_eq!(rel.termination, Termination::CostChange, "{m}: {:?}", rel.log);
         let n = rel.log.len();
@@ -187,7 +205,10 @@ fn settings_reject_bad_values() {
     assert!(s.clone().with_memory(0).is_err());
     assert!(s.clone().with_gradient_tolerance(-1.0).is_err());
     assert!(s.clone().with_wolfe(0.5, 0.1).is_err());
-    assert!("newton".parse::<Method>().unwrap_err().contains("expected one of bb, sd, lbfgs, bfgs"));
+    assert!("newton"
+        .parse::<Method>()
+        .unwrap_err()
+        .contains("expected one of bb, sd, lbfgs, bfgs"));
     assert_eq!("lbfgs".parse::<Method>(), Ok(Method::Lbfgs));
     let q = Quadratic::new(3, f64::INFINITY);
     assert!(minimize(&q, Method::Bb, vec![0.0; 2], &s, &mut |_| {}).is_err());
@@ -231,8 +252,17 @@ fn a_non_descent_failure_resets_the_solver_and_is_logged() {
     let evals = Evaluations::default();
     let mut sink = |_: &Record| {};
     let settings = tight().with_max_iter(3).unwrap();
-    let out = super::run(Counted::new(&q, &evals), make(), Some(Box::new(make)), vec![1.0; 3], &settings, &evals, &mut sink, Instant::now())
-        .unwrap();
+    let out = super::run(
+        Counted::new(&q, &evals),
+        make(),
+        Some(Box::new(make)),
+        vec![1.0; 3],
+        &settings,
+        &evals,
+        &mut sink,
+        Instant::now(),
+    )
+    .unwrap();
     assert_eq!(out.resets, 1);
     assert_eq!(out.iterations, 3);
     assert!(out.log[1].note.contains("not a descent direction"), "{:?}", out.log[1]);
@@ -241,8 +271,22 @@ fn a_non_descent_failure_resets_the_solver_and_is_logged() {
     let evals = Evaluations::default();
     let mut sink = |_: &Record| {};
     let flaky = Flaky { fail: true };
-    let out = super::run(Counted::new(&q, &evals), flaky, None, vec![1.0; 3], &settings, &evals, &mut sink, Instant::now()).unwrap();
-    assert!(matches!(out.termination, Termination::LineSearchFailed(ref w) if w.contains("descent")), "{:?}", out.termination);
+    let out = super::run(
+        Counted::new(&q, &evals),
+        flaky,
+        None,
+        vec![1.0; 3],
+        &settings,
+        &evals,
+        &mut sink,
+        Instant::now(),
+    )
+    .unwrap();
+    assert!(
+        matches!(out.termination, Termination::LineSearchFailed(ref w) if w.contains("descent")),
+        "{:?}",
+        out.termination
+    );
     assert_eq!(out.params, vec![1.0; 3]);
 }
 
@@ -255,7 +299,13 @@ fn the_argmin_adapter_gives_the_masked_core_gradient() {
     // Free every third entry of K only.
     let mask: Vec<bool> = (0..nu * nx).map(|i| i % 3 == 0).collect();
     let fb = crate::objective::FeedbackGain::new(s.rollout().unwrap(), vec![s.start_state(&s.starts[5])], Some(&mask)).unwrap();
-    let k = crate::linalg::ColMat::from_fn(nu, nx, |a, b| if (a + b * nu) % 3 == 0 { 0.002 * (((5 * a + b) % 7) as f64 - 3.0) } else { 0.0 });
+    let k = crate::linalg::ColMat::from_fn(nu, nx, |a, b| {
+        if (a + b * nu) % 3 == 0 {
+            0.002 * (((5 * a + b) % 7) as f64 - 3.0)
+        } else {
+            0.0
+        }
+    });
     let p = fb.params(&k);
     let evals = Evaluations::default();
     let adapter = Counted::new(&fb, &evals);

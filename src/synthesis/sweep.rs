@@ -40,7 +40,9 @@ pub fn sweep(
     jobs: usize,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<SweepRow>> {
-    let tasks: Vec<(usize, Method)> = (0..scenario.starts.len()).flat_map(|s| methods.iter().map(move |&m| (s, m))).collect();
+    let tasks: Vec<(usize, Method)> = (0..scenario.starts.len())
+        .flat_map(|s| methods.iter().map(move |&m| (s, m)))
+        .collect();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
         .build()
@@ -67,14 +69,22 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
 impl SweepSummary {
     /// Summaries per method, in the order of `methods`; decreases are against
     /// `reference` (skipped for the reference itself).
     pub fn of(rows: &[SweepRow], methods: &[Method], reference: Option<Method>) -> Vec<SweepSummary> {
-        let ok = |m: Method| rows.iter().filter(move |r| r.method == m).filter_map(|r| r.design.as_ref().ok().map(|d| (r.start, d)));
+        let ok = |m: Method| {
+            rows.iter()
+                .filter(move |r| r.method == m)
+                .filter_map(|r| r.design.as_ref().ok().map(|d| (r.start, d)))
+        };
         methods
             .iter()
             .map(|&m| {
@@ -84,7 +94,9 @@ impl SweepSummary {
                     Some(r) if r != m => designs
                         .iter()
                         .filter_map(|(s, d)| {
-                            ok(r).find(|(t, _)| t == s).map(|(_, e)| 100.0 * (e.breakdown.total - d.breakdown.total) / e.breakdown.total)
+                            ok(r)
+                                .find(|(t, _)| t == s)
+                                .map(|(_, e)| 100.0 * (e.breakdown.total - d.breakdown.total) / e.breakdown.total)
                         })
                         .collect(),
                     _ => Vec::new(),

@@ -1,0 +1,94 @@
+//! The same simulation and cost with the input sequence free: `x_{k+1} = Ad x_k + Bd u_k`
+//! for a given `u_0..u_N` (spec §4 with `u_k` in place of `-K x~_k`), and the adjoint
+//! gradient with respect to every `u_k`.
+
+use super::{accumulate, Evaluation, Rollout, Workspace};
+use crate::cost::Horizon;
+use crate::linalg::{columns, columns_mut, gemm};
+
+impl Rollout {
+    /// Cost of the open-loop input sequence `inputs` (`nu x (steps+1)`, column-major)
+    /// from `x0`. With `grad` (same shape), overwrites it with dJ/du.
+    pub fn run_open_loop(&self, inputs: &[f64], x0: &[f64], ws: &mut Workspace, grad: Option<&mut [f64]>) -> Evaluation {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        assert_eq!(inputs.len(), nu * (n + 1), "input sequence shape");
+        self.set_initial_error(x0, ws);
+        // e_{k+1} = Ad e_k + Bd u_k: the Bd u_k part for every k at once, then the recursion.
+        gemm(
+            columns_mut(&mut ws.e, nx, 1, n),
+            false,
+            self.plant.bd.view(),
+            columns(inputs, nu, 0, n),
+            1.0,
+        );
+        let ad = &self.plant.ad.data;
+        for k in 0..n {
+            let (done, rest) = ws.e.split_at_mut((k + 1) * nx);
+            let (ek, next) = (&done[k * nx..], &mut rest[..nx]);
+            for (col, &v) in ad.chunks_exact(nx).zip(ek) {
+                for (o, a) in next.iter_mut().zip(col) {
+                    *o += a * v;
+                }
+            }
+        }
+        ws.u.copy_from_slice(inputs);
+        for (x, e) in ws.x.chunks_exact_mut(nx).zip(ws.e.chunks_exact(nx)) {
+            for ((xi, ei), gi) in x.iter_mut().zip(e).zip(&self.goal) {
+                *xi = ei + gi;
+            }
+        }
+        if grad.is_some() {
+            ws.gx.fill(0.0);
+            ws.gu.fill(0.0);
+        }
+        let horizon = Horizon {
+            nx,
+            nu,
+            states: &ws.x,
+            inputs: &ws.u,
+            weights: &ws.quadrature,
+        };
+        let parts = accumulate(
+            self.costs.entries(),
+            &horizon,
+            grad.is_some().then_some((&mut ws.gx[..], &mut ws.gu[..])),
+        );
+        let total: f64 = parts.iter().sum();
+        if let Some(g) = grad {
+            // lambda_N = gx_N; lambda_k = gx_k + Ad^T lambda_{k+1} (in place of gx).
+            for k in (0..n).rev() {
+                let (head, tail) = ws.gx.split_at_mut((k + 1) * nx);
+                let (lk, next) = (&mut head[k * nx..], &tail[..nx]);
+                for (o, col) in lk.iter_mut().zip(ad.chunks_exact(nx)) {
+                    *o += col.iter().zip(next).map(|(a, l)| a * l).sum::<f64>();
+                }
+            }
+            // dJ/du_k = gu_k + Bd^T lambda_{k+1} (k < N), gu_N at the last step.
+            gemm(
+                columns_mut(&mut ws.gu, nu, 0, n),
+                true,
+                self.plant.bd.view().transpose(),
+                columns(&ws.gx, nx, 1, n),
+                1.0,
+            );
+            g.copy_from_slice(&ws.gu);
+        }
+        let diverged_at = (!total.is_finite()).then_some(n);
+        Evaluation {
+            total: if total.is_finite() { total } else { f64::INFINITY },
+            parts,
+            diverged_at,
+        }
+    }
+
+    /// States of the open-loop rollout (`nx x (steps+1)`, absolute, not errors).
+    pub fn open_loop_states(&self, inputs: &[f64], x0: &[f64]) -> crate::linalg::ColMat {
+        let mut ws = self.workspace();
+        self.run_open_loop(inputs, x0, &mut ws, None);
+        crate::linalg::ColMat {
+            rows: self.nx(),
+            cols: self.steps + 1,
+            data: ws.x,
+        }
+    }
+}
