@@ -27,6 +27,9 @@ pub struct OpenLoopArgs {
     /// Iteration limit.
     #[arg(long, default_value_t = 20_000)]
     pub max_iter: u64,
+    /// L-BFGS memory (shooting).
+    #[arg(long, default_value_t = 10)]
+    pub memory: usize,
     /// Output folder for inputs.csv, trajectory.csv and summary.json; default runs/PROBLEM-openloop-METHOD.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -35,7 +38,15 @@ pub struct OpenLoopArgs {
 }
 
 /// Runs one open-loop method from zero or the relaxation.
-pub fn solve(s: &Scenario, method: OpenLoopMethod, start: usize, init: &str, tol: f64, max_iter: u64) -> Result<OpenLoopResult> {
+pub fn solve(
+    s: &Scenario,
+    method: OpenLoopMethod,
+    start: usize,
+    init: &str,
+    tol: f64,
+    max_iter: u64,
+    memory: usize,
+) -> Result<OpenLoopResult> {
     if !(tol.is_finite() && tol > 0.0) {
         return Err(Error::invalid(
             "command line",
@@ -69,7 +80,10 @@ pub fn solve(s: &Scenario, method: OpenLoopMethod, start: usize, init: &str, tol
     };
     match method {
         OpenLoopMethod::Shooting => {
-            let st = Settings::new(StopRule::Rel, tol)?.with_max_iter(max_iter)?;
+            let st = Settings::new(StopRule::Rel, tol)?
+                .with_max_iter(max_iter)?
+                .with_memory(memory)
+                .map_err(|_| Error::invalid("command line", "--memory", "expected at least 1"))?;
             super::install_interrupt_handler();
             shooting(&objective, initial, &st)
         }
@@ -87,7 +101,7 @@ pub fn solve(s: &Scenario, method: OpenLoopMethod, start: usize, init: &str, tol
 pub fn run(a: &OpenLoopArgs) -> Result<()> {
     let s = Scenario::load(&a.problem)?;
     let method: OpenLoopMethod = a.method.parse().map_err(|m| Error::invalid("command line", "--method", m))?;
-    let r = solve(&s, method, a.start, &a.init, a.tol, a.max_iter)?;
+    let r = solve(&s, method, a.start, &a.init, a.tol, a.max_iter, a.memory)?;
     let out = a
         .out
         .clone()

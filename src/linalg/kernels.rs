@@ -116,6 +116,8 @@ struct Forward<'a> {
     e: &'a mut [f64],
     steps: usize,
     limit: f64,
+    /// `e_{k+1} += M e_k` (driven system) instead of `e_{k+1} = M e_k`.
+    driven: bool,
 }
 
 impl WithSimd for Forward<'_> {
@@ -126,7 +128,7 @@ impl WithSimd for Forward<'_> {
         let mut checked = 0;
         for k in 0..self.steps {
             let (done, rest) = self.e.split_at_mut((k + 1) * n);
-            tile_matvec(simd, self.m, &done[k * n..], false, &mut rest[..n]);
+            tile_matvec(simd, self.m, &done[k * n..], self.driven, &mut rest[..n]);
             if (k + 1) % CHECK_EVERY == 0 || k + 1 == self.steps {
                 // Check the newest column; if it is out of bounds, find the first one
                 // since the last check that is.
@@ -167,7 +169,27 @@ impl WithSimd for Adjoint<'_> {
 /// finite); the remaining columns are then left unspecified.
 pub fn propagate_forward(m: &PaddedMat, e: &mut [f64], steps: usize, limit: f64) -> Option<usize> {
     assert!(e.len() >= m.n * (steps + 1), "propagate_forward: buffer too short");
-    Arch::new().dispatch(Forward { m, e, steps, limit })
+    Arch::new().dispatch(Forward {
+        m,
+        e,
+        steps,
+        limit,
+        driven: false,
+    })
+}
+
+/// `e_{k+1} += M e_k` for k = 0..steps: the driven recursion `e_{k+1} = M e_k + b_k`
+/// when column k+1 of `e` holds `b_k` on entry. Same divergence test as
+/// [`propagate_forward`].
+pub fn propagate_driven(m: &PaddedMat, e: &mut [f64], steps: usize, limit: f64) -> Option<usize> {
+    assert!(e.len() >= m.n * (steps + 1), "propagate_driven: buffer too short");
+    Arch::new().dispatch(Forward {
+        m,
+        e,
+        steps,
+        limit,
+        driven: true,
+    })
 }
 
 /// Backward recursion `l[k] = l[k] + Mt l[k+1]`, k = steps-1 down to 0, on column-major
@@ -220,6 +242,28 @@ mod tests {
     fn forward_and_adjoint_match_naive_loops() {
         for n in [1, 2, 5, 27, 32, 33, 70] {
             check(n, 9);
+        }
+    }
+
+    #[test]
+    fn driven_recursion_matches_naive_loops() {
+        for n in [3, 27, 33] {
+            let m: Vec<f64> = (0..n * n).map(|i| ((i * 5 % 7) as f64 - 3.0) * 0.2 / n as f64).collect();
+            let mut pm = PaddedMat::zeros(n);
+            pm.load(&m, false);
+            let steps = 6;
+            let b: Vec<f64> = (0..n * (steps + 1)).map(|i| ((i % 4) as f64) - 1.5).collect();
+            let mut e = b.clone();
+            assert_eq!(propagate_driven(&pm, &mut e, steps, f64::INFINITY), None);
+            let mut want = b[..n].to_vec();
+            for k in 0..steps {
+                want = (0..n)
+                    .map(|i| b[(k + 1) * n + i] + (0..n).map(|j| m[i + j * n] * want[j]).sum::<f64>())
+                    .collect();
+                for i in 0..n {
+                    assert!((e[(k + 1) * n + i] - want[i]).abs() < 1e-12 * (1.0 + want[i].abs()));
+                }
+            }
         }
     }
 

@@ -4,7 +4,7 @@
 
 use super::{accumulate, Evaluation, Rollout, Workspace};
 use crate::cost::Horizon;
-use crate::linalg::{columns, columns_mut, gemm};
+use crate::linalg::{columns, columns_mut, gemm, propagate_adjoint, propagate_driven};
 
 impl Rollout {
     /// Cost of the open-loop input sequence `inputs` (`nu x (steps+1)`, column-major)
@@ -21,16 +21,11 @@ impl Rollout {
             columns(inputs, nu, 0, n),
             1.0,
         );
-        let ad = &self.plant.ad.data;
-        for k in 0..n {
-            let (done, rest) = ws.e.split_at_mut((k + 1) * nx);
-            let (ek, next) = (&done[k * nx..], &mut rest[..nx]);
-            for (col, &v) in ad.chunks_exact(nx).zip(ek) {
-                for (o, a) in next.iter_mut().zip(col) {
-                    *o += a * v;
-                }
-            }
-        }
+        // A_cl = Ad: the tiles of the zero gain.
+        ws.acl.data.copy_from_slice(&self.plant.ad.data);
+        ws.acl_tiled.load(&ws.acl.data, false);
+        ws.aclt_tiled.load(&ws.acl.data, true);
+        let diverged = propagate_driven(&ws.acl_tiled, &mut ws.e, n, f64::INFINITY);
         ws.u.copy_from_slice(inputs);
         for (x, e) in ws.x.chunks_exact_mut(nx).zip(ws.e.chunks_exact(nx)) {
             for ((xi, ei), gi) in x.iter_mut().zip(e).zip(&self.goal) {
@@ -56,13 +51,7 @@ impl Rollout {
         let total: f64 = parts.iter().sum();
         if let Some(g) = grad {
             // lambda_N = gx_N; lambda_k = gx_k + Ad^T lambda_{k+1} (in place of gx).
-            for k in (0..n).rev() {
-                let (head, tail) = ws.gx.split_at_mut((k + 1) * nx);
-                let (lk, next) = (&mut head[k * nx..], &tail[..nx]);
-                for (o, col) in lk.iter_mut().zip(ad.chunks_exact(nx)) {
-                    *o += col.iter().zip(next).map(|(a, l)| a * l).sum::<f64>();
-                }
-            }
+            propagate_adjoint(&ws.aclt_tiled, &mut ws.gx, n);
             // dJ/du_k = gu_k + Bd^T lambda_{k+1} (k < N), gu_N at the last step.
             gemm(
                 columns_mut(&mut ws.gu, nu, 0, n),
@@ -73,7 +62,7 @@ impl Rollout {
             );
             g.copy_from_slice(&ws.gu);
         }
-        let diverged_at = (!total.is_finite()).then_some(n);
+        let diverged_at = diverged.or((!total.is_finite()).then_some(n));
         Evaluation {
             total: if total.is_finite() { total } else { f64::INFINITY },
             parts,

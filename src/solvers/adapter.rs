@@ -18,6 +18,32 @@ use std::cell::{Cell, RefCell};
 /// growth of 1e50), and small enough that interpolation formulas do not overflow.
 pub const DIVERGED_COST: f64 = 1e150;
 
+/// A parameter vector argmin can work with: `Vec<f64>` for our own solvers,
+/// nalgebra's `DVector<f64>` for argmin's (its dot products run with several
+/// accumulators, so long vectors are not latency-bound).
+pub(crate) trait Params: Clone {
+    fn values(&self) -> &[f64];
+    fn from_values(v: Vec<f64>) -> Self;
+}
+
+impl Params for Vec<f64> {
+    fn values(&self) -> &[f64] {
+        self
+    }
+    fn from_values(v: Vec<f64>) -> Self {
+        v
+    }
+}
+
+impl Params for nalgebra::DVector<f64> {
+    fn values(&self) -> &[f64] {
+        self.as_slice()
+    }
+    fn from_values(v: Vec<f64>) -> Self {
+        nalgebra::DVector::from_vec(v)
+    }
+}
+
 /// Evaluation counters and the last point, shared by the problem and the monitor.
 #[derive(Debug, Default)]
 pub(crate) struct Evaluations {
@@ -27,12 +53,11 @@ pub(crate) struct Evaluations {
 }
 
 impl Evaluations {
-    /// Cost (inf when diverged) and gradient at `p`, from the cache when `p` is the
-    /// last point evaluated.
-    pub fn at<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) -> (f64, Vec<f64>) {
-        if let Some((q, c, g)) = self.last.borrow().as_ref() {
+    /// Evaluates at `p` unless `p` is the last point evaluated.
+    fn ensure<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) {
+        if let Some((q, _, _)) = self.last.borrow().as_ref() {
             if q.as_slice() == p {
-                return (*c, g.clone());
+                return;
             }
         }
         let mut g = vec![0.0; p.len()];
@@ -41,20 +66,36 @@ impl Evaluations {
         if !c.is_finite() {
             self.diverged.set(self.diverged.get() + 1);
         }
-        *self.last.borrow_mut() = Some((p.to_vec(), c, g.clone()));
-        (c, g)
+        *self.last.borrow_mut() = Some((p.to_vec(), c, g));
+    }
+
+    /// Cost at `p` (`+inf` when diverged).
+    pub fn cost<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) -> f64 {
+        self.ensure(obj, p);
+        self.last.borrow().as_ref().map_or(f64::NAN, |l| l.1)
+    }
+
+    /// Cost and gradient at `p`.
+    pub fn at<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) -> (f64, Vec<f64>) {
+        self.ensure(obj, p);
+        self.last.borrow().as_ref().map_or((f64::NAN, Vec::new()), |l| (l.1, l.2.clone()))
     }
 }
 
-/// An [`Objective`] as an argmin `CostFunction + Gradient` over `Vec<f64>`.
-pub(crate) struct Counted<'a, O: ?Sized> {
+/// An [`Objective`] as an argmin `CostFunction + Gradient` over parameters `P`.
+pub(crate) struct Counted<'a, O: ?Sized, P = Vec<f64>> {
     obj: &'a O,
     evals: &'a Evaluations,
+    _params: std::marker::PhantomData<P>,
 }
 
-impl<'a, O: Objective + ?Sized> Counted<'a, O> {
+impl<'a, O: Objective + ?Sized, P> Counted<'a, O, P> {
     pub fn new(obj: &'a O, evals: &'a Evaluations) -> Self {
-        Counted { obj, evals }
+        Counted {
+            obj,
+            evals,
+            _params: std::marker::PhantomData,
+        }
     }
 
     /// The true cost (`+inf` when diverged) and gradient at `p`.
@@ -63,19 +104,19 @@ impl<'a, O: Objective + ?Sized> Counted<'a, O> {
     }
 }
 
-impl<O: Objective + ?Sized> CostFunction for Counted<'_, O> {
-    type Param = Vec<f64>;
+impl<O: Objective + ?Sized, P: Params> CostFunction for Counted<'_, O, P> {
+    type Param = P;
     type Output = f64;
-    fn cost(&self, p: &Vec<f64>) -> Result<f64, Error> {
-        let c = self.evaluate(p).0;
+    fn cost(&self, p: &P) -> Result<f64, Error> {
+        let c = self.evals.cost(self.obj, p.values());
         Ok(if c.is_finite() { c } else { DIVERGED_COST })
     }
 }
 
-impl<O: Objective + ?Sized> Gradient for Counted<'_, O> {
-    type Param = Vec<f64>;
-    type Gradient = Vec<f64>;
-    fn gradient(&self, p: &Vec<f64>) -> Result<Vec<f64>, Error> {
-        Ok(self.evaluate(p).1)
+impl<O: Objective + ?Sized, P: Params> Gradient for Counted<'_, O, P> {
+    type Param = P;
+    type Gradient = P;
+    fn gradient(&self, p: &P) -> Result<P, Error> {
+        Ok(P::from_values(self.evaluate(p.values()).1))
     }
 }

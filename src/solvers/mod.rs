@@ -23,12 +23,13 @@ pub use settings::{LineSearch, Method, Settings, StopRule};
 
 use crate::error::Result;
 use crate::objective::Objective;
-use adapter::{Counted, Evaluations};
+use adapter::{Counted, Evaluations, Params};
 use argmin::core::{Executor, IterState, Solver};
 use argmin::solver::gradientdescent::SteepestDescent;
 use argmin::solver::linesearch::{HagerZhangLineSearch, MoreThuenteLineSearch};
 use argmin::solver::quasinewton::LBFGS;
 use monitor::Monitor;
+use nalgebra::DVector;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
@@ -124,7 +125,7 @@ pub fn stop_requested() -> bool {
     INTERRUPTED.load(Ordering::SeqCst)
 }
 
-type State = IterState<Vec<f64>, Vec<f64>, (), (), (), f64>;
+type State<P = Vec<f64>> = IterState<P, P, (), (), (), f64>;
 
 /// Minimises `obj` from `x0` with `method`; `sink` sees every log row as it is made
 /// (so a caller can stream it to a file that survives an interruption).
@@ -144,15 +145,17 @@ pub fn minimize<O: Objective + ?Sized>(
     }
     let evals = Evaluations::default();
     let started = Instant::now();
-    let problem = Counted::new(obj, &evals);
     let s = settings;
+    // Our solvers work on Vec<f64>; argmin's on nalgebra vectors (faster long dot products).
+    let problem = Counted::<O, Vec<f64>>::new(obj, &evals);
+    let vector = || Counted::<O, DVector<f64>>::new(obj, &evals);
     let mut outcome = match (method, s.line_search) {
         (Method::Bb, _) => run(problem, s.barzilai_borwein.clone(), None, x0, s, &evals, sink, started),
         (Method::Bfgs, _) => {
             let bfgs = s.bfgs.clone().with_wolfe(s.wolfe.0, s.wolfe.1)?;
             run(problem, bfgs, None, x0, s, &evals, sink, started)
         }
-        (Method::Sd, LineSearch::MoreThuente) => run(problem, SteepestDescent::new(more_thuente(s)?), None, x0, s, &evals, sink, started),
+        (Method::Sd, LineSearch::MoreThuente) => run(vector(), SteepestDescent::new(more_thuente(s)?), None, x0, s, &evals, sink, started),
         (Method::Sd, LineSearch::HagerZhang) => run(
             problem,
             SteepestDescent::new(HagerZhangLineSearch::new()),
@@ -166,22 +169,22 @@ pub fn minimize<O: Objective + ?Sized>(
         (Method::Lbfgs, LineSearch::MoreThuente) => {
             let ls = more_thuente(s)?;
             let fresh = move || lbfgs(ls.clone(), s.memory);
-            run(problem, fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
+            run(vector(), fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
         }
         (Method::Lbfgs, LineSearch::HagerZhang) => {
             let fresh = move || lbfgs(HagerZhangLineSearch::new(), s.memory);
-            run(problem, fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
+            run(vector(), fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
         }
     }?;
     outcome.method = method;
     Ok(outcome)
 }
 
-fn more_thuente(s: &Settings) -> Result<MoreThuenteLineSearch<Vec<f64>, Vec<f64>, f64>> {
+fn more_thuente<P>(s: &Settings) -> Result<MoreThuenteLineSearch<P, P, f64>> {
     Ok(MoreThuenteLineSearch::new().with_c(s.wolfe.0, s.wolfe.1)?)
 }
 
-fn lbfgs<L>(ls: L, memory: usize) -> LBFGS<L, Vec<f64>, Vec<f64>, f64> {
+fn lbfgs<L, P>(ls: L, memory: usize) -> LBFGS<L, P, P, f64> {
     // Our monitor owns every stopping test: switch off L-BFGS's own ones (0 never passes `<`).
     LBFGS::new(ls, memory)
         .with_tolerance_grad(0.0)
@@ -190,8 +193,8 @@ fn lbfgs<L>(ls: L, memory: usize) -> LBFGS<L, Vec<f64>, Vec<f64>, f64> {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn run<'a, O, S>(
-    problem: Counted<'a, O>,
+fn run<'a, O, S, P>(
+    problem: Counted<'a, O, P>,
     solver: S,
     fresh: Option<Box<dyn Fn() -> S + 'a>>,
     x0: Vec<f64>,
@@ -202,11 +205,12 @@ fn run<'a, O, S>(
 ) -> Result<Outcome>
 where
     O: Objective + ?Sized,
-    S: Solver<Counted<'a, O>, State>,
+    P: Params,
+    S: Solver<Counted<'a, O, P>, State<P>>,
 {
     let monitor = Monitor::new(solver, fresh, settings.clone(), evals, sink, started);
     let result = Executor::new(problem, monitor)
-        .configure(|c| c.param(x0).max_iters(settings.max_iter))
+        .configure(|c| c.param(P::from_values(x0)).max_iters(settings.max_iter))
         .ctrlc(false)
         .run()?;
     let monitor = result.solver;

@@ -1,10 +1,11 @@
 //! The wrapper every method runs in: stopping rules, the iteration log, evaluation
 //! counts and recovery from argmin's non-descent failures.
 
-use super::adapter::{Counted, Evaluations, DIVERGED_COST};
-use super::{stop_requested, Method, Outcome, Record, Settings, State, Termination};
+use super::adapter::{Counted, Evaluations, Params, DIVERGED_COST};
+use super::{stop_requested, Method, Outcome, Record, Settings, Termination};
 use crate::objective::Objective;
-use argmin::core::{Error, Problem, Solver, TerminationReason, TerminationStatus, KV};
+use argmin::core::IterState;
+use argmin::core::{Error, Problem, Solver, State as _, TerminationReason, TerminationStatus, KV};
 use std::time::Instant;
 
 /// Runs `inner` one iteration at a time and decides when to stop.
@@ -16,6 +17,7 @@ use std::time::Instant;
 /// quasi-Newton memory is then empty and the next direction is `-g`), the failure is
 /// logged and the iteration is retried once with the fresh solver.
 pub(crate) struct Monitor<'a, S> {
+    // (P, the parameter type, is fixed by the solver impl below.)
     inner: S,
     fresh: Option<Box<dyn Fn() -> S + 'a>>,
     settings: Settings,
@@ -83,7 +85,7 @@ impl<'a, S> Monitor<'a, S> {
     }
 
     /// The outcome, from the last accepted point and argmin's final state.
-    pub fn finish(self, state: &State) -> Outcome {
+    pub fn finish<P>(self, state: &State<P>) -> Outcome {
         let termination = match (&self.stop, &state.termination_status) {
             (Some(t), _) => t.clone(),
             (None, TerminationStatus::Terminated(TerminationReason::MaxItersReached)) => Termination::MaxIterations,
@@ -117,17 +119,25 @@ fn is_descent_failure(msg: &str) -> bool {
     msg.contains("descent direction")
 }
 
-impl<'a, O, S> Solver<Counted<'a, O>, State> for Monitor<'a, S>
+type State<P> = IterState<P, P, (), (), (), f64>;
+
+impl<'a, O, S, P> Solver<Counted<'a, O, P>, State<P>> for Monitor<'a, S>
 where
     O: Objective + ?Sized,
-    S: Solver<Counted<'a, O>, State>,
+    P: Params,
+    S: Solver<Counted<'a, O, P>, State<P>>,
 {
     fn name(&self) -> &str {
         self.inner.name()
     }
 
-    fn init(&mut self, problem: &mut Problem<Counted<'a, O>>, state: State) -> Result<(State, Option<KV>), Error> {
-        let p = state.param.clone().ok_or_else(|| Error::msg("no initial parameters"))?;
+    fn init(&mut self, problem: &mut Problem<Counted<'a, O, P>>, state: State<P>) -> Result<(State<P>, Option<KV>), Error> {
+        let p = state
+            .param
+            .as_ref()
+            .ok_or_else(|| Error::msg("no initial parameters"))?
+            .values()
+            .to_vec();
         let (c, g) = evaluate(problem, &p)?;
         if !c.is_finite() {
             return Err(Error::msg("the closed loop diverges at the initial gain: its cost is infinite"));
@@ -135,13 +145,14 @@ where
         (self.point, self.cost, self.grad) = (p, c, g.clone());
         self.record(0.0, String::new());
         self.check_gradient();
-        let state = state.cost(c).gradient(g);
+        let state = state.cost(c).gradient(P::from_values(g));
         self.inner.init(problem, state)
     }
 
-    fn next_iter(&mut self, problem: &mut Problem<Counted<'a, O>>, state: State) -> Result<(State, Option<KV>), Error> {
+    fn next_iter(&mut self, problem: &mut Problem<Counted<'a, O, P>>, state: State<P>) -> Result<(State<P>, Option<KV>), Error> {
         let mut note = String::new();
-        let mut outcome = self.inner.next_iter(problem, state.clone());
+        let (iter, max_iters) = (state.iter, state.max_iters);
+        let mut outcome = self.inner.next_iter(problem, state);
         let failure = match &outcome {
             Err(e) => Some(e.to_string()),
             Ok((s, _)) => match &s.termination_status {
@@ -155,7 +166,13 @@ where
                     self.resets += 1;
                     note = "not a descent direction: quasi-Newton memory reset, step along -g".into();
                     self.inner = fresh();
-                    let restored = state.clone().param(self.point.clone()).cost(self.cost).gradient(self.grad.clone());
+                    // A clean state at the last accepted point (the failed one may have lost it).
+                    let mut restored = State::new()
+                        .param(P::from_values(self.point.clone()))
+                        .cost(self.cost)
+                        .gradient(P::from_values(self.grad.clone()))
+                        .max_iters(max_iters);
+                    restored.iter = iter;
                     outcome = self.inner.next_iter(problem, restored);
                 }
                 _ => {}
@@ -166,20 +183,25 @@ where
             Err(e) => {
                 // Keep the last accepted point: the failure ends the run, not the result.
                 self.stop = Some(Termination::LineSearchFailed(e.to_string()));
-                return Ok((state.param(self.point.clone()), None));
+                let mut kept = State::new()
+                    .param(P::from_values(self.point.clone()))
+                    .cost(self.cost)
+                    .max_iters(max_iters);
+                kept.iter = iter;
+                return Ok((kept, None));
             }
         };
         if let TerminationStatus::Terminated(TerminationReason::SolverExit(why)) = &state.termination_status {
             // The solver gave up in this iteration: the last accepted point stands.
             self.stop = Some(Termination::LineSearchFailed(why.clone()));
-            return Ok((state.param(self.point.clone()), kv));
+            return Ok((state.param(P::from_values(self.point.clone())), kv));
         }
-        let p = match state.param.clone() {
-            Some(p) => p,
+        let p = match state.param.as_ref() {
+            Some(p) => p.values().to_vec(),
             None => {
                 self.stop
                     .get_or_insert(Termination::LineSearchFailed("the solver returned no point".into()));
-                return Ok((state.param(self.point.clone()), kv));
+                return Ok((state.param(P::from_values(self.point.clone())), kv));
             }
         };
         let (c, g) = evaluate(problem, &p)?;
@@ -188,7 +210,7 @@ where
             self.stop = Some(Termination::LineSearchFailed(
                 "the step ended at a gain whose closed loop diverges".into(),
             ));
-            return Ok((state.param(self.point.clone()), kv));
+            return Ok((state.param(P::from_values(self.point.clone())), kv));
         }
         if let Some(extra) = kv.as_ref().and_then(|kv| kv.get("note")).and_then(|v| v.get_string()) {
             if !extra.is_empty() {
@@ -210,7 +232,7 @@ where
         Ok((state, kv))
     }
 
-    fn terminate(&mut self, state: &State) -> TerminationStatus {
+    fn terminate(&mut self, state: &State<P>) -> TerminationStatus {
         if self.stop.is_some() {
             return TerminationStatus::Terminated(TerminationReason::SolverConverged);
         }
@@ -218,7 +240,7 @@ where
     }
 }
 
-fn evaluate<O: Objective + ?Sized>(problem: &Problem<Counted<'_, O>>, p: &[f64]) -> Result<(f64, Vec<f64>), Error> {
+fn evaluate<O: Objective + ?Sized, P>(problem: &Problem<Counted<'_, O, P>>, p: &[f64]) -> Result<(f64, Vec<f64>), Error> {
     let counted = problem.problem.as_ref().ok_or_else(|| Error::msg("argmin lost the problem"))?;
     Ok(counted.evaluate(p))
 }

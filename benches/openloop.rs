@@ -1,0 +1,49 @@
+//! The open-loop baseline on IV-C: one cost-and-gradient evaluation of the input
+//! sequence, a full single-shooting run, a full transcription run, and one Clarabel QP.
+//!
+//! `cargo bench --bench openloop`
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use std::hint::black_box;
+use trajbench::baseline::{shooting, transcription, Transcription, TranscriptionSettings};
+use trajbench::objective::Objective;
+use trajbench::scenario::Scenario;
+use trajbench::solvers::{Settings, StopRule};
+
+fn ivc() -> Scenario {
+    Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).expect("bundled problem")
+}
+
+fn openloop(c: &mut Criterion) {
+    let s = ivc();
+    let ol = s.open_loop(0).expect("start 0");
+    let n = ol.dim();
+    let u: Vec<f64> = (0..n).map(|i| 1e-3 * ((i % 13) as f64 - 6.0)).collect();
+    let mut g = vec![0.0; n];
+    let mut group = c.benchmark_group("ivc_openloop");
+    group.bench_function("cost_and_gradient", |b| {
+        b.iter(|| black_box(ol.cost_and_gradient(black_box(&u), &mut g)))
+    });
+    group.sample_size(10);
+    let st = Settings::new(StopRule::Rel, 1e-12)
+        .and_then(|s| s.with_max_iter(20_000))
+        .expect("settings");
+    group.bench_function("shooting", |b| {
+        b.iter(|| black_box(shooting(&ol, vec![0.0; n], &st).expect("shooting").cost))
+    });
+    let t = Transcription::new(&s, 0).expect("transcription");
+    group.bench_function("transcription", |b| {
+        b.iter(|| {
+            black_box(
+                transcription(&t, &ol, vec![0.0; n], &TranscriptionSettings::default())
+                    .expect("transcription")
+                    .cost,
+            )
+        })
+    });
+    group.bench_function("lq_relaxation_qp", |b| b.iter(|| black_box(t.lq_relaxation().expect("qp").1)));
+    group.finish();
+}
+
+criterion_group!(benches, openloop);
+criterion_main!(benches);
