@@ -3,9 +3,11 @@
 //! gradient, the analogue of the paper's fminunc) or by direct transcription (a
 //! Gauss-Newton SQP whose convex QPs Clarabel solves).
 
+mod relaxation;
 mod shooting;
 mod transcription;
 
+pub use relaxation::{dare, fitted_gain, lqr_gain};
 pub use shooting::shooting;
 pub use transcription::{transcription, Transcription, TranscriptionSettings};
 

@@ -20,7 +20,8 @@ pub struct SynthesizeArgs {
     /// Design on this start only (0-based); default: the mean over every design start.
     #[arg(long)]
     pub start: Option<usize>,
-    /// Initial gain: `zero` or a gain file; default: the problem's.
+    /// Initial gain: `zero`, `lqr` (infinite-horizon discrete LQR), `relaxation` (fitted to
+    /// the Gauss-Newton QP's trajectories) or a gain file; default: the problem's.
     #[arg(long)]
     pub init: Option<String>,
     /// Tolerance of the cost-change rule (> 0); default: the problem's.
@@ -161,6 +162,8 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     let initial: Option<ColMat> = match a.init.as_deref() {
         None => None,
         Some("zero") => Some(ColMat::zeros(s.nu(), s.nx())),
+        Some("lqr") => Some(masked(&s, crate::baseline::lqr_gain(&s)?)),
+        Some("relaxation") => Some(masked(&s, crate::baseline::fitted_gain(&s, a.start)?)),
         Some(path) => Some(gain_file::read_matrix(Path::new(path), s.nu(), s.nx())?),
     };
     let starts = match a.start {
@@ -191,6 +194,14 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
         Format::Csv | Format::Table => print_table(&s, &d, &out),
     }
     Ok(())
+}
+
+/// Zeroes the entries the problem's mask fixes.
+pub(crate) fn masked(s: &Scenario, mut k: ColMat) -> ColMat {
+    if let Some(m) = &s.synthesis.mask {
+        k.data.iter_mut().zip(m).filter(|(_, free)| !**free).for_each(|(v, _)| *v = 0.0);
+    }
+    k
 }
 
 pub(crate) fn summary_json(s: &Scenario, d: &Design, out: &Path) -> serde_json::Value {

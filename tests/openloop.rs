@@ -1,0 +1,85 @@
+//! The open-loop baseline: its adjoint gradient against central differences, the pure
+//! LQ QP against a Riccati recursion, and the two methods meeting at one optimum.
+
+use nalgebra::DMatrix;
+use trajbench::baseline::{shooting, transcription, Transcription, TranscriptionSettings};
+use trajbench::linalg::SymWeight;
+use trajbench::model::zoh;
+use trajbench::objective::{gradient_check, Objective};
+use trajbench::scenario::Scenario;
+use trajbench::solvers::{Settings, StopRule};
+
+fn ivc(step: f64) -> Scenario {
+    let s = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();
+    s.with_step(step).unwrap()
+}
+
+#[test]
+fn open_loop_gradient_matches_central_differences() {
+    for step in [0.01, 0.05] {
+        let s = ivc(step);
+        let ol = s.open_loop(0).unwrap();
+        let p: Vec<f64> = (0..ol.dim()).map(|i| 0.05 * (((i * 7919) % 23) as f64 - 11.0) / 11.0).collect();
+        let idx: Vec<usize> = (0..ol.dim()).step_by(97).collect();
+        // A larger step than for K: J is large here and the entries small, so round-off dominates at 1e-5.
+        let c = gradient_check(&ol, &p, Some(&idx), 1e-3);
+        assert!(c.normwise < 1e-6 && c.entrywise < 1e-6, "h = {step}: {c:?}");
+    }
+}
+
+fn dense(w: &SymWeight, n: usize) -> DMatrix<f64> {
+    match w {
+        SymWeight::Diagonal(d) => DMatrix::from_diagonal(&nalgebra::DVector::from_vec(d.clone())),
+        SymWeight::Dense(m) => m.to_nalgebra(),
+    }
+    .resize(n, n, 0.0)
+}
+
+#[test]
+fn pure_lq_qp_matches_the_riccati_recursion() {
+    let s = ivc(0.02);
+    let (nx, nu, n, h) = (s.nx(), s.nu(), s.steps(), s.step);
+    let plant = zoh(&s.team.continuous().unwrap(), h);
+    let (ad, bd) = (plant.ad.to_nalgebra(), plant.bd.to_nalgebra());
+    let (q, r, sm) = (dense(&s.weights.state, nx), dense(&s.weights.input, nu), dense(&s.weights.terminal, nx));
+    // J = e_N' S e_N + sum_k w_k (e'Qe + u'Ru), w_0 = w_N = h/2: backward Riccati (u_N = 0 is optimal).
+    let mut p = &sm + &q * (0.5 * h);
+    for k in (0..n).rev() {
+        let w = if k == 0 { 0.5 * h } else { h };
+        let g = &r * w + bd.transpose() * &p * &bd;
+        let k_gain = g.lu().solve(&(bd.transpose() * &p * &ad)).unwrap();
+        p = &q * w + ad.transpose() * &p * &ad - ad.transpose() * &p * &bd * k_gain;
+        p = (&p + p.transpose()) * 0.5;
+    }
+    let x0 = s.start_state(&s.starts[0]);
+    let e0 = nalgebra::DVector::from_iterator(nx, x0.iter().zip(&s.goal_state()).map(|(a, b)| a - b));
+    let riccati = (e0.transpose() * &p * &e0)[(0, 0)];
+    let t = Transcription::new(&s, 0).unwrap();
+    let (u, qp_value) = t.lq_relaxation().unwrap();
+    // Clarabel's value omits no constant here (the LQ cost has none): it is J of the LQ problem.
+    assert!(((qp_value - riccati) / riccati).abs() < 1e-8, "QP {qp_value} vs Riccati {riccati}");
+    // The QP's inputs, simulated, give the same cost without the rigidity part.
+    let ol = s.open_loop(0).unwrap();
+    let ev = ol.evaluate(&u);
+    let names = s.costs().names();
+    let rig = names.iter().position(|n| n == "rigidity").unwrap();
+    let lq = ev.total - ev.parts[rig];
+    assert!(((lq - riccati) / riccati).abs() < 1e-8, "simulated {lq} vs Riccati {riccati}");
+}
+
+#[test]
+fn transcription_and_shooting_reach_the_same_optimum() {
+    let s = ivc(0.05);
+    let ol = s.open_loop(0).unwrap();
+    let t = Transcription::new(&s, 0).unwrap();
+    let tr = transcription(&t, &ol, vec![0.0; ol.dim()], &TranscriptionSettings::default()).unwrap();
+    let st = Settings::new(StopRule::Rel, 1e-13).unwrap().with_max_iter(50_000).unwrap();
+    let sh = shooting(&ol, vec![0.0; ol.dim()], &st).unwrap();
+    assert!(tr.max_dynamics_violation < 1e-9, "{}", tr.max_dynamics_violation);
+    assert!(((tr.cost - sh.cost) / tr.cost).abs() < 1e-6, "transcription {} vs shooting {}", tr.cost, sh.cost);
+    assert!(tr.cost < 428.4 * 0.1, "far below the K = 0 cost");
+    // From the Gauss-Newton relaxation the SQP ends at the same point.
+    let warm = t.gauss_newton_relaxation(&ol).unwrap();
+    let tr2 = transcription(&t, &ol, warm, &TranscriptionSettings::default()).unwrap();
+    assert!(((tr2.cost - tr.cost) / tr.cost).abs() < 1e-6);
+}
