@@ -41,7 +41,11 @@ fn pure_lq_qp_matches_the_riccati_recursion() {
     let (nx, nu, n, h) = (s.nx(), s.nu(), s.steps(), s.step);
     let plant = zoh(&s.team.continuous().unwrap(), h);
     let (ad, bd) = (plant.ad.to_nalgebra(), plant.bd.to_nalgebra());
-    let (q, r, sm) = (dense(&s.weights.state, nx), dense(&s.weights.input, nu), dense(&s.weights.terminal, nx));
+    let (q, r, sm) = (
+        dense(&s.weights.state, nx),
+        dense(&s.weights.input, nu),
+        dense(&s.weights.terminal, nx),
+    );
     // J = e_N' S e_N + sum_k w_k (e'Qe + u'Ru), w_0 = w_N = h/2: backward Riccati (u_N = 0 is optimal).
     let mut p = &sm + &q * (0.5 * h);
     for k in (0..n).rev() {
@@ -76,7 +80,12 @@ fn transcription_and_shooting_reach_the_same_optimum() {
     let st = Settings::new(StopRule::Rel, 1e-13).unwrap().with_max_iter(50_000).unwrap();
     let sh = shooting(&ol, vec![0.0; ol.dim()], &st).unwrap();
     assert!(tr.max_dynamics_violation < 1e-9, "{}", tr.max_dynamics_violation);
-    assert!(((tr.cost - sh.cost) / tr.cost).abs() < 1e-6, "transcription {} vs shooting {}", tr.cost, sh.cost);
+    assert!(
+        ((tr.cost - sh.cost) / tr.cost).abs() < 1e-6,
+        "transcription {} vs shooting {}",
+        tr.cost,
+        sh.cost
+    );
     assert!(tr.cost < 428.4 * 0.1, "far below the K = 0 cost");
     // From the Gauss-Newton relaxation the SQP ends at the same point.
     let warm = t.gauss_newton_relaxation(&ol).unwrap();

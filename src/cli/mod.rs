@@ -1,5 +1,6 @@
 //! The command line: parses arguments, calls the library, prints. No numerics here.
 
+mod compare;
 mod eval;
 mod openloop;
 mod sweep;
@@ -34,6 +35,8 @@ pub enum Command {
     Sweep(sweep::SweepArgs),
     /// Optimise the open-loop input of one start (transcription with Clarabel, or shooting).
     Openloop(openloop::OpenLoopArgs),
+    /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting), each from zero and warm starts.
+    Compare(compare::CompareArgs),
 }
 
 /// Runs the program; errors are printed as one line on stderr with exit code 2.
@@ -44,6 +47,7 @@ pub fn main() -> ExitCode {
         Command::Synthesize(a) => synthesize::run(&a),
         Command::Sweep(a) => sweep::run(&a),
         Command::Openloop(a) => openloop::run(&a),
+        Command::Compare(a) => compare::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

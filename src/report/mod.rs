@@ -2,7 +2,9 @@
 //! paper's figures from `baselines/`.
 
 mod baselines;
+mod compare;
 mod sweep_table;
 
 pub use baselines::{Baseline, Baselines};
+pub use compare::{compare, compare_csv, compare_markdown, compare_settings, CompareRow};
 pub use sweep_table::{runs_csv, summary_markdown};
