@@ -293,6 +293,11 @@ impl Transcription {
             .tol_gap_abs(1e-11)
             .tol_gap_rel(1e-11)
             .max_iter(200)
+            // P's entries are O(h * weights) (~1e-4 on IV-C); Clarabel's default static
+            // regularisation 1e-8 is then large enough to cost many iterative-refinement
+            // sweeps. Measured on IV-C (`trajbench openloop problems/paper-openloop.toml`):
+            // 1e-8: 5.0 s, 1e-10: 2.0 s, 1e-11: 1.6 s, same J to 1e-14.
+            .static_regularization_constant(1e-11)
             .build()
             .expect("constant Clarabel settings are valid")
     }
