@@ -18,6 +18,7 @@ pub mod linalg;
 pub mod model;
 pub mod objective;
 pub mod report;
+pub mod robustness;
 pub mod rollout;
 pub mod scenario;
 pub mod solvers;

@@ -234,6 +234,71 @@ impl Rollout {
     }
 }
 
+impl Rollout {
+    /// Cost parts of a given trajectory (absolute states and applied inputs, `steps+1`
+    /// columns each), e.g. one simulated on a perturbed plant.
+    pub fn cost_of(&self, trajectory: &Trajectory) -> Evaluation {
+        let (nx, nu) = (self.nx(), self.nu());
+        assert_eq!((trajectory.states.rows, trajectory.states.cols), (nx, self.steps + 1), "trajectory shape");
+        let ws = self.workspace();
+        let horizon = Horizon {
+            nx,
+            nu,
+            states: &trajectory.states.data,
+            inputs: &trajectory.inputs.data,
+            weights: &ws.quadrature,
+        };
+        let parts = accumulate(self.costs.entries(), &horizon, None);
+        let total: f64 = parts.iter().sum();
+        Evaluation {
+            total: if total.is_finite() { total } else { f64::INFINITY },
+            diverged_at: (!total.is_finite()).then_some(self.steps),
+            parts,
+        }
+    }
+
+    /// Simulates `x_{k+1} = Ad x_k + Bd (u_k + d_k)` from `x0`, with `u_k = input(k, e_k)`
+    /// (`e_k = x_k - x_e`) and `d_k` column k of `disturbance` (`nu x steps`) when given.
+    /// The trajectory holds the absolute states and the inputs `u_k` (without `d_k`).
+    pub fn simulate(&self, x0: &[f64], mut input: impl FnMut(usize, &[f64], &mut [f64]), disturbance: Option<&[f64]>) -> Trajectory {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let mut states = ColMat::zeros(nx, n + 1);
+        let mut inputs = ColMat::zeros(nu, n + 1);
+        let mut e: Vec<f64> = x0.iter().zip(&self.goal).map(|(a, b)| a - b).collect();
+        let mut next = vec![0.0; nx];
+        let mut applied = vec![0.0; nu];
+        for k in 0..=n {
+            let u = &mut inputs.data[k * nu..(k + 1) * nu];
+            input(k, &e, u);
+            for ((x, ei), g) in states.data[k * nx..(k + 1) * nx].iter_mut().zip(&e).zip(&self.goal) {
+                *x = ei + g;
+            }
+            if k == n {
+                break;
+            }
+            applied.copy_from_slice(u);
+            if let Some(d) = disturbance {
+                for (a, di) in applied.iter_mut().zip(&d[k * nu..(k + 1) * nu]) {
+                    *a += di;
+                }
+            }
+            next.fill(0.0);
+            for (col, &v) in self.plant.ad.data.chunks_exact(nx).zip(&e) {
+                for (o, a) in next.iter_mut().zip(col) {
+                    *o += a * v;
+                }
+            }
+            for (col, &v) in self.plant.bd.data.chunks_exact(nx).zip(&applied) {
+                for (o, b) in next.iter_mut().zip(col) {
+                    *o += b * v;
+                }
+            }
+            std::mem::swap(&mut e, &mut next);
+        }
+        Trajectory { states, inputs }
+    }
+}
+
 /// Every entry's part over `horizon` (running terms) or at its last column (terminal
 /// terms). With `grad`, adds the gradients into its columns.
 fn accumulate(entries: &[Entry], horizon: &Horizon<'_>, mut grad: Option<(&mut [f64], &mut [f64])>) -> Vec<f64> {

@@ -1,0 +1,193 @@
+//! Beyond the paper: how a designed feedback gain and an optimised open-loop input
+//! degrade under force disturbances and model-parameter errors (seeded Monte Carlo).
+//!
+//! The paper claims feedback "clearly has advantages when disturbances or uncertainties
+//! are considered" without measuring it. Here both policies run as designed, with no
+//! re-planning, on the same perturbed plants: trial `i` draws its perturbation from a
+//! ChaCha8 stream seeded with `seed + i`, so results do not depend on scheduling.
+
+use crate::error::Result;
+use crate::linalg::ColMat;
+use crate::rollout::{Rollout, Trajectory};
+use crate::scenario::Scenario;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+/// What is perturbed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Perturbation {
+    /// Additive force on every force input channel, uniform in `[-amplitude, amplitude]`,
+    /// redrawn every `hold` seconds (piecewise constant).
+    Disturbance { amplitude: f64, hold: f64 },
+    /// Every robot's M, D and K each scaled by an independent factor uniform in
+    /// `[1 - spread, 1 + spread]`.
+    Parameters { spread: f64 },
+}
+
+impl Perturbation {
+    pub fn label(&self) -> String {
+        match self {
+            Perturbation::Disturbance { amplitude, hold } => format!("force disturbance ±{amplitude} N, held {hold} s"),
+            Perturbation::Parameters { spread } => format!("M, D, K off by up to ±{:.0} %", spread * 100.0),
+        }
+    }
+}
+
+/// What one simulated run achieved.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Metrics {
+    /// `J_h` of the run (the nominal cost weights, the applied inputs).
+    pub cost: f64,
+    /// Largest distance of a robot from its goal position at T.
+    pub goal_error: f64,
+    /// Largest `| |xi_i - xi_j| - d_ij |` over edges and time.
+    pub edge_error: f64,
+}
+
+/// A policy as designed.
+#[derive(Clone, Copy, Debug)]
+pub enum Policy<'a> {
+    Feedback(&'a ColMat),
+    /// One input sequence (`nu x (steps+1)`) per start.
+    OpenLoop(&'a [Vec<f64>]),
+}
+
+/// The metrics of a trajectory on scenario `s`.
+pub fn metrics(s: &Scenario, rollout: &Rollout, t: &Trajectory) -> Metrics {
+    let layout = s.team.layout();
+    let n = s.team.dim;
+    let goal = &s.formation.goal;
+    let lengths: Vec<f64> = s.formation.goal_lengths_squared().iter().map(|v| v.sqrt()).collect();
+    let last = t.states.cols - 1;
+    let pos = |k: usize, i: usize| -> Vec<f64> { (0..n).map(|c| t.states.get(layout.position(i) + c, k)).collect() };
+    let dist = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+    let goal_error = (0..layout.robots).map(|i| dist(&pos(last, i), &goal[i])).fold(0.0, f64::max);
+    let mut edge_error = 0.0f64;
+    for k in 0..=last {
+        for (&(i, j), d) in s.formation.edges.iter().zip(&lengths) {
+            edge_error = edge_error.max((dist(&pos(k, i), &pos(k, j)) - d).abs());
+        }
+    }
+    let cost = rollout.cost_of(t).total;
+    Metrics { cost, goal_error, edge_error }
+}
+
+/// Runs `policy` from design start `start` on `rollout` (possibly perturbed).
+pub fn run_policy(rollout: &Rollout, x0: &[f64], policy: Policy<'_>, start: usize, disturbance: Option<&[f64]>) -> Trajectory {
+    let nu = rollout.nu();
+    match policy {
+        Policy::Feedback(k) => rollout.simulate(
+            x0,
+            |_, e, u| {
+                for (r, ur) in u.iter_mut().enumerate() {
+                    *ur = -(0..k.cols).map(|c| k.get(r, c) * e[c]).sum::<f64>();
+                }
+            },
+            disturbance,
+        ),
+        Policy::OpenLoop(seqs) => {
+            let seq = &seqs[start];
+            rollout.simulate(x0, |k, _, u| u.copy_from_slice(&seq[k * nu..(k + 1) * nu]), disturbance)
+        }
+    }
+}
+
+/// Metrics of both policies over `trials` perturbed runs, trial `i` from design start
+/// `starts[i % starts.len()]`; returns (feedback, open loop), one entry per trial.
+pub fn study(
+    s: &Scenario,
+    gain: &ColMat,
+    open_loop: &[Vec<f64>],
+    starts: &[usize],
+    perturbation: Perturbation,
+    trials: usize,
+    seed: u64,
+) -> Result<(Vec<Metrics>, Vec<Metrics>)> {
+    let nominal = s.rollout()?;
+    let layout = s.team.layout();
+    let (nu, n) = (s.nu(), s.steps());
+    let results: Result<Vec<(Metrics, Metrics)>> = (0..trials)
+        .into_par_iter()
+        .map(|i| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(i as u64));
+            let start = starts[i % starts.len()];
+            let x0 = s.start_state(&s.starts[start]);
+            let (rollout, disturbance) = match perturbation {
+                Perturbation::Parameters { spread } => {
+                    let mut p = s.clone();
+                    for r in p.team.robots.iter_mut() {
+                        r.mass *= 1.0 + spread * rng.random_range(-1.0..=1.0);
+                        r.damping *= 1.0 + spread * rng.random_range(-1.0..=1.0);
+                        r.stiffness *= 1.0 + spread * rng.random_range(-1.0..=1.0);
+                    }
+                    (p.rollout()?, None)
+                }
+                Perturbation::Disturbance { amplitude, hold } => {
+                    let every = ((hold / s.step).round() as usize).max(1);
+                    let mut d = vec![0.0; nu * n];
+                    let mut current = vec![0.0; nu];
+                    for k in 0..n {
+                        if k % every == 0 {
+                            for robot in 0..layout.robots {
+                                // u_i = [dxi_d; f_d]: the force channels are the second half.
+                                for c in 0..layout.dim {
+                                    current[2 * layout.dim * robot + layout.dim + c] = amplitude * rng.random_range(-1.0..=1.0);
+                                }
+                            }
+                        }
+                        d[k * nu..(k + 1) * nu].copy_from_slice(&current);
+                    }
+                    (nominal.clone(), Some(d))
+                }
+            };
+            let fb = run_policy(&rollout, &x0, Policy::Feedback(gain), start, disturbance.as_deref());
+            let ol = run_policy(&rollout, &x0, Policy::OpenLoop(open_loop), start, disturbance.as_deref());
+            Ok((metrics(s, &rollout, &fb), metrics(s, &rollout, &ol)))
+        })
+        .collect();
+    let pairs = results?;
+    Ok(pairs.into_iter().unzip())
+}
+
+/// Mean and 95th percentile (nearest rank).
+pub fn mean_p95(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let rank = ((0.95 * s.len() as f64).ceil() as usize).clamp(1, s.len());
+    (v.iter().sum::<f64>() / v.len() as f64, s[rank - 1])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentile_by_nearest_rank() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(mean_p95(&v), (50.5, 95.0));
+        assert_eq!(mean_p95(&[3.0]), (3.0, 3.0));
+    }
+
+    #[test]
+    fn unperturbed_simulation_reproduces_the_rollout_cost() {
+        let s = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();
+        let s = s.with_step(0.05).unwrap();
+        let r = s.rollout().unwrap();
+        let k = ColMat::from_fn(s.nu(), s.nx(), |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0));
+        let x0 = s.start_state(&s.starts[0]);
+        let t = run_policy(&r, &x0, Policy::Feedback(&k), 0, None);
+        let fb = s.feedback(Some(0)).unwrap();
+        let want = fb.breakdown(&k).total;
+        assert!(((r.cost_of(&t).total - want) / want).abs() < 1e-12);
+        let u = vec![0.01; s.nu() * (s.steps() + 1)];
+        let t = run_policy(&r, &x0, Policy::OpenLoop(std::slice::from_ref(&u)), 0, None);
+        let ol = s.open_loop(0).unwrap().evaluate(&u).total;
+        assert!(((r.cost_of(&t).total - ol) / ol).abs() < 1e-12);
+        let m = metrics(&s, &r, &t);
+        assert!(m.goal_error > 0.0 && m.edge_error >= 0.0);
+    }
+}
