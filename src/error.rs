@@ -40,6 +40,9 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A figure could not be drawn or written.
+    #[error("plot: {0}")]
+    Plot(String),
     /// A solver failed in a way the run could not recover from.
     #[error("solver: {0}")]
     Solver(String),

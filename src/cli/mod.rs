@@ -3,6 +3,7 @@
 mod compare;
 mod eval;
 mod openloop;
+mod reproduce;
 mod sweep;
 mod synthesize;
 
@@ -37,6 +38,8 @@ pub enum Command {
     Openloop(openloop::OpenLoopArgs),
     /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting), each from zero and warm starts.
     Compare(compare::CompareArgs),
+    /// Rerun the paper's numerical section and more; writes reports/README.md with figures.
+    Reproduce(reproduce::ReproduceArgs),
 }
 
 /// Runs the program; errors are printed as one line on stderr with exit code 2.
@@ -48,6 +51,7 @@ pub fn main() -> ExitCode {
         Command::Sweep(a) => sweep::run(&a),
         Command::Openloop(a) => openloop::run(&a),
         Command::Compare(a) => compare::run(&a),
+        Command::Reproduce(a) => reproduce::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

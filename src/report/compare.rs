@@ -23,6 +23,8 @@ pub struct CompareRow {
     pub seconds: f64,
     pub termination: String,
     pub note: String,
+    /// The designed gain (feedback rows) or input sequence (open-loop rows).
+    pub result: Vec<f64>,
 }
 
 /// Settings of the comparison's feedback runs: relative 1e-12, at most `max_iter`.
@@ -81,6 +83,7 @@ fn run_task(s: &Scenario, start: usize, st: &Settings, task: Task) -> Result<Com
                     d.outcome.gradient_norm,
                     d.closed_loop.abscissa_excited
                 ),
+                result: d.gain.data.clone(),
             })
         }
         Task::Transcription(init) | Task::Shooting(init) => {
@@ -109,6 +112,7 @@ fn run_task(s: &Scenario, start: usize, st: &Settings, task: Task) -> Result<Com
                     Task::Transcription(_) => format!("max dynamics violation {:.1e}", r.max_dynamics_violation),
                     _ => String::new(),
                 },
+                result: r.inputs.data.clone(),
             })
         }
     }

@@ -70,7 +70,11 @@ pub fn metrics(s: &Scenario, rollout: &Rollout, t: &Trajectory) -> Metrics {
         }
     }
     let cost = rollout.cost_of(t).total;
-    Metrics { cost, goal_error, edge_error }
+    Metrics {
+        cost,
+        goal_error,
+        edge_error,
+    }
 }
 
 /// Runs `policy` from design start `start` on `rollout` (possibly perturbed).

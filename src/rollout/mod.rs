@@ -239,7 +239,11 @@ impl Rollout {
     /// columns each), e.g. one simulated on a perturbed plant.
     pub fn cost_of(&self, trajectory: &Trajectory) -> Evaluation {
         let (nx, nu) = (self.nx(), self.nu());
-        assert_eq!((trajectory.states.rows, trajectory.states.cols), (nx, self.steps + 1), "trajectory shape");
+        assert_eq!(
+            (trajectory.states.rows, trajectory.states.cols),
+            (nx, self.steps + 1),
+            "trajectory shape"
+        );
         let ws = self.workspace();
         let horizon = Horizon {
             nx,

@@ -1,0 +1,230 @@
+//! SVG figures (plotters' SVG backend: no system fonts needed), each written with its
+//! data as CSV beside it.
+
+use crate::error::{Error, Result};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+fn plot_err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> Error + '_ {
+    move |e| Error::Plot(format!("{}: {e:?}", path.display()))
+}
+
+/// One named series of (x, y) points.
+#[derive(Clone, Debug)]
+pub struct Series {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+}
+
+fn bounds(series: &[Series], log_y: bool) -> (f64, f64, f64, f64) {
+    let pts = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .filter(|(x, y)| x.is_finite() && y.is_finite() && (!log_y || *y > 0.0));
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in pts {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    if !x0.is_finite() {
+        return (0.0, 1.0, 1.0, 10.0);
+    }
+    if x1 <= x0 {
+        x1 = x0 + 1.0;
+    }
+    if y1 <= y0 {
+        y1 = y0 * 1.1 + 1e-12;
+    }
+    if log_y {
+        (x0, x1, y0 / 1.2, y1 * 1.2)
+    } else {
+        let pad = 0.05 * (y1 - y0);
+        (x0, x1, y0 - pad, y1 + pad)
+    }
+}
+
+/// A line chart of several series, optionally with a logarithmic y axis; also writes
+/// `path` with extension `.csv` (series, x, y).
+pub fn line_chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series], log_y: bool) -> Result<()> {
+    write_series_csv(&path.with_extension("csv"), x_label, y_label, series)?;
+    let root = SVGBackend::new(path, (860, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err(path))?;
+    let (x0, x1, y0, y1) = bounds(series, log_y);
+    let draw = |root: &DrawingArea<SVGBackend, Shift>| -> std::result::Result<(), String> {
+        let mut b = ChartBuilder::on(root);
+        b.caption(title, ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(48)
+            .y_label_area_size(80);
+        macro_rules! finish {
+            ($chart:expr) => {{
+                let mut chart = $chart;
+                chart
+                    .configure_mesh()
+                    .x_desc(x_label)
+                    .y_desc(y_label)
+                    .label_style(("sans-serif", 14))
+                    .draw()
+                    .map_err(|e| format!("{e:?}"))?;
+                for (i, s) in series.iter().enumerate() {
+                    let color = PALETTE[i % PALETTE.len()];
+                    let pts: Vec<(f64, f64)> = s
+                        .points
+                        .iter()
+                        .copied()
+                        .filter(|(x, y)| x.is_finite() && y.is_finite() && (!log_y || *y > 0.0))
+                        .collect();
+                    chart
+                        .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                        .map_err(|e| format!("{e:?}"))?
+                        .label(s.name.clone())
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
+                }
+                chart
+                    .configure_series_labels()
+                    .label_font(("sans-serif", 15))
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .position(SeriesLabelPosition::UpperRight)
+                    .draw()
+                    .map_err(|e| format!("{e:?}"))?;
+            }};
+        }
+        if log_y {
+            finish!(b.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(|e| format!("{e:?}"))?);
+        } else {
+            finish!(b.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| format!("{e:?}"))?);
+        }
+        Ok(())
+    };
+    draw(&root).map_err(|e| Error::Plot(format!("{}: {e}", path.display())))?;
+    root.present().map_err(plot_err(path))
+}
+
+fn write_series_csv(path: &Path, x_label: &str, y_label: &str, series: &[Series]) -> Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(["series", x_label, y_label])?;
+    for s in series {
+        for (x, y) in &s.points {
+            w.write_record([s.name.clone(), format!("{x:?}"), format!("{y:?}")])?;
+        }
+    }
+    let bytes = w.into_inner().map_err(|e| Error::Plot(format!("csv buffer: {e}")))?;
+    crate::scenario::gain_file::write_atomic(path, &bytes)
+}
+
+/// One robot team's motion in the plane: positions `robots x steps+1` of (x, y).
+#[derive(Clone, Debug)]
+pub struct Motion {
+    pub name: String,
+    /// `paths[i][k]` = (x, y) of robot i at step k.
+    pub paths: Vec<Vec<(f64, f64)>>,
+}
+
+/// The formation plot of paper Fig. 1: each start's centroid path, its polygon drawn
+/// every `every` steps, and the goal polygon; writes the positions as CSV beside it.
+pub fn formation_plot(
+    path: &Path,
+    title: &str,
+    motions: &[Motion],
+    edges: &[(usize, usize)],
+    goal: &[(f64, f64)],
+    every: usize,
+) -> Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(["motion", "step", "robot", "x", "y"])?;
+    for m in motions {
+        for (i, p) in m.paths.iter().enumerate() {
+            for (k, (x, y)) in p.iter().enumerate() {
+                w.write_record([m.name.clone(), k.to_string(), i.to_string(), format!("{x:?}"), format!("{y:?}")])?;
+            }
+        }
+    }
+    let bytes = w.into_inner().map_err(|e| Error::Plot(format!("csv buffer: {e}")))?;
+    crate::scenario::gain_file::write_atomic(&path.with_extension("csv"), &bytes)?;
+
+    let all = motions.iter().flat_map(|m| m.paths.iter().flatten()).chain(goal.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in all {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    let pad = 0.08 * (x1 - x0).max(y1 - y0).max(1e-6);
+    let (x0, x1, y0, y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
+    // Equal axis scales: widen the shorter range.
+    let (cx, cy, half) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0, (x1 - x0).max(y1 - y0) / 2.0);
+    let root = SVGBackend::new(path, (760, 760)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err(path))?;
+    let draw = || -> std::result::Result<(), String> {
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(44)
+            .y_label_area_size(56)
+            .build_cartesian_2d(cx - half..cx + half, cy - half..cy + half)
+            .map_err(|e| format!("{e:?}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("x [m]")
+            .y_desc("y [m]")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| format!("{e:?}"))?;
+        let polygon = |pts: &[(f64, f64)]| -> Vec<((f64, f64), (f64, f64))> { edges.iter().map(|&(i, j)| (pts[i], pts[j])).collect() };
+        for (mi, m) in motions.iter().enumerate() {
+            let color = PALETTE[mi % PALETTE.len()];
+            let steps = m.paths.first().map_or(0, |p| p.len());
+            let centroid: Vec<(f64, f64)> = (0..steps)
+                .map(|k| {
+                    let n = m.paths.len() as f64;
+                    (
+                        m.paths.iter().map(|p| p[k].0).sum::<f64>() / n,
+                        m.paths.iter().map(|p| p[k].1).sum::<f64>() / n,
+                    )
+                })
+                .collect();
+            chart
+                .draw_series(LineSeries::new(centroid, color.stroke_width(2)))
+                .map_err(|e| format!("{e:?}"))?
+                .label(m.name.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
+            for k in (0..steps).step_by(every.max(1)) {
+                let pts: Vec<(f64, f64)> = m.paths.iter().map(|p| p[k]).collect();
+                for (a, b) in polygon(&pts) {
+                    chart
+                        .draw_series(std::iter::once(PathElement::new(vec![a, b], color.mix(0.55).stroke_width(1))))
+                        .map_err(|e| format!("{e:?}"))?;
+                }
+            }
+        }
+        for (a, b) in polygon(goal) {
+            chart
+                .draw_series(std::iter::once(PathElement::new(vec![a, b], BLACK.stroke_width(3))))
+                .map_err(|e| format!("{e:?}"))?;
+        }
+        chart
+            .draw_series(std::iter::once(PathElement::new(vec![goal[0], goal[0]], BLACK.stroke_width(3))))
+            .map_err(|e| format!("{e:?}"))?
+            .label("goal formation")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(3)));
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 15))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()
+            .map_err(|e| format!("{e:?}"))?;
+        Ok(())
+    };
+    draw().map_err(|e| Error::Plot(format!("{}: {e}", path.display())))?;
+    root.present().map_err(plot_err(path))
+}
