@@ -1,4 +1,5 @@
-//! Adds a user-written cost term through the public trait and evaluates a gain with it.
+//! Adds a user-written cost term through the public trait, evaluates a gain with it,
+//! checks its gradient and runs a BFGS design with it.
 //!
 //! `cargo run --release --example custom_cost`
 
@@ -6,6 +7,7 @@ use trajbench::cost::CostTerm;
 use trajbench::linalg::ColMat;
 use trajbench::objective::{gradient_check, Objective};
 use trajbench::scenario::Scenario;
+use trajbench::solvers::{minimize, Method, Settings, StopRule};
 
 /// Keeps one coordinate of the state non-negative: `w * min(x_i, 0)^2`.
 struct Fence {
@@ -50,6 +52,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "gradient check over {} entries: worst relative error {:.2e}",
         check.checked, check.normwise
+    );
+    if check.normwise > 1e-6 {
+        return Err(format!("gradient check failed: {:.2e}", check.normwise).into());
+    }
+    // A design with the new term: BFGS from K = 0 under the paper's stopping rule.
+    let settings = Settings::new(StopRule::Abs, 1e-3)?;
+    let out = minimize(&objective, Method::Bfgs, vec![0.0; objective.dim()], &settings, &mut |_| {})?;
+    let designed = objective.breakdown(&objective.gain(&out.params));
+    let fence = objective
+        .rollout()
+        .costs
+        .names()
+        .iter()
+        .position(|n| n == "fence")
+        .ok_or("no fence part")?;
+    println!(
+        "bfgs design with the fence: J = {:.6} (fence part {:.3e}) after {} iterations, {}",
+        designed.total, designed.parts[fence], out.iterations, out.termination
     );
     Ok(())
 }

@@ -19,6 +19,10 @@ pub struct ReproduceArgs {
     /// The paper's figures.
     #[arg(long, default_value = "baselines/paper.csv")]
     pub baselines: PathBuf,
+    /// README whose headline block (between `<!-- headline:start -->` and
+    /// `<!-- headline:end -->`) is replaced; default: ./README.md when --out is `reports`.
+    #[arg(long)]
+    pub readme: Option<PathBuf>,
 }
 
 pub fn run(a: &ReproduceArgs) -> Result<()> {
@@ -29,6 +33,11 @@ pub fn run(a: &ReproduceArgs) -> Result<()> {
         out: a.out.clone(),
         quick: a.quick,
         command,
+        readme: a.readme.clone().or_else(|| {
+            (a.out == std::path::Path::new("reports"))
+                .then(|| PathBuf::from("README.md"))
+                .filter(|p| p.exists())
+        }),
     };
     let t0 = std::time::Instant::now();
     reproduce(&o, &|what| eprintln!("[{:6.1} s] {what}", t0.elapsed().as_secs_f64()))?;

@@ -30,7 +30,31 @@ pub struct ClosedLoop {
     pub excited: Vec<usize>,
 }
 
+/// Real parts within this of 0 count as marginal: such a mode changes by less than
+/// 1e-6 T relative over a horizon T (4e-5 over the paper's 40 s), far below anything the
+/// cost can see, and eigenvalue round-off of these 27 x 27 matrices is ~1e-13.
+pub const MARGINAL: f64 = 1e-6;
+
+/// Stability class of the excited closed loop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stability {
+    Stable,
+    Marginal,
+    Unstable,
+}
+
 impl ClosedLoop {
+    /// Class of `abscissa_excited` (see [`MARGINAL`]).
+    pub fn stability(&self) -> Stability {
+        if self.abscissa_excited > MARGINAL {
+            Stability::Unstable
+        } else if self.abscissa_excited >= -MARGINAL {
+            Stability::Marginal
+        } else {
+            Stability::Stable
+        }
+    }
+
     /// Computes the facts of `u = -K x` on the continuous and the sampled model.
     pub fn of(model: &Continuous, plant: &Discrete, gain: &ColMat, excited: &[usize]) -> Result<Self> {
         let nx = model.a.nrows();

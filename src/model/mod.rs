@@ -8,7 +8,7 @@ mod closed_loop;
 mod formation;
 mod zoh;
 
-pub use closed_loop::ClosedLoop;
+pub use closed_loop::{ClosedLoop, Stability, MARGINAL};
 pub use formation::{centroid, Formation, StateLayout};
 pub use zoh::{zoh, Discrete};
 

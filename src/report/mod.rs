@@ -9,5 +9,5 @@ mod sweep_table;
 
 pub use baselines::{Baseline, Baselines};
 pub use compare::{compare, compare_csv, compare_markdown, compare_settings, CompareRow};
-pub use reproduce::{reproduce, ReproduceOptions};
+pub use reproduce::{headline_block, reproduce, ReproduceOptions};
 pub use sweep_table::{runs_csv, summary_markdown};

@@ -55,10 +55,23 @@ fn bounds(series: &[Series], log_y: bool) -> (f64, f64, f64, f64) {
 /// A line chart of several series, optionally with a logarithmic y axis; also writes
 /// `path` with extension `.csv` (series, x, y).
 pub fn line_chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series], log_y: bool) -> Result<()> {
+    chart(path, title, x_label, y_label, series, false, log_y)
+}
+
+/// As [`line_chart`], with a logarithmic x axis as well when `log_x`.
+pub fn chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series], log_x: bool, log_y: bool) -> Result<()> {
     write_series_csv(&path.with_extension("csv"), x_label, y_label, series)?;
     let root = SVGBackend::new(path, (860, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_err(path))?;
-    let (x0, x1, y0, y1) = bounds(series, log_y);
+    let (mut x0, mut x1, y0, y1) = bounds(series, log_y);
+    if log_x {
+        let xs = series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.0))
+            .filter(|x| *x > 0.0 && x.is_finite());
+        let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+        (x0, x1) = if lo.is_finite() { (lo / 1.2, hi * 1.2) } else { (1.0, 10.0) };
+    }
     let draw = |root: &DrawingArea<SVGBackend, Shift>| -> std::result::Result<(), String> {
         let mut b = ChartBuilder::on(root);
         b.caption(title, ("sans-serif", 22))
@@ -99,10 +112,13 @@ pub fn line_chart(path: &Path, title: &str, x_label: &str, y_label: &str, series
                     .map_err(|e| format!("{e:?}"))?;
             }};
         }
-        if log_y {
-            finish!(b.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(|e| format!("{e:?}"))?);
-        } else {
-            finish!(b.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| format!("{e:?}"))?);
+        match (log_x, log_y) {
+            (false, true) => finish!(b.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(|e| format!("{e:?}"))?),
+            (false, false) => finish!(b.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| format!("{e:?}"))?),
+            (true, true) => finish!(b
+                .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
+                .map_err(|e| format!("{e:?}"))?),
+            (true, false) => finish!(b.build_cartesian_2d((x0..x1).log_scale(), y0..y1).map_err(|e| format!("{e:?}"))?),
         }
         Ok(())
     };

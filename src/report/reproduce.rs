@@ -3,7 +3,7 @@
 //! robustness study the paper does not do, and the timings; written as a Markdown
 //! report with SVG figures (each with its data as CSV).
 
-use super::plots::{formation_plot, line_chart, Motion, Series};
+use super::plots::{chart, formation_plot, line_chart, Motion, Series};
 use super::{compare, compare_csv, compare_markdown, runs_csv, summary_markdown, Baselines, CompareRow};
 use crate::baseline::{transcription, Transcription, TranscriptionSettings};
 use crate::error::{Error, Result};
@@ -29,6 +29,9 @@ pub struct ReproduceOptions {
     pub quick: bool,
     /// Shown in the report as the command that made it.
     pub command: String,
+    /// A file whose block between `<!-- headline:start -->` and `<!-- headline:end -->`
+    /// is replaced by the headline table (the root README.md).
+    pub readme: Option<PathBuf>,
 }
 
 struct Sizes {
@@ -82,6 +85,7 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
     mkdir(&o.out)?;
     let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut md = String::new();
+    let mut headline = String::new();
     let _ = writeln!(md, "# Reproduction report\n");
     let _ = writeln!(
         md,
@@ -113,6 +117,15 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
         let summary = summary_markdown(&t1, &rows, &methods, &st, wall, jobs, &baselines, &o.command);
         put(&dir.join("summary.md"), &summary)?;
         let body: String = summary.lines().skip(4).collect::<Vec<_>>().join("\n");
+        if folder == "table1" {
+            let table: Vec<&str> = summary.lines().filter(|l| l.starts_with('|')).collect();
+            let _ = writeln!(
+                headline,
+                "Table I ({} starts, paper stopping rule), ours beside the paper's:\n\n{}\n",
+                t1.starts.len(),
+                table.join("\n")
+            );
+        }
         let _ = write!(
             tables,
             "### {label}\n\nPer-design rows: [`{folder}/runs.csv`]({folder}/runs.csv).\n\n{body}\n\n"
@@ -210,6 +223,19 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
     let cmp = compare_markdown(&ivc, &rows, &baselines, &o.command, z.compare_max_iter);
     put(&ivc_dir.join("compare.md"), &cmp)?;
     timings.push(("IV-C comparison (10 runs, in parallel)".into(), t0.elapsed().as_secs_f64()));
+    {
+        let best = |kind: &str| rows.iter().filter(|r| r.kind == kind).min_by(|a, b| a.cost.total_cmp(&b.cost));
+        if let (Some(f), Some(l)) = (best("feedback"), best("open loop")) {
+            let b = |q: &str, m: &str| baselines.get("IV-C", q, m).map_or("—".to_string(), |v| format!("{v}"));
+            let _ = writeln!(
+                headline,
+                "IV-C, feedback against open loop:\n\n| | J (ours) | time (ours) [s] | J (paper) | time (paper) [s] |\n|---|---:|---:|---:|---:|\n\
+                 | feedback ({} from {}) | {:.4} | {:.2} | {} | {} |\n| open loop ({} from {}) | {:.4} | {:.2} | {} | {} |\n",
+                f.method, f.init, f.cost, f.seconds, b("cost", "feedback_bfgs"), b("seconds", "feedback_bfgs"),
+                l.method, l.init, l.cost, l.seconds, b("cost", "openloop_fminunc"), b("seconds", "openloop_fminunc"),
+            );
+        }
+    }
     let body: String = cmp.lines().skip(4).collect::<Vec<_>>().join("\n");
     let _ = writeln!(md, "## IV-C: feedback against open loop\n\n{body}\n");
 
@@ -290,7 +316,12 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
     // Robustness.
     log("robustness study");
     let t0 = Instant::now();
-    let _ = writeln!(md, "{}", robustness(o, &z, &ivc, &fig1, &rows, &fig_design)?);
+    let (robust, verdicts) = robustness(o, &z, &ivc, &fig1, &rows, &fig_design)?;
+    let _ = writeln!(md, "{robust}");
+    let _ = writeln!(headline, "Robustness (beyond the paper), mean J over seeded trials:\n");
+    for v in &verdicts {
+        let _ = writeln!(headline, "- {v}");
+    }
     timings.push((
         format!("robustness study ({} trials per case)", z.trials),
         t0.elapsed().as_secs_f64(),
@@ -306,7 +337,43 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
     }
     let _ = writeln!(md, "| **total** | {total:.2} |");
     put(&o.out.join("README.md"), &md)?;
+    let _ = writeln!(
+        headline,
+        "\nWritten by `{}` in {total:.0} s on {jobs} cores; the full report is [`reports/README.md`](reports/README.md).",
+        o.command
+    );
+    put(&o.out.join("headline.md"), &headline)?;
+    if let Some(readme) = &o.readme {
+        splice_headline(readme, &headline)?;
+    }
     Ok(())
+}
+
+const START: &str = "<!-- headline:start -->";
+const END: &str = "<!-- headline:end -->";
+
+/// Replaces the block between the headline markers of `path` (left alone without markers).
+fn splice_headline(path: &Path, headline: &str) -> Result<()> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.into(), source })?;
+    let (Some(a), Some(b)) = (text.find(START), text.find(END)) else {
+        return Ok(());
+    };
+    if b < a {
+        return Err(Error::invalid(
+            path.display().to_string(),
+            "headline markers",
+            "`headline:end` comes before `headline:start`",
+        ));
+    }
+    let new = format!("{}{START}\n{headline}{}", &text[..a], &text[b..]);
+    put(path, &new)
+}
+
+/// The headline block of a README (between the markers), if it has one.
+pub fn headline_block(text: &str) -> Option<&str> {
+    let a = text.find(START)? + START.len() + 1;
+    let b = text.find(END)?;
+    (a <= b).then(|| &text[a..b])
 }
 
 /// `max over edges of | |xi_i - xi_j| - d_ij |` at every step.
@@ -365,7 +432,14 @@ fn discretisation(fig1: &Scenario, fig: &Design) -> Result<String> {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn robustness(o: &ReproduceOptions, z: &Sizes, ivc: &Scenario, fig1: &Scenario, ivc_rows: &[CompareRow], fig: &Design) -> Result<String> {
+fn robustness(
+    o: &ReproduceOptions,
+    z: &Sizes,
+    ivc: &Scenario,
+    fig1: &Scenario,
+    ivc_rows: &[CompareRow],
+    fig: &Design,
+) -> Result<(String, Vec<String>)> {
     let dir = o.out.join("robustness");
     mkdir(&dir)?;
     // IV-C: the comparison's BFGS design from zero, and the transcription optimum.
@@ -413,8 +487,20 @@ fn robustness(o: &ReproduceOptions, z: &Sizes, ivc: &Scenario, fig1: &Scenario, 
     );
     let mut csv = String::from("problem,perturbation,policy,trial,J,goal_error,edge_error\n");
     let mut verdicts = Vec::new();
+    let mut facts = Vec::new();
     for (name, s, gain, ol) in cases {
         let starts: Vec<usize> = (0..s.starts.len()).collect();
+        let cl = s.closed_loop(gain)?;
+        facts.push(format!(
+            "{name} gain: max Re eig(A - BK) on the excited states = {:.3e}, max |eig(Ad - Bd K)| = {:.6} ({})",
+            cl.abscissa_excited,
+            cl.radius_excited,
+            match cl.stability() {
+                crate::model::Stability::Unstable => "unstable: the finite-horizon optimum does not stabilise, so perturbations grow instead of decaying",
+                crate::model::Stability::Marginal => "marginal: a mode the design starts do not excite keeps the open-loop integrator, so perturbations in it are not corrected",
+                crate::model::Stability::Stable => "stable",
+            }
+        ));
         // Nominal row: no perturbation.
         let r = s.rollout()?;
         let nominal = |p: Policy| -> Vec<Metrics> {
@@ -449,13 +535,20 @@ fn robustness(o: &ReproduceOptions, z: &Sizes, ivc: &Scenario, fig1: &Scenario, 
                 mean_p95(&fb.iter().map(|m| m.cost).collect::<Vec<_>>()).0,
                 mean_p95(&olm.iter().map(|m| m.cost).collect::<Vec<_>>()).0,
             );
+            let lower = |a: f64, b: f64| -> String {
+                if a / b > 10.0 {
+                    format!("{:.3e} times lower", a / b)
+                } else {
+                    format!("{:.1} % lower", 100.0 * (a - b) / a)
+                }
+            };
             verdicts.push(format!(
-                "{name}, {}: mean J feedback {f:.3} vs open loop {g:.3} — {}",
+                "{name}, {}: mean J feedback {f:.4} vs open loop {g:.4} — {}",
                 p.label(),
                 if f < g {
-                    format!("feedback {:.1} % lower", 100.0 * (g - f) / g)
+                    format!("feedback {}", lower(g, f))
                 } else {
-                    format!("open loop {:.1} % lower", 100.0 * (f - g) / f)
+                    format!("open loop {}", lower(f, g))
                 }
             ));
             let cdf = |ms: &[Metrics]| -> Vec<(f64, f64)> {
@@ -472,10 +565,10 @@ fn robustness(o: &ReproduceOptions, z: &Sizes, ivc: &Scenario, fig1: &Scenario, 
                     Perturbation::Parameters { .. } => "parameters",
                 }
             );
-            line_chart(
+            chart(
                 &dir.join(format!("{tag}.svg")),
                 &format!("{name}: {}", p.label()),
-                "J_h of the run",
+                "J_h of the run (log scale)",
                 "fraction of trials with cost <= J",
                 &[
                     Series {
@@ -487,12 +580,17 @@ fn robustness(o: &ReproduceOptions, z: &Sizes, ivc: &Scenario, fig1: &Scenario, 
                         points: cdf(&olm),
                     },
                 ],
+                true,
                 false,
             )?;
         }
     }
     put(&dir.join("trials.csv"), &csv)?;
     let _ = writeln!(md, "\nPer-trial data: [`robustness/trials.csv`](robustness/trials.csv).\n");
+    for f in &facts {
+        let _ = writeln!(md, "- {f}");
+    }
+    md.push('\n');
     for v in &verdicts {
         let _ = writeln!(md, "- {v}");
     }
@@ -501,7 +599,7 @@ fn robustness(o: &ReproduceOptions, z: &Sizes, ivc: &Scenario, fig1: &Scenario, 
         let _ = write!(md, "![{tag}](robustness/{tag}.svg) ");
     }
     md.push('\n');
-    Ok(md)
+    Ok((md, verdicts))
 }
 
 fn row(problem: &str, perturbation: &str, policy: &str, ms: &[Metrics]) -> String {

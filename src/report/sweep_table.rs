@@ -6,8 +6,7 @@ use crate::scenario::Scenario;
 use crate::solvers::{Method, Settings, StopRule};
 use crate::synthesis::{SweepRow, SweepSummary};
 
-/// Eigenvalue real parts within this of 0 count as marginal.
-const MARGIN: f64 = 1e-9;
+use crate::model::{Stability, MARGINAL as MARGIN};
 
 fn num(x: f64) -> String {
     if x.is_finite() {
@@ -195,8 +194,8 @@ pub fn summary_markdown(
                 .filter(|r| r.method == m)
                 .filter_map(|r| r.design.as_ref().ok())
                 .collect();
-            let unstable = ds.iter().filter(|d| d.closed_loop.abscissa_excited > MARGIN).count();
-            let marginal = ds.iter().filter(|d| d.closed_loop.abscissa_excited.abs() <= MARGIN).count();
+            let unstable = ds.iter().filter(|d| d.closed_loop.stability() == Stability::Unstable).count();
+            let marginal = ds.iter().filter(|d| d.closed_loop.stability() == Stability::Marginal).count();
             format!(
                 "{m}: {} stable, {marginal} marginal, {unstable} unstable",
                 ds.len() - unstable - marginal
