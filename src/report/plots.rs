@@ -20,6 +20,17 @@ fn plot_err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> Error + '_ {
 }
 
 /// One named series of (x, y) points.
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn ticks_are_short() {
+        assert_eq!(super::tick(9.999999999e-6), "1e-5");
+        assert_eq!(super::tick(250.0), "250");
+        assert_eq!(super::tick(0.125), "0.125");
+        assert_eq!(super::tick(2.5e6), "2.5e6");
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Series {
     pub name: String,
@@ -85,6 +96,10 @@ pub fn chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[S
                     .configure_mesh()
                     .x_desc(x_label)
                     .y_desc(y_label)
+                    .x_labels(if log_x { 5 } else { 10 })
+                    .y_labels(10)
+                    .x_label_formatter(&|v| tick(*v))
+                    .y_label_formatter(&|v| tick(*v))
                     .label_style(("sans-serif", 14))
                     .draw()
                     .map_err(|e| format!("{e:?}"))?;
@@ -124,6 +139,21 @@ pub fn chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[S
     };
     draw(&root).map_err(|e| Error::Plot(format!("{}: {e}", path.display())))?;
     root.present().map_err(plot_err(path))
+}
+
+/// A short tick label: `1e-5` rather than `9.999999999e-6`, `250` rather than `250.0`.
+fn tick(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let a = v.abs();
+    if !(1e-2..1e5).contains(&a) {
+        let s = format!("{v:.1e}");
+        return s.replace(".0e", "e");
+    }
+    let s = format!("{v:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    s.to_string()
 }
 
 fn write_series_csv(path: &Path, x_label: &str, y_label: &str, series: &[Series]) -> Result<()> {
@@ -191,6 +221,8 @@ pub fn formation_plot(
             .configure_mesh()
             .x_desc("x [m]")
             .y_desc("y [m]")
+            .x_label_formatter(&|v| tick(*v))
+            .y_label_formatter(&|v| tick(*v))
             .label_style(("sans-serif", 14))
             .draw()
             .map_err(|e| format!("{e:?}"))?;

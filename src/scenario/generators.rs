@@ -2,6 +2,23 @@
 
 use crate::model::centroid;
 
+/// How many points [`boundary_points`] gives (as a float, so that absurd spacings can be
+/// refused before anything is allocated).
+pub fn boundary_count(corners: &[Vec<f64>], spacing: f64) -> f64 {
+    let m = corners.len();
+    let perimeter: f64 = (0..m)
+        .map(|i| {
+            corners[i]
+                .iter()
+                .zip(&corners[(i + 1) % m])
+                .map(|(x, y)| (y - x) * (y - x))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .sum();
+    (perimeter / spacing - 1e-9).ceil().max(0.0)
+}
+
 /// Points at arc length 0, spacing, 2 spacing, ... (< perimeter) along the closed
 /// polygon through `corners`, starting at the first corner.
 pub fn boundary_points(corners: &[Vec<f64>], spacing: f64) -> Vec<Vec<f64>> {

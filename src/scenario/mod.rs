@@ -9,7 +9,7 @@ pub mod gain_file;
 mod generators;
 
 pub use file::ProblemFile;
-pub use generators::{boundary_points, place_formation};
+pub use generators::{boundary_count, boundary_points, place_formation};
 
 use crate::cost::{CostSum, EdgeLengthPenalty, InputEffort, RigidityPenalty, StateError};
 use crate::error::{Error, Result};
@@ -113,8 +113,8 @@ impl Scenario {
             return Err(bad("model.dim", format!("expected 1, 2 or 3, found {n}")));
         }
         let count = f.model.robots;
-        if count < 2 {
-            return Err(bad("model.robots", format!("expected at least 2 robots, found {count}")));
+        if !(2..=MAX_ROBOTS).contains(&count) {
+            return Err(bad("model.robots", format!("expected 2 to {MAX_ROBOTS} robots, found {count}")));
         }
         let mat = |v: &toml::Value, field: &str| matrix(v, n, source, field);
         let mass = mat(&f.model.mass, "model.mass")?;
@@ -445,6 +445,11 @@ impl Scenario {
     }
 }
 
+/// Limits that keep a typo from asking for terabytes: robots per team, grid steps, starts.
+pub const MAX_ROBOTS: usize = 1_000;
+pub const MAX_STEPS: usize = 10_000_000;
+pub const MAX_STARTS: usize = 1_000_000;
+
 fn check_step(horizon: f64, h: f64, source: &str) -> Result<()> {
     if !(h.is_finite() && h > 0.0) {
         return Err(Error::invalid(
@@ -454,6 +459,13 @@ fn check_step(horizon: f64, h: f64, source: &str) -> Result<()> {
         ));
     }
     let ratio = horizon / h;
+    if ratio > MAX_STEPS as f64 {
+        return Err(Error::invalid(
+            source,
+            "time.step",
+            format!("horizon / step = {ratio:.3e} steps; expected at most {MAX_STEPS}"),
+        ));
+    }
     if (ratio - ratio.round()).abs() > 1e-9 * ratio.max(1.0) || ratio.round() < 1.0 {
         return Err(Error::invalid(
             source,
@@ -617,14 +629,15 @@ fn start_groups(groups: &[StartGroup], formation: &Formation, n: usize, source: 
                     .enumerate()
                     .map(|(i, c)| point(c, n, source, &format!("{}[{i}]", field("corners")), true))
                     .collect::<Result<_>>()?;
-                let pts = boundary_points(&cs, *spacing);
-                if pts.len() > 1_000_000 {
+                let count = boundary_count(&cs, *spacing);
+                if count > MAX_STARTS as f64 {
                     return Err(Error::invalid(
                         source,
                         field("spacing"),
-                        format!("{} starts is more than 1000000", pts.len()),
+                        format!("spacing {spacing} gives {count:.0} starts; expected at most {MAX_STARTS}"),
                     ));
                 }
+                let pts = boundary_points(&cs, *spacing);
                 out.extend(centred(&pts, *rotation, "corners")?);
             }
             StartGroup::Positions { positions } => {

@@ -1,0 +1,110 @@
+//! Property tests: random and mutated problem files and gain files give a value or an
+//! error, never a panic (and never an unbounded allocation).
+
+use proptest::prelude::*;
+use std::path::Path;
+use trajbench::scenario::{gain_file, Scenario};
+
+/// The Table I file on a coarse grid (800 steps), so that loaded mutants are also evaluated.
+fn base_text() -> String {
+    std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml"))
+        .unwrap()
+        .replacen("step = 0.01", "step = 0.05", 1)
+}
+
+/// Loads `text` and, when it loads and is small, builds the objective and evaluates K = 0.
+fn exercise(text: &str) {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
+    if let Ok(s) = Scenario::from_toml(text, "fuzz.toml", &dir) {
+        if s.steps() <= 2_000 && s.nx() <= 60 && s.starts.len() <= 50 {
+            if let Ok(fb) = s.feedback(Some(0)) {
+                let _ = fb.breakdown(&trajbench::linalg::ColMat::zeros(s.nu(), s.nx()));
+            }
+        }
+    }
+}
+
+/// Values that break naive validation.
+fn nasty() -> impl Strategy<Value = String> {
+    prop_oneof![
+        Just("0".to_string()),
+        Just("-1".to_string()),
+        Just("1e308".to_string()),
+        Just("-1e-308".to_string()),
+        Just("nan".to_string()),
+        Just("inf".to_string()),
+        Just("-inf".to_string()),
+        Just("\"x\"".to_string()),
+        Just("[]".to_string()),
+        Just("[[]]".to_string()),
+        Just("[[0, 9]]".to_string()),
+        Just("[1e-300, 1.0]".to_string()),
+        Just("true".to_string()),
+        Just("1e-12".to_string()),
+        Just("4294967297".to_string()),
+        (-1e6f64..1e6).prop_map(|v| format!("{v}")),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    /// Replace the value of one `key = value` line with a nasty one.
+    #[test]
+    fn mutated_values_never_panic(line in 0usize..60, value in nasty()) {
+        let text = base_text();
+        let lines: Vec<&str> = text.lines().collect();
+        let candidates: Vec<usize> = (0..lines.len()).filter(|&i| lines[i].contains(" = ") && !lines[i].trim_start().starts_with('#')).collect();
+        let i = candidates[line % candidates.len()];
+        let key = lines[i].split(" = ").next().unwrap();
+        let mut out: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+        out[i] = format!("{key} = {value}");
+        exercise(&out.join("\n"));
+    }
+
+    /// Delete, duplicate or truncate a random span of the file.
+    #[test]
+    fn mangled_text_never_panics(a in 0usize..2000, len in 0usize..200, op in 0u8..3) {
+        let text = base_text();
+        let a = a.min(text.len());
+        let b = (a + len).min(text.len());
+        let (a, b) = (floor_char(&text, a), floor_char(&text, b));
+        let mangled = match op {
+            0 => format!("{}{}", &text[..a], &text[b..]),
+            1 => format!("{}{}{}", &text[..b], &text[a..b], &text[b..]),
+            _ => text[..a].to_string(),
+        };
+        exercise(&mangled);
+    }
+
+    /// Random gain-file text of the right and the wrong shape.
+    #[test]
+    fn gain_files_never_panic(rows in 0usize..5, cols in 0usize..5, cells in proptest::collection::vec("[-+0-9.eEinfa ]{0,8}", 0..30)) {
+        let mut text = String::new();
+        for r in 0..rows {
+            let row: Vec<&str> = (0..cols).map(|c| cells.get(r * cols + c).map_or("1", |s| s.as_str())).collect();
+            text.push_str(&row.join(","));
+            text.push('\n');
+        }
+        let _ = gain_file::parse_matrix(&text, "g.csv", 2, 3);
+    }
+}
+
+fn floor_char(s: &str, mut i: usize) -> usize {
+    while !s.is_char_boundary(i) {
+        i -= 1;
+    }
+    i
+}
+
+#[test]
+fn huge_start_counts_are_refused_not_allocated() {
+    let text = base_text().replacen("spacing = 0.5", "spacing = 1e-12", 1);
+    assert!(text.contains("spacing = 1e-12"));
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
+    let e = Scenario::from_toml(&text, "p.toml", &dir).unwrap_err().to_string();
+    assert!(e.contains("spacing"), "{e}");
+    let text = base_text().replacen("horizon = 40.0", "horizon = 1e12", 1);
+    let e = Scenario::from_toml(&text, "p.toml", &dir).unwrap_err().to_string();
+    assert!(e.contains("time"), "{e}");
+}
