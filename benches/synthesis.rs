@@ -14,7 +14,7 @@ use std::hint::black_box;
 use trajbench::objective::Objective;
 use trajbench::scenario::Scenario;
 use trajbench::solvers::{minimize, Method, Settings, StopRule};
-use trajbench::synthesis::{design, settings_of, sweep, Starts};
+use trajbench::synthesis::{design, settings_of, sweep, Starts, SweepPlan};
 
 fn table1() -> Scenario {
     Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).expect("bundled problem")
@@ -47,7 +47,13 @@ fn sweeps(c: &mut Criterion) {
     let mut group = c.benchmark_group("sweep");
     group.sample_size(10);
     group.bench_function("table1_bb_bfgs", |b| {
-        b.iter(|| black_box(sweep(&s, &[Method::Bb, Method::Bfgs], &st, jobs, &|| {}).expect("sweep").len()))
+        b.iter(|| {
+            black_box(
+                sweep(&s, &[Method::Bb, Method::Bfgs], &st, jobs, &SweepPlan::default(), &|_, _| {})
+                    .expect("sweep")
+                    .len(),
+            )
+        })
     });
     group.finish();
 }

@@ -251,3 +251,102 @@ fn sweeps_are_deterministic_and_ordered() {
         .collect();
     assert_eq!(order, expected);
 }
+
+/// runs.csv without its wall-time column.
+fn strip_seconds(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let head: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let t = head.iter().position(|h| *h == "seconds").unwrap();
+    text.lines()
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| *i != t)
+                .map(|(_, v)| v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
+}
+
+/// The Table I problem with 10 starts on a coarse grid.
+fn ten_starts(dir: &Path) -> String {
+    let text = std::fs::read_to_string(problem("paper-table1.toml")).unwrap();
+    let text = text
+        .replacen("spacing = 0.5", "spacing = 2.0", 1)
+        .replacen("step = 0.01", "step = 0.05", 1);
+    let p = dir.join("ten.toml");
+    std::fs::write(&p, text).unwrap();
+    p.display().to_string()
+}
+
+#[test]
+fn sharded_sweep_merges_into_the_single_run() {
+    let dir = scratch("shards");
+    let p = ten_starts(&dir);
+    let common = ["--methods", "bfgs,bb", "--max-iter", "25", "--jobs", "1"];
+    let single = dir.join("single").display().to_string();
+    let (code, _, err) = run(&[&["sweep", &p, "--out", &single][..], &common[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    let mut shards = Vec::new();
+    for i in 0..4 {
+        let out = dir.join(format!("shard{i}")).display().to_string();
+        let shard = format!("{i}/4");
+        let (code, _, err) = run(&[&["sweep", &p, "--out", &out, "--shard", &shard][..], &common[..]].concat());
+        assert_eq!(code, 0, "{err}");
+        shards.push(out);
+    }
+    let merged = dir.join("merged").display().to_string();
+    let mut args = vec!["merge", "--out", &merged];
+    args.extend(shards.iter().map(String::as_str));
+    let (code, _, err) = run(&args);
+    assert_eq!(code, 0, "{err}");
+    let (a, b) = (
+        strip_seconds(&dir.join("single/runs.csv")),
+        strip_seconds(&dir.join("merged/runs.csv")),
+    );
+    assert_eq!(a.len(), 21, "header + 10 starts x 2 methods");
+    assert_eq!(a, b);
+    expect_error(&["sweep", &p, "--shard", "4/4", "--out", &merged], &["--shard", "I/N"]);
+}
+
+#[test]
+fn a_killed_sweep_resumes_to_the_same_rows() {
+    let dir = scratch("resume");
+    let p = ten_starts(&dir);
+    let common = ["--methods", "bfgs", "--max-iter", "60", "--jobs", "1"];
+    let whole = dir.join("whole").display().to_string();
+    let (code, _, err) = run(&[&["sweep", &p, "--out", &whole][..], &common[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    let out = dir.join("killed");
+    let out_s = out.display().to_string();
+    let mut child = bin()
+        .args([&["sweep", &p, "--out", &out_s][..], &common[..]].concat())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let runs = out.join("runs.csv");
+    let t0 = std::time::Instant::now();
+    loop {
+        let rows = std::fs::read_to_string(&runs).map(|t| t.lines().count()).unwrap_or(0);
+        if rows >= 4 {
+            break;
+        }
+        assert!(t0.elapsed().as_secs() < 120, "no rows after 120 s");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL: no chance to clean up
+    child.wait().unwrap();
+    let partial = std::fs::read_to_string(&runs).unwrap().lines().count();
+    // A torn last line, as a crash mid-write leaves it.
+    let mut text = std::fs::read_to_string(&runs).unwrap();
+    text.push_str("3,2.0,");
+    std::fs::write(&runs, text).unwrap();
+    let (code, stdout, err) = run(&[&["sweep", &p, "--out", &out_s, "--resume"][..], &common[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("will be run again"), "the torn row is reported: {err}");
+    assert!(stdout.contains("designs kept from the previous run"), "{stdout}");
+    assert!(partial < 11, "the kill came before the end ({partial} lines)");
+    assert_eq!(strip_seconds(&runs), strip_seconds(&dir.join("whole/runs.csv")));
+}

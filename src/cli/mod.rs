@@ -34,6 +34,8 @@ pub enum Command {
     Synthesize(synthesize::SynthesizeArgs),
     /// One design per start and method, in parallel; writes runs.csv and summary.md (Table I).
     Sweep(sweep::SweepArgs),
+    /// Combine sweep shards (folders written by `sweep --shard`) into one runs.csv and summary.md.
+    Merge(sweep::MergeArgs),
     /// Optimise the open-loop input of one start (transcription with Clarabel, or shooting).
     Openloop(openloop::OpenLoopArgs),
     /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting), each from zero and warm starts.
@@ -49,6 +51,7 @@ pub fn main() -> ExitCode {
         Command::Eval(a) => eval::run(&a),
         Command::Synthesize(a) => synthesize::run(&a),
         Command::Sweep(a) => sweep::run(&a),
+        Command::Merge(a) => sweep::merge(&a),
         Command::Openloop(a) => openloop::run(&a),
         Command::Compare(a) => compare::run(&a),
         Command::Reproduce(a) => reproduce::run(&a),

@@ -1,15 +1,18 @@
-//! `trajbench sweep`: one design per start and method, in parallel (Table I).
+//! `trajbench sweep`: one design per start and method, in parallel (Table I), written
+//! row by row so nothing finished is lost; `--shard I/N` and `--resume`; and
+//! `trajbench merge` to combine shards.
 
 use super::synthesize::{parse_method, settings, Overrides};
 use crate::error::{Error, Result};
 use crate::report::{runs_csv, summary_markdown, Baselines};
 use crate::scenario::{gain_file, Scenario};
-use crate::solvers::Method;
-use crate::synthesis::sweep;
+use crate::solvers::{Method, Settings};
+use crate::synthesis::{arrange, read_records, sweep, RunRecord, SweepPlan};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::time::Instant;
 
 #[derive(Debug, Args)]
@@ -22,7 +25,7 @@ pub struct SweepArgs {
     /// Worker threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     pub jobs: usize,
-    /// Output folder for runs.csv, summary.md and gains/; default runs/PROBLEM-sweep.
+    /// Output folder for runs.csv, summary.md, sweep.json and gains/; default runs/PROBLEM-sweep.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Tolerance of the cost-change rule (> 0); default: the problem's.
@@ -37,21 +40,116 @@ pub struct SweepArgs {
     /// Iteration limit; default: the problem's.
     #[arg(long)]
     pub max_iter: Option<u64>,
+    /// Run only shard I of N (designs whose position in (start, method) order is I mod N).
+    #[arg(long)]
+    pub shard: Option<String>,
+    /// Keep the finished designs already in OUT/runs.csv and run only the others.
+    #[arg(long)]
+    pub resume: bool,
     /// The paper's figures to set beside ours.
     #[arg(long, default_value = "baselines/paper.csv")]
     pub baselines: PathBuf,
 }
 
-pub fn run(a: &SweepArgs) -> Result<()> {
-    let s = Scenario::load(&a.problem)?;
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// Sweep output folders (shards) to combine.
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
+    /// Output folder for the merged runs.csv and summary.md.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The paper's figures to set beside ours.
+    #[arg(long, default_value = "baselines/paper.csv")]
+    pub baselines: PathBuf,
+}
+
+/// What a sweep folder was made from (`sweep.json`), so that `merge` can summarise it.
+#[derive(Debug, serde::Serialize, serde::Deserialize, PartialEq)]
+struct SweepMeta {
+    problem: PathBuf,
+    methods: Vec<String>,
+    rule: Option<String>,
+    tol: Option<f64>,
+    gradient_tol: Option<f64>,
+    max_iter: Option<u64>,
+    shard: Option<String>,
+}
+
+fn parse_methods(text: &str) -> Result<Vec<Method>> {
     let mut methods: Vec<Method> = Vec::new();
-    for m in a.methods.split(',').map(str::trim) {
+    for m in text.split(',').map(str::trim) {
         let m = parse_method(m, "--methods")?;
         if methods.contains(&m) {
             return Err(Error::invalid("command line", "--methods", format!("`{m}` is listed twice")));
         }
         methods.push(m);
     }
+    Ok(methods)
+}
+
+fn load_baselines(path: &Path) -> Baselines {
+    Baselines::load(path).unwrap_or_else(|e| {
+        eprintln!("warning: {e} (the summary will not show the paper's figures)");
+        Baselines::default()
+    })
+}
+
+fn command_line() -> String {
+    format!("trajbench {}", std::env::args().skip(1).collect::<Vec<_>>().join(" "))
+}
+
+/// Appends rows to runs.csv, one flushed line per finished design.
+struct RowWriter {
+    path: PathBuf,
+    file: Mutex<std::fs::File>,
+    nparts: usize,
+    error: Mutex<Option<Error>>,
+}
+
+impl RowWriter {
+    fn open(path: &Path, header: &[String], keep: &[RunRecord], nparts: usize) -> Result<Self> {
+        // Rewrite the file with the kept rows first (drops corrupt ones), then append.
+        let mut text = csv::Writer::from_writer(Vec::new());
+        text.write_record(header)?;
+        for r in keep {
+            text.write_record(r.fields(nparts))?;
+        }
+        let bytes = text.into_inner().map_err(|e| Error::Solver(format!("csv buffer: {e}")))?;
+        gain_file::write_atomic(path, &bytes)?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(|source| Error::Write { path: path.into(), source })?;
+        Ok(RowWriter {
+            path: path.into(),
+            file: Mutex::new(file),
+            nparts,
+            error: Mutex::new(None),
+        })
+    }
+
+    fn append(&self, r: &RunRecord) {
+        let mut w = csv::Writer::from_writer(Vec::new());
+        let line = w.write_record(r.fields(self.nparts)).ok().and_then(|_| w.into_inner().ok());
+        let result = match (line, self.file.lock()) {
+            (Some(bytes), Ok(mut f)) => f.write_all(&bytes).and_then(|_| f.sync_data()),
+            _ => Err(std::io::Error::other("cannot format or lock the row writer")),
+        };
+        if let Err(source) = result {
+            if let Ok(mut e) = self.error.lock() {
+                e.get_or_insert(Error::Write {
+                    path: self.path.clone(),
+                    source,
+                });
+            }
+        }
+    }
+}
+
+pub fn run(a: &SweepArgs) -> Result<()> {
+    let s = Scenario::load(&a.problem)?;
+    let methods = parse_methods(&a.methods)?;
     let st = settings(
         &s,
         &Overrides {
@@ -63,13 +161,13 @@ pub fn run(a: &SweepArgs) -> Result<()> {
             line_search: None,
         },
     )?;
-    let baselines = match Baselines::load(&a.baselines) {
-        Ok(b) => b,
-        Err(e) => {
-            eprintln!("warning: {e} (the summary will not show the paper's figures)");
-            Baselines::default()
-        }
-    };
+    let shard = a
+        .shard
+        .as_deref()
+        .map(SweepPlan::parse_shard)
+        .transpose()
+        .map_err(|m| Error::invalid("command line", "--shard", m))?;
+    let baselines = load_baselines(&a.baselines);
     let out = a
         .out
         .clone()
@@ -79,9 +177,42 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         path: gains.clone(),
         source,
     })?;
-    let total = (s.starts.len() * methods.len()) as u64;
+    let parts = s.costs().names();
+    let runs = out.join("runs.csv");
+    let mut kept: Vec<RunRecord> = Vec::new();
+    if a.resume && runs.exists() {
+        let text = std::fs::read_to_string(&runs).map_err(|source| Error::Io {
+            path: runs.clone(),
+            source,
+        })?;
+        let (good, bad) = read_records(&text, &parts);
+        for (line, why) in &bad {
+            eprintln!("warning: {}: line {line}: {why}; that design will be run again", runs.display());
+        }
+        kept = good.into_iter().filter(RunRecord::finished).collect();
+    }
+    let meta = SweepMeta {
+        problem: std::fs::canonicalize(&a.problem).unwrap_or_else(|_| a.problem.clone()),
+        methods: methods.iter().map(|m| m.to_string()).collect(),
+        rule: a.rule.clone(),
+        tol: a.tol,
+        gradient_tol: a.gradient_tol,
+        max_iter: a.max_iter,
+        shard: a.shard.clone(),
+    };
+    gain_file::write_atomic(&out.join("sweep.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
+    let writer = RowWriter::open(&runs, &crate::synthesis::RunRecord::header(&parts), &kept, parts.len())?;
+    let plan = SweepPlan {
+        shard,
+        skip: kept.iter().map(|r| r.key.clone()).collect(),
+    };
+    let planned = crate::synthesis::sweep_tasks(&s, &methods, &st)
+        .iter()
+        .enumerate()
+        .filter(|(i, t)| shard.is_none_or(|(k, n)| i % n == k) && !plan.skip.contains(&t.2))
+        .count() as u64;
     let bar = ProgressBar::with_draw_target(
-        Some(total),
+        Some(planned),
         if std::io::stderr().is_terminal() {
             ProgressDrawTarget::stderr()
         } else {
@@ -99,26 +230,132 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         a.jobs
     };
     let started = Instant::now();
-    let rows = sweep(&s, &methods, &st, jobs, &|| bar.inc(1))?;
+    let gain_errors = Mutex::new(Vec::new());
+    let new = sweep(&s, &methods, &st, jobs, &plan, &|r, d| {
+        if let Some(d) = d {
+            if let Err(e) = gain_file::write_matrix(&gains.join(format!("start{:02}-{}.csv", r.start, r.method)), &d.gain) {
+                if let Ok(mut v) = gain_errors.lock() {
+                    v.push(e);
+                }
+            }
+        }
+        writer.append(r);
+        bar.inc(1);
+    })?;
     let wall = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    for r in &rows {
-        if let Ok(d) = &r.design {
-            gain_file::write_matrix(&gains.join(format!("start{:02}-{}.csv", r.start, r.method)), &d.gain)?;
-        }
+    if let Some(e) = writer.error.lock().ok().and_then(|mut e| e.take()) {
+        return Err(e);
     }
-    gain_file::write_atomic(&out.join("runs.csv"), &runs_csv(&s, &rows)?)?;
-    let command = format!("trajbench {}", std::env::args().skip(1).collect::<Vec<_>>().join(" "));
-    let md = summary_markdown(&s, &rows, &methods, &st, wall, jobs, &baselines, &command);
-    gain_file::write_atomic(&out.join("summary.md"), md.as_bytes())?;
-    print!("{md}");
-    println!("\nwrote {}/{{runs.csv, summary.md, gains/}}", out.display());
-    let failed = rows.iter().filter(|r| r.design.is_err()).count();
+    if let Some(e) = gain_errors.lock().ok().and_then(|mut v| v.pop()) {
+        return Err(e);
+    }
+    let resumed = kept.len();
+    let all = arrange(kept.into_iter().chain(new).collect(), &methods);
+    finish(&s, &all, &methods, &st, wall, jobs, &baselines, &out)?;
+    if resumed > 0 {
+        println!("({resumed} designs kept from the previous run)");
+    }
+    let failed = all.iter().filter(|r| !r.error.is_empty()).count();
     if failed > 0 {
         return Err(Error::Solver(format!(
             "{failed} of {} designs failed (rows kept in runs.csv)",
-            rows.len()
+            all.len()
         )));
     }
+    if crate::solvers::stop_requested() {
+        return Err(Error::Solver(
+            "interrupted: rerun with --resume to finish the remaining designs".into(),
+        ));
+    }
     Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    s: &Scenario,
+    all: &[RunRecord],
+    methods: &[Method],
+    st: &Settings,
+    wall: f64,
+    jobs: usize,
+    baselines: &Baselines,
+    out: &Path,
+) -> Result<()> {
+    gain_file::write_atomic(&out.join("runs.csv"), &runs_csv(s, all)?)?;
+    let md = summary_markdown(s, all, methods, st, wall, jobs, baselines, &command_line());
+    gain_file::write_atomic(&out.join("summary.md"), md.as_bytes())?;
+    print!("{md}");
+    println!("\nwrote {}/{{runs.csv, summary.md, sweep.json, gains/}}", out.display());
+    Ok(())
+}
+
+pub fn merge(a: &MergeArgs) -> Result<()> {
+    let mut metas = Vec::new();
+    for d in &a.dirs {
+        let p = d.join("sweep.json");
+        let text = std::fs::read_to_string(&p).map_err(|source| Error::Io { path: p.clone(), source })?;
+        let m: SweepMeta = serde_json::from_str(&text).map_err(|e| Error::Parse {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        metas.push((d.clone(), m));
+    }
+    let (_, first) = &metas[0];
+    for (d, m) in &metas[1..] {
+        let same = (&m.problem, &m.methods, &m.rule, m.tol, m.gradient_tol, m.max_iter)
+            == (
+                &first.problem,
+                &first.methods,
+                &first.rule,
+                first.tol,
+                first.gradient_tol,
+                first.max_iter,
+            );
+        if !same {
+            return Err(Error::invalid(
+                d.join("sweep.json").display().to_string(),
+                "problem/methods/settings",
+                format!("expected the same sweep as {}", a.dirs[0].display()),
+            ));
+        }
+    }
+    let s = Scenario::load(&first.problem)?;
+    let methods = parse_methods(&first.methods.join(","))?;
+    let st = settings(
+        &s,
+        &Overrides {
+            tol: first.tol,
+            rule: first.rule.as_deref(),
+            gradient_tol: first.gradient_tol,
+            max_iter: first.max_iter,
+            memory: None,
+            line_search: None,
+        },
+    )?;
+    let parts = s.costs().names();
+    let mut all = Vec::new();
+    for (d, _) in &metas {
+        let p = d.join("runs.csv");
+        let text = std::fs::read_to_string(&p).map_err(|source| Error::Io { path: p.clone(), source })?;
+        let (good, bad) = read_records(&text, &parts);
+        if let Some((line, why)) = bad.first() {
+            return Err(Error::invalid(p.display().to_string(), format!("line {line}"), why.clone()));
+        }
+        all.extend(good);
+    }
+    let all = arrange(all, &methods);
+    let expected = crate::synthesis::sweep_tasks(&s, &methods, &st).len();
+    if all.len() != expected {
+        eprintln!(
+            "warning: {} of {expected} designs present (missing shards or unfinished runs)",
+            all.len()
+        );
+    }
+    std::fs::create_dir_all(&a.out).map_err(|source| Error::Write {
+        path: a.out.clone(),
+        source,
+    })?;
+    let wall = all.iter().map(|r| r.seconds).sum::<f64>();
+    finish(&s, &all, &methods, &st, wall, 0, &load_baselines(&a.baselines), &a.out)
 }

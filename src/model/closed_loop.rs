@@ -43,16 +43,23 @@ pub enum Stability {
     Unstable,
 }
 
-impl ClosedLoop {
-    /// Class of `abscissa_excited` (see [`MARGINAL`]).
-    pub fn stability(&self) -> Stability {
-        if self.abscissa_excited > MARGINAL {
+impl Stability {
+    /// The class of a spectral abscissa (see [`MARGINAL`]).
+    pub fn of(abscissa: f64) -> Stability {
+        if abscissa > MARGINAL {
             Stability::Unstable
-        } else if self.abscissa_excited >= -MARGINAL {
+        } else if abscissa >= -MARGINAL {
             Stability::Marginal
         } else {
             Stability::Stable
         }
+    }
+}
+
+impl ClosedLoop {
+    /// Class of `abscissa_excited` (see [`MARGINAL`]).
+    pub fn stability(&self) -> Stability {
+        Stability::of(self.abscissa_excited)
     }
 
     /// Computes the facts of `u = -K x` on the continuous and the sampled model.

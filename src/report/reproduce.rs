@@ -13,7 +13,7 @@ use crate::robustness::{mean_p95, metrics, run_policy, study, Metrics, Perturbat
 use crate::scenario::gain_file::write_atomic;
 use crate::scenario::Scenario;
 use crate::solvers::{minimize, Method, Settings, StopRule};
-use crate::synthesis::{design, settings_of, sweep, Design, Starts};
+use crate::synthesis::{design, settings_of, sweep, Design, Starts, SweepPlan};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -108,7 +108,7 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
         ),
     ] {
         let t0 = Instant::now();
-        let rows = sweep(&t1, &methods, &st, jobs, &|| {})?;
+        let rows = sweep(&t1, &methods, &st, jobs, &SweepPlan::default(), &|_, _| {})?;
         let wall = t0.elapsed().as_secs_f64();
         timings.push((format!("Table I sweep, {label} ({} designs)", rows.len()), wall));
         let dir = o.out.join(folder);

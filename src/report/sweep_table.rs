@@ -4,74 +4,13 @@ use super::Baselines;
 use crate::error::Result;
 use crate::scenario::Scenario;
 use crate::solvers::{Method, Settings, StopRule};
-use crate::synthesis::{SweepRow, SweepSummary};
+use crate::synthesis::{records_csv, RunRecord, SweepSummary};
 
 use crate::model::{Stability, MARGINAL as MARGIN};
 
-fn num(x: f64) -> String {
-    if x.is_finite() {
-        format!("{x:?}")
-    } else {
-        String::new()
-    }
-}
-
-/// One CSV row per (start, method), in the sweep's order.
-pub fn runs_csv(scenario: &Scenario, rows: &[SweepRow]) -> Result<Vec<u8>> {
-    let mut w = csv::Writer::from_writer(Vec::new());
-    let parts = scenario.costs().names();
-    let mut head: Vec<String> = ["start", "centroid_x", "centroid_y", "method", "J"].map(String::from).to_vec();
-    head.extend(parts.iter().cloned());
-    head.extend(
-        [
-            "iterations",
-            "evaluations",
-            "diverged_trials",
-            "resets",
-            "seconds",
-            "termination",
-            "gradient_norm",
-            "excited_abscissa",
-            "excited_radius",
-            "error",
-        ]
-        .map(String::from),
-    );
-    w.write_record(&head)?;
-    for r in rows {
-        let c = scenario.starts[r.start].centroid();
-        let mut rec = vec![
-            r.start.to_string(),
-            num(c[0]),
-            num(c.get(1).copied().unwrap_or(0.0)),
-            r.method.to_string(),
-        ];
-        match &r.design {
-            Ok(d) => {
-                let o = &d.outcome;
-                rec.push(num(d.breakdown.total));
-                rec.extend(d.breakdown.parts.iter().map(|v| num(*v)));
-                rec.extend([
-                    o.iterations.to_string(),
-                    o.cost_evaluations.to_string(),
-                    o.diverged_trials.to_string(),
-                    o.resets.to_string(),
-                    format!("{:.6}", o.seconds),
-                    o.termination.name().to_string(),
-                    num(o.gradient_norm),
-                    num(d.closed_loop.abscissa_excited),
-                    num(d.closed_loop.radius_excited),
-                    String::new(),
-                ]);
-            }
-            Err(e) => {
-                rec.extend(std::iter::repeat_n(String::new(), 1 + parts.len() + 9));
-                rec.push(e.clone());
-            }
-        }
-        w.write_record(&rec)?;
-    }
-    w.into_inner().map_err(|e| crate::Error::Solver(format!("csv buffer: {e}")))
+/// `runs.csv`: one row per (start, method), in the order given.
+pub fn runs_csv(scenario: &Scenario, records: &[RunRecord]) -> Result<Vec<u8>> {
+    records_csv(&scenario.costs().names(), records)
 }
 
 fn cell(x: Option<f64>, digits: usize) -> String {
@@ -84,7 +23,7 @@ fn cell(x: Option<f64>, digits: usize) -> String {
 /// Table I beside the paper's figures, with what was run and why the numbers differ.
 pub fn summary_markdown(
     scenario: &Scenario,
-    rows: &[SweepRow],
+    rows: &[RunRecord],
     methods: &[Method],
     settings: &Settings,
     wall_seconds: f64,
@@ -117,7 +56,7 @@ pub fn summary_markdown(
         settings.max_iter,
         wall_seconds
     ));
-    let failed = rows.iter().filter(|r| r.design.is_err()).count();
+    let failed = rows.iter().filter(|r| !r.error.is_empty()).count();
     if failed > 0 {
         md.push_str(&format!("**{failed} designs failed**; see the `error` column of runs.csv.\n\n"));
     }
@@ -178,9 +117,8 @@ pub fn summary_markdown(
         .map(|&m| {
             let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
             rows.iter()
-                .filter(|r| r.method == m)
-                .filter_map(|r| r.design.as_ref().ok())
-                .for_each(|d| *counts.entry(d.outcome.termination.name()).or_default() += 1);
+                .filter(|r| r.method == m && r.cost.is_some())
+                .for_each(|r| *counts.entry(r.termination.as_str()).or_default() += 1);
             let list: Vec<String> = counts.iter().map(|(k, v)| format!("{k} {v}")).collect();
             format!("{m}: {}", list.join(", "))
         })
@@ -189,13 +127,15 @@ pub fn summary_markdown(
     let stability: Vec<String> = methods
         .iter()
         .map(|&m| {
-            let ds: Vec<_> = rows
+            let ds: Vec<&RunRecord> = rows.iter().filter(|r| r.method == m && r.cost.is_some()).collect();
+            let unstable = ds
                 .iter()
-                .filter(|r| r.method == m)
-                .filter_map(|r| r.design.as_ref().ok())
-                .collect();
-            let unstable = ds.iter().filter(|d| d.closed_loop.stability() == Stability::Unstable).count();
-            let marginal = ds.iter().filter(|d| d.closed_loop.stability() == Stability::Marginal).count();
+                .filter(|r| Stability::of(r.excited_abscissa) == Stability::Unstable)
+                .count();
+            let marginal = ds
+                .iter()
+                .filter(|r| Stability::of(r.excited_abscissa) == Stability::Marginal)
+                .count();
             format!(
                 "{m}: {} stable, {marginal} marginal, {unstable} unstable",
                 ds.len() - unstable - marginal

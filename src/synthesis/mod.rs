@@ -4,9 +4,11 @@
 //! [`design`] is one run (paper III-A/III-B, or III-C when averaged over several
 //! starts); [`sweep`] runs one design per start and method, in parallel.
 
+mod record;
 mod sweep;
 
-pub use sweep::{sweep, SweepRow, SweepSummary};
+pub use record::{design_key, read_records, records_csv, RunRecord};
+pub use sweep::{arrange, sweep, sweep_tasks, SweepPlan, SweepSummary};
 
 use crate::error::Result;
 use crate::linalg::ColMat;

@@ -1,17 +1,37 @@
-//! One design per start and method, in parallel, in a fixed output order.
+//! One design per start and method, in parallel, in a fixed output order; optionally
+//! one shard of them, skipping designs already finished.
 
+use super::record::{design_key, RunRecord};
 use super::{design_on, Design, Starts};
 use crate::error::{Error, Result};
 use crate::scenario::Scenario;
-use crate::solvers::{Method, Settings};
+use crate::solvers::{stop_requested, Method, Settings};
 use rayon::prelude::*;
+use std::collections::HashSet;
 
-/// One design of a sweep (or why it failed).
-#[derive(Clone, Debug)]
-pub struct SweepRow {
-    pub start: usize,
-    pub method: Method,
-    pub design: std::result::Result<Design, String>,
+/// Which designs of a sweep to run.
+#[derive(Clone, Debug, Default)]
+pub struct SweepPlan {
+    /// `(i, n)`: only the designs whose position in the (start, method) order is `i` mod `n`.
+    pub shard: Option<(usize, usize)>,
+    /// Keys of designs already finished (resume): not run again.
+    pub skip: HashSet<String>,
+}
+
+impl SweepPlan {
+    /// Parses `I/N` (0 <= I < N).
+    pub fn parse_shard(text: &str) -> std::result::Result<(usize, usize), String> {
+        let bad = || format!("expected I/N with 0 <= I < N, found `{text}`");
+        let (i, n) = text.split_once('/').ok_or_else(bad)?;
+        let (i, n) = (
+            i.trim().parse::<usize>().map_err(|_| bad())?,
+            n.trim().parse::<usize>().map_err(|_| bad())?,
+        );
+        if n == 0 || i >= n {
+            return Err(bad());
+        }
+        Ok((i, n))
+    }
 }
 
 /// Table I's figures for one method over a sweep's successful designs.
@@ -30,37 +50,66 @@ pub struct SweepSummary {
     pub median_decrease_percent: Option<f64>,
 }
 
-/// Runs every (start, method) design of `scenario` on `jobs` threads (0 = all cores).
-/// Rows come back ordered by start, then by the order of `methods`, whatever the
-/// schedule; `progress` is called once per finished design.
+/// The (start, method) designs of `scenario` in output order, with their keys.
+pub fn sweep_tasks(scenario: &Scenario, methods: &[Method], settings: &Settings) -> Vec<(usize, Method, String)> {
+    (0..scenario.starts.len())
+        .flat_map(|s| methods.iter().map(move |&m| (s, m)))
+        .map(|(s, m)| (s, m, design_key(scenario, s, m, settings)))
+        .collect()
+}
+
+/// Runs the planned (start, method) designs of `scenario` on `jobs` threads. Each
+/// finished design is handed to `done` at once (so a caller can write it before the
+/// sweep ends); the records come back in (start, method) order whatever the schedule.
+/// After [`crate::solvers::request_stop`] no new design starts.
 pub fn sweep(
     scenario: &Scenario,
     methods: &[Method],
     settings: &Settings,
     jobs: usize,
-    progress: &(dyn Fn() + Sync),
-) -> Result<Vec<SweepRow>> {
-    let tasks: Vec<(usize, Method)> = (0..scenario.starts.len())
-        .flat_map(|s| methods.iter().map(move |&m| (s, m)))
+    plan: &SweepPlan,
+    done: &(dyn Fn(&RunRecord, Option<&Design>) + Sync),
+) -> Result<Vec<RunRecord>> {
+    let tasks: Vec<(usize, Method, String)> = sweep_tasks(scenario, methods, settings)
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| plan.shard.is_none_or(|(k, n)| i % n == k))
+        .map(|(_, t)| t)
+        .filter(|(_, _, key)| !plan.skip.contains(key))
         .collect();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
         .build()
         .map_err(|e| Error::invalid("command line", "--jobs", format!("cannot start {jobs} threads: {e}")))?;
-    let rows = pool.install(|| {
+    let records = pool.install(|| {
         tasks
             .par_iter()
-            .map(|&(start, method)| {
+            .filter_map(|(start, method, key)| {
+                if stop_requested() {
+                    return None;
+                }
                 let design = scenario
-                    .feedback(Some(start))
-                    .and_then(|obj| design_on(scenario, &obj, method, Starts::One(start), None, settings, &mut |_| {}))
+                    .feedback(Some(*start))
+                    .and_then(|obj| design_on(scenario, &obj, *method, Starts::One(*start), None, settings, &mut |_| {}))
                     .map_err(|e| e.to_string());
-                progress();
-                SweepRow { start, method, design }
+                let record = RunRecord::new(key.clone(), scenario, *start, *method, &design);
+                done(&record, design.as_ref().ok());
+                Some(record)
             })
             .collect()
     });
-    Ok(rows)
+    Ok(records)
+}
+
+/// Sorts records into (start, method in `methods` order) and keeps the last record of
+/// each key.
+pub fn arrange(mut records: Vec<RunRecord>, methods: &[Method]) -> Vec<RunRecord> {
+    let rank = |m: Method| methods.iter().position(|x| *x == m).unwrap_or(usize::MAX);
+    let mut seen = HashSet::new();
+    records.reverse();
+    records.retain(|r| seen.insert(r.key.clone()));
+    records.sort_by_key(|r| (r.start, rank(r.method)));
+    records
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -77,39 +126,35 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 impl SweepSummary {
-    /// Summaries per method, in the order of `methods`; decreases are against
-    /// `reference` (skipped for the reference itself).
-    pub fn of(rows: &[SweepRow], methods: &[Method], reference: Option<Method>) -> Vec<SweepSummary> {
-        let ok = |m: Method| {
-            rows.iter()
-                .filter(move |r| r.method == m)
-                .filter_map(|r| r.design.as_ref().ok().map(|d| (r.start, d)))
-        };
+    /// Summaries per method, in the order of `methods`, over the records with a cost;
+    /// decreases are against `reference` (skipped for the reference itself).
+    pub fn of(records: &[RunRecord], methods: &[Method], reference: Option<Method>) -> Vec<SweepSummary> {
+        let ok = |m: Method| records.iter().filter(move |r| r.method == m && r.cost.is_some());
         methods
             .iter()
             .map(|&m| {
-                let designs: Vec<(usize, &Design)> = ok(m).collect();
-                let costs: Vec<f64> = designs.iter().map(|(_, d)| d.breakdown.total).collect();
+                let rs: Vec<&RunRecord> = ok(m).collect();
+                let costs: Vec<f64> = rs.iter().filter_map(|r| r.cost).collect();
                 let decreases: Vec<f64> = match reference {
-                    Some(r) if r != m => designs
+                    Some(r) if r != m => rs
                         .iter()
-                        .filter_map(|(s, d)| {
-                            ok(r)
-                                .find(|(t, _)| t == s)
-                                .map(|(_, e)| 100.0 * (e.breakdown.total - d.breakdown.total) / e.breakdown.total)
+                        .filter_map(|d| {
+                            let e = ok(r).find(|e| e.start == d.start)?;
+                            let (je, jd) = (e.cost?, d.cost?);
+                            Some(100.0 * (je - jd) / je)
                         })
                         .collect(),
                     _ => Vec::new(),
                 };
-                let n = designs.len();
+                let n = rs.len();
                 SweepSummary {
                     method: m,
                     designs: n,
-                    median_iterations: median(designs.iter().map(|(_, d)| d.outcome.iterations as f64).collect()),
+                    median_iterations: median(rs.iter().map(|r| r.iterations as f64).collect()),
                     mean_cost: costs.iter().sum::<f64>() / n as f64,
                     median_cost: median(costs.clone()),
-                    median_seconds: median(designs.iter().map(|(_, d)| d.outcome.seconds).collect()),
-                    median_evaluations: median(designs.iter().map(|(_, d)| d.outcome.cost_evaluations as f64).collect()),
+                    median_seconds: median(rs.iter().map(|r| r.seconds).collect()),
+                    median_evaluations: median(rs.iter().map(|r| r.evaluations as f64).collect()),
                     mean_decrease_percent: (!decreases.is_empty()).then(|| decreases.iter().sum::<f64>() / decreases.len() as f64),
                     median_decrease_percent: (!decreases.is_empty()).then(|| median(decreases.clone())),
                 }
@@ -120,12 +165,20 @@ impl SweepSummary {
 
 #[cfg(test)]
 mod tests {
-    use super::median;
+    use super::*;
 
     #[test]
     fn median_of_odd_and_even() {
         assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), 2.5);
         assert!(median(vec![]).is_nan());
+    }
+
+    #[test]
+    fn shards_parse() {
+        assert_eq!(SweepPlan::parse_shard("2/4"), Ok((2, 4)));
+        assert!(SweepPlan::parse_shard("4/4").is_err());
+        assert!(SweepPlan::parse_shard("1/0").is_err());
+        assert!(SweepPlan::parse_shard("x").is_err());
     }
 }
