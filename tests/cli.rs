@@ -232,3 +232,24 @@ fn gradient_check_flag_reports_a_small_error() {
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert!(v["gradient_check"]["normwise"].as_f64().unwrap() < 1e-6, "{out}");
 }
+
+#[test]
+fn generated_formations_and_graph_masks_load() {
+    let (code, out, err) = eval(&[&problem("team12-ring.toml").display().to_string(), "--format", "json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(v["J"].as_f64().unwrap() > 0.0);
+    let p = mutated("badshape", "[formation]", "[formation]\n");
+    let text = std::fs::read_to_string(&p).unwrap();
+    let text = text.replacen("edges = [[0, 1], [0, 2], [1, 2]]", "edges = { nearest = 5 }", 1);
+    std::fs::write(&p, text).unwrap();
+    expect_error(&[&p], &["formation.edges.nearest", "expected 1 to 2 neighbours"]);
+    let p = mutated("badname", "edges = [[0, 1], [0, 2], [1, 2]]", "edges = \"star\"");
+    expect_error(&[&p], &["formation.edges", "`star`"]);
+    let p = mutated(
+        "badgoal",
+        "goal = [[0.0, 2.0, 0.0], [0.0, 3.0, 0.0], [0.8660254037844386, 2.5, 0.0]]",
+        "goal = { shape = \"hexagon\", center = [0.0, 0.0] }",
+    );
+    expect_error(&[&p], &["formation.goal.shape", "`hexagon`"]);
+}

@@ -111,16 +111,15 @@ fn within(col: &[f64], limit: f64) -> bool {
     col.iter().all(|v| v.abs() <= limit)
 }
 
-struct Forward<'a> {
+/// `DRIVEN`: `e_{k+1} += M e_k` (driven system) instead of `e_{k+1} = M e_k`.
+struct Forward<'a, const DRIVEN: bool> {
     m: &'a PaddedMat,
     e: &'a mut [f64],
     steps: usize,
     limit: f64,
-    /// `e_{k+1} += M e_k` (driven system) instead of `e_{k+1} = M e_k`.
-    driven: bool,
 }
 
-impl WithSimd for Forward<'_> {
+impl<const DRIVEN: bool> WithSimd for Forward<'_, DRIVEN> {
     type Output = Option<usize>;
     #[inline(always)]
     fn with_simd<S: Simd>(self, simd: S) -> Option<usize> {
@@ -128,7 +127,7 @@ impl WithSimd for Forward<'_> {
         let mut checked = 0;
         for k in 0..self.steps {
             let (done, rest) = self.e.split_at_mut((k + 1) * n);
-            tile_matvec(simd, self.m, &done[k * n..], self.driven, &mut rest[..n]);
+            tile_matvec(simd, self.m, &done[k * n..], DRIVEN, &mut rest[..n]);
             if (k + 1) % CHECK_EVERY == 0 || k + 1 == self.steps {
                 // Check the newest column; if it is out of bounds, find the first one
                 // since the last check that is.
@@ -169,13 +168,7 @@ impl WithSimd for Adjoint<'_> {
 /// finite); the remaining columns are then left unspecified.
 pub fn propagate_forward(m: &PaddedMat, e: &mut [f64], steps: usize, limit: f64) -> Option<usize> {
     assert!(e.len() >= m.n * (steps + 1), "propagate_forward: buffer too short");
-    Arch::new().dispatch(Forward {
-        m,
-        e,
-        steps,
-        limit,
-        driven: false,
-    })
+    Arch::new().dispatch(Forward::<false> { m, e, steps, limit })
 }
 
 /// `e_{k+1} += M e_k` for k = 0..steps: the driven recursion `e_{k+1} = M e_k + b_k`
@@ -183,13 +176,7 @@ pub fn propagate_forward(m: &PaddedMat, e: &mut [f64], steps: usize, limit: f64)
 /// [`propagate_forward`].
 pub fn propagate_driven(m: &PaddedMat, e: &mut [f64], steps: usize, limit: f64) -> Option<usize> {
     assert!(e.len() >= m.n * (steps + 1), "propagate_driven: buffer too short");
-    Arch::new().dispatch(Forward {
-        m,
-        e,
-        steps,
-        limit,
-        driven: true,
-    })
+    Arch::new().dispatch(Forward::<true> { m, e, steps, limit })
 }
 
 /// Backward recursion `l[k] = l[k] + Mt l[k+1]`, k = steps-1 down to 0, on column-major

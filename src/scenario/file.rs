@@ -58,10 +58,47 @@ pub struct RobotOverride {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FormationSection {
-    /// Pairs of robot indices (from 0).
-    pub edges: Vec<[usize; 2]>,
-    /// Goal position of each robot.
-    pub goal: Vec<Vec<f64>>,
+    /// Pairs of robot indices (from 0), or `"all"`, `"ring"`, or `{ nearest = k }`.
+    pub edges: EdgeSpec,
+    /// Goal position of each robot, or a generated shape.
+    pub goal: GoalSpec,
+}
+
+/// `formation.edges`.
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+pub enum EdgeSpec {
+    List(Vec<[usize; 2]>),
+    /// `"all"` (every pair) or `"ring"` (i to i+1, last to first).
+    Named(String),
+    /// Each robot to its k nearest goal neighbours.
+    Nearest {
+        nearest: usize,
+    },
+}
+
+/// `formation.goal`.
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+pub enum GoalSpec {
+    Points(Vec<Vec<f64>>),
+    Shape(GoalShape),
+}
+
+/// A generated goal formation in the plane (z = 0 for n = 3).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalShape {
+    /// `"polygon"` (regular, robots on a circle) or `"grid"` (rows of `columns`).
+    pub shape: String,
+    /// Centre of the formation (2 coordinates).
+    pub center: Vec<f64>,
+    /// Circumradius of the polygon.
+    pub radius: Option<f64>,
+    /// Grid spacing.
+    pub spacing: Option<f64>,
+    /// Robots per grid row.
+    pub columns: Option<usize>,
 }
 
 /// One `[[starts]]` or `[[holdout]]` group.

@@ -2,6 +2,77 @@
 
 use crate::model::centroid;
 
+/// `count` robots evenly on a circle of `radius` about `center` (x, y), starting on the
+/// +x axis; coordinates beyond the second are 0.
+pub fn polygon(count: usize, radius: f64, center: &[f64], dim: usize) -> Vec<Vec<f64>> {
+    (0..count)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / count as f64;
+            let mut p = vec![0.0; dim];
+            p[0] = center[0] + radius * a.cos();
+            if dim > 1 {
+                p[1] = center[1] + radius * a.sin();
+            }
+            p
+        })
+        .collect()
+}
+
+/// `count` robots in rows of `columns` at `spacing`, centred on `center`.
+pub fn grid(count: usize, columns: usize, spacing: f64, center: &[f64], dim: usize) -> Vec<Vec<f64>> {
+    let rows = count.div_ceil(columns);
+    let (w, h) = ((columns.min(count) - 1) as f64 * spacing, (rows - 1) as f64 * spacing);
+    (0..count)
+        .map(|i| {
+            let mut p = vec![0.0; dim];
+            p[0] = center[0] - w / 2.0 + (i % columns) as f64 * spacing;
+            if dim > 1 {
+                p[1] = center[1] - h / 2.0 + (i / columns) as f64 * spacing;
+            }
+            p
+        })
+        .collect()
+}
+
+/// Every pair (i, j), i < j.
+pub fn edges_all(count: usize) -> Vec<(usize, usize)> {
+    (0..count).flat_map(|i| (i + 1..count).map(move |j| (i, j))).collect()
+}
+
+/// i to i + 1 and the last to the first (one edge for two robots).
+pub fn edges_ring(count: usize) -> Vec<(usize, usize)> {
+    let mut e: Vec<(usize, usize)> = (0..count).map(|i| (i.min((i + 1) % count), i.max((i + 1) % count))).collect();
+    e.sort_unstable();
+    e.dedup();
+    e
+}
+
+/// Each robot joined to its `k` nearest others in `goal` (ties by index), deduplicated.
+pub fn edges_nearest(goal: &[Vec<f64>], k: usize) -> Vec<(usize, usize)> {
+    let d = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
+    let mut e = Vec::new();
+    for i in 0..goal.len() {
+        let mut others: Vec<usize> = (0..goal.len()).filter(|&j| j != i).collect();
+        others.sort_by(|&a, &b| d(&goal[i], &goal[a]).total_cmp(&d(&goal[i], &goal[b])).then(a.cmp(&b)));
+        for &j in others.iter().take(k) {
+            e.push((i.min(j), i.max(j)));
+        }
+    }
+    e.sort_unstable();
+    e.dedup();
+    e
+}
+
+/// The decentralised structure: robot i's inputs see only its own and its neighbours'
+/// states. Column-major `nu x nx` mask (true = free).
+pub fn graph_mask(robots: usize, dim: usize, edges: &[(usize, usize)]) -> Vec<bool> {
+    let (nu, nx) = (2 * dim * robots, 3 * dim * robots);
+    let linked = |i: usize, j: usize| i == j || edges.contains(&(i.min(j), i.max(j)));
+    (0..nu * nx)
+        .map(|idx| linked((idx % nu) / (2 * dim), (idx / nu) / (3 * dim)))
+        .collect()
+}
+
 /// How many points [`boundary_points`] gives (as a float, so that absurd spacings can be
 /// refused before anything is allocated).
 pub fn boundary_count(corners: &[Vec<f64>], spacing: f64) -> f64 {
@@ -70,6 +141,25 @@ pub fn place_formation(shape: &[Vec<f64>], rotation: f64, target: &[f64]) -> Vec
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn generated_formations_and_graphs() {
+        let p = polygon(4, 1.0, &[0.0, 2.0], 3);
+        assert!((p[1][1] - 3.0).abs() < 1e-15 && p[1][0].abs() < 1e-15 && p[0][2] == 0.0);
+        let g = grid(5, 2, 1.0, &[0.0, 0.0], 2);
+        assert_eq!(g[0], vec![-0.5, -1.0]);
+        assert_eq!(g[4], vec![-0.5, 1.0]);
+        assert_eq!(edges_all(3), vec![(0, 1), (0, 2), (1, 2)]);
+        assert_eq!(edges_ring(4), vec![(0, 1), (0, 3), (1, 2), (2, 3)]);
+        assert_eq!(edges_ring(2), vec![(0, 1)]);
+        // Nearest neighbours on a line: each robot's 1 nearest.
+        let line: Vec<Vec<f64>> = [0.0, 1.0, 3.0].iter().map(|x| vec![*x, 0.0]).collect();
+        assert_eq!(edges_nearest(&line, 1), vec![(0, 1), (1, 2)]);
+        let m = graph_mask(3, 1, &[(0, 1)]);
+        // input row 0 (robot 0), state column 3 (robot 1): linked; column 6 (robot 2): not.
+        let at = |r: usize, c: usize| m[r + c * 6];
+        assert!(at(0, 3) && !at(0, 6) && at(5, 8) && !at(5, 0));
+    }
 
     #[test]
     fn rectangle_boundary_has_forty_points_at_half_spacing() {

@@ -17,7 +17,7 @@ use crate::linalg::{ColMat, SymWeight};
 use crate::model::{centroid, zoh, Formation, Robot, Team, Variant};
 use crate::objective::FeedbackGain;
 use crate::rollout::Rollout;
-use file::StartGroup;
+use file::{EdgeSpec, GoalSpec, StartGroup};
 use nalgebra::DMatrix;
 use std::path::{Path, PathBuf};
 
@@ -172,21 +172,49 @@ impl Scenario {
         team.validate(source)?;
 
         // formation
-        if f.formation.goal.len() != count {
-            return Err(bad(
-                "formation.goal",
-                format!("expected {count} positions (one per robot), found {}", f.formation.goal.len()),
-            ));
-        }
-        let goal: Vec<Vec<f64>> = f
-            .formation
-            .goal
-            .iter()
-            .enumerate()
-            .map(|(i, p)| point(p, n, source, &format!("formation.goal[{i}]"), false))
-            .collect::<Result<_>>()?;
+        let goal: Vec<Vec<f64>> = match &f.formation.goal {
+            GoalSpec::Points(points) => {
+                if points.len() != count {
+                    return Err(bad(
+                        "formation.goal",
+                        format!("expected {count} positions (one per robot), found {}", points.len()),
+                    ));
+                }
+                points
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| point(p, n, source, &format!("formation.goal[{i}]"), false))
+                    .collect::<Result<_>>()?
+            }
+            GoalSpec::Shape(g) => goal_shape(g, count, n, source)?,
+        };
+        let listed: Vec<[usize; 2]> = match &f.formation.edges {
+            EdgeSpec::List(l) => l.clone(),
+            EdgeSpec::Named(name) => match name.as_str() {
+                "all" => generators::edges_all(count).into_iter().map(|(a, b)| [a, b]).collect(),
+                "ring" => generators::edges_ring(count).into_iter().map(|(a, b)| [a, b]).collect(),
+                other => {
+                    return Err(bad(
+                        "formation.edges",
+                        format!("expected a list of pairs, \"all\", \"ring\" or {{ nearest = k }}, found `{other}`"),
+                    ))
+                }
+            },
+            EdgeSpec::Nearest { nearest } => {
+                if *nearest == 0 || *nearest >= count {
+                    return Err(bad(
+                        "formation.edges.nearest",
+                        format!("expected 1 to {} neighbours, found {nearest}", count - 1),
+                    ));
+                }
+                generators::edges_nearest(&goal, *nearest)
+                    .into_iter()
+                    .map(|(a, b)| [a, b])
+                    .collect()
+            }
+        };
         let mut edges = Vec::new();
-        for (k, &[a, b]) in f.formation.edges.iter().enumerate() {
+        for (k, &[a, b]) in listed.iter().enumerate() {
             let field = format!("formation.edges[{k}]");
             if a >= count || b >= count {
                 return Err(bad(
@@ -275,6 +303,7 @@ impl Scenario {
         };
         let mask = match s.mask.as_str() {
             "full" => None,
+            "graph" => Some(generators::graph_mask(count, n, &formation.edges)),
             p => {
                 let m = gain_file::read_mask(&base.join(p), nu, nx)?;
                 if !m.iter().any(|v| *v) {
@@ -442,6 +471,34 @@ impl Scenario {
             InitialGain::Zero => Ok(ColMat::zeros(self.nu(), self.nx())),
             InitialGain::File(p) => gain_file::read_matrix(p, self.nu(), self.nx()),
         }
+    }
+}
+
+fn goal_shape(g: &file::GoalShape, count: usize, n: usize, source: &str) -> Result<Vec<Vec<f64>>> {
+    let bad = |field: &str, msg: String| Error::invalid(source, format!("formation.goal.{field}"), msg);
+    if n < 2 {
+        return Err(bad("shape", "generated formations need dim >= 2".into()));
+    }
+    if g.center.len() != 2 || !g.center.iter().all(|v| v.is_finite()) {
+        return Err(bad("center", format!("expected 2 finite coordinates, found {:?}", g.center)));
+    }
+    let positive = |v: Option<f64>, field: &str| -> Result<f64> {
+        match v {
+            Some(x) if x.is_finite() && x > 0.0 => Ok(x),
+            Some(x) => Err(bad(field, format!("expected a finite number > 0, found {x}"))),
+            None => Err(bad(field, format!("required for shape `{}`", g.shape))),
+        }
+    };
+    match g.shape.as_str() {
+        "polygon" => Ok(generators::polygon(count, positive(g.radius, "radius")?, &g.center, n)),
+        "grid" => {
+            let columns = g.columns.ok_or_else(|| bad("columns", "required for shape `grid`".into()))?;
+            if columns == 0 {
+                return Err(bad("columns", "expected at least 1".into()));
+            }
+            Ok(generators::grid(count, columns, positive(g.spacing, "spacing")?, &g.center, n))
+        }
+        other => Err(bad("shape", format!("expected `polygon` or `grid`, found `{other}`"))),
     }
 }
 
