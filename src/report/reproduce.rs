@@ -313,6 +313,12 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
     let _ = writeln!(md, "{}", discretisation(&fig1, &fig_design)?);
     timings.push(("discretisation study".into(), t0.elapsed().as_secs_f64()));
 
+    // Scaling with the team size.
+    log("scaling");
+    let t0 = Instant::now();
+    let _ = writeln!(md, "{}", scaling(&o.out, o.quick)?);
+    timings.push(("scaling (cost-and-gradient timings)".into(), t0.elapsed().as_secs_f64()));
+
     // Robustness.
     log("robustness study");
     let t0 = Instant::now();
@@ -374,6 +380,79 @@ pub fn headline_block(text: &str) -> Option<&str> {
     let a = text.find(START)? + START.len() + 1;
     let b = text.find(END)?;
     (a <= b).then(|| &text[a..b])
+}
+
+/// A generated team: `robots` on a regular polygon, ring edges, decentralised mask.
+fn team_problem(robots: usize, dim: usize) -> Result<Scenario> {
+    let text = format!(
+        "name = \"ring{robots}-n{dim}\"\n[model]\nrobots = {robots}\ndim = {dim}\nmass = 1.0\ndamping = 3.4641016151377544\nstiffness = 3.0\n\
+         [formation]\nedges = \"ring\"\ngoal = {{ shape = \"polygon\", radius = {r}, center = [0.0, 0.0] }}\n\
+         [[starts]]\nkind = \"centroids\"\ncentroids = [[2.0, -1.0]]\nrotation = 0.3\n\
+         [cost]\nstate = 1.0\ninput = 1.0\nterminal = 1.0\nrigidity = 5.0\n[time]\nhorizon = 40.0\nstep = 0.01\n[synthesis]\nmask = \"graph\"\n",
+        r = robots as f64 / 6.0
+    );
+    Scenario::from_toml(&text, "generated team", Path::new("."))
+}
+
+/// Median wall time of one cost-and-gradient evaluation for growing teams, and the
+/// fitted exponent of time against the number of states.
+fn scaling(out: &Path, quick: bool) -> Result<String> {
+    let sizes: &[usize] = if quick { &[3, 6, 12] } else { &[3, 6, 12, 24] };
+    let reps = if quick { 3 } else { 7 };
+    let mut md = String::from("## Scaling with the team size\n\n");
+    md.push_str(
+        "One cost-and-gradient evaluation (h = 0.01, T = 40, 4000 steps) for N robots on a regular polygon with ring edges \
+         and the decentralised (graph) mask, median of repeated runs on one core. The closed-loop matrix is dense (every \
+         robot couples to every other through the object in the model's A), so time grows with (3nN)^2 per step: the \
+         evaluation does not yet exploit block structure.\n\n| N | n | states | inputs | free gain entries | median time [ms] |\n|---:|---:|---:|---:|---:|---:|\n",
+    );
+    let mut series = Vec::new();
+    let mut fits = Vec::new();
+    for dim in [2, 3] {
+        let mut pts = Vec::new();
+        for &robots in sizes {
+            let s = team_problem(robots, dim)?;
+            let fb = s.feedback(Some(0))?;
+            let k = ColMat::zeros(s.nu(), s.nx());
+            let p = fb.params(&k);
+            let mut g = vec![0.0; fb.dim()];
+            fb.cost_and_gradient(&p, &mut g);
+            let mut times: Vec<f64> = (0..reps)
+                .map(|_| {
+                    let t = Instant::now();
+                    std::hint::black_box(fb.cost_and_gradient(&p, &mut g));
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            times.sort_by(f64::total_cmp);
+            let median = times[reps / 2];
+            let _ = writeln!(md, "| {robots} | {dim} | {} | {} | {} | {median:.2} |", s.nx(), s.nu(), fb.dim());
+            pts.push((s.nx() as f64, median));
+        }
+        // Least-squares slope of log t against log nx.
+        let n = pts.len() as f64;
+        let (sx, sy) = pts.iter().fold((0.0, 0.0), |(a, b), (x, y)| (a + x.ln(), b + y.ln()));
+        let (mx, my) = (sx / n, sy / n);
+        let (num, den) = pts.iter().fold((0.0, 0.0), |(a, b), (x, y)| {
+            (a + (x.ln() - mx) * (y.ln() - my), b + (x.ln() - mx).powi(2))
+        });
+        fits.push(format!("n = {dim}: time ~ states^{:.2}", num / den));
+        series.push(Series {
+            name: format!("n = {dim}"),
+            points: pts,
+        });
+    }
+    chart(
+        &out.join("scaling.svg"),
+        "Cost-and-gradient time against team size",
+        "states 3nN (log scale)",
+        "median time [ms]",
+        &series,
+        true,
+        true,
+    )?;
+    let _ = writeln!(md, "\nFitted exponents: {}.\n\n![scaling](scaling.svg)\n", fits.join("; "));
+    Ok(md)
 }
 
 /// `max over edges of | |xi_i - xi_j| - d_ij |` at every step.
