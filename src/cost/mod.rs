@@ -34,19 +34,26 @@ pub trait CostTerm: Send + Sync {
     /// default method it is compiled for each term, so the per-step calls are static
     /// and inlined. Override it only to batch across steps.
     fn accumulate(&self, horizon: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        let (nx, nu) = (horizon.nx, horizon.nu);
-        let points = horizon
-            .states
-            .chunks_exact(nx)
-            .zip(horizon.inputs.chunks_exact(nu))
-            .zip(horizon.weights);
-        match grad {
-            None => points.map(|((x, u), w)| w * self.value(x, u)).sum(),
-            Some((gx, gu)) => points
-                .zip(gx.chunks_exact_mut(nx).zip(gu.chunks_exact_mut(nu)))
-                .map(|(((x, u), w), (gxk, guk))| w * self.value_and_gradient(x, u, scale * w, gxk, guk))
-                .sum(),
-        }
+        per_step(self, horizon, scale, grad)
+    }
+}
+
+/// [`CostTerm::accumulate`]'s default: the per-step loop over the grid with `value` and
+/// `value_and_gradient` (an override that batches only some cases calls it for the rest).
+#[inline]
+pub fn per_step<T: CostTerm + ?Sized>(term: &T, horizon: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
+    let (nx, nu) = (horizon.nx, horizon.nu);
+    let points = horizon
+        .states
+        .chunks_exact(nx)
+        .zip(horizon.inputs.chunks_exact(nu))
+        .zip(horizon.weights);
+    match grad {
+        None => points.map(|((x, u), w)| w * term.value(x, u)).sum(),
+        Some((gx, gu)) => points
+            .zip(gx.chunks_exact_mut(nx).zip(gu.chunks_exact_mut(nu)))
+            .map(|(((x, u), w), (gxk, guk))| w * term.value_and_gradient(x, u, scale * w, gxk, guk))
+            .sum(),
     }
 }
 

@@ -1,6 +1,6 @@
 //! The biquadratic rigidity penalty `sum_k (q_k r_k(x))^2` (paper eqs. 8-14, spec §3).
 
-use super::CostTerm;
+use super::{CostTerm, Horizon};
 use crate::model::StateLayout;
 
 /// `sum_k (q_k r_k(x))^2` with `r_k = (xi_i - xi_j)^T (dxi_i - dxi_j)` for edge k = (i, j):
@@ -48,7 +48,65 @@ impl RigidityPenalty {
     }
 }
 
+impl RigidityPenalty {
+    /// One grid point with the coordinate count fixed at compile time.
+    #[inline(always)]
+    fn point<const N: usize>(&self, x: &[f64], scale: f64, gx: Option<&mut [f64]>) -> f64 {
+        let mut total = 0.0;
+        let mut gx = gx;
+        for (&[pi, pj, vi, vj], &q) in self.offsets.iter().zip(&self.weights) {
+            let mut dp = [0.0; N];
+            let mut dv = [0.0; N];
+            for a in 0..N {
+                dp[a] = x[pi + a] - x[pj + a];
+                dv[a] = x[vi + a] - x[vj + a];
+            }
+            let r: f64 = (0..N).map(|a| dp[a] * dv[a]).sum();
+            total += q * q * r * r;
+            if let Some(g) = gx.as_deref_mut() {
+                let c = scale * 2.0 * q * q * r;
+                for a in 0..N {
+                    g[pi + a] += c * dv[a];
+                    g[pj + a] -= c * dv[a];
+                    g[vi + a] += c * dp[a];
+                    g[vj + a] -= c * dp[a];
+                }
+            }
+        }
+        total
+    }
+
+    fn horizon<const N: usize>(&self, h: &Horizon<'_>, scale: f64, grad: Option<&mut [f64]>) -> f64 {
+        match grad {
+            None => h
+                .states
+                .chunks_exact(h.nx)
+                .zip(h.weights)
+                .map(|(x, w)| w * self.point::<N>(x, 0.0, None))
+                .sum(),
+            Some(g) => h
+                .states
+                .chunks_exact(h.nx)
+                .zip(h.weights)
+                .zip(g.chunks_exact_mut(h.nx))
+                .map(|((x, w), gk)| w * self.point::<N>(x, scale * w, Some(gk)))
+                .sum(),
+        }
+    }
+}
+
 impl CostTerm for RigidityPenalty {
+    /// One pass over the horizon with the coordinate count (1, 2 or 3) fixed at compile
+    /// time; other counts take the per-step path.
+    fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
+        match self.dim {
+            1 => self.horizon::<1>(h, scale, grad.map(|(gx, _)| gx)),
+            2 => self.horizon::<2>(h, scale, grad.map(|(gx, _)| gx)),
+            3 => self.horizon::<3>(h, scale, grad.map(|(gx, _)| gx)),
+            _ => super::per_step(self, h, scale, grad),
+        }
+    }
+
     fn value(&self, x: &[f64], _u: &[f64]) -> f64 {
         (0..self.edges.len())
             .map(|k| {

@@ -134,26 +134,45 @@ impl SymWeight {
     /// so each caller gets its own loop.
     #[inline(always)]
     fn form(&self, x: &[f64], r: &[f64], mut add: impl FnMut(usize, f64)) -> f64 {
-        let mut s = 0.0;
+        // Sums run in LANES independent partial sums (then added once), so they vectorise
+        // instead of waiting on one add chain per element.
+        const LANES: usize = 8;
+        let mut acc = [0.0f64; LANES];
         match self {
             SymWeight::Diagonal(d) => {
-                for (i, ((w, xi), ri)) in d.iter().zip(x).zip(r).enumerate() {
-                    let e = xi - ri;
-                    let we = w * e;
-                    s += we * e;
+                let n = d.len().min(x.len()).min(r.len());
+                let (d, x, r) = (&d[..n], &x[..n], &r[..n]);
+                let full = n - n % LANES;
+                for c in (0..full).step_by(LANES) {
+                    let (dc, xc, rc) = (&d[c..c + LANES], &x[c..c + LANES], &r[c..c + LANES]);
+                    for l in 0..LANES {
+                        let e = xc[l] - rc[l];
+                        let we = dc[l] * e;
+                        acc[l] += we * e;
+                        add(c + l, we);
+                    }
+                }
+                for i in full..n {
+                    let e = x[i] - r[i];
+                    let we = d[i] * e;
+                    acc[i - full] += we * e;
                     add(i, we);
                 }
             }
             SymWeight::Dense(m) => {
                 for (j, ((col, xj), rj)) in m.data.chunks_exact(m.rows).zip(x).zip(r).enumerate() {
                     // W symmetric: column j of W is row j.
-                    let wv: f64 = col.iter().zip(x).zip(r).map(|((a, xi), ri)| a * (xi - ri)).sum();
-                    s += wv * (xj - rj);
+                    let mut part = [0.0f64; LANES];
+                    for (i, ((a, xi), ri)) in col.iter().zip(x).zip(r).enumerate() {
+                        part[i % LANES] += a * (xi - ri);
+                    }
+                    let wv: f64 = part.iter().sum();
+                    acc[j % LANES] += wv * (xj - rj);
                     add(j, wv);
                 }
             }
         }
-        s
+        acc.iter().sum()
     }
 
     /// The full matrix.
