@@ -2,53 +2,8 @@
 //! with S) and input effort `u^T R u`.
 
 use super::{per_step, CostTerm, Horizon};
-use crate::linalg::SymWeight;
+use crate::linalg::{weighted_squares, SymWeight};
 
-/// `sum_k w_k (v_k - r)^T D (v_k - r)` over the columns `v_k` of `values` (`n x m`) for a
-/// diagonal `D`, adding `scale w_k 2 D (v_k - r)` to column k of `grad`: one pass over
-/// the horizon, eight partial sums in fixed-size chunks (so the loop vectorises), no
-/// per-step call.
-#[inline]
-fn diagonal_horizon(d: &[f64], r: &[f64], values: &[f64], weights: &[f64], scale: f64, mut grad: Option<&mut [f64]>) -> f64 {
-    const L: usize = 8;
-    let n = d.len();
-    let full = n - n % L;
-    let mut total = 0.0;
-    for (k, (v, w)) in values.chunks_exact(n).zip(weights).enumerate() {
-        let mut acc = [0.0f64; L];
-        let c = 2.0 * scale * w;
-        let mut g = grad.as_deref_mut().map(|g| &mut g[k * n..(k + 1) * n]);
-        for b in (0..full).step_by(L) {
-            let (vb, rb, db): (&[f64; L], &[f64; L], &[f64; L]) = (
-                v[b..b + L].try_into().expect("chunk of L"),
-                r[b..b + L].try_into().expect("chunk of L"),
-                d[b..b + L].try_into().expect("chunk of L"),
-            );
-            let mut we = [0.0f64; L];
-            for l in 0..L {
-                let e = vb[l] - rb[l];
-                we[l] = db[l] * e;
-                acc[l] += we[l] * e;
-            }
-            if let Some(g) = g.as_deref_mut() {
-                let gb: &mut [f64; L] = (&mut g[b..b + L]).try_into().expect("chunk of L");
-                for l in 0..L {
-                    gb[l] += c * we[l];
-                }
-            }
-        }
-        for i in full..n {
-            let e = v[i] - r[i];
-            let we = d[i] * e;
-            acc[i - full] += we * e;
-            if let Some(g) = g.as_deref_mut() {
-                g[i] += c * we;
-            }
-        }
-        total += w * acc.iter().sum::<f64>();
-    }
-    total
-}
 
 /// `(x - x_ref)^T W (x - x_ref)`; the reference is the goal `x_e` in the paper problem.
 #[derive(Clone, Debug)]
@@ -86,7 +41,7 @@ impl CostTerm for StateError {
 
     fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
         match &self.weight {
-            SymWeight::Diagonal(d) => diagonal_horizon(d, &self.reference, h.states, h.weights, scale, grad.map(|(gx, _)| gx)),
+            SymWeight::Diagonal(d) => weighted_squares(d, &self.reference, h.states, h.weights, scale, grad.map(|(gx, _)| gx)),
             SymWeight::Dense(_) => per_step(self, h, scale, grad),
         }
     }
@@ -124,7 +79,7 @@ impl CostTerm for InputEffort {
 
     fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
         match &self.weight {
-            SymWeight::Diagonal(d) => diagonal_horizon(d, &self.zero, h.inputs, h.weights, scale, grad.map(|(_, gu)| gu)),
+            SymWeight::Diagonal(d) => weighted_squares(d, &self.zero, h.inputs, h.weights, scale, grad.map(|(_, gu)| gu)),
             SymWeight::Dense(_) => per_step(self, h, scale, grad),
         }
     }

@@ -187,9 +187,108 @@ pub fn propagate_adjoint(mt: &PaddedMat, l: &mut [f64], steps: usize) {
     Arch::new().dispatch(Adjoint { mt, l, steps })
 }
 
+struct WeightedSquares<'a> {
+    d: &'a [f64],
+    r: &'a [f64],
+    values: &'a [f64],
+    weights: &'a [f64],
+    scale: f64,
+    grad: Option<&'a mut [f64]>,
+}
+
+impl WithSimd for WeightedSquares<'_> {
+    type Output = f64;
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) -> f64 {
+        let n = self.d.len();
+        let (d, r) = (S::as_simd_f64s(self.d), S::as_simd_f64s(self.r));
+        let head = d.0.len() * S::F64_LANES;
+        let mut grad = self.grad;
+        let mut total = 0.0;
+        for (k, (v, &w)) in self.values.chunks_exact(n).zip(self.weights).enumerate() {
+            let (vs, vt) = S::as_simd_f64s(v);
+            let c = 2.0 * self.scale * w;
+            let cv = simd.splat_f64s(c);
+            let mut acc = simd.splat_f64s(0.0);
+            let mut tail = 0.0;
+            match grad.as_deref_mut() {
+                None => {
+                    for ((vi, ri), di) in vs.iter().zip(d.0).zip(r.0) {
+                        let e = simd.sub_f64s(*vi, *ri);
+                        acc = simd.mul_add_f64s(simd.mul_f64s(*di, e), e, acc);
+                    }
+                }
+                Some(g) => {
+                    let (gs, gt) = S::as_mut_simd_f64s(&mut g[k * n..(k + 1) * n]);
+                    for (((vi, ri), di), gi) in vs.iter().zip(d.0).zip(r.0).zip(gs.iter_mut()) {
+                        let e = simd.sub_f64s(*vi, *ri);
+                        let we = simd.mul_f64s(*di, e);
+                        acc = simd.mul_add_f64s(we, e, acc);
+                        *gi = simd.mul_add_f64s(cv, we, *gi);
+                    }
+                    for (i, gi) in gt.iter_mut().enumerate() {
+                        let we = self.d[head + i] * (vt[i] - self.r[head + i]);
+                        *gi += c * we;
+                    }
+                }
+            }
+            for (i, vi) in vt.iter().enumerate() {
+                let e = vi - self.r[head + i];
+                tail += self.d[head + i] * e * e;
+            }
+            total += w * (simd.reduce_sum_f64s(acc) + tail);
+        }
+        total
+    }
+}
+
+/// `sum_k w_k (v_k - r)^T diag(d) (v_k - r)` over the columns `v_k` of `values`
+/// (`n x m`, n = `d.len()`), and with `grad` (same shape) adds `scale w_k 2 diag(d)
+/// (v_k - r)` to its column k: the diagonal quadratic cost terms over a whole horizon,
+/// SIMD across the state (AVX-512 or AVX2 where the CPU has them).
+pub fn weighted_squares(d: &[f64], r: &[f64], values: &[f64], weights: &[f64], scale: f64, grad: Option<&mut [f64]>) -> f64 {
+    assert_eq!(d.len(), r.len(), "weighted_squares: weight and reference lengths");
+    assert_eq!(values.len(), d.len() * weights.len(), "weighted_squares: values shape");
+    if let Some(g) = grad.as_deref() {
+        assert_eq!(g.len(), values.len(), "weighted_squares: gradient shape");
+    }
+    Arch::new().dispatch(WeightedSquares {
+        d,
+        r,
+        values,
+        weights,
+        scale,
+        grad,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn weighted_squares_match_naive_loops() {
+        for n in [1, 3, 8, 18, 27, 33] {
+            let m = 5;
+            let d: Vec<f64> = (0..n).map(|i| 0.5 + i as f64 * 0.1).collect();
+            let r: Vec<f64> = (0..n).map(|i| (i % 3) as f64 - 1.0).collect();
+            let v: Vec<f64> = (0..n * m).map(|i| ((i * 7) % 11) as f64 * 0.3 - 1.2).collect();
+            let w: Vec<f64> = (0..m).map(|k| 0.5 + k as f64).collect();
+            let mut g = vec![1.0; n * m];
+            let got = weighted_squares(&d, &r, &v, &w, 0.7, Some(&mut g));
+            let mut want = 0.0;
+            for k in 0..m {
+                for i in 0..n {
+                    let e = v[k * n + i] - r[i];
+                    want += w[k] * d[i] * e * e;
+                    let gi = 1.0 + 0.7 * w[k] * 2.0 * d[i] * e;
+                    assert!((g[k * n + i] - gi).abs() < 1e-12, "n = {n}");
+                }
+            }
+            assert!((got - want).abs() < 1e-12 * want.abs().max(1.0), "n = {n}: {got} vs {want}");
+            assert!((weighted_squares(&d, &r, &v, &w, 0.7, None) - want).abs() < 1e-12 * want.abs().max(1.0));
+        }
+    }
 
     fn check(n: usize, steps: usize) {
         let m: Vec<f64> = (0..n * n).map(|i| ((i * 7 % 11) as f64 - 5.0) * 0.3 / n as f64).collect();
