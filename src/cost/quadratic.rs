@@ -4,7 +4,6 @@
 use super::{per_step, CostTerm, Horizon};
 use crate::linalg::{weighted_squares, SymWeight};
 
-
 /// `(x - x_ref)^T W (x - x_ref)`; the reference is the goal `x_e` in the paper problem.
 #[derive(Clone, Debug)]
 pub struct StateError {

@@ -76,6 +76,7 @@ impl RigidityPenalty {
         total
     }
 
+    #[inline(always)]
     fn horizon<const N: usize>(&self, h: &Horizon<'_>, scale: f64, grad: Option<&mut [f64]>) -> f64 {
         match grad {
             None => h
@@ -95,14 +96,46 @@ impl RigidityPenalty {
     }
 }
 
+/// Runs [`RigidityPenalty::horizon`] inside pulp's dispatch, so the loop is compiled for
+/// the CPU's vector extensions (FMA, AVX-512) rather than the x86-64 baseline.
+struct Pass<'a, 'h, const N: usize> {
+    term: &'a RigidityPenalty,
+    h: &'a Horizon<'h>,
+    scale: f64,
+    grad: Option<&'a mut [f64]>,
+}
+
+impl<const N: usize> pulp::WithSimd for Pass<'_, '_, N> {
+    type Output = f64;
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) -> f64 {
+        self.term.horizon::<N>(self.h, self.scale, self.grad)
+    }
+}
+
 impl CostTerm for RigidityPenalty {
     /// One pass over the horizon with the coordinate count (1, 2 or 3) fixed at compile
     /// time; other counts take the per-step path.
     fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
         match self.dim {
-            1 => self.horizon::<1>(h, scale, grad.map(|(gx, _)| gx)),
-            2 => self.horizon::<2>(h, scale, grad.map(|(gx, _)| gx)),
-            3 => self.horizon::<3>(h, scale, grad.map(|(gx, _)| gx)),
+            1 => pulp::Arch::new().dispatch(Pass::<1> {
+                term: self,
+                h,
+                scale,
+                grad: grad.map(|(gx, _)| gx),
+            }),
+            2 => pulp::Arch::new().dispatch(Pass::<2> {
+                term: self,
+                h,
+                scale,
+                grad: grad.map(|(gx, _)| gx),
+            }),
+            3 => pulp::Arch::new().dispatch(Pass::<3> {
+                term: self,
+                h,
+                scale,
+                grad: grad.map(|(gx, _)| gx),
+            }),
             _ => super::per_step(self, h, scale, grad),
         }
     }

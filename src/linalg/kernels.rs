@@ -213,14 +213,14 @@ impl WithSimd for WeightedSquares<'_> {
             let mut tail = 0.0;
             match grad.as_deref_mut() {
                 None => {
-                    for ((vi, ri), di) in vs.iter().zip(d.0).zip(r.0) {
+                    for ((vi, ri), di) in vs.iter().zip(r.0).zip(d.0) {
                         let e = simd.sub_f64s(*vi, *ri);
                         acc = simd.mul_add_f64s(simd.mul_f64s(*di, e), e, acc);
                     }
                 }
                 Some(g) => {
                     let (gs, gt) = S::as_mut_simd_f64s(&mut g[k * n..(k + 1) * n]);
-                    for (((vi, ri), di), gi) in vs.iter().zip(d.0).zip(r.0).zip(gs.iter_mut()) {
+                    for (((vi, ri), di), gi) in vs.iter().zip(r.0).zip(d.0).zip(gs.iter_mut()) {
                         let e = simd.sub_f64s(*vi, *ri);
                         let we = simd.mul_f64s(*di, e);
                         acc = simd.mul_add_f64s(we, e, acc);
@@ -282,7 +282,11 @@ mod tests {
                     let e = v[k * n + i] - r[i];
                     want += w[k] * d[i] * e * e;
                     let gi = 1.0 + 0.7 * w[k] * 2.0 * d[i] * e;
-                    assert!((g[k * n + i] - gi).abs() < 1e-12, "n = {n}");
+                    assert!(
+                        (g[k * n + i] - gi).abs() < 1e-12,
+                        "n = {n}, k = {k}, i = {i}: {} vs {gi}",
+                        g[k * n + i]
+                    );
                 }
             }
             assert!((got - want).abs() < 1e-12 * want.abs().max(1.0), "n = {n}: {got} vs {want}");
