@@ -665,6 +665,50 @@ fn robustness(
         }
     }
     put(&dir.join("trials.csv"), &csv)?;
+    // How much the IV-C verdict depends on which local optimum the gain is: every feedback
+    // design of the comparison, on the same seeded perturbations.
+    let _ = writeln!(
+        md,
+        "\nEvery IV-C feedback design of the comparison on the same {} perturbed plants per case (the verdict above is for \
+         the bfgs design from zero; designs of nearly equal nominal cost differ in closed-loop stability, and so in robustness):\n\n\
+         | design | nominal J | max Re eig(A - BK), excited | mean J, disturbance | mean J, parameter errors |\n|---|---:|---:|---:|---:|",
+        z.trials
+    );
+    for r in ivc_rows.iter().filter(|r| r.kind == "feedback") {
+        let k = ColMat {
+            rows: ivc.nu(),
+            cols: ivc.nx(),
+            data: r.result.clone(),
+        };
+        let cl = ivc.closed_loop(&k)?;
+        let mut means = Vec::new();
+        for p in perturbations {
+            let (fb, _) = study(ivc, &k, &ivc_ol, &[0], p, z.trials, SEED)?;
+            means.push(mean_p95(&fb.iter().map(|m| m.cost).collect::<Vec<_>>()).0);
+        }
+        let _ = writeln!(
+            md,
+            "| {} from {} | {:.4} | {:.3e} | {:.4e} | {:.4e} |",
+            r.method, r.init, r.cost, cl.abscissa_excited, means[0], means[1]
+        );
+    }
+    let ol_means: Vec<f64> = perturbations
+        .iter()
+        .map(|p| {
+            study(ivc, &ivc_gain, &ivc_ol, &[0], *p, z.trials, SEED)
+                .map(|(_, ol)| mean_p95(&ol.iter().map(|m| m.cost).collect::<Vec<_>>()).0)
+        })
+        .collect::<Result<_>>()?;
+    let _ = writeln!(
+        md,
+        "| open loop (transcription) | {:.4} | — | {:.4e} | {:.4e} |",
+        ivc_rows
+            .iter()
+            .find(|r| r.method == "transcription" && r.init == "zero")
+            .map_or(f64::NAN, |r| r.cost),
+        ol_means[0],
+        ol_means[1]
+    );
     let _ = writeln!(md, "\nPer-trial data: [`robustness/trials.csv`](robustness/trials.csv).\n");
     for f in &facts {
         let _ = writeln!(md, "- {f}");
