@@ -152,23 +152,7 @@ impl Rollout {
             -1.0,
         );
 
-        for (x, e) in ws.x.chunks_exact_mut(nx).zip(ws.e.chunks_exact(nx)) {
-            for ((xi, ei), gi) in x.iter_mut().zip(e).zip(&self.goal) {
-                *xi = ei + gi;
-            }
-        }
-        if grad.is_some() {
-            ws.gx.fill(0.0);
-            ws.gu.fill(0.0);
-        }
-        let horizon = Horizon {
-            nx,
-            nu,
-            states: &ws.x,
-            inputs: &ws.u,
-            weights: &ws.quadrature,
-        };
-        let parts = accumulate(entries, &horizon, grad.is_some().then_some((&mut ws.gx[..], &mut ws.gu[..])));
+        let parts = self.cost_parts(ws, grad.is_some());
         let total = parts.iter().sum();
 
         if let Some((g, w)) = grad {
@@ -202,6 +186,30 @@ impl Rollout {
             parts,
             diverged_at: None,
         }
+    }
+
+    /// Cost parts of the errors `ws.e` and inputs `ws.u`; with `gradient`, also the
+    /// cost gradients in `ws.gx`, `ws.gu` (overwritten). Shared by the closed and the
+    /// open loop.
+    fn cost_parts(&self, ws: &mut Workspace, gradient: bool) -> Vec<f64> {
+        let (nx, nu) = (self.nx(), self.nu());
+        for (x, e) in ws.x.chunks_exact_mut(nx).zip(ws.e.chunks_exact(nx)) {
+            for ((xi, ei), gi) in x.iter_mut().zip(e).zip(&self.goal) {
+                *xi = ei + gi;
+            }
+        }
+        if gradient {
+            ws.gx.fill(0.0);
+            ws.gu.fill(0.0);
+        }
+        let horizon = Horizon {
+            nx,
+            nu,
+            states: &ws.x,
+            inputs: &ws.u,
+            weights: &ws.quadrature,
+        };
+        accumulate(self.costs.entries(), &horizon, gradient.then_some((&mut ws.gx[..], &mut ws.gu[..])))
     }
 
     /// The states and inputs of the rollout from `x0` under `gain`.

@@ -2,8 +2,7 @@
 //! for a given `u_0..u_N` (spec §4 with `u_k` in place of `-K x~_k`), and the adjoint
 //! gradient with respect to every `u_k`.
 
-use super::{accumulate, Evaluation, Rollout, Workspace};
-use crate::cost::Horizon;
+use super::{Evaluation, Rollout, Workspace};
 use crate::linalg::{columns, columns_mut, gemm, propagate_adjoint, propagate_driven};
 
 impl Rollout {
@@ -27,27 +26,7 @@ impl Rollout {
         ws.aclt_tiled.load(&ws.acl.data, true);
         let diverged = propagate_driven(&ws.acl_tiled, &mut ws.e, n, f64::INFINITY);
         ws.u.copy_from_slice(inputs);
-        for (x, e) in ws.x.chunks_exact_mut(nx).zip(ws.e.chunks_exact(nx)) {
-            for ((xi, ei), gi) in x.iter_mut().zip(e).zip(&self.goal) {
-                *xi = ei + gi;
-            }
-        }
-        if grad.is_some() {
-            ws.gx.fill(0.0);
-            ws.gu.fill(0.0);
-        }
-        let horizon = Horizon {
-            nx,
-            nu,
-            states: &ws.x,
-            inputs: &ws.u,
-            weights: &ws.quadrature,
-        };
-        let parts = accumulate(
-            self.costs.entries(),
-            &horizon,
-            grad.is_some().then_some((&mut ws.gx[..], &mut ws.gu[..])),
-        );
+        let parts = self.cost_parts(ws, grad.is_some());
         let total: f64 = parts.iter().sum();
         if let Some(g) = grad {
             // lambda_N = gx_N; lambda_k = gx_k + Ad^T lambda_{k+1} (in place of gx).
