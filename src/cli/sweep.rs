@@ -2,7 +2,7 @@
 //! row by row so nothing finished is lost; `--shard I/N` and `--resume`; and
 //! `trajbench merge` to combine shards.
 
-use super::synthesize::{parse_method, settings, Overrides};
+use super::synthesize::{parse_method, settings, StopArgs};
 use crate::error::{Error, Result};
 use crate::report::{runs_csv, summary_markdown, Baselines};
 use crate::scenario::{gain_file, Scenario};
@@ -28,18 +28,8 @@ pub struct SweepArgs {
     /// Output folder for runs.csv, summary.md, sweep.json and gains/; default runs/PROBLEM-sweep.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Tolerance of the cost-change rule (> 0); default: the problem's.
-    #[arg(long)]
-    pub tol: Option<f64>,
-    /// abs | rel; default: the problem's.
-    #[arg(long)]
-    pub rule: Option<String>,
-    /// Also stop when the gradient norm is at or below this.
-    #[arg(long)]
-    pub gradient_tol: Option<f64>,
-    /// Iteration limit; default: the problem's.
-    #[arg(long)]
-    pub max_iter: Option<u64>,
+    #[command(flatten)]
+    pub stop: StopArgs,
     /// Run only shard I of N (designs whose position in (start, method) order is I mod N).
     #[arg(long)]
     pub shard: Option<String>,
@@ -69,10 +59,7 @@ pub struct MergeArgs {
 struct SweepMeta {
     problem: PathBuf,
     methods: Vec<String>,
-    rule: Option<String>,
-    tol: Option<f64>,
-    gradient_tol: Option<f64>,
-    max_iter: Option<u64>,
+    stop: StopArgs,
     shard: Option<String>,
 }
 
@@ -150,17 +137,7 @@ impl RowWriter {
 pub fn run(a: &SweepArgs) -> Result<()> {
     let s = Scenario::load(&a.problem)?;
     let methods = parse_methods(&a.methods)?;
-    let st = settings(
-        &s,
-        &Overrides {
-            tol: a.tol,
-            rule: a.rule.as_deref(),
-            gradient_tol: a.gradient_tol,
-            max_iter: a.max_iter,
-            memory: None,
-            line_search: None,
-        },
-    )?;
+    let st = settings(&s, &a.stop, None, None)?;
     let shard = a
         .shard
         .as_deref()
@@ -194,10 +171,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
     let meta = SweepMeta {
         problem: std::fs::canonicalize(&a.problem).unwrap_or_else(|_| a.problem.clone()),
         methods: methods.iter().map(|m| m.to_string()).collect(),
-        rule: a.rule.clone(),
-        tol: a.tol,
-        gradient_tol: a.gradient_tol,
-        max_iter: a.max_iter,
+        stop: a.stop.clone(),
         shard: a.shard.clone(),
     };
     gain_file::write_atomic(&out.join("sweep.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
@@ -303,15 +277,7 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
     }
     let (_, first) = &metas[0];
     for (d, m) in &metas[1..] {
-        let same = (&m.problem, &m.methods, &m.rule, m.tol, m.gradient_tol, m.max_iter)
-            == (
-                &first.problem,
-                &first.methods,
-                &first.rule,
-                first.tol,
-                first.gradient_tol,
-                first.max_iter,
-            );
+        let same = (&m.problem, &m.methods, &m.stop) == (&first.problem, &first.methods, &first.stop);
         if !same {
             return Err(Error::invalid(
                 d.join("sweep.json").display().to_string(),
@@ -322,17 +288,7 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
     }
     let s = Scenario::load(&first.problem)?;
     let methods = parse_methods(&first.methods.join(","))?;
-    let st = settings(
-        &s,
-        &Overrides {
-            tol: first.tol,
-            rule: first.rule.as_deref(),
-            gradient_tol: first.gradient_tol,
-            max_iter: first.max_iter,
-            memory: None,
-            line_search: None,
-        },
-    )?;
+    let st = settings(&s, &first.stop, None, None)?;
     let parts = s.costs().names();
     let mut all = Vec::new();
     for (d, _) in &metas {

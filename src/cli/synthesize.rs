@@ -24,18 +24,8 @@ pub struct SynthesizeArgs {
     /// the Gauss-Newton QP's trajectories) or a gain file; default: the problem's.
     #[arg(long)]
     pub init: Option<String>,
-    /// Tolerance of the cost-change rule (> 0); default: the problem's.
-    #[arg(long)]
-    pub tol: Option<f64>,
-    /// abs | rel; default: the problem's.
-    #[arg(long)]
-    pub rule: Option<String>,
-    /// Also stop when the gradient norm is at or below this.
-    #[arg(long)]
-    pub gradient_tol: Option<f64>,
-    /// Iteration limit; default: the problem's.
-    #[arg(long)]
-    pub max_iter: Option<u64>,
+    #[command(flatten)]
+    pub stop: StopArgs,
     /// L-BFGS memory.
     #[arg(long)]
     pub memory: Option<usize>,
@@ -49,23 +39,31 @@ pub struct SynthesizeArgs {
     pub format: Format,
 }
 
-/// Settings from the problem file with the command line's overrides.
-pub(crate) struct Overrides<'a> {
+/// The stopping rule's command-line overrides (each defaults to the problem file's).
+#[derive(Clone, Debug, Default, PartialEq, Args, serde::Serialize, serde::Deserialize)]
+pub struct StopArgs {
+    /// Tolerance of the cost-change rule (> 0); default: the problem's.
+    #[arg(long)]
     pub tol: Option<f64>,
-    pub rule: Option<&'a str>,
+    /// abs | rel; default: the problem's.
+    #[arg(long)]
+    pub rule: Option<String>,
+    /// Also stop when the gradient norm is at or below this.
+    #[arg(long)]
     pub gradient_tol: Option<f64>,
+    /// Iteration limit; default: the problem's.
+    #[arg(long)]
     pub max_iter: Option<u64>,
-    pub memory: Option<usize>,
-    pub line_search: Option<&'a str>,
 }
 
-pub(crate) fn settings(s: &Scenario, o: &Overrides) -> Result<Settings> {
+/// Settings from the problem file with the command line's overrides.
+pub(crate) fn settings(s: &Scenario, o: &StopArgs, memory: Option<usize>, line_search: Option<&str>) -> Result<Settings> {
     let cl = |field: &str, e: Error| match e {
         Error::Invalid { message, .. } => Error::invalid("command line", field, message),
         other => other,
     };
     let mut st = settings_of(s)?;
-    if let Some(r) = o.rule {
+    if let Some(r) = o.rule.as_deref() {
         st.rule = r.parse::<StopRule>().map_err(|m| Error::invalid("command line", "--rule", m))?;
     }
     if let Some(t) = o.tol {
@@ -77,10 +75,10 @@ pub(crate) fn settings(s: &Scenario, o: &Overrides) -> Result<Settings> {
     if let Some(m) = o.max_iter {
         st = st.with_max_iter(m).map_err(|e| cl("--max-iter", e))?;
     }
-    if let Some(m) = o.memory {
+    if let Some(m) = memory {
         st = st.with_memory(m).map_err(|e| cl("--memory", e))?;
     }
-    if let Some(l) = o.line_search {
+    if let Some(l) = line_search {
         st = st.with_line_search(
             l.parse::<LineSearch>()
                 .map_err(|m| Error::invalid("command line", "--line-search", m))?,
@@ -148,17 +146,7 @@ impl LogFile {
 pub fn run(a: &SynthesizeArgs) -> Result<()> {
     let s = Scenario::load(&a.problem)?;
     let method = parse_method(&a.method, "--method")?;
-    let st = settings(
-        &s,
-        &Overrides {
-            tol: a.tol,
-            rule: a.rule.as_deref(),
-            gradient_tol: a.gradient_tol,
-            max_iter: a.max_iter,
-            memory: a.memory,
-            line_search: a.line_search.as_deref(),
-        },
-    )?;
+    let st = settings(&s, &a.stop, a.memory, a.line_search.as_deref())?;
     let initial: Option<ColMat> = match a.init.as_deref() {
         None => None,
         Some("zero") => Some(ColMat::zeros(s.nu(), s.nx())),
