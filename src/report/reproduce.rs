@@ -319,6 +319,12 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
     let _ = writeln!(md, "{}", scaling(&o.out, o.quick)?);
     timings.push(("scaling (cost-and-gradient timings)".into(), t0.elapsed().as_secs_f64()));
 
+    // Decentralised against full gains.
+    log("decentralised gains");
+    let t0 = Instant::now();
+    let _ = writeln!(md, "{}", decentralised(o.quick)?);
+    timings.push(("decentralised against full gains".into(), t0.elapsed().as_secs_f64()));
+
     // Robustness.
     log("robustness study");
     let t0 = Instant::now();
@@ -392,6 +398,54 @@ fn team_problem(robots: usize, dim: usize) -> Result<Scenario> {
         r = robots as f64 / 6.0
     );
     Scenario::from_toml(&text, "generated team", Path::new("."))
+}
+
+/// A team of `robots` (n = 2) on a polygon with ring edges, T = 20, h = 0.02, two starts;
+/// `mask` is `graph` or `full`.
+fn ring_design_problem(robots: usize, mask: &str) -> Result<Scenario> {
+    let text = format!(
+        "name = \"ring{robots}-{mask}\"\n[model]\nrobots = {robots}\ndim = 2\nmass = 1.0\ndamping = 3.4641016151377544\nstiffness = 3.0\n\
+         [formation]\nedges = \"ring\"\ngoal = {{ shape = \"polygon\", radius = {r}, center = [0.0, 0.0] }}\n\
+         [[starts]]\nkind = \"centroids\"\ncentroids = [[1.5, 0.0], [0.0, 1.5]]\nrotation = 0.2\n\
+         [cost]\nstate = 1.0\ninput = 1.0\nterminal = 1.0\nrigidity = 5.0\n[time]\nhorizon = 20.0\nstep = 0.02\n[synthesis]\nmask = \"{mask}\"\n",
+        r = robots as f64 / 6.0
+    );
+    Scenario::from_toml(&text, "generated team", Path::new("."))
+}
+
+/// The decentralised (graph-mask) gain against the full gain on ring teams.
+fn decentralised(quick: bool) -> Result<String> {
+    use rayon::prelude::*;
+    let sizes: &[usize] = if quick { &[4, 6] } else { &[4, 6, 8] };
+    let max_iter = if quick { 300 } else { 2000 };
+    let st = Settings::new(StopRule::Rel, 1e-8)?.with_max_iter(max_iter)?;
+    let mut md = format!(
+        "## Decentralised against full gains\n\nRing teams (n = 2, regular polygon, T = 20, h = 0.02, the mean over two starts), \
+         L-BFGS from K = 0 to |ΔJ|/|J| < 1e-8 or {max_iter} iterations. The decentralised gain lets robot i's inputs see only \
+         its own and its two ring neighbours' states (`mask = \"graph\"`). For the paper's three robots the ring is the \
+         complete graph, so the two coincide there.\n\n\
+         | N | mask | free entries | J | iterations | termination | time [s] |\n|---:|---|---:|---:|---:|---|---:|\n"
+    );
+    let jobs: Vec<(usize, &str)> = sizes.iter().flat_map(|&n| ["full", "graph"].map(|m| (n, m))).collect();
+    let rows: Vec<Result<String>> = jobs
+        .par_iter()
+        .map(|&(n, mask)| {
+            let s = ring_design_problem(n, mask)?;
+            let d = design(&s, Method::Lbfgs, Starts::All, None, &st, &mut |_| {})?;
+            Ok(format!(
+                "| {n} | {mask} | {} | {:.4} | {} | {} | {:.2} |",
+                d.outcome.params.len(),
+                d.breakdown.total,
+                d.outcome.iterations,
+                d.outcome.termination,
+                d.outcome.seconds
+            ))
+        })
+        .collect();
+    for r in rows {
+        let _ = writeln!(md, "{}", r?);
+    }
+    Ok(md)
 }
 
 /// Median wall time of one cost-and-gradient evaluation for growing teams, and the
