@@ -84,16 +84,29 @@ fn tile_matvec<S: Simd>(simd: S, m: &PaddedMat, x: &[f64], accumulate: bool, y: 
                     acc[q][v] = simd.mul_add_f64s(c[v], xj, acc[q][v]);
                 }
             }
-            let mut out = [0.0; TILE];
+            let res: [S::f64s; ACC] =
+                core::array::from_fn(|v| simd.add_f64s(simd.add_f64s(acc[0][v], acc[1][v]), simd.add_f64s(acc[2][v], acc[3][v])));
+            // Whole vectors go straight into y; only the last partial one through a buffer
+            // (a copy loop of the whole tile compiled to a memmove call per step).
+            let rows = sub.min(n - r0);
+            let lanes = S::F64_LANES;
+            let full = rows / lanes;
             {
-                let (ov, _) = S::as_mut_simd_f64s(&mut out[..sub]);
-                for v in 0..ACC {
-                    ov[v] = simd.add_f64s(simd.add_f64s(acc[0][v], acc[1][v]), simd.add_f64s(acc[2][v], acc[3][v]));
+                let (yv, _) = S::as_mut_simd_f64s(&mut y[r0..r0 + full * lanes]);
+                for (yi, ri) in yv.iter_mut().zip(&res) {
+                    *yi = if accumulate { simd.add_f64s(*yi, *ri) } else { *ri };
                 }
             }
-            let rows = sub.min(n - r0);
-            for (yi, oi) in y[r0..r0 + rows].iter_mut().zip(&out) {
-                *yi = if accumulate { *yi + oi } else { *oi };
+            let rem = rows - full * lanes;
+            if rem > 0 {
+                let mut tail = [0.0f64; 16];
+                {
+                    let (tv, _) = S::as_mut_simd_f64s(&mut tail[..lanes]);
+                    tv[0] = res[full];
+                }
+                for (yi, ti) in y[r0 + full * lanes..r0 + rows].iter_mut().zip(&tail[..rem]) {
+                    *yi = if accumulate { *yi + ti } else { *ti };
+                }
             }
         }
     }
