@@ -98,6 +98,27 @@ fn gain_file_is_read_and_checked() {
     }
 }
 
+/// The n x n identity as TOML rows, with `value` where `at(i, j)`.
+fn identity_with(n: usize, at: impl Fn(usize, usize) -> bool, value: &str) -> String {
+    let rows: Vec<String> = (0..n)
+        .map(|i| {
+            let row: Vec<&str> = (0..n)
+                .map(|j| {
+                    if i == j {
+                        "1.0"
+                    } else if at(i, j) {
+                        value
+                    } else {
+                        "0.0"
+                    }
+                })
+                .collect();
+            format!("[{}]", row.join(","))
+        })
+        .collect();
+    format!("[{}]", rows.join(","))
+}
+
 #[test]
 fn bad_problem_files_get_one_line_errors() {
     let cases: &[(&str, &str, &str, &[&str])] = &[
@@ -109,48 +130,15 @@ fn bad_problem_files_get_one_line_errors() {
         (
             "asym",
             "input = 1.0",
-            &format!(
-                "input = [{}]",
-                (0..18)
-                    .map(|i| format!(
-                        "[{}]",
-                        (0..18)
-                            .map(|j| if i == j {
-                                "1.0"
-                            } else if i == 0 && j == 1 {
-                                "0.5"
-                            } else {
-                                "0.0"
-                            })
-                            .collect::<Vec<_>>()
-                            .join(",")
-                    ))
-                    .collect::<Vec<_>>()
-                    .join(",")
-            ),
+            &format!("input = {}", identity_with(18, |i, j| (i, j) == (0, 1), "0.5")),
             &["cost.input", "symmetric"],
         ),
         (
             "indef",
             "terminal = 1.0",
             &format!(
-                "terminal = [{}]",
-                (0..27)
-                    .map(|i| format!(
-                        "[{}]",
-                        (0..27)
-                            .map(|j| if i == j {
-                                "1.0"
-                            } else if (i, j) == (0, 1) || (i, j) == (1, 0) {
-                                "2.0"
-                            } else {
-                                "0.0"
-                            })
-                            .collect::<Vec<_>>()
-                            .join(",")
-                    ))
-                    .collect::<Vec<_>>()
-                    .join(",")
+                "terminal = {}",
+                identity_with(27, |i, j| (i, j) == (0, 1) || (i, j) == (1, 0), "2.0")
             ),
             &["cost.terminal", "smallest eigenvalue"],
         ),

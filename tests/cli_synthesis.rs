@@ -202,22 +202,6 @@ fn ctrl_c_keeps_the_log_and_writes_the_result() {
 fn sweeps_are_deterministic_and_ordered() {
     let dir = scratch("sweep");
     let p = small_problem(&dir);
-    let strip = |path: PathBuf| -> Vec<String> {
-        // Drop the wall-time column; everything else must match to the bit.
-        let text = std::fs::read_to_string(path).unwrap();
-        let head: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-        let t = head.iter().position(|h| *h == "seconds").unwrap();
-        text.lines()
-            .map(|l| {
-                l.split(',')
-                    .enumerate()
-                    .filter(|(i, _)| *i != t)
-                    .map(|(_, v)| v)
-                    .collect::<Vec<_>>()
-                    .join(",")
-            })
-            .collect()
-    };
     let mut tables = Vec::new();
     for jobs in ["1", "2"] {
         let out = dir.join(format!("j{jobs}"));
@@ -236,7 +220,7 @@ fn sweeps_are_deterministic_and_ordered() {
         assert_eq!(code, 0, "{err}");
         assert!(stdout.contains("| median iterations |"), "{stdout}");
         assert!(out.join("summary.md").exists() && out.join("gains/start03-bb.csv").exists());
-        tables.push(strip(out.join("runs.csv")));
+        tables.push(strip_seconds(&out.join("runs.csv")));
     }
     assert_eq!(tables[0], tables[1]);
     let order: Vec<(String, String)> = tables[0][1..]

@@ -155,31 +155,27 @@ impl Transcription {
         // A: rows 0..nx: e_0 = e0; rows (k+1) nx..: e_{k+1} - Ad e_k - Bd u_k = 0.
         let m = nx * (steps + 1);
         let (mut colptr, mut rowval, mut nzval) = (vec![0], Vec::new(), Vec::new());
+        // The dynamics rows of step k+1 for column j of `block` (Ad or Bd), negated.
+        let dynamics = |block: &ColMat, j: usize, k: usize, rowval: &mut Vec<usize>, nzval: &mut Vec<f64>| {
+            if k < steps {
+                for i in 0..nx {
+                    let v = block.get(i, j);
+                    if v != 0.0 {
+                        rowval.push((k + 1) * nx + i);
+                        nzval.push(-v);
+                    }
+                }
+            }
+        };
         for k in 0..=steps {
             for j in 0..nx {
                 rowval.push(k * nx + j);
                 nzval.push(1.0);
-                if k < steps {
-                    for i in 0..nx {
-                        let v = plant.ad.get(i, j);
-                        if v != 0.0 {
-                            rowval.push((k + 1) * nx + i);
-                            nzval.push(-v);
-                        }
-                    }
-                }
+                dynamics(&plant.ad, j, k, &mut rowval, &mut nzval);
                 colptr.push(rowval.len());
             }
             for j in 0..nu {
-                if k < steps {
-                    for i in 0..nx {
-                        let v = plant.bd.get(i, j);
-                        if v != 0.0 {
-                            rowval.push((k + 1) * nx + i);
-                            nzval.push(-v);
-                        }
-                    }
-                }
+                dynamics(&plant.bd, j, k, &mut rowval, &mut nzval);
                 colptr.push(rowval.len());
             }
         }

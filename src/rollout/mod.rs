@@ -166,13 +166,7 @@ impl Rollout {
             );
             propagate_adjoint(&ws.aclt_tiled, &mut ws.gx, n);
             // v_k = gu_k + Bd^T lambda_{k+1}, k < N (in place of gu)
-            gemm(
-                columns_mut(&mut ws.gu, nu, 0, n),
-                true,
-                self.plant.bd.view().transpose(),
-                columns(&ws.gx, nx, 1, n),
-                1.0,
-            );
+            self.add_input_adjoint(ws);
             gemm(
                 g.view_mut(),
                 true,
@@ -186,6 +180,19 @@ impl Rollout {
             parts,
             diverged_at: None,
         }
+    }
+
+    /// `gu_k += Bd^T lambda_{k+1}` for k < N, with lambda in `ws.gx`: dJ/du_k for the open
+    /// loop, the `v_k` of the gain gradient for the closed loop.
+    fn add_input_adjoint(&self, ws: &mut Workspace) {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        gemm(
+            columns_mut(&mut ws.gu, nu, 0, n),
+            true,
+            self.plant.bd.view().transpose(),
+            columns(&ws.gx, nx, 1, n),
+            1.0,
+        );
     }
 
     /// Cost parts of the errors `ws.e` and inputs `ws.u`; with `gradient`, also the

@@ -32,13 +32,7 @@ impl Rollout {
             // lambda_N = gx_N; lambda_k = gx_k + Ad^T lambda_{k+1} (in place of gx).
             propagate_adjoint(&ws.aclt_tiled, &mut ws.gx, n);
             // dJ/du_k = gu_k + Bd^T lambda_{k+1} (k < N), gu_N at the last step.
-            gemm(
-                columns_mut(&mut ws.gu, nu, 0, n),
-                true,
-                self.plant.bd.view().transpose(),
-                columns(&ws.gx, nx, 1, n),
-                1.0,
-            );
+            self.add_input_adjoint(ws);
             g.copy_from_slice(&ws.gu);
         }
         let diverged_at = diverged.or((!total.is_finite()).then_some(n));

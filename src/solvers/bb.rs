@@ -29,6 +29,7 @@
 //! minimization problem, SIAM J. Optim. 7 (1997) 26-33.
 
 use super::adapter::DIVERGED_COST;
+use super::dot;
 use crate::error::{Error, Result};
 use argmin::core::{CostFunction, Gradient, IterState, Problem, Solver, State as _, TerminationReason, KV};
 use std::collections::VecDeque;
@@ -129,10 +130,6 @@ impl BarzilaiBorwein {
     }
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
 impl<O> Solver<O, State> for BarzilaiBorwein
 where
     O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>>,
@@ -142,14 +139,7 @@ where
     }
 
     fn init(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
-        let x = state
-            .take_param()
-            .ok_or_else(|| argmin::core::Error::msg("Barzilai-Borwein needs an initial point"))?;
-        let cost = if state.cost.is_finite() { state.cost } else { problem.cost(&x)? };
-        let grad = match state.take_gradient() {
-            Some(g) => g,
-            None => problem.gradient(&x)?,
-        };
+        let (x, cost, grad) = super::start_point(problem, &mut state, "Barzilai-Borwein")?;
         self.step = None;
         self.history.clear();
         self.history.push_back(cost);

@@ -25,6 +25,7 @@
 //! **Reference.** J. Nocedal, S. J. Wright, Numerical Optimization, 2nd ed., Springer
 //! 2006, section 6.1 and algorithm 6.1.
 
+use super::dot;
 use crate::error::{Error, Result};
 use argmin::core::{CostFunction, Executor, Gradient, IterState, LineSearch, Problem, Solver, State as _, TerminationReason, KV};
 use argmin::solver::linesearch::MoreThuenteLineSearch;
@@ -141,10 +142,6 @@ impl Bfgs {
     }
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
 impl<O> Solver<O, State> for Bfgs
 where
     O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>>,
@@ -154,14 +151,7 @@ where
     }
 
     fn init(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
-        let x = state
-            .take_param()
-            .ok_or_else(|| argmin::core::Error::msg("BFGS needs an initial point"))?;
-        let cost = if state.cost.is_finite() { state.cost } else { problem.cost(&x)? };
-        let grad = match state.take_gradient() {
-            Some(g) => g,
-            None => problem.gradient(&x)?,
-        };
+        let (x, cost, grad) = super::start_point(problem, &mut state, "BFGS")?;
         self.inverse_hessian = None;
         self.scale = self.first_step / dot(&grad, &grad).sqrt().max(f64::MIN_POSITIVE);
         Ok((state.param(x).cost(cost).gradient(grad), None))

@@ -217,5 +217,30 @@ where
     Ok(monitor.finish(&result.state))
 }
 
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// The start of our own solvers' `init`: the point, its cost (evaluated unless the state
+/// has it) and its gradient (likewise).
+fn start_point<O>(
+    problem: &mut argmin::core::Problem<O>,
+    state: &mut State,
+    solver: &str,
+) -> std::result::Result<(Vec<f64>, f64, Vec<f64>), argmin::core::Error>
+where
+    O: argmin::core::CostFunction<Param = Vec<f64>, Output = f64> + argmin::core::Gradient<Param = Vec<f64>, Gradient = Vec<f64>>,
+{
+    let x = state
+        .take_param()
+        .ok_or_else(|| argmin::core::Error::msg(format!("{solver} needs an initial point")))?;
+    let cost = if state.cost.is_finite() { state.cost } else { problem.cost(&x)? };
+    let grad = match state.take_gradient() {
+        Some(g) => g,
+        None => problem.gradient(&x)?,
+    };
+    Ok((x, cost, grad))
+}
+
 #[cfg(test)]
 mod tests;

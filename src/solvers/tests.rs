@@ -241,6 +241,23 @@ where
     }
 }
 
+/// Runs the monitor around `first` (rebuilt by `fresh` after a non-descent failure).
+fn run_flaky<'a>(q: &'a Quadratic, first: Flaky, fresh: Option<Box<dyn Fn() -> Flaky + 'a>>, settings: &Settings) -> Outcome {
+    let evals = Evaluations::default();
+    let mut sink = |_: &Record| {};
+    super::run(
+        Counted::new(q, &evals),
+        first,
+        fresh,
+        vec![1.0; 3],
+        settings,
+        &evals,
+        &mut sink,
+        Instant::now(),
+    )
+    .unwrap()
+}
+
 #[test]
 fn a_non_descent_failure_resets_the_solver_and_is_logged() {
     let q = Quadratic::new(3, f64::INFINITY);
@@ -249,39 +266,14 @@ fn a_non_descent_failure_resets_the_solver_and_is_logged() {
         builds.set(builds.get() + 1);
         Flaky { fail: builds.get() == 1 }
     };
-    let evals = Evaluations::default();
-    let mut sink = |_: &Record| {};
     let settings = tight().with_max_iter(3).unwrap();
-    let out = super::run(
-        Counted::new(&q, &evals),
-        make(),
-        Some(Box::new(make)),
-        vec![1.0; 3],
-        &settings,
-        &evals,
-        &mut sink,
-        Instant::now(),
-    )
-    .unwrap();
+    let out = run_flaky(&q, make(), Some(Box::new(make)), &settings);
     assert_eq!(out.resets, 1);
     assert_eq!(out.iterations, 3);
     assert!(out.log[1].note.contains("not a descent direction"), "{:?}", out.log[1]);
     assert_eq!(builds.get(), 2);
     // Without a way to rebuild, the same failure ends the run and keeps the start point.
-    let evals = Evaluations::default();
-    let mut sink = |_: &Record| {};
-    let flaky = Flaky { fail: true };
-    let out = super::run(
-        Counted::new(&q, &evals),
-        flaky,
-        None,
-        vec![1.0; 3],
-        &settings,
-        &evals,
-        &mut sink,
-        Instant::now(),
-    )
-    .unwrap();
+    let out = run_flaky(&q, Flaky { fail: true }, None, &settings);
     assert!(
         matches!(out.termination, Termination::LineSearchFailed(ref w) if w.contains("descent")),
         "{:?}",
