@@ -5,10 +5,10 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
-use trajbench::baseline::{shooting, transcription, Transcription, TranscriptionSettings};
+use trajbench::baseline::{shooting, shooting_settings, transcription, Transcription, TranscriptionSettings, SHOOTING_METHOD};
 use trajbench::objective::Objective;
 use trajbench::scenario::Scenario;
-use trajbench::solvers::{Settings, StopRule};
+use trajbench::solvers::{Method, Settings};
 
 fn ivc() -> Scenario {
     Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).expect("bundled problem")
@@ -25,11 +25,20 @@ fn openloop(c: &mut Criterion) {
         b.iter(|| black_box(ol.cost_and_gradient(black_box(&u), &mut g)))
     });
     group.sample_size(10);
-    let st = Settings::new(StopRule::Rel, 1e-12)
-        .and_then(|s| s.with_max_iter(20_000))
-        .expect("settings");
+    let st = shooting_settings().expect("settings");
     group.bench_function("shooting", |b| {
-        b.iter(|| black_box(shooting(&ol, vec![0.0; n], &st).expect("shooting").cost))
+        b.iter(|| black_box(shooting(&ol, vec![0.0; n], SHOOTING_METHOD, &st).expect("shooting").cost))
+    });
+    // The same iteration with argmin's L-BFGS bookkeeping, and both to |dJ|/|J| < 1e-12.
+    group.bench_function("shooting_argmin_lbfgs", |b| {
+        b.iter(|| black_box(shooting(&ol, vec![0.0; n], Method::Lbfgs, &st).expect("shooting").cost))
+    });
+    let tight = Settings {
+        tolerance: 1e-12,
+        ..st.clone()
+    };
+    group.bench_function("shooting_tol_1e-12", |b| {
+        b.iter(|| black_box(shooting(&ol, vec![0.0; n], SHOOTING_METHOD, &tight).expect("shooting").cost))
     });
     let t = Transcription::new(&s, 0).expect("transcription");
     group.bench_function("transcription", |b| {

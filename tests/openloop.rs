@@ -2,12 +2,13 @@
 //! LQ QP against a Riccati recursion, and the two methods meeting at one optimum.
 
 use nalgebra::DMatrix;
-use trajbench::baseline::{shooting, transcription, Transcription, TranscriptionSettings};
+use trajbench::baseline::{shooting, transcription, Transcription, TranscriptionSettings, SHOOTING_METHOD};
+use trajbench::linalg::ColMat;
 use trajbench::linalg::SymWeight;
 use trajbench::model::zoh;
 use trajbench::objective::{gradient_check, Objective};
 use trajbench::scenario::Scenario;
-use trajbench::solvers::{Settings, StopRule};
+use trajbench::solvers::{Method, Settings, StopRule};
 
 fn ivc(step: f64) -> Scenario {
     let s = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();
@@ -78,7 +79,10 @@ fn transcription_and_shooting_reach_the_same_optimum() {
     let t = Transcription::new(&s, 0).unwrap();
     let tr = transcription(&t, &ol, vec![0.0; ol.dim()], &TranscriptionSettings::default()).unwrap();
     let st = Settings::new(StopRule::Rel, 1e-13).unwrap().with_max_iter(50_000).unwrap();
-    let sh = shooting(&ol, vec![0.0; ol.dim()], &st).unwrap();
+    let sh = shooting(&ol, vec![0.0; ol.dim()], SHOOTING_METHOD, &st).unwrap();
+    // argmin's L-BFGS on the same problem meets them too.
+    let ar = shooting(&ol, vec![0.0; ol.dim()], Method::Lbfgs, &st).unwrap();
+    assert!(((ar.cost - tr.cost) / tr.cost).abs() < 1e-6, "argmin {} vs {}", ar.cost, tr.cost);
     assert!(tr.max_dynamics_violation < 1e-9, "{}", tr.max_dynamics_violation);
     assert!(
         ((tr.cost - sh.cost) / tr.cost).abs() < 1e-6,
@@ -91,4 +95,39 @@ fn transcription_and_shooting_reach_the_same_optimum() {
     let warm = t.gauss_newton_relaxation(&ol).unwrap();
     let tr2 = transcription(&t, &ol, warm, &TranscriptionSettings::default()).unwrap();
     assert!(((tr2.cost - tr.cost) / tr.cost).abs() < 1e-6);
+}
+
+#[test]
+fn riccati_coordinates_give_the_same_inputs_and_a_checked_gradient() {
+    for step in [0.01, 0.05] {
+        let s = ivc(step);
+        let plain = s.open_loop(0).unwrap();
+        let ric = s.open_loop(0).unwrap().with_riccati_coordinates(s.riccati_coordinates().unwrap());
+        let u: Vec<f64> = (0..ric.dim()).map(|i| 0.05 * (((i * 7919) % 23) as f64 - 11.0) / 11.0).collect();
+        // The parameters of u produce u again and cost what u costs in the plain open loop.
+        let w = ric.params_of(&u).unwrap();
+        let back = ric.solution(&w);
+        let worst = back.inputs.data.iter().zip(&u).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-12, "h = {step}: round trip off by {worst}");
+        let (a, b) = (ric.cost(&w), plain.cost(&u));
+        assert!(((a - b) / b).abs() < 1e-12, "h = {step}: {a} vs {b}");
+        let idx: Vec<usize> = (0..ric.dim()).step_by(97).collect();
+        let c = gradient_check(&ric, &w, Some(&idx), 1e-3);
+        assert!(c.normwise < 1e-6 && c.entrywise < 1e-6, "h = {step}: {c:?}");
+        // Without the rigidity terms J is e0'P0 e0 + |w|^2: its gradient at w is 2 w.
+        let mut lq = ivc(step);
+        lq.weights.rigidity.iter_mut().for_each(|q| *q = 0.0);
+        let ric = lq.open_loop(0).unwrap().with_riccati_coordinates(lq.riccati_coordinates().unwrap());
+        let mut g = vec![0.0; w.len()];
+        let j = ric.cost_and_gradient(&w, &mut g);
+        let j0 = ric.cost(&vec![0.0; w.len()]);
+        let ww: f64 = w.iter().map(|v| v * v).sum();
+        assert!(
+            ((j - j0 - ww) / ww).abs() < 1e-10,
+            "h = {step}: J(w) - J(0) = {} vs |w|^2 = {ww}",
+            j - j0
+        );
+        let off = g.iter().zip(&w).map(|(gi, wi)| (gi - 2.0 * wi).abs()).fold(0.0, f64::max);
+        assert!(off < 1e-10, "h = {step}: gradient differs from 2 w by {off}");
+    }
 }

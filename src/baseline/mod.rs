@@ -8,7 +8,7 @@ mod shooting;
 mod transcription;
 
 pub use relaxation::{dare, fitted_gain, lqr_gain};
-pub use shooting::shooting;
+pub use shooting::{shooting, shooting_settings, SHOOTING_METHOD};
 pub use transcription::{transcription, Transcription, TranscriptionSettings};
 
 use crate::linalg::ColMat;

@@ -1,13 +1,29 @@
-//! Single shooting: argmin's L-BFGS over the input sequence with the adjoint gradient.
+//! Single shooting: L-BFGS over the input sequence with the adjoint gradient (the
+//! analogue of the paper's fminunc), by default our in-place L-BFGS; argmin's `LBFGS`
+//! takes the same problem (`method = Method::Lbfgs`).
 
 use super::{OpenLoopMethod, OpenLoopResult};
 use crate::error::Result;
 use crate::objective::{Objective, OpenLoop};
-use crate::solvers::{minimize, Method, Settings};
+use crate::solvers::{minimize, Method, Settings, StopRule};
 
-/// Minimises `J_h` over the inputs from `initial` (`nu (steps+1)` entries) with L-BFGS.
-pub fn shooting(problem: &OpenLoop, initial: Vec<f64>, settings: &Settings) -> Result<OpenLoopResult> {
-    let out = minimize(problem, Method::Lbfgs, initial, settings, &mut |_| {})?;
+/// The default method of single shooting: at 36 018 parameters (IV-C) argmin's L-BFGS
+/// spends more time copying vectors than evaluating `J_h` (see [`crate::solvers::InPlaceLbfgs`]).
+pub const SHOOTING_METHOD: Method = Method::LbfgsInPlace;
+
+/// The default stopping rule of single shooting: `|dJ| / |J| < 1e-10`, at most 20 000
+/// iterations, memory 5. On IV-C this ends within 1e-8 (relative) of the optimum that
+/// the transcription's Newton-type SQP finds; memory 5 reaches it in as many iterations
+/// as 10 with half the two-loop work.
+pub fn shooting_settings() -> Result<Settings> {
+    Settings::new(StopRule::Rel, 1e-10)?.with_max_iter(20_000)?.with_memory(5)
+}
+
+/// Minimises `J_h` from the input sequence `initial` (`nu (steps+1)` entries) with
+/// `method` over the problem's parameters (the inputs, or the Riccati coordinates when
+/// the problem has [`OpenLoop::with_riccati_coordinates`]); the result holds the inputs.
+pub fn shooting(problem: &OpenLoop, initial: Vec<f64>, method: Method, settings: &Settings) -> Result<OpenLoopResult> {
+    let out = minimize(problem, method, problem.params_of(&initial)?, settings, &mut |_| {})?;
     let sol = problem.solution(&out.params);
     Ok(OpenLoopResult {
         method: OpenLoopMethod::Shooting,

@@ -1,10 +1,10 @@
 //! `trajbench openloop`: the optimised open-loop input of one start (paper IV-C).
 
 use super::{json_num, num, Format};
-use crate::baseline::{shooting, transcription, OpenLoopMethod, OpenLoopResult, Transcription, TranscriptionSettings};
+use crate::baseline::{shooting, shooting_settings, transcription, OpenLoopMethod, OpenLoopResult, Transcription, TranscriptionSettings};
 use crate::error::{Error, Result};
 use crate::scenario::{gain_file, Scenario, StopRule};
-use crate::solvers::Settings;
+use crate::solvers::{Method, Settings};
 use clap::Args;
 use std::path::{Path, PathBuf};
 
@@ -21,15 +21,23 @@ pub struct OpenLoopArgs {
     /// zero | relaxation (the Gauss-Newton QP at the start formation, solved by Clarabel).
     #[arg(long, default_value = "zero")]
     pub init: String,
-    /// Relative cost-change tolerance.
-    #[arg(long, default_value_t = 1e-12)]
-    pub tol: f64,
+    /// Relative cost-change tolerance [default: 1e-12 for transcription, 1e-10 for shooting].
+    #[arg(long)]
+    pub tol: Option<f64>,
     /// Iteration limit.
     #[arg(long, default_value_t = 20_000)]
     pub max_iter: u64,
     /// L-BFGS memory (shooting).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 5)]
     pub memory: usize,
+    /// Shooting solver: lbfgs-inplace (ours) | lbfgs (argmin's) | sd | bb.
+    #[arg(long, default_value = "lbfgs-inplace")]
+    pub solver: String,
+    /// Shooting parameters: inputs (the input sequence itself, like the paper's fminunc) |
+    /// riccati (the Riccati coordinates of Q, R, S, in which the quadratic part of J is
+    /// |w|^2: same optimum, fewer iterations, each dearer).
+    #[arg(long, default_value = "inputs")]
+    pub coordinates: String,
     /// Output folder for inputs.csv, trajectory.csv and summary.json; default runs/PROBLEM-openloop-METHOD.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -38,15 +46,12 @@ pub struct OpenLoopArgs {
 }
 
 /// Runs one open-loop method from zero or the relaxation.
-pub fn solve(
-    s: &Scenario,
-    method: OpenLoopMethod,
-    start: usize,
-    init: &str,
-    tol: f64,
-    max_iter: u64,
-    memory: usize,
-) -> Result<OpenLoopResult> {
+pub fn solve(s: &Scenario, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<OpenLoopResult> {
+    let default_tol = match method {
+        OpenLoopMethod::Transcription => 1e-12,
+        OpenLoopMethod::Shooting => shooting_settings()?.tolerance,
+    };
+    let (start, init, tol, max_iter) = (a.start, a.init.as_str(), a.tol.unwrap_or(default_tol), a.max_iter);
     if !(tol.is_finite() && tol > 0.0) {
         return Err(Error::invalid(
             "command line",
@@ -82,10 +87,32 @@ pub fn solve(
         OpenLoopMethod::Shooting => {
             let st = Settings::new(StopRule::Rel, tol)?
                 .with_max_iter(max_iter)?
-                .with_memory(memory)
+                .with_memory(a.memory)
                 .map_err(|_| Error::invalid("command line", "--memory", "expected at least 1"))?;
+            let objective = match a.coordinates.as_str() {
+                "riccati" => objective.with_riccati_coordinates(s.riccati_coordinates()?),
+                "inputs" => objective,
+                other => {
+                    return Err(Error::invalid(
+                        "command line",
+                        "--coordinates",
+                        format!("expected `riccati` or `inputs`, found `{other}`"),
+                    ))
+                }
+            };
+            let solver = match a.solver.parse::<Method>() {
+                Ok(m @ (Method::LbfgsInPlace | Method::Lbfgs | Method::Sd | Method::Bb)) => m,
+                // Dense BFGS would store a 36 018 x 36 018 matrix.
+                _ => {
+                    return Err(Error::invalid(
+                        "command line",
+                        "--solver",
+                        format!("expected `lbfgs-inplace`, `lbfgs`, `sd` or `bb`, found `{}`", a.solver),
+                    ))
+                }
+            };
             super::install_interrupt_handler();
-            shooting(&objective, initial, &st)
+            shooting(&objective, initial, solver, &st)
         }
         OpenLoopMethod::Transcription => {
             let st = TranscriptionSettings {
@@ -101,7 +128,7 @@ pub fn solve(
 pub fn run(a: &OpenLoopArgs) -> Result<()> {
     let s = Scenario::load(&a.problem)?;
     let method: OpenLoopMethod = a.method.parse().map_err(|m| Error::invalid("command line", "--method", m))?;
-    let r = solve(&s, method, a.start, &a.init, a.tol, a.max_iter, a.memory)?;
+    let r = solve(&s, method, a)?;
     let out = a
         .out
         .clone()
@@ -165,5 +192,10 @@ pub(crate) fn write_outputs(s: &Scenario, r: &OpenLoopResult, out: &Path) -> Res
         text
     };
     gain_file::write_atomic(&out.join("inputs.csv"), table(&r.inputs, "u").as_bytes())?;
-    gain_file::write_atomic(&out.join("trajectory.csv"), table(&r.states, "x").as_bytes())
+    gain_file::write_atomic(&out.join("trajectory.csv"), table(&r.states, "x").as_bytes())?;
+    let mut log = String::from("iteration,cost,seconds\n");
+    for (i, c, t) in &r.log {
+        log.push_str(&format!("{i},{c:?},{t:?}\n"));
+    }
+    gain_file::write_atomic(&out.join("log.csv"), log.as_bytes())
 }

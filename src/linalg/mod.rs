@@ -93,6 +93,28 @@ pub fn gemm(dst: MatMut<'_, f64>, accumulate: bool, lhs: MatRef<'_, f64>, rhs: M
     faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, Par::Seq);
 }
 
+/// `y += alpha * A x` for the column-major `A` (`y.len() x x.len()`): one axpy per
+/// column, for the small per-step products that do not batch over time.
+#[inline]
+pub fn matvec_add(y: &mut [f64], a: &[f64], x: &[f64], alpha: f64) {
+    debug_assert_eq!(a.len(), y.len() * x.len());
+    for (col, &xj) in a.chunks_exact(y.len()).zip(x) {
+        let s = alpha * xj;
+        for (yi, aij) in y.iter_mut().zip(col) {
+            *yi += s * aij;
+        }
+    }
+}
+
+/// `y += alpha * A' x` for the column-major `A` (`x.len() x y.len()`): one dot per column.
+#[inline]
+pub fn matvec_t_add(y: &mut [f64], a: &[f64], x: &[f64], alpha: f64) {
+    debug_assert_eq!(a.len(), y.len() * x.len());
+    for (yj, col) in y.iter_mut().zip(a.chunks_exact(x.len())) {
+        *yj += alpha * col.iter().zip(x).map(|(p, q)| p * q).sum::<f64>();
+    }
+}
+
 /// A column-major view of `cols` columns of height `rows` starting at column `first`.
 #[inline]
 pub fn columns(data: &[f64], rows: usize, first: usize, cols: usize) -> MatRef<'_, f64> {

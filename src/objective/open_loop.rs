@@ -4,15 +4,17 @@
 use super::Objective;
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::rollout::{Evaluation, Rollout, Workspace};
+use crate::rollout::{Evaluation, RiccatiCoordinates, Rollout, Workspace};
 use std::sync::Mutex;
 
 /// `J_h` of a free input sequence from one start. Parameters are the inputs,
-/// column-major `nu x (steps+1)` (all of `u_0`, then `u_1`, ...).
+/// column-major `nu x (steps+1)` (all of `u_0`, then `u_1`, ...), or, with
+/// [`OpenLoop::with_riccati_coordinates`], the `w` of [`RiccatiCoordinates`].
 #[derive(Debug)]
 pub struct OpenLoop {
     rollout: Rollout,
     start: Vec<f64>,
+    coordinates: Option<RiccatiCoordinates>,
     pool: Mutex<Vec<Workspace>>,
 }
 
@@ -38,8 +40,39 @@ impl OpenLoop {
         Ok(OpenLoop {
             rollout,
             start,
+            coordinates: None,
             pool: Mutex::new(Vec::new()),
         })
+    }
+
+    /// Parametrises the inputs by the Riccati coordinates of the problem's quadratic
+    /// terms (`c` built for this rollout): the same minima, and single shooting needs
+    /// far fewer iterations because the quadratic part of `J_h` becomes `|w|^2`.
+    pub fn with_riccati_coordinates(mut self, c: RiccatiCoordinates) -> Self {
+        self.coordinates = Some(c);
+        self
+    }
+
+    /// The Riccati coordinates, if the parameters are in them.
+    pub fn coordinates(&self) -> Option<&RiccatiCoordinates> {
+        self.coordinates.as_ref()
+    }
+
+    /// The parameters that produce the input sequence `inputs` (the inputs themselves
+    /// without coordinates).
+    pub fn params_of(&self, inputs: &[f64]) -> Result<Vec<f64>> {
+        match &self.coordinates {
+            None => Ok(inputs.to_vec()),
+            Some(c) => self.rollout.riccati_params(c, inputs, &self.start),
+        }
+    }
+
+    /// The input sequence the parameters `p` produce (inverse of [`OpenLoop::params_of`]).
+    pub fn inputs_of(&self, p: &[f64]) -> Vec<f64> {
+        match &self.coordinates {
+            None => p.to_vec(),
+            Some(c) => self.rollout.riccati_inputs(c, p, &self.start),
+        }
     }
 
     pub fn rollout(&self) -> &Rollout {
@@ -69,9 +102,16 @@ impl OpenLoop {
         r
     }
 
-    /// Cost parts of an input sequence.
+    fn run(&self, p: &[f64], ws: &mut Workspace, grad: Option<&mut [f64]>) -> Evaluation {
+        match &self.coordinates {
+            None => self.rollout.run_open_loop(p, &self.start, ws, grad),
+            Some(c) => self.rollout.run_riccati(c, p, &self.start, ws, grad),
+        }
+    }
+
+    /// Cost parts of the parameters `p`.
     pub fn evaluate(&self, p: &[f64]) -> Evaluation {
-        self.with_workspace(|ws| self.rollout.run_open_loop(p, &self.start, ws, None))
+        self.with_workspace(|ws| self.run(p, ws, None))
     }
 }
 
@@ -87,18 +127,20 @@ impl Objective for OpenLoop {
     }
 
     fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
-        self.with_workspace(|ws| self.rollout.run_open_loop(p, &self.start, ws, Some(grad)).total)
+        self.with_workspace(|ws| self.run(p, ws, Some(grad)).total)
     }
 
+    /// The input sequence (not the feedforward), its states and cost parts.
     fn solution(&self, p: &[f64]) -> OpenLoopSolution {
+        let inputs = self.inputs_of(p);
         OpenLoopSolution {
+            states: self.rollout.open_loop_states(&inputs, &self.start),
+            evaluation: self.evaluate(p),
             inputs: ColMat {
                 rows: self.rollout.nu(),
                 cols: self.points(),
-                data: p.to_vec(),
+                data: inputs,
             },
-            states: self.rollout.open_loop_states(p, &self.start),
-            evaluation: self.evaluate(p),
         }
     }
 }

@@ -2,7 +2,9 @@
 //! from its warm start, as `compare.csv` and `compare.md`.
 
 use super::Baselines;
-use crate::baseline::{fitted_gain, lqr_gain, shooting, transcription, Transcription, TranscriptionSettings};
+use crate::baseline::{
+    fitted_gain, lqr_gain, shooting, shooting_settings, transcription, Transcription, TranscriptionSettings, SHOOTING_METHOD,
+};
 use crate::error::Result;
 use crate::linalg::ColMat;
 use crate::scenario::Scenario;
@@ -97,7 +99,7 @@ fn run_task(s: &Scenario, start: usize, st: &Settings, task: Task) -> Result<Com
             let warm = t0.elapsed().as_secs_f64();
             let r = match task {
                 Task::Transcription(_) => transcription(&t, &ol, u0, &TranscriptionSettings::default())?,
-                _ => shooting(&ol, u0, &Settings::new(StopRule::Rel, 1e-12)?.with_max_iter(20_000)?)?,
+                _ => shooting(&ol, u0, SHOOTING_METHOD, &shooting_settings()?)?,
             };
             Ok(CompareRow {
                 kind: "open loop",

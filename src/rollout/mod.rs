@@ -17,10 +17,13 @@
 //! evaluation allocates nothing per time step (and nothing at all once warmed up).
 
 mod open_loop;
+mod riccati;
+
+pub use riccati::RiccatiCoordinates;
 
 use crate::cost::Entry;
 use crate::cost::{CostSum, Horizon, Stage};
-use crate::linalg::{columns, columns_mut, gemm, propagate_adjoint, propagate_forward, ColMat, PaddedMat};
+use crate::linalg::{columns, columns_mut, gemm, matvec_add, propagate_adjoint, propagate_forward, ColMat, PaddedMat};
 use crate::model::Discrete;
 
 /// Everything a rollout needs: the sampled plant, the goal, the cost and the horizon.
@@ -302,16 +305,8 @@ impl Rollout {
                 }
             }
             next.fill(0.0);
-            for (col, &v) in self.plant.ad.data.chunks_exact(nx).zip(&e) {
-                for (o, a) in next.iter_mut().zip(col) {
-                    *o += a * v;
-                }
-            }
-            for (col, &v) in self.plant.bd.data.chunks_exact(nx).zip(&applied) {
-                for (o, b) in next.iter_mut().zip(col) {
-                    *o += b * v;
-                }
-            }
+            matvec_add(&mut next, &self.plant.ad.data, &e, 1.0);
+            matvec_add(&mut next, &self.plant.bd.data, &applied, 1.0);
             std::mem::swap(&mut e, &mut next);
         }
         Trajectory { states, inputs }

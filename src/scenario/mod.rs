@@ -465,6 +465,13 @@ impl Scenario {
         crate::objective::OpenLoop::new(self.rollout()?, self.start_state(s))
     }
 
+    /// The Riccati coordinates of the quadratic terms (`Q`, `R`, `S`) over this
+    /// problem's horizon: the parametrisation single shooting uses by default.
+    pub fn riccati_coordinates(&self) -> Result<crate::rollout::RiccatiCoordinates> {
+        let w = &self.weights;
+        crate::rollout::RiccatiCoordinates::new(&self.rollout()?, &w.state.to_dense(), &w.input.to_dense(), &w.terminal.to_dense())
+    }
+
     /// The initial gain named by the file.
     pub fn initial_gain(&self) -> Result<ColMat> {
         match &self.synthesis.initial_gain {

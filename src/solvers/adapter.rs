@@ -53,20 +53,25 @@ pub(crate) struct Evaluations {
 }
 
 impl Evaluations {
-    /// Evaluates at `p` unless `p` is the last point evaluated.
+    /// Evaluates at `p` unless `p` is the last point evaluated (reusing the last
+    /// point's buffers: no allocation once warmed up).
     fn ensure<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) {
-        if let Some((q, _, _)) = self.last.borrow().as_ref() {
-            if q.as_slice() == p {
+        let mut last = self.last.borrow_mut();
+        let (mut q, mut g) = match last.take() {
+            Some((q, c, g)) if q.as_slice() == p => {
+                *last = Some((q, c, g));
                 return;
             }
-        }
-        let mut g = vec![0.0; p.len()];
+            Some((q, _, g)) if q.len() == p.len() => (q, g),
+            _ => (vec![0.0; p.len()], vec![0.0; p.len()]),
+        };
+        q.copy_from_slice(p);
         let c = obj.cost_and_gradient(p, &mut g);
         self.count.set(self.count.get() + 1);
         if !c.is_finite() {
             self.diverged.set(self.diverged.get() + 1);
         }
-        *self.last.borrow_mut() = Some((p.to_vec(), c, g));
+        *last = Some((q, c, g));
     }
 
     /// Cost at `p` (`+inf` when diverged).

@@ -27,8 +27,7 @@
 
 use super::dot;
 use crate::error::{Error, Result};
-use argmin::core::{CostFunction, Executor, Gradient, IterState, LineSearch, Problem, Solver, State as _, TerminationReason, KV};
-use argmin::solver::linesearch::MoreThuenteLineSearch;
+use argmin::core::{CostFunction, Gradient, IterState, Problem, Solver, State as _, TerminationReason, KV};
 
 type State = IterState<Vec<f64>, Vec<f64>, (), (), (), f64>;
 
@@ -172,33 +171,9 @@ where
             d = self.direction(&g);
             notes.push("not a descent direction: D reset to the scaled identity".to_string());
         }
-        let mut ls = MoreThuenteLineSearch::new().with_c(self.wolfe.0, self.wolfe.1)?;
-        ls.search_direction(d);
-        ls.initial_step_length(1.0)?;
-        let inner = problem
-            .take_problem()
-            .ok_or_else(|| argmin::core::Error::msg("BFGS: problem taken"))?;
-        let result = Executor::new(inner, ls)
-            .configure(|c| c.param(x.clone()).gradient(g.clone()).cost(cost))
-            .ctrlc(false)
-            .run();
-        let mut ls_state = match result {
-            Ok(r) => {
-                problem.consume_problem(r.problem);
-                r.state
-            }
-            Err(e) => {
-                // The problem went down with the executor; nothing to give back, so stop here.
-                let why = format!("line search: {e}");
-                return Ok((state.param(x).gradient(g).terminate_with(TerminationReason::SolverExit(why)), None));
-            }
-        };
-        let x1 = ls_state
-            .take_param()
-            .ok_or_else(|| argmin::core::Error::msg("BFGS: line search returned no point"))?;
-        let g1 = match ls_state.take_gradient() {
-            Some(g1) => g1,
-            None => problem.gradient(&x1)?,
+        let (x1, cost1, g1) = match super::wolfe_step(problem, (&x, cost, &g), d, self.wolfe, "BFGS")? {
+            Ok(step) => step,
+            Err(why) => return Ok((state.param(x).gradient(g).terminate_with(TerminationReason::SolverExit(why)), None)),
         };
         let s: Vec<f64> = x1.iter().zip(&x).map(|(a, b)| a - b).collect();
         let y: Vec<f64> = g1.iter().zip(&g).map(|(a, b)| a - b).collect();
@@ -206,7 +181,7 @@ where
             notes.push("update skipped: y's <= 0".to_string());
         }
         let kv = argmin::kv!("note" => notes.join("; "););
-        Ok((state.param(x1).cost(ls_state.cost).gradient(g1), Some(kv)))
+        Ok((state.param(x1).cost(cost1).gradient(g1), Some(kv)))
     }
 }
 

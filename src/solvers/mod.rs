@@ -6,19 +6,23 @@
 //! [`Monitor`](monitor) that applies the stopping rules of spec §6, writes one
 //! [`Record`] per iteration, counts evaluations and turns argmin's line-search failures
 //! into a logged recovery (quasi-Newton memory reset) or a [`Termination`] value.
-//! Two methods are argmin's own (`SteepestDescent`, `LBFGS`); two are ours, written as
-//! argmin solvers: [`BarzilaiBorwein`] (argmin has none) and [`Bfgs`] (argmin's dense
-//! BFGS multiplies n x n matrices each iteration, O(n^3); ours updates in O(n^2)).
+//! Two methods are argmin's own (`SteepestDescent`, `LBFGS`); three are ours, written as
+//! argmin solvers: [`BarzilaiBorwein`] (argmin has none), [`Bfgs`] (argmin's dense
+//! BFGS multiplies n x n matrices each iteration, O(n^3); ours updates in O(n^2)) and
+//! [`InPlaceLbfgs`] (argmin's L-BFGS copies a vector per vector operation, which at
+//! 36 018 parameters costs more than the evaluation).
 
 mod adapter;
 mod bb;
 mod bfgs;
+mod lbfgs;
 mod monitor;
 mod settings;
 
 pub use adapter::DIVERGED_COST;
 pub use bb::BarzilaiBorwein;
 pub use bfgs::Bfgs;
+pub use lbfgs::InPlaceLbfgs;
 pub use settings::{LineSearch, Method, Settings, StopRule};
 
 use crate::error::Result;
@@ -166,6 +170,10 @@ pub fn minimize<O: Objective + ?Sized>(
             sink,
             started,
         ),
+        (Method::LbfgsInPlace, _) => {
+            let l = InPlaceLbfgs::new(s.memory)?.with_wolfe(s.wolfe.0, s.wolfe.1)?;
+            run(problem, l, None, x0, s, &evals, sink, started)
+        }
         (Method::Lbfgs, LineSearch::MoreThuente) => {
             let ls = more_thuente(s)?;
             let fresh = move || lbfgs(ls.clone(), s.memory);
@@ -240,6 +248,51 @@ where
         None => problem.gradient(&x)?,
     };
     Ok((x, cost, grad))
+}
+
+/// The accepted point of a line search, or why there is none.
+type Step = std::result::Result<(Vec<f64>, f64, Vec<f64>), String>;
+
+/// One More-Thuente line search of our quasi-Newton solvers from `x` (cost `cost`,
+/// gradient `g`) along `d`, trial step 1: the new point, its cost and gradient, or
+/// (`Err`) why the search failed, in which case the problem went down with argmin's
+/// executor and the caller must stop.
+fn wolfe_step<O>(
+    problem: &mut argmin::core::Problem<O>,
+    (x, cost, g): (&[f64], f64, &[f64]),
+    d: Vec<f64>,
+    wolfe: (f64, f64),
+    solver: &str,
+) -> std::result::Result<Step, argmin::core::Error>
+where
+    O: argmin::core::CostFunction<Param = Vec<f64>, Output = f64> + argmin::core::Gradient<Param = Vec<f64>, Gradient = Vec<f64>>,
+{
+    use argmin::core::LineSearch;
+    let mut ls = MoreThuenteLineSearch::new().with_c(wolfe.0, wolfe.1)?;
+    ls.search_direction(d);
+    ls.initial_step_length(1.0)?;
+    let inner = problem
+        .take_problem()
+        .ok_or_else(|| argmin::core::Error::msg(format!("{solver}: problem taken")))?;
+    let result = Executor::new(inner, ls)
+        .configure(|c| c.param(x.to_vec()).gradient(g.to_vec()).cost(cost))
+        .ctrlc(false)
+        .run();
+    let mut ls_state = match result {
+        Ok(r) => {
+            problem.consume_problem(r.problem);
+            r.state
+        }
+        Err(e) => return Ok(Err(format!("line search: {e}"))),
+    };
+    let x1 = ls_state
+        .take_param()
+        .ok_or_else(|| argmin::core::Error::msg(format!("{solver}: line search returned no point")))?;
+    let g1 = match ls_state.take_gradient() {
+        Some(g1) => g1,
+        None => problem.gradient(&x1)?,
+    };
+    Ok(Ok((x1, ls_state.cost, g1)))
 }
 
 #[cfg(test)]

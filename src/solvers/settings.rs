@@ -48,10 +48,16 @@ pub enum Method {
     Lbfgs,
     /// Dense BFGS, the paper's Alg. 2.
     Bfgs,
+    /// Our L-BFGS: the same iteration with an allocation-free two-loop recursion
+    /// (for long parameter vectors, e.g. single shooting).
+    LbfgsInPlace,
 }
 
 impl Method {
+    /// The paper's and argmin's methods (the ones the reports compare).
     pub const ALL: [Method; 4] = [Method::Bb, Method::Sd, Method::Lbfgs, Method::Bfgs];
+    /// Every method.
+    pub const EVERY: [Method; 5] = [Method::Bb, Method::Sd, Method::Lbfgs, Method::Bfgs, Method::LbfgsInPlace];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -59,6 +65,7 @@ impl Method {
             Method::Sd => "sd",
             Method::Lbfgs => "lbfgs",
             Method::Bfgs => "bfgs",
+            Method::LbfgsInPlace => "lbfgs-inplace",
         }
     }
 }
@@ -72,10 +79,10 @@ impl std::fmt::Display for Method {
 impl std::str::FromStr for Method {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        Method::ALL
+        Method::EVERY
             .into_iter()
             .find(|m| m.name() == s)
-            .ok_or_else(|| format!("expected one of bb, sd, lbfgs, bfgs, found `{s}`"))
+            .ok_or_else(|| format!("expected one of bb, sd, lbfgs, bfgs, lbfgs-inplace, found `{s}`"))
     }
 }
 

@@ -103,7 +103,7 @@ fn run<O: Objective>(obj: &O, m: Method, x0: Vec<f64>, s: &Settings) -> Outcome 
 #[test]
 fn every_method_finds_the_minimiser_of_a_quadratic() {
     let q = Quadratic::new(8, f64::INFINITY);
-    for m in Method::ALL {
+    for m in Method::EVERY {
         for ls in [LineSearch::MoreThuente, LineSearch::HagerZhang] {
             let out = run(&q, m, vec![2.0; 8], &tight().with_line_search(ls));
             assert_eq!(out.termination, Termination::GradientNorm, "{m} {ls:?}: {out:?}");
@@ -126,8 +126,22 @@ fn quasi_newton_methods_need_few_iterations_on_a_quadratic() {
 }
 
 #[test]
+fn in_place_lbfgs_iterates_like_argmins() {
+    // The same algorithm (N&W 7.5, More-Thuente): similar iteration counts on an
+    // ill-conditioned quadratic, both far below steepest descent.
+    let q = Quadratic::new(40, f64::INFINITY);
+    let s = tight().with_memory(5).unwrap();
+    let ours = run(&q, Method::LbfgsInPlace, vec![2.0; 40], &s);
+    let theirs = run(&q, Method::Lbfgs, vec![2.0; 40], &s);
+    let sd = run(&q, Method::Sd, vec![2.0; 40], &s);
+    let (a, b) = (ours.iterations as f64, theirs.iterations as f64);
+    assert!((a - b).abs() <= 0.25 * b + 3.0, "ours {a} vs argmin {b}");
+    assert!(a < 0.5 * sd.iterations as f64, "ours {a} vs steepest descent {}", sd.iterations);
+}
+
+#[test]
 fn every_method_solves_rosenbrock() {
-    for m in Method::ALL {
+    for m in Method::EVERY {
         let out = run(&Rosenbrock, m, vec![-1.2, 1.0], &tight().with_gradient_tolerance(1e-7).unwrap());
         assert_eq!(out.termination, Termination::GradientNorm, "{m}: {out:?}");
         assert!(
@@ -142,7 +156,7 @@ fn every_method_solves_rosenbrock() {
 fn diverging_trials_are_rejected_and_counted() {
     // The minimiser sits inside the ball, the start near its edge: long first steps land outside.
     let q = Quadratic::new(4, 3.0);
-    for m in Method::ALL {
+    for m in Method::EVERY {
         let s = tight();
         let s = Settings {
             barzilai_borwein: BarzilaiBorwein::new().with_first_step(50.0).unwrap(),
@@ -165,7 +179,7 @@ fn diverging_trials_are_rejected_and_counted() {
 #[test]
 fn stopping_rules_do_what_they_say() {
     let q = Quadratic::new(6, f64::INFINITY);
-    for m in Method::ALL {
+    for m in Method::EVERY {
         let abs = run(&q, m, vec![2.0; 6], &Settings::new(StopRule::Abs, 1e-3).unwrap());
         assert_eq!(abs.termination, Termination::CostChange, "{m}");
         let last = &abs.log[abs.log.len() - 1];
@@ -210,6 +224,7 @@ fn settings_reject_bad_values() {
         .unwrap_err()
         .contains("expected one of bb, sd, lbfgs, bfgs"));
     assert_eq!("lbfgs".parse::<Method>(), Ok(Method::Lbfgs));
+    assert_eq!("lbfgs-inplace".parse::<Method>(), Ok(Method::LbfgsInPlace));
     let q = Quadratic::new(3, f64::INFINITY);
     assert!(minimize(&q, Method::Bb, vec![0.0; 2], &s, &mut |_| {}).is_err());
 }

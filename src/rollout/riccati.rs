@@ -1,0 +1,207 @@
+//! Riccati coordinates for the open-loop input sequence: a linear change of variables,
+//! computed once per problem, under which the quadratic part of `J_h` is `|w|^2`.
+//!
+//! What it does: the finite-horizon Riccati recursion of the LQ part of `J_h` (stage
+//! weights `c_k Q`, `c_k R` with the trapezoid `c_k`, terminal `S`),
+//!
+//! ```text
+//! P_N = S + c_N Q,   H_k = c_k R + Bd' P_{k+1} Bd,   K_k = H_k^-1 Bd' P_{k+1} Ad,
+//! P_k = c_k Q + Ad' P_{k+1} (Ad - Bd K_k)          (k = N-1 .. 0;  H_N = c_N R, K_N = 0),
+//! ```
+//!
+//! gives `J_LQ(u) = e_0' P_0 e_0 + sum_k (u_k + K_k e_k)' H_k (u_k + K_k e_k)` (completing
+//! the square). With `H_k = L_k L_k'` and the new parameters `w_k = L_k' (u_k + K_k e_k)`,
+//!
+//! ```text
+//! u_k = C_k w_k - K_k e_k,  C_k = L_k^-T,   e_{k+1} = Ad e_k + Bd u_k,
+//! ```
+//!
+//! the LQ part is `const + |w|^2`: its Hessian is `2 I`, and only the non-quadratic
+//! terms (rigidity) are left for the quasi-Newton method to learn. The map `u <-> w` is
+//! a bijection, so the minima are the same input sequences. The gradient is the
+//! discrete adjoint of the time-varying closed loop:
+//!
+//! ```text
+//! g_k = gu_k + Bd' lambda_{k+1},  lambda_k = gx_k + Ad' lambda_{k+1} - K_k' g_k,  dJ/dw_k = C_k' g_k.
+//! ```
+//!
+//! Requirements: `R` positive definite (so every `H_k` is); `Q`, `S` positive semidefinite.
+//!
+//! Reference: the preconditioning is the one behind Riccati-based interior-point and
+//! DDP methods for optimal control, e.g. C. V. Rao, S. J. Wright, J. B. Rawlings,
+//! Application of interior-point methods to model predictive control, J. Optim. Theory
+//! Appl. 99 (1998) 723-757 (the Riccati factorisation of the KKT system).
+
+use super::{Evaluation, Rollout, Workspace};
+use crate::error::{Error, Result};
+use crate::linalg::{matvec_add, matvec_t_add, ColMat};
+use nalgebra::DMatrix;
+
+/// The time-varying gains `K_k` and scalings `C_k` of the Riccati coordinates.
+#[derive(Clone, Debug)]
+pub struct RiccatiCoordinates {
+    nx: usize,
+    nu: usize,
+    steps: usize,
+    /// `K_k` (`nu x nx`, column-major) for k = 0..steps-1.
+    gains: Vec<f64>,
+    /// `C_k` (`nu x nu`, column-major) for k = 0..=steps.
+    scales: Vec<f64>,
+}
+
+impl RiccatiCoordinates {
+    /// The coordinates of `rollout`'s horizon for the weights `q`, `r`, `s` of its
+    /// quadratic terms (`nx x nx`, `nu x nu`, `nx x nx`).
+    pub fn new(rollout: &Rollout, q: &ColMat, r: &ColMat, s: &ColMat) -> Result<Self> {
+        let (nx, nu, steps, h) = (rollout.nx(), rollout.nu(), rollout.steps, rollout.plant.step);
+        for (name, m, n) in [("Q", q, nx), ("R", r, nu), ("S", s, nx)] {
+            if (m.rows, m.cols) != (n, n) {
+                return Err(Error::shape(
+                    &format!("Riccati coordinates: {name}"),
+                    format!("{n} x {n}"),
+                    format!("{} x {}", m.rows, m.cols),
+                ));
+            }
+        }
+        let (ad, bd) = (rollout.plant.ad.to_nalgebra(), rollout.plant.bd.to_nalgebra());
+        let (q, r) = (q.to_nalgebra(), r.to_nalgebra());
+        let weight = |k: usize| if k == 0 || k == steps { 0.5 * h } else { h };
+        let mut gains = vec![0.0; nu * nx * steps];
+        let mut scales = vec![0.0; nu * nu * (steps + 1)];
+        let mut scale_of = |k: usize, hk: DMatrix<f64>| -> Result<nalgebra::Cholesky<f64, nalgebra::Dyn>> {
+            let chol = hk.cholesky().ok_or_else(|| {
+                Error::Solver(format!(
+                    "Riccati coordinates: R + Bd'P Bd is not positive definite at step {k} (is R?)"
+                ))
+            })?;
+            // C_k = L^-T: solve L' C = I.
+            let c = chol
+                .l()
+                .transpose()
+                .solve_upper_triangular(&DMatrix::identity(nu, nu))
+                .ok_or_else(|| Error::Solver(format!("Riccati coordinates: singular factor at step {k}")))?;
+            scales[k * nu * nu..(k + 1) * nu * nu].copy_from_slice(c.as_slice());
+            Ok(chol)
+        };
+        scale_of(steps, &r * weight(steps))?;
+        let mut p = s.to_nalgebra() + &q * weight(steps);
+        for k in (0..steps).rev() {
+            let pb = &p * &bd;
+            let bpa = pb.transpose() * &ad;
+            let hk = &r * weight(k) + bd.transpose() * &pb;
+            let chol = scale_of(k, (&hk + hk.transpose()) * 0.5)?;
+            let kk = chol.solve(&bpa);
+            gains[k * nu * nx..(k + 1) * nu * nx].copy_from_slice(kk.as_slice());
+            let next = &q * weight(k) + ad.transpose() * &p * &ad - bpa.transpose() * &kk;
+            p = (&next + next.transpose()) * 0.5;
+        }
+        Ok(RiccatiCoordinates {
+            nx,
+            nu,
+            steps,
+            gains,
+            scales,
+        })
+    }
+
+    fn gain(&self, k: usize) -> &[f64] {
+        &self.gains[k * self.nu * self.nx..(k + 1) * self.nu * self.nx]
+    }
+
+    fn scale(&self, k: usize) -> &[f64] {
+        &self.scales[k * self.nu * self.nu..(k + 1) * self.nu * self.nu]
+    }
+
+    fn check(&self, rollout: &Rollout) {
+        assert_eq!(
+            (self.nx, self.nu, self.steps),
+            (rollout.nx(), rollout.nu(), rollout.steps),
+            "Riccati coordinates of another problem"
+        );
+    }
+}
+
+impl Rollout {
+    /// Cost of the parameters `w` (`nu x (steps+1)`) in the Riccati coordinates `c`
+    /// from `x0`; with `grad`, overwrites it with dJ/dw. The inputs are left in `ws`.
+    pub fn run_riccati(&self, c: &RiccatiCoordinates, w: &[f64], x0: &[f64], ws: &mut Workspace, grad: Option<&mut [f64]>) -> Evaluation {
+        c.check(self);
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        assert_eq!(w.len(), nu * (n + 1), "parameter shape");
+        self.set_initial_error(x0, ws);
+        for k in 0..=n {
+            let u = &mut ws.u[k * nu..(k + 1) * nu];
+            u.fill(0.0);
+            matvec_add(u, c.scale(k), &w[k * nu..(k + 1) * nu], 1.0);
+            if k == n {
+                break;
+            }
+            let (done, next) = ws.e.split_at_mut((k + 1) * nx);
+            let (e, next) = (&done[k * nx..], &mut next[..nx]);
+            matvec_add(u, c.gain(k), e, -1.0);
+            next.fill(0.0);
+            matvec_add(next, &self.plant.ad.data, e, 1.0);
+            matvec_add(next, &self.plant.bd.data, u, 1.0);
+        }
+        let parts = self.cost_parts(ws, grad.is_some());
+        let total: f64 = parts.iter().sum();
+        if let Some(g) = grad {
+            // lambda_N = gx_N (K_N = 0); lambda in place of gx, g_k in place of gu.
+            for k in (0..=n).rev() {
+                if k < n {
+                    let (now, later) = ws.gx.split_at_mut((k + 1) * nx);
+                    let (lambda, next) = (&mut now[k * nx..], &later[..nx]);
+                    let gk = &mut ws.gu[k * nu..(k + 1) * nu];
+                    matvec_t_add(gk, &self.plant.bd.data, next, 1.0);
+                    matvec_t_add(lambda, &self.plant.ad.data, next, 1.0);
+                    matvec_t_add(lambda, c.gain(k), gk, -1.0);
+                }
+                let out = &mut g[k * nu..(k + 1) * nu];
+                out.fill(0.0);
+                matvec_t_add(out, c.scale(k), &ws.gu[k * nu..(k + 1) * nu], 1.0);
+            }
+        }
+        let diverged = !total.is_finite();
+        Evaluation {
+            total: if diverged { f64::INFINITY } else { total },
+            parts,
+            diverged_at: diverged.then_some(n),
+        }
+    }
+
+    /// The input sequence that the parameters `w` in the coordinates `c` produce from `x0`.
+    pub fn riccati_inputs(&self, c: &RiccatiCoordinates, w: &[f64], x0: &[f64]) -> Vec<f64> {
+        let mut ws = self.workspace();
+        self.run_riccati(c, w, x0, &mut ws, None);
+        ws.u
+    }
+
+    /// The parameters `w_k = L_k' (u_k + K_k e_k)` of the input sequence `inputs` from
+    /// `x0` (the inverse of [`Rollout::riccati_inputs`]).
+    pub fn riccati_params(&self, c: &RiccatiCoordinates, inputs: &[f64], x0: &[f64]) -> Result<Vec<f64>> {
+        c.check(self);
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let mut ws = self.workspace();
+        self.run_open_loop(inputs, x0, &mut ws, None);
+        let mut w = vec![0.0; nu * (n + 1)];
+        let mut v = vec![0.0; nu];
+        for k in 0..=n {
+            v.copy_from_slice(&inputs[k * nu..(k + 1) * nu]);
+            if k < n {
+                matvec_add(&mut v, c.gain(k), &ws.e[k * nx..(k + 1) * nx], 1.0);
+            }
+            // w_k = C_k^-1 v_k: C_k is upper triangular, back substitution.
+            let ck = c.scale(k);
+            let wk = &mut w[k * nu..(k + 1) * nu];
+            for i in (0..nu).rev() {
+                let tail: f64 = (i + 1..nu).map(|j| ck[i + j * nu] * wk[j]).sum();
+                let d = ck[i + i * nu];
+                if d == 0.0 {
+                    return Err(Error::Solver(format!("Riccati coordinates: singular scaling at step {k}")));
+                }
+                wk[i] = (v[i] - tail) / d;
+            }
+        }
+        Ok(w)
+    }
+}
