@@ -1,12 +1,15 @@
 //! One cost-and-gradient evaluation of the Table I problem (27 states, 18 inputs, 4000
 //! steps), and one cost-only evaluation, at the spec's reference gain K_ref.
 //!
+//! Also ring teams of N = 3..24 robots (n = 3, graph mask, T = 40, h = 0.01): block by
+//! block where the scenario chooses it, and dense for comparison.
+//!
 //! `cargo bench --bench evaluation`
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use trajbench::linalg::ColMat;
-use trajbench::objective::Objective;
+use trajbench::objective::{FeedbackGain, Objective};
 use trajbench::scenario::Scenario;
 
 fn evaluation(c: &mut Criterion) {
@@ -23,5 +26,29 @@ fn evaluation(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, evaluation);
+fn teams(c: &mut Criterion) {
+    let mut group = c.benchmark_group("ring_team_n3");
+    group.sample_size(20);
+    for robots in [3, 6, 12, 24] {
+        let s = Scenario::ring_team(robots, 3, 40.0, 0.01, true, &[[2.0, -1.0]]).expect("generated team");
+        let fb = s.feedback(None).expect("objective");
+        let k = ColMat::from_fn(s.nu(), s.nx(), |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0));
+        let p = fb.params(&k);
+        let mut g = vec![0.0; fb.dim()];
+        let path = if fb.structured() { "blocks" } else { "dense" };
+        group.bench_function(format!("N{robots}_{path}"), |b| {
+            b.iter(|| black_box(fb.cost_and_gradient(black_box(&p), &mut g)))
+        });
+        if fb.structured() {
+            let starts: Vec<Vec<f64>> = s.starts.iter().map(|st| s.start_state(st)).collect();
+            let dense = FeedbackGain::new(s.rollout().expect("rollout"), starts, s.synthesis.mask.as_deref()).expect("objective");
+            group.bench_function(format!("N{robots}_dense"), |b| {
+                b.iter(|| black_box(dense.cost_and_gradient(black_box(&p), &mut g)))
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, evaluation, teams);
 criterion_main!(benches);

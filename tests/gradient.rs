@@ -3,7 +3,7 @@
 
 use trajbench::cost::{CostSum, EdgeLengthPenalty, InputEffort, RigidityPenalty, StateError};
 use trajbench::linalg::{gemm, ColMat, SymWeight};
-use trajbench::model::{zoh, Formation, Robot, Team, Variant};
+use trajbench::model::{zoh, Formation, PlantStructure, Robot, Team, Variant};
 use trajbench::objective::{gradient_check, FeedbackGain, Objective};
 use trajbench::rollout::Rollout;
 use trajbench::scenario::Scenario;
@@ -118,7 +118,15 @@ fn gradient_of_random_small_systems_matches_central_differences() {
             .map(|_| layout.rest_state(&goal.iter().map(|p| p.iter().map(|v| v + rng.next()).collect()).collect::<Vec<_>>()))
             .collect();
         let mask: Vec<bool> = (0..nx * nu).map(|_| case % 3 != 0 || rng.next() > -0.3).collect();
+        // Every other case block by block (the plant as block-diagonal plus low rank).
+        let rollout = if case % 2 == 1 {
+            let st = PlantStructure::of(&team, &rollout.plant).unwrap();
+            rollout.with_structure(st)
+        } else {
+            rollout
+        };
         let fb = FeedbackGain::new(rollout, starts, Some(&mask)).unwrap();
+        assert_eq!(fb.structured(), case % 2 == 1);
         let p: Vec<f64> = (0..fb.dim()).map(|_| 0.2 * rng.next()).collect();
         assert!(fb.cost(&p).is_finite());
         let c = gradient_check(&fb, &p, None, 1e-5);
@@ -164,4 +172,52 @@ fn divergent_gain_gives_infinite_cost_with_a_flag_never_nan() {
     let j = fb.cost_and_gradient(&fb.params(&k), &mut g);
     assert_eq!(j, f64::INFINITY);
     assert!(g.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn structured_evaluation_equals_the_dense_one() {
+    // Ring teams with the graph mask: the block-by-block closed loop gives the dense
+    // cost and gradient to round-off, for n = 1, 2, 3 and identical or distinct robots.
+    for (robots, dim, distinct) in [(7, 2, false), (5, 2, true), (8, 3, false), (4, 3, true)] {
+        let text = format!(
+            "name = \"t\"\n[model]\nrobots = {robots}\ndim = {dim}\nmass = 1.0\ndamping = 3.4641016151377544\nstiffness = 3.0\n\
+             [formation]\nedges = \"ring\"\ngoal = {{ shape = \"polygon\", radius = 1.0, center = [0.0, 0.0] }}\n\
+             [[starts]]\nkind = \"centroids\"\ncentroids = [[1.0, -0.5], [0.2, 0.7]]\nrotation = 0.3\n\
+             [cost]\nstate = 1.0\ninput = 1.0\nterminal = 1.0\nrigidity = 5.0\n[time]\nhorizon = 2.0\nstep = 0.01\n[synthesis]\nmask = \"graph\"\n"
+        );
+        let mut s = Scenario::from_toml(&text, "test", std::path::Path::new(".")).unwrap();
+        if distinct {
+            s.team.robots[1].mass *= 1.6;
+            s.team.robots[2].stiffness *= 0.7;
+        }
+        let dense_rollout = s.rollout().unwrap();
+        let structure = PlantStructure::of(&s.team, &dense_rollout.plant).unwrap();
+        let starts: Vec<Vec<f64>> = s.starts.iter().map(|st| s.start_state(st)).collect();
+        let mask = s.synthesis.mask.clone().unwrap();
+        let dense = FeedbackGain::new(dense_rollout.clone(), starts.clone(), Some(&mask)).unwrap();
+        let blocks = FeedbackGain::new(dense_rollout.with_structure(structure), starts, Some(&mask)).unwrap();
+        assert!(blocks.structured() && !dense.structured());
+        let p: Vec<f64> = (0..dense.dim()).map(|i| 0.3 * (((i * 7919) % 17) as f64 / 8.0 - 1.0)).collect();
+        let (mut g1, mut g2) = (vec![0.0; p.len()], vec![0.0; p.len()]);
+        let (j1, j2) = (dense.cost_and_gradient(&p, &mut g1), blocks.cost_and_gradient(&p, &mut g2));
+        assert!(((j1 - j2) / j1).abs() < 1e-12, "N = {robots}, n = {dim}: J {j1} vs {j2}");
+        let scale = g1.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        let off = g1.iter().zip(&g2).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(
+            off < 1e-11 * scale,
+            "N = {robots}, n = {dim}: gradient off by {off} (scale {scale})"
+        );
+        // The same parts, start by start.
+        let (b1, b2) = (dense.breakdown(&dense.gain(&p)), blocks.breakdown(&blocks.gain(&p)));
+        for (a, b) in b1.parts.iter().zip(&b2.parts) {
+            assert!((a - b).abs() <= 1e-12 * a.abs().max(1e-12), "{a} vs {b}");
+        }
+        // A gain that blows the loop up: infinite on both paths, never NaN.
+        let wild: Vec<f64> = p.iter().map(|v| -400.0 * v - 50.0).collect();
+        let (a, b) = (dense.cost(&wild), blocks.cost(&wild));
+        assert!(a == f64::INFINITY && b == f64::INFINITY, "N = {robots}: {a} vs {b}");
+        assert!(blocks.breakdown(&blocks.gain(&wild)).diverged());
+        // The scenario picks the block path by itself where it pays.
+        assert_eq!(s.feedback(None).unwrap().structured(), robots >= 8, "N = {robots}");
+    }
 }

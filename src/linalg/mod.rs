@@ -11,7 +11,7 @@ pub use weight::SymWeight;
 use faer::{Accum, MatMut, MatRef, Par};
 
 /// A dense column-major matrix (`data[i + j * rows]` is entry (i, j)).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Default)]
 pub struct ColMat {
     pub rows: usize,
     pub cols: usize,

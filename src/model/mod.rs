@@ -6,10 +6,12 @@
 
 mod closed_loop;
 mod formation;
+mod structure;
 mod zoh;
 
 pub use closed_loop::{ClosedLoop, Stability, MARGINAL};
 pub use formation::{centroid, Formation, StateLayout};
+pub use structure::{PlantStructure, RANK_TOLERANCE};
 pub use zoh::{zoh, Discrete};
 
 use crate::error::{Error, Result};
@@ -177,33 +179,20 @@ impl Team {
     /// or grasps are reported there, here they would be an error.
     pub fn continuous(&self) -> Result<Continuous> {
         let n = self.dim;
-        let count = self.robots.len();
         let layout = self.layout();
         let (nx, nu) = (layout.nx(), layout.nu());
-        let nn = count as f64;
-        let g = self.grasp_matrix();
-        let ggt_inv = (&g * g.transpose())
-            .try_inverse()
-            .ok_or_else(|| Error::invalid("model", "model.grasp", "G G^T is singular"))?;
-        let g_pinv = g.transpose() * ggt_inv; // nN x n
+        let nn = self.robots.len() as f64;
+        let (minv, g_pinv) = self.inverses()?;
+        let (u, v) = self.coupling()?;
         let eye = DMatrix::<f64>::identity(n, n);
-        let mut a = DMatrix::zeros(nx, nx);
+        // A_ij = U_i V_j' for j != i; the diagonal blocks are overwritten below.
+        let mut a = &u * v.transpose();
         let mut b = DMatrix::zeros(nx, nu);
-        let minv: Vec<DMatrix<f64>> = self
-            .robots
-            .iter()
-            .enumerate()
-            .map(|(i, r)| {
-                r.mass
-                    .clone()
-                    .try_inverse()
-                    .ok_or_else(|| Error::invalid("model", format!("model.robot[{i}].mass"), "matrix is singular"))
-            })
-            .collect::<Result<_>>()?;
         for (i, r) in self.robots.iter().enumerate() {
             let (row, ucol) = (i * 3 * n, i * 2 * n);
             let mi = &minv[i];
             // A_ii
+            a.view_mut((row, row), (3 * n, 3 * n)).fill(0.0);
             a.view_mut((row + n, row + 2 * n), (n, n)).copy_from(&eye);
             let gi_pinv = g_pinv.view((i * n, 0), (n, n)).into_owned();
             let (stiff, damp) = match self.variant {
@@ -216,17 +205,6 @@ impl Team {
             a.view_mut((row + 2 * n, row), (n, n)).copy_from(&stiff);
             a.view_mut((row + 2 * n, row + n), (n, n)).copy_from(&(-&stiff));
             a.view_mut((row + 2 * n, row + 2 * n), (n, n)).copy_from(&damp);
-            // A_ij, j != i
-            let coupling = mi * &self.rotation_object * &gi_pinv;
-            for (j, rj) in self.robots.iter().enumerate() {
-                if j == i {
-                    continue;
-                }
-                let blk = &coupling * &rj.grasp * &self.rotation_world * &rj.stiffness;
-                let col = j * 3 * n;
-                a.view_mut((row + 2 * n, col), (n, n)).copy_from(&blk);
-                a.view_mut((row + 2 * n, col + n), (n, n)).copy_from(&(-&blk));
-            }
             // B_ii
             b.view_mut((row, ucol), (n, n)).copy_from(&eye);
             b.view_mut((row + 2 * n, ucol), (n, n)).copy_from(&(mi * &r.damping));
@@ -237,6 +215,47 @@ impl Team {
             b.view_mut((row + 2 * n, ucol + n), (n, n)).copy_from(&force);
         }
         Ok(Continuous { a, b })
+    }
+
+    /// `Mi^-1` per robot and `G_pinv = G' (G G')^-1` (`nN x n`).
+    fn inverses(&self) -> Result<(Vec<DMatrix<f64>>, DMatrix<f64>)> {
+        let g = self.grasp_matrix();
+        let ggt_inv = (&g * g.transpose())
+            .try_inverse()
+            .ok_or_else(|| Error::invalid("model", "model.grasp", "G G^T is singular"))?;
+        let minv = self
+            .robots
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                r.mass
+                    .clone()
+                    .try_inverse()
+                    .ok_or_else(|| Error::invalid("model", format!("model.robot[{i}].mass"), "matrix is singular"))
+            })
+            .collect::<Result<_>>()?;
+        Ok((minv, g.transpose() * ggt_inv))
+    }
+
+    /// The rank-n coupling through the object: `U`, `V` (`nx x n`) with `A_ij = U_i V_j'`
+    /// for every `j != i` (eq. 5): `U_i` is `Mi^-1 Ro Gi_pinv` in robot i's velocity rows,
+    /// `V_j' = Gj Rw Kj [I, -I, 0]`.
+    pub fn coupling(&self) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
+        let n = self.dim;
+        let nx = self.layout().nx();
+        let (minv, g_pinv) = self.inverses()?;
+        let mut u = DMatrix::zeros(nx, n);
+        let mut v = DMatrix::zeros(nx, n);
+        for (i, r) in self.robots.iter().enumerate() {
+            let row = i * 3 * n;
+            let gi_pinv = g_pinv.view((i * n, 0), (n, n));
+            u.view_mut((row + 2 * n, 0), (n, n))
+                .copy_from(&(&minv[i] * &self.rotation_object * gi_pinv));
+            let vt = (&r.grasp * &self.rotation_world * &r.stiffness).transpose();
+            v.view_mut((row, 0), (n, n)).copy_from(&vt);
+            v.view_mut((row + n, 0), (n, n)).copy_from(&(-vt));
+        }
+        Ok((u, v))
     }
 }
 

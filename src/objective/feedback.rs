@@ -3,7 +3,7 @@
 use super::Objective;
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::rollout::{Evaluation, Rollout, Trajectory, Workspace};
+use crate::rollout::{BlockPattern, Evaluation, Rollout, Trajectory, Workspace};
 use std::sync::Mutex;
 
 /// Mean of `J_h` over several starts as a function of the free entries of K.
@@ -16,6 +16,9 @@ pub struct FeedbackGain {
     starts: Vec<Vec<f64>>,
     /// Column-major indices into K of the free entries.
     free: Vec<usize>,
+    /// The robot blocks of K the mask frees, when the rollout knows the plant's block
+    /// structure.
+    pattern: Option<BlockPattern>,
     pool: Mutex<Vec<(Workspace, ColMat, ColMat)>>,
 }
 
@@ -59,12 +62,35 @@ impl FeedbackGain {
         if free.is_empty() {
             return Err(Error::invalid("problem", "synthesis.mask", "the mask frees no entry of K"));
         }
+        // A rollout that knows the plant's block structure is evaluated block by block
+        // (Scenario::feedback attaches the structure only when that pays).
+        let pattern = match &rollout.structure {
+            Some(st) if st.robots * st.sx == nx && st.robots * st.su == nu => {
+                let all = vec![true; nx * nu];
+                Some(BlockPattern::from_mask(mask.unwrap_or(&all), st.robots, st.sx, st.su))
+            }
+            _ => None,
+        };
         Ok(FeedbackGain {
             rollout,
             starts,
             free,
+            pattern,
             pool: Mutex::new(Vec::new()),
         })
+    }
+
+    /// True when evaluations run block by block (structured gain, see [`BlockPattern`]).
+    pub fn structured(&self) -> bool {
+        self.pattern.is_some()
+    }
+
+    /// Loads a gain into the workspace, structured when that pays.
+    fn load(&self, gain: &ColMat, ws: &mut Workspace) {
+        match &self.pattern {
+            Some(p) => self.rollout.load_structured_gain(gain, p, ws),
+            None => self.rollout.load_gain(gain, ws),
+        }
     }
 
     /// The rollout (plant, goal, cost, horizon).
@@ -126,7 +152,7 @@ impl FeedbackGain {
     /// Cost of a full gain on other starts (e.g. held-out ones).
     pub fn breakdown_on(&self, gain: &ColMat, starts: &[Vec<f64>]) -> GainBreakdown {
         self.with_workspace(|(ws, _, _)| {
-            self.rollout.load_gain(gain, ws);
+            self.load(gain, ws);
             let evals: Vec<Evaluation> = starts.iter().map(|x0| self.rollout.run(gain, x0, ws, None)).collect();
             let m = evals.len() as f64;
             let nparts = self.rollout.costs.entries().len();
@@ -151,7 +177,7 @@ impl FeedbackGain {
         if let Some(g) = grad.as_deref_mut() {
             g.data.fill(0.0);
         }
-        self.rollout.load_gain(gain, ws);
+        self.load(gain, ws);
         let w = 1.0 / self.starts.len() as f64;
         let mut total = 0.0;
         for x0 in &self.starts {

@@ -388,29 +388,15 @@ pub fn headline_block(text: &str) -> Option<&str> {
     (a <= b).then(|| &text[a..b])
 }
 
-/// A generated team: `robots` on a regular polygon, ring edges, decentralised mask.
+/// The scaling study's team: ring edges, graph mask, T = 40, h = 0.01, one start.
 fn team_problem(robots: usize, dim: usize) -> Result<Scenario> {
-    let text = format!(
-        "name = \"ring{robots}-n{dim}\"\n[model]\nrobots = {robots}\ndim = {dim}\nmass = 1.0\ndamping = 3.4641016151377544\nstiffness = 3.0\n\
-         [formation]\nedges = \"ring\"\ngoal = {{ shape = \"polygon\", radius = {r}, center = [0.0, 0.0] }}\n\
-         [[starts]]\nkind = \"centroids\"\ncentroids = [[2.0, -1.0]]\nrotation = 0.3\n\
-         [cost]\nstate = 1.0\ninput = 1.0\nterminal = 1.0\nrigidity = 5.0\n[time]\nhorizon = 40.0\nstep = 0.01\n[synthesis]\nmask = \"graph\"\n",
-        r = robots as f64 / 6.0
-    );
-    Scenario::from_toml(&text, "generated team", Path::new("."))
+    Scenario::ring_team(robots, dim, 40.0, 0.01, true, &[[2.0, -1.0]])
 }
 
-/// A team of `robots` (n = 2) on a polygon with ring edges, T = 20, h = 0.02, two starts;
-/// `mask` is `graph` or `full`.
+/// A team of `robots` (n = 2) with ring edges, T = 20, h = 0.02, two starts; `mask` is
+/// `graph` or `full`.
 fn ring_design_problem(robots: usize, mask: &str) -> Result<Scenario> {
-    let text = format!(
-        "name = \"ring{robots}-{mask}\"\n[model]\nrobots = {robots}\ndim = 2\nmass = 1.0\ndamping = 3.4641016151377544\nstiffness = 3.0\n\
-         [formation]\nedges = \"ring\"\ngoal = {{ shape = \"polygon\", radius = {r}, center = [0.0, 0.0] }}\n\
-         [[starts]]\nkind = \"centroids\"\ncentroids = [[1.5, 0.0], [0.0, 1.5]]\nrotation = 0.2\n\
-         [cost]\nstate = 1.0\ninput = 1.0\nterminal = 1.0\nrigidity = 5.0\n[time]\nhorizon = 20.0\nstep = 0.02\n[synthesis]\nmask = \"{mask}\"\n",
-        r = robots as f64 / 6.0
-    );
-    Scenario::from_toml(&text, "generated team", Path::new("."))
+    Scenario::ring_team(robots, 2, 20.0, 0.02, mask == "graph", &[[1.5, 0.0], [0.0, 1.5]])
 }
 
 /// The decentralised (graph-mask) gain against the full gain on ring teams.

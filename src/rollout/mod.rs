@@ -18,13 +18,15 @@
 
 mod open_loop;
 mod riccati;
+mod structured;
 
 pub use riccati::RiccatiCoordinates;
+pub use structured::BlockPattern;
 
 use crate::cost::Entry;
 use crate::cost::{CostSum, Horizon, Stage};
 use crate::linalg::{columns, columns_mut, gemm, matvec_add, propagate_adjoint, propagate_forward, ColMat, PaddedMat};
-use crate::model::Discrete;
+use crate::model::{Discrete, PlantStructure};
 
 /// Everything a rollout needs: the sampled plant, the goal, the cost and the horizon.
 #[derive(Clone, Debug)]
@@ -35,6 +37,8 @@ pub struct Rollout {
     pub costs: CostSum,
     /// Number of steps `N_h = T / h`; the grid has `steps + 1` points.
     pub steps: usize,
+    /// The plant as block-diagonal plus low rank, when known (for structured gains).
+    pub structure: Option<PlantStructure>,
 }
 
 /// Cost of one rollout, split by term.
@@ -62,6 +66,9 @@ pub struct Workspace {
     acl: ColMat,
     acl_tiled: PaddedMat,
     aclt_tiled: PaddedMat,
+    structured: Option<structured::StructuredLoop>,
+    /// True when the loaded gain is the structured one.
+    structured_active: bool,
 }
 
 /// States (`nx x (steps+1)`) and inputs (`nu x (steps+1)`) of one rollout, column-major.
@@ -77,7 +84,19 @@ pub const DIVERGENCE_FACTOR: f64 = 1e50;
 impl Rollout {
     /// A rollout of `steps` steps of `plant` towards `goal` under `costs`.
     pub fn new(plant: Discrete, goal: Vec<f64>, costs: CostSum, steps: usize) -> Self {
-        Rollout { plant, goal, costs, steps }
+        Rollout {
+            plant,
+            goal,
+            costs,
+            steps,
+            structure: None,
+        }
+    }
+
+    /// The same rollout, knowing the plant's block structure (see [`BlockPattern`]).
+    pub fn with_structure(mut self, structure: PlantStructure) -> Self {
+        self.structure = Some(structure);
+        self
     }
 
     /// Number of states.
@@ -111,6 +130,8 @@ impl Rollout {
             acl: ColMat::zeros(nx, nx),
             acl_tiled: PaddedMat::zeros(nx),
             aclt_tiled: PaddedMat::zeros(nx),
+            structured: None,
+            structured_active: false,
         }
     }
 
@@ -118,6 +139,7 @@ impl Rollout {
     /// Call once per gain, then [`Rollout::run`] for each start.
     pub fn load_gain(&self, gain: &ColMat, ws: &mut Workspace) {
         assert_eq!((gain.rows, gain.cols), (self.nu(), self.nx()), "gain shape");
+        ws.structured_active = false;
         ws.acl.data.copy_from_slice(&self.plant.ad.data);
         gemm(ws.acl.view_mut(), true, self.plant.bd.view(), gain.view(), -1.0);
         ws.acl_tiled.load(&ws.acl.data, false);
@@ -136,6 +158,9 @@ impl Rollout {
     /// Simulates from `x0` with the gain loaded by [`Rollout::load_gain`] and returns
     /// the cost. With `grad = Some((g, w))`, adds `w * dJ/dK` to `g` (`nu x nx`).
     pub fn run(&self, gain: &ColMat, x0: &[f64], ws: &mut Workspace, grad: Option<(&mut ColMat, f64)>) -> Evaluation {
+        if ws.structured_active {
+            return self.run_structured(gain, x0, ws, grad);
+        }
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let entries = self.costs.entries();
         let e0 = self.set_initial_error(x0, ws);

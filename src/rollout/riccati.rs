@@ -57,7 +57,7 @@ impl RiccatiCoordinates {
         for (name, m, n) in [("Q", q, nx), ("R", r, nu), ("S", s, nx)] {
             if (m.rows, m.cols) != (n, n) {
                 return Err(Error::shape(
-                    &format!("Riccati coordinates: {name}"),
+                    format!("Riccati coordinates: {name}"),
                     format!("{n} x {n}"),
                     format!("{} x {}", m.rows, m.cols),
                 ));

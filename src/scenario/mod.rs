@@ -14,9 +14,9 @@ pub use generators::{boundary_count, boundary_points, place_formation};
 use crate::cost::{CostSum, EdgeLengthPenalty, InputEffort, RigidityPenalty, StateError};
 use crate::error::{Error, Result};
 use crate::linalg::{ColMat, SymWeight};
-use crate::model::{centroid, zoh, Formation, Robot, Team, Variant};
+use crate::model::{centroid, zoh, Formation, PlantStructure, Robot, Team, Variant};
 use crate::objective::FeedbackGain;
-use crate::rollout::Rollout;
+use crate::rollout::{BlockPattern, Rollout};
 use file::{EdgeSpec, GoalSpec, StartGroup};
 use nalgebra::DMatrix;
 use std::path::{Path, PathBuf};
@@ -450,7 +450,39 @@ impl Scenario {
             }
             None => self.starts.iter().map(|s| self.start_state(s)).collect(),
         };
+        // A mask that leaves most robot blocks of K zero: evaluate block by block.
+        let rollout = match (&self.synthesis.mask, &rollout.structure) {
+            (Some(mask), None) => {
+                let n = self.team.dim;
+                let pattern = BlockPattern::from_mask(mask, self.team.robots.len(), 3 * n, 2 * n);
+                let structure = PlantStructure::of(&self.team, &rollout.plant)?;
+                if pattern.worth_it(&structure) {
+                    rollout.with_structure(structure)
+                } else {
+                    rollout
+                }
+            }
+            _ => rollout,
+        };
         FeedbackGain::new(rollout, starts, self.synthesis.mask.as_deref())
+    }
+
+    /// A generated team for scale studies: `robots` identical robots in R^`dim` (the
+    /// paper's impedance), goal a regular polygon of radius `robots / 6` with ring edges,
+    /// one start per centroid (the goal rotated by 0.3 rad), Q = R = S = I, q = 5, and the
+    /// decentralised (`graph`) mask or the full gain.
+    pub fn ring_team(robots: usize, dim: usize, horizon: f64, step: f64, decentralised: bool, centroids: &[[f64; 2]]) -> Result<Scenario> {
+        let list: Vec<String> = centroids.iter().map(|c| format!("[{:?}, {:?}]", c[0], c[1])).collect();
+        let text = format!(
+            "name = \"ring{robots}-n{dim}-{mask}\"\n[model]\nrobots = {robots}\ndim = {dim}\nmass = 1.0\ndamping = 3.4641016151377544\nstiffness = 3.0\n\
+             [formation]\nedges = \"ring\"\ngoal = {{ shape = \"polygon\", radius = {r:?}, center = [0.0, 0.0] }}\n\
+             [[starts]]\nkind = \"centroids\"\ncentroids = [{list}]\nrotation = 0.3\n\
+             [cost]\nstate = 1.0\ninput = 1.0\nterminal = 1.0\nrigidity = 5.0\n[time]\nhorizon = {horizon:?}\nstep = {step:?}\n[synthesis]\nmask = \"{mask}\"\n",
+            r = robots as f64 / 6.0,
+            mask = if decentralised { "graph" } else { "full" },
+            list = list.join(", "),
+        );
+        Scenario::from_toml(&text, "generated ring team", Path::new("."))
     }
 
     /// The open-loop objective from design start `index` (0-based).
