@@ -108,3 +108,19 @@ fn huge_start_counts_are_refused_not_allocated() {
     let e = Scenario::from_toml(&text, "p.toml", &dir).unwrap_err().to_string();
     assert!(e.contains("time"), "{e}");
 }
+
+/// Every input of the cargo-fuzz corpus (fuzz/corpus/problem_file: the bundled problems
+/// and what the fuzzer kept) gives a scenario or an error, on stable, in every test run.
+#[test]
+fn fuzz_corpus_inputs_give_a_scenario_or_an_error() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/problem_file");
+    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    assert!(files.len() >= 4, "the corpus holds at least the bundled problems");
+    for f in files {
+        let bytes = std::fs::read(&f).unwrap();
+        if let Ok(text) = std::str::from_utf8(&bytes) {
+            exercise(text);
+        }
+    }
+}

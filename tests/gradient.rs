@@ -178,7 +178,7 @@ fn divergent_gain_gives_infinite_cost_with_a_flag_never_nan() {
 fn structured_evaluation_equals_the_dense_one() {
     // Ring teams with the graph mask: the block-by-block closed loop gives the dense
     // cost and gradient to round-off, for n = 1, 2, 3 and identical or distinct robots.
-    for (robots, dim, distinct) in [(7, 2, false), (5, 2, true), (8, 3, false), (4, 3, true)] {
+    for (robots, dim, distinct) in [(12, 2, false), (5, 2, true), (8, 3, false), (4, 3, true)] {
         let text = format!(
             "name = \"t\"\n[model]\nrobots = {robots}\ndim = {dim}\nmass = 1.0\ndamping = 3.4641016151377544\nstiffness = 3.0\n\
              [formation]\nedges = \"ring\"\ngoal = {{ shape = \"polygon\", radius = 1.0, center = [0.0, 0.0] }}\n\
@@ -218,6 +218,6 @@ fn structured_evaluation_equals_the_dense_one() {
         assert!(a == f64::INFINITY && b == f64::INFINITY, "N = {robots}: {a} vs {b}");
         assert!(blocks.breakdown(&blocks.gain(&wild)).diverged());
         // The scenario picks the block path by itself where it pays.
-        assert_eq!(s.feedback(None).unwrap().structured(), robots >= 8, "N = {robots}");
+        assert_eq!(s.feedback(None).unwrap().structured(), robots >= 12, "N = {robots}");
     }
 }

@@ -85,6 +85,14 @@ impl FeedbackGain {
         self.pattern.is_some()
     }
 
+    /// Multiply-adds per time step of one cost-and-gradient evaluation on the path used.
+    pub fn multiply_adds_per_step(&self) -> f64 {
+        match (&self.pattern, &self.rollout.structure) {
+            (Some(p), Some(st)) => p.multiply_adds(st),
+            _ => BlockPattern::dense_multiply_adds(self.rollout.nx(), self.rollout.nu()),
+        }
+    }
+
     /// Loads a gain into the workspace, structured when that pays.
     fn load(&self, gain: &ColMat, ws: &mut Workspace) {
         match &self.pattern {

@@ -402,7 +402,7 @@ fn ring_design_problem(robots: usize, mask: &str) -> Result<Scenario> {
 /// The decentralised (graph-mask) gain against the full gain on ring teams.
 fn decentralised(quick: bool) -> Result<String> {
     use rayon::prelude::*;
-    let sizes: &[usize] = if quick { &[4, 6] } else { &[4, 6, 8] };
+    let sizes: &[usize] = if quick { &[4, 6] } else { &[4, 6, 8, 12] };
     let max_iter = if quick { 300 } else { 2000 };
     let st = Settings::new(StopRule::Rel, 1e-8)?.with_max_iter(max_iter)?;
     let mut md = format!(
@@ -434,49 +434,84 @@ fn decentralised(quick: bool) -> Result<String> {
     Ok(md)
 }
 
-/// Median wall time of one cost-and-gradient evaluation for growing teams, and the
-/// fitted exponent of time against the number of states.
+/// Median wall time of one cost-and-gradient evaluation (on the path the problem picks
+/// and dense) and one L-BFGS design for growing teams, and the fitted exponent of time
+/// against the multiply-adds per step.
 fn scaling(out: &Path, quick: bool) -> Result<String> {
     let sizes: &[usize] = if quick { &[3, 6, 12] } else { &[3, 6, 12, 24] };
     let reps = if quick { 3 } else { 7 };
+    let design_iter = if quick { 30 } else { 300 };
     let mut md = String::from("## Scaling with the team size\n\n");
-    md.push_str(
-        "One cost-and-gradient evaluation (h = 0.01, T = 40, 4000 steps) for N robots on a regular polygon with ring edges \
-         and the decentralised (graph) mask, median of repeated runs on one core. The closed-loop matrix is dense (every \
-         robot couples to every other through the object in the model's A), so time grows with (3nN)^2 per step: the \
-         evaluation does not yet exploit block structure.\n\n| N | n | states | inputs | free gain entries | median time [ms] |\n|---:|---:|---:|---:|---:|---:|\n",
+    let _ = write!(
+        md,
+        "N robots on a regular polygon with ring edges and the decentralised (graph) mask, h = 0.01, T = 40 (4000 steps), \
+         one start. Every robot couples to every other through the object, so `Ad - Bd K` is dense; but the coupling has \
+         rank n, which makes `Ad`, `Bd` block-diagonal plus rank 2n, and with a block-sparse K the evaluation runs block by \
+         block (`path = blocks`) where that needs under half the dense multiply-adds. *Evaluation*: one cost and gradient, \
+         median of {reps} runs on one core, on the path the problem picks and on the dense one. *Design*: argmin's L-BFGS \
+         from K = 0 to |ΔJ|/|J| < 1e-6 or {design_iter} iterations.\n\n\
+         | N | n | states | inputs | free gain entries | path | multiply-adds per step | evaluation [ms] | dense [ms] | design J | iterations | design [s] |\n\
+         |---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|\n"
     );
+    let time = |f: &dyn Fn()| -> f64 {
+        f();
+        let mut t: Vec<f64> = (0..reps)
+            .map(|_| {
+                let t0 = Instant::now();
+                f();
+                t0.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        t[reps / 2]
+    };
+    let st = Settings::new(StopRule::Rel, 1e-6)?.with_max_iter(design_iter)?;
     let mut series = Vec::new();
     let mut fits = Vec::new();
     for dim in [2, 3] {
         let mut pts = Vec::new();
+        let mut by_states = Vec::new();
         for &robots in sizes {
             let s = team_problem(robots, dim)?;
             let fb = s.feedback(Some(0))?;
-            let k = ColMat::zeros(s.nu(), s.nx());
-            let p = fb.params(&k);
-            let mut g = vec![0.0; fb.dim()];
-            fb.cost_and_gradient(&p, &mut g);
-            let mut times: Vec<f64> = (0..reps)
-                .map(|_| {
-                    let t = Instant::now();
-                    std::hint::black_box(fb.cost_and_gradient(&p, &mut g));
-                    t.elapsed().as_secs_f64() * 1e3
-                })
-                .collect();
-            times.sort_by(f64::total_cmp);
-            let median = times[reps / 2];
-            let _ = writeln!(md, "| {robots} | {dim} | {} | {} | {} | {median:.2} |", s.nx(), s.nu(), fb.dim());
-            pts.push((s.nx() as f64, median));
+            let p = fb.params(&ColMat::zeros(s.nu(), s.nx()));
+            let g = std::cell::RefCell::new(vec![0.0; fb.dim()]);
+            let median = time(&|| {
+                std::hint::black_box(fb.cost_and_gradient(&p, &mut g.borrow_mut()));
+            });
+            let dense_ms = if fb.structured() {
+                let dense =
+                    crate::objective::FeedbackGain::new(s.rollout()?, vec![s.start_state(&s.starts[0])], s.synthesis.mask.as_deref())?;
+                format!(
+                    "{:.2}",
+                    time(&|| {
+                        std::hint::black_box(dense.cost_and_gradient(&p, &mut g.borrow_mut()));
+                    })
+                )
+            } else {
+                format!("{median:.2}")
+            };
+            let d = design(&s, Method::Lbfgs, Starts::One(0), None, &st, &mut |_| {})?;
+            let work = fb.multiply_adds_per_step();
+            let _ = writeln!(
+                md,
+                "| {robots} | {dim} | {} | {} | {} | {} | {work:.0} | {median:.2} | {dense_ms} | {:.4} | {} | {:.2} |",
+                s.nx(),
+                s.nu(),
+                fb.dim(),
+                if fb.structured() { "blocks" } else { "dense" },
+                d.breakdown.total,
+                d.outcome.iterations,
+                d.outcome.seconds
+            );
+            pts.push((work, median));
+            by_states.push((s.nx() as f64, median));
         }
-        // Least-squares slope of log t against log nx.
-        let n = pts.len() as f64;
-        let (sx, sy) = pts.iter().fold((0.0, 0.0), |(a, b), (x, y)| (a + x.ln(), b + y.ln()));
-        let (mx, my) = (sx / n, sy / n);
-        let (num, den) = pts.iter().fold((0.0, 0.0), |(a, b), (x, y)| {
-            (a + (x.ln() - mx) * (y.ln() - my), b + (x.ln() - mx).powi(2))
-        });
-        fits.push(format!("n = {dim}: time ~ states^{:.2}", num / den));
+        fits.push(format!(
+            "n = {dim}: time ~ states^{:.2}, time ~ work^{:.2}",
+            log_slope(&by_states),
+            log_slope(&pts)
+        ));
         series.push(Series {
             name: format!("n = {dim}"),
             points: pts,
@@ -484,15 +519,31 @@ fn scaling(out: &Path, quick: bool) -> Result<String> {
     }
     chart(
         &out.join("scaling.svg"),
-        "Cost-and-gradient time against team size",
-        "states 3nN (log scale)",
+        "Cost-and-gradient time against work per step",
+        "multiply-adds per step on the path used (log scale)",
         "median time [ms]",
         &series,
         true,
         true,
     )?;
-    let _ = writeln!(md, "\nFitted exponents: {}.\n\n![scaling](scaling.svg)\n", fits.join("; "));
+    let _ = writeln!(
+        md,
+        "\nFitted exponents of the evaluation time (least squares on the log-log points, all sizes, the path each picks; \
+         dense alone grows like states^2, work^1 means linear in the multiply-adds): {}.\n\n![scaling](scaling.svg)\n",
+        fits.join("; ")
+    );
     Ok(md)
+}
+
+/// Least-squares slope of `log y` against `log x`.
+fn log_slope(pts: &[(f64, f64)]) -> f64 {
+    let n = pts.len() as f64;
+    let (sx, sy) = pts.iter().fold((0.0, 0.0), |(a, b), (x, y)| (a + x.ln(), b + y.ln()));
+    let (mx, my) = (sx / n, sy / n);
+    let (num, den) = pts.iter().fold((0.0, 0.0), |(a, b), (x, y)| {
+        (a + (x.ln() - mx) * (y.ln() - my), b + (x.ln() - mx).powi(2))
+    });
+    num / den
 }
 
 /// `max over edges of | |xi_i - xi_j| - d_ij |` at every step.

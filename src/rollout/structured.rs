@@ -64,16 +64,28 @@ impl BlockPattern {
         self.active.iter().filter(|&&a| a).count() as f64 / self.active.len() as f64
     }
 
-    /// True when the structured evaluation needs fewer than half the dense one's
-    /// multiply-adds per step.
-    pub fn worth_it(&self, s: &PlantStructure) -> bool {
+    /// Multiply-adds per time step of the structured evaluation (forward, adjoint and
+    /// gradient): `3 nnz(K) + 2 N (sx^2 + sx su) + r (4 nx + 2 nu)`.
+    pub fn multiply_adds(&self, s: &PlantStructure) -> f64 {
         let (sx, su, nb) = (s.sx as f64, s.su as f64, self.robots as f64);
         let (nx, nu, r) = (sx * nb, su * nb, s.rank() as f64);
-        let blocks = self.active.iter().filter(|&&a| a).count() as f64;
-        let diagonal = (0..self.robots).filter(|&i| !self.active(i, i)).count() as f64;
-        let sparse = 2.0 * ((blocks + diagonal) * sx * sx + 2.0 * nx * r) + 4.0 * blocks * sx * su;
-        let dense = 2.0 * nx * nx + 4.0 * nx * nu;
-        self.robots == s.robots && sparse < 0.5 * dense
+        let nnz_k = self.active.iter().filter(|&&a| a).count() as f64 * sx * su;
+        3.0 * nnz_k + 2.0 * nb * (sx * sx + sx * su) + r * (4.0 * nx + 2.0 * nu)
+    }
+
+    /// Multiply-adds per time step of the dense evaluation: `2 nx^2 + 4 nx nu`.
+    pub fn dense_multiply_adds(nx: usize, nu: usize) -> f64 {
+        let (nx, nu) = (nx as f64, nu as f64);
+        2.0 * nx * nx + 4.0 * nx * nu
+    }
+
+    /// True when the structured evaluation needs under 30 % of the dense one's
+    /// multiply-adds per step: its small blocks run at about a third of the dense tiles'
+    /// rate (measured: ring teams with n = 2, 3 are faster block by block from N = 12 on,
+    /// slower at N = 6, where the work ratio is 0.46).
+    pub fn worth_it(&self, s: &PlantStructure) -> bool {
+        let (nx, nu) = (s.sx * s.robots, s.su * s.robots);
+        self.robots == s.robots && self.multiply_adds(s) < 0.3 * Self::dense_multiply_adds(nx, nu)
     }
 }
 

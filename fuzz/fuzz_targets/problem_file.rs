@@ -1,0 +1,22 @@
+//! The problem-file parser and validator on arbitrary bytes: every input must give a
+//! scenario or an error, never a panic; a scenario that validates must also build its
+//! model and sampled plant without panicking.
+//!
+//! `cargo +nightly fuzz run problem_file fuzz/corpus/problem_file -- -max_total_time=60`
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use std::path::Path;
+use trajbench::scenario::Scenario;
+
+fuzz_target!(|data: &[u8]| {
+    let Ok(text) = std::str::from_utf8(data) else { return };
+    if let Ok(s) = Scenario::from_toml(text, "fuzz input", Path::new("/nonexistent")) {
+        // Keep the work per input small: only modest sizes are simulated.
+        if s.nx() <= 60 && s.steps() <= 2_000 {
+            if let Ok(fb) = s.feedback(None) {
+                let _ = trajbench::objective::Objective::cost(&fb, &vec![0.0; trajbench::objective::Objective::dim(&fb)]);
+            }
+        }
+    }
+});
