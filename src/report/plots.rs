@@ -83,6 +83,27 @@ pub fn chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[S
         let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
         (x0, x1) = if lo.is_finite() { (lo / 1.2, hi * 1.2) } else { (1.0, 10.0) };
     }
+    // The legend goes into the upper corner with fewer points under it.
+    let frac = |v: f64, lo: f64, hi: f64, log: bool| {
+        if log {
+            (v.ln() - lo.ln()) / (hi.ln() - lo.ln())
+        } else {
+            (v - lo) / (hi - lo)
+        }
+    };
+    let (mut left, mut right) = (0, 0);
+    for &(x, y) in series.iter().flat_map(|s| s.points.iter()) {
+        let (fx, fy) = (frac(x, x0, x1, log_x), frac(y, y0, y1, log_y));
+        if fy > 0.6 {
+            left += usize::from(fx < 0.35);
+            right += usize::from(fx > 0.65);
+        }
+    }
+    let legend_at = if right > left {
+        SeriesLabelPosition::UpperLeft
+    } else {
+        SeriesLabelPosition::UpperRight
+    };
     let draw = |root: &DrawingArea<SVGBackend, Shift>| -> std::result::Result<(), String> {
         let mut b = ChartBuilder::on(root);
         b.caption(title, ("sans-serif", 22))
@@ -98,6 +119,7 @@ pub fn chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[S
                     .y_desc(y_label)
                     .x_labels(if log_x { 5 } else { 10 })
                     .y_labels(10)
+                    .max_light_lines(4)
                     .x_label_formatter(&|v| tick(*v))
                     .y_label_formatter(&|v| tick(*v))
                     .label_style(("sans-serif", 14))
@@ -122,7 +144,7 @@ pub fn chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[S
                     .label_font(("sans-serif", 15))
                     .background_style(WHITE.mix(0.85))
                     .border_style(BLACK)
-                    .position(SeriesLabelPosition::UpperRight)
+                    .position(legend_at.clone())
                     .draw()
                     .map_err(|e| format!("{e:?}"))?;
             }};

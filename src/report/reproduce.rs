@@ -447,7 +447,7 @@ fn scaling(out: &Path, quick: bool) -> Result<String> {
         "N robots on a regular polygon with ring edges and the decentralised (graph) mask, h = 0.01, T = 40 (4000 steps), \
          one start. Every robot couples to every other through the object, so `Ad - Bd K` is dense; but the coupling has \
          rank n, which makes `Ad`, `Bd` block-diagonal plus rank 2n, and with a block-sparse K the evaluation runs block by \
-         block (`path = blocks`) where that needs under half the dense multiply-adds. *Evaluation*: one cost and gradient, \
+         block (`path = blocks`) where that needs under 30 % of the dense multiply-adds. *Evaluation*: one cost and gradient, \
          median of {reps} runs on one core, on the path the problem picks and on the dense one. *Design*: argmin's L-BFGS \
          from K = 0 to |ΔJ|/|J| < 1e-6 or {design_iter} iterations.\n\n\
          | N | n | states | inputs | free gain entries | path | multiply-adds per step | evaluation [ms] | dense [ms] | design J | iterations | design [s] |\n\
@@ -471,6 +471,7 @@ fn scaling(out: &Path, quick: bool) -> Result<String> {
     for dim in [2, 3] {
         let mut pts = Vec::new();
         let mut by_states = Vec::new();
+        let mut dense_pts = Vec::new();
         for &robots in sizes {
             let s = team_problem(robots, dim)?;
             let fb = s.feedback(Some(0))?;
@@ -482,20 +483,17 @@ fn scaling(out: &Path, quick: bool) -> Result<String> {
             let dense_ms = if fb.structured() {
                 let dense =
                     crate::objective::FeedbackGain::new(s.rollout()?, vec![s.start_state(&s.starts[0])], s.synthesis.mask.as_deref())?;
-                format!(
-                    "{:.2}",
-                    time(&|| {
-                        std::hint::black_box(dense.cost_and_gradient(&p, &mut g.borrow_mut()));
-                    })
-                )
+                time(&|| {
+                    std::hint::black_box(dense.cost_and_gradient(&p, &mut g.borrow_mut()));
+                })
             } else {
-                format!("{median:.2}")
+                median
             };
             let d = design(&s, Method::Lbfgs, Starts::One(0), None, &st, &mut |_| {})?;
             let work = fb.multiply_adds_per_step();
             let _ = writeln!(
                 md,
-                "| {robots} | {dim} | {} | {} | {} | {} | {work:.0} | {median:.2} | {dense_ms} | {:.4} | {} | {:.2} |",
+                "| {robots} | {dim} | {} | {} | {} | {} | {work:.0} | {median:.2} | {dense_ms:.2} | {:.4} | {} | {:.2} |",
                 s.nx(),
                 s.nu(),
                 fb.dim(),
@@ -506,21 +504,27 @@ fn scaling(out: &Path, quick: bool) -> Result<String> {
             );
             pts.push((work, median));
             by_states.push((s.nx() as f64, median));
+            dense_pts.push((s.nx() as f64, dense_ms));
         }
         fits.push(format!(
-            "n = {dim}: time ~ states^{:.2}, time ~ work^{:.2}",
+            "n = {dim}: time ~ states^{:.2} (dense alone ~ states^{:.2}), time ~ work^{:.2}",
             log_slope(&by_states),
+            log_slope(&dense_pts),
             log_slope(&pts)
         ));
         series.push(Series {
-            name: format!("n = {dim}"),
-            points: pts,
+            name: format!("n = {dim}, path picked"),
+            points: by_states,
+        });
+        series.push(Series {
+            name: format!("n = {dim}, dense"),
+            points: dense_pts,
         });
     }
     chart(
         &out.join("scaling.svg"),
-        "Cost-and-gradient time against work per step",
-        "multiply-adds per step on the path used (log scale)",
+        "Cost-and-gradient time against team size",
+        "states 3nN (log scale)",
         "median time [ms]",
         &series,
         true,
@@ -528,8 +532,8 @@ fn scaling(out: &Path, quick: bool) -> Result<String> {
     )?;
     let _ = writeln!(
         md,
-        "\nFitted exponents of the evaluation time (least squares on the log-log points, all sizes, the path each picks; \
-         dense alone grows like states^2, work^1 means linear in the multiply-adds): {}.\n\n![scaling](scaling.svg)\n",
+        "\nFitted exponents of the evaluation time (least squares on the log-log points over all sizes, on the path each \
+         size picks; work^1 would be linear in the multiply-adds per step): {}.\n\n![scaling](scaling.svg)\n",
         fits.join("; ")
     );
     Ok(md)
