@@ -55,21 +55,20 @@ impl RigidityPenalty {
         let mut total = 0.0;
         let mut gx = gx;
         for (&[pi, pj, vi, vj], &q) in self.offsets.iter().zip(&self.weights) {
-            let mut dp = [0.0; N];
-            let mut dv = [0.0; N];
-            for a in 0..N {
-                dp[a] = x[pi + a] - x[pj + a];
-                dv[a] = x[vi + a] - x[vj + a];
-            }
+            // Fixed-size views: one bounds check per block instead of one per entry.
+            let block = |o: usize| -> &[f64; N] { x[o..o + N].try_into().expect("N entries") };
+            let (xi, xj, ui, uj) = (block(pi), block(pj), block(vi), block(vj));
+            let dp: [f64; N] = core::array::from_fn(|a| xi[a] - xj[a]);
+            let dv: [f64; N] = core::array::from_fn(|a| ui[a] - uj[a]);
             let r: f64 = (0..N).map(|a| dp[a] * dv[a]).sum();
             total += q * q * r * r;
             if let Some(g) = gx.as_deref_mut() {
                 let c = scale * 2.0 * q * q * r;
-                for a in 0..N {
-                    g[pi + a] += c * dv[a];
-                    g[pj + a] -= c * dv[a];
-                    g[vi + a] += c * dp[a];
-                    g[vj + a] -= c * dp[a];
+                for (o, sign, d) in [(pi, c, &dv), (pj, -c, &dv), (vi, c, &dp), (vj, -c, &dp)] {
+                    let gb: &mut [f64; N] = (&mut g[o..o + N]).try_into().expect("N entries");
+                    for a in 0..N {
+                        gb[a] += sign * d[a];
+                    }
                 }
             }
         }

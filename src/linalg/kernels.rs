@@ -86,8 +86,8 @@ fn tile_matvec<S: Simd>(simd: S, m: &PaddedMat, x: &[f64], accumulate: bool, y: 
             }
             let res: [S::f64s; ACC] =
                 core::array::from_fn(|v| simd.add_f64s(simd.add_f64s(acc[0][v], acc[1][v]), simd.add_f64s(acc[2][v], acc[3][v])));
-            // Whole vectors go straight into y; only the last partial one through a buffer
-            // (a copy loop of the whole tile compiled to a memmove call per step).
+            // Whole vectors go straight into y, the last partial one by a masked load and
+            // store (a copy loop there compiled to a memcpy call per step).
             let rows = sub.min(n - r0);
             let lanes = S::F64_LANES;
             let full = rows / lanes;
@@ -97,16 +97,10 @@ fn tile_matvec<S: Simd>(simd: S, m: &PaddedMat, x: &[f64], accumulate: bool, y: 
                     *yi = if accumulate { simd.add_f64s(*yi, *ri) } else { *ri };
                 }
             }
-            let rem = rows - full * lanes;
-            if rem > 0 {
-                let mut tail = [0.0f64; 16];
-                {
-                    let (tv, _) = S::as_mut_simd_f64s(&mut tail[..lanes]);
-                    tv[0] = res[full];
-                }
-                for (yi, ti) in y[r0 + full * lanes..r0 + rows].iter_mut().zip(&tail[..rem]) {
-                    *yi = if accumulate { *yi + ti } else { *ti };
-                }
+            if full * lanes < rows {
+                let tail = &mut y[r0 + full * lanes..r0 + rows];
+                let v = if accumulate { simd.add_f64s(simd.partial_load_f64s(tail), res[full]) } else { res[full] };
+                simd.partial_store_f64s(tail, v);
             }
         }
     }
