@@ -99,7 +99,11 @@ fn tile_matvec<S: Simd>(simd: S, m: &PaddedMat, x: &[f64], accumulate: bool, y: 
             }
             if full * lanes < rows {
                 let tail = &mut y[r0 + full * lanes..r0 + rows];
-                let v = if accumulate { simd.add_f64s(simd.partial_load_f64s(tail), res[full]) } else { res[full] };
+                let v = if accumulate {
+                    simd.add_f64s(simd.partial_load_f64s(tail), res[full])
+                } else {
+                    res[full]
+                };
                 simd.partial_store_f64s(tail, v);
             }
         }
@@ -192,6 +196,32 @@ pub fn propagate_driven(m: &PaddedMat, e: &mut [f64], steps: usize, limit: f64) 
 pub fn propagate_adjoint(mt: &PaddedMat, l: &mut [f64], steps: usize) {
     assert!(l.len() >= mt.n * (steps + 1), "propagate_adjoint: buffer too short");
     Arch::new().dispatch(Adjoint { mt, l, steps })
+}
+
+/// `x[:, k] = e[:, k] + offset` for every column of the column-major `x`, `e`.
+pub fn add_to_columns(x: &mut [f64], e: &[f64], offset: &[f64]) {
+    assert_eq!(x.len(), e.len(), "add_to_columns: shapes differ");
+    Arch::new().dispatch(AddColumns { x, e, offset })
+}
+
+struct AddColumns<'a> {
+    x: &'a mut [f64],
+    e: &'a [f64],
+    offset: &'a [f64],
+}
+
+impl WithSimd for AddColumns<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, _simd: S) {
+        // Plain loops, compiled here with the CPU's vector extensions.
+        let n = self.offset.len();
+        for (x, e) in self.x.chunks_exact_mut(n).zip(self.e.chunks_exact(n)) {
+            for ((xi, ei), oi) in x.iter_mut().zip(e).zip(self.offset) {
+                *xi = ei + oi;
+            }
+        }
+    }
 }
 
 struct WeightedSquares<'a> {

@@ -5,7 +5,7 @@
 mod kernels;
 mod weight;
 
-pub use kernels::{propagate_adjoint, propagate_driven, propagate_forward, weighted_squares, PaddedMat};
+pub use kernels::{add_to_columns, propagate_adjoint, propagate_driven, propagate_forward, weighted_squares, PaddedMat};
 pub use weight::SymWeight;
 
 use faer::{Accum, MatMut, MatRef, Par};

@@ -25,7 +25,7 @@ pub use structured::BlockPattern;
 
 use crate::cost::Entry;
 use crate::cost::{CostSum, Horizon, Stage};
-use crate::linalg::{columns, columns_mut, gemm, matvec_add, propagate_adjoint, propagate_forward, ColMat, PaddedMat};
+use crate::linalg::{add_to_columns, columns, columns_mut, gemm, matvec_add, propagate_adjoint, propagate_forward, ColMat, PaddedMat};
 use crate::model::{Discrete, PlantStructure};
 
 /// Everything a rollout needs: the sampled plant, the goal, the cost and the horizon.
@@ -228,11 +228,7 @@ impl Rollout {
     /// open loop.
     fn cost_parts(&self, ws: &mut Workspace, gradient: bool) -> Vec<f64> {
         let (nx, nu) = (self.nx(), self.nu());
-        for (x, e) in ws.x.chunks_exact_mut(nx).zip(ws.e.chunks_exact(nx)) {
-            for ((xi, ei), gi) in x.iter_mut().zip(e).zip(&self.goal) {
-                *xi = ei + gi;
-            }
-        }
+        add_to_columns(&mut ws.x, &ws.e, &self.goal);
         if gradient {
             ws.gx.fill(0.0);
             ws.gu.fill(0.0);
