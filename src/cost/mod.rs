@@ -36,6 +36,33 @@ pub trait CostTerm: Send + Sync {
     fn accumulate(&self, horizon: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
         per_step(self, horizon, scale, grad)
     }
+
+    /// Which gradient buffers [`CostTerm::assign`] writes in full (every entry at every
+    /// grid point). The default, [`Covers::NEITHER`], keeps `assign` = `accumulate`.
+    fn covers(&self) -> Covers {
+        Covers::NEITHER
+    }
+
+    /// [`CostTerm::accumulate`] that writes, instead of adds, the gradient buffers that
+    /// [`CostTerm::covers`] names (so the caller need not zero them first) and adds to
+    /// the others as usual.
+    fn assign(&self, horizon: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
+        self.accumulate(horizon, scale, grad)
+    }
+}
+
+/// The gradient buffers a term's [`CostTerm::assign`] writes in full.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct Covers {
+    pub states: bool,
+    pub inputs: bool,
+}
+
+impl Covers {
+    pub const NEITHER: Covers = Covers {
+        states: false,
+        inputs: false,
+    };
 }
 
 /// [`CostTerm::accumulate`]'s default: the per-step loop over the grid with `value` and
@@ -235,6 +262,50 @@ mod tests {
                     term.value(&x, &up)
                 });
                 assert_eq!(gu.iter().any(|v| *v != 0.0), uses_u, "{name}: input dependence");
+            }
+        }
+    }
+
+    /// Over a whole horizon every term's `accumulate` equals the per-step default, and
+    /// `assign` equals `accumulate` into buffers zeroed where `covers` says (and added
+    /// to elsewhere): garbage in a covered buffer must not survive.
+    #[test]
+    fn every_cost_term_horizon_paths_agree() {
+        let mut seed = 11u64;
+        for (robots, dim) in [(2, 1), (3, 3)] {
+            let layout = StateLayout { robots, dim };
+            let (nx, nu, m) = (layout.nx(), layout.nu(), 7);
+            for (name, term, _) in every_term(layout, &mut seed) {
+                let states: Vec<f64> = (0..nx * m).map(|_| lcg(&mut seed)).collect();
+                let inputs: Vec<f64> = (0..nu * m).map(|_| lcg(&mut seed)).collect();
+                let weights: Vec<f64> = (0..m).map(|k| 0.1 + 0.01 * k as f64).collect();
+                let h = Horizon {
+                    nx,
+                    nu,
+                    states: &states,
+                    inputs: &inputs,
+                    weights: &weights,
+                };
+                let start_x: Vec<f64> = (0..nx * m).map(|_| lcg(&mut seed)).collect();
+                let start_u: Vec<f64> = (0..nu * m).map(|_| lcg(&mut seed)).collect();
+                let run = |f: &dyn Fn(&mut [f64], &mut [f64]) -> f64, zero_x: bool, zero_u: bool| {
+                    let mut gx = if zero_x { vec![0.0; nx * m] } else { start_x.clone() };
+                    let mut gu = if zero_u { vec![0.0; nu * m] } else { start_u.clone() };
+                    let v = f(&mut gx, &mut gu);
+                    (v, gx, gu)
+                };
+                let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(p, q)| (p - q).abs() <= 1e-13 * p.abs().max(1.0));
+                let per = run(&|gx, gu| per_step(&*term, &h, 0.7, Some((gx, gu))), false, false);
+                let acc = run(&|gx, gu| term.accumulate(&h, 0.7, Some((gx, gu))), false, false);
+                assert!(
+                    (per.0 - acc.0).abs() <= 1e-13 * per.0.abs().max(1.0) && close(&per.1, &acc.1) && close(&per.2, &acc.2),
+                    "{name}"
+                );
+                let c = term.covers();
+                let want = run(&|gx, gu| term.accumulate(&h, 0.7, Some((gx, gu))), c.states, c.inputs);
+                let got = run(&|gx, gu| term.assign(&h, 0.7, Some((gx, gu))), false, false);
+                assert!((want.0 - got.0).abs() <= 1e-13 * want.0.abs().max(1.0), "{name}: assign value");
+                assert!(close(&want.1, &got.1) && close(&want.2, &got.2), "{name}: assign gradients");
             }
         }
     }

@@ -1,8 +1,8 @@
 //! Quadratic terms: state error `(x - x_ref)^T Q (x - x_ref)` (running with Q, terminal
 //! with S) and input effort `u^T R u`.
 
-use super::{per_step, CostTerm, Horizon};
-use crate::linalg::{weighted_squares, SymWeight};
+use super::{per_step, CostTerm, Covers, Horizon};
+use crate::linalg::{weighted_squares, weighted_squares_into, SymWeight};
 
 /// `(x - x_ref)^T W (x - x_ref)`; the reference is the goal `x_e` in the paper problem.
 #[derive(Clone, Debug)]
@@ -44,6 +44,20 @@ impl CostTerm for StateError {
             SymWeight::Dense(_) => per_step(self, h, scale, grad),
         }
     }
+
+    fn covers(&self) -> Covers {
+        Covers {
+            states: matches!(self.weight, SymWeight::Diagonal(_)),
+            inputs: false,
+        }
+    }
+
+    fn assign(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
+        match &self.weight {
+            SymWeight::Diagonal(d) => weighted_squares_into(d, &self.reference, h.states, h.weights, scale, grad.map(|(gx, _)| gx), true),
+            SymWeight::Dense(_) => per_step(self, h, scale, grad),
+        }
+    }
 }
 
 /// `u^T R u`.
@@ -79,6 +93,20 @@ impl CostTerm for InputEffort {
     fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
         match &self.weight {
             SymWeight::Diagonal(d) => weighted_squares(d, &self.zero, h.inputs, h.weights, scale, grad.map(|(_, gu)| gu)),
+            SymWeight::Dense(_) => per_step(self, h, scale, grad),
+        }
+    }
+
+    fn covers(&self) -> Covers {
+        Covers {
+            states: false,
+            inputs: matches!(self.weight, SymWeight::Diagonal(_)),
+        }
+    }
+
+    fn assign(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
+        match &self.weight {
+            SymWeight::Diagonal(d) => weighted_squares_into(d, &self.zero, h.inputs, h.weights, scale, grad.map(|(_, gu)| gu), true),
             SymWeight::Dense(_) => per_step(self, h, scale, grad),
         }
     }

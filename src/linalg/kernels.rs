@@ -225,6 +225,7 @@ impl WithSimd for AddColumns<'_> {
 }
 
 struct WeightedSquares<'a> {
+    overwrite: bool,
     d: &'a [f64],
     r: &'a [f64],
     values: &'a [f64],
@@ -261,11 +262,15 @@ impl WithSimd for WeightedSquares<'_> {
                         let e = simd.sub_f64s(*vi, *ri);
                         let we = simd.mul_f64s(*di, e);
                         acc = simd.mul_add_f64s(we, e, acc);
-                        *gi = simd.mul_add_f64s(cv, we, *gi);
+                        *gi = if self.overwrite {
+                            simd.mul_f64s(cv, we)
+                        } else {
+                            simd.mul_add_f64s(cv, we, *gi)
+                        };
                     }
                     for (i, gi) in gt.iter_mut().enumerate() {
                         let we = self.d[head + i] * (vt[i] - self.r[head + i]);
-                        *gi += c * we;
+                        *gi = if self.overwrite { c * we } else { *gi + c * we };
                     }
                 }
             }
@@ -284,12 +289,27 @@ impl WithSimd for WeightedSquares<'_> {
 /// (v_k - r)` to its column k: the diagonal quadratic cost terms over a whole horizon,
 /// SIMD across the state (AVX-512 or AVX2 where the CPU has them).
 pub fn weighted_squares(d: &[f64], r: &[f64], values: &[f64], weights: &[f64], scale: f64, grad: Option<&mut [f64]>) -> f64 {
+    weighted_squares_into(d, r, values, weights, scale, grad, false)
+}
+
+/// [`weighted_squares`] that, with `overwrite`, writes the gradient instead of adding it
+/// (every entry of `grad` is written).
+pub fn weighted_squares_into(
+    d: &[f64],
+    r: &[f64],
+    values: &[f64],
+    weights: &[f64],
+    scale: f64,
+    grad: Option<&mut [f64]>,
+    overwrite: bool,
+) -> f64 {
     assert_eq!(d.len(), r.len(), "weighted_squares: weight and reference lengths");
     assert_eq!(values.len(), d.len() * weights.len(), "weighted_squares: values shape");
     if let Some(g) = grad.as_deref() {
         assert_eq!(g.len(), values.len(), "weighted_squares: gradient shape");
     }
     Arch::new().dispatch(WeightedSquares {
+        overwrite,
         d,
         r,
         values,

@@ -5,7 +5,9 @@
 mod kernels;
 mod weight;
 
-pub use kernels::{add_to_columns, propagate_adjoint, propagate_driven, propagate_forward, weighted_squares, PaddedMat};
+pub use kernels::{
+    add_to_columns, propagate_adjoint, propagate_driven, propagate_forward, weighted_squares, weighted_squares_into, PaddedMat,
+};
 pub use weight::SymWeight;
 
 use faer::{Accum, MatMut, MatRef, Par};

@@ -229,9 +229,17 @@ impl Rollout {
     fn cost_parts(&self, ws: &mut Workspace, gradient: bool) -> Vec<f64> {
         let (nx, nu) = (self.nx(), self.nu());
         add_to_columns(&mut ws.x, &ws.e, &self.goal);
+        let entries = self.costs.entries();
+        // The first running terms that write all of gx (gu) go first and overwrite it,
+        // so neither buffer is zeroed when such a term exists.
+        let (sx, su) = if gradient { first_writers(entries) } else { (None, None) };
         if gradient {
-            ws.gx.fill(0.0);
-            ws.gu.fill(0.0);
+            if sx.is_none() {
+                ws.gx.fill(0.0);
+            }
+            if su.is_none() {
+                ws.gu.fill(0.0);
+            }
         }
         let horizon = Horizon {
             nx,
@@ -240,7 +248,8 @@ impl Rollout {
             inputs: &ws.u,
             weights: &ws.quadrature,
         };
-        accumulate(self.costs.entries(), &horizon, gradient.then_some((&mut ws.gx[..], &mut ws.gu[..])))
+        let grad = gradient.then_some((&mut ws.gx[..], &mut ws.gu[..]));
+        accumulate(entries, &horizon, grad, [sx, su])
     }
 
     /// The states and inputs of the rollout from `x0` under `gain`.
@@ -291,7 +300,7 @@ impl Rollout {
             inputs: &trajectory.inputs.data,
             weights: &ws.quadrature,
         };
-        let parts = accumulate(self.costs.entries(), &horizon, None);
+        let parts = accumulate(self.costs.entries(), &horizon, None, [None, None]);
         let total: f64 = parts.iter().sum();
         Evaluation {
             total: if total.is_finite() { total } else { f64::INFINITY },
@@ -334,26 +343,45 @@ impl Rollout {
     }
 }
 
+/// The first running entries whose terms write all of gx and all of gu.
+fn first_writers(entries: &[Entry]) -> (Option<usize>, Option<usize>) {
+    let running = |i: &usize| entries[*i].stage == Stage::Running;
+    let sx = (0..entries.len()).filter(running).find(|&i| entries[i].term.covers().states);
+    let su = (0..entries.len()).filter(running).find(|&i| entries[i].term.covers().inputs);
+    (sx, su)
+}
+
 /// Every entry's part over `horizon` (running terms) or at its last column (terminal
-/// terms). With `grad`, adds the gradients into its columns.
-fn accumulate(entries: &[Entry], horizon: &Horizon<'_>, mut grad: Option<(&mut [f64], &mut [f64])>) -> Vec<f64> {
+/// terms). With `grad`, adds the gradients into its columns; the entries in `writers`
+/// (see [`first_writers`]) run first and overwrite the buffers they cover.
+fn accumulate(
+    entries: &[Entry],
+    horizon: &Horizon<'_>,
+    mut grad: Option<(&mut [f64], &mut [f64])>,
+    writers: [Option<usize>; 2],
+) -> Vec<f64> {
     let nx = horizon.nx;
     let m = horizon.weights.len();
     let last = (m - 1) * nx..m * nx;
-    entries
-        .iter()
-        .map(|entry| {
-            let w = entry.weight;
-            let g = grad.as_mut().map(|(gx, gu)| (&mut gx[..], &mut gu[..]));
-            w * match (entry.stage, g) {
-                (Stage::Running, g) => entry.term.accumulate(horizon, w, g),
-                (Stage::Terminal, None) => entry.term.value(&horizon.states[last.clone()], &[]),
-                (Stage::Terminal, Some((gx, _))) => {
-                    entry
-                        .term
-                        .value_and_gradient(&horizon.states[last.clone()], &[], w, &mut gx[last.clone()], &mut [])
-                }
+    let mut parts = vec![0.0; entries.len()];
+    let mut order: Vec<usize> = writers.iter().flatten().copied().collect();
+    order.dedup();
+    order.extend((0..entries.len()).filter(|i| !writers.contains(&Some(*i))));
+    for i in order {
+        let entry = &entries[i];
+        let w = entry.weight;
+        let g = grad.as_mut().map(|(gx, gu)| (&mut gx[..], &mut gu[..]));
+        let writes = writers.contains(&Some(i));
+        parts[i] = w * match (entry.stage, g) {
+            (Stage::Running, g) if writes => entry.term.assign(horizon, w, g),
+            (Stage::Running, g) => entry.term.accumulate(horizon, w, g),
+            (Stage::Terminal, None) => entry.term.value(&horizon.states[last.clone()], &[]),
+            (Stage::Terminal, Some((gx, _))) => {
+                entry
+                    .term
+                    .value_and_gradient(&horizon.states[last.clone()], &[], w, &mut gx[last.clone()], &mut [])
             }
-        })
-        .collect()
+        };
+    }
+    parts
 }
