@@ -334,3 +334,38 @@ fn a_killed_sweep_resumes_to_the_same_rows() {
     assert!(partial < 11, "the kill came before the end ({partial} lines)");
     assert_eq!(strip_seconds(&runs), strip_seconds(&dir.join("whole/runs.csv")));
 }
+
+#[test]
+fn bad_openloop_options_get_one_line_errors_and_shooting_writes_its_log() {
+    let dir = scratch("olbad");
+    let out = dir.join("o").display().to_string();
+    let p = problem("paper-openloop.toml");
+    let shoot = |extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = ["openloop", &p, "--method", "shooting", "--out", &out]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        a.extend(extra.iter().map(|s| s.to_string()));
+        a
+    };
+    let check = |extra: &[&str], needles: &[&str]| {
+        let args = shoot(extra);
+        let refs: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+        expect_error(&refs, needles);
+    };
+    check(&["--solver", "bfgs"], &["--solver", "lbfgs-inplace"]);
+    check(&["--solver", "newton"], &["--solver", "newton"]);
+    check(&["--coordinates", "polar"], &["--coordinates", "riccati", "polar"]);
+    check(&["--memory", "0"], &["--memory"]);
+    check(&["--tol=-1"], &["--tol"]);
+    // A short capped run writes the inputs, the trajectory and one log row per iteration plus the start.
+    let (code, stdout, err) = run(&shoot(&["--max-iter", "5", "--format", "json"])
+        .iter()
+        .map(|s| s.as_str())
+        .collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    let s = json(&stdout);
+    assert_eq!(s["termination"], "max_iterations");
+    let log = std::fs::read_to_string(dir.join("o/log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 1 + 1 + 5, "{log}");
+}
