@@ -9,7 +9,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use trajbench::linalg::ColMat;
-use trajbench::objective::{FeedbackGain, Objective};
+use trajbench::objective::Objective;
 use trajbench::scenario::Scenario;
 
 fn evaluation(c: &mut Criterion) {
@@ -40,8 +40,7 @@ fn teams(c: &mut Criterion) {
             b.iter(|| black_box(fb.cost_and_gradient(black_box(&p), &mut g)))
         });
         if fb.structured() {
-            let starts: Vec<Vec<f64>> = s.starts.iter().map(|st| s.start_state(st)).collect();
-            let dense = FeedbackGain::new(s.rollout().expect("rollout"), starts, s.synthesis.mask.as_deref()).expect("objective");
+            let dense = s.dense_feedback(None).expect("objective");
             group.bench_function(format!("N{robots}_dense"), |b| {
                 b.iter(|| black_box(dense.cost_and_gradient(black_box(&p), &mut g)))
             });

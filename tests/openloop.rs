@@ -3,7 +3,6 @@
 
 use nalgebra::DMatrix;
 use trajbench::baseline::{shooting, transcription, Transcription, TranscriptionSettings, SHOOTING_METHOD};
-use trajbench::linalg::ColMat;
 use trajbench::linalg::SymWeight;
 use trajbench::model::zoh;
 use trajbench::objective::{gradient_check, Objective};

@@ -62,6 +62,33 @@ pub fn solve(s: &Scenario, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<O
     if max_iter == 0 {
         return Err(Error::invalid("command line", "--max-iter", "expected at least 1"));
     }
+    // Every option is checked before anything is computed.
+    let solver = match a.solver.parse::<Method>() {
+        Ok(m @ (Method::LbfgsInPlace | Method::Lbfgs | Method::Sd | Method::Bb)) => m,
+        // Dense BFGS would store a 36 018 x 36 018 matrix.
+        _ => {
+            return Err(Error::invalid(
+                "command line",
+                "--solver",
+                format!("expected `lbfgs-inplace`, `lbfgs`, `sd` or `bb`, found `{}`", a.solver),
+            ))
+        }
+    };
+    let riccati = match a.coordinates.as_str() {
+        "riccati" => true,
+        "inputs" => false,
+        other => {
+            return Err(Error::invalid(
+                "command line",
+                "--coordinates",
+                format!("expected `riccati` or `inputs`, found `{other}`"),
+            ))
+        }
+    };
+    let shooting_st = Settings::new(StopRule::Rel, tol)?
+        .with_max_iter(max_iter)?
+        .with_memory(a.memory)
+        .map_err(|_| Error::invalid("command line", "--memory", "expected at least 1"))?;
     let objective = s.open_loop(start)?;
     let points = s.steps() + 1;
     let t = match (method, init) {
@@ -85,34 +112,13 @@ pub fn solve(s: &Scenario, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<O
     };
     match method {
         OpenLoopMethod::Shooting => {
-            let st = Settings::new(StopRule::Rel, tol)?
-                .with_max_iter(max_iter)?
-                .with_memory(a.memory)
-                .map_err(|_| Error::invalid("command line", "--memory", "expected at least 1"))?;
-            let objective = match a.coordinates.as_str() {
-                "riccati" => objective.with_riccati_coordinates(s.riccati_coordinates()?),
-                "inputs" => objective,
-                other => {
-                    return Err(Error::invalid(
-                        "command line",
-                        "--coordinates",
-                        format!("expected `riccati` or `inputs`, found `{other}`"),
-                    ))
-                }
-            };
-            let solver = match a.solver.parse::<Method>() {
-                Ok(m @ (Method::LbfgsInPlace | Method::Lbfgs | Method::Sd | Method::Bb)) => m,
-                // Dense BFGS would store a 36 018 x 36 018 matrix.
-                _ => {
-                    return Err(Error::invalid(
-                        "command line",
-                        "--solver",
-                        format!("expected `lbfgs-inplace`, `lbfgs`, `sd` or `bb`, found `{}`", a.solver),
-                    ))
-                }
+            let objective = if riccati {
+                objective.with_riccati_coordinates(s.riccati_coordinates()?)
+            } else {
+                objective
             };
             super::install_interrupt_handler();
-            shooting(&objective, initial, solver, &st)
+            shooting(&objective, initial, solver, &shooting_st)
         }
         OpenLoopMethod::Transcription => {
             let st = TranscriptionSettings {

@@ -38,9 +38,9 @@ pub trait CostTerm: Send + Sync {
     }
 
     /// Which gradient buffers [`CostTerm::assign`] writes in full (every entry at every
-    /// grid point). The default, [`Covers::NEITHER`], keeps `assign` = `accumulate`.
+    /// grid point). The default covers neither, which keeps `assign` = `accumulate`.
     fn covers(&self) -> Covers {
-        Covers::NEITHER
+        Covers::default()
     }
 
     /// [`CostTerm::accumulate`] that writes, instead of adds, the gradient buffers that
@@ -56,13 +56,6 @@ pub trait CostTerm: Send + Sync {
 pub struct Covers {
     pub states: bool,
     pub inputs: bool,
-}
-
-impl Covers {
-    pub const NEITHER: Covers = Covers {
-        states: false,
-        inputs: false,
-    };
 }
 
 /// [`CostTerm::accumulate`]'s default: the per-step loop over the grid with `value` and

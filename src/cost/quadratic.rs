@@ -2,7 +2,7 @@
 //! with S) and input effort `u^T R u`.
 
 use super::{per_step, CostTerm, Covers, Horizon};
-use crate::linalg::{weighted_squares, weighted_squares_into, SymWeight};
+use crate::linalg::{weighted_squares_into, SymWeight};
 
 /// `(x - x_ref)^T W (x - x_ref)`; the reference is the goal `x_e` in the paper problem.
 #[derive(Clone, Debug)]
@@ -39,10 +39,7 @@ impl CostTerm for StateError {
     }
 
     fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        match &self.weight {
-            SymWeight::Diagonal(d) => weighted_squares(d, &self.reference, h.states, h.weights, scale, grad.map(|(gx, _)| gx)),
-            SymWeight::Dense(_) => per_step(self, h, scale, grad),
-        }
+        horizon_pass(self, &self.weight, &self.reference, Side::States, h, scale, grad, false)
     }
 
     fn covers(&self) -> Covers {
@@ -53,10 +50,7 @@ impl CostTerm for StateError {
     }
 
     fn assign(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        match &self.weight {
-            SymWeight::Diagonal(d) => weighted_squares_into(d, &self.reference, h.states, h.weights, scale, grad.map(|(gx, _)| gx), true),
-            SymWeight::Dense(_) => per_step(self, h, scale, grad),
-        }
+        horizon_pass(self, &self.weight, &self.reference, Side::States, h, scale, grad, true)
     }
 }
 
@@ -91,10 +85,7 @@ impl CostTerm for InputEffort {
     }
 
     fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        match &self.weight {
-            SymWeight::Diagonal(d) => weighted_squares(d, &self.zero, h.inputs, h.weights, scale, grad.map(|(_, gu)| gu)),
-            SymWeight::Dense(_) => per_step(self, h, scale, grad),
-        }
+        horizon_pass(self, &self.weight, &self.zero, Side::Inputs, h, scale, grad, false)
     }
 
     fn covers(&self) -> Covers {
@@ -105,9 +96,39 @@ impl CostTerm for InputEffort {
     }
 
     fn assign(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        match &self.weight {
-            SymWeight::Diagonal(d) => weighted_squares_into(d, &self.zero, h.inputs, h.weights, scale, grad.map(|(_, gu)| gu), true),
-            SymWeight::Dense(_) => per_step(self, h, scale, grad),
+        horizon_pass(self, &self.weight, &self.zero, Side::Inputs, h, scale, grad, true)
+    }
+}
+
+/// Which of (x, u) a quadratic term weighs.
+#[derive(Clone, Copy)]
+enum Side {
+    States,
+    Inputs,
+}
+
+/// The horizon pass of a quadratic term on one side: the SIMD kernel for a diagonal
+/// weight (writing the gradient with `overwrite`, else adding), the per-step default for
+/// a dense one (which always adds; such a term does not claim to cover its buffer).
+#[allow(clippy::too_many_arguments)]
+fn horizon_pass<T: CostTerm>(
+    term: &T,
+    weight: &SymWeight,
+    reference: &[f64],
+    side: Side,
+    h: &Horizon<'_>,
+    scale: f64,
+    grad: Option<(&mut [f64], &mut [f64])>,
+    overwrite: bool,
+) -> f64 {
+    match weight {
+        SymWeight::Diagonal(d) => {
+            let (values, g) = match side {
+                Side::States => (h.states, grad.map(|(gx, _)| gx)),
+                Side::Inputs => (h.inputs, grad.map(|(_, gu)| gu)),
+            };
+            weighted_squares_into(d, reference, values, h.weights, scale, g, overwrite)
         }
+        SymWeight::Dense(_) => per_step(term, h, scale, grad),
     }
 }

@@ -116,8 +116,8 @@ fn tile_matvec<S: Simd>(simd: S, m: &PaddedMat, x: &[f64], accumulate: bool, y: 
 const CHECK_EVERY: usize = 32;
 
 /// True when every entry is finite and at most `limit` in magnitude.
-#[inline]
-fn within(col: &[f64], limit: f64) -> bool {
+#[inline(always)]
+pub fn within(col: &[f64], limit: f64) -> bool {
     // `v.abs() <= limit` is false for NaN too.
     col.iter().all(|v| v.abs() <= limit)
 }

@@ -183,7 +183,7 @@ impl Team {
         let (nx, nu) = (layout.nx(), layout.nu());
         let nn = self.robots.len() as f64;
         let (minv, g_pinv) = self.inverses()?;
-        let (u, v) = self.coupling()?;
+        let (u, v) = self.coupling_from(&minv, &g_pinv);
         let eye = DMatrix::<f64>::identity(n, n);
         // A_ij = U_i V_j' for j != i; the diagonal blocks are overwritten below.
         let mut a = &u * v.transpose();
@@ -241,9 +241,14 @@ impl Team {
     /// for every `j != i` (eq. 5): `U_i` is `Mi^-1 Ro Gi_pinv` in robot i's velocity rows,
     /// `V_j' = Gj Rw Kj [I, -I, 0]`.
     pub fn coupling(&self) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
+        let (minv, g_pinv) = self.inverses()?;
+        Ok(self.coupling_from(&minv, &g_pinv))
+    }
+
+    /// [`Team::coupling`] from the mass inverses and `G_pinv` of [`Team::inverses`].
+    fn coupling_from(&self, minv: &[DMatrix<f64>], g_pinv: &DMatrix<f64>) -> (DMatrix<f64>, DMatrix<f64>) {
         let n = self.dim;
         let nx = self.layout().nx();
-        let (minv, g_pinv) = self.inverses()?;
         let mut u = DMatrix::zeros(nx, n);
         let mut v = DMatrix::zeros(nx, n);
         for (i, r) in self.robots.iter().enumerate() {
@@ -255,7 +260,7 @@ impl Team {
             v.view_mut((row, 0), (n, n)).copy_from(&vt);
             v.view_mut((row + n, 0), (n, n)).copy_from(&(-vt));
         }
-        Ok((u, v))
+        (u, v)
     }
 }
 

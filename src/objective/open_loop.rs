@@ -130,12 +130,13 @@ impl Objective for OpenLoop {
         self.with_workspace(|ws| self.run(p, ws, Some(grad)).total)
     }
 
-    /// The input sequence (not the feedforward), its states and cost parts.
+    /// The input sequence (not the Riccati parameters), its states and cost parts.
     fn solution(&self, p: &[f64]) -> OpenLoopSolution {
         let inputs = self.inputs_of(p);
+        let (states, evaluation) = self.rollout.open_loop_trajectory(&inputs, &self.start);
         OpenLoopSolution {
-            states: self.rollout.open_loop_states(&inputs, &self.start),
-            evaluation: self.evaluate(p),
+            states,
+            evaluation,
             inputs: ColMat {
                 rows: self.rollout.nu(),
                 cols: self.points(),

@@ -481,8 +481,7 @@ fn scaling(out: &Path, quick: bool) -> Result<String> {
                 std::hint::black_box(fb.cost_and_gradient(&p, &mut g.borrow_mut()));
             });
             let dense_ms = if fb.structured() {
-                let dense =
-                    crate::objective::FeedbackGain::new(s.rollout()?, vec![s.start_state(&s.starts[0])], s.synthesis.mask.as_deref())?;
+                let dense = s.dense_feedback(Some(0))?;
                 time(&|| {
                     std::hint::black_box(dense.cost_and_gradient(&p, &mut g.borrow_mut()));
                 })

@@ -45,12 +45,18 @@ impl Rollout {
 
     /// States of the open-loop rollout (`nx x (steps+1)`, absolute, not errors).
     pub fn open_loop_states(&self, inputs: &[f64], x0: &[f64]) -> crate::linalg::ColMat {
+        self.open_loop_trajectory(inputs, x0).0
+    }
+
+    /// States of the open-loop rollout and its cost parts, from one simulation.
+    pub fn open_loop_trajectory(&self, inputs: &[f64], x0: &[f64]) -> (crate::linalg::ColMat, Evaluation) {
         let mut ws = self.workspace();
-        self.run_open_loop(inputs, x0, &mut ws, None);
-        crate::linalg::ColMat {
+        let evaluation = self.run_open_loop(inputs, x0, &mut ws, None);
+        let states = crate::linalg::ColMat {
             rows: self.nx(),
             cols: self.steps + 1,
             data: ws.x,
-        }
+        };
+        (states, evaluation)
     }
 }

@@ -22,7 +22,7 @@
 //! blocks only. The work grows with the number of non-zeros, not with `(3nN)^2`.
 
 use super::{Evaluation, Rollout, Workspace, DIVERGENCE_FACTOR};
-use crate::linalg::{columns, gemm, ColMat};
+use crate::linalg::{columns, gemm, within, ColMat};
 use crate::model::PlantStructure;
 use pulp::{Arch, Simd, WithSimd};
 
@@ -67,8 +67,14 @@ impl BlockPattern {
     /// Multiply-adds per time step of the structured evaluation (forward, adjoint and
     /// gradient): `3 nnz(K) + 2 N (sx^2 + sx su) + r (4 nx + 2 nu)`.
     pub fn multiply_adds(&self, s: &PlantStructure) -> f64 {
-        let (sx, su, nb) = (s.sx as f64, s.su as f64, self.robots as f64);
-        let (nx, nu, r) = (sx * nb, su * nb, s.rank() as f64);
+        self.multiply_adds_at(s.sx, s.su, s.rank())
+    }
+
+    /// [`BlockPattern::multiply_adds`] for `sx` states and `su` inputs per robot and a
+    /// low-rank part of rank `r`.
+    pub fn multiply_adds_at(&self, sx: usize, su: usize, r: usize) -> f64 {
+        let (sx, su, nb, r) = (sx as f64, su as f64, self.robots as f64, r as f64);
+        let (nx, nu) = (sx * nb, su * nb);
         let nnz_k = self.active.iter().filter(|&&a| a).count() as f64 * sx * su;
         3.0 * nnz_k + 2.0 * nb * (sx * sx + sx * su) + r * (4.0 * nx + 2.0 * nu)
     }
@@ -84,8 +90,14 @@ impl BlockPattern {
     /// rate (measured: ring teams with n = 2, 3 are faster block by block from N = 12 on,
     /// slower at N = 6, where the work ratio is 0.46).
     pub fn worth_it(&self, s: &PlantStructure) -> bool {
-        let (nx, nu) = (s.sx * s.robots, s.su * s.robots);
-        self.robots == s.robots && self.multiply_adds(s) < 0.3 * Self::dense_multiply_adds(nx, nu)
+        self.robots == s.robots && self.worth_it_at(s.sx, s.su, s.rank())
+    }
+
+    /// [`BlockPattern::worth_it`] at rank `r` (with `r = 0` a test that needs no SVD:
+    /// a pattern that does not pay then never pays).
+    pub fn worth_it_at(&self, sx: usize, su: usize, r: usize) -> bool {
+        let (nx, nu) = (sx * self.robots, su * self.robots);
+        self.multiply_adds_at(sx, su, r) < 0.3 * Self::dense_multiply_adds(nx, nu)
     }
 }
 
@@ -269,7 +281,7 @@ impl WithSimd for Forward<'_> {
             }
             // Checked every few steps, as the dense recursion does (a blow-up reaches inf
             // or NaN and stays there).
-            if ((k + 1) % 8 == 0 || k + 1 == steps) && !next.iter().all(|v| v.abs() <= limit) {
+            if ((k + 1) % 8 == 0 || k + 1 == steps) && !within(next, limit) {
                 return Some(k + 1);
             }
         }

@@ -437,34 +437,49 @@ impl Scenario {
 
     /// As [`Scenario::feedback`], on a given rollout.
     pub fn feedback_with(&self, rollout: Rollout, only: Option<usize>) -> Result<FeedbackGain> {
-        let starts: Vec<Vec<f64>> = match only {
-            Some(i) => {
-                let s = self.starts.get(i).ok_or_else(|| {
-                    Error::invalid(
-                        "command line",
-                        "--start",
-                        format!("expected a start index below {}, found {i}", self.starts.len()),
-                    )
-                })?;
-                vec![self.start_state(s)]
-            }
-            None => self.starts.iter().map(|s| self.start_state(s)).collect(),
-        };
+        let starts = self.design_states(only)?;
         // A mask that leaves most robot blocks of K zero: evaluate block by block.
         let rollout = match (&self.synthesis.mask, &rollout.structure) {
             (Some(mask), None) => {
-                let n = self.team.dim;
-                let pattern = BlockPattern::from_mask(mask, self.team.robots.len(), 3 * n, 2 * n);
-                let structure = PlantStructure::of(&self.team, &rollout.plant)?;
-                if pattern.worth_it(&structure) {
-                    rollout.with_structure(structure)
-                } else {
-                    rollout
+                let (sx, su) = (3 * self.team.dim, 2 * self.team.dim);
+                let pattern = BlockPattern::from_mask(mask, self.team.robots.len(), sx, su);
+                // The SVD of the plant only when the pattern could pay at all (rank 0).
+                let structure = pattern
+                    .worth_it_at(sx, su, 0)
+                    .then(|| PlantStructure::of(&self.team, &rollout.plant))
+                    .transpose()?;
+                match structure {
+                    Some(st) if pattern.worth_it(&st) => rollout.with_structure(st),
+                    _ => rollout,
                 }
             }
             _ => rollout,
         };
         FeedbackGain::new(rollout, starts, self.synthesis.mask.as_deref())
+    }
+
+    /// The same objective always evaluated dense (for comparisons with the block path).
+    pub fn dense_feedback(&self, only: Option<usize>) -> Result<FeedbackGain> {
+        FeedbackGain::new(self.rollout()?, self.design_states(only)?, self.synthesis.mask.as_deref())
+    }
+
+    /// The states of the design starts, or of start `only`.
+    fn design_states(&self, only: Option<usize>) -> Result<Vec<Vec<f64>>> {
+        Ok(match only {
+            Some(i) => vec![self.start_state(self.start_at(i)?)],
+            None => self.starts.iter().map(|s| self.start_state(s)).collect(),
+        })
+    }
+
+    /// Design start `i` (0-based), or an error naming `--start`.
+    fn start_at(&self, i: usize) -> Result<&Start> {
+        self.starts.get(i).ok_or_else(|| {
+            Error::invalid(
+                "command line",
+                "--start",
+                format!("expected a start index below {}, found {i}", self.starts.len()),
+            )
+        })
     }
 
     /// A generated team for scale studies: `robots` identical robots in R^`dim` (the
@@ -487,18 +502,11 @@ impl Scenario {
 
     /// The open-loop objective from design start `index` (0-based).
     pub fn open_loop(&self, index: usize) -> Result<crate::objective::OpenLoop> {
-        let s = self.starts.get(index).ok_or_else(|| {
-            Error::invalid(
-                "command line",
-                "--start",
-                format!("expected a start index below {}, found {index}", self.starts.len()),
-            )
-        })?;
-        crate::objective::OpenLoop::new(self.rollout()?, self.start_state(s))
+        crate::objective::OpenLoop::new(self.rollout()?, self.start_state(self.start_at(index)?))
     }
 
     /// The Riccati coordinates of the quadratic terms (`Q`, `R`, `S`) over this
-    /// problem's horizon: the parametrisation single shooting uses by default.
+    /// problem's horizon (single shooting's `--coordinates riccati`).
     pub fn riccati_coordinates(&self) -> Result<crate::rollout::RiccatiCoordinates> {
         let w = &self.weights;
         crate::rollout::RiccatiCoordinates::new(&self.rollout()?, &w.state.to_dense(), &w.input.to_dense(), &w.terminal.to_dense())

@@ -147,12 +147,7 @@ where
     }
 
     fn next_iter(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
-        let x = state
-            .take_param()
-            .ok_or_else(|| argmin::core::Error::msg("Barzilai-Borwein: no current point"))?;
-        let g = state
-            .take_gradient()
-            .ok_or_else(|| argmin::core::Error::msg("Barzilai-Borwein: no current gradient"))?;
+        let (x, g) = super::current_point(&mut state, "Barzilai-Borwein")?;
         let gg = dot(&g, &g);
         let mut step = match self.step {
             Some(a) => a,

@@ -157,12 +157,7 @@ where
     }
 
     fn next_iter(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
-        let x = state
-            .take_param()
-            .ok_or_else(|| argmin::core::Error::msg("BFGS: no current point"))?;
-        let g = state
-            .take_gradient()
-            .ok_or_else(|| argmin::core::Error::msg("BFGS: no current gradient"))?;
+        let (x, g) = super::current_point(&mut state, "BFGS")?;
         let cost = state.cost;
         let mut notes = Vec::new();
         let mut d = self.direction(&g);

@@ -88,6 +88,12 @@ impl InPlaceLbfgs {
         Ok(self)
     }
 
+    /// Empty memory: the next step is along `-g` with trial length `first_step`.
+    fn restart(&mut self, g: &[f64]) {
+        self.pairs.clear();
+        self.scale = self.first_step / dot(g, g).sqrt().max(f64::MIN_POSITIVE);
+    }
+
     /// `d = -H g` by the two-loop recursion (algorithm 7.4).
     fn direction(&self, g: &[f64]) -> Vec<f64> {
         let Some(newest) = self.pairs.back() else {
@@ -186,24 +192,17 @@ where
 
     fn init(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
         let (x, cost, grad) = super::start_point(problem, &mut state, "L-BFGS")?;
-        self.pairs.clear();
-        self.scale = self.first_step / dot(&grad, &grad).sqrt().max(f64::MIN_POSITIVE);
+        self.restart(&grad);
         Ok((state.param(x).cost(cost).gradient(grad), None))
     }
 
     fn next_iter(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
-        let x = state
-            .take_param()
-            .ok_or_else(|| argmin::core::Error::msg("L-BFGS: no current point"))?;
-        let g = state
-            .take_gradient()
-            .ok_or_else(|| argmin::core::Error::msg("L-BFGS: no current gradient"))?;
+        let (x, g) = super::current_point(&mut state, "L-BFGS")?;
         let cost = state.cost;
         let mut notes = Vec::new();
         let mut d = self.direction(&g);
         if dot(&d, &g) >= 0.0 {
-            self.pairs.clear();
-            self.scale = self.first_step / dot(&g, &g).sqrt().max(f64::MIN_POSITIVE);
+            self.restart(&g);
             d = self.direction(&g);
             notes.push("not a descent direction: memory cleared".to_string());
         }

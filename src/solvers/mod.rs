@@ -250,6 +250,18 @@ where
     Ok((x, cost, grad))
 }
 
+/// The start of our own solvers' `next_iter`: the current point and its gradient, taken
+/// out of the state (the cost stays in `state.cost`).
+fn current_point(state: &mut State, solver: &str) -> std::result::Result<(Vec<f64>, Vec<f64>), argmin::core::Error> {
+    let x = state
+        .take_param()
+        .ok_or_else(|| argmin::core::Error::msg(format!("{solver}: no current point")))?;
+    let g = state
+        .take_gradient()
+        .ok_or_else(|| argmin::core::Error::msg(format!("{solver}: no current gradient")))?;
+    Ok((x, g))
+}
+
 /// The accepted point of a line search, or why there is none.
 type Step = std::result::Result<(Vec<f64>, f64, Vec<f64>), String>;
 
