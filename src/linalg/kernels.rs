@@ -19,15 +19,23 @@ pub const TILE: usize = 32;
 #[derive(Clone, Debug, PartialEq)]
 pub struct PaddedMat {
     pub n: usize,
-    pub blocks: Vec<[f64; TILE]>,
+    pub blocks: Vec<Tile>,
 }
+
+/// [`TILE`] rows of one column, on a cache-line boundary, so that no vector load of the
+/// matrix straddles two lines. (A `Vec<[f64; 32]>` is only 16-byte aligned; where the
+/// allocator placed it 48 bytes off a line, the Table I forward recursion took 217
+/// instead of 153 µs.)
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(64))]
+pub struct Tile(pub [f64; TILE]);
 
 impl PaddedMat {
     /// The zero matrix.
     pub fn zeros(n: usize) -> Self {
         PaddedMat {
             n,
-            blocks: vec![[0.0; TILE]; n.div_ceil(TILE) * n],
+            blocks: vec![Tile([0.0; TILE]); n.div_ceil(TILE) * n],
         }
     }
 
@@ -38,7 +46,7 @@ impl PaddedMat {
         for j in 0..n {
             for i in 0..n {
                 let v = if transpose { m[j + i * n] } else { m[i + j * n] };
-                self.blocks[(i / TILE) * n + j][i % TILE] = v;
+                self.blocks[(i / TILE) * n + j].0[i % TILE] = v;
             }
         }
     }
@@ -64,8 +72,8 @@ fn tile_matvec<S: Simd>(simd: S, m: &PaddedMat, x: &[f64], accumulate: bool, y: 
             // Four interleaved accumulator sets (columns j mod 4) keep four independent
             // FMA chains per register.
             let mut acc = [[zero; ACC]; 4];
-            let part = |blk: &[f64; TILE]| -> [S::f64s; ACC] {
-                let (v, _) = S::as_simd_f64s(&blk[s0..s0 + sub]);
+            let part = |blk: &Tile| -> [S::f64s; ACC] {
+                let (v, _) = S::as_simd_f64s(&blk.0[s0..s0 + sub]);
                 core::array::from_fn(|i| v[i])
             };
             let mut quads = cols.chunks_exact(4);
