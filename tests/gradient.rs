@@ -221,3 +221,90 @@ fn structured_evaluation_equals_the_dense_one() {
         assert_eq!(s.feedback(None).unwrap().structured(), robots >= 12, "N = {robots}");
     }
 }
+
+#[test]
+fn horizons_cut_into_pieces_give_the_cost_and_gradient_of_one_pass() {
+    // The closed-loop run takes the grid in pieces of PASS_CHUNK (and its cost pass in
+    // pieces of COST_CHUNK). Horizons just under, at and past the piece boundaries give
+    // the cost of one whole pass (the trajectory and `cost_of`, which do not cut), and a
+    // gradient that matches central differences; with diagonal weights (terms that
+    // overwrite the gradient buffers) and dense ones (buffers zeroed piece by piece).
+    use trajbench::rollout::{COST_CHUNK, PASS_CHUNK};
+    let mut rng = Lcg(77);
+    let team = Team::identical(2, 2, 1.0, 1.5, 2.0, Variant::Paper);
+    let layout = team.layout();
+    let (nx, nu) = (layout.nx(), layout.nu());
+    let goal = vec![vec![0.0, 1.0], vec![1.0, 1.0]];
+    let xe = layout.rest_state(&goal);
+    let plant = zoh(&team.continuous().unwrap(), 0.05);
+    for (steps, dense) in [
+        (PASS_CHUNK - 1, false),
+        (PASS_CHUNK, true),
+        (PASS_CHUNK + 1, false),
+        (2 * PASS_CHUNK + COST_CHUNK + 3, true),
+    ] {
+        let weight = |n: usize, rng: &mut Lcg| {
+            if dense {
+                SymWeight::from_matrix(rng.spd(n, 0.2), false).unwrap()
+            } else {
+                SymWeight::Diagonal((0..n).map(|i| 0.5 + 0.1 * i as f64).collect())
+            }
+        };
+        let mut costs = CostSum::new();
+        costs
+            .add_terminal("terminal", 1.0, StateError::new(weight(nx, &mut rng), xe.clone()))
+            .unwrap();
+        costs
+            .add_running("rigidity", 2.0, RigidityPenalty::new(layout, vec![(0, 1)], vec![3.0]))
+            .unwrap();
+        costs.add_running("input", 1.0, InputEffort::new(weight(nu, &mut rng))).unwrap();
+        costs
+            .add_running("state", 1.0, StateError::new(weight(nx, &mut rng), xe.clone()))
+            .unwrap();
+        let rollout = Rollout::new(plant.clone(), xe.clone(), costs, steps);
+        let x0 = layout.rest_state(&[vec![0.5, -0.5], vec![1.5, 0.2]]);
+        let fb = FeedbackGain::new(rollout.clone(), vec![x0.clone()], None).unwrap();
+        let p: Vec<f64> = (0..fb.dim()).map(|_| 0.1 * rng.next()).collect();
+        let gain = fb.gain(&p);
+        let whole = rollout.cost_of(&rollout.trajectory(&gain, &x0));
+        let cut = fb.breakdown(&gain);
+        assert!(
+            (cut.total - whole.total).abs() <= 1e-12 * whole.total,
+            "{steps} steps: {} vs {}",
+            cut.total,
+            whole.total
+        );
+        for (a, b) in cut.parts.iter().zip(&whole.parts) {
+            assert!(
+                (a - b).abs() <= 1e-12 * whole.total,
+                "{steps} steps: parts {:?} vs {:?}",
+                cut.parts,
+                whole.parts
+            );
+        }
+        let c = gradient_check(&fb, &p, None, 1e-5);
+        assert!(c.normwise < 1e-6 && c.entrywise < 1e-6, "{steps} steps: {c:?}");
+    }
+
+    // A loop that leaves the bound in a later piece reports the first step that does.
+    let plant = trajbench::model::Discrete {
+        ad: ColMat::from_fn(2, 2, |i, j| [[1.2, 0.0], [0.1, 0.5]][i][j]),
+        bd: ColMat::from_fn(2, 1, |i, _| [0.0, 1.0][i]),
+        step: 0.01,
+    };
+    let mut costs = CostSum::new();
+    costs
+        .add_running("state", 1.0, StateError::new(SymWeight::Diagonal(vec![1.0, 1.0]), vec![0.0; 2]))
+        .unwrap();
+    let rollout = Rollout::new(plant, vec![0.0; 2], costs, 3 * PASS_CHUNK);
+    let zero = ColMat::zeros(1, 2);
+    let states = rollout.trajectory(&zero, &[1.0, 0.0]).states;
+    let bound = trajbench::rollout::DIVERGENCE_FACTOR;
+    let want = states.data.chunks_exact(2).position(|c| c.iter().any(|v| v.abs() > bound));
+    assert!(want.is_some_and(|k| k > PASS_CHUNK), "{want:?}");
+    let mut ws = rollout.workspace();
+    rollout.load_gain(&zero, &mut ws);
+    let ev = rollout.run(&zero, &[1.0, 0.0], &mut ws, None);
+    assert_eq!(ev.diverged_at, want);
+    assert_eq!(ev.total, f64::INFINITY);
+}

@@ -28,9 +28,10 @@ pub trait CostTerm: Send + Sync {
     /// Returns `l(x, u)` and adds `scale * dl/dx` to `gx` and `scale * dl/du` to `gu`.
     fn value_and_gradient(&self, x: &[f64], u: &[f64], scale: f64, gx: &mut [f64], gu: &mut [f64]) -> f64;
 
-    /// A running term over a whole horizon: returns `sum_k w_k l(x_k, u_k)` and, with
+    /// A running term over a horizon: returns `sum_k w_k l(x_k, u_k)` and, with
     /// `grad = Some((gx, gu))`, adds `scale * w_k * dl/dx_k` to column k of `gx` (and
-    /// likewise `gu`). The default loops over the grid with the two methods above; as a
+    /// likewise `gu`). The rollout calls it on consecutive pieces of the grid (a few
+    /// dozen points each, while they are in cache) and adds up the pieces. The default loops over the grid with the two methods above; as a
     /// default method it is compiled for each term, so the per-step calls are static
     /// and inlined. Override it only to batch across steps.
     fn accumulate(&self, horizon: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {

@@ -6,7 +6,8 @@ mod kernels;
 mod weight;
 
 pub use kernels::{
-    add_to_columns, propagate_adjoint, propagate_driven, propagate_forward, weighted_squares, weighted_squares_into, within, PaddedMat, Tile,
+    add_to_columns, propagate_adjoint, propagate_driven, propagate_forward, weighted_squares, weighted_squares_into, within, PaddedMat,
+    Tile,
 };
 pub use weight::SymWeight;
 

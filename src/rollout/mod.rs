@@ -13,8 +13,9 @@
 //!
 //! Only the two recursions are sequential (L1-resident matrix-vector products, see
 //! [`crate::linalg::propagate_forward`]); `U = -K E`, `K^T GU`, `Bd^T Lambda` and
-//! `V E^T` are GEMMs over the whole horizon. A [`Workspace`] holds every buffer, so an
-//! evaluation allocates nothing per time step (and nothing at all once warmed up).
+//! `V E^T` are GEMMs over pieces of [`PASS_CHUNK`] steps, each run while its piece's
+//! columns are in cache. A [`Workspace`] holds every buffer, so an evaluation allocates
+//! nothing per time step (only the small vector of cost parts per run).
 
 mod open_loop;
 mod riccati;
@@ -59,7 +60,7 @@ pub struct Workspace {
     u: Vec<f64>,
     gx: Vec<f64>,
     gu: Vec<f64>,
-    /// States `x_k = e_k + x_e` for the cost terms.
+    /// States `x_k = e_k + x_e` of one piece of the grid, for the cost terms.
     x: Vec<f64>,
     /// Trapezoid weights times h.
     quadrature: Vec<f64>,
@@ -77,6 +78,15 @@ pub struct Trajectory {
     pub states: ColMat,
     pub inputs: ColMat,
 }
+
+/// Grid points per piece of the cost pass. 64 points of the Table I problem (the
+/// piece's states, errors, inputs and gradients: about 60 KB) stay in cache while every
+/// term runs over them; 32 to 128 measured the same, the whole horizon at once 60 µs
+/// (7 %) slower.
+pub const COST_CHUNK: usize = 64;
+
+/// Grid points per piece of the closed-loop passes (see [`Rollout::run`]).
+pub const PASS_CHUNK: usize = 512;
 
 /// Bound on `|e_k|_inf`, relative to `max(1, |e_0|_inf)`, past which a rollout is divergent.
 pub const DIVERGENCE_FACTOR: f64 = 1e50;
@@ -117,7 +127,7 @@ impl Rollout {
             u: vec![0.0; nu * m],
             gx: vec![0.0; nx * m],
             gu: vec![0.0; nu * m],
-            x: vec![0.0; nx * m],
+            x: vec![0.0; nx * m.min(COST_CHUNK)],
             quadrature: (0..m)
                 .map(|k| {
                     if k == 0 || k == m - 1 {
@@ -157,51 +167,71 @@ impl Rollout {
 
     /// Simulates from `x0` with the gain loaded by [`Rollout::load_gain`] and returns
     /// the cost. With `grad = Some((g, w))`, adds `w * dJ/dK` to `g` (`nu x nx`).
+    ///
+    /// The horizon is taken in pieces of [`PASS_CHUNK`] grid points, forwards (recursion,
+    /// `U = -K E`, cost terms, `K^T GU`) and then backwards (adjoint recursion,
+    /// `Bd^T Lambda`, `V E^T`), so that each piece's columns are still in cache for every
+    /// product that reads them.
     pub fn run(&self, gain: &ColMat, x0: &[f64], ws: &mut Workspace, grad: Option<(&mut ColMat, f64)>) -> Evaluation {
         if ws.structured_active {
             return self.run_structured(gain, x0, ws, grad);
         }
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let m = n + 1;
         let entries = self.costs.entries();
-        let e0 = self.set_initial_error(x0, ws);
-        if let Some(k) = propagate_forward(&ws.acl_tiled, &mut ws.e, n, DIVERGENCE_FACTOR * e0) {
-            return Evaluation {
-                total: f64::INFINITY,
-                parts: vec![f64::INFINITY; entries.len()],
-                diverged_at: Some(k),
-            };
+        let limit = DIVERGENCE_FACTOR * self.set_initial_error(x0, ws);
+        let writers = self.cost_writers(grad.is_some());
+        let mut parts = vec![0.0; entries.len()];
+        for c0 in (0..m).step_by(PASS_CHUNK) {
+            let c1 = (c0 + PASS_CHUNK).min(m);
+            // e_{c0+1} ..= e_{c1}: the next piece's first column too (e_N at the end).
+            let steps = c1.min(n) - c0;
+            if let Some(k) = propagate_forward(&ws.acl_tiled, &mut ws.e[c0 * nx..], steps, limit) {
+                return Evaluation {
+                    total: f64::INFINITY,
+                    parts: vec![f64::INFINITY; entries.len()],
+                    diverged_at: Some(c0 + k),
+                };
+            }
+            // U = -K E
+            gemm(
+                columns_mut(&mut ws.u, nu, c0, c1 - c0),
+                false,
+                gain.view(),
+                columns(&ws.e, nx, c0, c1 - c0),
+                -1.0,
+            );
+            self.cost_pieces(ws, c0, c1, writers, &mut parts);
+            if grad.is_some() {
+                // sources: gx_k - K^T gu_k (lambda later takes their place).
+                gemm(
+                    columns_mut(&mut ws.gx, nx, c0, c1 - c0),
+                    true,
+                    gain.view().transpose(),
+                    columns(&ws.gu, nu, c0, c1 - c0),
+                    -1.0,
+                );
+            }
         }
-        // U = -K E
-        gemm(
-            columns_mut(&mut ws.u, nu, 0, n + 1),
-            false,
-            gain.view(),
-            columns(&ws.e, nx, 0, n + 1),
-            -1.0,
-        );
-
-        let parts = self.cost_parts(ws, grad.is_some());
         let total = parts.iter().sum();
 
         if let Some((g, w)) = grad {
-            // sources: gx_k - K^T gu_k, then lambda in place of gx.
-            gemm(
-                columns_mut(&mut ws.gx, nx, 0, n + 1),
-                true,
-                gain.view().transpose(),
-                columns(&ws.gu, nu, 0, n + 1),
-                -1.0,
-            );
-            propagate_adjoint(&ws.aclt_tiled, &mut ws.gx, n);
-            // v_k = gu_k + Bd^T lambda_{k+1}, k < N (in place of gu)
-            self.add_input_adjoint(ws);
-            gemm(
-                g.view_mut(),
-                true,
-                columns(&ws.gu, nu, 0, n + 1),
-                columns(&ws.e, nx, 0, n + 1).transpose(),
-                -w,
-            );
+            for c0 in (0..m).step_by(PASS_CHUNK).rev() {
+                let c1 = (c0 + PASS_CHUNK).min(m);
+                // lambda_k for k in [c0, c1), from lambda_{c1} of the later piece
+                // (lambda_N = its source).
+                let steps = c1.min(n) - c0;
+                propagate_adjoint(&ws.aclt_tiled, &mut ws.gx[c0 * nx..(c0 + steps + 1) * nx], steps);
+                // v_k = gu_k + Bd^T lambda_{k+1}, k < N (in place of gu)
+                self.add_input_adjoint(ws, c0, c1.min(n));
+                gemm(
+                    g.view_mut(),
+                    true,
+                    columns(&ws.gu, nu, c0, c1 - c0),
+                    columns(&ws.e, nx, c0, c1 - c0).transpose(),
+                    -w,
+                );
+            }
         }
         Evaluation {
             total,
@@ -210,46 +240,71 @@ impl Rollout {
         }
     }
 
-    /// `gu_k += Bd^T lambda_{k+1}` for k < N, with lambda in `ws.gx`: dJ/du_k for the open
-    /// loop, the `v_k` of the gain gradient for the closed loop.
-    fn add_input_adjoint(&self, ws: &mut Workspace) {
-        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
-        gemm(
-            columns_mut(&mut ws.gu, nu, 0, n),
-            true,
-            self.plant.bd.view().transpose(),
-            columns(&ws.gx, nx, 1, n),
-            1.0,
-        );
+    /// `gu_k += Bd^T lambda_{k+1}` for `from <= k < to` (`to <= N`), with lambda in
+    /// `ws.gx`: dJ/du_k for the open loop, the `v_k` of the gain gradient for the closed
+    /// loop.
+    fn add_input_adjoint(&self, ws: &mut Workspace, from: usize, to: usize) {
+        let (nx, nu) = (self.nx(), self.nu());
+        if to > from {
+            gemm(
+                columns_mut(&mut ws.gu, nu, from, to - from),
+                true,
+                self.plant.bd.view().transpose(),
+                columns(&ws.gx, nx, from + 1, to - from),
+                1.0,
+            );
+        }
     }
 
     /// Cost parts of the errors `ws.e` and inputs `ws.u`; with `gradient`, also the
-    /// cost gradients in `ws.gx`, `ws.gu` (overwritten). Shared by the closed and the
-    /// open loop.
+    /// cost gradients in `ws.gx`, `ws.gu` (overwritten). Shared by the open loop and
+    /// the structured closed loop.
     fn cost_parts(&self, ws: &mut Workspace, gradient: bool) -> Vec<f64> {
-        let (nx, nu) = (self.nx(), self.nu());
-        add_to_columns(&mut ws.x, &ws.e, &self.goal);
+        let writers = self.cost_writers(gradient);
+        let mut parts = vec![0.0; self.costs.entries().len()];
+        self.cost_pieces(ws, 0, self.steps + 1, writers, &mut parts);
+        parts
+    }
+
+    /// With a gradient wanted, the entries that overwrite gx and gu (see
+    /// [`first_writers`]); `None` for a cost-only pass.
+    fn cost_writers(&self, gradient: bool) -> Option<Writers> {
+        gradient.then(|| first_writers(self.costs.entries()))
+    }
+
+    /// Adds the cost parts of grid points `c0..c1` to `parts`; with `writers` (a
+    /// gradient pass), also writes the cost gradients of those columns in `ws.gx`,
+    /// `ws.gu`. The points are taken in pieces of [`COST_CHUNK`]: the states
+    /// `x = e + x_e` of a piece are formed in a small buffer and every term runs over the
+    /// piece while it is in cache (the running terms are sums over the grid, so the
+    /// pieces add up).
+    fn cost_pieces(&self, ws: &mut Workspace, c0: usize, c1: usize, writers: Option<Writers>, parts: &mut [f64]) {
+        let (nx, nu, m) = (self.nx(), self.nu(), self.steps + 1);
         let entries = self.costs.entries();
-        // The first running terms that write all of gx (gu) go first and overwrite it,
-        // so neither buffer is zeroed when such a term exists.
-        let (sx, su) = if gradient { first_writers(entries) } else { (None, None) };
-        if gradient {
-            if sx.is_none() {
-                ws.gx.fill(0.0);
+        for p0 in (c0..c1).step_by(COST_CHUNK) {
+            let p1 = (p0 + COST_CHUNK).min(c1);
+            let x = &mut ws.x[..(p1 - p0) * nx];
+            add_to_columns(x, &ws.e[p0 * nx..p1 * nx], &self.goal);
+            let piece = Horizon {
+                nx,
+                nu,
+                states: x,
+                inputs: &ws.u[p0 * nu..p1 * nu],
+                weights: &ws.quadrature[p0..p1],
+            };
+            let (gx, gu) = (&mut ws.gx[p0 * nx..p1 * nx], &mut ws.gu[p0 * nu..p1 * nu]);
+            // Without a term that writes all of gx (gu), the piece's columns are zeroed.
+            if let Some((sx, su)) = writers {
+                if sx.is_none() {
+                    gx.fill(0.0);
+                }
+                if su.is_none() {
+                    gu.fill(0.0);
+                }
             }
-            if su.is_none() {
-                ws.gu.fill(0.0);
-            }
+            let grad = writers.map(|_| (gx, gu));
+            accumulate(entries, &piece, grad, writers.unwrap_or((None, None)), p1 == m, parts);
         }
-        let horizon = Horizon {
-            nx,
-            nu,
-            states: &ws.x,
-            inputs: &ws.u,
-            weights: &ws.quadrature,
-        };
-        let grad = gradient.then_some((&mut ws.gx[..], &mut ws.gu[..]));
-        accumulate(entries, &horizon, grad, [sx, su])
     }
 
     /// The states and inputs of the rollout from `x0` under `gain`.
@@ -300,7 +355,8 @@ impl Rollout {
             inputs: &trajectory.inputs.data,
             weights: &ws.quadrature,
         };
-        let parts = accumulate(self.costs.entries(), &horizon, None, [None, None]);
+        let mut parts = vec![0.0; self.costs.entries().len()];
+        accumulate(self.costs.entries(), &horizon, None, (None, None), true, &mut parts);
         let total: f64 = parts.iter().sum();
         Evaluation {
             total: if total.is_finite() { total } else { f64::INFINITY },
@@ -343,45 +399,50 @@ impl Rollout {
     }
 }
 
+/// The entries (if any) whose `assign` writes all of gx and all of gu.
+type Writers = (Option<usize>, Option<usize>);
+
 /// The first running entries whose terms write all of gx and all of gu.
-fn first_writers(entries: &[Entry]) -> (Option<usize>, Option<usize>) {
+fn first_writers(entries: &[Entry]) -> Writers {
     let running = |i: &usize| entries[*i].stage == Stage::Running;
     let sx = (0..entries.len()).filter(running).find(|&i| entries[i].term.covers().states);
     let su = (0..entries.len()).filter(running).find(|&i| entries[i].term.covers().inputs);
     (sx, su)
 }
 
-/// Every entry's part over `horizon` (running terms) or at its last column (terminal
-/// terms). With `grad`, adds the gradients into its columns; the entries in `writers`
-/// (see [`first_writers`]) run first and overwrite the buffers they cover.
+/// Adds every running entry's part over `horizon` (a piece of the grid) to `parts`, and
+/// with `last` (the piece ends at the final grid point) every terminal entry's part at
+/// its last column. With `grad`, adds the gradients into the piece's columns; the
+/// entries in `writers` (see [`first_writers`]) run first and overwrite the buffers they
+/// cover.
 fn accumulate(
     entries: &[Entry],
     horizon: &Horizon<'_>,
     mut grad: Option<(&mut [f64], &mut [f64])>,
-    writers: [Option<usize>; 2],
-) -> Vec<f64> {
+    writers: Writers,
+    last: bool,
+    parts: &mut [f64],
+) {
     let nx = horizon.nx;
     let m = horizon.weights.len();
-    let last = (m - 1) * nx..m * nx;
-    let mut parts = vec![0.0; entries.len()];
-    let mut order: Vec<usize> = writers.iter().flatten().copied().collect();
-    order.dedup();
-    order.extend((0..entries.len()).filter(|i| !writers.contains(&Some(*i))));
+    let end = (m - 1) * nx..m * nx;
+    let writes = |i: usize| writers.0 == Some(i) || writers.1 == Some(i);
+    let first = [writers.0, writers.1.filter(|&s| writers.0 != Some(s))];
+    let order = first.into_iter().flatten().chain((0..entries.len()).filter(|&i| !writes(i)));
     for i in order {
         let entry = &entries[i];
         let w = entry.weight;
         let g = grad.as_mut().map(|(gx, gu)| (&mut gx[..], &mut gu[..]));
-        let writes = writers.contains(&Some(i));
-        parts[i] = w * match (entry.stage, g) {
-            (Stage::Running, g) if writes => entry.term.assign(horizon, w, g),
+        parts[i] += w * match (entry.stage, g) {
+            (Stage::Running, g) if writes(i) => entry.term.assign(horizon, w, g),
             (Stage::Running, g) => entry.term.accumulate(horizon, w, g),
-            (Stage::Terminal, None) => entry.term.value(&horizon.states[last.clone()], &[]),
+            (Stage::Terminal, _) if !last => continue,
+            (Stage::Terminal, None) => entry.term.value(&horizon.states[end.clone()], &[]),
             (Stage::Terminal, Some((gx, _))) => {
                 entry
                     .term
-                    .value_and_gradient(&horizon.states[last.clone()], &[], w, &mut gx[last.clone()], &mut [])
+                    .value_and_gradient(&horizon.states[end.clone()], &[], w, &mut gx[end.clone()], &mut [])
             }
         };
     }
-    parts
 }

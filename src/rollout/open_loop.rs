@@ -32,7 +32,7 @@ impl Rollout {
             // lambda_N = gx_N; lambda_k = gx_k + Ad^T lambda_{k+1} (in place of gx).
             propagate_adjoint(&ws.aclt_tiled, &mut ws.gx, n);
             // dJ/du_k = gu_k + Bd^T lambda_{k+1} (k < N), gu_N at the last step.
-            self.add_input_adjoint(ws);
+            self.add_input_adjoint(ws, 0, n);
             g.copy_from_slice(&ws.gu);
         }
         let diverged_at = diverged.or((!total.is_finite()).then_some(n));
@@ -52,11 +52,8 @@ impl Rollout {
     pub fn open_loop_trajectory(&self, inputs: &[f64], x0: &[f64]) -> (crate::linalg::ColMat, Evaluation) {
         let mut ws = self.workspace();
         let evaluation = self.run_open_loop(inputs, x0, &mut ws, None);
-        let states = crate::linalg::ColMat {
-            rows: self.nx(),
-            cols: self.steps + 1,
-            data: ws.x,
-        };
+        let mut states = crate::linalg::ColMat::zeros(self.nx(), self.steps + 1);
+        crate::linalg::add_to_columns(&mut states.data, &ws.e, &self.goal);
         (states, evaluation)
     }
 }
