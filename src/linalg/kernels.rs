@@ -247,48 +247,57 @@ impl WithSimd for WeightedSquares<'_> {
     #[inline(always)]
     fn with_simd<S: Simd>(self, simd: S) -> f64 {
         let n = self.d.len();
-        let (d, r) = (S::as_simd_f64s(self.d), S::as_simd_f64s(self.r));
-        let head = d.0.len() * S::F64_LANES;
+        let (d, d_rest) = S::as_simd_f64s(self.d);
+        let (r, r_rest) = S::as_simd_f64s(self.r);
+        // The last partial vector by masked loads and stores; its lanes past n are zero in
+        // d, so they add nothing.
+        let (dt, rt) = (simd.partial_load_f64s(d_rest), simd.partial_load_f64s(r_rest));
+        let tail = !d_rest.is_empty();
         let mut grad = self.grad;
-        let mut total = 0.0;
+        // One vector of partial sums over all columns, reduced once at the end.
+        let mut total = simd.splat_f64s(0.0);
         for (k, (v, &w)) in self.values.chunks_exact(n).zip(self.weights).enumerate() {
-            let (vs, vt) = S::as_simd_f64s(v);
-            let c = 2.0 * self.scale * w;
-            let cv = simd.splat_f64s(c);
+            let (vs, v_rest) = S::as_simd_f64s(v);
             let mut acc = simd.splat_f64s(0.0);
-            let mut tail = 0.0;
             match grad.as_deref_mut() {
                 None => {
-                    for ((vi, ri), di) in vs.iter().zip(r.0).zip(d.0) {
+                    for ((vi, ri), di) in vs.iter().zip(r).zip(d) {
                         let e = simd.sub_f64s(*vi, *ri);
                         acc = simd.mul_add_f64s(simd.mul_f64s(*di, e), e, acc);
                     }
+                    if tail {
+                        let e = simd.sub_f64s(simd.partial_load_f64s(v_rest), rt);
+                        acc = simd.mul_add_f64s(simd.mul_f64s(dt, e), e, acc);
+                    }
                 }
                 Some(g) => {
-                    let (gs, gt) = S::as_mut_simd_f64s(&mut g[k * n..(k + 1) * n]);
-                    for (((vi, ri), di), gi) in vs.iter().zip(r.0).zip(d.0).zip(gs.iter_mut()) {
+                    let cv = simd.splat_f64s(2.0 * self.scale * w);
+                    let (gs, g_rest) = S::as_mut_simd_f64s(&mut g[k * n..(k + 1) * n]);
+                    let update = |gi: S::f64s, we: S::f64s| {
+                        if self.overwrite {
+                            simd.mul_f64s(cv, we)
+                        } else {
+                            simd.mul_add_f64s(cv, we, gi)
+                        }
+                    };
+                    for (((vi, ri), di), gi) in vs.iter().zip(r).zip(d).zip(gs.iter_mut()) {
                         let e = simd.sub_f64s(*vi, *ri);
                         let we = simd.mul_f64s(*di, e);
                         acc = simd.mul_add_f64s(we, e, acc);
-                        *gi = if self.overwrite {
-                            simd.mul_f64s(cv, we)
-                        } else {
-                            simd.mul_add_f64s(cv, we, *gi)
-                        };
+                        *gi = update(*gi, we);
                     }
-                    for (i, gi) in gt.iter_mut().enumerate() {
-                        let we = self.d[head + i] * (vt[i] - self.r[head + i]);
-                        *gi = if self.overwrite { c * we } else { *gi + c * we };
+                    if tail {
+                        let e = simd.sub_f64s(simd.partial_load_f64s(v_rest), rt);
+                        let we = simd.mul_f64s(dt, e);
+                        acc = simd.mul_add_f64s(we, e, acc);
+                        let old = if self.overwrite { we } else { simd.partial_load_f64s(g_rest) };
+                        simd.partial_store_f64s(g_rest, update(old, we));
                     }
                 }
             }
-            for (i, vi) in vt.iter().enumerate() {
-                let e = vi - self.r[head + i];
-                tail += self.d[head + i] * e * e;
-            }
-            total += w * (simd.reduce_sum_f64s(acc) + tail);
+            total = simd.mul_add_f64s(simd.splat_f64s(w), acc, total);
         }
-        total
+        simd.reduce_sum_f64s(total)
     }
 }
 
