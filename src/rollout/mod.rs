@@ -85,7 +85,10 @@ pub struct Trajectory {
 /// (7 %) slower.
 pub const COST_CHUNK: usize = 64;
 
-/// Grid points per piece of the closed-loop passes (see [`Rollout::run`]).
+/// Grid points per piece of the closed-loop passes (see [`Rollout::run`]). On Table I a
+/// piece's errors, inputs and gradients take about 370 KB, well inside L2; of 128, 256,
+/// 512 and 1024 points, 512 and 1024 measured fastest (smaller pieces pay faer's
+/// per-call cost four times per piece).
 pub const PASS_CHUNK: usize = 512;
 
 /// Bound on `|e_k|_inf`, relative to `max(1, |e_0|_inf)`, past which a rollout is divergent.
