@@ -1,7 +1,7 @@
 //! The full gradient of J_h against central finite differences: on the paper problems,
 //! and on random small systems (random N, n, parameters, dense weights, masks, variants).
 
-use trajbench::cost::{CostSum, EdgeLengthPenalty, InputEffort, RigidityPenalty, StateError};
+use trajbench::cost::{CostSum, CostTerm, EdgeLengthPenalty, Horizon, InputEffort, RigidityPenalty, StateError};
 use trajbench::linalg::{gemm, ColMat, SymWeight};
 use trajbench::model::{zoh, Formation, PlantStructure, Robot, Team, Variant};
 use trajbench::objective::{gradient_check, FeedbackGain, Objective};
@@ -222,13 +222,53 @@ fn structured_evaluation_equals_the_dense_one() {
     }
 }
 
+/// A time-varying running term written only through the public trait:
+/// `(1 + k / 100) |u_k|^2` at grid point k. Its value depends on where a piece of the
+/// grid starts (`Horizon::first`).
+struct RampedInput;
+
+impl RampedInput {
+    fn ramp(k: usize) -> f64 {
+        1.0 + k as f64 / 100.0
+    }
+}
+
+impl CostTerm for RampedInput {
+    /// The value at grid point 0.
+    fn value(&self, _x: &[f64], u: &[f64]) -> f64 {
+        u.iter().map(|v| v * v).sum()
+    }
+
+    fn value_and_gradient(&self, x: &[f64], u: &[f64], scale: f64, _gx: &mut [f64], gu: &mut [f64]) -> f64 {
+        for (g, v) in gu.iter_mut().zip(u) {
+            *g += scale * 2.0 * v;
+        }
+        self.value(x, u)
+    }
+
+    fn accumulate(&self, h: &Horizon<'_>, scale: f64, mut grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
+        let mut total = 0.0;
+        for (k, (u, w)) in h.inputs.chunks_exact(h.nu).zip(h.weights).enumerate() {
+            let ramp = Self::ramp(h.first + k);
+            total += w * ramp * self.value(&[], u);
+            if let Some((_, gu)) = grad.as_mut() {
+                for (g, v) in gu[k * h.nu..(k + 1) * h.nu].iter_mut().zip(u) {
+                    *g += scale * w * ramp * 2.0 * v;
+                }
+            }
+        }
+        total
+    }
+}
+
 #[test]
 fn horizons_cut_into_pieces_give_the_cost_and_gradient_of_one_pass() {
     // The closed-loop run takes the grid in pieces of PASS_CHUNK (and its cost pass in
     // pieces of COST_CHUNK). Horizons just under, at and past the piece boundaries give
     // the cost of one whole pass (the trajectory and `cost_of`, which do not cut), and a
     // gradient that matches central differences; with diagonal weights (terms that
-    // overwrite the gradient buffers) and dense ones (buffers zeroed piece by piece).
+    // overwrite the gradient buffers) and dense ones (buffers zeroed piece by piece), and
+    // with a time-varying term that needs each piece's grid index.
     use trajbench::rollout::{COST_CHUNK, PASS_CHUNK};
     let mut rng = Lcg(77);
     let team = Team::identical(2, 2, 1.0, 1.5, 2.0, Variant::Paper);
@@ -261,6 +301,7 @@ fn horizons_cut_into_pieces_give_the_cost_and_gradient_of_one_pass() {
         costs
             .add_running("state", 1.0, StateError::new(weight(nx, &mut rng), xe.clone()))
             .unwrap();
+        costs.add_running("ramped input", 0.5, RampedInput).unwrap();
         let rollout = Rollout::new(plant.clone(), xe.clone(), costs, steps);
         let x0 = layout.rest_state(&[vec![0.5, -0.5], vec![1.5, 0.2]]);
         let fb = FeedbackGain::new(rollout.clone(), vec![x0.clone()], None).unwrap();

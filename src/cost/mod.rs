@@ -31,7 +31,8 @@ pub trait CostTerm: Send + Sync {
     /// A running term over a horizon: returns `sum_k w_k l(x_k, u_k)` and, with
     /// `grad = Some((gx, gu))`, adds `scale * w_k * dl/dx_k` to column k of `gx` (and
     /// likewise `gu`). The rollout calls it on consecutive pieces of the grid (a few
-    /// dozen points each, while they are in cache) and adds up the pieces. The default loops over the grid with the two methods above; as a
+    /// dozen points each, while they are in cache) and adds up the pieces; a term that
+    /// depends on time finds the grid index of column k at [`Horizon::first`] + k. The default loops over the grid with the two methods above; as a
     /// default method it is compiled for each term, so the per-step calls are static
     /// and inlined. Override it only to batch across steps.
     fn accumulate(&self, horizon: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
@@ -79,11 +80,15 @@ pub fn per_step<T: CostTerm + ?Sized>(term: &T, horizon: &Horizon<'_>, scale: f6
 }
 
 /// States and inputs over a horizon, column-major (one column per grid point), with the
-/// quadrature weight of each point.
+/// quadrature weight of each point. It may be a piece of the whole grid: column k is
+/// grid point `first + k`, at time `(first + k) h`, which is what a time-varying term
+/// (a reference trajectory, say) needs.
 #[derive(Clone, Copy, Debug)]
 pub struct Horizon<'a> {
     pub nx: usize,
     pub nu: usize,
+    /// The grid index of the first column (0 for a whole horizon).
+    pub first: usize,
     /// `nx x m`.
     pub states: &'a [f64],
     /// `nu x m`.
@@ -276,6 +281,7 @@ mod tests {
                 let h = Horizon {
                     nx,
                     nu,
+                    first: 0,
                     states: &states,
                     inputs: &inputs,
                     weights: &weights,

@@ -291,6 +291,7 @@ impl Rollout {
             let piece = Horizon {
                 nx,
                 nu,
+                first: p0,
                 states: x,
                 inputs: &ws.u[p0 * nu..p1 * nu],
                 weights: &ws.quadrature[p0..p1],
@@ -354,6 +355,7 @@ impl Rollout {
         let horizon = Horizon {
             nx,
             nu,
+            first: 0,
             states: &trajectory.states.data,
             inputs: &trajectory.inputs.data,
             weights: &ws.quadrature,
