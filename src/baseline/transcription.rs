@@ -110,7 +110,7 @@ impl Transcription {
         let w = &scenario.weights;
         let (state, input, terminal) = (dense(&w.state, nx), dense(&w.input, nu), dense(&w.terminal, nx));
         let h = scenario.step;
-        let weights: Vec<f64> = (0..=steps).map(|k| if k == 0 || k == steps { 0.5 * h } else { h }).collect();
+        let weights = crate::rollout::trapezoid_weights(steps, h);
         let edges = scenario.formation.edges.clone();
         let q2: Vec<f64> = w.rigidity.iter().map(|q| q * q).collect();
 

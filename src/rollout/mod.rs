@@ -53,6 +53,36 @@ pub struct Evaluation {
     pub diverged_at: Option<usize>,
 }
 
+impl Evaluation {
+    /// The evaluation of a run whose state left the bound at step `step`: every part
+    /// and the total `+inf`.
+    fn diverged(terms: usize, step: usize) -> Self {
+        Evaluation {
+            total: f64::INFINITY,
+            parts: vec![f64::INFINITY; terms],
+            diverged_at: Some(step),
+        }
+    }
+
+    /// The evaluation with these parts: a non-finite total becomes `+inf`, flagged at
+    /// `diverged_at` or else at the last step `steps`.
+    fn of_parts(parts: Vec<f64>, diverged_at: Option<usize>, steps: usize) -> Self {
+        let total: f64 = parts.iter().sum();
+        let finite = total.is_finite();
+        Evaluation {
+            total: if finite { total } else { f64::INFINITY },
+            parts,
+            diverged_at: diverged_at.or((!finite).then_some(steps)),
+        }
+    }
+}
+
+/// The trapezoid weights times the step, `h/2, h, ..., h, h/2`, of a grid of `steps`
+/// steps of length `h` (spec §4).
+pub fn trapezoid_weights(steps: usize, h: f64) -> Vec<f64> {
+    (0..=steps).map(|k| if k == 0 || k == steps { 0.5 * h } else { h }).collect()
+}
+
 /// Reusable buffers for one rollout of a given size.
 #[derive(Clone, Debug)]
 pub struct Workspace {
@@ -131,15 +161,7 @@ impl Rollout {
             gx: vec![0.0; nx * m],
             gu: vec![0.0; nu * m],
             x: vec![0.0; nx * m.min(COST_CHUNK)],
-            quadrature: (0..m)
-                .map(|k| {
-                    if k == 0 || k == m - 1 {
-                        0.5 * self.plant.step
-                    } else {
-                        self.plant.step
-                    }
-                })
-                .collect(),
+            quadrature: trapezoid_weights(self.steps, self.plant.step),
             acl: ColMat::zeros(nx, nx),
             acl_tiled: PaddedMat::zeros(nx),
             aclt_tiled: PaddedMat::zeros(nx),
@@ -190,11 +212,7 @@ impl Rollout {
             // e_{c0+1} ..= e_{c1}: the next piece's first column too (e_N at the end).
             let steps = c1.min(n) - c0;
             if let Some(k) = propagate_forward(&ws.acl_tiled, &mut ws.e[c0 * nx..], steps, limit) {
-                return Evaluation {
-                    total: f64::INFINITY,
-                    parts: vec![f64::INFINITY; entries.len()],
-                    diverged_at: Some(c0 + k),
-                };
+                return Evaluation::diverged(entries.len(), c0 + k);
             }
             // U = -K E
             gemm(
@@ -351,23 +369,18 @@ impl Rollout {
             (nx, self.steps + 1),
             "trajectory shape"
         );
-        let ws = self.workspace();
+        let weights = trapezoid_weights(self.steps, self.plant.step);
         let horizon = Horizon {
             nx,
             nu,
             first: 0,
             states: &trajectory.states.data,
             inputs: &trajectory.inputs.data,
-            weights: &ws.quadrature,
+            weights: &weights,
         };
         let mut parts = vec![0.0; self.costs.entries().len()];
         accumulate(self.costs.entries(), &horizon, None, (None, None), true, &mut parts);
-        let total: f64 = parts.iter().sum();
-        Evaluation {
-            total: if total.is_finite() { total } else { f64::INFINITY },
-            diverged_at: (!total.is_finite()).then_some(self.steps),
-            parts,
-        }
+        Evaluation::of_parts(parts, None, self.steps)
     }
 
     /// Simulates `x_{k+1} = Ad x_k + Bd (u_k + d_k)` from `x0`, with `u_k = input(k, e_k)`

@@ -27,7 +27,6 @@ impl Rollout {
         let diverged = propagate_driven(&ws.acl_tiled, &mut ws.e, n, f64::INFINITY);
         ws.u.copy_from_slice(inputs);
         let parts = self.cost_parts(ws, grad.is_some());
-        let total: f64 = parts.iter().sum();
         if let Some(g) = grad {
             // lambda_N = gx_N; lambda_k = gx_k + Ad^T lambda_{k+1} (in place of gx).
             propagate_adjoint(&ws.aclt_tiled, &mut ws.gx, n);
@@ -35,12 +34,7 @@ impl Rollout {
             self.add_input_adjoint(ws, 0, n);
             g.copy_from_slice(&ws.gu);
         }
-        let diverged_at = diverged.or((!total.is_finite()).then_some(n));
-        Evaluation {
-            total: if total.is_finite() { total } else { f64::INFINITY },
-            parts,
-            diverged_at,
-        }
+        Evaluation::of_parts(parts, diverged, n)
     }
 
     /// States of the open-loop rollout (`nx x (steps+1)`, absolute, not errors).

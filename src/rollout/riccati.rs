@@ -65,7 +65,8 @@ impl RiccatiCoordinates {
         }
         let (ad, bd) = (rollout.plant.ad.to_nalgebra(), rollout.plant.bd.to_nalgebra());
         let (q, r) = (q.to_nalgebra(), r.to_nalgebra());
-        let weight = |k: usize| if k == 0 || k == steps { 0.5 * h } else { h };
+        let c = super::trapezoid_weights(steps, h);
+        let weight = |k: usize| c[k];
         let mut gains = vec![0.0; nu * nx * steps];
         let mut scales = vec![0.0; nu * nu * (steps + 1)];
         let mut scale_of = |k: usize, hk: DMatrix<f64>| -> Result<nalgebra::Cholesky<f64, nalgebra::Dyn>> {
@@ -144,7 +145,6 @@ impl Rollout {
             matvec_add(next, &self.plant.bd.data, u, 1.0);
         }
         let parts = self.cost_parts(ws, grad.is_some());
-        let total: f64 = parts.iter().sum();
         if let Some(g) = grad {
             // lambda_N = gx_N (K_N = 0); lambda in place of gx, g_k in place of gu.
             for k in (0..=n).rev() {
@@ -161,12 +161,7 @@ impl Rollout {
                 matvec_t_add(out, c.scale(k), &ws.gu[k * nu..(k + 1) * nu], 1.0);
             }
         }
-        let diverged = !total.is_finite();
-        Evaluation {
-            total: if diverged { f64::INFINITY } else { total },
-            parts,
-            diverged_at: diverged.then_some(n),
-        }
+        Evaluation::of_parts(parts, None, n)
     }
 
     /// The input sequence that the parameters `w` in the coordinates `c` produce from `x0`.

@@ -197,11 +197,7 @@ impl Rollout {
         });
         if let Some(k) = diverged {
             ws.structured = Some(StructuredLoop { t, ..sl });
-            return Evaluation {
-                total: f64::INFINITY,
-                parts: vec![f64::INFINITY; entries.len()],
-                diverged_at: Some(k),
-            };
+            return Evaluation::diverged(entries.len(), k);
         }
         let parts = self.cost_parts(ws, grad.is_some());
         let total = parts.iter().sum();
