@@ -10,10 +10,10 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use trajbench::linalg::ColMat;
 use trajbench::objective::Objective;
-use trajbench::scenario::Scenario;
+use trajbench::problem::Problem;
 
 fn evaluation(c: &mut Criterion) {
-    let s = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).expect("bundled problem");
+    let s = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).expect("bundled problem");
     let fb = s.feedback(Some(0)).expect("start 0");
     let k = ColMat::from_fn(s.nu(), s.nx(), |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0));
     let p = fb.params(&k);
@@ -30,7 +30,7 @@ fn teams(c: &mut Criterion) {
     let mut group = c.benchmark_group("ring_team_n3");
     group.sample_size(20);
     for robots in [3, 6, 12, 24] {
-        let s = Scenario::ring_team(robots, 3, 40.0, 0.01, true, &[[2.0, -1.0]]).expect("generated team");
+        let s = trajbench::problem::team::ring_team(robots, 3, 40.0, 0.01, true, &[[2.0, -1.0]]).expect("generated team");
         let fb = s.feedback(None).expect("objective");
         let k = ColMat::from_fn(s.nu(), s.nx(), |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0));
         let p = fb.params(&k);

@@ -7,11 +7,11 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use trajbench::baseline::{shooting, shooting_settings, transcription, Transcription, TranscriptionSettings, SHOOTING_METHOD};
 use trajbench::objective::Objective;
-use trajbench::scenario::Scenario;
+use trajbench::problem::Problem;
 use trajbench::solvers::{Method, Settings};
 
-fn ivc() -> Scenario {
-    Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).expect("bundled problem")
+fn ivc() -> Problem {
+    Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).expect("bundled problem")
 }
 
 fn openloop(c: &mut Criterion) {

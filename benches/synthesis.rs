@@ -12,12 +12,12 @@ use argmin::solver::quasinewton::BFGS;
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use trajbench::objective::Objective;
-use trajbench::scenario::Scenario;
+use trajbench::problem::Problem;
 use trajbench::solvers::{minimize, Method, Settings, StopRule};
 use trajbench::synthesis::{design, settings_of, sweep, Starts, SweepPlan};
 
-fn table1() -> Scenario {
-    Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).expect("bundled problem")
+fn table1() -> Problem {
+    Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).expect("bundled problem")
 }
 
 fn designs(c: &mut Criterion) {

@@ -6,7 +6,7 @@
 use trajbench::cost::CostTerm;
 use trajbench::linalg::ColMat;
 use trajbench::objective::{gradient_check, Objective};
-use trajbench::scenario::Scenario;
+use trajbench::problem::Problem;
 use trajbench::solvers::{minimize, Method, Settings, StopRule};
 
 /// Keeps one coordinate of the state non-negative: `w * min(x_i, 0)^2`.
@@ -28,8 +28,8 @@ impl CostTerm for Fence {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let scenario = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml"))?;
-    let layout = scenario.team.layout();
+    let scenario = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml"))?;
+    let layout = scenario.team_part("the fence example")?.team.layout();
     let mut costs = scenario.costs();
     // robot 0's y position (index 1 of its position block) stays above 0
     costs.add_running(

@@ -4,11 +4,11 @@
 //! nonquadratic costs, built around the relaxed-rigidity multi-robot problem of Sieber,
 //! Deroo and Hirche (see `README.md` and the spec in `shared/spec/problem.md`).
 //!
-//! Data flows one way: a problem file becomes a validated [`scenario::Scenario`]; it
-//! yields a [`model`] (A, B, then the sampled Ad, Bd), a [`cost::CostSum`] of named
-//! terms, and starts; a [`rollout::Rollout`] simulates the closed loop and runs the
-//! discrete adjoint; an [`objective::Objective`] exposes cost and exact gradient over a
-//! flat parameter vector to every solver.
+//! Data flows one way: a problem file (a robot team or any linear plant) becomes a
+//! validated [`problem::Problem`]; it yields a plant ([`model`]: A, B, then the sampled
+//! Ad, Bd), a [`cost::CostSum`] of named terms, and starts; a [`rollout::Rollout`]
+//! simulates the closed loop and runs the discrete adjoint; an [`objective::Objective`]
+//! exposes cost and exact gradient over a flat parameter vector to every solver.
 
 pub mod baseline;
 pub mod cli;
@@ -17,10 +17,10 @@ pub mod error;
 pub mod linalg;
 pub mod model;
 pub mod objective;
+pub mod problem;
 pub mod report;
 pub mod robustness;
 pub mod rollout;
-pub mod scenario;
 pub mod solvers;
 pub mod synthesis;
 

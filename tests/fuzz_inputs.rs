@@ -3,7 +3,7 @@
 
 use proptest::prelude::*;
 use std::path::Path;
-use trajbench::scenario::{gain_file, Scenario};
+use trajbench::problem::{gain_file, Problem};
 
 /// The Table I file on a coarse grid (800 steps), so that loaded mutants are also evaluated.
 fn base_text() -> String {
@@ -15,7 +15,7 @@ fn base_text() -> String {
 /// Loads `text` and, when it loads and is small, builds the objective and evaluates K = 0.
 fn exercise(text: &str) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
-    if let Ok(s) = Scenario::from_toml(text, "fuzz.toml", &dir) {
+    if let Ok(s) = Problem::from_toml(text, "fuzz.toml", &dir) {
         if s.steps() <= 2_000 && s.nx() <= 60 && s.starts.len() <= 50 {
             if let Ok(fb) = s.feedback(Some(0)) {
                 let _ = fb.breakdown(&trajbench::linalg::ColMat::zeros(s.nu(), s.nx()));
@@ -102,10 +102,10 @@ fn huge_start_counts_are_refused_not_allocated() {
     let text = base_text().replacen("spacing = 0.5", "spacing = 1e-12", 1);
     assert!(text.contains("spacing = 1e-12"));
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
-    let e = Scenario::from_toml(&text, "p.toml", &dir).unwrap_err().to_string();
+    let e = Problem::from_toml(&text, "p.toml", &dir).unwrap_err().to_string();
     assert!(e.contains("spacing"), "{e}");
     let text = base_text().replacen("horizon = 40.0", "horizon = 1e12", 1);
-    let e = Scenario::from_toml(&text, "p.toml", &dir).unwrap_err().to_string();
+    let e = Problem::from_toml(&text, "p.toml", &dir).unwrap_err().to_string();
     assert!(e.contains("time"), "{e}");
 }
 

@@ -5,8 +5,8 @@ use trajbench::cost::{CostSum, CostTerm, EdgeLengthPenalty, Horizon, InputEffort
 use trajbench::linalg::{gemm, ColMat, SymWeight};
 use trajbench::model::{zoh, Formation, PlantStructure, Robot, Team, Variant};
 use trajbench::objective::{gradient_check, FeedbackGain, Objective};
+use trajbench::problem::Problem;
 use trajbench::rollout::Rollout;
-use trajbench::scenario::Scenario;
 
 struct Lcg(u64);
 impl Lcg {
@@ -39,7 +39,7 @@ fn gradient_of_paper_problems_matches_central_differences() {
         ("paper-openloop.toml", None, 3),
         ("paper-fig1.toml", None, 5),
     ] {
-        let s = Scenario::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let s = Problem::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap();
         let fb = s.feedback(start).unwrap();
         for gain in [ColMat::zeros(s.nu(), s.nx()), k_ref(s.nu(), s.nx())] {
             let p = fb.params(&gain);
@@ -125,7 +125,7 @@ fn gradient_of_random_small_systems_matches_central_differences() {
         } else {
             rollout
         };
-        let fb = FeedbackGain::new(rollout, starts, Some(&mask)).unwrap();
+        let fb = FeedbackGain::new(rollout, starts, Some(&mask), None).unwrap();
         assert_eq!(fb.structured(), case % 2 == 1);
         let p: Vec<f64> = (0..fb.dim()).map(|_| 0.2 * rng.next()).collect();
         assert!(fb.cost(&p).is_finite());
@@ -145,13 +145,13 @@ fn zero_gain_cost_equals_its_closed_form() {
     // At K = 0 every start is an equilibrium at rest: e stays e_0, the rigidity and
     // input parts vanish and J = e0' S e0 + T e0' Q e0 exactly.
     for file in ["paper-table1.toml", "paper-fig1.toml", "paper-openloop.toml"] {
-        let s = Scenario::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let s = Problem::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap();
         let fb = s.feedback(None).unwrap();
         let b = fb.breakdown(&ColMat::zeros(s.nu(), s.nx()));
         let xe = s.goal_state();
         let mut want = 0.0;
         for st in &s.starts {
-            let e: Vec<f64> = s.start_state(st).iter().zip(&xe).map(|(a, b)| a - b).collect();
+            let e: Vec<f64> = st.iter().zip(&xe).map(|(a, b)| a - b).collect();
             want += s.weights.terminal.quad(&e) + s.horizon * s.weights.state.quad(&e);
         }
         want /= s.starts.len() as f64;
@@ -162,7 +162,7 @@ fn zero_gain_cost_equals_its_closed_form() {
 
 #[test]
 fn divergent_gain_gives_infinite_cost_with_a_flag_never_nan() {
-    let s = Scenario::load(format!("{}/problems/paper-openloop.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    let s = Problem::load(format!("{}/problems/paper-openloop.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
     let fb = s.feedback(None).unwrap();
     // A large positive-feedback gain destabilises the loop.
     let k = ColMat::from_fn(s.nu(), s.nx(), |i, j| if i % 6 == j % 9 { -1e3 } else { 0.0 });
@@ -185,17 +185,19 @@ fn structured_evaluation_equals_the_dense_one() {
              [[starts]]\nkind = \"centroids\"\ncentroids = [[1.0, -0.5], [0.2, 0.7]]\nrotation = 0.3\n\
              [cost]\nstate = 1.0\ninput = 1.0\nterminal = 1.0\nrigidity = 5.0\n[time]\nhorizon = 2.0\nstep = 0.01\n[synthesis]\nmask = \"graph\"\n"
         );
-        let mut s = Scenario::from_toml(&text, "test", std::path::Path::new(".")).unwrap();
+        let mut s = Problem::from_toml(&text, "test", std::path::Path::new(".")).unwrap();
         if distinct {
-            s.team.robots[1].mass *= 1.6;
-            s.team.robots[2].stiffness *= 0.7;
+            let mut team = s.team.as_ref().unwrap().team.clone();
+            team.robots[1].mass *= 1.6;
+            team.robots[2].stiffness *= 0.7;
+            s = s.with_team(team).unwrap();
         }
         let dense_rollout = s.rollout().unwrap();
-        let structure = PlantStructure::of(&s.team, &dense_rollout.plant).unwrap();
-        let starts: Vec<Vec<f64>> = s.starts.iter().map(|st| s.start_state(st)).collect();
+        let structure = PlantStructure::of(&s.team.as_ref().unwrap().team, &dense_rollout.plant).unwrap();
+        let starts: Vec<Vec<f64>> = s.starts.clone();
         let mask = s.synthesis.mask.clone().unwrap();
-        let dense = FeedbackGain::new(dense_rollout.clone(), starts.clone(), Some(&mask)).unwrap();
-        let blocks = FeedbackGain::new(dense_rollout.with_structure(structure), starts, Some(&mask)).unwrap();
+        let dense = FeedbackGain::new(dense_rollout.clone(), starts.clone(), Some(&mask), None).unwrap();
+        let blocks = FeedbackGain::new(dense_rollout.with_structure(structure), starts, Some(&mask), None).unwrap();
         assert!(blocks.structured() && !dense.structured());
         let p: Vec<f64> = (0..dense.dim()).map(|i| 0.3 * (((i * 7919) % 17) as f64 / 8.0 - 1.0)).collect();
         let (mut g1, mut g2) = (vec![0.0; p.len()], vec![0.0; p.len()]);
@@ -304,7 +306,7 @@ fn horizons_cut_into_pieces_give_the_cost_and_gradient_of_one_pass() {
         costs.add_running("ramped input", 0.5, RampedInput).unwrap();
         let rollout = Rollout::new(plant.clone(), xe.clone(), costs, steps);
         let x0 = layout.rest_state(&[vec![0.5, -0.5], vec![1.5, 0.2]]);
-        let fb = FeedbackGain::new(rollout.clone(), vec![x0.clone()], None).unwrap();
+        let fb = FeedbackGain::new(rollout.clone(), vec![x0.clone()], None, None).unwrap();
         let p: Vec<f64> = (0..fb.dim()).map(|_| 0.1 * rng.next()).collect();
         let gain = fb.gain(&p);
         let whole = rollout.cost_of(&rollout.trajectory(&gain, &x0));

@@ -6,11 +6,11 @@ use trajbench::baseline::{shooting, transcription, Transcription, TranscriptionS
 use trajbench::linalg::SymWeight;
 use trajbench::model::zoh;
 use trajbench::objective::{gradient_check, Objective};
-use trajbench::scenario::Scenario;
+use trajbench::problem::Problem;
 use trajbench::solvers::{Method, Settings, StopRule};
 
-fn ivc(step: f64) -> Scenario {
-    let s = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();
+fn ivc(step: f64) -> Problem {
+    let s = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();
     s.with_step(step).unwrap()
 }
 
@@ -28,18 +28,14 @@ fn open_loop_gradient_matches_central_differences() {
 }
 
 fn dense(w: &SymWeight, n: usize) -> DMatrix<f64> {
-    match w {
-        SymWeight::Diagonal(d) => DMatrix::from_diagonal(&nalgebra::DVector::from_vec(d.clone())),
-        SymWeight::Dense(m) => m.to_nalgebra(),
-    }
-    .resize(n, n, 0.0)
+    w.to_dense().to_nalgebra().resize(n, n, 0.0)
 }
 
 #[test]
 fn pure_lq_qp_matches_the_riccati_recursion() {
     let s = ivc(0.02);
     let (nx, nu, n, h) = (s.nx(), s.nu(), s.steps(), s.step);
-    let plant = zoh(&s.team.continuous().unwrap(), h);
+    let plant = zoh(s.plant.continuous().unwrap(), h);
     let (ad, bd) = (plant.ad.to_nalgebra(), plant.bd.to_nalgebra());
     let (q, r, sm) = (
         dense(&s.weights.state, nx),
@@ -55,7 +51,7 @@ fn pure_lq_qp_matches_the_riccati_recursion() {
         p = &q * w + ad.transpose() * &p * &ad - ad.transpose() * &p * &bd * k_gain;
         p = (&p + p.transpose()) * 0.5;
     }
-    let x0 = s.start_state(&s.starts[0]);
+    let x0 = s.starts[0].clone();
     let e0 = nalgebra::DVector::from_iterator(nx, x0.iter().zip(&s.goal_state()).map(|(a, b)| a - b));
     let riccati = (e0.transpose() * &p * &e0)[(0, 0)];
     let t = Transcription::new(&s, 0).unwrap();
@@ -115,7 +111,7 @@ fn riccati_coordinates_give_the_same_inputs_and_a_checked_gradient() {
         assert!(c.normwise < 1e-6 && c.entrywise < 1e-6, "h = {step}: {c:?}");
         // Without the rigidity terms J is e0'P0 e0 + |w|^2: its gradient at w is 2 w.
         let mut lq = ivc(step);
-        lq.weights.rigidity.iter_mut().for_each(|q| *q = 0.0);
+        lq.team.as_mut().unwrap().rigidity.iter_mut().for_each(|q| *q = 0.0);
         let ric = lq.open_loop(0).unwrap().with_riccati_coordinates(lq.riccati_coordinates().unwrap());
         let mut g = vec![0.0; w.len()];
         let j = ric.cost_and_gradient(&w, &mut g);

@@ -2,7 +2,7 @@
 
 use trajbench::linalg::ColMat;
 use trajbench::model::Variant;
-use trajbench::scenario::Scenario;
+use trajbench::problem::Problem;
 
 fn k_ref(rows: usize, cols: usize) -> ColMat {
     ColMat::from_fn(rows, cols, |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0))
@@ -14,9 +14,10 @@ fn check(name: &str, got: f64, want: f64) {
 }
 
 fn parts(file: &str, start: Option<usize>, step: Option<f64>, variant: Variant, gain_ref: bool) -> (Vec<f64>, f64) {
-    let mut s = Scenario::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR")))
+    let mut s = Problem::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR")))
         .unwrap()
-        .with_variant(variant);
+        .with_variant(variant)
+        .unwrap();
     if let Some(h) = step {
         s = s.with_step(h).unwrap();
     }

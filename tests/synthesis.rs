@@ -48,7 +48,7 @@ fn lqr_gap(h: f64, method: Method) -> f64 {
     let rollout = Rollout::new(plant, vec![0.0; 4], costs, steps);
     // Starts along the unit vectors: the mean cost is tr(P_K) / 4, minimised by K* alone.
     let starts: Vec<Vec<f64>> = (0..4).map(|i| (0..4).map(|j| (i == j) as u8 as f64).collect()).collect();
-    let fb = FeedbackGain::new(rollout, starts, None).unwrap();
+    let fb = FeedbackGain::new(rollout, starts, None, None).unwrap();
     let settings = Settings::new(StopRule::Rel, 1e-15)
         .unwrap()
         .with_gradient_tolerance(1e-11)

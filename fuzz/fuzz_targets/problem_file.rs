@@ -7,11 +7,11 @@
 
 use libfuzzer_sys::fuzz_target;
 use std::path::Path;
-use trajbench::scenario::Scenario;
+use trajbench::problem::Problem;
 
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else { return };
-    if let Ok(s) = Scenario::from_toml(text, "fuzz input", Path::new("/nonexistent")) {
+    if let Ok(s) = Problem::from_toml(text, "fuzz input", Path::new("/nonexistent")) {
         // Keep the work per input small: only modest sizes are simulated.
         if s.nx() <= 60 && s.steps() <= 2_000 {
             if let Ok(fb) = s.feedback(None) {

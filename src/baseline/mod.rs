@@ -7,7 +7,7 @@ mod relaxation;
 mod shooting;
 mod transcription;
 
-pub use relaxation::{dare, fitted_gain, lqr_gain};
+pub use relaxation::{fitted_gain, lqr_gain};
 pub use shooting::{shooting, shooting_settings, SHOOTING_METHOD};
 pub use transcription::{transcription, Transcription, TranscriptionSettings};
 

@@ -1,114 +1,76 @@
 //! Warm starts from convex relaxations: the infinite-horizon discrete LQR gain, and a
 //! static gain fitted to the trajectories of the Gauss-Newton QP at the start formation.
+//!
+//! For output feedback (`u = u_e - K C x~`) both are least-squares fits in the outputs:
+//! the LQR gain becomes the `K` that minimises `|K C - K_lqr|_F` (`K = K_lqr C^+`), and
+//! the trajectory fit regresses the inputs on `y = C e`.
 
 use super::Transcription;
 use crate::error::{Error, Result};
-use crate::linalg::{ColMat, SymWeight};
-use crate::model::zoh;
-use crate::scenario::Scenario;
+use crate::linalg::ColMat;
+use crate::model::dare;
+use crate::problem::Problem;
 use nalgebra::DMatrix;
 
-fn dense(w: &SymWeight, n: usize) -> DMatrix<f64> {
-    match w {
-        SymWeight::Diagonal(d) => DMatrix::from_diagonal(&nalgebra::DVector::from_vec(d.clone())),
-        SymWeight::Dense(m) => m.to_nalgebra(),
-    }
-    .resize(n, n, 0.0)
-}
-
-/// The stabilising solution `P` of the discrete algebraic Riccati equation for
-/// `x+ = A x + B u` and stage cost `x'Qx + u'Ru`, by the structure-preserving doubling
-/// algorithm (quadratic convergence), and the gain `K = (R + B'PB)^-1 B'PA`.
-///
-/// Reference: E. K.-W. Chu, H.-Y. Fan, W.-W. Lin, A structure-preserving doubling
-/// algorithm for continuous-time algebraic Riccati equations, Linear Algebra Appl. 396
-/// (2005) 55-80 (the discrete-time form, their section 2).
-pub fn dare(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>)> {
-    let n = a.nrows();
-    let fail = |what: &str| Error::Solver(format!("Riccati equation: {what}"));
-    let rinv = r.clone().try_inverse().ok_or_else(|| fail("R is singular"))?;
-    let (mut ak, mut gk, mut hk) = (a.clone(), b * rinv * b.transpose(), q.clone());
-    for _ in 0..100 {
-        let w = DMatrix::<f64>::identity(n, n) + &gk * &hk;
-        let lu = w.lu();
-        let wa = lu.solve(&ak).ok_or_else(|| fail("I + G H is singular"))?;
-        let wg = lu.solve(&gk).ok_or_else(|| fail("I + G H is singular"))?;
-        let h_next = &hk + ak.transpose() * &hk * &wa;
-        let g_next = &gk + &ak * &wg * ak.transpose();
-        let a_next = &ak * &wa;
-        let change = (&h_next - &hk).abs().max();
-        (ak, gk, hk) = (a_next, (&g_next + g_next.transpose()) * 0.5, (&h_next + h_next.transpose()) * 0.5);
-        if change <= 1e-13 * hk.abs().max() {
-            let k = (r + b.transpose() * &hk * b)
-                .lu()
-                .solve(&(b.transpose() * &hk * a))
-                .ok_or_else(|| fail("R + B'PB is singular"))?;
-            return Ok((hk, k));
+/// The infinite-horizon discrete LQR gain of the problem's sampled plant with the stage
+/// cost `h (e'Qe + u'Ru + 2 e'N u)` (the rigidity terms dropped); for output feedback
+/// its least-squares fit `K_lqr C^+` (`nu x ny`).
+pub fn lqr_gain(s: &Problem) -> Result<ColMat> {
+    let plant = s.sampled();
+    let h = s.step;
+    let w = &s.weights;
+    let q = w.state.to_dense().to_nalgebra() * h;
+    let r = w.input.to_dense().to_nalgebra() * h;
+    let n = w.cross.as_ref().map(|n| n.to_nalgebra() * h);
+    let (_, k) = dare(&plant.ad.to_nalgebra(), &plant.bd.to_nalgebra(), &q, &r, n.as_ref())?;
+    match &s.output {
+        None => Ok(ColMat::from_nalgebra(&k)),
+        Some(c) => {
+            let pinv = c
+                .to_nalgebra()
+                .pseudo_inverse(1e-12)
+                .map_err(|e| Error::Solver(format!("LQR fit: pseudo-inverse of C: {e}")))?;
+            Ok(ColMat::from_nalgebra(&(k * pinv)))
         }
     }
-    Err(fail("no convergence in 100 doubling steps (is (A, B) stabilisable?)"))
-}
-
-/// The infinite-horizon discrete LQR gain of the scenario's sampled model with the
-/// stage cost `h (e'Qe + u'Ru)` (the rigidity terms dropped).
-pub fn lqr_gain(s: &Scenario) -> Result<ColMat> {
-    let plant = zoh(&s.team.continuous()?, s.step);
-    let (nx, nu, h) = (s.nx(), s.nu(), s.step);
-    let q = dense(&s.weights.state, nx) * h;
-    let r = dense(&s.weights.input, nu) * h;
-    let (_, k) = dare(&plant.ad.to_nalgebra(), &plant.bd.to_nalgebra(), &q, &r)?;
-    Ok(ColMat::from_nalgebra(&k))
 }
 
 /// A static gain fitted to the Gauss-Newton relaxation's trajectories over the design
-/// starts (or only `only`): the regularised least-squares `K` with `u_k ~ -K e_k`,
-/// `K = -U E' (E E' + rho I)^-1`, `rho = 1e-4 tr(E E') / nx` (a weaker ridge
-/// gave IV-C a gain whose closed loop diverges: the fit extrapolates wildly in the
-/// directions one start hardly excites).
-pub fn fitted_gain(s: &Scenario, only: Option<usize>) -> Result<ColMat> {
-    let (nx, nu) = (s.nx(), s.nu());
+/// starts (or only `only`): the regularised least-squares `K` with `v_k ~ -K y_k`
+/// (`v_k = u_k - u_e`, `y_k = C e_k`), `K = -V Y' (Y Y' + rho I)^-1`,
+/// `rho = 1e-4 tr(Y Y') / ny` (a weaker ridge gave IV-C a gain whose closed loop diverges:
+/// the fit extrapolates wildly in the directions one start hardly excites).
+pub fn fitted_gain(s: &Problem, only: Option<usize>) -> Result<ColMat> {
+    let (nx, nu, ny) = (s.nx(), s.nu(), s.ny());
     let starts: Vec<usize> = match only {
         Some(i) => vec![i],
         None => (0..s.starts.len()).collect(),
     };
-    let mut eet = DMatrix::<f64>::zeros(nx, nx);
-    let mut uet = DMatrix::<f64>::zeros(nu, nx);
+    let c = s.output.as_ref().map(ColMat::to_nalgebra);
+    let mut yyt = DMatrix::<f64>::zeros(ny, ny);
+    let mut vyt = DMatrix::<f64>::zeros(nu, ny);
     for i in starts {
         let t = Transcription::new(s, i)?;
         let ol = s.open_loop(i)?;
-        let u = t.gauss_newton_relaxation(&ol)?;
-        let x = ol.rollout().open_loop_states(&u, ol.start());
+        let v = t.gauss_newton_relaxation(&ol)?;
+        let x = ol.rollout().open_loop_states(&v, ol.start());
         let goal = s.goal_state();
-        let e = DMatrix::from_fn(nx, x.cols, |r, c| x.get(r, c) - goal[r]);
-        let um = DMatrix::from_column_slice(nu, x.cols, &u);
-        eet += &e * e.transpose();
-        uet += um * e.transpose();
+        let e = DMatrix::from_fn(nx, x.cols, |r, col| x.get(r, col) - goal[r]);
+        let y = match &c {
+            Some(c) => c * e,
+            None => e,
+        };
+        let vm = DMatrix::from_column_slice(nu, x.cols, &v);
+        yyt += &y * y.transpose();
+        vyt += vm * y.transpose();
     }
-    let rho = 1e-4 * eet.trace() / nx as f64;
-    let reg = eet + DMatrix::<f64>::identity(nx, nx) * rho;
+    let rho = 1e-4 * yyt.trace() / ny as f64;
+    let reg = yyt + DMatrix::<f64>::identity(ny, ny) * rho;
     let k = reg
         .lu()
-        .solve(&uet.transpose())
-        .ok_or_else(|| Error::Solver("gain fit: E E' + rho I is singular".into()))?
+        .solve(&vyt.transpose())
+        .ok_or_else(|| Error::Solver("gain fit: Y Y' + rho I is singular".into()))?
         .transpose()
         * -1.0;
     Ok(ColMat::from_nalgebra(&k))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn doubling_solves_the_riccati_equation() {
-        let a = DMatrix::from_row_slice(2, 2, &[1.0, 0.1, 0.0, 1.0]);
-        let b = DMatrix::from_row_slice(2, 1, &[0.005, 0.1]);
-        let (q, r) = (DMatrix::<f64>::identity(2, 2), DMatrix::<f64>::identity(1, 1) * 0.3);
-        let (p, k) = dare(&a, &b, &q, &r).unwrap();
-        let residual = &q + a.transpose() * &p * &a - a.transpose() * &p * &b * &k - &p;
-        assert!(residual.abs().max() < 1e-10 * p.abs().max(), "{residual}");
-        let closed = &a - &b * &k;
-        let radius = closed.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max);
-        assert!(radius < 1.0);
-    }
 }

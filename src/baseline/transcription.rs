@@ -16,9 +16,13 @@
 //! replace P's values and q (`update_P`, `update_q`), so the symbolic structure of the
 //! KKT system is reused. No dense KKT matrix is ever formed.
 //!
-//! **Requirements.** The problem's cost must be the spec's: quadratic state, input and
-//! terminal weights and the rigidity penalty. Other terms (edge length, user terms)
-//! have no Gauss-Newton model here and are refused with an error.
+//! For a plant's LQ cost (spec §8: Q, R, the cross weight N, S; no rigidity terms) the
+//! QP is the problem itself and one iteration solves it; the variables are then the
+//! deviations `e_k`, `u_k - u_e`.
+//!
+//! **Requirements.** The problem's cost must be the spec's: quadratic state, input,
+//! cross and terminal weights and (teams) the rigidity penalty. Other terms (edge
+//! length, user terms) have no Gauss-Newton model here and are refused with an error.
 //!
 //! **Reference.** J. T. Betts, Practical Methods for Optimal Control Using Nonlinear
 //! Programming, SIAM 2010 (direct transcription); J. Nocedal, S. J. Wright, Numerical
@@ -26,10 +30,10 @@
 
 use super::{OpenLoopMethod, OpenLoopResult};
 use crate::error::{Error, Result};
-use crate::linalg::{ColMat, SymWeight};
-use crate::model::{zoh, Discrete, StateLayout};
+use crate::linalg::ColMat;
+use crate::model::{Discrete, StateLayout};
 use crate::objective::{Objective, OpenLoop};
-use crate::scenario::Scenario;
+use crate::problem::Problem;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use std::time::Instant;
@@ -60,13 +64,14 @@ pub struct Transcription {
     nu: usize,
     steps: usize,
     plant: Discrete,
-    layout: StateLayout,
+    /// The team's state layout, edges and squared rigidity weights (none for a plant).
+    rigidity: Option<(StateLayout, Vec<(usize, usize)>, Vec<f64>)>,
     goal: Vec<f64>,
     e0: Vec<f64>,
-    edges: Vec<(usize, usize)>,
-    q2: Vec<f64>,
     state: ColMat,
     input: ColMat,
+    /// N (`nx x nu`), zero when the problem has none.
+    cross: ColMat,
     terminal: ColMat,
     /// Quadrature weights `h w_k`.
     weights: Vec<f64>,
@@ -77,42 +82,40 @@ pub struct Transcription {
     b: Vec<f64>,
 }
 
-fn dense(w: &SymWeight, n: usize) -> ColMat {
-    match w {
-        SymWeight::Diagonal(d) => ColMat::from_fn(n, n, |i, j| if i == j { d[i] } else { 0.0 }),
-        SymWeight::Dense(m) => m.clone(),
-    }
-}
-
 impl Transcription {
     /// The transcription of `scenario` from design start `start`.
-    pub fn new(scenario: &Scenario, start: usize) -> Result<Self> {
-        if scenario.weights.edge_length.is_some() {
+    pub fn new(scenario: &Problem, start: usize) -> Result<Self> {
+        if scenario.team.as_ref().is_some_and(|t| t.edge_length.is_some()) {
             return Err(Error::invalid(
                 &scenario.source,
                 "cost.edge_length",
                 "the transcription has a Gauss-Newton model only for the quadratic and rigidity terms; use --method shooting",
             ));
         }
-        let s = scenario.starts.get(start).ok_or_else(|| {
-            Error::invalid(
-                "command line",
-                "--start",
-                format!("expected a start index below {}, found {start}", scenario.starts.len()),
-            )
-        })?;
-        let layout = scenario.team.layout();
-        let (nx, nu, steps) = (layout.nx(), layout.nu(), scenario.steps());
-        let plant = zoh(&scenario.team.continuous()?, scenario.step);
+        if scenario.infinite {
+            return Err(Error::invalid(
+                &scenario.source,
+                "time.horizon",
+                "the transcription needs a finite horizon (horizon = T)",
+            ));
+        }
+        let x0 = scenario.start_at(start)?;
+        let (nx, nu, steps) = (scenario.nx(), scenario.nu(), scenario.steps());
+        let plant = scenario.sampled().clone();
         let goal = scenario.goal_state();
-        let x0 = scenario.start_state(s);
         let e0: Vec<f64> = x0.iter().zip(&goal).map(|(a, b)| a - b).collect();
         let w = &scenario.weights;
-        let (state, input, terminal) = (dense(&w.state, nx), dense(&w.input, nu), dense(&w.terminal, nx));
+        let (state, input, terminal) = (w.state.to_dense(), w.input.to_dense(), w.terminal.to_dense());
+        let cross = w.cross.clone().unwrap_or_else(|| ColMat::zeros(nx, nu));
         let h = scenario.step;
         let weights = crate::rollout::trapezoid_weights(steps, h);
-        let edges = scenario.formation.edges.clone();
-        let q2: Vec<f64> = w.rigidity.iter().map(|q| q * q).collect();
+        let rigidity = scenario.team.as_ref().map(|t| {
+            (
+                t.team.layout(),
+                t.formation.edges.clone(),
+                t.rigidity.iter().map(|q| q * q).collect::<Vec<f64>>(),
+            )
+        });
 
         // Pattern of one state block: Q, S, every edge's (positions, velocities) block, the diagonal.
         let mut mask = vec![false; nx * nx];
@@ -121,14 +124,16 @@ impl Transcription {
                 mask[i + j * nx] = i == j || state.get(i, j) != 0.0 || terminal.get(i, j) != 0.0;
             }
         }
-        for &(i, j) in &edges {
-            let idx: Vec<usize> = [layout.position(i), layout.position(j), layout.velocity(i), layout.velocity(j)]
-                .iter()
-                .flat_map(|&o| o..o + layout.dim)
-                .collect();
-            for &a in &idx {
-                for &b in &idx {
-                    mask[a + b * nx] = true;
+        if let Some((layout, edges, _)) = &rigidity {
+            for &(i, j) in edges {
+                let idx: Vec<usize> = [layout.position(i), layout.position(j), layout.velocity(i), layout.velocity(j)]
+                    .iter()
+                    .flat_map(|&o| o..o + layout.dim)
+                    .collect();
+                for &a in &idx {
+                    for &b in &idx {
+                        mask[a + b * nx] = true;
+                    }
                 }
             }
         }
@@ -142,8 +147,10 @@ impl Transcription {
                 for r in 0..=c {
                     let keep = if c < nx {
                         mask[r + c * nx]
+                    } else if r < nx {
+                        cross.get(r, c - nx) != 0.0
                     } else {
-                        r >= nx && (r == c || input.get(r - nx, c - nx) != 0.0)
+                        r == c || input.get(r - nx, c - nx) != 0.0
                     };
                     if keep {
                         p_rowval.push(base + r);
@@ -187,13 +194,12 @@ impl Transcription {
             nu,
             steps,
             plant,
-            layout,
+            rigidity,
             goal,
             e0,
-            edges,
-            q2,
             state,
             input,
+            cross,
             terminal,
             weights,
             p_colptr,
@@ -220,7 +226,6 @@ impl Transcription {
         let mut pz = vec![0.0; self.p_rowval.len()];
         let mut q = vec![0.0; self.variables()];
         let mut hk = vec![0.0; nx * nx];
-        let dim = self.layout.dim;
         let mut jac = vec![0.0; nx];
         for k in 0..=self.steps {
             let w = self.weights[k];
@@ -233,14 +238,10 @@ impl Transcription {
                     *h += 2.0 * s;
                 }
             }
-            if rigidity {
-                for (&(i, j), &q2) in self.edges.iter().zip(&self.q2) {
-                    let (pi, pj, vi, vj) = (
-                        self.layout.position(i),
-                        self.layout.position(j),
-                        self.layout.velocity(i),
-                        self.layout.velocity(j),
-                    );
+            if let (true, Some((layout, edges, q2s))) = (rigidity, &self.rigidity) {
+                let dim = layout.dim;
+                for (&(i, j), &q2) in edges.iter().zip(q2s) {
+                    let (pi, pj, vi, vj) = (layout.position(i), layout.position(j), layout.velocity(i), layout.velocity(j));
                     jac.fill(0.0);
                     let mut r = 0.0;
                     for c in 0..dim {
@@ -272,6 +273,8 @@ impl Transcription {
                     let r = self.p_rowval[idx] - base;
                     pz[idx] = if c < nx {
                         hk[r + c * nx]
+                    } else if r < nx {
+                        2.0 * w * self.cross.get(r, c - nx)
                     } else {
                         2.0 * w * self.input.get(r - nx, c - nx)
                     };

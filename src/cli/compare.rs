@@ -1,8 +1,8 @@
 //! `trajbench compare`: feedback against open loop on one start (paper IV-C).
 
 use crate::error::{Error, Result};
+use crate::problem::{gain_file, Problem};
 use crate::report::{compare, compare_csv, compare_markdown, Baselines};
-use crate::scenario::{gain_file, Scenario};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -22,7 +22,7 @@ pub struct CompareArgs {
 }
 
 pub fn run(a: &CompareArgs) -> Result<()> {
-    let s = Scenario::load(&a.problem)?;
+    let s = Problem::load(&a.problem)?;
     if a.max_iter == 0 {
         return Err(Error::invalid("command line", "--max-iter", "expected at least 1"));
     }

@@ -2,6 +2,7 @@
 
 mod compare;
 mod eval;
+mod import;
 mod openloop;
 mod reproduce;
 mod sweep;
@@ -42,6 +43,8 @@ pub enum Command {
     Compare(compare::CompareArgs),
     /// Rerun the paper's numerical section and more; writes reports/README.md with figures.
     Reproduce(reproduce::ReproduceArgs),
+    /// Write problem files from a benchmark library's examples (COMPleib JSON exports).
+    Import(import::ImportArgs),
 }
 
 /// Runs the program; errors are printed as one line on stderr with exit code 2.
@@ -55,6 +58,7 @@ pub fn main() -> ExitCode {
         Command::Openloop(a) => openloop::run(&a),
         Command::Compare(a) => compare::run(&a),
         Command::Reproduce(a) => reproduce::run(&a),
+        Command::Import(a) => import::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -3,7 +3,8 @@
 use super::{json_num, num, Format};
 use crate::baseline::{shooting, shooting_settings, transcription, OpenLoopMethod, OpenLoopResult, Transcription, TranscriptionSettings};
 use crate::error::{Error, Result};
-use crate::scenario::{gain_file, Scenario, StopRule};
+use crate::problem::{gain_file, Problem};
+use crate::solvers::StopRule;
 use crate::solvers::{Method, Settings};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -46,7 +47,7 @@ pub struct OpenLoopArgs {
 }
 
 /// Runs one open-loop method from zero or the relaxation.
-pub fn solve(s: &Scenario, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<OpenLoopResult> {
+pub fn solve(s: &Problem, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<OpenLoopResult> {
     let default_tol = match method {
         OpenLoopMethod::Transcription => 1e-12,
         OpenLoopMethod::Shooting => shooting_settings()?.tolerance,
@@ -132,7 +133,7 @@ pub fn solve(s: &Scenario, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<O
 }
 
 pub fn run(a: &OpenLoopArgs) -> Result<()> {
-    let s = Scenario::load(&a.problem)?;
+    let s = Problem::load(&a.problem)?;
     let method: OpenLoopMethod = a.method.parse().map_err(|m| Error::invalid("command line", "--method", m))?;
     let r = solve(&s, method, a)?;
     let out = a
@@ -164,7 +165,7 @@ pub fn run(a: &OpenLoopArgs) -> Result<()> {
     Ok(())
 }
 
-pub(crate) fn summary_json(s: &Scenario, r: &OpenLoopResult) -> serde_json::Value {
+pub(crate) fn summary_json(s: &Problem, r: &OpenLoopResult) -> serde_json::Value {
     let mut m = serde_json::Map::new();
     m.insert("problem".into(), s.name.clone().into());
     m.insert("method".into(), r.method.name().into());
@@ -181,7 +182,7 @@ pub(crate) fn summary_json(s: &Scenario, r: &OpenLoopResult) -> serde_json::Valu
 }
 
 /// `inputs.csv` (t, u_0..) and `trajectory.csv` (t, x_0..), one row per grid point.
-pub(crate) fn write_outputs(s: &Scenario, r: &OpenLoopResult, out: &Path) -> Result<()> {
+pub(crate) fn write_outputs(s: &Problem, r: &OpenLoopResult, out: &Path) -> Result<()> {
     let table = |m: &crate::linalg::ColMat, prefix: &str| -> String {
         let mut text = String::from("t");
         for i in 0..m.rows {

@@ -4,8 +4,8 @@
 
 use super::synthesize::{parse_method, settings, StopArgs};
 use crate::error::{Error, Result};
+use crate::problem::{gain_file, Problem};
 use crate::report::{runs_csv, summary_markdown, Baselines};
-use crate::scenario::{gain_file, Scenario};
 use crate::solvers::{Method, Settings};
 use crate::synthesis::{arrange, read_records, sweep, RunRecord, SweepPlan};
 use clap::Args;
@@ -135,7 +135,7 @@ impl RowWriter {
 }
 
 pub fn run(a: &SweepArgs) -> Result<()> {
-    let s = Scenario::load(&a.problem)?;
+    let s = Problem::load(&a.problem)?;
     let methods = parse_methods(&a.methods)?;
     let st = settings(&s, &a.stop, None, None)?;
     let shard = a
@@ -247,7 +247,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
 
 #[allow(clippy::too_many_arguments)]
 fn finish(
-    s: &Scenario,
+    s: &Problem,
     all: &[RunRecord],
     methods: &[Method],
     st: &Settings,
@@ -286,7 +286,7 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
             ));
         }
     }
-    let s = Scenario::load(&first.problem)?;
+    let s = Problem::load(&first.problem)?;
     let methods = parse_methods(&first.methods.join(","))?;
     let st = settings(&s, &first.stop, None, None)?;
     let parts = s.costs().names();

@@ -3,9 +3,10 @@
 use super::{json_num, num, Format};
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::scenario::{gain_file, Scenario, StopRule};
+use crate::problem::{gain_file, Problem};
+use crate::solvers::StopRule;
 use crate::solvers::{LineSearch, Method, Record, Settings};
-use crate::synthesis::{design, settings_of, Design, Starts};
+use crate::synthesis::{design, design_then_infinite, settings_of, Design, DesignCost, Starts};
 use clap::Args;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -20,6 +21,10 @@ pub struct SynthesizeArgs {
     /// Design on this start only (0-based); default: the mean over every design start.
     #[arg(long)]
     pub start: Option<usize>,
+    /// After the finite-horizon design, continue on the infinite-horizon cost J_inf from
+    /// its gain when that stabilises the loop (continuous LQ plants).
+    #[arg(long)]
+    pub then_infinite: bool,
     /// Initial gain: `zero`, `lqr` (infinite-horizon discrete LQR), `relaxation` (fitted to
     /// the Gauss-Newton QP's trajectories) or a gain file; default: the problem's.
     #[arg(long)]
@@ -57,7 +62,7 @@ pub struct StopArgs {
 }
 
 /// Settings from the problem file with the command line's overrides.
-pub(crate) fn settings(s: &Scenario, o: &StopArgs, memory: Option<usize>, line_search: Option<&str>) -> Result<Settings> {
+pub(crate) fn settings(s: &Problem, o: &StopArgs, memory: Option<usize>, line_search: Option<&str>) -> Result<Settings> {
     let cl = |field: &str, e: Error| match e {
         Error::Invalid { message, .. } => Error::invalid("command line", field, message),
         other => other,
@@ -144,16 +149,20 @@ impl LogFile {
 }
 
 pub fn run(a: &SynthesizeArgs) -> Result<()> {
-    let s = Scenario::load(&a.problem)?;
+    let s = Problem::load(&a.problem)?;
     let method = parse_method(&a.method, "--method")?;
     let st = settings(&s, &a.stop, a.memory, a.line_search.as_deref())?;
     let initial: Option<ColMat> = match a.init.as_deref() {
         None => None,
-        Some("zero") => Some(ColMat::zeros(s.nu(), s.nx())),
+        Some("zero") => Some(ColMat::zeros(s.nu(), s.ny())),
         Some("lqr") => Some(masked(&s, crate::baseline::lqr_gain(&s)?)),
         Some("relaxation") => Some(masked(&s, crate::baseline::fitted_gain(&s, a.start)?)),
-        Some(path) => Some(gain_file::read_matrix(Path::new(path), s.nu(), s.nx())?),
+        Some(path) => Some(gain_file::read_matrix(Path::new(path), s.nu(), s.ny())?),
     };
+    if a.then_infinite {
+        // Checked before any file is created.
+        s.infinite_horizon(a.start)?;
+    }
     let starts = match a.start {
         Some(i) => Starts::One(i),
         None => Starts::All,
@@ -170,7 +179,11 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     std::fs::create_dir_all(&out).map_err(|source| Error::Write { path: out.clone(), source })?;
     let mut log = LogFile::create(&out.join("log.csv"))?;
     super::install_interrupt_handler();
-    let d = design(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?;
+    let d = if a.then_infinite {
+        design_then_infinite(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?
+    } else {
+        design(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?
+    };
     if let Some(e) = log.error.take() {
         eprintln!("warning: {e}");
     }
@@ -185,14 +198,14 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
 }
 
 /// Zeroes the entries the problem's mask fixes.
-pub(crate) fn masked(s: &Scenario, mut k: ColMat) -> ColMat {
+pub(crate) fn masked(s: &Problem, mut k: ColMat) -> ColMat {
     if let Some(m) = &s.synthesis.mask {
         k.data.iter_mut().zip(m).filter(|(_, free)| !**free).for_each(|(v, _)| *v = 0.0);
     }
     k
 }
 
-pub(crate) fn summary_json(s: &Scenario, d: &Design, out: &Path) -> serde_json::Value {
+pub(crate) fn summary_json(s: &Problem, d: &Design, out: &Path) -> serde_json::Value {
     let o = &d.outcome;
     let mut m = serde_json::Map::new();
     m.insert("problem".into(), s.name.clone().into());
@@ -207,6 +220,17 @@ pub(crate) fn summary_json(s: &Scenario, d: &Design, out: &Path) -> serde_json::
     m.insert("J".into(), json_num(d.breakdown.total));
     for (n, v) in d.part_names.iter().zip(&d.breakdown.parts) {
         m.insert(n.clone(), json_num(*v));
+    }
+    m.insert("design_cost".into(), d.cost.name().into());
+    if let Some(e) = &d.infinite {
+        m.insert("J_inf".into(), json_num(e.total));
+        m.insert("stabilising".into(), (!e.unstable()).into());
+    }
+    if let Some(w) = &d.warmup {
+        m.insert(
+            "warmup".into(),
+            serde_json::json!({"iterations": w.iterations, "J": json_num(w.cost), "termination": w.termination.name(), "seconds": json_num(w.seconds)}),
+        );
     }
     m.insert("iterations".into(), o.iterations.into());
     m.insert("cost_evaluations".into(), o.cost_evaluations.into());
@@ -243,7 +267,7 @@ pub(crate) fn summary_json(s: &Scenario, d: &Design, out: &Path) -> serde_json::
     serde_json::Value::Object(m)
 }
 
-fn print_table(s: &Scenario, d: &Design, out: &Path) {
+fn print_table(s: &Problem, d: &Design, out: &Path) {
     let o = &d.outcome;
     println!("problem      {} ({})", s.name, s.source);
     println!("method       {}", o.method);
@@ -257,6 +281,24 @@ fn print_table(s: &Scenario, d: &Design, out: &Path) {
     println!("J            {}", num(d.breakdown.total));
     for (n, v) in d.part_names.iter().zip(&d.breakdown.parts) {
         println!("  {n:<10} {}", num(*v));
+    }
+    if let Some(w) = &d.warmup {
+        println!(
+            "warm-up      J_h = {} after {} iterations ({}), then J_inf",
+            num(w.cost),
+            w.iterations,
+            w.termination
+        );
+    }
+    if let Some(e) = &d.infinite {
+        match (d.cost, e.unstable()) {
+            (DesignCost::Infinite, _) => println!("J_inf        {} (designed on J_inf)", num(e.total)),
+            (_, true) => println!(
+                "J_inf        inf: no stabilising gain found (spectral abscissa of A - B K C reached {:.4e})",
+                e.abscissa
+            ),
+            (_, false) => println!("J_inf        {}", num(e.total)),
+        }
     }
     println!(
         "iterations   {} ({} evaluations, {} diverged trials, {} resets) in {:.3} s",

@@ -12,7 +12,7 @@ mod quadratic;
 mod rigidity;
 
 pub use edge_length::EdgeLengthPenalty;
-pub use quadratic::{InputEffort, StateError};
+pub use quadratic::{CrossTerm, InputEffort, StateError};
 pub use rigidity::RigidityPenalty;
 
 use std::sync::Arc;
@@ -213,6 +213,28 @@ mod tests {
                 true,
             ),
             ("input (dense)", Arc::new(InputEffort::new(dense(nu, seed))), true),
+            (
+                "state (factored)",
+                Arc::new(StateError::new(
+                    SymWeight::from_factor(crate::linalg::ColMat::from_fn(2, nx, |_, _| lcg(seed)), false).unwrap(),
+                    (0..nx).map(|_| lcg(seed)).collect(),
+                )),
+                false,
+            ),
+            (
+                "input (around u_e)",
+                Arc::new(InputEffort::around(dense(nu, seed), (0..nu).map(|_| lcg(seed)).collect())),
+                true,
+            ),
+            (
+                "cross",
+                Arc::new(CrossTerm::new(
+                    crate::linalg::ColMat::from_fn(nx, nu, |_, _| lcg(seed)),
+                    (0..nx).map(|_| lcg(seed)).collect(),
+                    (0..nu).map(|_| lcg(seed)).collect(),
+                )),
+                true,
+            ),
             (
                 "rigidity",
                 Arc::new(RigidityPenalty::new(layout, edges.clone(), vec![5.0, 0.7])),

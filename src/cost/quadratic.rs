@@ -1,8 +1,9 @@
 //! Quadratic terms: state error `(x - x_ref)^T Q (x - x_ref)` (running with Q, terminal
-//! with S) and input effort `u^T R u`.
+//! with S), input effort `(u - u_ref)^T R (u - u_ref)` and the cross term
+//! `2 (x - x_ref)^T N (u - u_ref)` (spec §8; the references are the equilibrium).
 
 use super::{per_step, CostTerm, Covers, Horizon};
-use crate::linalg::{weighted_squares_into, SymWeight};
+use crate::linalg::{weighted_squares_into, ColMat, SymWeight};
 
 /// `(x - x_ref)^T W (x - x_ref)`; the reference is the goal `x_e` in the paper problem.
 #[derive(Clone, Debug)]
@@ -54,19 +55,26 @@ impl CostTerm for StateError {
     }
 }
 
-/// `u^T R u`.
+/// `(u - u_ref)^T R (u - u_ref)`; the reference is zero in the paper problem and the
+/// equilibrium input `u_e` of a general plant.
 #[derive(Clone, Debug)]
 pub struct InputEffort {
     weight: SymWeight,
-    /// The zero reference of the shared quadratic form.
+    /// The reference input (zero by default).
     zero: Vec<f64>,
 }
 
 impl InputEffort {
-    /// An input-effort term with weight R.
+    /// An input-effort term with weight R around zero.
     pub fn new(weight: SymWeight) -> Self {
         let zero = vec![0.0; weight.dim()];
         InputEffort { weight, zero }
+    }
+
+    /// An input-effort term with weight R around the input `reference`.
+    pub fn around(weight: SymWeight, reference: Vec<f64>) -> Self {
+        assert_eq!(weight.dim(), reference.len(), "InputEffort: weight and reference dimensions differ");
+        InputEffort { weight, zero: reference }
     }
 
     /// The weight matrix.
@@ -129,6 +137,58 @@ fn horizon_pass<T: CostTerm>(
             };
             weighted_squares_into(d, reference, values, h.weights, scale, g, overwrite)
         }
-        SymWeight::Dense(_) => per_step(term, h, scale, grad),
+        SymWeight::Dense(_) | SymWeight::Factored(_) => per_step(term, h, scale, grad),
+    }
+}
+
+/// `2 (x - x_ref)^T N (u - u_ref)` with `N` (`nx x nu`): the cross weight of an LQ cost.
+/// Alone it is indefinite; with the state and input terms `[Q N; N' R] >= 0` keeps the
+/// sum convex (checked where a problem is validated).
+#[derive(Clone, Debug)]
+pub struct CrossTerm {
+    n: ColMat,
+    x_ref: Vec<f64>,
+    u_ref: Vec<f64>,
+}
+
+impl CrossTerm {
+    /// The cross term with weight `n` (`nx x nu`) around `(x_ref, u_ref)`.
+    pub fn new(n: ColMat, x_ref: Vec<f64>, u_ref: Vec<f64>) -> Self {
+        assert_eq!((n.rows, n.cols), (x_ref.len(), u_ref.len()), "CrossTerm: shapes differ");
+        CrossTerm { n, x_ref, u_ref }
+    }
+
+    /// The weight N.
+    pub fn weight(&self) -> &ColMat {
+        &self.n
+    }
+}
+
+impl CostTerm for CrossTerm {
+    fn value(&self, x: &[f64], u: &[f64]) -> f64 {
+        // 2 x~' N u~ = 2 sum_j u~_j (N' x~)_j, column by column of N.
+        let mut v = 0.0;
+        for (col, (uj, rj)) in self.n.data.chunks_exact(self.n.rows).zip(u.iter().zip(&self.u_ref)) {
+            let d: f64 = col.iter().zip(x.iter().zip(&self.x_ref)).map(|(a, (xi, ri))| a * (xi - ri)).sum();
+            v += d * (uj - rj);
+        }
+        2.0 * v
+    }
+
+    fn value_and_gradient(&self, x: &[f64], u: &[f64], scale: f64, gx: &mut [f64], gu: &mut [f64]) -> f64 {
+        let (nx, nu) = (self.n.rows, self.n.cols);
+        // gu_j += 2 scale (N' x~)_j and gx += 2 scale N_j u~_j, one column N_j at a time.
+        let mut v = 0.0;
+        for j in 0..nu {
+            let col = &self.n.data[j * nx..(j + 1) * nx];
+            let d: f64 = col.iter().zip(x.iter().zip(&self.x_ref)).map(|(a, (xi, ri))| a * (xi - ri)).sum();
+            let uj = u[j] - self.u_ref[j];
+            v += d * uj;
+            gu[j] += 2.0 * scale * d;
+            for (g, a) in gx.iter_mut().zip(col) {
+                *g += 2.0 * scale * a * uj;
+            }
+        }
+        2.0 * v
     }
 }

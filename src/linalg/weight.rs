@@ -9,6 +9,10 @@ pub enum SymWeight {
     Diagonal(Vec<f64>),
     /// A full symmetric matrix (column-major).
     Dense(ColMat),
+    /// `F' F` for a factor `F` (`r x n`, column-major): positive semidefinite by
+    /// construction, and `e' W e = |F e|^2` costs `r n` instead of `n^2` when `r < n`
+    /// (e.g. `Q = C1' C1` of a plant with few outputs).
+    Factored(ColMat),
 }
 
 /// Why a matrix is not an admissible weight.
@@ -54,6 +58,44 @@ impl SymWeight {
         match self {
             SymWeight::Diagonal(d) => d.len(),
             SymWeight::Dense(m) => m.rows,
+            SymWeight::Factored(f) => f.cols,
+        }
+    }
+
+    /// `W = F' F`; `definite` asks for `F` of full column rank (checked on `F' F`).
+    pub fn from_factor(f: ColMat, definite: bool) -> Result<Self, WeightDefect> {
+        if f.data.iter().any(|v| !v.is_finite()) {
+            return Err(WeightDefect::NotFinite);
+        }
+        if definite {
+            let w = Self::gram(&f);
+            let smallest = nalgebra::SymmetricEigen::new(w.to_nalgebra())
+                .eigenvalues
+                .iter()
+                .cloned()
+                .fold(f64::INFINITY, f64::min);
+            if smallest <= 1e-12 * w.max_abs().max(f64::MIN_POSITIVE) {
+                return Err(WeightDefect::Indefinite {
+                    smallest_eigenvalue: smallest,
+                    definite,
+                });
+            }
+        }
+        Ok(SymWeight::Factored(f))
+    }
+
+    /// `F' F`.
+    fn gram(f: &ColMat) -> ColMat {
+        let mut w = ColMat::zeros(f.cols, f.cols);
+        super::gemm(w.view_mut(), false, f.view().transpose(), f.view(), 1.0);
+        w
+    }
+
+    /// True when every entry is zero (a term with this weight contributes nothing).
+    pub fn is_zero(&self) -> bool {
+        match self {
+            SymWeight::Diagonal(d) => d.iter().all(|v| *v == 0.0),
+            SymWeight::Dense(m) | SymWeight::Factored(m) => m.data.iter().all(|v| *v == 0.0),
         }
     }
 
@@ -159,6 +201,31 @@ impl SymWeight {
                     add(i, we);
                 }
             }
+            SymWeight::Factored(f) => {
+                // e' F' F e = |F e|^2 in chunks of CHUNK rows of F (no allocation):
+                // y = F_c e, then (F' F e)_i gets the chunk's F_c' y.
+                const CHUNK: usize = 32;
+                let (rows, n) = (f.rows, f.cols);
+                for r0 in (0..rows).step_by(CHUNK) {
+                    let r1 = (r0 + CHUNK).min(rows);
+                    let mut y = [0.0f64; CHUNK];
+                    for (j, (xj, rj)) in x.iter().zip(r).enumerate().take(n) {
+                        let e = xj - rj;
+                        let col = &f.data[j * rows + r0..j * rows + r1];
+                        for (yi, a) in y.iter_mut().zip(col) {
+                            *yi += a * e;
+                        }
+                    }
+                    for (l, yi) in y[..r1 - r0].iter().enumerate() {
+                        acc[l % LANES] += yi * yi;
+                    }
+                    for j in 0..n {
+                        let col = &f.data[j * rows + r0..j * rows + r1];
+                        let v: f64 = col.iter().zip(&y).map(|(a, yi)| a * yi).sum();
+                        add(j, v);
+                    }
+                }
+            }
             SymWeight::Dense(m) => {
                 for (j, ((col, xj), rj)) in m.data.chunks_exact(m.rows).zip(x).zip(r).enumerate() {
                     // W symmetric: column j of W is row j.
@@ -180,6 +247,7 @@ impl SymWeight {
         match self {
             SymWeight::Diagonal(d) => ColMat::from_fn(d.len(), d.len(), |i, j| if i == j { d[i] } else { 0.0 }),
             SymWeight::Dense(m) => m.clone(),
+            SymWeight::Factored(f) => Self::gram(f),
         }
     }
 }
@@ -231,5 +299,27 @@ mod tests {
         assert!((val - want).abs() < 1e-14);
         assert!((g[0] - (2.0 * 0.3 + 0.5 * -1.2)).abs() < 1e-14);
         assert!((g[1] - (0.5 * 0.3 + -1.2)).abs() < 1e-14);
+    }
+
+    /// A factored weight gives the value and gradient of its dense `F' F`, also with more
+    /// rows than one chunk.
+    #[test]
+    fn factored_weight_equals_its_gram_matrix() {
+        for rows in [1usize, 3, 40] {
+            let f = ColMat::from_fn(rows, 5, |i, j| ((i * 7 + j * 3) % 5) as f64 - 2.0 + 0.1 * i as f64);
+            let w = SymWeight::from_factor(f.clone(), false).unwrap();
+            let d = SymWeight::from_matrix(w.to_dense(), false).unwrap();
+            let (x, r) = ([0.3, -1.0, 2.0, 0.5, -0.2], [0.1, 0.0, -0.3, 0.2, 0.0]);
+            let (mut g1, mut g2) = ([0.0; 5], [0.0; 5]);
+            let v1 = w.quad_shifted_and_gradient(&x, &r, 0.7, &mut g1);
+            let v2 = d.quad_shifted_and_gradient(&x, &r, 0.7, &mut g2);
+            assert!((v1 - v2).abs() < 1e-12 * v2.abs(), "{v1} {v2}");
+            for (a, b) in g1.iter().zip(&g2) {
+                assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()));
+            }
+        }
+        let rank_one = ColMat::from_fn(1, 2, |_, j| j as f64 + 1.0);
+        assert!(SymWeight::from_factor(rank_one.clone(), true).is_err());
+        assert!(SymWeight::from_factor(rank_one, false).is_ok());
     }
 }

@@ -62,19 +62,22 @@ impl ClosedLoop {
         Stability::of(self.abscissa_excited)
     }
 
-    /// Computes the facts of `u = -K x` on the continuous and the sampled model.
-    pub fn of(model: &Continuous, plant: &Discrete, gain: &ColMat, excited: &[usize]) -> Result<Self> {
-        let nx = model.a.nrows();
-        if gain.rows != model.b.ncols() || gain.cols != nx {
-            return Err(Error::shape(
-                "gain",
-                format!("{}x{nx}", model.b.ncols()),
-                format!("{}x{}", gain.rows, gain.cols),
-            ));
+    /// Computes the facts of the state gain `u = -K x` on the continuous model (when
+    /// there is one) and the sampled one. A plant given in discrete time has no
+    /// continuous loop: its abscissa is the equivalent `ln(radius) / h` (what the
+    /// continuous abscissa would be for `Ad = exp(A h)`), and the coupling is read off
+    /// `Ad - Bd K`.
+    pub fn of(model: Option<&Continuous>, plant: &Discrete, gain: &ColMat, excited: &[usize]) -> Result<Self> {
+        let (nx, nu) = (plant.ad.rows, plant.bd.cols);
+        if gain.rows != nu || gain.cols != nx {
+            return Err(Error::shape("gain", format!("{nu}x{nx}"), format!("{}x{}", gain.rows, gain.cols)));
         }
         let k = gain.to_nalgebra();
-        let cont = &model.a - &model.b * &k;
         let disc = plant.ad.to_nalgebra() - plant.bd.to_nalgebra() * &k;
+        let cont = match model {
+            Some(m) => &m.a - &m.b * &k,
+            None => disc.clone(),
+        };
         let inside: Vec<bool> = (0..nx).map(|i| excited.contains(&i)).collect();
         let mut coupling = 0.0f64;
         for i in 0..nx {
@@ -86,11 +89,24 @@ impl ClosedLoop {
         }
         let sub = |m: &nalgebra::DMatrix<f64>| Mat::from_fn(excited.len(), excited.len(), |i, j| m[(excited[i], excited[j])]);
         let full = |m: &nalgebra::DMatrix<f64>| Mat::from_fn(nx, nx, |i, j| m[(i, j)]);
+        let (radius_full, radius_sub) = (radius(&full(&disc))?, radius(&sub(&disc))?);
+        let equivalent = |r: f64| if r > 0.0 { r.ln() / plant.step } else { f64::NEG_INFINITY };
+        let (abscissa_full, abscissa_sub) = match model {
+            Some(_) => (abscissa(&full(&cont))?, abscissa(&sub(&cont))?),
+            None => (
+                equivalent(radius_full),
+                if excited.is_empty() {
+                    f64::NEG_INFINITY
+                } else {
+                    equivalent(radius_sub)
+                },
+            ),
+        };
         Ok(ClosedLoop {
-            abscissa: abscissa(&full(&cont))?,
-            radius: radius(&full(&disc))?,
-            abscissa_excited: abscissa(&sub(&cont))?,
-            radius_excited: radius(&sub(&disc))?,
+            abscissa: abscissa_full,
+            radius: radius_full,
+            abscissa_excited: abscissa_sub,
+            radius_excited: radius_sub,
             coupling,
             excited: excited.to_vec(),
         })
@@ -128,16 +144,16 @@ mod tests {
         };
         let plant = zoh(&model, 0.1);
         let k = ColMat::from_fn(1, 2, |_, j| [2.0, 3.0][j]);
-        let cl = ClosedLoop::of(&model, &plant, &k, &[0, 1]).unwrap();
+        let cl = ClosedLoop::of(Some(&model), &plant, &k, &[0, 1]).unwrap();
         assert!((cl.abscissa + 1.0).abs() < 1e-12, "{}", cl.abscissa);
         // The sampled loop is not exp of the continuous one (the input is held), but it is stable.
         assert!(cl.radius < 1.0);
         assert_eq!(cl.coupling, 0.0);
         // Only the position state: the 1x1 block -B K restricted is 0 (A[0,0] = 0, B[0] = 0).
-        let part = ClosedLoop::of(&model, &plant, &k, &[0]).unwrap();
+        let part = ClosedLoop::of(Some(&model), &plant, &k, &[0]).unwrap();
         assert_eq!(part.abscissa_excited, 0.0);
         assert_eq!(part.coupling, 2.0);
-        let open = ClosedLoop::of(&model, &plant, &ColMat::zeros(1, 2), &[0, 1]).unwrap();
+        let open = ClosedLoop::of(Some(&model), &plant, &ColMat::zeros(1, 2), &[0, 1]).unwrap();
         assert_eq!(open.abscissa, 0.0);
         assert!((open.radius - 1.0).abs() < 1e-12);
     }

@@ -1,16 +1,21 @@
-//! The robot team's LTI model (paper eqs. 1-7, spec §1) and its zero-order-hold
-//! discretisation.
+//! Plants: the robot team's LTI model (paper eqs. 1-7, spec §1), the zero-order-hold
+//! discretisation of any continuous plant, closed-loop eigenvalue facts and Lyapunov
+//! equations.
 //!
 //! State of robot i: `x_i = [xi_d_i; xi_i; dxi_i]` (3n), input `u_i = [dxi_d_i; f_d_i]`
 //! (2n), stacked robot by robot.
 
 mod closed_loop;
 mod formation;
+mod lyapunov;
+mod riccati;
 mod structure;
 mod zoh;
 
 pub use closed_loop::{ClosedLoop, Stability, MARGINAL};
 pub use formation::{centroid, Formation, StateLayout};
+pub use lyapunov::Schur;
+pub use riccati::{care, dare};
 pub use structure::{PlantStructure, RANK_TOLERANCE};
 pub use zoh::{zoh, Discrete};
 

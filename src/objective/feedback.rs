@@ -1,4 +1,8 @@
-//! Static state feedback `u = -K (x - x_e)` as an [`Objective`].
+//! Static feedback `u = u_e - K C (x - x_e)` as an [`Objective`]: state feedback
+//! (C = I) or output feedback (K is `nu x ny`).
+//!
+//! Output feedback is the state gain `K_s = K C` for the rollout, and by the chain rule
+//! `dJ/dK = (dJ/dK_s) C'` (spec §8): the state-feedback adjoint gradient times `C'`.
 
 use super::Objective;
 use crate::error::{Error, Result};
@@ -8,18 +12,32 @@ use std::sync::Mutex;
 
 /// Mean of `J_h` over several starts as a function of the free entries of K.
 ///
-/// Parameters are the entries of K whose mask entry is true, in column-major order
-/// (all inputs of state 0, then state 1, ...). Fixed entries are zero.
+/// Parameters are the entries of K (`nu x ny`) whose mask entry is true, in
+/// column-major order (all inputs of output 0, then output 1, ...). Fixed entries are
+/// zero.
 #[derive(Debug)]
 pub struct FeedbackGain {
     rollout: Rollout,
     starts: Vec<Vec<f64>>,
+    /// C (`ny x nx`) of output feedback; `None` is state feedback.
+    output: Option<ColMat>,
     /// Column-major indices into K of the free entries.
     free: Vec<usize>,
     /// The robot blocks of K the mask frees, when the rollout knows the plant's block
     /// structure.
     pattern: Option<BlockPattern>,
-    pool: Mutex<Vec<(Workspace, ColMat, ColMat)>>,
+    /// Workspace, gain and gradient buffers (`nu x ny`), and for output feedback the
+    /// state gain and its gradient (`nu x nx`).
+    pool: Mutex<Vec<Buffers>>,
+}
+
+#[derive(Debug)]
+struct Buffers {
+    ws: Workspace,
+    k: ColMat,
+    g: ColMat,
+    ks: ColMat,
+    gs: ColMat,
 }
 
 /// Cost of a gain, start by start.
@@ -41,9 +59,16 @@ impl GainBreakdown {
 }
 
 impl FeedbackGain {
-    /// `mask` (`nu x nx`, true = free) defaults to every entry free.
-    pub fn new(rollout: Rollout, starts: Vec<Vec<f64>>, mask: Option<&[bool]>) -> Result<Self> {
+    /// `mask` (`nu x ny`, true = free) defaults to every entry free; `output` is C
+    /// (`ny x nx`) of output feedback, `None` for state feedback.
+    pub fn new(rollout: Rollout, starts: Vec<Vec<f64>>, mask: Option<&[bool]>, output: Option<ColMat>) -> Result<Self> {
         let (nx, nu) = (rollout.nx(), rollout.nu());
+        if let Some(c) = &output {
+            if c.cols != nx || c.rows == 0 {
+                return Err(Error::shape("output map C", format!("ny x {nx}"), format!("{}x{}", c.rows, c.cols)));
+            }
+        }
+        let ny = output.as_ref().map_or(nx, |c| c.rows);
         if starts.is_empty() {
             return Err(Error::invalid("problem", "starts", "expected at least one start"));
         }
@@ -51,21 +76,21 @@ impl FeedbackGain {
             return Err(Error::shape("start state", format!("{nx} entries"), format!("{}", s.len())));
         }
         let free: Vec<usize> = match mask {
-            None => (0..nx * nu).collect(),
+            None => (0..ny * nu).collect(),
             Some(m) => {
-                if m.len() != nx * nu {
-                    return Err(Error::shape("gain mask", format!("{nu}x{nx} entries"), format!("{}", m.len())));
+                if m.len() != ny * nu {
+                    return Err(Error::shape("gain mask", format!("{nu}x{ny} entries"), format!("{}", m.len())));
                 }
-                (0..nx * nu).filter(|&i| m[i]).collect()
+                (0..ny * nu).filter(|&i| m[i]).collect()
             }
         };
         if free.is_empty() {
             return Err(Error::invalid("problem", "synthesis.mask", "the mask frees no entry of K"));
         }
         // A rollout that knows the plant's block structure is evaluated block by block
-        // (Scenario::feedback attaches the structure only when that pays).
+        // (Problem::feedback attaches the structure only when that pays).
         let pattern = match &rollout.structure {
-            Some(st) if st.robots * st.sx == nx && st.robots * st.su == nu => {
+            Some(st) if output.is_none() && st.robots * st.sx == nx && st.robots * st.su == nu => {
                 let all = vec![true; nx * nu];
                 Some(BlockPattern::from_mask(mask.unwrap_or(&all), st.robots, st.sx, st.su))
             }
@@ -74,6 +99,7 @@ impl FeedbackGain {
         Ok(FeedbackGain {
             rollout,
             starts,
+            output,
             free,
             pattern,
             pool: Mutex::new(Vec::new()),
@@ -93,7 +119,7 @@ impl FeedbackGain {
         }
     }
 
-    /// Loads a gain into the workspace, structured when that pays.
+    /// Loads a state gain into the workspace, structured when that pays.
     fn load(&self, gain: &ColMat, ws: &mut Workspace) {
         match &self.pattern {
             Some(p) => self.rollout.load_structured_gain(gain, p, ws),
@@ -116,11 +142,26 @@ impl FeedbackGain {
         &self.free
     }
 
-    /// Parameters to the full gain.
+    /// The output map C, `None` for state feedback.
+    pub fn output(&self) -> Option<&ColMat> {
+        self.output.as_ref()
+    }
+
+    /// Number of outputs the gain acts on (`nx` for state feedback).
+    pub fn ny(&self) -> usize {
+        self.output.as_ref().map_or(self.rollout.nx(), |c| c.rows)
+    }
+
+    /// Parameters to the full gain (`nu x ny`).
     pub fn gain(&self, p: &[f64]) -> ColMat {
-        let mut k = ColMat::zeros(self.rollout.nu(), self.rollout.nx());
+        let mut k = ColMat::zeros(self.rollout.nu(), self.ny());
         self.load_params(p, &mut k);
         k
+    }
+
+    /// The state gain `K C` of a gain `K` (`K` itself for state feedback).
+    pub fn state_gain(&self, gain: &ColMat) -> ColMat {
+        crate::problem::state_gain(self.output.as_ref(), gain)
     }
 
     /// The full gain to parameters (entries outside the mask are dropped).
@@ -135,10 +176,17 @@ impl FeedbackGain {
         gain.data.iter().zip(&free).all(|(v, f)| *f || *v == 0.0)
     }
 
-    fn with_workspace<R>(&self, f: impl FnOnce(&mut (Workspace, ColMat, ColMat)) -> R) -> R {
+    fn with_workspace<R>(&self, f: impl FnOnce(&mut Buffers) -> R) -> R {
         let mut ws = self.pool.lock().ok().and_then(|mut p| p.pop()).unwrap_or_else(|| {
-            let (nx, nu) = (self.rollout.nx(), self.rollout.nu());
-            (self.rollout.workspace(), ColMat::zeros(nu, nx), ColMat::zeros(nu, nx))
+            let (nx, nu, ny) = (self.rollout.nx(), self.rollout.nu(), self.ny());
+            let state = if self.output.is_some() { (nu, nx) } else { (0, 0) };
+            Buffers {
+                ws: self.rollout.workspace(),
+                k: ColMat::zeros(nu, ny),
+                g: ColMat::zeros(nu, ny),
+                ks: ColMat::zeros(state.0, state.1),
+                gs: ColMat::zeros(state.0, state.1),
+            }
         });
         let r = f(&mut ws);
         if let Ok(mut p) = self.pool.lock() {
@@ -147,9 +195,10 @@ impl FeedbackGain {
         r
     }
 
-    /// Closed-loop trajectories of a full gain from every design start.
+    /// Closed-loop trajectories of a full gain (`nu x ny`) from every design start.
     pub fn trajectories(&self, gain: &ColMat) -> Vec<Trajectory> {
-        self.starts.iter().map(|x0| self.rollout.trajectory(gain, x0)).collect()
+        let ks = self.state_gain(gain);
+        self.starts.iter().map(|x0| self.rollout.trajectory(&ks, x0)).collect()
     }
 
     /// Cost of a full gain on every design start, with the parts.
@@ -157,11 +206,13 @@ impl FeedbackGain {
         self.breakdown_on(gain, &self.starts)
     }
 
-    /// Cost of a full gain on other starts (e.g. held-out ones).
+    /// Cost of a full gain (`nu x ny`) on other starts (e.g. held-out ones).
     pub fn breakdown_on(&self, gain: &ColMat, starts: &[Vec<f64>]) -> GainBreakdown {
-        self.with_workspace(|(ws, _, _)| {
-            self.load(gain, ws);
-            let evals: Vec<Evaluation> = starts.iter().map(|x0| self.rollout.run(gain, x0, ws, None)).collect();
+        let ks = self.state_gain(gain);
+        self.with_workspace(|b| {
+            let ws = &mut b.ws;
+            self.load(&ks, ws);
+            let evals: Vec<Evaluation> = starts.iter().map(|x0| self.rollout.run(&ks, x0, ws, None)).collect();
             let m = evals.len() as f64;
             let nparts = self.rollout.costs.entries().len();
             let parts: Vec<f64> = (0..nparts).map(|i| evals.iter().map(|e| e.parts[i]).sum::<f64>() / m).collect();
@@ -174,13 +225,34 @@ impl FeedbackGain {
         })
     }
 
-    /// Mean cost of a full gain and its gradient with respect to every entry of K.
+    /// Mean cost of a full gain (`nu x ny`) and its gradient with respect to every entry
+    /// of K.
     pub fn cost_and_full_gradient(&self, gain: &ColMat, grad: &mut ColMat) -> f64 {
-        self.with_workspace(|(ws, _, _)| self.mean_cost(ws, gain, Some(grad)))
+        self.with_workspace(|b| {
+            b.k.data.copy_from_slice(&gain.data);
+            let j = self.output_cost(b, true);
+            grad.data.copy_from_slice(&b.g.data);
+            j
+        })
     }
 
-    /// Mean of `J_h` over the design starts; with `grad`, overwrites it with dJ/dK.
-    /// A divergent start makes the cost `+inf` and the gradient zero.
+    /// The mean cost of the gain in `b.k`; with `gradient`, dJ/dK in `b.g`. Output
+    /// feedback goes through the state gain `K C` and back through `C'`.
+    fn output_cost(&self, b: &mut Buffers, gradient: bool) -> f64 {
+        let Some(c) = &self.output else {
+            return self.mean_cost(&mut b.ws, &b.k, gradient.then_some(&mut b.g));
+        };
+        crate::linalg::gemm(b.ks.view_mut(), false, b.k.view(), c.view(), 1.0);
+        let j = self.mean_cost(&mut b.ws, &b.ks, gradient.then_some(&mut b.gs));
+        if gradient {
+            crate::linalg::gemm(b.g.view_mut(), false, b.gs.view(), c.view().transpose(), 1.0);
+        }
+        j
+    }
+
+    /// Mean of `J_h` over the design starts under the state gain `gain`; with `grad`,
+    /// overwrites it with dJ/dK. A divergent start makes the cost `+inf` and the
+    /// gradient zero.
     fn mean_cost(&self, ws: &mut Workspace, gain: &ColMat, mut grad: Option<&mut ColMat>) -> f64 {
         if let Some(g) = grad.as_deref_mut() {
             g.data.fill(0.0);
@@ -230,18 +302,18 @@ impl Objective for FeedbackGain {
     }
 
     fn cost(&self, p: &[f64]) -> f64 {
-        self.with_workspace(|(ws, k, _)| {
-            self.load_params(p, k);
-            self.mean_cost(ws, k, None)
+        self.with_workspace(|b| {
+            self.load_params(p, &mut b.k);
+            self.output_cost(b, false)
         })
     }
 
     fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
-        self.with_workspace(|(ws, k, g)| {
-            self.load_params(p, k);
-            let j = self.mean_cost(ws, k, Some(g));
+        self.with_workspace(|b| {
+            self.load_params(p, &mut b.k);
+            let j = self.output_cost(b, true);
             for (gi, &i) in grad.iter_mut().zip(&self.free) {
-                *gi = g.data[i];
+                *gi = b.g.data[i];
             }
             j
         })

@@ -3,15 +3,19 @@
 //!
 //! An [`Objective`] is a smooth function of a flat parameter vector with an exact
 //! gradient. [`FeedbackGain`] maps the free entries of K (under the structure mask) to
-//! the mean of `J_h` over the design starts, with the discrete-adjoint gradient.
+//! the mean of `J_h` over the design starts, with the discrete-adjoint gradient;
+//! [`InfiniteHorizon`] maps them to `J_inf` (two Lyapunov solves); [`OpenLoop`] maps an
+//! input sequence to `J_h` from one start.
 
 mod check;
 mod feedback;
+mod infinite;
 mod open_loop;
 
 pub use check::{gradient_check, GradientCheck};
 
 pub use feedback::{FeedbackGain, GainBreakdown, GainSolution};
+pub use infinite::{InfiniteEvaluation, InfiniteHorizon};
 pub use open_loop::{OpenLoop, OpenLoopSolution};
 
 /// A cost over a flat parameter vector, with its exact gradient.

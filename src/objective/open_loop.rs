@@ -7,8 +7,9 @@ use crate::linalg::ColMat;
 use crate::rollout::{Evaluation, RiccatiCoordinates, Rollout, Workspace};
 use std::sync::Mutex;
 
-/// `J_h` of a free input sequence from one start. Parameters are the inputs,
-/// column-major `nu x (steps+1)` (all of `u_0`, then `u_1`, ...), or, with
+/// `J_h` of a free input sequence from one start. Parameters are the inputs as
+/// deviations `v_k = u_k - u_e` from the equilibrium input (the inputs themselves when
+/// `u_e = 0`), column-major `nu x (steps+1)` (all of `v_0`, then `v_1`, ...), or, with
 /// [`OpenLoop::with_riccati_coordinates`], the `w` of [`RiccatiCoordinates`].
 #[derive(Debug)]
 pub struct OpenLoop {
@@ -21,7 +22,7 @@ pub struct OpenLoop {
 /// An input sequence with its states and cost parts.
 #[derive(Clone, Debug)]
 pub struct OpenLoopSolution {
-    /// `nu x (steps+1)`.
+    /// `nu x (steps+1)`, absolute (`u_e` added).
     pub inputs: ColMat,
     /// `nx x (steps+1)`.
     pub states: ColMat,
@@ -58,8 +59,8 @@ impl OpenLoop {
         self.coordinates.as_ref()
     }
 
-    /// The parameters that produce the input sequence `inputs` (the inputs themselves
-    /// without coordinates).
+    /// The parameters that produce the input deviations `inputs` (the deviations
+    /// themselves without coordinates).
     pub fn params_of(&self, inputs: &[f64]) -> Result<Vec<f64>> {
         match &self.coordinates {
             None => Ok(inputs.to_vec()),
@@ -67,7 +68,7 @@ impl OpenLoop {
         }
     }
 
-    /// The input sequence the parameters `p` produce (inverse of [`OpenLoop::params_of`]).
+    /// The input deviations the parameters `p` produce (inverse of [`OpenLoop::params_of`]).
     pub fn inputs_of(&self, p: &[f64]) -> Vec<f64> {
         match &self.coordinates {
             None => p.to_vec(),
@@ -130,10 +131,11 @@ impl Objective for OpenLoop {
         self.with_workspace(|ws| self.run(p, ws, Some(grad)).total)
     }
 
-    /// The input sequence (not the Riccati parameters), its states and cost parts.
+    /// The input sequence (absolute; not the Riccati parameters), its states and cost parts.
     fn solution(&self, p: &[f64]) -> OpenLoopSolution {
-        let inputs = self.inputs_of(p);
+        let mut inputs = self.inputs_of(p);
         let (states, evaluation) = self.rollout.open_loop_trajectory(&inputs, &self.start);
+        self.rollout.add_input_offset(&mut inputs);
         OpenLoopSolution {
             states,
             evaluation,

@@ -187,7 +187,7 @@ fn write_series_csv(path: &Path, x_label: &str, y_label: &str, series: &[Series]
         }
     }
     let bytes = w.into_inner().map_err(|e| Error::Plot(format!("csv buffer: {e}")))?;
-    crate::scenario::gain_file::write_atomic(path, &bytes)
+    crate::problem::gain_file::write_atomic(path, &bytes)
 }
 
 /// One robot team's motion in the plane: positions `robots x steps+1` of (x, y).
@@ -218,7 +218,7 @@ pub fn formation_plot(
         }
     }
     let bytes = w.into_inner().map_err(|e| Error::Plot(format!("csv buffer: {e}")))?;
-    crate::scenario::gain_file::write_atomic(&path.with_extension("csv"), &bytes)?;
+    crate::problem::gain_file::write_atomic(&path.with_extension("csv"), &bytes)?;
 
     let all = motions.iter().flat_map(|m| m.paths.iter().flatten()).chain(goal.iter());
     let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);

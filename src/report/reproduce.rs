@@ -9,9 +9,9 @@ use crate::baseline::{transcription, Transcription, TranscriptionSettings};
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
 use crate::objective::Objective;
+use crate::problem::gain_file::write_atomic;
+use crate::problem::Problem;
 use crate::robustness::{mean_p95, metrics, run_policy, study, Metrics, Perturbation, Policy};
-use crate::scenario::gain_file::write_atomic;
-use crate::scenario::Scenario;
 use crate::solvers::{minimize, Method, Settings, StopRule};
 use crate::synthesis::{design, settings_of, sweep, Design, Starts, SweepPlan};
 use std::fmt::Write as _;
@@ -78,7 +78,7 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
     let started = Instant::now();
     let mut timings: Vec<(String, f64)> = Vec::new();
     let baselines = Baselines::load(&o.baselines)?;
-    let load = |name: &str| Scenario::load(o.problems.join(name));
+    let load = |name: &str| Problem::load(o.problems.join(name));
     let (mut t1, fig1, ivc) = (load("paper-table1.toml")?, load("paper-fig1.toml")?, load("paper-openloop.toml")?);
     let all_starts = t1.starts.len();
     t1.starts.truncate(z.table1_starts);
@@ -143,15 +143,15 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
     let fig_design = design(&fig1, Method::Bfgs, Starts::All, None, &settings_of(&fig1)?, &mut |_| {})?;
     let fig_dir = o.out.join("fig1");
     mkdir(&fig_dir)?;
-    crate::scenario::gain_file::write_matrix(&fig_dir.join("gain.csv"), &fig_design.gain)?;
+    crate::problem::gain_file::write_matrix(&fig_dir.join("gain.csv"), &fig_design.gain)?;
     let rollout = fig1.rollout()?;
-    let layout = fig1.team.layout();
+    let team1 = fig1.team_part("Figure 1")?;
+    let layout = team1.team.layout();
     let mut motions = Vec::new();
     let mut edge_series = Vec::new();
     let mut fig_rows = String::new();
-    for (i, st) in fig1.holdout.iter().enumerate() {
-        let x0 = fig1.start_state(st);
-        let t = run_policy(&rollout, &x0, Policy::Feedback(&fig_design.gain), 0, None);
+    for (i, (st, x0)) in team1.holdout.iter().zip(&fig1.holdout).enumerate() {
+        let t = run_policy(&rollout, x0, Policy::Feedback(&fig_design.gain), 0, None);
         let m = metrics(&fig1, &rollout, &t);
         let c = st.centroid();
         let name = format!("start ({}, {})", c[0], c[1]);
@@ -164,7 +164,7 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
             .collect();
         edge_series.push(Series {
             name: name.clone(),
-            points: edge_error_over_time(&fig1, &t.states)
+            points: edge_error_over_time(team1, &t.states)
                 .into_iter()
                 .enumerate()
                 .map(|(k, e)| (k as f64 * fig1.step, e))
@@ -180,13 +180,13 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
         );
         motions.push(Motion { name, paths });
     }
-    let goal: Vec<(f64, f64)> = fig1.formation.goal.iter().map(|p| (p[0], p[1])).collect();
+    let goal: Vec<(f64, f64)> = team1.formation.goal.iter().map(|p| (p[0], p[1])).collect();
     let every = (2.0 / fig1.step).round() as usize;
     formation_plot(
         &fig_dir.join("fig1.svg"),
         "Figure 1: one gain, four starts (triangle every 2 s)",
         &motions,
-        &fig1.formation.edges,
+        &team1.formation.edges,
         &goal,
         every,
     )?;
@@ -389,14 +389,14 @@ pub fn headline_block(text: &str) -> Option<&str> {
 }
 
 /// The scaling study's team: ring edges, graph mask, T = 40, h = 0.01, one start.
-fn team_problem(robots: usize, dim: usize) -> Result<Scenario> {
-    Scenario::ring_team(robots, dim, 40.0, 0.01, true, &[[2.0, -1.0]])
+fn team_problem(robots: usize, dim: usize) -> Result<Problem> {
+    crate::problem::team::ring_team(robots, dim, 40.0, 0.01, true, &[[2.0, -1.0]])
 }
 
 /// A team of `robots` (n = 2) with ring edges, T = 20, h = 0.02, two starts; `mask` is
 /// `graph` or `full`.
-fn ring_design_problem(robots: usize, mask: &str) -> Result<Scenario> {
-    Scenario::ring_team(robots, 2, 20.0, 0.02, mask == "graph", &[[1.5, 0.0], [0.0, 1.5]])
+fn ring_design_problem(robots: usize, mask: &str) -> Result<Problem> {
+    crate::problem::team::ring_team(robots, 2, 20.0, 0.02, mask == "graph", &[[1.5, 0.0], [0.0, 1.5]])
 }
 
 /// The decentralised (graph-mask) gain against the full gain on ring teams.
@@ -475,7 +475,7 @@ fn scaling(out: &Path, quick: bool) -> Result<String> {
         for &robots in sizes {
             let s = team_problem(robots, dim)?;
             let fb = s.feedback(Some(0))?;
-            let p = fb.params(&ColMat::zeros(s.nu(), s.nx()));
+            let p = fb.params(&ColMat::zeros(s.nu(), s.ny()));
             let g = std::cell::RefCell::new(vec![0.0; fb.dim()]);
             let median = time(&|| {
                 std::hint::black_box(fb.cost_and_gradient(&p, &mut g.borrow_mut()));
@@ -550,7 +550,7 @@ fn log_slope(pts: &[(f64, f64)]) -> f64 {
 }
 
 /// `max over edges of | |xi_i - xi_j| - d_ij |` at every step.
-fn edge_error_over_time(s: &Scenario, states: &ColMat) -> Vec<f64> {
+fn edge_error_over_time(s: &crate::problem::TeamPart, states: &ColMat) -> Vec<f64> {
     let layout = s.team.layout();
     let n = s.team.dim;
     let lengths: Vec<f64> = s.formation.goal_lengths_squared().iter().map(|v| v.sqrt()).collect();
@@ -572,7 +572,7 @@ fn edge_error_over_time(s: &Scenario, states: &ColMat) -> Vec<f64> {
         .collect()
 }
 
-fn discretisation(fig1: &Scenario, fig: &Design) -> Result<String> {
+fn discretisation(fig1: &Problem, fig: &Design) -> Result<String> {
     let mut md = String::from("## Discretisation\n\n");
     let mut js = Vec::new();
     for h in [0.04, 0.02, 0.01, 0.005] {
@@ -608,8 +608,8 @@ fn discretisation(fig1: &Scenario, fig: &Design) -> Result<String> {
 fn robustness(
     o: &ReproduceOptions,
     z: &Sizes,
-    ivc: &Scenario,
-    fig1: &Scenario,
+    ivc: &Problem,
+    fig1: &Problem,
     ivc_rows: &[CompareRow],
     fig: &Design,
 ) -> Result<(String, Vec<String>)> {
@@ -621,11 +621,11 @@ fn robustness(
         .find(|r| r.kind == "feedback" && r.method == "bfgs" && r.init == "zero")
         .map(|r| ColMat {
             rows: ivc.nu(),
-            cols: ivc.nx(),
+            cols: ivc.ny(),
             data: r.result.clone(),
         })
         .ok_or_else(|| Error::Solver("the IV-C comparison has no bfgs design from zero".into()))?;
-    let open_loop = |s: &Scenario| -> Result<Vec<Vec<f64>>> {
+    let open_loop = |s: &Problem| -> Result<Vec<Vec<f64>>> {
         use rayon::prelude::*;
         (0..s.starts.len())
             .into_par_iter()
@@ -643,8 +643,7 @@ fn robustness(
         _ => open_loop(ivc)?,
     };
     let fig_ol = open_loop(fig1)?;
-    let cases: [(&str, &Scenario, &ColMat, &Vec<Vec<f64>>); 2] =
-        [("IV-C", ivc, &ivc_gain, &ivc_ol), ("Figure 1", fig1, &fig.gain, &fig_ol)];
+    let cases: [(&str, &Problem, &ColMat, &Vec<Vec<f64>>); 2] = [("IV-C", ivc, &ivc_gain, &ivc_ol), ("Figure 1", fig1, &fig.gain, &fig_ol)];
     let perturbations = [
         Perturbation::Disturbance { amplitude: 0.1, hold: 1.0 },
         Perturbation::Parameters { spread: 0.2 },
@@ -679,7 +678,7 @@ fn robustness(
         let nominal = |p: Policy| -> Vec<Metrics> {
             starts
                 .iter()
-                .map(|&i| metrics(s, &r, &run_policy(&r, &s.start_state(&s.starts[i]), p, i, None)))
+                .map(|&i| metrics(s, &r, &run_policy(&r, &s.starts[i], p, i, None)))
                 .collect()
         };
         for (policy, ms) in [
@@ -771,7 +770,7 @@ fn robustness(
     for r in ivc_rows.iter().filter(|r| r.kind == "feedback") {
         let k = ColMat {
             rows: ivc.nu(),
-            cols: ivc.nx(),
+            cols: ivc.ny(),
             data: r.result.clone(),
         };
         let cl = ivc.closed_loop(&k)?;

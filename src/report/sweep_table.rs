@@ -2,14 +2,14 @@
 
 use super::Baselines;
 use crate::error::Result;
-use crate::scenario::Scenario;
+use crate::problem::Problem;
 use crate::solvers::{Method, Settings, StopRule};
 use crate::synthesis::{records_csv, RunRecord, SweepSummary};
 
 use crate::model::{Stability, MARGINAL as MARGIN};
 
 /// `runs.csv`: one row per (start, method), in the order given.
-pub fn runs_csv(scenario: &Scenario, records: &[RunRecord]) -> Result<Vec<u8>> {
+pub fn runs_csv(scenario: &Problem, records: &[RunRecord]) -> Result<Vec<u8>> {
     records_csv(&scenario.costs().names(), records)
 }
 
@@ -22,7 +22,7 @@ fn cell(x: Option<f64>, digits: usize) -> String {
 
 /// Table I beside the paper's figures, with what was run and why the numbers differ.
 pub fn summary_markdown(
-    scenario: &Scenario,
+    scenario: &Problem,
     rows: &[RunRecord],
     methods: &[Method],
     settings: &Settings,

@@ -5,11 +5,16 @@
 //! are considered" without measuring it. Here both policies run as designed, with no
 //! re-planning, on the same perturbed plants: trial `i` draws its perturbation from a
 //! ChaCha8 stream seeded with `seed + i`, so results do not depend on scheduling.
+//!
+//! For a robot team the disturbance acts on the force channels and the parameter error
+//! scales each robot's M, D and K; for any other plant the disturbance acts on every
+//! input channel and the parameter error scales every entry of A (or Ad) on its own.
 
 use crate::error::Result;
 use crate::linalg::ColMat;
+use crate::model::Continuous;
+use crate::problem::{Plant, Problem};
 use crate::rollout::{Rollout, Trajectory};
-use crate::scenario::Scenario;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -17,19 +22,30 @@ use rayon::prelude::*;
 /// What is perturbed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Perturbation {
-    /// Additive force on every force input channel, uniform in `[-amplitude, amplitude]`,
-    /// redrawn every `hold` seconds (piecewise constant).
+    /// Additive input on every force channel of a team (every input channel of another
+    /// plant), uniform in `[-amplitude, amplitude]`, redrawn every `hold` seconds
+    /// (piecewise constant).
     Disturbance { amplitude: f64, hold: f64 },
-    /// Every robot's M, D and K each scaled by an independent factor uniform in
-    /// `[1 - spread, 1 + spread]`.
+    /// Every robot's M, D and K (every entry of another plant's A) each scaled by an
+    /// independent factor uniform in `[1 - spread, 1 + spread]`.
     Parameters { spread: f64 },
 }
 
 impl Perturbation {
+    /// The label for a team's report.
     pub fn label(&self) -> String {
         match self {
             Perturbation::Disturbance { amplitude, hold } => format!("force disturbance ±{amplitude} N, held {hold} s"),
             Perturbation::Parameters { spread } => format!("M, D, K off by up to ±{:.0} %", spread * 100.0),
+        }
+    }
+
+    /// The label on problem `s` (a team's, or the general one).
+    pub fn label_on(&self, s: &Problem) -> String {
+        match (self, s.team.is_some()) {
+            (_, true) => self.label(),
+            (Perturbation::Disturbance { amplitude, hold }, false) => format!("input disturbance ±{amplitude}, held {hold} s"),
+            (Perturbation::Parameters { spread }, false) => format!("entries of A off by up to ±{:.0} %", spread * 100.0),
         }
     }
 }
@@ -39,37 +55,47 @@ impl Perturbation {
 pub struct Metrics {
     /// `J_h` of the run (the nominal cost weights, the applied inputs).
     pub cost: f64,
-    /// Largest distance of a robot from its goal position at T.
+    /// Largest distance of a robot from its goal position at T (a team); the largest
+    /// `|x_N - x_e|` entry (another plant).
     pub goal_error: f64,
-    /// Largest `| |xi_i - xi_j| - d_ij |` over edges and time.
+    /// Largest `| |xi_i - xi_j| - d_ij |` over edges and time (a team; NaN otherwise).
     pub edge_error: f64,
 }
 
 /// A policy as designed.
 #[derive(Clone, Copy, Debug)]
 pub enum Policy<'a> {
+    /// A state gain (`K C` for output feedback), `u = u_e - K (x - x_e)`.
     Feedback(&'a ColMat),
-    /// One input sequence (`nu x (steps+1)`) per start.
+    /// One absolute input sequence (`nu x (steps+1)`) per start.
     OpenLoop(&'a [Vec<f64>]),
 }
 
-/// The metrics of a trajectory on scenario `s`.
-pub fn metrics(s: &Scenario, rollout: &Rollout, t: &Trajectory) -> Metrics {
-    let layout = s.team.layout();
-    let n = s.team.dim;
-    let goal = &s.formation.goal;
-    let lengths: Vec<f64> = s.formation.goal_lengths_squared().iter().map(|v| v.sqrt()).collect();
+/// The metrics of a trajectory on problem `s`.
+pub fn metrics(s: &Problem, rollout: &Rollout, t: &Trajectory) -> Metrics {
+    let cost = rollout.cost_of(t).total;
     let last = t.states.cols - 1;
+    let Some(team) = &s.team else {
+        let goal_error = (0..s.nx()).map(|i| (t.states.get(i, last) - s.x_e[i]).abs()).fold(0.0, f64::max);
+        return Metrics {
+            cost,
+            goal_error,
+            edge_error: f64::NAN,
+        };
+    };
+    let layout = team.team.layout();
+    let n = team.team.dim;
+    let goal = &team.formation.goal;
+    let lengths: Vec<f64> = team.formation.goal_lengths_squared().iter().map(|v| v.sqrt()).collect();
     let pos = |k: usize, i: usize| -> Vec<f64> { (0..n).map(|c| t.states.get(layout.position(i) + c, k)).collect() };
     let dist = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
     let goal_error = (0..layout.robots).map(|i| dist(&pos(last, i), &goal[i])).fold(0.0, f64::max);
     let mut edge_error = 0.0f64;
     for k in 0..=last {
-        for (&(i, j), d) in s.formation.edges.iter().zip(&lengths) {
+        for (&(i, j), d) in team.formation.edges.iter().zip(&lengths) {
             edge_error = edge_error.max((dist(&pos(k, i), &pos(k, j)) - d).abs());
         }
     }
-    let cost = rollout.cost_of(t).total;
     Metrics {
         cost,
         goal_error,
@@ -92,15 +118,26 @@ pub fn run_policy(rollout: &Rollout, x0: &[f64], policy: Policy<'_>, start: usiz
         ),
         Policy::OpenLoop(seqs) => {
             let seq = &seqs[start];
-            rollout.simulate(x0, |k, _, u| u.copy_from_slice(&seq[k * nu..(k + 1) * nu]), disturbance)
+            let zero = vec![0.0; nu];
+            let ue = rollout.input_offset.as_deref().unwrap_or(&zero);
+            rollout.simulate(
+                x0,
+                |k, _, v| {
+                    for ((vi, u), e) in v.iter_mut().zip(&seq[k * nu..(k + 1) * nu]).zip(ue) {
+                        *vi = u - e;
+                    }
+                },
+                disturbance,
+            )
         }
     }
 }
 
 /// Metrics of both policies over `trials` perturbed runs, trial `i` from design start
-/// `starts[i % starts.len()]`; returns (feedback, open loop), one entry per trial.
+/// `starts[i % starts.len()]`; returns (feedback, open loop), one entry per trial. `gain`
+/// is the designed gain (`nu x ny`).
 pub fn study(
-    s: &Scenario,
+    s: &Problem,
     gain: &ColMat,
     open_loop: &[Vec<f64>],
     starts: &[usize],
@@ -109,35 +146,35 @@ pub fn study(
     seed: u64,
 ) -> Result<(Vec<Metrics>, Vec<Metrics>)> {
     let nominal = s.rollout()?;
-    let layout = s.team.layout();
+    let state_gain = s.state_gain(gain);
     let (nu, n) = (s.nu(), s.steps());
+    // The disturbed channels: a team's force inputs (u_i = [dxi_d; f_d], the second
+    // half of each robot's inputs), every input of another plant.
+    let channels: Vec<usize> = match &s.team {
+        Some(t) => {
+            let layout = t.team.layout();
+            (0..layout.robots)
+                .flat_map(|robot| (0..layout.dim).map(move |c| 2 * layout.dim * robot + layout.dim + c))
+                .collect()
+        }
+        None => (0..nu).collect(),
+    };
     let results: Result<Vec<(Metrics, Metrics)>> = (0..trials)
         .into_par_iter()
         .map(|i| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(i as u64));
             let start = starts[i % starts.len()];
-            let x0 = s.start_state(&s.starts[start]);
+            let x0 = s.starts[start].clone();
             let (rollout, disturbance) = match perturbation {
-                Perturbation::Parameters { spread } => {
-                    let mut p = s.clone();
-                    for r in p.team.robots.iter_mut() {
-                        r.mass *= 1.0 + spread * rng.random_range(-1.0..=1.0);
-                        r.damping *= 1.0 + spread * rng.random_range(-1.0..=1.0);
-                        r.stiffness *= 1.0 + spread * rng.random_range(-1.0..=1.0);
-                    }
-                    (p.rollout()?, None)
-                }
+                Perturbation::Parameters { spread } => (perturbed(s, spread, &mut rng)?.rollout()?, None),
                 Perturbation::Disturbance { amplitude, hold } => {
                     let every = ((hold / s.step).round() as usize).max(1);
                     let mut d = vec![0.0; nu * n];
                     let mut current = vec![0.0; nu];
                     for k in 0..n {
                         if k % every == 0 {
-                            for robot in 0..layout.robots {
-                                // u_i = [dxi_d; f_d]: the force channels are the second half.
-                                for c in 0..layout.dim {
-                                    current[2 * layout.dim * robot + layout.dim + c] = amplitude * rng.random_range(-1.0..=1.0);
-                                }
+                            for &c in &channels {
+                                current[c] = amplitude * rng.random_range(-1.0..=1.0);
                             }
                         }
                         d[k * nu..(k + 1) * nu].copy_from_slice(&current);
@@ -145,13 +182,48 @@ pub fn study(
                     (nominal.clone(), Some(d))
                 }
             };
-            let fb = run_policy(&rollout, &x0, Policy::Feedback(gain), start, disturbance.as_deref());
+            let fb = run_policy(&rollout, &x0, Policy::Feedback(&state_gain), start, disturbance.as_deref());
             let ol = run_policy(&rollout, &x0, Policy::OpenLoop(open_loop), start, disturbance.as_deref());
             Ok((metrics(s, &rollout, &fb), metrics(s, &rollout, &ol)))
         })
         .collect();
     let pairs = results?;
     Ok(pairs.into_iter().unzip())
+}
+
+/// Problem `s` with its plant parameters perturbed by independent factors in
+/// `[1 - spread, 1 + spread]` (see [`Perturbation::Parameters`]).
+fn perturbed(s: &Problem, spread: f64, rng: &mut ChaCha8Rng) -> Result<Problem> {
+    let p = s.clone();
+    let mut factor = || 1.0 + spread * rng.random_range(-1.0..=1.0);
+    match &p.team {
+        Some(t) => {
+            let mut team = t.team.clone();
+            for r in team.robots.iter_mut() {
+                r.mass *= factor();
+                r.damping *= factor();
+                r.stiffness *= factor();
+            }
+            p.with_team(team)
+        }
+        None => {
+            let plant = match &p.plant {
+                Plant::Continuous(c) => Plant::Continuous(Continuous {
+                    a: c.a.map(|v| v * factor()),
+                    b: c.b.clone(),
+                }),
+                Plant::Discrete { ad, bd } => Plant::Discrete {
+                    ad: ColMat {
+                        rows: ad.rows,
+                        cols: ad.cols,
+                        data: ad.data.iter().map(|v| v * factor()).collect(),
+                    },
+                    bd: bd.clone(),
+                },
+            };
+            Ok(p.with_plant(plant))
+        }
+    }
 }
 
 /// Mean and 95th percentile (nearest rank).
@@ -178,11 +250,11 @@ mod tests {
 
     #[test]
     fn unperturbed_simulation_reproduces_the_rollout_cost() {
-        let s = Scenario::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();
+        let s = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();
         let s = s.with_step(0.05).unwrap();
         let r = s.rollout().unwrap();
         let k = ColMat::from_fn(s.nu(), s.nx(), |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0));
-        let x0 = s.start_state(&s.starts[0]);
+        let x0 = s.starts[0].clone();
         let t = run_policy(&r, &x0, Policy::Feedback(&k), 0, None);
         let fb = s.feedback(Some(0)).unwrap();
         let want = fb.breakdown(&k).total;

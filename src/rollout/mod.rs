@@ -1,8 +1,11 @@
-//! Closed-loop simulation of `u = -K (x - x_e)` and the exact discrete adjoint of the
-//! trapezoid cost `J_h` (spec §4).
+//! Closed-loop simulation of `u = u_e - K (x - x_e)` and the exact discrete adjoint of
+//! the trapezoid cost `J_h` (spec §4, §8).
 //!
-//! With `e_k = x_k - x_e` (x_e an equilibrium, so `Ad x_e = x_e`) the loop is
-//! `e_{k+1} = A_cl e_k`, `A_cl = Ad - Bd K`. For per-step cost gradients
+//! With `e_k = x_k - x_e` and `v_k = u_k - u_e` ((x_e, u_e) an equilibrium, so
+//! `Ad x_e + Bd u_e = x_e`) the plant is `e_{k+1} = Ad e_k + Bd v_k` and the loop is
+//! `e_{k+1} = A_cl e_k`, `A_cl = Ad - Bd K`. The rollout works in these deviations; the
+//! cost terms see the absolute `x_k = e_k + x_e`, `u_k = v_k + u_e`. (Output feedback
+//! `u = u_e - K C x~` is the state gain `K C` here, see [`crate::objective::FeedbackGain`].) For per-step cost gradients
 //! `gx_k = c_k dl/dx`, `gu_k = c_k dl/du` (c_k the trapezoid weight times h; the
 //! terminal gradient added to `gx_N`), the adjoint is
 //!
@@ -35,6 +38,8 @@ pub struct Rollout {
     pub plant: Discrete,
     /// The goal state `x_e` (an equilibrium of the open-loop plant).
     pub goal: Vec<f64>,
+    /// The equilibrium input `u_e`, when it is not zero.
+    pub input_offset: Option<Vec<f64>>,
     pub costs: CostSum,
     /// Number of steps `N_h = T / h`; the grid has `steps + 1` points.
     pub steps: usize,
@@ -92,6 +97,8 @@ pub struct Workspace {
     gu: Vec<f64>,
     /// States `x_k = e_k + x_e` of one piece of the grid, for the cost terms.
     x: Vec<f64>,
+    /// Inputs `u_k = v_k + u_e` of one piece, when `u_e != 0` (else empty).
+    ubuf: Vec<f64>,
     /// Trapezoid weights times h.
     quadrature: Vec<f64>,
     acl: ColMat,
@@ -130,9 +137,28 @@ impl Rollout {
         Rollout {
             plant,
             goal,
+            input_offset: None,
             costs,
             steps,
             structure: None,
+        }
+    }
+
+    /// The same rollout around the equilibrium input `u_e` (kept only when nonzero).
+    pub fn with_input_offset(mut self, u_e: &[f64]) -> Self {
+        assert_eq!(u_e.len(), self.nu(), "input offset length");
+        self.input_offset = u_e.iter().any(|v| *v != 0.0).then(|| u_e.to_vec());
+        self
+    }
+
+    /// Adds `u_e` to every column of the inputs `v` (column-major `nu x m`), in place.
+    pub fn add_input_offset(&self, v: &mut [f64]) {
+        if let Some(ue) = &self.input_offset {
+            for col in v.chunks_exact_mut(ue.len()) {
+                for (a, b) in col.iter_mut().zip(ue) {
+                    *a += b;
+                }
+            }
         }
     }
 
@@ -161,6 +187,11 @@ impl Rollout {
             gx: vec![0.0; nx * m],
             gu: vec![0.0; nu * m],
             x: vec![0.0; nx * m.min(COST_CHUNK)],
+            ubuf: if self.input_offset.is_some() {
+                vec![0.0; nu * m.min(COST_CHUNK)]
+            } else {
+                Vec::new()
+            },
             quadrature: trapezoid_weights(self.steps, self.plant.step),
             acl: ColMat::zeros(nx, nx),
             acl_tiled: PaddedMat::zeros(nx),
@@ -306,12 +337,20 @@ impl Rollout {
             let p1 = (p0 + COST_CHUNK).min(c1);
             let x = &mut ws.x[..(p1 - p0) * nx];
             add_to_columns(x, &ws.e[p0 * nx..p1 * nx], &self.goal);
+            let inputs = match &self.input_offset {
+                None => &ws.u[p0 * nu..p1 * nu],
+                Some(ue) => {
+                    let u = &mut ws.ubuf[..(p1 - p0) * nu];
+                    add_to_columns(u, &ws.u[p0 * nu..p1 * nu], ue);
+                    &*u
+                }
+            };
             let piece = Horizon {
                 nx,
                 nu,
                 first: p0,
                 states: x,
-                inputs: &ws.u[p0 * nu..p1 * nu],
+                inputs,
                 weights: &ws.quadrature[p0..p1],
             };
             let (gx, gu) = (&mut ws.gx[p0 * nx..p1 * nx], &mut ws.gu[p0 * nu..p1 * nu]);
@@ -329,7 +368,7 @@ impl Rollout {
         }
     }
 
-    /// The states and inputs of the rollout from `x0` under `gain`.
+    /// The states and inputs (absolute) of the rollout from `x0` under the state gain `gain`.
     pub fn trajectory(&self, gain: &ColMat, x0: &[f64]) -> Trajectory {
         let mut ws = self.workspace();
         self.load_gain(gain, &mut ws);
@@ -348,12 +387,14 @@ impl Rollout {
                 *xi += gi;
             }
         }
+        let mut inputs = ws.u;
+        self.add_input_offset(&mut inputs);
         Trajectory {
             states,
             inputs: ColMat {
                 rows: nu,
                 cols: m,
-                data: ws.u,
+                data: inputs,
             },
         }
     }
@@ -383,9 +424,10 @@ impl Rollout {
         Evaluation::of_parts(parts, None, self.steps)
     }
 
-    /// Simulates `x_{k+1} = Ad x_k + Bd (u_k + d_k)` from `x0`, with `u_k = input(k, e_k)`
-    /// (`e_k = x_k - x_e`) and `d_k` column k of `disturbance` (`nu x steps`) when given.
-    /// The trajectory holds the absolute states and the inputs `u_k` (without `d_k`).
+    /// Simulates `x_{k+1} = Ad x_k + Bd (u_k + d_k)` from `x0`, with `u_k = u_e + v_k`,
+    /// `v_k = input(k, e_k)` (`e_k = x_k - x_e`) and `d_k` column k of `disturbance`
+    /// (`nu x steps`) when given. The trajectory holds the absolute states and inputs
+    /// `u_k` (without `d_k`).
     pub fn simulate(&self, x0: &[f64], mut input: impl FnMut(usize, &[f64], &mut [f64]), disturbance: Option<&[f64]>) -> Trajectory {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let mut states = ColMat::zeros(nx, n + 1);
@@ -403,6 +445,7 @@ impl Rollout {
                 break;
             }
             applied.copy_from_slice(u);
+            // The deviation v_k drives e (the equilibrium input cancels with x_e).
             if let Some(d) = disturbance {
                 for (a, di) in applied.iter_mut().zip(&d[k * nu..(k + 1) * nu]) {
                     *a += di;
@@ -413,6 +456,7 @@ impl Rollout {
             matvec_add(&mut next, &self.plant.bd.data, &applied, 1.0);
             std::mem::swap(&mut e, &mut next);
         }
+        self.add_input_offset(&mut inputs.data);
         Trajectory { states, inputs }
     }
 }

@@ -25,7 +25,13 @@
 //! g_k = gu_k + Bd' lambda_{k+1},  lambda_k = gx_k + Ad' lambda_{k+1} - K_k' g_k,  dJ/dw_k = C_k' g_k.
 //! ```
 //!
-//! Requirements: `R` positive definite (so every `H_k` is); `Q`, `S` positive semidefinite.
+//! With a cross weight `N` (stage cost `c_k (e'Qe + u'Ru + 2 e'N u)`) the same square is
+//! completed with `K_k = H_k^-1 (Bd' P_{k+1} Ad + c_k N')`,
+//! `P_k = c_k Q + Ad' P_{k+1} Ad - (Ad' P_{k+1} Bd + c_k N) K_k`, and the last stage has a
+//! gain of its own, `K_N = R^-1 N'`, `P_N = S + c_N (Q - N R^-1 N')`.
+//!
+//! Requirements: `R` positive definite (so every `H_k` is); `Q`, `S` positive
+//! semidefinite, `[Q N; N' R] >= 0`.
 //!
 //! Reference: the preconditioning is the one behind Riccati-based interior-point and
 //! DDP methods for optimal control, e.g. C. V. Rao, S. J. Wright, J. B. Rawlings,
@@ -47,12 +53,14 @@ pub struct RiccatiCoordinates {
     gains: Vec<f64>,
     /// `C_k` (`nu x nu`, column-major) for k = 0..=steps.
     scales: Vec<f64>,
+    /// `K_N = R^-1 N'` of the last stage, with a cross weight (else `K_N = 0`).
+    terminal_gain: Option<Vec<f64>>,
 }
 
 impl RiccatiCoordinates {
-    /// The coordinates of `rollout`'s horizon for the weights `q`, `r`, `s` of its
-    /// quadratic terms (`nx x nx`, `nu x nu`, `nx x nx`).
-    pub fn new(rollout: &Rollout, q: &ColMat, r: &ColMat, s: &ColMat) -> Result<Self> {
+    /// The coordinates of `rollout`'s horizon for the weights `q`, `r`, `n`, `s` of its
+    /// quadratic terms (`nx x nx`, `nu x nu`, `nx x nu` or none, `nx x nx`).
+    pub fn new(rollout: &Rollout, q: &ColMat, r: &ColMat, n: Option<&ColMat>, s: &ColMat) -> Result<Self> {
         let (nx, nu, steps, h) = (rollout.nx(), rollout.nu(), rollout.steps, rollout.plant.step);
         for (name, m, n) in [("Q", q, nx), ("R", r, nu), ("S", s, nx)] {
             if (m.rows, m.cols) != (n, n) {
@@ -63,8 +71,18 @@ impl RiccatiCoordinates {
                 ));
             }
         }
+        if let Some(n) = n {
+            if (n.rows, n.cols) != (nx, nu) {
+                return Err(Error::shape(
+                    "Riccati coordinates: N",
+                    format!("{nx} x {nu}"),
+                    format!("{} x {}", n.rows, n.cols),
+                ));
+            }
+        }
         let (ad, bd) = (rollout.plant.ad.to_nalgebra(), rollout.plant.bd.to_nalgebra());
         let (q, r) = (q.to_nalgebra(), r.to_nalgebra());
+        let cross = n.map(ColMat::to_nalgebra);
         let c = super::trapezoid_weights(steps, h);
         let weight = |k: usize| c[k];
         let mut gains = vec![0.0; nu * nx * steps];
@@ -84,11 +102,22 @@ impl RiccatiCoordinates {
             scales[k * nu * nu..(k + 1) * nu * nu].copy_from_slice(c.as_slice());
             Ok(chol)
         };
-        scale_of(steps, &r * weight(steps))?;
+        let last = scale_of(steps, &r * weight(steps))?;
         let mut p = s.to_nalgebra() + &q * weight(steps);
+        let mut terminal_gain = None;
+        if let Some(n) = &cross {
+            // K_N = R^-1 N' (from the Cholesky factor of c_N R), P_N -= c_N N R^-1 N'.
+            let kn = last.solve(&(n.transpose() * weight(steps)));
+            p -= n * &kn * weight(steps);
+            p = (&p + p.transpose()) * 0.5;
+            terminal_gain = Some(kn.as_slice().to_vec());
+        }
         for k in (0..steps).rev() {
             let pb = &p * &bd;
-            let bpa = pb.transpose() * &ad;
+            let mut bpa = pb.transpose() * &ad;
+            if let Some(n) = &cross {
+                bpa += n.transpose() * weight(k);
+            }
             let hk = &r * weight(k) + bd.transpose() * &pb;
             let chol = scale_of(k, (&hk + hk.transpose()) * 0.5)?;
             let kk = chol.solve(&bpa);
@@ -102,6 +131,7 @@ impl RiccatiCoordinates {
             steps,
             gains,
             scales,
+            terminal_gain,
         })
     }
 
@@ -135,6 +165,9 @@ impl Rollout {
             u.fill(0.0);
             matvec_add(u, c.scale(k), &w[k * nu..(k + 1) * nu], 1.0);
             if k == n {
+                if let Some(kn) = &c.terminal_gain {
+                    matvec_add(u, kn, &ws.e[k * nx..(k + 1) * nx], -1.0);
+                }
                 break;
             }
             let (done, next) = ws.e.split_at_mut((k + 1) * nx);
@@ -146,8 +179,15 @@ impl Rollout {
         }
         let parts = self.cost_parts(ws, grad.is_some());
         if let Some(g) = grad {
-            // lambda_N = gx_N (K_N = 0); lambda in place of gx, g_k in place of gu.
+            // lambda_N = gx_N - K_N' g_N (K_N = 0 without a cross weight); lambda in place
+            // of gx, g_k in place of gu.
             for k in (0..=n).rev() {
+                if k == n {
+                    if let Some(kn) = &c.terminal_gain {
+                        let (lambda, gk) = (&mut ws.gx[k * nx..(k + 1) * nx], &ws.gu[k * nu..(k + 1) * nu]);
+                        matvec_t_add(lambda, kn, gk, -1.0);
+                    }
+                }
                 if k < n {
                     let (now, later) = ws.gx.split_at_mut((k + 1) * nx);
                     let (lambda, next) = (&mut now[k * nx..], &later[..nx]);
@@ -184,6 +224,8 @@ impl Rollout {
             v.copy_from_slice(&inputs[k * nu..(k + 1) * nu]);
             if k < n {
                 matvec_add(&mut v, c.gain(k), &ws.e[k * nx..(k + 1) * nx], 1.0);
+            } else if let Some(kn) = &c.terminal_gain {
+                matvec_add(&mut v, kn, &ws.e[k * nx..(k + 1) * nx], 1.0);
             }
             // w_k = C_k^-1 v_k: C_k is upper triangular, back substitution.
             let ck = c.scale(k);

@@ -300,12 +300,12 @@ fn a_non_descent_failure_resets_the_solver_and_is_logged() {
 #[test]
 fn the_argmin_adapter_gives_the_masked_core_gradient() {
     let path = format!("{}/problems/paper-table1.toml", env!("CARGO_MANIFEST_DIR"));
-    let s = crate::scenario::Scenario::load(path).unwrap();
+    let s = crate::problem::Problem::load(path).unwrap();
     let s = s.with_step(0.05).unwrap();
     let (nu, nx) = (s.nu(), s.nx());
     // Free every third entry of K only.
     let mask: Vec<bool> = (0..nu * nx).map(|i| i % 3 == 0).collect();
-    let fb = crate::objective::FeedbackGain::new(s.rollout().unwrap(), vec![s.start_state(&s.starts[5])], Some(&mask)).unwrap();
+    let fb = crate::objective::FeedbackGain::new(s.rollout().unwrap(), vec![s.starts[5].clone()], Some(&mask), None).unwrap();
     let k = crate::linalg::ColMat::from_fn(nu, nx, |a, b| {
         if (a + b * nu) % 3 == 0 {
             0.002 * (((5 * a + b) % 7) as f64 - 3.0)

@@ -2,7 +2,7 @@
 //! back to resume a sweep or merge shards, and summarised into Table I.
 
 use super::Design;
-use crate::scenario::Scenario;
+use crate::problem::{fnv1a, Problem};
 use crate::solvers::{Method, Settings};
 
 /// A design's outcome in the form `runs.csv` stores it.
@@ -28,26 +28,9 @@ pub struct RunRecord {
     pub error: String,
 }
 
-/// FNV-1a, 64 bit: a stable fingerprint (std's hasher is randomly seeded per process).
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes
-        .iter()
-        .fold(0xcbf29ce484222325u64, |h, b| (h ^ u64::from(*b)).wrapping_mul(0x100000001b3))
-}
-
 /// The key of design (start, method) of `scenario` under `settings`.
-pub fn design_key(scenario: &Scenario, start: usize, method: Method, settings: &Settings) -> String {
-    let problem = format!(
-        "{:?}{:?}{:?}{:?}{:?}{}{}{:?}",
-        scenario.team,
-        scenario.formation,
-        scenario.starts[start].positions,
-        scenario.weights,
-        scenario.synthesis.initial_gain,
-        scenario.horizon,
-        scenario.step,
-        scenario.synthesis.mask
-    );
+pub fn design_key(scenario: &Problem, start: usize, method: Method, settings: &Settings) -> String {
+    let problem = format!("{:016x}{:?}", scenario.fingerprint(), scenario.starts[start]);
     let st = format!(
         "{:?}{}{}{}{}{:?}{:?}{:?}{:?}",
         settings.rule,
@@ -73,12 +56,19 @@ fn num(x: f64) -> String {
 
 impl RunRecord {
     /// The record of a design (or of its failure).
-    pub fn new(key: String, scenario: &Scenario, start: usize, method: Method, design: &Result<Design, String>) -> Self {
-        let c = scenario.starts[start].centroid();
+    pub fn new(key: String, scenario: &Problem, start: usize, method: Method, design: &Result<Design, String>) -> Self {
+        // A team start's centroid; other plants have none (empty fields).
+        let centroid = match &scenario.team {
+            Some(t) => {
+                let c = t.starts[start].centroid();
+                (c[0], c.get(1).copied().unwrap_or(0.0))
+            }
+            None => (f64::NAN, f64::NAN),
+        };
         let mut r = RunRecord {
             key,
             start,
-            centroid: (c[0], c.get(1).copied().unwrap_or(0.0)),
+            centroid,
             method,
             cost: None,
             parts: Vec::new(),

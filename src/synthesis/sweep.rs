@@ -4,7 +4,7 @@
 use super::record::{design_key, RunRecord};
 use super::{design_on, Design, Starts};
 use crate::error::{Error, Result};
-use crate::scenario::Scenario;
+use crate::problem::Problem;
 use crate::solvers::{stop_requested, Method, Settings};
 use rayon::prelude::*;
 use std::collections::HashSet;
@@ -51,7 +51,7 @@ pub struct SweepSummary {
 }
 
 /// The (start, method) designs of `scenario` in output order, with their keys.
-pub fn sweep_tasks(scenario: &Scenario, methods: &[Method], settings: &Settings) -> Vec<(usize, Method, String)> {
+pub fn sweep_tasks(scenario: &Problem, methods: &[Method], settings: &Settings) -> Vec<(usize, Method, String)> {
     (0..scenario.starts.len())
         .flat_map(|s| methods.iter().map(move |&m| (s, m)))
         .map(|(s, m)| (s, m, design_key(scenario, s, m, settings)))
@@ -63,7 +63,7 @@ pub fn sweep_tasks(scenario: &Scenario, methods: &[Method], settings: &Settings)
 /// sweep ends); the records come back in (start, method) order whatever the schedule.
 /// After [`crate::solvers::request_stop`] no new design starts.
 pub fn sweep(
-    scenario: &Scenario,
+    scenario: &Problem,
     methods: &[Method],
     settings: &Settings,
     jobs: usize,

@@ -1,5 +1,9 @@
 //! The problem-file schema (TOML), exactly as a user writes it. Unknown keys are errors.
-//! Validation into checked numbers is in `super`.
+//! Validation into checked numbers is in `super` (shared keys), `team` (`[model]` and
+//! `[formation]`) and `lti` (`[plant]`).
+//!
+//! Matrices are `toml::Value`s here because a matrix key takes several forms (a number,
+//! a diagonal, rows, `{ file = "A.csv" }`, `{ factor = ... }`): see `values`.
 
 use serde::Deserialize;
 
@@ -10,8 +14,11 @@ pub struct ProblemFile {
     pub name: String,
     #[serde(default)]
     pub description: String,
-    pub model: ModelSection,
-    pub formation: FormationSection,
+    /// A robot team (with `[formation]`); exactly one of `model` and `plant`.
+    pub model: Option<ModelSection>,
+    pub formation: Option<FormationSection>,
+    /// Any linear plant.
+    pub plant: Option<PlantSection>,
     /// Design starts, concatenated in order.
     pub starts: Vec<StartGroup>,
     /// Starts a designed gain is also evaluated on, never designed for.
@@ -52,6 +59,20 @@ pub struct RobotOverride {
     pub damping: Option<toml::Value>,
     pub stiffness: Option<toml::Value>,
     pub grasp: Option<toml::Value>,
+}
+
+/// `[plant]`: `dx/dt = A x + B u` (`a`, `b`) or `x+ = Ad x + Bd u` (`ad`, `bd`), the
+/// output map `y = C x` and the equilibrium.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSection {
+    pub a: Option<toml::Value>,
+    pub b: Option<toml::Value>,
+    pub ad: Option<toml::Value>,
+    pub bd: Option<toml::Value>,
+    pub c: Option<toml::Value>,
+    pub x_e: Option<toml::Value>,
+    pub u_e: Option<toml::Value>,
 }
 
 /// `[formation]`.
@@ -120,8 +141,12 @@ pub enum StartGroup {
         #[serde(default)]
         rotation: f64,
     },
-    /// Every robot's position given explicitly, one list per start.
+    /// Every robot's position given explicitly, one list per start (teams).
     Positions { positions: Vec<Vec<Vec<f64>>> },
+    /// Explicit initial states, one list of nx numbers per start (or a file of rows).
+    States { states: toml::Value },
+    /// The columns of a matrix X0 (nx rows, or a file): each column is one `x0 - x_e`.
+    Columns { matrix: toml::Value },
 }
 
 /// `[cost]`.
@@ -132,10 +157,12 @@ pub struct CostSection {
     pub state: toml::Value,
     /// R.
     pub input: toml::Value,
-    /// S.
-    pub terminal: toml::Value,
-    /// q_k: one number for every edge, or one per edge.
-    pub rigidity: toml::Value,
+    /// S (default 0).
+    pub terminal: Option<toml::Value>,
+    /// N, the cross weight `2 x~' N u~` (plants only; default 0).
+    pub cross: Option<toml::Value>,
+    /// q_k: one number for every edge, or one per edge (teams only, required there).
+    pub rigidity: Option<toml::Value>,
     pub edge_length: Option<EdgeLengthSection>,
 }
 
@@ -153,9 +180,13 @@ pub struct EdgeLengthSection {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TimeSection {
-    pub horizon: f64,
+    /// T in seconds, or `"infinite"` (J_inf, continuous plants).
+    pub horizon: toml::Value,
     #[serde(default = "default_step")]
     pub step: f64,
+    /// With `horizon = "infinite"`: the finite horizon of a warm-up design that looks
+    /// for a stabilising gain when the initial one is not (default 20 s).
+    pub warmup: Option<f64>,
 }
 
 fn default_step() -> f64 {
@@ -170,7 +201,7 @@ pub struct SynthesisSection {
     #[serde(default = "default_init")]
     pub initial_gain: String,
     #[serde(default)]
-    pub rule: crate::scenario::StopRule,
+    pub rule: RuleName,
     #[serde(default = "default_tol")]
     pub tolerance: f64,
     #[serde(default = "default_max_iter")]
@@ -178,6 +209,16 @@ pub struct SynthesisSection {
     /// `"full"` or the path of a 0/1 mask file shaped like a gain.
     #[serde(default = "default_mask")]
     pub mask: String,
+}
+
+/// The stopping rule as written: `abs` (`|dJ| < tol`) or `rel` (`|dJ| / |J| < tol`).
+/// Kept here, not in `solvers`, so that the data layer does not depend on the solvers.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RuleName {
+    #[default]
+    Abs,
+    Rel,
 }
 
 fn default_init() -> String {

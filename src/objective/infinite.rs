@@ -1,0 +1,193 @@
+//! The infinite-horizon cost of static output feedback on a continuous plant (spec §8):
+//!
+//! ```text
+//! J_inf(K) = tr(P W),   A_cl' P + P A_cl + Q_cl = 0,   W = (1/m) sum_i x~0i x~0i',
+//! A_cl = A - B K C,     Q_cl = Q - N K C - C'K'N' + C'K'R K C,
+//! dJ/dK   = 2 (R K C - B'P - N') L C',   A_cl L + L A_cl' + W = 0,
+//! ```
+//!
+//! `+inf` (and a zero gradient) when `A_cl` is not Hurwitz. Both Lyapunov equations are
+//! solved on one real Schur form of `A_cl` ([`crate::model::Schur`], Bartels-Stewart).
+
+use super::Objective;
+use crate::error::{Error, Result};
+use crate::linalg::ColMat;
+use crate::model::{Continuous, Schur};
+use nalgebra::DMatrix;
+
+/// `J_inf` over the free entries of K (`nu x ny`, column-major under the mask).
+#[derive(Clone, Debug)]
+pub struct InfiniteHorizon {
+    a: DMatrix<f64>,
+    b: DMatrix<f64>,
+    /// C (`ny x nx`); the identity for state feedback.
+    c: DMatrix<f64>,
+    q: DMatrix<f64>,
+    r: DMatrix<f64>,
+    /// N (`nx x nu`), zero when absent.
+    n: DMatrix<f64>,
+    /// `W = X0 X0' / m`.
+    w: DMatrix<f64>,
+    /// The start deviations `x~0i`.
+    starts: Vec<nalgebra::DVector<f64>>,
+    free: Vec<usize>,
+}
+
+/// `J_inf` of one gain, with what a user needs to read it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InfiniteEvaluation {
+    /// `J_inf` (the mean over the starts), `+inf` when the loop is not Hurwitz.
+    pub total: f64,
+    /// The spectral abscissa of `A - B K C`.
+    pub abscissa: f64,
+    /// `x~0i' P x~0i` of each start (all `+inf` when the loop is not Hurwitz).
+    pub starts: Vec<f64>,
+}
+
+impl InfiniteEvaluation {
+    /// True when the closed loop is not Hurwitz (`J_inf` infinite).
+    pub fn unstable(&self) -> bool {
+        !self.total.is_finite()
+    }
+}
+
+impl InfiniteHorizon {
+    /// The objective of plant `plant` with output map `output` (`None` = state feedback),
+    /// weights `q`, `r`, `n` and start deviations `x~0` (at least one); `mask` over
+    /// `nu x ny`.
+    pub fn new(
+        plant: &Continuous,
+        output: Option<&ColMat>,
+        q: &ColMat,
+        r: &ColMat,
+        n: Option<&ColMat>,
+        deviations: &[Vec<f64>],
+        mask: Option<&[bool]>,
+    ) -> Result<Self> {
+        let (nx, nu) = (plant.a.nrows(), plant.b.ncols());
+        let c = match output {
+            Some(c) => c.to_nalgebra(),
+            None => DMatrix::identity(nx, nx),
+        };
+        let ny = c.nrows();
+        if deviations.is_empty() || deviations.iter().any(|d| d.len() != nx) {
+            return Err(Error::invalid(
+                "problem",
+                "starts",
+                format!("expected at least one start of {nx} states"),
+            ));
+        }
+        let m = deviations.len() as f64;
+        let starts: Vec<nalgebra::DVector<f64>> = deviations.iter().map(|d| nalgebra::DVector::from_column_slice(d)).collect();
+        let mut w = DMatrix::<f64>::zeros(nx, nx);
+        for v in &starts {
+            w += v * v.transpose() / m;
+        }
+        let free: Vec<usize> = match mask {
+            None => (0..nu * ny).collect(),
+            Some(mk) if mk.len() == nu * ny => (0..nu * ny).filter(|&i| mk[i]).collect(),
+            Some(mk) => return Err(Error::shape("gain mask", format!("{nu}x{ny} entries"), mk.len().to_string())),
+        };
+        if free.is_empty() {
+            return Err(Error::invalid("problem", "synthesis.mask", "the mask frees no entry of K"));
+        }
+        Ok(InfiniteHorizon {
+            a: plant.a.clone(),
+            b: plant.b.clone(),
+            c,
+            q: q.to_nalgebra(),
+            r: r.to_nalgebra(),
+            n: n.map_or_else(|| DMatrix::zeros(nx, nu), ColMat::to_nalgebra),
+            w,
+            starts,
+            free,
+        })
+    }
+
+    /// The gain (`nu x ny`) of parameters `p`.
+    pub fn gain(&self, p: &[f64]) -> ColMat {
+        let mut k = ColMat::zeros(self.b.ncols(), self.c.nrows());
+        for (&i, &v) in self.free.iter().zip(p) {
+            k.data[i] = v;
+        }
+        k
+    }
+
+    /// The parameters of a full gain (entries outside the mask are dropped).
+    pub fn params(&self, gain: &ColMat) -> Vec<f64> {
+        self.free.iter().map(|&i| gain.data[i]).collect()
+    }
+
+    /// `J_inf` and the abscissa of a full gain; with `grad`, `dJ/dK` (`nu x ny`).
+    pub fn evaluate(&self, gain: &ColMat, grad: Option<&mut DMatrix<f64>>) -> Result<InfiniteEvaluation> {
+        let k = gain.to_nalgebra();
+        let kc = &k * &self.c;
+        let acl = &self.a - &self.b * &kc;
+        let schur = Schur::new(&acl)?;
+        let abscissa = schur.abscissa();
+        if abscissa >= 0.0 {
+            if let Some(g) = grad {
+                g.fill(0.0);
+            }
+            return Ok(InfiniteEvaluation {
+                total: f64::INFINITY,
+                abscissa,
+                starts: vec![f64::INFINITY; self.starts.len()],
+            });
+        }
+        let nkc = &self.n * &kc;
+        let qcl = &self.q - &nkc - nkc.transpose() + kc.transpose() * &self.r * &kc;
+        let p = schur.solve_transposed(&qcl);
+        let total = (&p * &self.w).trace();
+        if let Some(g) = grad {
+            let l = schur.solve(&self.w);
+            *g = (&self.r * &kc - self.b.transpose() * &p - self.n.transpose()) * l * self.c.transpose() * 2.0;
+        }
+        let finite = |v: f64| if v.is_finite() { v } else { f64::INFINITY };
+        let starts = self.starts.iter().map(|x| finite(x.dot(&(&p * x)))).collect();
+        Ok(InfiniteEvaluation {
+            total: finite(total),
+            abscissa,
+            starts,
+        })
+    }
+
+    fn value(&self, p: &[f64], grad: Option<&mut [f64]>) -> f64 {
+        let k = self.gain(p);
+        let mut g = DMatrix::zeros(k.rows, k.cols);
+        let want = grad.is_some();
+        // A Schur form that does not converge has no value to offer: +inf, as for an
+        // unstable loop (the solvers back off).
+        let j = match self.evaluate(&k, want.then_some(&mut g)) {
+            Ok(e) => e.total,
+            Err(_) => f64::INFINITY,
+        };
+        if let Some(out) = grad {
+            let finite = j.is_finite();
+            for (o, &i) in out.iter_mut().zip(&self.free) {
+                *o = if finite { g.as_slice()[i] } else { 0.0 };
+            }
+        }
+        j
+    }
+}
+
+impl Objective for InfiniteHorizon {
+    type Solution = (ColMat, f64);
+
+    fn dim(&self) -> usize {
+        self.free.len()
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        self.value(p, None)
+    }
+
+    fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
+        self.value(p, Some(grad))
+    }
+
+    fn solution(&self, p: &[f64]) -> (ColMat, f64) {
+        (self.gain(p), self.value(p, None))
+    }
+}
