@@ -22,6 +22,7 @@ pub mod report;
 pub mod robustness;
 pub mod rollout;
 pub mod solvers;
+pub mod studies;
 pub mod synthesis;
 
 pub use error::{Error, Result};

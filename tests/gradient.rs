@@ -351,3 +351,154 @@ fn horizons_cut_into_pieces_give_the_cost_and_gradient_of_one_pass() {
     assert_eq!(ev.diverged_at, want);
     assert_eq!(ev.total, f64::INFINITY);
 }
+
+/// TOML rows of a column-major matrix.
+fn toml_rows(m: &ColMat) -> String {
+    let rows: Vec<String> = (0..m.rows)
+        .map(|i| {
+            format!(
+                "[{}]",
+                (0..m.cols).map(|j| format!("{:?}", m.get(i, j))).collect::<Vec<_>>().join(", ")
+            )
+        })
+        .collect();
+    format!("[{}]", rows.join(", "))
+}
+
+/// A random plant problem: continuous or discrete, state or output feedback, with or
+/// without cross weight and equilibrium, 1-3 starts, a random mask written beside it.
+fn random_lti(rng: &mut Lcg, seed: usize, dir: &std::path::Path) -> (Problem, bool) {
+    let nx = 2 + rng.below(11);
+    let nu = 1 + rng.below(3);
+    let output = seed % 3 != 0;
+    let ny = if output { 1 + rng.below(nx) } else { nx };
+    let discrete = seed % 4 == 3;
+    let m = ColMat::from_fn(nx, nx, |_, _| rng.next());
+    let shift = m
+        .to_nalgebra()
+        .complex_eigenvalues()
+        .iter()
+        .map(|z| z.re)
+        .fold(f64::NEG_INFINITY, f64::max)
+        + 0.5;
+    let a = if discrete {
+        ColMat::from_fn(nx, nx, |i, j| 0.3 * m.get(i, j) / nx as f64 + if i == j { 0.6 } else { 0.0 })
+    } else {
+        ColMat::from_fn(nx, nx, |i, j| m.get(i, j) - if i == j { shift } else { 0.0 })
+    };
+    let b = ColMat::from_fn(nx, nu, |_, _| rng.next());
+    let joint = rng.spd(nx + nu, 0.2);
+    let block = |r0: usize, c0: usize, r: usize, c: usize| ColMat::from_fn(r, c, |i, j| joint.get(r0 + i, c0 + j));
+    let (q, r, n) = (block(0, 0, nx, nx), block(nx, nx, nu, nu), block(0, nx, nx, nu));
+    let mut text = format!("name = \"random{seed}\"\n[plant]\n");
+    let (ka, kb) = if discrete { ("ad", "bd") } else { ("a", "b") };
+    text += &format!("{ka} = {}\n{kb} = {}\n", toml_rows(&a), toml_rows(&b));
+    if output {
+        text += &format!("c = {}\n", toml_rows(&ColMat::from_fn(ny, nx, |_, _| rng.next())));
+    }
+    let mut x_e = vec![0.0; nx];
+    if seed % 2 == 1 {
+        // x_e from u_e: A x_e = -B u_e (continuous), (I - Ad) x_e = Bd u_e (discrete).
+        let u_e: Vec<f64> = (0..nu).map(|_| rng.next()).collect();
+        let bu = b.to_nalgebra() * nalgebra::DVector::from_vec(u_e.clone());
+        let lhs = if discrete {
+            nalgebra::DMatrix::identity(nx, nx) - a.to_nalgebra()
+        } else {
+            -a.to_nalgebra()
+        };
+        x_e = lhs.lu().solve(&bu).unwrap().as_slice().to_vec();
+        text += &format!("x_e = {:?}\nu_e = {:?}\n", x_e, u_e);
+    }
+    let starts = 1 + rng.below(3);
+    let states: Vec<Vec<f64>> = (0..starts).map(|_| x_e.iter().map(|v| v + rng.next()).collect()).collect();
+    text += &format!("[[starts]]\nkind = \"states\"\nstates = {states:?}\n");
+    text += &format!(
+        "[cost]\nstate = {}\ninput = {}\nterminal = {}\n",
+        toml_rows(&q),
+        toml_rows(&r),
+        toml_rows(&rng.spd(nx, 0.0))
+    );
+    let cross = seed % 3 != 2;
+    if cross {
+        text += &format!("cross = {}\n", toml_rows(&n));
+    }
+    text += "[time]\nhorizon = 1.0\nstep = 0.02\n";
+    let masked = seed % 2 == 0;
+    if masked {
+        let mask = ColMat::from_fn(nu, ny, |i, j| if (i + j) % 3 == 0 || rng.next() > 0.2 { 1.0 } else { 0.0 });
+        let path = dir.join(format!("random{seed}-mask.csv"));
+        trajbench::problem::gain_file::write_matrix(&path, &mask).unwrap();
+        text += &format!("[synthesis]\nmask = \"random{seed}-mask.csv\"\n");
+    }
+    (Problem::from_toml(&text, &format!("random{seed}"), dir).unwrap(), !discrete)
+}
+
+/// J_h and J_inf gradients of random plants (random nx <= 12, nu, ny, masks; output
+/// feedback, cross weights, equilibria; continuous and discrete) against central
+/// differences to 1e-6.
+#[test]
+fn lti_gradients_match_central_differences() {
+    let dir = std::env::temp_dir().join(format!("trajbench-lti-fd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut rng = Lcg(99);
+    let mut infinite_checked = 0;
+    for seed in 0..12 {
+        let (p, continuous) = random_lti(&mut rng, seed, &dir);
+        let fb = p.feedback(None).unwrap();
+        let k: Vec<f64> = (0..fb.dim()).map(|_| 0.1 * rng.next()).collect();
+        let c = gradient_check(&fb, &k, None, 1e-5);
+        assert!(
+            c.normwise < 1e-6 && c.entrywise < 1e-6,
+            "J_h of random{seed} ({}): {c:?}",
+            p.describe()
+        );
+        if continuous {
+            let ih = p.infinite_horizon(None).unwrap();
+            let gain = fb.gain(&k);
+            if ih.evaluate(&gain, None).unwrap().unstable() {
+                continue;
+            }
+            let c = gradient_check(&ih, &ih.params(&gain), None, 1e-5);
+            assert!(
+                c.normwise < 1e-6 && c.entrywise < 1e-6,
+                "J_inf of random{seed} ({}): {c:?}",
+                p.describe()
+            );
+            infinite_checked += 1;
+        }
+    }
+    assert!(infinite_checked >= 5, "only {infinite_checked} J_inf gradients checked");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The LQ cost by doubling equals the rollout's J_h and gradient on random plants (any
+/// number of steps: odd, even, powers of two), and its gradient central differences.
+#[test]
+fn lq_doubling_equals_the_rollout() {
+    let dir = std::env::temp_dir().join(format!("trajbench-lq-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut rng = Lcg(7);
+    for seed in 0..8 {
+        let (p, _) = random_lti(&mut rng, seed, &dir);
+        let steps = [1.0, 0.02, 0.04, 0.25][seed % 4];
+        let p = p.with_step(steps).unwrap();
+        let dense = p.dense_feedback(None).unwrap();
+        let lq = p.dense_feedback(None).unwrap().with_lq(p.lq_horizon(None).unwrap().unwrap());
+        assert!(lq.doubling() && !dense.doubling());
+        let k: Vec<f64> = (0..dense.dim()).map(|_| 0.1 * rng.next()).collect();
+        let (mut g1, mut g2) = (vec![0.0; k.len()], vec![0.0; k.len()]);
+        let (j1, j2) = (dense.cost_and_gradient(&k, &mut g1), lq.cost_and_gradient(&k, &mut g2));
+        assert!(
+            ((j1 - j2) / j1).abs() < 1e-11,
+            "random{seed}, {} steps: rollout {j1} vs doubling {j2}",
+            p.steps()
+        );
+        let scale = g1.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (a, b) in g1.iter().zip(&g2) {
+            assert!((a - b).abs() <= 1e-10 * scale, "random{seed}: gradient {a} vs {b}");
+        }
+        let c = gradient_check(&lq, &k, None, 1e-5);
+        assert!(c.normwise < 1e-6, "random{seed}: {c:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,5 +1,6 @@
 //! The command line: parses arguments, calls the library, prints. No numerics here.
 
+mod benchmark;
 mod compare;
 mod eval;
 mod import;
@@ -45,6 +46,9 @@ pub enum Command {
     Reproduce(reproduce::ReproduceArgs),
     /// Write problem files from a benchmark library's examples (COMPleib JSON exports).
     Import(import::ImportArgs),
+    /// Static output feedback over a folder of LTI problems (COMPleib): J_h and J_inf designs
+    /// against the full-state LQR bound; writes benchmark.csv, README.md, ratios.svg.
+    Benchmark(benchmark::BenchmarkArgs),
 }
 
 /// Runs the program; errors are printed as one line on stderr with exit code 2.
@@ -59,6 +63,7 @@ pub fn main() -> ExitCode {
         Command::Compare(a) => compare::run(&a),
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Import(a) => import::run(&a),
+        Command::Benchmark(a) => benchmark::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -96,6 +96,52 @@ pub fn gemm(dst: MatMut<'_, f64>, accumulate: bool, lhs: MatRef<'_, f64>, rhs: M
     faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, Par::Seq);
 }
 
+/// `op(a) op(b)` for nalgebra matrices (`op` = transpose when the flag is set), by
+/// faer's blocked SIMD product: the dense `n x n` products of the Lyapunov and Riccati
+/// solvers (nalgebra's own product is several times slower at n in the hundreds).
+pub fn mul(a: &nalgebra::DMatrix<f64>, ta: bool, b: &nalgebra::DMatrix<f64>, tb: bool) -> nalgebra::DMatrix<f64> {
+    fn view(m: &nalgebra::DMatrix<f64>, t: bool) -> MatRef<'_, f64> {
+        let v = MatRef::from_column_major_slice(m.as_slice(), m.nrows(), m.ncols());
+        if t {
+            v.transpose()
+        } else {
+            v
+        }
+    }
+    let (l, r) = (view(a, ta), view(b, tb));
+    let mut out = nalgebra::DMatrix::<f64>::zeros(l.nrows(), r.ncols());
+    let (rows, cols) = (out.nrows(), out.ncols());
+    gemm(
+        MatMut::from_column_major_slice_mut(out.as_mut_slice(), rows, cols),
+        false,
+        l,
+        r,
+        1.0,
+    );
+    out
+}
+
+/// `a^-1 b` by faer's LU with partial pivoting; `None` when the result is not finite
+/// (a singular `a`).
+pub fn lu_solve(a: &nalgebra::DMatrix<f64>, b: &nalgebra::DMatrix<f64>) -> Option<nalgebra::DMatrix<f64>> {
+    use faer::linalg::solvers::Solve;
+    let n = a.nrows();
+    let fa = faer::Mat::<f64>::from_fn(n, n, |i, j| a[(i, j)]);
+    let fb = faer::Mat::<f64>::from_fn(b.nrows(), b.ncols(), |i, j| b[(i, j)]);
+    let x = fa.partial_piv_lu().solve(&fb);
+    let out = nalgebra::DMatrix::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)]);
+    out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// `op(a) b op(a)'`-style triple products: `a' m a` (`transpose`) or `a m a'`.
+pub fn congruence(a: &nalgebra::DMatrix<f64>, m: &nalgebra::DMatrix<f64>, transpose: bool) -> nalgebra::DMatrix<f64> {
+    if transpose {
+        mul(&mul(a, true, m, false), false, a, false)
+    } else {
+        mul(&mul(a, false, m, false), false, a, true)
+    }
+}
+
 /// `y += alpha * A x` for the column-major `A` (`y.len() x x.len()`): one axpy per
 /// column, for the small per-step products that do not batch over time.
 #[inline]

@@ -121,6 +121,15 @@ fn eigenvalues(m: &Mat<f64>) -> Result<Vec<faer::c64>> {
         .map_err(|e| Error::Solver(format!("closed-loop eigenvalues did not converge: {e:?}")))
 }
 
+/// The spectral abscissa `max Re eig(m)` (faer's eigenvalues: no Schur vectors, so
+/// cheaper than [`crate::model::Schur`] where only stability is asked).
+pub fn spectral_abscissa(m: &nalgebra::DMatrix<f64>) -> Result<f64> {
+    if m.iter().any(|v| !v.is_finite()) {
+        return Ok(f64::INFINITY);
+    }
+    abscissa(&Mat::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)]))
+}
+
 fn abscissa(m: &Mat<f64>) -> Result<f64> {
     Ok(eigenvalues(m)?.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max))
 }

@@ -17,20 +17,31 @@
 //! again). The Schur form is nalgebra's (Francis double-shift QR on the Hessenberg
 //! form); both equations with the same `A` share it.
 //!
+//! `A` is balanced first (`A = D A_b D^-1`, D diagonal with powers of 2, Parlett-Reinsch:
+//! exact in floating point), which the QR iteration needs on badly scaled plants; the
+//! equations carry over as `A_b Y + Y A_b' + D^-1 W D^-1 = 0`, `X = D Y D`, and
+//! `A_b' Z + Z A_b + D W D = 0`, `X = D^-1 Z D^-1`. nalgebra's QR has no exceptional
+//! shifts, so on the rare matrix where it stalls the form is retried on `V A_b V` for a
+//! fixed Householder reflection `V` (another Hessenberg form of the same matrix).
+//!
 //! Reference: R. H. Bartels, G. W. Stewart, Solution of the matrix equation AX + XB = C,
 //! Comm. ACM 15 (1972) 820-826; G. H. Golub, C. F. Van Loan, Matrix Computations,
 //! 4th ed., section 7.6.3.
 
 use crate::error::{Error, Result};
+use crate::linalg::congruence;
 use nalgebra::DMatrix;
 
-/// The real Schur form `A = Q T Q'` with the sizes of T's diagonal blocks.
+/// The real Schur form `D^-1 A D = Q T Q'` (D the balancing) with the sizes of T's
+/// diagonal blocks.
 #[derive(Clone, Debug)]
 pub struct Schur {
     q: DMatrix<f64>,
     t: DMatrix<f64>,
     /// `(first index, size)` of each diagonal block, size 1 or 2.
     blocks: Vec<(usize, usize)>,
+    /// The balancing's diagonal D.
+    d: Vec<f64>,
 }
 
 /// Iterations of the Schur QR at most (nalgebra's limit per eigenvalue is this over n).
@@ -46,9 +57,10 @@ impl Schur {
         if a.iter().any(|v| !v.is_finite()) {
             return Err(Error::Solver("Schur form: the matrix has entries that are not finite".into()));
         }
-        let schur = nalgebra::linalg::Schur::try_new(a.clone(), f64::EPSILON, MAX_QR_ITERATIONS)
-            .ok_or_else(|| Error::Solver(format!("Schur form of a {n}x{n} matrix: the QR iteration did not converge")))?;
-        let (q, t) = schur.unpack();
+        let mut ab = a.clone();
+        let d = nalgebra::linalg::balancing::balance_parlett_reinsch(&mut ab).as_slice().to_vec();
+        let (q, t) =
+            real_schur(&ab).ok_or_else(|| Error::Solver(format!("Schur form of a {n}x{n} matrix: the QR iteration did not converge")))?;
         let mut blocks = Vec::new();
         let mut i = 0;
         while i < n {
@@ -61,7 +73,7 @@ impl Schur {
             blocks.push((i, size));
             i += size;
         }
-        Ok(Schur { q, t, blocks })
+        Ok(Schur { q, t, blocks, d })
     }
 
     /// Dimension.
@@ -97,11 +109,17 @@ impl Schur {
         self.eigenvalues().iter().map(|e| e.0).fold(f64::NEG_INFINITY, f64::max)
     }
 
+    /// `diag(s) M diag(s)` for the scaling `s_i = d_i^power` (power +1 or -1).
+    fn scaled(&self, m: &DMatrix<f64>, power: i32) -> DMatrix<f64> {
+        let s: Vec<f64> = self.d.iter().map(|v| v.powi(power)).collect();
+        DMatrix::from_fn(m.nrows(), m.ncols(), |i, j| s[i] * m[(i, j)] * s[j])
+    }
+
     /// X with `A X + X A' + W = 0` (W symmetric; X is then symmetric).
     pub fn solve(&self, w: &DMatrix<f64>) -> DMatrix<f64> {
-        let wt = self.q.transpose() * w * &self.q;
+        let wt = congruence(&self.q, &self.scaled(w, -1), true);
         let y = solve_triangular(&self.t, &self.blocks, &(-wt));
-        symmetric(&self.q * y * self.q.transpose())
+        symmetric(self.scaled(&congruence(&self.q, &y, false), 1))
     }
 
     /// X with `A' X + X A + W = 0` (W symmetric).
@@ -111,10 +129,31 @@ impl Schur {
         let flip = |m: &DMatrix<f64>| DMatrix::from_fn(n, n, |i, j| m[(n - 1 - i, n - 1 - j)]);
         let tf = DMatrix::from_fn(n, n, |i, j| self.t[(n - 1 - j, n - 1 - i)]);
         let blocks: Vec<(usize, usize)> = self.blocks.iter().rev().map(|&(i, s)| (n - i - s, s)).collect();
-        let wt = self.q.transpose() * w * &self.q;
+        let wt = congruence(&self.q, &self.scaled(w, 1), true);
         let y = flip(&solve_triangular(&tf, &blocks, &flip(&(-wt))));
-        symmetric(&self.q * y * self.q.transpose())
+        symmetric(self.scaled(&congruence(&self.q, &y, false), -1))
     }
+}
+
+/// nalgebra's real Schur form `(Q, T)` of `a`; where its QR iteration stalls, the form
+/// of `V a V` for a fixed Householder reflection V, mapped back (`Q <- V Q`).
+fn real_schur(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    let n = a.nrows();
+    if let Some(s) = nalgebra::linalg::Schur::try_new(a.clone(), f64::EPSILON, MAX_QR_ITERATIONS) {
+        return Some(s.unpack());
+    }
+    for attempt in 1..=3u32 {
+        // v_i = cos(attempt (i + 1)): a fixed, dense, deterministic direction.
+        let v = nalgebra::DVector::from_fn(n, |i, _| (f64::from(attempt) * (i as f64 + 1.0)).cos());
+        let v = &v / v.norm();
+        let refl = DMatrix::<f64>::identity(n, n) - &v * v.transpose() * 2.0;
+        let rotated = congruence(&refl, a, false);
+        if let Some(s) = nalgebra::linalg::Schur::try_new(rotated, f64::EPSILON, MAX_QR_ITERATIONS) {
+            let (q, t) = s.unpack();
+            return Some((crate::linalg::mul(&refl, false, &q, false), t));
+        }
+    }
+    None
 }
 
 fn symmetric(x: DMatrix<f64>) -> DMatrix<f64> {

@@ -12,7 +12,7 @@ mod riccati;
 mod structure;
 mod zoh;
 
-pub use closed_loop::{ClosedLoop, Stability, MARGINAL};
+pub use closed_loop::{spectral_abscissa, ClosedLoop, Stability, MARGINAL};
 pub use formation::{centroid, Formation, StateLayout};
 pub use lyapunov::Schur;
 pub use riccati::{care, dare};

@@ -7,7 +7,7 @@
 use super::Objective;
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::rollout::{BlockPattern, Evaluation, Rollout, Trajectory, Workspace};
+use crate::rollout::{BlockPattern, Evaluation, LqHorizon, Rollout, Trajectory, Workspace};
 use std::sync::Mutex;
 
 /// Mean of `J_h` over several starts as a function of the free entries of K.
@@ -26,6 +26,9 @@ pub struct FeedbackGain {
     /// The robot blocks of K the mask frees, when the rollout knows the plant's block
     /// structure.
     pattern: Option<BlockPattern>,
+    /// The LQ cost by doubling, when the cost is only Q, R, N, S and that pays (the
+    /// cost and gradient then skip the rollout; breakdowns still simulate).
+    lq: Option<LqHorizon>,
     /// Workspace, gain and gradient buffers (`nu x ny`), and for output feedback the
     /// state gain and its gradient (`nu x nx`).
     pool: Mutex<Vec<Buffers>>,
@@ -102,8 +105,21 @@ impl FeedbackGain {
             output,
             free,
             pattern,
+            lq: None,
             pool: Mutex::new(Vec::new()),
         })
+    }
+
+    /// The same objective with its cost and gradient by doubling (see [`LqHorizon`]);
+    /// only for a rollout whose cost is exactly the LQ cost of `lq`.
+    pub fn with_lq(mut self, lq: LqHorizon) -> Self {
+        self.lq = Some(lq);
+        self
+    }
+
+    /// True when cost and gradient are computed by doubling (see [`LqHorizon`]).
+    pub fn doubling(&self) -> bool {
+        self.lq.is_some()
     }
 
     /// True when evaluations run block by block (structured gain, see [`BlockPattern`]).
@@ -254,6 +270,9 @@ impl FeedbackGain {
     /// overwrites it with dJ/dK. A divergent start makes the cost `+inf` and the
     /// gradient zero.
     fn mean_cost(&self, ws: &mut Workspace, gain: &ColMat, mut grad: Option<&mut ColMat>) -> f64 {
+        if let Some(lq) = &self.lq {
+            return lq.cost(&self.rollout.plant.ad, &self.rollout.plant.bd, gain, grad);
+        }
         if let Some(g) = grad.as_deref_mut() {
             g.data.fill(0.0);
         }

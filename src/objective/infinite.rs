@@ -11,6 +11,7 @@
 
 use super::Objective;
 use crate::error::{Error, Result};
+use crate::linalg::mul;
 use crate::linalg::ColMat;
 use crate::model::{Continuous, Schur};
 use nalgebra::DMatrix;
@@ -138,10 +139,12 @@ impl InfiniteHorizon {
         let nkc = &self.n * &kc;
         let qcl = &self.q - &nkc - nkc.transpose() + kc.transpose() * &self.r * &kc;
         let p = schur.solve_transposed(&qcl);
-        let total = (&p * &self.w).trace();
+        // tr(P W) for symmetric P, W: the sum of entrywise products.
+        let total = p.iter().zip(self.w.iter()).map(|(a, b)| a * b).sum::<f64>();
         if let Some(g) = grad {
             let l = schur.solve(&self.w);
-            *g = (&self.r * &kc - self.b.transpose() * &p - self.n.transpose()) * l * self.c.transpose() * 2.0;
+            let lead = &self.r * &kc - mul(&self.b, true, &p, false) - self.n.transpose();
+            *g = mul(&mul(&lead, false, &l, false), false, &self.c, true) * 2.0;
         }
         let finite = |v: f64| if v.is_finite() { v } else { f64::INFINITY };
         let starts = self.starts.iter().map(|x| finite(x.dot(&(&p * x)))).collect();

@@ -28,7 +28,7 @@ use crate::error::{Error, Result};
 use crate::linalg::{gemm, ColMat, SymWeight};
 use crate::model::{zoh, ClosedLoop, Continuous, Discrete, Variant};
 use crate::objective::{FeedbackGain, InfiniteHorizon, OpenLoop};
-use crate::rollout::Rollout;
+use crate::rollout::{LqHorizon, Rollout};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use values::Ctx;
@@ -242,6 +242,22 @@ impl Problem {
         self
     }
 
+    /// The same continuous problem with the infinite-horizon cost `J_inf` as its design
+    /// cost (its finite horizon becomes the warm-up horizon).
+    pub fn as_infinite(&self) -> Result<Self> {
+        if self.team.is_some() || self.plant.continuous().is_none() {
+            return Err(Error::invalid(
+                &self.source,
+                "time.horizon",
+                "J_inf is for continuous LQ plants ([plant] a, b)",
+            ));
+        }
+        let mut p = self.clone();
+        p.infinite = true;
+        p.fingerprint = OnceLock::new();
+        Ok(p)
+    }
+
     /// The same team problem with another model variant.
     pub fn with_variant(self, v: Variant) -> Result<Self> {
         let Some(t) = &self.team else {
@@ -416,8 +432,40 @@ impl Problem {
     }
 
     /// The feedback objective over the design starts (or only `only`), with the mask.
+    /// A plant's LQ cost over many starts is evaluated by doubling when that pays (see
+    /// [`LqHorizon`]).
     pub fn feedback(&self, only: Option<usize>) -> Result<FeedbackGain> {
-        self.feedback_with(self.rollout()?, only)
+        let fb = self.feedback_with(self.rollout()?, only)?;
+        if !LqHorizon::pays(self.nx(), self.nu(), fb.starts().len(), self.steps()) {
+            return Ok(fb);
+        }
+        Ok(match self.lq_horizon(only)? {
+            Some(lq) => fb.with_lq(lq),
+            None => fb,
+        })
+    }
+
+    /// The LQ cost of a plant problem (Q, R, N, S and the design starts, or only `only`)
+    /// for evaluation by doubling; `None` for a team (its cost has rigidity terms).
+    pub fn lq_horizon(&self, only: Option<usize>) -> Result<Option<LqHorizon>> {
+        if !self.is_lq() {
+            return Ok(None);
+        }
+        let w = &self.weights;
+        let deviations: Vec<Vec<f64>> = self
+            .design_states(only)?
+            .iter()
+            .map(|x0| x0.iter().zip(&self.x_e).map(|(a, b)| a - b).collect())
+            .collect();
+        Ok(Some(LqHorizon::new(
+            w.state.to_dense(),
+            w.input.to_dense(),
+            w.cross.clone(),
+            w.terminal.to_dense(),
+            &deviations,
+            self.steps(),
+            self.step,
+        )))
     }
 
     /// As [`Problem::feedback`], on a given rollout. A team's decentralised mask is

@@ -2,12 +2,14 @@
 //! paper's figures from `baselines/`.
 
 mod baselines;
+mod benchmark;
 mod compare;
 pub mod plots;
 mod reproduce;
 mod sweep_table;
 
 pub use baselines::{Baseline, Baselines};
+pub use benchmark::{benchmark_csv, benchmark_report, read_benchmark_csv, record_line, BenchmarkRecord};
 pub use compare::{compare, compare_csv, compare_markdown, compare_settings, CompareRow};
 pub use reproduce::{headline_block, reproduce, ReproduceOptions};
 pub use sweep_table::{runs_csv, summary_markdown};

@@ -20,10 +20,12 @@
 //! columns are in cache. A [`Workspace`] holds every buffer, so an evaluation allocates
 //! nothing per time step (only the small vector of cost parts per run).
 
+mod lq;
 mod open_loop;
 mod riccati;
 mod structured;
 
+pub use lq::LqHorizon;
 pub use riccati::RiccatiCoordinates;
 pub use structured::BlockPattern;
 

@@ -46,6 +46,8 @@ pub enum Termination {
     GradientNorm,
     /// The iteration limit was reached.
     MaxIterations,
+    /// The wall-time budget ran out (see [`Settings::time_limit`]).
+    TimeLimit,
     /// The process was interrupted (Ctrl-C); the result is the last accepted iterate.
     Interrupted,
     /// The line search (or the step-size search) could not make progress.
@@ -59,6 +61,7 @@ impl Termination {
             Termination::CostChange => "cost_change",
             Termination::GradientNorm => "gradient_norm",
             Termination::MaxIterations => "max_iterations",
+            Termination::TimeLimit => "time_limit",
             Termination::Interrupted => "interrupted",
             Termination::LineSearchFailed(_) => "line_search_failed",
         }

@@ -81,6 +81,8 @@ impl<'a, S> Monitor<'a, S> {
             self.stop = Some(Termination::Interrupted);
         } else if norm(&self.grad) <= self.settings.gradient_tolerance {
             self.stop = Some(Termination::GradientNorm);
+        } else if self.settings.time_limit.is_some_and(|t| self.started.elapsed().as_secs_f64() >= t) {
+            self.stop = Some(Termination::TimeLimit);
         }
     }
 

@@ -113,6 +113,9 @@ pub struct Settings {
     /// Stop when the gradient norm is at or below this (0 = off).
     pub gradient_tolerance: f64,
     pub max_iter: u64,
+    /// Stop after the iteration that passes this many seconds of wall time (a
+    /// benchmark's budget per run; `None` = no limit).
+    pub time_limit: Option<f64>,
     /// L-BFGS memory.
     pub memory: usize,
     pub line_search: LineSearch,
@@ -131,6 +134,7 @@ impl Settings {
             tolerance: 1.0,
             gradient_tolerance: 0.0,
             max_iter: 10_000,
+            time_limit: None,
             memory: 10,
             line_search: LineSearch::default(),
             wolfe: (1e-4, 0.9),
@@ -172,6 +176,19 @@ impl Settings {
             return Err(Error::invalid("settings", "max_iter", "expected at least 1 iteration, found 0"));
         }
         self.max_iter = max_iter;
+        Ok(self)
+    }
+
+    /// Wall-time budget in seconds, finite and > 0.
+    pub fn with_time_limit(mut self, seconds: f64) -> Result<Self> {
+        if !(seconds.is_finite() && seconds > 0.0) {
+            return Err(Error::invalid(
+                "settings",
+                "time_limit",
+                format!("expected a finite number of seconds > 0, found {seconds}"),
+            ));
+        }
+        self.time_limit = Some(seconds);
         Ok(self)
     }
 

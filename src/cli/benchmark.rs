@@ -1,0 +1,165 @@
+//! `trajbench benchmark`: the static-output-feedback benchmark over a folder of LTI
+//! problems (COMPleib), one row per system appended to `benchmark.csv` as it finishes,
+//! sharded like `sweep` and merged with `--merge`.
+
+use crate::error::{Error, Result};
+use crate::problem::{gain_file, Problem};
+use crate::report::{benchmark_csv, benchmark_report, read_benchmark_csv, record_line, BenchmarkRecord};
+use crate::studies::{benchmark_problem, BenchmarkSettings};
+use crate::synthesis::SweepPlan;
+use clap::Args;
+use rayon::prelude::*;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+#[derive(Debug, Args)]
+pub struct BenchmarkArgs {
+    /// Problem files or folders of them (every *.toml inside, in name order).
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// Output folder for benchmark.csv, README.md and ratios.svg.
+    #[arg(long, default_value = "reports/compleib")]
+    pub out: PathBuf,
+    /// Run only shard I of N (systems whose position in name order is I mod N).
+    #[arg(long)]
+    pub shard: Option<String>,
+    /// Keep the systems already in OUT/benchmark.csv and run only the others.
+    #[arg(long)]
+    pub resume: bool,
+    /// Wall-time budget of one design phase [s].
+    #[arg(long, default_value_t = crate::studies::benchmark::PHASE_SECONDS)]
+    pub seconds: f64,
+    /// Treat the inputs as benchmark output folders (shards) and merge their
+    /// benchmark.csv into OUT instead of running anything.
+    #[arg(long)]
+    pub merge: bool,
+}
+
+/// The problem files named by `inputs` (folders expanded to their *.toml, sorted).
+fn problem_files(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for i in inputs {
+        if i.is_dir() {
+            let mut inside: Vec<PathBuf> = std::fs::read_dir(i)
+                .map_err(|source| Error::Io { path: i.clone(), source })?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+                .collect();
+            inside.sort();
+            files.extend(inside);
+        } else {
+            files.push(i.clone());
+        }
+    }
+    if files.is_empty() {
+        return Err(Error::invalid(
+            "command line",
+            "INPUTS",
+            "expected problem files or folders holding *.toml",
+        ));
+    }
+    Ok(files)
+}
+
+fn read_csv(path: &Path) -> Result<Vec<BenchmarkRecord>> {
+    match std::fs::read_to_string(path) {
+        Ok(t) => Ok(read_benchmark_csv(&t)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+        Err(source) => Err(Error::Io { path: path.into(), source }),
+    }
+}
+
+fn write_report(out: &Path, records: &[BenchmarkRecord], b: &BenchmarkSettings) -> Result<()> {
+    gain_file::write_atomic(&out.join("benchmark.csv"), &benchmark_csv(records)?)?;
+    let command = format!("trajbench {}", std::env::args().skip(1).collect::<Vec<_>>().join(" "));
+    let md = benchmark_report(out, records, b, &command)?;
+    gain_file::write_atomic(&out.join("README.md"), md.as_bytes())?;
+    println!("wrote {}/{{benchmark.csv, README.md, ratios.svg}}", out.display());
+    Ok(())
+}
+
+pub fn run(a: &BenchmarkArgs) -> Result<()> {
+    let mut b = BenchmarkSettings::standard()?;
+    b.settings = b.settings.with_time_limit(a.seconds).map_err(|_| {
+        Error::invalid(
+            "command line",
+            "--seconds",
+            format!("expected a finite number > 0, found {}", a.seconds),
+        )
+    })?;
+    std::fs::create_dir_all(&a.out).map_err(|source| Error::Write {
+        path: a.out.clone(),
+        source,
+    })?;
+    if a.merge {
+        let mut records = Vec::new();
+        for dir in &a.inputs {
+            records.extend(read_csv(&dir.join("benchmark.csv"))?);
+        }
+        records.sort_by(|x, y| x.name.cmp(&y.name));
+        records.dedup_by(|x, y| x.name == y.name);
+        return write_report(&a.out, &records, &b);
+    }
+    let shard = a
+        .shard
+        .as_deref()
+        .map(SweepPlan::parse_shard)
+        .transpose()
+        .map_err(|m| Error::invalid("command line", "--shard", m))?;
+    let csv_path = a.out.join("benchmark.csv");
+    let kept = if a.resume { read_csv(&csv_path)? } else { Vec::new() };
+    let files: Vec<PathBuf> = problem_files(&a.inputs)?
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| shard.is_none_or(|(k, n)| i % n == k))
+        .map(|(_, f)| f)
+        .collect();
+    // Every file is loaded (and so checked) before anything runs.
+    let problems: Vec<Problem> = files.iter().map(Problem::load).collect::<Result<_>>()?;
+    let todo: Vec<&Problem> = problems.iter().filter(|p| !kept.iter().any(|r| r.name == p.name)).collect();
+    // Rows are appended and flushed as systems finish (so an interrupted run loses
+    // nothing finished); the file is rewritten sorted at the end.
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .truncate(!a.resume)
+        .append(a.resume)
+        .open(&csv_path)
+        .map_err(|source| Error::Write {
+            path: csv_path.clone(),
+            source,
+        })?;
+    let sink = Mutex::new((file, kept.is_empty(), Vec::<BenchmarkRecord>::new()));
+    super::install_interrupt_handler();
+    todo.par_iter().for_each(|p| {
+        let row = benchmark_problem(p, &b);
+        let rec = BenchmarkRecord::from(&row);
+        println!(
+            "{:<6} nx = {:<5} J_h = {:<13} J_inf = {:<13} ratio = {:<10} {:.1} s{}",
+            rec.name,
+            rec.nx,
+            rec.j_h.map_or("—".into(), |v| format!("{v:.5e}")),
+            rec.j_inf.map_or("—".into(), |v| format!("{v:.5e}")),
+            rec.ratio.map_or("—".into(), |v| format!("{v:.5}")),
+            rec.seconds,
+            if rec.error.is_empty() {
+                String::new()
+            } else {
+                format!("  error: {}", rec.error)
+            }
+        );
+        if let Ok(mut s) = sink.lock() {
+            let header = s.1;
+            if let Ok(line) = record_line(&rec, header) {
+                let _ = s.0.write_all(&line).and_then(|_| s.0.flush());
+                s.1 = false;
+            }
+            s.2.push(rec);
+        }
+    });
+    let (_, _, done) = sink.into_inner().map_err(|_| Error::Solver("a benchmark worker panicked".into()))?;
+    let mut records = kept;
+    records.extend(done);
+    write_report(&a.out, &records, &b)
+}

@@ -1,0 +1,262 @@
+//! Rendering of the LTI benchmark (`studies::benchmark`): `benchmark.csv` (one row per
+//! system, also the format shards are merged from), `README.md` and `ratios.svg`.
+
+use super::plots::{chart, Series};
+use crate::error::{Error, Result};
+use crate::studies::{BenchmarkRow, BenchmarkSettings, Phase};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// A row of `benchmark.csv`, flat (empty fields for what does not exist).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BenchmarkRecord {
+    pub name: String,
+    pub nx: usize,
+    pub nu: usize,
+    pub ny: usize,
+    pub starts: usize,
+    pub open_loop_abscissa: Option<f64>,
+    pub j_h: Option<f64>,
+    pub finite_iterations: Option<u64>,
+    pub finite_seconds: Option<f64>,
+    pub finite_termination: String,
+    pub j_inf: Option<f64>,
+    pub infinite_iterations: Option<u64>,
+    pub infinite_seconds: Option<f64>,
+    pub infinite_termination: String,
+    pub infinite_start: String,
+    pub reached_abscissa: Option<f64>,
+    pub lqr_bound: Option<f64>,
+    pub bound_note: String,
+    pub ratio: Option<f64>,
+    pub respects_bound: bool,
+    pub seconds: f64,
+    pub error: String,
+}
+
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+impl From<&BenchmarkRow> for BenchmarkRecord {
+    fn from(r: &BenchmarkRow) -> Self {
+        let f = r.finite.as_ref();
+        let i = r.infinite.as_ref();
+        BenchmarkRecord {
+            name: r.name.clone(),
+            nx: r.nx,
+            nu: r.nu,
+            ny: r.ny,
+            starts: r.starts,
+            open_loop_abscissa: finite(r.open_loop_abscissa),
+            j_h: f.and_then(|p| finite(p.cost)),
+            finite_iterations: f.map(|p| p.iterations),
+            finite_seconds: f.map(|p| p.seconds),
+            finite_termination: f.map_or(String::new(), |p| p.termination.clone()),
+            j_inf: i.and_then(|p| finite(p.cost)),
+            infinite_iterations: i.map(|p| p.iterations),
+            infinite_seconds: i.map(|p| p.seconds),
+            infinite_termination: i.map_or(String::new(), |p| p.termination.clone()),
+            infinite_start: r.infinite_start.clone(),
+            reached_abscissa: finite(r.reached_abscissa),
+            lqr_bound: r.lqr_bound,
+            bound_note: r.bound_note.clone(),
+            ratio: r.ratio(),
+            respects_bound: r.respects_bound(),
+            seconds: r.seconds,
+            error: r.error.clone(),
+        }
+    }
+}
+
+impl BenchmarkRecord {
+    /// The phase of the infinite-horizon design, when it ran.
+    pub fn infinite(&self) -> Option<Phase> {
+        Some(Phase {
+            cost: self.j_inf?,
+            iterations: self.infinite_iterations?,
+            seconds: self.infinite_seconds?,
+            termination: self.infinite_termination.clone(),
+        })
+    }
+}
+
+/// `benchmark.csv` bytes, rows sorted by name.
+pub fn benchmark_csv(records: &[BenchmarkRecord]) -> Result<Vec<u8>> {
+    let mut sorted = records.to_vec();
+    sorted.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in &sorted {
+        w.serialize(r)?;
+    }
+    w.into_inner().map_err(|e| Error::Solver(format!("csv buffer: {e}")))
+}
+
+/// One CSV line of a record without the header (for appending as systems finish).
+pub fn record_line(r: &BenchmarkRecord, header: bool) -> Result<Vec<u8>> {
+    let mut w = csv::WriterBuilder::new().has_headers(header).from_writer(Vec::new());
+    w.serialize(r)?;
+    w.into_inner().map_err(|e| Error::Solver(format!("csv buffer: {e}")))
+}
+
+/// Reads `benchmark.csv` (the rows that parse; a torn last line is dropped).
+pub fn read_benchmark_csv(text: &str) -> Vec<BenchmarkRecord> {
+    csv::Reader::from_reader(text.as_bytes())
+        .deserialize::<BenchmarkRecord>()
+        .filter_map(|r| r.ok())
+        .collect()
+}
+
+/// The notes column: where the J_inf design started, and why a bound is missing.
+fn notes(r: &BenchmarkRecord) -> String {
+    let mut n = Vec::new();
+    if !r.infinite_start.is_empty() {
+        n.push(format!("J_inf from {}", r.infinite_start));
+    }
+    if !r.bound_note.is_empty() {
+        n.push(format!("bound: {}", r.bound_note.replace('|', "/")));
+    }
+    n.join("; ")
+}
+
+fn g(x: Option<f64>) -> String {
+    x.map_or("—".into(), |v| format!("{v:.6e}"))
+}
+
+/// `README.md` of the benchmark and `ratios.svg` beside it (in `dir`).
+pub fn benchmark_report(dir: &Path, records: &[BenchmarkRecord], b: &BenchmarkSettings, command: &str) -> Result<String> {
+    let mut rows = records.to_vec();
+    rows.sort_by(|a, c| a.name.cmp(&c.name));
+    let st = &b.settings;
+    let stabilised = rows.iter().filter(|r| r.j_inf.is_some()).count();
+    let failed: Vec<&BenchmarkRecord> = rows.iter().filter(|r| !r.error.is_empty()).collect();
+    let violations: Vec<&BenchmarkRecord> = rows.iter().filter(|r| !r.respects_bound).collect();
+    let total: f64 = rows.iter().map(|r| r.seconds).sum();
+    let mut md = format!("# Static output feedback on COMPleib\n\nGenerated by `{command}`.\n\n");
+    let _ = writeln!(
+        md,
+        "Every system: a finite-horizon design on J_h from K = 0, then an infinite-horizon design on J_inf from that gain \
+         when it stabilises A - B K C (else from K = 0 when A is Hurwitz). Method {}, relative cost change < {:e} or \
+         gradient norm <= {:e}, at most {} iterations and {} s per phase. The lower bound is the full-state LQR value \
+         trace(X0' P_lqr X0) / m (continuous Riccati equation, evaluated by the same Lyapunov solver): no static output \
+         feedback can do better. The problem definitions are in `docs/problem.md`; the problems in `problems/compleib/`.\n",
+        b.method,
+        st.tolerance,
+        st.gradient_tolerance,
+        st.max_iter,
+        st.time_limit.map_or("no limit".into(), |t| format!("{t:.0}")),
+    );
+    let _ = writeln!(
+        md,
+        "- {} systems; {stabilised} with a stabilising static output-feedback gain, {} without.",
+        rows.len(),
+        rows.len() - stabilised - failed.len()
+    );
+    let _ = writeln!(
+        md,
+        "- Every J_inf at or above its LQR bound (to 1e-9 relative): {}.",
+        if violations.is_empty() {
+            "yes".to_string()
+        } else {
+            format!("no: {}", violations.iter().map(|r| r.name.as_str()).collect::<Vec<_>>().join(", "))
+        }
+    );
+    let ratios: Vec<f64> = rows.iter().filter_map(|r| r.ratio).collect();
+    if !ratios.is_empty() {
+        let mut s = ratios.clone();
+        s.sort_by(f64::total_cmp);
+        let _ = writeln!(
+            md,
+            "- J_inf / bound: median {:.4}, largest {:.4} ({} systems within 1 % of the bound).",
+            s[s.len() / 2],
+            s[s.len() - 1],
+            s.iter().filter(|r| **r <= 1.01).count()
+        );
+    }
+    let _ = writeln!(md, "- Wall time of all systems: {total:.1} s (sum over systems).");
+    if !failed.is_empty() {
+        let _ = writeln!(
+            md,
+            "- Errors: {}.",
+            failed
+                .iter()
+                .map(|r| format!("{} ({})", r.name, r.error))
+                .collect::<Vec<_>>()
+                .join("; ")
+        );
+    }
+    let unstable: Vec<String> = rows
+        .iter()
+        .filter(|r| r.j_inf.is_none() && r.error.is_empty())
+        .map(|r| {
+            format!(
+                "{} (abscissa reached {})",
+                r.name,
+                r.reached_abscissa.map_or("—".into(), |a| format!("{a:.3e}"))
+            )
+        })
+        .collect();
+    if !unstable.is_empty() {
+        let _ = writeln!(md, "- No stabilising gain found: {}.", unstable.join(", "));
+    }
+    md.push_str(
+        "\n| system | nx | nu | ny | starts | open-loop abscissa | J_h (finite design) | J_inf (infinite design) | LQR bound | J_inf / bound | iterations (J_h, J_inf) | seconds | stop (J_h, J_inf) | notes |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|\n",
+    );
+    for r in &rows {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}, {} | {:.2} | {}, {} | {} |",
+            r.name,
+            r.nx,
+            r.nu,
+            r.ny,
+            r.starts,
+            r.open_loop_abscissa.map_or("—".into(), |a| format!("{a:.3e}")),
+            g(r.j_h),
+            r.j_inf.map_or_else(
+                || if r.error.is_empty() {
+                    "no stabilising gain found".into()
+                } else {
+                    format!("error: {}", r.error)
+                },
+                |v| format!("{v:.6e}")
+            ),
+            g(r.lqr_bound),
+            r.ratio.map_or("—".into(), |v| format!("{v:.6}")),
+            r.finite_iterations.map_or("—".into(), |v| v.to_string()),
+            r.infinite_iterations.map_or("—".into(), |v| v.to_string()),
+            r.seconds,
+            if r.finite_termination.is_empty() {
+                "—"
+            } else {
+                &r.finite_termination
+            },
+            if r.infinite_termination.is_empty() {
+                "—"
+            } else {
+                &r.infinite_termination
+            },
+            notes(r),
+        );
+    }
+    let mut ordered: Vec<(String, f64)> = rows.iter().filter_map(|r| r.ratio.map(|v| (r.name.clone(), v))).collect();
+    ordered.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let series = Series {
+        name: "J_inf / LQR bound".into(),
+        points: ordered.iter().enumerate().map(|(i, (_, v))| ((i + 1) as f64, *v)).collect(),
+    };
+    chart(
+        &dir.join("ratios.svg"),
+        "Static output feedback J_inf over the full-state LQR bound",
+        "system (sorted by ratio)",
+        "J_inf / bound",
+        &[series],
+        false,
+        true,
+    )?;
+    md.push_str("\n![ratios](ratios.svg)\n\nThe systems in the order of the plot: ");
+    md.push_str(&ordered.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", "));
+    md.push_str(".\n");
+    Ok(md)
+}

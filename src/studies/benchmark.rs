@@ -1,0 +1,251 @@
+//! The static-output-feedback benchmark over a library of LTI problems (COMPleib):
+//! per system, a finite-horizon design on `J_h`, an infinite-horizon design on `J_inf`
+//! from it, and the full-state LQR value as the lower bound every static output
+//! feedback value respects. Typed rows only; `report::benchmark` renders them.
+
+use crate::error::{Error, Result};
+use crate::linalg::ColMat;
+use crate::model::{care, Schur};
+use crate::problem::{Plant, Problem};
+use crate::solvers::{Method, Settings, StopRule};
+use crate::synthesis::{design, Starts};
+use std::time::Instant;
+
+/// How every system is designed.
+#[derive(Clone, Debug)]
+pub struct BenchmarkSettings {
+    pub method: Method,
+    /// The stopping rule of both phases (the time limit is per phase).
+    pub settings: Settings,
+}
+
+/// The default time budget of one design phase [s]: the whole benchmark of COMPleib's
+/// 48 eligible systems stays within minutes on 2 cores even where a phase would crawl.
+pub const PHASE_SECONDS: f64 = 30.0;
+
+impl BenchmarkSettings {
+    /// BFGS, `|dJ| / |J| < 1e-10` or `|g| <= 1e-9`, at most 2000 iterations and
+    /// [`PHASE_SECONDS`] per phase.
+    pub fn standard() -> Result<Self> {
+        Ok(BenchmarkSettings {
+            method: Method::Bfgs,
+            settings: Settings::new(StopRule::Rel, 1e-10)?
+                .with_gradient_tolerance(1e-9)?
+                .with_max_iter(2000)?
+                .with_time_limit(PHASE_SECONDS)?,
+        })
+    }
+}
+
+/// One design phase's result.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Phase {
+    pub cost: f64,
+    pub iterations: u64,
+    pub seconds: f64,
+    pub termination: String,
+}
+
+/// One system of the benchmark.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BenchmarkRow {
+    pub name: String,
+    pub nx: usize,
+    pub nu: usize,
+    pub ny: usize,
+    pub starts: usize,
+    /// Spectral abscissa of A (the open loop).
+    pub open_loop_abscissa: f64,
+    /// The finite-horizon design from K = 0 (its `J_h`).
+    pub finite: Option<Phase>,
+    /// The infinite-horizon design (its `J_inf`) from the best stabilising start among
+    /// the finite design's gain, the LQR fit `K_lqr C^+` and K = 0 (when A is Hurwitz);
+    /// `None` when no stabilising gain was found.
+    pub infinite: Option<Phase>,
+    /// Which start the infinite-horizon design took (`finite design`, `LQR fit`, `zero`,
+    /// or `finite design from the LQR fit`).
+    pub infinite_start: String,
+    /// Spectral abscissa of `A - B K C` at the last gain reached.
+    pub reached_abscissa: f64,
+    /// `trace(X0' P_lqr X0) / m`: the full-state LQR value, `None` when the Riccati
+    /// equation has no stabilising solution (then `bound_note` says why).
+    pub lqr_bound: Option<f64>,
+    pub bound_note: String,
+    /// Total wall time of the system [s].
+    pub seconds: f64,
+    /// Why the system failed, empty when it did not.
+    pub error: String,
+}
+
+/// Where `|Q - N R^-1 N'| <= NEGLIGIBLE_BOUND |Q|` (max-norms) the weight left after the
+/// cross term is round-off of zero: full-state feedback cancels the whole cost, the
+/// bound is 0 (what the Riccati solver returns is round-off) and no ratio is formed.
+pub const NEGLIGIBLE_BOUND: f64 = 1e-12;
+
+impl BenchmarkRow {
+    /// `J_inf / bound`, when both exist and the bound is positive.
+    pub fn ratio(&self) -> Option<f64> {
+        match (&self.infinite, self.lqr_bound) {
+            (Some(p), Some(b)) if b > 0.0 => Some(p.cost / b),
+            _ => None,
+        }
+    }
+
+    /// False when `J_inf` is below the LQR bound by more than 1e-9 relative (which would
+    /// be an error: no static output feedback beats full-state LQR).
+    pub fn respects_bound(&self) -> bool {
+        match (&self.infinite, self.lqr_bound) {
+            (Some(p), Some(b)) => p.cost >= b * (1.0 - 1e-9),
+            _ => true,
+        }
+    }
+}
+
+fn phase(o: &crate::solvers::Outcome, cost: f64) -> Phase {
+    Phase {
+        cost,
+        iterations: o.iterations,
+        seconds: o.seconds,
+        termination: o.termination.name().into(),
+    }
+}
+
+/// The LQR bound of a continuous LQ problem, `trace(X0' X X0) / m` with X the
+/// stabilising solution of the continuous Riccati equation.
+pub fn lqr_bound(p: &Problem) -> Result<f64> {
+    lqr(p).map(|(b, _)| b)
+}
+
+/// The LQR bound and the full-state LQR gain `K_lqr` (`nu x nx`).
+fn lqr(p: &Problem) -> Result<(f64, ColMat)> {
+    let Plant::Continuous(c) = &p.plant else {
+        return Err(Error::invalid(&p.source, "plant", "the LQR bound is for continuous plants"));
+    };
+    let w = &p.weights;
+    let (q, r) = (w.state.to_dense().to_nalgebra(), w.input.to_dense().to_nalgebra());
+    let n = w.cross.as_ref().map(ColMat::to_nalgebra);
+    let (x, k) = care(&c.a, &c.b, &q, &r, n.as_ref())?;
+    let m = p.starts.len() as f64;
+    let bound = p
+        .starts
+        .iter()
+        .map(|x0| {
+            let e = nalgebra::DVector::from_iterator(x0.len(), x0.iter().zip(&p.x_e).map(|(a, b)| a - b));
+            e.dot(&(&x * &e)) / m
+        })
+        .sum();
+    Ok((bound, ColMat::from_nalgebra(&k)))
+}
+
+/// True when `Q - N R^-1 N'` is round-off of zero (see [`NEGLIGIBLE_BOUND`]).
+fn cancels(p: &Problem) -> bool {
+    let w = &p.weights;
+    let Some(n) = &w.cross else { return false };
+    let (q, r, n) = (w.state.to_dense().to_nalgebra(), w.input.to_dense().to_nalgebra(), n.to_nalgebra());
+    let Some(rn) = r.cholesky().map(|c| c.solve(&n.transpose())) else {
+        return false;
+    };
+    (&q - &n * rn).amax() <= NEGLIGIBLE_BOUND * q.amax()
+}
+
+/// The output-feedback fit `K_lqr C^+` of a full-state gain.
+fn output_fit(p: &Problem, k: &ColMat) -> Result<ColMat> {
+    match &p.output {
+        None => Ok(k.clone()),
+        Some(c) => {
+            let pinv = c
+                .to_nalgebra()
+                .pseudo_inverse(1e-12)
+                .map_err(|e| Error::Solver(format!("pseudo-inverse of C: {e}")))?;
+            Ok(ColMat::from_nalgebra(&(k.to_nalgebra() * pinv)))
+        }
+    }
+}
+
+/// Runs the benchmark on one system.
+pub fn benchmark_problem(p: &Problem, b: &BenchmarkSettings) -> BenchmarkRow {
+    let t0 = Instant::now();
+    let mut row = BenchmarkRow {
+        name: p.name.clone(),
+        nx: p.nx(),
+        nu: p.nu(),
+        ny: p.ny(),
+        starts: p.starts.len(),
+        open_loop_abscissa: f64::NAN,
+        finite: None,
+        infinite: None,
+        reached_abscissa: f64::NAN,
+        infinite_start: String::new(),
+        lqr_bound: None,
+        bound_note: String::new(),
+        seconds: 0.0,
+        error: String::new(),
+    };
+    if let Err(e) = run(p, b, &mut row) {
+        row.error = e.to_string();
+    }
+    row.seconds = t0.elapsed().as_secs_f64();
+    row
+}
+
+fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()> {
+    let Plant::Continuous(c) = &p.plant else {
+        return Err(Error::invalid(&p.source, "plant", "the benchmark needs a continuous plant (J_inf)"));
+    };
+    row.open_loop_abscissa = Schur::new(&c.a)?.abscissa();
+    let fit = match lqr(p) {
+        Ok((bound, k)) => {
+            row.lqr_bound = Some(bound);
+            if cancels(p) {
+                row.lqr_bound = Some(0.0);
+                row.bound_note = "Q - N R^-1 N' = 0 to round-off: full-state feedback cancels the cost, the bound is 0".into();
+            }
+            Some(output_fit(p, &k)?)
+        }
+        Err(e) => {
+            row.bound_note = e.to_string();
+            None
+        }
+    };
+    let zero = ColMat::zeros(p.nu(), p.ny());
+    let fin = design(p, b.method, Starts::All, Some(&zero), &b.settings, &mut |_| {})?;
+    row.finite = Some(phase(&fin.outcome, fin.breakdown.total));
+    let ih = p.infinite_horizon(None)?;
+    let at_finite = ih.evaluate(&fin.gain, None)?;
+    row.reached_abscissa = at_finite.abscissa;
+    // The stabilising start with the lowest J_inf.
+    let mut candidates = vec![("finite design", fin.gain.clone())];
+    if let Some(k) = &fit {
+        candidates.push(("LQR fit", k.clone()));
+    }
+    candidates.push(("zero", zero));
+    let mut best: Option<(&str, ColMat, f64)> = None;
+    for (label, k) in candidates {
+        let e = ih.evaluate(&k, None)?;
+        if !e.unstable() && best.as_ref().is_none_or(|b| e.total < b.2) {
+            best = Some((label, k, e.total));
+        }
+    }
+    if best.is_none() {
+        // Last try: a finite-horizon design from the LQR fit.
+        if let Some(k) = &fit {
+            let again = design(p, b.method, Starts::All, Some(k), &b.settings, &mut |_| {})?;
+            let e = ih.evaluate(&again.gain, None)?;
+            if !e.unstable() {
+                best = Some(("finite design from the LQR fit", again.gain, e.total));
+            }
+        }
+    }
+    if let Some((label, k, _)) = best {
+        let inf = design(&p.as_infinite()?, b.method, Starts::All, Some(&k), &b.settings, &mut |_| {})?;
+        let e = inf
+            .infinite
+            .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))?;
+        row.reached_abscissa = e.abscissa;
+        if !e.unstable() {
+            row.infinite = Some(phase(&inf.outcome, e.total));
+            row.infinite_start = label.into();
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,6 @@
+//! Studies: experiments that compute typed results from problems and solvers. The
+//! report layer renders them (Markdown, CSV, SVG) and computes nothing.
+
+pub mod benchmark;
+
+pub use benchmark::{benchmark_problem, lqr_bound, BenchmarkRow, BenchmarkSettings, Phase};
