@@ -50,4 +50,34 @@ fn teams(c: &mut Criterion) {
 }
 
 criterion_group!(benches, evaluation, teams);
-criterion_main!(benches);
+
+/// A random 100-state, 10-input continuous plant over 4000 steps (T = 40, h = 0.01), one
+/// start: cost and gradient with identity weights and with dense Q, R.
+fn lti(c: &mut Criterion) {
+    use trajbench::problem::lti::{random_plant, RandomPlant};
+    let mut group = c.benchmark_group("lti_nx100_nu10");
+    group.sample_size(30);
+    for dense in [false, true] {
+        let spec = RandomPlant {
+            nx: 100,
+            nu: 10,
+            ny: None,
+            starts: 1,
+            horizon: 40.0,
+            step: 0.01,
+            dense_weights: dense,
+            seed: 1,
+        };
+        let s = random_plant(&spec).expect("random plant");
+        let fb = s.feedback(None).expect("objective");
+        let k = ColMat::from_fn(s.nu(), s.ny(), |a, b| 0.01 * (((7 * a + 3 * b) % 11) as f64 - 5.0));
+        let p = fb.params(&k);
+        let mut g = vec![0.0; fb.dim()];
+        let name = if dense { "dense_weights" } else { "identity_weights" };
+        group.bench_function(name, |b| b.iter(|| black_box(fb.cost_and_gradient(black_box(&p), &mut g))));
+    }
+    group.finish();
+}
+
+criterion_group!(lti_benches, lti);
+criterion_main!(benches, lti_benches);

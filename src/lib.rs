@@ -2,7 +2,8 @@
 //!
 //! Optimal static-feedback synthesis and open-loop trajectory optimisation under
 //! nonquadratic costs, built around the relaxed-rigidity multi-robot problem of Sieber,
-//! Deroo and Hirche (see `README.md` and the spec in `shared/spec/problem.md`).
+//! Deroo and Hirche, and generalises it to any linear plant (see `README.md` and
+//! `docs/problem.md`).
 //!
 //! Data flows one way: a problem file (a robot team or any linear plant) becomes a
 //! validated [`problem::Problem`]; it yields a plant ([`model`]: A, B, then the sampled

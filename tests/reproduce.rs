@@ -28,6 +28,7 @@ fn quick_report_has_every_section_and_valid_figures() {
         "## Convergence",
         "## Discretisation",
         "## Beyond the paper: robustness",
+        "## Beyond the paper: static output feedback on COMPleib",
         "## Timings",
     ] {
         assert!(md.contains(section), "missing `{section}`");
@@ -44,6 +45,7 @@ fn quick_report_has_every_section_and_valid_figures() {
         "convergence-ivc-time.svg",
         "robustness/ivc-disturbance.svg",
         "robustness/fig1-parameters.svg",
+        "compleib/ratios.svg",
     ] {
         let text = std::fs::read_to_string(out.join(svg)).unwrap_or_else(|e| panic!("{svg}: {e}"));
         assert!(
@@ -59,9 +61,15 @@ fn quick_report_has_every_section_and_valid_figures() {
         "table1-tight/runs.csv",
         "ivc/compare.csv",
         "robustness/trials.csv",
+        "compleib/benchmark.csv",
     ] {
         assert!(out.join(csv).exists(), "{csv}");
     }
+    let bench = std::fs::read_to_string(out.join("compleib/README.md")).unwrap();
+    assert!(
+        bench.contains("Every J_inf at or above its LQR bound (to 1e-9 relative): yes."),
+        "{bench}"
+    );
 }
 
 #[test]

@@ -5,10 +5,9 @@
 use crate::error::{Error, Result};
 use crate::problem::{gain_file, Problem};
 use crate::report::{benchmark_csv, benchmark_report, read_benchmark_csv, record_line, BenchmarkRecord};
-use crate::studies::{benchmark_problem, BenchmarkSettings};
+use crate::studies::{benchmark_all, BenchmarkSettings};
 use crate::synthesis::SweepPlan;
 use clap::Args;
-use rayon::prelude::*;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -130,11 +129,10 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
             path: csv_path.clone(),
             source,
         })?;
-    let sink = Mutex::new((file, kept.is_empty(), Vec::<BenchmarkRecord>::new()));
+    let sink = Mutex::new((file, kept.is_empty()));
     super::install_interrupt_handler();
-    todo.par_iter().for_each(|p| {
-        let row = benchmark_problem(p, &b);
-        let rec = BenchmarkRecord::from(&row);
+    let rows = benchmark_all(&todo, &b, &|row| {
+        let rec = BenchmarkRecord::from(row);
         println!(
             "{:<6} nx = {:<5} J_h = {:<13} J_inf = {:<13} ratio = {:<10} {:.1} s{}",
             rec.name,
@@ -155,10 +153,9 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
                 let _ = s.0.write_all(&line).and_then(|_| s.0.flush());
                 s.1 = false;
             }
-            s.2.push(rec);
         }
     });
-    let (_, _, done) = sink.into_inner().map_err(|_| Error::Solver("a benchmark worker panicked".into()))?;
+    let done: Vec<BenchmarkRecord> = rows.iter().map(BenchmarkRecord::from).collect();
     let mut records = kept;
     records.extend(done);
     write_report(&a.out, &records, &b)

@@ -2,7 +2,7 @@
 //! with S), input effort `(u - u_ref)^T R (u - u_ref)` and the cross term
 //! `2 (x - x_ref)^T N (u - u_ref)` (spec §8; the references are the equilibrium).
 
-use super::{per_step, CostTerm, Covers, Horizon};
+use super::{CostTerm, Covers, Horizon};
 use crate::linalg::{weighted_squares_into, ColMat, SymWeight};
 
 /// `(x - x_ref)^T W (x - x_ref)`; the reference is the goal `x_e` in the paper problem.
@@ -40,7 +40,7 @@ impl CostTerm for StateError {
     }
 
     fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        horizon_pass(self, &self.weight, &self.reference, Side::States, h, scale, grad, false)
+        horizon_pass(&self.weight, &self.reference, Side::States, h, scale, grad, false)
     }
 
     fn covers(&self) -> Covers {
@@ -51,7 +51,7 @@ impl CostTerm for StateError {
     }
 
     fn assign(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        horizon_pass(self, &self.weight, &self.reference, Side::States, h, scale, grad, true)
+        horizon_pass(&self.weight, &self.reference, Side::States, h, scale, grad, true)
     }
 }
 
@@ -93,7 +93,7 @@ impl CostTerm for InputEffort {
     }
 
     fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        horizon_pass(self, &self.weight, &self.zero, Side::Inputs, h, scale, grad, false)
+        horizon_pass(&self.weight, &self.zero, Side::Inputs, h, scale, grad, false)
     }
 
     fn covers(&self) -> Covers {
@@ -104,7 +104,7 @@ impl CostTerm for InputEffort {
     }
 
     fn assign(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        horizon_pass(self, &self.weight, &self.zero, Side::Inputs, h, scale, grad, true)
+        horizon_pass(&self.weight, &self.zero, Side::Inputs, h, scale, grad, true)
     }
 }
 
@@ -116,11 +116,11 @@ enum Side {
 }
 
 /// The horizon pass of a quadratic term on one side: the SIMD kernel for a diagonal
-/// weight (writing the gradient with `overwrite`, else adding), the per-step default for
-/// a dense one (which always adds; such a term does not claim to cover its buffer).
+/// weight (writing the gradient with `overwrite`, else adding), matrix products over the
+/// piece for a dense or factored one ([`dense_pass`], which always adds; such a term
+/// does not claim to cover its buffer).
 #[allow(clippy::too_many_arguments)]
-fn horizon_pass<T: CostTerm>(
-    term: &T,
+fn horizon_pass(
     weight: &SymWeight,
     reference: &[f64],
     side: Side,
@@ -137,8 +137,76 @@ fn horizon_pass<T: CostTerm>(
             };
             weighted_squares_into(d, reference, values, h.weights, scale, g, overwrite)
         }
-        SymWeight::Dense(_) | SymWeight::Factored(_) => per_step(term, h, scale, grad),
+        SymWeight::Dense(_) | SymWeight::Factored(_) => {
+            let (values, g) = match side {
+                Side::States => (h.states, grad.map(|(gx, _)| gx)),
+                Side::Inputs => (h.inputs, grad.map(|(_, gu)| gu)),
+            };
+            dense_pass(weight, reference, values, h.weights, scale, g)
+        }
     }
+}
+
+thread_local! {
+    /// The deviations and products of one piece for [`dense_pass`] (grown once per
+    /// thread, then reused: no allocation per piece).
+    static SCRATCH: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// `sum_k w_k e_k' W e_k` over a piece (`e_k = v_k - r`, columns of `values`), and with
+/// `grad` `+= 2 scale w_k W e_k`, by matrix products over the whole piece: `Y = W E`
+/// for a dense W (value `sum_k w_k e_k' y_k`), `Y = F E` for `W = F'F` (value
+/// `sum_k w_k |y_k|^2`, gradient `F' Y diag(2 scale w)`).
+fn dense_pass(weight: &SymWeight, reference: &[f64], values: &[f64], weights: &[f64], scale: f64, grad: Option<&mut [f64]>) -> f64 {
+    use crate::linalg::{columns, columns_mut, gemm};
+    let n = reference.len();
+    let m = weights.len();
+    let rows = match weight {
+        SymWeight::Factored(f) => f.rows,
+        _ => n,
+    };
+    SCRATCH.with(|cell| {
+        let mut buf = cell.borrow_mut();
+        if buf.len() < (n + rows) * m {
+            buf.resize((n + rows) * m, 0.0);
+        }
+        let (e, rest) = buf.split_at_mut(n * m);
+        let y = &mut rest[..rows * m];
+        for (ek, vk) in e.chunks_exact_mut(n).zip(values.chunks_exact(n)) {
+            for ((d, v), r) in ek.iter_mut().zip(vk).zip(reference) {
+                *d = v - r;
+            }
+        }
+        let w = match weight {
+            SymWeight::Dense(w) | SymWeight::Factored(w) => w,
+            SymWeight::Diagonal(_) => unreachable!("diagonal weights take the SIMD kernel"),
+        };
+        gemm(columns_mut(y, rows, 0, m), false, w.view(), columns(e, n, 0, m), 1.0);
+        let mut value = 0.0;
+        match weight {
+            SymWeight::Factored(f) => {
+                for (yk, wk) in y.chunks_exact_mut(rows).zip(weights) {
+                    value += wk * yk.iter().map(|v| v * v).sum::<f64>();
+                    yk.iter_mut().for_each(|v| *v *= 2.0 * scale * wk);
+                }
+                if let Some(g) = grad {
+                    gemm(columns_mut(g, n, 0, m), true, f.view().transpose(), columns(y, rows, 0, m), 1.0);
+                }
+            }
+            _ => {
+                for ((yk, ek), wk) in y.chunks_exact(n).zip(e.chunks_exact(n)).zip(weights) {
+                    value += wk * yk.iter().zip(ek).map(|(a, b)| a * b).sum::<f64>();
+                }
+                if let Some(g) = grad {
+                    for ((gk, yk), wk) in g.chunks_exact_mut(n).zip(y.chunks_exact(n)).zip(weights) {
+                        let c = 2.0 * scale * wk;
+                        gk.iter_mut().zip(yk).for_each(|(a, b)| *a += c * b);
+                    }
+                }
+            }
+        }
+        value
+    })
 }
 
 /// `2 (x - x_ref)^T N (u - u_ref)` with `N` (`nx x nu`): the cross weight of an LQ cost.

@@ -35,7 +35,7 @@ pub fn parse_matrix(text: &str, source: &str, rows: usize, cols: usize) -> Resul
         }
         if record.len() != cols {
             return Err(Error::shape(
-                format!("{source}: row {}", count + 1),
+                format!("{source}: row {} (a gain here is {rows} rows of {cols} columns)", count + 1),
                 format!("{cols} columns"),
                 format!("{} columns", record.len()),
             ));

@@ -247,3 +247,101 @@ fn start_groups(groups: &[StartGroup], x_e: &[f64], ctx: Ctx<'_>, key: &str) -> 
     }
     Ok(out)
 }
+
+/// What [`random_plant`] makes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RandomPlant {
+    pub nx: usize,
+    pub nu: usize,
+    /// Outputs of static output feedback; `None` = state feedback.
+    pub ny: Option<usize>,
+    pub starts: usize,
+    pub horizon: f64,
+    pub step: f64,
+    /// Dense random Q and R (else identities); S = I either way.
+    pub dense_weights: bool,
+    pub seed: u64,
+}
+
+/// A random continuous plant for benchmarks and scaling studies: entries of A, B, C and
+/// the starts standard normal (ChaCha8 from `seed`), A divided by `sqrt(nx)` and shifted
+/// so that its spectral abscissa is -0.5; Q, R identities or `F'F / n + 0.1 I` for a
+/// random square F.
+pub fn random_plant(spec: &RandomPlant) -> Result<Problem> {
+    use rand::SeedableRng;
+    use rand_distr_normal::sample;
+    let source = format!("random plant (seed {})", spec.seed);
+    let (nx, nu) = (spec.nx, spec.nu);
+    if nx == 0 || nu == 0 || nx > MAX_STATES || spec.starts == 0 || spec.ny == Some(0) {
+        return Err(crate::error::Error::invalid(
+            &source,
+            "size",
+            "expected 1 <= nx <= MAX_STATES, nu, ny, starts >= 1",
+        ));
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.seed);
+    let mut normal = |rows: usize, cols: usize| ColMat::from_fn(rows, cols, |_, _| sample(&mut rng));
+    let mut a = normal(nx, nx);
+    let scale = 1.0 / (nx as f64).sqrt();
+    a.data.iter_mut().for_each(|v| *v *= scale);
+    let shift = crate::model::spectral_abscissa(&a.to_nalgebra())? + 0.5;
+    for i in 0..nx {
+        a.data[i + i * nx] -= shift;
+    }
+    let b = normal(nx, nu);
+    let c = spec.ny.map(|ny| normal(ny, nx));
+    let starts: Vec<Vec<f64>> = (0..spec.starts).map(|_| normal(nx, 1).data).collect();
+    let mut weight = |n: usize| -> Result<SymWeight> {
+        if !spec.dense_weights {
+            return Ok(SymWeight::scaled_identity(n, 1.0));
+        }
+        let f = normal(n, n);
+        let mut w = ColMat::zeros(n, n);
+        crate::linalg::gemm(w.view_mut(), false, f.view().transpose(), f.view(), 1.0 / n as f64);
+        for i in 0..n {
+            w.data[i + i * n] += 0.1;
+        }
+        SymWeight::from_matrix(w, true).map_err(|d| crate::error::Error::invalid(&source, "cost", d.to_string()))
+    };
+    let weights = Weights {
+        state: weight(nx)?,
+        input: weight(nu)?,
+        terminal: SymWeight::scaled_identity(nx, 1.0),
+        cross: None,
+    };
+    let ny = spec.ny.unwrap_or(nx);
+    let synthesis = super::Synthesis {
+        initial_gain: super::InitialGain::Zero,
+        rule: super::RuleName::Rel,
+        tolerance: 1e-9,
+        max_iter: 10_000,
+        mask: None,
+    };
+    debug_assert_eq!(c.as_ref().map_or(nx, |c| c.rows), ny);
+    Problem::assemble(
+        (format!("random-nx{nx}-nu{nu}-seed{}", spec.seed), String::new(), source),
+        Plant::Continuous(Continuous {
+            a: a.to_nalgebra(),
+            b: b.to_nalgebra(),
+        }),
+        c,
+        (vec![0.0; nx], vec![0.0; nu]),
+        (starts, Vec::new()),
+        weights,
+        (spec.horizon, false, spec.step),
+        synthesis,
+        None,
+    )
+}
+
+/// Standard normal draws by the Box-Muller transform (two uniforms per draw; enough for
+/// test matrices, and free of another dependency).
+mod rand_distr_normal {
+    use rand::Rng;
+
+    pub fn sample(rng: &mut impl Rng) -> f64 {
+        let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
+        let u2: f64 = rng.random_range(0.0..1.0);
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}

@@ -221,13 +221,15 @@ pub fn weight(ctx: Ctx<'_>, v: &toml::Value, field: &str, n: usize, definite: bo
 fn read_file(path: &Path, ctx: Ctx<'_>, field: &str) -> Result<ColMat> {
     let name = path.display().to_string();
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.into(), source })?;
-    let m = match ext.as_str() {
-        "npy" => read_npy(&bytes, &name)?,
-        "csv" | "txt" => read_csv(&bytes, &name)?,
-        other => return Err(ctx.bad(field, format!("{name}: expected a .csv or .npy file, found extension `{other}`"))),
-    };
-    Ok(m)
+    if !matches!(ext.as_str(), "npy" | "csv" | "txt") {
+        return Err(ctx.bad(field, format!("{name}: expected a .csv or .npy file, found extension `{ext}`")));
+    }
+    let bytes = std::fs::read(path).map_err(|e| ctx.bad(field, format!("{name}: cannot read file: {e}")))?;
+    if ext == "npy" {
+        read_npy(&bytes, &name)
+    } else {
+        read_csv(&bytes, &name)
+    }
 }
 
 /// A comma-separated matrix of any shape (no header, every row as long as the first).

@@ -339,6 +339,14 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
         t0.elapsed().as_secs_f64(),
     ));
 
+    // Beyond the paper: static output feedback on COMPleib.
+    log("COMPleib benchmark");
+    let t0 = Instant::now();
+    let (section, line) = compleib(o)?;
+    let _ = writeln!(md, "{section}");
+    let _ = writeln!(headline, "\n{line}");
+    timings.push(("COMPleib benchmark (sum of systems in parallel)".into(), t0.elapsed().as_secs_f64()));
+
     let total = started.elapsed().as_secs_f64();
     let _ = writeln!(
         md,
@@ -359,6 +367,51 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
         splice_headline(readme, &headline)?;
     }
     Ok(())
+}
+
+/// The quick run's COMPleib systems: small ones from each family.
+const QUICK_COMPLEIB: [&str; 6] = ["AC15", "DIS1", "HE1", "NN2", "REA1", "WEC1"];
+
+/// The COMPleib benchmark over `problems/compleib` (the quick run: [`QUICK_COMPLEIB`])
+/// into `out/compleib`; the report's section and the headline's line.
+fn compleib(o: &ReproduceOptions) -> Result<(String, String)> {
+    use crate::report::{benchmark_csv, benchmark_report, BenchmarkRecord};
+    use crate::studies::{benchmark_all, BenchmarkSettings};
+    let dir = o.problems.join("compleib");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map_err(|source| Error::Io { path: dir.clone(), source })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .filter(|p| !o.quick || p.file_stem().is_some_and(|n| QUICK_COMPLEIB.iter().any(|q| n == *q)))
+        .collect();
+    files.sort();
+    let problems: Vec<Problem> = files.iter().map(Problem::load).collect::<Result<_>>()?;
+    let refs: Vec<&Problem> = problems.iter().collect();
+    let b = BenchmarkSettings::standard()?;
+    let rows = benchmark_all(&refs, &b, &|_| {});
+    let records: Vec<BenchmarkRecord> = rows.iter().map(BenchmarkRecord::from).collect();
+    let out = o.out.join("compleib");
+    mkdir(&out)?;
+    write_atomic(&out.join("benchmark.csv"), &benchmark_csv(&records)?)?;
+    let report = benchmark_report(&out, &records, &b, &o.command)?;
+    put(&out.join("README.md"), &report)?;
+    let summary: Vec<&str> = report.lines().filter(|l| l.starts_with("- ")).collect();
+    let section = format!(
+        "## Beyond the paper: static output feedback on COMPleib\n\n{} systems of the COMPleib library \
+         (`problems/compleib/`), each designed on J_h and on J_inf and set against the full-state LQR bound; \
+         the table and the plot are in [`compleib/README.md`](compleib/README.md).\n\n{}\n\n![ratios](compleib/ratios.svg)\n",
+        rows.len(),
+        summary.join("\n")
+    );
+    let stabilised = rows.iter().filter(|r| r.infinite.is_some()).count();
+    let within = rows.iter().filter(|r| r.ratio().is_some_and(|v| v <= 1.01)).count();
+    let line = format!(
+        "COMPleib ({} static-output-feedback systems): a stabilising gain for {stabilised}, J_inf within 1 % of the \
+         full-state LQR bound for {within}, every J_inf at or above its bound: {}.",
+        rows.len(),
+        if rows.iter().all(|r| r.respects_bound()) { "yes" } else { "no" }
+    );
+    Ok((section, line))
 }
 
 const START: &str = "<!-- headline:start -->";

@@ -77,10 +77,11 @@ pub struct BenchmarkRow {
     pub error: String,
 }
 
-/// Where `|Q - N R^-1 N'| <= NEGLIGIBLE_BOUND |Q|` (max-norms) the weight left after the
-/// cross term is round-off of zero: full-state feedback cancels the whole cost, the
-/// bound is 0 (what the Riccati solver returns is round-off) and no ratio is formed.
-pub const NEGLIGIBLE_BOUND: f64 = 1e-12;
+/// A bound below `NEGLIGIBLE_BOUND |Q| tr(W) / |A|` (max-norms; `W = X0 X0' / m`: the
+/// cost of the starts decaying at the plant's fastest rate) is round-off of zero, as
+/// where `Q - N R^-1 N' = 0` and full-state feedback cancels the whole cost: the bound
+/// is reported as 0 and no ratio is formed.
+pub const NEGLIGIBLE_BOUND: f64 = 1e-9;
 
 impl BenchmarkRow {
     /// `J_inf / bound`, when both exist and the bound is positive.
@@ -137,15 +138,18 @@ fn lqr(p: &Problem) -> Result<(f64, ColMat)> {
     Ok((bound, ColMat::from_nalgebra(&k)))
 }
 
-/// True when `Q - N R^-1 N'` is round-off of zero (see [`NEGLIGIBLE_BOUND`]).
-fn cancels(p: &Problem) -> bool {
-    let w = &p.weights;
-    let Some(n) = &w.cross else { return false };
-    let (q, r, n) = (w.state.to_dense().to_nalgebra(), w.input.to_dense().to_nalgebra(), n.to_nalgebra());
-    let Some(rn) = r.cholesky().map(|c| c.solve(&n.transpose())) else {
-        return false;
-    };
-    (&q - &n * rn).amax() <= NEGLIGIBLE_BOUND * q.amax()
+/// The size below which a bound is round-off of zero (see [`NEGLIGIBLE_BOUND`]).
+fn negligible(p: &Problem) -> f64 {
+    let a = p.plant.continuous().map_or(1.0, |c| c.a.amax()).max(f64::MIN_POSITIVE);
+    let q = p.weights.state.to_dense().max_abs();
+    let m = p.starts.len() as f64;
+    let trace_w: f64 = p
+        .starts
+        .iter()
+        .map(|x0| x0.iter().zip(&p.x_e).map(|(x, e)| (x - e) * (x - e)).sum::<f64>())
+        .sum::<f64>()
+        / m;
+    NEGLIGIBLE_BOUND * q * trace_w / a
 }
 
 /// The output-feedback fit `K_lqr C^+` of a full-state gain.
@@ -160,6 +164,23 @@ fn output_fit(p: &Problem, k: &ColMat) -> Result<ColMat> {
             Ok(ColMat::from_nalgebra(&(k.to_nalgebra() * pinv)))
         }
     }
+}
+
+/// Runs the benchmark on every problem, two systems at a time on two cores (rayon's
+/// pool); `on_row` sees each row as its system finishes (to append it to a file); the
+/// rows come back sorted by name.
+pub fn benchmark_all(problems: &[&Problem], b: &BenchmarkSettings, on_row: &(dyn Fn(&BenchmarkRow) + Sync)) -> Vec<BenchmarkRow> {
+    use rayon::prelude::*;
+    let mut rows: Vec<BenchmarkRow> = problems
+        .par_iter()
+        .map(|p| {
+            let row = benchmark_problem(p, b);
+            on_row(&row);
+            row
+        })
+        .collect();
+    rows.sort_by(|x, y| x.name.cmp(&y.name));
+    rows
 }
 
 /// Runs the benchmark on one system.
@@ -196,9 +217,10 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
     let fit = match lqr(p) {
         Ok((bound, k)) => {
             row.lqr_bound = Some(bound);
-            if cancels(p) {
+            if bound <= negligible(p) {
                 row.lqr_bound = Some(0.0);
-                row.bound_note = "Q - N R^-1 N' = 0 to round-off: full-state feedback cancels the cost, the bound is 0".into();
+                row.bound_note =
+                    format!("the Riccati value {bound:.3e} is round-off of zero (full-state feedback cancels the cost): the bound is 0");
             }
             Some(output_fit(p, &k)?)
         }

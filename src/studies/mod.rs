@@ -3,4 +3,4 @@
 
 pub mod benchmark;
 
-pub use benchmark::{benchmark_problem, lqr_bound, BenchmarkRow, BenchmarkSettings, Phase};
+pub use benchmark::{benchmark_all, benchmark_problem, lqr_bound, BenchmarkRow, BenchmarkSettings, Phase};

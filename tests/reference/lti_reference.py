@@ -11,6 +11,10 @@ tests/data/lti/ and their costs into tests/data/lti/expected.json:
   h/2, h, ..., h, h/2 and the terminal weight;
 - J_inf: two continuous Lyapunov equations (scipy.linalg.solve_continuous_lyapunov).
 
+It also computes the full-state LQR bound trace(X0' X X0) / m of a few bundled COMPleib
+problems with scipy.linalg.solve_continuous_are, reading the problem files themselves
+(tests/data/compleib/bounds.json).
+
 Nothing here shares code with trajbench. Rerun (from the repository root) with
     python3 tests/reference/lti_reference.py
 after `pip install numpy scipy`; the output is deterministic (seeded).
@@ -18,6 +22,7 @@ after `pip install numpy scipy`; the output is deterministic (seeded).
 
 import json
 import os
+import tomllib
 
 import numpy as np
 import scipy.linalg as sl
@@ -248,5 +253,35 @@ def main():
         f.write("\n")
 
 
+def read_matrix(value, base):
+    """A problem-file matrix: rows inline, or { file = "X.csv" }."""
+    if isinstance(value, dict):
+        return np.loadtxt(os.path.join(base, value["file"]), delimiter=",", ndmin=2)
+    return np.array(value, dtype=float)
+
+
+def compleib_bounds():
+    """The full-state LQR value trace(X0' X X0) / m of a few bundled COMPleib problems,
+    with SciPy's Riccati solver, read from the problem files themselves."""
+    base = os.path.join(os.path.dirname(__file__), "..", "..", "problems", "compleib")
+    out = {}
+    for name in ["AC15", "AC5", "HE1", "JE1", "BDT2", "HF1", "DIS1"]:
+        with open(os.path.join(base, f"{name}.toml"), "rb") as f:
+            t = tomllib.load(f)
+        a = read_matrix(t["plant"]["a"], base)
+        b = read_matrix(t["plant"]["b"], base)
+        c1 = read_matrix(t["cost"]["state"]["factor"], base)
+        r = read_matrix(t["cost"]["input"], base)
+        n = read_matrix(t["cost"]["cross"], base) if "cross" in t["cost"] else np.zeros(b.shape)
+        x0 = read_matrix(t["starts"][0]["matrix"], base)
+        x = sl.solve_continuous_are(a, b, c1.T @ c1, r, s=n)
+        out[name] = float(np.trace(x @ x0 @ x0.T) / x0.shape[1])
+    path = os.path.join(os.path.dirname(__file__), "..", "data", "compleib", "bounds.json")
+    with open(path, "w") as f:
+        json.dump(out, f, indent=1, sort_keys=True)
+        f.write("\n")
+
+
 if __name__ == "__main__":
     main()
+    compleib_bounds()

@@ -1,0 +1,117 @@
+//! The COMPleib importer and benchmark: importing the library's JSON exports, refusing
+//! the examples whose H2 problem is not defined, the bundled problem files being what
+//! the importer writes, the LQR bound against SciPy's Riccati solver, and one system
+//! designed end to end.
+
+use std::path::{Path, PathBuf};
+use trajbench::linalg::ColMat;
+use trajbench::problem::compleib::{Example, DEFAULT_HORIZON, DEFAULT_STEP};
+use trajbench::problem::Problem;
+use trajbench::studies::{benchmark_problem, lqr_bound, BenchmarkSettings};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn fixture(name: &str) -> Example {
+    Example::load(&root().join(format!("tests/data/compleib/{name}.json"))).unwrap()
+}
+
+fn close(a: &ColMat, b: &ColMat) -> bool {
+    (a.rows, a.cols) == (b.rows, b.cols) && a.data.iter().zip(&b.data).all(|(x, y)| (x - y).abs() <= 1e-14 * (1.0 + y.abs()))
+}
+
+fn product(a: &ColMat, b: &ColMat) -> ColMat {
+    let mut out = ColMat::zeros(a.cols, b.cols);
+    trajbench::linalg::gemm(out.view_mut(), false, a.view().transpose(), b.view(), 1.0);
+    out
+}
+
+#[test]
+fn an_imported_example_is_the_h2_problem() {
+    let e = fixture("AC15");
+    let (text, files) = e.problem_file(DEFAULT_HORIZON, DEFAULT_STEP).unwrap();
+    assert!(files.is_empty(), "a small system is written inline");
+    let p = Problem::from_toml(&text, "AC15.toml", Path::new(".")).unwrap();
+    assert_eq!(p.gain_shape(), (2, 3));
+    let c = p.plant.continuous().unwrap();
+    assert!(close(&ColMat::from_nalgebra(&c.a), &e.a) && close(&ColMat::from_nalgebra(&c.b), &e.b));
+    assert!(close(p.output.as_ref().unwrap(), &e.c));
+    assert!(close(&p.weights.state.to_dense(), &product(&e.c1, &e.c1)), "Q = C1'C1");
+    assert!(close(&p.weights.input.to_dense(), &product(&e.d12, &e.d12)), "R = D12'D12");
+    let n = product(&e.c1, &e.d12);
+    match &p.weights.cross {
+        Some(pn) => assert!(close(pn, &n), "N = C1'D12"),
+        None => assert_eq!(n.max_abs(), 0.0),
+    }
+    assert!(p.weights.terminal.is_zero(), "S = 0");
+    // starts: the columns of B1 (x_e = 0)
+    assert_eq!(p.starts.len(), e.b1.cols);
+    for (j, x0) in p.starts.iter().enumerate() {
+        assert!(x0.iter().enumerate().all(|(i, v)| *v == e.b1.get(i, j)));
+    }
+}
+
+#[test]
+fn examples_without_an_h2_problem_are_refused_with_the_reason() {
+    assert!(fixture("NN10").ineligible().unwrap().contains("D12'D12 is singular"));
+    assert!(fixture("HE6").ineligible().unwrap().contains("D11 != 0"));
+    assert!(fixture("AC15").ineligible().is_none());
+    let dir = std::env::temp_dir().join(format!("trajbench-import-{}", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_trajbench"))
+        .args(["import", "compleib"])
+        .arg(root().join("tests/data/compleib/NN10.json"))
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("NN10") && err.contains("singular"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The bundled files are what the importer writes today (so the folder can be
+/// regenerated and a change to the importer shows up here).
+#[test]
+fn bundled_problem_files_are_the_importers_output() {
+    for name in ["AC15", "AC5", "HE6", "NN10"] {
+        let e = fixture(name);
+        let bundled = std::fs::read_to_string(root().join(format!("problems/compleib/{name}.toml")));
+        match e.ineligible() {
+            None => assert_eq!(bundled.unwrap(), e.problem_file(DEFAULT_HORIZON, DEFAULT_STEP).unwrap().0, "{name}"),
+            Some(_) => assert!(bundled.is_err(), "{name} must not be bundled"),
+        }
+    }
+    let index = std::fs::read_to_string(root().join("problems/compleib/index.csv")).unwrap();
+    assert_eq!(index.lines().count(), 82, "81 examples and the header");
+    assert_eq!(index.lines().filter(|l| l.contains(",true,")).count(), 48);
+}
+
+/// The LQR bound of bundled problems against `tests/reference/lti_reference.py`
+/// (SciPy's `solve_continuous_are`), to 1e-9.
+#[test]
+fn lqr_bounds_equal_scipys() {
+    let want: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root().join("tests/data/compleib/bounds.json")).unwrap()).unwrap();
+    for (name, v) in want.as_object().unwrap() {
+        let p = Problem::load(root().join(format!("problems/compleib/{name}.toml"))).unwrap();
+        let got = lqr_bound(&p).unwrap();
+        let w = v.as_f64().unwrap();
+        assert!(((got - w) / w).abs() < 1e-9, "{name}: {got:e} vs SciPy {w:e}");
+    }
+}
+
+#[test]
+fn one_system_designed_end_to_end_respects_its_bound() {
+    let p = Problem::load(root().join("problems/compleib/AC15.toml")).unwrap();
+    let row = benchmark_problem(&p, &BenchmarkSettings::standard().unwrap());
+    assert!(row.error.is_empty(), "{}", row.error);
+    let (fin, inf) = (row.finite.as_ref().unwrap(), row.infinite.as_ref().unwrap());
+    assert!(fin.cost.is_finite() && inf.cost.is_finite());
+    let bound = row.lqr_bound.unwrap();
+    assert!(row.respects_bound() && inf.cost >= bound, "J_inf {} vs bound {bound}", inf.cost);
+    // AC15's static output feedback comes within a few per cent of full-state LQR.
+    assert!(row.ratio().unwrap() < 1.1, "{:?}", row.ratio());
+}
