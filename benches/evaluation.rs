@@ -1,5 +1,6 @@
 //! One cost-and-gradient evaluation of the Table I problem (27 states, 18 inputs, 4000
-//! steps), and one cost-only evaluation, at the spec's reference gain K_ref.
+//! steps), one cost-only evaluation and one Hessian-vector product (exact and
+//! Gauss-Newton), at the spec's reference gain K_ref.
 //!
 //! Also ring teams of N = 3..24 robots (n = 3, graph mask, T = 40, h = 0.01): block by
 //! block where the scenario chooses it, and dense for comparison.
@@ -23,6 +24,32 @@ fn evaluation(c: &mut Criterion) {
         b.iter(|| black_box(fb.cost_and_gradient(black_box(&p), &mut g)))
     });
     group.bench_function("cost", |b| b.iter(|| black_box(fb.cost(black_box(&p)))));
+    // One Hessian-vector product at a fixed gain (the base pass cached, as in a CG
+    // solve: one tangent pass per product), exact and Gauss-Newton.
+    let v: Vec<f64> = (0..fb.dim()).map(|i| ((i * 7 % 13) as f64 - 6.0) / 6.0).collect();
+    let mut hv = vec![0.0; fb.dim()];
+    for (name, c) in [
+        ("hessian_product", trajbench::objective::Curvature::Exact),
+        ("gauss_newton_product", trajbench::objective::Curvature::GaussNewton),
+    ] {
+        group.bench_function(name, |b| {
+            b.iter(|| black_box(fb.hessian_product(black_box(&p), black_box(&v), &mut hv, c).expect("second order")))
+        });
+    }
+    // The same product at alternating gains, so every call also redoes the base pass
+    // (rollout and adjoint) that CG iterations at one gain share.
+    let p2: Vec<f64> = p.iter().map(|x| 1.01 * x).collect();
+    let mut flip = false;
+    group.bench_function("hessian_product_fresh", |b| {
+        b.iter(|| {
+            flip = !flip;
+            let at = if flip { &p } else { &p2 };
+            black_box(
+                fb.hessian_product(at, &v, &mut hv, trajbench::objective::Curvature::Exact)
+                    .expect("second order"),
+            )
+        })
+    });
     group.finish();
 }
 

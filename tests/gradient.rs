@@ -502,3 +502,146 @@ fn lq_doubling_equals_the_rollout() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `H v` against central differences of the exact gradient, `(g(p + t v) - g(p - t v)) /
+/// 2t`, to 1e-6 of the largest entry; and the Gauss-Newton product is symmetric positive
+/// semidefinite (`u' G v = v' G u`, `v' G v >= 0`).
+fn check_hessian(fb: &dyn Objective<Solution = trajbench::objective::GainSolution>, p: &[f64], v: &[f64], what: &str) {
+    use trajbench::objective::Curvature;
+    let n = p.len();
+    let mut hv = vec![0.0; n];
+    let j = fb.hessian_product(p, v, &mut hv, Curvature::Exact).unwrap();
+    assert!((j - fb.cost(p)).abs() <= 1e-12 * j.abs(), "{what}: cost of the Hessian pass");
+    let grad_at = |s: f64| {
+        let q: Vec<f64> = p.iter().zip(v).map(|(a, b)| a + s * b).collect();
+        let mut g = vec![0.0; n];
+        fb.cost_and_gradient(&q, &mut g);
+        g
+    };
+    let scale = hv.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
+    let size = p.iter().fold(1.0f64, |m, x| m.max(x.abs())) / v.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
+    // Steps from 1e-4 to 1e-7 of the point's size: the best balances truncation (the
+    // rigidity term is quartic) against round-off.
+    let errors: Vec<f64> = [1e-4, 1e-5, 1e-6, 1e-7]
+        .iter()
+        .map(|f| {
+            let t = f * size;
+            let (gp, gm) = (grad_at(t), grad_at(-t));
+            hv.iter()
+                .zip(gp.iter().zip(&gm))
+                .fold(0.0f64, |m, (a, (b, c))| m.max((a - (b - c) / (2.0 * t)).abs()))
+                / scale
+        })
+        .collect();
+    let err = errors.iter().fold(f64::INFINITY, |m, e| m.min(*e));
+    assert!(err < 1e-6, "{what}: H v vs central differences, relative errors {errors:?}");
+    let u: Vec<f64> = (0..n).map(|i| ((i * 7 % 5) as f64 - 2.0) * 0.3).collect();
+    let (mut gu, mut gv) = (vec![0.0; n], vec![0.0; n]);
+    fb.hessian_product(p, &u, &mut gu, Curvature::GaussNewton).unwrap();
+    fb.hessian_product(p, v, &mut gv, Curvature::GaussNewton).unwrap();
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let (a, b) = (dot(&u, &gv), dot(v, &gu));
+    assert!(
+        (a - b).abs() <= 1e-10 * (a.abs() + b.abs()).max(1e-300),
+        "{what}: Gauss-Newton not symmetric: {a} vs {b}"
+    );
+    assert!(dot(v, &gv) >= -1e-12 * dot(v, v) * scale, "{what}: Gauss-Newton curvature negative");
+}
+
+/// Hessian-vector products of J_h on random plants (output feedback, masks, cross
+/// weights, equilibria, several starts, discrete plants) and on the paper's problems.
+#[test]
+fn hessian_vector_products_match_central_differences_of_the_gradient() {
+    let dir = std::env::temp_dir().join(format!("trajbench-hvp-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut rng = Lcg(4242);
+    for seed in 0..12 {
+        let (p, _) = random_lti(&mut rng, seed, &dir);
+        let fb = p.dense_feedback(None).unwrap();
+        let k: Vec<f64> = (0..fb.dim()).map(|_| 0.1 * rng.next()).collect();
+        let v: Vec<f64> = (0..fb.dim()).map(|_| rng.next()).collect();
+        check_hessian(&fb, &k, &v, &format!("random{seed} ({})", p.describe()));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    for (file, start) in [
+        ("paper-table1.toml", Some(0)),
+        ("paper-openloop.toml", None),
+        ("paper-fig1.toml", None),
+    ] {
+        let s = Problem::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let fb = s.feedback(start).unwrap();
+        let k = fb.params(&k_ref(s.nu(), s.nx()));
+        let v: Vec<f64> = (0..fb.dim()).map(|_| rng.next()).collect();
+        check_hessian(&fb, &k, &v, file);
+    }
+}
+
+/// The Gauss-Newton product equals `2 Jr' Jr v` with the residual Jacobian `Jr` formed
+/// explicitly (central differences of the residuals `r_k = sqrt(c_k) Q^(1/2) e_k`,
+/// `sqrt(c_k) R^(1/2) v_k`, `S^(1/2) e_N`) on a small plant with diagonal weights.
+#[test]
+fn gauss_newton_product_equals_explicit_jacobian_product() {
+    use trajbench::objective::Curvature;
+    let text = "name = \"gn\"\n[plant]\na = [[0.0, 1.0, 0.0], [-2.0, -0.3, 1.0], [0.5, 0.0, -1.0]]\nb = [[0.0, 1.0], [1.0, 0.0], [0.3, 0.2]]\n\
+[[starts]]\nkind = \"states\"\nstates = [[1.0, -0.5, 0.3], [0.2, 0.4, -1.0]]\n[cost]\nstate = [1.0, 2.0, 0.5]\ninput = [0.7, 1.3]\nterminal = [0.4, 0.1, 0.9]\n[time]\nhorizon = 0.5\nstep = 0.05\n";
+    let s = Problem::from_toml(text, "gn", std::path::Path::new(".")).unwrap();
+    let fb = s.dense_feedback(None).unwrap();
+    let (q, r, t): ([f64; 3], [f64; 2], [f64; 3]) = ([1.0, 2.0, 0.5], [0.7, 1.3], [0.4, 0.1, 0.9]);
+    let h = 0.05;
+    let residuals = |p: &[f64]| -> Vec<f64> {
+        let gain = fb.gain(p);
+        let mut out = Vec::new();
+        for traj in fb.trajectories(&gain) {
+            let m = traj.states.cols;
+            for k in 0..m {
+                let c = if k == 0 || k == m - 1 { 0.5 * h } else { h };
+                let w = (c / fb.starts().len() as f64).sqrt();
+                (0..3).for_each(|i| out.push(w * q[i].sqrt() * traj.states.get(i, k)));
+                (0..2).for_each(|i| out.push(w * r[i].sqrt() * traj.inputs.get(i, k)));
+            }
+            let w = (1.0 / fb.starts().len() as f64).sqrt();
+            (0..3).for_each(|i| out.push(w * t[i].sqrt() * traj.states.get(i, m - 1)));
+        }
+        out
+    };
+    let p: Vec<f64> = (0..fb.dim()).map(|i| 0.2 * ((i % 4) as f64 - 1.5)).collect();
+    let j: f64 = residuals(&p).iter().map(|x| x * x).sum();
+    assert!(
+        (j - fb.cost(&p)).abs() < 1e-12 * j,
+        "residuals do not reproduce J: {j} vs {}",
+        fb.cost(&p)
+    );
+    let eps = 1e-6;
+    let cols: Vec<Vec<f64>> = (0..fb.dim())
+        .map(|i| {
+            let (mut a, mut b) = (p.clone(), p.clone());
+            a[i] += eps;
+            b[i] -= eps;
+            residuals(&a)
+                .iter()
+                .zip(residuals(&b))
+                .map(|(x, y)| (x - y) / (2.0 * eps))
+                .collect()
+        })
+        .collect();
+    let v: Vec<f64> = (0..fb.dim()).map(|i| ((i * 5 % 7) as f64 - 3.0) / 3.0).collect();
+    let jv: Vec<f64> = (0..cols[0].len())
+        .map(|row| cols.iter().zip(&v).map(|(c, vi)| c[row] * vi).sum())
+        .collect();
+    let want: Vec<f64> = cols
+        .iter()
+        .map(|c| 2.0 * c.iter().zip(&jv).map(|(a, b)| a * b).sum::<f64>())
+        .collect();
+    let mut got = vec![0.0; fb.dim()];
+    fb.hessian_product(&p, &v, &mut got, Curvature::GaussNewton).unwrap();
+    let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    for (a, b) in got.iter().zip(&want) {
+        assert!((a - b).abs() <= 1e-7 * scale, "Gauss-Newton {a} vs explicit {b}");
+    }
+    let mut exact = vec![0.0; fb.dim()];
+    fb.hessian_product(&p, &v, &mut exact, Curvature::Exact).unwrap();
+    assert!(
+        exact.iter().zip(&got).any(|(a, b)| (a - b).abs() > 1e-3 * scale),
+        "exact = Gauss-Newton: the test sees no difference"
+    );
+}

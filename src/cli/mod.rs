@@ -1,6 +1,7 @@
 //! The command line: parses arguments, calls the library, prints. No numerics here.
 
 mod benchmark;
+mod certify;
 mod compare;
 mod eval;
 mod import;
@@ -32,6 +33,9 @@ pub enum Format {
 pub enum Command {
     /// Cost of a gain on a problem: J and its parts, per start and mean.
     Eval(eval::EvalArgs),
+    /// What a gain is: gradient, Hessian eigenvalues on the non-flat entries, and a verdict
+    /// (local minimum, saddle, not stationary).
+    Certify(certify::CertifyArgs),
     /// Design a static gain by iterative optimisation; writes gain.csv, log.csv, summary.json.
     Synthesize(synthesize::SynthesizeArgs),
     /// One design per start and method, in parallel; writes runs.csv and summary.md (Table I).
@@ -56,6 +60,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(a) => eval::run(&a),
+        Command::Certify(a) => certify::run(&a),
         Command::Synthesize(a) => synthesize::run(&a),
         Command::Sweep(a) => sweep::run(&a),
         Command::Merge(a) => sweep::merge(&a),

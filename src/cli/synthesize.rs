@@ -15,9 +15,13 @@ use std::path::{Path, PathBuf};
 pub struct SynthesizeArgs {
     /// Problem file (TOML).
     pub problem: PathBuf,
-    /// bb | sd | lbfgs | bfgs.
+    /// bb | sd | lbfgs | bfgs | lbfgs-inplace | newton-tr | gauss-newton.
     #[arg(long, default_value = "bfgs")]
     pub method: String,
+    /// Certify the design (gradient, Hessian eigenvalues on the non-flat entries, verdict:
+    /// see `trajbench certify`); goes into summary.json.
+    #[arg(long)]
+    pub certify: bool,
     /// Design on this start only (0-based); default: the mean over every design start.
     #[arg(long)]
     pub start: Option<usize>,
@@ -188,11 +192,33 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
         eprintln!("warning: {e}");
     }
     gain_file::write_matrix(&out.join("gain.csv"), &d.gain)?;
-    let summary = summary_json(&s, &d, &out);
+    let mut summary = summary_json(&s, &d, &out);
+    let certificate = if a.certify && d.cost == DesignCost::Finite {
+        let only = match d.starts {
+            Starts::All => None,
+            Starts::One(i) => Some(i),
+        };
+        let fb = s.dense_feedback(only)?;
+        let first = d.outcome.log.first().map(|r| r.gradient_norm);
+        let c = crate::studies::certificate::certify(&s, &fb, &d.gain, first, 1e-6)?;
+        if let serde_json::Value::Object(m) = &mut summary {
+            m.insert("certificate".into(), serde_json::to_value(&c)?);
+        }
+        Some(c)
+    } else {
+        None
+    };
     gain_file::write_atomic(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
     match a.format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&summary)?),
-        Format::Csv | Format::Table => print_table(&s, &d, &out),
+        Format::Csv | Format::Table => {
+            print_table(&s, &d, &out);
+            if let Some(c) = &certificate {
+                for line in super::certify::table(c).lines() {
+                    println!("certificate  {line}");
+                }
+            }
+        }
     }
     Ok(())
 }

@@ -4,7 +4,7 @@
 //! Written only against the public API (`trajbench::cost::CostTerm`,
 //! `trajbench::model::{StateLayout, Formation}`), as a user's own term would be.
 
-use crate::cost::CostTerm;
+use crate::cost::{CostTerm, Curvature};
 use crate::model::{Formation, StateLayout};
 
 /// `sum_k w_k (|xi_i - xi_j|^2 - d_k^2)^2` over the formation edges.
@@ -45,6 +45,29 @@ impl EdgeLengthPenalty {
 }
 
 impl CostTerm for EdgeLengthPenalty {
+    fn second_order(&self) -> bool {
+        true
+    }
+
+    /// Per edge, with `s = |d|^2 - L^2` (d = xi_i - xi_j): `w (8 (d . dd) d + 4 s dd)` on
+    /// xi_i and its negative on xi_j; Gauss-Newton (residual `s`) keeps the first part.
+    fn hessian_product(&self, x: &[f64], _u: &[f64], dx: &[f64], _du: &[f64], c: Curvature, scale: f64, hx: &mut [f64], _hu: &mut [f64]) {
+        for (k, &(i, j)) in self.edges.iter().enumerate() {
+            let (pi, pj) = (self.layout.position(i), self.layout.position(j));
+            let s = self.stretch(x, k);
+            let dd: f64 = (0..self.layout.dim)
+                .map(|a| (x[pi + a] - x[pj + a]) * (dx[pi + a] - dx[pj + a]))
+                .sum();
+            let w = scale * self.weights[k];
+            let c2 = if c == Curvature::Exact { 4.0 * w * s } else { 0.0 };
+            for a in 0..self.layout.dim {
+                let v = 8.0 * w * dd * (x[pi + a] - x[pj + a]) + c2 * (dx[pi + a] - dx[pj + a]);
+                hx[pi + a] += v;
+                hx[pj + a] -= v;
+            }
+        }
+    }
+
     fn value(&self, x: &[f64], _u: &[f64]) -> f64 {
         (0..self.edges.len()).map(|k| self.weights[k] * self.stretch(x, k).powi(2)).sum()
     }

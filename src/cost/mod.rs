@@ -51,6 +51,94 @@ pub trait CostTerm: Send + Sync {
     fn assign(&self, horizon: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
         self.accumulate(horizon, scale, grad)
     }
+
+    /// True when the term supplies its second derivatives through
+    /// [`CostTerm::hessian_product`]. Hessian-vector products of a cost (the Newton
+    /// methods, Gauss-Newton, certificates) are refused, naming the term, when one of
+    /// its terms does not; first-order methods never ask.
+    fn second_order(&self) -> bool {
+        false
+    }
+
+    /// Adds `scale * H (dx, du)` to `hx` and `hu`, where `H` is the second derivative of
+    /// `l` with respect to `(x, u)` at `(x, u)`: the exact one, or with
+    /// [`Curvature::GaussNewton`] the Gauss-Newton part `2 r_z' r_z` of the term's
+    /// residual form `l = |r(x, u)|^2` (crocoddyl's residual + quadratic activation),
+    /// which is positive semidefinite. Terminal terms see empty `u`, `du` and `hu`.
+    /// Called only when [`CostTerm::second_order`] is true; the default adds nothing.
+    #[allow(clippy::too_many_arguments)]
+    fn hessian_product(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        dx: &[f64],
+        du: &[f64],
+        curvature: Curvature,
+        scale: f64,
+        hx: &mut [f64],
+        hu: &mut [f64],
+    ) {
+        let _ = (x, u, dx, du, curvature, scale, hx, hu);
+    }
+
+    /// A running term over a horizon: adds `scale * w_k * H_k (dx_k, du_k)` to column k of
+    /// `hx` and `hu` (`H_k` as in [`CostTerm::hessian_product`] at grid point k, the
+    /// directions the columns of `tangent`). The default is the per-step loop.
+    fn accumulate_hessian(
+        &self,
+        horizon: &Horizon<'_>,
+        tangent: &Tangent<'_>,
+        curvature: Curvature,
+        scale: f64,
+        hx: &mut [f64],
+        hu: &mut [f64],
+    ) {
+        per_step_hessian(self, horizon, tangent, curvature, scale, hx, hu)
+    }
+}
+
+/// Which second derivative a Hessian-vector product applies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Curvature {
+    /// The exact second derivative.
+    Exact,
+    /// The Gauss-Newton part of a residual form `l = |r|^2`: `2 r_z' r_z`, which drops
+    /// `2 r . r_zz` (zero for the quadratic terms, whose Hessian is already `2 r_z' r_z`).
+    GaussNewton,
+}
+
+/// Directions `(dx_k, du_k)` over a horizon, laid out like [`Horizon`]'s states and
+/// inputs.
+#[derive(Clone, Copy, Debug)]
+pub struct Tangent<'a> {
+    /// `nx x m`.
+    pub states: &'a [f64],
+    /// `nu x m`.
+    pub inputs: &'a [f64],
+}
+
+/// [`CostTerm::accumulate_hessian`]'s default: the per-step loop with
+/// [`CostTerm::hessian_product`].
+pub fn per_step_hessian<T: CostTerm + ?Sized>(
+    term: &T,
+    horizon: &Horizon<'_>,
+    tangent: &Tangent<'_>,
+    curvature: Curvature,
+    scale: f64,
+    hx: &mut [f64],
+    hu: &mut [f64],
+) {
+    let (nx, nu) = (horizon.nx, horizon.nu);
+    let points = horizon
+        .states
+        .chunks_exact(nx)
+        .zip(horizon.inputs.chunks_exact(nu))
+        .zip(tangent.states.chunks_exact(nx).zip(tangent.inputs.chunks_exact(nu)))
+        .zip(horizon.weights)
+        .zip(hx.chunks_exact_mut(nx).zip(hu.chunks_exact_mut(nu)));
+    for ((((x, u), (dx, du)), w), (hxk, huk)) in points {
+        term.hessian_product(x, u, dx, du, curvature, scale * w, hxk, huk);
+    }
 }
 
 /// The gradient buffers a term's [`CostTerm::assign`] writes in full.
@@ -328,6 +416,81 @@ mod tests {
                 let got = run(&|gx, gu| term.assign(&h, 0.7, Some((gx, gu))), false, false);
                 assert!((want.0 - got.0).abs() <= 1e-13 * want.0.abs().max(1.0), "{name}: assign value");
                 assert!(close(&want.1, &got.1) && close(&want.2, &got.2), "{name}: assign gradients");
+            }
+        }
+    }
+
+    /// Every term's Hessian product against central differences of its gradient, its
+    /// horizon pass against the per-step loop, and its Gauss-Newton product against the
+    /// exact one (equal for the quadratic terms, positive semidefinite for all).
+    #[test]
+    fn every_cost_term_hessian_product_matches_central_differences() {
+        let mut seed = 23u64;
+        for (robots, dim) in [(2, 1), (3, 2), (3, 3), (4, 3)] {
+            let layout = StateLayout { robots, dim };
+            let (nx, nu) = (layout.nx(), layout.nu());
+            for (name, term, _) in every_term(layout, &mut seed) {
+                assert!(term.second_order(), "{name}: no second-order information");
+                let mut r = |n: usize| -> Vec<f64> { (0..n).map(|_| lcg(&mut seed)).collect() };
+                let (x, u, dx, du) = (r(nx), r(nu), r(nx), r(nu));
+                let grad_at = |t: f64| {
+                    let xp: Vec<f64> = x.iter().zip(&dx).map(|(a, b)| a + t * b).collect();
+                    let up: Vec<f64> = u.iter().zip(&du).map(|(a, b)| a + t * b).collect();
+                    let (mut gx, mut gu) = (vec![0.0; nx], vec![0.0; nu]);
+                    term.value_and_gradient(&xp, &up, 1.0, &mut gx, &mut gu);
+                    (gx, gu)
+                };
+                let eps = 1e-5;
+                let ((gxp, gup), (gxm, gum)) = (grad_at(eps), grad_at(-eps));
+                let product = |c: Curvature, dx: &[f64], du: &[f64]| {
+                    let (mut hx, mut hu) = (vec![0.0; nx], vec![0.0; nu]);
+                    term.hessian_product(&x, &u, dx, du, c, 1.0, &mut hx, &mut hu);
+                    (hx, hu)
+                };
+                let (hx, hu) = product(Curvature::Exact, &dx, &du);
+                let fd: Vec<f64> = gxp
+                    .iter()
+                    .zip(&gxm)
+                    .chain(gup.iter().zip(&gum))
+                    .map(|(a, b)| (a - b) / (2.0 * eps))
+                    .collect();
+                let h: Vec<f64> = hx.iter().chain(&hu).copied().collect();
+                let size = fd.iter().fold(1.0_f64, |m, v| m.max(v.abs()));
+                for (i, (a, b)) in h.iter().zip(&fd).enumerate() {
+                    assert!(
+                        (a - b).abs() <= 1e-7 * size,
+                        "{name} ({robots} robots, n = {dim}) H v [{i}]: {a} vs fd {b}"
+                    );
+                }
+                let (gx, gu) = product(Curvature::GaussNewton, &dx, &du);
+                let quad: f64 = gx.iter().zip(&dx).chain(gu.iter().zip(&du)).map(|(a, b)| a * b).sum();
+                if name != "cross" {
+                    assert!(quad >= -1e-12 * size, "{name}: Gauss-Newton curvature {quad} < 0");
+                }
+                if !matches!(name, "rigidity" | "edge length") {
+                    assert_eq!((gx, gu), (hx.clone(), hu.clone()), "{name}: Gauss-Newton differs from exact");
+                }
+                // The horizon pass equals the per-step loop.
+                let m = 5;
+                let (states, inputs, ts, tu) = (r(nx * m), r(nu * m), r(nx * m), r(nu * m));
+                let weights: Vec<f64> = (0..m).map(|k| 0.1 + 0.01 * k as f64).collect();
+                let hz = Horizon {
+                    nx,
+                    nu,
+                    first: 0,
+                    states: &states,
+                    inputs: &inputs,
+                    weights: &weights,
+                };
+                let t = Tangent { states: &ts, inputs: &tu };
+                for c in [Curvature::Exact, Curvature::GaussNewton] {
+                    let (mut ax, mut au) = (vec![0.5; nx * m], vec![0.5; nu * m]);
+                    let (mut bx, mut bu) = (ax.clone(), au.clone());
+                    term.accumulate_hessian(&hz, &t, c, 0.7, &mut ax, &mut au);
+                    per_step_hessian(&*term, &hz, &t, c, 0.7, &mut bx, &mut bu);
+                    let close = |p: &[f64], q: &[f64]| p.iter().zip(q).all(|(a, b)| (a - b).abs() <= 1e-13 * a.abs().max(1.0));
+                    assert!(close(&ax, &bx) && close(&au, &bu), "{name}: horizon Hessian pass");
+                }
             }
         }
     }

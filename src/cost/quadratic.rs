@@ -2,7 +2,7 @@
 //! with S), input effort `(u - u_ref)^T R (u - u_ref)` and the cross term
 //! `2 (x - x_ref)^T N (u - u_ref)` (spec §8; the references are the equilibrium).
 
-use super::{CostTerm, Covers, Horizon};
+use super::{CostTerm, Covers, Curvature, Horizon, Tangent};
 use crate::linalg::{weighted_squares_into, ColMat, SymWeight};
 
 /// `(x - x_ref)^T W (x - x_ref)`; the reference is the goal `x_e` in the paper problem.
@@ -10,13 +10,16 @@ use crate::linalg::{weighted_squares_into, ColMat, SymWeight};
 pub struct StateError {
     weight: SymWeight,
     reference: Vec<f64>,
+    /// Zeros: the Hessian product `2 W dx` is the gradient at `dx` around 0.
+    origin: Vec<f64>,
 }
 
 impl StateError {
     /// A state-error term; `weight` and `reference` must have the state dimension.
     pub fn new(weight: SymWeight, reference: Vec<f64>) -> Self {
         assert_eq!(weight.dim(), reference.len(), "StateError: weight and reference dimensions differ");
-        StateError { weight, reference }
+        let origin = vec![0.0; reference.len()];
+        StateError { weight, reference, origin }
     }
 
     /// The weight matrix.
@@ -53,6 +56,25 @@ impl CostTerm for StateError {
     fn assign(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
         horizon_pass(&self.weight, &self.reference, Side::States, h, scale, grad, true)
     }
+
+    fn second_order(&self) -> bool {
+        true
+    }
+
+    /// `2 W dx` (the same in both curvatures: `W = F'F`, residual `F (x - x_ref)`).
+    fn hessian_product(&self, _x: &[f64], _u: &[f64], dx: &[f64], _du: &[f64], _c: Curvature, scale: f64, hx: &mut [f64], _hu: &mut [f64]) {
+        self.weight.quad_shifted_and_gradient(dx, &self.origin, scale, hx);
+    }
+
+    /// The gradient pass at the directions around zero (the SIMD or GEMM kernel).
+    fn accumulate_hessian(&self, h: &Horizon<'_>, t: &Tangent<'_>, _c: Curvature, scale: f64, hx: &mut [f64], hu: &mut [f64]) {
+        let at = Horizon {
+            states: t.states,
+            inputs: t.inputs,
+            ..*h
+        };
+        horizon_pass(&self.weight, &self.origin, Side::States, &at, scale, Some((hx, hu)), false);
+    }
 }
 
 /// `(u - u_ref)^T R (u - u_ref)`; the reference is zero in the paper problem and the
@@ -61,20 +83,27 @@ impl CostTerm for StateError {
 pub struct InputEffort {
     weight: SymWeight,
     /// The reference input (zero by default).
-    zero: Vec<f64>,
+    reference: Vec<f64>,
+    /// Zeros (the Hessian product `2 R du` is the gradient at `du` around 0).
+    origin: Vec<f64>,
 }
 
 impl InputEffort {
     /// An input-effort term with weight R around zero.
     pub fn new(weight: SymWeight) -> Self {
-        let zero = vec![0.0; weight.dim()];
-        InputEffort { weight, zero }
+        let origin = vec![0.0; weight.dim()];
+        InputEffort {
+            weight,
+            reference: origin.clone(),
+            origin,
+        }
     }
 
     /// An input-effort term with weight R around the input `reference`.
     pub fn around(weight: SymWeight, reference: Vec<f64>) -> Self {
         assert_eq!(weight.dim(), reference.len(), "InputEffort: weight and reference dimensions differ");
-        InputEffort { weight, zero: reference }
+        let origin = vec![0.0; reference.len()];
+        InputEffort { weight, reference, origin }
     }
 
     /// The weight matrix.
@@ -85,15 +114,15 @@ impl InputEffort {
 
 impl CostTerm for InputEffort {
     fn value(&self, _x: &[f64], u: &[f64]) -> f64 {
-        self.weight.quad_shifted(u, &self.zero)
+        self.weight.quad_shifted(u, &self.reference)
     }
 
     fn value_and_gradient(&self, _x: &[f64], u: &[f64], scale: f64, _gx: &mut [f64], gu: &mut [f64]) -> f64 {
-        self.weight.quad_shifted_and_gradient(u, &self.zero, scale, gu)
+        self.weight.quad_shifted_and_gradient(u, &self.reference, scale, gu)
     }
 
     fn accumulate(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        horizon_pass(&self.weight, &self.zero, Side::Inputs, h, scale, grad, false)
+        horizon_pass(&self.weight, &self.reference, Side::Inputs, h, scale, grad, false)
     }
 
     fn covers(&self) -> Covers {
@@ -104,7 +133,25 @@ impl CostTerm for InputEffort {
     }
 
     fn assign(&self, h: &Horizon<'_>, scale: f64, grad: Option<(&mut [f64], &mut [f64])>) -> f64 {
-        horizon_pass(&self.weight, &self.zero, Side::Inputs, h, scale, grad, true)
+        horizon_pass(&self.weight, &self.reference, Side::Inputs, h, scale, grad, true)
+    }
+
+    fn second_order(&self) -> bool {
+        true
+    }
+
+    /// `2 R du` (both curvatures).
+    fn hessian_product(&self, _x: &[f64], _u: &[f64], _dx: &[f64], du: &[f64], _c: Curvature, scale: f64, _hx: &mut [f64], hu: &mut [f64]) {
+        self.weight.quad_shifted_and_gradient(du, &self.origin, scale, hu);
+    }
+
+    fn accumulate_hessian(&self, h: &Horizon<'_>, t: &Tangent<'_>, _c: Curvature, scale: f64, hx: &mut [f64], hu: &mut [f64]) {
+        let at = Horizon {
+            states: t.states,
+            inputs: t.inputs,
+            ..*h
+        };
+        horizon_pass(&self.weight, &self.origin, Side::Inputs, &at, scale, Some((hx, hu)), false);
     }
 }
 
@@ -258,5 +305,24 @@ impl CostTerm for CrossTerm {
             }
         }
         2.0 * v
+    }
+
+    fn second_order(&self) -> bool {
+        true
+    }
+
+    /// `hx += 2 N du`, `hu += 2 N' dx`. Alone the term is indefinite, so it has no
+    /// residual form of its own; the Gauss-Newton product keeps it exact, because the
+    /// LQ stage `[Q N; N' R]`, checked positive semidefinite, is its own Gauss-Newton
+    /// model.
+    fn hessian_product(&self, _x: &[f64], _u: &[f64], dx: &[f64], du: &[f64], _c: Curvature, scale: f64, hx: &mut [f64], hu: &mut [f64]) {
+        let nx = self.n.rows;
+        for (j, col) in self.n.data.chunks_exact(nx).enumerate() {
+            let d: f64 = col.iter().zip(dx).map(|(a, b)| a * b).sum();
+            hu[j] += 2.0 * scale * d;
+            for (h, a) in hx.iter_mut().zip(col) {
+                *h += 2.0 * scale * a * du[j];
+            }
+        }
     }
 }

@@ -1,6 +1,6 @@
 //! The biquadratic rigidity penalty `sum_k (q_k r_k(x))^2` (paper eqs. 8-14, spec §3).
 
-use super::{CostTerm, Horizon};
+use super::{CostTerm, Curvature, Horizon};
 use crate::model::StateLayout;
 
 /// `sum_k (q_k r_k(x))^2` with `r_k = (xi_i - xi_j)^T (dxi_i - dxi_j)` for edge k = (i, j):
@@ -136,6 +136,41 @@ impl CostTerm for RigidityPenalty {
                 grad: grad.map(|(gx, _)| gx),
             }),
             _ => super::per_step(self, h, scale, grad),
+        }
+    }
+
+    fn second_order(&self) -> bool {
+        true
+    }
+
+    /// With `l = sum_k q_k^2 r_k^2` and `r_k = dp . dv` (dp = xi_i - xi_j, dv its
+    /// velocity), the product is `2 q^2 (dr grad r + r Hr d)` per edge: `dr = ddp . dv +
+    /// dp . ddv`, `grad r = (dv, -dv, dp, -dp)` on (p_i, p_j, v_i, v_j) and
+    /// `Hr d = (ddv, -ddv, ddp, -ddp)`. Gauss-Newton keeps the first part only.
+    fn hessian_product(&self, x: &[f64], _u: &[f64], dx: &[f64], _du: &[f64], c: Curvature, scale: f64, hx: &mut [f64], _hu: &mut [f64]) {
+        let n = self.dim;
+        for (&[pi, pj, vi, vj], &q) in self.offsets.iter().zip(&self.weights) {
+            let diff = |z: &[f64], o1: usize, o2: usize, a: usize| z[o1 + a] - z[o2 + a];
+            let mut r = 0.0;
+            let mut dr = 0.0;
+            for a in 0..n {
+                let (dp, dv) = (diff(x, pi, pj, a), diff(x, vi, vj, a));
+                let (ddp, ddv) = (diff(dx, pi, pj, a), diff(dx, vi, vj, a));
+                r += dp * dv;
+                dr += ddp * dv + dp * ddv;
+            }
+            let c1 = scale * 2.0 * q * q * dr;
+            let c2 = if c == Curvature::Exact { scale * 2.0 * q * q * r } else { 0.0 };
+            for a in 0..n {
+                let (dp, dv) = (diff(x, pi, pj, a), diff(x, vi, vj, a));
+                let (ddp, ddv) = (diff(dx, pi, pj, a), diff(dx, vi, vj, a));
+                let on_p = c1 * dv + c2 * ddv;
+                let on_v = c1 * dp + c2 * ddp;
+                hx[pi + a] += on_p;
+                hx[pj + a] -= on_p;
+                hx[vi + a] += on_v;
+                hx[vj + a] -= on_v;
+            }
         }
     }
 

@@ -5,9 +5,10 @@
 //! `dJ/dK = (dJ/dK_s) C'` (spec §8): the state-feedback adjoint gradient times `C'`.
 
 use super::Objective;
+use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::rollout::{BlockPattern, Evaluation, LqHorizon, Rollout, Trajectory, Workspace};
+use crate::rollout::{BlockPattern, Evaluation, LqHorizon, Rollout, TangentWorkspace, Trajectory, Workspace};
 use std::sync::Mutex;
 
 /// Mean of `J_h` over several starts as a function of the free entries of K.
@@ -32,6 +33,19 @@ pub struct FeedbackGain {
     /// Workspace, gain and gradient buffers (`nu x ny`), and for output feedback the
     /// state gain and its gradient (`nu x nx`).
     pool: Mutex<Vec<Buffers>>,
+    /// The base passes of the last gain whose Hessian products were asked for.
+    hessian_cache: Mutex<Option<HessianCache>>,
+}
+
+/// Rollout and adjoint of every start at one state gain (see
+/// [`FeedbackGain::hessian_product_full`]): `starts x (2 nx + 2 nu) x (steps + 1)`
+/// numbers, made on the first product.
+#[derive(Debug)]
+struct HessianCache {
+    gain: ColMat,
+    bases: Vec<Workspace>,
+    tangent: TangentWorkspace,
+    total: f64,
 }
 
 #[derive(Debug)]
@@ -107,6 +121,7 @@ impl FeedbackGain {
             pattern,
             lq: None,
             pool: Mutex::new(Vec::new()),
+            hessian_cache: Mutex::new(None),
         })
     }
 
@@ -292,6 +307,77 @@ impl FeedbackGain {
         total
     }
 
+    /// `J_h` at the full gain `gain` (`nu x ny`) and `H dK` (or its Gauss-Newton model)
+    /// for the full direction `direction`, added into `out` (`nu x ny`), mean over the
+    /// starts. Output feedback: `H dK = H_s[dK C] C'` with `H_s` the state-gain Hessian.
+    /// The structured (block) path has no tangent pass: the products run on the dense
+    /// closed loop, which costs `nx^2` instead of the blocks' work per step.
+    pub fn hessian_product_full(&self, gain: &ColMat, direction: &ColMat, curvature: Curvature, out: &mut ColMat) -> Result<f64> {
+        if let Some(name) = self.rollout.first_order_only() {
+            return Err(Error::invalid(
+                "cost",
+                name,
+                "this term has no second derivatives (CostTerm::second_order is false), so the cost has no Hessian-vector product",
+            ));
+        }
+        let ks = self.state_gain(gain);
+        let dks = self.state_gain(direction);
+        let (nu, nx) = (self.rollout.nu(), self.rollout.nx());
+        let mut hs = ColMat::zeros(nu, nx);
+        let mut guard = self
+            .hessian_cache
+            .lock()
+            .map_err(|_| Error::Solver("Hessian cache poisoned".into()))?;
+        let fresh = !matches!(&*guard, Some(c) if c.gain.data == ks.data);
+        if fresh {
+            *guard = Some(self.base_passes(&ks, guard.take())?);
+        }
+        let cache = guard.as_mut().expect("just filled");
+        let w = 1.0 / self.starts.len() as f64;
+        let (bases, tangent) = (&cache.bases, &mut cache.tangent);
+        for ws in bases {
+            self.rollout.hessian_product(&ks, &dks, ws, tangent, curvature, &mut hs, w);
+        }
+        let total = cache.total;
+        drop(guard);
+        match &self.output {
+            None => out.data.iter_mut().zip(&hs.data).for_each(|(o, h)| *o += h),
+            Some(c) => crate::linalg::gemm(out.view_mut(), true, hs.view(), c.view().transpose(), 1.0),
+        }
+        Ok(total)
+    }
+
+    /// The base passes (rollout and adjoint, dense path) of every start at the state
+    /// gain `ks`, reusing the buffers of `old`. Products at one gain (a CG solve, a
+    /// certificate) then cost one tangent pass each instead of two passes.
+    fn base_passes(&self, ks: &ColMat, old: Option<HessianCache>) -> Result<HessianCache> {
+        let (mut bases, tangent) = match old {
+            Some(c) => (c.bases, c.tangent),
+            None => (Vec::new(), self.rollout.tangent_workspace()),
+        };
+        bases.resize_with(self.starts.len(), || self.rollout.workspace());
+        let (nu, nx) = (self.rollout.nu(), self.rollout.nx());
+        let mut gs = ColMat::zeros(nu, nx);
+        let w = 1.0 / self.starts.len() as f64;
+        let mut total = 0.0;
+        for (x0, ws) in self.starts.iter().zip(&mut bases) {
+            self.rollout.load_gain(ks, ws);
+            let ev = self.rollout.run(ks, x0, ws, Some((&mut gs, w)));
+            if let Some(step) = ev.diverged_at {
+                return Err(Error::Solver(format!(
+                    "the closed loop diverges at this gain (step {step}): J is infinite and has no Hessian"
+                )));
+            }
+            total += w * ev.total;
+        }
+        Ok(HessianCache {
+            gain: ks.clone(),
+            bases,
+            tangent,
+            total,
+        })
+    }
+
     fn load_params(&self, p: &[f64], k: &mut ColMat) {
         k.data.fill(0.0);
         for (&i, &v) in self.free.iter().zip(p) {
@@ -336,5 +422,18 @@ impl Objective for FeedbackGain {
             }
             j
         })
+    }
+
+    /// Forward-over-adjoint on every start (see [`Rollout::hessian_product`]), restricted
+    /// to the free entries.
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
+        let gain = self.gain(p);
+        let direction = self.gain(v);
+        let mut out = ColMat::zeros(gain.rows, gain.cols);
+        let j = self.hessian_product_full(&gain, &direction, curvature, &mut out)?;
+        for (h, &i) in hv.iter_mut().zip(&self.free) {
+            *h = out.data[i];
+        }
+        Ok(j)
     }
 }

@@ -12,6 +12,8 @@ mod feedback;
 mod infinite;
 mod open_loop;
 
+pub use crate::cost::Curvature;
+use crate::error::{Error, Result};
 pub use check::{gradient_check, GradientCheck};
 
 pub use feedback::{FeedbackGain, GainBreakdown, GainSolution};
@@ -33,4 +35,13 @@ pub trait Objective: Send + Sync {
     fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64;
     /// Turns parameters back into a result.
     fn solution(&self, p: &[f64]) -> Self::Solution;
+
+    /// Writes `H(p) v` into `hv`: the exact Hessian of the cost at `p` times `v`, or
+    /// with [`Curvature::GaussNewton`] its Gauss-Newton model (positive semidefinite).
+    /// Returns the cost at `p`. The default says the objective has none; the
+    /// second-order methods and certificates then refuse it with this message.
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
+        let _ = (p, v, hv, curvature);
+        Err(Error::Solver("this objective has no Hessian-vector product".into()))
+    }
 }

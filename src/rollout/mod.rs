@@ -24,10 +24,12 @@ mod lq;
 mod open_loop;
 mod riccati;
 mod structured;
+mod tangent;
 
 pub use lq::LqHorizon;
 pub use riccati::RiccatiCoordinates;
 pub use structured::BlockPattern;
+pub use tangent::TangentWorkspace;
 
 use crate::cost::Entry;
 use crate::cost::{CostSum, Horizon, Stage};

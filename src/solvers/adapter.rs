@@ -49,6 +49,8 @@ impl Params for nalgebra::DVector<f64> {
 pub(crate) struct Evaluations {
     pub count: Cell<u64>,
     pub diverged: Cell<u64>,
+    /// Hessian-vector products.
+    pub products: Cell<u64>,
     last: RefCell<Option<(Vec<f64>, f64, Vec<f64>)>>,
 }
 
@@ -123,5 +125,15 @@ impl<O: Objective + ?Sized, P: Params> Gradient for Counted<'_, O, P> {
     type Gradient = P;
     fn gradient(&self, p: &P) -> Result<P, Error> {
         Ok(P::from_values(self.evaluate(p.values()).1))
+    }
+}
+
+impl<O: Objective + ?Sized> super::newton::HessianProducts for Counted<'_, O, Vec<f64>> {
+    fn product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: crate::cost::Curvature) -> Result<(), Error> {
+        self.evals.products.set(self.evals.products.get() + 1);
+        self.obj
+            .hessian_product(p, v, hv, curvature)
+            .map(|_| ())
+            .map_err(|e| Error::msg(e.to_string()))
     }
 }

@@ -17,12 +17,14 @@ mod bb;
 mod bfgs;
 mod lbfgs;
 mod monitor;
+mod newton;
 mod settings;
 
 pub use adapter::DIVERGED_COST;
 pub use bb::BarzilaiBorwein;
 pub use bfgs::Bfgs;
 pub use lbfgs::InPlaceLbfgs;
+pub use newton::{GaussNewton, NewtonTr};
 pub use settings::{LineSearch, Method, Settings, StopRule};
 
 use crate::error::Result;
@@ -114,6 +116,9 @@ pub struct Outcome {
     pub diverged_trials: u64,
     /// Quasi-Newton memory resets after a non-descent direction.
     pub resets: u64,
+    /// Hessian-vector products (the second-order methods; each costs about two
+    /// evaluations).
+    pub hessian_products: u64,
     pub seconds: f64,
     pub termination: Termination,
     pub log: Vec<Record>,
@@ -182,6 +187,8 @@ pub fn minimize<O: Objective + ?Sized>(
             let fresh = move || lbfgs(ls.clone(), s.memory);
             run(vector(), fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
         }
+        (Method::NewtonTr, _) => run(problem, s.newton_tr.clone(), None, x0, s, &evals, sink, started),
+        (Method::GaussNewton, _) => run(problem, s.gauss_newton.clone(), None, x0, s, &evals, sink, started),
         (Method::Lbfgs, LineSearch::HagerZhang) => {
             let fresh = move || lbfgs(HagerZhangLineSearch::new(), s.memory);
             run(vector(), fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)

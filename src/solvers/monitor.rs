@@ -106,6 +106,7 @@ impl<'a, S> Monitor<'a, S> {
             gradient_evaluations: evaluations,
             diverged_trials: self.evals.diverged.get(),
             resets: self.resets,
+            hessian_products: self.evals.products.get(),
             seconds: self.started.elapsed().as_secs_f64(),
             termination,
             log: self.log,

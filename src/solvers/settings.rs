@@ -1,7 +1,7 @@
 //! What to run and when to stop: the method, the stopping rules of spec §6 and the
 //! solver constants, validated when they are set.
 
-use super::{BarzilaiBorwein, Bfgs};
+use super::{BarzilaiBorwein, Bfgs, GaussNewton, NewtonTr};
 use crate::error::{Error, Result};
 
 /// Stopping rule on the change in cost between iterations (spec §6).
@@ -51,13 +51,30 @@ pub enum Method {
     /// Our L-BFGS: the same iteration with an allocation-free two-loop recursion
     /// (for long parameter vectors, e.g. single shooting).
     LbfgsInPlace,
+    /// Trust-region Newton-CG (Steihaug-Toint) on exact Hessian-vector products.
+    NewtonTr,
+    /// Levenberg-Marquardt on the Gauss-Newton model of the residual form.
+    GaussNewton,
 }
 
 impl Method {
     /// The paper's and argmin's methods (the ones the reports compare).
     pub const ALL: [Method; 4] = [Method::Bb, Method::Sd, Method::Lbfgs, Method::Bfgs];
     /// Every method.
-    pub const EVERY: [Method; 5] = [Method::Bb, Method::Sd, Method::Lbfgs, Method::Bfgs, Method::LbfgsInPlace];
+    pub const EVERY: [Method; 7] = [
+        Method::Bb,
+        Method::Sd,
+        Method::Lbfgs,
+        Method::Bfgs,
+        Method::LbfgsInPlace,
+        Method::NewtonTr,
+        Method::GaussNewton,
+    ];
+
+    /// True for the methods that need Hessian-vector products.
+    pub fn second_order(self) -> bool {
+        matches!(self, Method::NewtonTr | Method::GaussNewton)
+    }
 
     pub fn name(self) -> &'static str {
         match self {
@@ -66,6 +83,8 @@ impl Method {
             Method::Lbfgs => "lbfgs",
             Method::Bfgs => "bfgs",
             Method::LbfgsInPlace => "lbfgs-inplace",
+            Method::NewtonTr => "newton-tr",
+            Method::GaussNewton => "gauss-newton",
         }
     }
 }
@@ -82,7 +101,7 @@ impl std::str::FromStr for Method {
         Method::EVERY
             .into_iter()
             .find(|m| m.name() == s)
-            .ok_or_else(|| format!("expected one of bb, sd, lbfgs, bfgs, lbfgs-inplace, found `{s}`"))
+            .ok_or_else(|| format!("expected one of bb, sd, lbfgs, bfgs, lbfgs-inplace, newton-tr, gauss-newton, found `{s}`"))
     }
 }
 
@@ -123,6 +142,8 @@ pub struct Settings {
     pub wolfe: (f64, f64),
     pub barzilai_borwein: BarzilaiBorwein,
     pub bfgs: Bfgs,
+    pub newton_tr: NewtonTr,
+    pub gauss_newton: GaussNewton,
 }
 
 impl Settings {
@@ -140,6 +161,8 @@ impl Settings {
             wolfe: (1e-4, 0.9),
             barzilai_borwein: BarzilaiBorwein::new(),
             bfgs: Bfgs::new(),
+            newton_tr: NewtonTr::new(),
+            gauss_newton: GaussNewton::new(),
         }
         .with_tolerance(tolerance)
     }

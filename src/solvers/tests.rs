@@ -60,6 +60,14 @@ impl Objective for Quadratic {
     fn solution(&self, p: &[f64]) -> Vec<f64> {
         p.to_vec()
     }
+    /// `A v` (the function is its own Gauss-Newton model).
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], _c: crate::cost::Curvature) -> crate::error::Result<f64> {
+        let n = v.len();
+        for (i, h) in hv.iter_mut().enumerate() {
+            *h = (0..n).map(|j| self.a[i + j * n] * v[j]).sum();
+        }
+        Ok(self.cost(p))
+    }
 }
 
 /// The Rosenbrock function in 2-D, minimiser (1, 1).
@@ -80,6 +88,18 @@ impl Objective for Rosenbrock {
     }
     fn solution(&self, p: &[f64]) -> Vec<f64> {
         p.to_vec()
+    }
+    /// Exact: `[[2 - 400 (y - 3x^2), -400 x], [-400 x, 200]]`; Gauss-Newton of the
+    /// residuals `(1 - x, 10 (y - x^2))`: `2 Jr'Jr`, `Jr = [[-1, 0], [-20 x, 10]]`.
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], c: crate::cost::Curvature) -> crate::error::Result<f64> {
+        let (x, y) = (p[0], p[1]);
+        let h11 = match c {
+            crate::cost::Curvature::Exact => 2.0 - 400.0 * (y - 3.0 * x * x),
+            crate::cost::Curvature::GaussNewton => 2.0 + 800.0 * x * x,
+        };
+        hv[0] = h11 * v[0] - 400.0 * x * v[1];
+        hv[1] = -400.0 * x * v[0] + 200.0 * v[1];
+        Ok(self.cost(p))
     }
 }
 

@@ -2,5 +2,6 @@
 //! report layer renders them (Markdown, CSV, SVG) and computes nothing.
 
 pub mod benchmark;
+pub mod certificate;
 
 pub use benchmark::{benchmark_all, benchmark_problem, lqr_bound, BenchmarkRow, BenchmarkSettings, Phase};

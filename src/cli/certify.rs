@@ -1,0 +1,76 @@
+//! `trajbench certify`.
+
+use super::{num, Format};
+use crate::error::{Error, Result};
+use crate::problem::{gain_file, Problem};
+use crate::studies::certificate::{certify, Certificate};
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub struct CertifyArgs {
+    /// Problem file (TOML).
+    pub problem: PathBuf,
+    /// Gain file: nu rows of ny comma-separated numbers (default: the problem's initial gain).
+    #[arg(long)]
+    pub gain: Option<PathBuf>,
+    /// Use only design start I (0-based); default: the mean over all design starts.
+    #[arg(long, value_name = "I")]
+    pub start: Option<usize>,
+    /// Relative gradient at or below which the gain counts as stationary.
+    #[arg(long, default_value_t = 1e-6, value_name = "TOL")]
+    pub gradient_tol: f64,
+    /// `table` or `json` (csv has no meaning here).
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+}
+
+pub fn run(a: &CertifyArgs) -> Result<()> {
+    let s = Problem::load(&a.problem)?;
+    if s.infinite {
+        return Err(Error::invalid(
+            a.problem.display().to_string(),
+            "time.horizon",
+            "certify works on finite horizons (the J_h Hessian); this problem is infinite-horizon",
+        ));
+    }
+    let (nu, ny) = s.gain_shape();
+    let gain = match &a.gain {
+        Some(p) => gain_file::read_matrix(p, nu, ny)?,
+        None => s.initial_gain()?,
+    };
+    let fb = s.dense_feedback(a.start)?;
+    let c = certify(&s, &fb, &gain, None, a.gradient_tol)?;
+    match a.format {
+        Format::Json => println!("{}", serde_json::to_string_pretty(&c)?),
+        Format::Table => print!("{}", table(&c)),
+        Format::Csv => {
+            return Err(Error::invalid(
+                "command line",
+                "--format",
+                "certify prints a table or json, not csv",
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The certificate for people.
+pub(crate) fn table(c: &Certificate) -> String {
+    let eig = match c.negative {
+        Some(n) => format!("exact (dense Hessian), {n} negative"),
+        None => "Lanczos (extreme Ritz values)".to_string(),
+    };
+    format!(
+        "J             {}\ngradient      {} (relative {})\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       lambda_min {}, lambda_max {}; {}; {} products\nverdict       {}\n",
+        num(c.cost),
+        num(c.gradient_norm),
+        num(c.relative_gradient),
+        c.free,
+        c.flat,
+        num(c.lambda_min),
+        num(c.lambda_max),
+        eig,
+        c.products,
+        c.verdict
+    )
+}

@@ -1,0 +1,448 @@
+//! # Second-order methods: trust-region Newton-CG and Levenberg-Marquardt
+//!
+//! Both are matrix-free: they see the Hessian only through
+//! [`Objective::hessian_product`](crate::objective::Objective::hessian_product) (the
+//! exact forward-over-adjoint product, or its Gauss-Newton model), and solve the step
+//! equation by conjugate gradients.
+//!
+//! **`newton-tr`** (Nocedal & Wright, algorithms 4.1 and 7.2): the step minimises the
+//! quadratic model `m(z) = g'z + z'Hz/2` inside `|z| <= Delta` by Steihaug-Toint CG: CG
+//! from `z = 0` stops at the boundary when it would leave it, follows a direction of
+//! negative curvature (`d'Hd <= 0`) to the boundary, or stops inside when the residual
+//! is below `eta_k |g|`, `eta_k = min(FORCING_CAP, sqrt(|g| / |g_0|))` (superlinear
+//! forcing, N&W eq. 7.3, relative to the first gradient; `FORCING_CAP = 0.1`). The ratio `rho = (J(x) - J(x + z)) / (m(0) - m(z))` accepts the step
+//! when `rho > 1e-4`, shrinks `Delta` to `|z| / 4` when `rho < 1/4` and doubles it
+//! (at most `1e10 Delta_0`) when `rho > 3/4` on the boundary. Rejected steps are
+//! retried with the smaller radius inside the same iteration, so an iteration always
+//! moves (the cost-change stopping rule never sees a zero step). `Delta_0 =
+//! first_radius max(1, |x_0|)`, default 0.1 (the first BFGS step's length).
+//!
+//! **`gauss-newton`** (Levenberg-Marquardt): the step solves `(G + mu I) z = -g` by CG,
+//! `G` the Gauss-Newton model `Jr'Jr` of the residual form (positive semidefinite), and
+//! `mu` adapts by Nielsen's rule: after an accepted step (`rho > 0`, `rho` against the
+//! undamped model) `mu *= max(1/3, 1 - (2 rho - 1)^3)`, after a rejected one `mu *= nu`,
+//! `nu *= 2`. `mu_0 = 1e-3 g'Gg / g'g`, the model's curvature along the gradient.
+//!
+//! **Why our own solvers.** argmin's `TrustRegion` + `Steihaug` asks the problem for a
+//! materialised Hessian (`Hessian::hessian` returning a value that `ArgminDot`s
+//! infallibly) and keeps it in an `IterState` with a Hessian slot. Our monitor's state
+//! has none, the Hessian of a gain problem is never formed (486 to 36 000 parameters),
+//! and our product can fail (a diverging closed loop, a cost term without second
+//! derivatives), which `ArgminDot` cannot report.
+//!
+//! **Reference.** J. Nocedal, S. J. Wright, Numerical Optimization, 2nd ed., Springer
+//! 2006, sections 4.1, 7.1, 10.3; H. B. Nielsen, Damping parameter in Marquardt's
+//! method, IMM-REP-1999-05, DTU.
+
+use super::dot;
+use crate::cost::Curvature;
+use crate::error::{Error, Result};
+use argmin::core::{CostFunction, Gradient, IterState, Problem, Solver, State as _, TerminationReason, KV};
+
+type State = IterState<Vec<f64>, Vec<f64>, (), (), (), f64>;
+
+/// What the second-order solvers need of a problem beyond cost and gradient.
+pub(crate) trait HessianProducts {
+    /// `hv = H(p) v` (or the Gauss-Newton model's product).
+    fn product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> std::result::Result<(), argmin::core::Error>;
+}
+
+/// A CG step for the model `g'z + z'(H + mu I)z/2`.
+#[derive(Debug)]
+struct CgStep {
+    z: Vec<f64>,
+    /// `(H + mu I) z`.
+    hz: Vec<f64>,
+    iterations: usize,
+    /// CG met `d'(H + mu I)d <= 0` and went to the boundary along it.
+    negative_curvature: bool,
+    /// The step ends on the trust-region boundary.
+    boundary: bool,
+}
+
+impl CgStep {
+    /// `m(0) - m(z)` of the model with curvature `H + (mu - undamp) I`.
+    fn decrease(&self, g: &[f64], undamp: f64) -> f64 {
+        -(dot(g, &self.z) + 0.5 * (dot(&self.z, &self.hz) - undamp * dot(&self.z, &self.z)))
+    }
+}
+
+/// `tau >= 0` with `|z + tau d| = radius` (`|z| <= radius`).
+fn to_boundary(z: &[f64], d: &[f64], radius: f64) -> f64 {
+    let (zd, dd, zz) = (dot(z, d), dot(d, d), dot(z, z));
+    let disc = (zd * zd + dd * (radius * radius - zz)).max(0.0);
+    (-zd + disc.sqrt()) / dd.max(f64::MIN_POSITIVE)
+}
+
+fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
+    y.iter_mut().zip(x).for_each(|(yi, xi)| *yi += a * xi);
+}
+
+/// Steihaug-Toint CG on `(H + mu I) z = -g` inside `|z| <= radius` (`radius = inf`: plain
+/// CG that stops at negative curvature), residual tolerance `tol`, at most `max_iter`
+/// products.
+fn steihaug(
+    hvp: &mut dyn FnMut(&[f64], &mut [f64]) -> std::result::Result<(), argmin::core::Error>,
+    g: &[f64],
+    mu: f64,
+    radius: f64,
+    tol: f64,
+    max_iter: usize,
+) -> std::result::Result<CgStep, argmin::core::Error> {
+    let n = g.len();
+    let mut step = CgStep {
+        z: vec![0.0; n],
+        hz: vec![0.0; n],
+        iterations: 0,
+        negative_curvature: false,
+        boundary: false,
+    };
+    let mut r = g.to_vec();
+    let mut d: Vec<f64> = g.iter().map(|v| -v).collect();
+    let mut rr = dot(&r, &r);
+    let mut hd = vec![0.0; n];
+    while step.iterations < max_iter && rr.sqrt() > tol {
+        hvp(&d, &mut hd)?;
+        axpy(&mut hd, mu, &d);
+        step.iterations += 1;
+        let dhd = dot(&d, &hd);
+        let boundary = |step: &mut CgStep, d: &[f64], hd: &[f64]| {
+            let tau = to_boundary(&step.z, d, radius);
+            axpy(&mut step.z, tau, d);
+            axpy(&mut step.hz, tau, hd);
+            step.boundary = true;
+        };
+        if !(dhd > 0.0) {
+            step.negative_curvature = true;
+            if radius.is_finite() {
+                boundary(&mut step, &d, &hd);
+            } else if step.iterations == 1 {
+                // No radius to go to: a gradient step scaled by the damping.
+                let s = 1.0 / mu.max(f64::MIN_POSITIVE);
+                axpy(&mut step.z, s, &d);
+                axpy(&mut step.hz, s, &hd);
+            }
+            return Ok(step);
+        }
+        let alpha = rr / dhd;
+        let mut z1 = step.z.clone();
+        axpy(&mut z1, alpha, &d);
+        if dot(&z1, &z1).sqrt() >= radius {
+            boundary(&mut step, &d, &hd);
+            return Ok(step);
+        }
+        step.z = z1;
+        axpy(&mut step.hz, alpha, &hd);
+        axpy(&mut r, alpha, &hd);
+        let rr1 = dot(&r, &r);
+        let beta = rr1 / rr;
+        rr = rr1;
+        d.iter_mut().zip(&r).for_each(|(di, ri)| *di = -ri + beta * *di);
+    }
+    Ok(step)
+}
+
+/// Trust-region Newton-CG (`newton-tr`); see the module docs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NewtonTr {
+    first_radius: f64,
+    max_cg: usize,
+    radius: f64,
+    max_radius: f64,
+    first_gradient: f64,
+}
+
+impl Default for NewtonTr {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The largest CG forcing term `eta_k` (N&W suggest 0.5). Measured on IV-C from K = 0
+/// (`newton-tr`, J at 30 s / 60 s): 0.5 gives 9.5483 after 300 iterations (29.5 s),
+/// 0.1 gives 9.5451 / 9.5375 and 0.01 gives 9.5462 / 9.5393: the loose default takes
+/// many one-product steps along the stiffest direction.
+pub const FORCING_CAP: f64 = 0.1;
+
+/// Rejected trial steps in one iteration before the solver gives up.
+pub const MAX_TRIALS: usize = 60;
+
+/// CG products per step at most, by default. IV-C (486 gains, Hessian eigenvalues
+/// about -800 to 5e10) is where the cap binds; see the issue note for the measurement.
+pub const MAX_CG: usize = 250;
+
+impl NewtonTr {
+    /// `Delta_0 = 0.1 max(1, |x_0|)`, at most [`MAX_CG`] products per step.
+    pub fn new() -> Self {
+        NewtonTr {
+            first_radius: 0.1,
+            max_cg: MAX_CG,
+            radius: 0.0,
+            max_radius: 0.0,
+            first_gradient: 1.0,
+        }
+    }
+
+    /// `Delta_0 = length max(1, |x_0|)`, finite and > 0.
+    pub fn with_first_radius(mut self, length: f64) -> Result<Self> {
+        if !(length.is_finite() && length > 0.0) {
+            return Err(Error::invalid(
+                "newton-tr",
+                "first_radius",
+                format!("expected a finite number > 0, found {length}"),
+            ));
+        }
+        self.first_radius = length;
+        Ok(self)
+    }
+
+    /// Products per CG solve at most, >= 1.
+    pub fn with_max_cg(mut self, products: usize) -> Result<Self> {
+        if products == 0 {
+            return Err(Error::invalid("newton-tr", "max_cg", "expected at least 1 product, found 0"));
+        }
+        self.max_cg = products;
+        Ok(self)
+    }
+}
+
+/// Cost and gradient at `x` through the problem (one evaluation, cached).
+fn evaluate<O>(problem: &mut Problem<O>, x: &[f64]) -> std::result::Result<(f64, Vec<f64>), argmin::core::Error>
+where
+    O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>>,
+{
+    let x = x.to_vec();
+    let c = problem.cost(&x)?;
+    let g = problem.gradient(&x)?;
+    Ok((c, g))
+}
+
+fn products<'a, O: HessianProducts>(
+    problem: &'a Problem<O>,
+    x: &'a [f64],
+    curvature: Curvature,
+) -> impl FnMut(&[f64], &mut [f64]) -> std::result::Result<(), argmin::core::Error> + 'a {
+    move |v, hv| match problem.problem.as_ref() {
+        Some(p) => p.product(x, v, hv, curvature),
+        None => Err(argmin::core::Error::msg("newton: problem taken")),
+    }
+}
+
+fn norm(v: &[f64]) -> f64 {
+    dot(v, v).sqrt()
+}
+
+/// The CG tolerance `min(cap, sqrt(|g| / |g_0|)) |g|`.
+fn forcing(g: f64, g0: f64, cap: f64) -> f64 {
+    (g / g0.max(f64::MIN_POSITIVE)).sqrt().min(cap) * g
+}
+
+impl<O> Solver<O, State> for NewtonTr
+where
+    O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>> + HessianProducts,
+{
+    fn name(&self) -> &str {
+        "Newton-CG trust region"
+    }
+
+    fn init(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
+        let (x, cost, grad) = super::start_point(problem, &mut state, "newton-tr")?;
+        self.radius = self.first_radius * norm(&x).max(1.0);
+        self.max_radius = 1e10 * self.radius;
+        self.first_gradient = norm(&grad);
+        Ok((state.param(x).cost(cost).gradient(grad), None))
+    }
+
+    fn next_iter(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
+        let (x, g) = super::current_point(&mut state, "newton-tr")?;
+        let cost = state.cost;
+        let gnorm = norm(&g);
+        let mut notes = Vec::new();
+        for trial in 0..MAX_TRIALS {
+            let step = {
+                let mut hvp = products(problem, &x, Curvature::Exact);
+                steihaug(
+                    &mut hvp,
+                    &g,
+                    0.0,
+                    self.radius,
+                    forcing(gnorm, self.first_gradient, FORCING_CAP),
+                    self.max_cg,
+                )?
+            };
+            let predicted = step.decrease(&g, 0.0);
+            let x1: Vec<f64> = x.iter().zip(&step.z).map(|(a, b)| a + b).collect();
+            let (c1, g1) = evaluate(problem, &x1)?;
+            let rho = if predicted > 0.0 {
+                (cost - c1) / predicted
+            } else {
+                f64::NEG_INFINITY
+            };
+            let zn = norm(&step.z);
+            if !(rho >= 0.25) {
+                self.radius = 0.25 * zn;
+            } else if rho > 0.75 && step.boundary {
+                self.radius = (2.0 * self.radius).min(self.max_radius);
+            }
+            if rho > 1e-4 && c1 < cost {
+                notes.push(format!(
+                    "cg {}{}{}",
+                    step.iterations,
+                    if step.negative_curvature { ", negative curvature" } else { "" },
+                    if trial > 0 { format!(", {trial} rejected") } else { String::new() }
+                ));
+                let kv = argmin::kv!("note" => notes.join("; "););
+                return Ok((state.param(x1).cost(c1).gradient(g1), Some(kv)));
+            }
+            if self.radius <= 1e-15 * norm(&x).max(1.0) {
+                break;
+            }
+        }
+        let why = format!("trust region collapsed to {:.3e} without an acceptable step", self.radius);
+        Ok((state.param(x).gradient(g).terminate_with(TerminationReason::SolverExit(why)), None))
+    }
+}
+
+/// Levenberg-Marquardt on the Gauss-Newton model (`gauss-newton`); see the module docs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GaussNewton {
+    max_cg: usize,
+    mu: f64,
+    nu: f64,
+    first_gradient: f64,
+}
+
+impl Default for GaussNewton {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl GaussNewton {
+    /// At most [`MAX_CG`] products per step.
+    pub fn new() -> Self {
+        GaussNewton {
+            max_cg: MAX_CG,
+            mu: 0.0,
+            nu: 2.0,
+            first_gradient: 1.0,
+        }
+    }
+
+    /// Products per CG solve at most, >= 1.
+    pub fn with_max_cg(mut self, products: usize) -> Result<Self> {
+        if products == 0 {
+            return Err(Error::invalid("gauss-newton", "max_cg", "expected at least 1 product, found 0"));
+        }
+        self.max_cg = products;
+        Ok(self)
+    }
+}
+
+impl<O> Solver<O, State> for GaussNewton
+where
+    O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>> + HessianProducts,
+{
+    fn name(&self) -> &str {
+        "Levenberg-Marquardt (Gauss-Newton)"
+    }
+
+    fn init(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
+        let (x, cost, grad) = super::start_point(problem, &mut state, "gauss-newton")?;
+        let mut gg = vec![0.0; grad.len()];
+        products(problem, &x, Curvature::GaussNewton)(&grad, &mut gg)?;
+        let curvature = dot(&grad, &gg) / dot(&grad, &grad).max(f64::MIN_POSITIVE);
+        self.mu = 1e-3 * curvature.max(f64::MIN_POSITIVE);
+        self.nu = 2.0;
+        self.first_gradient = norm(&grad);
+        Ok((state.param(x).cost(cost).gradient(grad), None))
+    }
+
+    fn next_iter(&mut self, problem: &mut Problem<O>, mut state: State) -> std::result::Result<(State, Option<KV>), argmin::core::Error> {
+        let (x, g) = super::current_point(&mut state, "gauss-newton")?;
+        let cost = state.cost;
+        let gnorm = norm(&g);
+        for trial in 0..MAX_TRIALS {
+            let step = {
+                let mut hvp = products(problem, &x, Curvature::GaussNewton);
+                steihaug(
+                    &mut hvp,
+                    &g,
+                    self.mu,
+                    f64::INFINITY,
+                    forcing(gnorm, self.first_gradient, FORCING_CAP),
+                    self.max_cg,
+                )?
+            };
+            let predicted = step.decrease(&g, self.mu);
+            let x1: Vec<f64> = x.iter().zip(&step.z).map(|(a, b)| a + b).collect();
+            let (c1, g1) = evaluate(problem, &x1)?;
+            let rho = if predicted > 0.0 {
+                (cost - c1) / predicted
+            } else {
+                f64::NEG_INFINITY
+            };
+            if rho > 0.0 && c1 < cost {
+                self.mu *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
+                self.nu = 2.0;
+                let note = format!(
+                    "cg {}, mu {:.3e}{}",
+                    step.iterations,
+                    self.mu,
+                    if trial > 0 { format!(", {trial} rejected") } else { String::new() }
+                );
+                let kv = argmin::kv!("note" => note;);
+                return Ok((state.param(x1).cost(c1).gradient(g1), Some(kv)));
+            }
+            self.mu *= self.nu;
+            self.nu *= 2.0;
+            if !self.mu.is_finite() {
+                break;
+            }
+        }
+        let why = format!("damping grew to {:.3e} without an acceptable step", self.mu);
+        Ok((state.param(x).gradient(g).terminate_with(TerminationReason::SolverExit(why)), None))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// On a convex quadratic with a large radius, Steihaug CG is plain CG: it solves
+    /// `H z = -g` in at most n products; on an indefinite one it goes to the boundary.
+    #[test]
+    fn steihaug_solves_convex_models_and_leaves_along_negative_curvature() {
+        let n = 6;
+        let h = |d: &[f64], hd: &mut [f64], shift: f64| {
+            for i in 0..n {
+                hd[i] = (1.0 + i as f64 - shift) * d[i] + 0.1 * d[(i + 1) % n] + 0.1 * d[(i + n - 1) % n];
+            }
+        };
+        let g: Vec<f64> = (0..n).map(|i| 1.0 - 0.3 * i as f64).collect();
+        let mut hv = |d: &[f64], hd: &mut [f64]| {
+            h(d, hd, 0.0);
+            Ok(())
+        };
+        let s = steihaug(&mut hv, &g, 0.0, 1e6, 1e-12, 50).unwrap();
+        let mut hz = vec![0.0; n];
+        h(&s.z, &mut hz, 0.0);
+        assert!(hz.iter().zip(&g).all(|(a, b)| (a + b).abs() < 1e-10), "{hz:?}");
+        assert!(s.iterations <= n && !s.boundary && !s.negative_curvature);
+        assert!(hz.iter().zip(&s.hz).all(|(a, b)| (a - b).abs() < 1e-10));
+        let mut indefinite = |d: &[f64], hd: &mut [f64]| {
+            h(d, hd, 3.5);
+            Ok(())
+        };
+        let s = steihaug(&mut indefinite, &g, 0.0, 0.7, 1e-12, 50).unwrap();
+        assert!(s.boundary && (norm(&s.z) - 0.7).abs() < 1e-12, "{s:?}");
+        assert!(s.decrease(&g, 0.0) > 0.0);
+    }
+
+    #[test]
+    fn builders_reject_bad_values() {
+        assert!(NewtonTr::new().with_first_radius(0.0).is_err());
+        assert!(NewtonTr::new().with_max_cg(0).is_err());
+        assert!(GaussNewton::new().with_max_cg(0).is_err());
+    }
+}

@@ -1,0 +1,274 @@
+//! What a design is: a certificate of stationarity and curvature for a gain.
+//!
+//! For the free entries `p` of a gain it reports the gradient norm (absolute, and
+//! relative to a reference such as the first iterate's), the *flat* entries (those
+//! acting on outputs that no start excites: `J` does not depend on them at all, so
+//! their rows and columns of the Hessian are exactly zero), and the extreme eigenvalues
+//! of the Hessian on the other entries, from Hessian-vector products:
+//!
+//! - exact, when the non-flat dimension is at most [`DENSE_LIMIT`]: the Hessian is
+//!   formed column by column (`H e_i`), symmetrised and decomposed (nalgebra's
+//!   symmetric eigensolver);
+//! - otherwise by Lanczos with full reorthogonalisation over [`LANCZOS_STEPS`] steps
+//!   from a fixed start vector: the extreme Ritz values, which bracket the spectrum from
+//!   inside (so `lambda_min` may be an overestimate: a `local minimum` verdict there is
+//!   "no negative curvature found").
+//!
+//! The verdict:
+//! - `not stationary`: relative gradient above `gradient_tolerance` (default 1e-6);
+//! - `saddle`: stationary, but `lambda_min < -CURVATURE_TOLERANCE max|lambda|` (the
+//!   design can be improved along the eigenvector);
+//! - `local minimum`: stationary and `lambda_min >= -CURVATURE_TOLERANCE max|lambda|`
+//!   on the non-flat subspace.
+
+use crate::cost::Curvature;
+use crate::error::{Error, Result};
+use crate::linalg::ColMat;
+use crate::objective::{FeedbackGain, Objective};
+use crate::problem::Problem;
+
+/// Non-flat dimension up to which the Hessian is formed and decomposed exactly
+/// (Table I: 486 entries, about 1000 evaluations' worth of products).
+pub const DENSE_LIMIT: usize = 600;
+
+/// Lanczos steps above [`DENSE_LIMIT`].
+pub const LANCZOS_STEPS: usize = 60;
+
+/// Eigenvalues above `-CURVATURE_TOLERANCE max|lambda|` count as non-negative (the
+/// round-off of Hessian-vector products is about 1e-12 relative).
+pub const CURVATURE_TOLERANCE: f64 = 1e-9;
+
+/// How the eigenvalues were found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Eigen {
+    Dense,
+    Lanczos,
+}
+
+/// A design's certificate.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Certificate {
+    pub cost: f64,
+    pub gradient_norm: f64,
+    /// `|g| / reference`, the reference being the first iterate's gradient norm when
+    /// known, else `|J| / max(1, |p|)` (the gradient of a cost that halves over a unit
+    /// relative change of the gain).
+    pub relative_gradient: f64,
+    /// Free entries of the gain.
+    pub free: usize,
+    /// Free entries on which J does not depend at all.
+    pub flat: usize,
+    pub lambda_min: f64,
+    pub lambda_max: f64,
+    /// Negative eigenvalues below the tolerance (exact path only).
+    pub negative: Option<usize>,
+    pub eigen: Eigen,
+    /// Hessian-vector products used.
+    pub products: usize,
+    pub verdict: Verdict,
+}
+
+/// See the module docs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum Verdict {
+    #[serde(rename = "local minimum")]
+    LocalMinimum,
+    #[serde(rename = "saddle")]
+    Saddle,
+    #[serde(rename = "not stationary")]
+    NotStationary,
+}
+
+impl Verdict {
+    pub fn name(self) -> &'static str {
+        match self {
+            Verdict::LocalMinimum => "local minimum",
+            Verdict::Saddle => "saddle",
+            Verdict::NotStationary => "not stationary",
+        }
+    }
+}
+
+impl std::fmt::Display for Verdict {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The free entries (indices into the parameter vector) of `fb` that act on an output
+/// no start excites under `gain`: column j of K multiplies `y_j = C_j e`, which stays
+/// zero when `C_j` vanishes on every excited state; changing such an entry couples
+/// only unexcited states, so the excited set, and J, do not change.
+pub fn flat_entries(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec<bool> {
+    let excited = problem.excited_states(gain);
+    let nu = problem.nu();
+    let acts = |j: usize| match fb.output() {
+        None => excited.contains(&j),
+        Some(c) => excited.iter().any(|&l| c.get(j, l) != 0.0),
+    };
+    fb.free_entries().iter().map(|&idx| !acts(idx / nu)).collect()
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// The certificate of the gain `gain` (`nu x ny`) for the objective `fb` of `problem`;
+/// `first_gradient` is the reference gradient norm (e.g. the run's first), and
+/// `gradient_tolerance` the bound on the relative gradient of a stationary point.
+pub fn certify(
+    problem: &Problem,
+    fb: &FeedbackGain,
+    gain: &ColMat,
+    first_gradient: Option<f64>,
+    gradient_tolerance: f64,
+) -> Result<Certificate> {
+    if !(gradient_tolerance.is_finite() && gradient_tolerance > 0.0) {
+        return Err(Error::invalid(
+            "certify",
+            "gradient_tolerance",
+            format!("expected a finite number > 0, found {gradient_tolerance}"),
+        ));
+    }
+    let p = fb.params(gain);
+    let n = p.len();
+    let mut g = vec![0.0; n];
+    let cost = fb.cost_and_gradient(&p, &mut g);
+    if !cost.is_finite() {
+        return Err(Error::Solver(
+            "the closed loop diverges at this gain: J is infinite, nothing to certify".into(),
+        ));
+    }
+    let gradient_norm = dot(&g, &g).sqrt();
+    let reference = match first_gradient {
+        Some(r) if r > 0.0 => r,
+        _ => cost.abs() / dot(&p, &p).sqrt().max(1.0),
+    };
+    let flat = flat_entries(problem, fb, gain);
+    let live: Vec<usize> = (0..n).filter(|&i| !flat[i]).collect();
+    let m = live.len();
+    let mut products = 0;
+    let mut hv_full = vec![0.0; n];
+    let mut apply = |v: &[f64], out: &mut [f64]| -> Result<()> {
+        let mut full = vec![0.0; n];
+        for (&i, &vi) in live.iter().zip(v) {
+            full[i] = vi;
+        }
+        fb.hessian_product(&p, &full, &mut hv_full, Curvature::Exact)?;
+        products += 1;
+        for (o, &i) in out.iter_mut().zip(&live) {
+            *o = hv_full[i];
+        }
+        Ok(())
+    };
+    let (lambda_min, lambda_max, negative, eigen) = if m == 0 {
+        (0.0, 0.0, Some(0), Eigen::Dense)
+    } else if m <= DENSE_LIMIT {
+        let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
+        let mut e = vec![0.0; m];
+        let mut col = vec![0.0; m];
+        for j in 0..m {
+            e[j] = 1.0;
+            apply(&e, &mut col)?;
+            e[j] = 0.0;
+            h.column_mut(j).copy_from_slice(&col);
+        }
+        let h = (&h + h.transpose()) * 0.5;
+        let ev = h.symmetric_eigenvalues();
+        let (lo, hi) = ev
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let size = lo.abs().max(hi.abs());
+        let neg = ev.iter().filter(|&&v| v < -CURVATURE_TOLERANCE * size).count();
+        (lo, hi, Some(neg), Eigen::Dense)
+    } else {
+        let (lo, hi) = lanczos(&mut apply, m, LANCZOS_STEPS.min(m))?;
+        (lo, hi, None, Eigen::Lanczos)
+    };
+    let relative_gradient = gradient_norm / reference;
+    let size = lambda_min.abs().max(lambda_max.abs());
+    let verdict = if relative_gradient > gradient_tolerance {
+        Verdict::NotStationary
+    } else if lambda_min < -CURVATURE_TOLERANCE * size {
+        Verdict::Saddle
+    } else {
+        Verdict::LocalMinimum
+    };
+    Ok(Certificate {
+        cost,
+        gradient_norm,
+        relative_gradient,
+        free: n,
+        flat: n - m,
+        lambda_min,
+        lambda_max,
+        negative,
+        eigen,
+        products,
+        verdict,
+    })
+}
+
+/// Extreme Ritz values of `k` Lanczos steps with full reorthogonalisation, from the
+/// start vector `(1, -1/2, 1/3, ...)` normalised (fixed, so the result is deterministic).
+fn lanczos(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize, k: usize) -> Result<(f64, f64)> {
+    let mut q: Vec<Vec<f64>> = Vec::with_capacity(k);
+    let mut v: Vec<f64> = (0..m)
+        .map(|i| if i % 2 == 0 { 1.0 } else { -0.5 } / (1.0 + i as f64).sqrt())
+        .collect();
+    let s = dot(&v, &v).sqrt();
+    v.iter_mut().for_each(|x| *x /= s);
+    let (mut alpha, mut beta) = (Vec::new(), Vec::new());
+    let mut w = vec![0.0; m];
+    for _ in 0..k {
+        apply(&v, &mut w)?;
+        let a = dot(&v, &w);
+        alpha.push(a);
+        q.push(v.clone());
+        // Full reorthogonalisation against every basis vector (twice is enough).
+        for _ in 0..2 {
+            for qi in &q {
+                let c = dot(qi, &w);
+                w.iter_mut().zip(qi).for_each(|(x, y)| *x -= c * y);
+            }
+        }
+        let b = dot(&w, &w).sqrt();
+        if b <= 1e-14 * a.abs().max(f64::MIN_POSITIVE) {
+            break;
+        }
+        beta.push(b);
+        v = w.iter().map(|x| x / b).collect();
+    }
+    let j = alpha.len();
+    let t = nalgebra::DMatrix::from_fn(j, j, |r, c| {
+        if r == c {
+            alpha[r]
+        } else if r + 1 == c || c + 1 == r {
+            beta[r.min(c)]
+        } else {
+            0.0
+        }
+    });
+    let ev = t.symmetric_eigenvalues();
+    Ok(ev
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x))))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Lanczos finds the extreme eigenvalues of a diagonal operator.
+    #[test]
+    fn lanczos_brackets_the_spectrum() {
+        let d: Vec<f64> = (0..200).map(|i| -3.0 + 0.05 * i as f64).collect();
+        let mut apply = |v: &[f64], out: &mut [f64]| {
+            out.iter_mut().zip(v.iter().zip(&d)).for_each(|(o, (a, b))| *o = a * b);
+            Ok(())
+        };
+        let (lo, hi) = lanczos(&mut apply, 200, 60).unwrap();
+        assert!((lo + 3.0).abs() < 1e-6 && (hi - 6.95).abs() < 1e-6, "{lo} {hi}");
+    }
+}

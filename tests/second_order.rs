@@ -1,0 +1,125 @@
+//! The second-order methods and the certificate on small plants: Newton-CG reaches a
+//! point the certificate calls a local minimum, flat entries are found and really are
+//! flat, the Gauss-Newton method decreases the cost, and `trajbench certify` reports.
+
+use std::path::Path;
+use trajbench::linalg::ColMat;
+use trajbench::objective::Objective;
+use trajbench::problem::Problem;
+use trajbench::solvers::{minimize, Method, Settings, StopRule};
+use trajbench::studies::certificate::{certify, Verdict};
+
+/// Two decoupled subsystems (states 0-1 and 2-3, inputs 0 and 1); the start excites
+/// only the first, so under K = 0 the gain columns 2 and 3 act on states that stay 0.
+const SPLIT: &str =
+    "name = \"split\"\n[plant]\na = [[0.0, 1.0, 0.0, 0.0], [-2.0, -0.3, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, -1.0, -0.5]]\n\
+b = [[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 1.0]]\n[[starts]]\nkind = \"states\"\nstates = [[1.0, -0.5, 0.0, 0.0]]\n\
+[cost]\nstate = [1.0, 2.0, 0.5, 1.5]\ninput = [0.7, 1.3]\n[time]\nhorizon = 3.0\nstep = 0.01\n";
+
+fn tight() -> Settings {
+    Settings::new(StopRule::Rel, 1e-300)
+        .unwrap()
+        .with_gradient_tolerance(1e-11)
+        .unwrap()
+        .with_max_iter(500)
+        .unwrap()
+}
+
+#[test]
+fn newton_tr_reaches_a_certified_local_minimum_and_flat_entries_are_flat() {
+    let s = Problem::from_toml(SPLIT, "split", Path::new(".")).unwrap();
+    let fb = s.dense_feedback(None).unwrap();
+    let x0 = vec![0.0; fb.dim()];
+    let newton = minimize(&fb, Method::NewtonTr, x0.clone(), &tight(), &mut |_| {}).unwrap();
+    assert!(newton.hessian_products > 0, "{newton:?}");
+    let bfgs = minimize(&fb, Method::Bfgs, x0, &tight(), &mut |_| {}).unwrap();
+    assert!(
+        (newton.cost - bfgs.cost).abs() <= 1e-9 * bfgs.cost,
+        "newton-tr {} vs bfgs {}",
+        newton.cost,
+        bfgs.cost
+    );
+    assert!(
+        newton.iterations < bfgs.iterations,
+        "newton {} vs bfgs {} iterations",
+        newton.iterations,
+        bfgs.iterations
+    );
+    let gain = fb.gain(&newton.params);
+    let first = newton.log[0].gradient_norm;
+    let c = certify(&s, &fb, &gain, Some(first), 1e-8).unwrap();
+    assert_eq!(c.verdict, Verdict::LocalMinimum, "{c:?}");
+    assert!(c.relative_gradient <= 1e-8 && c.lambda_min > 0.0, "{c:?}");
+    // Columns 2 and 3 of K (inputs x states 2, 3): 4 flat entries, and J ignores them.
+    assert_eq!((c.free, c.flat), (8, 4), "{c:?}");
+    let mut moved = gain.clone();
+    for j in 2..4 {
+        for i in 0..2 {
+            moved.set(i, j, moved.get(i, j) + 0.37 * (1 + i + j) as f64);
+        }
+    }
+    assert_eq!(fb.cost(&fb.params(&moved)), fb.cost(&fb.params(&gain)), "a flat entry changed J");
+    // Away from the minimum the verdict is "not stationary".
+    let c = certify(&s, &fb, &ColMat::zeros(2, 4), None, 1e-8).unwrap();
+    assert_eq!(c.verdict, Verdict::NotStationary, "{c:?}");
+}
+
+#[test]
+fn gauss_newton_and_newton_tr_decrease_the_paper_cost() {
+    let s = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-fig1.toml")).unwrap();
+    let fb = s.feedback(None).unwrap();
+    let x0 = fb.params(&s.initial_gain().unwrap());
+    let settings = Settings::new(StopRule::Rel, 1e-12).unwrap().with_max_iter(4).unwrap();
+    let j0 = fb.cost(&x0);
+    for m in [Method::GaussNewton, Method::NewtonTr] {
+        let out = minimize(&fb, m, x0.clone(), &settings, &mut |_| {}).unwrap();
+        assert!(out.cost < j0, "{m}: {} from {j0}", out.cost);
+        // Every accepted iterate lowers the cost.
+        assert!(out.log.windows(2).all(|w| w[1].cost < w[0].cost), "{m}: the cost rose");
+    }
+}
+
+#[test]
+fn certify_command_reports_and_refuses_what_it_cannot_do() {
+    let dir = std::env::temp_dir().join(format!("trajbench-certify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("p.toml"), SPLIT).unwrap();
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_trajbench"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let p = dir.join("p.toml");
+    let out = run(&["certify", p.to_str().unwrap(), "--format", "json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["verdict"], "not stationary");
+    assert_eq!(v["flat"], 4);
+    assert_eq!(v["eigen"], "dense");
+    std::fs::write(
+        dir.join("inf.toml"),
+        SPLIT.replace("horizon = 3.0\nstep = 0.01", "horizon = \"infinite\""),
+    )
+    .unwrap();
+    let out = run(&["certify", dir.join("inf.toml").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        err.trim().lines().count() == 1 && err.contains("time.horizon") && err.contains("finite"),
+        "{err}"
+    );
+    let out = run(&[
+        "synthesize",
+        p.to_str().unwrap(),
+        "--method",
+        "newton-tr",
+        "--certify",
+        "--out",
+        dir.join("run").to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap()).unwrap();
+    assert!(summary["certificate"]["verdict"].is_string(), "{summary}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
