@@ -561,6 +561,17 @@ fn hessian_vector_products_match_central_differences_of_the_gradient() {
         let k: Vec<f64> = (0..fb.dim()).map(|_| 0.1 * rng.next()).collect();
         let v: Vec<f64> = (0..fb.dim()).map(|_| rng.next()).collect();
         check_hessian(&fb, &k, &v, &format!("random{seed} ({})", p.describe()));
+        // Without the cache of base passes (start by start) the product is the same.
+        let uncached = p.dense_feedback(None).unwrap().with_hessian_cache_limit(0.0);
+        let (mut a, mut b) = (vec![0.0; k.len()], vec![0.0; k.len()]);
+        fb.hessian_product(&k, &v, &mut a, trajbench::objective::Curvature::Exact).unwrap();
+        uncached
+            .hessian_product(&k, &v, &mut b, trajbench::objective::Curvature::Exact)
+            .unwrap();
+        assert!(
+            a.iter().zip(&b).all(|(x, y)| (x - y).abs() <= 1e-12 * x.abs().max(1e-300)),
+            "random{seed}: cached vs start by start"
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
     for (file, start) in [

@@ -35,6 +35,18 @@ pub struct FeedbackGain {
     pool: Mutex<Vec<Buffers>>,
     /// The base passes of the last gain whose Hessian products were asked for.
     hessian_cache: Mutex<Option<HessianCache>>,
+    /// Bytes the cache may take (default [`HESSIAN_CACHE_BYTES`]).
+    hessian_cache_limit: f64,
+}
+
+/// Largest memory the cached base passes of Hessian products may take; past it each
+/// product redoes them start by start (one workspace).
+pub const HESSIAN_CACHE_BYTES: f64 = (1u64 << 30) as f64;
+
+fn diverged(step: usize) -> Error {
+    Error::Solver(format!(
+        "the closed loop diverges at this gain (step {step}): J is infinite and has no Hessian"
+    ))
 }
 
 /// Rollout and adjoint of every start at one state gain (see
@@ -122,6 +134,7 @@ impl FeedbackGain {
             lq: None,
             pool: Mutex::new(Vec::new()),
             hessian_cache: Mutex::new(None),
+            hessian_cache_limit: HESSIAN_CACHE_BYTES,
         })
     }
 
@@ -129,6 +142,13 @@ impl FeedbackGain {
     /// only for a rollout whose cost is exactly the LQ cost of `lq`.
     pub fn with_lq(mut self, lq: LqHorizon) -> Self {
         self.lq = Some(lq);
+        self
+    }
+
+    /// The same objective with at most `bytes` of cached base passes for Hessian
+    /// products (0: never cache, every product redoes its base passes).
+    pub fn with_hessian_cache_limit(mut self, bytes: f64) -> Self {
+        self.hessian_cache_limit = bytes;
         self
     }
 
@@ -324,6 +344,27 @@ impl FeedbackGain {
         let dks = self.state_gain(direction);
         let (nu, nx) = (self.rollout.nu(), self.rollout.nx());
         let mut hs = ColMat::zeros(nu, nx);
+        let w = 1.0 / self.starts.len() as f64;
+        let m = (self.rollout.steps + 1) as f64;
+        let cache_bytes = 8.0 * self.starts.len() as f64 * m * (3 * nx + 3 * nu) as f64;
+        if cache_bytes > self.hessian_cache_limit {
+            // Too many starts to keep every base pass: redo each start's per product.
+            let mut ws = self.rollout.workspace();
+            let mut tangent = self.rollout.tangent_workspace();
+            let mut gs = ColMat::zeros(nu, nx);
+            let mut total = 0.0;
+            self.rollout.load_gain(&ks, &mut ws);
+            for x0 in &self.starts {
+                let ev = self.rollout.run(&ks, x0, &mut ws, Some((&mut gs, w)));
+                if let Some(step) = ev.diverged_at {
+                    return Err(diverged(step));
+                }
+                total += w * ev.total;
+                self.rollout.hessian_product(&ks, &dks, &ws, &mut tangent, curvature, &mut hs, w);
+            }
+            self.add_output_product(&hs, out);
+            return Ok(total);
+        }
         let mut guard = self
             .hessian_cache
             .lock()
@@ -333,18 +374,22 @@ impl FeedbackGain {
             *guard = Some(self.base_passes(&ks, guard.take())?);
         }
         let cache = guard.as_mut().expect("just filled");
-        let w = 1.0 / self.starts.len() as f64;
         let (bases, tangent) = (&cache.bases, &mut cache.tangent);
         for ws in bases {
             self.rollout.hessian_product(&ks, &dks, ws, tangent, curvature, &mut hs, w);
         }
         let total = cache.total;
         drop(guard);
+        self.add_output_product(&hs, out);
+        Ok(total)
+    }
+
+    /// `out += H_s C'` (or `H_s` for state feedback).
+    fn add_output_product(&self, hs: &ColMat, out: &mut ColMat) {
         match &self.output {
             None => out.data.iter_mut().zip(&hs.data).for_each(|(o, h)| *o += h),
             Some(c) => crate::linalg::gemm(out.view_mut(), true, hs.view(), c.view().transpose(), 1.0),
         }
-        Ok(total)
     }
 
     /// The base passes (rollout and adjoint, dense path) of every start at the state
@@ -364,9 +409,7 @@ impl FeedbackGain {
             self.rollout.load_gain(ks, ws);
             let ev = self.rollout.run(ks, x0, ws, Some((&mut gs, w)));
             if let Some(step) = ev.diverged_at {
-                return Err(Error::Solver(format!(
-                    "the closed loop diverges at this gain (step {step}): J is infinite and has no Hessian"
-                )));
+                return Err(diverged(step));
             }
             total += w * ev.total;
         }
