@@ -6,7 +6,6 @@ use crate::error::{Error, Result};
 use crate::problem::{gain_file, Problem};
 use crate::report::{benchmark_csv, benchmark_report, read_benchmark_csv, record_line, BenchmarkRecord};
 use crate::studies::{benchmark_all, BenchmarkSettings};
-use crate::synthesis::SweepPlan;
 use clap::Args;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -100,12 +99,7 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
         records.dedup_by(|x, y| x.name == y.name);
         return write_report(&a.out, &records, &b);
     }
-    let shard = a
-        .shard
-        .as_deref()
-        .map(SweepPlan::parse_shard)
-        .transpose()
-        .map_err(|m| Error::invalid("command line", "--shard", m))?;
+    let shard = super::parse_shard(a.shard.as_deref())?;
     let csv_path = a.out.join("benchmark.csv");
     let kept = if a.resume { read_csv(&csv_path)? } else { Vec::new() };
     let files: Vec<PathBuf> = problem_files(&a.inputs)?

@@ -79,6 +79,13 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// `--shard I/N` (0-based I), when given.
+pub(crate) fn parse_shard(arg: Option<&str>) -> crate::error::Result<Option<(usize, usize)>> {
+    arg.map(crate::synthesis::SweepPlan::parse_shard)
+        .transpose()
+        .map_err(|m| crate::error::Error::invalid("command line", "--shard", m))
+}
+
 /// A number for humans: shortest round-trip form, exponent for extremes.
 pub(crate) fn num(x: f64) -> String {
     if x.is_infinite() {

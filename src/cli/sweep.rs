@@ -138,12 +138,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
     let s = Problem::load(&a.problem)?;
     let methods = parse_methods(&a.methods)?;
     let st = settings(&s, &a.stop, None, None)?;
-    let shard = a
-        .shard
-        .as_deref()
-        .map(SweepPlan::parse_shard)
-        .transpose()
-        .map_err(|m| Error::invalid("command line", "--shard", m))?;
+    let shard = super::parse_shard(a.shard.as_deref())?;
     let baselines = load_baselines(&a.baselines);
     let out = a
         .out

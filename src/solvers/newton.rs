@@ -206,15 +206,28 @@ impl NewtonTr {
     }
 }
 
-/// Cost and gradient at `x` through the problem (one evaluation, cached).
-fn evaluate<O>(problem: &mut Problem<O>, x: &[f64]) -> std::result::Result<(f64, Vec<f64>), argmin::core::Error>
+/// The trial point `x + z` with its cost and gradient (one evaluation, cached) and
+/// `rho = (J(x) - J(x + z)) / predicted` (`-inf` when the model predicts no decrease).
+#[allow(clippy::type_complexity)]
+fn try_step<O>(
+    problem: &mut Problem<O>,
+    x: &[f64],
+    cost: f64,
+    z: &[f64],
+    predicted: f64,
+) -> std::result::Result<(Vec<f64>, f64, Vec<f64>, f64), argmin::core::Error>
 where
     O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>>,
 {
-    let x = x.to_vec();
-    let c = problem.cost(&x)?;
-    let g = problem.gradient(&x)?;
-    Ok((c, g))
+    let x1: Vec<f64> = x.iter().zip(z).map(|(a, b)| a + b).collect();
+    let c1 = problem.cost(&x1)?;
+    let g1 = problem.gradient(&x1)?;
+    let rho = if predicted > 0.0 {
+        (cost - c1) / predicted
+    } else {
+        f64::NEG_INFINITY
+    };
+    Ok((x1, c1, g1, rho))
 }
 
 fn products<'a, O: HessianProducts>(
@@ -270,14 +283,7 @@ where
                     self.max_cg,
                 )?
             };
-            let predicted = step.decrease(&g, 0.0);
-            let x1: Vec<f64> = x.iter().zip(&step.z).map(|(a, b)| a + b).collect();
-            let (c1, g1) = evaluate(problem, &x1)?;
-            let rho = if predicted > 0.0 {
-                (cost - c1) / predicted
-            } else {
-                f64::NEG_INFINITY
-            };
+            let (x1, c1, g1, rho) = try_step(problem, &x, cost, &step.z, step.decrease(&g, 0.0))?;
             let zn = norm(&step.z);
             if !(rho >= 0.25) {
                 self.radius = 0.25 * zn;
@@ -374,14 +380,7 @@ where
                     self.max_cg,
                 )?
             };
-            let predicted = step.decrease(&g, self.mu);
-            let x1: Vec<f64> = x.iter().zip(&step.z).map(|(a, b)| a + b).collect();
-            let (c1, g1) = evaluate(problem, &x1)?;
-            let rho = if predicted > 0.0 {
-                (cost - c1) / predicted
-            } else {
-                f64::NEG_INFINITY
-            };
+            let (x1, c1, g1, rho) = try_step(problem, &x, cost, &step.z, step.decrease(&g, self.mu))?;
             if rho > 0.0 && c1 < cost {
                 self.mu *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
                 self.nu = 2.0;

@@ -173,11 +173,12 @@ fn design_infinite(
     } else {
         (None, k0)
     };
-    if ih.evaluate(&k1, None)?.unstable() {
+    let e1 = ih.evaluate(&k1, None)?;
+    if e1.unstable() {
         // No stabilising gain: the finite-horizon design is the result, J_inf says why.
         let outcome = warmup.ok_or_else(|| crate::Error::Solver("no finite-horizon phase ran".into()))?;
         let mut d = finish(scenario, objective, method, starts, outcome, k1)?;
-        d.infinite = Some(ih.evaluate(&d.gain, None)?);
+        d.infinite = Some(e1);
         return Ok(d);
     }
     let outcome = minimize(&ih, method, ih.params(&k1), settings, &mut |r| sink(&tagged(r)))?;
