@@ -37,6 +37,7 @@ use argmin::solver::quasinewton::LBFGS;
 use monitor::Monitor;
 use nalgebra::DVector;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 /// Why a run stopped.
@@ -124,17 +125,46 @@ pub struct Outcome {
     pub log: Vec<Record>,
 }
 
-static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+/// A run's stop request: set it (from another thread, a Ctrl-C handler or a
+/// per-iteration callback) and the runs that watch it end after their current
+/// iteration with [`Termination::Interrupted`], keeping their log. Clones share one
+/// flag. [`Settings`] carry the token their runs watch; by default that is the
+/// process's token ([`StopToken::process`]), which [`request_stop`] sets.
+#[derive(Clone, Debug, Default)]
+pub struct StopToken(Arc<AtomicBool>);
 
-/// Asks every running minimisation to stop after its current iteration (what a Ctrl-C
-/// handler calls). The runs end with [`Termination::Interrupted`] and keep their log.
+impl StopToken {
+    /// A fresh token of its own (not set).
+    pub fn new() -> Self {
+        StopToken::default()
+    }
+
+    /// The process's token: what the command line's Ctrl-C handler sets.
+    pub fn process() -> Self {
+        static PROCESS: OnceLock<StopToken> = OnceLock::new();
+        PROCESS.get_or_init(StopToken::new).clone()
+    }
+
+    /// Asks the runs watching this token to stop.
+    pub fn request(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    /// True once [`StopToken::request`] was called on this token or a clone.
+    pub fn requested(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// Asks every run that watches the process's token (the default) to stop after its
+/// current iteration (what the Ctrl-C handler calls).
 pub fn request_stop() {
-    INTERRUPTED.store(true, Ordering::SeqCst);
+    StopToken::process().request();
 }
 
 /// True once [`request_stop`] was called.
 pub fn stop_requested() -> bool {
-    INTERRUPTED.load(Ordering::SeqCst)
+    StopToken::process().requested()
 }
 
 type State<P = Vec<f64>> = IterState<P, P, (), (), (), f64>;

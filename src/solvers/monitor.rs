@@ -2,7 +2,7 @@
 //! counts and recovery from argmin's non-descent failures.
 
 use super::adapter::{Counted, Evaluations, Params, DIVERGED_COST};
-use super::{stop_requested, Method, Outcome, Record, Settings, Termination};
+use super::{Method, Outcome, Record, Settings, Termination};
 use crate::objective::Objective;
 use argmin::core::IterState;
 use argmin::core::{Error, Problem, Solver, State as _, TerminationReason, TerminationStatus, KV};
@@ -77,7 +77,7 @@ impl<'a, S> Monitor<'a, S> {
 
     /// Sets `self.stop` from the tests that do not need the previous cost.
     fn check_gradient(&mut self) {
-        if stop_requested() {
+        if self.settings.stop.requested() {
             self.stop = Some(Termination::Interrupted);
         } else if norm(&self.grad) <= self.settings.gradient_tolerance {
             self.stop = Some(Termination::GradientNorm);

@@ -144,6 +144,8 @@ pub struct Settings {
     pub bfgs: Bfgs,
     pub newton_tr: NewtonTr,
     pub gauss_newton: GaussNewton,
+    /// The stop request the runs watch (default: the process's, set by Ctrl-C).
+    pub stop: super::StopToken,
 }
 
 impl Settings {
@@ -163,6 +165,7 @@ impl Settings {
             bfgs: Bfgs::new(),
             newton_tr: NewtonTr::new(),
             gauss_newton: GaussNewton::new(),
+            stop: super::StopToken::process(),
         }
         .with_tolerance(tolerance)
     }
@@ -213,6 +216,12 @@ impl Settings {
         }
         self.time_limit = Some(seconds);
         Ok(self)
+    }
+
+    /// Runs with these settings watch `token` instead of the process's stop request.
+    pub fn with_stop(mut self, token: super::StopToken) -> Self {
+        self.stop = token;
+        self
     }
 
     /// L-BFGS memory, >= 1.

@@ -347,3 +347,27 @@ fn the_argmin_adapter_gives_the_masked_core_gradient() {
     let c = gradient_check(&fb, &p, None, 1e-5);
     assert!(c.normwise < 1e-6 && c.entrywise < 1e-6, "{c:?}");
 }
+
+#[test]
+fn a_runs_stop_token_stops_that_run_only() {
+    // Set from the per-iteration sink after iteration 3: the run ends there, keeps its
+    // log, and the process's token (what other runs watch) stays unset.
+    let q = Quadratic::new(40, f64::INFINITY);
+    for m in Method::EVERY {
+        let token = StopToken::new();
+        let s = tight().with_stop(token.clone());
+        let out = minimize(&q, m, vec![2.0; 40], &s, &mut |r| {
+            if r.iteration == 3 {
+                token.request();
+            }
+        })
+        .unwrap();
+        assert_eq!(out.termination, Termination::Interrupted, "{m}");
+        assert_eq!(out.iterations, 3, "{m}");
+        assert_eq!(out.log.len(), 4, "{m}");
+        assert!(!crate::solvers::stop_requested(), "{m}: the process token was set");
+        // The same settings without the token run to convergence.
+        let free = minimize(&q, m, vec![2.0; 40], &tight(), &mut |_| {}).unwrap();
+        assert_eq!(free.termination, Termination::GradientNorm, "{m}");
+    }
+}

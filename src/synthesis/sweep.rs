@@ -5,7 +5,7 @@ use super::record::{design_key, RunRecord};
 use super::{design_on, Design, Starts};
 use crate::error::{Error, Result};
 use crate::problem::Problem;
-use crate::solvers::{stop_requested, Method, Settings};
+use crate::solvers::{Method, Settings};
 use rayon::prelude::*;
 use std::collections::HashSet;
 
@@ -61,7 +61,8 @@ pub fn sweep_tasks(scenario: &Problem, methods: &[Method], settings: &Settings) 
 /// Runs the planned (start, method) designs of `scenario` on `jobs` threads. Each
 /// finished design is handed to `done` at once (so a caller can write it before the
 /// sweep ends); the records come back in (start, method) order whatever the schedule.
-/// After [`crate::solvers::request_stop`] no new design starts.
+/// Once the settings' stop token is set ([`crate::solvers::request_stop`] for the
+/// default one) no new design starts.
 pub fn sweep(
     scenario: &Problem,
     methods: &[Method],
@@ -85,7 +86,7 @@ pub fn sweep(
         tasks
             .par_iter()
             .filter_map(|(start, method, key)| {
-                if stop_requested() {
+                if settings.stop.requested() {
                     return None;
                 }
                 let design = scenario
