@@ -11,7 +11,10 @@ pub use relaxation::{fitted_gain, lqr_gain};
 pub use shooting::{shooting, shooting_settings, SHOOTING_METHOD};
 pub use transcription::{transcription, Transcription, TranscriptionSettings};
 
+use crate::error::{Error, Result};
 use crate::linalg::ColMat;
+use crate::problem::Problem;
+use crate::solvers::{Method, Settings, StopRule, StopToken};
 
 /// The open-loop methods.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -60,3 +63,131 @@ pub struct OpenLoopResult {
     /// One row per iteration: (iteration, cost, seconds).
     pub log: Vec<(u64, f64, f64)>,
 }
+
+/// Source name of the errors of [`OpenLoopOptions`] (fields: `tol`, `max_iter`,
+/// `memory`, `solver`, `coordinates`, `init`).
+pub const OPTIONS: &str = "open-loop options";
+
+/// What one open-loop run does (the defaults are `trajbench openloop`'s).
+#[derive(Clone, Debug)]
+pub struct OpenLoopOptions {
+    /// Design start (0-based).
+    pub start: usize,
+    /// `zero` or `relaxation` (the Gauss-Newton QP at the start, solved by Clarabel).
+    pub init: String,
+    /// Relative cost-change tolerance (default 1e-12 for transcription, the shooting
+    /// default for shooting).
+    pub tol: Option<f64>,
+    pub max_iter: u64,
+    /// L-BFGS memory (shooting).
+    pub memory: usize,
+    /// Shooting solver: `lbfgs-inplace`, `lbfgs`, `sd` or `bb`.
+    pub solver: String,
+    /// Shooting parameters: `inputs` or `riccati`.
+    pub coordinates: String,
+    /// The stop request a shooting run watches.
+    pub stop: StopToken,
+}
+
+impl Default for OpenLoopOptions {
+    fn default() -> Self {
+        OpenLoopOptions {
+            start: 0,
+            init: "zero".into(),
+            tol: None,
+            max_iter: 20_000,
+            memory: 5,
+            solver: "lbfgs-inplace".into(),
+            coordinates: "inputs".into(),
+            stop: StopToken::process(),
+        }
+    }
+}
+
+/// Runs one open-loop method from zero or the relaxation; every option is checked
+/// before anything is computed.
+pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions) -> Result<OpenLoopResult> {
+    let default_tol = match method {
+        OpenLoopMethod::Transcription => 1e-12,
+        OpenLoopMethod::Shooting => shooting_settings()?.tolerance,
+    };
+    let (start, init, tol, max_iter) = (a.start, a.init.as_str(), a.tol.unwrap_or(default_tol), a.max_iter);
+    if !(tol.is_finite() && tol > 0.0) {
+        return Err(Error::invalid(
+            OPTIONS,
+            "tol",
+            format!("expected a finite number > 0, found {tol}"),
+        ));
+    }
+    if max_iter == 0 {
+        return Err(Error::invalid(OPTIONS, "max_iter", "expected at least 1"));
+    }
+    // Every option is checked before anything is computed.
+    let solver = match a.solver.parse::<Method>() {
+        Ok(m @ (Method::LbfgsInPlace | Method::Lbfgs | Method::Sd | Method::Bb)) => m,
+        // Dense BFGS would store a 36 018 x 36 018 matrix.
+        _ => {
+            return Err(Error::invalid(
+                OPTIONS,
+                "solver",
+                format!("expected `lbfgs-inplace`, `lbfgs`, `sd` or `bb`, found `{}`", a.solver),
+            ))
+        }
+    };
+    let riccati = match a.coordinates.as_str() {
+        "riccati" => true,
+        "inputs" => false,
+        other => {
+            return Err(Error::invalid(
+                OPTIONS,
+                "coordinates",
+                format!("expected `riccati` or `inputs`, found `{other}`"),
+            ))
+        }
+    };
+    let shooting_st = Settings::new(StopRule::Rel, tol)?
+        .with_max_iter(max_iter)?
+        .with_memory(a.memory)
+        .map_err(|_| Error::invalid(OPTIONS, "memory", "expected at least 1"))?
+        .with_stop(a.stop.clone());
+    let objective = s.open_loop(start)?;
+    let points = s.steps() + 1;
+    let t = match (method, init) {
+        (OpenLoopMethod::Transcription, _) | (_, "relaxation") => Some(Transcription::new(s, start)?),
+        _ => None,
+    };
+    let initial = match init {
+        "zero" => vec![0.0; s.nu() * points],
+        "relaxation" => t
+            .as_ref()
+            .map(|t| t.gauss_newton_relaxation(&objective))
+            .transpose()?
+            .unwrap_or_default(),
+        other => {
+            return Err(Error::invalid(
+                OPTIONS,
+                "init",
+                format!("expected `zero` or `relaxation`, found `{other}`"),
+            ))
+        }
+    };
+    match method {
+        OpenLoopMethod::Shooting => {
+            let objective = if riccati {
+                objective.with_riccati_coordinates(s.riccati_coordinates()?)
+            } else {
+                objective
+            };
+            shooting(&objective, initial, solver, &shooting_st)
+        }
+        OpenLoopMethod::Transcription => {
+            let st = TranscriptionSettings {
+                tolerance: tol,
+                max_iter: max_iter.min(1000),
+                rigidity: true,
+            };
+            transcription(t.as_ref().expect("built above"), &objective, initial, &st)
+        }
+    }
+}
+

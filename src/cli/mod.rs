@@ -94,10 +94,7 @@ pub(crate) fn num(x: f64) -> String {
     format!("{x:?}")
 }
 
-/// A JSON number, or `null` for a non-finite value.
-pub(crate) fn json_num(x: f64) -> serde_json::Value {
-    serde_json::Number::from_f64(x).map_or(serde_json::Value::Null, serde_json::Value::Number)
-}
+pub(crate) use crate::report::json_num;
 
 /// First Ctrl-C: ask the running solvers to stop after their iteration (results and
 /// logs are written as usual). Second Ctrl-C: exit at once.

@@ -1,11 +1,9 @@
 //! `trajbench openloop`: the optimised open-loop input of one start (paper IV-C).
 
-use super::{json_num, num, Format};
-use crate::baseline::{shooting, shooting_settings, transcription, OpenLoopMethod, OpenLoopResult, Transcription, TranscriptionSettings};
+use super::{num, Format};
+use crate::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions, OpenLoopResult, OPTIONS};
 use crate::error::{Error, Result};
 use crate::problem::{gain_file, Problem};
-use crate::solvers::StopRule;
-use crate::solvers::{Method, Settings};
 use clap::Args;
 use std::path::{Path, PathBuf};
 
@@ -46,90 +44,27 @@ pub struct OpenLoopArgs {
     pub format: Format,
 }
 
-/// Runs one open-loop method from zero or the relaxation.
+/// The command line's open-loop options; option errors name the flag.
 pub fn solve(s: &Problem, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<OpenLoopResult> {
-    let default_tol = match method {
-        OpenLoopMethod::Transcription => 1e-12,
-        OpenLoopMethod::Shooting => shooting_settings()?.tolerance,
+    let o = OpenLoopOptions {
+        start: a.start,
+        init: a.init.clone(),
+        tol: a.tol,
+        max_iter: a.max_iter,
+        memory: a.memory,
+        solver: a.solver.clone(),
+        coordinates: a.coordinates.clone(),
+        stop: crate::solvers::StopToken::process(),
     };
-    let (start, init, tol, max_iter) = (a.start, a.init.as_str(), a.tol.unwrap_or(default_tol), a.max_iter);
-    if !(tol.is_finite() && tol > 0.0) {
-        return Err(Error::invalid(
-            "command line",
-            "--tol",
-            format!("expected a finite number > 0, found {tol}"),
-        ));
+    if method == OpenLoopMethod::Shooting {
+        super::install_interrupt_handler();
     }
-    if max_iter == 0 {
-        return Err(Error::invalid("command line", "--max-iter", "expected at least 1"));
-    }
-    // Every option is checked before anything is computed.
-    let solver = match a.solver.parse::<Method>() {
-        Ok(m @ (Method::LbfgsInPlace | Method::Lbfgs | Method::Sd | Method::Bb)) => m,
-        // Dense BFGS would store a 36 018 x 36 018 matrix.
-        _ => {
-            return Err(Error::invalid(
-                "command line",
-                "--solver",
-                format!("expected `lbfgs-inplace`, `lbfgs`, `sd` or `bb`, found `{}`", a.solver),
-            ))
+    solve_open_loop(s, method, &o).map_err(|e| match e {
+        Error::Invalid { source_name, field, message } if source_name == OPTIONS => {
+            Error::invalid("command line", format!("--{}", field.replace('_', "-")), message)
         }
-    };
-    let riccati = match a.coordinates.as_str() {
-        "riccati" => true,
-        "inputs" => false,
-        other => {
-            return Err(Error::invalid(
-                "command line",
-                "--coordinates",
-                format!("expected `riccati` or `inputs`, found `{other}`"),
-            ))
-        }
-    };
-    let shooting_st = Settings::new(StopRule::Rel, tol)?
-        .with_max_iter(max_iter)?
-        .with_memory(a.memory)
-        .map_err(|_| Error::invalid("command line", "--memory", "expected at least 1"))?;
-    let objective = s.open_loop(start)?;
-    let points = s.steps() + 1;
-    let t = match (method, init) {
-        (OpenLoopMethod::Transcription, _) | (_, "relaxation") => Some(Transcription::new(s, start)?),
-        _ => None,
-    };
-    let initial = match init {
-        "zero" => vec![0.0; s.nu() * points],
-        "relaxation" => t
-            .as_ref()
-            .map(|t| t.gauss_newton_relaxation(&objective))
-            .transpose()?
-            .unwrap_or_default(),
-        other => {
-            return Err(Error::invalid(
-                "command line",
-                "--init",
-                format!("expected `zero` or `relaxation`, found `{other}`"),
-            ))
-        }
-    };
-    match method {
-        OpenLoopMethod::Shooting => {
-            let objective = if riccati {
-                objective.with_riccati_coordinates(s.riccati_coordinates()?)
-            } else {
-                objective
-            };
-            super::install_interrupt_handler();
-            shooting(&objective, initial, solver, &shooting_st)
-        }
-        OpenLoopMethod::Transcription => {
-            let st = TranscriptionSettings {
-                tolerance: tol,
-                max_iter: max_iter.min(1000),
-                rigidity: true,
-            };
-            transcription(t.as_ref().expect("built above"), &objective, initial, &st)
-        }
-    }
+        other => other,
+    })
 }
 
 pub fn run(a: &OpenLoopArgs) -> Result<()> {
@@ -142,7 +77,7 @@ pub fn run(a: &OpenLoopArgs) -> Result<()> {
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-openloop-{}", s.name, method.name())));
     std::fs::create_dir_all(&out).map_err(|source| Error::Write { path: out.clone(), source })?;
     write_outputs(&s, &r, &out)?;
-    let summary = summary_json(&s, &r);
+    let summary = crate::report::open_loop_json(&s, &r);
     gain_file::write_atomic(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
     match a.format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&summary)?),
@@ -163,22 +98,6 @@ pub fn run(a: &OpenLoopArgs) -> Result<()> {
         }
     }
     Ok(())
-}
-
-pub(crate) fn summary_json(s: &Problem, r: &OpenLoopResult) -> serde_json::Value {
-    let mut m = serde_json::Map::new();
-    m.insert("problem".into(), s.name.clone().into());
-    m.insert("method".into(), r.method.name().into());
-    m.insert("J".into(), json_num(r.cost));
-    for (n, v) in s.costs().names().iter().zip(&r.parts) {
-        m.insert(n.clone(), json_num(*v));
-    }
-    m.insert("iterations".into(), r.iterations.into());
-    m.insert("evaluations".into(), r.evaluations.into());
-    m.insert("seconds".into(), json_num(r.seconds));
-    m.insert("termination".into(), r.termination.clone().into());
-    m.insert("max_dynamics_violation".into(), json_num(r.max_dynamics_violation));
-    serde_json::Value::Object(m)
 }
 
 /// `inputs.csv` (t, u_0..) and `trajectory.csv` (t, x_0..), one row per grid point.

@@ -1,12 +1,11 @@
 //! `trajbench synthesize`: one static-feedback design, written to a folder.
 
-use super::{json_num, num, Format};
+use super::{num, Format};
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
 use crate::problem::{gain_file, Problem};
-use crate::solvers::StopRule;
-use crate::solvers::{LineSearch, Method, Record, Settings};
-use crate::synthesis::{design, design_then_infinite, settings_of, Design, DesignCost, Starts};
+use crate::solvers::{Method, Record, Settings};
+use crate::synthesis::{design, design_then_infinite, named_gain, settings_with, Design, DesignCost, Overrides, Starts, OVERRIDES};
 use clap::Args;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -65,35 +64,23 @@ pub struct StopArgs {
     pub max_iter: Option<u64>,
 }
 
-/// Settings from the problem file with the command line's overrides.
+/// Settings from the problem file with the command line's overrides; a bad value
+/// names its flag.
 pub(crate) fn settings(s: &Problem, o: &StopArgs, memory: Option<usize>, line_search: Option<&str>) -> Result<Settings> {
-    let cl = |field: &str, e: Error| match e {
-        Error::Invalid { message, .. } => Error::invalid("command line", field, message),
-        other => other,
+    let overrides = Overrides {
+        tol: o.tol,
+        rule: o.rule.clone(),
+        gradient_tol: o.gradient_tol,
+        max_iter: o.max_iter,
+        memory,
+        line_search: line_search.map(str::to_string),
     };
-    let mut st = settings_of(s)?;
-    if let Some(r) = o.rule.as_deref() {
-        st.rule = r.parse::<StopRule>().map_err(|m| Error::invalid("command line", "--rule", m))?;
-    }
-    if let Some(t) = o.tol {
-        st = st.with_tolerance(t).map_err(|e| cl("--tol", e))?;
-    }
-    if let Some(t) = o.gradient_tol {
-        st = st.with_gradient_tolerance(t).map_err(|e| cl("--gradient-tol", e))?;
-    }
-    if let Some(m) = o.max_iter {
-        st = st.with_max_iter(m).map_err(|e| cl("--max-iter", e))?;
-    }
-    if let Some(m) = memory {
-        st = st.with_memory(m).map_err(|e| cl("--memory", e))?;
-    }
-    if let Some(l) = line_search {
-        st = st.with_line_search(
-            l.parse::<LineSearch>()
-                .map_err(|m| Error::invalid("command line", "--line-search", m))?,
-        );
-    }
-    Ok(st)
+    settings_with(s, &overrides).map_err(|e| match e {
+        Error::Invalid { source_name, field, message } if source_name == OVERRIDES => {
+            Error::invalid("command line", format!("--{}", field.replace('_', "-")), message)
+        }
+        other => other,
+    })
 }
 
 pub(crate) fn parse_method(m: &str, field: &str) -> Result<Method> {
@@ -158,10 +145,10 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     let st = settings(&s, &a.stop, a.memory, a.line_search.as_deref())?;
     let initial: Option<ColMat> = match a.init.as_deref() {
         None => None,
-        Some("zero") => Some(ColMat::zeros(s.nu(), s.ny())),
-        Some("lqr") => Some(masked(&s, crate::baseline::lqr_gain(&s)?)),
-        Some("relaxation") => Some(masked(&s, crate::baseline::fitted_gain(&s, a.start)?)),
-        Some(path) => Some(gain_file::read_matrix(Path::new(path), s.nu(), s.ny())?),
+        Some(name) => match named_gain(&s, name, a.start)? {
+            Some(k) => Some(k),
+            None => Some(gain_file::read_matrix(Path::new(name), s.nu(), s.ny())?),
+        },
     };
     if a.then_infinite {
         // Checked before any file is created.
@@ -223,74 +210,13 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     Ok(())
 }
 
-/// Zeroes the entries the problem's mask fixes.
-pub(crate) fn masked(s: &Problem, mut k: ColMat) -> ColMat {
-    if let Some(m) = &s.synthesis.mask {
-        k.data.iter_mut().zip(m).filter(|(_, free)| !**free).for_each(|(v, _)| *v = 0.0);
-    }
-    k
-}
-
 pub(crate) fn summary_json(s: &Problem, d: &Design, out: &Path) -> serde_json::Value {
-    let o = &d.outcome;
-    let mut m = serde_json::Map::new();
-    m.insert("problem".into(), s.name.clone().into());
-    m.insert("method".into(), o.method.name().into());
-    m.insert(
-        "start".into(),
-        match d.starts {
-            Starts::All => "all".into(),
-            Starts::One(i) => i.into(),
-        },
-    );
-    m.insert("J".into(), json_num(d.breakdown.total));
-    for (n, v) in d.part_names.iter().zip(&d.breakdown.parts) {
-        m.insert(n.clone(), json_num(*v));
+    let mut v = crate::report::design_json(s, d);
+    if let serde_json::Value::Object(m) = &mut v {
+        m.insert("gain_file".into(), out.join("gain.csv").display().to_string().into());
+        m.insert("log_file".into(), out.join("log.csv").display().to_string().into());
     }
-    m.insert("design_cost".into(), d.cost.name().into());
-    if let Some(e) = &d.infinite {
-        m.insert("J_inf".into(), json_num(e.total));
-        m.insert("stabilising".into(), (!e.unstable()).into());
-    }
-    if let Some(w) = &d.warmup {
-        m.insert(
-            "warmup".into(),
-            serde_json::json!({"iterations": w.iterations, "J": json_num(w.cost), "termination": w.termination.name(), "seconds": json_num(w.seconds)}),
-        );
-    }
-    m.insert("iterations".into(), o.iterations.into());
-    m.insert("cost_evaluations".into(), o.cost_evaluations.into());
-    m.insert("gradient_evaluations".into(), o.gradient_evaluations.into());
-    m.insert("diverged_trials".into(), o.diverged_trials.into());
-    m.insert("resets".into(), o.resets.into());
-    m.insert("seconds".into(), json_num(o.seconds));
-    m.insert("termination".into(), o.termination.name().into());
-    m.insert("termination_detail".into(), o.termination.to_string().into());
-    m.insert("gradient_norm".into(), json_num(o.gradient_norm));
-    let cl = &d.closed_loop;
-    m.insert(
-        "closed_loop".into(),
-        serde_json::json!({
-            "continuous_abscissa": json_num(cl.abscissa),
-            "discrete_radius": json_num(cl.radius),
-            "excited_continuous_abscissa": json_num(cl.abscissa_excited),
-            "excited_discrete_radius": json_num(cl.radius_excited),
-            "excited_states": cl.excited.len(),
-            "coupling": json_num(cl.coupling),
-        }),
-    );
-    if let Some(h) = &d.holdout {
-        let per: Vec<serde_json::Value> = h
-            .starts
-            .iter()
-            .enumerate()
-            .map(|(i, e)| serde_json::json!({"index": i, "J": json_num(e.total)}))
-            .collect();
-        m.insert("holdout".into(), serde_json::json!({"J": json_num(h.total), "starts": per}));
-    }
-    m.insert("gain_file".into(), out.join("gain.csv").display().to_string().into());
-    m.insert("log_file".into(), out.join("log.csv").display().to_string().into());
-    serde_json::Value::Object(m)
+    v
 }
 
 fn print_table(s: &Problem, d: &Design, out: &Path) {

@@ -161,6 +161,17 @@ impl Problem {
         Self::from_file(file, source, base)
     }
 
+    /// A problem from a TOML value shaped like a problem file (what the Python package
+    /// builds from keyword arguments); `source` names it in errors, `base` resolves the
+    /// files it names.
+    pub fn from_value(value: toml::Value, source: &str, base: &Path) -> Result<Self> {
+        let file: ProblemFile = value.try_into().map_err(|e: toml::de::Error| Error::Parse {
+            path: source.into(),
+            message: one_line(&e.to_string()),
+        })?;
+        Self::from_file(file, source, base)
+    }
+
     /// Validates a parsed file: a team (`[model]` + `[formation]`) or a plant (`[plant]`).
     pub fn from_file(f: ProblemFile, source: &str, base: &Path) -> Result<Self> {
         let ctx = Ctx { source, base };
@@ -569,7 +580,7 @@ impl Problem {
         }
     }
 
-    /// Checks that a gain has the problem's shape `nu x ny`.
+    /// Checks that a gain has the problem's shape `nu x ny` and finite entries.
     pub fn check_gain(&self, gain: &ColMat, what: &str) -> Result<()> {
         let (nu, ny) = self.gain_shape();
         if (gain.rows, gain.cols) != (nu, ny) {
@@ -577,6 +588,13 @@ impl Problem {
                 what,
                 format!("{nu}x{ny} (inputs x outputs)"),
                 format!("{}x{}", gain.rows, gain.cols),
+            ));
+        }
+        if let Some(at) = gain.data.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(
+                what,
+                format!("entry ({}, {})", at % nu, at / nu),
+                format!("expected a finite number, found {}", gain.data[at]),
             ));
         }
         Ok(())
@@ -759,20 +777,46 @@ pub(crate) fn synthesis_of(
             InitialGain::File(path)
         }
     };
-    let mask = match s.mask.as_str() {
-        "full" => None,
-        "graph" => Some(graph.ok_or_else(|| {
+    let mask = match &s.mask {
+        toml::Value::String(name) if name == "full" => None,
+        toml::Value::String(name) if name == "graph" => Some(graph.ok_or_else(|| {
             ctx.bad(
                 "synthesis.mask",
                 "`graph` is the robot team's decentralised mask; give a mask file for a plant",
             )
         })?),
-        p => {
+        toml::Value::String(p) => {
             let m = gain_file::read_mask(&ctx.base.join(p), nu, ny)?;
             if !m.iter().any(|v| *v) {
                 return Err(ctx.bad("synthesis.mask", format!("the mask `{p}` frees no entry of K")));
             }
             Some(m)
+        }
+        rows => {
+            let m = values::any_matrix(ctx, rows, "synthesis.mask")?;
+            if (m.rows, m.cols) != (nu, ny) {
+                return Err(ctx.bad(
+                    "synthesis.mask",
+                    format!("expected {nu}x{ny} rows of 0/1 (inputs x outputs), found {}x{}", m.rows, m.cols),
+                ));
+            }
+            let mut free = Vec::with_capacity(m.data.len());
+            for (idx, &v) in m.data.iter().enumerate() {
+                match v {
+                    0.0 => free.push(false),
+                    1.0 => free.push(true),
+                    other => {
+                        return Err(ctx.bad(
+                            "synthesis.mask",
+                            format!("row {}, column {}: expected 0 or 1, found {other}", idx % nu + 1, idx / nu + 1),
+                        ))
+                    }
+                }
+            }
+            if !free.iter().any(|v| *v) {
+                return Err(ctx.bad("synthesis.mask", "the mask frees no entry of K"));
+            }
+            Some(free)
         }
     };
     Ok(Synthesis {

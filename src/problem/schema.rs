@@ -206,9 +206,10 @@ pub struct SynthesisSection {
     pub tolerance: f64,
     #[serde(default = "default_max_iter")]
     pub max_iter: u64,
-    /// `"full"` or the path of a 0/1 mask file shaped like a gain.
+    /// `"full"`, `"graph"` (teams), the path of a 0/1 mask file shaped like a gain, or
+    /// the 0/1 rows themselves.
     #[serde(default = "default_mask")]
-    pub mask: String,
+    pub mask: toml::Value,
 }
 
 /// The stopping rule as written: `abs` (`|dJ| < tol`) or `rel` (`|dJ| / |J| < tol`).
@@ -230,8 +231,8 @@ fn default_tol() -> f64 {
 fn default_max_iter() -> u64 {
     10_000
 }
-fn default_mask() -> String {
-    "full".into()
+fn default_mask() -> toml::Value {
+    toml::Value::String("full".into())
 }
 
 impl Default for SynthesisSection {

@@ -77,10 +77,83 @@ impl DesignCost {
     }
 }
 
+/// A named initial gain: `zero`, `lqr` (the infinite-horizon discrete LQR gain; for
+/// output feedback its least-squares fit `K C ~ K_lqr`), `relaxation` (fitted to the
+/// Gauss-Newton QP's trajectories of design start `start`, or of every start), with the
+/// entries the problem's mask fixes set to zero. `None` for any other name (a gain file,
+/// which the caller reads).
+pub fn named_gain(s: &Problem, name: &str, start: Option<usize>) -> Result<Option<ColMat>> {
+    let k = match name {
+        "zero" => ColMat::zeros(s.nu(), s.ny()),
+        "lqr" => crate::baseline::lqr_gain(s)?,
+        "relaxation" => crate::baseline::fitted_gain(s, start)?,
+        _ => return Ok(None),
+    };
+    Ok(Some(masked(s, k)))
+}
+
+/// Zeroes the entries the problem's mask fixes.
+pub fn masked(s: &Problem, mut k: ColMat) -> ColMat {
+    if let Some(m) = &s.synthesis.mask {
+        k.data.iter_mut().zip(m).filter(|(_, free)| !**free).for_each(|(v, _)| *v = 0.0);
+    }
+    k
+}
+
 /// The problem file's stopping rule, tolerance and iteration limit as [`Settings`].
 pub fn settings_of(s: &Problem) -> Result<Settings> {
     let syn = &s.synthesis;
     Settings::new(rule_of(syn.rule), syn.tolerance)?.with_max_iter(syn.max_iter)
+}
+
+/// Source name of the errors of [`settings_with`]; the field is the override's name.
+pub const OVERRIDES: &str = "settings";
+
+/// Overrides of a problem file's stopping rule and solver options (each `None` keeps
+/// the file's value or the default); the CLI's flags and the Python keywords.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    /// Tolerance of the cost-change rule (> 0).
+    pub tol: Option<f64>,
+    /// `abs` or `rel`.
+    pub rule: Option<String>,
+    /// Also stop when the gradient norm is at or below this.
+    pub gradient_tol: Option<f64>,
+    pub max_iter: Option<u64>,
+    /// L-BFGS memory.
+    pub memory: Option<usize>,
+    /// `more-thuente` or `hager-zhang` (sd and lbfgs).
+    pub line_search: Option<String>,
+}
+
+/// The problem file's settings with `o` applied; a bad value is an
+/// [`Error::Invalid`](crate::Error::Invalid) from [`OVERRIDES`] naming the override.
+pub fn settings_with(s: &Problem, o: &Overrides) -> Result<Settings> {
+    use crate::Error;
+    let named = |field: &str, e: Error| match e {
+        Error::Invalid { message, .. } => Error::invalid(OVERRIDES, field, message),
+        other => other,
+    };
+    let mut st = settings_of(s)?;
+    if let Some(r) = o.rule.as_deref() {
+        st.rule = r.parse().map_err(|m| Error::invalid(OVERRIDES, "rule", m))?;
+    }
+    if let Some(t) = o.tol {
+        st = st.with_tolerance(t).map_err(|e| named("tol", e))?;
+    }
+    if let Some(t) = o.gradient_tol {
+        st = st.with_gradient_tolerance(t).map_err(|e| named("gradient_tol", e))?;
+    }
+    if let Some(m) = o.max_iter {
+        st = st.with_max_iter(m).map_err(|e| named("max_iter", e))?;
+    }
+    if let Some(m) = o.memory {
+        st = st.with_memory(m).map_err(|e| named("memory", e))?;
+    }
+    if let Some(l) = o.line_search.as_deref() {
+        st = st.with_line_search(l.parse().map_err(|m| Error::invalid(OVERRIDES, "line_search", m))?);
+    }
+    Ok(st)
 }
 
 /// The solver's stopping rule of a rule named in a problem file.

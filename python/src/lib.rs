@@ -1,0 +1,726 @@
+//! `trajbench._native`: the Python binding of the trajbench library (pyo3 + numpy).
+//!
+//! Conversion only: every number comes from the Rust library through the same calls
+//! the command line makes (`Problem::feedback(..).breakdown` for `eval`, `design` for
+//! `synthesize`, `solve_open_loop` for `openloop`, ...), so the two agree to the bit.
+//! The Pythonic shape (dataclasses, pandas, keyword checks) is `trajbench/__init__.py`.
+//!
+//! Long calls release the GIL; a design re-attaches once per iteration to run the
+//! callback and to check for Ctrl-C, and stops through its own
+//! [`StopToken`](trajbench::solvers::StopToken).
+
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2};
+use pyo3::exceptions::{PyKeyboardInterrupt, PyStopIteration, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions, OPTIONS};
+use trajbench::linalg::ColMat;
+use trajbench::objective::{FeedbackGain, InfiniteHorizon};
+use trajbench::problem::Problem as Core;
+use trajbench::solvers::{Method, Record, StopToken, Termination};
+use trajbench::synthesis::{self, Design, DesignCost, Overrides, Starts};
+
+pyo3::create_exception!(
+    _native,
+    Error,
+    PyValueError,
+    "A bad input or a failed run, with the command line's one-line message."
+);
+
+/// The library's error as `trajbench.Error`; an error of the named options (settings,
+/// open-loop options) names the Python keyword instead.
+fn err(e: trajbench::Error) -> PyErr {
+    let e = match e {
+        trajbench::Error::Invalid {
+            source_name,
+            field,
+            message,
+        } if source_name == synthesis::OVERRIDES || source_name == OPTIONS => {
+            trajbench::Error::invalid("keyword", field, message)
+        }
+        other => other,
+    };
+    Error::new_err(e.to_string())
+}
+
+fn bad(field: &str, message: impl Into<String>) -> PyErr {
+    err(trajbench::Error::invalid("keyword", field, message))
+}
+
+/// A Python value (dict, list, tuple, str, bool, int, float) as a TOML value.
+fn toml_of(ob: &Bound<'_, PyAny>, path: &str) -> PyResult<toml::Value> {
+    if ob.is_instance_of::<PyBool>() {
+        return Ok(toml::Value::Boolean(ob.extract()?));
+    }
+    if ob.is_instance_of::<PyInt>() {
+        return match ob.extract::<i64>() {
+            Ok(i) => Ok(toml::Value::Integer(i)),
+            Err(_) => Ok(toml::Value::Float(ob.extract::<f64>()?)),
+        };
+    }
+    if ob.is_instance_of::<PyFloat>() {
+        return Ok(toml::Value::Float(ob.extract()?));
+    }
+    if ob.is_instance_of::<PyString>() {
+        return Ok(toml::Value::String(ob.extract()?));
+    }
+    if let Ok(d) = ob.cast::<PyDict>() {
+        let mut t = toml::Table::new();
+        for (k, v) in d.iter() {
+            let k: String = k
+                .extract()
+                .map_err(|_| bad(path, "expected a dict with string keys"))?;
+            let sub = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+            if v.is_none() {
+                continue;
+            }
+            t.insert(k, toml_of(&v, &sub)?);
+        }
+        return Ok(toml::Value::Table(t));
+    }
+    if ob.is_instance_of::<PyList>() || ob.is_instance_of::<PyTuple>() {
+        let items: Vec<Bound<'_, PyAny>> = ob.try_iter()?.collect::<PyResult<_>>()?;
+        let vals = items.iter().map(|v| toml_of(v, path)).collect::<PyResult<Vec<_>>>()?;
+        return Ok(toml::Value::Array(vals));
+    }
+    // numpy scalars and the like
+    if let Ok(x) = ob.extract::<f64>() {
+        return Ok(toml::Value::Float(x));
+    }
+    Err(bad(
+        path,
+        format!(
+            "expected numbers, lists, dicts or strings, found a {}",
+            ob.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+        ),
+    ))
+}
+
+/// A JSON value as a Python object (null is None).
+fn py_of_json<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match v {
+        serde_json::Value::Null => py.None().into_bound(py),
+        serde_json::Value::Bool(b) => PyBool::new(py, *b).to_owned().into_any(),
+        serde_json::Value::Number(n) => match (n.as_i64(), n.as_f64()) {
+            (Some(i), _) if !n.is_f64() => i.into_pyobject(py)?.into_any(),
+            (_, Some(x)) => PyFloat::new(py, x).into_any(),
+            _ => py.None().into_bound(py),
+        },
+        serde_json::Value::String(s) => PyString::new(py, s).into_any(),
+        serde_json::Value::Array(a) => {
+            let l = PyList::empty(py);
+            for x in a {
+                l.append(py_of_json(py, x)?)?;
+            }
+            l.into_any()
+        }
+        serde_json::Value::Object(m) => {
+            let d = PyDict::new(py);
+            for (k, x) in m {
+                d.set_item(k, py_of_json(py, x)?)?;
+            }
+            d.into_any()
+        }
+    })
+}
+
+/// A column-major matrix as a (rows, cols) float64 array.
+fn array<'py>(py: Python<'py>, m: &ColMat) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((m.rows, m.cols), |(i, j)| m.get(i, j)).into_pyarray(py)
+}
+
+/// Time-major rows of a column-major `n x points` matrix: a (points, n) array.
+fn rows_of<'py>(py: Python<'py>, m: &ColMat) -> Bound<'py, PyArray2<f64>> {
+    let a = Array2::from_shape_vec((m.cols, m.rows), m.data.clone()).expect("cols x rows holds the data");
+    a.into_pyarray(py)
+}
+
+/// Any 2-D float64 array (C, Fortran or strided) as a column-major matrix.
+fn matrix_of(a: &PyReadonlyArray2<'_, f64>) -> ColMat {
+    let v = a.as_array();
+    let (r, c) = v.dim();
+    let mut data = Vec::with_capacity(r * c);
+    for j in 0..c {
+        for i in 0..r {
+            data.push(v[[i, j]]);
+        }
+    }
+    ColMat { rows: r, cols: c, data }
+}
+
+fn record_dict<'py>(py: Python<'py>, r: &Record) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("iteration", r.iteration)?;
+    d.set_item("J", r.cost)?;
+    d.set_item("gradient_norm", r.gradient_norm)?;
+    d.set_item("step_norm", r.step_norm)?;
+    d.set_item("evaluations", r.evaluations)?;
+    d.set_item("diverged_trials", r.diverged_trials)?;
+    d.set_item("seconds", r.seconds)?;
+    d.set_item("note", &r.note)?;
+    Ok(d)
+}
+
+/// The iteration log as columns: a dict of equal-length lists.
+fn log_columns<'py>(py: Python<'py>, log: &[Record]) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("iteration", log.iter().map(|r| r.iteration).collect::<Vec<_>>())?;
+    d.set_item("J", log.iter().map(|r| r.cost).collect::<Vec<_>>())?;
+    d.set_item("gradient_norm", log.iter().map(|r| r.gradient_norm).collect::<Vec<_>>())?;
+    d.set_item("step_norm", log.iter().map(|r| r.step_norm).collect::<Vec<_>>())?;
+    d.set_item("evaluations", log.iter().map(|r| r.evaluations).collect::<Vec<_>>())?;
+    d.set_item("diverged_trials", log.iter().map(|r| r.diverged_trials).collect::<Vec<_>>())?;
+    d.set_item("seconds", log.iter().map(|r| r.seconds).collect::<Vec<_>>())?;
+    d.set_item("note", log.iter().map(|r| r.note.clone()).collect::<Vec<_>>())?;
+    Ok(d)
+}
+
+/// A validated problem, with the objectives it has built (one per start selection).
+#[pyclass(frozen, name = "Problem", module = "trajbench._native")]
+struct Problem {
+    core: Arc<Core>,
+    feedback: Mutex<HashMap<Option<usize>, Arc<FeedbackGain>>>,
+    infinite: Mutex<HashMap<Option<usize>, Arc<InfiniteHorizon>>>,
+}
+
+impl Problem {
+    fn new(core: Core) -> Self {
+        Problem {
+            core: Arc::new(core),
+            feedback: Mutex::new(HashMap::new()),
+            infinite: Mutex::new(HashMap::new()),
+        }
+    }
+
+    fn feedback_of(&self, start: Option<usize>) -> PyResult<Arc<FeedbackGain>> {
+        let mut cache = self.feedback.lock().map_err(|_| Error::new_err("problem cache poisoned"))?;
+        if let Some(f) = cache.get(&start) {
+            return Ok(f.clone());
+        }
+        let f = Arc::new(self.core.feedback(start).map_err(err)?);
+        cache.insert(start, f.clone());
+        Ok(f)
+    }
+
+    fn infinite_of(&self, start: Option<usize>) -> PyResult<Arc<InfiniteHorizon>> {
+        let mut cache = self.infinite.lock().map_err(|_| Error::new_err("problem cache poisoned"))?;
+        if let Some(f) = cache.get(&start) {
+            return Ok(f.clone());
+        }
+        let f = Arc::new(self.core.infinite_horizon(start).map_err(err)?);
+        cache.insert(start, f.clone());
+        Ok(f)
+    }
+
+    fn gain(&self, k: &PyReadonlyArray2<'_, f64>) -> PyResult<ColMat> {
+        let k = matrix_of(k);
+        self.core.check_gain(&k, "K").map_err(err)?;
+        Ok(k)
+    }
+
+    fn check_start(&self, start: Option<usize>) -> PyResult<()> {
+        if let Some(i) = start {
+            self.core.start_at(i).map_err(err)?;
+        }
+        Ok(())
+    }
+}
+
+#[pymethods]
+impl Problem {
+    /// Reads and validates a problem file (TOML).
+    #[staticmethod]
+    fn load(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
+        let core = py.detach(|| Core::load(&path)).map_err(err)?;
+        Ok(Problem::new(core))
+    }
+
+    /// A problem from a dict shaped like a problem file; `source` names it in errors,
+    /// `base` is the folder its `{ file = ... }` entries are relative to.
+    #[staticmethod]
+    fn from_value(py: Python<'_>, value: &Bound<'_, PyAny>, source: &str, base: PathBuf) -> PyResult<Self> {
+        let v = toml_of(value, "")?;
+        let source = source.to_string();
+        let core = py.detach(move || Core::from_value(v, &source, &base)).map_err(err)?;
+        Ok(Problem::new(core))
+    }
+
+    #[getter]
+    fn name(&self) -> String {
+        self.core.name.clone()
+    }
+    #[getter]
+    fn source(&self) -> String {
+        self.core.source.clone()
+    }
+    #[getter]
+    fn nx(&self) -> usize {
+        self.core.nx()
+    }
+    #[getter]
+    fn nu(&self) -> usize {
+        self.core.nu()
+    }
+    #[getter]
+    fn ny(&self) -> usize {
+        self.core.ny()
+    }
+    #[getter]
+    fn steps(&self) -> usize {
+        self.core.steps()
+    }
+    #[getter]
+    fn step(&self) -> f64 {
+        self.core.step
+    }
+    #[getter]
+    fn horizon(&self) -> f64 {
+        if self.core.infinite {
+            f64::INFINITY
+        } else {
+            self.core.horizon
+        }
+    }
+    #[getter]
+    fn infinite(&self) -> bool {
+        self.core.infinite
+    }
+    #[getter]
+    fn description(&self) -> String {
+        self.core.describe()
+    }
+    #[getter]
+    fn cost_names(&self) -> Vec<String> {
+        self.core.costs().names()
+    }
+    /// Design starts, one row per start (absolute states).
+    #[getter]
+    fn starts<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let (m, nx) = (self.core.starts.len(), self.core.nx());
+        Array2::from_shape_fn((m, nx), |(i, j)| self.core.starts[i][j]).into_pyarray(py)
+    }
+    /// Held-out starts, one row per start.
+    #[getter]
+    fn holdout<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let (m, nx) = (self.core.holdout.len(), self.core.nx());
+        Array2::from_shape_fn((m, nx), |(i, j)| self.core.holdout[i][j]).into_pyarray(py)
+    }
+    /// The mask of free gain entries (nu, ny), or None when every entry is free.
+    #[getter]
+    fn mask<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<bool>>> {
+        let (nu, ny) = self.core.gain_shape();
+        self.core
+            .synthesis
+            .mask
+            .as_ref()
+            .map(|m| Array2::from_shape_fn((nu, ny), |(i, j)| m[i + j * nu]).into_pyarray(py))
+    }
+
+    /// The problem's initial gain (from its file).
+    fn initial_gain<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        Ok(array(py, &self.core.initial_gain().map_err(err)?))
+    }
+
+    /// A named gain: zero, lqr or relaxation (masked like a design's start).
+    #[pyo3(signature = (name, start=None))]
+    fn named_gain<'py>(&self, py: Python<'py>, name: &str, start: Option<usize>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let core = self.core.clone();
+        let n = name.to_string();
+        match py.detach(move || synthesis::named_gain(&core, &n, start)).map_err(err)? {
+            Some(k) => Ok(array(py, &k)),
+            None => Err(bad("init", format!("expected zero, lqr, relaxation or an array, found `{name}`"))),
+        }
+    }
+
+    /// J_h (and J_inf) of a gain: the numbers of `trajbench eval --format json`.
+    #[pyo3(signature = (k, start=None, infinite=false))]
+    fn evaluate<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: Option<usize>, infinite: bool) -> PyResult<Bound<'py, PyDict>> {
+        let gain = self.gain(&k)?;
+        self.check_start(start)?;
+        let d = PyDict::new(py);
+        let indices: Vec<usize> = match start {
+            Some(i) => vec![i],
+            None => (0..self.core.starts.len()).collect(),
+        };
+        d.set_item("indices", indices)?;
+        if !self.core.infinite {
+            let fb = self.feedback_of(start)?;
+            let b = py.detach(|| fb.breakdown(&gain));
+            d.set_item("J", b.total)?;
+            d.set_item("parts", b.parts.clone())?;
+            d.set_item("start_J", b.starts.iter().map(|e| e.total).collect::<Vec<_>>())?;
+            d.set_item("start_parts", b.starts.iter().map(|e| e.parts.clone()).collect::<Vec<_>>())?;
+            d.set_item("diverged_at", b.starts.iter().map(|e| e.diverged_at).collect::<Vec<_>>())?;
+            d.set_item("diverged", b.diverged())?;
+        }
+        if self.core.infinite || infinite {
+            let ih = self.infinite_of(start)?;
+            let e = py.detach(|| ih.evaluate(&gain, None)).map_err(err)?;
+            if self.core.infinite {
+                d.set_item("J", e.total)?;
+            }
+            d.set_item("J_inf", e.total)?;
+            d.set_item("start_J_inf", e.starts.clone())?;
+            d.set_item("abscissa", e.abscissa)?;
+            d.set_item("unstable", e.unstable())?;
+        }
+        Ok(d)
+    }
+
+    /// dJ/dK over every entry of K (nu, ny): of J_h, or of J_inf for an
+    /// infinite-horizon problem (raises when the loop is not stable).
+    #[pyo3(signature = (k, start=None))]
+    fn gradient<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: Option<usize>) -> PyResult<(f64, Bound<'py, PyArray2<f64>>)> {
+        let gain = self.gain(&k)?;
+        self.check_start(start)?;
+        let (nu, ny) = self.core.gain_shape();
+        if self.core.infinite {
+            let ih = self.infinite_of(start)?;
+            let mut g = nalgebra::DMatrix::zeros(nu, ny);
+            let e = py.detach(|| ih.evaluate(&gain, Some(&mut g))).map_err(err)?;
+            if e.unstable() {
+                return Err(err(trajbench::Error::invalid(
+                    "K",
+                    "J_inf",
+                    format!(
+                        "J_inf is infinite: A - B K C is not Hurwitz (an eigenvalue has real part {:.6e} >= 0)",
+                        e.abscissa
+                    ),
+                )));
+            }
+            let out = Array2::from_shape_fn((nu, ny), |(i, j)| g[(i, j)]).into_pyarray(py);
+            return Ok((e.total, out));
+        }
+        let fb = self.feedback_of(start)?;
+        let mut g = ColMat::zeros(nu, ny);
+        let j = py.detach(|| fb.cost_and_full_gradient(&gain, &mut g));
+        Ok((j, array(py, &g)))
+    }
+
+    /// The closed loop from design start `start`: states (steps+1, nx) and inputs
+    /// (steps+1, nu), absolute.
+    #[pyo3(signature = (k, start=0))]
+    fn simulate<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: usize) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+        let gain = self.gain(&k)?;
+        self.check_start(Some(start))?;
+        let fb = self.feedback_of(Some(start))?;
+        let mut t = py.detach(|| fb.trajectories(&gain));
+        let t = t.pop().ok_or_else(|| Error::new_err("no trajectory"))?;
+        Ok((rows_of(py, &t.states), rows_of(py, &t.inputs)))
+    }
+
+    /// One static-feedback design (`trajbench synthesize`). `callback(record)` runs after
+    /// every iteration; returning True or raising StopIteration ends the run there.
+    #[pyo3(signature = (method="bfgs", init=None, start=None, tol=None, rule=None, gradient_tol=None, max_iter=None, memory=None, line_search=None, then_infinite=false, certify=false, callback=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn synthesize<'py>(
+        &self,
+        py: Python<'py>,
+        method: &str,
+        init: Option<&Bound<'py, PyAny>>,
+        start: Option<usize>,
+        tol: Option<f64>,
+        rule: Option<String>,
+        gradient_tol: Option<f64>,
+        max_iter: Option<u64>,
+        memory: Option<usize>,
+        line_search: Option<String>,
+        then_infinite: bool,
+        certify: bool,
+        callback: Option<Py<PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let core = self.core.clone();
+        let method: Method = method.parse().map_err(|m: String| bad("method", m))?;
+        let overrides = Overrides {
+            tol,
+            rule,
+            gradient_tol,
+            max_iter,
+            memory,
+            line_search,
+        };
+        let token = StopToken::new();
+        let st = synthesis::settings_with(&core, &overrides).map_err(err)?.with_stop(token.clone());
+        self.check_start(start)?;
+        let initial: Option<ColMat> = match init {
+            None => None,
+            Some(v) if v.is_instance_of::<PyString>() => {
+                let name: String = v.extract()?;
+                let c = core.clone();
+                match py.detach(move || synthesis::named_gain(&c, &name, start)).map_err(err)? {
+                    Some(k) => Some(k),
+                    None => return Err(bad("init", format!("expected zero, lqr, relaxation or an array, found `{}`", v.extract::<String>()?))),
+                }
+            }
+            Some(v) => {
+                let a: PyReadonlyArray2<'py, f64> = v.extract().map_err(|_| bad("init", "expected a (nu, ny) float array or a name"))?;
+                let k = self.gain(&a)?;
+                Some(k)
+            }
+        };
+        if then_infinite {
+            self.infinite_of(start)?;
+        }
+        let starts = match start {
+            Some(i) => Starts::One(i),
+            None => Starts::All,
+        };
+        let failure: Mutex<Option<PyErr>> = Mutex::new(None);
+        let interrupted = Mutex::new(false);
+        let mut sink = |r: &Record| {
+            Python::attach(|py| {
+                if let Err(e) = py.check_signals() {
+                    if e.is_instance_of::<PyKeyboardInterrupt>(py) {
+                        *interrupted.lock().expect("flag") = true;
+                    } else {
+                        *failure.lock().expect("slot") = Some(e);
+                    }
+                    token.request();
+                    return;
+                }
+                if let Some(cb) = &callback {
+                    let arg = match record_dict(py, r) {
+                        Ok(d) => d,
+                        Err(e) => {
+                            *failure.lock().expect("slot") = Some(e);
+                            token.request();
+                            return;
+                        }
+                    };
+                    match cb.call1(py, (arg,)) {
+                        Ok(v) => {
+                            if v.bind(py).is_truthy().unwrap_or(false) {
+                                token.request();
+                            }
+                        }
+                        Err(e) if e.is_instance_of::<PyStopIteration>(py) => token.request(),
+                        Err(e) => {
+                            if e.is_instance_of::<PyKeyboardInterrupt>(py) {
+                                *interrupted.lock().expect("flag") = true;
+                            } else {
+                                *failure.lock().expect("slot") = Some(e);
+                            }
+                            token.request();
+                        }
+                    }
+                }
+            })
+        };
+        let c = core.clone();
+        let result: trajbench::Result<(Design, Option<serde_json::Value>)> = py.detach(|| {
+            let d = if then_infinite {
+                synthesis::design_then_infinite(&c, method, starts, initial.as_ref(), &st, &mut sink)?
+            } else {
+                synthesis::design(&c, method, starts, initial.as_ref(), &st, &mut sink)?
+            };
+            let cert = if certify && d.cost == DesignCost::Finite {
+                let fb = c.dense_feedback(start)?;
+                let first = d.outcome.log.first().map(|r| r.gradient_norm);
+                let cert = trajbench::studies::certificate::certify(&c, &fb, &d.gain, first, 1e-6)?;
+                Some(serde_json::to_value(&cert)?)
+            } else {
+                None
+            };
+            Ok((d, cert))
+        });
+        if let Some(e) = failure.lock().expect("slot").take() {
+            return Err(e);
+        }
+        let (d, cert) = result.map_err(err)?;
+        let out = PyDict::new(py);
+        let mut summary = trajbench::report::design_json(&core, &d);
+        if let (Some(c), serde_json::Value::Object(m)) = (cert, &mut summary) {
+            m.insert("certificate".into(), c);
+        }
+        out.set_item("summary", py_of_json(py, &summary)?)?;
+        out.set_item("K", array(py, &d.gain))?;
+        out.set_item("J", d.breakdown.total)?;
+        out.set_item("parts", d.breakdown.parts.clone())?;
+        let mut log = d.warmup.as_ref().map(|w| w.log.clone()).unwrap_or_default();
+        log.extend(d.outcome.log.iter().cloned());
+        out.set_item("log", log_columns(py, &log)?)?;
+        out.set_item("termination", d.outcome.termination.name())?;
+        if let Some(e) = &d.infinite {
+            out.set_item("J_inf", e.total)?;
+        }
+        let was_interrupted = *interrupted.lock().expect("flag");
+        out.set_item("interrupted", was_interrupted && d.outcome.termination == Termination::Interrupted)?;
+        Ok(out)
+    }
+
+    /// What a gain is: gradient, Hessian eigenvalues on the non-flat entries, verdict
+    /// (`trajbench certify --format json`).
+    #[pyo3(signature = (k, start=None, gradient_tol=1e-6))]
+    fn certify<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: Option<usize>, gradient_tol: f64) -> PyResult<Bound<'py, PyAny>> {
+        let gain = self.gain(&k)?;
+        self.check_start(start)?;
+        if self.core.infinite {
+            return Err(err(trajbench::Error::invalid(
+                self.core.source.clone(),
+                "time.horizon",
+                "certify works on finite horizons (the J_h Hessian); this problem is infinite-horizon",
+            )));
+        }
+        let core = self.core.clone();
+        let v = py
+            .detach(move || -> trajbench::Result<serde_json::Value> {
+                let fb = core.dense_feedback(start)?;
+                let c = trajbench::studies::certificate::certify(&core, &fb, &gain, None, gradient_tol)?;
+                Ok(serde_json::to_value(&c)?)
+            })
+            .map_err(err)?;
+        py_of_json(py, &v)
+    }
+
+    /// The optimised open-loop input of one start (`trajbench openloop`).
+    #[pyo3(signature = (method="transcription", start=0, init="zero", tol=None, max_iter=20_000, memory=5, solver="lbfgs-inplace", coordinates="inputs"))]
+    #[allow(clippy::too_many_arguments)]
+    fn openloop<'py>(
+        &self,
+        py: Python<'py>,
+        method: &str,
+        start: usize,
+        init: &str,
+        tol: Option<f64>,
+        max_iter: u64,
+        memory: usize,
+        solver: &str,
+        coordinates: &str,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let m: OpenLoopMethod = method.parse().map_err(|e: String| bad("method", e))?;
+        let o = OpenLoopOptions {
+            start,
+            init: init.into(),
+            tol,
+            max_iter,
+            memory,
+            solver: solver.into(),
+            coordinates: coordinates.into(),
+            stop: StopToken::new(),
+        };
+        let core = self.core.clone();
+        let r = py.detach(move || solve_open_loop(&core, m, &o)).map_err(err)?;
+        let out = PyDict::new(py);
+        out.set_item("summary", py_of_json(py, &trajbench::report::open_loop_json(&self.core, &r))?)?;
+        out.set_item("J", r.cost)?;
+        out.set_item("parts", r.parts.clone())?;
+        out.set_item("inputs", rows_of(py, &r.inputs))?;
+        out.set_item("states", rows_of(py, &r.states))?;
+        let log = PyDict::new(py);
+        log.set_item("iteration", r.log.iter().map(|l| l.0).collect::<Vec<_>>())?;
+        log.set_item("J", r.log.iter().map(|l| l.1).collect::<Vec<_>>())?;
+        log.set_item("seconds", r.log.iter().map(|l| l.2).collect::<Vec<_>>())?;
+        out.set_item("log", log)?;
+        Ok(out)
+    }
+
+    /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting) on one start,
+    /// each from zero and warm starts (`trajbench compare`): one dict per row.
+    #[pyo3(signature = (start=0, max_iter=5000))]
+    fn compare<'py>(&self, py: Python<'py>, start: usize, max_iter: u64) -> PyResult<Bound<'py, PyList>> {
+        if max_iter == 0 {
+            return Err(bad("max_iter", "expected at least 1"));
+        }
+        self.check_start(Some(start))?;
+        let core = self.core.clone();
+        let rows = py.detach(move || trajbench::report::compare(&core, start, max_iter)).map_err(err)?;
+        let l = PyList::empty(py);
+        for r in &rows {
+            let d = PyDict::new(py);
+            d.set_item("kind", r.kind)?;
+            d.set_item("method", &r.method)?;
+            d.set_item("init", r.init)?;
+            d.set_item("J", r.cost)?;
+            d.set_item("iterations", r.iterations)?;
+            d.set_item("evaluations", r.evaluations)?;
+            d.set_item("seconds", r.seconds)?;
+            d.set_item("termination", &r.termination)?;
+            d.set_item("note", &r.note)?;
+            d.set_item("result", r.result.clone())?;
+            l.append(d)?;
+        }
+        Ok(l)
+    }
+
+    /// One design per start and method, on `jobs` threads (`trajbench sweep`): one dict
+    /// per design, in (start, method) order.
+    #[pyo3(signature = (methods, tol=None, rule=None, max_iter=None, jobs=1))]
+    fn sweep<'py>(&self, py: Python<'py>, methods: Vec<String>, tol: Option<f64>, rule: Option<String>, max_iter: Option<u64>, jobs: usize) -> PyResult<Bound<'py, PyList>> {
+        let methods = methods
+            .iter()
+            .map(|m| m.parse::<Method>().map_err(|e| bad("methods", e)))
+            .collect::<PyResult<Vec<_>>>()?;
+        if methods.is_empty() {
+            return Err(bad("methods", "expected at least one method"));
+        }
+        if jobs == 0 {
+            return Err(bad("jobs", "expected at least 1 thread"));
+        }
+        let overrides = Overrides {
+            tol,
+            rule,
+            max_iter,
+            ..Overrides::default()
+        };
+        let core = self.core.clone();
+        let st = synthesis::settings_with(&core, &overrides).map_err(err)?.with_stop(StopToken::new());
+        let plan = synthesis::SweepPlan::default();
+        let records = py
+            .detach(move || synthesis::sweep(&core, &methods, &st, jobs, &plan, &|_, _| {}))
+            .map_err(err)?;
+        let names = self.core.costs().names();
+        let l = PyList::empty(py);
+        for r in &records {
+            let d = PyDict::new(py);
+            d.set_item("key", &r.key)?;
+            d.set_item("start", r.start)?;
+            d.set_item("method", r.method.name())?;
+            d.set_item("J", r.cost)?;
+            for (n, v) in names.iter().zip(&r.parts) {
+                d.set_item(n, *v)?;
+            }
+            d.set_item("iterations", r.iterations)?;
+            d.set_item("evaluations", r.evaluations)?;
+            d.set_item("diverged_trials", r.diverged_trials)?;
+            d.set_item("resets", r.resets)?;
+            d.set_item("seconds", r.seconds)?;
+            d.set_item("termination", &r.termination)?;
+            d.set_item("gradient_norm", r.gradient_norm)?;
+            d.set_item("excited_abscissa", r.excited_abscissa)?;
+            d.set_item("excited_radius", r.excited_radius)?;
+            d.set_item("error", &r.error)?;
+            l.append(d)?;
+        }
+        Ok(l)
+    }
+
+    /// Seconds of `repeats` evaluations of `K` timed inside Rust (the reference of the
+    /// Python overhead benchmark: the same call `evaluate` makes, without Python).
+    #[pyo3(signature = (k, repeats, start=None))]
+    fn time_evaluations(&self, py: Python<'_>, k: PyReadonlyArray2<'_, f64>, repeats: usize, start: Option<usize>) -> PyResult<Vec<f64>> {
+        let gain = self.gain(&k)?;
+        self.check_start(start)?;
+        let fb = self.feedback_of(start)?;
+        Ok(py.detach(|| {
+            (0..repeats)
+                .map(|_| {
+                    let t = Instant::now();
+                    std::hint::black_box(fb.breakdown(std::hint::black_box(&gain)));
+                    t.elapsed().as_secs_f64()
+                })
+                .collect()
+        }))
+    }
+}
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Problem>()?;
+    m.add("Error", m.py().get_type::<Error>())?;
+    Ok(())
+}

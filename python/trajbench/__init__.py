@@ -1,0 +1,487 @@
+"""trajbench: optimal static-feedback synthesis and trajectory optimisation.
+
+The Python face of the trajbench Rust library. Every number comes from the same Rust
+calls as the ``trajbench`` command line (the two agree to the bit); this module only
+converts NumPy arrays in and out and shapes the results.
+
+>>> import trajbench
+>>> p = trajbench.Problem.load("problems/paper-openloop.toml")
+>>> p.evaluate(0).J                       # the cost of the zero gain
+>>> d = p.synthesize(method="bfgs")       # a static gain
+>>> d.K, d.J, d.termination, d.log["J"]
+
+The problem definition (plant, output feedback, cost, horizon, J_inf) is
+``docs/problem.md`` of the repository.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from . import _native
+from ._native import Error
+
+__all__ = [
+    "Error",
+    "Interrupted",
+    "Problem",
+    "Evaluation",
+    "StartEvaluation",
+    "Design",
+    "OpenLoop",
+    "sweep",
+]
+
+ArrayLike = Union[np.ndarray, Sequence[Sequence[float]], float, int]
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a design: the run stopped after its iteration.
+
+    ``design`` holds what was reached (gain, cost, the log so far), exactly as a
+    finished design would.
+    """
+
+    def __init__(self, design: "Design"):
+        super().__init__("interrupted: the design so far is in .design")
+        self.design = design
+
+
+@dataclass(frozen=True)
+class StartEvaluation:
+    """The cost of a gain on one start."""
+
+    index: int
+    J: float
+    parts: Dict[str, float]
+    #: Step at which the closed loop diverged (None: it did not).
+    diverged_at: Optional[int]
+    #: J_inf of this start (infinite-horizon evaluations only).
+    J_inf: Optional[float] = None
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The cost of a gain: J (the mean over the starts) and its parts, per start.
+
+    For an infinite-horizon problem ``J`` is J_inf; ``J_inf`` is set whenever it was
+    evaluated (``unstable`` then says whether A - B K C is not Hurwitz, ``abscissa``
+    is its spectral abscissa).
+    """
+
+    J: float
+    parts: Dict[str, float]
+    starts: List[StartEvaluation]
+    diverged: bool
+    J_inf: Optional[float] = None
+    abscissa: Optional[float] = None
+    unstable: Optional[bool] = None
+
+
+def _log_frame(log: Dict[str, list]):
+    """The log as a pandas DataFrame when pandas is installed, else a dict of arrays."""
+    try:
+        import pandas as pd  # noqa: PLC0415
+    except ImportError:
+        return {k: (np.asarray(v) if k != "note" else list(v)) for k, v in log.items()}
+    return pd.DataFrame(log)
+
+
+@dataclass(frozen=True)
+class Design:
+    """A designed static gain and how it was found (``trajbench synthesize``)."""
+
+    #: The gain (nu, ny).
+    K: np.ndarray
+    #: J_h of the gain on its design starts (mean), and its parts.
+    J: float
+    parts: Dict[str, float]
+    #: Why the run stopped: cost_change, gradient_norm, max_iterations, interrupted, ...
+    termination: str
+    #: One row per iteration: iteration, J, gradient_norm, step_norm, evaluations,
+    #: diverged_trials, seconds, note (a DataFrame with pandas, else a dict of arrays).
+    log: Any
+    #: summary.json of the command line: counts, closed-loop facts, held-out cost,
+    #: J_inf, the certificate.
+    summary: Dict[str, Any]
+    J_inf: Optional[float] = None
+
+    @property
+    def iterations(self) -> int:
+        return int(self.summary["iterations"])
+
+    @property
+    def seconds(self) -> float:
+        return float(self.summary["seconds"])
+
+    @property
+    def closed_loop(self) -> Dict[str, float]:
+        """Spectral abscissa / radius of the closed loop (all and excited states)."""
+        return self.summary["closed_loop"]
+
+    @property
+    def certificate(self) -> Optional[Dict[str, Any]]:
+        """Gradient, Hessian eigenvalues and verdict (``synthesize(certify=True)``)."""
+        return self.summary.get("certificate")
+
+
+@dataclass(frozen=True)
+class OpenLoop:
+    """An optimised open-loop input of one start (``trajbench openloop``)."""
+
+    J: float
+    parts: Dict[str, float]
+    #: Inputs (steps+1, nu) and the states they produce (steps+1, nx).
+    inputs: np.ndarray
+    states: np.ndarray
+    log: Any
+    summary: Dict[str, Any]
+
+
+def _matrix(x, what: str) -> Any:
+    """A matrix keyword as rows of floats for the problem builder (None stays None)."""
+    if x is None:
+        return None
+    if isinstance(x, dict):  # {"file": ...} or {"factor": ...}
+        return x
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim == 0:
+        return float(a)
+    return a.tolist()
+
+
+def _prune(d: dict) -> dict:
+    return {k: (_prune(v) if isinstance(v, dict) else v) for k, v in d.items() if v is not None}
+
+
+class Problem:
+    """A validated problem: a plant (or robot team), starts, a cost and a horizon.
+
+    Make one with :meth:`load` (a problem file), :meth:`lti` (any linear plant from
+    arrays), :meth:`team` (a robot team from keywords) or :meth:`from_dict` (a dict
+    shaped like a problem file). Errors raise :class:`trajbench.Error` (a ValueError)
+    with the command line's one-line message.
+    """
+
+    def __init__(self, native: "_native.Problem"):
+        self._p = native
+
+    # construction -------------------------------------------------------------
+    @classmethod
+    def load(cls, path: Union[str, os.PathLike]) -> "Problem":
+        """Reads and validates a problem file (TOML)."""
+        return cls(_native.Problem.load(os.fspath(path)))
+
+    @classmethod
+    def from_dict(cls, spec: dict, source: str = "Problem.from_dict", base: Union[str, os.PathLike] = ".") -> "Problem":
+        """A problem from a dict with the keys of a problem file (``name``, ``plant`` or
+        ``model`` + ``formation``, ``starts``, ``cost``, ``time``, ``synthesis``).
+        Arrays may be NumPy arrays; ``{"file": "A.csv"}`` entries are relative to
+        ``base``."""
+        return cls(_native.Problem.from_value(_prune(spec), source, os.fspath(base)))
+
+    @classmethod
+    def lti(
+        cls,
+        A=None,
+        B=None,
+        C=None,
+        *,
+        Ad=None,
+        Bd=None,
+        Q=1.0,
+        R=1.0,
+        N=None,
+        S=None,
+        starts=None,
+        X0=None,
+        holdout=None,
+        horizon: Union[float, str] = 20.0,
+        step: float = 0.01,
+        x_e=None,
+        u_e=None,
+        mask=None,
+        name: str = "lti",
+        rule: Optional[str] = None,
+        tol: Optional[float] = None,
+        max_iter: Optional[int] = None,
+    ) -> "Problem":
+        """Any linear plant: ``dx/dt = A x + B u`` (or ``x+ = Ad x + Bd u``), output
+        ``y = C x`` (default C = I), law ``u = u_e - K (C x - C x_e)``.
+
+        ``starts``: initial states, one row per start; or ``X0``: a matrix whose columns
+        are the deviations ``x0 - x_e``. ``Q``, ``R``, ``S``: a number (c I), a diagonal
+        or a matrix; ``N`` the cross weight (nx, nu). ``horizon``: seconds or
+        ``"infinite"`` (J_inf). ``mask``: 0/1 or bool array (nu, ny) of the free gain
+        entries. Errors name the keyword (``Q (cost.state)``).
+        """
+        if starts is None and X0 is None:
+            raise Error("Problem.lti: starts: expected `starts` (rows of initial states) or `X0` (columns of x0 - x_e)")
+        if starts is not None and X0 is not None:
+            raise Error("Problem.lti: starts: give `starts` or `X0`, not both")
+        groups = [{"kind": "states", "states": _matrix(starts, "starts")}] if starts is not None else [{"kind": "columns", "matrix": _matrix(X0, "X0")}]
+        spec = {
+            "name": name,
+            "plant": {
+                "a": _matrix(A, "A"),
+                "b": _matrix(B, "B"),
+                "ad": _matrix(Ad, "Ad"),
+                "bd": _matrix(Bd, "Bd"),
+                "c": _matrix(C, "C"),
+                "x_e": None if x_e is None else np.asarray(x_e, dtype=np.float64).ravel().tolist(),
+                "u_e": None if u_e is None else np.asarray(u_e, dtype=np.float64).ravel().tolist(),
+            },
+            "starts": groups,
+            "holdout": [] if holdout is None else [{"kind": "states", "states": _matrix(holdout, "holdout")}],
+            "cost": {
+                "state": _matrix(Q, "Q"),
+                "input": _matrix(R, "R"),
+                "cross": _matrix(N, "N"),
+                "terminal": _matrix(S, "S"),
+            },
+            "time": {"horizon": horizon if isinstance(horizon, str) else float(horizon), "step": float(step)},
+            "synthesis": {
+                "mask": None if mask is None else np.asarray(mask, dtype=np.float64).tolist(),
+                "rule": rule,
+                "tolerance": None if tol is None else float(tol),
+                "max_iter": max_iter,
+            },
+        }
+        try:
+            return cls.from_dict(spec, source="Problem.lti")
+        except Error as e:
+            raise Error(_keyword_names(str(e))) from None
+
+    @classmethod
+    def team(
+        cls,
+        *,
+        robots: int,
+        dim: int,
+        mass,
+        damping,
+        stiffness,
+        edges,
+        goal,
+        starts: List[dict],
+        state,
+        input,
+        rigidity,
+        terminal=None,
+        edge_length: Optional[dict] = None,
+        horizon: float = 20.0,
+        step: float = 0.01,
+        variant: Optional[str] = None,
+        name: str = "team",
+        synthesis: Optional[dict] = None,
+        **model,
+    ) -> "Problem":
+        """A robot team carrying an object (the paper's problem; keys as in a problem
+        file's ``[model]``, ``[formation]``, ``[[starts]]`` and ``[cost]``): e.g.
+        ``edges="ring"``, ``goal={"shape": "polygon", "center": [0, 0], "radius": 1}``,
+        ``starts=[{"kind": "centroids", "centroids": [[2, 1]]}]``."""
+        spec = {
+            "name": name,
+            "model": dict({"robots": robots, "dim": dim, "variant": variant, "mass": mass, "damping": damping, "stiffness": stiffness}, **model),
+            "formation": {"edges": edges, "goal": goal},
+            "starts": starts,
+            "cost": {"state": _matrix(state, "state"), "input": _matrix(input, "input"), "terminal": _matrix(terminal, "terminal"), "rigidity": rigidity, "edge_length": edge_length},
+            "time": {"horizon": float(horizon), "step": float(step)},
+            "synthesis": synthesis or {},
+        }
+        return cls.from_dict(spec, source="Problem.team")
+
+    # facts ----------------------------------------------------------------------
+    name = property(lambda self: self._p.name, doc="The problem's name.")
+    nx = property(lambda self: self._p.nx, doc="States.")
+    nu = property(lambda self: self._p.nu, doc="Inputs.")
+    ny = property(lambda self: self._p.ny, doc="Outputs (nx for state feedback).")
+    steps = property(lambda self: self._p.steps, doc="Grid steps T/h of the finite horizon.")
+    step = property(lambda self: self._p.step, doc="Time step h.")
+    horizon = property(lambda self: self._p.horizon, doc="T in seconds (inf for J_inf problems).")
+    infinite = property(lambda self: self._p.infinite, doc="True for a J_inf problem.")
+    cost_names = property(lambda self: self._p.cost_names, doc="Names of the cost parts.")
+    starts = property(lambda self: self._p.starts, doc="Design starts, one row each.")
+    holdout = property(lambda self: self._p.holdout, doc="Held-out starts, one row each.")
+    mask = property(lambda self: self._p.mask, doc="Free gain entries (nu, ny), None = all.")
+    description = property(lambda self: self._p.description, doc="The plant in one line.")
+
+    @property
+    def gain_shape(self) -> Tuple[int, int]:
+        return (self.nu, self.ny)
+
+    def __repr__(self) -> str:
+        return f"Problem({self.name!r}: {self.description})"
+
+    def initial_gain(self) -> np.ndarray:
+        """The problem file's initial gain."""
+        return self._p.initial_gain()
+
+    def lqr_gain(self) -> np.ndarray:
+        """The discrete LQR gain (least-squares fit K C ~ K_lqr for output feedback), masked."""
+        return self._p.named_gain("lqr")
+
+    # evaluation -------------------------------------------------------------------
+    def _gain(self, K: ArrayLike) -> np.ndarray:
+        k = np.asarray(K, dtype=np.float64)
+        if k.ndim == 0:
+            if float(k) != 0.0:
+                raise Error(f"K: expected a ({self.nu}, {self.ny}) array or 0 (the zero gain), found the number {float(k)}")
+            return np.zeros((self.nu, self.ny))
+        if k.ndim != 2:
+            raise Error(f"K: expected {self.nu}x{self.ny} (inputs x outputs), found an array of {k.ndim} dimensions")
+        return k
+
+    def evaluate(self, K: ArrayLike, start: Optional[int] = None, infinite: bool = False) -> Evaluation:
+        """J of gain K (``trajbench eval``): the mean over the design starts, or start
+        ``start`` only; ``infinite=True`` also evaluates J_inf (continuous LQ plants).
+        ``K`` = 0 is the zero gain."""
+        r = self._p.evaluate(self._gain(K), start, infinite)
+        names = self._p.cost_names
+        inf = r.get("start_J_inf")
+        if "parts" in r:
+            starts = [
+                StartEvaluation(i, j, dict(zip(names, parts)), at, None if inf is None else inf[n])
+                for n, (i, j, parts, at) in enumerate(zip(r["indices"], r["start_J"], r["start_parts"], r["diverged_at"]))
+            ]
+            parts, diverged = dict(zip(names, r["parts"])), r["diverged"]
+        else:
+            starts = [StartEvaluation(i, v, {}, None, v) for i, v in zip(r["indices"], inf)]
+            parts, diverged = {}, bool(r["unstable"])
+        return Evaluation(r["J"], parts, starts, diverged, r.get("J_inf"), r.get("abscissa"), r.get("unstable"))
+
+    def gradient(self, K: ArrayLike, start: Optional[int] = None) -> np.ndarray:
+        """dJ/dK (nu, ny) over every entry (masked entries included): of J_h, or of
+        J_inf for an infinite-horizon problem."""
+        return self._p.gradient(self._gain(K), start)[1]
+
+    def cost_and_gradient(self, K: ArrayLike, start: Optional[int] = None) -> Tuple[float, np.ndarray]:
+        """J and dJ/dK in one pass."""
+        return self._p.gradient(self._gain(K), start)
+
+    def simulate(self, K: ArrayLike, start: int = 0) -> Tuple[np.ndarray, np.ndarray]:
+        """The closed loop from design start ``start``: states (steps+1, nx) and inputs
+        (steps+1, nu), absolute, at times ``np.arange(steps+1) * step``."""
+        return self._p.simulate(self._gain(K), start)
+
+    def times(self) -> np.ndarray:
+        """The grid 0, h, ..., T."""
+        return np.arange(self.steps + 1) * self.step
+
+    # design -------------------------------------------------------------------------
+    def synthesize(
+        self,
+        method: str = "bfgs",
+        init: Union[None, str, ArrayLike] = None,
+        start: Optional[int] = None,
+        tol: Optional[float] = None,
+        rule: Optional[str] = None,
+        gradient_tol: Optional[float] = None,
+        max_iter: Optional[int] = None,
+        memory: Optional[int] = None,
+        line_search: Optional[str] = None,
+        then_infinite: bool = False,
+        certify: bool = False,
+        callback: Optional[Callable[[dict], Optional[bool]]] = None,
+    ) -> Design:
+        """Designs a static gain (``trajbench synthesize``).
+
+        ``method``: bb, sd, lbfgs, bfgs, lbfgs-inplace, newton-tr, gauss-newton.
+        ``init``: None (the problem's initial gain), ``"zero"``, ``"lqr"``,
+        ``"relaxation"`` or an array. ``tol``/``rule``/``max_iter`` default to the
+        problem's. ``callback(record)`` sees every iteration (a dict: iteration, J,
+        gradient_norm, ...); returning True or raising StopIteration stops the run,
+        which then ends with termination ``interrupted``. Ctrl-C stops after the
+        current iteration and raises :class:`Interrupted` with the design so far.
+        """
+        if init is not None and not isinstance(init, str):
+            init = self._gain(init)
+        r = self._p.synthesize(method, init, start, tol, rule, gradient_tol, max_iter, memory, line_search, then_infinite, certify, callback)
+        d = Design(
+            K=r["K"],
+            J=r["J"],
+            parts=dict(zip(self._p.cost_names, r["parts"])),
+            termination=r["termination"],
+            log=_log_frame(r["log"]),
+            summary=r["summary"],
+            J_inf=r.get("J_inf"),
+        )
+        if r["interrupted"]:
+            raise Interrupted(d)
+        return d
+
+    def certify(self, K: ArrayLike, start: Optional[int] = None, gradient_tol: float = 1e-6) -> Dict[str, Any]:
+        """What gain K is (``trajbench certify``): gradient, Hessian eigenvalues on the
+        non-flat entries and a verdict (local minimum, saddle, not stationary)."""
+        return self._p.certify(self._gain(K), start, gradient_tol)
+
+    def openloop(
+        self,
+        method: str = "transcription",
+        start: int = 0,
+        init: str = "zero",
+        tol: Optional[float] = None,
+        max_iter: int = 20_000,
+        memory: int = 5,
+        solver: str = "lbfgs-inplace",
+        coordinates: str = "inputs",
+    ) -> OpenLoop:
+        """The optimised open-loop input of start ``start`` (``trajbench openloop``):
+        ``transcription`` (Gauss-Newton SQP on Clarabel) or ``shooting``."""
+        r = self._p.openloop(method, start, init, tol, max_iter, memory, solver, coordinates)
+        return OpenLoop(r["J"], dict(zip(self._p.cost_names, r["parts"])), r["inputs"], r["states"], _log_frame(r["log"]), r["summary"])
+
+    def compare(self, start: int = 0, max_iter: int = 5000) -> List[Dict[str, Any]]:
+        """Feedback (bfgs, lbfgs from zero, lqr, relaxation) against open loop
+        (transcription, shooting) on one start (``trajbench compare``): one record per
+        row (kind, method, init, J, iterations, evaluations, seconds, termination)."""
+        return self._p.compare(start, max_iter)
+
+
+def sweep(
+    problem: Problem,
+    methods: Sequence[str] = ("bb", "sd", "lbfgs", "bfgs"),
+    tol: Optional[float] = None,
+    rule: Optional[str] = None,
+    max_iter: Optional[int] = None,
+    jobs: int = 1,
+) -> List[Dict[str, Any]]:
+    """One design per design start and method (``trajbench sweep``), on ``jobs``
+    threads: one record per design, in (start, method) order."""
+    return problem._p.sweep(list(methods), tol, rule, max_iter, jobs)
+
+
+_KEYWORDS = {
+    "plant.a": "A",
+    "plant.b": "B",
+    "plant.ad": "Ad",
+    "plant.bd": "Bd",
+    "plant.c": "C",
+    "plant.x_e": "x_e",
+    "plant.u_e": "u_e",
+    "cost.state": "Q",
+    "cost.input": "R",
+    "cost.cross": "N",
+    "cost.terminal": "S",
+    "time.horizon": "horizon",
+    "time.step": "step",
+    "synthesis.mask": "mask",
+    "synthesis.tolerance": "tol",
+    "synthesis.max_iter": "max_iter",
+}
+
+
+def _keyword_names(message: str) -> str:
+    """``Problem.lti: cost.state: ...`` -> ``Problem.lti: Q (cost.state): ...``."""
+    prefix = "Problem.lti: "
+    if not message.startswith(prefix):
+        return message
+    rest = message[len(prefix):]
+    for key, kw in sorted(_KEYWORDS.items(), key=lambda kv: -len(kv[0])):
+        if rest.startswith(key):
+            return f"{prefix}{kw} ({key}){rest[len(key):]}"
+    return message

@@ -1,0 +1,91 @@
+//! One design and one open-loop result as JSON objects (the `summary.json` of
+//! `synthesize` and `openloop`, and the Python package's summaries): rendering only.
+
+use crate::baseline::OpenLoopResult;
+use crate::problem::Problem;
+use crate::synthesis::{Design, Starts};
+
+/// A JSON number, or `null` for a non-finite value.
+pub fn json_num(x: f64) -> serde_json::Value {
+    serde_json::Number::from_f64(x).map_or(serde_json::Value::Null, serde_json::Value::Number)
+}
+
+/// The facts of a design: method, starts, J and its parts, J_inf, warm-up, counts,
+/// termination, closed-loop facts and the held-out cost.
+pub fn design_json(s: &Problem, d: &Design) -> serde_json::Value {
+    let o = &d.outcome;
+    let mut m = serde_json::Map::new();
+    m.insert("problem".into(), s.name.clone().into());
+    m.insert("method".into(), o.method.name().into());
+    m.insert(
+        "start".into(),
+        match d.starts {
+            Starts::All => "all".into(),
+            Starts::One(i) => i.into(),
+        },
+    );
+    m.insert("J".into(), json_num(d.breakdown.total));
+    for (n, v) in d.part_names.iter().zip(&d.breakdown.parts) {
+        m.insert(n.clone(), json_num(*v));
+    }
+    m.insert("design_cost".into(), d.cost.name().into());
+    if let Some(e) = &d.infinite {
+        m.insert("J_inf".into(), json_num(e.total));
+        m.insert("stabilising".into(), (!e.unstable()).into());
+    }
+    if let Some(w) = &d.warmup {
+        m.insert(
+            "warmup".into(),
+            serde_json::json!({"iterations": w.iterations, "J": json_num(w.cost), "termination": w.termination.name(), "seconds": json_num(w.seconds)}),
+        );
+    }
+    m.insert("iterations".into(), o.iterations.into());
+    m.insert("cost_evaluations".into(), o.cost_evaluations.into());
+    m.insert("gradient_evaluations".into(), o.gradient_evaluations.into());
+    m.insert("diverged_trials".into(), o.diverged_trials.into());
+    m.insert("resets".into(), o.resets.into());
+    m.insert("seconds".into(), json_num(o.seconds));
+    m.insert("termination".into(), o.termination.name().into());
+    m.insert("termination_detail".into(), o.termination.to_string().into());
+    m.insert("gradient_norm".into(), json_num(o.gradient_norm));
+    let cl = &d.closed_loop;
+    m.insert(
+        "closed_loop".into(),
+        serde_json::json!({
+            "continuous_abscissa": json_num(cl.abscissa),
+            "discrete_radius": json_num(cl.radius),
+            "excited_continuous_abscissa": json_num(cl.abscissa_excited),
+            "excited_discrete_radius": json_num(cl.radius_excited),
+            "excited_states": cl.excited.len(),
+            "coupling": json_num(cl.coupling),
+        }),
+    );
+    if let Some(h) = &d.holdout {
+        let per: Vec<serde_json::Value> = h
+            .starts
+            .iter()
+            .enumerate()
+            .map(|(i, e)| serde_json::json!({"index": i, "J": json_num(e.total)}))
+            .collect();
+        m.insert("holdout".into(), serde_json::json!({"J": json_num(h.total), "starts": per}));
+    }
+    serde_json::Value::Object(m)
+}
+
+/// The facts of an open-loop result: J and its parts, counts, termination and the
+/// largest violation of the dynamics.
+pub fn open_loop_json(s: &Problem, r: &OpenLoopResult) -> serde_json::Value {
+    let mut m = serde_json::Map::new();
+    m.insert("problem".into(), s.name.clone().into());
+    m.insert("method".into(), r.method.name().into());
+    m.insert("J".into(), json_num(r.cost));
+    for (n, v) in s.costs().names().iter().zip(&r.parts) {
+        m.insert(n.clone(), json_num(*v));
+    }
+    m.insert("iterations".into(), r.iterations.into());
+    m.insert("evaluations".into(), r.evaluations.into());
+    m.insert("seconds".into(), json_num(r.seconds));
+    m.insert("termination".into(), r.termination.clone().into());
+    m.insert("max_dynamics_violation".into(), json_num(r.max_dynamics_violation));
+    serde_json::Value::Object(m)
+}
