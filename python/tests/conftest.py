@@ -1,0 +1,52 @@
+"""Shared helpers: the repository, the command-line binary and its JSON output."""
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _binary() -> Path:
+    exe = Path(os.environ.get("TRAJBENCH_BIN", ROOT / "target" / "release" / "trajbench"))
+    if not exe.exists():
+        subprocess.run(["cargo", "build", "--release", "--bin", "trajbench"], cwd=ROOT, check=True)
+    return exe
+
+
+BIN = _binary()
+
+
+def cli(*args, check=True):
+    """Runs the command line from the repository root; returns the CompletedProcess."""
+    r = subprocess.run([str(BIN), *map(str, args)], cwd=ROOT, capture_output=True, text=True)
+    if check and r.returncode != 0:
+        raise AssertionError(f"trajbench {' '.join(map(str, args))} failed: {r.stderr}")
+    return r
+
+
+def cli_json(*args):
+    return json.loads(cli(*args, "--format", "json").stdout)
+
+
+def cli_error(*args) -> str:
+    """The one-line message (without `error: `) of a command that must fail."""
+    r = cli(*args, check=False)
+    assert r.returncode == 2, r.stdout + r.stderr
+    line = r.stderr.strip().splitlines()[-1]
+    assert line.startswith("error: "), line
+    return line[len("error: "):]
+
+
+def write_gain(path: Path, k) -> Path:
+    """A gain file with every float written exactly (repr round-trips)."""
+    path.write_text("".join(",".join(repr(float(v)) for v in row) + "\n" for row in k))
+    return path
+
+
+@pytest.fixture
+def root():
+    return ROOT

@@ -1,0 +1,169 @@
+"""synthesize / certify / openloop / compare / sweep against the command line."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+import trajbench
+from conftest import ROOT, cli, cli_json, write_gain
+
+
+def read_gain(path):
+    return np.array([[float(v) for v in row] for row in csv.reader(open(path))])
+
+
+@pytest.mark.parametrize(
+    "path, args, kw",
+    [
+        ("problems/paper-openloop.toml", ["--method", "bfgs", "--max-iter", "40"], dict(method="bfgs", max_iter=40)),
+        ("problems/paper-fig1.toml", ["--method", "lbfgs", "--max-iter", "30", "--init", "lqr"], dict(method="lbfgs", max_iter=30, init="lqr")),
+        ("problems/two-masses.toml", ["--method", "bb", "--rule", "rel", "--tol", "1e-9"], dict(method="bb", rule="rel", tol=1e-9)),
+        ("problems/compleib/HE1.toml", ["--method", "bfgs", "--then-infinite", "--max-iter", "200"], dict(method="bfgs", then_infinite=True, max_iter=200)),
+        ("problems/two-masses.toml", ["--method", "newton-tr", "--max-iter", "20", "--certify"], dict(method="newton-tr", max_iter=20, certify=True)),
+    ],
+)
+def test_synthesize_matches_the_cli(path, args, kw, tmp_path):
+    ref = cli_json("synthesize", path, *args, "--out", tmp_path)
+    d = trajbench.Problem.load(ROOT / path).synthesize(**kw)
+    np.testing.assert_allclose(d.K, read_gain(tmp_path / "gain.csv"), rtol=1e-12, atol=1e-300)
+    assert d.J == pytest.approx(ref["J"], rel=1e-12)
+    assert d.iterations == ref["iterations"] and d.termination == ref["termination"]
+    for key in ["cost_evaluations", "design_cost", "closed_loop", "J_inf", "warmup"]:
+        if key in ref:
+            assert _same(d.summary[key], ref[key]), key
+    rows = list(csv.DictReader(open(tmp_path / "log.csv")))
+    log = d.log
+    assert len(log["J"]) == len(rows)
+    np.testing.assert_allclose(np.asarray(log["J"], float), [float(r["J"]) for r in rows], rtol=1e-12)
+    if kw.get("certify"):
+        assert d.certificate["verdict"] == ref["certificate"]["verdict"]
+        assert d.certificate["lambda_min"] == pytest.approx(ref["certificate"]["lambda_min"], rel=1e-9, abs=1e-12)
+
+
+def _same(a, b):
+    if isinstance(a, dict):
+        return all(_same(a[k], b[k]) for k in b if k != "seconds")
+    if isinstance(a, float) and isinstance(b, float):
+        return a == pytest.approx(b, rel=1e-12)
+    return a == b
+
+
+def test_design_fields_and_dtypes():
+    p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
+    d = p.synthesize(max_iter=10)
+    assert isinstance(d.K, np.ndarray) and d.K.shape == p.gain_shape and d.K.dtype == np.float64
+    assert set(d.parts) == set(p.cost_names)
+    assert d.iterations == len(d.log["J"]) - 1
+    assert d.closed_loop["continuous_abscissa"] is not None
+
+
+def test_callback_sees_every_iteration_and_can_stop_the_run():
+    p = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml")
+    seen = []
+
+    def cb(r):
+        seen.append(r["iteration"])
+        return r["iteration"] == 4
+
+    d = p.synthesize(method="bfgs", callback=cb)
+    assert seen == [0, 1, 2, 3, 4]
+    assert d.termination == "interrupted" and d.iterations == 4
+    assert list(d.log["iteration"]) == seen
+
+    def stop(r):
+        if r["iteration"] == 2:
+            raise StopIteration
+
+    assert p.synthesize(method="lbfgs", callback=stop).iterations == 2
+
+
+def test_an_error_in_the_callback_propagates():
+    p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
+
+    def boom(r):
+        raise RuntimeError("from the callback")
+
+    with pytest.raises(RuntimeError, match="from the callback"):
+        p.synthesize(callback=boom)
+
+
+def test_ctrl_c_through_a_callback_raises_interrupted_with_the_log():
+    import os
+    import signal
+
+    p = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml")
+
+    def cb(r):
+        if r["iteration"] == 3:
+            os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C sends
+
+    with pytest.raises(KeyboardInterrupt) as info:
+        p.synthesize(method="bfgs", max_iter=100000, tol=1e-300, rule="rel", callback=cb)
+    e = info.value
+    assert isinstance(e, trajbench.Interrupted)
+    assert e.design.termination == "interrupted"
+    assert 3 <= e.design.iterations <= 4 and len(e.design.log["J"]) == e.design.iterations + 1
+    assert e.design.J == pytest.approx(p.evaluate(e.design.K).J, rel=1e-12)
+
+
+def test_ctrl_c_without_a_callback_stops_a_long_design():
+    import os
+    import signal
+    import threading
+
+    p = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml")
+    timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(trajbench.Interrupted) as info:
+            p.synthesize(method="bfgs", max_iter=10_000_000, tol=1e-300, rule="rel")
+    finally:
+        timer.cancel()
+    assert info.value.design.iterations > 0
+
+
+def test_certify_matches_the_cli(tmp_path):
+    p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
+    k = p.synthesize(max_iter=50).K
+    ref = cli_json("certify", "problems/two-masses.toml", "--gain", write_gain(tmp_path / "k.csv", k))
+    c = p.certify(k)
+    assert c["verdict"] == ref["verdict"] and c["free"] == ref["free"]
+    assert c["gradient_norm"] == pytest.approx(ref["gradient_norm"], rel=1e-12)
+    assert c["lambda_max"] == pytest.approx(ref["lambda_max"], rel=1e-12)
+
+
+@pytest.mark.parametrize("method, extra", [("transcription", []), ("shooting", ["--max-iter", "200"])])
+def test_openloop_matches_the_cli(method, extra, tmp_path):
+    ref = cli_json("openloop", "problems/paper-openloop.toml", "--method", method, *extra, "--out", tmp_path)
+    kw = {"max_iter": 200} if extra else {}
+    r = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml").openloop(method=method, **kw)
+    assert r.J == pytest.approx(ref["J"], rel=1e-12)
+    assert r.summary["iterations"] == ref["iterations"]
+    rows = list(csv.reader(open(tmp_path / "inputs.csv")))[1:]
+    np.testing.assert_allclose(r.inputs, [[float(v) for v in row[1:]] for row in rows], rtol=1e-12, atol=1e-14)
+    assert r.states.shape[1] == 27 and r.inputs.shape[1] == 18
+
+
+def test_compare_matches_the_cli(tmp_path):
+    cli("compare", "problems/paper-openloop.toml", "--max-iter", "15", "--out", tmp_path)
+    ref = list(csv.DictReader(open(tmp_path / "compare.csv")))
+    rows = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml").compare(max_iter=15)
+    assert len(rows) == len(ref)
+    for a, b in zip(rows, ref):
+        assert (a["kind"], a["method"], a["init"]) == (b["kind"], b["method"], b["init"])
+        assert a["J"] == pytest.approx(float(b["J"]), rel=1e-12)
+        assert a["iterations"] == int(b["iterations"])
+
+
+def test_sweep_matches_the_cli(tmp_path):
+    cli("sweep", "problems/paper-table1.toml", "--methods", "bb,bfgs", "--max-iter", "15", "--out", tmp_path)
+    ref = list(csv.DictReader(open(tmp_path / "runs.csv")))
+    recs = trajbench.sweep(trajbench.Problem.load(ROOT / "problems/paper-table1.toml"), ["bb", "bfgs"], max_iter=15, jobs=2)
+    assert len(recs) == len(ref)
+    by_key = {r["key"]: r for r in ref}
+    for r in recs:
+        b = by_key[r["key"]]
+        assert r["J"] == pytest.approx(float(b["J"]), rel=1e-12)
+        assert r["iterations"] == int(b["iterations"])
