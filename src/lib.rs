@@ -16,6 +16,7 @@ pub mod cli;
 pub mod cost;
 pub mod error;
 pub mod linalg;
+pub mod memory;
 pub mod model;
 pub mod objective;
 pub mod problem;

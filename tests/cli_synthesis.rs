@@ -369,3 +369,26 @@ fn bad_openloop_options_get_one_line_errors_and_shooting_writes_its_log() {
     let log = std::fs::read_to_string(dir.join("o/log.csv")).unwrap();
     assert_eq!(log.lines().count(), 1 + 1 + 5, "{log}");
 }
+
+#[test]
+fn a_design_the_machine_cannot_hold_is_refused_at_once_with_an_estimate() {
+    // 200 robots in 3-D: K has 1200 x 1800 = 2.16e6 entries; dense bfgs would store a
+    // 2.16e6 x 2.16e6 inverse Hessian (37 TB). Refused before the plant is sampled.
+    let dir = scratch("huge");
+    let text = std::fs::read_to_string(problem("team12-ring.toml"))
+        .unwrap()
+        .replacen("robots = 12", "robots = 200", 1)
+        .replacen("dim = 2", "dim = 3", 1)
+        .replacen("mask = \"graph\"", "mask = \"full\"", 1);
+    let p = dir.join("huge.toml");
+    std::fs::write(&p, text).unwrap();
+    let p = p.display().to_string();
+    let out = dir.join("o").display().to_string();
+    let t = std::time::Instant::now();
+    expect_error(
+        &["synthesize", &p, "--out", &out],
+        &["problem: memory: this run needs about", "TB", "bfgs's memory for 2160000 gain entries", "--method lbfgs"],
+    );
+    assert!(t.elapsed().as_secs_f64() < 5.0, "took {:?}", t.elapsed());
+    assert!(!dir.join("o").exists(), "nothing is written for a refused run");
+}

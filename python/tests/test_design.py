@@ -89,7 +89,18 @@ def test_an_error_in_the_callback_propagates():
         p.synthesize(callback=boom)
 
 
-def test_ctrl_c_through_a_callback_raises_interrupted_with_the_log():
+@pytest.fixture
+def ctrl_c():
+    """Python's Ctrl-C handler, installed as in an interactive session (a shell starts
+    background jobs with SIGINT ignored, and Python then installs none)."""
+    import signal
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def test_ctrl_c_through_a_callback_raises_interrupted_with_the_log(ctrl_c):
     import os
     import signal
 
@@ -100,7 +111,7 @@ def test_ctrl_c_through_a_callback_raises_interrupted_with_the_log():
             os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C sends
 
     with pytest.raises(KeyboardInterrupt) as info:
-        p.synthesize(method="bfgs", max_iter=100000, tol=1e-300, rule="rel", callback=cb)
+        p.synthesize(method="bfgs", max_iter=3000, tol=1e-300, rule="rel", callback=cb)
     e = info.value
     assert isinstance(e, trajbench.Interrupted)
     assert e.design.termination == "interrupted"
@@ -108,7 +119,7 @@ def test_ctrl_c_through_a_callback_raises_interrupted_with_the_log():
     assert e.design.J == pytest.approx(p.evaluate(e.design.K).J, rel=1e-12)
 
 
-def test_ctrl_c_without_a_callback_stops_a_long_design():
+def test_ctrl_c_without_a_callback_stops_a_long_design(ctrl_c):
     import os
     import signal
     import threading
@@ -118,10 +129,10 @@ def test_ctrl_c_without_a_callback_stops_a_long_design():
     timer.start()
     try:
         with pytest.raises(trajbench.Interrupted) as info:
-            p.synthesize(method="bfgs", max_iter=10_000_000, tol=1e-300, rule="rel")
+            p.synthesize(method="bfgs", max_iter=3000, tol=1e-300, rule="rel")
     finally:
         timer.cancel()
-    assert info.value.design.iterations > 0
+    assert 0 < info.value.design.iterations < 3000
 
 
 def test_certify_matches_the_cli(tmp_path):

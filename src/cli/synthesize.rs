@@ -143,6 +143,13 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     let s = Problem::load(&a.problem)?;
     let method = parse_method(&a.method, "--method")?;
     let st = settings(&s, &a.stop, a.memory, a.line_search.as_deref())?;
+    let starts = match a.start {
+        Some(i) => Starts::One(s.start_at(i).map(|_| i)?),
+        None => Starts::All,
+    };
+    // Before a warm start is computed or the plant sampled (which a huge problem would
+    // not survive either).
+    crate::synthesis::check_memory(&s, method, starts, &st, 1)?;
     let initial: Option<ColMat> = match a.init.as_deref() {
         None => None,
         Some(name) => match named_gain(&s, name, a.start)? {
@@ -154,10 +161,6 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
         // Checked before any file is created.
         s.infinite_horizon(a.start)?;
     }
-    let starts = match a.start {
-        Some(i) => Starts::One(i),
-        None => Starts::All,
-    };
     // Check the start index before creating any file.
     s.feedback(a.start)?;
     let out = a.out.clone().unwrap_or_else(|| {

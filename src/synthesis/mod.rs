@@ -164,6 +164,37 @@ pub fn rule_of(rule: crate::problem::RuleName) -> crate::solvers::StopRule {
     }
 }
 
+/// Refuses a design (or `concurrent` designs at once) that the machine cannot hold,
+/// from the problem's sizes alone, before the plant is sampled or a buffer allocated
+/// (see [`crate::memory`]).
+pub fn check_memory(s: &Problem, method: Method, starts: Starts, settings: &Settings, concurrent: usize) -> Result<()> {
+    use crate::memory;
+    let (nu, ny) = s.gain_shape();
+    let d = s.synthesis.mask.as_ref().map_or(nu * ny, |m| m.iter().filter(|v| **v).count());
+    let count = match starts {
+        Starts::All => s.starts.len(),
+        Starts::One(_) => 1,
+    };
+    let one = memory::rollout_estimate(s.nx(), s.nu(), s.steps(), count);
+    let mut e = memory::Estimate::default();
+    let c = concurrent.max(1) as f64;
+    for (what, bytes) in one.parts {
+        e = e.add(what, c * bytes);
+    }
+    e = e.add(
+        format!("{method}'s memory for {d} gain entries"),
+        c * memory::solver_bytes(method, d, settings.memory),
+    );
+    if method.second_order() {
+        let cache = count as f64 * memory::workspace_bytes(s.nx(), s.nu(), s.steps());
+        e = e.add("the cached base passes of Hessian products", c * cache.min(crate::objective::HESSIAN_CACHE_BYTES));
+    }
+    e.check(
+        memory::available_bytes(),
+        "use `--method lbfgs` (memory linear in the gain entries), fewer steps (a larger step or a shorter horizon), fewer parallel jobs or a mask that frees fewer entries",
+    )
+}
+
 /// Runs `method` on `scenario` from `initial` (the problem's initial gain when `None`).
 /// An infinite-horizon problem is designed on `J_inf`, after a finite-horizon warm-up
 /// over its `warmup` horizon when the initial gain does not stabilise the loop.
@@ -175,6 +206,7 @@ pub fn design(
     settings: &Settings,
     sink: &mut dyn FnMut(&Record),
 ) -> Result<Design> {
+    check_memory(scenario, method, starts, settings, 1)?;
     let objective = scenario.feedback(starts.only())?;
     if scenario.infinite {
         return design_infinite(scenario, &objective, method, starts, initial, settings, sink, false);
@@ -192,6 +224,7 @@ pub fn design_then_infinite(
     settings: &Settings,
     sink: &mut dyn FnMut(&Record),
 ) -> Result<Design> {
+    check_memory(scenario, method, starts, settings, 1)?;
     let objective = scenario.feedback(starts.only())?;
     design_infinite(scenario, &objective, method, starts, initial, settings, sink, true)
 }

@@ -78,6 +78,10 @@ pub fn sweep(
         .map(|(_, t)| t)
         .filter(|(_, _, key)| !plan.skip.contains(key))
         .collect();
+    let at_once = jobs.clamp(1, tasks.len().max(1));
+    for m in methods {
+        super::check_memory(scenario, *m, Starts::One(0), settings, at_once)?;
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
         .build()
