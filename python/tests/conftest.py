@@ -11,7 +11,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _binary() -> Path:
-    exe = Path(os.environ.get("TRAJBENCH_BIN", ROOT / "target" / "release" / "trajbench"))
+    target = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target"))
+    exe = Path(os.environ.get("TRAJBENCH_BIN", target / "release" / "trajbench"))
     if not exe.exists():
         subprocess.run(["cargo", "build", "--release", "--bin", "trajbench"], cwd=ROOT, check=True)
     return exe
