@@ -49,20 +49,37 @@ fn fail(what: &str) -> Error {
     Error::Solver(format!("Riccati equation: {what}"))
 }
 
+/// Largest order whose doubling steps run on nalgebra's products and LU; larger ones
+/// (COMPleib's big systems) run on faer's blocked SIMD kernels. Up to here
+/// nalgebra's round-off keeps the paper's LQR warm starts (IV-C, n = 27) bit-identical
+/// to the reproduction's figures from before the faer path (at these sizes a doubling
+/// step takes microseconds either way).
+pub const SMALL_ORDER: usize = 64;
+
 /// The doubling iteration from `(a, g, h)`; returns `H` at convergence.
 fn doubling(mut ak: DMatrix<f64>, mut gk: DMatrix<f64>, mut hk: DMatrix<f64>) -> Result<DMatrix<f64>> {
     let n = ak.nrows();
     for _ in 0..100 {
-        let w = DMatrix::<f64>::identity(n, n) + mul(&gk, false, &hk, false);
-        let both = lu_solve(
-            &w,
-            &DMatrix::from_fn(n, 2 * n, |i, j| if j < n { ak[(i, j)] } else { gk[(i, j - n)] }),
-        )
-        .ok_or_else(|| fail("I + G H is singular"))?;
-        let (wa, wg) = (both.columns(0, n).into_owned(), both.columns(n, n).into_owned());
-        let h_next = &hk + mul(&mul(&ak, true, &hk, false), false, &wa, false);
-        let g_next = &gk + mul(&mul(&ak, false, &wg, false), false, &ak, true);
-        let a_next = mul(&ak, false, &wa, false);
+        let (a_next, g_next, h_next) = if n <= SMALL_ORDER {
+            let w = DMatrix::<f64>::identity(n, n) + &gk * &hk;
+            let lu = w.lu();
+            let wa = lu.solve(&ak).ok_or_else(|| fail("I + G H is singular"))?;
+            let wg = lu.solve(&gk).ok_or_else(|| fail("I + G H is singular"))?;
+            let h_next = &hk + ak.transpose() * &hk * &wa;
+            let g_next = &gk + &ak * &wg * ak.transpose();
+            (&ak * &wa, g_next, h_next)
+        } else {
+            let w = DMatrix::<f64>::identity(n, n) + mul(&gk, false, &hk, false);
+            let both = lu_solve(
+                &w,
+                &DMatrix::from_fn(n, 2 * n, |i, j| if j < n { ak[(i, j)] } else { gk[(i, j - n)] }),
+            )
+            .ok_or_else(|| fail("I + G H is singular"))?;
+            let (wa, wg) = (both.columns(0, n).into_owned(), both.columns(n, n).into_owned());
+            let h_next = &hk + mul(&mul(&ak, true, &hk, false), false, &wa, false);
+            let g_next = &gk + mul(&mul(&ak, false, &wg, false), false, &ak, true);
+            (mul(&ak, false, &wa, false), g_next, h_next)
+        };
         let change = (&h_next - &hk).abs().max();
         (ak, gk, hk) = (a_next, (&g_next + g_next.transpose()) * 0.5, (&h_next + h_next.transpose()) * 0.5);
         if !hk.iter().all(|v| v.is_finite()) {
