@@ -392,3 +392,41 @@ fn a_design_the_machine_cannot_hold_is_refused_at_once_with_an_estimate() {
     assert!(t.elapsed().as_secs_f64() < 5.0, "took {:?}", t.elapsed());
     assert!(!dir.join("o").exists(), "nothing is written for a refused run");
 }
+
+#[test]
+fn a_sweep_asking_for_absurd_parallelism_is_refused() {
+    let dir = scratch("jobs");
+    let p = small_problem(&dir);
+    let out = dir.join("o").display().to_string();
+    expect_error(
+        &["sweep", &p, "--jobs", "100000", "--out", &out],
+        &["command line: --jobs: expected 0 (one per core) to", "per core", "found 100000"],
+    );
+    assert!(!dir.join("o").exists(), "nothing is written for a refused sweep");
+}
+
+#[test]
+fn a_design_returns_its_best_iterate_when_the_last_step_climbs() {
+    // The case: sd on Figure 1 start 3 climbs 2141 -> 230.5 -> 1.2e8 before its
+    // line search fails; the design is the best iterate, and says so.
+    let dir = scratch("best");
+    let out = dir.join("o").display().to_string();
+    let (code, stdout, err) = run(&["synthesize", &problem("paper-fig1.toml"), "--method", "sd", "--start", "3", "--out", &out, "--format", "json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let log = std::fs::read_to_string(dir.join("o/log.csv")).unwrap();
+    let costs: Vec<f64> = log.lines().skip(1).map(|l| l.split(',').nth(1).unwrap().parse().unwrap()).collect();
+    let j = v["J"].as_f64().unwrap();
+    let best = costs.iter().cloned().fold(f64::INFINITY, f64::min);
+    assert!(j <= costs[0], "J = {j} above the start {}", costs[0]);
+    assert!((j - best).abs() <= 1e-12 * best, "J = {j}, best logged {best}");
+    if costs.last().unwrap() > &best {
+        assert!(v["last"]["J"].as_f64().unwrap() > j, "{v}");
+        assert!(v["returned_iteration"].as_u64().unwrap() < v["iterations"].as_u64().unwrap());
+    }
+    // The gain file is the returned design.
+    let (code, stdout, _) = run(&["eval", &problem("paper-fig1.toml"), "--gain", &format!("{out}/gain.csv"), "--start", "3", "--format", "json"]);
+    assert_eq!(code, 0);
+    let e: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(e["J"].as_f64().unwrap(), j);
+}

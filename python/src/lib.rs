@@ -647,8 +647,8 @@ impl Problem {
         Ok(l)
     }
 
-    /// One design per start and method, on `jobs` threads (`trajbench sweep`): one dict
-    /// per design, in (start, method) order.
+    /// One design per start and method, on `jobs` threads (0: one per core;
+    /// `trajbench sweep`): one dict per design, in (start, method) order.
     #[pyo3(signature = (methods, tol=None, rule=None, max_iter=None, jobs=1))]
     fn sweep<'py>(&self, py: Python<'py>, methods: Vec<String>, tol: Option<f64>, rule: Option<String>, max_iter: Option<u64>, jobs: usize) -> PyResult<Bound<'py, PyList>> {
         let methods = methods
@@ -657,9 +657,6 @@ impl Problem {
             .collect::<PyResult<Vec<_>>>()?;
         if methods.is_empty() {
             return Err(bad("methods", "expected at least one method"));
-        }
-        if jobs == 0 {
-            return Err(bad("jobs", "expected at least 1 thread"));
         }
         let overrides = Overrides {
             tol,

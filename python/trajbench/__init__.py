@@ -451,7 +451,7 @@ def sweep(
     jobs: int = 1,
 ) -> List[Dict[str, Any]]:
     """One design per design start and method (``trajbench sweep``), on ``jobs``
-    threads: one record per design, in (start, method) order."""
+    threads (0: one per core): one record per design, in (start, method) order."""
     return problem._p.sweep(list(methods), tol, rule, max_iter, jobs)
 
 

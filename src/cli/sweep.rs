@@ -139,6 +139,10 @@ pub fn run(a: &SweepArgs) -> Result<()> {
     let methods = parse_methods(&a.methods)?;
     let st = settings(&s, &a.stop, None, None)?;
     let shard = super::parse_shard(a.shard.as_deref())?;
+    let jobs = crate::synthesis::worker_threads(a.jobs).map_err(|e| match e {
+        Error::Invalid { message, .. } => Error::invalid("command line", "--jobs", message),
+        other => other,
+    })?;
     let baselines = load_baselines(&a.baselines);
     let out = a
         .out
@@ -193,11 +197,6 @@ pub fn run(a: &SweepArgs) -> Result<()> {
             .unwrap_or(ProgressStyle::default_bar()),
     );
     super::install_interrupt_handler();
-    let jobs = if a.jobs == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        a.jobs
-    };
     let started = Instant::now();
     let gain_errors = Mutex::new(Vec::new());
     let new = sweep(&s, &methods, &st, jobs, &plan, &|r, d| {

@@ -260,6 +260,14 @@ fn print_table(s: &Problem, d: &Design, out: &Path) {
         o.iterations, o.cost_evaluations, o.diverged_trials, o.resets, o.seconds
     );
     println!("termination  {} (gradient norm {:.3e})", o.termination, o.gradient_norm);
+    if o.returned_iteration != o.iterations {
+        println!(
+            "returned     the best iterate, iteration {} (the last, iteration {}, had J = {})",
+            o.returned_iteration,
+            o.last.0,
+            num(o.last.1)
+        );
+    }
     let cl = &d.closed_loop;
     println!(
         "closed loop  max Re eig(A-BK) = {:.4e}, max |eig(Ad-BdK)| = {:.10}; excited subsystem ({} states): {:.4e}, {:.10}",

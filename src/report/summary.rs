@@ -48,6 +48,11 @@ pub fn design_json(s: &Problem, d: &Design) -> serde_json::Value {
     m.insert("termination".into(), o.termination.name().into());
     m.insert("termination_detail".into(), o.termination.to_string().into());
     m.insert("gradient_norm".into(), json_num(o.gradient_norm));
+    m.insert("returned_iteration".into(), o.returned_iteration.into());
+    if o.returned_iteration != o.iterations {
+        // A nonmonotone run: the best iterate is returned, the last one was worse.
+        m.insert("last".into(), serde_json::json!({"iteration": o.last.0, "J": json_num(o.last.1)}));
+    }
     let cl = &d.closed_loop;
     m.insert(
         "closed_loop".into(),

@@ -104,10 +104,16 @@ pub struct Record {
 #[derive(Clone, Debug)]
 pub struct Outcome {
     pub method: Method,
-    /// The last accepted iterate.
+    /// The best accepted iterate (the last one, unless the cost rose after the best:
+    /// nonmonotone steps; then `returned_iteration < iterations`).
     pub params: Vec<f64>,
+    /// Its cost and gradient norm.
     pub cost: f64,
     pub gradient_norm: f64,
+    /// The iteration of `params`.
+    pub returned_iteration: u64,
+    /// The last accepted iterate's iteration and cost.
+    pub last: (u64, f64),
     pub iterations: u64,
     /// Points at which the cost was evaluated (forward simulations).
     pub cost_evaluations: u64,

@@ -32,6 +32,9 @@ pub(crate) struct Monitor<'a, S> {
     resets: u64,
     log: Vec<Record>,
     stop: Option<Termination>,
+    /// The best accepted point when a later one is worse: point, cost, gradient,
+    /// iteration (kept only when the cost rises, so a monotone run copies nothing).
+    best: Option<(Vec<f64>, f64, Vec<f64>, u64)>,
 }
 
 impl<'a, S> Monitor<'a, S> {
@@ -57,6 +60,7 @@ impl<'a, S> Monitor<'a, S> {
             resets: 0,
             log: Vec::new(),
             stop: None,
+            best: None,
         }
     }
 
@@ -86,7 +90,8 @@ impl<'a, S> Monitor<'a, S> {
         }
     }
 
-    /// The outcome, from the last accepted point and argmin's final state.
+    /// The outcome, from the best accepted point (the last one unless the cost rose
+    /// after the best) and argmin's final state.
     pub fn finish<P>(self, state: &State<P>) -> Outcome {
         let termination = match (&self.stop, &state.termination_status) {
             (Some(t), _) => t.clone(),
@@ -96,11 +101,18 @@ impl<'a, S> Monitor<'a, S> {
             (None, other) => Termination::LineSearchFailed(format!("argmin stopped: {other:?}")),
         };
         let evaluations = self.evals.count.get();
+        let last = (self.iteration, self.cost);
+        let (params, cost, grad, returned_iteration) = match self.best {
+            Some((p, c, g, i)) if c < self.cost => (p, c, g, i),
+            _ => (self.point, self.cost, self.grad, self.iteration),
+        };
         Outcome {
             method: Method::Bb,
-            gradient_norm: norm(&self.grad),
-            params: self.point,
-            cost: self.cost,
+            gradient_norm: norm(&grad),
+            params,
+            cost,
+            returned_iteration,
+            last,
             iterations: self.iteration,
             cost_evaluations: evaluations,
             gradient_evaluations: evaluations,
@@ -222,6 +234,10 @@ where
         }
         let step: f64 = p.iter().zip(&self.point).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
         let previous = self.cost;
+        if c > previous && self.best.as_ref().is_none_or(|b| previous < b.1) {
+            // The cost rises (a nonmonotone step): keep the point it rises from.
+            self.best = Some((self.point.clone(), previous, self.grad.clone(), self.iteration));
+        }
         (self.point, self.cost, self.grad) = (p, c, g);
         self.iteration += 1;
         self.record(step, note);

@@ -371,3 +371,46 @@ fn a_runs_stop_token_stops_that_run_only() {
         assert_eq!(free.termination, Termination::GradientNorm, "{m}");
     }
 }
+
+/// Plain gradient steps of a fixed length: too long ones climb.
+struct FixedStep(f64);
+
+impl<O> Solver<O, St> for FixedStep
+where
+    O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>>,
+{
+    fn name(&self) -> &str {
+        "fixed step"
+    }
+    fn next_iter(&mut self, problem: &mut Problem<O>, mut state: St) -> std::result::Result<(St, Option<KV>), argmin::core::Error> {
+        let x = state.take_param().unwrap();
+        let g = state.take_gradient().unwrap();
+        let x1: Vec<f64> = x.iter().zip(&g).map(|(a, b)| a - self.0 * b).collect();
+        let (c, g1) = (problem.cost(&x1)?, problem.gradient(&x1)?);
+        Ok((state.param(x1).cost(c).gradient(g1), None))
+    }
+}
+
+#[test]
+fn a_run_hands_back_its_best_iterate_and_says_when_the_last_was_worse() {
+    let q = Quadratic::new(3, f64::INFINITY);
+    let settings = tight().with_max_iter(6).unwrap();
+    let run_with = |t: f64| {
+        let evals = Evaluations::default();
+        let mut sink = |_: &Record| {};
+        super::run(Counted::new(&q, &evals), FixedStep(t), None, vec![1.0; 3], &settings, &evals, &mut sink, Instant::now()).unwrap()
+    };
+    // Short steps descend: the last iterate is the best and is returned.
+    let down = run_with(0.1);
+    assert_eq!(down.returned_iteration, down.iterations);
+    assert_eq!(down.cost, down.log.last().unwrap().cost);
+    // Steps far too long climb from the first one on: the start is returned.
+    let up = run_with(50.0);
+    let costs: Vec<f64> = up.log.iter().map(|r| r.cost).collect();
+    assert!(costs.windows(2).all(|w| w[1] > w[0]), "{costs:?}");
+    assert_eq!((up.returned_iteration, up.iterations), (0, 6));
+    assert_eq!(up.cost, costs[0]);
+    assert_eq!(up.params, vec![1.0; 3]);
+    assert_eq!(up.last, (6, costs[6]));
+    assert!((up.gradient_norm - up.log[0].gradient_norm).abs() == 0.0);
+}

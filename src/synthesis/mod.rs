@@ -8,7 +8,7 @@ mod record;
 mod sweep;
 
 pub use record::{design_key, read_records, records_csv, RunRecord};
-pub use sweep::{arrange, sweep, sweep_tasks, SweepPlan, SweepSummary};
+pub use sweep::{arrange, sweep, sweep_tasks, worker_threads, SweepPlan, SweepSummary, MAX_JOBS_PER_CORE};
 
 use crate::error::Result;
 use crate::linalg::ColMat;

@@ -58,6 +58,28 @@ pub fn sweep_tasks(scenario: &Problem, methods: &[Method], settings: &Settings) 
         .collect()
 }
 
+/// Parallel designs per core a sweep may ask for (more only thrash: each design is
+/// single-threaded and memory-bound).
+pub const MAX_JOBS_PER_CORE: usize = 4;
+
+/// The worker threads of a sweep: `0` is one per core; more than
+/// [`MAX_JOBS_PER_CORE`] per core is refused (an [`super::OVERRIDES`] error on `jobs`).
+pub fn worker_threads(jobs: usize) -> Result<usize> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    match jobs {
+        0 => Ok(cores),
+        j if j <= MAX_JOBS_PER_CORE * cores => Ok(j),
+        j => Err(Error::invalid(
+            super::OVERRIDES,
+            "jobs",
+            format!(
+                "expected 0 (one per core) to {} ({MAX_JOBS_PER_CORE} per core of this machine's {cores}), found {j}",
+                MAX_JOBS_PER_CORE * cores
+            ),
+        )),
+    }
+}
+
 /// Runs the planned (start, method) designs of `scenario` on `jobs` threads. Each
 /// finished design is handed to `done` at once (so a caller can write it before the
 /// sweep ends); the records come back in (start, method) order whatever the schedule.
@@ -78,6 +100,7 @@ pub fn sweep(
         .map(|(_, t)| t)
         .filter(|(_, _, key)| !plan.skip.contains(key))
         .collect();
+    let jobs = worker_threads(jobs)?;
     let at_once = jobs.clamp(1, tasks.len().max(1));
     for m in methods {
         super::check_memory(scenario, *m, Starts::One(0), settings, at_once)?;
