@@ -155,6 +155,22 @@ fn bad_problem_files_get_one_line_errors() {
         ("spacing", "spacing = 0.5", "spacing = 0.0", &["starts[0].spacing", "> 0"]),
         ("tol", "tolerance = 1e-3", "tolerance = 0.0", &["synthesis.tolerance", "> 0"]),
         ("kind", "kind = \"boundary\"", "kind = \"spiral\"", &["unknown variant `spiral`"]),
+        ("negedge", "[[0, 1], [0, 2]", "[[0, -1], [0, 2]", &["formation.edges[0]", "pair [i, j] of robot indices", "[0, -1]"]),
+        ("edgeform", "edges = [[0, 1], [0, 2], [1, 2]]", "edges = 3", &["formation.edges", "\"ring\" or { nearest = k }"]),
+        ("goalform", "goal = [[0.0, 2.0, 0.0],", "goal = [[\"a\", 2.0, 0.0],", &["formation.goal[0]", "a list of numbers"]),
+        (
+            "samegoal",
+            "[0.0, 3.0, 0.0], [0.8660254037844386, 2.5, 0.0]]",
+            "[0.0, 3.0, 0.0], [0.0, 2.0, 0.0]]",
+            &["formation.goal[2]", "robots 0 and 2 have the same goal point"],
+        ),
+        ("nogain", "initial_gain = \"zero\"", "initial_gain = \"none.csv\"", &["synthesis.initial_gain", "none.csv", "cannot read"]),
+        (
+            "twice",
+            "[formation]",
+            "[[model.robot]]\nindex = 1\nmass = 2.0\n[[model.robot]]\nindex = 1\nmass = 3.0\n[formation]",
+            &["model.robot[1].index", "already overridden by model.robot[0]"],
+        ),
     ];
     for (tag, from, to, needles) in cases {
         let p = mutated(tag, from, to);

@@ -773,7 +773,7 @@ pub(crate) fn synthesis_of(
         "zero" => InitialGain::Zero,
         p => {
             let path = ctx.base.join(p);
-            gain_file::read_matrix(&path, nu, ny)?;
+            gain_file::read_matrix(&path, nu, ny).map_err(|e| ctx.bad("synthesis.initial_gain", e.to_string()))?;
             InitialGain::File(path)
         }
     };
@@ -786,7 +786,7 @@ pub(crate) fn synthesis_of(
             )
         })?),
         toml::Value::String(p) => {
-            let m = gain_file::read_mask(&ctx.base.join(p), nu, ny)?;
+            let m = gain_file::read_mask(&ctx.base.join(p), nu, ny).map_err(|e| ctx.bad("synthesis.mask", e.to_string()))?;
             if !m.iter().any(|v| *v) {
                 return Err(ctx.bad("synthesis.mask", format!("the mask `{p}` frees no entry of K")));
             }

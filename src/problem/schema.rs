@@ -79,15 +79,16 @@ pub struct PlantSection {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FormationSection {
-    /// Pairs of robot indices (from 0), or `"all"`, `"ring"`, or `{ nearest = k }`.
-    pub edges: EdgeSpec,
-    /// Goal position of each robot, or a generated shape.
-    pub goal: GoalSpec,
+    /// Pairs of robot indices (from 0), or `"all"`, `"ring"`, or `{ nearest = k }`
+    /// (an [`EdgeSpec`]).
+    pub edges: toml::Value,
+    /// Goal position of each robot, or a generated shape (a [`GoalSpec`]).
+    pub goal: toml::Value,
 }
 
-/// `formation.edges`.
-#[derive(Debug, Deserialize)]
-#[serde(untagged)]
+/// `formation.edges`, read from the file's value by `team` (so that a bad entry gets a
+/// message naming it, not serde's "did not match any variant").
+#[derive(Debug)]
 pub enum EdgeSpec {
     List(Vec<[usize; 2]>),
     /// `"all"` (every pair) or `"ring"` (i to i+1, last to first).
@@ -98,9 +99,8 @@ pub enum EdgeSpec {
     },
 }
 
-/// `formation.goal`.
-#[derive(Debug, Deserialize)]
-#[serde(untagged)]
+/// `formation.goal`, read from the file's value by `team`.
+#[derive(Debug)]
 pub enum GoalSpec {
     Points(Vec<Vec<f64>>),
     Shape(GoalShape),

@@ -195,7 +195,20 @@ fn team_of(m: &ModelSection, ctx: Ctx<'_>) -> Result<Team> {
         grasp,
     };
     let mut robots = vec![base; count];
+    let mut overridden: Vec<Option<usize>> = vec![None; count];
     for (k, o) in m.robot.iter().enumerate() {
+        if let Some(Some(first)) = overridden.get(o.index) {
+            return Err(ctx.bad(
+                &format!("model.robot[{k}].index"),
+                format!(
+                    "robot {} is already overridden by model.robot[{first}]: give each robot one [[model.robot]] table",
+                    o.index
+                ),
+            ));
+        }
+        if let Some(slot) = overridden.get_mut(o.index) {
+            *slot = Some(k);
+        }
         let r = robots.get_mut(o.index).ok_or_else(|| {
             ctx.bad(
                 &format!("model.robot[{k}].index"),
@@ -229,9 +242,85 @@ fn team_of(m: &ModelSection, ctx: Ctx<'_>) -> Result<Team> {
     Ok(team)
 }
 
+/// The forms `formation.edges` takes, for messages.
+const EDGE_FORMS: &str = "a list of [i, j] pairs of robot indices (integers from 0), \"all\", \"ring\" or { nearest = k }";
+
+/// `formation.edges` as written: one of [`EDGE_FORMS`].
+fn edge_spec(v: &toml::Value, ctx: Ctx<'_>) -> Result<EdgeSpec> {
+    let field = "formation.edges";
+    match v {
+        toml::Value::String(name) => Ok(EdgeSpec::Named(name.clone())),
+        toml::Value::Table(t) => match (t.get("nearest"), t.len()) {
+            (Some(toml::Value::Integer(k)), 1) if *k >= 0 => Ok(EdgeSpec::Nearest { nearest: *k as usize }),
+            (Some(other), 1) => Err(ctx.bad(
+                "formation.edges.nearest",
+                format!("expected a number of neighbours (an integer >= 1), found {other}"),
+            )),
+            _ => Err(ctx.bad(
+                field,
+                format!("expected {EDGE_FORMS}, found a table with keys {:?}", t.keys().collect::<Vec<_>>()),
+            )),
+        },
+        toml::Value::Array(pairs) => pairs
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let pair = p.as_array().filter(|a| a.len() == 2).and_then(|a| {
+                    let i = a[0].as_integer().filter(|i| *i >= 0)?;
+                    let j = a[1].as_integer().filter(|j| *j >= 0)?;
+                    Some([i as usize, j as usize])
+                });
+                pair.ok_or_else(|| {
+                    ctx.bad(
+                        &format!("formation.edges[{k}]"),
+                        format!("expected a pair [i, j] of robot indices (integers from 0), found {p}"),
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>>>()
+            .map(EdgeSpec::List),
+        other => Err(ctx.bad(field, format!("expected {EDGE_FORMS}, found {other}"))),
+    }
+}
+
+/// `formation.goal` as written: a list of positions or a generated shape table.
+fn goal_spec(v: &toml::Value, ctx: Ctx<'_>) -> Result<GoalSpec> {
+    match v {
+        toml::Value::Array(points) => points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let coords = p
+                    .as_array()
+                    .map(|a| a.iter().map(super::values::number).collect::<Option<Vec<f64>>>());
+                coords.flatten().ok_or_else(|| {
+                    ctx.bad(
+                        &format!("formation.goal[{i}]"),
+                        format!("expected a position (a list of numbers), found {p}"),
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>>>()
+            .map(GoalSpec::Points),
+        toml::Value::Table(_) => v.clone().try_into::<GoalShape>().map(GoalSpec::Shape).map_err(|e| {
+            ctx.bad(
+                "formation.goal",
+                format!(
+                    "expected {{ shape = \"polygon\" or \"grid\", center = [x, y], radius, spacing, columns }}: {}",
+                    super::one_line(e.message())
+                ),
+            )
+        }),
+        other => Err(ctx.bad(
+            "formation.goal",
+            format!("expected a list of positions (one per robot) or a shape table, found {other}"),
+        )),
+    }
+}
+
 /// `[formation]`: the goal and the edges, validated.
 fn formation_of(f: &FormationSection, count: usize, n: usize, ctx: Ctx<'_>) -> Result<Formation> {
-    let goal: Vec<Vec<f64>> = match &f.goal {
+    let goal: Vec<Vec<f64>> = match &goal_spec(&f.goal, ctx)? {
         GoalSpec::Points(points) => {
             if points.len() != count {
                 return Err(ctx.bad(
@@ -247,7 +336,18 @@ fn formation_of(f: &FormationSection, count: usize, n: usize, ctx: Ctx<'_>) -> R
         }
         GoalSpec::Shape(g) => goal_shape(g, count, n, ctx)?,
     };
-    let listed: Vec<[usize; 2]> = match &f.edges {
+    for i in 0..goal.len() {
+        if let Some(j) = (0..i).find(|&j| goal[j] == goal[i]) {
+            return Err(ctx.bad(
+                &format!("formation.goal[{i}]"),
+                format!(
+                    "robots {j} and {i} have the same goal point {:?}: every robot needs a position of its own",
+                    goal[i]
+                ),
+            ));
+        }
+    }
+    let listed: Vec<[usize; 2]> = match &edge_spec(&f.edges, ctx)? {
         EdgeSpec::List(l) => l.clone(),
         EdgeSpec::Named(name) => match name.as_str() {
             "all" => generators::edges_all(count).into_iter().map(|(a, b)| [a, b]).collect(),
