@@ -189,7 +189,10 @@ fn ctrl_c_keeps_the_log_and_writes_the_result() {
     assert!(status.success());
     let output = child.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(output.status.success(), "stderr: {}", String::from_utf8_lossy(&output.stderr));
+    // Interrupted runs exit 2, as an interrupted sweep does, after writing everything.
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "stderr: {stderr}");
+    assert!(stderr.contains("interrupted after iteration") && stderr.contains("gain.csv"), "{stderr}");
     let s = json(&stdout);
     assert_eq!(s["termination"], "interrupted");
     let rows = std::fs::read_to_string(&log).unwrap().lines().count();
@@ -292,6 +295,21 @@ fn sharded_sweep_merges_into_the_single_run() {
     assert_eq!(a.len(), 21, "header + 10 starts x 2 methods");
     assert_eq!(a, b);
     expect_error(&["sweep", &p, "--shard", "4/4", "--out", &merged], &["--shard", "I/N"]);
+    // A missing shard is an error unless --allow-partial; a shard given twice or of
+    // another count is refused.
+    let partial = dir.join("partial").display().to_string();
+    expect_error(
+        &["merge", "--out", &partial, &shards[0], &shards[1], &shards[3]],
+        &["command line: merge:", "designs present: shard(s) 2/4 not given", "--allow-partial"],
+    );
+    let (code, _, err) = run(&["merge", "--allow-partial", "--out", &partial, &shards[0], &shards[1], &shards[3]]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("warning:") && err.contains("2/4"), "{err}");
+    expect_error(&["merge", "--out", &partial, &shards[0], &shards[0]], &["shard 0/4 is given twice"]);
+    let other = dir.join("other").display().to_string();
+    let (code, _, err) = run(&[&["sweep", &p, "--out", &other, "--shard", "0/2"][..], &common[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    expect_error(&["merge", "--out", &partial, &shards[1], &other], &["shard", "expected a shard of 4", "0/2"]);
 }
 
 #[test]

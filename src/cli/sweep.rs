@@ -52,6 +52,10 @@ pub struct MergeArgs {
     /// The paper's figures to set beside ours.
     #[arg(long, default_value = "baselines/paper.csv")]
     pub baselines: PathBuf,
+    /// Merge even when designs are missing (a shard not given or not finished); without
+    /// it that is an error.
+    #[arg(long)]
+    pub allow_partial: bool,
 }
 
 /// What a sweep folder was made from (`sweep.json`), so that `merge` can summarise it.
@@ -280,6 +284,29 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
             ));
         }
     }
+    // Shards: one count for all, each shard once.
+    let mut seen: Vec<(usize, usize, &PathBuf)> = Vec::new();
+    for (d, m) in &metas {
+        let shard = super::parse_shard(m.shard.as_deref())?;
+        let (i, n) = shard.unwrap_or((0, 1));
+        if let Some((_, n0, d0)) = seen.first() {
+            if *n0 != n {
+                return Err(Error::invalid(
+                    d.join("sweep.json").display().to_string(),
+                    "shard",
+                    format!("expected a shard of {n0} (as {} is), found {i}/{n}", d0.display()),
+                ));
+            }
+        }
+        if let Some((_, _, d0)) = seen.iter().find(|(i0, _, _)| *i0 == i) {
+            return Err(Error::invalid(
+                d.join("sweep.json").display().to_string(),
+                "shard",
+                format!("shard {i}/{n} is given twice (also {})", d0.display()),
+            ));
+        }
+        seen.push((i, n, d));
+    }
     let s = Problem::load(&first.problem)?;
     let methods = parse_methods(&first.methods.join(","))?;
     let st = settings(&s, &first.stop, None, None)?;
@@ -297,10 +324,21 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
     let all = arrange(all, &methods);
     let expected = crate::synthesis::sweep_tasks(&s, &methods, &st).len();
     if all.len() != expected {
-        eprintln!(
-            "warning: {} of {expected} designs present (missing shards or unfinished runs)",
-            all.len()
-        );
+        let n = seen.first().map_or(1, |x| x.1);
+        let missing: Vec<String> = (0..n)
+            .filter(|i| !seen.iter().any(|x| x.0 == *i))
+            .map(|i| format!("{i}/{n}"))
+            .collect();
+        let why = if missing.is_empty() {
+            "unfinished runs (resume them with sweep --resume)".to_string()
+        } else {
+            format!("shard(s) {} not given", missing.join(", "))
+        };
+        let msg = format!("{} of {expected} designs present: {why}", all.len());
+        if !a.allow_partial {
+            return Err(Error::invalid("command line", "merge", format!("{msg}; --allow-partial merges them anyway")));
+        }
+        eprintln!("warning: {msg}");
     }
     std::fs::create_dir_all(&a.out).map_err(|source| Error::Write {
         path: a.out.clone(),

@@ -210,6 +210,14 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
             }
         }
     }
+    if d.outcome.termination == crate::solvers::Termination::Interrupted {
+        // The same non-zero status as an interrupted sweep; everything is written.
+        return Err(Error::Solver(format!(
+            "interrupted after iteration {}: the design so far is in {}/{{gain.csv, log.csv, summary.json}}",
+            d.outcome.iterations,
+            out.display()
+        )));
+    }
     Ok(())
 }
 
