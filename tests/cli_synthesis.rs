@@ -412,6 +412,16 @@ fn a_design_the_machine_cannot_hold_is_refused_at_once_with_an_estimate() {
 }
 
 #[test]
+fn options_that_do_nothing_for_a_command_are_refused() {
+    let dir = scratch("fmt");
+    let out = dir.join("o").display().to_string();
+    let p = problem("two-masses.toml");
+    expect_error(&["synthesize", &p, "--format", "csv", "--out", &out], &["--format", "table or json", "log.csv"]);
+    expect_error(&["openloop", &p, "--format", "csv", "--out", &out], &["--format", "table or json", "inputs.csv"]);
+    assert!(!dir.join("o").exists());
+}
+
+#[test]
 fn a_sweep_asking_for_absurd_parallelism_is_refused() {
     let dir = scratch("jobs");
     let p = small_problem(&dir);

@@ -68,6 +68,13 @@ pub fn solve(s: &Problem, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<Op
 }
 
 pub fn run(a: &OpenLoopArgs) -> Result<()> {
+    if a.format == Format::Csv {
+        return Err(Error::invalid(
+            "command line",
+            "--format",
+            "openloop prints a table or json, not csv (its rows are in DIR/inputs.csv and DIR/trajectory.csv)",
+        ));
+    }
     let s = Problem::load(&a.problem)?;
     let method: OpenLoopMethod = a.method.parse().map_err(|m| Error::invalid("command line", "--method", m))?;
     let r = solve(&s, method, a)?;

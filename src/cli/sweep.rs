@@ -19,7 +19,7 @@ use std::time::Instant;
 pub struct SweepArgs {
     /// Problem file (TOML); one design per design start.
     pub problem: PathBuf,
-    /// Comma-separated methods (bb, sd, lbfgs, bfgs).
+    /// Comma-separated methods: bb, sd, lbfgs, bfgs, lbfgs-inplace, newton-tr, gauss-newton.
     #[arg(long, default_value = "bb,bfgs")]
     pub methods: String,
     /// Worker threads (0 = one per core).

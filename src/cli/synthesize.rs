@@ -140,6 +140,13 @@ impl LogFile {
 }
 
 pub fn run(a: &SynthesizeArgs) -> Result<()> {
+    if a.format == Format::Csv {
+        return Err(Error::invalid(
+            "command line",
+            "--format",
+            "synthesize prints a table or json, not csv (its rows are in DIR/log.csv)",
+        ));
+    }
     let s = Problem::load(&a.problem)?;
     let method = parse_method(&a.method, "--method")?;
     let st = settings(&s, &a.stop, a.memory, a.line_search.as_deref())?;
