@@ -458,3 +458,21 @@ fn a_design_returns_its_best_iterate_when_the_last_step_climbs() {
     let e: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert_eq!(e["J"].as_f64().unwrap(), j);
 }
+
+#[test]
+fn the_papers_figures_are_found_from_any_folder() {
+    // Run from a folder without baselines/: the built-in copy of baselines/paper.csv.
+    let dir = scratch("elsewhere");
+    let p = small_problem(&dir);
+    let out = dir.join("o").display().to_string();
+    let output = bin()
+        .current_dir(&dir)
+        .args(["sweep", &p, "--methods", "bb", "--max-iter", "3", "--jobs", "1", "--out", &out])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{err}");
+    assert!(!err.contains("warning"), "{err}");
+    let md = std::fs::read_to_string(dir.join("o/summary.md")).unwrap();
+    assert!(md.contains("82.09"), "the paper's Table I bb mean cost beside ours: {md}");
+}

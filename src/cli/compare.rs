@@ -26,7 +26,7 @@ pub fn run(a: &CompareArgs) -> Result<()> {
     if a.max_iter == 0 {
         return Err(Error::invalid("command line", "--max-iter", "expected at least 1"));
     }
-    let baselines = Baselines::load(&a.baselines).unwrap_or_else(|e| {
+    let baselines = Baselines::load_or_paper(&a.baselines).unwrap_or_else(|e| {
         eprintln!("warning: {e} (the summary will not show the paper's figures)");
         Baselines::default()
     });

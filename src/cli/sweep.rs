@@ -80,7 +80,7 @@ fn parse_methods(text: &str) -> Result<Vec<Method>> {
 }
 
 fn load_baselines(path: &Path) -> Baselines {
-    Baselines::load(path).unwrap_or_else(|e| {
+    Baselines::load_or_paper(path).unwrap_or_else(|e| {
         eprintln!("warning: {e} (the summary will not show the paper's figures)");
         Baselines::default()
     })

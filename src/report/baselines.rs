@@ -18,10 +18,36 @@ pub struct Baseline {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Baselines(pub Vec<Baseline>);
 
+/// The paper's figures (`baselines/paper.csv`), built into the binary so that a command
+/// run from any folder finds them.
+pub const PAPER_CSV: &str = include_str!("../../baselines/paper.csv");
+
+/// The `--baselines` default: the repository's file, or the built-in copy of it.
+pub const PAPER_PATH: &str = "baselines/paper.csv";
+
 impl Baselines {
     /// Reads a baseline CSV; every row must have the six columns and a finite value.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.into(), source })?;
+        Self::parse(&text, path)
+    }
+
+    /// The paper's figures, from the built-in copy of `baselines/paper.csv`.
+    pub fn paper() -> Result<Self> {
+        Self::parse(PAPER_CSV, Path::new(PAPER_PATH))
+    }
+
+    /// [`Baselines::load`], except that the default path [`PAPER_PATH`], when it is not
+    /// there (a command run outside the repository), gives the built-in copy.
+    pub fn load_or_paper(path: &Path) -> Result<Self> {
+        if path == Path::new(PAPER_PATH) && !path.exists() {
+            return Self::paper();
+        }
+        Self::load(path)
+    }
+
+    /// Baselines from CSV text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self> {
         let mut rows = Vec::new();
         for (i, r) in csv::Reader::from_reader(text.as_bytes()).deserialize::<Baseline>().enumerate() {
             let b = r.map_err(|e| Error::Parse {
@@ -52,6 +78,13 @@ impl Baselines {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_built_in_copy_is_the_file() {
+        let file = Baselines::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join(PAPER_PATH)).unwrap();
+        assert_eq!(Baselines::paper().unwrap(), file);
+        assert!(!file.0.is_empty());
+    }
 
     #[test]
     fn bundled_paper_figures_load() {

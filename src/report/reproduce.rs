@@ -77,7 +77,7 @@ pub fn reproduce(o: &ReproduceOptions, log: &dyn Fn(&str)) -> Result<()> {
     let z = sizes(o.quick);
     let started = Instant::now();
     let mut timings: Vec<(String, f64)> = Vec::new();
-    let baselines = Baselines::load(&o.baselines)?;
+    let baselines = Baselines::load_or_paper(&o.baselines)?;
     let load = |name: &str| Problem::load(o.problems.join(name));
     let (mut t1, fig1, ivc) = (load("paper-table1.toml")?, load("paper-fig1.toml")?, load("paper-openloop.toml")?);
     let all_starts = t1.starts.len();
