@@ -192,7 +192,10 @@ fn ctrl_c_keeps_the_log_and_writes_the_result() {
     // Interrupted runs exit 2, as an interrupted sweep does, after writing everything.
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(2), "stderr: {stderr}");
-    assert!(stderr.contains("interrupted after iteration") && stderr.contains("gain.csv"), "{stderr}");
+    assert!(
+        stderr.contains("interrupted after iteration") && stderr.contains("gain.csv"),
+        "{stderr}"
+    );
     let s = json(&stdout);
     assert_eq!(s["termination"], "interrupted");
     let rows = std::fs::read_to_string(&log).unwrap().lines().count();
@@ -309,7 +312,10 @@ fn sharded_sweep_merges_into_the_single_run() {
     let other = dir.join("other").display().to_string();
     let (code, _, err) = run(&[&["sweep", &p, "--out", &other, "--shard", "0/2"][..], &common[..]].concat());
     assert_eq!(code, 0, "{err}");
-    expect_error(&["merge", "--out", &partial, &shards[1], &other], &["shard", "expected a shard of 4", "0/2"]);
+    expect_error(
+        &["merge", "--out", &partial, &shards[1], &other],
+        &["shard", "expected a shard of 4", "0/2"],
+    );
 }
 
 #[test]
@@ -405,7 +411,12 @@ fn a_design_the_machine_cannot_hold_is_refused_at_once_with_an_estimate() {
     let t = std::time::Instant::now();
     expect_error(
         &["synthesize", &p, "--out", &out],
-        &["problem: memory: this run needs about", "TB", "bfgs's memory for 2160000 gain entries", "--method lbfgs"],
+        &[
+            "problem: memory: this run needs about",
+            "TB",
+            "bfgs's memory for 2160000 gain entries",
+            "--method lbfgs",
+        ],
     );
     assert!(t.elapsed().as_secs_f64() < 5.0, "took {:?}", t.elapsed());
     assert!(!dir.join("o").exists(), "nothing is written for a refused run");
@@ -416,8 +427,14 @@ fn options_that_do_nothing_for_a_command_are_refused() {
     let dir = scratch("fmt");
     let out = dir.join("o").display().to_string();
     let p = problem("two-masses.toml");
-    expect_error(&["synthesize", &p, "--format", "csv", "--out", &out], &["--format", "table or json", "log.csv"]);
-    expect_error(&["openloop", &p, "--format", "csv", "--out", &out], &["--format", "table or json", "inputs.csv"]);
+    expect_error(
+        &["synthesize", &p, "--format", "csv", "--out", &out],
+        &["--format", "table or json", "log.csv"],
+    );
+    expect_error(
+        &["openloop", &p, "--format", "csv", "--out", &out],
+        &["--format", "table or json", "inputs.csv"],
+    );
     assert!(!dir.join("o").exists());
 }
 
@@ -439,7 +456,18 @@ fn a_design_returns_its_best_iterate_when_the_last_step_climbs() {
     // line search fails; the design is the best iterate, and says so.
     let dir = scratch("best");
     let out = dir.join("o").display().to_string();
-    let (code, stdout, err) = run(&["synthesize", &problem("paper-fig1.toml"), "--method", "sd", "--start", "3", "--out", &out, "--format", "json"]);
+    let (code, stdout, err) = run(&[
+        "synthesize",
+        &problem("paper-fig1.toml"),
+        "--method",
+        "sd",
+        "--start",
+        "3",
+        "--out",
+        &out,
+        "--format",
+        "json",
+    ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     let log = std::fs::read_to_string(dir.join("o/log.csv")).unwrap();
@@ -453,7 +481,16 @@ fn a_design_returns_its_best_iterate_when_the_last_step_climbs() {
         assert!(v["returned_iteration"].as_u64().unwrap() < v["iterations"].as_u64().unwrap());
     }
     // The gain file is the returned design.
-    let (code, stdout, _) = run(&["eval", &problem("paper-fig1.toml"), "--gain", &format!("{out}/gain.csv"), "--start", "3", "--format", "json"]);
+    let (code, stdout, _) = run(&[
+        "eval",
+        &problem("paper-fig1.toml"),
+        "--gain",
+        &format!("{out}/gain.csv"),
+        "--start",
+        "3",
+        "--format",
+        "json",
+    ]);
     assert_eq!(code, 0);
     let e: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert_eq!(e["J"].as_f64().unwrap(), j);

@@ -40,9 +40,7 @@ fn err(e: trajbench::Error) -> PyErr {
             source_name,
             field,
             message,
-        } if source_name == synthesis::OVERRIDES || source_name == OPTIONS => {
-            trajbench::Error::invalid("keyword", field, message)
-        }
+        } if source_name == synthesis::OVERRIDES || source_name == OPTIONS => trajbench::Error::invalid("keyword", field, message),
         other => other,
     };
     Error::new_err(e.to_string())
@@ -72,9 +70,7 @@ fn toml_of(ob: &Bound<'_, PyAny>, path: &str) -> PyResult<toml::Value> {
     if let Ok(d) = ob.cast::<PyDict>() {
         let mut t = toml::Table::new();
         for (k, v) in d.iter() {
-            let k: String = k
-                .extract()
-                .map_err(|_| bad(path, "expected a dict with string keys"))?;
+            let k: String = k.extract().map_err(|_| bad(path, "expected a dict with string keys"))?;
             let sub = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
             if v.is_none() {
                 continue;
@@ -339,7 +335,13 @@ impl Problem {
 
     /// J_h (and J_inf) of a gain: the numbers of `trajbench eval --format json`.
     #[pyo3(signature = (k, start=None, infinite=false))]
-    fn evaluate<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: Option<usize>, infinite: bool) -> PyResult<Bound<'py, PyDict>> {
+    fn evaluate<'py>(
+        &self,
+        py: Python<'py>,
+        k: PyReadonlyArray2<'py, f64>,
+        start: Option<usize>,
+        infinite: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let gain = self.gain(&k)?;
         self.check_start(start)?;
         let d = PyDict::new(py);
@@ -375,7 +377,12 @@ impl Problem {
     /// dJ/dK over every entry of K (nu, ny): of J_h, or of J_inf for an
     /// infinite-horizon problem (raises when the loop is not stable).
     #[pyo3(signature = (k, start=None))]
-    fn gradient<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: Option<usize>) -> PyResult<(f64, Bound<'py, PyArray2<f64>>)> {
+    fn gradient<'py>(
+        &self,
+        py: Python<'py>,
+        k: PyReadonlyArray2<'py, f64>,
+        start: Option<usize>,
+    ) -> PyResult<(f64, Bound<'py, PyArray2<f64>>)> {
         let gain = self.gain(&k)?;
         self.check_start(start)?;
         let (nu, ny) = self.core.gain_shape();
@@ -405,7 +412,12 @@ impl Problem {
     /// The closed loop from design start `start`: states (steps+1, nx) and inputs
     /// (steps+1, nu), absolute.
     #[pyo3(signature = (k, start=0))]
-    fn simulate<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: usize) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn simulate<'py>(
+        &self,
+        py: Python<'py>,
+        k: PyReadonlyArray2<'py, f64>,
+        start: usize,
+    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
         let gain = self.gain(&k)?;
         self.check_start(Some(start))?;
         let fb = self.feedback_of(Some(start))?;
@@ -454,7 +466,12 @@ impl Problem {
                 let c = core.clone();
                 match py.detach(move || synthesis::named_gain(&c, &name, start)).map_err(err)? {
                     Some(k) => Some(k),
-                    None => return Err(bad("init", format!("expected zero, lqr, relaxation or an array, found `{}`", v.extract::<String>()?))),
+                    None => {
+                        return Err(bad(
+                            "init",
+                            format!("expected zero, lqr, relaxation or an array, found `{}`", v.extract::<String>()?),
+                        ))
+                    }
                 }
             }
             Some(v) => {
@@ -556,7 +573,13 @@ impl Problem {
     /// What a gain is: gradient, Hessian eigenvalues on the non-flat entries, verdict
     /// (`trajbench certify --format json`).
     #[pyo3(signature = (k, start=None, gradient_tol=1e-6))]
-    fn certify<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: Option<usize>, gradient_tol: f64) -> PyResult<Bound<'py, PyAny>> {
+    fn certify<'py>(
+        &self,
+        py: Python<'py>,
+        k: PyReadonlyArray2<'py, f64>,
+        start: Option<usize>,
+        gradient_tol: f64,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let gain = self.gain(&k)?;
         self.check_start(start)?;
         if self.core.infinite {
@@ -650,7 +673,15 @@ impl Problem {
     /// One design per start and method, on `jobs` threads (0: one per core;
     /// `trajbench sweep`): one dict per design, in (start, method) order.
     #[pyo3(signature = (methods, tol=None, rule=None, max_iter=None, jobs=1))]
-    fn sweep<'py>(&self, py: Python<'py>, methods: Vec<String>, tol: Option<f64>, rule: Option<String>, max_iter: Option<u64>, jobs: usize) -> PyResult<Bound<'py, PyList>> {
+    fn sweep<'py>(
+        &self,
+        py: Python<'py>,
+        methods: Vec<String>,
+        tol: Option<f64>,
+        rule: Option<String>,
+        max_iter: Option<u64>,
+        jobs: usize,
+    ) -> PyResult<Bound<'py, PyList>> {
         let methods = methods
             .iter()
             .map(|m| m.parse::<Method>().map_err(|e| bad("methods", e)))
@@ -665,7 +696,9 @@ impl Problem {
             ..Overrides::default()
         };
         let core = self.core.clone();
-        let st = synthesis::settings_with(&core, &overrides).map_err(err)?.with_stop(StopToken::new());
+        let st = synthesis::settings_with(&core, &overrides)
+            .map_err(err)?
+            .with_stop(StopToken::new());
         let plan = synthesis::SweepPlan::default();
         let records = py
             .detach(move || synthesis::sweep(&core, &methods, &st, jobs, &plan, &|_, _| {}))

@@ -113,11 +113,7 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
     };
     let (start, init, tol, max_iter) = (a.start, a.init.as_str(), a.tol.unwrap_or(default_tol), a.max_iter);
     if !(tol.is_finite() && tol > 0.0) {
-        return Err(Error::invalid(
-            OPTIONS,
-            "tol",
-            format!("expected a finite number > 0, found {tol}"),
-        ));
+        return Err(Error::invalid(OPTIONS, "tol", format!("expected a finite number > 0, found {tol}")));
     }
     if max_iter == 0 {
         return Err(Error::invalid(OPTIONS, "max_iter", "expected at least 1"));
@@ -190,4 +186,3 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
         }
     }
 }
-

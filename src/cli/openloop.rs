@@ -60,9 +60,11 @@ pub fn solve(s: &Problem, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<Op
         super::install_interrupt_handler();
     }
     solve_open_loop(s, method, &o).map_err(|e| match e {
-        Error::Invalid { source_name, field, message } if source_name == OPTIONS => {
-            Error::invalid("command line", format!("--{}", field.replace('_', "-")), message)
-        }
+        Error::Invalid {
+            source_name,
+            field,
+            message,
+        } if source_name == OPTIONS => Error::invalid("command line", format!("--{}", field.replace('_', "-")), message),
         other => other,
     })
 }

@@ -336,7 +336,11 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
         };
         let msg = format!("{} of {expected} designs present: {why}", all.len());
         if !a.allow_partial {
-            return Err(Error::invalid("command line", "merge", format!("{msg}; --allow-partial merges them anyway")));
+            return Err(Error::invalid(
+                "command line",
+                "merge",
+                format!("{msg}; --allow-partial merges them anyway"),
+            ));
         }
         eprintln!("warning: {msg}");
     }

@@ -398,7 +398,17 @@ fn a_run_hands_back_its_best_iterate_and_says_when_the_last_was_worse() {
     let run_with = |t: f64| {
         let evals = Evaluations::default();
         let mut sink = |_: &Record| {};
-        super::run(Counted::new(&q, &evals), FixedStep(t), None, vec![1.0; 3], &settings, &evals, &mut sink, Instant::now()).unwrap()
+        super::run(
+            Counted::new(&q, &evals),
+            FixedStep(t),
+            None,
+            vec![1.0; 3],
+            &settings,
+            &evals,
+            &mut sink,
+            Instant::now(),
+        )
+        .unwrap()
     };
     // Short steps descend: the last iterate is the best and is returned.
     let down = run_with(0.1);

@@ -187,7 +187,10 @@ pub fn check_memory(s: &Problem, method: Method, starts: Starts, settings: &Sett
     );
     if method.second_order() {
         let cache = count as f64 * memory::workspace_bytes(s.nx(), s.nu(), s.steps());
-        e = e.add("the cached base passes of Hessian products", c * cache.min(crate::objective::HESSIAN_CACHE_BYTES));
+        e = e.add(
+            "the cached base passes of Hessian products",
+            c * cache.min(crate::objective::HESSIAN_CACHE_BYTES),
+        );
     }
     e.check(
         memory::available_bytes(),
