@@ -79,6 +79,19 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// An error of the library's named options (`source`: settings, open-loop options) as
+/// the command line's: the option's name becomes its flag (`max_iter` -> `--max-iter`).
+pub(crate) fn as_flag(e: crate::error::Error, source: &str) -> crate::error::Error {
+    match e {
+        crate::error::Error::Invalid {
+            source_name,
+            field,
+            message,
+        } if source_name == source => crate::error::Error::invalid("command line", format!("--{}", field.replace('_', "-")), message),
+        other => other,
+    }
+}
+
 /// `--shard I/N` (0-based I), when given.
 pub(crate) fn parse_shard(arg: Option<&str>) -> crate::error::Result<Option<(usize, usize)>> {
     arg.map(crate::synthesis::SweepPlan::parse_shard)

@@ -59,14 +59,7 @@ pub fn solve(s: &Problem, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<Op
     if method == OpenLoopMethod::Shooting {
         super::install_interrupt_handler();
     }
-    solve_open_loop(s, method, &o).map_err(|e| match e {
-        Error::Invalid {
-            source_name,
-            field,
-            message,
-        } if source_name == OPTIONS => Error::invalid("command line", format!("--{}", field.replace('_', "-")), message),
-        other => other,
-    })
+    solve_open_loop(s, method, &o).map_err(|e| super::as_flag(e, OPTIONS))
 }
 
 pub fn run(a: &OpenLoopArgs) -> Result<()> {

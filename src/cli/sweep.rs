@@ -143,10 +143,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
     let methods = parse_methods(&a.methods)?;
     let st = settings(&s, &a.stop, None, None)?;
     let shard = super::parse_shard(a.shard.as_deref())?;
-    let jobs = crate::synthesis::worker_threads(a.jobs).map_err(|e| match e {
-        Error::Invalid { message, .. } => Error::invalid("command line", "--jobs", message),
-        other => other,
-    })?;
+    let jobs = crate::synthesis::worker_threads(a.jobs).map_err(|e| super::as_flag(e, crate::synthesis::OVERRIDES))?;
     let baselines = load_baselines(&a.baselines);
     let out = a
         .out

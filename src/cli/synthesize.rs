@@ -75,14 +75,7 @@ pub(crate) fn settings(s: &Problem, o: &StopArgs, memory: Option<usize>, line_se
         memory,
         line_search: line_search.map(str::to_string),
     };
-    settings_with(s, &overrides).map_err(|e| match e {
-        Error::Invalid {
-            source_name,
-            field,
-            message,
-        } if source_name == OVERRIDES => Error::invalid("command line", format!("--{}", field.replace('_', "-")), message),
-        other => other,
-    })
+    settings_with(s, &overrides).map_err(|e| super::as_flag(e, OVERRIDES))
 }
 
 pub(crate) fn parse_method(m: &str, field: &str) -> Result<Method> {
