@@ -5,7 +5,9 @@
 //! The estimates count the large buffers only (within a factor of about 1.5):
 //! - a closed-loop rollout workspace: `(2 nx + 2 nu)(steps + 1) + 3 nx^2` numbers
 //!   (states, inputs and their adjoints over the grid; the closed-loop matrix and its
-//!   two padded copies), one per start evaluated at once (at most one per core);
+//!   two padded copies), one per start evaluated at once (at most one per core), and
+//!   for a plant of 64 states and more the buffers of the blocked passes
+//!   ([`crate::rollout::Blocked`]: about `4 nx^2 + 31 nx nu + nx steps / 32`);
 //! - the sampled plant: the zero-order hold of `[A B; 0 0]`, about `12 (nx + nu)^2`;
 //! - the solver: `bfgs` stores the `d x d` inverse Hessian (`d` free gain entries),
 //!   `lbfgs` `2 m d`, the second-order methods about `12 d` plus their bounded cache of
@@ -81,8 +83,9 @@ impl Estimate {
 
 /// Bytes of one closed-loop rollout workspace.
 pub fn workspace_bytes(nx: usize, nu: usize, steps: usize) -> f64 {
+    let blocked = crate::rollout::blocked_buffer_len(nx, nu, steps) as f64;
     let (nx, nu, m) = (nx as f64, nu as f64, steps as f64 + 1.0);
-    8.0 * ((2.0 * nx + 2.0 * nu) * m + 3.0 * nx * nx)
+    8.0 * ((2.0 * nx + 2.0 * nu) * m + 3.0 * nx * nx + blocked)
 }
 
 /// Bytes the solver `method` keeps for `d` parameters (L-BFGS memory `memory`).

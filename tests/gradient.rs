@@ -656,3 +656,70 @@ fn gauss_newton_product_equals_explicit_jacobian_product() {
         "exact = Gauss-Newton: the test sees no difference"
     );
 }
+
+/// The passes in blocks of time (plants of 64 states and more) equal the sequential
+/// chains to round-off: cost, parts, gradient, with a tail past the last whole block,
+/// an equilibrium and dense weights; their gradient matches central differences; a
+/// diverging loop reports the sequential chain's step.
+#[test]
+fn blocked_passes_equal_the_sequential_chains() {
+    use trajbench::rollout::{blocked_eligible, BLOCK, BLOCKED_MIN_STATES};
+    let mut rng = Lcg(77);
+    let (nx, nu) = (BLOCKED_MIN_STATES + 8, 5);
+    let steps = (4 * nx).div_ceil(BLOCK) * BLOCK + 7;
+    assert!(blocked_eligible(nx, steps) && !blocked_eligible(nx - 9, steps) && !blocked_eligible(nx, 3 * nx));
+    let m = ColMat::from_fn(nx, nx, |_, _| rng.next());
+    let plant = trajbench::model::Discrete {
+        ad: ColMat::from_fn(nx, nx, |i, j| 0.3 * m.get(i, j) / (nx as f64).sqrt() + if i == j { 0.7 } else { 0.0 }),
+        bd: ColMat::from_fn(nx, nu, |_, _| 0.1 * rng.next()),
+        step: 0.01,
+    };
+    let xe: Vec<f64> = (0..nx).map(|_| rng.next()).collect();
+    let mut costs = CostSum::new();
+    costs
+        .add_running("state", 1.0, StateError::new(SymWeight::from_matrix(rng.spd(nx, 0.2), false).unwrap(), xe.clone()))
+        .unwrap();
+    costs.add_running("input", 1.0, InputEffort::new(SymWeight::from_matrix(rng.spd(nu, 0.2), false).unwrap())).unwrap();
+    costs
+        .add_terminal("terminal", 1.0, StateError::new(SymWeight::Diagonal(vec![2.0; nx]), xe.clone()))
+        .unwrap();
+    let rollout = Rollout::new(plant, xe.clone(), costs, steps);
+    let x0: Vec<f64> = xe.iter().map(|v| v + rng.next()).collect();
+    let gain = ColMat::from_fn(nu, nx, |_, _| 0.05 * rng.next());
+    let (mut blocked, mut sequential) = (rollout.workspace(), rollout.workspace().without_blocks());
+    rollout.load_gain(&gain, &mut blocked);
+    rollout.load_gain(&gain, &mut sequential);
+    assert!(blocked.blocked() && !sequential.blocked());
+    let (mut gb, mut gs) = (ColMat::zeros(nu, nx), ColMat::zeros(nu, nx));
+    let eb = rollout.run(&gain, &x0, &mut blocked, Some((&mut gb, 1.0)));
+    let es = rollout.run(&gain, &x0, &mut sequential, Some((&mut gs, 1.0)));
+    assert!((eb.total - es.total).abs() <= 1e-12 * es.total, "{} vs {}", eb.total, es.total);
+    for (a, b) in eb.parts.iter().zip(&es.parts) {
+        assert!((a - b).abs() <= 1e-12 * es.total, "parts {:?} vs {:?}", eb.parts, es.parts);
+    }
+    let scale = gs.max_abs();
+    assert!(scale > 0.0);
+    for (a, b) in gb.data.iter().zip(&gs.data) {
+        assert!((a - b).abs() <= 1e-11 * scale, "gradient {a} vs {b}");
+    }
+
+    let fb = FeedbackGain::new(rollout.clone(), vec![x0.clone()], None, None).unwrap();
+    let p = fb.params(&gain);
+    let idx: Vec<usize> = (0..fb.dim()).step_by(7).collect();
+    let c = gradient_check(&fb, &p, Some(&idx), 1e-5);
+    assert!(c.normwise < 1e-6 && c.entrywise < 1e-6, "blocked: {c:?}");
+
+    // An unstable loop: the first step past the bound is the sequential chain's.
+    let grow = ColMat::from_fn(nu, nx, |_, _| 0.0);
+    let mut unstable = rollout.clone();
+    for i in 0..nx {
+        unstable.plant.ad.data[i + i * nx] += 1.5;
+    }
+    let (mut blocked, mut sequential) = (unstable.workspace(), unstable.workspace().without_blocks());
+    unstable.load_gain(&grow, &mut blocked);
+    unstable.load_gain(&grow, &mut sequential);
+    let (eb, es) = (unstable.run(&grow, &x0, &mut blocked, None), unstable.run(&grow, &x0, &mut sequential, None));
+    assert!(es.diverged_at.is_some());
+    assert_eq!(eb.diverged_at, es.diverged_at);
+    assert_eq!(eb.total, f64::INFINITY);
+}

@@ -7,7 +7,7 @@ mod weight;
 
 pub use kernels::{
     add_to_columns, propagate_adjoint, propagate_driven, propagate_forward, weighted_squares, weighted_squares_into, within, PaddedMat,
-    Tile,
+    Tile, TILE,
 };
 pub use weight::SymWeight;
 

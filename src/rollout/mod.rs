@@ -20,12 +20,14 @@
 //! columns are in cache. A [`Workspace`] holds every buffer, so an evaluation allocates
 //! nothing per time step (only the small vector of cost parts per run).
 
+mod blocked;
 mod lq;
 mod open_loop;
 mod riccati;
 mod structured;
 mod tangent;
 
+pub use blocked::{buffer_len as blocked_buffer_len, eligible as blocked_eligible, Blocked, BLOCK, BLOCKED_MIN_STATES};
 pub use lq::LqHorizon;
 pub use riccati::RiccatiCoordinates;
 pub use structured::BlockPattern;
@@ -109,8 +111,24 @@ pub struct Workspace {
     acl_tiled: PaddedMat,
     aclt_tiled: PaddedMat,
     structured: Option<structured::StructuredLoop>,
+    /// The passes in blocks of time, for a large plant (see [`Blocked`]).
+    blocked: Option<Blocked>,
     /// True when the loaded gain is the structured one.
     structured_active: bool,
+}
+
+impl Workspace {
+    /// The same buffers without the blocked passes: the sequential chains at every size
+    /// (the reference the blocked passes are tested and benchmarked against).
+    pub fn without_blocks(mut self) -> Self {
+        self.blocked = None;
+        self
+    }
+
+    /// True when the gain loaded last runs the blocked passes (see [`Blocked`]).
+    pub fn blocked(&self) -> bool {
+        self.blocked.as_ref().is_some_and(|b| b.active)
+    }
 }
 
 /// States (`nx x (steps+1)`) and inputs (`nu x (steps+1)`) of one rollout, column-major.
@@ -201,6 +219,7 @@ impl Rollout {
             acl_tiled: PaddedMat::zeros(nx),
             aclt_tiled: PaddedMat::zeros(nx),
             structured: None,
+            blocked: Blocked::for_size(nx, nu, self.steps),
             structured_active: false,
         }
     }
@@ -214,6 +233,9 @@ impl Rollout {
         gemm(ws.acl.view_mut(), true, self.plant.bd.view(), gain.view(), -1.0);
         ws.acl_tiled.load(&ws.acl.data, false);
         ws.aclt_tiled.load(&ws.acl.data, true);
+        if let Some(b) = &mut ws.blocked {
+            b.load(&ws.acl, &self.plant.bd);
+        }
     }
 
     /// Writes `e_0 = x0 - x_e` into the first column and returns `max(1, |e_0|_inf)`.
@@ -232,7 +254,7 @@ impl Rollout {
     /// `U = -K E`, cost terms, `K^T GU`) and then backwards (adjoint recursion,
     /// `Bd^T Lambda`, `V E^T`), so that each piece's columns are still in cache for every
     /// product that reads them.
-    pub fn run(&self, gain: &ColMat, x0: &[f64], ws: &mut Workspace, grad: Option<(&mut ColMat, f64)>) -> Evaluation {
+    pub fn run(&self, gain: &ColMat, x0: &[f64], ws: &mut Workspace, mut grad: Option<(&mut ColMat, f64)>) -> Evaluation {
         if ws.structured_active {
             return self.run_structured(gain, x0, ws, grad);
         }
@@ -242,12 +264,23 @@ impl Rollout {
         let limit = DIVERGENCE_FACTOR * self.set_initial_error(x0, ws);
         let writers = self.cost_writers(grad.is_some());
         let mut parts = vec![0.0; entries.len()];
+        let blocked = match &mut ws.blocked {
+            Some(b) if b.active => {
+                if let Some(k) = b.forward(&ws.acl, &ws.acl_tiled, &mut ws.e, n, limit) {
+                    return Evaluation::diverged(entries.len(), k);
+                }
+                true
+            }
+            _ => false,
+        };
         for c0 in (0..m).step_by(PASS_CHUNK) {
             let c1 = (c0 + PASS_CHUNK).min(m);
             // e_{c0+1} ..= e_{c1}: the next piece's first column too (e_N at the end).
             let steps = c1.min(n) - c0;
-            if let Some(k) = propagate_forward(&ws.acl_tiled, &mut ws.e[c0 * nx..], steps, limit) {
-                return Evaluation::diverged(entries.len(), c0 + k);
+            if !blocked {
+                if let Some(k) = propagate_forward(&ws.acl_tiled, &mut ws.e[c0 * nx..], steps, limit) {
+                    return Evaluation::diverged(entries.len(), c0 + k);
+                }
             }
             // U = -K E
             gemm(
@@ -271,7 +304,12 @@ impl Rollout {
         }
         let total = parts.iter().sum();
 
-        if let Some((g, w)) = grad {
+        if let (Some((g, w)), true) = (&mut grad, blocked) {
+            if let Some(b) = &mut ws.blocked {
+                b.adjoint(&ws.acl, &ws.aclt_tiled, &self.plant.bd, &mut ws.gx, &mut ws.gu, n);
+            }
+            gemm(g.view_mut(), true, columns(&ws.gu, nu, 0, m), columns(&ws.e, nx, 0, m).transpose(), -*w);
+        } else if let Some((g, w)) = grad {
             for c0 in (0..m).step_by(PASS_CHUNK).rev() {
                 let c1 = (c0 + PASS_CHUNK).min(m);
                 // lambda_k for k in [c0, c1), from lambda_{c1} of the later piece
