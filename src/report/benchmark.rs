@@ -157,7 +157,7 @@ pub fn benchmark_report(dir: &Path, records: &[BenchmarkRecord], b: &BenchmarkSe
     );
     let _ = writeln!(
         md,
-        "- Every J_inf at or above its LQR bound (to 1e-9 relative): {}.",
+        "- Every J_inf at or above its LQR bound (to 1e-9 relative, or to the round-off scale 1e-9 |Q| tr(W) / |A| where the bound is round-off of zero): {}.",
         if violations.is_empty() {
             "yes".to_string()
         } else {

@@ -71,6 +71,9 @@ pub struct BenchmarkRow {
     /// equation has no stabilising solution (then `bound_note` says why).
     pub lqr_bound: Option<f64>,
     pub bound_note: String,
+    /// The round-off scale of the system's costs, `NEGLIGIBLE_BOUND |Q| tr(W) / |A|`
+    /// (see [`NEGLIGIBLE_BOUND`]).
+    pub round_off: f64,
     /// Total wall time of the system [s].
     pub seconds: f64,
     /// Why the system failed, empty when it did not.
@@ -92,11 +95,13 @@ impl BenchmarkRow {
         }
     }
 
-    /// False when `J_inf` is below the LQR bound by more than 1e-9 relative (which would
-    /// be an error: no static output feedback beats full-state LQR).
+    /// False when `J_inf` is below the LQR bound by more than 1e-9 relative and more
+    /// than the round-off scale [`BenchmarkRow::round_off`] (which would be an error: no
+    /// static output feedback beats full-state LQR). The second slack matters only
+    /// where the bound is round-off of zero: a `J_inf` of -1e-13 there is zero too.
     pub fn respects_bound(&self) -> bool {
         match (&self.infinite, self.lqr_bound) {
-            (Some(p), Some(b)) => p.cost >= b * (1.0 - 1e-9),
+            (Some(p), Some(b)) => p.cost >= b * (1.0 - 1e-9) - self.round_off,
             _ => true,
         }
     }
@@ -199,6 +204,7 @@ pub fn benchmark_problem(p: &Problem, b: &BenchmarkSettings) -> BenchmarkRow {
         infinite_start: String::new(),
         lqr_bound: None,
         bound_note: String::new(),
+        round_off: negligible(p),
         seconds: 0.0,
         error: String::new(),
     };
@@ -217,7 +223,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
     let fit = match lqr(p) {
         Ok((bound, k)) => {
             row.lqr_bound = Some(bound);
-            if bound <= negligible(p) {
+            if bound <= row.round_off {
                 row.lqr_bound = Some(0.0);
                 row.bound_note =
                     format!("the Riccati value {bound:.3e} is round-off of zero (full-state feedback cancels the cost): the bound is 0");
@@ -270,4 +276,45 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(bound: f64, j_inf: f64, round_off: f64) -> BenchmarkRow {
+        BenchmarkRow {
+            name: "S".into(),
+            nx: 2,
+            nu: 1,
+            ny: 1,
+            starts: 1,
+            open_loop_abscissa: -1.0,
+            finite: None,
+            infinite: Some(Phase {
+                cost: j_inf,
+                iterations: 1,
+                seconds: 0.0,
+                termination: "cost_change".into(),
+            }),
+            infinite_start: "zero".into(),
+            reached_abscissa: -1.0,
+            lqr_bound: Some(bound),
+            bound_note: String::new(),
+            round_off,
+            seconds: 0.0,
+            error: String::new(),
+        }
+    }
+
+    /// A J_inf of -1e-13 on a bound that is round-off of zero respects it (IH of
+    /// COMPleib); anything below a bound by more than both slacks does not.
+    #[test]
+    fn the_bound_check_allows_round_off_only() {
+        assert!(row(0.0, -1.06e-13, 1e-12).respects_bound());
+        assert!(!row(0.0, -1e-9, 1e-12).respects_bound());
+        assert!(row(10.0, 10.0 * (1.0 - 1e-10), 1e-12).respects_bound());
+        assert!(!row(10.0, 10.0 * (1.0 - 1e-8), 1e-12).respects_bound());
+        assert!(!row(10.0, f64::NAN, 1e-12).respects_bound());
+    }
 }
