@@ -1,11 +1,14 @@
 //! The open-loop baseline on IV-C: one cost-and-gradient evaluation of the input
-//! sequence, a full single-shooting run, a full transcription run, and one Clarabel QP.
+//! sequence, a full single-shooting run, a full transcription run, one Clarabel QP, and
+//! DDP (Gauss-Newton, default tolerance and 1e-12).
 //!
 //! `cargo bench --bench openloop`
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
-use trajbench::baseline::{shooting, shooting_settings, transcription, Transcription, TranscriptionSettings, SHOOTING_METHOD};
+use trajbench::baseline::{
+    ddp, shooting, shooting_settings, transcription, DdpSettings, Transcription, TranscriptionSettings, SHOOTING_METHOD,
+};
 use trajbench::objective::Objective;
 use trajbench::problem::Problem;
 use trajbench::solvers::{Method, Settings};
@@ -49,6 +52,12 @@ fn openloop(c: &mut Criterion) {
                     .cost,
             )
         })
+    });
+    let st_ddp = DdpSettings::default();
+    group.bench_function("ddp", |b| b.iter(|| black_box(ddp(&ol, vec![0.0; n], &st_ddp).expect("ddp").cost)));
+    let st_tight = DdpSettings::new(1e-12, 1000, trajbench::cost::Curvature::GaussNewton).expect("settings");
+    group.bench_function("ddp_tol_1e-12", |b| {
+        b.iter(|| black_box(ddp(&ol, vec![0.0; n], &st_tight).expect("ddp").cost))
     });
     group.bench_function("lq_relaxation_qp", |b| b.iter(|| black_box(t.lq_relaxation().expect("qp").1)));
     group.finish();

@@ -670,16 +670,28 @@ fn blocked_passes_equal_the_sequential_chains() {
     assert!(blocked_eligible(nx, steps) && !blocked_eligible(nx - 9, steps) && !blocked_eligible(nx, 3 * nx));
     let m = ColMat::from_fn(nx, nx, |_, _| rng.next());
     let plant = trajbench::model::Discrete {
-        ad: ColMat::from_fn(nx, nx, |i, j| 0.3 * m.get(i, j) / (nx as f64).sqrt() + if i == j { 0.7 } else { 0.0 }),
+        ad: ColMat::from_fn(nx, nx, |i, j| {
+            0.3 * m.get(i, j) / (nx as f64).sqrt() + if i == j { 0.7 } else { 0.0 }
+        }),
         bd: ColMat::from_fn(nx, nu, |_, _| 0.1 * rng.next()),
         step: 0.01,
     };
     let xe: Vec<f64> = (0..nx).map(|_| rng.next()).collect();
     let mut costs = CostSum::new();
     costs
-        .add_running("state", 1.0, StateError::new(SymWeight::from_matrix(rng.spd(nx, 0.2), false).unwrap(), xe.clone()))
+        .add_running(
+            "state",
+            1.0,
+            StateError::new(SymWeight::from_matrix(rng.spd(nx, 0.2), false).unwrap(), xe.clone()),
+        )
         .unwrap();
-    costs.add_running("input", 1.0, InputEffort::new(SymWeight::from_matrix(rng.spd(nu, 0.2), false).unwrap())).unwrap();
+    costs
+        .add_running(
+            "input",
+            1.0,
+            InputEffort::new(SymWeight::from_matrix(rng.spd(nu, 0.2), false).unwrap()),
+        )
+        .unwrap();
     costs
         .add_terminal("terminal", 1.0, StateError::new(SymWeight::Diagonal(vec![2.0; nx]), xe.clone()))
         .unwrap();
@@ -718,7 +730,10 @@ fn blocked_passes_equal_the_sequential_chains() {
     let (mut blocked, mut sequential) = (unstable.workspace(), unstable.workspace().without_blocks());
     unstable.load_gain(&grow, &mut blocked);
     unstable.load_gain(&grow, &mut sequential);
-    let (eb, es) = (unstable.run(&grow, &x0, &mut blocked, None), unstable.run(&grow, &x0, &mut sequential, None));
+    let (eb, es) = (
+        unstable.run(&grow, &x0, &mut blocked, None),
+        unstable.run(&grow, &x0, &mut sequential, None),
+    );
     assert!(es.diverged_at.is_some());
     assert_eq!(eb.diverged_at, es.diverged_at);
     assert_eq!(eb.total, f64::INFINITY);

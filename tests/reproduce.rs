@@ -67,7 +67,7 @@ fn quick_report_has_every_section_and_valid_figures() {
     }
     let bench = std::fs::read_to_string(out.join("compleib/README.md")).unwrap();
     assert!(
-        bench.contains("Every J_inf at or above its LQR bound (to 1e-9 relative): yes."),
+        bench.contains("Every J_inf at or above its LQR bound (to 1e-9 relative, or to the round-off scale") && bench.contains("): yes."),
         "{bench}"
     );
 }

@@ -601,7 +601,7 @@ impl Problem {
     }
 
     /// The optimised open-loop input of one start (`trajbench openloop`).
-    #[pyo3(signature = (method="transcription", start=0, init="zero", tol=None, max_iter=20_000, memory=5, solver="lbfgs-inplace", coordinates="inputs"))]
+    #[pyo3(signature = (method="transcription", start=0, init="zero", tol=None, max_iter=20_000, memory=5, solver="lbfgs-inplace", coordinates="inputs", hessian="gauss-newton"))]
     #[allow(clippy::too_many_arguments)]
     fn openloop<'py>(
         &self,
@@ -614,6 +614,7 @@ impl Problem {
         memory: usize,
         solver: &str,
         coordinates: &str,
+        hessian: &str,
     ) -> PyResult<Bound<'py, PyDict>> {
         let m: OpenLoopMethod = method.parse().map_err(|e: String| bad("method", e))?;
         let o = OpenLoopOptions {
@@ -624,6 +625,7 @@ impl Problem {
             memory,
             solver: solver.into(),
             coordinates: coordinates.into(),
+            hessian: hessian.into(),
             stop: StopToken::new(),
         };
         let core = self.core.clone();
@@ -634,6 +636,17 @@ impl Problem {
         out.set_item("parts", r.parts.clone())?;
         out.set_item("inputs", rows_of(py, &r.inputs))?;
         out.set_item("states", rows_of(py, &r.states))?;
+        if let Some(p) = &r.policy {
+            // (steps+1) x nu x nx, K_k row by row.
+            let (nu, nx) = (p.inputs.rows, p.states.rows);
+            let gains: Vec<Vec<Vec<f64>>> = (0..p.points())
+                .map(|k| {
+                    let g = p.gain(k);
+                    (0..nu).map(|i| (0..nx).map(|j| g[i + j * nu]).collect()).collect()
+                })
+                .collect();
+            out.set_item("gains", gains)?;
+        }
         let log = PyDict::new(py);
         log.set_item("iteration", r.log.iter().map(|l| l.0).collect::<Vec<_>>())?;
         log.set_item("J", r.log.iter().map(|l| l.1).collect::<Vec<_>>())?;

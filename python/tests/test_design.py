@@ -157,6 +157,18 @@ def test_openloop_matches_the_cli(method, extra, tmp_path):
     assert r.states.shape[1] == 27 and r.inputs.shape[1] == 18
 
 
+def test_openloop_ddp_returns_the_gains_the_cli_writes(tmp_path):
+    ref = cli_json("openloop", "problems/compleib/HE2.toml", "--method", "ddp", "--out", tmp_path)
+    r = trajbench.Problem.load(ROOT / "problems/compleib/HE2.toml").openloop(method="ddp")
+    assert r.J == pytest.approx(ref["J"], rel=1e-12)
+    rows = list(csv.reader(open(tmp_path / "gains.csv")))
+    m, nu, nx = r.gains.shape
+    assert (m, nu * nx) == (len(rows) - 1, len(rows[0]) - 1)
+    np.testing.assert_allclose(r.gains.reshape(m, nu * nx), [[float(v) for v in row[1:]] for row in rows[1:]], rtol=1e-12, atol=1e-14)
+    assert "backward pass" in r.summary["time_varying_feedback"]["computed"]
+    assert trajbench.Problem.load(ROOT / "problems/compleib/HE2.toml").openloop().gains is None
+
+
 def test_compare_matches_the_cli(tmp_path):
     cli("compare", "problems/paper-openloop.toml", "--max-iter", "15", "--out", tmp_path)
     ref = list(csv.DictReader(open(tmp_path / "compare.csv")))

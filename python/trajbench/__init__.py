@@ -140,6 +140,9 @@ class OpenLoop:
     states: np.ndarray
     log: Any
     summary: Dict[str, Any]
+    #: ``ddp`` only: the time-varying gains K_k (steps+1, nu, nx) of the law
+    #: u_k = inputs[k] - K_k (x_k - states[k]); None for the other methods.
+    gains: Optional[np.ndarray] = None
 
 
 def _matrix(x, what: str) -> Any:
@@ -429,11 +432,17 @@ class Problem:
         memory: int = 5,
         solver: str = "lbfgs-inplace",
         coordinates: str = "inputs",
+        hessian: str = "gauss-newton",
     ) -> OpenLoop:
         """The optimised open-loop input of start ``start`` (``trajbench openloop``):
-        ``transcription`` (Gauss-Newton SQP on Clarabel) or ``shooting``."""
-        r = self._p.openloop(method, start, init, tol, max_iter, memory, solver, coordinates)
-        return OpenLoop(r["J"], dict(zip(self._p.cost_names, r["parts"])), r["inputs"], r["states"], _log_frame(r["log"]), r["summary"])
+        ``transcription`` (Gauss-Newton SQP on Clarabel), ``shooting``, or ``ddp``
+        (iLQR with ``hessian`` = ``gauss-newton`` or ``exact`` stage Hessians, which
+        also returns its time-varying gains)."""
+        r = self._p.openloop(method, start, init, tol, max_iter, memory, solver, coordinates, hessian)
+        gains = None if r.get("gains") is None else np.asarray(r["gains"], dtype=np.float64)
+        return OpenLoop(
+            r["J"], dict(zip(self._p.cost_names, r["parts"])), r["inputs"], r["states"], _log_frame(r["log"]), r["summary"], gains
+        )
 
     def compare(self, start: int = 0, max_iter: int = 5000) -> List[Dict[str, Any]]:
         """Feedback (bfgs, lbfgs from zero, lqr, relaxation) against open loop

@@ -1,12 +1,15 @@
 //! The open-loop baseline (paper IV-C): the input sequence optimised directly, by
 //! single shooting (L-BFGS on [`OpenLoop`](crate::objective::OpenLoop) with the adjoint
-//! gradient, the analogue of the paper's fminunc) or by direct transcription (a
-//! Gauss-Newton SQP whose convex QPs Clarabel solves).
+//! gradient, the analogue of the paper's fminunc), by direct transcription (a
+//! Gauss-Newton SQP whose convex QPs Clarabel solves), or by DDP (iLQR), which also
+//! returns time-varying feedback gains around its trajectory.
 
+mod ddp;
 mod relaxation;
 mod shooting;
 mod transcription;
 
+pub use ddp::{ddp, DdpSettings, DEFAULT_TOLERANCE as DDP_TOLERANCE};
 pub use relaxation::{fitted_gain, lqr_gain};
 pub use shooting::{shooting, shooting_settings, SHOOTING_METHOD};
 pub use transcription::{transcription, Transcription, TranscriptionSettings};
@@ -21,6 +24,7 @@ use crate::solvers::{Method, Settings, StopRule, StopToken};
 pub enum OpenLoopMethod {
     Shooting,
     Transcription,
+    Ddp,
 }
 
 impl OpenLoopMethod {
@@ -28,6 +32,7 @@ impl OpenLoopMethod {
         match self {
             OpenLoopMethod::Shooting => "shooting",
             OpenLoopMethod::Transcription => "transcription",
+            OpenLoopMethod::Ddp => "ddp",
         }
     }
 }
@@ -38,7 +43,8 @@ impl std::str::FromStr for OpenLoopMethod {
         match s {
             "shooting" => Ok(OpenLoopMethod::Shooting),
             "transcription" => Ok(OpenLoopMethod::Transcription),
-            other => Err(format!("expected `shooting` or `transcription`, found `{other}`")),
+            "ddp" => Ok(OpenLoopMethod::Ddp),
+            other => Err(format!("expected `shooting`, `transcription` or `ddp`, found `{other}`")),
         }
     }
 }
@@ -62,10 +68,12 @@ pub struct OpenLoopResult {
     pub max_dynamics_violation: f64,
     /// One row per iteration: (iteration, cost, seconds).
     pub log: Vec<(u64, f64, f64)>,
+    /// DDP's time-varying feedback around the result (`None` for the other methods).
+    pub policy: Option<crate::rollout::TimeVaryingFeedback>,
 }
 
 /// Source name of the errors of [`OpenLoopOptions`] (fields: `tol`, `max_iter`,
-/// `memory`, `solver`, `coordinates`, `init`).
+/// `memory`, `solver`, `coordinates`, `hessian`, `init`).
 pub const OPTIONS: &str = "open-loop options";
 
 /// What one open-loop run does (the defaults are `trajbench openloop`'s).
@@ -76,7 +84,8 @@ pub struct OpenLoopOptions {
     /// `zero` or `relaxation` (the Gauss-Newton QP at the start, solved by Clarabel).
     pub init: String,
     /// Relative cost-change tolerance (default 1e-12 for transcription, the shooting
-    /// default for shooting).
+    /// default for shooting); for ddp the predicted-decrease tolerance (default
+    /// [`DDP_TOLERANCE`]).
     pub tol: Option<f64>,
     pub max_iter: u64,
     /// L-BFGS memory (shooting).
@@ -85,6 +94,8 @@ pub struct OpenLoopOptions {
     pub solver: String,
     /// Shooting parameters: `inputs` or `riccati`.
     pub coordinates: String,
+    /// DDP's stage Hessians: `gauss-newton` or `exact`.
+    pub hessian: String,
     /// The stop request a shooting run watches.
     pub stop: StopToken,
 }
@@ -99,6 +110,7 @@ impl Default for OpenLoopOptions {
             memory: 5,
             solver: "lbfgs-inplace".into(),
             coordinates: "inputs".into(),
+            hessian: "gauss-newton".into(),
             stop: StopToken::process(),
         }
     }
@@ -109,6 +121,7 @@ impl Default for OpenLoopOptions {
 pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions) -> Result<OpenLoopResult> {
     let default_tol = match method {
         OpenLoopMethod::Transcription => 1e-12,
+        OpenLoopMethod::Ddp => ddp::DEFAULT_TOLERANCE,
         OpenLoopMethod::Shooting => shooting_settings()?.tolerance,
     };
     let (start, init, tol, max_iter) = (a.start, a.init.as_str(), a.tol.unwrap_or(default_tol), a.max_iter);
@@ -141,6 +154,23 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
             ))
         }
     };
+    let curvature = match a.hessian.as_str() {
+        "gauss-newton" => crate::cost::Curvature::GaussNewton,
+        "exact" => crate::cost::Curvature::Exact,
+        other => {
+            return Err(Error::invalid(
+                OPTIONS,
+                "hessian",
+                format!("expected `gauss-newton` or `exact`, found `{other}`"),
+            ))
+        }
+    };
+    if method == OpenLoopMethod::Ddp && riccati {
+        return Err(Error::invalid(OPTIONS, "coordinates", "ddp takes the inputs themselves (`inputs`)"));
+    }
+    let ddp_st = DdpSettings::new(tol, max_iter, curvature)
+        .map_err(|_| Error::invalid(OPTIONS, "tol", "expected a finite number > 0"))?
+        .with_stop(a.stop.clone());
     let shooting_st = Settings::new(StopRule::Rel, tol)?
         .with_max_iter(max_iter)?
         .with_memory(a.memory)
@@ -184,5 +214,6 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
             };
             transcription(t.as_ref().expect("built above"), &objective, initial, &st)
         }
+        OpenLoopMethod::Ddp => ddp(&objective, initial, &ddp_st),
     }
 }

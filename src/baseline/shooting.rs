@@ -37,5 +37,6 @@ pub fn shooting(problem: &OpenLoop, initial: Vec<f64>, method: Method, settings:
         termination: out.termination.to_string(),
         max_dynamics_violation: 0.0,
         log: out.log.iter().map(|r| (r.iteration, r.cost, r.seconds)).collect(),
+        policy: None,
     })
 }

@@ -453,5 +453,6 @@ pub fn transcription(
         termination,
         max_dynamics_violation: violation,
         log,
+        policy: None,
     })
 }

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 pub struct OpenLoopArgs {
     /// Problem file (TOML).
     pub problem: PathBuf,
-    /// transcription | shooting.
+    /// transcription | shooting | ddp (iLQR; also writes its time-varying gains, gains.csv).
     #[arg(long, default_value = "transcription")]
     pub method: String,
     /// Design start (0-based).
@@ -20,7 +20,8 @@ pub struct OpenLoopArgs {
     /// zero | relaxation (the Gauss-Newton QP at the start formation, solved by Clarabel).
     #[arg(long, default_value = "zero")]
     pub init: String,
-    /// Relative cost-change tolerance [default: 1e-12 for transcription, 1e-10 for shooting].
+    /// Relative cost-change tolerance [default: 1e-12 for transcription, 1e-10 for shooting];
+    /// for ddp the model's predicted decrease relative to J [default: 1e-10].
     #[arg(long)]
     pub tol: Option<f64>,
     /// Iteration limit.
@@ -37,6 +38,9 @@ pub struct OpenLoopArgs {
     /// |w|^2: same optimum, fewer iterations, each dearer).
     #[arg(long, default_value = "inputs")]
     pub coordinates: String,
+    /// DDP's stage Hessians: gauss-newton (each term's 2 r_z' r_z) | exact.
+    #[arg(long, default_value = "gauss-newton")]
+    pub hessian: String,
     /// Output folder for inputs.csv, trajectory.csv and summary.json; default runs/PROBLEM-openloop-METHOD.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -54,9 +58,10 @@ pub fn solve(s: &Problem, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<Op
         memory: a.memory,
         solver: a.solver.clone(),
         coordinates: a.coordinates.clone(),
+        hessian: a.hessian.clone(),
         stop: crate::solvers::StopToken::process(),
     };
-    if method == OpenLoopMethod::Shooting {
+    if matches!(method, OpenLoopMethod::Shooting | OpenLoopMethod::Ddp) {
         super::install_interrupt_handler();
     }
     solve_open_loop(s, method, &o).map_err(|e| super::as_flag(e, OPTIONS))
@@ -96,7 +101,8 @@ pub fn run(a: &OpenLoopArgs) -> Result<()> {
             );
             println!("termination  {}", r.termination);
             println!("dynamics     max violation {:.3e}", r.max_dynamics_violation);
-            println!("wrote        {}/{{inputs.csv, trajectory.csv, summary.json}}", out.display());
+            let gains = if r.policy.is_some() { ", gains.csv" } else { "" };
+            println!("wrote        {}/{{inputs.csv, trajectory.csv{gains}, summary.json}}", out.display());
         }
     }
     Ok(())
@@ -121,9 +127,37 @@ pub(crate) fn write_outputs(s: &Problem, r: &OpenLoopResult, out: &Path) -> Resu
     };
     gain_file::write_atomic(&out.join("inputs.csv"), table(&r.inputs, "u").as_bytes())?;
     gain_file::write_atomic(&out.join("trajectory.csv"), table(&r.states, "x").as_bytes())?;
+    if let Some(p) = &r.policy {
+        gain_file::write_atomic(&out.join("gains.csv"), gains_csv(p, s.step).as_bytes())?;
+    }
     let mut log = String::from("iteration,cost,seconds\n");
     for (i, c, t) in &r.log {
         log.push_str(&format!("{i},{c:?},{t:?}\n"));
     }
     gain_file::write_atomic(&out.join("log.csv"), log.as_bytes())
+}
+
+/// `gains.csv` of a time-varying feedback: one row per grid point, `t` and then `K_k`
+/// row by row (`k_{i,j}` is input i's gain on state j), for `u_k = ubar_k - K_k (x_k - xbar_k)`
+/// around `inputs.csv` and `trajectory.csv`.
+pub fn gains_csv(p: &crate::rollout::TimeVaryingFeedback, step: f64) -> String {
+    let (nu, nx) = (p.inputs.rows, p.states.rows);
+    let mut text = String::from("t");
+    for i in 0..nu {
+        for j in 0..nx {
+            text.push_str(&format!(",k_{i}_{j}"));
+        }
+    }
+    text.push('\n');
+    for k in 0..p.points() {
+        text.push_str(&format!("{:?}", k as f64 * step));
+        let g = p.gain(k);
+        for i in 0..nu {
+            for j in 0..nx {
+                text.push_str(&format!(",{:?}", g[i + j * nu]));
+            }
+        }
+        text.push('\n');
+    }
+    text
 }

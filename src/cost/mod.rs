@@ -81,6 +81,16 @@ pub trait CostTerm: Send + Sync {
         let _ = (x, u, dx, du, curvature, scale, hx, hu);
     }
 
+    /// Adds `scale * H` to `h`, the whole second derivative (or its Gauss-Newton part,
+    /// as in [`CostTerm::hessian_product`]) of `l` with respect to `z = (x, u)`:
+    /// column-major `nz x nz`, `nz = x.len() + u.len()` (a terminal term: `nx x nx`).
+    /// The stage data of DDP. The default applies [`CostTerm::hessian_product`] to
+    /// the `nz` unit directions; a term with a closed form overrides it (the quadratic
+    /// terms add their weight blocks). Called only when [`CostTerm::second_order`] is true.
+    fn add_hessian(&self, x: &[f64], u: &[f64], curvature: Curvature, scale: f64, h: &mut [f64]) {
+        unit_directions(self, x, u, curvature, scale, h)
+    }
+
     /// A running term over a horizon: adds `scale * w_k * H_k (dx_k, du_k)` to column k of
     /// `hx` and `hu` (`H_k` as in [`CostTerm::hessian_product`] at grid point k, the
     /// directions the columns of `tangent`). The default is the per-step loop.
@@ -138,6 +148,47 @@ pub fn per_step_hessian<T: CostTerm + ?Sized>(
         .zip(hx.chunks_exact_mut(nx).zip(hu.chunks_exact_mut(nu)));
     for ((((x, u), (dx, du)), w), (hxk, huk)) in points {
         term.hessian_product(x, u, dx, du, curvature, scale * w, hxk, huk);
+    }
+}
+
+/// [`CostTerm::add_hessian`]'s default: one Hessian-vector product per unit direction
+/// of `z = (x, u)`, each giving one column of `H`.
+pub fn unit_directions<T: CostTerm + ?Sized>(term: &T, x: &[f64], u: &[f64], curvature: Curvature, scale: f64, h: &mut [f64]) {
+    let (nx, nu) = (x.len(), u.len());
+    let nz = nx + nu;
+    assert_eq!(h.len(), nz * nz, "add_hessian: expected an nz x nz buffer");
+    let (mut dx, mut du) = (vec![0.0; nx], vec![0.0; nu]);
+    for (j, col) in h.chunks_exact_mut(nz).enumerate() {
+        if j < nx {
+            dx[j] = 1.0;
+        } else {
+            du[j - nx] = 1.0;
+        }
+        let (hx, hu) = col.split_at_mut(nx);
+        term.hessian_product(x, u, &dx, &du, curvature, scale, hx, hu);
+        if j < nx {
+            dx[j] = 0.0;
+        } else {
+            du[j - nx] = 0.0;
+        }
+    }
+}
+
+/// Adds `scale * w` to the `n x n` block of the column-major `h` (`ld` rows) whose first
+/// entry is at (`at`, `at`): the Hessian block of a quadratic term.
+pub(crate) fn add_weight_block(w: &crate::linalg::SymWeight, scale: f64, h: &mut [f64], ld: usize, at: usize) {
+    if let crate::linalg::SymWeight::Diagonal(d) = w {
+        for (i, di) in d.iter().enumerate() {
+            h[(at + i) * (ld + 1)] += scale * di;
+        }
+        return;
+    }
+    let dense = w.to_dense();
+    let n = dense.rows;
+    for j in 0..n {
+        for i in 0..n {
+            h[(at + i) + (at + j) * ld] += scale * dense.data[i + j * n];
+        }
     }
 }
 
@@ -469,6 +520,32 @@ mod tests {
                 }
                 if !matches!(name, "rigidity" | "edge length") {
                     assert_eq!((gx, gu), (hx.clone(), hu.clone()), "{name}: Gauss-Newton differs from exact");
+                }
+                // The dense stage Hessian: H v for the random direction, both
+                // curvatures, equal to the products (so to central differences), and
+                // as a terminal term (no input block).
+                for c in [Curvature::Exact, Curvature::GaussNewton] {
+                    let nz = nx + nu;
+                    let mut dense = vec![0.0; nz * nz];
+                    term.add_hessian(&x, &u, c, 0.9, &mut dense);
+                    let (px, pu) = product(c, &dx, &du);
+                    let z: Vec<f64> = dx.iter().chain(&du).copied().collect();
+                    for (i, want) in px.iter().chain(&pu).enumerate() {
+                        let got: f64 = (0..nz).map(|j| dense[i + j * nz] * z[j]).sum();
+                        assert!(
+                            (got - 0.9 * want).abs() <= 1e-12 * size,
+                            "{name} {c:?}: add_hessian row {i}: {got} vs {}",
+                            0.9 * want
+                        );
+                    }
+                    let mut terminal = vec![0.0; nx * nx];
+                    term.add_hessian(&x, &[], c, 1.0, &mut terminal);
+                    let (mut tx, mut tu) = (vec![0.0; nx], vec![0.0; 0]);
+                    term.hessian_product(&x, &[], &dx, &[], c, 1.0, &mut tx, &mut tu);
+                    for (i, want) in tx.iter().enumerate() {
+                        let got: f64 = (0..nx).map(|j| terminal[i + j * nx] * dx[j]).sum();
+                        assert!((got - want).abs() <= 1e-12 * size, "{name} {c:?}: terminal add_hessian row {i}");
+                    }
                 }
                 // The horizon pass equals the per-step loop.
                 let m = 5;

@@ -66,6 +66,11 @@ impl CostTerm for StateError {
         self.weight.quad_shifted_and_gradient(dx, &self.origin, scale, hx);
     }
 
+    /// `2 Q` in the state block.
+    fn add_hessian(&self, x: &[f64], u: &[f64], _c: Curvature, scale: f64, h: &mut [f64]) {
+        super::add_weight_block(&self.weight, 2.0 * scale, h, x.len() + u.len(), 0);
+    }
+
     /// The gradient pass at the directions around zero (the SIMD or GEMM kernel).
     fn accumulate_hessian(&self, h: &Horizon<'_>, t: &Tangent<'_>, _c: Curvature, scale: f64, hx: &mut [f64], hu: &mut [f64]) {
         let at = Horizon {
@@ -143,6 +148,14 @@ impl CostTerm for InputEffort {
     /// `2 R du` (both curvatures).
     fn hessian_product(&self, _x: &[f64], _u: &[f64], _dx: &[f64], du: &[f64], _c: Curvature, scale: f64, _hx: &mut [f64], hu: &mut [f64]) {
         self.weight.quad_shifted_and_gradient(du, &self.origin, scale, hu);
+    }
+
+    /// `2 R` in the input block (none for a terminal call, which has no inputs).
+    fn add_hessian(&self, x: &[f64], u: &[f64], _c: Curvature, scale: f64, h: &mut [f64]) {
+        if u.is_empty() {
+            return;
+        }
+        super::add_weight_block(&self.weight, 2.0 * scale, h, x.len() + u.len(), x.len());
     }
 
     fn accumulate_hessian(&self, h: &Horizon<'_>, t: &Tangent<'_>, _c: Curvature, scale: f64, hx: &mut [f64], hu: &mut [f64]) {
@@ -315,8 +328,24 @@ impl CostTerm for CrossTerm {
     /// residual form of its own; the Gauss-Newton product keeps it exact, because the
     /// LQ stage `[Q N; N' R]`, checked positive semidefinite, is its own Gauss-Newton
     /// model.
+    /// `2 N` in the state-input block and `2 N'` in its mirror.
+    fn add_hessian(&self, x: &[f64], u: &[f64], _c: Curvature, scale: f64, h: &mut [f64]) {
+        let (nx, nz) = (x.len(), x.len() + u.len());
+        for j in 0..u.len() {
+            for i in 0..nx {
+                let v = 2.0 * scale * self.n.data[i + j * nx];
+                h[i + (nx + j) * nz] += v;
+                h[(nx + j) + i * nz] += v;
+            }
+        }
+    }
+
     fn hessian_product(&self, _x: &[f64], _u: &[f64], dx: &[f64], du: &[f64], _c: Curvature, scale: f64, hx: &mut [f64], hu: &mut [f64]) {
         let nx = self.n.rows;
+        if du.is_empty() {
+            // A terminal call: no inputs, nothing couples.
+            return;
+        }
         for (j, col) in self.n.data.chunks_exact(nx).enumerate() {
             let d: f64 = col.iter().zip(dx).map(|(a, b)| a * b).sum();
             hu[j] += 2.0 * scale * d;

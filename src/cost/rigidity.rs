@@ -174,6 +174,38 @@ impl CostTerm for RigidityPenalty {
         }
     }
 
+    /// Per edge `2 q^2 (grad r grad r' + r Hr)`: the outer product of the sparse
+    /// `grad r` (4 n entries) and, for the exact Hessian, `Hr`'s `+-1` couplings of each
+    /// position coordinate with the same velocity coordinate.
+    fn add_hessian(&self, x: &[f64], u: &[f64], c: Curvature, scale: f64, h: &mut [f64]) {
+        let (n, ld) = (self.dim, x.len() + u.len());
+        let mut g: Vec<(usize, f64)> = Vec::with_capacity(4 * n);
+        for (&[pi, pj, vi, vj], &q) in self.offsets.iter().zip(&self.weights) {
+            g.clear();
+            let mut r = 0.0;
+            for a in 0..n {
+                let (dp, dv) = (x[pi + a] - x[pj + a], x[vi + a] - x[vj + a]);
+                r += dp * dv;
+                g.extend([(pi + a, dv), (pj + a, -dv), (vi + a, dp), (vj + a, -dp)]);
+            }
+            let w = scale * 2.0 * q * q;
+            for &(i, gi) in &g {
+                for &(j, gj) in &g {
+                    h[i + j * ld] += w * gi * gj;
+                }
+            }
+            if c == Curvature::Exact {
+                let wr = w * r;
+                for a in 0..n {
+                    for (p, v, sign) in [(pi, vi, 1.0), (pi, vj, -1.0), (pj, vi, -1.0), (pj, vj, 1.0)] {
+                        h[(p + a) + (v + a) * ld] += sign * wr;
+                        h[(v + a) + (p + a) * ld] += sign * wr;
+                    }
+                }
+            }
+        }
+    }
+
     fn value(&self, x: &[f64], _u: &[f64]) -> f64 {
         (0..self.edges.len())
             .map(|k| {

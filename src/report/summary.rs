@@ -92,5 +92,15 @@ pub fn open_loop_json(s: &Problem, r: &OpenLoopResult) -> serde_json::Value {
     m.insert("seconds".into(), json_num(r.seconds));
     m.insert("termination".into(), r.termination.clone().into());
     m.insert("max_dynamics_violation".into(), json_num(r.max_dynamics_violation));
+    if let Some(p) = &r.policy {
+        m.insert(
+            "time_varying_feedback".into(),
+            serde_json::json!({
+                "law": "u_k = ubar_k - K_k (x_k - xbar_k), ubar = inputs.csv, xbar = trajectory.csv",
+                "gains": "gains.csv (one row per grid point: t, then K_k row by row, k_i_j = gain of input i on state j)",
+                "computed": p.origin,
+            }),
+        );
+    }
     serde_json::Value::Object(m)
 }

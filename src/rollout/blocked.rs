@@ -157,7 +157,13 @@ impl Blocked {
             let mut view = MatMut::from_column_major_slice_mut(&mut e[..covered * nx], BLOCK * nx, nb);
             for j in 1..BLOCK {
                 let (before, from_j) = view.as_mut().split_at_row_mut(j * nx);
-                gemm(from_j.subrows_mut(0, nx), false, acl.view(), before.as_ref().subrows((j - 1) * nx, nx), 1.0);
+                gemm(
+                    from_j.subrows_mut(0, nx),
+                    false,
+                    acl.view(),
+                    before.as_ref().subrows((j - 1) * nx, nx),
+                    1.0,
+                );
             }
             let tail = propagate_forward(a_tiled, &mut e[covered * nx..], steps - covered, limit).is_some();
             if !tail && e[nx..(steps + 1) * nx].chunks_exact(nx).all(|c| within(c, limit)) {
@@ -179,7 +185,13 @@ impl Blocked {
             let mut view = MatMut::from_column_major_slice_mut(&mut l[..covered * nx], BLOCK * nx, nb);
             for j in (0..BLOCK - 1).rev() {
                 let (to_j, after) = view.as_mut().split_at_row_mut((j + 1) * nx);
-                gemm(to_j.subrows_mut(j * nx, nx), true, acl.view().transpose(), after.as_ref().subrows(0, nx), 1.0);
+                gemm(
+                    to_j.subrows_mut(j * nx, nx),
+                    true,
+                    acl.view().transpose(),
+                    after.as_ref().subrows(0, nx),
+                    1.0,
+                );
             }
         }
         // The boundaries, and lambda back in their columns.

@@ -23,12 +23,15 @@
 mod blocked;
 mod lq;
 mod open_loop;
+mod policy;
 mod riccati;
 mod structured;
 mod tangent;
 
 pub use blocked::{buffer_len as blocked_buffer_len, eligible as blocked_eligible, Blocked, BLOCK, BLOCKED_MIN_STATES};
 pub use lq::LqHorizon;
+pub use open_loop::StageBuffers;
+pub use policy::TimeVaryingFeedback;
 pub use riccati::RiccatiCoordinates;
 pub use structured::BlockPattern;
 pub use tangent::TangentWorkspace;
@@ -308,7 +311,13 @@ impl Rollout {
             if let Some(b) = &mut ws.blocked {
                 b.adjoint(&ws.acl, &ws.aclt_tiled, &self.plant.bd, &mut ws.gx, &mut ws.gu, n);
             }
-            gemm(g.view_mut(), true, columns(&ws.gu, nu, 0, m), columns(&ws.e, nx, 0, m).transpose(), -*w);
+            gemm(
+                g.view_mut(),
+                true,
+                columns(&ws.gu, nu, 0, m),
+                columns(&ws.e, nx, 0, m).transpose(),
+                -*w,
+            );
         } else if let Some((g, w)) = grad {
             for c0 in (0..m).step_by(PASS_CHUNK).rev() {
                 let c1 = (c0 + PASS_CHUNK).min(m);

@@ -1,0 +1,490 @@
+//! # Differential dynamic programming (iLQR) for the open loop
+//!
+//! **What it does.** Minimises the same `J_h` as shooting and transcription over the
+//! input deviations `v_0..v_N` (the zero-order-hold grid, the trapezoid weights, the
+//! terminal term), one start, on `e_{k+1} = Ad e_k + Bd v_k`. Grid point k's cost is
+//! `l_k(e, v) = c_k l(x, u)` (plus the terminal terms at N); `v_N` only enters `l_N`,
+//! so the last stage has no dynamics. Each iteration:
+//!
+//! 1. **Stage data** at the current trajectory: `l_x`, `l_u` (the rollout's cost
+//!    gradients) and the stage Hessian `[l_xx l_xu; l_ux l_uu]`, Gauss-Newton by default
+//!    (each term's `2 r_z' r_z`, positive semidefinite) or exact
+//!    ([`crate::rollout::Rollout::stage_hessian`]).
+//! 2. **Backward pass**, from `V_{N+1} = 0`:
+//!    ```text
+//!    Q_x = l_x + A' V_x     Q_u = l_u + B' V_x
+//!    Q_xx = l_xx + A' V_xx A   Q_uu = l_uu + B' V_xx B   Q_ux = l_ux + B' V_xx A
+//!    k = -(Q_uu + mu I)^-1 Q_u,   K = -(Q_uu + mu I)^-1 Q_ux
+//!    V_x = Q_x + K' Q_uu k + K' Q_u + Q_ux' k
+//!    V_xx = Q_xx + K' Q_uu K + K' Q_ux + Q_ux' K
+//!    ```
+//!    (no `A`, `B` terms at N). When `Q_uu + mu I` is not positive definite at some
+//!    step, `mu` grows and the pass restarts.
+//! 3. **Forward pass** with a line search on the true `J_h`: for `alpha = 1, 1/2, ...`,
+//!    `v_k = vbar_k + alpha k_k + K_k (e_k - ebar_k)` simulated from `e_0`, accepted when
+//!    `J - J_new >= c (alpha d_1 + alpha^2 d_2 / 2)`-decrease holds with `c = 1e-4`,
+//!    where `d_1 = -sum k' Q_u`, `d_2 = -sum k' Q_uu k` are the model's predictions.
+//! 4. **Stop** when the predicted decrease of the full step, `d_1 + d_2 / 2`, is at
+//!    most `tolerance |J|` (or below the round-off `64 eps J_0` of the first cost) with
+//!    at most the smallest regularisation left (`mu <= MU_MIN`: a value function that
+//!    is positive semidefinite only to round-off, as where `Q - N R^-1 N' = 0`, needs
+//!    that much at some steps).
+//!
+//! The regularisation follows Tassa, Erez and Todorov's schedule (a factor that grows
+//! by [`MU_FACTOR`] on each failure and shrinks on each success; `mu` below
+//! [`MU_MIN`] is 0).
+//!
+//! **What it returns.** The inputs, the states simulated from them, and the gains of
+//! the last backward pass (run at the returned trajectory) as the time-varying
+//! feedback `u_k = ubar_k - K^fb_k (x_k - xbar_k)`, `K^fb_k = -K_k`.
+//!
+//! **Reference.** D. H. Jacobson, D. Q. Mayne, Differential Dynamic Programming,
+//! Elsevier 1970; W. Li, E. Todorov, Iterative linear quadratic regulator design for
+//! nonlinear biological movement systems, ICINCO 2004; Y. Tassa, T. Erez, E. Todorov,
+//! Synthesis and stabilization of complex behaviors through online trajectory
+//! optimization, IROS 2012 (regularisation and line search).
+
+use super::{OpenLoopMethod, OpenLoopResult};
+use crate::cost::Curvature;
+use crate::error::{Error, Result};
+use crate::linalg::{gemm, ColMat};
+use crate::objective::{Objective, OpenLoop};
+use crate::rollout::{Rollout, StageBuffers, TimeVaryingFeedback, Workspace};
+use crate::solvers::StopToken;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt;
+use faer::linalg::matmul::triangular::BlockStructure;
+use std::time::Instant;
+
+/// Source name of the errors of [`DdpSettings`].
+pub const SETTINGS: &str = "ddp settings";
+
+/// Default predicted-decrease tolerance, relative to `J`. On IV-C from zero inputs the
+/// Gauss-Newton DDP stops after 6 iterations at J = 9.5084779356 (1.0e-10 relative
+/// above the transcription's 9.50847793462963); 1e-12 takes 8 iterations to
+/// 9.50847793463107 (1.5e-13). `openloop --method ddp --tol 1e-12` runs the latter.
+pub const DEFAULT_TOLERANCE: f64 = 1e-10;
+
+/// Smallest nonzero regularisation (smaller is 0).
+pub const MU_MIN: f64 = 1e-6;
+/// Regularisation beyond which DDP gives up (no descent direction).
+pub const MU_MAX: f64 = 1e10;
+/// Base factor of the regularisation schedule.
+pub const MU_FACTOR: f64 = 2.0;
+/// Sufficient-decrease constant of the line search.
+const ARMIJO: f64 = 1e-4;
+/// Halvings of the step before the iteration counts as failed.
+const LINE_SEARCH_STEPS: u32 = 12;
+
+/// Settings of DDP; built by [`DdpSettings::new`], which checks them.
+#[derive(Clone, Debug)]
+pub struct DdpSettings {
+    tolerance: f64,
+    max_iter: u64,
+    curvature: Curvature,
+    stop: StopToken,
+}
+
+impl Default for DdpSettings {
+    /// [`DEFAULT_TOLERANCE`], at most 1000 iterations, Gauss-Newton stage Hessians.
+    fn default() -> Self {
+        DdpSettings {
+            tolerance: DEFAULT_TOLERANCE,
+            max_iter: 1000,
+            curvature: Curvature::GaussNewton,
+            stop: StopToken::process(),
+        }
+    }
+}
+
+impl DdpSettings {
+    /// Predicted-decrease tolerance (relative to `J`), iteration limit and the stage
+    /// Hessians to use.
+    pub fn new(tolerance: f64, max_iter: u64, curvature: Curvature) -> Result<Self> {
+        if !(tolerance.is_finite() && tolerance > 0.0) {
+            return Err(Error::invalid(
+                SETTINGS,
+                "tol",
+                format!("expected a finite number > 0, found {tolerance}"),
+            ));
+        }
+        if max_iter == 0 {
+            return Err(Error::invalid(SETTINGS, "max_iter", "expected at least 1"));
+        }
+        Ok(DdpSettings {
+            tolerance,
+            max_iter,
+            curvature,
+            stop: StopToken::process(),
+        })
+    }
+
+    /// The stop request the run watches (between iterations).
+    pub fn with_stop(mut self, stop: StopToken) -> Self {
+        self.stop = stop;
+        self
+    }
+
+    pub fn tolerance(&self) -> f64 {
+        self.tolerance
+    }
+
+    pub fn curvature(&self) -> Curvature {
+        self.curvature
+    }
+}
+
+/// The gains of one backward pass and its predicted decrease.
+struct Backward {
+    /// `k_k`, `nu x (steps+1)`.
+    feedforward: Vec<f64>,
+    /// `K_k` of step k in columns `k nx .. (k+1) nx` (`nu x nx (steps+1)`).
+    feedback: ColMat,
+    nx: usize,
+    /// `-sum k' Q_u` and `-sum k' Q_uu k`.
+    d1: f64,
+    d2: f64,
+}
+
+impl Backward {
+    /// Predicted decrease of the step `alpha`.
+    fn predicted(&self, alpha: f64) -> f64 {
+        alpha * self.d1 + 0.5 * alpha * alpha * self.d2
+    }
+
+    /// Buffers for a plant of `nx` states and `nu` inputs over `steps` steps (reused by
+    /// every pass: fresh ones cost page faults).
+    fn new(nx: usize, nu: usize, steps: usize) -> Self {
+        Backward {
+            feedforward: vec![0.0; nu * (steps + 1)],
+            feedback: ColMat::zeros(nu, nx * (steps + 1)),
+            nx,
+            d1: 0.0,
+            d2: 0.0,
+        }
+    }
+
+    /// `K_k` (`nu x nx`, column-major).
+    fn gain(&self, k: usize) -> &[f64] {
+        let size = self.feedback.rows * self.nx;
+        &self.feedback.data[k * size..(k + 1) * size]
+    }
+}
+
+/// `(m + m') / 2` in place, for the `n x n` block at (`at`, `at`) of the column-major
+/// `m` (`ld` rows).
+fn symmetrize(m: &mut [f64], ld: usize, at: usize, n: usize) {
+    for j in 0..n {
+        for i in 0..j {
+            let (a, b) = ((at + i) + (at + j) * ld, (at + j) + (at + i) * ld);
+            let v = 0.5 * (m[a] + m[b]);
+            m[a] = v;
+            m[b] = v;
+        }
+    }
+}
+
+/// Copies the lower triangle of the column-major `n x n` `m` onto its upper one.
+fn mirror_lower(m: &mut [f64], n: usize) {
+    for j in 0..n {
+        for i in 0..j {
+            m[i + j * n] = m[j + i * n];
+        }
+    }
+}
+
+/// The backward pass at the trajectory `ws` holds, into `out`; false when `Q_uu + mu I`
+/// is not positive definite at some step. With `F = [A B]` and `z = (x, u)` each step is
+/// `Q_zz = H_z + F' V_xx F` and `Q_z = l_z + F' V_x`: two products of `nz x nz` and a
+/// Cholesky factorisation of `nu x nu`, all in buffers reused from step to step
+/// (faer's products; nalgebra's, with a fresh matrix per product, took three quarters
+/// of an IV-C iteration).
+fn backward(r: &Rollout, ws: &Workspace, curvature: Curvature, mu: f64, sb: &mut StageBuffers, out: &mut Backward) -> bool {
+    let (nx, nu, n) = (r.nx(), r.nu(), r.steps);
+    let nz = nx + nu;
+    let f = ColMat::from_fn(nx, nz, |i, j| if j < nx { r.plant.ad.get(i, j) } else { r.plant.bd.get(i, j - nx) });
+    let (gx, gu) = ws.stage_gradients();
+    let mut q = ColMat::zeros(nz, nz);
+    let mut qz = ColMat::zeros(nz, 1);
+    let mut vx = ColMat::zeros(nx, 1);
+    let mut vxx = ColMat::zeros(nx, nx);
+    let mut vf = ColMat::zeros(nx, nz);
+    let mut reg = faer::Mat::<f64>::zeros(nu, nu);
+    let mut scratch = MemBuffer::new(
+        llt::factor::cholesky_in_place_scratch::<f64>(nu, faer::Par::Seq, Default::default())
+            .or(llt::solve::solve_in_place_scratch::<f64>(nu, 1 + nx, faer::Par::Seq)),
+    );
+    // [k | K], then Q_uu [k | K].
+    let mut sol = ColMat::zeros(nu, 1 + nx);
+    let mut qsol = ColMat::zeros(nu, 1 + nx);
+    let (mut d1, mut d2) = (0.0, 0.0);
+    for k in (0..=n).rev() {
+        r.stage_hessian(k, ws, curvature, sb, &mut q.data);
+        qz.data[..nx].copy_from_slice(&gx[k * nx..(k + 1) * nx]);
+        qz.data[nx..].copy_from_slice(&gu[k * nu..(k + 1) * nu]);
+        if k < n {
+            gemm(qz.view_mut(), true, f.view().transpose(), vx.view(), 1.0);
+            gemm(vf.view_mut(), false, vxx.view(), f.view(), 1.0);
+            // Only the lower triangle of the symmetric F' V F (then mirrored).
+            faer::linalg::matmul::triangular::matmul(
+                q.view_mut(),
+                BlockStructure::TriangularLower,
+                faer::Accum::Add,
+                f.view().transpose(),
+                BlockStructure::Rectangular,
+                vf.view(),
+                BlockStructure::Rectangular,
+                1.0,
+                faer::Par::Seq,
+            );
+        }
+        mirror_lower(&mut q.data, nz);
+        let (qv, qzv) = (q.view(), qz.view());
+        let quu = qv.submatrix(nx, nx, nu, nu);
+        let qux = qv.submatrix(nx, 0, nu, nx);
+        for j in 0..nu {
+            let col = &q.data[nx + (nx + j) * nz..nz + (nx + j) * nz];
+            for (i, v) in col.iter().enumerate() {
+                reg[(i, j)] = v + if i == j { mu } else { 0.0 };
+            }
+        }
+        let stack = MemStack::new(&mut scratch);
+        if llt::factor::cholesky_in_place(reg.as_mut(), Default::default(), faer::Par::Seq, stack, Default::default()).is_err() {
+            return false;
+        }
+        for i in 0..nu {
+            sol.data[i] = -qz.data[nx + i];
+        }
+        for (j, dst) in sol.data[nu..].chunks_exact_mut(nu).enumerate() {
+            for (d, v) in dst.iter_mut().zip(&q.data[nx + j * nz..nz + j * nz]) {
+                *d = -v;
+            }
+        }
+        llt::solve::solve_in_place(reg.as_ref(), sol.view_mut(), faer::Par::Seq, MemStack::new(&mut scratch));
+        if !sol.data.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        let qu = qzv.subrows(nx, nu);
+        let (kff, kfb) = (sol.view().subcols(0, 1), sol.view().subcols(1, nx));
+        // V_x = Q_x + K' (Q_uu k + Q_u) + Q_ux' k, V_xx = Q_xx + K' (Q_uu K + Q_ux) + Q_ux' K;
+        // without regularisation Q_uu [k | K] = -[Q_u | Q_ux] and the K' terms vanish.
+        vx.data.copy_from_slice(&qz.data[..nx]);
+        vxx.view_mut().copy_from(qv.submatrix(0, 0, nx, nx));
+        if mu == 0.0 {
+            gemm(qsol.view_mut().subcols_mut(0, 1), false, quu, kff, 1.0);
+        } else {
+            gemm(qsol.view_mut(), false, quu, sol.view(), 1.0);
+        }
+        d1 -= (0..nu).map(|i| sol.data[i] * qu[(i, 0)]).sum::<f64>();
+        d2 -= (0..nu).map(|i| sol.data[i] * qsol.data[i]).sum::<f64>();
+        if mu != 0.0 {
+            for i in 0..nu {
+                qsol.data[i] += qu[(i, 0)];
+                for j in 0..nx {
+                    qsol.data[i + (j + 1) * nu] += qux[(i, j)];
+                }
+            }
+            gemm(vx.view_mut(), true, kfb.transpose(), qsol.view().subcols(0, 1), 1.0);
+            gemm(vxx.view_mut(), true, kfb.transpose(), qsol.view().subcols(1, nx), 1.0);
+        }
+        gemm(vx.view_mut(), true, qux.transpose(), kff, 1.0);
+        gemm(vxx.view_mut(), true, qux.transpose(), kfb, 1.0);
+        symmetrize(&mut vxx.data, nx, 0, nx);
+        out.feedforward[k * nu..(k + 1) * nu].copy_from_slice(&sol.data[..nu]);
+        out.feedback.data[k * nu * nx..(k + 1) * nu * nx].copy_from_slice(&sol.data[nu..]);
+    }
+    out.d1 = d1;
+    out.d2 = d2;
+    true
+}
+
+/// The inputs of the step `alpha`: `v_k = vbar_k + alpha k_k + K_k (e_k - ebar_k)`
+/// simulated from `e_0 = ebar_0`.
+fn forward(r: &Rollout, vbar: &[f64], ebar: &[f64], pass: &Backward, alpha: f64) -> Vec<f64> {
+    let (nx, nu, n) = (r.nx(), r.nu(), r.steps);
+    let mut v = vec![0.0; nu * (n + 1)];
+    let mut e = ebar[..nx].to_vec();
+    let mut next = vec![0.0; nx];
+    let mut dev = vec![0.0; nx];
+    for k in 0..=n {
+        for ((d, ei), eb) in dev.iter_mut().zip(&e).zip(&ebar[k * nx..(k + 1) * nx]) {
+            *d = ei - eb;
+        }
+        let vk = &mut v[k * nu..(k + 1) * nu];
+        for ((vi, vb), kf) in vk
+            .iter_mut()
+            .zip(&vbar[k * nu..(k + 1) * nu])
+            .zip(&pass.feedforward[k * nu..(k + 1) * nu])
+        {
+            *vi = vb + alpha * kf;
+        }
+        crate::linalg::matvec_add(vk, pass.gain(k), &dev, 1.0);
+        if k < n {
+            next.fill(0.0);
+            crate::linalg::matvec_add(&mut next, &r.plant.ad.data, &e, 1.0);
+            crate::linalg::matvec_add(&mut next, &r.plant.bd.data, vk, 1.0);
+            std::mem::swap(&mut e, &mut next);
+        }
+    }
+    v
+}
+
+/// Minimises `J_h` of `problem` (plain inputs, not Riccati coordinates) from the input
+/// deviations `initial` by DDP; the result holds the time-varying feedback of the last
+/// backward pass ([`OpenLoopResult::policy`]).
+pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<OpenLoopResult> {
+    if problem.coordinates().is_some() {
+        return Err(Error::invalid(
+            SETTINGS,
+            "coordinates",
+            "DDP takes the inputs themselves (`inputs`)",
+        ));
+    }
+    let r = problem.rollout();
+    if let Some(term) = r.first_order_only() {
+        return Err(Error::invalid(
+            SETTINGS,
+            "cost",
+            format!("DDP needs second derivatives of every cost term; `{term}` has none"),
+        ));
+    }
+    let (nx, nu, n) = (r.nx(), r.nu(), r.steps);
+    if initial.len() != nu * (n + 1) {
+        return Err(Error::shape(
+            "initial inputs",
+            format!("{} entries", nu * (n + 1)),
+            initial.len().to_string(),
+        ));
+    }
+    let t0 = Instant::now();
+    let x0 = problem.start();
+    let mut ws = r.workspace();
+    let mut sb = r.stage_buffers();
+    let mut v = initial;
+    let mut eval = r.open_loop_stages(&v, x0, &mut ws);
+    let mut evaluations = 1u64;
+    if !eval.total.is_finite() {
+        return Err(Error::invalid(SETTINGS, "init", "the initial inputs give a non-finite J_h"));
+    }
+    let mut log = vec![(0u64, eval.total, 0.0)];
+    // A predicted decrease below the round-off of J's sum of terms (measured by the first
+    // cost) cannot be confirmed by the line search: where the cost nearly cancels
+    // (COMPleib HE1: J = 5e-6 from 16) the relative test alone never passes.
+    let floor = 64.0 * f64::EPSILON * eval.total.abs();
+    let (mut mu, mut factor) = (0.0_f64, 1.0_f64);
+    let mut iterations = 0u64;
+    let termination;
+    let mut bw = Backward::new(nx, nu, n);
+    // True when `bw` is a pass at the current trajectory.
+    let mut fresh = false;
+    // The regularisation of the pass in `bw`.
+    let mut bw_mu = 0.0;
+    loop {
+        if st.stop.requested() {
+            termination = "interrupted";
+            break;
+        }
+        if !backward(r, &ws, st.curvature, mu, &mut sb, &mut bw) {
+            // Q_uu not positive definite: more regularisation.
+            factor = factor.max(1.0) * MU_FACTOR;
+            mu = (mu * factor).max(MU_MIN);
+            if mu > MU_MAX {
+                termination = "no_descent";
+                break;
+            }
+            continue;
+        }
+        fresh = true;
+        bw_mu = mu;
+        if mu <= MU_MIN && bw.predicted(1.0) <= (st.tolerance * eval.total.abs()).max(floor) {
+            termination = "expected_decrease";
+            break;
+        }
+        if iterations >= st.max_iter {
+            termination = "max_iterations";
+            break;
+        }
+        iterations += 1;
+        let ebar = ws.errors().to_vec();
+        let mut accepted = None;
+        let mut alpha = 1.0;
+        for _ in 0..LINE_SEARCH_STEPS {
+            let trial = forward(r, &v, &ebar, &bw, alpha);
+            let cost = problem.evaluate(&trial).total;
+            evaluations += 1;
+            let predicted = bw.predicted(alpha);
+            if cost.is_finite() && predicted > 0.0 && eval.total - cost >= ARMIJO * predicted {
+                accepted = Some(trial);
+                break;
+            }
+            alpha *= 0.5;
+        }
+        match accepted {
+            Some(trial) => {
+                v = trial;
+                eval = r.open_loop_stages(&v, x0, &mut ws);
+                evaluations += 1;
+                fresh = false;
+                log.push((iterations, eval.total, t0.elapsed().as_secs_f64()));
+                // Success: shrink the regularisation.
+                factor = (factor / MU_FACTOR).min(1.0 / MU_FACTOR);
+                mu = if mu * factor < MU_MIN { 0.0 } else { mu * factor };
+            }
+            None => {
+                factor = factor.max(1.0) * MU_FACTOR;
+                mu = (mu * factor).max(MU_MIN);
+                if mu > MU_MAX {
+                    termination = "no_descent";
+                    break;
+                }
+            }
+        }
+    }
+    // The gains at the returned trajectory (a regularised pass when plain fails).
+    let mut m = mu;
+    let mut used_mu = bw_mu;
+    while !fresh {
+        fresh = backward(r, &ws, st.curvature, m, &mut sb, &mut bw);
+        used_mu = m;
+        m = (m * MU_FACTOR).max(MU_MIN);
+        if !fresh && m > MU_MAX {
+            return Err(Error::invalid(
+                SETTINGS,
+                "curvature",
+                "no positive definite Q_uu at the final trajectory",
+            ));
+        }
+    }
+    let pass = bw;
+    let sol = problem.solution(&v);
+    let mut gains = ColMat::zeros(nu, nx * (n + 1));
+    for (dst, src) in gains.data.iter_mut().zip(&pass.feedback.data) {
+        *dst = -src;
+    }
+    let hessians = match st.curvature {
+        Curvature::GaussNewton => "Gauss-Newton",
+        Curvature::Exact => "exact",
+    };
+    let policy = TimeVaryingFeedback {
+        states: sol.states.clone(),
+        inputs: sol.inputs.clone(),
+        gains,
+        origin: format!(
+            "the gains -K_k of DDP's last backward pass, run at the returned trajectory ({hessians} stage Hessians, regularisation mu = {used_mu:e})"
+        ),
+    };
+    Ok(OpenLoopResult {
+        method: OpenLoopMethod::Ddp,
+        inputs: sol.inputs,
+        states: sol.states,
+        cost: sol.evaluation.total,
+        parts: sol.evaluation.parts,
+        iterations,
+        evaluations,
+        seconds: t0.elapsed().as_secs_f64(),
+        termination: termination.into(),
+        max_dynamics_violation: 0.0,
+        log,
+        policy: Some(policy),
+    })
+}

@@ -1,0 +1,207 @@
+//! DDP (iLQR) for the open loop: the transcription's optimum on IV-C and on a COMPleib
+//! plant, the time-varying feedback reproducing its cost, optimal from every start on a
+//! pure LQ problem, and its refusals.
+
+use trajbench::baseline::{
+    ddp, solve_open_loop, transcription, DdpSettings, OpenLoopMethod, OpenLoopOptions, Transcription, TranscriptionSettings,
+};
+use trajbench::cost::{CostSum, CostTerm, Curvature, InputEffort, StateError};
+use trajbench::linalg::{ColMat, SymWeight};
+use trajbench::objective::{Objective, OpenLoop};
+use trajbench::problem::Problem;
+use trajbench::rollout::Rollout;
+
+fn problem(file: &str) -> Problem {
+    Problem::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap()
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    ((a - b) / b).abs()
+}
+
+#[test]
+fn ddp_meets_the_transcription_optimum_on_ivc() {
+    let s = problem("paper-openloop.toml");
+    let ol = s.open_loop(0).unwrap();
+    let t = Transcription::new(&s, 0).unwrap();
+    let tr = transcription(&t, &ol, vec![0.0; ol.dim()], &TranscriptionSettings::default()).unwrap();
+    let r = ddp(&ol, vec![0.0; ol.dim()], &DdpSettings::default()).unwrap();
+    assert_eq!(r.termination, "expected_decrease");
+    assert!(rel(r.cost, tr.cost) < 1e-8, "ddp {} vs transcription {}", r.cost, tr.cost);
+    // The time-varying feedback at the nominal plant and start is the DDP trajectory.
+    let policy = r.policy.as_ref().expect("ddp returns its gains");
+    let (traj, ev) = ol.rollout().run_time_varying(policy, ol.start(), None).unwrap();
+    assert!(rel(ev.total, r.cost) < 1e-10, "policy {} vs ddp {}", ev.total, r.cost);
+    let gap = traj
+        .inputs
+        .data
+        .iter()
+        .zip(&r.inputs.data)
+        .fold(0.0_f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(gap < 1e-9, "inputs differ by {gap}");
+    // The gains act: from a displaced start the feedback does better than replaying the
+    // nominal inputs.
+    let moved: Vec<f64> = ol
+        .start()
+        .iter()
+        .enumerate()
+        .map(|(i, x)| x + if i % 6 == 0 { 0.2 } else { 0.0 })
+        .collect();
+    let (_, with_gains) = ol.rollout().run_time_varying(policy, &moved, None).unwrap();
+    let replay = OpenLoop::new(ol.rollout().clone(), moved.clone()).unwrap();
+    let nominal = replay.cost(&r.inputs.data);
+    assert!(with_gains.total < nominal, "feedback {} vs replay {}", with_gains.total, nominal);
+    // Exact stage Hessians reach the same optimum.
+    let exact = DdpSettings::new(1e-12, 200, Curvature::Exact).unwrap();
+    let e = ddp(&ol, vec![0.0; ol.dim()], &exact).unwrap();
+    assert!(rel(e.cost, tr.cost) < 1e-8, "exact ddp {} vs transcription {}", e.cost, tr.cost);
+}
+
+#[test]
+fn ddp_meets_the_transcription_on_a_compleib_plant_and_is_optimal_from_every_start() {
+    let s = problem("compleib/HE2.toml");
+    assert!(s.starts.len() >= 2);
+    let o = OpenLoopOptions::default();
+    let tr = solve_open_loop(&s, OpenLoopMethod::Transcription, &o).unwrap();
+    let r = solve_open_loop(
+        &s,
+        OpenLoopMethod::Ddp,
+        &OpenLoopOptions {
+            tol: Some(1e-13),
+            ..o.clone()
+        },
+    )
+    .unwrap();
+    assert!(rel(r.cost, tr.cost) < 1e-8, "ddp {} vs transcription {}", r.cost, tr.cost);
+    // A pure LQ problem: one Newton step is exact.
+    assert!(r.iterations <= 2, "{} iterations", r.iterations);
+    // ... and the gains are the time-varying LQR: from another start the policy costs what
+    // DDP's own optimum from there does.
+    let other = s.open_loop(1).unwrap();
+    let policy = r.policy.as_ref().unwrap();
+    let (_, ev) = other.rollout().run_time_varying(policy, other.start(), None).unwrap();
+    let direct = solve_open_loop(
+        &s,
+        OpenLoopMethod::Ddp,
+        &OpenLoopOptions {
+            start: 1,
+            tol: Some(1e-13),
+            ..o
+        },
+    )
+    .unwrap();
+    assert!(
+        rel(ev.total, direct.cost) < 1e-9,
+        "policy from start 1: {} vs optimum {}",
+        ev.total,
+        direct.cost
+    );
+
+    // HE1's cost nearly cancels (Q - N R^-1 N' = 0: J = 5e-6 from 16): the stop below
+    // round-off still comes, after a step or two, not after a ladder of regularisations.
+    let he1 = problem("compleib/HE1.toml");
+    let r = solve_open_loop(
+        &he1,
+        OpenLoopMethod::Ddp,
+        &OpenLoopOptions {
+            tol: Some(1e-13),
+            ..OpenLoopOptions::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(r.termination, "expected_decrease");
+    assert!(
+        r.iterations <= 3 && r.evaluations <= 8,
+        "{} iterations, {} evaluations",
+        r.iterations,
+        r.evaluations
+    );
+}
+
+/// A term without second derivatives.
+struct FirstOrderOnly;
+impl CostTerm for FirstOrderOnly {
+    fn value(&self, x: &[f64], _u: &[f64]) -> f64 {
+        x.iter().map(|v| v.powi(4)).sum()
+    }
+    fn value_and_gradient(&self, x: &[f64], _u: &[f64], scale: f64, gx: &mut [f64], _gu: &mut [f64]) -> f64 {
+        for (g, v) in gx.iter_mut().zip(x) {
+            *g += scale * 4.0 * v.powi(3);
+        }
+        self.value(x, &[])
+    }
+}
+
+#[test]
+fn ddp_refuses_what_it_cannot_do() {
+    assert!(DdpSettings::new(0.0, 10, Curvature::GaussNewton)
+        .unwrap_err()
+        .to_string()
+        .contains("tol"));
+    assert!(DdpSettings::new(1e-9, 0, Curvature::GaussNewton)
+        .unwrap_err()
+        .to_string()
+        .contains("max_iter"));
+    let s = problem("paper-openloop.toml");
+    let o = OpenLoopOptions {
+        coordinates: "riccati".into(),
+        ..OpenLoopOptions::default()
+    };
+    let e = solve_open_loop(&s, OpenLoopMethod::Ddp, &o).unwrap_err().to_string();
+    assert!(e.contains("coordinates"), "{e}");
+    let o = OpenLoopOptions {
+        hessian: "newton".into(),
+        ..OpenLoopOptions::default()
+    };
+    let e = solve_open_loop(&s, OpenLoopMethod::Ddp, &o).unwrap_err().to_string();
+    assert!(e.contains("hessian") && e.contains("gauss-newton"), "{e}");
+    // A cost term without second derivatives is named.
+    let plant = trajbench::model::Discrete {
+        ad: ColMat::from_fn(2, 2, |i, j| [[1.0, 0.01], [0.0, 0.99]][i][j]),
+        bd: ColMat::from_fn(2, 1, |i, _| [0.0, 0.01][i]),
+        step: 0.01,
+    };
+    let mut costs = CostSum::new();
+    costs
+        .add_running("state", 1.0, StateError::new(SymWeight::Diagonal(vec![1.0, 1.0]), vec![0.0; 2]))
+        .unwrap();
+    costs
+        .add_running("input", 1.0, InputEffort::new(SymWeight::Diagonal(vec![1.0])))
+        .unwrap();
+    costs.add_running("quartic", 1.0, FirstOrderOnly).unwrap();
+    let ol = OpenLoop::new(Rollout::new(plant, vec![0.0; 2], costs, 20), vec![1.0, 0.0]).unwrap();
+    let e = ddp(&ol, vec![0.0; 21], &DdpSettings::default()).unwrap_err().to_string();
+    assert!(e.contains("quartic"), "{e}");
+}
+
+#[test]
+fn openloop_ddp_writes_its_gains() {
+    let dir = std::env::temp_dir().join(format!("trajbench-ddp-{}", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_trajbench"))
+        .args([
+            "openloop",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/problems/compleib/HE1.toml"),
+            "--method",
+            "ddp",
+            "--format",
+            "json",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["method"], "ddp");
+    assert!(summary["time_varying_feedback"]["computed"]
+        .as_str()
+        .unwrap()
+        .contains("backward pass"));
+    let s = problem("compleib/HE1.toml");
+    let gains = std::fs::read_to_string(dir.join("gains.csv")).unwrap();
+    let mut lines = gains.lines();
+    let header = lines.next().unwrap();
+    assert_eq!(header.split(',').count(), 1 + s.nu() * s.nx());
+    assert_eq!(lines.count(), s.steps() + 1);
+    std::fs::remove_dir_all(&dir).ok();
+}
