@@ -205,3 +205,31 @@ fn openloop_ddp_writes_its_gains() {
     assert_eq!(lines.count(), s.steps() + 1);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// DDP keeps `nu nx` gains per grid point: a run that would not fit is refused before
+/// anything of that size is allocated, with the estimate and the way out.
+#[test]
+fn ddp_refuses_a_run_that_does_not_fit() {
+    let (nx, nu) = (200, 100);
+    let rows = |r: usize, c: usize, f: &dyn Fn(usize, usize) -> f64| -> String {
+        let body: Vec<String> = (0..r)
+            .map(|i| format!("[{}]", (0..c).map(|j| format!("{:?}", f(i, j))).collect::<Vec<_>>().join(",")))
+            .collect();
+        format!("[{}]", body.join(","))
+    };
+    let text = format!(
+        "name = \"wide\"\n[plant]\nad = {}\nbd = {}\n[[starts]]\nkind = \"states\"\nstates = {}\n[cost]\nstate = 1.0\ninput = 1.0\n[time]\nhorizon = 5000.0\nstep = 0.01\n",
+        rows(nx, nx, &|i, j| if i == j { 0.5 } else { 0.0 }),
+        rows(nx, nu, &|i, j| if i == j { 1.0 } else { 0.0 }),
+        rows(1, nx, &|_, _| 1.0)
+    );
+    let value: toml::Value = toml::from_str(&text).unwrap();
+    let s = Problem::from_value(value, "wide.toml", std::path::Path::new(".")).unwrap();
+    let e = solve_open_loop(&s, OpenLoopMethod::Ddp, &OpenLoopOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("memory") && e.contains("time-varying gains") && e.contains("fewer grid points"),
+        "{e}"
+    );
+}

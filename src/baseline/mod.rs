@@ -171,6 +171,17 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
     let ddp_st = DdpSettings::new(tol, max_iter, curvature)
         .map_err(|_| Error::invalid(OPTIONS, "tol", "expected a finite number > 0"))?
         .with_stop(a.stop.clone());
+    if method == OpenLoopMethod::Ddp {
+        // The gains of a backward pass and the policy's copy: nu nx numbers per grid point.
+        let (nx, nu, m) = (s.nx(), s.nu(), s.steps() as f64 + 1.0);
+        crate::memory::rollout_estimate(nx, nu, s.steps(), 1)
+            .add("DDP's time-varying gains (two copies)", 2.0 * 8.0 * (nu * nx) as f64 * m)
+            .add("the trajectories", 4.0 * 8.0 * (nx + nu) as f64 * m)
+            .check(
+                crate::memory::available_bytes(),
+                "use fewer grid points (a larger [time] step or a shorter horizon) or --method shooting",
+            )?;
+    }
     let shooting_st = Settings::new(StopRule::Rel, tol)?
         .with_max_iter(max_iter)?
         .with_memory(a.memory)
