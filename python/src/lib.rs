@@ -655,7 +655,7 @@ impl Problem {
         Ok(out)
     }
 
-    /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting) on one start,
+    /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting, ddp) on one start,
     /// each from zero and warm starts (`trajbench compare`): one dict per row.
     #[pyo3(signature = (start=0, max_iter=5000))]
     fn compare<'py>(&self, py: Python<'py>, start: usize, max_iter: u64) -> PyResult<Bound<'py, PyList>> {

@@ -446,7 +446,7 @@ class Problem:
 
     def compare(self, start: int = 0, max_iter: int = 5000) -> List[Dict[str, Any]]:
         """Feedback (bfgs, lbfgs from zero, lqr, relaxation) against open loop
-        (transcription, shooting) on one start (``trajbench compare``): one record per
+        (transcription, shooting, ddp) on one start (``trajbench compare``): one record per
         row (kind, method, init, J, iterations, evaluations, seconds, termination)."""
         return self._p.compare(start, max_iter)
 

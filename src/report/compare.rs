@@ -1,9 +1,11 @@
 //! Feedback against open loop on one start (paper IV-C): every method from zero and
-//! from its warm start, as `compare.csv` and `compare.md`.
+//! from its warm start (open loop: transcription, shooting and DDP), as `compare.csv`
+//! and `compare.md`.
 
 use super::Baselines;
 use crate::baseline::{
-    fitted_gain, lqr_gain, shooting, shooting_settings, transcription, Transcription, TranscriptionSettings, SHOOTING_METHOD,
+    ddp, fitted_gain, lqr_gain, shooting, shooting_settings, transcription, DdpSettings, Transcription, TranscriptionSettings,
+    SHOOTING_METHOD,
 };
 use crate::error::Result;
 use crate::linalg::ColMat;
@@ -39,6 +41,7 @@ enum Task {
     Feedback(Method, &'static str),
     Transcription(&'static str),
     Shooting(&'static str),
+    Ddp(&'static str),
 }
 
 /// Runs every method of the comparison on design start `start` of `s`, in parallel
@@ -52,9 +55,14 @@ pub fn compare(s: &Problem, start: usize, max_iter: u64) -> Result<Vec<CompareRo
             tasks.push(Task::Feedback(method, init));
         }
     }
+    // DDP needs second derivatives of every cost term.
+    let ddp_fits = s.open_loop(start)?.rollout().first_order_only().is_none();
     for init in ["zero", "relaxation"] {
         tasks.push(Task::Transcription(init));
         tasks.push(Task::Shooting(init));
+        if ddp_fits {
+            tasks.push(Task::Ddp(init));
+        }
     }
     tasks.par_iter().map(|&t| run_task(s, start, &st, t)).collect()
 }
@@ -88,7 +96,7 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<Comp
                 result: d.gain.data.clone(),
             })
         }
-        Task::Transcription(init) | Task::Shooting(init) => {
+        Task::Transcription(init) | Task::Shooting(init) | Task::Ddp(init) => {
             let ol = s.open_loop(start)?;
             let t = Transcription::new(s, start)?;
             let u0 = if init == "zero" {
@@ -99,6 +107,7 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<Comp
             let warm = t0.elapsed().as_secs_f64();
             let r = match task {
                 Task::Transcription(_) => transcription(&t, &ol, u0, &TranscriptionSettings::default())?,
+                Task::Ddp(_) => ddp(&ol, u0, &DdpSettings::default())?,
                 _ => shooting(&ol, u0, SHOOTING_METHOD, &shooting_settings()?)?,
             };
             Ok(CompareRow {
@@ -112,6 +121,7 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<Comp
                 termination: r.termination.clone(),
                 note: match task {
                     Task::Transcription(_) => format!("max dynamics violation {:.1e}", r.max_dynamics_violation),
+                    Task::Ddp(_) => "also returns time-varying feedback gains (openloop --method ddp writes them)".into(),
                     _ => String::new(),
                 },
                 result: r.inputs.data.clone(),
