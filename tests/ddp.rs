@@ -233,3 +233,74 @@ fn ddp_refuses_a_run_that_does_not_fit() {
         "{e}"
     );
 }
+
+/// The robustness study runs DDP's time-varying feedback on the same seeded
+/// perturbations as the other two policies: with a zero disturbance it costs exactly
+/// the DDP optimum (as the replayed open-loop input does), and under the IV-C force
+/// disturbance its gains do better than the replay.
+#[test]
+fn robustness_study_runs_the_time_varying_feedback_on_the_same_trials() {
+    use trajbench::robustness::{study, Perturbation};
+    let s = problem("paper-openloop.toml").with_step(0.05).unwrap();
+    let ol = s.open_loop(0).unwrap();
+    let r = ddp(&ol, vec![0.0; ol.dim()], &DdpSettings::default()).unwrap();
+    let tv = vec![r.policy.clone().unwrap()];
+    let inputs = vec![r.inputs.data.clone()];
+    let zero = ColMat::zeros(s.nu(), s.ny());
+    let calm = study(
+        &s,
+        &zero,
+        &inputs,
+        &tv,
+        &[0],
+        Perturbation::Disturbance { amplitude: 0.0, hold: 1.0 },
+        2,
+        7,
+    )
+    .unwrap();
+    assert_eq!((calm.feedback.len(), calm.open_loop.len(), calm.time_varying.len()), (2, 2, 2));
+    for (o, t) in calm.open_loop.iter().zip(&calm.time_varying) {
+        assert!(
+            rel(t.cost, r.cost) < 1e-10 && rel(o.cost, r.cost) < 1e-10,
+            "{} {} vs {}",
+            t.cost,
+            o.cost,
+            r.cost
+        );
+    }
+    let windy = study(
+        &s,
+        &zero,
+        &inputs,
+        &tv,
+        &[0],
+        Perturbation::Disturbance { amplitude: 0.1, hold: 1.0 },
+        8,
+        7,
+    )
+    .unwrap();
+    let mean = |v: &[trajbench::robustness::Metrics]| v.iter().map(|m| m.cost).sum::<f64>() / v.len() as f64;
+    assert!(
+        mean(&windy.time_varying) < mean(&windy.open_loop),
+        "{} vs {}",
+        mean(&windy.time_varying),
+        mean(&windy.open_loop)
+    );
+    // Without a time-varying policy the study runs the other two only.
+    let two = study(
+        &s,
+        &zero,
+        &inputs,
+        &[],
+        &[0],
+        Perturbation::Disturbance { amplitude: 0.1, hold: 1.0 },
+        8,
+        7,
+    )
+    .unwrap();
+    assert!(two.time_varying.is_empty());
+    assert_eq!(
+        two.open_loop.iter().map(|m| m.cost).collect::<Vec<_>>(),
+        windy.open_loop.iter().map(|m| m.cost).collect::<Vec<_>>()
+    );
+}

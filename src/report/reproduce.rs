@@ -5,7 +5,7 @@
 
 use super::plots::{chart, formation_plot, line_chart, Motion, Series};
 use super::{compare, compare_csv, compare_markdown, runs_csv, summary_markdown, Baselines, CompareRow};
-use crate::baseline::{transcription, Transcription, TranscriptionSettings};
+use crate::baseline::{ddp, transcription, DdpSettings, Transcription, TranscriptionSettings};
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
 use crate::objective::Objective;
@@ -696,15 +696,40 @@ fn robustness(
         _ => open_loop(ivc)?,
     };
     let fig_ol = open_loop(fig1)?;
-    let cases: [(&str, &Problem, &ColMat, &Vec<Vec<f64>>); 2] = [("IV-C", ivc, &ivc_gain, &ivc_ol), ("Figure 1", fig1, &fig.gain, &fig_ol)];
+    // DDP's time-varying feedback around its own optimum, one per design start.
+    let time_varying = |s: &Problem| -> Result<Vec<crate::rollout::TimeVaryingFeedback>> {
+        use rayon::prelude::*;
+        (0..s.starts.len())
+            .into_par_iter()
+            .map(|i| {
+                let ol = s.open_loop(i)?;
+                ddp(&ol, vec![0.0; ol.dim()], &DdpSettings::default())?
+                    .policy
+                    .ok_or_else(|| Error::Solver("DDP returned no gains".into()))
+            })
+            .collect()
+    };
+    let (ivc_tv, fig_tv) = (time_varying(ivc)?, time_varying(fig1)?);
+    type Case<'a> = (
+        &'a str,
+        &'a Problem,
+        &'a ColMat,
+        &'a Vec<Vec<f64>>,
+        &'a Vec<crate::rollout::TimeVaryingFeedback>,
+    );
+    let cases: [Case; 2] = [
+        ("IV-C", ivc, &ivc_gain, &ivc_ol, &ivc_tv),
+        ("Figure 1", fig1, &fig.gain, &fig_ol, &fig_tv),
+    ];
     let perturbations = [
         Perturbation::Disturbance { amplitude: 0.1, hold: 1.0 },
         Perturbation::Parameters { spread: 0.2 },
     ];
     let mut md = format!(
         "## Beyond the paper: robustness\n\nThe paper says feedback \"clearly has advantages when disturbances or uncertainties are \
-         considered\" but does not measure it. Here the designed gain and the optimised open-loop input (transcription optimum, one \
-         per design start) run as designed, without re-planning, on {} seeded perturbed plants per case (trial i uses ChaCha8 seed \
+         considered\" but does not measure it. Here the designed gain, the optimised open-loop input (transcription optimum, one \
+         per design start) and DDP's time-varying feedback around its own optimum (`u_k = ubar_k - K_k (x_k - xbar_k)`, one per \
+         design start) run as designed, without re-planning, on {} seeded perturbed plants per case (trial i uses ChaCha8 seed \
          {SEED} + i; starts cycle through the design starts). The cost is J_h with the nominal weights and the applied inputs.\n\n\
          | problem | perturbation | policy | mean J | 95th pct J | mean goal error [m] | 95th pct goal error | mean edge error [m] | 95th pct edge error |\n\
          |---|---|---|---:|---:|---:|---:|---:|---:|\n",
@@ -713,7 +738,7 @@ fn robustness(
     let mut csv = String::from("problem,perturbation,policy,trial,J,goal_error,edge_error\n");
     let mut verdicts = Vec::new();
     let mut facts = Vec::new();
-    for (name, s, gain, ol) in cases {
+    for (name, s, gain, ol, tv) in cases {
         let starts: Vec<usize> = (0..s.starts.len()).collect();
         let cl = s.closed_loop(gain)?;
         facts.push(format!(
@@ -737,14 +762,17 @@ fn robustness(
         for (policy, ms) in [
             ("feedback", nominal(Policy::Feedback(gain))),
             ("open loop", nominal(Policy::OpenLoop(ol))),
+            (TIME_VARYING, nominal(Policy::TimeVarying(tv))),
         ] {
             md.push_str(&row(name, "none (nominal)", policy, &ms));
         }
         for p in perturbations {
-            let (fb, olm) = study(s, gain, ol, &starts, p, z.trials, SEED)?;
-            md.push_str(&row(name, &p.label(), "feedback", &fb));
-            md.push_str(&row(name, &p.label(), "open loop", &olm));
-            for (policy, ms) in [("feedback", &fb), ("open loop", &olm)] {
+            let trials = study(s, gain, ol, tv, &starts, p, z.trials, SEED)?;
+            let (fb, olm, tvm) = (&trials.feedback, &trials.open_loop, &trials.time_varying);
+            md.push_str(&row(name, &p.label(), "feedback", fb));
+            md.push_str(&row(name, &p.label(), "open loop", olm));
+            md.push_str(&row(name, &p.label(), TIME_VARYING, tvm));
+            for (policy, ms) in [("feedback", fb), ("open loop", olm), (TIME_VARYING, tvm)] {
                 for (i, m) in ms.iter().enumerate() {
                     let _ = writeln!(
                         csv,
@@ -756,10 +784,8 @@ fn robustness(
                     );
                 }
             }
-            let (f, g) = (
-                mean_p95(&fb.iter().map(|m| m.cost).collect::<Vec<_>>()).0,
-                mean_p95(&olm.iter().map(|m| m.cost).collect::<Vec<_>>()).0,
-            );
+            let mean = |ms: &[Metrics]| mean_p95(&ms.iter().map(|m| m.cost).collect::<Vec<_>>()).0;
+            let (f, g, t) = (mean(fb), mean(olm), mean(tvm));
             let lower = |a: f64, b: f64| -> String {
                 if a / b > 10.0 {
                     format!("{:.3e} times lower", a / b)
@@ -768,7 +794,7 @@ fn robustness(
                 }
             };
             verdicts.push(format!(
-                "{name}, {}: mean J feedback {f:.4} vs open loop {g:.4} — {}",
+                "{name}, {}: mean J feedback {f:.4} vs open loop {g:.4} — {}; time-varying feedback (DDP) {t:.4}",
                 p.label(),
                 if f < g {
                     format!("feedback {}", lower(g, f))
@@ -798,11 +824,15 @@ fn robustness(
                 &[
                     Series {
                         name: "feedback".into(),
-                        points: cdf(&fb),
+                        points: cdf(fb),
                     },
                     Series {
                         name: "open loop".into(),
-                        points: cdf(&olm),
+                        points: cdf(olm),
+                    },
+                    Series {
+                        name: TIME_VARYING.into(),
+                        points: cdf(tvm),
                     },
                 ],
                 true,
@@ -829,7 +859,7 @@ fn robustness(
         let cl = ivc.closed_loop(&k)?;
         let mut means = Vec::new();
         for p in perturbations {
-            let (fb, _) = study(ivc, &k, &ivc_ol, &[0], p, z.trials, SEED)?;
+            let fb = study(ivc, &k, &ivc_ol, &[], &[0], p, z.trials, SEED)?.feedback;
             means.push(mean_p95(&fb.iter().map(|m| m.cost).collect::<Vec<_>>()).0);
         }
         let _ = writeln!(
@@ -841,8 +871,8 @@ fn robustness(
     let ol_means: Vec<f64> = perturbations
         .iter()
         .map(|p| {
-            study(ivc, &ivc_gain, &ivc_ol, &[0], *p, z.trials, SEED)
-                .map(|(_, ol)| mean_p95(&ol.iter().map(|m| m.cost).collect::<Vec<_>>()).0)
+            study(ivc, &ivc_gain, &ivc_ol, &[], &[0], *p, z.trials, SEED)
+                .map(|t| mean_p95(&t.open_loop.iter().map(|m| m.cost).collect::<Vec<_>>()).0)
         })
         .collect::<Result<_>>()?;
     let _ = writeln!(
@@ -870,6 +900,9 @@ fn robustness(
     md.push('\n');
     Ok((md, verdicts))
 }
+
+/// The robustness study's name of DDP's time-varying feedback.
+const TIME_VARYING: &str = "time-varying feedback";
 
 fn row(problem: &str, perturbation: &str, policy: &str, ms: &[Metrics]) -> String {
     let f = |g: fn(&Metrics) -> f64| mean_p95(&ms.iter().map(g).collect::<Vec<_>>());

@@ -2,7 +2,8 @@
 //! degrade under force disturbances and model-parameter errors (seeded Monte Carlo).
 //!
 //! The paper claims feedback "clearly has advantages when disturbances or uncertainties
-//! are considered" without measuring it. Here both policies run as designed, with no
+//! are considered" without measuring it. Here the policies (the static gain, the
+//! open-loop input and, when given, DDP's time-varying feedback) run as designed, with no
 //! re-planning, on the same perturbed plants: trial `i` draws its perturbation from a
 //! ChaCha8 stream seeded with `seed + i`, so results do not depend on scheduling.
 //!
@@ -14,7 +15,7 @@ use crate::error::Result;
 use crate::linalg::ColMat;
 use crate::model::Continuous;
 use crate::problem::{Plant, Problem};
-use crate::rollout::{Rollout, Trajectory};
+use crate::rollout::{Rollout, TimeVaryingFeedback, Trajectory};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -69,6 +70,17 @@ pub enum Policy<'a> {
     Feedback(&'a ColMat),
     /// One absolute input sequence (`nu x (steps+1)`) per start.
     OpenLoop(&'a [Vec<f64>]),
+    /// One time-varying feedback `u_k = ubar_k - K_k (x_k - xbar_k)` per start.
+    TimeVarying(&'a [TimeVaryingFeedback]),
+}
+
+/// The metrics of every trial, by policy (`time_varying` empty when no such policy was
+/// given).
+#[derive(Clone, Debug, Default)]
+pub struct Trials {
+    pub feedback: Vec<Metrics>,
+    pub open_loop: Vec<Metrics>,
+    pub time_varying: Vec<Metrics>,
 }
 
 /// The metrics of a trajectory on problem `s`.
@@ -130,21 +142,25 @@ pub fn run_policy(rollout: &Rollout, x0: &[f64], policy: Policy<'_>, start: usiz
                 disturbance,
             )
         }
+        Policy::TimeVarying(policies) => rollout.time_varying_trajectory(&policies[start], x0, disturbance),
     }
 }
 
-/// Metrics of both policies over `trials` perturbed runs, trial `i` from design start
-/// `starts[i % starts.len()]`; returns (feedback, open loop), one entry per trial. `gain`
-/// is the designed gain (`nu x ny`).
+/// Metrics of the policies over `trials` perturbed runs, trial `i` from design start
+/// `starts[i % starts.len()]`, one entry per trial and policy; every policy sees the
+/// same perturbation in a trial. `gain` is the designed gain (`nu x ny`), `open_loop`
+/// and `time_varying` (empty: none) hold one policy per design start.
+#[allow(clippy::too_many_arguments)]
 pub fn study(
     s: &Problem,
     gain: &ColMat,
     open_loop: &[Vec<f64>],
+    time_varying: &[TimeVaryingFeedback],
     starts: &[usize],
     perturbation: Perturbation,
     trials: usize,
     seed: u64,
-) -> Result<(Vec<Metrics>, Vec<Metrics>)> {
+) -> Result<Trials> {
     let nominal = s.rollout()?;
     let state_gain = s.state_gain(gain);
     let (nu, n) = (s.nu(), s.steps());
@@ -159,7 +175,7 @@ pub fn study(
         }
         None => (0..nu).collect(),
     };
-    let results: Result<Vec<(Metrics, Metrics)>> = (0..trials)
+    let results: Result<Vec<(Metrics, Metrics, Option<Metrics>)>> = (0..trials)
         .into_par_iter()
         .map(|i| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(i as u64));
@@ -184,11 +200,22 @@ pub fn study(
             };
             let fb = run_policy(&rollout, &x0, Policy::Feedback(&state_gain), start, disturbance.as_deref());
             let ol = run_policy(&rollout, &x0, Policy::OpenLoop(open_loop), start, disturbance.as_deref());
-            Ok((metrics(s, &rollout, &fb), metrics(s, &rollout, &ol)))
+            let tv = (!time_varying.is_empty())
+                .then(|| run_policy(&rollout, &x0, Policy::TimeVarying(time_varying), start, disturbance.as_deref()));
+            Ok((
+                metrics(s, &rollout, &fb),
+                metrics(s, &rollout, &ol),
+                tv.map(|t| metrics(s, &rollout, &t)),
+            ))
         })
         .collect();
-    let pairs = results?;
-    Ok(pairs.into_iter().unzip())
+    let mut out = Trials::default();
+    for (fb, ol, tv) in results? {
+        out.feedback.push(fb);
+        out.open_loop.push(ol);
+        out.time_varying.extend(tv);
+    }
+    Ok(out)
 }
 
 /// Problem `s` with its plant parameters perturbed by independent factors in

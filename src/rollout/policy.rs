@@ -68,10 +68,19 @@ impl Rollout {
         disturbance: Option<&[f64]>,
     ) -> Result<(Trajectory, Evaluation)> {
         policy.check(self)?;
+        let trajectory = self.time_varying_trajectory(policy, x0, disturbance);
+        let evaluation = self.cost_of(&trajectory);
+        Ok((trajectory, evaluation))
+    }
+
+    /// The trajectory of [`Rollout::run_time_varying`] for a policy known to fit
+    /// (internal callers that built the policy on this problem; a misfit panics).
+    pub fn time_varying_trajectory(&self, policy: &TimeVaryingFeedback, x0: &[f64], disturbance: Option<&[f64]>) -> Trajectory {
+        assert!(policy.check(self).is_ok(), "time-varying feedback of another problem");
         let (nx, nu) = (self.nx(), self.nu());
         let ue = self.input_offset.clone().unwrap_or_else(|| vec![0.0; nu]);
         let mut dev = vec![0.0; nx];
-        let trajectory = self.simulate(
+        self.simulate(
             x0,
             |k, e, v| {
                 // v = ubar_k - u_e - K_k (e + x_e - xbar_k).
@@ -84,8 +93,6 @@ impl Rollout {
                 matvec_add(v, policy.gain(k), &dev, -1.0);
             },
             disturbance,
-        );
-        let evaluation = self.cost_of(&trajectory);
-        Ok((trajectory, evaluation))
+        )
     }
 }
