@@ -729,7 +729,8 @@ fn robustness(
         "## Beyond the paper: robustness\n\nThe paper says feedback \"clearly has advantages when disturbances or uncertainties are \
          considered\" but does not measure it. Here the designed gain, the optimised open-loop input (transcription optimum, one \
          per design start) and DDP's time-varying feedback around its own optimum (`u_k = ubar_k - K_k (x_k - xbar_k)`, one per \
-         design start) run as designed, without re-planning, on {} seeded perturbed plants per case (trial i uses ChaCha8 seed \
+         design start; its gains are full-state and centralised, whatever mask or output map the static design has) run as \
+         designed, without re-planning, on {} seeded perturbed plants per case (trial i uses ChaCha8 seed \
          {SEED} + i; starts cycle through the design starts). The cost is J_h with the nominal weights and the applied inputs.\n\n\
          | problem | perturbation | policy | mean J | 95th pct J | mean goal error [m] | 95th pct goal error | mean edge error [m] | 95th pct edge error |\n\
          |---|---|---|---:|---:|---:|---:|---:|---:|\n",
