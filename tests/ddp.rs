@@ -206,8 +206,9 @@ fn openloop_ddp_writes_its_gains() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// DDP keeps `nu nx` gains per grid point: a run that would not fit is refused before
-/// anything of that size is allocated, with the estimate and the way out.
+/// DDP keeps `nu nx` gains per grid point, the transcription a QP of about `(nx+nu)^2`
+/// numbers per grid point: a run that would not fit is refused before anything of that
+/// size is allocated, with the estimate and the way out.
 #[test]
 fn ddp_refuses_a_run_that_does_not_fit() {
     let (nx, nu) = (200, 100);
@@ -232,6 +233,17 @@ fn ddp_refuses_a_run_that_does_not_fit() {
         e.contains("memory") && e.contains("time-varying gains") && e.contains("fewer grid points"),
         "{e}"
     );
+    // The transcription's QP is refused the same way (and so is its relaxation start).
+    let e = solve_open_loop(&s, OpenLoopMethod::Transcription, &OpenLoopOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("memory") && e.contains("transcription's QP"), "{e}");
+    let relax = OpenLoopOptions {
+        init: "relaxation".into(),
+        ..OpenLoopOptions::default()
+    };
+    let e = solve_open_loop(&s, OpenLoopMethod::Shooting, &relax).unwrap_err().to_string();
+    assert!(e.contains("transcription's QP"), "{e}");
 }
 
 /// The robustness study runs DDP's time-varying feedback on the same seeded

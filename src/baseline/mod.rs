@@ -182,6 +182,19 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
                 "use fewer grid points (a larger [time] step or a shorter horizon) or --method shooting",
             )?;
     }
+    if method == OpenLoopMethod::Transcription || init == "relaxation" {
+        // The QP's stage blocks: P about (nx+nu)^2 and the dynamics about nx (nx+nu)
+        // numbers per grid point; Clarabel's KKT matrix, its factors and our copies took
+        // 3.4 (IV-C, 178 MB) and 4.5 (team12-ring, 499 MB) times that, so 6 times.
+        let (nx, nu, m) = (s.nx() as f64, s.nu() as f64, s.steps() as f64 + 1.0);
+        let unit = 8.0 * ((nx + nu) * (nx + nu) + nx * (nx + nu)) * m;
+        crate::memory::rollout_estimate(s.nx(), s.nu(), s.steps(), 1)
+            .add("the transcription's QP (KKT matrix and its factors)", 6.0 * unit)
+            .check(
+                crate::memory::available_bytes(),
+                "use fewer grid points (a larger [time] step or a shorter horizon), --method ddp or --method shooting from zero",
+            )?;
+    }
     let shooting_st = Settings::new(StopRule::Rel, tol)?
         .with_max_iter(max_iter)?
         .with_memory(a.memory)
