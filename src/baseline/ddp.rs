@@ -171,15 +171,13 @@ impl Backward {
     }
 }
 
-/// `(m + m') / 2` in place, for the `n x n` block at (`at`, `at`) of the column-major
-/// `m` (`ld` rows).
-fn symmetrize(m: &mut [f64], ld: usize, at: usize, n: usize) {
+/// `(m + m') / 2` in place, for the column-major `n x n` `m`.
+fn symmetrize(m: &mut [f64], n: usize) {
     for j in 0..n {
         for i in 0..j {
-            let (a, b) = ((at + i) + (at + j) * ld, (at + j) + (at + i) * ld);
-            let v = 0.5 * (m[a] + m[b]);
-            m[a] = v;
-            m[b] = v;
+            let v = 0.5 * (m[i + j * n] + m[j + i * n]);
+            m[i + j * n] = v;
+            m[j + i * n] = v;
         }
     }
 }
@@ -289,7 +287,7 @@ fn backward(r: &Rollout, ws: &Workspace, curvature: Curvature, mu: f64, sb: &mut
         }
         gemm(vx.view_mut(), true, qux.transpose(), kff, 1.0);
         gemm(vxx.view_mut(), true, qux.transpose(), kfb, 1.0);
-        symmetrize(&mut vxx.data, nx, 0, nx);
+        symmetrize(&mut vxx.data, nx);
         out.feedforward[k * nu..(k + 1) * nu].copy_from_slice(&sol.data[..nu]);
         out.feedback.data[k * nu * nx..(k + 1) * nu * nx].copy_from_slice(&sol.data[nu..]);
     }

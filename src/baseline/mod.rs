@@ -171,30 +171,26 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
     let ddp_st = DdpSettings::new(tol, max_iter, curvature)
         .map_err(|_| Error::invalid(OPTIONS, "tol", "expected a finite number > 0"))?
         .with_stop(a.stop.clone());
+    // Memory, before anything of the horizon's size is allocated.
+    let (nx, nu, m) = (s.nx() as f64, s.nu() as f64, s.steps() as f64 + 1.0);
+    let mut need = crate::memory::rollout_estimate(s.nx(), s.nu(), s.steps(), 1);
+    let mut way_out = "use fewer grid points (a larger [time] step or a shorter horizon)".to_string();
     if method == OpenLoopMethod::Ddp {
         // The gains of a backward pass and the policy's copy: nu nx numbers per grid point.
-        let (nx, nu, m) = (s.nx(), s.nu(), s.steps() as f64 + 1.0);
-        crate::memory::rollout_estimate(nx, nu, s.steps(), 1)
-            .add("DDP's time-varying gains (two copies)", 2.0 * 8.0 * (nu * nx) as f64 * m)
-            .add("the trajectories", 4.0 * 8.0 * (nx + nu) as f64 * m)
-            .check(
-                crate::memory::available_bytes(),
-                "use fewer grid points (a larger [time] step or a shorter horizon) or --method shooting",
-            )?;
+        need = need
+            .add("DDP's time-varying gains (two copies)", 2.0 * 8.0 * nu * nx * m)
+            .add("the trajectories", 4.0 * 8.0 * (nx + nu) * m);
+        way_out.push_str(" or --method shooting");
     }
     if method == OpenLoopMethod::Transcription || init == "relaxation" {
         // The QP's stage blocks: P about (nx+nu)^2 and the dynamics about nx (nx+nu)
         // numbers per grid point; Clarabel's KKT matrix, its factors and our copies took
         // 3.4 (IV-C, 178 MB) and 4.5 (team12-ring, 499 MB) times that, so 6 times.
-        let (nx, nu, m) = (s.nx() as f64, s.nu() as f64, s.steps() as f64 + 1.0);
         let unit = 8.0 * ((nx + nu) * (nx + nu) + nx * (nx + nu)) * m;
-        crate::memory::rollout_estimate(s.nx(), s.nu(), s.steps(), 1)
-            .add("the transcription's QP (KKT matrix and its factors)", 6.0 * unit)
-            .check(
-                crate::memory::available_bytes(),
-                "use fewer grid points (a larger [time] step or a shorter horizon), --method ddp or --method shooting from zero",
-            )?;
+        need = need.add("the transcription's QP (KKT matrix and its factors)", 6.0 * unit);
+        way_out.push_str(", --method ddp or --method shooting from zero");
     }
+    need.check(crate::memory::available_bytes(), &way_out)?;
     let shooting_st = Settings::new(StopRule::Rel, tol)?
         .with_max_iter(max_iter)?
         .with_memory(a.memory)

@@ -177,17 +177,21 @@ pub fn unit_directions<T: CostTerm + ?Sized>(term: &T, x: &[f64], u: &[f64], cur
 /// Adds `scale * w` to the `n x n` block of the column-major `h` (`ld` rows) whose first
 /// entry is at (`at`, `at`): the Hessian block of a quadratic term.
 pub(crate) fn add_weight_block(w: &crate::linalg::SymWeight, scale: f64, h: &mut [f64], ld: usize, at: usize) {
-    if let crate::linalg::SymWeight::Diagonal(d) = w {
-        for (i, di) in d.iter().enumerate() {
-            h[(at + i) * (ld + 1)] += scale * di;
-        }
-        return;
-    }
-    let dense = w.to_dense();
-    let n = dense.rows;
-    for j in 0..n {
-        for i in 0..n {
-            h[(at + i) + (at + j) * ld] += scale * dense.data[i + j * n];
+    use crate::linalg::SymWeight;
+    // Called once per grid point (DDP's stage Hessians): no allocation here.
+    let n = w.dim();
+    let mut add = |i: usize, j: usize, v: f64| h[(at + i) + (at + j) * ld] += scale * v;
+    match w {
+        SymWeight::Diagonal(d) => d.iter().enumerate().for_each(|(i, di)| add(i, i, *di)),
+        SymWeight::Dense(m) => (0..n).for_each(|j| (0..n).for_each(|i| add(i, j, m.data[i + j * n]))),
+        // (F'F)_ij = F_:i . F_:j
+        SymWeight::Factored(f) => {
+            let col = |c: usize| &f.data[c * f.rows..(c + 1) * f.rows];
+            for j in 0..n {
+                for i in 0..n {
+                    add(i, j, col(i).iter().zip(col(j)).map(|(a, b)| a * b).sum());
+                }
+            }
         }
     }
 }

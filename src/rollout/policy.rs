@@ -68,7 +68,7 @@ impl Rollout {
         disturbance: Option<&[f64]>,
     ) -> Result<(Trajectory, Evaluation)> {
         policy.check(self)?;
-        let trajectory = self.time_varying_trajectory(policy, x0, disturbance);
+        let trajectory = self.simulate_policy(policy, x0, disturbance);
         let evaluation = self.cost_of(&trajectory);
         Ok((trajectory, evaluation))
     }
@@ -77,6 +77,11 @@ impl Rollout {
     /// (internal callers that built the policy on this problem; a misfit panics).
     pub fn time_varying_trajectory(&self, policy: &TimeVaryingFeedback, x0: &[f64], disturbance: Option<&[f64]>) -> Trajectory {
         assert!(policy.check(self).is_ok(), "time-varying feedback of another problem");
+        self.simulate_policy(policy, x0, disturbance)
+    }
+
+    /// The simulation itself (the policy fits).
+    fn simulate_policy(&self, policy: &TimeVaryingFeedback, x0: &[f64], disturbance: Option<&[f64]>) -> Trajectory {
         let (nx, nu) = (self.nx(), self.nu());
         let ue = self.input_offset.clone().unwrap_or_else(|| vec![0.0; nu]);
         let mut dev = vec![0.0; nx];
