@@ -25,6 +25,7 @@ fn quick_report_has_every_section_and_valid_figures() {
         "### tight tolerance",
         "## IV-B: Figure 1",
         "## IV-C: feedback against open loop",
+        "## Model variants and stopping rules",
         "## Convergence",
         "## Discretisation",
         "## Beyond the paper: robustness",
@@ -38,6 +39,11 @@ fn quick_report_has_every_section_and_valid_figures() {
         "Table I beside the paper's figures"
     );
     assert!(md.contains("11.13") && md.contains("7.92"), "IV-C paper figures");
+    assert!(
+        md.contains("| time-varying feedback | ddp | zero |"),
+        "the third policy in the IV-C table"
+    );
+    assert!(md.contains("| IV-C: open-loop J | 7.92 |"), "the variant study beside the paper");
     for svg in [
         "fig1/fig1.svg",
         "fig1/edge-error.svg",
@@ -60,6 +66,7 @@ fn quick_report_has_every_section_and_valid_figures() {
         "table1/runs.csv",
         "table1-tight/runs.csv",
         "ivc/compare.csv",
+        "ivc/robustness.csv",
         "robustness/trials.csv",
         "compleib/benchmark.csv",
     ] {

@@ -655,8 +655,9 @@ impl Problem {
         Ok(out)
     }
 
-    /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting, ddp) on one start,
-    /// each from zero and warm starts (`trajbench compare`): one dict per row.
+    /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting, ddp) and DDP's
+    /// time-varying feedback on one start, each from zero and warm starts (`trajbench
+    /// compare --trials 0`): one dict per row.
     #[pyo3(signature = (start=0, max_iter=5000))]
     fn compare<'py>(&self, py: Python<'py>, start: usize, max_iter: u64) -> PyResult<Bound<'py, PyList>> {
         if max_iter == 0 {
@@ -664,11 +665,14 @@ impl Problem {
         }
         self.check_start(Some(start))?;
         let core = self.core.clone();
-        let rows = py.detach(move || trajbench::report::compare(&core, start, max_iter)).map_err(err)?;
+        let settings = trajbench::studies::CompareSettings::new(max_iter, 0).map_err(err)?;
+        let c = py
+            .detach(move || trajbench::studies::compare(&core, start, &settings))
+            .map_err(err)?;
         let l = PyList::empty(py);
-        for r in &rows {
+        for r in &c.rows {
             let d = PyDict::new(py);
-            d.set_item("kind", r.kind)?;
+            d.set_item("kind", r.kind.name())?;
             d.set_item("method", &r.method)?;
             d.set_item("init", r.init)?;
             d.set_item("J", r.cost)?;
@@ -678,6 +682,7 @@ impl Problem {
             d.set_item("termination", &r.termination)?;
             d.set_item("note", &r.note)?;
             d.set_item("result", r.result.clone())?;
+            d.set_item("certificate", r.certificate.as_ref().map(|c| c.verdict.name()))?;
             l.append(d)?;
         }
         Ok(l)

@@ -170,7 +170,7 @@ def test_openloop_ddp_returns_the_gains_the_cli_writes(tmp_path):
 
 
 def test_compare_matches_the_cli(tmp_path):
-    cli("compare", "problems/paper-openloop.toml", "--max-iter", "15", "--out", tmp_path)
+    cli("compare", "problems/paper-openloop.toml", "--max-iter", "15", "--trials", "0", "--out", tmp_path)
     ref = list(csv.DictReader(open(tmp_path / "compare.csv")))
     rows = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml").compare(max_iter=15)
     assert len(rows) == len(ref)
@@ -178,6 +178,8 @@ def test_compare_matches_the_cli(tmp_path):
         assert (a["kind"], a["method"], a["init"]) == (b["kind"], b["method"], b["init"])
         assert a["J"] == pytest.approx(float(b["J"]), rel=1e-12)
         assert a["iterations"] == int(b["iterations"])
+        assert (a["certificate"] or "") == b["certificate"]
+    assert {r["kind"] for r in rows} == {"feedback", "open loop", "time-varying feedback"}
 
 
 def test_sweep_matches_the_cli(tmp_path):

@@ -446,8 +446,10 @@ class Problem:
 
     def compare(self, start: int = 0, max_iter: int = 5000) -> List[Dict[str, Any]]:
         """Feedback (bfgs, lbfgs from zero, lqr, relaxation) against open loop
-        (transcription, shooting, ddp) on one start (``trajbench compare``): one record per
-        row (kind, method, init, J, iterations, evaluations, seconds, termination)."""
+        (transcription, shooting, ddp) and DDP's time-varying feedback on one start
+        (``trajbench compare --trials 0``): one record per row (kind, method, init, J,
+        iterations, evaluations, seconds, termination, certificate: the feedback rows'
+        verdict, else None)."""
         return self._p.compare(start, max_iter)
 
 

@@ -1,19 +1,28 @@
-//! `trajbench compare`: feedback against open loop on one start (paper IV-C).
+//! `trajbench compare`: feedback against open loop against time-varying feedback on one
+//! start (paper IV-C, or any problem file).
 
 use crate::error::{Error, Result};
 use crate::problem::{gain_file, Problem};
-use crate::report::{compare, compare_csv, compare_markdown, Baselines};
+use crate::report::{compare_csv, compare_markdown, compare_robustness_csv, Baselines};
+use crate::studies::comparison::{compare, CompareSettings, MAX_TRIALS};
 use clap::Args;
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
 pub struct CompareArgs {
-    /// Problem file (TOML); start 0 is used.
+    /// Problem file (TOML).
     pub problem: PathBuf,
+    /// Design start (0-based).
+    #[arg(long, default_value_t = 0)]
+    pub start: usize,
     /// Iteration limit of the feedback designs.
     #[arg(long, default_value_t = 5000)]
     pub max_iter: u64,
-    /// Output folder for compare.csv and compare.md; default runs/PROBLEM-compare.
+    /// Seeded perturbed runs per perturbation for the robustness lines (0: none).
+    #[arg(long, default_value_t = 100)]
+    pub trials: usize,
+    /// Output folder for compare.csv, robustness.csv and compare.md; default
+    /// runs/PROBLEM-compare.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// The paper's figures to set beside ours.
@@ -26,6 +35,15 @@ pub fn run(a: &CompareArgs) -> Result<()> {
     if a.max_iter == 0 {
         return Err(Error::invalid("command line", "--max-iter", "expected at least 1"));
     }
+    if a.trials > MAX_TRIALS {
+        return Err(Error::invalid(
+            "command line",
+            "--trials",
+            format!("expected at most {MAX_TRIALS}, found {}", a.trials),
+        ));
+    }
+    let settings = CompareSettings::new(a.max_iter, a.trials)?;
+    s.start_at(a.start)?;
     let baselines = Baselines::load_or_paper(&a.baselines).unwrap_or_else(|e| {
         eprintln!("warning: {e} (the summary will not show the paper's figures)");
         Baselines::default()
@@ -36,12 +54,19 @@ pub fn run(a: &CompareArgs) -> Result<()> {
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-compare", s.name)));
     std::fs::create_dir_all(&out).map_err(|source| Error::Write { path: out.clone(), source })?;
     super::install_interrupt_handler();
-    let rows = compare(&s, 0, a.max_iter)?;
-    gain_file::write_atomic(&out.join("compare.csv"), &compare_csv(&rows)?)?;
+    let c = compare(&s, a.start, &settings)?;
+    gain_file::write_atomic(&out.join("compare.csv"), &compare_csv(&c)?)?;
+    if !c.robustness.is_empty() {
+        gain_file::write_atomic(&out.join("robustness.csv"), &compare_robustness_csv(&c)?)?;
+    }
     let command = format!("trajbench {}", std::env::args().skip(1).collect::<Vec<_>>().join(" "));
-    let md = compare_markdown(&s, &rows, &baselines, &command, a.max_iter);
+    let md = compare_markdown(&s, &c, &baselines, &command);
     gain_file::write_atomic(&out.join("compare.md"), md.as_bytes())?;
     print!("{md}");
-    println!("\nwrote {}/{{compare.csv, compare.md}}", out.display());
+    println!(
+        "\nwrote {}/{{compare.csv, {}compare.md}}",
+        out.display(),
+        if c.robustness.is_empty() { "" } else { "robustness.csv, " }
+    );
     Ok(())
 }

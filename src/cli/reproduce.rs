@@ -1,16 +1,20 @@
-//! `trajbench reproduce`: the whole reproduction report.
+//! `trajbench reproduce`: loads the bundled problems, runs the reproduction's studies
+//! and renders the report.
 
-use crate::error::Result;
-use crate::report::{reproduce, ReproduceOptions};
+use crate::error::{Error, Result};
+use crate::problem::Problem;
+use crate::report::{render, Baselines, Rendering};
+use crate::studies::reproduction::{run as run_studies, Inputs, Sizes};
 use clap::Args;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Args)]
 pub struct ReproduceArgs {
     /// Output folder for README.md and the figures.
     #[arg(long, default_value = "reports")]
     pub out: PathBuf,
-    /// The reduced run (8 Table I starts, shorter iteration caps, 40 robustness trials).
+    /// The reduced run (8 Table I starts, shorter iteration caps, 40 robustness trials,
+    /// six COMPleib systems).
     #[arg(long)]
     pub quick: bool,
     /// Folder with the bundled problem files.
@@ -25,22 +29,46 @@ pub struct ReproduceArgs {
     pub readme: Option<PathBuf>,
 }
 
+/// The quick run's COMPleib systems: small ones from each family.
+pub const QUICK_COMPLEIB: [&str; 6] = ["AC15", "DIS1", "HE1", "NN2", "REA1", "WEC1"];
+
+/// The COMPleib problem files of `dir` (the quick run: [`QUICK_COMPLEIB`]), by name.
+fn compleib_problems(dir: &Path, quick: bool) -> Result<Vec<Problem>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|source| Error::Io { path: dir.into(), source })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .filter(|p| !quick || p.file_stem().is_some_and(|n| QUICK_COMPLEIB.iter().any(|q| n == *q)))
+        .collect();
+    files.sort();
+    files.iter().map(Problem::load).collect()
+}
+
 pub fn run(a: &ReproduceArgs) -> Result<()> {
     let command = format!("trajbench reproduce{}", if a.quick { " --quick" } else { "" });
-    let o = ReproduceOptions {
-        problems: a.problems.clone(),
-        baselines: a.baselines.clone(),
+    let load = |name: &str| Problem::load(a.problems.join(name));
+    let baselines = Baselines::load_or_paper(&a.baselines)?;
+    let inputs = Inputs {
+        table1: load("paper-table1.toml")?,
+        figure1: load("paper-fig1.toml")?,
+        ivc: load("paper-openloop.toml")?,
+        compleib: compleib_problems(&a.problems.join("compleib"), a.quick)?,
+        baselines: baselines.clone(),
+    };
+    let o = Rendering {
         out: a.out.clone(),
-        quick: a.quick,
         command,
         readme: a.readme.clone().or_else(|| {
-            (a.out == std::path::Path::new("reports"))
+            (a.out == Path::new("reports"))
                 .then(|| PathBuf::from("README.md"))
                 .filter(|p| p.exists())
         }),
     };
     let t0 = std::time::Instant::now();
-    reproduce(&o, &|what| eprintln!("[{:6.1} s] {what}", t0.elapsed().as_secs_f64()))?;
+    let r = run_studies(&inputs, Sizes::new(a.quick), &|what| {
+        eprintln!("[{:6.1} s] {what}", t0.elapsed().as_secs_f64())
+    })?;
+    render(&r, &baselines, &o)?;
     println!("wrote {}/README.md in {:.1} s", a.out.display(), t0.elapsed().as_secs_f64());
     Ok(())
 }

@@ -11,6 +11,7 @@
 //! See `problems/README.md` for the file format and `docs/problem.md` for the
 //! mathematics.
 
+pub mod baselines;
 pub mod compleib;
 pub mod gain_file;
 mod generators;

@@ -1,137 +1,15 @@
-//! Feedback against open loop on one start (paper IV-C): every method from zero and
-//! from its warm start (open loop: transcription, shooting and DDP), as `compare.csv`
-//! and `compare.md`.
+//! Renders a [`Comparison`] (feedback against open loop against time-varying feedback
+//! on one start) as `compare.csv` and `compare.md`.
 
 use super::Baselines;
-use crate::baseline::{
-    ddp, fitted_gain, lqr_gain, shooting, shooting_settings, transcription, DdpSettings, Transcription, TranscriptionSettings,
-    SHOOTING_METHOD,
-};
+use crate::baseline::{shooting_settings, SHOOTING_METHOD};
 use crate::error::Result;
-use crate::linalg::ColMat;
 use crate::problem::Problem;
-use crate::solvers::{Method, Settings, StopRule};
-use crate::synthesis::{design, Starts};
+use crate::studies::comparison::{Comparison, Contender, CERTIFICATE_TOLERANCE};
 
-/// One line of the comparison.
-#[derive(Clone, Debug)]
-pub struct CompareRow {
-    /// `feedback` or `open loop`.
-    pub kind: &'static str,
-    pub method: String,
-    pub init: &'static str,
-    pub cost: f64,
-    pub iterations: u64,
-    pub evaluations: u64,
-    /// Wall time of the run, warm-start computation included.
-    pub seconds: f64,
-    pub termination: String,
-    pub note: String,
-    /// The designed gain (feedback rows) or input sequence (open-loop rows).
-    pub result: Vec<f64>,
-}
-
-/// Settings of the comparison's feedback runs: relative 1e-12, at most `max_iter`.
-pub fn compare_settings(max_iter: u64) -> Result<Settings> {
-    Settings::new(StopRule::Rel, 1e-12)?.with_max_iter(max_iter)
-}
-
-#[derive(Clone, Copy)]
-enum Task {
-    Feedback(Method, &'static str),
-    Transcription(&'static str),
-    Shooting(&'static str),
-    Ddp(&'static str),
-}
-
-/// Runs every method of the comparison on design start `start` of `s`, in parallel
-/// (on rayon's pool), rows in a fixed order.
-pub fn compare(s: &Problem, start: usize, max_iter: u64) -> Result<Vec<CompareRow>> {
-    use rayon::prelude::*;
-    let st = compare_settings(max_iter)?;
-    let mut tasks = Vec::new();
-    for method in [Method::Bfgs, Method::Lbfgs] {
-        for init in ["zero", "lqr", "relaxation"] {
-            tasks.push(Task::Feedback(method, init));
-        }
-    }
-    // DDP needs second derivatives of every cost term.
-    let ddp_fits = s.open_loop(start)?.rollout().first_order_only().is_none();
-    for init in ["zero", "relaxation"] {
-        tasks.push(Task::Transcription(init));
-        tasks.push(Task::Shooting(init));
-        if ddp_fits {
-            tasks.push(Task::Ddp(init));
-        }
-    }
-    tasks.par_iter().map(|&t| run_task(s, start, &st, t)).collect()
-}
-
-fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<CompareRow> {
-    let t0 = std::time::Instant::now();
-    match task {
-        Task::Feedback(method, init) => {
-            let k0: ColMat = match init {
-                "zero" => ColMat::zeros(s.nu(), s.ny()),
-                "lqr" => lqr_gain(s)?,
-                _ => fitted_gain(s, Some(start))?,
-            };
-            let warm = t0.elapsed().as_secs_f64();
-            let d = design(s, method, Starts::One(start), Some(&k0), st, &mut |_| {})?;
-            Ok(CompareRow {
-                kind: "feedback",
-                method: method.to_string(),
-                init,
-                cost: d.breakdown.total,
-                iterations: d.outcome.iterations,
-                evaluations: d.outcome.cost_evaluations,
-                seconds: warm + d.outcome.seconds,
-                termination: d.outcome.termination.to_string(),
-                note: format!(
-                    "J(K0) = {:.4}; |g| = {:.2e}; max Re eig(A-BK) = {:.3e} (excited states)",
-                    d.outcome.log.first().map_or(f64::NAN, |r| r.cost),
-                    d.outcome.gradient_norm,
-                    d.closed_loop.abscissa_excited
-                ),
-                result: d.gain.data.clone(),
-            })
-        }
-        Task::Transcription(init) | Task::Shooting(init) | Task::Ddp(init) => {
-            let ol = s.open_loop(start)?;
-            let t = Transcription::new(s, start)?;
-            let u0 = if init == "zero" {
-                vec![0.0; crate::objective::Objective::dim(&ol)]
-            } else {
-                t.gauss_newton_relaxation(&ol)?
-            };
-            let warm = t0.elapsed().as_secs_f64();
-            let r = match task {
-                Task::Transcription(_) => transcription(&t, &ol, u0, &TranscriptionSettings::default())?,
-                Task::Ddp(_) => ddp(&ol, u0, &DdpSettings::default())?,
-                _ => shooting(&ol, u0, SHOOTING_METHOD, &shooting_settings()?)?,
-            };
-            Ok(CompareRow {
-                kind: "open loop",
-                method: r.method.name().into(),
-                init,
-                cost: r.cost,
-                iterations: r.iterations,
-                evaluations: r.evaluations,
-                seconds: warm + r.seconds,
-                termination: r.termination.clone(),
-                note: match task {
-                    Task::Transcription(_) => format!("max dynamics violation {:.1e}", r.max_dynamics_violation),
-                    Task::Ddp(_) => "also returns time-varying feedback gains (openloop --method ddp writes them)".into(),
-                    _ => String::new(),
-                },
-                result: r.inputs.data.clone(),
-            })
-        }
-    }
-}
-
-/// `compare.csv`.
-pub fn compare_csv(rows: &[CompareRow]) -> Result<Vec<u8>> {
+/// `compare.csv`: one row per run (the certificate's verdict and lambda_min on feedback
+/// rows), then one per robustness line and policy.
+pub fn compare_csv(c: &Comparison) -> Result<Vec<u8>> {
     let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record([
         "kind",
@@ -142,9 +20,11 @@ pub fn compare_csv(rows: &[CompareRow]) -> Result<Vec<u8>> {
         "evaluations",
         "seconds",
         "termination",
+        "certificate",
+        "lambda_min",
         "note",
     ])?;
-    for r in rows {
+    for r in &c.rows {
         w.write_record([
             r.kind.to_string(),
             r.method.clone(),
@@ -154,56 +34,165 @@ pub fn compare_csv(rows: &[CompareRow]) -> Result<Vec<u8>> {
             r.evaluations.to_string(),
             format!("{:.4}", r.seconds),
             r.termination.clone(),
+            r.certificate.as_ref().map_or(String::new(), |c| c.verdict.to_string()),
+            r.certificate.as_ref().map_or(String::new(), |c| format!("{:?}", c.lambda_min)),
             r.note.clone(),
         ])?;
     }
     w.into_inner().map_err(|e| crate::Error::Solver(format!("csv buffer: {e}")))
 }
 
-/// `compare.md`: our rows, then the paper's IV-C figures, then what the numbers say.
-pub fn compare_markdown(s: &Problem, rows: &[CompareRow], baselines: &Baselines, command: &str, max_iter: u64) -> String {
-    let shooting = shooting_settings().expect("the default shooting settings are valid");
-    let mut md = format!("# Feedback against open loop: {}\n\nGenerated by `{command}`.\n\n", s.name);
+/// `robustness.csv` of a comparison: one row per line and policy.
+pub fn compare_robustness_csv(c: &Comparison) -> Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(["perturbation", "policy", "method", "init", "trials", "mean_J", "p95_J"])?;
+    for line in &c.robustness {
+        for (&i, (mean, p95)) in c.policies.iter().zip(&line.cost) {
+            let r = &c.rows[i];
+            w.write_record([
+                line.label.clone(),
+                r.kind.to_string(),
+                r.method.clone(),
+                r.init.to_string(),
+                if line.perturbation.is_some() { c.settings.trials() } else { 1 }.to_string(),
+                format!("{mean:?}"),
+                format!("{p95:?}"),
+            ])?;
+        }
+    }
+    w.into_inner().map_err(|e| crate::Error::Solver(format!("csv buffer: {e}")))
+}
+
+/// The comparison's robustness table (Markdown), empty without robustness lines.
+pub fn robustness_table(c: &Comparison) -> String {
+    if c.robustness.is_empty() {
+        return String::new();
+    }
+    let mut md = String::from("| perturbation |");
+    for &i in &c.policies {
+        let r = &c.rows[i];
+        md.push_str(&format!(" {} ({} from {}): mean J | 95th pct |", r.kind, r.method, r.init));
+    }
+    md.push_str(&format!("\n|---|{}\n", "---:|---:|".repeat(c.policies.len())));
+    for line in &c.robustness {
+        md.push_str(&format!("| {} |", line.label));
+        for (mean, p95) in &line.cost {
+            md.push_str(&format!(" {mean:.4} | {p95:.4} |"));
+        }
+        md.push('\n');
+    }
+    md
+}
+
+/// `compare.md`: the rows, the certificates, the robustness lines, then the paper's
+/// IV-C figures (for the paper's problem) and what the numbers say.
+pub fn compare_markdown(s: &Problem, c: &Comparison, baselines: &Baselines, command: &str) -> String {
+    format!(
+        "# Feedback against open loop: {}\n\nGenerated by `{command}`.\n\n{}",
+        s.name,
+        compare_body(s, c, baselines)
+    )
+}
+
+/// [`compare_markdown`] without its title and command line (a section of a report).
+pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> String {
+    let mut md = String::new();
+    let shooting = shooting_settings().ok();
+    let st = c.settings.feedback().ok();
     md.push_str(&format!(
-        "Start 0, h = {}, T = {}. Feedback: static gain, relative cost change < 1e-12 or {max_iter} iterations. \
-         Open loop: transcription (Gauss-Newton SQP on Clarabel, relative change < 1e-12) and single shooting \
-         ({}, memory {}, relative change < {:e}). Warm starts: `lqr` = infinite-horizon discrete LQR gain, \
-         `relaxation` = the Gauss-Newton QP at the start formation (its inputs for the open loop, a gain fitted \
-         to its trajectory for the feedback). Times include computing the warm start.\n\n",
-        s.step, s.horizon, SHOOTING_METHOD, shooting.memory, shooting.tolerance
+        "Start {}, h = {}, T = {}. Feedback: static gain, {} or {} iterations, each design certified (exact or \
+         Lanczos Hessian of J_h; stationary when |g| is at most {CERTIFICATE_TOLERANCE:e} of its first value). Open loop: \
+         transcription (Gauss-Newton SQP on Clarabel), single shooting ({SHOOTING_METHOD}, memory {}, relative change < {}) \
+         and DDP (Gauss-Newton backward pass). Time-varying feedback: DDP's gains around its optimum, simulated as a \
+         policy. Warm starts: `lqr` = infinite-horizon discrete LQR gain, `relaxation` = the Gauss-Newton QP at the start \
+         formation (its inputs for the open loop, a gain fitted to its trajectory for the feedback). Times include \
+         computing the warm start.\n\n",
+        c.start,
+        s.step,
+        s.horizon,
+        st.map_or("—".into(), |st| st.rule_text()),
+        c.settings.max_iter(),
+        shooting.as_ref().map_or("—".into(), |x| x.memory.to_string()),
+        shooting.as_ref().map_or("—".into(), |x| format!("{:e}", x.tolerance)),
     ));
     md.push_str(
-        "| kind | method | init | J | iterations | evaluations | time [s] | termination |\n|---|---|---|---:|---:|---:|---:|---|\n",
+        "| kind | method | init | J | iterations | evaluations | time [s] | termination | certificate |\n\
+         |---|---|---|---:|---:|---:|---:|---|---|\n",
     );
-    for r in rows {
+    for r in &c.rows {
+        let cert = r.certificate.as_ref().map_or(String::new(), |c| {
+            format!(
+                "{} (λ_min {:.2e}, rel. gradient {:.1e})",
+                c.verdict, c.lambda_min, c.relative_gradient
+            )
+        });
         md.push_str(&format!(
-            "| {} | {} | {} | {:.6} | {} | {} | {:.3} | {} |\n",
+            "| {} | {} | {} | {:.6} | {} | {} | {:.3} | {} | {cert} |\n",
             r.kind, r.method, r.init, r.cost, r.iterations, r.evaluations, r.seconds, r.termination
         ));
     }
-    let get = |q: &str, m: &str| baselines.get("IV-C", q, m).map_or("—".to_string(), |v| format!("{v}"));
+    let (Some(fb), Some(ol)) = (c.best(Contender::Feedback), c.best(Contender::OpenLoop)) else {
+        return md;
+    };
+    let ol_rows: Vec<f64> = c.rows.iter().filter(|r| r.kind == Contender::OpenLoop).map(|r| r.cost).collect();
+    let spread = ol_rows.iter().fold(0.0f64, |m, x| m.max(((x - ol.cost) / ol.cost).abs()));
     md.push_str(&format!(
-        "\nThe paper (IV-C): feedback by BFGS J = {} after {} iterations and {} s; open loop by fminunc J = {} after {} s.\n\n",
-        get("cost", "feedback_bfgs"),
-        get("iterations", "feedback_bfgs"),
-        get("seconds", "feedback_bfgs"),
-        get("cost", "openloop_fminunc"),
-        get("seconds", "openloop_fminunc"),
+        "\nBest feedback J = {:.6} ({} from {}), best open-loop J = {:.6} ({} from {}): the open loop is {:.2} % lower \
+         (any static gain's input sequence is one feasible open-loop input, so it cannot be higher at an optimum). The {} \
+         open-loop runs agree to {spread:.1e} relative.",
+        fb.cost,
+        fb.method,
+        fb.init,
+        ol.cost,
+        ol.method,
+        ol.init,
+        100.0 * (fb.cost - ol.cost) / fb.cost,
+        ol_rows.len(),
     ));
-    let best = |kind: &str| rows.iter().filter(|r| r.kind == kind).map(|r| r.cost).fold(f64::INFINITY, f64::min);
-    let (fb, ol) = (best("feedback"), best("open loop"));
-    let ol_rows: Vec<f64> = rows.iter().filter(|r| r.kind == "open loop").map(|r| r.cost).collect();
-    let spread = ol_rows.iter().fold(0.0f64, |m, c| m.max(((c - ol) / ol).abs()));
-    md.push_str(&format!(
-        "Best feedback J = {fb:.6}, best open-loop J = {ol:.6}: the open loop is {:.2} % lower, as it must be \
-         (any static gain's input sequence is one feasible open-loop input). The four open-loop runs agree to \
-         {spread:.1e} relative. The paper's open-loop figure (7.92) is below this optimum of the spec's J_h, and its \
-         feedback figure (11.13) above ours: its discretisation and quadrature are not stated (spec §4 fixes ours), \
-         and its optimisers stopped at a loose tolerance.\n\n",
-        100.0 * (fb - ol) / fb
-    ));
+    if let (Some(tv), Some(ddp)) = (c.best(Contender::TimeVarying), c.row(Contender::OpenLoop, "ddp", "zero")) {
+        md.push_str(&format!(
+            " The time-varying feedback simulated from the start costs {:.10} against DDP's own {:.10} (relative \
+             difference {:.1e}).",
+            tv.cost,
+            ddp.cost,
+            ((tv.cost - ddp.cost) / ddp.cost).abs()
+        ));
+    }
+    md.push_str("\n\n");
+    if !c.robustness.is_empty() {
+        md.push_str(&format!(
+            "Robustness: the three policies as designed, without re-planning, on {} seeded perturbed plants per line \
+             (trial i uses ChaCha8 seed {} + i, the same for every policy); J_h with the nominal weights and the \
+             applied inputs.\n\n{}\n",
+            c.settings.trials(),
+            c.settings.seed(),
+            robustness_table(c)
+        ));
+    }
+    if s.name == "paper-openloop" {
+        let get = |q: &str, m: &str| baselines.get("IV-C", q, m);
+        let show = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v}"));
+        md.push_str(&format!(
+            "The paper (IV-C): feedback by BFGS J = {} after {} iterations and {} s; open loop by fminunc J = {} after {} s.",
+            show(get("cost", "feedback_bfgs")),
+            show(get("iterations", "feedback_bfgs")),
+            show(get("seconds", "feedback_bfgs")),
+            show(get("cost", "openloop_fminunc")),
+            show(get("seconds", "openloop_fminunc")),
+        ));
+        if let (Some(pf), Some(po)) = (get("cost", "feedback_bfgs"), get("cost", "openloop_fminunc")) {
+            let side = |paper: f64, ours: f64| if paper < ours { "below" } else { "above" };
+            md.push_str(&format!(
+                " Its open-loop figure ({po}) is {} this optimum of J_h and its feedback figure ({pf}) {} ours; the model \
+                 variant study of the reproduction report shows which model variant and stopping rule come nearest each.",
+                side(po, ol.cost),
+                side(pf, fb.cost)
+            ));
+        }
+        md.push_str("\n\n");
+    }
     md.push_str("Notes per run:\n\n");
-    for r in rows.iter().filter(|r| !r.note.is_empty()) {
+    for r in c.rows.iter().filter(|r| !r.note.is_empty()) {
         md.push_str(&format!("- {} {} from {}: {}\n", r.kind, r.method, r.init, r.note));
     }
     md

@@ -1,7 +1,6 @@
-//! Reports: CSV and Markdown tables of cost, iterations and runtime, beside the
-//! paper's figures from `baselines/`.
+//! Reports: the studies' typed results rendered as CSV, Markdown and SVG, beside the
+//! paper's figures from `baselines/`. Nothing here runs a solver.
 
-mod baselines;
 mod benchmark;
 mod compare;
 pub mod plots;
@@ -9,9 +8,9 @@ mod reproduce;
 mod summary;
 mod sweep_table;
 
-pub use baselines::{Baseline, Baselines};
-pub use benchmark::{benchmark_csv, benchmark_report, read_benchmark_csv, record_line, BenchmarkRecord};
-pub use compare::{compare, compare_csv, compare_markdown, compare_settings, CompareRow};
-pub use reproduce::{headline_block, reproduce, ReproduceOptions};
+pub use crate::problem::baselines::{Baseline, Baselines};
+pub use benchmark::{benchmark_csv, benchmark_findings, benchmark_report, read_benchmark_csv, record_line, BenchmarkRecord};
+pub use compare::{compare_body, compare_csv, compare_markdown, compare_robustness_csv, robustness_table};
+pub use reproduce::{headline_block, render, Rendering};
 pub use summary::{design_json, json_num, open_loop_json};
-pub use sweep_table::{runs_csv, summary_markdown};
+pub use sweep_table::{figures_table, runs_csv, summary_body, summary_markdown};

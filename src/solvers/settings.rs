@@ -149,6 +149,14 @@ pub struct Settings {
 }
 
 impl Settings {
+    /// The cost-change rule for people: `|ΔJ| < 1e-3` or `|ΔJ|/|J| < 1e-8`.
+    pub fn rule_text(&self) -> String {
+        match self.rule {
+            StopRule::Abs => format!("|ΔJ| < {:e}", self.tolerance),
+            StopRule::Rel => format!("|ΔJ|/|J| < {:e}", self.tolerance),
+        }
+    }
+
     /// The cost-change rule with `tolerance > 0`; everything else at its default
     /// (no gradient test, 10 000 iterations, memory 10, More-Thuente with c = (1e-4, 0.9)).
     pub fn new(rule: StopRule, tolerance: f64) -> Result<Self> {

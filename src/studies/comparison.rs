@@ -1,0 +1,373 @@
+//! Feedback against open loop against time-varying feedback on one start (paper IV-C,
+//! and any problem file): every static-feedback method from zero and from its warm
+//! starts, every open-loop method (transcription, shooting, DDP) from zero and from the
+//! relaxation, DDP's time-varying feedback evaluated as a policy, the best static design
+//! certified, and the three policies run on the same seeded perturbations.
+
+use super::certificate::{certify, Certificate};
+use crate::baseline::{
+    ddp, fitted_gain, lqr_gain, shooting, shooting_settings, transcription, DdpSettings, Transcription, TranscriptionSettings,
+    SHOOTING_METHOD,
+};
+use crate::error::{Error, Result};
+use crate::linalg::ColMat;
+use crate::problem::Problem;
+use crate::robustness::{mean_p95, study, Metrics, Perturbation};
+use crate::rollout::TimeVaryingFeedback;
+use crate::solvers::{Method, Settings, StopRule};
+use crate::synthesis::{design, Starts};
+
+/// Which of the three policies a row is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Contender {
+    /// A static gain, `u = u_e - K (y - y_e)`.
+    Feedback,
+    /// An input sequence replayed as designed.
+    OpenLoop,
+    /// DDP's `u_k = ubar_k - K_k (x_k - xbar_k)`.
+    TimeVarying,
+}
+
+impl Contender {
+    pub fn name(self) -> &'static str {
+        match self {
+            Contender::Feedback => "feedback",
+            Contender::OpenLoop => "open loop",
+            Contender::TimeVarying => "time-varying feedback",
+        }
+    }
+}
+
+impl std::fmt::Display for Contender {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// One line of the comparison.
+#[derive(Clone, Debug)]
+pub struct CompareRow {
+    pub kind: Contender,
+    pub method: String,
+    pub init: &'static str,
+    /// `J_h` of the design (the time-varying row: of the policy simulated from the start).
+    pub cost: f64,
+    pub iterations: u64,
+    pub evaluations: u64,
+    /// Wall time of the run, warm-start computation included.
+    pub seconds: f64,
+    pub termination: String,
+    pub note: String,
+    /// The designed gain (feedback rows) or input sequence (open-loop and time-varying
+    /// rows: the nominal inputs).
+    pub result: Vec<f64>,
+    /// The second-order certificate of a feedback row's gain.
+    pub certificate: Option<Certificate>,
+}
+
+/// One perturbation's mean and 95th-percentile `J` for the three policies.
+#[derive(Clone, Debug)]
+pub struct RobustnessLine {
+    /// `None`: the nominal plant.
+    pub perturbation: Option<Perturbation>,
+    pub label: String,
+    /// (mean, 95th percentile) of J per policy, in [`Comparison::policies`] order.
+    pub cost: Vec<(f64, f64)>,
+}
+
+/// The comparison's typed result.
+#[derive(Clone, Debug)]
+pub struct Comparison {
+    pub problem: String,
+    pub start: usize,
+    pub settings: CompareSettings,
+    pub rows: Vec<CompareRow>,
+    /// The rows (indices into `rows`) whose policies the robustness lines run: the
+    /// lowest-cost feedback design, the lowest-cost open-loop input and the time-varying
+    /// feedback (when DDP applies).
+    pub policies: Vec<usize>,
+    /// Nominal first, then one line per perturbation (empty with `trials = 0`).
+    pub robustness: Vec<RobustnessLine>,
+    /// DDP's time-varying feedback from zero (when DDP applies).
+    pub time_varying: Option<TimeVaryingFeedback>,
+}
+
+impl Comparison {
+    /// The lowest-cost row of a kind.
+    pub fn best(&self, kind: Contender) -> Option<&CompareRow> {
+        self.rows.iter().filter(|r| r.kind == kind).min_by(|a, b| a.cost.total_cmp(&b.cost))
+    }
+
+    /// The row of a method and initialisation.
+    pub fn row(&self, kind: Contender, method: &str, init: &str) -> Option<&CompareRow> {
+        self.rows.iter().find(|r| r.kind == kind && r.method == method && r.init == init)
+    }
+}
+
+/// Source name of the errors of [`CompareSettings`].
+pub const COMPARE: &str = "compare settings";
+
+/// What the comparison runs; build with [`CompareSettings::new`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct CompareSettings {
+    max_iter: u64,
+    trials: usize,
+    seed: u64,
+}
+
+/// The robustness lines' seed (trial `i` draws from ChaCha8 seeded with `seed + i`).
+pub const COMPARE_SEED: u64 = 20240611;
+
+impl CompareSettings {
+    /// `max_iter` bounds each feedback design (at least 1); `trials` perturbed runs per
+    /// perturbation (0: no robustness lines), at most [`MAX_TRIALS`].
+    pub fn new(max_iter: u64, trials: usize) -> Result<Self> {
+        if max_iter == 0 {
+            return Err(Error::invalid(COMPARE, "max_iter", "expected at least 1"));
+        }
+        if trials > MAX_TRIALS {
+            return Err(Error::invalid(
+                COMPARE,
+                "trials",
+                format!("expected at most {MAX_TRIALS}, found {trials}"),
+            ));
+        }
+        Ok(Self {
+            max_iter,
+            trials,
+            seed: COMPARE_SEED,
+        })
+    }
+
+    pub fn with_seed(mut self, seed: u64) -> Self {
+        self.seed = seed;
+        self
+    }
+
+    pub fn max_iter(&self) -> u64 {
+        self.max_iter
+    }
+
+    pub fn trials(&self) -> usize {
+        self.trials
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// The feedback runs' settings: relative 1e-12, at most `max_iter`.
+    pub fn feedback(&self) -> Result<Settings> {
+        compare_settings(self.max_iter)
+    }
+}
+
+/// Robustness trials per perturbation a comparison may ask for.
+pub const MAX_TRIALS: usize = 100_000;
+
+/// The perturbations of the robustness lines: the paper problem's force disturbance of
+/// ±0.1 held 1 s and ±20 % parameter errors (see [`Perturbation`] for other plants).
+pub const PERTURBATIONS: [Perturbation; 2] = [
+    Perturbation::Disturbance { amplitude: 0.1, hold: 1.0 },
+    Perturbation::Parameters { spread: 0.2 },
+];
+
+/// Settings of the comparison's feedback runs: relative 1e-12, at most `max_iter`.
+pub fn compare_settings(max_iter: u64) -> Result<Settings> {
+    Settings::new(StopRule::Rel, 1e-12)?.with_max_iter(max_iter)
+}
+
+/// The certificate's bound on the relative gradient of a stationary point.
+pub const CERTIFICATE_TOLERANCE: f64 = 1e-6;
+
+#[derive(Clone, Copy)]
+enum Task {
+    Feedback(Method, &'static str),
+    Transcription(&'static str),
+    Shooting(&'static str),
+    Ddp(&'static str),
+}
+
+/// Runs every method of the comparison on design start `start` of `s`, in parallel
+/// (on rayon's pool), rows in a fixed order; then the robustness lines.
+pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<Comparison> {
+    use rayon::prelude::*;
+    s.start_at(start)?;
+    let st = settings.feedback()?;
+    let mut tasks = Vec::new();
+    for method in [Method::Bfgs, Method::Lbfgs] {
+        for init in ["zero", "lqr", "relaxation"] {
+            tasks.push(Task::Feedback(method, init));
+        }
+    }
+    // DDP needs second derivatives of every cost term.
+    let ddp_fits = s.open_loop(start)?.rollout().first_order_only().is_none();
+    for init in ["zero", "relaxation"] {
+        tasks.push(Task::Transcription(init));
+        tasks.push(Task::Shooting(init));
+        if ddp_fits {
+            tasks.push(Task::Ddp(init));
+        }
+    }
+    let runs: Vec<(CompareRow, Option<TimeVaryingFeedback>)> =
+        tasks.par_iter().map(|&t| run_task(s, start, &st, t)).collect::<Result<_>>()?;
+    let mut rows = Vec::new();
+    let mut time_varying = None;
+    for (row, policy) in runs {
+        let from_zero = row.init == "zero";
+        rows.push(row);
+        if let (Some(p), true) = (policy, from_zero) {
+            let r = rows.last().expect("just pushed");
+            let (_, evaluation) = s.rollout()?.run_time_varying(&p, &s.starts[start], None)?;
+            let tv = CompareRow {
+                kind: Contender::TimeVarying,
+                method: r.method.clone(),
+                init: r.init,
+                cost: evaluation.total,
+                iterations: r.iterations,
+                evaluations: r.evaluations,
+                seconds: r.seconds,
+                termination: r.termination.clone(),
+                note: "the gains of DDP's last backward pass around its optimum, simulated as a policy from the start".into(),
+                result: r.result.clone(),
+                certificate: None,
+            };
+            time_varying = Some((tv, p));
+        }
+    }
+    let time_varying = time_varying.map(|(row, p)| {
+        rows.push(row);
+        (rows.len() - 1, p)
+    });
+    let mut out = Comparison {
+        problem: s.name.clone(),
+        start,
+        settings: settings.clone(),
+        rows,
+        policies: Vec::new(),
+        robustness: Vec::new(),
+        time_varying: None,
+    };
+    let best = |kind| {
+        out.rows
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.kind == kind)
+            .min_by(|a, b| a.1.cost.total_cmp(&b.1.cost))
+            .map(|(i, _)| i)
+    };
+    let (Some(fb), Some(ol)) = (best(Contender::Feedback), best(Contender::OpenLoop)) else {
+        return Err(Error::Solver("the comparison has no feedback or no open-loop row".into()));
+    };
+    out.policies = [Some(fb), Some(ol), time_varying.as_ref().map(|t| t.0)]
+        .into_iter()
+        .flatten()
+        .collect();
+    if settings.trials > 0 {
+        // A problem with the one start, so policy index 0 is that start's.
+        let mut one = s.clone();
+        one.starts = vec![s.starts[start].clone()];
+        let gain = ColMat {
+            rows: s.nu(),
+            cols: s.ny(),
+            data: out.rows[fb].result.clone(),
+        };
+        let inputs = vec![out.rows[ol].result.clone()];
+        let tv: Vec<TimeVaryingFeedback> = time_varying.iter().map(|t| t.1.clone()).collect();
+        let costs = |ms: &[Metrics]| mean_p95(&ms.iter().map(|m| m.cost).collect::<Vec<_>>());
+        let nominal: Vec<(f64, f64)> = out.policies.iter().map(|&i| (out.rows[i].cost, out.rows[i].cost)).collect();
+        out.robustness.push(RobustnessLine {
+            perturbation: None,
+            label: "none (nominal)".into(),
+            cost: nominal,
+        });
+        for p in PERTURBATIONS {
+            let t = study(&one, &gain, &inputs, &tv, &[0], p, settings.trials, settings.seed)?;
+            let mut cost = vec![costs(&t.feedback), costs(&t.open_loop)];
+            if !tv.is_empty() {
+                cost.push(costs(&t.time_varying));
+            }
+            out.robustness.push(RobustnessLine {
+                perturbation: Some(p),
+                label: p.label_on(s),
+                cost,
+            });
+        }
+    }
+    out.time_varying = time_varying.map(|t| t.1);
+    Ok(out)
+}
+
+fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(CompareRow, Option<TimeVaryingFeedback>)> {
+    let t0 = std::time::Instant::now();
+    match task {
+        Task::Feedback(method, init) => {
+            let k0: ColMat = match init {
+                "zero" => ColMat::zeros(s.nu(), s.ny()),
+                "lqr" => lqr_gain(s)?,
+                _ => fitted_gain(s, Some(start))?,
+            };
+            let warm = t0.elapsed().as_secs_f64();
+            let d = design(s, method, Starts::One(start), Some(&k0), st, &mut |_| {})?;
+            let fb = s.dense_feedback(Some(start))?;
+            let first = d.outcome.log.first().map(|r| r.gradient_norm);
+            let certificate = certify(s, &fb, &d.gain, first, CERTIFICATE_TOLERANCE).ok();
+            Ok((
+                CompareRow {
+                    kind: Contender::Feedback,
+                    method: method.to_string(),
+                    init,
+                    cost: d.breakdown.total,
+                    iterations: d.outcome.iterations,
+                    evaluations: d.outcome.cost_evaluations,
+                    seconds: warm + d.outcome.seconds,
+                    termination: d.outcome.termination.to_string(),
+                    note: format!(
+                        "J(K0) = {:.4}; |g| = {:.2e}; max Re eig(A-BK) = {:.3e} (excited states)",
+                        d.outcome.log.first().map_or(f64::NAN, |r| r.cost),
+                        d.outcome.gradient_norm,
+                        d.closed_loop.abscissa_excited
+                    ),
+                    result: d.gain.data.clone(),
+                    certificate,
+                },
+                None,
+            ))
+        }
+        Task::Transcription(init) | Task::Shooting(init) | Task::Ddp(init) => {
+            let ol = s.open_loop(start)?;
+            let t = Transcription::new(s, start)?;
+            let u0 = if init == "zero" {
+                vec![0.0; crate::objective::Objective::dim(&ol)]
+            } else {
+                t.gauss_newton_relaxation(&ol)?
+            };
+            let warm = t0.elapsed().as_secs_f64();
+            let r = match task {
+                Task::Transcription(_) => transcription(&t, &ol, u0, &TranscriptionSettings::default())?,
+                Task::Ddp(_) => ddp(&ol, u0, &DdpSettings::default())?,
+                _ => shooting(&ol, u0, SHOOTING_METHOD, &shooting_settings()?)?,
+            };
+            Ok((
+                CompareRow {
+                    kind: Contender::OpenLoop,
+                    method: r.method.name().into(),
+                    init,
+                    cost: r.cost,
+                    iterations: r.iterations,
+                    evaluations: r.evaluations,
+                    seconds: warm + r.seconds,
+                    termination: r.termination.clone(),
+                    note: match task {
+                        Task::Transcription(_) => format!("max dynamics violation {:.1e}", r.max_dynamics_violation),
+                        Task::Ddp(_) => "also returns time-varying feedback gains (openloop --method ddp writes them)".into(),
+                        _ => String::new(),
+                    },
+                    result: r.inputs.data.clone(),
+                    certificate: None,
+                },
+                r.policy,
+            ))
+        }
+    }
+}

@@ -1,0 +1,236 @@
+//! The paper's numerical section as typed studies: the Table I sweep (IV-A), the
+//! Figure 1 design and its simulations (IV-B), the convergence of the four first-order
+//! methods, and the discretisation order of J_h. The report renders them.
+
+use crate::error::Result;
+use crate::linalg::ColMat;
+use crate::objective::Objective;
+use crate::problem::{Problem, TeamPart};
+use crate::robustness::{metrics, run_policy, Metrics, Policy};
+use crate::solvers::{minimize, Method, Outcome, Settings, StopRule};
+use crate::synthesis::{design, settings_of, sweep, Design, RunRecord, Starts, SweepPlan, SweepSummary};
+use std::time::Instant;
+
+/// One Table I sweep: one design per start and method from K = 0.
+#[derive(Clone, Debug)]
+pub struct SweepStudy {
+    pub settings: Settings,
+    pub methods: Vec<Method>,
+    pub rows: Vec<RunRecord>,
+    /// Wall time of the sweep.
+    pub seconds: f64,
+    pub jobs: usize,
+}
+
+impl SweepStudy {
+    /// The per-method figures, BFGS against BB when both ran.
+    pub fn summaries(&self) -> Vec<SweepSummary> {
+        let reference = self.methods.contains(&Method::Bb).then_some(Method::Bb);
+        SweepSummary::of(&self.rows, &self.methods, reference)
+    }
+
+    /// One method's figures.
+    pub fn summary(&self, m: Method) -> Option<SweepSummary> {
+        self.summaries().into_iter().find(|s| s.method == m)
+    }
+}
+
+/// The Table I methods.
+pub const TABLE1_METHODS: [Method; 2] = [Method::Bb, Method::Bfgs];
+
+/// Designs every start of `t1` by `methods` under `settings` on `jobs` threads.
+pub fn table1(t1: &Problem, methods: &[Method], settings: &Settings, jobs: usize) -> Result<SweepStudy> {
+    let t0 = Instant::now();
+    let rows = sweep(t1, methods, settings, jobs, &SweepPlan::default(), &|_, _| {})?;
+    Ok(SweepStudy {
+        settings: settings.clone(),
+        methods: methods.to_vec(),
+        rows,
+        seconds: t0.elapsed().as_secs_f64(),
+        jobs,
+    })
+}
+
+/// One simulation of the Figure 1 gain.
+#[derive(Clone, Debug)]
+pub struct FigureRun {
+    /// The start's triangle centroid.
+    pub centroid: Vec<f64>,
+    /// One of the first three simulation starts (the paper's "inside the design area").
+    pub inside: bool,
+    pub metrics: Metrics,
+    /// Per robot, its planar path `(x, y)` per step.
+    pub paths: Vec<Vec<(f64, f64)>>,
+    /// Largest edge-length error per step.
+    pub edge_error: Vec<f64>,
+}
+
+/// IV-B: one gain designed over the four design starts, simulated from the simulation
+/// starts.
+#[derive(Clone, Debug)]
+pub struct Figure1 {
+    pub design: Design,
+    /// The design starts the gain was designed over.
+    pub design_starts: usize,
+    pub runs: Vec<FigureRun>,
+    /// The goal triangle's planar vertices and the formation's edges.
+    pub goal: Vec<(f64, f64)>,
+    pub edges: Vec<(usize, usize)>,
+    pub step: f64,
+    pub seconds: f64,
+}
+
+impl Figure1 {
+    /// The largest edge-length error over the starts inside the design area, and over
+    /// those outside (the paper's claim: the outside start stretches the formation most).
+    pub fn largest_edge_errors(&self) -> (f64, f64) {
+        let edge = |inside: bool| {
+            self.runs
+                .iter()
+                .filter(|r| r.inside == inside)
+                .map(|r| r.metrics.edge_error)
+                .fold(0.0, f64::max)
+        };
+        (edge(true), edge(false))
+    }
+}
+
+/// The paper's three starts inside the design area come first among the simulation starts.
+pub const INSIDE_STARTS: usize = 3;
+
+/// Designs the Figure 1 gain by BFGS over all design starts under the problem's rule and
+/// simulates it from every held-out start.
+pub fn figure1(fig1: &Problem) -> Result<Figure1> {
+    let t0 = Instant::now();
+    let d = design(fig1, Method::Bfgs, Starts::All, None, &settings_of(fig1)?, &mut |_| {})?;
+    let rollout = fig1.rollout()?;
+    let team = fig1.team_part("Figure 1")?;
+    let layout = team.team.layout();
+    let runs = team
+        .holdout
+        .iter()
+        .zip(&fig1.holdout)
+        .enumerate()
+        .map(|(i, (st, x0))| {
+            let t = run_policy(&rollout, x0, Policy::Feedback(&d.gain), 0, None);
+            let paths = (0..layout.robots)
+                .map(|r| {
+                    (0..t.states.cols)
+                        .map(|k| (t.states.get(layout.position(r), k), t.states.get(layout.position(r) + 1, k)))
+                        .collect()
+                })
+                .collect();
+            FigureRun {
+                centroid: st.centroid(),
+                inside: i < INSIDE_STARTS,
+                metrics: metrics(fig1, &rollout, &t),
+                paths,
+                edge_error: edge_error_over_time(team, &t.states),
+            }
+        })
+        .collect();
+    Ok(Figure1 {
+        design: d,
+        design_starts: fig1.starts.len(),
+        runs,
+        goal: team.formation.goal.iter().map(|p| (p[0], p[1])).collect(),
+        edges: team.formation.edges.clone(),
+        step: fig1.step,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// `max over edges of | |xi_i - xi_j| - d_ij |` at every step.
+pub fn edge_error_over_time(s: &TeamPart, states: &ColMat) -> Vec<f64> {
+    let layout = s.team.layout();
+    let n = s.team.dim;
+    let lengths: Vec<f64> = s.formation.goal_lengths_squared().iter().map(|v| v.sqrt()).collect();
+    (0..states.cols)
+        .map(|k| {
+            s.formation
+                .edges
+                .iter()
+                .zip(&lengths)
+                .map(|(&(i, j), d)| {
+                    let dist = (0..n)
+                        .map(|c| (states.get(layout.position(i) + c, k) - states.get(layout.position(j) + c, k)).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    (dist - d).abs()
+                })
+                .fold(0.0, f64::max)
+        })
+        .collect()
+}
+
+/// Every first-order method from K = 0 on one start of one problem.
+#[derive(Clone, Debug)]
+pub struct Convergence {
+    pub problem: String,
+    pub start: usize,
+    pub settings: Settings,
+    /// In [`Method::ALL`] order.
+    pub runs: Vec<(Method, Outcome)>,
+}
+
+impl Convergence {
+    /// The lowest cost any method reached at any iteration.
+    pub fn best(&self) -> f64 {
+        self.runs
+            .iter()
+            .flat_map(|(_, r)| r.log.iter().map(|l| l.cost))
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// Runs [`Method::ALL`] from K = 0 on start `start` of `s` to |ΔJ|/|J| < 1e-9 or
+/// `max_iter` iterations, in parallel.
+pub fn convergence(s: &Problem, start: usize, max_iter: u64) -> Result<Convergence> {
+    use rayon::prelude::*;
+    let obj = s.feedback(Some(start))?;
+    let st = Settings::new(StopRule::Rel, 1e-9)?.with_max_iter(max_iter)?;
+    let runs: Vec<Outcome> = Method::ALL
+        .par_iter()
+        .map(|&m| minimize(&obj, m, vec![0.0; obj.dim()], &st, &mut |_| {}))
+        .collect::<Result<_>>()?;
+    Ok(Convergence {
+        problem: s.name.clone(),
+        start,
+        settings: st,
+        runs: Method::ALL.iter().copied().zip(runs).collect(),
+    })
+}
+
+/// J_h of one fixed gain as h shrinks.
+#[derive(Clone, Debug)]
+pub struct Discretisation {
+    /// `(h, J_h)`, h halving.
+    pub points: Vec<(f64, f64)>,
+}
+
+impl Discretisation {
+    /// `J_h(i) - J_h(i+1)`.
+    pub fn difference(&self, i: usize) -> Option<f64> {
+        self.points.get(i + 1).map(|n| self.points[i].1 - n.1)
+    }
+
+    /// The observed order `log2 |d_i / d_{i+1}|` of successive differences.
+    pub fn order(&self, i: usize) -> Option<f64> {
+        match (self.difference(i), self.difference(i + 1)) {
+            (Some(a), Some(b)) if b != 0.0 => Some((a / b).abs().log2()),
+            _ => None,
+        }
+    }
+}
+
+/// The grid steps of the discretisation study.
+pub const DISCRETISATION_STEPS: [f64; 4] = [0.04, 0.02, 0.01, 0.005];
+
+/// J_h of `gain` on `s` (all design starts) for each of [`DISCRETISATION_STEPS`].
+pub fn discretisation(s: &Problem, gain: &ColMat) -> Result<Discretisation> {
+    let points = DISCRETISATION_STEPS
+        .iter()
+        .map(|&h| Ok((h, s.clone().with_step(h)?.feedback(None)?.breakdown(gain).total)))
+        .collect::<Result<_>>()?;
+    Ok(Discretisation { points })
+}

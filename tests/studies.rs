@@ -1,0 +1,275 @@
+//! One test per typed study: each checks the study's result (not its Markdown) against
+//! numbers recomputed here, by another path where one exists.
+
+use trajbench::baseline::{ddp, DdpSettings};
+use trajbench::linalg::ColMat;
+use trajbench::model::Variant;
+use trajbench::objective::Objective;
+use trajbench::problem::baselines::Baselines;
+use trajbench::problem::Problem;
+use trajbench::robustness::{study, Perturbation};
+use trajbench::solvers::{Method, StopRule};
+use trajbench::studies::beyond::{decentralised, log_slope, mean_cost, ring_design_problem, robustness, scaling, scaling_problem, SEED};
+use trajbench::studies::comparison::{compare, CompareSettings, Contender, PERTURBATIONS};
+use trajbench::studies::paper::{convergence, discretisation, figure1, table1, DISCRETISATION_STEPS, INSIDE_STARTS, TABLE1_METHODS};
+use trajbench::studies::variants;
+use trajbench::synthesis::{design, settings_of, Starts};
+
+fn load(name: &str) -> Problem {
+    Problem::load(format!("{}/problems/{name}", env!("CARGO_MANIFEST_DIR"))).unwrap()
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1e-300)
+}
+
+fn gain(s: &Problem, data: &[f64]) -> ColMat {
+    ColMat {
+        rows: s.nu(),
+        cols: s.ny(),
+        data: data.to_vec(),
+    }
+}
+
+/// The comparison on an output-feedback LTI problem: every row's J recomputed from its
+/// gain or inputs, the time-varying policy's J equal to DDP's, the certificates of the
+/// rows' gains, and the robustness lines equal to a direct robustness study.
+#[test]
+fn comparison_rows_and_robustness_lines_recompute() {
+    let s = load("two-masses.toml");
+    let start = 1;
+    let c = compare(&s, start, &CompareSettings::new(200, 12).unwrap()).unwrap();
+    let count = |k| c.rows.iter().filter(|r| r.kind == k).count();
+    assert_eq!(
+        (
+            count(Contender::Feedback),
+            count(Contender::OpenLoop),
+            count(Contender::TimeVarying)
+        ),
+        (6, 6, 1)
+    );
+    let fb = s.feedback(Some(start)).unwrap();
+    let ol = s.open_loop(start).unwrap();
+    for r in &c.rows {
+        match r.kind {
+            Contender::Feedback => {
+                let j = fb.breakdown(&gain(&s, &r.result)).total;
+                assert!(rel(r.cost, j) < 1e-12, "{} {}: {} vs {j}", r.method, r.init, r.cost);
+                let cert = r.certificate.as_ref().expect("feedback rows are certified");
+                assert!(rel(cert.cost, j) < 1e-12);
+            }
+            _ => {
+                // The nominal inputs, absolute, `nu x (steps+1)`; the objective is in
+                // deviations from u_e (zero here).
+                let j = ol.cost(&r.result);
+                assert!(rel(r.cost, j) < 1e-10, "{} {} {}: {} vs {j}", r.kind, r.method, r.init, r.cost);
+            }
+        }
+    }
+    let tv = c.best(Contender::TimeVarying).unwrap();
+    let own = c.row(Contender::OpenLoop, "ddp", "zero").unwrap();
+    assert!(rel(tv.cost, own.cost) < 1e-10, "{} vs {}", tv.cost, own.cost);
+    let (best_fb, best_ol) = (c.best(Contender::Feedback).unwrap(), c.best(Contender::OpenLoop).unwrap());
+    assert!(best_ol.cost <= best_fb.cost * (1.0 + 1e-9));
+    assert_eq!(c.policies.len(), 3);
+    assert!(std::ptr::eq(&c.rows[c.policies[0]], best_fb) && std::ptr::eq(&c.rows[c.policies[1]], best_ol));
+    // Robustness: nominal line, then one per perturbation; the feedback and open-loop
+    // means equal a robustness study on a one-start copy with the same seed.
+    assert_eq!(c.robustness.len(), 1 + PERTURBATIONS.len());
+    let mut one = s.clone();
+    one.starts = vec![s.starts[start].clone()];
+    for (line, p) in c.robustness[1..].iter().zip(PERTURBATIONS) {
+        let t = study(
+            &one,
+            &gain(&s, &best_fb.result),
+            std::slice::from_ref(&best_ol.result),
+            &[],
+            &[0],
+            p,
+            12,
+            c.settings.seed(),
+        )
+        .unwrap();
+        assert_eq!(line.cost[0].0, mean_cost(&t.feedback));
+        assert_eq!(line.cost[1].0, mean_cost(&t.open_loop));
+        assert!(line.cost.iter().all(|(m, p95)| m.is_finite() && p95.is_finite()));
+    }
+    assert_eq!(c.robustness[0].cost[2].0, tv.cost);
+}
+
+/// Table I's study (two starts): each row is the design of its start and method.
+#[test]
+fn table1_rows_are_their_designs() {
+    let mut t1 = load("paper-table1.toml");
+    t1.starts.truncate(2);
+    let st = settings_of(&t1).unwrap();
+    let sweep = table1(&t1, &TABLE1_METHODS, &st, 2).unwrap();
+    assert_eq!(sweep.rows.len(), 4);
+    for r in &sweep.rows {
+        let d = design(&t1, r.method, Starts::One(r.start), None, &st, &mut |_| {}).unwrap();
+        assert_eq!(r.cost, Some(d.breakdown.total), "start {} {}", r.start, r.method);
+        assert_eq!(r.iterations, d.outcome.iterations);
+    }
+    let bfgs = sweep.summary(Method::Bfgs).unwrap();
+    let costs: Vec<f64> = sweep
+        .rows
+        .iter()
+        .filter(|r| r.method == Method::Bfgs)
+        .map(|r| r.cost.unwrap())
+        .collect();
+    assert!(rel(bfgs.mean_cost, costs.iter().sum::<f64>() / 2.0) < 1e-15);
+}
+
+/// Figure 1: the design's J on all design starts, the runs' edge errors and the
+/// discretisation study's J_h recomputed on each grid.
+#[test]
+fn figure1_and_discretisation_recompute() {
+    let fig1 = load("paper-fig1.toml");
+    let f = figure1(&fig1).unwrap();
+    let j = fig1.feedback(None).unwrap().breakdown(&f.design.gain).total;
+    assert!(rel(f.design.breakdown.total, j) < 1e-12);
+    assert_eq!(f.runs.len(), fig1.holdout.len());
+    assert_eq!(f.runs.iter().filter(|r| r.inside).count(), INSIDE_STARTS);
+    for r in &f.runs {
+        assert_eq!(r.edge_error.len(), fig1.steps() + 1);
+        let max = r.edge_error.iter().copied().fold(0.0, f64::max);
+        assert!(rel(max, r.metrics.edge_error) < 1e-12, "{max} vs {}", r.metrics.edge_error);
+    }
+    let (inside, outside) = f.largest_edge_errors();
+    assert!(outside > inside, "the paper's claim: {outside} outside, {inside} inside");
+    let d = discretisation(&fig1, &f.design.gain).unwrap();
+    for (&h, (h2, jh)) in DISCRETISATION_STEPS.iter().zip(&d.points) {
+        assert_eq!(h, *h2);
+        let again = fig1
+            .clone()
+            .with_step(h)
+            .unwrap()
+            .feedback(None)
+            .unwrap()
+            .breakdown(&f.design.gain)
+            .total;
+        assert_eq!(*jh, again);
+    }
+    let d0 = d.points[0].1 - d.points[1].1;
+    let d1 = d.points[1].1 - d.points[2].1;
+    assert!((d.order(0).unwrap() - (d0 / d1).abs().log2()).abs() < 1e-12);
+    // Zero-order hold: first order.
+    assert!((d.order(0).unwrap() - 1.0).abs() < 0.2, "{:?}", d.order(0));
+}
+
+/// Convergence: every method's final J is the objective at its returned gain.
+#[test]
+fn convergence_runs_recompute() {
+    let t1 = load("paper-table1.toml");
+    let c = convergence(&t1, 0, 25).unwrap();
+    assert_eq!(c.runs.len(), Method::ALL.len());
+    let obj = t1.feedback(Some(0)).unwrap();
+    for (m, r) in &c.runs {
+        assert!(rel(obj.cost(&r.params), r.cost) < 1e-12, "{m}");
+        assert!(c.best() <= r.cost);
+    }
+    assert_eq!(c.settings.rule, StopRule::Rel);
+}
+
+/// Scaling and decentralised studies: sizes, free entries and design costs recomputed.
+#[test]
+fn scaling_and_decentralised_recompute() {
+    let s = scaling(&[3, 4], 1, 5).unwrap();
+    assert_eq!(s.rows.len(), 4);
+    for r in &s.rows {
+        let p = scaling_problem(r.robots, r.dim).unwrap();
+        let fb = p.feedback(Some(0)).unwrap();
+        assert_eq!((r.states, r.inputs, r.free), (p.nx(), p.nu(), fb.dim()));
+        assert!(rel(fb.cost(&r.design.params), r.design_cost) < 1e-12);
+        assert!(r.evaluation_ms > 0.0 && r.dense_ms > 0.0);
+    }
+    let rows: Vec<_> = s.rows.iter().filter(|r| r.dim == 2).collect();
+    let pts: Vec<(f64, f64)> = rows.iter().map(|r| (r.states as f64, r.evaluation_ms)).collect();
+    assert_eq!(s.exponents(2).0, log_slope(&pts));
+    let d = decentralised(&[4], 20).unwrap();
+    assert_eq!(d.rows.len(), 2);
+    for r in &d.rows {
+        let p = ring_design_problem(r.robots, r.graph).unwrap();
+        let j = p.feedback(None).unwrap().breakdown(&r.design.gain).total;
+        assert!(rel(j, r.design.breakdown.total) < 1e-12);
+    }
+    let free = |graph: bool| d.rows.iter().find(|r| r.graph == graph).unwrap().design.outcome.params.len();
+    assert!(free(true) < free(false));
+}
+
+/// Robustness: the time-varying policy on the nominal plant reproduces DDP's cost to
+/// 1e-10 on every start, and the per-design means equal direct studies.
+#[test]
+fn robustness_study_recomputes() {
+    let s = load("two-masses.toml");
+    let c = compare(&s, 0, &CompareSettings::new(100, 0).unwrap()).unwrap();
+    let fig_gain = gain(&s, &c.best(Contender::Feedback).unwrap().result);
+    let r = robustness(&s, &c, &s, &fig_gain, 10).unwrap();
+    assert_eq!(r.cases.len(), 2);
+    for case in &r.cases {
+        assert_eq!(case.nominal.time_varying.len(), s.starts.len());
+        for (i, m) in case.nominal.time_varying.iter().enumerate() {
+            let ol = s.open_loop(i).unwrap();
+            let own = ddp(&ol, vec![0.0; ol.dim()], &DdpSettings::default()).unwrap().cost;
+            assert!(rel(m.cost, own) < 1e-10, "start {i}: {} vs {own}", m.cost);
+        }
+        for (p, t) in &case.perturbed {
+            assert_eq!((t.feedback.len(), t.open_loop.len(), t.time_varying.len()), (10, 10, 10), "{p:?}");
+        }
+    }
+    let bfgs = c.row(Contender::Feedback, "bfgs", "zero").unwrap();
+    let k = gain(&s, &bfgs.result);
+    let first = &r.designs[0];
+    assert_eq!(first.label, "bfgs from zero");
+    let inputs = trajbench::studies::beyond::open_loop_optima(&s).unwrap();
+    for (mean, p) in first.means.iter().zip(PERTURBATIONS) {
+        let t = study(&s, &k, &inputs, &[], &[0], p, 10, SEED).unwrap();
+        assert_eq!(*mean, mean_cost(&t.feedback), "{p:?}");
+    }
+    assert!(matches!(PERTURBATIONS[0], Perturbation::Disturbance { .. }));
+}
+
+/// The variant study: the derived IV-C open-loop optimum recomputed by DDP, the paper
+/// variant's figures equal to the main studies', and the nearest candidate recomputed.
+#[test]
+fn variant_study_recomputes() {
+    let mut t1 = load("paper-table1.toml");
+    t1.starts.truncate(2);
+    let (fig1, ivc) = (load("paper-fig1.toml"), load("paper-openloop.toml"));
+    let derived = variants::figures(&t1, &fig1, &ivc, Variant::Derived, 2, 40).unwrap();
+    let dv = ivc.clone().with_variant(Variant::Derived).unwrap();
+    let ol = dv.open_loop(0).unwrap();
+    let by_ddp = ddp(&ol, vec![0.0; ol.dim()], &DdpSettings::default()).unwrap().cost;
+    assert!(rel(derived.ivc_open_loop, by_ddp) < 1e-8, "{} vs {by_ddp}", derived.ivc_open_loop);
+    assert!((derived.ivc_open_loop - 7.9326).abs() < 5e-4, "{}", derived.ivc_open_loop);
+    let sweep = table1(&t1, &TABLE1_METHODS, &settings_of(&t1).unwrap(), 2).unwrap();
+    let fig = figure1(&fig1).unwrap();
+    let c = compare(&ivc, 0, &CompareSettings::new(40, 0).unwrap()).unwrap();
+    let paper = variants::from_studies(&sweep, &fig, &ivc, &c, 40).unwrap();
+    assert_eq!(paper.variant, Variant::Paper);
+    assert_eq!(paper.table1[1].mean_cost, sweep.summary(Method::Bfgs).unwrap().mean_cost);
+    assert_eq!(paper.figure1_cost, fig.design.breakdown.total);
+    assert_eq!(
+        paper.ivc_open_loop,
+        c.row(Contender::OpenLoop, "transcription", "zero").unwrap().cost
+    );
+    assert_eq!(
+        paper.ivc_feedback.last().unwrap().cost,
+        c.row(Contender::Feedback, "bfgs", "zero").unwrap().cost
+    );
+    let v = variants::study(vec![paper, derived], &Baselines::paper().unwrap());
+    for row in &v.rows {
+        assert_eq!(
+            row.candidates.len(),
+            if row.figure.starts_with("IV-C: BFGS") { 6 } else { 2 },
+            "{}",
+            row.figure
+        );
+        if let Some(p) = row.paper {
+            let best = row.candidates.iter().map(|c| (c.value - p).abs()).fold(f64::INFINITY, f64::min);
+            assert_eq!((row.nearest().unwrap().value - p).abs(), best, "{}", row.figure);
+        }
+    }
+    let open = v.rows.iter().find(|r| r.figure == "IV-C: open-loop J").unwrap();
+    assert_eq!(open.nearest().unwrap().variant, Variant::Derived);
+}
