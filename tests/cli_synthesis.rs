@@ -242,16 +242,17 @@ fn sweeps_are_deterministic_and_ordered() {
     assert_eq!(order, expected);
 }
 
-/// runs.csv without its wall-time column.
+/// runs.csv without its wall-time column (and the row checksum, which covers it).
 fn strip_seconds(path: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(path).unwrap();
     let head: Vec<&str> = text.lines().next().unwrap().split(',').collect();
     let t = head.iter().position(|h| *h == "seconds").unwrap();
+    let c = head.iter().position(|h| *h == "checksum").unwrap();
     text.lines()
         .map(|l| {
             l.split(',')
                 .enumerate()
-                .filter(|(i, _)| *i != t)
+                .filter(|(i, _)| *i != t && *i != c)
                 .map(|(_, v)| v)
                 .collect::<Vec<_>>()
                 .join(",")
@@ -435,7 +436,83 @@ fn options_that_do_nothing_for_a_command_are_refused() {
         &["openloop", &p, "--format", "csv", "--out", &out],
         &["--format", "table or json", "inputs.csv"],
     );
+    expect_error(
+        &["synthesize", &p, "--method", "bfgs", "--line-search", "hager-zhang", "--out", &out],
+        &["--line-search", "sd and lbfgs", "its own More-Thuente"],
+    );
+    expect_error(
+        &["synthesize", &p, "--method", "bb", "--memory", "5", "--out", &out],
+        &["--memory", "L-BFGS memory", "bb has none"],
+    );
     assert!(!dir.join("o").exists());
+}
+
+/// argmin's Hager-Zhang path (bracketed by ours) finishes Table I start 0 for sd and
+/// lbfgs and improves on K = 0; `sd` on Figure 1 start 3 hands back no worse a J than
+/// it started from.
+#[test]
+fn hager_zhang_finishes_and_sd_never_returns_worse_than_its_start() {
+    let dir = scratch("hz");
+    for m in ["sd", "lbfgs"] {
+        let out = dir.join(m).display().to_string();
+        let (code, stdout, err) = run(&[
+            "synthesize",
+            &problem("paper-table1.toml"),
+            "--method",
+            m,
+            "--line-search",
+            "hager-zhang",
+            "--start",
+            "0",
+            "--out",
+            &out,
+            "--format",
+            "json",
+        ]);
+        assert_eq!(code, 0, "{m}: {err}");
+        let s = json(&stdout);
+        let log = std::fs::read_to_string(dir.join(m).join("log.csv")).unwrap();
+        let j0: f64 = log.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
+        let j = s["J"].as_f64().unwrap();
+        assert!(j < 0.05 * j0, "{m}: J {j} from {j0}");
+        assert_ne!(s["termination"], "line_search_failed", "{m}: {s}");
+    }
+    let out = dir.join("sd3").display().to_string();
+    let (code, stdout, err) = run(&[
+        "synthesize",
+        &problem("paper-fig1.toml"),
+        "--method",
+        "sd",
+        "--start",
+        "3",
+        "--out",
+        &out,
+        "--format",
+        "json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let log = std::fs::read_to_string(dir.join("sd3").join("log.csv")).unwrap();
+    let j0: f64 = log.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
+    assert!(json(&stdout)["J"].as_f64().unwrap() <= j0);
+}
+
+/// A cost that overflows f64 is reported as such, never as a diverging closed loop.
+#[test]
+fn an_overflowing_cost_is_not_called_divergence() {
+    let dir = scratch("overflow");
+    let text = std::fs::read_to_string(problem("paper-table1.toml")).unwrap();
+    let p = dir.join("huge.toml");
+    std::fs::write(&p, text.replacen("state = 1.0", "state = 1e308", 1)).unwrap();
+    let p = p.display().to_string();
+    let (code, stdout, err) = run(&["eval", &p, "--start", "0", "--format", "json"]);
+    assert_eq!(code, 0, "{err}");
+    let e = json(&stdout);
+    assert_eq!((e["diverged"].as_bool(), e["overflow"].as_bool()), (Some(false), Some(true)), "{e}");
+    let out = dir.join("o").display().to_string();
+    expect_error(
+        &["synthesize", &p, "--start", "0", "--out", &out],
+        &["cost overflows", "does not diverge"],
+    );
 }
 
 #[test]
@@ -512,4 +589,185 @@ fn the_papers_figures_are_found_from_any_folder() {
     assert!(!err.contains("warning"), "{err}");
     let md = std::fs::read_to_string(dir.join("o/summary.md")).unwrap();
     assert!(md.contains("82.09"), "the paper's Table I bb mean cost beside ours: {md}");
+}
+
+/// The fault-injection sweep: 20 designs of about 0.15 s each.
+const SLOW: [&str; 10] = [
+    "--methods",
+    "bfgs,bb",
+    "--rule",
+    "rel",
+    "--tol",
+    "1e-12",
+    "--max-iter",
+    "600",
+    "--jobs",
+    "1",
+];
+
+/// Every row of `dir/runs.csv` is reproduced by `eval` of its gain file.
+fn gains_reproduce_rows(p: &str, dir: &Path) {
+    let text = std::fs::read_to_string(dir.join("runs.csv")).unwrap();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (start, method, j) = (f[0], f[3], f[4].parse::<f64>().unwrap());
+        let gain = dir
+            .join("gains")
+            .join(format!("start{:02}-{method}.csv", start.parse::<usize>().unwrap()));
+        let (code, stdout, err) = run(&[
+            "eval",
+            p,
+            "--gain",
+            &gain.display().to_string(),
+            "--start",
+            start,
+            "--format",
+            "json",
+        ]);
+        assert_eq!(code, 0, "{err}");
+        let again = json(&stdout)["J"].as_f64().unwrap();
+        assert!(
+            ((again - j) / j).abs() <= 1e-12,
+            "start {start} {method}: row J {j}, gain file J {again}"
+        );
+    }
+}
+
+#[test]
+fn seeded_kills_then_resume_give_the_clean_sweep() {
+    let dir = scratch("kills");
+    let p = ten_starts(&dir);
+    let clean = dir.join("clean");
+    let (code, _, err) = run(&[&["sweep", &p, "--out", &clean.display().to_string()][..], &SLOW[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    let out = dir.join("killed");
+    let out_s = out.display().to_string();
+    // Kill moments from a fixed linear congruential stream: the same test every run,
+    // moments spread over the sweep (rows finish every ~0.15 s).
+    let mut state: u64 = 20261217;
+    let mut kills = 0;
+    for round in 0..5 {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let delay = 60 + (state >> 33) % 900;
+        let mut args = vec!["sweep", &p, "--out", &out_s];
+        if round > 0 {
+            args.push("--resume");
+        }
+        let mut child = bin()
+            .args([&args[..], &SLOW[..]].concat())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay));
+        if child.try_wait().unwrap().is_none() {
+            child.kill().unwrap(); // SIGKILL: no chance to clean up
+            kills += 1;
+        }
+        child.wait().unwrap();
+    }
+    assert!(kills >= 3, "most rounds were killed mid-sweep ({kills})");
+    let (code, _, err) = run(&[&["sweep", &p, "--out", &out_s, "--resume"][..], &SLOW[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(strip_seconds(&out.join("runs.csv")), strip_seconds(&clean.join("runs.csv")));
+    gains_reproduce_rows(&p, &out);
+}
+
+#[test]
+fn resume_of_another_sweep_is_refused_and_a_corrupted_row_is_rerun() {
+    let dir = scratch("identity");
+    let p = ten_starts(&dir);
+    let out = dir.join("a");
+    let out_s = out.display().to_string();
+    let common = ["--methods", "bfgs", "--max-iter", "60", "--jobs", "1"];
+    let (code, _, err) = run(&[&["sweep", &p, "--out", &out_s][..], &common[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    let clean = strip_seconds(&out.join("runs.csv"));
+    // Another problem, other settings, other methods, another shard: refused, nothing written.
+    let fig1 = problem("paper-fig1.toml");
+    let resume = |extra: &[&str]| -> Vec<String> {
+        [&["sweep", &p, "--out", &out_s, "--resume"][..], extra]
+            .concat()
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let as_str = |v: &[String]| -> Vec<String> { v.to_vec() };
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            as_str(
+                &[&["sweep", &fig1, "--out", &out_s, "--resume"][..], &common[..]]
+                    .concat()
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect::<Vec<_>>(),
+            ),
+            "sweep.json: problem: --resume continues the same sweep",
+        ),
+        (
+            resume(&["--methods", "bfgs", "--max-iter", "60", "--jobs", "1", "--tol", "1e-2"]),
+            "sweep.json: settings:",
+        ),
+        (
+            resume(&["--methods", "bb", "--max-iter", "60", "--jobs", "1"]),
+            "sweep.json: methods:",
+        ),
+        (
+            resume(&["--methods", "bfgs", "--max-iter", "60", "--jobs", "1", "--shard", "0/2"]),
+            "sweep.json: shard:",
+        ),
+    ];
+    for (args, needle) in cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (code, _, err) = run(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(err.contains(needle) && err.lines().count() == 1, "{args:?}: {err}");
+        assert_eq!(strip_seconds(&out.join("runs.csv")), clean, "{args:?} changed the folder");
+    }
+    // A plausible hand edit of a kept row's J: detected by its checksum, named, rerun.
+    let runs = out.join("runs.csv");
+    let text = std::fs::read_to_string(&runs).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let mut f: Vec<String> = lines[3].split(',').map(String::from).collect();
+    f[4] = "1.0".into();
+    lines[3] = f.join(",");
+    std::fs::write(&runs, lines.join("\n") + "\n").unwrap();
+    let (code, _, err) = run(&[&["sweep", &p, "--out", &out_s, "--resume"][..], &common[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("line 4: start 2, bfgs: the row does not match its checksum"), "{err}");
+    assert_eq!(strip_seconds(&runs), clean);
+    gains_reproduce_rows(&p, &out);
+}
+
+#[test]
+fn a_second_writer_is_refused_at_once() {
+    let dir = scratch("lock");
+    let p = ten_starts(&dir);
+    let out = dir.join("a");
+    let out_s = out.display().to_string();
+    let mut first = bin()
+        .args([&["sweep", &p, "--out", &out_s][..], &SLOW[..]].concat())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let lock = out.join("sweep.lock");
+    let t0 = std::time::Instant::now();
+    while !std::fs::read_to_string(&lock).is_ok_and(|t| t.contains("pid")) {
+        assert!(t0.elapsed().as_secs() < 60, "no lock after 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let (code, _, err) = run(&[&["sweep", &p, "--out", &out_s][..], &SLOW[..]].concat());
+    let still_running = first.try_wait().unwrap().is_none();
+    first.kill().unwrap();
+    first.wait().unwrap();
+    assert!(still_running, "the first sweep ended before the second was tried");
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("another sweep (pid ") && err.contains("is writing to this folder") && err.lines().count() == 1,
+        "{err}"
+    );
+    // Once the holder is gone (killed: the OS drops its lock), the folder is free again.
+    let (code, _, err) = run(&[&["sweep", &p, "--out", &out_s, "--resume"][..], &SLOW[..]].concat());
+    assert_eq!(code, 0, "{err}");
 }

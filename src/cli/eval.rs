@@ -3,6 +3,7 @@
 use super::{json_num, num, Format};
 use crate::error::{Error, Result};
 use crate::model::Variant;
+use crate::objective::OVERFLOW;
 use crate::objective::{gradient_check, GradientCheck, InfiniteEvaluation};
 use crate::problem::{gain_file, Problem};
 use crate::rollout::Evaluation;
@@ -116,6 +117,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                     obj.insert(n.clone(), json_num(*v));
                 }
                 obj.insert("diverged".into(), b.diverged().into());
+                obj.insert("overflow".into(), b.overflows().into());
                 let starts: Vec<serde_json::Value> = indices.iter().zip(&b.starts).map(|(i, ev)| start_json(*i, ev, names)).collect();
                 obj.insert("starts".into(), starts.into());
                 if let Some(c) = check {
@@ -217,9 +219,11 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                     line("mean".into(), b.total, &b.parts, String::new());
                 }
                 for (i, ev) in indices.iter().zip(&b.starts) {
-                    let note = ev
-                        .diverged_at
-                        .map_or(String::new(), |k| format!("  closed loop diverged at step {k}"));
+                    let note = match ev.diverged_at {
+                        Some(k) => format!("  closed loop diverged at step {k}"),
+                        None if !ev.total.is_finite() => format!("  {OVERFLOW}"),
+                        None => String::new(),
+                    };
                     line(i.to_string(), ev.total, &ev.parts, note);
                 }
                 if let Some(c) = check {

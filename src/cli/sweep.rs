@@ -58,13 +58,162 @@ pub struct MergeArgs {
     pub allow_partial: bool,
 }
 
-/// What a sweep folder was made from (`sweep.json`), so that `merge` can summarise it.
-#[derive(Debug, serde::Serialize, serde::Deserialize, PartialEq)]
+/// What a sweep folder was made from (`sweep.json`, written before the first design):
+/// its identity, which `--resume` checks and `merge` summarises.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
 struct SweepMeta {
     problem: PathBuf,
+    /// The problem's content fingerprint (hex): the identity of what is designed, wherever
+    /// the file lives.
+    #[serde(default)]
+    fingerprint: String,
     methods: Vec<String>,
     stop: StopArgs,
+    /// The settings the designs ran under, and their hash (the key's settings part).
+    #[serde(default)]
+    settings: Option<EffectiveSettings>,
     shard: Option<String>,
+}
+
+/// The stopping settings in effect (the problem file's with the command line's overrides).
+#[derive(Debug, serde::Serialize, serde::Deserialize, PartialEq, Clone)]
+struct EffectiveSettings {
+    rule: String,
+    tolerance: f64,
+    gradient_tolerance: f64,
+    max_iter: u64,
+    hash: String,
+}
+
+impl EffectiveSettings {
+    fn of(st: &Settings) -> Self {
+        EffectiveSettings {
+            rule: format!("{:?}", st.rule).to_lowercase(),
+            tolerance: st.tolerance,
+            gradient_tolerance: st.gradient_tolerance,
+            max_iter: st.max_iter,
+            hash: crate::synthesis::settings_key(st),
+        }
+    }
+}
+
+/// What differs between the sweep a folder holds (`old`) and the one asked for, or
+/// `None` when they are the same sweep.
+fn identity_difference(old: &SweepMeta, new: &SweepMeta) -> Option<(&'static str, String)> {
+    if old.fingerprint != new.fingerprint {
+        return Some((
+            "problem",
+            format!(
+                "the folder holds a sweep of {} (fingerprint {}), this is {} (fingerprint {})",
+                old.problem.display(),
+                if old.fingerprint.is_empty() { "unknown" } else { &old.fingerprint },
+                new.problem.display(),
+                new.fingerprint
+            ),
+        ));
+    }
+    if old.methods != new.methods {
+        return Some((
+            "methods",
+            format!(
+                "the folder's sweep ran {}, this one asks for {}",
+                old.methods.join(","),
+                new.methods.join(",")
+            ),
+        ));
+    }
+    if old.settings != new.settings {
+        let show = |s: &Option<EffectiveSettings>| {
+            s.as_ref().map_or("unknown settings".to_string(), |s| {
+                format!(
+                    "rule {} tolerance {:e}, {}, at most {} iterations",
+                    s.rule,
+                    s.tolerance,
+                    if s.gradient_tolerance > 0.0 {
+                        format!("gradient tolerance {:e}", s.gradient_tolerance)
+                    } else {
+                        "no gradient test".into()
+                    },
+                    s.max_iter
+                )
+            })
+        };
+        return Some((
+            "settings",
+            format!("the folder's sweep used {}, this one {}", show(&old.settings), show(&new.settings)),
+        ));
+    }
+    if old.shard != new.shard {
+        let show = |s: &Option<String>| s.clone().unwrap_or_else(|| "no shard".into());
+        return Some((
+            "shard",
+            format!("the folder holds {}, this one asks for {}", show(&old.shard), show(&new.shard)),
+        ));
+    }
+    None
+}
+
+/// Removes the gain files (`start*.csv`) of `dir`.
+fn clear_gains(dir: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|source| Error::Io { path: dir.into(), source })?;
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with("start") && name.ends_with(".csv") {
+            std::fs::remove_file(e.path()).map_err(|source| Error::Write { path: e.path(), source })?;
+        }
+    }
+    Ok(())
+}
+
+/// An exclusive lock on a sweep folder (`OUT/sweep.lock`, holding the writer's process
+/// id), held for the whole run and released by the OS when the process ends, however.
+struct FolderLock {
+    _file: std::fs::File,
+}
+
+impl FolderLock {
+    fn take(out: &Path) -> Result<Self> {
+        let path = out.join("sweep.lock");
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|source| Error::Write {
+                path: path.clone(),
+                source,
+            })?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                return Err(Error::invalid(
+                    out.display().to_string(),
+                    "--out",
+                    format!(
+                        "another sweep ({}) is writing to this folder; wait for it to end or choose another --out",
+                        if holder.trim().is_empty() {
+                            "process unknown".to_string()
+                        } else {
+                            holder.trim().to_string()
+                        }
+                    ),
+                ));
+            }
+            Err(std::fs::TryLockError::Error(source)) => return Err(Error::Write { path, source }),
+        }
+        let me = format!("pid {}", std::process::id());
+        file.set_len(0)
+            .and_then(|_| file.write_all(me.as_bytes()))
+            .and_then(|_| file.sync_data())
+            .map_err(|source| Error::Write {
+                path: path.clone(),
+                source,
+            })?;
+        Ok(FolderLock { _file: file })
+    }
 }
 
 fn parse_methods(text: &str) -> Result<Vec<Method>> {
@@ -154,6 +303,38 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         path: gains.clone(),
         source,
     })?;
+    let _lock = FolderLock::take(&out)?;
+    if !a.resume {
+        // Starting over: no gain file of an earlier sweep may stay beside the new rows.
+        clear_gains(&gains)?;
+    }
+    let meta = SweepMeta {
+        problem: std::fs::canonicalize(&a.problem).unwrap_or_else(|_| a.problem.clone()),
+        fingerprint: format!("{:016x}", s.fingerprint()),
+        methods: methods.iter().map(|m| m.to_string()).collect(),
+        stop: a.stop.clone(),
+        settings: Some(EffectiveSettings::of(&st)),
+        shard: a.shard.clone(),
+    };
+    let meta_path = out.join("sweep.json");
+    if a.resume && meta_path.exists() {
+        let text = std::fs::read_to_string(&meta_path).map_err(|source| Error::Io {
+            path: meta_path.clone(),
+            source,
+        })?;
+        let old: SweepMeta = serde_json::from_str(&text).map_err(|e| Error::Parse {
+            path: meta_path.clone(),
+            message: e.to_string(),
+        })?;
+        if let Some((field, why)) = identity_difference(&old, &meta) {
+            return Err(Error::invalid(
+                meta_path.display().to_string(),
+                field,
+                format!("--resume continues the same sweep: {why}; choose another --out, or drop --resume to start over"),
+            ));
+        }
+    }
+    gain_file::write_atomic(&meta_path, serde_json::to_string_pretty(&meta)?.as_bytes())?;
     let parts = s.costs().names();
     let runs = out.join("runs.csv");
     let mut kept: Vec<RunRecord> = Vec::new();
@@ -166,15 +347,21 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         for (line, why) in &bad {
             eprintln!("warning: {}: line {line}: {why}; that design will be run again", runs.display());
         }
+        // Rows of another sweep (a folder without an identity, or edited by hand) are not
+        // this sweep's designs: refuse rather than mix them in.
+        let ours: std::collections::HashSet<String> = crate::synthesis::sweep_tasks(&s, &methods, &st).into_iter().map(|t| t.2).collect();
+        if let Some(r) = good.iter().find(|r| !ours.contains(&r.key)) {
+            return Err(Error::invalid(
+                runs.display().to_string(),
+                "key",
+                format!(
+                    "the row for start {} {} belongs to another problem or settings (key {}); choose another --out, or drop --resume to start over",
+                    r.start, r.method, r.key
+                ),
+            ));
+        }
         kept = good.into_iter().filter(RunRecord::finished).collect();
     }
-    let meta = SweepMeta {
-        problem: std::fs::canonicalize(&a.problem).unwrap_or_else(|_| a.problem.clone()),
-        methods: methods.iter().map(|m| m.to_string()).collect(),
-        stop: a.stop.clone(),
-        shard: a.shard.clone(),
-    };
-    gain_file::write_atomic(&out.join("sweep.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
     let writer = RowWriter::open(&runs, &crate::synthesis::RunRecord::header(&parts), &kept, parts.len())?;
     let plan = SweepPlan {
         shard,
@@ -272,8 +459,22 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
     }
     let (_, first) = &metas[0];
     for (d, m) in &metas[1..] {
-        let same = (&m.problem, &m.methods, &m.stop) == (&first.problem, &first.methods, &first.stop);
-        if !same {
+        // Shards differ in their shard only.
+        let as_first = SweepMeta {
+            shard: first.shard.clone(),
+            problem: m.problem.clone(),
+            stop: m.stop.clone(),
+            ..m.clone()
+        };
+        let same_file = (&m.problem, &m.stop) == (&first.problem, &first.stop);
+        if let Some((field, why)) = identity_difference(first, &as_first) {
+            return Err(Error::invalid(
+                d.join("sweep.json").display().to_string(),
+                field,
+                format!("expected the same sweep as {}: {why}", a.dirs[0].display()),
+            ));
+        }
+        if !same_file && first.fingerprint.is_empty() {
             return Err(Error::invalid(
                 d.join("sweep.json").display().to_string(),
                 "problem/methods/settings",

@@ -144,6 +144,28 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     }
     let s = Problem::load(&a.problem)?;
     let method = parse_method(&a.method, "--method")?;
+    // Options a method would ignore are refused rather than silently dropped.
+    if a.line_search.is_some() && !matches!(method, Method::Sd | Method::Lbfgs) {
+        return Err(Error::invalid(
+            "command line",
+            "--line-search",
+            format!(
+                "chooses argmin's line search of sd and lbfgs; {method} runs {}",
+                match method {
+                    Method::Bfgs | Method::LbfgsInPlace => "its own More-Thuente search",
+                    Method::Bb => "a nonmonotone step-size rule, no line search",
+                    _ => "a trust region or a damped step, no line search",
+                }
+            ),
+        ));
+    }
+    if a.memory.is_some() && !matches!(method, Method::Lbfgs | Method::LbfgsInPlace) {
+        return Err(Error::invalid(
+            "command line",
+            "--memory",
+            format!("is the L-BFGS memory (lbfgs, lbfgs-inplace); {method} has none"),
+        ));
+    }
     let st = settings(&s, &a.stop, a.memory, a.line_search.as_deref())?;
     let starts = match a.start {
         Some(i) => Starts::One(s.start_at(i).map(|_| i)?),

@@ -85,7 +85,16 @@ impl GainBreakdown {
     pub fn diverged(&self) -> bool {
         self.starts.iter().any(|s| s.diverged_at.is_some())
     }
+
+    /// True when the cost is infinite although no start diverged: the sum overflowed
+    /// (a weight, goal, start or equilibrium too large for double precision).
+    pub fn overflows(&self) -> bool {
+        !self.total.is_finite() && !self.diverged()
+    }
 }
+
+/// What a cost that overflows is called in messages (distinct from a diverging loop).
+pub const OVERFLOW: &str = "cost overflows: J is infinite although the closed loop does not diverge (a weight, goal, start or equilibrium too large for double precision)";
 
 impl FeedbackGain {
     /// `mask` (`nu x ny`, true = free) defaults to every entry free; `output` is C

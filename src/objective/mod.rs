@@ -16,7 +16,7 @@ pub use crate::cost::Curvature;
 use crate::error::{Error, Result};
 pub use check::{gradient_check, GradientCheck};
 
-pub use feedback::{FeedbackGain, GainBreakdown, GainSolution, HESSIAN_CACHE_BYTES};
+pub use feedback::{FeedbackGain, GainBreakdown, GainSolution, HESSIAN_CACHE_BYTES, OVERFLOW};
 pub use infinite::{InfiniteEvaluation, InfiniteHorizon};
 pub use open_loop::{OpenLoop, OpenLoopSolution};
 

@@ -44,6 +44,14 @@ impl Params for nalgebra::DVector<f64> {
     }
 }
 
+/// Evaluations one iteration may spend, its line search's trials included. An
+/// iteration that needs more ends the run as a failed line search at the last accepted
+/// point. The line searches need at most 7 on the bundled paper problems (sd, lbfgs and
+/// bfgs from K = 0 on Table I start 0, Figure 1 and IV-C: the test
+/// `one_iteration_needs_few_evaluations`), so this only stops searches that have lost
+/// their way (argmin's Hager-Zhang on a NaN step, for one).
+pub const ITERATION_EVALUATIONS: u64 = 200;
+
 /// Evaluation counters and the last point, shared by the problem and the monitor.
 #[derive(Debug, Default)]
 pub(crate) struct Evaluations {
@@ -52,18 +60,64 @@ pub(crate) struct Evaluations {
     /// Hessian-vector products.
     pub products: Cell<u64>,
     last: RefCell<Option<(Vec<f64>, f64, Vec<f64>)>>,
+    /// While an iteration runs: the count at which a new evaluation is refused
+    /// (`None` outside iterations: the monitor's own evaluations are never refused).
+    budget: Cell<Option<u64>>,
+    /// The run's stop request, honoured between evaluations inside an iteration.
+    stop: Option<super::StopToken>,
 }
 
+/// What a refused evaluation's error says when the point has a NaN or infinite entry.
+pub(crate) const NON_FINITE: &str = "the solver proposed a step with non-finite entries";
+
+/// What a refused evaluation's error says when the run was interrupted.
+pub(crate) const REFUSED_STOP: &str = "interrupted during the line search";
+
 impl Evaluations {
+    /// Counters for a run that watches `stop`.
+    pub fn watching(stop: super::StopToken) -> Self {
+        Evaluations {
+            stop: Some(stop),
+            ..Default::default()
+        }
+    }
+
+    /// Opens an iteration's window: at most [`ITERATION_EVALUATIONS`] new evaluations.
+    pub fn open_iteration(&self) {
+        self.budget.set(Some(self.count.get() + ITERATION_EVALUATIONS));
+    }
+
+    /// Closes the window.
+    pub fn close_iteration(&self) {
+        self.budget.set(None);
+    }
+
+    /// Why a new evaluation at `p` may not run, if it may not.
+    fn refusal(&self, p: &[f64]) -> Option<String> {
+        if !p.iter().all(|v| v.is_finite()) {
+            return Some(NON_FINITE.into());
+        }
+        let budget = self.budget.get()?;
+        if self.stop.as_ref().is_some_and(|s| s.requested()) {
+            return Some(REFUSED_STOP.into());
+        }
+        (self.count.get() >= budget).then(|| format!("more than {ITERATION_EVALUATIONS} evaluations in one iteration"))
+    }
+
     /// Evaluates at `p` unless `p` is the last point evaluated (reusing the last
-    /// point's buffers: no allocation once warmed up).
-    fn ensure<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) {
+    /// point's buffers: no allocation once warmed up); `Err` when the evaluation is
+    /// refused (see [`Evaluations::open_iteration`]).
+    fn ensure<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) -> Result<(), String> {
         let mut last = self.last.borrow_mut();
-        let (mut q, mut g) = match last.take() {
-            Some((q, c, g)) if q.as_slice() == p => {
-                *last = Some((q, c, g));
-                return;
+        if let Some((q, _, _)) = last.as_ref() {
+            if q.as_slice() == p {
+                return Ok(());
             }
+        }
+        if let Some(why) = self.refusal(p) {
+            return Err(why);
+        }
+        let (mut q, mut g) = match last.take() {
             Some((q, _, g)) if q.len() == p.len() => (q, g),
             _ => (vec![0.0; p.len()], vec![0.0; p.len()]),
         };
@@ -74,18 +128,19 @@ impl Evaluations {
             self.diverged.set(self.diverged.get() + 1);
         }
         *last = Some((q, c, g));
+        Ok(())
     }
 
     /// Cost at `p` (`+inf` when diverged).
-    pub fn cost<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) -> f64 {
-        self.ensure(obj, p);
-        self.last.borrow().as_ref().map_or(f64::NAN, |l| l.1)
+    pub fn cost<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) -> Result<f64, String> {
+        self.ensure(obj, p)?;
+        Ok(self.last.borrow().as_ref().map_or(f64::NAN, |l| l.1))
     }
 
     /// Cost and gradient at `p`.
-    pub fn at<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) -> (f64, Vec<f64>) {
-        self.ensure(obj, p);
-        self.last.borrow().as_ref().map_or((f64::NAN, Vec::new()), |l| (l.1, l.2.clone()))
+    pub fn at<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) -> Result<(f64, Vec<f64>), String> {
+        self.ensure(obj, p)?;
+        Ok(self.last.borrow().as_ref().map_or((f64::NAN, Vec::new()), |l| (l.1, l.2.clone())))
     }
 }
 
@@ -105,9 +160,10 @@ impl<'a, O: Objective + ?Sized, P> Counted<'a, O, P> {
         }
     }
 
-    /// The true cost (`+inf` when diverged) and gradient at `p`.
-    pub fn evaluate(&self, p: &[f64]) -> (f64, Vec<f64>) {
-        self.evals.at(self.obj, p)
+    /// The true cost (`+inf` when diverged) and gradient at `p`; `Err` when the
+    /// evaluation is refused (see [`Evaluations::open_iteration`]).
+    pub fn evaluate(&self, p: &[f64]) -> Result<(f64, Vec<f64>), Error> {
+        self.evals.at(self.obj, p).map_err(Error::msg)
     }
 }
 
@@ -115,7 +171,7 @@ impl<O: Objective + ?Sized, P: Params> CostFunction for Counted<'_, O, P> {
     type Param = P;
     type Output = f64;
     fn cost(&self, p: &P) -> Result<f64, Error> {
-        let c = self.evals.cost(self.obj, p.values());
+        let c = self.evals.cost(self.obj, p.values()).map_err(Error::msg)?;
         Ok(if c.is_finite() { c } else { DIVERGED_COST })
     }
 }
@@ -124,7 +180,7 @@ impl<O: Objective + ?Sized, P: Params> Gradient for Counted<'_, O, P> {
     type Param = P;
     type Gradient = P;
     fn gradient(&self, p: &P) -> Result<P, Error> {
-        Ok(P::from_values(self.evaluate(p.values()).1))
+        Ok(P::from_values(self.evaluate(p.values())?.1))
     }
 }
 

@@ -16,6 +16,7 @@ mod adapter;
 mod bb;
 mod bfgs;
 mod lbfgs;
+mod linesearch;
 mod monitor;
 mod newton;
 mod settings;
@@ -32,8 +33,9 @@ use crate::objective::Objective;
 use adapter::{Counted, Evaluations, Params};
 use argmin::core::{Executor, IterState, Solver};
 use argmin::solver::gradientdescent::SteepestDescent;
-use argmin::solver::linesearch::{HagerZhangLineSearch, MoreThuenteLineSearch};
+use argmin::solver::linesearch::MoreThuenteLineSearch;
 use argmin::solver::quasinewton::LBFGS;
+use linesearch::BracketedHagerZhang;
 use monitor::Monitor;
 use nalgebra::DVector;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -191,7 +193,7 @@ pub fn minimize<O: Objective + ?Sized>(
             x0.len().to_string(),
         ));
     }
-    let evals = Evaluations::default();
+    let evals = Evaluations::watching(settings.stop.clone());
     let started = Instant::now();
     let s = settings;
     // Our solvers work on Vec<f64>; argmin's on nalgebra vectors (faster long dot products).
@@ -206,7 +208,7 @@ pub fn minimize<O: Objective + ?Sized>(
         (Method::Sd, LineSearch::MoreThuente) => run(vector(), SteepestDescent::new(more_thuente(s)?), None, x0, s, &evals, sink, started),
         (Method::Sd, LineSearch::HagerZhang) => run(
             problem,
-            SteepestDescent::new(HagerZhangLineSearch::new()),
+            SteepestDescent::new(BracketedHagerZhang::new()),
             None,
             x0,
             s,
@@ -226,7 +228,7 @@ pub fn minimize<O: Objective + ?Sized>(
         (Method::NewtonTr, _) => run(problem, s.newton_tr.clone(), None, x0, s, &evals, sink, started),
         (Method::GaussNewton, _) => run(problem, s.gauss_newton.clone(), None, x0, s, &evals, sink, started),
         (Method::Lbfgs, LineSearch::HagerZhang) => {
-            let fresh = move || lbfgs(HagerZhangLineSearch::new(), s.memory);
+            let fresh = move || lbfgs(BracketedHagerZhang::new(), s.memory);
             run(vector(), fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
         }
     }?;

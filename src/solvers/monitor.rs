@@ -167,6 +167,8 @@ where
     fn next_iter(&mut self, problem: &mut Problem<Counted<'a, O, P>>, state: State<P>) -> Result<(State<P>, Option<KV>), Error> {
         let mut note = String::new();
         let (iter, max_iters) = (state.iter, state.max_iters);
+        // The iteration's window: its evaluations are capped, a stop request ends it.
+        self.evals.open_iteration();
         let mut outcome = self.inner.next_iter(problem, state);
         let failure = match &outcome {
             Err(e) => Some(e.to_string()),
@@ -193,11 +195,16 @@ where
                 _ => {}
             }
         }
+        self.evals.close_iteration();
         let (mut state, kv) = match outcome {
             Ok(r) => r,
             Err(e) => {
                 // Keep the last accepted point: the failure ends the run, not the result.
-                self.stop = Some(Termination::LineSearchFailed(e.to_string()));
+                self.stop = Some(if self.settings.stop.requested() {
+                    Termination::Interrupted
+                } else {
+                    Termination::LineSearchFailed(e.to_string())
+                });
                 let mut kept = State::new()
                     .param(P::from_values(self.point.clone()))
                     .cost(self.cost)
@@ -208,11 +215,21 @@ where
         };
         if let TerminationStatus::Terminated(TerminationReason::SolverExit(why)) = &state.termination_status {
             // The solver gave up in this iteration: the last accepted point stands.
-            self.stop = Some(Termination::LineSearchFailed(why.clone()));
+            self.stop = Some(if self.settings.stop.requested() {
+                Termination::Interrupted
+            } else {
+                Termination::LineSearchFailed(why.clone())
+            });
             return Ok((state.param(P::from_values(self.point.clone())), kv));
         }
         let p = match state.param.as_ref() {
-            Some(p) => p.values().to_vec(),
+            Some(p) if p.values().iter().all(|v| v.is_finite()) => p.values().to_vec(),
+            Some(_) => {
+                self.stop = Some(Termination::LineSearchFailed(
+                    "the solver proposed a gain with non-finite entries".into(),
+                ));
+                return Ok((state.param(P::from_values(self.point.clone())), kv));
+            }
             None => {
                 self.stop
                     .get_or_insert(Termination::LineSearchFailed("the solver returned no point".into()));
@@ -261,5 +278,5 @@ where
 
 fn evaluate<O: Objective + ?Sized, P>(problem: &Problem<Counted<'_, O, P>>, p: &[f64]) -> Result<(f64, Vec<f64>), Error> {
     let counted = problem.problem.as_ref().ok_or_else(|| Error::msg("argmin lost the problem"))?;
-    Ok(counted.evaluate(p))
+    counted.evaluate(p)
 }

@@ -424,3 +424,97 @@ fn a_run_hands_back_its_best_iterate_and_says_when_the_last_was_worse() {
     assert_eq!(up.last, (6, costs[6]));
     assert!((up.gradient_norm - up.log[0].gradient_norm).abs() == 0.0);
 }
+
+/// argmin's Hager-Zhang brackets `[eps, 1e5]` along the unnormalised direction; on a
+/// problem that "diverges" (infinite cost, zero gradient) beyond a radius its secant
+/// turned 0/0 and the search never ended. Bracketed, it converges.
+#[test]
+fn hager_zhang_survives_a_diverging_far_end() {
+    let q = Quadratic::new(8, 3.0);
+    for m in [Method::Sd, Method::Lbfgs] {
+        let st = tight().with_line_search(LineSearch::HagerZhang).with_max_iter(2000).unwrap();
+        let out = run(&q, m, vec![0.9; 8], &st);
+        assert!(out.cost < 1e-12, "{m}: {out:?}");
+        assert!(
+            out.cost_evaluations < 50 * (out.iterations + 1),
+            "{m}: {} evaluations",
+            out.cost_evaluations
+        );
+    }
+}
+
+/// A counting objective that asks its run to stop during evaluation `at`.
+struct StopsAt<'a> {
+    inner: Quadratic,
+    at: u64,
+    seen: std::sync::atomic::AtomicU64,
+    token: &'a StopToken,
+}
+
+impl Objective for StopsAt<'_> {
+    type Solution = Vec<f64>;
+    fn dim(&self) -> usize {
+        self.inner.dim()
+    }
+    fn cost(&self, p: &[f64]) -> f64 {
+        let mut g = vec![0.0; p.len()];
+        self.cost_and_gradient(p, &mut g)
+    }
+    fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
+        let n = self.seen.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+        if n == self.at {
+            self.token.request();
+        }
+        self.inner.cost_and_gradient(p, grad)
+    }
+    fn solution(&self, p: &[f64]) -> Vec<f64> {
+        p.to_vec()
+    }
+}
+
+/// A stop request is honoured between the evaluations of a line search, not only
+/// between iterations: the run ends at once with the last accepted point.
+#[test]
+fn a_stop_request_ends_a_line_search_between_evaluations() {
+    for ls in [LineSearch::MoreThuente, LineSearch::HagerZhang] {
+        for m in [Method::Sd, Method::Lbfgs, Method::Bfgs] {
+            let token = StopToken::new();
+            let obj = StopsAt {
+                inner: Quadratic::new(8, f64::INFINITY),
+                at: 2,
+                seen: Default::default(),
+                token: &token,
+            };
+            let mut st = tight().with_line_search(ls);
+            st.stop = token.clone();
+            let out = minimize(&obj, m, vec![2.0; 8], &st, &mut |_| {}).unwrap();
+            assert_eq!(out.termination, Termination::Interrupted, "{m} {ls:?}");
+            assert_eq!(out.cost_evaluations, 2, "{m} {ls:?}: no evaluation after the request");
+            assert_eq!(out.params, vec![2.0; 8], "{m} {ls:?}: the start is the last accepted point");
+        }
+    }
+}
+
+/// The per-iteration evaluation cap is far above what a sound line search needs: the
+/// largest count over the bundled paper problems and the line-search methods.
+#[test]
+fn one_iteration_needs_few_evaluations() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let mut largest = 0;
+    for (file, start) in [
+        ("paper-table1.toml", Some(0)),
+        ("paper-fig1.toml", None),
+        ("paper-openloop.toml", Some(0)),
+    ] {
+        let s = crate::problem::Problem::load(format!("{root}/problems/{file}")).unwrap();
+        let fb = s.feedback(start).unwrap();
+        for m in [Method::Sd, Method::Lbfgs, Method::Bfgs] {
+            let st = Settings::new(StopRule::Rel, 1e-9).unwrap().with_max_iter(150).unwrap();
+            let out = minimize(&fb, m, vec![0.0; fb.dim()], &st, &mut |_| {}).unwrap();
+            let most = out.log.windows(2).map(|w| w[1].evaluations - w[0].evaluations).max().unwrap_or(0);
+            largest = largest.max(most);
+        }
+    }
+    eprintln!("largest evaluations in one iteration: {largest}");
+    assert!(largest * 4 <= adapter::ITERATION_EVALUATIONS, "{largest}");
+}

@@ -7,7 +7,7 @@
 mod record;
 mod sweep;
 
-pub use record::{design_key, read_records, records_csv, RunRecord};
+pub use record::{design_key, read_records, records_csv, settings_key, RunRecord};
 pub use sweep::{arrange, sweep, sweep_tasks, worker_threads, SweepPlan, SweepSummary, MAX_JOBS_PER_CORE};
 
 use crate::error::Result;
@@ -245,6 +245,16 @@ fn first_gain(scenario: &Problem, objective: &FeedbackGain, initial: Option<&Col
             "synthesis.mask",
             "the initial gain has nonzero entries where the mask fixes K to zero",
         ));
+    }
+    // An overflowing cost is not a diverging loop: say which it is before a solver
+    // reports "infinite cost".
+    if !scenario.infinite {
+        if objective.breakdown(&k0).overflows() {
+            return Err(crate::Error::Solver(format!(
+                "at the initial gain the {}",
+                crate::objective::OVERFLOW
+            )));
+        }
     }
     Ok(k0)
 }

@@ -31,6 +31,12 @@ pub struct RunRecord {
 /// The key of design (start, method) of `scenario` under `settings`.
 pub fn design_key(scenario: &Problem, start: usize, method: Method, settings: &Settings) -> String {
     let problem = format!("{:016x}{:?}", scenario.fingerprint(), scenario.starts[start]);
+    format!("{:016x}-{start}-{method}-{}", fnv1a(problem.as_bytes()), settings_key(settings))
+}
+
+/// The hash of everything in `settings` that changes a design (the last part of a
+/// [`design_key`]; a sweep folder's identity).
+pub fn settings_key(settings: &Settings) -> String {
     let st = format!(
         "{:?}{}{}{}{}{:?}{:?}{:?}{:?}",
         settings.rule,
@@ -43,7 +49,14 @@ pub fn design_key(scenario: &Problem, start: usize, method: Method, settings: &S
         settings.barzilai_borwein,
         settings.bfgs
     );
-    format!("{:016x}-{start}-{method}-{:016x}", fnv1a(problem.as_bytes()), fnv1a(st.as_bytes()))
+    format!("{:016x}", fnv1a(st.as_bytes()))
+}
+
+/// The checksum of a row's other fields (FNV-1a of the fields joined by the unit
+/// separator), so that a torn, corrupted or edited row is detected.
+fn checksum(fields: &[impl AsRef<str>]) -> String {
+    let joined: Vec<&str> = fields.iter().map(AsRef::as_ref).collect();
+    format!("{:016x}", fnv1a(joined.join("\u{1f}").as_bytes()))
 }
 
 fn num(x: f64) -> String {
@@ -125,6 +138,7 @@ impl RunRecord {
                 "excited_radius",
                 "error",
                 "key",
+                "checksum",
             ]
             .map(String::from),
         );
@@ -156,14 +170,23 @@ impl RunRecord {
             self.error.clone(),
             self.key.clone(),
         ]);
+        let sum = checksum(&f);
+        f.push(sum);
         f
     }
 
-    /// Parses one row written by [`RunRecord::fields`]; the message says what is wrong.
+    /// Parses one row written by [`RunRecord::fields`], its checksum checked; the message
+    /// says what is wrong.
     pub fn parse(fields: &[&str], nparts: usize) -> Result<Self, String> {
-        let want = 5 + nparts + 11;
+        let want = 5 + nparts + 12;
         if fields.len() != want {
             return Err(format!("expected {want} fields, found {}", fields.len()));
+        }
+        if checksum(&fields[..want - 1]) != fields[want - 1] {
+            return Err(format!(
+                "start {}, {}: the row does not match its checksum (torn, corrupted or edited)",
+                fields[0], fields[3]
+            ));
         }
         let f = |i: usize, name: &str| -> Result<f64, String> {
             if fields[i].is_empty() {
@@ -295,7 +318,12 @@ mod tests {
         let garbage = format!("{text}1,2,3\n");
         let (good, bad) = read_records(&garbage, &parts);
         assert_eq!(good.len(), 1);
-        assert!(bad[0].1.contains("expected 20 fields"), "{bad:?}");
+        assert!(bad[0].1.contains("expected 21 fields"), "{bad:?}");
+        // A plausible edit of one value: the field count is right, the checksum is not.
+        let edited = text.replacen("12.5", "1.0", 1);
+        let (good, bad) = read_records(&edited, &parts);
+        assert!(good.is_empty(), "{good:?}");
+        assert!(bad[0].1.contains("start 3, bfgs: the row does not match its checksum"), "{bad:?}");
         assert!(!RunRecord {
             termination: "interrupted".into(),
             ..r
