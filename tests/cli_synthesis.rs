@@ -175,10 +175,20 @@ fn ctrl_c_keeps_the_log_and_writes_the_result() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let log = out.join("log.csv");
+    // The run writes into a partial sibling folder until it is complete.
+    let partial = || {
+        std::fs::read_dir(&dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .find(|p| p.file_name().unwrap().to_string_lossy().starts_with(".o.partial-"))
+    };
     let t0 = std::time::Instant::now();
     let rows_seen = loop {
-        let n = std::fs::read_to_string(&log).map(|t| t.lines().count()).unwrap_or(0);
+        let n = partial()
+            .and_then(|p| std::fs::read_to_string(p.join("log.csv")).ok())
+            .map(|t| t.lines().count())
+            .unwrap_or(0);
         if n >= 6 {
             break n;
         }
@@ -198,10 +208,55 @@ fn ctrl_c_keeps_the_log_and_writes_the_result() {
     );
     let s = json(&stdout);
     assert_eq!(s["termination"], "interrupted");
-    let rows = std::fs::read_to_string(&log).unwrap().lines().count();
+    let rows = std::fs::read_to_string(out.join("log.csv")).unwrap().lines().count();
     assert!(rows >= rows_seen);
     assert_eq!(rows as u64, s["iterations"].as_u64().unwrap() + 2);
     assert!(out.join("gain.csv").exists());
+    assert!(partial().is_none(), "the interrupted run was committed whole");
+    let summary = json(&std::fs::read_to_string(out.join("summary.json")).unwrap());
+    assert_eq!(summary["run_id"], s["run_id"]);
+}
+
+/// A run replaces its folder whole or not at all: a failed run leaves the previous one
+/// as it was, and a folder holding files the command did not write is refused.
+#[test]
+fn run_folders_are_replaced_whole_or_not_at_all() {
+    let dir = scratch("atomic");
+    let out = dir.join("o");
+    let out_s = out.display().to_string();
+    let p = problem("two-masses.toml");
+    let (code, _, err) = run(&["synthesize", &p, "--max-iter", "20", "--out", &out_s]);
+    assert_eq!(code, 0, "{err}");
+    let before = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    assert!(json(&before)["run_id"].is_string());
+    let text = std::fs::read_to_string(problem("paper-table1.toml")).unwrap();
+    let huge = dir.join("huge.toml");
+    std::fs::write(&huge, text.replacen("state = 1.0", "state = 1e308", 1)).unwrap();
+    let (code, _, err) = run(&["synthesize", &huge.display().to_string(), "--start", "0", "--out", &out_s]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("cost overflows") && err.lines().count() == 1, "{err}");
+    assert_eq!(std::fs::read_to_string(out.join("summary.json")).unwrap(), before);
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".o."))
+        .collect();
+    assert!(leftovers.is_empty(), "a failed run with nothing of value leaves no partial folder");
+    for (cmd, extra) in [
+        ("synthesize", vec![]),
+        ("openloop", vec![]),
+        ("compare", vec!["--trials", "0", "--max-iter", "5"]),
+    ] {
+        let mine = dir.join(format!("mine-{cmd}"));
+        std::fs::create_dir_all(&mine).unwrap();
+        std::fs::write(mine.join("notes.txt"), "mine").unwrap();
+        let mut args = vec![cmd, &p, "--out"];
+        let m = mine.display().to_string();
+        args.push(&m);
+        args.extend(extra);
+        expect_error(&args, &["--out", "holds `notes.txt`", "new or empty folder"]);
+        assert_eq!(std::fs::read_to_string(mine.join("notes.txt")).unwrap(), "mine");
+    }
 }
 
 #[test]
@@ -447,53 +502,31 @@ fn options_that_do_nothing_for_a_command_are_refused() {
     assert!(!dir.join("o").exists());
 }
 
+/// `synthesize ... --out DIR/TAG --format json`: the summary and the log's first J.
+fn synthesize_json(dir: &Path, tag: &str, args: &[&str]) -> (serde_json::Value, f64) {
+    let out = dir.join(tag).display().to_string();
+    let (code, stdout, err) = run(&[&["synthesize"][..], args, &["--out", &out, "--format", "json"][..]].concat());
+    assert_eq!(code, 0, "{tag}: {err}");
+    let log = std::fs::read_to_string(dir.join(tag).join("log.csv")).unwrap();
+    let j0 = log.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
+    (json(&stdout), j0)
+}
+
 /// argmin's Hager-Zhang path (bracketed by ours) finishes Table I start 0 for sd and
 /// lbfgs and improves on K = 0; `sd` on Figure 1 start 3 hands back no worse a J than
 /// it started from.
 #[test]
 fn hager_zhang_finishes_and_sd_never_returns_worse_than_its_start() {
     let dir = scratch("hz");
+    let t1 = problem("paper-table1.toml");
     for m in ["sd", "lbfgs"] {
-        let out = dir.join(m).display().to_string();
-        let (code, stdout, err) = run(&[
-            "synthesize",
-            &problem("paper-table1.toml"),
-            "--method",
-            m,
-            "--line-search",
-            "hager-zhang",
-            "--start",
-            "0",
-            "--out",
-            &out,
-            "--format",
-            "json",
-        ]);
-        assert_eq!(code, 0, "{m}: {err}");
-        let s = json(&stdout);
-        let log = std::fs::read_to_string(dir.join(m).join("log.csv")).unwrap();
-        let j0: f64 = log.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
+        let (s, j0) = synthesize_json(&dir, m, &[&t1, "--method", m, "--line-search", "hager-zhang", "--start", "0"]);
         let j = s["J"].as_f64().unwrap();
         assert!(j < 0.05 * j0, "{m}: J {j} from {j0}");
         assert_ne!(s["termination"], "line_search_failed", "{m}: {s}");
     }
-    let out = dir.join("sd3").display().to_string();
-    let (code, stdout, err) = run(&[
-        "synthesize",
-        &problem("paper-fig1.toml"),
-        "--method",
-        "sd",
-        "--start",
-        "3",
-        "--out",
-        &out,
-        "--format",
-        "json",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let log = std::fs::read_to_string(dir.join("sd3").join("log.csv")).unwrap();
-    let j0: f64 = log.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
-    assert!(json(&stdout)["J"].as_f64().unwrap() <= j0);
+    let (s, j0) = synthesize_json(&dir, "sd3", &[&problem("paper-fig1.toml"), "--method", "sd", "--start", "3"]);
+    assert!(s["J"].as_f64().unwrap() <= j0, "{s}");
 }
 
 /// A cost that overflows f64 is reported as such, never as a diverging closed loop.

@@ -52,16 +52,18 @@ pub fn run(a: &CompareArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-compare", s.name)));
-    std::fs::create_dir_all(&out).map_err(|source| Error::Write { path: out.clone(), source })?;
+    let run = super::run_folder::RunFolder::create(&out, &["compare.csv", "robustness.csv", "compare.md"])?;
     super::install_interrupt_handler();
     let c = compare(&s, a.start, &settings)?;
-    gain_file::write_atomic(&out.join("compare.csv"), &compare_csv(&c)?)?;
+    let dir = run.path();
+    gain_file::write_atomic(&dir.join("compare.csv"), &compare_csv(&c)?)?;
     if !c.robustness.is_empty() {
-        gain_file::write_atomic(&out.join("robustness.csv"), &compare_robustness_csv(&c)?)?;
+        gain_file::write_atomic(&dir.join("robustness.csv"), &compare_robustness_csv(&c)?)?;
     }
     let command = format!("trajbench {}", std::env::args().skip(1).collect::<Vec<_>>().join(" "));
-    let md = compare_markdown(&s, &c, &baselines, &command);
-    gain_file::write_atomic(&out.join("compare.md"), md.as_bytes())?;
+    let md = format!("{}\nRun id {}.\n", compare_markdown(&s, &c, &baselines, &command), run.id);
+    gain_file::write_atomic(&dir.join("compare.md"), md.as_bytes())?;
+    run.commit()?;
     print!("{md}");
     println!(
         "\nwrote {}/{{compare.csv, {}compare.md}}",

@@ -7,6 +7,7 @@ mod eval;
 mod import;
 mod openloop;
 mod reproduce;
+mod run_folder;
 mod sweep;
 mod synthesize;
 

@@ -77,15 +77,20 @@ pub fn run(a: &OpenLoopArgs) -> Result<()> {
     }
     let s = Problem::load(&a.problem)?;
     let method: OpenLoopMethod = a.method.parse().map_err(|m| Error::invalid("command line", "--method", m))?;
-    let r = solve(&s, method, a)?;
     let out = a
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-openloop-{}", s.name, method.name())));
-    std::fs::create_dir_all(&out).map_err(|source| Error::Write { path: out.clone(), source })?;
-    write_outputs(&s, &r, &out)?;
-    let summary = crate::report::open_loop_json(&s, &r);
-    gain_file::write_atomic(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    // Checked before the run, written whole after it.
+    let run = super::run_folder::RunFolder::create(&out, &["inputs.csv", "trajectory.csv", "gains.csv", "log.csv", "summary.json"])?;
+    let r = solve(&s, method, a)?;
+    write_outputs(&s, &r, run.path())?;
+    let mut summary = crate::report::open_loop_json(&s, &r);
+    if let serde_json::Value::Object(m) = &mut summary {
+        m.insert("run_id".into(), run.id.clone().into());
+    }
+    gain_file::write_atomic(&run.path().join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    run.commit()?;
     match a.format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&summary)?),
         _ => {

@@ -1,9 +1,10 @@
 //! `trajbench reproduce`: loads the bundled problems, runs the reproduction's studies
 //! and renders the report.
 
+use super::run_folder::RunFolder;
 use crate::error::{Error, Result};
 use crate::problem::Problem;
-use crate::report::{render, Baselines, Rendering};
+use crate::report::{render, splice_headline, Baselines, Rendering};
 use crate::studies::reproduction::{run as run_studies, Inputs, Sizes};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -28,6 +29,21 @@ pub struct ReproduceArgs {
     #[arg(long)]
     pub readme: Option<PathBuf>,
 }
+
+/// What a report folder holds (its top level), so that a rerun may replace it.
+const REPORT_ENTRIES: [&str; 11] = [
+    "README.md",
+    "headline.md",
+    "table1",
+    "table1-tight",
+    "fig1",
+    "ivc",
+    "robustness",
+    "compleib",
+    "convergence-*",
+    "scaling.svg",
+    "scaling.csv",
+];
 
 /// The quick run's COMPleib systems: small ones from each family.
 pub const QUICK_COMPLEIB: [&str; 6] = ["AC15", "DIS1", "HE1", "NN2", "REA1", "WEC1"];
@@ -55,20 +71,31 @@ pub fn run(a: &ReproduceArgs) -> Result<()> {
         compleib: compleib_problems(&a.problems.join("compleib"), a.quick)?,
         baselines: baselines.clone(),
     };
+    let readme = a.readme.clone().or_else(|| {
+        (a.out == Path::new("reports"))
+            .then(|| PathBuf::from("README.md"))
+            .filter(|p| p.exists())
+    });
+    // The report is rendered into a partial sibling and swapped in whole.
+    let run = RunFolder::create(&a.out, &REPORT_ENTRIES)?;
     let o = Rendering {
-        out: a.out.clone(),
+        out: run.path().to_path_buf(),
         command,
-        readme: a.readme.clone().or_else(|| {
-            (a.out == Path::new("reports"))
-                .then(|| PathBuf::from("README.md"))
-                .filter(|p| p.exists())
-        }),
+        readme: None,
     };
     let t0 = std::time::Instant::now();
     let r = run_studies(&inputs, Sizes::new(a.quick), &|what| {
         eprintln!("[{:6.1} s] {what}", t0.elapsed().as_secs_f64())
     })?;
     render(&r, &baselines, &o)?;
+    let headline = std::fs::read_to_string(o.out.join("headline.md")).map_err(|source| Error::Io {
+        path: o.out.join("headline.md"),
+        source,
+    })?;
+    run.commit()?;
+    if let Some(readme) = &readme {
+        splice_headline(readme, &headline)?;
+    }
     println!("wrote {}/README.md in {:.1} s", a.out.display(), t0.elapsed().as_secs_f64());
     Ok(())
 }

@@ -194,8 +194,9 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
         }
         PathBuf::from("runs").join(name)
     });
-    std::fs::create_dir_all(&out).map_err(|source| Error::Write { path: out.clone(), source })?;
-    let mut log = LogFile::create(&out.join("log.csv"))?;
+    let run = super::run_folder::RunFolder::create(&out, &["gain.csv", "log.csv", "summary.json"])?;
+    let dir = run.path().to_path_buf();
+    let mut log = LogFile::create(&dir.join("log.csv"))?;
     super::install_interrupt_handler();
     let d = if a.then_infinite {
         design_then_infinite(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?
@@ -205,8 +206,11 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     if let Some(e) = log.error.take() {
         eprintln!("warning: {e}");
     }
-    gain_file::write_matrix(&out.join("gain.csv"), &d.gain)?;
+    gain_file::write_matrix(&dir.join("gain.csv"), &d.gain)?;
     let mut summary = summary_json(&s, &d, &out);
+    if let serde_json::Value::Object(m) = &mut summary {
+        m.insert("run_id".into(), run.id.clone().into());
+    }
     let certificate = if a.certify && d.cost == DesignCost::Finite {
         let only = match d.starts {
             Starts::All => None,
@@ -222,7 +226,9 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     } else {
         None
     };
-    gain_file::write_atomic(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    gain_file::write_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    drop(log);
+    run.commit()?;
     match a.format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&summary)?),
         Format::Csv | Format::Table => {

@@ -681,7 +681,7 @@ const START: &str = "<!-- headline:start -->";
 const END: &str = "<!-- headline:end -->";
 
 /// Replaces the block between the headline markers of `path` (left alone without markers).
-fn splice_headline(path: &Path, headline: &str) -> Result<()> {
+pub fn splice_headline(path: &Path, headline: &str) -> Result<()> {
     let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.into(), source })?;
     let (Some(a), Some(b)) = (text.find(START), text.find(END)) else {
         return Ok(());
