@@ -478,6 +478,43 @@ fn a_design_the_machine_cannot_hold_is_refused_at_once_with_an_estimate() {
     assert!(!dir.join("o").exists(), "nothing is written for a refused run");
 }
 
+/// A problem that fits but whose every evaluation is long says so before the first one.
+#[test]
+fn a_long_evaluation_is_announced_before_it_starts() {
+    let dir = scratch("long");
+    let text = std::fs::read_to_string(problem("team12-ring.toml"))
+        .unwrap()
+        .replacen("robots = 12", "robots = 200", 1)
+        .replacen("dim = 2", "dim = 3", 1);
+    let p = dir.join("long.toml");
+    std::fs::write(&p, text).unwrap();
+    let out = dir.join("o").display().to_string();
+    let mut child = bin()
+        .args([
+            "synthesize",
+            &p.display().to_string(),
+            "--method",
+            "lbfgs",
+            "--max-iter",
+            "1",
+            "--out",
+            &out,
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut first = String::new();
+    std::io::BufRead::read_line(&mut stderr, &mut first).unwrap();
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(
+        first.starts_with("note: one cost-and-gradient evaluation of this problem (1800 states") && first.contains("is estimated at"),
+        "{first}"
+    );
+}
+
 #[test]
 fn options_that_do_nothing_for_a_command_are_refused() {
     let dir = scratch("fmt");

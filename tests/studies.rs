@@ -273,3 +273,24 @@ fn variant_study_recomputes() {
     let open = v.rows.iter().find(|r| r.figure == "IV-C: open-loop J").unwrap();
     assert_eq!(open.nearest().unwrap().variant, Variant::Derived);
 }
+
+/// A problem whose terms the transcription cannot model (the edge-length penalty) is
+/// still compared: the transcription and the relaxation warm starts are skipped and
+/// said to be, the rest runs.
+#[test]
+fn comparison_skips_what_the_terms_do_not_allow_and_says_why() {
+    let text = std::fs::read_to_string(format!("{}/problems/paper-openloop.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    let text = format!("{text}\n[cost.edge_length]\nweight = 1.0\n");
+    let s = Problem::from_toml(&text, "edge.toml", std::path::Path::new(".")).unwrap();
+    let c = compare(&s, 0, &CompareSettings::new(5, 0).unwrap()).unwrap();
+    assert!(
+        c.skipped
+            .iter()
+            .any(|w| w.contains("transcription") && w.contains("cost.edge_length")),
+        "{:?}",
+        c.skipped
+    );
+    assert!(c.rows.iter().all(|r| r.method != "transcription" && r.init != "relaxation"));
+    assert!(c.row(Contender::OpenLoop, "shooting", "zero").is_some());
+    assert!(c.row(Contender::Feedback, "bfgs", "lqr").is_some());
+}

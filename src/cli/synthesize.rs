@@ -78,6 +78,9 @@ pub(crate) fn settings(s: &Problem, o: &StopArgs, memory: Option<usize>, line_se
     settings_with(s, &overrides).map_err(|e| super::as_flag(e, OVERRIDES))
 }
 
+/// Estimated seconds per evaluation from which `synthesize` says so before it starts.
+const LONG_EVALUATION: f64 = 5.0;
+
 pub(crate) fn parse_method(m: &str, field: &str) -> Result<Method> {
     m.parse().map_err(|msg| Error::invalid("command line", field, msg))
 }
@@ -174,6 +177,16 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     // Before a warm start is computed or the plant sampled (which a huge problem would
     // not survive either).
     crate::synthesis::check_memory(&s, method, starts, &st, 1)?;
+    // A huge problem is not silent: say what one evaluation will take before the first.
+    let per = crate::synthesis::evaluation_estimate(&s, starts);
+    if per >= LONG_EVALUATION {
+        eprintln!(
+            "note: one cost-and-gradient evaluation of this problem ({} states, {} steps) is estimated at {per:.0} s; \
+             log.csv gets a row per iteration (several evaluations each)",
+            s.nx(),
+            s.steps()
+        );
+    }
     let initial: Option<ColMat> = match a.init.as_deref() {
         None => None,
         Some(name) => match named_gain(&s, name, a.start)? {

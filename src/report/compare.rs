@@ -131,6 +131,9 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
             r.kind, r.method, r.init, r.cost, r.iterations, r.evaluations, r.seconds, r.termination
         ));
     }
+    for why in &c.skipped {
+        md.push_str(&format!("\nNot run: {why}.\n"));
+    }
     let (Some(fb), Some(ol)) = (c.best(Contender::Feedback), c.best(Contender::OpenLoop)) else {
         return md;
     };

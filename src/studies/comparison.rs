@@ -90,6 +90,8 @@ pub struct Comparison {
     pub robustness: Vec<RobustnessLine>,
     /// DDP's time-varying feedback from zero (when DDP applies).
     pub time_varying: Option<TimeVaryingFeedback>,
+    /// The runs the problem's cost terms do not allow, and why.
+    pub skipped: Vec<String>,
 }
 
 impl Comparison {
@@ -194,18 +196,37 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     use rayon::prelude::*;
     s.start_at(start)?;
     let st = settings.feedback()?;
+    // What the problem's terms allow: the transcription (and the relaxation warm starts,
+    // which solve its QP) needs Gauss-Newton models of every term, DDP second derivatives.
+    let mut skipped = Vec::new();
+    let transcribable = match Transcription::new(s, start) {
+        Ok(_) => true,
+        Err(e) => {
+            skipped.push(format!("transcription and the relaxation warm starts: {e}"));
+            false
+        }
+    };
+    let first_order = s.open_loop(start)?.rollout().first_order_only().map(str::to_string);
+    if let Some(term) = &first_order {
+        skipped.push(format!(
+            "ddp and the time-varying feedback: the cost term `{term}` has no second derivatives"
+        ));
+    }
+    let inits: &[&'static str] = if transcribable { &["zero", "relaxation"] } else { &["zero"] };
     let mut tasks = Vec::new();
     for method in [Method::Bfgs, Method::Lbfgs] {
         for init in ["zero", "lqr", "relaxation"] {
-            tasks.push(Task::Feedback(method, init));
+            if init != "relaxation" || transcribable {
+                tasks.push(Task::Feedback(method, init));
+            }
         }
     }
-    // DDP needs second derivatives of every cost term.
-    let ddp_fits = s.open_loop(start)?.rollout().first_order_only().is_none();
-    for init in ["zero", "relaxation"] {
-        tasks.push(Task::Transcription(init));
+    for &init in inits {
+        if transcribable {
+            tasks.push(Task::Transcription(init));
+        }
         tasks.push(Task::Shooting(init));
-        if ddp_fits {
+        if first_order.is_none() {
             tasks.push(Task::Ddp(init));
         }
     }
@@ -247,6 +268,7 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
         policies: Vec::new(),
         robustness: Vec::new(),
         time_varying: None,
+        skipped,
     };
     let best = |kind| {
         out.rows
@@ -336,16 +358,19 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
         }
         Task::Transcription(init) | Task::Shooting(init) | Task::Ddp(init) => {
             let ol = s.open_loop(start)?;
-            let t = Transcription::new(s, start)?;
-            let u0 = if init == "zero" {
-                vec![0.0; crate::objective::Objective::dim(&ol)]
-            } else {
-                t.gauss_newton_relaxation(&ol)?
+            // Built once, when the run or its warm start needs it.
+            let qp = match (task, init) {
+                (Task::Transcription(_), _) | (_, "relaxation") => Some(Transcription::new(s, start)?),
+                _ => None,
+            };
+            let u0 = match (&qp, init) {
+                (Some(t), "relaxation") => t.gauss_newton_relaxation(&ol)?,
+                _ => vec![0.0; crate::objective::Objective::dim(&ol)],
             };
             let warm = t0.elapsed().as_secs_f64();
-            let r = match task {
-                Task::Transcription(_) => transcription(&t, &ol, u0, &TranscriptionSettings::default())?,
-                Task::Ddp(_) => ddp(&ol, u0, &DdpSettings::default())?,
+            let r = match (task, &qp) {
+                (Task::Transcription(_), Some(t)) => transcription(t, &ol, u0, &TranscriptionSettings::default())?,
+                (Task::Ddp(_), _) => ddp(&ol, u0, &DdpSettings::default())?,
                 _ => shooting(&ol, u0, SHOOTING_METHOD, &shooting_settings()?)?,
             };
             Ok((

@@ -167,6 +167,24 @@ pub fn rule_of(rule: crate::problem::RuleName) -> crate::solvers::StopRule {
 /// Refuses a design (or `concurrent` designs at once) that the machine cannot hold,
 /// from the problem's sizes alone, before the plant is sampled or a buffer allocated
 /// (see [`crate::memory`]).
+/// Multiply-adds per second of one cost-and-gradient evaluation, a conservative rate
+/// for time estimates: the dense rows of the reproduction's scaling table run at 5-12
+/// GMAC/s on the 2-core AMD EPYC here (`multiply-adds per step x steps / evaluation
+/// time`), so estimates from this rate err long.
+pub const EVALUATION_RATE: f64 = 4e9;
+
+/// Seconds one cost-and-gradient evaluation of `s` on `starts` is estimated to take
+/// (before any buffer is allocated: the dense closed loop's `nx (nx + nu)` forward and
+/// adjoint multiply-adds per step, times steps and starts), at [`EVALUATION_RATE`].
+pub fn evaluation_estimate(s: &Problem, starts: Starts) -> f64 {
+    let count = match starts {
+        Starts::All => s.starts.len(),
+        Starts::One(_) => 1,
+    } as f64;
+    let (nx, nu) = (s.nx() as f64, s.nu() as f64);
+    2.0 * nx * (nx + nu) * s.steps() as f64 * count / EVALUATION_RATE
+}
+
 pub fn check_memory(s: &Problem, method: Method, starts: Starts, settings: &Settings, concurrent: usize) -> Result<()> {
     use crate::memory;
     let (nu, ny) = s.gain_shape();
