@@ -217,6 +217,45 @@ fn ctrl_c_keeps_the_log_and_writes_the_result() {
     assert_eq!(summary["run_id"], s["run_id"]);
 }
 
+/// An interrupted open-loop run writes its result and exits 2, as synthesize and sweep do.
+#[test]
+fn an_interrupted_openloop_writes_and_exits_2() {
+    let dir = scratch("olint");
+    let out = dir.join("o");
+    // Steepest-descent shooting to a tight tolerance runs for minutes unless stopped.
+    let child = bin()
+        .args([
+            "openloop",
+            &problem("paper-openloop.toml"),
+            "--method",
+            "shooting",
+            "--solver",
+            "sd",
+        ])
+        .args(["--tol", "1e-15", "--max-iter", "10000000", "--out", &out.display().to_string()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr
+            .trim_end()
+            .lines()
+            .last()
+            .is_some_and(|l| l.contains("interrupted after iteration")),
+        "{stderr}"
+    );
+    let summary = json(&std::fs::read_to_string(out.join("summary.json")).unwrap());
+    assert!(summary["termination"].as_str().unwrap().starts_with("interrupted"), "{summary}");
+    assert!(out.join("inputs.csv").exists() && out.join("trajectory.csv").exists());
+}
+
 /// A run replaces its folder whole or not at all: a failed run leaves the previous one
 /// as it was, and a folder holding files the command did not write is refused.
 #[test]

@@ -65,6 +65,14 @@ pub fn run(a: &CompareArgs) -> Result<()> {
     gain_file::write_atomic(&dir.join("compare.md"), md.as_bytes())?;
     run.commit()?;
     print!("{md}");
+    let interrupted = c.rows.iter().filter(|r| r.termination.starts_with("interrupted")).count();
+    if interrupted > 0 {
+        return Err(Error::Solver(format!(
+            "interrupted: {interrupted} of {} runs stopped early; the comparison so far is in {}; run the command again to finish",
+            c.rows.len(),
+            out.display()
+        )));
+    }
     println!(
         "\nwrote {}/{{compare.csv, {}compare.md}}",
         out.display(),

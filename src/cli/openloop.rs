@@ -110,6 +110,14 @@ pub fn run(a: &OpenLoopArgs) -> Result<()> {
             println!("wrote        {}/{{inputs.csv, trajectory.csv{gains}, summary.json}}", out.display());
         }
     }
+    if r.termination.starts_with("interrupted") {
+        // The same non-zero status as an interrupted synthesize or sweep; all is written.
+        return Err(Error::Solver(format!(
+            "interrupted after iteration {}: the inputs so far are in {}/inputs.csv; run the command again to finish",
+            r.iterations,
+            out.display()
+        )));
+    }
     Ok(())
 }
 

@@ -256,9 +256,10 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     if d.outcome.termination == crate::solvers::Termination::Interrupted {
         // The same non-zero status as an interrupted sweep; everything is written.
         return Err(Error::Solver(format!(
-            "interrupted after iteration {}: the design so far is in {}/{{gain.csv, log.csv, summary.json}}",
+            "interrupted after iteration {}: the design so far is in {}/{{gain.csv, log.csv, summary.json}}; continue it with --init {}",
             d.outcome.iterations,
-            out.display()
+            out.display(),
+            out.join("gain.csv").display()
         )));
     }
     Ok(())
