@@ -39,6 +39,10 @@ pub struct SweepArgs {
     /// The paper's figures to set beside ours.
     #[arg(long, default_value = "baselines/paper.csv")]
     pub baselines: PathBuf,
+    /// Certify every finished design (gradient, Hessian eigenvalues on the non-flat
+    /// entries, verdict; see `trajbench certify`) into certificates.csv and the summary.
+    #[arg(long)]
+    pub certify: bool,
 }
 
 #[derive(Debug, Args)]
@@ -409,6 +413,18 @@ pub fn run(a: &SweepArgs) -> Result<()> {
     let resumed = kept.len();
     let all = arrange(kept.into_iter().chain(new).collect(), &methods);
     finish(&s, &all, &methods, &st, wall, jobs, &baselines, &out)?;
+    if a.certify && !crate::solvers::stop_requested() {
+        let t0 = Instant::now();
+        let line = certify_designs(&s, &all, &methods, &out)?;
+        let line = format!("{line} ({:.1} s)", t0.elapsed().as_secs_f64());
+        let summary = out.join("summary.md");
+        let text = std::fs::read_to_string(&summary).map_err(|source| Error::Io {
+            path: summary.clone(),
+            source,
+        })?;
+        gain_file::write_atomic(&summary, format!("{text}\n{line}\n").as_bytes())?;
+        println!("\n{line}\nwrote {}/certificates.csv", out.display());
+    }
     if resumed > 0 {
         println!("({resumed} designs kept from the previous run)");
     }
@@ -426,6 +442,105 @@ pub fn run(a: &SweepArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// Certificates of every finished design of `all` (from its gain file in `out/gains`),
+/// in parallel, into `out/certificates.csv`; the summary's sentence of verdict counts.
+fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Path) -> Result<String> {
+    use crate::studies::certificate::{certify, Verdict};
+    use rayon::prelude::*;
+    let (nu, ny) = s.gain_shape();
+    let done: Vec<&RunRecord> = all.iter().filter(|r| r.finished()).collect();
+    let certs: Vec<std::result::Result<crate::studies::certificate::Certificate, String>> = done
+        .par_iter()
+        .map(|r| {
+            let gain = gain_file::read_matrix(&out.join("gains").join(format!("start{:02}-{}.csv", r.start, r.method)), nu, ny)
+                .map_err(|e| e.to_string())?;
+            let fb = s.dense_feedback(Some(r.start)).map_err(|e| e.to_string())?;
+            certify(s, &fb, &gain, None, CERTIFY_TOLERANCE).map_err(|e| e.to_string())
+        })
+        .collect();
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record([
+        "start",
+        "method",
+        "verdict",
+        "relative_gradient",
+        "gradient_norm",
+        "lambda_min",
+        "lambda_max",
+        "negative",
+        "free",
+        "flat",
+        "products",
+        "error",
+        "key",
+    ])?;
+    let num = |x: f64| format!("{x:?}");
+    for (r, c) in done.iter().zip(&certs) {
+        let mut row = vec![r.start.to_string(), r.method.to_string()];
+        match c {
+            Ok(c) => row.extend([
+                c.verdict.to_string(),
+                num(c.relative_gradient),
+                num(c.gradient_norm),
+                num(c.lambda_min),
+                num(c.lambda_max),
+                c.negative.map_or(String::new(), |n| n.to_string()),
+                c.free.to_string(),
+                c.flat.to_string(),
+                c.products.to_string(),
+                String::new(),
+            ]),
+            Err(e) => row.extend([
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                String::new(),
+                e.clone(),
+            ]),
+        }
+        row.push(r.key.clone());
+        w.write_record(&row)?;
+    }
+    let bytes = w.into_inner().map_err(|e| Error::Solver(format!("csv buffer: {e}")))?;
+    gain_file::write_atomic(&out.join("certificates.csv"), &bytes)?;
+    let counts: Vec<String> = methods
+        .iter()
+        .map(|&m| {
+            let of = |v: Verdict| {
+                done.iter()
+                    .zip(&certs)
+                    .filter(|(r, c)| r.method == m && c.as_ref().is_ok_and(|c| c.verdict == v))
+                    .count()
+            };
+            let failed = done.iter().zip(&certs).filter(|(r, c)| r.method == m && c.is_err()).count();
+            format!(
+                "{m}: {} local minima, {} saddles, {} not stationary{}",
+                of(Verdict::LocalMinimum),
+                of(Verdict::Saddle),
+                of(Verdict::NotStationary),
+                if failed > 0 {
+                    format!(", {failed} not certified")
+                } else {
+                    String::new()
+                }
+            )
+        })
+        .collect();
+    Ok(format!(
+        "Certificates ([`certificates.csv`](certificates.csv); stationary when |g| is at most {CERTIFY_TOLERANCE:e} of the \
+         reference |J| / max(1, |K|)): {}",
+        counts.join("; ")
+    ))
+}
+
+/// The certificates' bound on the relative gradient (as `trajbench certify`'s default).
+const CERTIFY_TOLERANCE: f64 = 1e-6;
 
 #[allow(clippy::too_many_arguments)]
 fn finish(
