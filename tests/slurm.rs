@@ -80,9 +80,12 @@ fn readme_job_array_recipe_merges_into_the_single_run() {
         .find_map(|l| l.strip_prefix("# afterwards: "))
         .expect("the recipe says how to merge")
         .replacen("trajbench ", &format!("{bin} "), 1);
-    // Four shards instead of sixteen, this build's binary.
+    // Four shards instead of sixteen, this build's binary, no more CPUs per task than the
+    // node has (an unsatisfiable request would be refused at submission).
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get()).min(2);
     let script = recipe
         .replace("--array=0-15", "--array=0-3")
+        .replace("--cpus-per-task=2", &format!("--cpus-per-task={cpus}"))
         .replace("/16", "/4")
         .replace("trajbench sweep", &format!("{bin} sweep"));
     std::fs::write(dir.join("job.sh"), &script).unwrap();
