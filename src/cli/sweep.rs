@@ -491,18 +491,11 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
                 c.products.to_string(),
                 String::new(),
             ]),
-            Err(e) => row.extend([
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                e.clone(),
-            ]),
+            Err(e) => {
+                // The nine certificate fields stay empty; the error says why.
+                row.extend(std::iter::repeat_n(String::new(), 9));
+                row.push(e.clone());
+            }
         }
         row.push(r.key.clone());
         w.write_record(&row)?;

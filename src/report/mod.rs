@@ -13,4 +13,4 @@ pub use benchmark::{benchmark_csv, benchmark_findings, benchmark_report, read_be
 pub use compare::{compare_body, compare_csv, compare_markdown, compare_robustness_csv, robustness_table};
 pub use reproduce::{headline_block, render, splice_headline, Rendering};
 pub use summary::{design_json, json_num, open_loop_json};
-pub use sweep_table::{figures_table, runs_csv, summary_body, summary_markdown};
+pub use sweep_table::{figures_table, runs_csv, summary_body, summary_document, summary_markdown};

@@ -79,6 +79,16 @@ impl<'a, S> Monitor<'a, S> {
         self.log.push(r);
     }
 
+    /// Why an iteration that failed ended the run: the stop request, when one came in
+    /// during it (the failure is then the refused evaluation), else the failure itself.
+    fn failed(&self, why: String) -> Termination {
+        if self.settings.stop.requested() {
+            Termination::Interrupted
+        } else {
+            Termination::LineSearchFailed(why)
+        }
+    }
+
     /// Sets `self.stop` from the tests that do not need the previous cost.
     fn check_gradient(&mut self) {
         if self.settings.stop.requested() {
@@ -200,11 +210,7 @@ where
             Ok(r) => r,
             Err(e) => {
                 // Keep the last accepted point: the failure ends the run, not the result.
-                self.stop = Some(if self.settings.stop.requested() {
-                    Termination::Interrupted
-                } else {
-                    Termination::LineSearchFailed(e.to_string())
-                });
+                self.stop = Some(self.failed(e.to_string()));
                 let mut kept = State::new()
                     .param(P::from_values(self.point.clone()))
                     .cost(self.cost)
@@ -215,11 +221,7 @@ where
         };
         if let TerminationStatus::Terminated(TerminationReason::SolverExit(why)) = &state.termination_status {
             // The solver gave up in this iteration: the last accepted point stands.
-            self.stop = Some(if self.settings.stop.requested() {
-                Termination::Interrupted
-            } else {
-                Termination::LineSearchFailed(why.clone())
-            });
+            self.stop = Some(self.failed(why.clone()));
             return Ok((state.param(P::from_values(self.point.clone())), kv));
         }
         let p = match state.param.as_ref() {
