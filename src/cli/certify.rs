@@ -17,7 +17,7 @@ pub struct CertifyArgs {
     #[arg(long, value_name = "I")]
     pub start: Option<usize>,
     /// Relative gradient at or below which the gain counts as stationary.
-    #[arg(long, default_value_t = 1e-6, value_name = "TOL")]
+    #[arg(long, default_value_t = crate::studies::certificate::GRADIENT_TOLERANCE, value_name = "TOL")]
     pub gradient_tol: f64,
     /// `table` or `json` (csv has no meaning here).
     #[arg(long, value_enum, default_value_t = Format::Table)]
@@ -56,21 +56,28 @@ pub fn run(a: &CertifyArgs) -> Result<()> {
 
 /// The certificate for people.
 pub(crate) fn table(c: &Certificate) -> String {
-    let eig = match c.negative {
-        Some(n) => format!("exact (dense Hessian), {n} negative"),
-        None => "Lanczos (extreme Ritz values)".to_string(),
+    use crate::studies::certificate::Eigen;
+    let hessian = match c.eigen {
+        Eigen::Skipped => "not formed (the gradient test decides)".to_string(),
+        eigen => format!(
+            "lambda_min {}, lambda_max {}; {}; {} products",
+            num(c.lambda_min),
+            num(c.lambda_max),
+            match (eigen, c.negative) {
+                (Eigen::Dense, Some(n)) => format!("exact (dense Hessian), {n} negative"),
+                _ => "Lanczos (extreme Ritz values)".to_string(),
+            },
+            c.products
+        ),
     };
     format!(
-        "J             {}\ngradient      {} (relative {})\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       lambda_min {}, lambda_max {}; {}; {} products\nverdict       {}\n",
+        "J             {}\ngradient      {} (relative {})\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nverdict       {}\n",
         num(c.cost),
         num(c.gradient_norm),
         num(c.relative_gradient),
         c.free,
         c.flat,
-        num(c.lambda_min),
-        num(c.lambda_max),
-        eig,
-        c.products,
+        hessian,
         c.verdict
     )
 }

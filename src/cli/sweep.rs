@@ -456,7 +456,9 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
             let gain = gain_file::read_matrix(&out.join("gains").join(format!("start{:02}-{}.csv", r.start, r.method)), nu, ny)
                 .map_err(|e| e.to_string())?;
             let fb = s.dense_feedback(Some(r.start)).map_err(|e| e.to_string())?;
-            certify(s, &fb, &gain, None, CERTIFY_TOLERANCE).map_err(|e| e.to_string())
+            // Against the design's first gradient, as its runs.csv verdict.
+            let first = (r.gradient_norm / r.relative_gradient).is_finite().then(|| r.gradient_norm / r.relative_gradient);
+            certify(s, &fb, &gain, first, CERTIFY_TOLERANCE).map_err(|e| e.to_string())
         })
         .collect();
     let mut w = csv::Writer::from_writer(Vec::new());
@@ -527,13 +529,13 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
         .collect();
     Ok(format!(
         "Certificates ([`certificates.csv`](certificates.csv); stationary when |g| is at most {CERTIFY_TOLERANCE:e} of the \
-         reference |J| / max(1, |K|)): {}",
+         design's first): {}",
         counts.join("; ")
     ))
 }
 
 /// The certificates' bound on the relative gradient (as `trajbench certify`'s default).
-const CERTIFY_TOLERANCE: f64 = 1e-6;
+use crate::studies::certificate::GRADIENT_TOLERANCE as CERTIFY_TOLERANCE;
 
 #[allow(clippy::too_many_arguments)]
 fn finish(

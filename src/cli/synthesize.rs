@@ -21,6 +21,10 @@ pub struct SynthesizeArgs {
     /// see `trajbench certify`); goes into summary.json.
     #[arg(long)]
     pub certify: bool,
+    /// With --certify: restart a design certified as a saddle along its direction of
+    /// negative curvature, at most this many times (0: never; default 3).
+    #[arg(long, value_name = "N")]
+    pub escapes: Option<usize>,
     /// Design on this start only (0-based); default: the mean over every design start.
     #[arg(long)]
     pub start: Option<usize>,
@@ -162,6 +166,20 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
             ),
         ));
     }
+    if a.escapes.is_some() && !a.certify {
+        return Err(Error::invalid(
+            "command line",
+            "--escapes",
+            "restarts designs that --certify finds to be saddles; add --certify",
+        ));
+    }
+    if a.certify && (s.infinite || a.then_infinite) {
+        return Err(Error::invalid(
+            "command line",
+            "--certify",
+            "certifies finite-horizon designs (the J_h Hessian); this design ends on J_inf",
+        ));
+    }
     if a.memory.is_some() && !matches!(method, Method::Lbfgs | Method::LbfgsInPlace) {
         return Err(Error::invalid(
             "command line",
@@ -211,10 +229,15 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     let dir = run.path().to_path_buf();
     let mut log = LogFile::create(&dir.join("log.csv"))?;
     super::install_interrupt_handler();
-    let d = if a.then_infinite {
-        design_then_infinite(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?
+    let certify = a.certify;
+    let escapes = a.escapes.unwrap_or(crate::synthesis::MAX_ESCAPES);
+    let (d, certified) = if a.then_infinite {
+        (design_then_infinite(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?, None)
+    } else if certify {
+        let c = crate::synthesis::certified_design(&s, method, starts, initial.as_ref(), &st, escapes, &mut |r| log.row(r))?;
+        (c.design, Some((c.certificate, c.escapes)))
     } else {
-        design(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?
+        (design(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?, None)
     };
     if let Some(e) = log.error.take() {
         eprintln!("warning: {e}");
@@ -224,20 +247,15 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     if let serde_json::Value::Object(m) = &mut summary {
         m.insert("run_id".into(), run.id.clone().into());
     }
-    let certificate = if a.certify && d.cost == DesignCost::Finite {
-        let only = match d.starts {
-            Starts::All => None,
-            Starts::One(i) => Some(i),
-        };
-        let fb = s.dense_feedback(only)?;
-        let first = d.outcome.log.first().map(|r| r.gradient_norm);
-        let c = crate::studies::certificate::certify(&s, &fb, &d.gain, first, 1e-6)?;
-        if let serde_json::Value::Object(m) = &mut summary {
-            m.insert("certificate".into(), serde_json::to_value(&c)?);
+    let certificate = match certified {
+        Some((c, escapes)) => {
+            if let serde_json::Value::Object(m) = &mut summary {
+                m.insert("certificate".into(), serde_json::to_value(&c)?);
+                m.insert("escapes".into(), serde_json::to_value(&escapes)?);
+            }
+            Some((c, escapes))
         }
-        Some(c)
-    } else {
-        None
+        None => None,
     };
     gain_file::write_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
     drop(log);
@@ -246,7 +264,18 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
         Format::Json => println!("{}", serde_json::to_string_pretty(&summary)?),
         Format::Csv | Format::Table => {
             print_table(&s, &d, &out);
-            if let Some(c) = &certificate {
+            if let Some((c, escapes)) = &certificate {
+                for e in escapes {
+                    println!(
+                        "escape       saddle J = {} (lambda_min {}): step {} along it gives {}, restarted to J = {} in {} iterations",
+                        num(e.saddle_cost),
+                        num(e.lambda_min),
+                        num(e.step),
+                        num(e.stepped_cost),
+                        num(e.cost),
+                        e.iterations
+                    );
+                }
                 for line in super::certify::table(c).lines() {
                     println!("certificate  {line}");
                 }

@@ -88,6 +88,23 @@ pub fn summary_body(
         })
         .collect();
     md.push_str(&format!("Terminations — {}.\n\n", terms.join("; ")));
+    let verdicts: Vec<String> = methods
+        .iter()
+        .map(|&m| {
+            let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
+            rows.iter()
+                .filter(|r| r.method == m && r.cost.is_some())
+                .for_each(|r| *counts.entry(r.verdict.split(':').next().unwrap_or("")).or_default() += 1);
+            let list: Vec<String> = counts.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            format!("{m}: {}", list.join(", "))
+        })
+        .collect();
+    md.push_str(&format!(
+        "Verdicts (the `verdict` column: stationary when |g| is at most {:e} of the design's first, then the Hessian's \
+         sign on the non-flat entries) — {}.\n\n",
+        crate::studies::certificate::GRADIENT_TOLERANCE,
+        verdicts.join("; ")
+    ));
     let stability: Vec<String> = methods
         .iter()
         .map(|&m| {

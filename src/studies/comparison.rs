@@ -180,7 +180,7 @@ pub fn compare_settings(max_iter: u64) -> Result<Settings> {
 }
 
 /// The certificate's bound on the relative gradient of a stationary point.
-pub const CERTIFICATE_TOLERANCE: f64 = 1e-6;
+pub use super::certificate::GRADIENT_TOLERANCE as CERTIFICATE_TOLERANCE;
 
 #[derive(Clone, Copy)]
 enum Task {

@@ -12,11 +12,12 @@
 
 pub mod benchmark;
 pub mod beyond;
-pub mod certificate;
 pub mod comparison;
 pub mod paper;
 pub mod reproduction;
 pub mod variants;
 
+/// What a design is; computed in [`crate::synthesis`] (a sweep certifies each design).
+pub use crate::synthesis::certificate;
 pub use benchmark::{benchmark_all, benchmark_problem, lqr_bound, BenchmarkRow, BenchmarkSettings, Phase};
 pub use comparison::{compare, CompareRow, CompareSettings, Comparison, Contender};

@@ -4,9 +4,12 @@
 //! [`design`] is one run (paper III-A/III-B, or III-C when averaged over several
 //! starts); [`sweep`] runs one design per start and method, in parallel.
 
+pub mod certificate;
+mod escape;
 mod record;
 mod sweep;
 
+pub use escape::{certified_design, Certified, Escape, FIRST_DECREASE, MAX_ESCAPES};
 pub use record::{design_key, read_records, records_csv, settings_key, RunRecord};
 pub use sweep::{arrange, sweep, sweep_tasks, worker_threads, SweepPlan, SweepSummary, MAX_JOBS_PER_CORE};
 

@@ -23,6 +23,11 @@ pub struct RunRecord {
     pub seconds: f64,
     pub termination: String,
     pub gradient_norm: f64,
+    /// `gradient_norm` over the design's first gradient norm (NaN when not certified).
+    pub relative_gradient: f64,
+    /// The certificate's verdict ([`super::certificate::Verdict`], the Hessian formed
+    /// only for a stationary design), `not certified: why`, or empty for a failed design.
+    pub verdict: String,
     pub excited_abscissa: f64,
     pub excited_radius: f64,
     pub error: String,
@@ -92,6 +97,8 @@ impl RunRecord {
             seconds: 0.0,
             termination: String::new(),
             gradient_norm: f64::NAN,
+            relative_gradient: f64::NAN,
+            verdict: String::new(),
             excited_abscissa: f64::NAN,
             excited_radius: f64::NAN,
             error: String::new(),
@@ -116,6 +123,20 @@ impl RunRecord {
         r
     }
 
+    /// Records the design's certificate (or why it has none).
+    pub fn certified(mut self, certificate: &crate::error::Result<super::certificate::Certificate>) -> Self {
+        if self.cost.is_some() {
+            match certificate {
+                Ok(c) => {
+                    self.relative_gradient = c.relative_gradient;
+                    self.verdict = c.verdict.to_string();
+                }
+                Err(e) => self.verdict = format!("not certified: {e}"),
+            }
+        }
+        self
+    }
+
     /// A design that ended on its own (not failed, not interrupted): a resumed sweep keeps it.
     pub fn finished(&self) -> bool {
         self.error.is_empty() && self.cost.is_some() && self.termination != "interrupted"
@@ -134,6 +155,8 @@ impl RunRecord {
                 "seconds",
                 "termination",
                 "gradient_norm",
+                "relative_gradient",
+                "verdict",
                 "excited_abscissa",
                 "excited_radius",
                 "error",
@@ -165,6 +188,8 @@ impl RunRecord {
             if failed { String::new() } else { format!("{:.6}", self.seconds) },
             self.termination.clone(),
             num(self.gradient_norm),
+            num(self.relative_gradient),
+            self.verdict.clone(),
             num(self.excited_abscissa),
             num(self.excited_radius),
             self.error.clone(),
@@ -178,7 +203,7 @@ impl RunRecord {
     /// Parses one row written by [`RunRecord::fields`], its checksum checked; the message
     /// says what is wrong.
     pub fn parse(fields: &[&str], nparts: usize) -> Result<Self, String> {
-        let want = 5 + nparts + 12;
+        let want = 5 + nparts + 14;
         if fields.len() != want {
             return Err(format!("expected {want} fields, found {}", fields.len()));
         }
@@ -210,7 +235,7 @@ impl RunRecord {
         let method: Method = fields[3].parse().map_err(|m: String| format!("method: {m}"))?;
         let cost = f(4, "J")?;
         let o = 5 + nparts;
-        let key = fields[o + 10].to_string();
+        let key = fields[o + 12].to_string();
         if key.is_empty() {
             return Err("key: empty".into());
         }
@@ -228,9 +253,11 @@ impl RunRecord {
             seconds: f(o + 4, "seconds")?,
             termination: fields[o + 5].to_string(),
             gradient_norm: f(o + 6, "gradient_norm")?,
-            excited_abscissa: f(o + 7, "excited_abscissa")?,
-            excited_radius: f(o + 8, "excited_radius")?,
-            error: fields[o + 9].to_string(),
+            relative_gradient: f(o + 7, "relative_gradient")?,
+            verdict: fields[o + 8].to_string(),
+            excited_abscissa: f(o + 9, "excited_abscissa")?,
+            excited_radius: f(o + 10, "excited_radius")?,
+            error: fields[o + 11].to_string(),
         })
     }
 }
@@ -304,6 +331,8 @@ mod tests {
             seconds: 0.25,
             termination: "cost_change".into(),
             gradient_norm: 0.5,
+            relative_gradient: 2e-7,
+            verdict: "saddle".into(),
             excited_abscissa: -1e-3,
             excited_radius: 0.99,
             error: String::new(),
@@ -318,7 +347,7 @@ mod tests {
         let garbage = format!("{text}1,2,3\n");
         let (good, bad) = read_records(&garbage, &parts);
         assert_eq!(good.len(), 1);
-        assert!(bad[0].1.contains("expected 21 fields"), "{bad:?}");
+        assert!(bad[0].1.contains("expected 23 fields"), "{bad:?}");
         // A plausible edit of one value: the field count is right, the checksum is not.
         let edited = text.replacen("12.5", "1.0", 1);
         let (good, bad) = read_records(&edited, &parts);

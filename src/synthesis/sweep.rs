@@ -2,6 +2,7 @@
 //! one shard of them, skipping designs already finished.
 
 use super::record::{design_key, RunRecord};
+use super::certificate::{certify_with, Certificate, Hessian, GRADIENT_TOLERANCE};
 use super::{design_on, Design, Starts};
 use crate::error::{Error, Result};
 use crate::problem::Problem;
@@ -120,13 +121,29 @@ pub fn sweep(
                     .feedback(Some(*start))
                     .and_then(|obj| design_on(scenario, &obj, *method, Starts::One(*start), None, settings, &mut |_| {}))
                     .map_err(|e| e.to_string());
-                let record = RunRecord::new(key.clone(), scenario, *start, *method, &design);
+                let certificate = match &design {
+                    Ok(d) => Some(verdict_of(scenario, *start, d)),
+                    Err(_) => None,
+                };
+                let mut record = RunRecord::new(key.clone(), scenario, *start, *method, &design);
+                if let Some(c) = &certificate {
+                    record = record.certified(c);
+                }
                 done(&record, design.as_ref().ok());
                 Some(record)
             })
             .collect()
     });
     Ok(records)
+}
+
+/// The certificate of a sweep's design on its start, against the design's first
+/// gradient, the Hessian formed only when the gradient test passes
+/// ([`Hessian::IfStationary`]): at a loose rule the verdict costs one evaluation.
+fn verdict_of(scenario: &Problem, start: usize, d: &Design) -> Result<Certificate> {
+    let first = d.outcome.log.first().map(|r| r.gradient_norm);
+    let fb = scenario.dense_feedback(Some(start))?;
+    certify_with(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::IfStationary)
 }
 
 /// Sorts records into (start, method in `methods` order) and keeps the last record of

@@ -31,6 +31,10 @@ use crate::problem::Problem;
 /// (Table I: 486 entries, about 1000 evaluations' worth of products).
 pub const DENSE_LIMIT: usize = 600;
 
+/// The default bound on the relative gradient of a stationary design (`trajbench
+/// certify`, `synthesize --certify`, a sweep's verdicts, `compare`).
+pub const GRADIENT_TOLERANCE: f64 = 1e-6;
+
 /// Lanczos steps above [`DENSE_LIMIT`].
 pub const LANCZOS_STEPS: usize = 60;
 
@@ -44,6 +48,20 @@ pub const CURVATURE_TOLERANCE: f64 = 1e-9;
 pub enum Eigen {
     Dense,
     Lanczos,
+    /// Not computed: the gradient test already says `not stationary`
+    /// ([`Hessian::IfStationary`]); `lambda_min` and `lambda_max` are NaN.
+    Skipped,
+}
+
+/// When [`certify_with`] forms the Hessian's eigenvalues.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Hessian {
+    /// Always (`trajbench certify`: the curvature of a non-stationary gain is a
+    /// diagnostic too).
+    Always,
+    /// Only when the gradient test passes: the verdict of a non-stationary design needs
+    /// one evaluation, not hundreds of products (a sweep's `runs.csv`).
+    IfStationary,
 }
 
 /// A design's certificate.
@@ -67,6 +85,10 @@ pub struct Certificate {
     /// Hessian-vector products used.
     pub products: usize,
     pub verdict: Verdict,
+    /// A unit direction of most negative curvature on the free entries (zero on the flat
+    /// ones), when one below the tolerance was found: the way out of a saddle.
+    #[serde(skip)]
+    pub descent: Option<Vec<f64>>,
 }
 
 /// See the module docs.
@@ -124,6 +146,18 @@ pub fn certify(
     first_gradient: Option<f64>,
     gradient_tolerance: f64,
 ) -> Result<Certificate> {
+    certify_with(problem, fb, gain, first_gradient, gradient_tolerance, Hessian::Always)
+}
+
+/// [`certify`], forming the Hessian's eigenvalues as `hessian` says.
+pub fn certify_with(
+    problem: &Problem,
+    fb: &FeedbackGain,
+    gain: &ColMat,
+    first_gradient: Option<f64>,
+    gradient_tolerance: f64,
+    hessian: Hessian,
+) -> Result<Certificate> {
     if !(gradient_tolerance.is_finite() && gradient_tolerance > 0.0) {
         return Err(Error::invalid(
             "certify",
@@ -145,6 +179,24 @@ pub fn certify(
         Some(r) if r > 0.0 => r,
         _ => cost.abs() / dot(&p, &p).sqrt().max(1.0),
     };
+    let relative_gradient = gradient_norm / reference;
+    if hessian == Hessian::IfStationary && relative_gradient > gradient_tolerance {
+        let flat = flat_entries(problem, fb, gain).iter().filter(|&&f| f).count();
+        return Ok(Certificate {
+            cost,
+            gradient_norm,
+            relative_gradient,
+            free: n,
+            flat,
+            lambda_min: f64::NAN,
+            lambda_max: f64::NAN,
+            negative: None,
+            eigen: Eigen::Skipped,
+            products: 0,
+            verdict: Verdict::NotStationary,
+            descent: None,
+        });
+    }
     let flat = flat_entries(problem, fb, gain);
     let live: Vec<usize> = (0..n).filter(|&i| !flat[i]).collect();
     let m = live.len();
@@ -162,8 +214,18 @@ pub fn certify(
         }
         Ok(())
     };
-    let (lambda_min, lambda_max, negative, eigen) = if m == 0 {
-        (0.0, 0.0, Some(0), Eigen::Dense)
+    // The eigenvector of lambda_min on the non-flat entries, lifted to all free ones.
+    let lift = |v: &[f64]| {
+        let mut full = vec![0.0; n];
+        for (&i, &vi) in live.iter().zip(v) {
+            full[i] = vi;
+        }
+        let s = dot(&full, &full).sqrt();
+        full.iter_mut().for_each(|x| *x /= s.max(f64::MIN_POSITIVE));
+        full
+    };
+    let (lambda_min, lambda_max, negative, eigen, low) = if m == 0 {
+        (0.0, 0.0, Some(0), Eigen::Dense, Vec::new())
     } else if m <= DENSE_LIMIT {
         let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
         let mut e = vec![0.0; m];
@@ -175,19 +237,24 @@ pub fn certify(
             h.column_mut(j).copy_from_slice(&col);
         }
         let h = (&h + h.transpose()) * 0.5;
-        let ev = h.symmetric_eigenvalues();
-        let (lo, hi) = ev
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let eig = h.symmetric_eigen();
+        let ev = &eig.eigenvalues;
+        let (mut lo, mut hi, mut at) = (f64::INFINITY, f64::NEG_INFINITY, 0);
+        for (i, &v) in ev.iter().enumerate() {
+            if v < lo {
+                (lo, at) = (v, i);
+            }
+            hi = hi.max(v);
+        }
         let size = lo.abs().max(hi.abs());
         let neg = ev.iter().filter(|&&v| v < -CURVATURE_TOLERANCE * size).count();
-        (lo, hi, Some(neg), Eigen::Dense)
+        (lo, hi, Some(neg), Eigen::Dense, eig.eigenvectors.column(at).iter().copied().collect())
     } else {
-        let (lo, hi) = lanczos(&mut apply, m, LANCZOS_STEPS.min(m))?;
-        (lo, hi, None, Eigen::Lanczos)
+        let (lo, hi, low) = lanczos(&mut apply, m, LANCZOS_STEPS.min(m))?;
+        (lo, hi, None, Eigen::Lanczos, low)
     };
-    let relative_gradient = gradient_norm / reference;
     let size = lambda_min.abs().max(lambda_max.abs());
+    let descent = (lambda_min < -CURVATURE_TOLERANCE * size).then(|| lift(&low));
     let verdict = if relative_gradient > gradient_tolerance {
         Verdict::NotStationary
     } else if lambda_min < -CURVATURE_TOLERANCE * size {
@@ -207,12 +274,14 @@ pub fn certify(
         eigen,
         products,
         verdict,
+        descent,
     })
 }
 
 /// Extreme Ritz values of `k` Lanczos steps with full reorthogonalisation, from the
-/// start vector `(1, -1/2, 1/3, ...)` normalised (fixed, so the result is deterministic).
-fn lanczos(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize, k: usize) -> Result<(f64, f64)> {
+/// start vector `(1, -1/2, 1/3, ...)` normalised (fixed, so the result is deterministic),
+/// and the Ritz vector of the smallest.
+fn lanczos(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize, k: usize) -> Result<(f64, f64, Vec<f64>)> {
     let mut q: Vec<Vec<f64>> = Vec::with_capacity(k);
     let mut v: Vec<f64> = (0..m)
         .map(|i| if i % 2 == 0 { 1.0 } else { -0.5 } / (1.0 + i as f64).sqrt())
@@ -250,10 +319,23 @@ fn lanczos(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize, k:
             0.0
         }
     });
-    let ev = t.symmetric_eigenvalues();
-    Ok(ev
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x))))
+    let eig = t.symmetric_eigen();
+    let (mut lo, mut hi, mut at) = (f64::INFINITY, f64::NEG_INFINITY, 0);
+    for (i, &x) in eig.eigenvalues.iter().enumerate() {
+        if x < lo {
+            (lo, at) = (x, i);
+        }
+        hi = hi.max(x);
+    }
+    let mut ritz = vec![0.0; m];
+    for (qi, &c) in q.iter().zip(eig.eigenvectors.column(at).iter()) {
+        axpy(&mut ritz, c, qi);
+    }
+    Ok((lo, hi, ritz))
+}
+
+fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
+    y.iter_mut().zip(x).for_each(|(yi, xi)| *yi += a * xi);
 }
 
 #[cfg(test)]
@@ -268,7 +350,9 @@ mod tests {
             out.iter_mut().zip(v.iter().zip(&d)).for_each(|(o, (a, b))| *o = a * b);
             Ok(())
         };
-        let (lo, hi) = lanczos(&mut apply, 200, 60).unwrap();
+        let (lo, hi, v) = lanczos(&mut apply, 200, 60).unwrap();
+        // The Ritz vector of the smallest is (nearly) e_0.
+        assert!(v[0].abs() > 1.0 - 1e-6, "{}", v[0]);
         assert!((lo + 3.0).abs() < 1e-6 && (hi - 6.95).abs() < 1e-6, "{lo} {hi}");
     }
 }

@@ -1,0 +1,197 @@
+//! Leaving saddles: a design certified as a saddle restarts along its direction of
+//! negative curvature.
+//!
+//! At a stationary point `p` with `g(p) ~ 0` and a unit eigenvector `v` of the
+//! Hessian's smallest eigenvalue `lambda < 0`, the model `J(p + a v) ~ J(p) + a g'v +
+//! a^2 lambda / 2` falls on both sides. The step length starts where the model's
+//! decrease is [`FIRST_DECREASE`] of `|J|` (`a_0 = sqrt(2 FIRST_DECREASE |J| / |lambda|)`,
+//! above the round-off of `J`), is doubled while the cost keeps falling, on the side
+//! where `g'v <= 0` first and on the other when that side gives nothing, and the method
+//! restarts from the best point. At most `max_escapes` restarts; each new end point is
+//! certified again. A saddle whose negative curvature yields no decrease at any step
+//! length (round-off-sized curvature) stays the design, its verdict unchanged.
+
+use super::certificate::{certify, Certificate, Verdict, GRADIENT_TOLERANCE};
+use super::{design, design_on, Design, DesignCost, Starts};
+use crate::error::{Error, Result};
+use crate::objective::Objective;
+use crate::problem::Problem;
+use crate::solvers::{Method, Record, Settings};
+
+/// Restarts from saddles by default (`synthesize --certify`).
+pub const MAX_ESCAPES: usize = 3;
+
+/// The first trial step's model decrease, relative to `|J|` (J's round-off is about
+/// 1e-15 relative; 1e-10 is above it with room and still a short step).
+pub const FIRST_DECREASE: f64 = 1e-10;
+
+/// Doublings of the step length at most (from `a_0`, a factor of about 1e12).
+const DOUBLINGS: usize = 40;
+
+/// One restart from a saddle.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Escape {
+    /// The saddle's cost and smallest Hessian eigenvalue.
+    pub saddle_cost: f64,
+    pub lambda_min: f64,
+    /// The step taken along the unit direction (signed).
+    pub step: f64,
+    /// The cost after the step, before the restart.
+    pub stepped_cost: f64,
+    /// The restarted design's cost and iterations.
+    pub cost: f64,
+    pub iterations: u64,
+}
+
+/// A design with its certificate and the saddles it left.
+#[derive(Clone, Debug)]
+pub struct Certified {
+    pub design: Design,
+    pub certificate: Certificate,
+    pub escapes: Vec<Escape>,
+}
+
+/// The signed step along `v` from `p` (cost `cost`, gradient `g`) that lowers the cost
+/// most over the doubling schedule of the module docs, with the cost there; `None`
+/// when no step lowers it.
+fn step_along<O: Objective>(objective: &O, p: &[f64], cost: f64, g: &[f64], v: &[f64], lambda: f64) -> Option<(f64, f64)> {
+    let slope: f64 = g.iter().zip(v).map(|(a, b)| a * b).sum();
+    let first = (2.0 * FIRST_DECREASE * cost.abs().max(f64::MIN_POSITIVE) / lambda.abs()).sqrt();
+    let downhill = if slope <= 0.0 { 1.0 } else { -1.0 };
+    for sign in [downhill, -downhill] {
+        let mut best: Option<(f64, f64)> = None;
+        let mut a = first;
+        for _ in 0..DOUBLINGS {
+            let q: Vec<f64> = p.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
+            let j = objective.cost(&q);
+            if !(j < best.map_or(cost, |b| b.1)) {
+                break;
+            }
+            best = Some((sign * a, j));
+            a *= 2.0;
+        }
+        if best.is_some() {
+            return best;
+        }
+    }
+    None
+}
+
+/// [`design`] of a finite-horizon problem, certified (against the run's first gradient,
+/// [`GRADIENT_TOLERANCE`]), restarted from each saddle along its negative curvature at
+/// most `max_escapes` times. `sink` sees every phase's records, a restart's with the
+/// note `escape N`.
+pub fn certified_design(
+    scenario: &Problem,
+    method: Method,
+    starts: Starts,
+    initial: Option<&crate::linalg::ColMat>,
+    settings: &Settings,
+    max_escapes: usize,
+    sink: &mut dyn FnMut(&Record),
+) -> Result<Certified> {
+    if scenario.infinite {
+        return Err(Error::invalid(
+            &scenario.source,
+            "time.horizon",
+            "certificates are of finite-horizon designs (the J_h Hessian); this problem is infinite-horizon",
+        ));
+    }
+    let mut d = design(scenario, method, starts, initial, settings, sink)?;
+    let only = match starts {
+        Starts::All => None,
+        Starts::One(i) => Some(i),
+    };
+    let fb = scenario.dense_feedback(only)?;
+    let first = d.outcome.log.first().map(|r| r.gradient_norm);
+    let mut escapes = Vec::new();
+    loop {
+        let c = certify(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE)?;
+        let stopped = d.outcome.termination == crate::solvers::Termination::Interrupted;
+        let (Verdict::Saddle, Some(v), false) = (c.verdict, &c.descent, stopped) else {
+            return Ok(Certified {
+                design: d,
+                certificate: c,
+                escapes,
+            });
+        };
+        if escapes.len() >= max_escapes {
+            return Ok(Certified {
+                design: d,
+                certificate: c,
+                escapes,
+            });
+        }
+        let p = fb.params(&d.gain);
+        let mut g = vec![0.0; p.len()];
+        let cost = fb.cost_and_gradient(&p, &mut g);
+        let Some((step, stepped_cost)) = step_along(&fb, &p, cost, &g, v, c.lambda_min) else {
+            return Ok(Certified {
+                design: d,
+                certificate: c,
+                escapes,
+            });
+        };
+        let q: Vec<f64> = p.iter().zip(v).map(|(x, dv)| x + step * dv).collect();
+        let k1 = fb.gain(&q);
+        let n = escapes.len() + 1;
+        let objective = scenario.feedback(only)?;
+        let mut tag = |r: &Record| {
+            let mut r = r.clone();
+            r.note = if r.note.is_empty() {
+                format!("escape {n}")
+            } else {
+                format!("escape {n}; {}", r.note)
+            };
+            sink(&r)
+        };
+        let next = design_on(scenario, &objective, method, starts, Some(&k1), settings, &mut tag)?;
+        debug_assert_eq!(next.cost, DesignCost::Finite);
+        escapes.push(Escape {
+            saddle_cost: c.cost,
+            lambda_min: c.lambda_min,
+            step,
+            stepped_cost,
+            cost: next.breakdown.total,
+            iterations: next.outcome.iterations,
+        });
+        // The restart began below the saddle and its methods do not return worse than
+        // their start.
+        d = next;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A diagonal quadratic objective `1 + sum_i c_i p_i^2 / 2`.
+    struct Quadratic(Vec<f64>);
+
+    impl Objective for Quadratic {
+        type Solution = ();
+        fn solution(&self, _p: &[f64]) {}
+        fn dim(&self) -> usize {
+            self.0.len()
+        }
+        fn cost(&self, p: &[f64]) -> f64 {
+            1.0 + p.iter().zip(&self.0).map(|(x, c)| 0.5 * c * x * x).sum::<f64>()
+        }
+        fn cost_and_gradient(&self, p: &[f64], g: &mut [f64]) -> f64 {
+            g.iter_mut().zip(p.iter().zip(&self.0)).for_each(|(gi, (x, c))| *gi = c * x);
+            self.cost(p)
+        }
+    }
+
+    /// Along negative curvature the step grows while the cost falls; with only positive
+    /// curvature along the direction no step is taken.
+    #[test]
+    fn steps_down_negative_curvature_only() {
+        let q = Quadratic(vec![1.0, -0.01]);
+        let p = [0.0, 0.0];
+        let (step, j) = step_along(&q, &p, 1.0, &[0.0, 0.0], &[0.0, 1.0], -0.01).expect("a step");
+        assert!(j < 1.0 && step.abs() >= 1.0, "{step} {j}");
+        assert_eq!(j, q.cost(&[0.0, step]));
+        assert!(step_along(&q, &p, 1.0, &[0.0, 0.0], &[1.0, 0.0], -0.01).is_none());
+    }
+}
