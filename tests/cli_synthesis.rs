@@ -881,49 +881,102 @@ fn a_second_writer_is_refused_at_once() {
     assert_eq!(code, 0, "{err}");
 }
 
-/// `sweep --certify`: every finished design gets the verdict `certify` gives its gain.
+/// `sweep --certify`: every finished design gets the verdict `certify` gives its gain
+/// (against the design's first gradient), and runs.csv's verdict column (the Hessian
+/// formed only for stationary designs) is the same verdict. At a loose rule (40
+/// iterations) and a tight one (where designs are stationary, so the Hessian path runs).
 #[test]
 fn a_certified_sweep_gives_every_design_the_verdict_certify_gives() {
     let dir = scratch("certify");
     let p = small_problem(&dir);
-    let out = dir.join("s");
-    let out_s = out.display().to_string();
+    let mut verdicts = std::collections::BTreeSet::new();
+    for (tag, stop) in [("loose", &["--max-iter", "40"][..]), ("tight", &["--rule", "rel", "--tol", "1e-14", "--max-iter", "400"][..])] {
+        let out = dir.join(tag);
+        let out_s = out.display().to_string();
+        let (code, stdout, err) = run(&[&["sweep", &p, "--methods", "bfgs", "--jobs", "1", "--out", &out_s, "--certify"][..], stop].concat());
+        assert_eq!(code, 0, "{err}");
+        assert!(stdout.contains("Certificates ("), "{stdout}");
+        let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+        assert!(summary.contains("Verdicts (") && summary.contains("bfgs: "), "{summary}");
+        let text = std::fs::read_to_string(out.join("certificates.csv")).unwrap();
+        let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).collect();
+        assert_eq!(rows.len(), 4, "{text}");
+        let runs = std::fs::read_to_string(out.join("runs.csv")).unwrap();
+        let header: Vec<&str> = runs.lines().next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let runs: Vec<Vec<&str>> = runs.lines().skip(1).map(|l| l.split(',').collect()).collect();
+        for (f, r) in rows.iter().zip(&runs) {
+            assert_eq!((f[0], f[2]), (r[0], r[col("verdict")]), "{tag}: runs.csv and certificates.csv");
+            verdicts.insert(f[2].to_string());
+            let gain = out
+                .join("gains")
+                .join(format!("start{:02}-bfgs.csv", f[0].parse::<usize>().unwrap()));
+            let first = r[col("gradient_norm")].parse::<f64>().unwrap() / r[col("relative_gradient")].parse::<f64>().unwrap();
+            let (code, stdout, err) = run(&[
+                "certify",
+                &p,
+                "--gain",
+                &gain.display().to_string(),
+                "--start",
+                f[0],
+                "--first-gradient",
+                &format!("{first:?}"),
+                "--format",
+                "json",
+            ]);
+            assert_eq!(code, 0, "{err}");
+            let c = json(&stdout);
+            assert_eq!(c["verdict"], f[2], "{tag}: start {}", f[0]);
+            assert_eq!(c["lambda_min"].as_f64().unwrap(), f[5].parse::<f64>().unwrap(), "{tag}: start {}", f[0]);
+        }
+    }
+    assert!(verdicts.contains("not stationary") && verdicts.len() >= 2, "both paths: {verdicts:?}");
+}
+
+/// `synthesize --certify` leaves a saddle: on Table I start 0 BFGS at a tight rule ends
+/// at a saddle (5 negative eigenvalues, lambda_min about -0.0057); the restart along its
+/// negative curvature ends lower, is logged and recorded, and the final certificate is
+/// the one `certify` gives the final gain. With `--escapes 0` the saddle is the design.
+#[test]
+fn a_saddle_is_left_along_its_negative_curvature() {
+    let dir = scratch("escape");
+    let p = format!("{}/problems/paper-table1.toml", env!("CARGO_MANIFEST_DIR"));
+    let tight = ["--start", "0", "--rule", "rel", "--tol", "1e-14", "--max-iter", "300", "--certify"];
+    let stay = dir.join("stay").display().to_string();
+    let (code, _, err) = run(&[&["synthesize", &p, "--out", &stay, "--escapes", "0"][..], &tight[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    let saddle = json(&std::fs::read_to_string(dir.join("stay/summary.json")).unwrap());
+    assert_eq!(saddle["certificate"]["verdict"], "saddle", "{saddle}");
+    assert!(saddle["certificate"]["lambda_min"].as_f64().unwrap() < 0.0);
+    let out = dir.join("go").display().to_string();
+    let (code, stdout, err) = run(&[&["synthesize", &p, "--out", &out][..], &tight[..]].concat());
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("escape       saddle J = "), "{stdout}");
+    let s = json(&std::fs::read_to_string(dir.join("go/summary.json")).unwrap());
+    let e = &s["escapes"][0];
+    let j_saddle = saddle["J"].as_f64().unwrap();
+    assert!((e["saddle_cost"].as_f64().unwrap() - j_saddle).abs() <= 1e-12 * j_saddle, "{e}");
+    assert!(e["stepped_cost"].as_f64().unwrap() < j_saddle && e["cost"].as_f64().unwrap() <= e["stepped_cost"].as_f64().unwrap());
+    assert!(s["J"].as_f64().unwrap() < j_saddle - 1e-3, "{s}");
+    let log = std::fs::read_to_string(dir.join("go/log.csv")).unwrap();
+    assert!(log.contains("escape 1"), "the restart's rows are tagged");
     let (code, stdout, err) = run(&[
-        "sweep",
+        "certify",
         &p,
-        "--methods",
-        "bfgs",
-        "--max-iter",
-        "40",
-        "--jobs",
-        "1",
-        "--out",
-        &out_s,
-        "--certify",
+        "--gain",
+        &format!("{out}/gain.csv"),
+        "--start",
+        "0",
+        "--first-gradient",
+        &format!("{:?}", log.lines().nth(1).unwrap().split(',').nth(2).unwrap().parse::<f64>().unwrap()),
+        "--format",
+        "json",
     ]);
     assert_eq!(code, 0, "{err}");
-    assert!(stdout.contains("Certificates ("), "{stdout}");
-    assert!(std::fs::read_to_string(out.join("summary.md")).unwrap().contains("bfgs: "));
-    let text = std::fs::read_to_string(out.join("certificates.csv")).unwrap();
-    let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).collect();
-    assert_eq!(rows.len(), 4, "{text}");
-    for f in rows {
-        let gain = out
-            .join("gains")
-            .join(format!("start{:02}-bfgs.csv", f[0].parse::<usize>().unwrap()));
-        let (code, stdout, err) = run(&[
-            "certify",
-            &p,
-            "--gain",
-            &gain.display().to_string(),
-            "--start",
-            f[0],
-            "--format",
-            "json",
-        ]);
-        assert_eq!(code, 0, "{err}");
-        let c = json(&stdout);
-        assert_eq!(c["verdict"], f[2], "start {}", f[0]);
-        assert_eq!(c["lambda_min"].as_f64().unwrap(), f[5].parse::<f64>().unwrap(), "start {}", f[0]);
-    }
+    let c = json(&stdout);
+    assert_eq!(c["verdict"], s["certificate"]["verdict"]);
+    assert_eq!(c["lambda_min"], s["certificate"]["lambda_min"]);
+    let (code, _, err) = run(&["synthesize", &p, "--start", "0", "--escapes", "2", "--out", &stay]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--escapes") && err.contains("add --certify"), "{err}");
 }

@@ -19,6 +19,10 @@ pub struct CertifyArgs {
     /// Relative gradient at or below which the gain counts as stationary.
     #[arg(long, default_value_t = crate::studies::certificate::GRADIENT_TOLERANCE, value_name = "TOL")]
     pub gradient_tol: f64,
+    /// The reference of the relative gradient: a run's first gradient norm (log.csv's
+    /// first row; a sweep's `gradient_norm / relative_gradient`); default |J| / max(1, |K|).
+    #[arg(long, value_name = "NORM")]
+    pub first_gradient: Option<f64>,
     /// `table` or `json` (csv has no meaning here).
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
@@ -39,7 +43,12 @@ pub fn run(a: &CertifyArgs) -> Result<()> {
         None => s.initial_gain()?,
     };
     let fb = s.dense_feedback(a.start)?;
-    let c = certify(&s, &fb, &gain, None, a.gradient_tol)?;
+    if let Some(g) = a.first_gradient {
+        if !(g.is_finite() && g > 0.0) {
+            return Err(Error::invalid("command line", "--first-gradient", format!("expected a finite norm > 0, found {g}")));
+        }
+    }
+    let c = certify(&s, &fb, &gain, a.first_gradient, a.gradient_tol)?;
     match a.format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&c)?),
         Format::Table => print!("{}", table(&c)),
