@@ -127,7 +127,7 @@ fn bad_synthesis_input_gets_one_line_errors() {
     expect_error(&["synthesize", &p, "--tol=-1e-3", "--out", &out], &["--tol", "> 0"]);
     expect_error(
         &["synthesize", &p, "--rule", "sometimes", "--out", &out],
-        &["--rule", "`abs` or `rel`"],
+        &["--rule", "`abs`, `rel` or `stationary`"],
     );
     expect_error(&["synthesize", &p, "--max-iter", "0", "--out", &out], &["--max-iter"]);
     expect_error(&["synthesize", &p, "--start", "9", "--out", &out], &["--start", "below 4"]);
@@ -890,10 +890,17 @@ fn a_certified_sweep_gives_every_design_the_verdict_certify_gives() {
     let dir = scratch("certify");
     let p = small_problem(&dir);
     let mut verdicts = std::collections::BTreeSet::new();
-    for (tag, stop) in [("loose", &["--max-iter", "40"][..]), ("tight", &["--rule", "rel", "--tol", "1e-14", "--max-iter", "400"][..])] {
+    for (tag, stop) in [
+        ("loose", &["--max-iter", "40"][..]),
+        ("tight", &["--rule", "rel", "--tol", "1e-14", "--max-iter", "400"][..]),
+    ] {
         let out = dir.join(tag);
         let out_s = out.display().to_string();
-        let (code, stdout, err) = run(&[&["sweep", &p, "--methods", "bfgs", "--jobs", "1", "--out", &out_s, "--certify"][..], stop].concat());
+        let (code, stdout, err) = run(&[
+            &["sweep", &p, "--methods", "bfgs", "--jobs", "1", "--out", &out_s, "--certify"][..],
+            stop,
+        ]
+        .concat());
         assert_eq!(code, 0, "{err}");
         assert!(stdout.contains("Certificates ("), "{stdout}");
         let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
@@ -927,10 +934,18 @@ fn a_certified_sweep_gives_every_design_the_verdict_certify_gives() {
             assert_eq!(code, 0, "{err}");
             let c = json(&stdout);
             assert_eq!(c["verdict"], f[2], "{tag}: start {}", f[0]);
-            assert_eq!(c["lambda_min"].as_f64().unwrap(), f[5].parse::<f64>().unwrap(), "{tag}: start {}", f[0]);
+            assert_eq!(
+                c["lambda_min"].as_f64().unwrap(),
+                f[5].parse::<f64>().unwrap(),
+                "{tag}: start {}",
+                f[0]
+            );
         }
     }
-    assert!(verdicts.contains("not stationary") && verdicts.len() >= 2, "both paths: {verdicts:?}");
+    assert!(
+        verdicts.contains("not stationary") && verdicts.len() >= 2,
+        "both paths: {verdicts:?}"
+    );
 }
 
 /// `synthesize --certify` leaves a saddle: on Table I start 0 BFGS at a tight rule ends
@@ -968,7 +983,10 @@ fn a_saddle_is_left_along_its_negative_curvature() {
         "--start",
         "0",
         "--first-gradient",
-        &format!("{:?}", log.lines().nth(1).unwrap().split(',').nth(2).unwrap().parse::<f64>().unwrap()),
+        &format!(
+            "{:?}",
+            log.lines().nth(1).unwrap().split(',').nth(2).unwrap().parse::<f64>().unwrap()
+        ),
         "--format",
         "json",
     ]);

@@ -123,3 +123,29 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
     assert!(summary["certificate"]["verdict"].is_string(), "{summary}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Negative curvature that the relative tolerance would hide: Newton-CG on Table I
+/// start 0 under the stationary rule ends (relative gradient <= 1e-8) at the saddle
+/// BFGS finds, but with a larger lambda_max, so lambda_min (about -0.0057) lies inside
+/// `-CURVATURE_TOLERANCE max|lambda|`. The certificate's witness shows the cost falling
+/// on both sides along the eigenvector, and calls it a saddle.
+#[test]
+fn a_saddle_inside_the_curvature_tolerance_is_found_by_its_witness() {
+    use trajbench::studies::certificate::CURVATURE_TOLERANCE;
+    let s = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).unwrap();
+    let fb = s.dense_feedback(Some(0)).unwrap();
+    let st = Settings::new(StopRule::Stationary, 1e-8).unwrap().with_max_iter(500).unwrap();
+    let out = minimize(&fb, Method::NewtonTr, vec![0.0; fb.dim()], &st, &mut |_| {}).unwrap();
+    assert_eq!(out.termination, trajbench::solvers::Termination::RelativeGradient, "{out:?}");
+    let gain = fb.gain(&out.params);
+    let c = certify(&s, &fb, &gain, Some(out.log[0].gradient_norm), 1e-6).unwrap();
+    let size = c.lambda_min.abs().max(c.lambda_max.abs());
+    assert!(c.lambda_min < 0.0 && c.lambda_min >= -CURVATURE_TOLERANCE * size, "{c:?}");
+    assert_eq!(c.verdict, Verdict::Saddle, "{c:?}");
+    let (a, v) = (c.witness.expect("a witness"), c.descent.as_ref().expect("its direction"));
+    let j = fb.cost(&out.params);
+    for sign in [1.0, -1.0] {
+        let q: Vec<f64> = out.params.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
+        assert!(fb.cost(&q) < j - 1e-13 * j, "side {sign}");
+    }
+}

@@ -45,7 +45,11 @@ pub fn run(a: &CertifyArgs) -> Result<()> {
     let fb = s.dense_feedback(a.start)?;
     if let Some(g) = a.first_gradient {
         if !(g.is_finite() && g > 0.0) {
-            return Err(Error::invalid("command line", "--first-gradient", format!("expected a finite norm > 0, found {g}")));
+            return Err(Error::invalid(
+                "command line",
+                "--first-gradient",
+                format!("expected a finite norm > 0, found {g}"),
+            ));
         }
     }
     let c = certify(&s, &fb, &gain, a.first_gradient, a.gradient_tol)?;
@@ -78,6 +82,10 @@ pub(crate) fn table(c: &Certificate) -> String {
             },
             c.products
         ),
+    };
+    let hessian = match c.witness {
+        Some(a) => format!("{hessian}; J falls on both sides along lambda_min's eigenvector at step {}", num(a)),
+        None => hessian,
     };
     format!(
         "J             {}\ngradient      {} (relative {})\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nverdict       {}\n",

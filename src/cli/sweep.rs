@@ -457,7 +457,9 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
                 .map_err(|e| e.to_string())?;
             let fb = s.dense_feedback(Some(r.start)).map_err(|e| e.to_string())?;
             // Against the design's first gradient, as its runs.csv verdict.
-            let first = (r.gradient_norm / r.relative_gradient).is_finite().then(|| r.gradient_norm / r.relative_gradient);
+            let first = (r.gradient_norm / r.relative_gradient)
+                .is_finite()
+                .then(|| r.gradient_norm / r.relative_gradient);
             certify(s, &fb, &gain, first, CERTIFY_TOLERANCE).map_err(|e| e.to_string())
         })
         .collect();

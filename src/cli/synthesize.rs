@@ -57,7 +57,8 @@ pub struct StopArgs {
     /// Tolerance of the cost-change rule (> 0); default: the problem's.
     #[arg(long)]
     pub tol: Option<f64>,
-    /// abs | rel; default: the problem's.
+    /// abs | rel | stationary (|g| <= tol |g_0|, or no progress over 50 iterations);
+    /// default: the problem's.
     #[arg(long)]
     pub rule: Option<String>,
     /// Also stop when the gradient norm is at or below this.
@@ -232,7 +233,10 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     let certify = a.certify;
     let escapes = a.escapes.unwrap_or(crate::synthesis::MAX_ESCAPES);
     let (d, certified) = if a.then_infinite {
-        (design_then_infinite(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?, None)
+        (
+            design_then_infinite(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?,
+            None,
+        )
     } else if certify {
         let c = crate::synthesis::certified_design(&s, method, starts, initial.as_ref(), &st, escapes, &mut |r| log.row(r))?;
         (c.design, Some((c.certificate, c.escapes)))

@@ -764,11 +764,9 @@ pub(crate) fn synthesis_of(
     ny: usize,
     graph: Option<Vec<bool>>,
 ) -> Result<Synthesis> {
-    if !(s.tolerance.is_finite() && s.tolerance > 0.0) {
-        return Err(ctx.bad(
-            "synthesis.tolerance",
-            format!("expected a finite number > 0, found {}", s.tolerance),
-        ));
+    let tolerance = s.tolerance.unwrap_or(s.rule.default_tolerance());
+    if !(tolerance.is_finite() && tolerance > 0.0) {
+        return Err(ctx.bad("synthesis.tolerance", format!("expected a finite number > 0, found {tolerance}")));
     }
     let initial_gain = match s.initial_gain.as_str() {
         "zero" => InitialGain::Zero,
@@ -823,7 +821,7 @@ pub(crate) fn synthesis_of(
     Ok(Synthesis {
         initial_gain,
         rule: s.rule,
-        tolerance: s.tolerance,
+        tolerance,
         max_iter: s.max_iter,
         mask,
     })

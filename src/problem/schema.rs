@@ -202,8 +202,9 @@ pub struct SynthesisSection {
     pub initial_gain: String,
     #[serde(default)]
     pub rule: RuleName,
-    #[serde(default = "default_tol")]
-    pub tolerance: f64,
+    /// Default: [`RuleName::default_tolerance`] of the rule.
+    #[serde(default)]
+    pub tolerance: Option<f64>,
     #[serde(default = "default_max_iter")]
     pub max_iter: u64,
     /// `"full"`, `"graph"` (teams), the path of a 0/1 mask file shaped like a gain, or
@@ -212,21 +213,32 @@ pub struct SynthesisSection {
     pub mask: toml::Value,
 }
 
-/// The stopping rule as written: `abs` (`|dJ| < tol`) or `rel` (`|dJ| / |J| < tol`).
-/// Kept here, not in `solvers`, so that the data layer does not depend on the solvers.
+/// The stopping rule as written: `abs` (`|dJ| < tol`, the paper's), `rel` (`|dJ| / |J|
+/// < tol`) or `stationary` (`|g| <= tol |g_0|`, or no progress over a window of
+/// iterations; the default). Kept here, not in `solvers`, so that the data layer does
+/// not depend on the solvers.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RuleName {
-    #[default]
     Abs,
     Rel,
+    #[default]
+    Stationary,
+}
+
+impl RuleName {
+    /// The tolerance when the file gives none: the paper's 1e-3 for the cost-change
+    /// rules, and for `stationary` the certificates' bound on the relative gradient.
+    pub fn default_tolerance(self) -> f64 {
+        match self {
+            RuleName::Abs | RuleName::Rel => 1e-3,
+            RuleName::Stationary => 1e-6,
+        }
+    }
 }
 
 fn default_init() -> String {
     "zero".into()
-}
-fn default_tol() -> f64 {
-    1e-3
 }
 fn default_max_iter() -> u64 {
     10_000
@@ -240,7 +252,7 @@ impl Default for SynthesisSection {
         SynthesisSection {
             initial_gain: default_init(),
             rule: Default::default(),
-            tolerance: default_tol(),
+            tolerance: None,
             max_iter: default_max_iter(),
             mask: default_mask(),
         }

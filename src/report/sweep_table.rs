@@ -146,7 +146,8 @@ pub fn summary_body(
              a scaled identity D_0 (see `src/solvers`). Under the absolute 1e-3 rule a run stops wherever two \
              successive costs happen to differ by less than 1e-3, which on these flat valleys is often far from a \
              stationary point, so iteration counts and the BFGS-vs-BB cost comparison depend on those choices; the \
-             tight-tolerance sweep in the reproduction report compares local minima instead.\n",
+             tight-tolerance sweep in the reproduction report compares designs near stationary points instead, and \
+             its verdicts say which of them are local minima and which saddles.\n",
         ));
     }
     md

@@ -26,7 +26,7 @@ pub use bb::BarzilaiBorwein;
 pub use bfgs::Bfgs;
 pub use lbfgs::InPlaceLbfgs;
 pub use newton::{GaussNewton, NewtonTr};
-pub use settings::{LineSearch, Method, Settings, StopRule};
+pub use settings::{LineSearch, Method, Settings, StopRule, NO_PROGRESS, WINDOW};
 
 use crate::error::Result;
 use crate::objective::Objective;
@@ -49,6 +49,10 @@ pub enum Termination {
     CostChange,
     /// The gradient norm fell below the gradient tolerance.
     GradientNorm,
+    /// [`StopRule::Stationary`]: the gradient fell to its tolerance relative to the first.
+    RelativeGradient,
+    /// [`StopRule::Stationary`]: the best cost stopped falling over the window.
+    NoProgress,
     /// The iteration limit was reached.
     MaxIterations,
     /// The wall-time budget ran out (see [`Settings::time_limit`]).
@@ -65,6 +69,8 @@ impl Termination {
         match self {
             Termination::CostChange => "cost_change",
             Termination::GradientNorm => "gradient_norm",
+            Termination::RelativeGradient => "relative_gradient",
+            Termination::NoProgress => "no_progress",
             Termination::MaxIterations => "max_iterations",
             Termination::TimeLimit => "time_limit",
             Termination::Interrupted => "interrupted",

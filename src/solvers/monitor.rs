@@ -35,6 +35,10 @@ pub(crate) struct Monitor<'a, S> {
     /// The best accepted point when a later one is worse: point, cost, gradient,
     /// iteration (kept only when the cost rises, so a monotone run copies nothing).
     best: Option<(Vec<f64>, f64, Vec<f64>, u64)>,
+    /// The first gradient norm and the best cost after each iteration (the stationary
+    /// rule's reference and window).
+    first_gradient: f64,
+    best_costs: Vec<f64>,
 }
 
 impl<'a, S> Monitor<'a, S> {
@@ -61,6 +65,8 @@ impl<'a, S> Monitor<'a, S> {
             log: Vec::new(),
             stop: None,
             best: None,
+            first_gradient: f64::NAN,
+            best_costs: Vec::new(),
         }
     }
 
@@ -97,6 +103,22 @@ impl<'a, S> Monitor<'a, S> {
             self.stop = Some(Termination::GradientNorm);
         } else if self.settings.time_limit.is_some_and(|t| self.started.elapsed().as_secs_f64() >= t) {
             self.stop = Some(Termination::TimeLimit);
+        }
+    }
+
+    /// [`super::StopRule::Stationary`]: the relative gradient test, then the window.
+    fn check_stationary(&mut self) {
+        if norm(&self.grad) <= self.settings.tolerance * self.first_gradient {
+            self.stop = Some(Termination::RelativeGradient);
+            return;
+        }
+        let w = super::WINDOW as usize;
+        let n = self.best_costs.len();
+        if n > w {
+            let (then, now) = (self.best_costs[n - 1 - w], self.best_costs[n - 1]);
+            if then - now <= super::NO_PROGRESS * now.abs() {
+                self.stop = Some(Termination::NoProgress);
+            }
         }
     }
 
@@ -168,6 +190,8 @@ where
             return Err(Error::msg("the closed loop diverges at the initial gain: its cost is infinite"));
         }
         (self.point, self.cost, self.grad) = (p, c, g.clone());
+        self.first_gradient = norm(&self.grad);
+        self.best_costs.push(c);
         self.record(0.0, String::new());
         self.check_gradient();
         let state = state.cost(c).gradient(P::from_values(g));
@@ -263,8 +287,13 @@ where
         if self.stop.is_none() {
             self.check_gradient();
         }
+        let best = self.best_costs.last().map_or(c, |b| b.min(c));
+        self.best_costs.push(best);
         if self.stop.is_none() && self.settings.rule.met(previous, c, self.settings.tolerance) {
             self.stop = Some(Termination::CostChange);
+        }
+        if self.stop.is_none() && self.settings.rule == super::StopRule::Stationary {
+            self.check_stationary();
         }
         state.cost = c;
         Ok((state, kv))

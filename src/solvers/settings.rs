@@ -13,15 +13,32 @@ pub enum StopRule {
     Abs,
     /// `|J_k - J_{k-1}| / |J_{k-1}| < tol` (paper algorithms 1 and 2).
     Rel,
+    /// Stop at a stationary point: `|g| <= tol |g_0|` (the gradient relative to the
+    /// first), or when the best cost has fallen by at most [`NO_PROGRESS`] `|J|` over
+    /// the last [`WINDOW`] iterations (no progress). One small `|dJ|` never stops it.
+    Stationary,
 }
 
+/// Iterations over which [`StopRule::Stationary`] looks for progress.
+pub const WINDOW: u64 = 50;
+
+/// The relative decrease of the best cost over [`WINDOW`] iterations at or below which
+/// [`StopRule::Stationary`] ends a run: about 100 round-offs of `J` (1e-16 relative
+/// each), so a run stops only where it no longer moves the cost at all. The slowest
+/// progress measured on the paper's problems while still moving is far above it: IV-C
+/// newton-tr from K = 0 falls about 3e-7 |J| per iteration after 1000 iterations.
+pub const NO_PROGRESS: f64 = 1e-14;
+
 impl StopRule {
-    /// True when the step from `previous` to `current` meets the rule.
+    /// True when the step from `previous` to `current` meets the cost-change rule
+    /// (`abs`, `rel`); never for `stationary`, which the monitor applies to the
+    /// gradient and the best cost.
     pub fn met(self, previous: f64, current: f64, tolerance: f64) -> bool {
         let change = (previous - current).abs();
         match self {
             StopRule::Abs => change < tolerance,
             StopRule::Rel => change < tolerance * previous.abs(),
+            StopRule::Stationary => false,
         }
     }
 }
@@ -32,7 +49,8 @@ impl std::str::FromStr for StopRule {
         match s {
             "abs" => Ok(StopRule::Abs),
             "rel" => Ok(StopRule::Rel),
-            other => Err(format!("expected `abs` or `rel`, found `{other}`")),
+            "stationary" => Ok(StopRule::Stationary),
+            other => Err(format!("expected `abs`, `rel` or `stationary`, found `{other}`")),
         }
     }
 }
@@ -154,6 +172,10 @@ impl Settings {
         match self.rule {
             StopRule::Abs => format!("|ΔJ| < {:e}", self.tolerance),
             StopRule::Rel => format!("|ΔJ|/|J| < {:e}", self.tolerance),
+            StopRule::Stationary => format!(
+                "|g| <= {:e} |g_0| or the best J down by at most {NO_PROGRESS:e} |J| over {WINDOW} iterations",
+                self.tolerance
+            ),
         }
     }
 

@@ -518,3 +518,30 @@ fn one_iteration_needs_few_evaluations() {
     eprintln!("largest evaluations in one iteration: {largest}");
     assert!(largest * 4 <= adapter::ITERATION_EVALUATIONS, "{largest}");
 }
+
+/// `stationary` stops at the first iterate whose gradient is at most `tol` of the first
+/// (never on one small cost change), for every method.
+#[test]
+fn the_stationary_rule_stops_on_the_relative_gradient() {
+    let shifted = Quadratic {
+        offset: 10.0,
+        ..Quadratic::new(6, f64::INFINITY)
+    };
+    for m in Method::EVERY {
+        let st = Settings::new(StopRule::Stationary, 1e-6).unwrap();
+        let out = run(&shifted, m, vec![2.0; 6], &st);
+        let g0 = out.log[0].gradient_norm;
+        let n = out.log.len();
+        // An exactly zero gradient meets the (default, zero) absolute test first.
+        let zero = out.log[n - 1].gradient_norm == 0.0;
+        let want = if zero {
+            Termination::GradientNorm
+        } else {
+            Termination::RelativeGradient
+        };
+        assert_eq!(out.termination, want, "{m}: {:?}", out.log);
+        assert!(out.log[n - 1].gradient_norm <= 1e-6 * g0, "{m}");
+        assert!(out.log[..n - 1].iter().all(|r| r.gradient_norm > 1e-6 * g0), "{m}: stopped late");
+    }
+    assert!("stationary".parse::<StopRule>().is_ok() && "station".parse::<StopRule>().is_err());
+}

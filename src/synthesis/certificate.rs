@@ -16,8 +16,12 @@
 //!
 //! The verdict:
 //! - `not stationary`: relative gradient above `gradient_tolerance` (default 1e-6);
-//! - `saddle`: stationary, but `lambda_min < -CURVATURE_TOLERANCE max|lambda|` (the
-//!   design can be improved along the eigenvector);
+//! - `saddle`: stationary, but `lambda_min < -CURVATURE_TOLERANCE max|lambda|`, or a
+//!   smaller negative `lambda_min` whose eigenvector is a *witness*: the cost falls on
+//!   both sides along it (the design can be improved along the eigenvector; the relative
+//!   tolerance alone would let a large unrelated `lambda_max` hide real negative
+//!   curvature: Table I start 0's saddle at J = 160.5421 has `lambda_min` -0.0057 against
+//!   `lambda_max` 3.3e5 at bfgs's end point and 1.8e7 at newton-tr's);
 //! - `local minimum`: stationary and `lambda_min >= -CURVATURE_TOLERANCE max|lambda|`
 //!   on the non-flat subspace.
 
@@ -89,6 +93,10 @@ pub struct Certificate {
     /// ones), when one below the tolerance was found: the way out of a saddle.
     #[serde(skip)]
     pub descent: Option<Vec<f64>>,
+    /// When `lambda_min` is negative but inside the tolerance: the step length along its
+    /// eigenvector at which the cost falls on both sides (see [`WITNESS_DECREASE`]),
+    /// which makes the verdict `saddle`.
+    pub witness: Option<f64>,
 }
 
 /// See the module docs.
@@ -195,6 +203,7 @@ pub fn certify_with(
             products: 0,
             verdict: Verdict::NotStationary,
             descent: None,
+            witness: None,
         });
     }
     let flat = flat_entries(problem, fb, gain);
@@ -248,16 +257,31 @@ pub fn certify_with(
         }
         let size = lo.abs().max(hi.abs());
         let neg = ev.iter().filter(|&&v| v < -CURVATURE_TOLERANCE * size).count();
-        (lo, hi, Some(neg), Eigen::Dense, eig.eigenvectors.column(at).iter().copied().collect())
+        (
+            lo,
+            hi,
+            Some(neg),
+            Eigen::Dense,
+            eig.eigenvectors.column(at).iter().copied().collect(),
+        )
     } else {
         let (lo, hi, low) = lanczos(&mut apply, m, LANCZOS_STEPS.min(m))?;
         (lo, hi, None, Eigen::Lanczos, low)
     };
     let size = lambda_min.abs().max(lambda_max.abs());
-    let descent = (lambda_min < -CURVATURE_TOLERANCE * size).then(|| lift(&low));
-    let verdict = if relative_gradient > gradient_tolerance {
+    let stationary = relative_gradient <= gradient_tolerance;
+    // A negative eigenvalue inside the round-off band may still be real curvature: the
+    // cost then falls on both sides along its eigenvector (see `witness`).
+    let witness = if stationary && lambda_min < 0.0 && lambda_min >= -CURVATURE_TOLERANCE * size && !low.is_empty() {
+        witness(fb, &p, cost, &lift(&low), lambda_min)
+    } else {
+        None
+    };
+    let curved = lambda_min < -CURVATURE_TOLERANCE * size || witness.is_some();
+    let descent = curved.then(|| lift(&low));
+    let verdict = if !stationary {
         Verdict::NotStationary
-    } else if lambda_min < -CURVATURE_TOLERANCE * size {
+    } else if curved {
         Verdict::Saddle
     } else {
         Verdict::LocalMinimum
@@ -275,7 +299,39 @@ pub fn certify_with(
         products,
         verdict,
         descent,
+        witness,
     })
+}
+
+/// The relative fall of `J` on both sides that counts as a witness of negative
+/// curvature: above the round-off of `J` (about 1e-16 relative) by a factor of 1000.
+pub const WITNESS_DECREASE: f64 = 1e-13;
+
+/// A step length `a` along the unit eigenvector `v` of `lambda < 0` at which the cost
+/// falls below `J(p) - WITNESS_DECREASE |J|` on *both* sides, `J(p + a v)` and `J(p - a
+/// v)`: along that line `J` is not convex at `p` beyond round-off (a convex line
+/// function has `J(p + a v) + J(p - a v) >= 2 J(p)`), so `p` is no local minimum
+/// however the relative tolerance on `lambda` reads. From `a_0 = sqrt(2 WITNESS_DECREASE
+/// |J| / |lambda|)` (where the model's fall is the threshold) doubled at most 40 times
+/// (cost-only evaluations, two per length).
+fn witness(fb: &FeedbackGain, p: &[f64], cost: f64, v: &[f64], lambda: f64) -> Option<f64> {
+    let floor = cost - WITNESS_DECREASE * cost.abs();
+    let mut a = (2.0 * WITNESS_DECREASE * cost.abs().max(f64::MIN_POSITIVE) / lambda.abs()).sqrt();
+    for _ in 0..40 {
+        let side = |sign: f64| {
+            let q: Vec<f64> = p.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
+            fb.cost(&q)
+        };
+        let (up, down) = (side(1.0), side(-1.0));
+        if up < floor && down < floor {
+            return Some(a);
+        }
+        if !(up.is_finite() && down.is_finite()) {
+            return None;
+        }
+        a *= 2.0;
+    }
+    None
 }
 
 /// Extreme Ritz values of `k` Lanczos steps with full reorthogonalisation, from the

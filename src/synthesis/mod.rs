@@ -139,7 +139,19 @@ pub fn settings_with(s: &Problem, o: &Overrides) -> Result<Settings> {
     };
     let mut st = settings_of(s)?;
     if let Some(r) = o.rule.as_deref() {
-        st.rule = r.parse().map_err(|m| Error::invalid(OVERRIDES, "rule", m))?;
+        let rule: crate::solvers::StopRule = r.parse().map_err(|m| Error::invalid(OVERRIDES, "rule", m))?;
+        // A tolerance of the cost-change rules means nothing to the stationary rule (and
+        // back): switching between them without `tol` takes the new rule's default.
+        let stationary = |r| r == crate::solvers::StopRule::Stationary;
+        if stationary(rule) != stationary(st.rule) && o.tol.is_none() {
+            let name = if stationary(rule) {
+                crate::problem::RuleName::Stationary
+            } else {
+                crate::problem::RuleName::Abs
+            };
+            st = st.with_tolerance(name.default_tolerance())?;
+        }
+        st.rule = rule;
     }
     if let Some(t) = o.tol {
         st = st.with_tolerance(t).map_err(|e| named("tol", e))?;
@@ -164,6 +176,7 @@ pub fn rule_of(rule: crate::problem::RuleName) -> crate::solvers::StopRule {
     match rule {
         crate::problem::RuleName::Abs => crate::solvers::StopRule::Abs,
         crate::problem::RuleName::Rel => crate::solvers::StopRule::Rel,
+        crate::problem::RuleName::Stationary => crate::solvers::StopRule::Stationary,
     }
 }
 

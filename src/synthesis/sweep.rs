@@ -1,8 +1,8 @@
 //! One design per start and method, in parallel, in a fixed output order; optionally
 //! one shard of them, skipping designs already finished.
 
-use super::record::{design_key, RunRecord};
 use super::certificate::{certify_with, Certificate, Hessian, GRADIENT_TOLERANCE};
+use super::record::{design_key, RunRecord};
 use super::{design_on, Design, Starts};
 use crate::error::{Error, Result};
 use crate::problem::Problem;
