@@ -23,7 +23,7 @@ use trajbench::linalg::ColMat;
 use trajbench::objective::{FeedbackGain, InfiniteHorizon};
 use trajbench::problem::Problem as Core;
 use trajbench::solvers::{Method, Record, StopToken, Termination};
-use trajbench::synthesis::{self, Design, DesignCost, Overrides, Starts};
+use trajbench::synthesis::{self, Design, Overrides, Starts};
 
 pyo3::create_exception!(
     _native,
@@ -428,7 +428,7 @@ impl Problem {
 
     /// One static-feedback design (`trajbench synthesize`). `callback(record)` runs after
     /// every iteration; returning True or raising StopIteration ends the run there.
-    #[pyo3(signature = (method="bfgs", init=None, start=None, tol=None, rule=None, gradient_tol=None, max_iter=None, memory=None, line_search=None, then_infinite=false, certify=false, callback=None))]
+    #[pyo3(signature = (method="bfgs", init=None, start=None, tol=None, rule=None, gradient_tol=None, max_iter=None, memory=None, line_search=None, then_infinite=false, certify=false, escapes=None, callback=None))]
     #[allow(clippy::too_many_arguments)]
     fn synthesize<'py>(
         &self,
@@ -444,9 +444,17 @@ impl Problem {
         line_search: Option<String>,
         then_infinite: bool,
         certify: bool,
+        escapes: Option<usize>,
         callback: Option<Py<PyAny>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let core = self.core.clone();
+        if escapes.is_some() && !certify {
+            return Err(bad(
+                "escapes",
+                "restarts designs that certify=True finds to be saddles; add certify=True",
+            ));
+        }
+        let escapes = escapes.unwrap_or(synthesis::MAX_ESCAPES);
         let method: Method = method.parse().map_err(|m: String| bad("method", m))?;
         let overrides = Overrides {
             tol,
@@ -489,7 +497,10 @@ impl Problem {
         };
         let failure: Mutex<Option<PyErr>> = Mutex::new(None);
         let interrupted = Mutex::new(false);
+        // Every phase's records, as log.csv has them (warm-up, J_inf, escapes).
+        let seen: Mutex<Vec<Record>> = Mutex::new(Vec::new());
         let mut sink = |r: &Record| {
+            seen.lock().expect("log").push(r.clone());
             Python::attach(|py| {
                 if let Err(e) = py.check_signals() {
                     if e.is_instance_of::<PyKeyboardInterrupt>(py) {
@@ -530,20 +541,17 @@ impl Problem {
         };
         let c = core.clone();
         let result: trajbench::Result<(Design, Option<serde_json::Value>)> = py.detach(|| {
-            let d = if then_infinite {
-                synthesis::design_then_infinite(&c, method, starts, initial.as_ref(), &st, &mut sink)?
+            if then_infinite {
+                let d = synthesis::design_then_infinite(&c, method, starts, initial.as_ref(), &st, &mut sink)?;
+                Ok((d, None))
+            } else if certify && !c.infinite {
+                // Certified, and restarted from saddles along their negative curvature.
+                let r = synthesis::certified_design(&c, method, starts, initial.as_ref(), &st, escapes, &mut sink)?;
+                let extra = serde_json::json!({"certificate": r.certificate, "escapes": r.escapes});
+                Ok((r.design, Some(extra)))
             } else {
-                synthesis::design(&c, method, starts, initial.as_ref(), &st, &mut sink)?
-            };
-            let cert = if certify && d.cost == DesignCost::Finite {
-                let fb = c.dense_feedback(start)?;
-                let first = d.outcome.log.first().map(|r| r.gradient_norm);
-                let cert = trajbench::studies::certificate::certify(&c, &fb, &d.gain, first, 1e-6)?;
-                Some(serde_json::to_value(&cert)?)
-            } else {
-                None
-            };
-            Ok((d, cert))
+                Ok((synthesis::design(&c, method, starts, initial.as_ref(), &st, &mut sink)?, None))
+            }
         });
         if let Some(e) = failure.lock().expect("slot").take() {
             return Err(e);
@@ -551,15 +559,14 @@ impl Problem {
         let (d, cert) = result.map_err(err)?;
         let out = PyDict::new(py);
         let mut summary = trajbench::report::design_json(&core, &d);
-        if let (Some(c), serde_json::Value::Object(m)) = (cert, &mut summary) {
-            m.insert("certificate".into(), c);
+        if let (Some(serde_json::Value::Object(extra)), serde_json::Value::Object(m)) = (cert, &mut summary) {
+            m.extend(extra);
         }
         out.set_item("summary", py_of_json(py, &summary)?)?;
         out.set_item("K", array(py, &d.gain))?;
         out.set_item("J", d.breakdown.total)?;
         out.set_item("parts", d.breakdown.parts.clone())?;
-        let mut log = d.warmup.as_ref().map(|w| w.log.clone()).unwrap_or_default();
-        log.extend(d.outcome.log.iter().cloned());
+        let log = std::mem::take(&mut *seen.lock().expect("log"));
         out.set_item("log", log_columns(py, &log)?)?;
         out.set_item("termination", d.outcome.termination.name())?;
         if let Some(e) = &d.infinite {

@@ -22,6 +22,12 @@ def read_gain(path):
         ("problems/two-masses.toml", ["--method", "bb", "--rule", "rel", "--tol", "1e-9"], dict(method="bb", rule="rel", tol=1e-9)),
         ("problems/compleib/HE1.toml", ["--method", "bfgs", "--then-infinite", "--max-iter", "200"], dict(method="bfgs", then_infinite=True, max_iter=200)),
         ("problems/two-masses.toml", ["--method", "newton-tr", "--max-iter", "20", "--certify"], dict(method="newton-tr", max_iter=20, certify=True)),
+        # A saddle left along its negative curvature: both phases in the log.
+        (
+            "problems/paper-table1.toml",
+            ["--start", "0", "--rule", "rel", "--tol", "1e-14", "--max-iter", "300", "--certify"],
+            dict(start=0, rule="rel", tol=1e-14, max_iter=300, certify=True),
+        ),
     ],
 )
 def test_synthesize_matches_the_cli(path, args, kw, tmp_path):
@@ -38,6 +44,9 @@ def test_synthesize_matches_the_cli(path, args, kw, tmp_path):
     assert len(log["J"]) == len(rows)
     np.testing.assert_allclose(np.asarray(log["J"], float), [float(r["J"]) for r in rows], rtol=1e-12)
     if kw.get("certify"):
+        assert len(d.summary["escapes"]) == len(ref["escapes"])
+        for a, b in zip(d.summary["escapes"], ref["escapes"]):
+            assert a["cost"] == pytest.approx(b["cost"], rel=1e-12)
         assert d.certificate["verdict"] == ref["certificate"]["verdict"]
         assert d.certificate["lambda_min"] == pytest.approx(ref["certificate"]["lambda_min"], rel=1e-9, abs=1e-12)
 
@@ -192,3 +201,9 @@ def test_sweep_matches_the_cli(tmp_path):
         b = by_key[r["key"]]
         assert r["J"] == pytest.approx(float(b["J"]), rel=1e-12)
         assert r["iterations"] == int(b["iterations"])
+
+
+def test_escapes_need_certify():
+    p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
+    with pytest.raises(ValueError, match="escapes"):
+        p.synthesize(escapes=1)

@@ -389,6 +389,7 @@ class Problem:
         line_search: Optional[str] = None,
         then_infinite: bool = False,
         certify: bool = False,
+        escapes: Optional[int] = None,
         callback: Optional[Callable[[dict], Optional[bool]]] = None,
     ) -> Design:
         """Designs a static gain (``trajbench synthesize``).
@@ -400,10 +401,14 @@ class Problem:
         gradient_norm, ...); returning True or raising StopIteration stops the run,
         which then ends with termination ``interrupted``. Ctrl-C stops after the
         current iteration and raises :class:`Interrupted` with the design so far.
+        ``certify=True`` certifies the design and restarts it from a saddle along its
+        negative curvature at most ``escapes`` times (default 3; the summary's
+        ``escapes`` lists them). ``rule="stationary"`` stops at ``|g| <= tol |g_0|`` or
+        when the cost stops falling over 50 iterations.
         """
         if init is not None and not isinstance(init, str):
             init = self._gain(init)
-        r = self._p.synthesize(method, init, start, tol, rule, gradient_tol, max_iter, memory, line_search, then_infinite, certify, callback)
+        r = self._p.synthesize(method, init, start, tol, rule, gradient_tol, max_iter, memory, line_search, then_infinite, certify, escapes, callback)
         d = Design(
             K=r["K"],
             J=r["J"],

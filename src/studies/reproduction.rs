@@ -50,7 +50,7 @@ impl Sizes {
             Sizes {
                 quick,
                 table1_starts: 40,
-                tight_max_iter: 2000,
+                tight_max_iter: 1000,
                 compare_max_iter: 5000,
                 convergence_max_iter: 1000,
                 trials: 200,
@@ -92,7 +92,8 @@ pub struct Reproduction {
     /// starts it has in all.
     pub table1_problem: Problem,
     pub table1_all_starts: usize,
-    /// Table I at the paper's rule, and at a tight tolerance.
+    /// Table I at the paper's rule, and at the stationary rule (tolerance 1e-8) with
+    /// every design's verdict.
     pub table1: SweepStudy,
     pub table1_tight: SweepStudy,
     pub figure1: Figure1,
@@ -132,7 +133,10 @@ pub fn run(inputs: &Inputs, sizes: Sizes, log: &dyn Fn(&str)) -> Result<Reproduc
         ),
         paper_rule.seconds,
     );
-    let tight_settings = Settings::new(StopRule::Rel, 1e-8)?.with_max_iter(sizes.tight_max_iter)?;
+    // At stationary points (|g| <= 1e-8 |g_0|), so that the verdicts say what the designs
+    // are; bb rarely gets there within the iteration limit (start 5: |g| 1.8e-2 after
+    // 2000 iterations, 8 s), bfgs in 139-312 iterations.
+    let tight_settings = Settings::new(StopRule::Stationary, 1e-8)?.with_max_iter(sizes.tight_max_iter)?;
     let tight = table1(&t1, &TABLE1_METHODS, &tight_settings, jobs)?;
     add(
         format!(
