@@ -44,6 +44,22 @@ pub fn summary_document(scenario: &Problem, command: &str, body: &str) -> String
 }
 
 /// [`summary_markdown`] without its title and command line (a section of a report).
+/// Per method (`methods` order), `m: key n, key n` over its designs with a cost, keys
+/// sorted.
+fn counts_by<'a>(rows: &'a [RunRecord], methods: &[Method], key: impl Fn(&'a RunRecord) -> &'a str) -> Vec<String> {
+    methods
+        .iter()
+        .map(|&m| {
+            let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
+            rows.iter()
+                .filter(|r| r.method == m && r.cost.is_some())
+                .for_each(|r| *counts.entry(key(r)).or_default() += 1);
+            let list: Vec<String> = counts.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            format!("{m}: {}", list.join(", "))
+        })
+        .collect()
+}
+
 pub fn summary_body(
     scenario: &Problem,
     rows: &[RunRecord],
@@ -76,29 +92,9 @@ pub fn summary_body(
         md.push_str(&format!("**{failed} designs failed**; see the `error` column of runs.csv.\n\n"));
     }
     md.push_str(&figures_table(scenario, rows, methods, baselines));
-    let terms: Vec<String> = methods
-        .iter()
-        .map(|&m| {
-            let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
-            rows.iter()
-                .filter(|r| r.method == m && r.cost.is_some())
-                .for_each(|r| *counts.entry(r.termination.as_str()).or_default() += 1);
-            let list: Vec<String> = counts.iter().map(|(k, v)| format!("{k} {v}")).collect();
-            format!("{m}: {}", list.join(", "))
-        })
-        .collect();
+    let terms = counts_by(rows, methods, |r| r.termination.as_str());
     md.push_str(&format!("Terminations — {}.\n\n", terms.join("; ")));
-    let verdicts: Vec<String> = methods
-        .iter()
-        .map(|&m| {
-            let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
-            rows.iter()
-                .filter(|r| r.method == m && r.cost.is_some())
-                .for_each(|r| *counts.entry(r.verdict.split(':').next().unwrap_or("")).or_default() += 1);
-            let list: Vec<String> = counts.iter().map(|(k, v)| format!("{k} {v}")).collect();
-            format!("{m}: {}", list.join(", "))
-        })
-        .collect();
+    let verdicts = counts_by(rows, methods, |r| r.verdict.split(':').next().unwrap_or(""));
     md.push_str(&format!(
         "Verdicts (the `verdict` column: stationary when |g| is at most {:e} of the design's first, then the Hessian's \
          sign on the non-flat entries) — {}.\n\n",

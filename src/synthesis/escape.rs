@@ -105,6 +105,8 @@ pub fn certified_design(
     let fb = scenario.dense_feedback(only)?;
     let first = d.outcome.log.first().map(|r| r.gradient_norm);
     let mut escapes = Vec::new();
+    // The restarts' objective (block-structured where the problem allows), built once.
+    let mut restarts = None;
     loop {
         let c = certify(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE)?;
         let stopped = d.outcome.termination == crate::solvers::Termination::Interrupted;
@@ -135,7 +137,10 @@ pub fn certified_design(
         let q: Vec<f64> = p.iter().zip(v).map(|(x, dv)| x + step * dv).collect();
         let k1 = fb.gain(&q);
         let n = escapes.len() + 1;
-        let objective = scenario.feedback(only)?;
+        if restarts.is_none() {
+            restarts = Some(scenario.feedback(only)?);
+        }
+        let objective = restarts.as_ref().expect("just built");
         let mut tag = |r: &Record| {
             let mut r = r.clone();
             r.note = if r.note.is_empty() {
@@ -145,7 +150,7 @@ pub fn certified_design(
             };
             sink(&r)
         };
-        let next = design_on(scenario, &objective, method, starts, Some(&k1), settings, &mut tag)?;
+        let next = design_on(scenario, objective, method, starts, Some(&k1), settings, &mut tag)?;
         debug_assert_eq!(next.cost, DesignCost::Finite);
         escapes.push(Escape {
             saddle_cost: c.cost,
