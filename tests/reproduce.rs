@@ -49,6 +49,7 @@ fn quick_report_has_every_section_and_valid_figures() {
         "fig1/edge-error.svg",
         "convergence-table1-iterations.svg",
         "convergence-ivc-time.svg",
+        "convergence-fig1-time.svg",
         "robustness/ivc-disturbance.svg",
         "robustness/fig1-parameters.svg",
         "compleib/ratios.svg",

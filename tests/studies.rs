@@ -8,11 +8,14 @@ use trajbench::objective::Objective;
 use trajbench::problem::baselines::Baselines;
 use trajbench::problem::Problem;
 use trajbench::robustness::{study, Perturbation};
-use trajbench::solvers::{Method, StopRule};
+use trajbench::solvers::{Method, Settings, StopRule};
 use trajbench::studies::beyond::{decentralised, log_slope, mean_cost, ring_design_problem, robustness, scaling, scaling_problem, SEED};
 use trajbench::studies::comparison::{compare, CompareSettings, Contender, PERTURBATIONS};
-use trajbench::studies::paper::{convergence, discretisation, figure1, table1, DISCRETISATION_STEPS, INSIDE_STARTS, TABLE1_METHODS};
+use trajbench::studies::paper::{
+    convergence, discretisation, figure1, table1, CONVERGENCE_METHODS, DISCRETISATION_STEPS, INSIDE_STARTS, TABLE1_METHODS,
+};
 use trajbench::studies::variants;
+use trajbench::synthesis::certificate::{certify, GRADIENT_TOLERANCE};
 use trajbench::synthesis::{design, settings_of, Starts};
 
 fn load(name: &str) -> Problem {
@@ -157,18 +160,39 @@ fn figure1_and_discretisation_recompute() {
     assert!((d.order(0).unwrap() - 1.0).abs() < 0.2, "{:?}", d.order(0));
 }
 
-/// Convergence: every method's final J is the objective at its returned gain.
+/// Convergence: every run's final J is the objective at its returned gain, its
+/// certificate is the one `certify` gives there, and a checkpoint reads the best of the
+/// iterates accepted by then.
 #[test]
 fn convergence_runs_recompute() {
     let t1 = load("paper-table1.toml");
-    let c = convergence(&t1, 0, 25).unwrap();
-    assert_eq!(c.runs.len(), Method::ALL.len());
+    let st = Settings::new(StopRule::Stationary, 1e-8)
+        .unwrap()
+        .with_max_iter(25)
+        .unwrap()
+        .with_time_limit(60.0)
+        .unwrap();
+    let c = convergence(&t1, Starts::One(0), &st, 2).unwrap();
+    let methods: Vec<Method> = c.runs.iter().map(|r| r.method).collect();
+    assert_eq!(methods, CONVERGENCE_METHODS);
+    assert_eq!(c.checkpoints(), vec![5.0, 30.0]);
     let obj = t1.feedback(Some(0)).unwrap();
-    for (m, r) in &c.runs {
-        assert!(rel(obj.cost(&r.params), r.cost) < 1e-12, "{m}");
-        assert!(c.best() <= r.cost);
+    let dense = t1.dense_feedback(Some(0)).unwrap();
+    for r in &c.runs {
+        let m = r.method;
+        assert!(rel(obj.cost(&r.outcome.params), r.outcome.cost) < 1e-12, "{m}");
+        assert!(c.best() <= r.outcome.cost);
+        let first = r.outcome.log.first().unwrap().gradient_norm;
+        assert!(rel(r.relative_gradient(), r.outcome.gradient_norm / first) < 1e-15, "{m}");
+        let again = certify(&t1, &dense, &obj.gain(&r.outcome.params), Some(first), GRADIENT_TOLERANCE).unwrap();
+        let cert = r.certificate.as_ref().unwrap();
+        assert_eq!((cert.verdict, cert.lambda_min), (again.verdict, again.lambda_min), "{m}");
+        let lowest = r.outcome.log.iter().map(|l| l.cost).fold(f64::INFINITY, f64::min);
+        assert_eq!(r.at(f64::INFINITY).unwrap().cost, lowest, "{m}");
+        assert!(r.at(-1.0).is_none());
+        let first_second = r.outcome.log.iter().filter(|l| l.seconds <= 1e-3).map(|l| l.cost);
+        assert_eq!(r.at(1e-3).map(|l| l.cost), first_second.reduce(f64::min), "{m}");
     }
-    assert_eq!(c.settings.rule, StopRule::Rel);
 }
 
 /// Scaling and decentralised studies: sizes, free entries and design costs recomputed.

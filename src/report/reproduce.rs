@@ -296,33 +296,59 @@ fn variants_section(v: &Variants) -> String {
 
 fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
     let mut md = format!(
-        "## Convergence\n\nEach method from K = 0 to {} or {} iterations. Data: the `.csv` beside each figure.\n",
+        "## Convergence\n\nEach method from K = 0 to {} (at most {} iterations) or its time limit, {} runs at a time \
+         (each run is single-threaded), and a certificate of where it ended, its gradient relative to its first. The \
+         times are wall times on a shared machine: they move from run to run, and so does where a time-limited run \
+         stops; the iterations do not. Data: the `.csv` beside each figure.\n",
         r.convergence.first().map_or(String::new(), |c| c.settings.rule_text()),
-        r.sizes.convergence_max_iter
+        r.sizes.convergence_max_iter,
+        r.convergence.first().map_or(1, |c| c.jobs),
     );
-    for (tag, c) in ["table1", "ivc"].iter().zip(&r.convergence) {
+    for (tag, c) in ["table1", "fig1", "ivc"].iter().zip(&r.convergence) {
         let best = c.best();
+        let checkpoints = c.checkpoints();
+        let at: String = checkpoints.iter().map(|t| format!(" J at {t} s |")).collect();
         let _ = writeln!(
             md,
-            "\n{} start {}:\n\n| method | final J | iterations | evaluations | time [s] | termination |\n|---|---:|---:|---:|---:|---|",
-            c.problem, c.start
+            "\n{} {}, time limit {} s:\n\n| method |{at} final J | iterations | time [s] | termination | relative \
+             gradient | λ_min | verdict |\n|---|{}---:|---:|---:|---|---:|---:|---|",
+            c.problem,
+            c.start.map_or("(every design start)".to_string(), |i| format!("start {i}")),
+            c.settings.time_limit.map_or("no".to_string(), |t| format!("{t}")),
+            "---:|".repeat(checkpoints.len()),
         );
         let mut by_iter = Vec::new();
         let mut by_time = Vec::new();
-        for (m, run) in &c.runs {
+        for run in &c.runs {
+            let (m, out) = (run.method, &run.outcome);
             // The excess over the best cost any method reached, so the log axis spans decades.
             by_iter.push(Series {
                 name: m.to_string(),
-                points: run.log.iter().map(|l| (l.iteration as f64, l.cost - best)).collect(),
+                points: out.log.iter().map(|l| (l.iteration as f64, l.cost - best)).collect(),
             });
             by_time.push(Series {
                 name: m.to_string(),
-                points: run.log.iter().map(|l| (l.seconds, l.cost - best)).collect(),
+                points: out.log.iter().map(|l| (l.seconds, l.cost - best)).collect(),
             });
+            let at: String = checkpoints
+                .iter()
+                .map(|&t| {
+                    run.at(t)
+                        .map_or(" — |".to_string(), |l| format!(" {:.6} (it {}) |", l.cost, l.iteration))
+                })
+                .collect();
+            let (lambda, verdict) = match &run.certificate {
+                Ok(cert) => (format!("{:.2e}", cert.lambda_min), cert.verdict.to_string()),
+                Err(why) => ("—".to_string(), format!("none: {why}")),
+            };
             let _ = writeln!(
                 md,
-                "| {m} | {:.6} | {} | {} | {:.3} | {} |",
-                run.cost, run.iterations, run.cost_evaluations, run.seconds, run.termination
+                "| {m} |{at} {:.6} | {} | {:.2} | {} | {:.1e} | {lambda} | {verdict} |",
+                out.cost,
+                out.iterations,
+                out.seconds,
+                out.termination,
+                run.relative_gradient()
             );
         }
         let _ = writeln!(

@@ -1,13 +1,13 @@
 //! The paper's numerical section as typed studies: the Table I sweep (IV-A), the
-//! Figure 1 design and its simulations (IV-B), the convergence of the four first-order
-//! methods, and the discretisation order of J_h. The report renders them.
+//! Figure 1 design and its simulations (IV-B), the convergence of the first- and
+//! second-order methods, and the discretisation order of J_h. The report renders them.
 
 use crate::error::Result;
 use crate::linalg::ColMat;
-use crate::objective::Objective;
 use crate::problem::{Problem, TeamPart};
 use crate::robustness::{metrics, run_policy, Metrics, Policy};
-use crate::solvers::{minimize, Method, Outcome, Settings, StopRule};
+use crate::solvers::{Method, Outcome, Record, Settings};
+use crate::synthesis::certificate::{certify, Certificate, GRADIENT_TOLERANCE};
 use crate::synthesis::{design, settings_of, sweep, Design, RunRecord, Starts, SweepPlan, SweepSummary};
 use std::time::Instant;
 
@@ -163,14 +163,53 @@ pub fn edge_error_over_time(s: &TeamPart, states: &ColMat) -> Vec<f64> {
         .collect()
 }
 
-/// Every first-order method from K = 0 on one start of one problem.
+/// The methods of the convergence study: the paper's first-order ones and the two
+/// second-order ones.
+pub const CONVERGENCE_METHODS: [Method; 5] = [Method::Bb, Method::Lbfgs, Method::Bfgs, Method::NewtonTr, Method::GaussNewton];
+
+/// The wall times [s] at which the report reads where every run is.
+pub const CHECKPOINTS: [f64; 3] = [5.0, 30.0, 120.0];
+
+/// One method's run of a [`Convergence`] study and the certificate of where it ended.
+#[derive(Clone, Debug)]
+pub struct ConvergenceRun {
+    pub method: Method,
+    pub outcome: Outcome,
+    /// `Err` carries why no certificate could be formed (a diverged end point).
+    pub certificate: std::result::Result<Certificate, String>,
+}
+
+impl ConvergenceRun {
+    /// Where the run was at `seconds` of wall time: the lowest cost of the iterates
+    /// accepted by then and the iteration and gradient norm of that iterate (`None`
+    /// before its first iterate). A run that ended earlier stays at its end.
+    pub fn at(&self, seconds: f64) -> Option<&Record> {
+        self.outcome
+            .log
+            .iter()
+            .filter(|r| r.seconds <= seconds)
+            .min_by(|a, b| a.cost.total_cmp(&b.cost))
+    }
+
+    /// `|g| / |g_0|` of the returned gain.
+    pub fn relative_gradient(&self) -> f64 {
+        let first = self.outcome.log.first().map_or(f64::NAN, |r| r.gradient_norm);
+        self.outcome.gradient_norm / first
+    }
+}
+
+/// [`CONVERGENCE_METHODS`] from K = 0 on one problem, each to the stationary rule or
+/// its time limit, and a certificate of each end point.
 #[derive(Clone, Debug)]
 pub struct Convergence {
     pub problem: String,
-    pub start: usize,
+    /// The design start (`None`: the mean over every design start).
+    pub start: Option<usize>,
     pub settings: Settings,
-    /// In [`Method::ALL`] order.
-    pub runs: Vec<(Method, Outcome)>,
+    /// Runs at a time (each run is single-threaded; on 2 cores, two share the machine).
+    pub jobs: usize,
+    /// In [`CONVERGENCE_METHODS`] order.
+    pub runs: Vec<ConvergenceRun>,
 }
 
 impl Convergence {
@@ -178,26 +217,47 @@ impl Convergence {
     pub fn best(&self) -> f64 {
         self.runs
             .iter()
-            .flat_map(|(_, r)| r.log.iter().map(|l| l.cost))
+            .flat_map(|r| r.outcome.log.iter().map(|l| l.cost))
             .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The checkpoints of [`CHECKPOINTS`] that the time limit reaches.
+    pub fn checkpoints(&self) -> Vec<f64> {
+        let limit = self.settings.time_limit.unwrap_or(f64::INFINITY);
+        CHECKPOINTS.iter().copied().filter(|&t| t <= limit).collect()
     }
 }
 
-/// Runs [`Method::ALL`] from K = 0 on start `start` of `s` to |ΔJ|/|J| < 1e-9 or
-/// `max_iter` iterations, in parallel.
-pub fn convergence(s: &Problem, start: usize, max_iter: u64) -> Result<Convergence> {
+/// Runs [`CONVERGENCE_METHODS`] from K = 0 on `starts` of `s` under `settings`, `jobs`
+/// runs at a time, and certifies each end point against its first gradient.
+pub fn convergence(s: &Problem, starts: Starts, settings: &Settings, jobs: usize) -> Result<Convergence> {
     use rayon::prelude::*;
-    let obj = s.feedback(Some(start))?;
-    let st = Settings::new(StopRule::Rel, 1e-9)?.with_max_iter(max_iter)?;
-    let runs: Vec<Outcome> = Method::ALL
-        .par_iter()
-        .map(|&m| minimize(&obj, m, vec![0.0; obj.dim()], &st, &mut |_| {}))
-        .collect::<Result<_>>()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs.max(1))
+        .build()
+        .map_err(|e| crate::Error::Solver(format!("convergence study: no thread pool ({e})")))?;
+    let dense = s.dense_feedback(starts.only())?;
+    let runs = pool.install(|| {
+        CONVERGENCE_METHODS
+            .par_iter()
+            .map(|&m| {
+                let d = design(s, m, starts, None, settings, &mut |_| {})?;
+                let first = d.outcome.log.first().map(|r| r.gradient_norm);
+                let certificate = certify(s, &dense, &d.gain, first, GRADIENT_TOLERANCE).map_err(|e| e.to_string());
+                Ok(ConvergenceRun {
+                    method: m,
+                    outcome: d.outcome,
+                    certificate,
+                })
+            })
+            .collect::<Result<Vec<_>>>()
+    })?;
     Ok(Convergence {
         problem: s.name.clone(),
-        start,
-        settings: st,
-        runs: Method::ALL.iter().copied().zip(runs).collect(),
+        start: starts.only(),
+        settings: settings.clone(),
+        jobs: jobs.max(1),
+        runs,
     })
 }
 

@@ -11,7 +11,7 @@ use crate::model::Variant;
 use crate::problem::baselines::Baselines;
 use crate::problem::Problem;
 use crate::solvers::{Settings, StopRule};
-use crate::synthesis::settings_of;
+use crate::synthesis::{settings_of, Starts};
 use std::time::Instant;
 
 /// The sizes of a run: the full report's, or the quick one's (tests, a first look).
@@ -22,6 +22,8 @@ pub struct Sizes {
     pub tight_max_iter: u64,
     pub compare_max_iter: u64,
     pub convergence_max_iter: u64,
+    /// The convergence runs' time limits [s] on Table I start 0, Figure 1 and IV-C.
+    pub convergence_seconds: [f64; 3],
     pub trials: usize,
     pub scaling_sizes: Vec<usize>,
     pub scaling_repetitions: usize,
@@ -39,6 +41,7 @@ impl Sizes {
                 tight_max_iter: 300,
                 compare_max_iter: 300,
                 convergence_max_iter: 150,
+                convergence_seconds: [1.0, 1.0, 1.0],
                 trials: 40,
                 scaling_sizes: vec![3, 6, 12],
                 scaling_repetitions: 3,
@@ -52,7 +55,11 @@ impl Sizes {
                 table1_starts: 40,
                 tight_max_iter: 1000,
                 compare_max_iter: 5000,
-                convergence_max_iter: 1000,
+                convergence_max_iter: 1_000_000,
+                // IV-C to the last checkpoint; Figure 1 so that newton-tr gets to its
+                // saddle (64 s alone at 44.020964), Table I start 0 well past every method's end
+                // (newton-tr: 2.8 s).
+                convergence_seconds: [30.0, 90.0, 120.0],
                 trials: 200,
                 scaling_sizes: vec![3, 6, 12, 24],
                 scaling_repetitions: 7,
@@ -171,12 +178,23 @@ pub fn run(inputs: &Inputs, sizes: Sizes, log: &dyn Fn(&str)) -> Result<Reproduc
 
     log("convergence runs");
     let t0 = Instant::now();
+    let conv_settings = |seconds: f64| {
+        Settings::new(StopRule::Stationary, 1e-8)?
+            .with_max_iter(sizes.convergence_max_iter)?
+            .with_time_limit(seconds)
+    };
+    let [t1_seconds, fig1_seconds, ivc_seconds] = sizes.convergence_seconds;
     let conv = vec![
-        convergence(&t1, 0, sizes.convergence_max_iter)?,
-        convergence(ivc, 0, sizes.convergence_max_iter)?,
+        convergence(&t1, Starts::One(0), &conv_settings(t1_seconds)?, jobs)?,
+        convergence(fig1, Starts::All, &conv_settings(fig1_seconds)?, jobs)?,
+        convergence(ivc, Starts::One(0), &conv_settings(ivc_seconds)?, jobs)?,
     ];
     add(
-        format!("convergence runs ({} methods x {} problems)", conv[0].runs.len(), conv.len()),
+        format!(
+            "convergence runs ({} methods x {} problems, {jobs} at a time, certificates)",
+            conv[0].runs.len(),
+            conv.len()
+        ),
         t0.elapsed().as_secs_f64(),
     );
 

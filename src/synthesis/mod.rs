@@ -30,7 +30,8 @@ pub enum Starts {
 }
 
 impl Starts {
-    fn only(self) -> Option<usize> {
+    /// The one start, or `None` for all.
+    pub fn only(self) -> Option<usize> {
         match self {
             Starts::All => None,
             Starts::One(i) => Some(i),
