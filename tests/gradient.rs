@@ -506,7 +506,7 @@ fn lq_doubling_equals_the_rollout() {
 /// `H v` against central differences of the exact gradient, `(g(p + t v) - g(p - t v)) /
 /// 2t`, to 1e-6 of the largest entry; and the Gauss-Newton product is symmetric positive
 /// semidefinite (`u' G v = v' G u`, `v' G v >= 0`).
-fn check_hessian(fb: &dyn Objective<Solution = trajbench::objective::GainSolution>, p: &[f64], v: &[f64], what: &str) {
+fn check_hessian<O: Objective + ?Sized>(fb: &O, p: &[f64], v: &[f64], what: &str) {
     use trajbench::objective::Curvature;
     let n = p.len();
     let mut hv = vec![0.0; n];
@@ -655,6 +655,104 @@ fn gauss_newton_product_equals_explicit_jacobian_product() {
         exact.iter().zip(&got).any(|(a, b)| (a - b).abs() > 1e-3 * scale),
         "exact = Gauss-Newton: the test sees no difference"
     );
+}
+
+/// Open-loop Hessian-vector products (with respect to the input sequence) against
+/// central differences of the adjoint gradient, on random plants (cross weights,
+/// equilibria, discrete plants) and on the paper's team problems (rigidity terms);
+/// Riccati coordinates are refused by name.
+#[test]
+fn open_loop_hessian_products_match_central_differences_of_the_gradient() {
+    let dir = std::env::temp_dir().join(format!("trajbench-ol-hvp-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut rng = Lcg(99);
+    for seed in 0..8 {
+        let (p, _) = random_lti(&mut rng, seed, &dir);
+        let ol = p.open_loop(0).unwrap();
+        let u: Vec<f64> = (0..ol.dim()).map(|_| 0.3 * rng.next()).collect();
+        let v: Vec<f64> = (0..ol.dim()).map(|_| rng.next()).collect();
+        check_hessian(&ol, &u, &v, &format!("open loop random{seed} ({})", p.describe()));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    for file in ["paper-table1.toml", "paper-openloop.toml"] {
+        let s = Problem::load(format!("{}/problems/{file}", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let ol = s.open_loop(0).unwrap();
+        let u: Vec<f64> = (0..ol.dim()).map(|_| 0.5 * rng.next()).collect();
+        let v: Vec<f64> = (0..ol.dim()).map(|_| rng.next()).collect();
+        check_hessian(&ol, &u, &v, &format!("open loop {file}"));
+        let riccati = s.open_loop(0).unwrap().with_riccati_coordinates(s.riccati_coordinates().unwrap());
+        let mut hv = vec![0.0; ol.dim()];
+        let e = riccati
+            .hessian_product(&u, &v, &mut hv, trajbench::objective::Curvature::Exact)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("coordinates") && e.contains("inputs"), "{e}");
+    }
+}
+
+/// The open-loop Gauss-Newton product equals `2 Jr' Jr v` with the residual Jacobian
+/// formed explicitly (central differences of the residuals of the simulated inputs).
+#[test]
+fn open_loop_gauss_newton_product_equals_explicit_jacobian_product() {
+    use trajbench::objective::Curvature;
+    let text = "name = \"gn\"\n[plant]\na = [[0.0, 1.0, 0.0], [-2.0, -0.3, 1.0], [0.5, 0.0, -1.0]]\nb = [[0.0, 1.0], [1.0, 0.0], [0.3, 0.2]]\n\
+[[starts]]\nkind = \"states\"\nstates = [[1.0, -0.5, 0.3]]\n[cost]\nstate = [1.0, 2.0, 0.5]\ninput = [0.7, 1.3]\nterminal = [0.4, 0.1, 0.9]\n[time]\nhorizon = 0.5\nstep = 0.05\n";
+    let s = Problem::from_toml(text, "gn", std::path::Path::new(".")).unwrap();
+    let ol = s.open_loop(0).unwrap();
+    let (q, r, t): ([f64; 3], [f64; 2], [f64; 3]) = ([1.0, 2.0, 0.5], [0.7, 1.3], [0.4, 0.1, 0.9]);
+    let h = 0.05;
+    let residuals = |p: &[f64]| -> Vec<f64> {
+        let sol = ol.solution(p);
+        let m = sol.states.cols;
+        let mut out = Vec::new();
+        for k in 0..m {
+            let c: f64 = if k == 0 || k == m - 1 { 0.5 * h } else { h };
+            (0..3).for_each(|i| out.push(c.sqrt() * q[i].sqrt() * sol.states.get(i, k)));
+            (0..2).for_each(|i| out.push(c.sqrt() * r[i].sqrt() * sol.inputs.get(i, k)));
+        }
+        (0..3).for_each(|i| out.push(t[i].sqrt() * sol.states.get(i, m - 1)));
+        out
+    };
+    let p: Vec<f64> = (0..ol.dim()).map(|i| 0.2 * ((i % 4) as f64 - 1.5)).collect();
+    let j: f64 = residuals(&p).iter().map(|x| x * x).sum();
+    assert!(
+        (j - ol.cost(&p)).abs() < 1e-12 * j,
+        "residuals do not reproduce J: {j} vs {}",
+        ol.cost(&p)
+    );
+    let eps = 1e-6;
+    let cols: Vec<Vec<f64>> = (0..ol.dim())
+        .map(|i| {
+            let (mut a, mut b) = (p.clone(), p.clone());
+            a[i] += eps;
+            b[i] -= eps;
+            residuals(&a)
+                .iter()
+                .zip(residuals(&b))
+                .map(|(x, y)| (x - y) / (2.0 * eps))
+                .collect()
+        })
+        .collect();
+    let v: Vec<f64> = (0..ol.dim()).map(|i| ((i * 5 % 7) as f64 - 3.0) / 3.0).collect();
+    let jv: Vec<f64> = (0..cols[0].len())
+        .map(|row| cols.iter().zip(&v).map(|(c, vi)| c[row] * vi).sum())
+        .collect();
+    let want: Vec<f64> = cols
+        .iter()
+        .map(|c| 2.0 * c.iter().zip(&jv).map(|(a, b)| a * b).sum::<f64>())
+        .collect();
+    let mut got = vec![0.0; ol.dim()];
+    ol.hessian_product(&p, &v, &mut got, Curvature::GaussNewton).unwrap();
+    let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    for (a, b) in got.iter().zip(&want) {
+        assert!((a - b).abs() <= 1e-7 * scale, "Gauss-Newton {a} vs explicit {b}");
+    }
+    // A quadratic cost in linear dynamics: the exact Hessian is the Gauss-Newton one.
+    let mut exact = vec![0.0; ol.dim()];
+    ol.hessian_product(&p, &v, &mut exact, Curvature::Exact).unwrap();
+    for (a, b) in exact.iter().zip(&got) {
+        assert!((a - b).abs() <= 1e-12 * scale, "exact {a} vs Gauss-Newton {b} on a quadratic cost");
+    }
 }
 
 /// The passes in blocks of time (plants of 64 states and more) equal the sequential

@@ -92,6 +92,37 @@ fn transcription_and_shooting_reach_the_same_optimum() {
     assert!(((tr2.cost - tr.cost) / tr.cost).abs() < 1e-6);
 }
 
+/// The second-order methods on the input sequence meet the transcription's optimum far
+/// closer than L-BFGS does (IV-C on its own grid: newton-tr 9.508477934629553 against
+/// the SQP's 9.508477934629632, `trajbench openloop problems/paper-openloop.toml
+/// --method shooting --solver newton-tr`); in Riccati coordinates they are refused.
+#[test]
+fn second_order_shooting_meets_the_transcription_optimum() {
+    use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions};
+    let s = ivc(0.05);
+    let ol = s.open_loop(0).unwrap();
+    let t = Transcription::new(&s, 0).unwrap();
+    let tr = transcription(&t, &ol, vec![0.0; ol.dim()], &TranscriptionSettings::default()).unwrap();
+    let st = Settings::new(StopRule::Rel, 1e-13).unwrap().with_max_iter(500).unwrap();
+    for m in [Method::NewtonTr, Method::GaussNewton] {
+        let sh = shooting(&ol, vec![0.0; ol.dim()], m, &st).unwrap();
+        assert!(
+            ((tr.cost - sh.cost) / tr.cost).abs() < 1e-10,
+            "{m}: transcription {} vs {}",
+            tr.cost,
+            sh.cost
+        );
+        assert!(sh.iterations < 100, "{m}: {} iterations", sh.iterations);
+    }
+    let refused = OpenLoopOptions {
+        solver: "newton-tr".into(),
+        coordinates: "riccati".into(),
+        ..Default::default()
+    };
+    let e = solve_open_loop(&s, OpenLoopMethod::Shooting, &refused).unwrap_err().to_string();
+    assert!(e.contains("coordinates") && e.contains("inputs"), "{e}");
+}
+
 #[test]
 fn riccati_coordinates_give_the_same_inputs_and_a_checked_gradient() {
     for step in [0.01, 0.05] {

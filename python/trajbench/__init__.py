@@ -403,8 +403,9 @@ class Problem:
         current iteration and raises :class:`Interrupted` with the design so far.
         ``certify=True`` certifies the design and restarts it from a saddle along its
         negative curvature at most ``escapes`` times (default 3; the summary's
-        ``escapes`` lists them). ``rule="stationary"`` stops at ``|g| <= tol |g_0|`` or
-        when the cost stops falling over 50 iterations.
+        ``escapes`` lists them). ``rule="stationary"`` (the default of a problem that
+        names no rule) stops at ``|g|/J <= tol |g_0|/J_0`` or when the cost stops
+        falling over 50 iterations.
         """
         if init is not None and not isinstance(init, str):
             init = self._gain(init)

@@ -90,7 +90,8 @@ pub struct OpenLoopOptions {
     pub max_iter: u64,
     /// L-BFGS memory (shooting).
     pub memory: usize,
-    /// Shooting solver: `lbfgs-inplace`, `lbfgs`, `sd` or `bb`.
+    /// Shooting solver: `lbfgs-inplace`, `lbfgs`, `sd`, `bb`, `newton-tr` or
+    /// `gauss-newton` (the last two on exact Hessian-vector products of the inputs).
     pub solver: String,
     /// Shooting parameters: `inputs` or `riccati`.
     pub coordinates: String,
@@ -133,13 +134,16 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
     }
     // Every option is checked before anything is computed.
     let solver = match a.solver.parse::<Method>() {
-        Ok(m @ (Method::LbfgsInPlace | Method::Lbfgs | Method::Sd | Method::Bb)) => m,
+        Ok(m @ (Method::LbfgsInPlace | Method::Lbfgs | Method::Sd | Method::Bb | Method::NewtonTr | Method::GaussNewton)) => m,
         // Dense BFGS would store a 36 018 x 36 018 matrix.
         _ => {
             return Err(Error::invalid(
                 OPTIONS,
                 "solver",
-                format!("expected `lbfgs-inplace`, `lbfgs`, `sd` or `bb`, found `{}`", a.solver),
+                format!(
+                    "expected `lbfgs-inplace`, `lbfgs`, `sd`, `bb`, `newton-tr` or `gauss-newton`, found `{}`",
+                    a.solver
+                ),
             ))
         }
     };
@@ -165,6 +169,13 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
             ))
         }
     };
+    if method == OpenLoopMethod::Shooting && riccati && solver.second_order() {
+        return Err(Error::invalid(
+            OPTIONS,
+            "coordinates",
+            format!("{solver} takes the inputs themselves (`inputs`): its Hessian-vector products are in input coordinates"),
+        ));
+    }
     if method == OpenLoopMethod::Ddp && riccati {
         return Err(Error::invalid(OPTIONS, "coordinates", "ddp takes the inputs themselves (`inputs`)"));
     }

@@ -57,7 +57,7 @@ pub struct StopArgs {
     /// Tolerance of the cost-change rule (> 0); default: the problem's.
     #[arg(long)]
     pub tol: Option<f64>,
-    /// abs | rel | stationary (|g| <= tol |g_0|, or no progress over 50 iterations);
+    /// abs | rel | stationary (|g|/J <= tol |g_0|/J_0, or no progress over 50 iterations);
     /// default: the problem's.
     #[arg(long)]
     pub rule: Option<String>,

@@ -1,10 +1,10 @@
 //! The open-loop input sequence `u_0..u_N` as an [`Objective`] (the paper's fminunc
 //! baseline, section IV-C): the same `J_h` as the feedback design, from one start.
 
-use super::Objective;
+use super::{Curvature, Objective};
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::rollout::{Evaluation, RiccatiCoordinates, Rollout, Workspace};
+use crate::rollout::{Evaluation, RiccatiCoordinates, Rollout, TangentWorkspace, Workspace};
 use std::sync::Mutex;
 
 /// `J_h` of a free input sequence from one start. Parameters are the inputs as
@@ -17,6 +17,17 @@ pub struct OpenLoop {
     start: Vec<f64>,
     coordinates: Option<RiccatiCoordinates>,
     pool: Mutex<Vec<Workspace>>,
+    /// The base pass of the last Hessian-vector product (its inputs, cost and buffers),
+    /// so that further products at the same inputs (a CG solve) cost one tangent pass.
+    hessian_cache: Mutex<Option<HessianBase>>,
+}
+
+#[derive(Debug)]
+struct HessianBase {
+    inputs: Vec<f64>,
+    cost: f64,
+    ws: Workspace,
+    tangent: TangentWorkspace,
 }
 
 /// An input sequence with its states and cost parts.
@@ -43,6 +54,7 @@ impl OpenLoop {
             start,
             coordinates: None,
             pool: Mutex::new(Vec::new()),
+            hessian_cache: Mutex::new(None),
         })
     }
 
@@ -129,6 +141,61 @@ impl Objective for OpenLoop {
 
     fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
         self.with_workspace(|ws| self.run(p, ws, Some(grad)).total)
+    }
+
+    /// `H v` of `J_h` with respect to the input deviations (see
+    /// [`Rollout::open_loop_hessian_product`]). Refused in Riccati coordinates (the
+    /// map from them to the inputs is affine, so the product would be `M' H M v`; not
+    /// done) and for a cost with a first-order-only term.
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
+        if self.coordinates.is_some() {
+            return Err(Error::invalid(
+                "open-loop options",
+                "coordinates",
+                "Hessian-vector products of the open loop are in input coordinates only (coordinates = \"inputs\")",
+            ));
+        }
+        if let Some(name) = self.rollout.first_order_only() {
+            return Err(Error::invalid(
+                "cost",
+                name,
+                "this term has no second derivatives (CostTerm::second_order is false), so the cost has no Hessian-vector product",
+            ));
+        }
+        let n = self.dim();
+        if p.len() != n || v.len() != n || hv.len() != n {
+            return Err(Error::shape(
+                "open-loop Hessian product",
+                format!("vectors of {n} entries"),
+                format!("{}, {}, {}", p.len(), v.len(), hv.len()),
+            ));
+        }
+        let mut guard = self
+            .hessian_cache
+            .lock()
+            .map_err(|_| Error::Solver("Hessian cache poisoned".into()))?;
+        if !matches!(&*guard, Some(b) if b.inputs == p) {
+            let (mut ws, tangent) = match guard.take() {
+                Some(b) => (b.ws, b.tangent),
+                None => (self.rollout.workspace(), self.rollout.tangent_workspace()),
+            };
+            let ev = self.rollout.run_open_loop(p, &self.start, &mut ws, None);
+            if let Some(step) = ev.diverged_at {
+                return Err(Error::Solver(format!(
+                    "the open-loop states leave the bound at step {step}: no Hessian-vector product there"
+                )));
+            }
+            *guard = Some(HessianBase {
+                inputs: p.to_vec(),
+                cost: ev.total,
+                ws,
+                tangent,
+            });
+        }
+        let base = guard.as_mut().expect("just filled");
+        self.rollout
+            .open_loop_hessian_product(v, &base.ws, &mut base.tangent, curvature, hv);
+        Ok(base.cost)
     }
 
     /// The input sequence (absolute; not the Riccati parameters), its states and cost parts.

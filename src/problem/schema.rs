@@ -213,21 +213,16 @@ pub struct SynthesisSection {
     pub mask: toml::Value,
 }
 
-/// The stopping rule as written: `abs` (`|dJ| < tol`, the paper's and the default),
-/// `rel` (`|dJ| / |J| < tol`) or `stationary` (`|g| <= tol |g_0|`, or no progress over a
-/// window of iterations). Kept here, not in `solvers`, so that the data layer does not
-/// depend on the solvers.
-///
-/// `stationary` is not the default yet: from a start whose closed loop is violently
-/// unstable, `|g_0|` is so large that `|g| <= 1e-6 |g_0|` holds far from any stationary
-/// point (an unstable 2-state plant's J_inf warm-up stopped after 19 iterations at
-/// J = 6.8e10, where `abs` 1e-3 goes on to a stabilising gain).
+/// The stopping rule as written: `abs` (`|dJ| < tol`, the paper's), `rel`
+/// (`|dJ| / |J| < tol`) or `stationary`, the default (`|g| / J <= tol |g_0| / J_0`, or
+/// no progress over a window of iterations; see `solvers::StopRule::Stationary`). Kept
+/// here, not in `solvers`, so that the data layer does not depend on the solvers.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RuleName {
-    #[default]
     Abs,
     Rel,
+    #[default]
     Stationary,
 }
 

@@ -100,42 +100,7 @@ impl Rollout {
             -1.0,
         );
 
-        // Stage Hessians at the absolute states and inputs.
-        add_to_columns(&mut tw.x, &ws.e, &self.goal);
-        tw.u.copy_from_slice(&ws.u);
-        self.add_input_offset(&mut tw.u);
-        tw.hx.fill(0.0);
-        tw.hu.fill(0.0);
-        let horizon = Horizon {
-            nx,
-            nu,
-            first: 0,
-            states: &tw.x,
-            inputs: &tw.u,
-            weights: &ws.quadrature,
-        };
-        let tangent = Tangent {
-            states: &tw.de,
-            inputs: &tw.dv,
-        };
-        let end = n * nx..m * nx;
-        for entry in self.costs.entries() {
-            match entry.stage {
-                Stage::Running => entry
-                    .term
-                    .accumulate_hessian(&horizon, &tangent, curvature, entry.weight, &mut tw.hx, &mut tw.hu),
-                Stage::Terminal => entry.term.hessian_product(
-                    &tw.x[end.clone()],
-                    &[],
-                    &tw.de[end.clone()],
-                    &[],
-                    curvature,
-                    entry.weight,
-                    &mut tw.hx[end.clone()],
-                    &mut [],
-                ),
-            }
-        }
+        self.stage_products(ws, tw, curvature);
 
         // Tangent adjoint: sources hx - K' hu (- dK' W), then the recursion with A_cl'.
         gemm(
@@ -176,5 +141,102 @@ impl Rollout {
                 -weight,
             );
         }
+    }
+
+    /// `(hx_k, hu_k) = c_k H_k (de_k, dv_k)` into `tw.hx`, `tw.hu` (overwritten), for
+    /// the tangent `tw.de`, `tw.dv`: every running term's stage Hessian (or its
+    /// Gauss-Newton part) at the base pass's absolute states and inputs, the terminal
+    /// terms' at N.
+    fn stage_products(&self, ws: &Workspace, tw: &mut TangentWorkspace, curvature: Curvature) {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let m = n + 1;
+        add_to_columns(&mut tw.x, &ws.e, &self.goal);
+        tw.u.copy_from_slice(&ws.u);
+        self.add_input_offset(&mut tw.u);
+        tw.hx.fill(0.0);
+        tw.hu.fill(0.0);
+        let horizon = Horizon {
+            nx,
+            nu,
+            first: 0,
+            states: &tw.x,
+            inputs: &tw.u,
+            weights: &ws.quadrature,
+        };
+        let tangent = Tangent {
+            states: &tw.de,
+            inputs: &tw.dv,
+        };
+        let end = n * nx..m * nx;
+        for entry in self.costs.entries() {
+            match entry.stage {
+                Stage::Running => entry
+                    .term
+                    .accumulate_hessian(&horizon, &tangent, curvature, entry.weight, &mut tw.hx, &mut tw.hu),
+                Stage::Terminal => entry.term.hessian_product(
+                    &tw.x[end.clone()],
+                    &[],
+                    &tw.de[end.clone()],
+                    &[],
+                    curvature,
+                    entry.weight,
+                    &mut tw.hx[end.clone()],
+                    &mut [],
+                ),
+            }
+        }
+    }
+
+    /// Writes `H dv` into `out` (`nu x (steps+1)`), H the Hessian of the open-loop `J_h`
+    /// with respect to the input sequence (or its Gauss-Newton model), at the inputs of
+    /// the base pass that `ws` holds ([`Rollout::run_open_loop`] from the start, with or
+    /// without a gradient; it must not have diverged). The dynamics are linear in the
+    /// inputs, so only the stage Hessians carry curvature:
+    ///
+    /// ```text
+    /// de_0 = 0,  de_{k+1} = Ad de_k + Bd dv_k
+    /// (hx_k, hu_k) = c_k H_k (de_k, dv_k)             (stage Hessians, terminal at N)
+    /// dlambda_k = hx_k + Ad' dlambda_{k+1}            (dlambda_{N+1} = 0)
+    /// (H dv)_k = hu_k + Bd' dlambda_{k+1}             ((H dv)_N = hu_N)
+    /// ```
+    ///
+    /// With the stage Gauss-Newton Hessians this is exactly `Jr' Jr dv` of the residual
+    /// map `u -> r(x_k(u), u_k)`.
+    pub fn open_loop_hessian_product(
+        &self,
+        direction: &[f64],
+        ws: &Workspace,
+        tw: &mut TangentWorkspace,
+        curvature: Curvature,
+        out: &mut [f64],
+    ) {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        assert_eq!(direction.len(), nu * (n + 1), "input direction shape");
+        assert_eq!(out.len(), nu * (n + 1), "product shape");
+        tw.dv.copy_from_slice(direction);
+        tw.de.fill(0.0);
+        if n > 0 {
+            gemm(
+                columns_mut(&mut tw.de, nx, 1, n),
+                false,
+                self.plant.bd.view(),
+                columns(&tw.dv, nu, 0, n),
+                1.0,
+            );
+            // ws.acl_tiled holds Ad after an open-loop pass.
+            let _ = propagate_driven(&ws.acl_tiled, &mut tw.de, n, f64::INFINITY);
+        }
+        self.stage_products(ws, tw, curvature);
+        propagate_adjoint(&ws.aclt_tiled, &mut tw.hx, n);
+        if n > 0 {
+            gemm(
+                columns_mut(&mut tw.hu, nu, 0, n),
+                true,
+                self.plant.bd.view().transpose(),
+                columns(&tw.hx, nx, 1, n),
+                1.0,
+            );
+        }
+        out.copy_from_slice(&tw.hu);
     }
 }

@@ -106,9 +106,21 @@ impl<'a, S> Monitor<'a, S> {
         }
     }
 
-    /// [`super::StopRule::Stationary`]: the relative gradient test, then the window.
+    /// [`super::StopRule::Stationary`]: the gradient test on `log J`, then the window.
+    ///
+    /// `|g| / J <= tol |g_0| / J_0` (for `J <= J_0`): the gradient relative to the
+    /// first, its bar lowered as the cost falls below the first cost. From a start
+    /// whose closed loop grows fast, `J_0` and `|g_0|` are huge together (an unstable
+    /// 2-state plant from K = 0: J_0 = 6.5e16, |g_0| = 1.2e18), and `|g| <= tol |g_0|`
+    /// alone held at J = 6.8e10, far from any stationary point.
     fn check_stationary(&mut self) {
-        if norm(&self.grad) <= self.settings.tolerance * self.first_gradient {
+        let first_cost = self.best_costs[0].abs();
+        let fallen = if first_cost > 0.0 {
+            (self.cost.abs() / first_cost).min(1.0)
+        } else {
+            1.0
+        };
+        if norm(&self.grad) <= self.settings.tolerance * self.first_gradient * fallen {
             self.stop = Some(Termination::RelativeGradient);
             return;
         }

@@ -519,8 +519,8 @@ fn one_iteration_needs_few_evaluations() {
     assert!(largest * 4 <= adapter::ITERATION_EVALUATIONS, "{largest}");
 }
 
-/// `stationary` stops at the first iterate whose gradient is at most `tol` of the first
-/// (never on one small cost change), for every method.
+/// `stationary` stops at the first iterate with `|g| / J <= tol |g_0| / J_0` (`J / J_0`
+/// capped at 1; never on one small cost change), for every method.
 #[test]
 fn the_stationary_rule_stops_on_the_relative_gradient() {
     let shifted = Quadratic {
@@ -530,7 +530,8 @@ fn the_stationary_rule_stops_on_the_relative_gradient() {
     for m in Method::EVERY {
         let st = Settings::new(StopRule::Stationary, 1e-6).unwrap();
         let out = run(&shifted, m, vec![2.0; 6], &st);
-        let g0 = out.log[0].gradient_norm;
+        let (g0, j0) = (out.log[0].gradient_norm, out.log[0].cost);
+        let bar = |r: &Record| 1e-6 * g0 * (r.cost / j0).min(1.0);
         let n = out.log.len();
         // An exactly zero gradient meets the (default, zero) absolute test first.
         let zero = out.log[n - 1].gradient_norm == 0.0;
@@ -540,8 +541,10 @@ fn the_stationary_rule_stops_on_the_relative_gradient() {
             Termination::RelativeGradient
         };
         assert_eq!(out.termination, want, "{m}: {:?}", out.log);
-        assert!(out.log[n - 1].gradient_norm <= 1e-6 * g0, "{m}");
-        assert!(out.log[..n - 1].iter().all(|r| r.gradient_norm > 1e-6 * g0), "{m}: stopped late");
+        assert!(out.log[n - 1].gradient_norm <= bar(&out.log[n - 1]), "{m}");
+        assert!(out.log[..n - 1].iter().all(|r| r.gradient_norm > bar(r)), "{m}: stopped late");
+        // The bar is below the plain relative one: the cost fell to under half the first.
+        assert!(bar(&out.log[n - 1]) < 0.5 * 1e-6 * g0, "{m}");
     }
     assert!("stationary".parse::<StopRule>().is_ok() && "station".parse::<StopRule>().is_err());
 }

@@ -140,10 +140,12 @@ pub fn run(inputs: &Inputs, sizes: Sizes, log: &dyn Fn(&str)) -> Result<Reproduc
         ),
         paper_rule.seconds,
     );
-    // At stationary points (|g| <= 1e-8 |g_0|), so that the verdicts say what the designs
-    // are; bb rarely gets there within the iteration limit (start 5: |g| 1.8e-2 after
-    // 2000 iterations, 8 s), bfgs in 139-312 iterations.
-    let tight_settings = Settings::new(StopRule::Stationary, 1e-8)?.with_max_iter(sizes.tight_max_iter)?;
+    // At stationary points (|g|/J <= 1e-7 |g_0|/J_0; start 0: |g| <= 2.8e-9 |g_0|), so
+    // that the verdicts say what the designs are; bb rarely gets there within the
+    // iteration limit (start 0: |g| 1.0 after 1000 iterations), bfgs in about 160
+    // iterations (start 0: 161). At 1e-8 bfgs runs into round-off on start 0 (279
+    // iterations, 11 evaluations each, then no progress: 5 s).
+    let tight_settings = Settings::new(StopRule::Stationary, 1e-7)?.with_max_iter(sizes.tight_max_iter)?;
     let tight = table1(&t1, &TABLE1_METHODS, &tight_settings, jobs)?;
     add(
         format!(
