@@ -87,7 +87,7 @@ fn transcription_and_shooting_reach_the_same_optimum() {
     );
     assert!(tr.cost < 428.4 * 0.1, "far below the K = 0 cost");
     // From the Gauss-Newton relaxation the SQP ends at the same point.
-    let warm = t.gauss_newton_relaxation(&ol).unwrap();
+    let warm = t.gauss_newton_relaxation().unwrap();
     let tr2 = transcription(&t, &ol, warm, &TranscriptionSettings::default()).unwrap();
     assert!(((tr2.cost - tr.cost) / tr.cost).abs() < 1e-6);
 }
@@ -121,6 +121,35 @@ fn second_order_shooting_meets_the_transcription_optimum() {
     };
     let e = solve_open_loop(&s, OpenLoopMethod::Shooting, &refused).unwrap_err().to_string();
     assert!(e.contains("coordinates") && e.contains("inputs"), "{e}");
+}
+
+/// The transcription builds its QPs from the cost terms' residual layer, so a term with
+/// a residual form joins without code of its own: with the edge-length penalty added,
+/// the SQP ends where newton-tr on the inputs does.
+#[test]
+fn transcription_models_the_edge_length_term_through_the_residual_layer() {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();
+    let text = format!("{text}\n[cost.edge_length]\nweight = 1.0\n");
+    let dir = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/problems"));
+    let s = Problem::from_toml(&text, "edge.toml", dir).unwrap().with_step(0.05).unwrap();
+    assert!(s.costs().names().iter().any(|n| n == "edge_length"));
+    let ol = s.open_loop(0).unwrap();
+    let t = Transcription::new(&s, 0).unwrap();
+    let tr = transcription(&t, &ol, vec![0.0; ol.dim()], &TranscriptionSettings::default()).unwrap();
+    let st = Settings::new(StopRule::Rel, 1e-13).unwrap().with_max_iter(500).unwrap();
+    let nt = shooting(&ol, vec![0.0; ol.dim()], Method::NewtonTr, &st).unwrap();
+    assert!(
+        ((tr.cost - nt.cost) / nt.cost).abs() < 1e-10,
+        "transcription {} vs newton-tr {}",
+        tr.cost,
+        nt.cost
+    );
+    // The penalty changes the optimum: the problem without it ends elsewhere.
+    let plain = ivc(0.05);
+    let ol0 = plain.open_loop(0).unwrap();
+    let t0 = Transcription::new(&plain, 0).unwrap();
+    let tr0 = transcription(&t0, &ol0, vec![0.0; ol0.dim()], &TranscriptionSettings::default()).unwrap();
+    assert!(((tr0.cost - tr.cost) / tr.cost).abs() > 1e-8, "{} vs {}", tr0.cost, tr.cost);
 }
 
 #[test]

@@ -298,23 +298,17 @@ fn variant_study_recomputes() {
     assert_eq!(open.nearest().unwrap().variant, Variant::Derived);
 }
 
-/// A problem whose terms the transcription cannot model (the edge-length penalty) is
-/// still compared: the transcription and the relaxation warm starts are skipped and
-/// said to be, the rest runs.
+/// The edge-length penalty has a residual form, so its problem gets every contender:
+/// the transcription and the relaxation warm starts included, nothing skipped.
 #[test]
-fn comparison_skips_what_the_terms_do_not_allow_and_says_why() {
+fn comparison_of_an_edge_length_problem_runs_every_contender() {
     let text = std::fs::read_to_string(format!("{}/problems/paper-openloop.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
     let text = format!("{text}\n[cost.edge_length]\nweight = 1.0\n");
     let s = Problem::from_toml(&text, "edge.toml", std::path::Path::new(".")).unwrap();
     let c = compare(&s, 0, &CompareSettings::new(5, 0).unwrap()).unwrap();
-    assert!(
-        c.skipped
-            .iter()
-            .any(|w| w.contains("transcription") && w.contains("cost.edge_length")),
-        "{:?}",
-        c.skipped
-    );
-    assert!(c.rows.iter().all(|r| r.method != "transcription" && r.init != "relaxation"));
+    assert!(c.skipped.is_empty(), "{:?}", c.skipped);
+    assert!(c.row(Contender::OpenLoop, "transcription", "zero").is_some());
+    assert!(c.row(Contender::OpenLoop, "transcription", "relaxation").is_some());
     assert!(c.row(Contender::OpenLoop, "shooting", "zero").is_some());
-    assert!(c.row(Contender::Feedback, "bfgs", "lqr").is_some());
+    assert!(c.row(Contender::Feedback, "bfgs", "relaxation").is_some());
 }

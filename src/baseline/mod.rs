@@ -215,11 +215,7 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
     };
     let initial = match init {
         "zero" => vec![0.0; s.nu() * points],
-        "relaxation" => t
-            .as_ref()
-            .map(|t| t.gauss_newton_relaxation(&objective))
-            .transpose()?
-            .unwrap_or_default(),
+        "relaxation" => t.as_ref().map(|t| t.gauss_newton_relaxation()).transpose()?.unwrap_or_default(),
         other => {
             return Err(Error::invalid(
                 OPTIONS,

@@ -52,7 +52,7 @@ pub fn fitted_gain(s: &Problem, only: Option<usize>) -> Result<ColMat> {
     for i in starts {
         let t = Transcription::new(s, i)?;
         let ol = s.open_loop(i)?;
-        let v = t.gauss_newton_relaxation(&ol)?;
+        let v = t.gauss_newton_relaxation()?;
         let x = ol.rollout().open_loop_states(&v, ol.start());
         let goal = s.goal_state();
         let e = DMatrix::from_fn(nx, x.cols, |r, col| x.get(r, col) - goal[r]);

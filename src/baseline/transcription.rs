@@ -3,37 +3,54 @@
 //! **What it does.** Decision variables are every error state `e_k = x_k - x_e` and
 //! every input `u_k`, k = 0..N, ordered `[e_0, u_0, e_1, u_1, ...]`; the zero-order-hold
 //! dynamics `e_{k+1} = Ad e_k + Bd u_k` and `e_0 = x_0 - x_e` are linear equality
-//! constraints. Each iteration builds one convex QP: the quadratic terms of J_h
-//! exactly, and each rigidity residual `r(x) = (xi_i - xi_j)^T (dxi_i - dxi_j)`
-//! linearised at the current iterate, `(q r)^2 ~ q^2 (r + J (e - e_bar))^2` (the
-//! Gauss-Newton model: exact value and gradient, Hessian without the second-order
-//! residual term). Clarabel solves it; the step to its solution is globalised by a
-//! backtracking line search on the true J_h (simulated from the inputs, so iterates
-//! stay exactly feasible). Stops when the relative change of J_h is below the tolerance.
+//! constraints. Each iteration builds one convex QP from the cost terms' residual
+//! layer at the current iterate `z_bar` (simulated from the inputs, so it satisfies the
+//! dynamics): per grid point, with `g_k` the weighted stage gradient and `G_k` the
+//! weighted stage Gauss-Newton Hessian of every term ([`crate::cost::CostTerm::add_hessian`]
+//! with [`Curvature::GaussNewton`]: `2 r_z' r_z` of the residual form `l = |r|^2`),
+//!
+//! ```text
+//! J_h(z) ~ sum_k c_k l_k(z_bar_k) + g_k' (z_k - z_bar_k) + 1/2 (z_k - z_bar_k)' G_k (z_k - z_bar_k)
+//! ```
+//!
+//! which is exact for the quadratic terms and the Gauss-Newton model of the others (the
+//! rigidity residual `(xi_i - xi_j)' (dxi_i - dxi_j)`, the edge-length residual
+//! `|xi_i - xi_j|^2 - d^2`, a user's term): exact value and gradient, Hessian without
+//! the second-order residual term. The same layer gives DDP its stage data and the
+//! Gauss-Newton method its products. Clarabel solves the QP; the step to its solution
+//! is globalised by a backtracking line search on the true J_h (simulated from the
+//! inputs, so iterates stay exactly feasible). Stops when the relative change of J_h is
+//! below the tolerance.
 //!
 //! The QP is assembled directly in CSC (upper triangle of P, one fixed pattern for every
 //! iteration); one Clarabel solver is built at the first iteration and later QPs only
 //! replace P's values and q (`update_P`, `update_q`), so the symbolic structure of the
-//! KKT system is reused. No dense KKT matrix is ever formed.
+//! KKT system is reused. No dense KKT matrix is ever formed. The pattern of a stage
+//! block is the union of the diagonal and of the terms' stage Hessians at a generic
+//! point (all built-in terms are polynomials, so an entry that is nonzero anywhere is
+//! nonzero there); should an iterate's Hessian still have an entry outside it (a
+//! user's term that is zero at that point), the pattern grows and the solver is built
+//! anew.
 //!
 //! For a plant's LQ cost (spec §8: Q, R, the cross weight N, S; no rigidity terms) the
 //! QP is the problem itself and one iteration solves it; the variables are then the
 //! deviations `e_k`, `u_k - u_e`.
 //!
-//! **Requirements.** The problem's cost must be the spec's: quadratic state, input,
-//! cross and terminal weights and (teams) the rigidity penalty. Other terms (edge
-//! length, user terms) have no Gauss-Newton model here and are refused with an error.
+//! **Requirements.** Every cost term must have second-order information
+//! ([`crate::cost::CostTerm::second_order`]); a term without it is refused by name.
 //!
 //! **Reference.** J. T. Betts, Practical Methods for Optimal Control Using Nonlinear
 //! Programming, SIAM 2010 (direct transcription); J. Nocedal, S. J. Wright, Numerical
-//! Optimization, ch. 10 and 18 (Gauss-Newton, SQP).
+//! Optimization, ch. 10 and 18 (Gauss-Newton, SQP); crocoddyl's residual models
+//! (`ResidualModelAbstract`, `CostModelResidual`) for the residual layer.
 
 use super::{OpenLoopMethod, OpenLoopResult};
+use crate::cost::{Curvature, Stage};
 use crate::error::{Error, Result};
-use crate::linalg::ColMat;
-use crate::model::{Discrete, StateLayout};
+use crate::model::Discrete;
 use crate::objective::{Objective, OpenLoop};
 use crate::problem::Problem;
+use crate::rollout::Rollout;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use std::time::Instant;
@@ -44,7 +61,8 @@ pub struct TranscriptionSettings {
     /// Stop when `|J_k - J_{k-1}| <= tolerance |J_{k-1}|`.
     pub tolerance: f64,
     pub max_iter: u64,
-    /// Keep the rigidity terms (false = the pure LQ relaxation, one QP).
+    /// Keep the terms beyond the quadratic ones (rigidity, edge length); false = the
+    /// pure LQ relaxation, one QP.
     pub rigidity: bool,
 }
 
@@ -64,34 +82,54 @@ pub struct Transcription {
     nu: usize,
     steps: usize,
     plant: Discrete,
-    /// The team's state layout, edges and squared rigidity weights (none for a plant).
-    rigidity: Option<(StateLayout, Vec<(usize, usize)>, Vec<f64>)>,
-    goal: Vec<f64>,
+    x0: Vec<f64>,
     e0: Vec<f64>,
-    state: ColMat,
-    input: ColMat,
-    /// N (`nx x nu`), zero when the problem has none.
-    cross: ColMat,
-    terminal: ColMat,
-    /// Quadrature weights `h w_k`.
-    weights: Vec<f64>,
-    /// CSC pattern of P's upper triangle and of A.
-    p_colptr: Vec<usize>,
-    p_rowval: Vec<usize>,
+    /// The problem's cost, every term, and its quadratic part (the LQ relaxation).
+    full: Rollout,
+    quadratic: Rollout,
+    /// P's pattern (upper triangle of every stage block).
+    pattern: Pattern,
     a: CscMatrix<f64>,
     b: Vec<f64>,
+}
+
+/// The stored entries of P: one `nz x nz` upper-triangle mask shared by every grid
+/// point, and the CSC arrays it gives over the horizon.
+#[derive(Clone, Debug)]
+struct Pattern {
+    nz: usize,
+    /// Column-major `nz x nz`; only `r <= c` is read.
+    keep: Vec<bool>,
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+}
+
+impl Pattern {
+    fn new(keep: Vec<bool>, nz: usize, steps: usize) -> Self {
+        let mut colptr = vec![0];
+        let mut rowval = Vec::new();
+        for k in 0..=steps {
+            let base = k * nz;
+            for c in 0..nz {
+                rowval.extend((0..=c).filter(|&r| keep[r + c * nz]).map(|r| base + r));
+                colptr.push(rowval.len());
+            }
+        }
+        Pattern { nz, keep, colptr, rowval }
+    }
+}
+
+/// What [`Transcription::qp`] gives: P's values in pattern order, q and the constant
+/// the QP omits (so that its value plus the constant is the model of J_h), or the
+/// larger mask an entry outside the pattern asks for.
+enum Qp {
+    Model { pz: Vec<f64>, q: Vec<f64>, constant: f64 },
+    Grow(Vec<bool>),
 }
 
 impl Transcription {
     /// The transcription of `scenario` from design start `start`.
     pub fn new(scenario: &Problem, start: usize) -> Result<Self> {
-        if scenario.team.as_ref().is_some_and(|t| t.edge_length.is_some()) {
-            return Err(Error::invalid(
-                &scenario.source,
-                "cost.edge_length",
-                "the transcription has a Gauss-Newton model only for the quadratic and rigidity terms; use --method shooting",
-            ));
-        }
         if scenario.infinite {
             return Err(Error::invalid(
                 &scenario.source,
@@ -99,71 +137,48 @@ impl Transcription {
                 "the transcription needs a finite horizon (horizon = T)",
             ));
         }
-        let x0 = scenario.start_at(start)?;
+        let full = scenario.rollout()?;
+        if let Some(name) = full.first_order_only() {
+            return Err(Error::invalid(
+                &scenario.source,
+                &format!("cost.{name}"),
+                "the transcription needs a Gauss-Newton model of every cost term and this one has no second-order information; use --method shooting",
+            ));
+        }
+        let quadratic = scenario.rollout_with(scenario.quadratic_costs())?;
+        let x0 = scenario.start_at(start)?.clone();
         let (nx, nu, steps) = (scenario.nx(), scenario.nu(), scenario.steps());
         let plant = scenario.sampled().clone();
         let goal = scenario.goal_state();
         let e0: Vec<f64> = x0.iter().zip(&goal).map(|(a, b)| a - b).collect();
-        let w = &scenario.weights;
-        let (state, input, terminal) = (w.state.to_dense(), w.input.to_dense(), w.terminal.to_dense());
-        let cross = w.cross.clone().unwrap_or_else(|| ColMat::zeros(nx, nu));
-        let h = scenario.step;
-        let weights = crate::rollout::trapezoid_weights(steps, h);
-        let rigidity = scenario.team.as_ref().map(|t| {
-            (
-                t.team.layout(),
-                t.formation.edges.clone(),
-                t.rigidity.iter().map(|q| q * q).collect::<Vec<f64>>(),
-            )
-        });
 
-        // Pattern of one state block: Q, S, every edge's (positions, velocities) block, the diagonal.
-        let mut mask = vec![false; nx * nx];
-        for i in 0..nx {
-            for j in 0..nx {
-                mask[i + j * nx] = i == j || state.get(i, j) != 0.0 || terminal.get(i, j) != 0.0;
+        // The stage pattern: the diagonal and every term's Hessian at a generic point
+        // (fixed, so the pattern is the same from run to run).
+        let nz = nx + nu;
+        let xp: Vec<f64> = (0..nx).map(|i| goal[i] + (1.3 * i as f64 + 0.7).sin()).collect();
+        let up: Vec<f64> = (0..nu).map(|j| (0.9 * j as f64 + 0.2).cos()).collect();
+        let mut probe = vec![0.0; nz * nz];
+        let mut terminal = vec![0.0; nx * nx];
+        for entry in full.costs.entries() {
+            match entry.stage {
+                Stage::Running => entry.term.add_hessian(&xp, &up, Curvature::GaussNewton, 1.0, &mut probe),
+                Stage::Terminal => entry.term.add_hessian(&xp, &[], Curvature::GaussNewton, 1.0, &mut terminal),
             }
         }
-        if let Some((layout, edges, _)) = &rigidity {
-            for &(i, j) in edges {
-                let idx: Vec<usize> = [layout.position(i), layout.position(j), layout.velocity(i), layout.velocity(j)]
-                    .iter()
-                    .flat_map(|&o| o..o + layout.dim)
-                    .collect();
-                for &a in &idx {
-                    for &b in &idx {
-                        mask[a + b * nx] = true;
-                    }
-                }
-            }
-        }
-        let block = nx + nu;
-        let n = block * (steps + 1);
-        let mut p_colptr = vec![0];
-        let mut p_rowval = Vec::new();
-        for k in 0..=steps {
-            let base = k * block;
-            for c in 0..block {
-                for r in 0..=c {
-                    let keep = if c < nx {
-                        mask[r + c * nx]
-                    } else if r < nx {
-                        cross.get(r, c - nx) != 0.0
-                    } else {
-                        r == c || input.get(r - nx, c - nx) != 0.0
-                    };
-                    if keep {
-                        p_rowval.push(base + r);
-                    }
-                }
-                p_colptr.push(p_rowval.len());
-            }
-        }
+        let keep = (0..nz * nz)
+            .map(|i| {
+                let (r, c) = (i % nz, i / nz);
+                r == c || probe[i] != 0.0 || (r < nx && c < nx && terminal[r + c * nx] != 0.0)
+            })
+            .collect();
+        let pattern = Pattern::new(keep, nz, steps);
+
         // A: rows 0..nx: e_0 = e0; rows (k+1) nx..: e_{k+1} - Ad e_k - Bd u_k = 0.
         let m = nx * (steps + 1);
+        let n = nz * (steps + 1);
         let (mut colptr, mut rowval, mut nzval) = (vec![0], Vec::new(), Vec::new());
         // The dynamics rows of step k+1 for column j of `block` (Ad or Bd), negated.
-        let dynamics = |block: &ColMat, j: usize, k: usize, rowval: &mut Vec<usize>, nzval: &mut Vec<f64>| {
+        let dynamics = |block: &crate::linalg::ColMat, j: usize, k: usize, rowval: &mut Vec<usize>, nzval: &mut Vec<f64>| {
             if k < steps {
                 for i in 0..nx {
                     let v = block.get(i, j);
@@ -194,16 +209,11 @@ impl Transcription {
             nu,
             steps,
             plant,
-            rigidity,
-            goal,
+            x0,
             e0,
-            state,
-            input,
-            cross,
-            terminal,
-            weights,
-            p_colptr,
-            p_rowval,
+            full,
+            quadratic,
+            pattern,
             a,
             b,
         })
@@ -216,72 +226,70 @@ impl Transcription {
 
     /// Number of stored entries of P's upper triangle.
     pub fn p_entries(&self) -> usize {
-        self.p_rowval.len()
+        self.pattern.rowval.len()
     }
 
-    /// P (values in pattern order) and q of the Gauss-Newton QP at the states `e`
-    /// (`nx x (steps+1)`); `rigidity = false` drops the biquadratic terms.
-    fn qp(&self, e: &[f64], rigidity: bool) -> (Vec<f64>, Vec<f64>) {
-        let (nx, block) = (self.nx, self.nx + self.nu);
-        let mut pz = vec![0.0; self.p_rowval.len()];
+    /// The Gauss-Newton QP at the inputs `u` (`nu x (steps+1)`, the states simulated
+    /// from the start): `P = blockdiag(G_k)`, `q_k = g_k - G_k z_bar_k` and the constant
+    /// `J_h(z_bar) + sum_k (1/2 z_bar_k' G_k z_bar_k - g_k' z_bar_k)`; `full = false`
+    /// keeps the quadratic terms only.
+    fn qp(&self, u: &[f64], full: bool, pattern: &Pattern) -> Qp {
+        let rollout = if full { &self.full } else { &self.quadratic };
+        let (nx, nz) = (self.nx, self.nx + self.nu);
+        let mut ws = rollout.workspace();
+        let mut buffers = rollout.stage_buffers();
+        let mut constant = rollout.open_loop_stages(u, &self.x0, &mut ws).total;
+        let (e, (gx, gu)) = (ws.errors(), ws.stage_gradients());
+        let mut pz = vec![0.0; pattern.rowval.len()];
         let mut q = vec![0.0; self.variables()];
-        let mut hk = vec![0.0; nx * nx];
-        let mut jac = vec![0.0; nx];
+        let mut h = vec![0.0; nz * nz];
+        let (mut z, mut g, mut hz) = (vec![0.0; nz], vec![0.0; nz], vec![0.0; nz]);
+        let mut grown: Option<Vec<bool>> = None;
         for k in 0..=self.steps {
-            let w = self.weights[k];
-            let ek = &e[k * nx..(k + 1) * nx];
-            for (h, s) in hk.iter_mut().zip(&self.state.data) {
-                *h = 2.0 * w * s;
+            rollout.stage_hessian(k, &ws, Curvature::GaussNewton, &mut buffers, &mut h);
+            z[..nx].copy_from_slice(&e[k * nx..(k + 1) * nx]);
+            z[nx..].copy_from_slice(&u[k * self.nu..(k + 1) * self.nu]);
+            g[..nx].copy_from_slice(&gx[k * nx..(k + 1) * nx]);
+            g[nx..].copy_from_slice(&gu[k * self.nu..(k + 1) * self.nu]);
+            hz.fill(0.0);
+            for (c, col) in h.chunks_exact(nz).enumerate() {
+                hz.iter_mut().zip(col).for_each(|(a, hv)| *a += hv * z[c]);
             }
-            if k == self.steps {
-                for (h, s) in hk.iter_mut().zip(&self.terminal.data) {
-                    *h += 2.0 * s;
-                }
+            for i in 0..nz {
+                q[k * nz + i] = g[i] - hz[i];
+                constant += 0.5 * z[i] * hz[i] - g[i] * z[i];
             }
-            if let (true, Some((layout, edges, q2s))) = (rigidity, &self.rigidity) {
-                let dim = layout.dim;
-                for (&(i, j), &q2) in edges.iter().zip(q2s) {
-                    let (pi, pj, vi, vj) = (layout.position(i), layout.position(j), layout.velocity(i), layout.velocity(j));
-                    jac.fill(0.0);
-                    let mut r = 0.0;
-                    for c in 0..dim {
-                        let dp = (ek[pi + c] + self.goal[pi + c]) - (ek[pj + c] + self.goal[pj + c]);
-                        let dv = (ek[vi + c] + self.goal[vi + c]) - (ek[vj + c] + self.goal[vj + c]);
-                        r += dp * dv;
-                        jac[pi + c] += dv;
-                        jac[pj + c] -= dv;
-                        jac[vi + c] += dp;
-                        jac[vj + c] -= dp;
-                    }
-                    // Model q2 (J e + c)^2 with c = r - J e_bar: Hessian 2 w q2 J^T J, linear 2 w q2 c J.
-                    let jdot: f64 = jac.iter().zip(ek).map(|(a, b)| a * b).sum();
-                    let c0 = r - jdot;
-                    let nzs: Vec<usize> = (0..nx).filter(|&t| jac[t] != 0.0).collect();
-                    for &a in &nzs {
-                        q[k * block + a] += 2.0 * w * q2 * c0 * jac[a];
-                        for &b in &nzs {
-                            hk[a + b * nx] += 2.0 * w * q2 * jac[a] * jac[b];
-                        }
-                    }
-                }
-            }
-            // Scatter the block into P's pattern (columns of this step).
-            let base = k * block;
-            for c in 0..block {
+            let base = k * nz;
+            for c in 0..nz {
                 let col = base + c;
-                for idx in self.p_colptr[col]..self.p_colptr[col + 1] {
-                    let r = self.p_rowval[idx] - base;
-                    pz[idx] = if c < nx {
-                        hk[r + c * nx]
-                    } else if r < nx {
-                        2.0 * w * self.cross.get(r, c - nx)
-                    } else {
-                        2.0 * w * self.input.get(r - nx, c - nx)
-                    };
+                for idx in pattern.colptr[col]..pattern.colptr[col + 1] {
+                    pz[idx] = h[(pattern.rowval[idx] - base) + c * nz];
+                }
+                for r in 0..=c {
+                    if h[r + c * nz] != 0.0 && !pattern.keep[r + c * nz] {
+                        grown.get_or_insert_with(|| pattern.keep.clone())[r + c * nz] = true;
+                    }
                 }
             }
         }
-        (pz, q)
+        match grown {
+            Some(keep) => Qp::Grow(keep),
+            None => Qp::Model { pz, q, constant },
+        }
+    }
+
+    /// [`Transcription::qp`] on `pattern`, grown (and `solver` dropped) until it holds
+    /// every entry: P's values, q and the constant.
+    fn model(&self, u: &[f64], full: bool, pattern: &mut Pattern, solver: &mut Option<DefaultSolver<f64>>) -> (Vec<f64>, Vec<f64>, f64) {
+        loop {
+            match self.qp(u, full, pattern) {
+                Qp::Model { pz, q, constant } => return (pz, q, constant),
+                Qp::Grow(keep) => {
+                    *pattern = Pattern::new(keep, pattern.nz, self.steps);
+                    *solver = None;
+                }
+            }
+        }
     }
 
     fn settings() -> DefaultSettings<f64> {
@@ -301,8 +309,14 @@ impl Transcription {
             .expect("constant Clarabel settings are valid")
     }
 
-    fn solver(&self, pz: Vec<f64>, q: &[f64]) -> Result<DefaultSolver<f64>> {
-        let p = CscMatrix::new(self.variables(), self.variables(), self.p_colptr.clone(), self.p_rowval.clone(), pz);
+    fn solver(&self, pattern: &Pattern, pz: Vec<f64>, q: &[f64]) -> Result<DefaultSolver<f64>> {
+        let p = CscMatrix::new(
+            self.variables(),
+            self.variables(),
+            pattern.colptr.clone(),
+            pattern.rowval.clone(),
+            pz,
+        );
         let cones = [SupportedConeT::ZeroConeT(self.b.len())];
         DefaultSolver::new(&p, q, &self.a, &self.b, &cones, Self::settings()).map_err(|e| Error::Solver(format!("Clarabel setup: {e}")))
     }
@@ -333,40 +347,30 @@ impl Transcription {
         (u, e, worst)
     }
 
-    /// Solves the pure LQ relaxation (no rigidity terms): one QP. Returns the inputs,
-    /// the QP's optimal value plus the constant it omits (so it equals J_h of the LQ
-    /// problem) and Clarabel's status.
+    /// Solves the pure LQ relaxation (the quadratic terms only): one QP. Returns the
+    /// inputs and the QP's optimal value plus the constant it omits, which is J_h of
+    /// the LQ problem.
     pub fn lq_relaxation(&self) -> Result<(Vec<f64>, f64)> {
-        let e_bar = vec![0.0; self.nx * (self.steps + 1)];
-        let (pz, q) = self.qp(&e_bar, false);
-        let mut solver = self.solver(pz, &q)?;
+        let zero = vec![0.0; self.nu * (self.steps + 1)];
+        let (mut pattern, mut none) = (self.pattern.clone(), None);
+        let (pz, q, constant) = self.model(&zero, false, &mut pattern, &mut none);
+        let mut solver = self.solver(&pattern, pz, &q)?;
         solver.solve();
         check(solver.solution.status, 0)?;
         let (u, _, _) = self.split(&solver.solution.x);
-        Ok((u, solver.solution.obj_val))
+        Ok((u, solver.solution.obj_val + constant))
     }
 
-    /// The Gauss-Newton QP at the start formation at rest (inputs zero), solved once:
-    /// the convexification used as a warm start.
-    pub fn gauss_newton_relaxation(&self, objective: &OpenLoop) -> Result<Vec<f64>> {
+    /// The Gauss-Newton QP at zero inputs (the start formation at rest for a team),
+    /// solved once: the convexification used as a warm start.
+    pub fn gauss_newton_relaxation(&self) -> Result<Vec<f64>> {
         let zero = vec![0.0; self.nu * (self.steps + 1)];
-        let e_bar = self.states_of(objective, &zero);
-        let (pz, q) = self.qp(&e_bar, true);
-        let mut solver = self.solver(pz, &q)?;
+        let (mut pattern, mut none) = (self.pattern.clone(), None);
+        let (pz, q, _) = self.model(&zero, true, &mut pattern, &mut none);
+        let mut solver = self.solver(&pattern, pz, &q)?;
         solver.solve();
         check(solver.solution.status, 0)?;
         Ok(self.split(&solver.solution.x).0)
-    }
-
-    fn states_of(&self, objective: &OpenLoop, u: &[f64]) -> Vec<f64> {
-        let x = objective.rollout().open_loop_states(u, objective.start());
-        let mut e = x.data;
-        for col in e.chunks_exact_mut(self.nx) {
-            for (v, g) in col.iter_mut().zip(&self.goal) {
-                *v -= g;
-            }
-        }
-        e
     }
 }
 
@@ -390,19 +394,19 @@ pub fn transcription(
     let mut evaluations = 1;
     let mut log = vec![(0, cost, started.elapsed().as_secs_f64())];
     let mut solver: Option<DefaultSolver<f64>> = None;
+    let mut pattern = t.pattern.clone();
     let mut violation = 0.0;
     let mut termination = format!("max_iterations ({})", settings.max_iter);
     let mut iterations = 0;
     for it in 1..=settings.max_iter {
-        let e_bar = t.states_of(objective, &u);
-        let (pz, q) = t.qp(&e_bar, settings.rigidity);
+        let (pz, q, _) = t.model(&u, settings.rigidity, &mut pattern, &mut solver);
         let s = match solver.as_mut() {
             Some(s) => {
                 s.update_P(&pz).map_err(|e| Error::Solver(format!("Clarabel update_P: {e:?}")))?;
                 s.update_q(&q).map_err(|e| Error::Solver(format!("Clarabel update_q: {e:?}")))?;
                 s
             }
-            None => solver.insert(t.solver(pz, &q)?),
+            None => solver.insert(t.solver(&pattern, pz, &q)?),
         };
         s.solve();
         if let Err(e) = check(s.solution.status, it) {
@@ -455,4 +459,33 @@ pub fn transcription(
         log,
         policy: None,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pattern that misses entries grows to hold them (the solver is rebuilt) and the
+    /// SQP ends where it does on the full pattern.
+    #[test]
+    fn a_pattern_missing_entries_grows_and_gives_the_same_optimum() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml");
+        let s = Problem::load(path).unwrap().with_step(0.1).unwrap();
+        let ol = s.open_loop(0).unwrap();
+        let full = Transcription::new(&s, 0).unwrap();
+        let mut diagonal = Transcription::new(&s, 0).unwrap();
+        let nz = diagonal.nx + diagonal.nu;
+        let keep = (0..nz * nz).map(|i| i % nz == i / nz).collect();
+        diagonal.pattern = Pattern::new(keep, nz, diagonal.steps);
+        assert!(diagonal.p_entries() < full.p_entries());
+        let zero = vec![0.0; ol.dim()];
+        assert!(matches!(diagonal.qp(&zero, true, &diagonal.pattern), Qp::Grow(_)));
+        let st = TranscriptionSettings::default();
+        let (a, b) = (
+            transcription(&full, &ol, zero.clone(), &st).unwrap(),
+            transcription(&diagonal, &ol, zero, &st).unwrap(),
+        );
+        assert_eq!(a.iterations, b.iterations);
+        assert!(((a.cost - b.cost) / a.cost).abs() < 1e-13, "{} vs {}", a.cost, b.cost);
+    }
 }

@@ -400,13 +400,24 @@ impl Problem {
     /// `input`, `state` (and `edge_length`); plants `terminal`, `input`, `state` (and
     /// `cross` when N is given).
     pub fn costs(&self) -> CostSum {
+        self.cost_sum(true)
+    }
+
+    /// The quadratic part of [`Problem::costs`]: `terminal`, `input`, `state` (and
+    /// `cross`), without a team's rigidity and edge-length terms (the LQ relaxation).
+    pub fn quadratic_costs(&self) -> CostSum {
+        self.cost_sum(false)
+    }
+
+    fn cost_sum(&self, team_terms: bool) -> CostSum {
         let w = &self.weights;
         let goal = self.goal_state();
         let mut sum = CostSum::new();
         let fresh = "cost names are distinct and weights are 1";
         sum.add_terminal("terminal", 1.0, StateError::new(w.terminal.clone(), goal.clone()))
             .expect(fresh);
-        if let Some(t) = &self.team {
+        let team = self.team.as_ref().filter(|_| team_terms);
+        if let Some(t) = team {
             t.add_rigidity(&mut sum);
         }
         let input = if self.u_e.iter().all(|v| *v == 0.0) {
@@ -421,7 +432,7 @@ impl Problem {
             sum.add_running("cross", 1.0, CrossTerm::new(n.clone(), goal, self.u_e.clone()))
                 .expect(fresh);
         }
-        if let Some(t) = &self.team {
+        if let Some(t) = team {
             t.add_edge_length(&mut sum);
         }
         sum

@@ -364,7 +364,7 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
                 _ => None,
             };
             let u0 = match (&qp, init) {
-                (Some(t), "relaxation") => t.gauss_newton_relaxation(&ol)?,
+                (Some(t), "relaxation") => t.gauss_newton_relaxation()?,
                 _ => vec![0.0; crate::objective::Objective::dim(&ol)],
             };
             let warm = t0.elapsed().as_secs_f64();
