@@ -298,6 +298,29 @@ fn variant_study_recomputes() {
     assert_eq!(open.nearest().unwrap().variant, Variant::Derived);
 }
 
+/// `CompareSettings::with_methods`: the static-feedback rows are the methods asked
+/// for, each from every warm start, each certified; empty and repeated lists are
+/// refused by name.
+#[test]
+fn comparison_runs_the_static_methods_it_is_given() {
+    let s = load("two-masses.toml");
+    let st = CompareSettings::new(50, 0).unwrap().with_methods(&[Method::GaussNewton]).unwrap();
+    let c = compare(&s, 0, &st).unwrap();
+    let feedback: Vec<_> = c.rows.iter().filter(|r| r.kind == Contender::Feedback).collect();
+    assert!(
+        !feedback.is_empty() && feedback.iter().all(|r| r.method == "gauss-newton"),
+        "{feedback:?}"
+    );
+    assert!(feedback.iter().all(|r| r.certificate.is_some()));
+    for init in ["zero", "lqr"] {
+        assert!(c.row(Contender::Feedback, "gauss-newton", init).is_some(), "{init}");
+    }
+    for bad in [vec![], vec![Method::Bfgs, Method::Bb, Method::Bfgs]] {
+        let e = CompareSettings::new(50, 0).unwrap().with_methods(&bad).unwrap_err().to_string();
+        assert!(e.contains("methods"), "{e}");
+    }
+}
+
 /// The edge-length penalty has a residual form, so its problem gets every contender:
 /// the transcription and the relaxation warm starts included, nothing skipped.
 #[test]

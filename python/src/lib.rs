@@ -33,14 +33,16 @@ pyo3::create_exception!(
 );
 
 /// The library's error as `trajbench.Error`; an error of the named options (settings,
-/// open-loop options) names the Python keyword instead.
+/// open-loop options, compare settings) names the Python keyword instead.
 fn err(e: trajbench::Error) -> PyErr {
     let e = match e {
         trajbench::Error::Invalid {
             source_name,
             field,
             message,
-        } if source_name == synthesis::OVERRIDES || source_name == OPTIONS => trajbench::Error::invalid("keyword", field, message),
+        } if source_name == synthesis::OVERRIDES || source_name == OPTIONS || source_name == trajbench::studies::comparison::COMPARE => {
+            trajbench::Error::invalid("keyword", field, message)
+        }
         other => other,
     };
     Error::new_err(e.to_string())
@@ -665,14 +667,21 @@ impl Problem {
     /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting, ddp) and DDP's
     /// time-varying feedback on one start, each from zero and warm starts (`trajbench
     /// compare --trials 0`): one dict per row.
-    #[pyo3(signature = (start=0, max_iter=5000))]
-    fn compare<'py>(&self, py: Python<'py>, start: usize, max_iter: u64) -> PyResult<Bound<'py, PyList>> {
+    #[pyo3(signature = (start=0, max_iter=5000, methods=None))]
+    fn compare<'py>(&self, py: Python<'py>, start: usize, max_iter: u64, methods: Option<Vec<String>>) -> PyResult<Bound<'py, PyList>> {
         if max_iter == 0 {
             return Err(bad("max_iter", "expected at least 1"));
         }
         self.check_start(Some(start))?;
         let core = self.core.clone();
-        let settings = trajbench::studies::CompareSettings::new(max_iter, 0).map_err(err)?;
+        let mut settings = trajbench::studies::CompareSettings::new(max_iter, 0).map_err(err)?;
+        if let Some(methods) = methods {
+            let methods = methods
+                .iter()
+                .map(|m| m.parse::<Method>().map_err(|e| bad("methods", e)))
+                .collect::<PyResult<Vec<_>>>()?;
+            settings = settings.with_methods(&methods).map_err(err)?;
+        }
         let c = py
             .detach(move || trajbench::studies::compare(&core, start, &settings))
             .map_err(err)?;

@@ -191,6 +191,19 @@ def test_compare_matches_the_cli(tmp_path):
     assert {r["kind"] for r in rows} == {"feedback", "open loop", "time-varying feedback"}
 
 
+def test_compare_methods_match_the_cli(tmp_path):
+    cli("compare", "problems/two-masses.toml", "--methods", "gauss-newton,bb", "--max-iter", "20", "--trials", "0", "--out", tmp_path)
+    ref = [r for r in csv.DictReader(open(tmp_path / "compare.csv")) if r["kind"] == "feedback"]
+    p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
+    rows = [r for r in p.compare(max_iter=20, methods=["gauss-newton", "bb"]) if r["kind"] == "feedback"]
+    assert [(r["method"], r["init"]) for r in rows] == [(b["method"], b["init"]) for b in ref]
+    assert {r["method"] for r in rows} == {"gauss-newton", "bb"}
+    for a, b in zip(rows, ref):
+        assert a["J"] == pytest.approx(float(b["J"]), rel=1e-12)
+    with pytest.raises(ValueError, match="methods"):
+        p.compare(methods=["bfgs", "bfgs"])
+
+
 def test_sweep_matches_the_cli(tmp_path):
     cli("sweep", "problems/paper-table1.toml", "--methods", "bb,bfgs", "--max-iter", "15", "--out", tmp_path)
     ref = list(csv.DictReader(open(tmp_path / "runs.csv")))

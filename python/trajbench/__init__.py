@@ -450,13 +450,15 @@ class Problem:
             r["J"], dict(zip(self._p.cost_names, r["parts"])), r["inputs"], r["states"], _log_frame(r["log"]), r["summary"], gains
         )
 
-    def compare(self, start: int = 0, max_iter: int = 5000) -> List[Dict[str, Any]]:
-        """Feedback (bfgs, lbfgs from zero, lqr, relaxation) against open loop
-        (transcription, shooting, ddp) and DDP's time-varying feedback on one start
-        (``trajbench compare --trials 0``): one record per row (kind, method, init, J,
-        iterations, evaluations, seconds, termination, certificate: the feedback rows'
-        verdict, else None)."""
-        return self._p.compare(start, max_iter)
+    def compare(
+        self, start: int = 0, max_iter: int = 5000, methods: Optional[Sequence[str]] = None
+    ) -> List[Dict[str, Any]]:
+        """Feedback (``methods``, default bfgs and lbfgs, each from zero, lqr and the
+        relaxation) against open loop (transcription, shooting, ddp) and DDP's
+        time-varying feedback on one start (``trajbench compare --trials 0``): one
+        record per row (kind, method, init, J, iterations, evaluations, seconds,
+        termination, certificate: the feedback rows' verdict, else None)."""
+        return self._p.compare(start, max_iter, None if methods is None else list(methods))
 
 
 def sweep(

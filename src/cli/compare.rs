@@ -18,6 +18,10 @@ pub struct CompareArgs {
     /// Iteration limit of the feedback designs.
     #[arg(long, default_value_t = 5000)]
     pub max_iter: u64,
+    /// Comma-separated static-feedback methods, each from zero, LQR and the relaxation:
+    /// bb, sd, lbfgs, bfgs, lbfgs-inplace, newton-tr, gauss-newton.
+    #[arg(long, default_value = "bfgs,lbfgs")]
+    pub methods: String,
     /// Seeded perturbed runs per perturbation for the robustness lines (0: none).
     #[arg(long, default_value_t = 100)]
     pub trials: usize,
@@ -42,7 +46,7 @@ pub fn run(a: &CompareArgs) -> Result<()> {
             format!("expected at most {MAX_TRIALS}, found {}", a.trials),
         ));
     }
-    let settings = CompareSettings::new(a.max_iter, a.trials)?;
+    let settings = CompareSettings::new(a.max_iter, a.trials)?.with_methods(&super::sweep::parse_methods(&a.methods)?)?;
     s.start_at(a.start)?;
     let baselines = Baselines::load_or_paper(&a.baselines).unwrap_or_else(|e| {
         eprintln!("warning: {e} (the summary will not show the paper's figures)");

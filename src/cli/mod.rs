@@ -45,7 +45,7 @@ pub enum Command {
     Merge(sweep::MergeArgs),
     /// Optimise the open-loop input of one start (transcription with Clarabel, or shooting).
     Openloop(openloop::OpenLoopArgs),
-    /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting), each from zero and warm starts.
+    /// Static feedback (--methods, default bfgs and lbfgs) against open loop (transcription, shooting, DDP) and time-varying feedback, each from zero and warm starts.
     Compare(compare::CompareArgs),
     /// Rerun the paper's numerical section and more; writes reports/README.md with figures.
     Reproduce(reproduce::ReproduceArgs),

@@ -220,7 +220,7 @@ impl FolderLock {
     }
 }
 
-fn parse_methods(text: &str) -> Result<Vec<Method>> {
+pub(crate) fn parse_methods(text: &str) -> Result<Vec<Method>> {
     let mut methods: Vec<Method> = Vec::new();
     for m in text.split(',').map(str::trim) {
         let m = parse_method(m, "--methods")?;

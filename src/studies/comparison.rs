@@ -115,7 +115,11 @@ pub struct CompareSettings {
     max_iter: u64,
     trials: usize,
     seed: u64,
+    methods: Vec<Method>,
 }
+
+/// The static-feedback methods of a comparison unless told otherwise.
+pub const COMPARE_METHODS: [Method; 2] = [Method::Bfgs, Method::Lbfgs];
 
 /// The robustness lines' seed (trial `i` draws from ChaCha8 seeded with `seed + i`).
 pub const COMPARE_SEED: u64 = 20240611;
@@ -138,7 +142,25 @@ impl CompareSettings {
             max_iter,
             trials,
             seed: COMPARE_SEED,
+            methods: COMPARE_METHODS.to_vec(),
         })
+    }
+
+    /// The static-feedback methods (each from zero, LQR and the relaxation): at least
+    /// one, none twice. Default [`COMPARE_METHODS`].
+    pub fn with_methods(mut self, methods: &[Method]) -> Result<Self> {
+        if methods.is_empty() {
+            return Err(Error::invalid(COMPARE, "methods", "expected at least one method"));
+        }
+        if let Some(m) = methods.iter().enumerate().find_map(|(i, m)| methods[..i].contains(m).then_some(m)) {
+            return Err(Error::invalid(COMPARE, "methods", format!("`{m}` is listed twice")));
+        }
+        self.methods = methods.to_vec();
+        Ok(self)
+    }
+
+    pub fn methods(&self) -> &[Method] {
+        &self.methods
     }
 
     pub fn with_seed(mut self, seed: u64) -> Self {
@@ -214,7 +236,7 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     }
     let inits: &[&'static str] = if transcribable { &["zero", "relaxation"] } else { &["zero"] };
     let mut tasks = Vec::new();
-    for method in [Method::Bfgs, Method::Lbfgs] {
+    for &method in &settings.methods {
         for init in ["zero", "lqr", "relaxation"] {
             if init != "relaxation" || transcribable {
                 tasks.push(Task::Feedback(method, init));
