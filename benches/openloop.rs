@@ -1,5 +1,6 @@
 //! The open-loop baseline on IV-C: one cost-and-gradient evaluation of the input
-//! sequence, a full single-shooting run, a full transcription run, one Clarabel QP, and
+//! sequence, one Hessian-vector product (cached base pass and fresh), a full
+//! single-shooting run (L-BFGS and newton-tr), a full transcription run, one Clarabel QP, and
 //! DDP (Gauss-Newton, default tolerance and 1e-12).
 //!
 //! `cargo bench --bench openloop`
@@ -27,8 +28,34 @@ fn openloop(c: &mut Criterion) {
     group.bench_function("cost_and_gradient", |b| {
         b.iter(|| black_box(ol.cost_and_gradient(black_box(&u), &mut g)))
     });
+    // One Hessian-vector product at a point whose base pass is cached (a CG solve's
+    // products), and at a fresh point (base pass included).
+    let v: Vec<f64> = (0..n).map(|i| ((i % 7) as f64 - 3.0) / 3.0).collect();
+    let mut hv = vec![0.0; n];
+    group.bench_function("hessian_product", |b| {
+        b.iter(|| {
+            black_box(
+                ol.hessian_product(black_box(&u), &v, &mut hv, trajbench::objective::Curvature::Exact)
+                    .expect("second order"),
+            )
+        })
+    });
+    let points = [u.clone(), u.iter().map(|x| 1.01 * x).collect::<Vec<f64>>()];
+    let mut which = 0;
+    group.bench_function("hessian_product_fresh", |b| {
+        b.iter(|| {
+            which = 1 - which;
+            black_box(
+                ol.hessian_product(&points[which], &v, &mut hv, trajbench::objective::Curvature::Exact)
+                    .expect("second order"),
+            )
+        })
+    });
     group.sample_size(10);
     let st = shooting_settings().expect("settings");
+    group.bench_function("shooting_newton_tr", |b| {
+        b.iter(|| black_box(shooting(&ol, vec![0.0; n], Method::NewtonTr, &st).expect("shooting").cost))
+    });
     group.bench_function("shooting", |b| {
         b.iter(|| black_box(shooting(&ol, vec![0.0; n], SHOOTING_METHOD, &st).expect("shooting").cost))
     });
