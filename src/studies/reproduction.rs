@@ -99,7 +99,7 @@ pub struct Reproduction {
     /// starts it has in all.
     pub table1_problem: Problem,
     pub table1_all_starts: usize,
-    /// Table I at the paper's rule, and at the stationary rule (tolerance 1e-8) with
+    /// Table I at the paper's rule, and at the stationary rule (tolerance 1e-7) with
     /// every design's verdict.
     pub table1: SweepStudy,
     pub table1_tight: SweepStudy,
