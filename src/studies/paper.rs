@@ -236,12 +236,13 @@ pub fn convergence(s: &Problem, starts: Starts, settings: &Settings, jobs: usize
         .num_threads(jobs.max(1))
         .build()
         .map_err(|e| crate::Error::Solver(format!("convergence study: no thread pool ({e})")))?;
-    let dense = s.dense_feedback(starts.only())?;
     let runs = pool.install(|| {
         CONVERGENCE_METHODS
             .par_iter()
             .map(|&m| {
                 let d = design(s, m, starts, None, settings, &mut |_| {})?;
+                // One dense objective per run: its cache of base passes serves one gain.
+                let dense = s.dense_feedback(starts.only())?;
                 let first = d.outcome.log.first().map(|r| r.gradient_norm);
                 let certificate = certify(s, &dense, &d.gain, first, GRADIENT_TOLERANCE).map_err(|e| e.to_string());
                 Ok(ConvergenceRun {
