@@ -19,9 +19,21 @@ fn plot_err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> Error + '_ {
     move |e| Error::Plot(format!("{}: {e:?}", path.display()))
 }
 
-/// One named series of (x, y) points.
 #[cfg(test)]
 mod tests {
+    use super::log_spaced;
+
+    #[test]
+    fn log_spaced_keeps_the_ends_and_at_most_max() {
+        assert_eq!(log_spaced(5, 10), vec![0, 1, 2, 3, 4]);
+        for n in [11, 1000, 112_351] {
+            let i = log_spaced(n, 400);
+            assert!(i.len() <= 401 && i.len() > 10, "{n}: {}", i.len());
+            assert_eq!((i[0], *i.last().unwrap()), (0, n - 1));
+            assert!(i.windows(2).all(|w| w[0] < w[1]), "{n}: increasing");
+        }
+    }
+
     #[test]
     fn ticks_are_short() {
         assert_eq!(super::tick(9.999999999e-6), "1e-5");
@@ -31,10 +43,30 @@ mod tests {
     }
 }
 
+/// One named series of (x, y) points.
 #[derive(Clone, Debug)]
 pub struct Series {
     pub name: String,
     pub points: Vec<(f64, f64)>,
+}
+
+/// At most `max` (>= 2) indices of `0..n` for a plot of a long run: all of them when
+/// `n <= max`, else log-spaced ones (the first and the last included), so that a
+/// figure on a log or linear iteration axis keeps every decade's shape without every
+/// point (IV-C's L-BFGS runs 112 000 iterations in 120 s).
+pub fn log_spaced(n: usize, max: usize) -> Vec<usize> {
+    if n <= max.max(2) {
+        return (0..n).collect();
+    }
+    let step = (n as f64).ln() / (max - 1) as f64;
+    let mut out: Vec<usize> = (0..max)
+        .map(|k| (((k as f64 * step).exp()).round() as usize).clamp(1, n) - 1)
+        .collect();
+    out.dedup();
+    if out.last() != Some(&(n - 1)) {
+        out.push(n - 1);
+    }
+    out
 }
 
 fn bounds(series: &[Series], log_y: bool) -> (f64, f64, f64, f64) {

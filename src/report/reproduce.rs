@@ -4,7 +4,7 @@
 //! the timings; a Markdown report with SVG figures (each with its data as CSV). Every
 //! number comes from a study's typed result or from `baselines/`.
 
-use super::plots::{chart, formation_plot, line_chart, Motion, Series};
+use super::plots::{chart, formation_plot, line_chart, log_spaced, Motion, Series};
 use super::{
     benchmark_csv, benchmark_findings, benchmark_report, compare_body, compare_csv, compare_markdown, compare_robustness_csv,
     figures_table, runs_csv, summary_body, summary_document, Baselines, BenchmarkRecord,
@@ -294,12 +294,17 @@ fn variants_section(v: &Variants) -> String {
     md
 }
 
+/// Points per run in a convergence figure (see [`log_spaced`]).
+const CONVERGENCE_POINTS: usize = 400;
+
 fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
     let mut md = format!(
         "## Convergence\n\nEach method from K = 0 to {} (at most {} iterations) or its time limit, {} runs at a time \
          (each run is single-threaded), and a certificate of where it ended, its gradient relative to its first. The \
          times are wall times on a shared machine: they move from run to run, and so does where a time-limited run \
-         stops; the iterations do not. Data: the `.csv` beside each figure.\n",
+         stops; the iterations do not. Data: the `.csv` beside each figure, which like the figure keeps every \
+         iteration of a run of at most {CONVERGENCE_POINTS} and log-spaced ones of a longer run (first and last \
+         included).\n",
         r.convergence.first().map_or(String::new(), |c| c.settings.rule_text()),
         r.sizes.convergence_max_iter,
         r.convergence.first().map_or(1, |c| c.jobs),
@@ -322,13 +327,17 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
         for run in &c.runs {
             let (m, out) = (run.method, &run.outcome);
             // The excess over the best cost any method reached, so the log axis spans decades.
+            let kept: Vec<_> = log_spaced(out.log.len(), CONVERGENCE_POINTS)
+                .into_iter()
+                .map(|i| &out.log[i])
+                .collect();
             by_iter.push(Series {
                 name: m.to_string(),
-                points: out.log.iter().map(|l| (l.iteration as f64, l.cost - best)).collect(),
+                points: kept.iter().map(|l| (l.iteration as f64, l.cost - best)).collect(),
             });
             by_time.push(Series {
                 name: m.to_string(),
-                points: out.log.iter().map(|l| (l.seconds, l.cost - best)).collect(),
+                points: kept.iter().map(|l| (l.seconds, l.cost - best)).collect(),
             });
             let at: String = checkpoints
                 .iter()

@@ -1,4 +1,6 @@
-//! Hessian-vector products of the closed-loop cost `J_h(K)` by forward-over-adjoint.
+//! Hessian-vector products of the closed-loop cost `J_h(K)` by forward-over-adjoint
+//! (and of the open-loop `J_h(u)`, [`Rollout::open_loop_hessian_product`], which needs
+//! only the stage Hessians: its dynamics are linear in the inputs).
 //!
 //! Differentiate the rollout and its adjoint (see the module docs of [`super`]) along a
 //! gain direction `dK`. With `v_k = -K e_k` and the adjoint outputs `lambda_k`,
