@@ -587,6 +587,30 @@ fn hessian_vector_products_match_central_differences_of_the_gradient() {
     }
 }
 
+/// `2 Jr' Jr v` with the residual Jacobian `Jr` of `residuals` at `p` formed explicitly
+/// by central differences (step 1e-6).
+fn explicit_gauss_newton(residuals: &dyn Fn(&[f64]) -> Vec<f64>, p: &[f64], v: &[f64]) -> Vec<f64> {
+    let eps = 1e-6;
+    let cols: Vec<Vec<f64>> = (0..p.len())
+        .map(|i| {
+            let (mut a, mut b) = (p.to_vec(), p.to_vec());
+            a[i] += eps;
+            b[i] -= eps;
+            residuals(&a)
+                .iter()
+                .zip(residuals(&b))
+                .map(|(x, y)| (x - y) / (2.0 * eps))
+                .collect()
+        })
+        .collect();
+    let jv: Vec<f64> = (0..cols[0].len())
+        .map(|row| cols.iter().zip(v).map(|(c, vi)| c[row] * vi).sum())
+        .collect();
+    cols.iter()
+        .map(|c| 2.0 * c.iter().zip(&jv).map(|(a, b)| a * b).sum::<f64>())
+        .collect()
+}
+
 /// The Gauss-Newton product equals `2 Jr' Jr v` with the residual Jacobian `Jr` formed
 /// explicitly (central differences of the residuals `r_k = sqrt(c_k) Q^(1/2) e_k`,
 /// `sqrt(c_k) R^(1/2) v_k`, `S^(1/2) e_N`) on a small plant with diagonal weights.
@@ -622,27 +646,8 @@ fn gauss_newton_product_equals_explicit_jacobian_product() {
         "residuals do not reproduce J: {j} vs {}",
         fb.cost(&p)
     );
-    let eps = 1e-6;
-    let cols: Vec<Vec<f64>> = (0..fb.dim())
-        .map(|i| {
-            let (mut a, mut b) = (p.clone(), p.clone());
-            a[i] += eps;
-            b[i] -= eps;
-            residuals(&a)
-                .iter()
-                .zip(residuals(&b))
-                .map(|(x, y)| (x - y) / (2.0 * eps))
-                .collect()
-        })
-        .collect();
     let v: Vec<f64> = (0..fb.dim()).map(|i| ((i * 5 % 7) as f64 - 3.0) / 3.0).collect();
-    let jv: Vec<f64> = (0..cols[0].len())
-        .map(|row| cols.iter().zip(&v).map(|(c, vi)| c[row] * vi).sum())
-        .collect();
-    let want: Vec<f64> = cols
-        .iter()
-        .map(|c| 2.0 * c.iter().zip(&jv).map(|(a, b)| a * b).sum::<f64>())
-        .collect();
+    let want = explicit_gauss_newton(&residuals, &p, &v);
     let mut got = vec![0.0; fb.dim()];
     fb.hessian_product(&p, &v, &mut got, Curvature::GaussNewton).unwrap();
     let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
@@ -720,27 +725,8 @@ fn open_loop_gauss_newton_product_equals_explicit_jacobian_product() {
         "residuals do not reproduce J: {j} vs {}",
         ol.cost(&p)
     );
-    let eps = 1e-6;
-    let cols: Vec<Vec<f64>> = (0..ol.dim())
-        .map(|i| {
-            let (mut a, mut b) = (p.clone(), p.clone());
-            a[i] += eps;
-            b[i] -= eps;
-            residuals(&a)
-                .iter()
-                .zip(residuals(&b))
-                .map(|(x, y)| (x - y) / (2.0 * eps))
-                .collect()
-        })
-        .collect();
     let v: Vec<f64> = (0..ol.dim()).map(|i| ((i * 5 % 7) as f64 - 3.0) / 3.0).collect();
-    let jv: Vec<f64> = (0..cols[0].len())
-        .map(|row| cols.iter().zip(&v).map(|(c, vi)| c[row] * vi).sum())
-        .collect();
-    let want: Vec<f64> = cols
-        .iter()
-        .map(|c| 2.0 * c.iter().zip(&jv).map(|(a, b)| a * b).sum::<f64>())
-        .collect();
+    let want = explicit_gauss_newton(&residuals, &p, &v);
     let mut got = vec![0.0; ol.dim()];
     ol.hessian_product(&p, &v, &mut got, Curvature::GaussNewton).unwrap();
     let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));

@@ -122,16 +122,7 @@ impl Rollout {
                 -1.0,
             );
         }
-        propagate_adjoint(&ws.aclt_tiled, &mut tw.hx, n);
-        if n > 0 {
-            gemm(
-                columns_mut(&mut tw.hu, nu, 0, n),
-                true,
-                self.plant.bd.view().transpose(),
-                columns(&tw.hx, nx, 1, n),
-                1.0,
-            );
-        }
+        self.tangent_adjoint(ws, tw);
         // H dK = -(dW E' + W dE').
         gemm(out.view_mut(), true, columns(&tw.hu, nu, 0, m), e.transpose(), -weight);
         if exact {
@@ -141,6 +132,23 @@ impl Rollout {
                 columns(&ws.gu, nu, 0, m),
                 columns(&tw.de, nx, 0, m).transpose(),
                 -weight,
+            );
+        }
+    }
+
+    /// The tangent adjoint on the sources in `tw.hx`: `dlambda_k = hx_k + A' dlambda_{k+1}`
+    /// in place (`A` the base pass's closed loop, `Ad` for the open loop), then
+    /// `hu_k += Bd' dlambda_{k+1}` for k < N.
+    fn tangent_adjoint(&self, ws: &Workspace, tw: &mut TangentWorkspace) {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        propagate_adjoint(&ws.aclt_tiled, &mut tw.hx, n);
+        if n > 0 {
+            gemm(
+                columns_mut(&mut tw.hu, nu, 0, n),
+                true,
+                self.plant.bd.view().transpose(),
+                columns(&tw.hx, nx, 1, n),
+                1.0,
             );
         }
     }
@@ -229,16 +237,7 @@ impl Rollout {
             let _ = propagate_driven(&ws.acl_tiled, &mut tw.de, n, f64::INFINITY);
         }
         self.stage_products(ws, tw, curvature);
-        propagate_adjoint(&ws.aclt_tiled, &mut tw.hx, n);
-        if n > 0 {
-            gemm(
-                columns_mut(&mut tw.hu, nu, 0, n),
-                true,
-                self.plant.bd.view().transpose(),
-                columns(&tw.hx, nx, 1, n),
-                1.0,
-            );
-        }
+        self.tangent_adjoint(ws, tw);
         out.copy_from_slice(&tw.hu);
     }
 }
