@@ -97,6 +97,12 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
     assert_eq!(v["verdict"], "not stationary");
     assert_eq!(v["flat"], 4);
     assert_eq!(v["eigen"], "dense");
+    // The table says what the count of negative eigenvalues counts (those below the
+    // relative band), so a witness inside the band does not contradict a 0.
+    let out = run(&["certify", p.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    let count = v["negative"].as_u64().unwrap();
+    assert!(text.contains(&format!("{count} below -1e-9 max|lambda|")), "{text}");
     std::fs::write(
         dir.join("inf.toml"),
         SPLIT.replace("horizon = 3.0\nstep = 0.01", "horizon = \"infinite\""),

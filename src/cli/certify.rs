@@ -77,7 +77,11 @@ pub(crate) fn table(c: &Certificate) -> String {
             num(c.lambda_min),
             num(c.lambda_max),
             match (eigen, c.negative) {
-                (Eigen::Dense, Some(n)) => format!("exact (dense Hessian), {n} negative"),
+                // Counted below the relative band, so a witness (inside the band) can stand beside 0.
+                (Eigen::Dense, Some(n)) => format!(
+                    "exact (dense Hessian), {n} below -{:e} max|lambda|",
+                    crate::studies::certificate::CURVATURE_TOLERANCE
+                ),
                 _ => "Lanczos (extreme Ritz values)".to_string(),
             },
             c.products
