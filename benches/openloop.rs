@@ -12,7 +12,7 @@ use trajbench::baseline::{
 };
 use trajbench::objective::Objective;
 use trajbench::problem::Problem;
-use trajbench::solvers::{Method, Settings};
+use trajbench::solvers::Method;
 
 fn ivc() -> Problem {
     Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).expect("bundled problem")
@@ -63,10 +63,7 @@ fn openloop(c: &mut Criterion) {
     group.bench_function("shooting_argmin_lbfgs", |b| {
         b.iter(|| black_box(shooting(&ol, vec![0.0; n], Method::Lbfgs, &st).expect("shooting").cost))
     });
-    let tight = Settings {
-        tolerance: 1e-12,
-        ..st.clone()
-    };
+    let tight = st.clone().with_tolerance(1e-12).expect("a valid tolerance");
     group.bench_function("shooting_tol_1e-12", |b| {
         b.iter(|| black_box(shooting(&ol, vec![0.0; n], SHOOTING_METHOD, &tight).expect("shooting").cost))
     });

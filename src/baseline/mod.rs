@@ -123,7 +123,7 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
     let default_tol = match method {
         OpenLoopMethod::Transcription => 1e-12,
         OpenLoopMethod::Ddp => ddp::DEFAULT_TOLERANCE,
-        OpenLoopMethod::Shooting => shooting_settings()?.tolerance,
+        OpenLoopMethod::Shooting => shooting_settings()?.tolerance(),
     };
     let (start, init, tol, max_iter) = (a.start, a.init.as_str(), a.tol.unwrap_or(default_tol), a.max_iter);
     if !(tol.is_finite() && tol > 0.0) {

@@ -92,10 +92,10 @@ struct EffectiveSettings {
 impl EffectiveSettings {
     fn of(st: &Settings) -> Self {
         EffectiveSettings {
-            rule: format!("{:?}", st.rule).to_lowercase(),
-            tolerance: st.tolerance,
-            gradient_tolerance: st.gradient_tolerance,
-            max_iter: st.max_iter,
+            rule: format!("{:?}", st.rule()).to_lowercase(),
+            tolerance: st.tolerance(),
+            gradient_tolerance: st.gradient_tolerance(),
+            max_iter: st.max_iter(),
             hash: crate::synthesis::settings_key(st),
         }
     }

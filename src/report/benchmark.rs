@@ -200,10 +200,10 @@ pub fn benchmark_report(dir: &Path, records: &[BenchmarkRecord], b: &BenchmarkSe
          feedback can do better. The problem definitions are in `docs/problem.md`, the problems in \
          `problems/compleib/`.\n",
         b.method,
-        st.tolerance,
-        st.gradient_tolerance,
-        st.max_iter,
-        st.time_limit.map_or("no limit".into(), |t| format!("{t:.0}")),
+        st.tolerance(),
+        st.gradient_tolerance(),
+        st.max_iter(),
+        st.time_limit().map_or("no limit".into(), |t| format!("{t:.0}")),
     );
     for line in benchmark_findings(&rows) {
         let _ = writeln!(md, "- {line}");

@@ -112,8 +112,8 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
         s.horizon,
         st.map_or("—".into(), |st| st.rule_text()),
         c.settings.max_iter(),
-        shooting.as_ref().map_or("—".into(), |x| x.memory.to_string()),
-        shooting.as_ref().map_or("—".into(), |x| format!("{:e}", x.tolerance)),
+        shooting.as_ref().map_or("—".into(), |x| x.memory().to_string()),
+        shooting.as_ref().map_or("—".into(), |x| format!("{:e}", x.tolerance())),
     ));
     md.push_str(
         "| kind | method | init | J | iterations | evaluations | time [s] | termination | certificate |\n\

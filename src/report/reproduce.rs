@@ -319,7 +319,7 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
              gradient | λ_min | verdict |\n|---|{}---:|---:|---:|---|---:|---:|---|",
             c.problem,
             c.start.map_or("(every design start)".to_string(), |i| format!("start {i}")),
-            c.settings.time_limit.map_or("no".to_string(), |t| format!("{t}")),
+            c.settings.time_limit().map_or("no".to_string(), |t| format!("{t}")),
             "---:|".repeat(checkpoints.len()),
         );
         let mut by_iter = Vec::new();
@@ -423,7 +423,7 @@ fn scaling_section(r: &Reproduction, o: &Rendering) -> Result<String> {
         s.steps,
         s.repetitions,
         s.design_settings.rule_text(),
-        s.design_settings.max_iter
+        s.design_settings.max_iter()
     );
     let mut series = Vec::new();
     let mut fits = Vec::new();
@@ -489,7 +489,7 @@ fn decentralised_section(r: &Reproduction) -> String {
         d.step,
         d.starts,
         d.settings.rule_text(),
-        d.settings.max_iter
+        d.settings.max_iter()
     );
     for row in &d.rows {
         let o = &row.design.outcome;

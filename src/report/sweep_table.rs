@@ -79,12 +79,12 @@ pub fn summary_body(
         methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
         scenario.step,
         scenario.horizon,
-        if settings.gradient_tolerance > 0.0 {
-            format!(" or |g| <= {:e}", settings.gradient_tolerance)
+        if settings.gradient_tolerance() > 0.0 {
+            format!(" or |g| <= {:e}", settings.gradient_tolerance())
         } else {
             String::new()
         },
-        settings.max_iter,
+        settings.max_iter(),
         wall_seconds
     ));
     let failed = rows.iter().filter(|r| !r.error.is_empty()).count();

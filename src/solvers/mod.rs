@@ -199,16 +199,16 @@ pub fn minimize<O: Objective + ?Sized>(
             x0.len().to_string(),
         ));
     }
-    let evals = Evaluations::watching(settings.stop.clone());
+    let evals = Evaluations::watching(settings.stop().clone());
     let started = Instant::now();
     let s = settings;
     // Our solvers work on Vec<f64>; argmin's on nalgebra vectors (faster long dot products).
     let problem = Counted::<O, Vec<f64>>::new(obj, &evals);
     let vector = || Counted::<O, DVector<f64>>::new(obj, &evals);
-    let mut outcome = match (method, s.line_search) {
-        (Method::Bb, _) => run(problem, s.barzilai_borwein.clone(), None, x0, s, &evals, sink, started),
+    let mut outcome = match (method, s.line_search()) {
+        (Method::Bb, _) => run(problem, s.barzilai_borwein().clone(), None, x0, s, &evals, sink, started),
         (Method::Bfgs, _) => {
-            let bfgs = s.bfgs.clone().with_wolfe(s.wolfe.0, s.wolfe.1)?;
+            let bfgs = s.bfgs().clone().with_wolfe(s.wolfe().0, s.wolfe().1)?;
             run(problem, bfgs, None, x0, s, &evals, sink, started)
         }
         (Method::Sd, LineSearch::MoreThuente) => run(vector(), SteepestDescent::new(more_thuente(s)?), None, x0, s, &evals, sink, started),
@@ -223,18 +223,18 @@ pub fn minimize<O: Objective + ?Sized>(
             started,
         ),
         (Method::LbfgsInPlace, _) => {
-            let l = InPlaceLbfgs::new(s.memory)?.with_wolfe(s.wolfe.0, s.wolfe.1)?;
+            let l = InPlaceLbfgs::new(s.memory())?.with_wolfe(s.wolfe().0, s.wolfe().1)?;
             run(problem, l, None, x0, s, &evals, sink, started)
         }
         (Method::Lbfgs, LineSearch::MoreThuente) => {
             let ls = more_thuente(s)?;
-            let fresh = move || lbfgs(ls.clone(), s.memory);
+            let fresh = move || lbfgs(ls.clone(), s.memory());
             run(vector(), fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
         }
-        (Method::NewtonTr, _) => run(problem, s.newton_tr.clone(), None, x0, s, &evals, sink, started),
-        (Method::GaussNewton, _) => run(problem, s.gauss_newton.clone(), None, x0, s, &evals, sink, started),
+        (Method::NewtonTr, _) => run(problem, s.newton_tr().clone(), None, x0, s, &evals, sink, started),
+        (Method::GaussNewton, _) => run(problem, s.gauss_newton().clone(), None, x0, s, &evals, sink, started),
         (Method::Lbfgs, LineSearch::HagerZhang) => {
-            let fresh = move || lbfgs(BracketedHagerZhang::new(), s.memory);
+            let fresh = move || lbfgs(BracketedHagerZhang::new(), s.memory());
             run(vector(), fresh(), Some(Box::new(fresh)), x0, s, &evals, sink, started)
         }
     }?;
@@ -243,7 +243,7 @@ pub fn minimize<O: Objective + ?Sized>(
 }
 
 fn more_thuente<P>(s: &Settings) -> Result<MoreThuenteLineSearch<P, P, f64>> {
-    Ok(MoreThuenteLineSearch::new().with_c(s.wolfe.0, s.wolfe.1)?)
+    Ok(MoreThuenteLineSearch::new().with_c(s.wolfe().0, s.wolfe().1)?)
 }
 
 fn lbfgs<L, P>(ls: L, memory: usize) -> LBFGS<L, P, P, f64> {
@@ -272,7 +272,7 @@ where
 {
     let monitor = Monitor::new(solver, fresh, settings.clone(), evals, sink, started);
     let result = Executor::new(problem, monitor)
-        .configure(|c| c.param(P::from_values(x0)).max_iters(settings.max_iter))
+        .configure(|c| c.param(P::from_values(x0)).max_iters(settings.max_iter()))
         .ctrlc(false)
         .run()?;
     let monitor = result.solver;

@@ -88,7 +88,7 @@ impl<'a, S> Monitor<'a, S> {
     /// Why an iteration that failed ended the run: the stop request, when one came in
     /// during it (the failure is then the refused evaluation), else the failure itself.
     fn failed(&self, why: String) -> Termination {
-        if self.settings.stop.requested() {
+        if self.settings.stop().requested() {
             Termination::Interrupted
         } else {
             Termination::LineSearchFailed(why)
@@ -97,11 +97,15 @@ impl<'a, S> Monitor<'a, S> {
 
     /// Sets `self.stop` from the tests that do not need the previous cost.
     fn check_gradient(&mut self) {
-        if self.settings.stop.requested() {
+        if self.settings.stop().requested() {
             self.stop = Some(Termination::Interrupted);
-        } else if norm(&self.grad) <= self.settings.gradient_tolerance {
+        } else if norm(&self.grad) <= self.settings.gradient_tolerance() {
             self.stop = Some(Termination::GradientNorm);
-        } else if self.settings.time_limit.is_some_and(|t| self.started.elapsed().as_secs_f64() >= t) {
+        } else if self
+            .settings
+            .time_limit()
+            .is_some_and(|t| self.started.elapsed().as_secs_f64() >= t)
+        {
             self.stop = Some(Termination::TimeLimit);
         }
     }
@@ -120,7 +124,7 @@ impl<'a, S> Monitor<'a, S> {
         } else {
             1.0
         };
-        if norm(&self.grad) <= self.settings.tolerance * self.first_gradient * fallen {
+        if norm(&self.grad) <= self.settings.tolerance() * self.first_gradient * fallen {
             self.stop = Some(Termination::RelativeGradient);
             return;
         }
@@ -301,10 +305,10 @@ where
         }
         let best = self.best_costs.last().map_or(c, |b| b.min(c));
         self.best_costs.push(best);
-        if self.stop.is_none() && self.settings.rule.met(previous, c, self.settings.tolerance) {
+        if self.stop.is_none() && self.settings.rule().met(previous, c, self.settings.tolerance()) {
             self.stop = Some(Termination::CostChange);
         }
-        if self.stop.is_none() && self.settings.rule == super::StopRule::Stationary {
+        if self.stop.is_none() && self.settings.rule() == super::StopRule::Stationary {
             self.check_stationary();
         }
         state.cost = c;

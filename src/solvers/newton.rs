@@ -23,6 +23,13 @@
 //! undamped model) `mu *= max(1/3, 1 - (2 rho - 1)^3)`, after a rejected one `mu *= nu`,
 //! `nu *= 2`. `mu_0 = 1e-3 g'Gg / g'g`, the model's curvature along the gradient.
 //!
+//! **Steps below the cost's round-off.** On an ill-conditioned Hessian the last of the
+//! gradient sits on the stiffest directions, whose Newton step lowers `J` by less than
+//! a difference of two computed costs resolves (`ROUND_OFF |J|`); the ratio `rho` is
+//! then noise. Both methods take such a step when the cost does not rise and the
+//! gradient norm falls to half (`round_off_step`), instead of shrinking the radius or
+//! raising the damping until the run ends on a step no test could judge.
+//!
 //! **Why our own solvers.** argmin's `TrustRegion` + `Steihaug` asks the problem for a
 //! materialised Hessian (`Hessian::hessian` returning a value that `ArgminDot`s
 //! infallibly) and keeps it in an `IterState` with a Hessian slot. Our monitor's state
@@ -245,6 +252,26 @@ fn norm(v: &[f64]) -> f64 {
     dot(v, v).sqrt()
 }
 
+/// Model decreases at or below `ROUND_OFF |J|` are below what a difference of two
+/// computed costs resolves (J sums thousands of stage costs, each exact to about 1e-16
+/// relative; measured on Table I start 0 at J = 160.37: the gradient's round-off is
+/// 3e-4 to 8e-4 absolute against 0.25, where the Hessian's largest eigenvalue is 1.4e12,
+/// so removing that gradient lowers J by about |g|^2 / (2 lambda) = 2e-14, 1e-16 |J|).
+pub const ROUND_OFF: f64 = 1e-13;
+
+/// The fraction of the gradient norm a round-off step must remove.
+const ROUND_OFF_DROP: f64 = 0.5;
+
+/// A step whose predicted decrease is below the cost's round-off (`ROUND_OFF |J|`)
+/// cannot be judged by the ratio of actual to predicted decrease: both are noise. It is
+/// taken when the cost does not rise and the gradient norm falls to at most
+/// `ROUND_OFF_DROP` of `gnorm`: the stiff directions of an ill-conditioned Hessian,
+/// where the last of the gradient lives, are then solved by their Newton step (whose
+/// quadratic convergence the gradient shows) instead of ending the run.
+fn round_off_step(cost: f64, c1: f64, predicted: f64, gnorm: f64, g1: &[f64]) -> bool {
+    predicted.abs() <= ROUND_OFF * cost.abs() && c1 <= cost && norm(g1) <= ROUND_OFF_DROP * gnorm
+}
+
 /// The CG tolerance `min(cap, sqrt(|g| / |g_0|)) |g|`.
 fn forcing(g: f64, g0: f64, cap: f64) -> f64 {
     (g / g0.max(f64::MIN_POSITIVE)).sqrt().min(cap) * g
@@ -290,7 +317,11 @@ where
             } else if rho > 0.75 && step.boundary {
                 self.radius = (2.0 * self.radius).min(self.max_radius);
             }
-            if rho > 1e-4 && c1 < cost {
+            let settled = round_off_step(cost, c1, step.decrease(&g, 0.0), gnorm, &g1);
+            if (rho > 1e-4 && c1 < cost) || settled {
+                if settled {
+                    notes.push("round-off step".into());
+                }
                 notes.push(format!(
                     "cg {}{}{}",
                     step.iterations,
@@ -381,11 +412,15 @@ where
                 )?
             };
             let (x1, c1, g1, rho) = try_step(problem, &x, cost, &step.z, step.decrease(&g, self.mu))?;
-            if rho > 0.0 && c1 < cost {
-                self.mu *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
+            let settled = round_off_step(cost, c1, step.decrease(&g, self.mu), gnorm, &g1);
+            if (rho > 0.0 && c1 < cost) || settled {
+                if !settled {
+                    self.mu *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
+                }
                 self.nu = 2.0;
                 let note = format!(
-                    "cg {}, mu {:.3e}{}",
+                    "{}cg {}, mu {:.3e}{}",
+                    if settled { "round-off step; " } else { "" },
                     step.iterations,
                     self.mu,
                     if trial > 0 { format!(", {trial} rejected") } else { String::new() }

@@ -147,28 +147,82 @@ impl std::str::FromStr for LineSearch {
 /// Stopping rules and solver constants.
 #[derive(Clone, Debug)]
 pub struct Settings {
-    pub rule: StopRule,
-    pub tolerance: f64,
+    rule: StopRule,
+    tolerance: f64,
     /// Stop when the gradient norm is at or below this (0 = off).
-    pub gradient_tolerance: f64,
-    pub max_iter: u64,
+    gradient_tolerance: f64,
+    max_iter: u64,
     /// Stop after the iteration that passes this many seconds of wall time (a
     /// benchmark's budget per run; `None` = no limit).
-    pub time_limit: Option<f64>,
+    time_limit: Option<f64>,
     /// L-BFGS memory.
-    pub memory: usize,
-    pub line_search: LineSearch,
+    memory: usize,
+    line_search: LineSearch,
     /// Wolfe constants `(c1, c2)` of the More-Thuente line search (`sd`, `lbfgs`, `bfgs`).
-    pub wolfe: (f64, f64),
-    pub barzilai_borwein: BarzilaiBorwein,
-    pub bfgs: Bfgs,
-    pub newton_tr: NewtonTr,
-    pub gauss_newton: GaussNewton,
+    wolfe: (f64, f64),
+    barzilai_borwein: BarzilaiBorwein,
+    bfgs: Bfgs,
+    newton_tr: NewtonTr,
+    gauss_newton: GaussNewton,
     /// The stop request the runs watch (default: the process's, set by Ctrl-C).
-    pub stop: super::StopToken,
+    stop: super::StopToken,
 }
 
 impl Settings {
+    // Read access: every field is set through a validating `with_*` builder.
+
+    pub fn rule(&self) -> StopRule {
+        self.rule
+    }
+
+    pub fn tolerance(&self) -> f64 {
+        self.tolerance
+    }
+
+    pub fn gradient_tolerance(&self) -> f64 {
+        self.gradient_tolerance
+    }
+
+    pub fn max_iter(&self) -> u64 {
+        self.max_iter
+    }
+
+    pub fn time_limit(&self) -> Option<f64> {
+        self.time_limit
+    }
+
+    pub fn memory(&self) -> usize {
+        self.memory
+    }
+
+    pub fn line_search(&self) -> LineSearch {
+        self.line_search
+    }
+
+    pub fn wolfe(&self) -> (f64, f64) {
+        self.wolfe
+    }
+
+    pub fn barzilai_borwein(&self) -> &BarzilaiBorwein {
+        &self.barzilai_borwein
+    }
+
+    pub fn bfgs(&self) -> &Bfgs {
+        &self.bfgs
+    }
+
+    pub fn newton_tr(&self) -> &NewtonTr {
+        &self.newton_tr
+    }
+
+    pub fn gauss_newton(&self) -> &GaussNewton {
+        &self.gauss_newton
+    }
+
+    pub fn stop(&self) -> &super::StopToken {
+        &self.stop
+    }
+
     /// The cost-change rule for people: `|ΔJ| < 1e-3` or `|ΔJ|/|J| < 1e-8`.
     pub fn rule_text(&self) -> String {
         match self.rule {
@@ -276,6 +330,36 @@ impl Settings {
         }
         self.wolfe = (c1, c2);
         Ok(self)
+    }
+
+    /// The stopping rule (its tolerance stays; see [`Settings::with_tolerance`]).
+    pub fn with_rule(mut self, rule: StopRule) -> Self {
+        self.rule = rule;
+        self
+    }
+
+    /// Barzilai-Borwein constants (`bb`), validated by their own builder.
+    pub fn with_barzilai_borwein(mut self, bb: BarzilaiBorwein) -> Self {
+        self.barzilai_borwein = bb;
+        self
+    }
+
+    /// BFGS constants (`bfgs`), validated by their own builder.
+    pub fn with_bfgs(mut self, bfgs: Bfgs) -> Self {
+        self.bfgs = bfgs;
+        self
+    }
+
+    /// Trust-region Newton constants (`newton-tr`), validated by their own builder.
+    pub fn with_newton_tr(mut self, newton_tr: NewtonTr) -> Self {
+        self.newton_tr = newton_tr;
+        self
+    }
+
+    /// Levenberg-Marquardt constants (`gauss-newton`), validated by their own builder.
+    pub fn with_gauss_newton(mut self, gauss_newton: GaussNewton) -> Self {
+        self.gauss_newton = gauss_newton;
+        self
     }
 
     pub fn with_line_search(mut self, line_search: LineSearch) -> Self {

@@ -177,12 +177,9 @@ fn diverging_trials_are_rejected_and_counted() {
     // The minimiser sits inside the ball, the start near its edge: long first steps land outside.
     let q = Quadratic::new(4, 3.0);
     for m in Method::EVERY {
-        let s = tight();
-        let s = Settings {
-            barzilai_borwein: BarzilaiBorwein::new().with_first_step(50.0).unwrap(),
-            bfgs: Bfgs::new().with_first_step(50.0).unwrap(),
-            ..s
-        };
+        let s = tight()
+            .with_barzilai_borwein(BarzilaiBorwein::new().with_first_step(50.0).unwrap())
+            .with_bfgs(Bfgs::new().with_first_step(50.0).unwrap());
         let out = run(&q, m, vec![1.4; 4], &s);
         assert_eq!(out.termination, Termination::GradientNorm, "{m}: {out:?}");
         assert!(out.cost.is_finite() && out.cost < 1e-16);
@@ -485,8 +482,7 @@ fn a_stop_request_ends_a_line_search_between_evaluations() {
                 seen: Default::default(),
                 token: &token,
             };
-            let mut st = tight().with_line_search(ls);
-            st.stop = token.clone();
+            let st = tight().with_line_search(ls).with_stop(token.clone());
             let out = minimize(&obj, m, vec![2.0; 8], &st, &mut |_| {}).unwrap();
             assert_eq!(out.termination, Termination::Interrupted, "{m} {ls:?}");
             assert_eq!(out.cost_evaluations, 2, "{m} {ls:?}: no evaluation after the request");
@@ -547,4 +543,35 @@ fn the_stationary_rule_stops_on_the_relative_gradient() {
         assert!(bar(&out.log[n - 1]) < 0.5 * 1e-6 * g0, "{m}");
     }
     assert!("stationary".parse::<StopRule>().is_ok() && "station".parse::<StopRule>().is_err());
+}
+
+/// Where the cost's round-off hides a Newton step's decrease (J = 1e8 + a stiff
+/// quadratic 1e-9 above it: every difference of two computed costs is 0), the
+/// second-order methods still take the step, judged by the gradient it removes, and
+/// end on the gradient test instead of collapsing their trust region or damping.
+#[test]
+fn second_order_methods_take_steps_below_the_costs_round_off() {
+    let mut q = Quadratic::new(8, f64::INFINITY);
+    q.a.iter_mut().for_each(|v| *v *= 1e6);
+    q.offset = 1e8;
+    let x0: Vec<f64> = q.c.iter().enumerate().map(|(i, c)| c + 1e-8 * (1.0 + 0.1 * i as f64)).collect();
+    let mut g = vec![0.0; 8];
+    let j0 = q.cost_and_gradient(&x0, &mut g);
+    assert_eq!(j0, 1e8, "the start's excess over the offset is below the cost's round-off");
+    let g0 = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+    assert!(g0 > 1e-2, "{g0}");
+    let s = Settings::new(StopRule::Stationary, 1e-12)
+        .unwrap()
+        .with_gradient_tolerance(1e-6 * g0)
+        .unwrap();
+    for m in [Method::NewtonTr, Method::GaussNewton] {
+        let out = run(&q, m, x0.clone(), &s);
+        assert_eq!(out.termination, Termination::GradientNorm, "{m}: {out:?}");
+        assert!(
+            out.log.iter().skip(1).all(|r| r.note.contains("round-off step")),
+            "{m}: {:?}",
+            out.log
+        );
+        assert!(out.iterations <= 10, "{m}: {} iterations", out.iterations);
+    }
 }

@@ -223,7 +223,7 @@ impl Convergence {
 
     /// The checkpoints of [`CHECKPOINTS`] that the time limit reaches.
     pub fn checkpoints(&self) -> Vec<f64> {
-        let limit = self.settings.time_limit.unwrap_or(f64::INFINITY);
+        let limit = self.settings.time_limit().unwrap_or(f64::INFINITY);
         CHECKPOINTS.iter().copied().filter(|&t| t <= limit).collect()
     }
 }

@@ -132,7 +132,7 @@ pub fn from_studies(t1: &SweepStudy, fig: &Figure1, ivc: &Problem, comparison: &
 
 /// The rule of an IV-C candidate with its iteration cap.
 fn rule_name(st: &Settings) -> String {
-    format!("{}, at most {} iterations", st.rule_text(), st.max_iter)
+    format!("{}, at most {} iterations", st.rule_text(), st.max_iter())
 }
 
 fn rule_run(ivc: &Problem, st: &Settings) -> Result<RuleRun> {

@@ -144,7 +144,7 @@ pub fn settings_with(s: &Problem, o: &Overrides) -> Result<Settings> {
         // A tolerance of the cost-change rules means nothing to the stationary rule (and
         // back): switching between them without `tol` takes the new rule's default.
         let stationary = |r| r == crate::solvers::StopRule::Stationary;
-        if stationary(rule) != stationary(st.rule) && o.tol.is_none() {
+        if stationary(rule) != stationary(st.rule()) && o.tol.is_none() {
             let name = if stationary(rule) {
                 crate::problem::RuleName::Stationary
             } else {
@@ -152,7 +152,7 @@ pub fn settings_with(s: &Problem, o: &Overrides) -> Result<Settings> {
             };
             st = st.with_tolerance(name.default_tolerance())?;
         }
-        st.rule = rule;
+        st = st.with_rule(rule);
     }
     if let Some(t) = o.tol {
         st = st.with_tolerance(t).map_err(|e| named("tol", e))?;
@@ -218,7 +218,7 @@ pub fn check_memory(s: &Problem, method: Method, starts: Starts, settings: &Sett
     }
     e = e.add(
         format!("{method}'s memory for {d} gain entries"),
-        c * memory::solver_bytes(method, d, settings.memory),
+        c * memory::solver_bytes(method, d, settings.memory()),
     );
     if method.second_order() {
         let cache = count as f64 * memory::workspace_bytes(s.nx(), s.nu(), s.steps());

@@ -43,16 +43,19 @@ pub fn design_key(scenario: &Problem, start: usize, method: Method, settings: &S
 /// [`design_key`]; a sweep folder's identity).
 pub fn settings_key(settings: &Settings) -> String {
     let st = format!(
-        "{:?}{}{}{}{}{:?}{:?}{:?}{:?}",
-        settings.rule,
-        settings.tolerance,
-        settings.gradient_tolerance,
-        settings.max_iter,
-        settings.memory,
-        settings.line_search,
-        settings.wolfe,
-        settings.barzilai_borwein,
-        settings.bfgs
+        "{:?}{}{}{}{}{:?}{:?}{:?}{:?}{:?}{:?}{:?}",
+        settings.rule(),
+        settings.tolerance(),
+        settings.gradient_tolerance(),
+        settings.max_iter(),
+        settings.memory(),
+        settings.line_search(),
+        settings.wolfe(),
+        settings.barzilai_borwein(),
+        settings.bfgs(),
+        settings.newton_tr(),
+        settings.gauss_newton(),
+        settings.time_limit()
     );
     format!("{:016x}", fnv1a(st.as_bytes()))
 }

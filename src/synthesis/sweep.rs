@@ -114,7 +114,7 @@ pub fn sweep(
         tasks
             .par_iter()
             .filter_map(|(start, method, key)| {
-                if settings.stop.requested() {
+                if settings.stop().requested() {
                     return None;
                 }
                 let design = scenario
