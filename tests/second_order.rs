@@ -52,6 +52,9 @@ fn newton_tr_reaches_a_certified_local_minimum_and_flat_entries_are_flat() {
     assert!(c.relative_gradient <= 1e-8 && c.lambda_min > 0.0, "{c:?}");
     // Columns 2 and 3 of K (inputs x states 2, 3): 4 flat entries, and J ignores them.
     assert_eq!((c.free, c.flat), (8, 4), "{c:?}");
+    // The trajectory moves in both states of the first subsystem: every non-flat
+    // direction is excited, and the curvature on them is the certificate's.
+    assert_eq!((c.excited, c.lambda_min_excited), (c.free - c.flat, c.lambda_min), "{c:?}");
     let mut moved = gain.clone();
     for j in 2..4 {
         for i in 0..2 {
@@ -148,6 +151,14 @@ fn a_saddle_inside_the_curvature_tolerance_is_found_by_its_witness() {
     let size = c.lambda_min.abs().max(c.lambda_max.abs());
     assert!(c.lambda_min < 0.0 && c.lambda_min >= -CURVATURE_TOLERANCE * size, "{c:?}");
     assert_eq!(c.verdict, Verdict::Saddle, "{c:?}");
+    // The trajectory moves in a few state directions only (4 of 27 above the
+    // threshold here, so 72 of the 324 non-flat gain directions are excited); on them
+    // the smallest eigenvalue is at least the whole one's (Cauchy interlacing).
+    assert!(c.excited > 0 && c.excited % s.nu() == 0 && c.excited < c.free - c.flat, "{c:?}");
+    assert!(
+        c.lambda_min_excited >= c.lambda_min && c.lambda_min_excited <= c.lambda_max,
+        "{c:?}"
+    );
     let (a, v) = (c.witness.expect("a witness"), c.descent.as_ref().expect("its direction"));
     let j = fb.cost(&out.params);
     for sign in [1.0, -1.0] {

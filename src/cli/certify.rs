@@ -91,14 +91,20 @@ pub(crate) fn table(c: &Certificate) -> String {
         Some(a) => format!("{hessian}; J falls on both sides along lambda_min's eigenvector at step {}", num(a)),
         None => hessian,
     };
+    let excited = format!(
+        "{} directions the trajectories excite (outputs above 1e-7 of the strongest amplitude); lambda_min on them {}",
+        c.excited,
+        num(c.lambda_min_excited)
+    );
     format!(
-        "J             {}\ngradient      {} (relative {})\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nverdict       {}\n",
+        "J             {}\ngradient      {} (relative {})\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nexcited       {}\nverdict       {}\n",
         num(c.cost),
         num(c.gradient_norm),
         num(c.relative_gradient),
         c.free,
         c.flat,
         hessian,
+        excited,
         c.verdict
     )
 }

@@ -24,6 +24,22 @@
 //!   `lambda_max` 3.3e5 at bfgs's end point and 1.8e7 at newton-tr's);
 //! - `local minimum`: stationary and `lambda_min >= -CURVATURE_TOLERANCE max|lambda|`
 //!   on the non-flat subspace.
+//!
+//! Beside the verdict, the curvature on the *excited* directions: with `Sigma = sum over
+//! starts and grid points of y_k y_k'` (the outputs' Gram matrix along the trajectories),
+//! a gain change `dK` moves the inputs by `dK y_k`, so row `i` of `dK` acts through
+//! `Sigma` restricted to that row's free columns. Its eigenvectors with eigenvalues above
+//! [`EXCITED_TOLERANCE`] `lambda_max(Sigma)` span the directions the trajectories excite
+//! (outputs moving at more than 1e-7 of the strongest amplitude); `lambda_min_excited` is
+//! the smallest eigenvalue of the Hessian on them (exact up to [`DENSE_LIMIT`], else
+//! Lanczos; Cauchy interlacing puts it at or above `lambda_min`). It does not change
+//! the verdict; it says where the negative curvature of a saddle lives. Table I start
+//! 0's saddle at J = 160.5421 as gauss-newton ends there: the trajectory moves in 3 of
+//! the 27 state directions above the threshold, the Hessian on the 54 gain directions
+//! acting on them is positive (8.2 to 3.3e5), and `lambda_min` -5.7e-3 lies on gains
+//! acting on states moved at about 1e-8 of the strongest amplitude. As newton-tr ends
+//! there, a 4th direction is just above the threshold and `lambda_min_excited` is
+//! -4.4e-3: the split is a measurement at a threshold, not a second verdict.
 
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
@@ -38,6 +54,10 @@ pub const DENSE_LIMIT: usize = 600;
 /// The default bound on the relative gradient of a stationary design (`trajbench
 /// certify`, `synthesize --certify`, a sweep's verdicts, `compare`).
 pub const GRADIENT_TOLERANCE: f64 = 1e-6;
+
+/// Eigenvalues of the outputs' Gram matrix above `EXCITED_TOLERANCE` times its largest
+/// count as excited (amplitudes above 1e-7 of the strongest); see the module docs.
+pub const EXCITED_TOLERANCE: f64 = 1e-14;
 
 /// Lanczos steps above [`DENSE_LIMIT`].
 pub const LANCZOS_STEPS: usize = 60;
@@ -83,6 +103,11 @@ pub struct Certificate {
     pub flat: usize,
     pub lambda_min: f64,
     pub lambda_max: f64,
+    /// The dimension of the excited directions of the free entries (see the module docs).
+    pub excited: usize,
+    /// The smallest eigenvalue of the Hessian on the excited directions (NaN when the
+    /// Hessian is not formed).
+    pub lambda_min_excited: f64,
     /// Negative eigenvalues below the tolerance (exact path only).
     pub negative: Option<usize>,
     pub eigen: Eigen,
@@ -138,6 +163,77 @@ pub fn flat_entries(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec<
         Some(c) => excited.iter().any(|&l| c.get(j, l) != 0.0),
     };
     fb.free_entries().iter().map(|&idx| !acts(idx / nu)).collect()
+}
+
+/// An orthonormal basis (vectors over the free entries of `fb`) of the directions the
+/// trajectories of `gain` excite: for each row `i` of K, the eigenvectors of the
+/// outputs' Gram matrix restricted to the row's free columns with eigenvalues above
+/// [`EXCITED_TOLERANCE`] times the largest eigenvalue of the whole Gram matrix.
+pub fn excited_basis(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec<Vec<f64>> {
+    let nu = problem.nu();
+    let ny = fb.ny();
+    let nx = problem.x_e.len();
+    let mut gram = nalgebra::DMatrix::<f64>::zeros(ny, ny);
+    let mut e = nalgebra::DVector::<f64>::zeros(nx);
+    let mut y = nalgebra::DVector::<f64>::zeros(ny);
+    for t in fb.trajectories(gain) {
+        for col in t.states.data.chunks_exact(nx) {
+            e.iter_mut().zip(col.iter().zip(&problem.x_e)).for_each(|(ei, (x, g))| *ei = x - g);
+            match fb.output() {
+                None => y.copy_from(&e),
+                Some(c) => y
+                    .iter_mut()
+                    .enumerate()
+                    .for_each(|(j, yj)| *yj = (0..nx).map(|l| c.get(j, l) * e[l]).sum()),
+            }
+            gram.ger(1.0, &y, &y, 1.0);
+        }
+    }
+    let top = gram.clone().symmetric_eigenvalues().iter().copied().fold(0.0, f64::max);
+    let free = fb.free_entries();
+    let mut basis = Vec::new();
+    if !(top > 0.0 && top.is_finite()) {
+        return basis;
+    }
+    for i in 0..nu {
+        // Positions in the parameter vector of row i's free entries, and their columns.
+        let (at, cols): (Vec<usize>, Vec<usize>) = free
+            .iter()
+            .enumerate()
+            .filter(|(_, &idx)| idx % nu == i)
+            .map(|(q, &idx)| (q, idx / nu))
+            .unzip();
+        if at.is_empty() {
+            continue;
+        }
+        let sub = nalgebra::DMatrix::from_fn(cols.len(), cols.len(), |r, c| gram[(cols[r], cols[c])]);
+        let eig = sub.symmetric_eigen();
+        for (k, &lambda) in eig.eigenvalues.iter().enumerate() {
+            if lambda > EXCITED_TOLERANCE * top {
+                let mut z = vec![0.0; free.len()];
+                for (&q, &v) in at.iter().zip(eig.eigenvectors.column(k).iter()) {
+                    z[q] = v;
+                }
+                basis.push(z);
+            }
+        }
+    }
+    basis
+}
+
+/// The `m x m` matrix of the operator `apply`, column by column (`apply(e_j)`),
+/// symmetrised.
+fn dense_hessian(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize) -> Result<nalgebra::DMatrix<f64>> {
+    let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
+    let mut e = vec![0.0; m];
+    let mut col = vec![0.0; m];
+    for j in 0..m {
+        e[j] = 1.0;
+        apply(&e, &mut col)?;
+        e[j] = 0.0;
+        h.column_mut(j).copy_from_slice(&col);
+    }
+    Ok((&h + h.transpose()) * 0.5)
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -198,6 +294,8 @@ pub fn certify_with(
             flat,
             lambda_min: f64::NAN,
             lambda_max: f64::NAN,
+            excited: excited_basis(problem, fb, gain).len(),
+            lambda_min_excited: f64::NAN,
             negative: None,
             eigen: Eigen::Skipped,
             products: 0,
@@ -236,17 +334,7 @@ pub fn certify_with(
     let (lambda_min, lambda_max, negative, eigen, low) = if m == 0 {
         (0.0, 0.0, Some(0), Eigen::Dense, Vec::new())
     } else if m <= DENSE_LIMIT {
-        let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
-        let mut e = vec![0.0; m];
-        let mut col = vec![0.0; m];
-        for j in 0..m {
-            e[j] = 1.0;
-            apply(&e, &mut col)?;
-            e[j] = 0.0;
-            h.column_mut(j).copy_from_slice(&col);
-        }
-        let h = (&h + h.transpose()) * 0.5;
-        let eig = h.symmetric_eigen();
+        let eig = dense_hessian(&mut apply, m)?.symmetric_eigen();
         let ev = &eig.eigenvalues;
         let (mut lo, mut hi, mut at) = (f64::INFINITY, f64::NEG_INFINITY, 0);
         for (i, &v) in ev.iter().enumerate() {
@@ -267,6 +355,36 @@ pub fn certify_with(
     } else {
         let (lo, hi, low) = lanczos(&mut apply, m, LANCZOS_STEPS.min(m))?;
         (lo, hi, None, Eigen::Lanczos, low)
+    };
+    let basis = excited_basis(problem, fb, gain);
+    // The excited directions lie in the non-flat subspace (an unexcited output's row and
+    // column of the Gram matrix vanish); of the same dimension, they are that subspace.
+    let lambda_min_excited = if basis.is_empty() {
+        0.0
+    } else if basis.len() == m {
+        lambda_min
+    } else {
+        let k = basis.len();
+        let mut full = vec![0.0; n];
+        let mut hz = vec![0.0; n];
+        let mut on_basis = |v: &[f64], out: &mut [f64]| -> Result<()> {
+            full.fill(0.0);
+            for (z, &c) in basis.iter().zip(v) {
+                axpy(&mut full, c, z);
+            }
+            fb.hessian_product(&p, &full, &mut hz, Curvature::Exact)?;
+            products += 1;
+            for (o, z) in out.iter_mut().zip(&basis) {
+                *o = dot(z, &hz);
+            }
+            Ok(())
+        };
+        if k <= DENSE_LIMIT {
+            let h = dense_hessian(&mut on_basis, k)?;
+            h.symmetric_eigen().eigenvalues.iter().copied().fold(f64::INFINITY, f64::min)
+        } else {
+            lanczos(&mut on_basis, k, LANCZOS_STEPS.min(k))?.0
+        }
     };
     let size = lambda_min.abs().max(lambda_max.abs());
     let stationary = relative_gradient <= gradient_tolerance;
@@ -294,6 +412,8 @@ pub fn certify_with(
         flat: n - m,
         lambda_min,
         lambda_max,
+        excited: basis.len(),
+        lambda_min_excited,
         negative,
         eigen,
         products,
