@@ -234,11 +234,9 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
             shooting(&objective, initial, solver, &shooting_st)
         }
         OpenLoopMethod::Transcription => {
-            let st = TranscriptionSettings {
-                tolerance: tol,
-                max_iter: max_iter.min(1000),
-                rigidity: true,
-            };
+            let st = TranscriptionSettings::default()
+                .with_tolerance(tol)?
+                .with_max_iter(max_iter.min(1000))?;
             transcription(t.as_ref().expect("built above"), &objective, initial, &st)
         }
         OpenLoopMethod::Ddp => ddp(&objective, initial, &ddp_st),

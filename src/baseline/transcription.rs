@@ -59,11 +59,58 @@ use std::time::Instant;
 #[derive(Clone, Debug, PartialEq)]
 pub struct TranscriptionSettings {
     /// Stop when `|J_k - J_{k-1}| <= tolerance |J_{k-1}|`.
-    pub tolerance: f64,
-    pub max_iter: u64,
+    tolerance: f64,
+    max_iter: u64,
     /// Keep the terms beyond the quadratic ones (rigidity, edge length); false = the
     /// pure LQ relaxation, one QP.
-    pub rigidity: bool,
+    rigidity: bool,
+}
+
+impl TranscriptionSettings {
+    /// The relative cost-change tolerance, finite and > 0.
+    pub fn with_tolerance(mut self, tolerance: f64) -> Result<Self> {
+        if !(tolerance.is_finite() && tolerance > 0.0) {
+            return Err(Error::invalid(
+                "transcription",
+                "tolerance",
+                format!("expected a finite number > 0, found {tolerance}"),
+            ));
+        }
+        self.tolerance = tolerance;
+        Ok(self)
+    }
+
+    /// SQP iterations at most, >= 1.
+    pub fn with_max_iter(mut self, max_iter: u64) -> Result<Self> {
+        if max_iter == 0 {
+            return Err(Error::invalid(
+                "transcription",
+                "max_iter",
+                "expected at least 1 iteration, found 0",
+            ));
+        }
+        self.max_iter = max_iter;
+        Ok(self)
+    }
+
+    /// Keep the terms beyond the quadratic ones (true, the default) or transcribe the
+    /// LQ relaxation alone (false).
+    pub fn with_rigidity(mut self, rigidity: bool) -> Self {
+        self.rigidity = rigidity;
+        self
+    }
+
+    pub fn tolerance(&self) -> f64 {
+        self.tolerance
+    }
+
+    pub fn max_iter(&self) -> u64 {
+        self.max_iter
+    }
+
+    pub fn rigidity(&self) -> bool {
+        self.rigidity
+    }
 }
 
 impl Default for TranscriptionSettings {
@@ -464,6 +511,20 @@ pub fn transcription(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The settings' builders refuse what the SQP cannot run with, naming the field.
+    #[test]
+    fn settings_builders_refuse_bad_values() {
+        let d = TranscriptionSettings::default();
+        for bad in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+            let e = d.clone().with_tolerance(bad).unwrap_err().to_string();
+            assert!(e.contains("tolerance") && e.contains("finite number > 0"), "{e}");
+        }
+        let e = d.clone().with_max_iter(0).unwrap_err().to_string();
+        assert!(e.contains("max_iter"), "{e}");
+        let st = d.with_tolerance(1e-9).unwrap().with_max_iter(7).unwrap().with_rigidity(false);
+        assert_eq!((st.tolerance(), st.max_iter(), st.rigidity()), (1e-9, 7, false));
+    }
 
     /// A pattern that misses entries grows to hold them (the solver is rebuilt) and the
     /// SQP ends where it does on the full pattern.
