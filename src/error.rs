@@ -68,6 +68,20 @@ impl Error {
         }
     }
 
+    /// `value` when it is a finite number > 0, else [`Error::Invalid`] naming
+    /// `source_name` and `field` ("expected a finite number > 0, found ...").
+    pub fn positive(source_name: &str, field: &str, value: f64) -> Result<f64> {
+        if value.is_finite() && value > 0.0 {
+            Ok(value)
+        } else {
+            Err(Error::invalid(
+                source_name,
+                field,
+                format!("expected a finite number > 0, found {value}"),
+            ))
+        }
+    }
+
     /// Shorthand for [`Error::Shape`].
     pub fn shape(what: impl Into<String>, expected: impl Into<String>, found: impl Into<String>) -> Self {
         Error::Shape {

@@ -101,13 +101,7 @@ impl DdpSettings {
     /// Predicted-decrease tolerance (relative to `J`), iteration limit and the stage
     /// Hessians to use.
     pub fn new(tolerance: f64, max_iter: u64, curvature: Curvature) -> Result<Self> {
-        if !(tolerance.is_finite() && tolerance > 0.0) {
-            return Err(Error::invalid(
-                SETTINGS,
-                "tol",
-                format!("expected a finite number > 0, found {tolerance}"),
-            ));
-        }
+        Error::positive(SETTINGS, "tol", tolerance)?;
         if max_iter == 0 {
             return Err(Error::invalid(SETTINGS, "max_iter", "expected at least 1"));
         }

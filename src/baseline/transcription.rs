@@ -69,14 +69,7 @@ pub struct TranscriptionSettings {
 impl TranscriptionSettings {
     /// The relative cost-change tolerance, finite and > 0.
     pub fn with_tolerance(mut self, tolerance: f64) -> Result<Self> {
-        if !(tolerance.is_finite() && tolerance > 0.0) {
-            return Err(Error::invalid(
-                "transcription",
-                "tolerance",
-                format!("expected a finite number > 0, found {tolerance}"),
-            ));
-        }
-        self.tolerance = tolerance;
+        self.tolerance = Error::positive("transcription", "tolerance", tolerance)?;
         Ok(self)
     }
 

@@ -77,14 +77,7 @@ impl BarzilaiBorwein {
 
     /// Length `|x_1 - x_0|` of the first trial step, finite and > 0.
     pub fn with_first_step(mut self, length: f64) -> Result<Self> {
-        if !(length.is_finite() && length > 0.0) {
-            return Err(Error::invalid(
-                "bb",
-                "first_step",
-                format!("expected a finite number > 0, found {length}"),
-            ));
-        }
-        self.first_step = length;
+        self.first_step = Error::positive("bb", "first_step", length)?;
         Ok(self)
     }
 

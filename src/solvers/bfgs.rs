@@ -67,14 +67,7 @@ impl Bfgs {
 
     /// Length of the first trial step along `-g_0`, finite and > 0.
     pub fn with_first_step(mut self, length: f64) -> Result<Self> {
-        if !(length.is_finite() && length > 0.0) {
-            return Err(Error::invalid(
-                "bfgs",
-                "first_step",
-                format!("expected a finite number > 0, found {length}"),
-            ));
-        }
-        self.first_step = length;
+        self.first_step = Error::positive("bfgs", "first_step", length)?;
         Ok(self)
     }
 

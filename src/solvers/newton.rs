@@ -192,14 +192,7 @@ impl NewtonTr {
 
     /// `Delta_0 = length max(1, |x_0|)`, finite and > 0.
     pub fn with_first_radius(mut self, length: f64) -> Result<Self> {
-        if !(length.is_finite() && length > 0.0) {
-            return Err(Error::invalid(
-                "newton-tr",
-                "first_radius",
-                format!("expected a finite number > 0, found {length}"),
-            ));
-        }
-        self.first_radius = length;
+        self.first_radius = Error::positive("newton-tr", "first_radius", length)?;
         Ok(self)
     }
 
@@ -310,14 +303,15 @@ where
                     self.max_cg,
                 )?
             };
-            let (x1, c1, g1, rho) = try_step(problem, &x, cost, &step.z, step.decrease(&g, 0.0))?;
+            let predicted = step.decrease(&g, 0.0);
+            let (x1, c1, g1, rho) = try_step(problem, &x, cost, &step.z, predicted)?;
             let zn = norm(&step.z);
             if !(rho >= 0.25) {
                 self.radius = 0.25 * zn;
             } else if rho > 0.75 && step.boundary {
                 self.radius = (2.0 * self.radius).min(self.max_radius);
             }
-            let settled = round_off_step(cost, c1, step.decrease(&g, 0.0), gnorm, &g1);
+            let settled = round_off_step(cost, c1, predicted, gnorm, &g1);
             if (rho > 1e-4 && c1 < cost) || settled {
                 if settled {
                     notes.push("round-off step".into());
@@ -411,8 +405,9 @@ where
                     self.max_cg,
                 )?
             };
-            let (x1, c1, g1, rho) = try_step(problem, &x, cost, &step.z, step.decrease(&g, self.mu))?;
-            let settled = round_off_step(cost, c1, step.decrease(&g, self.mu), gnorm, &g1);
+            let predicted = step.decrease(&g, self.mu);
+            let (x1, c1, g1, rho) = try_step(problem, &x, cost, &step.z, predicted)?;
+            let settled = round_off_step(cost, c1, predicted, gnorm, &g1);
             if (rho > 0.0 && c1 < cost) || settled {
                 if !settled {
                     self.mu *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);

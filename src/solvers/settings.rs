@@ -258,14 +258,7 @@ impl Settings {
 
     /// Tolerance of the cost-change rule, finite and > 0.
     pub fn with_tolerance(mut self, tolerance: f64) -> Result<Self> {
-        if !(tolerance.is_finite() && tolerance > 0.0) {
-            return Err(Error::invalid(
-                "settings",
-                "tolerance",
-                format!("expected a finite number > 0, found {tolerance}"),
-            ));
-        }
-        self.tolerance = tolerance;
+        self.tolerance = Error::positive("settings", "tolerance", tolerance)?;
         Ok(self)
     }
 

@@ -262,13 +262,7 @@ pub fn certify_with(
     gradient_tolerance: f64,
     hessian: Hessian,
 ) -> Result<Certificate> {
-    if !(gradient_tolerance.is_finite() && gradient_tolerance > 0.0) {
-        return Err(Error::invalid(
-            "certify",
-            "gradient_tolerance",
-            format!("expected a finite number > 0, found {gradient_tolerance}"),
-        ));
-    }
+    Error::positive("certify", "gradient_tolerance", gradient_tolerance)?;
     let p = fb.params(gain);
     let n = p.len();
     let mut g = vec![0.0; n];
