@@ -6,7 +6,7 @@ use std::path::Path;
 use trajbench::linalg::ColMat;
 use trajbench::objective::Objective;
 use trajbench::problem::Problem;
-use trajbench::solvers::{minimize, Method, Settings, StopRule};
+use trajbench::solvers::{minimize, Method, NewtonTr, Settings, StopRule};
 use trajbench::studies::certificate::{certify, Verdict};
 
 /// Two decoupled subsystems (states 0-1 and 2-3, inputs 0 and 1); the start excites
@@ -133,7 +133,8 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Negative curvature that the relative tolerance would hide: Newton-CG on Table I
+/// Negative curvature that the relative tolerance would hide: Newton-CG without the
+/// second-order correction (with it, newton-tr walks on past this saddle) on Table I
 /// start 0 under the stationary rule ends (relative gradient <= 1e-8) at the saddle
 /// BFGS finds, but with a larger lambda_max, so lambda_min (about -0.0057) lies inside
 /// `-CURVATURE_TOLERANCE max|lambda|`. The certificate's witness shows the cost falling
@@ -143,7 +144,11 @@ fn a_saddle_inside_the_curvature_tolerance_is_found_by_its_witness() {
     use trajbench::studies::certificate::CURVATURE_TOLERANCE;
     let s = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).unwrap();
     let fb = s.dense_feedback(Some(0)).unwrap();
-    let st = Settings::new(StopRule::Stationary, 1e-8).unwrap().with_max_iter(500).unwrap();
+    let st = Settings::new(StopRule::Stationary, 1e-8)
+        .unwrap()
+        .with_max_iter(500)
+        .unwrap()
+        .with_newton_tr(NewtonTr::new().with_correction(0));
     let out = minimize(&fb, Method::NewtonTr, vec![0.0; fb.dim()], &st, &mut |_| {}).unwrap();
     assert_eq!(out.termination, trajbench::solvers::Termination::RelativeGradient, "{out:?}");
     let gain = fb.gain(&out.params);

@@ -17,6 +17,20 @@
 //! moves (the cost-change stopping rule never sees a zero step). `Delta_0 =
 //! first_radius max(1, |x_0|)`, default 0.1 (the first BFGS step's length).
 //!
+//! **Second-order correction.** In a curved valley whose walls are much stiffer than
+//! its floor, a step along the floor (a boundary step, often along negative curvature)
+//! leaves the valley: the new gradient is dominated by the stiff directions, `rho` is
+//! poor, the radius shrinks, and the next iteration is a tiny Newton step back to the
+//! floor. When a boundary step's `rho` is at most 3/4, newton-tr therefore tries the
+//! corrected point `x + z + c`, `c` from [`CORRECTION`] Steihaug-CG products on the
+//! model at `x + z` (the stiff part of the new gradient is what the first products
+//! solve), and keeps it when its `rho` (against the same prediction `m(0) - m(z)`) is
+//! higher; the radius then follows the corrected `rho`. This is the second-order
+//! correction of constrained optimisation (N&W section 15.6) with the stiff directions
+//! in the constraints' role. Log rows say `corrected by N products`. On Rosenbrock's
+//! function with walls `1e6` times stiffer than its floor, from (-1.2, 1), newton-tr
+//! needs 492 iterations without it and 22 with it (a test).
+//!
 //! **`gauss-newton`** (Levenberg-Marquardt): the step solves `(G + mu I) z = -g` by CG,
 //! `G` the Gauss-Newton model `Jr'Jr` of the residual form (positive semidefinite), and
 //! `mu` adapts by Nielsen's rule: after an accepted step (`rho > 0`, `rho` against the
@@ -154,6 +168,7 @@ fn steihaug(
 pub struct NewtonTr {
     first_radius: f64,
     max_cg: usize,
+    correction: usize,
     radius: f64,
     max_radius: f64,
     first_gradient: f64,
@@ -174,6 +189,13 @@ pub const FORCING_CAP: f64 = 0.1;
 /// Rejected trial steps in one iteration before the solver gives up.
 pub const MAX_TRIALS: usize = 60;
 
+/// CG products of the second-order correction (0: none; see the module docs). Measured
+/// on IV-C from K = 0 (`trajbench synthesize problems/paper-openloop.toml --method
+/// newton-tr --rule stationary --tol 1e-9 --max-iter 1500`, J at 30 s / 60 s, one run
+/// at a time beside one other): 0 products 9.5346 / 9.5291, 1: 9.5304 / 9.5265, 2:
+/// 9.5242 / 9.5211, 3: 9.5256 (the trust region collapsed at 25 s), 4: 9.5266 / 9.5220.
+pub const CORRECTION: usize = 2;
+
 /// CG products per step at most, by default. IV-C (486 gains, Hessian eigenvalues
 /// about -800 to 5e10) is where the cap binds; see the issue note for the measurement.
 pub const MAX_CG: usize = 250;
@@ -184,6 +206,7 @@ impl NewtonTr {
         NewtonTr {
             first_radius: 0.1,
             max_cg: MAX_CG,
+            correction: CORRECTION,
             radius: 0.0,
             max_radius: 0.0,
             first_gradient: 1.0,
@@ -203,6 +226,12 @@ impl NewtonTr {
         }
         self.max_cg = products;
         Ok(self)
+    }
+
+    /// Products of the second-order correction (0 turns it off; see the module docs).
+    pub fn with_correction(mut self, products: usize) -> Self {
+        self.correction = products;
+        self
     }
 }
 
@@ -304,7 +333,19 @@ where
                 )?
             };
             let predicted = step.decrease(&g, 0.0);
-            let (x1, c1, g1, rho) = try_step(problem, &x, cost, &step.z, predicted)?;
+            let (mut x1, mut c1, mut g1, mut rho) = try_step(problem, &x, cost, &step.z, predicted)?;
+            let mut corrected = None;
+            if self.correction > 0 && step.boundary && !(rho > 0.75) {
+                let c = {
+                    let mut hvp = products(problem, &x1, Curvature::Exact);
+                    steihaug(&mut hvp, &g1, 0.0, self.radius, 0.0, self.correction)?
+                };
+                let (x2, c2, g2, rho2) = try_step(problem, &x1, cost, &c.z, predicted)?;
+                if rho2 > rho {
+                    corrected = Some(c.iterations);
+                    (x1, c1, g1, rho) = (x2, c2, g2, rho2);
+                }
+            }
             let zn = norm(&step.z);
             if !(rho >= 0.25) {
                 self.radius = 0.25 * zn;
@@ -315,6 +356,9 @@ where
             if (rho > 1e-4 && c1 < cost) || settled {
                 if settled {
                     notes.push("round-off step".into());
+                }
+                if let Some(k) = corrected {
+                    notes.push(format!("corrected by {k} products"));
                 }
                 notes.push(format!(
                     "cg {}{}{}",

@@ -70,8 +70,13 @@ impl Objective for Quadratic {
     }
 }
 
-/// The Rosenbrock function in 2-D, minimiser (1, 1).
-struct Rosenbrock;
+/// The Rosenbrock function in 2-D, `(1 - x)^2 + a (y - x^2)^2`, minimiser (1, 1); the
+/// classic one has `a = 100`, a larger `a` makes the valley's walls stiffer.
+struct Rosenbrock {
+    a: f64,
+}
+
+const ROSENBROCK: Rosenbrock = Rosenbrock { a: 100.0 };
 
 impl Objective for Rosenbrock {
     type Solution = Vec<f64>;
@@ -79,26 +84,26 @@ impl Objective for Rosenbrock {
         2
     }
     fn cost(&self, p: &[f64]) -> f64 {
-        (1.0 - p[0]).powi(2) + 100.0 * (p[1] - p[0] * p[0]).powi(2)
+        (1.0 - p[0]).powi(2) + self.a * (p[1] - p[0] * p[0]).powi(2)
     }
     fn cost_and_gradient(&self, p: &[f64], g: &mut [f64]) -> f64 {
-        g[0] = -2.0 * (1.0 - p[0]) - 400.0 * p[0] * (p[1] - p[0] * p[0]);
-        g[1] = 200.0 * (p[1] - p[0] * p[0]);
+        g[0] = -2.0 * (1.0 - p[0]) - 4.0 * self.a * p[0] * (p[1] - p[0] * p[0]);
+        g[1] = 2.0 * self.a * (p[1] - p[0] * p[0]);
         self.cost(p)
     }
     fn solution(&self, p: &[f64]) -> Vec<f64> {
         p.to_vec()
     }
-    /// Exact: `[[2 - 400 (y - 3x^2), -400 x], [-400 x, 200]]`; Gauss-Newton of the
-    /// residuals `(1 - x, 10 (y - x^2))`: `2 Jr'Jr`, `Jr = [[-1, 0], [-20 x, 10]]`.
+    /// Exact: `[[2 - 4a (y - 3x^2), -4a x], [-4a x, 2a]]`; Gauss-Newton of the residuals
+    /// `(1 - x, sqrt(a) (y - x^2))`: `2 Jr'Jr`, `Jr = [[-1, 0], [-2 sqrt(a) x, sqrt(a)]]`.
     fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], c: crate::cost::Curvature) -> crate::error::Result<f64> {
-        let (x, y) = (p[0], p[1]);
+        let (x, y, a) = (p[0], p[1], self.a);
         let h11 = match c {
-            crate::cost::Curvature::Exact => 2.0 - 400.0 * (y - 3.0 * x * x),
-            crate::cost::Curvature::GaussNewton => 2.0 + 800.0 * x * x,
+            crate::cost::Curvature::Exact => 2.0 - 4.0 * a * (y - 3.0 * x * x),
+            crate::cost::Curvature::GaussNewton => 2.0 + 8.0 * a * x * x,
         };
-        hv[0] = h11 * v[0] - 400.0 * x * v[1];
-        hv[1] = -400.0 * x * v[0] + 200.0 * v[1];
+        hv[0] = h11 * v[0] - 4.0 * a * x * v[1];
+        hv[1] = -4.0 * a * x * v[0] + 2.0 * a * v[1];
         Ok(self.cost(p))
     }
 }
@@ -162,7 +167,7 @@ fn in_place_lbfgs_iterates_like_argmins() {
 #[test]
 fn every_method_solves_rosenbrock() {
     for m in Method::EVERY {
-        let out = run(&Rosenbrock, m, vec![-1.2, 1.0], &tight().with_gradient_tolerance(1e-7).unwrap());
+        let out = run(&ROSENBROCK, m, vec![-1.2, 1.0], &tight().with_gradient_tolerance(1e-7).unwrap());
         assert_eq!(out.termination, Termination::GradientNorm, "{m}: {out:?}");
         assert!(
             (out.params[0] - 1.0).abs() < 1e-6 && (out.params[1] - 1.0).abs() < 1e-6,
@@ -574,4 +579,31 @@ fn second_order_methods_take_steps_below_the_costs_round_off() {
         );
         assert!(out.iterations <= 10, "{m}: {} iterations", out.iterations);
     }
+}
+
+#[test]
+fn the_second_order_correction_follows_a_stiff_curved_valley() {
+    // Rosenbrock with walls 1e6 stiffer than its floor: boundary steps along the floor
+    // leave the valley, and without the correction every other iteration steps back.
+    let valley = Rosenbrock { a: 1e6 };
+    let s = tight().with_gradient_tolerance(1e-6).unwrap();
+    let mut iterations = Vec::new();
+    for products in [0, super::newton::CORRECTION] {
+        let s = s.clone().with_newton_tr(NewtonTr::new().with_correction(products));
+        let out = run(&valley, Method::NewtonTr, vec![-1.2, 1.0], &s);
+        assert_eq!(out.termination, Termination::GradientNorm, "{products} products: {out:?}");
+        assert!(
+            (out.params[0] - 1.0).abs() < 1e-6 && (out.params[1] - 1.0).abs() < 1e-6,
+            "{:?}",
+            out.params
+        );
+        let corrected = out.log.iter().filter(|r| r.note.contains("corrected by")).count();
+        assert_eq!(corrected > 0, products > 0, "{products} products: {corrected} corrected steps");
+        iterations.push(out.iterations);
+    }
+    // Measured: 492 iterations without, 22 with.
+    assert!(
+        5 * iterations[1] <= iterations[0],
+        "iterations without / with the correction: {iterations:?}"
+    );
 }

@@ -4,6 +4,7 @@
 
 use crate::error::Result;
 use crate::linalg::ColMat;
+use crate::model::ClosedLoop;
 use crate::problem::{Problem, TeamPart};
 use crate::robustness::{metrics, run_policy, Metrics, Policy};
 use crate::solvers::{Method, Outcome, Record, Settings};
@@ -177,6 +178,11 @@ pub struct ConvergenceRun {
     pub outcome: Outcome,
     /// `Err` carries why no certificate could be formed (a diverged end point).
     pub certificate: std::result::Result<Certificate, String>,
+    /// The closed loop of the returned gain (`Err`: why its eigenvalues could not be
+    /// found). On the single-start paper problems the lower ends have loops that are
+    /// more unstable (a barely excited mode grows over the horizon) and Hessians that
+    /// are stiffer; the report shows both beside the certificate.
+    pub closed_loop: std::result::Result<ClosedLoop, String>,
 }
 
 impl ConvergenceRun {
@@ -245,10 +251,12 @@ pub fn convergence(s: &Problem, starts: Starts, settings: &Settings, jobs: usize
                 let dense = s.dense_feedback(starts.only())?;
                 let first = d.outcome.log.first().map(|r| r.gradient_norm);
                 let certificate = certify(s, &dense, &d.gain, first, GRADIENT_TOLERANCE).map_err(|e| e.to_string());
+                let closed_loop = s.closed_loop(&d.gain).map_err(|e| e.to_string());
                 Ok(ConvergenceRun {
                     method: m,
                     outcome: d.outcome,
                     certificate,
+                    closed_loop,
                 })
             })
             .collect::<Result<Vec<_>>>()
