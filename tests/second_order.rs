@@ -100,12 +100,20 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
     assert_eq!(v["verdict"], "not stationary");
     assert_eq!(v["flat"], 4);
     assert_eq!(v["eigen"], "dense");
+    // The gradient's measured round-off: far below the gradient of this non-stationary
+    // gain of a small, well-conditioned problem.
+    let (round_off, gradient) = (v["gradient_round_off"].as_f64().unwrap(), v["gradient_norm"].as_f64().unwrap());
+    assert!(round_off >= 0.0 && round_off < 1e-8 * gradient, "{v}");
     // The table says what the count of negative eigenvalues counts (those below the
     // relative band), so a witness inside the band does not contradict a 0.
     let out = run(&["certify", p.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&out.stdout);
     let count = v["negative"].as_u64().unwrap();
     assert!(text.contains(&format!("{count} below -1e-9 max|lambda|")), "{text}");
+    assert!(
+        text.contains("round-off     ") && !text.contains("no smaller gradient is resolved"),
+        "{text}"
+    );
     std::fs::write(
         dir.join("inf.toml"),
         SPLIT.replace("horizon = 3.0\nstep = 0.01", "horizon = \"infinite\""),

@@ -67,6 +67,10 @@ pub fn run(a: &CertifyArgs) -> Result<()> {
     Ok(())
 }
 
+/// A gradient norm within this factor of its measured round-off is at the resolution of
+/// double precision there (the table says so).
+const ROUND_OFF_MARGIN: f64 = 10.0;
+
 /// The certificate for people.
 pub(crate) fn table(c: &Certificate) -> String {
     use crate::studies::certificate::Eigen;
@@ -96,11 +100,25 @@ pub(crate) fn table(c: &Certificate) -> String {
         c.excited,
         num(c.lambda_min_excited)
     );
+    let round_off = if c.gradient_round_off.is_nan() {
+        "not measured (the Hessian is not formed)".to_string()
+    } else {
+        format!(
+            "{} absolute (central differences of the gradient against H v){}",
+            num(c.gradient_round_off),
+            if c.gradient_norm <= ROUND_OFF_MARGIN * c.gradient_round_off {
+                format!("; the gradient is within {ROUND_OFF_MARGIN}x of it: no smaller gradient is resolved here")
+            } else {
+                String::new()
+            }
+        )
+    };
     format!(
-        "J             {}\ngradient      {} (relative {})\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nexcited       {}\nverdict       {}\n",
+        "J             {}\ngradient      {} (relative {})\nround-off     {}\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nexcited       {}\nverdict       {}\n",
         num(c.cost),
         num(c.gradient_norm),
         num(c.relative_gradient),
+        round_off,
         c.free,
         c.flat,
         hessian,

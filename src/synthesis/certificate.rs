@@ -40,6 +40,19 @@
 //! acting on states moved at about 1e-8 of the strongest amplitude. As newton-tr ends
 //! there, a 4th direction is just above the threshold and `lambda_min_excited` is
 //! -4.4e-3: the split is a measurement at a threshold, not a second verdict.
+//!
+//! And the gradient's own round-off, measured rather than assumed
+//! ([`gradient_round_off`]): along a fixed unit direction `v`, the central difference of
+//! the computed gradient against the exact product `H v`,
+//! `min over eps of |g(p + eps v) - g(p - eps v) - 2 eps H v| / sqrt(2)`, `eps` in
+//! [`ROUND_OFF_STEPS`] times `max(1, |p|)`. Two independent errors of size `sigma`
+//! differ by about `sqrt(2) sigma`, and the steps are small enough that the difference
+//! formula's own error (`eps^2` times the third derivative) is below the round-off on the
+//! paper problems. Where the Hessian is very stiff (a mode the start barely excites,
+//! made unstable: IV-C's newton-tr end has `lambda_max` 1e14) the round-off is of the
+//! size of a 1e-6 relative gradient, so no smaller gradient can be resolved there; the
+//! certificate says so beside the verdict instead of leaving "not stationary" to read
+//! as "not converged yet". It does not change the verdict.
 
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
@@ -58,6 +71,56 @@ pub const GRADIENT_TOLERANCE: f64 = 1e-6;
 /// Eigenvalues of the outputs' Gram matrix above `EXCITED_TOLERANCE` times its largest
 /// count as excited (amplitudes above 1e-7 of the strongest); see the module docs.
 pub const EXCITED_TOLERANCE: f64 = 1e-14;
+
+/// Central-difference steps of [`gradient_round_off`], relative to `max(1, |p|)`.
+/// Measured (`|g(p + eps v) - g(p - eps v) - 2 eps H v|` along one random direction, at
+/// eps = 1e-6 / 1e-8 / 1e-10 / 1e-12): on IV-C at newton-tr's end (J = 9.521128,
+/// lambda_max 1e14) 1.8e3 / 0.028 / 0.021 / 0.030, so truncation has gone by 1e-8; on
+/// Table I start 0 at J = 160.3029 (lambda_max 1.4e15) 1.1e7 / 12 / 1.2 / 0.45, still
+/// falling at 1e-12: there the estimate is partly truncation, an overestimate. Steps
+/// below 1e-12 |p| approach the entries' ulps.
+pub const ROUND_OFF_STEPS: [f64; 3] = [1e-10, 1e-11, 1e-12];
+
+/// The seed of [`gradient_round_off`]'s direction (any fixed seed: the estimate is a
+/// measurement, and the same gain gives the same figure).
+const ROUND_OFF_SEED: u64 = 20261217;
+
+/// A measured estimate of the absolute round-off of the computed gradient at `p`; see
+/// the module docs. Costs 2 [`ROUND_OFF_STEPS`]`.len()` evaluations and one product.
+pub fn gradient_round_off<O: Objective + ?Sized>(obj: &O, p: &[f64]) -> Result<f64> {
+    use rand::{Rng, SeedableRng};
+    let n = p.len();
+    if n == 0 {
+        return Ok(0.0);
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(ROUND_OFF_SEED);
+    let mut v: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..=1.0)).collect();
+    let vn = dot(&v, &v).sqrt().max(f64::MIN_POSITIVE);
+    v.iter_mut().for_each(|x| *x /= vn);
+    let mut hv = vec![0.0; n];
+    obj.hessian_product(p, &v, &mut hv, Curvature::Exact)?;
+    let scale = dot(p, p).sqrt().max(1.0);
+    let (mut gp, mut gm) = (vec![0.0; n], vec![0.0; n]);
+    let mut best = f64::INFINITY;
+    for step in ROUND_OFF_STEPS {
+        let eps = step * scale;
+        let plus: Vec<f64> = p.iter().zip(&v).map(|(a, b)| a + eps * b).collect();
+        let minus: Vec<f64> = p.iter().zip(&v).map(|(a, b)| a - eps * b).collect();
+        let (cp, cm) = (obj.cost_and_gradient(&plus, &mut gp), obj.cost_and_gradient(&minus, &mut gm));
+        if !(cp.is_finite() && cm.is_finite()) {
+            continue;
+        }
+        let e: f64 = gp
+            .iter()
+            .zip(&gm)
+            .zip(&hv)
+            .map(|((a, b), h)| (a - b - 2.0 * eps * h).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        best = best.min(e / std::f64::consts::SQRT_2);
+    }
+    Ok(if best.is_finite() { best } else { f64::NAN })
+}
 
 /// Lanczos steps above [`DENSE_LIMIT`].
 pub const LANCZOS_STEPS: usize = 60;
@@ -110,6 +173,9 @@ pub struct Certificate {
     pub lambda_min_excited: f64,
     /// Negative eigenvalues below the tolerance (exact path only).
     pub negative: Option<usize>,
+    /// The measured absolute round-off of the computed gradient ([`gradient_round_off`];
+    /// NaN when the Hessian is not formed).
+    pub gradient_round_off: f64,
     pub eigen: Eigen,
     /// Hessian-vector products used.
     pub products: usize,
@@ -291,6 +357,7 @@ pub fn certify_with(
             excited: excited_basis(problem, fb, gain).len(),
             lambda_min_excited: f64::NAN,
             negative: None,
+            gradient_round_off: f64::NAN,
             eigen: Eigen::Skipped,
             products: 0,
             verdict: Verdict::NotStationary,
@@ -380,6 +447,8 @@ pub fn certify_with(
             lanczos(&mut on_basis, k, LANCZOS_STEPS.min(k))?.0
         }
     };
+    let gradient_round_off = gradient_round_off(fb, &p)?;
+    products += 1;
     let size = lambda_min.abs().max(lambda_max.abs());
     let stationary = relative_gradient <= gradient_tolerance;
     // A negative eigenvalue inside the round-off band may still be real curvature: the
@@ -409,6 +478,7 @@ pub fn certify_with(
         excited: basis.len(),
         lambda_min_excited,
         negative,
+        gradient_round_off,
         eigen,
         products,
         verdict,
@@ -524,5 +594,52 @@ mod tests {
         // The Ritz vector of the smallest is (nearly) e_0.
         assert!(v[0].abs() > 1.0 - 1e-6, "{}", v[0]);
         assert!((lo + 3.0).abs() < 1e-6 && (hi - 6.95).abs() < 1e-6, "{lo} {hi}");
+    }
+
+    /// `x' A x / 2` with a diagonal `A`, and optionally a gradient error of norm `noise`
+    /// in a direction drawn from the bits of `x` (independent between nearby points).
+    struct Noisy {
+        a: Vec<f64>,
+        noise: f64,
+    }
+
+    impl Objective for Noisy {
+        type Solution = ();
+        fn dim(&self) -> usize {
+            self.a.len()
+        }
+        fn cost(&self, p: &[f64]) -> f64 {
+            p.iter().zip(&self.a).map(|(x, a)| 0.5 * a * x * x).sum()
+        }
+        fn cost_and_gradient(&self, p: &[f64], g: &mut [f64]) -> f64 {
+            use rand::{Rng, SeedableRng};
+            let seed = p.iter().fold(0u64, |h, x| h.rotate_left(7) ^ x.to_bits());
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let e: Vec<f64> = (0..p.len()).map(|_| rng.random_range(-1.0..=1.0)).collect();
+            let en = dot(&e, &e).sqrt();
+            for (i, gi) in g.iter_mut().enumerate() {
+                *gi = self.a[i] * p[i] + self.noise * e[i] / en;
+            }
+            self.cost(p)
+        }
+        fn solution(&self, _p: &[f64]) {}
+        fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], _c: Curvature) -> Result<f64> {
+            hv.iter_mut().zip(v.iter().zip(&self.a)).for_each(|(h, (x, a))| *h = a * x);
+            Ok(self.cost(p))
+        }
+    }
+
+    /// The estimate finds a gradient error of known size, and next to nothing without one.
+    #[test]
+    fn gradient_round_off_measures_the_gradients_error() {
+        let a: Vec<f64> = (0..50).map(|i| 1.0 + 10.0 * i as f64).collect();
+        let p: Vec<f64> = (0..50).map(|i| 0.3 + 0.01 * i as f64).collect();
+        let exact = gradient_round_off(&Noisy { a: a.clone(), noise: 0.0 }, &p).unwrap();
+        let g: f64 = p.iter().zip(&a).map(|(x, a)| (a * x).powi(2)).sum::<f64>().sqrt();
+        assert!(exact <= 1e-13 * g, "{exact} against |g| = {g}");
+        for noise in [1e-6, 1e-3] {
+            let est = gradient_round_off(&Noisy { a: a.clone(), noise }, &p).unwrap();
+            assert!(est > 0.3 * noise && est < 3.0 * noise, "noise {noise}: estimate {est}");
+        }
     }
 }
