@@ -160,6 +160,13 @@ impl<'a, O: Objective + ?Sized, P> Counted<'a, O, P> {
         }
     }
 
+    /// Another handle to the same objective and counters (a `Counted` is two
+    /// references): what the monitor puts back when a failed argmin iteration dropped
+    /// the problem it had taken for its line search.
+    pub fn again(&self) -> Self {
+        Counted::new(self.obj, self.evals)
+    }
+
     /// The true cost (`+inf` when diverged) and gradient at `p`; `Err` when the
     /// evaluation is refused (see [`Evaluations::open_iteration`]).
     pub fn evaluate(&self, p: &[f64]) -> Result<(f64, Vec<f64>), Error> {

@@ -219,7 +219,13 @@ where
         let (iter, max_iters) = (state.iter, state.max_iters);
         // The iteration's window: its evaluations are capped, a stop request ends it.
         self.evals.open_iteration();
+        // argmin's quasi-Newton solvers take the problem for their line search and do
+        // not hand it back when the search fails: keep a handle to put back.
+        let spare = problem.problem.as_ref().map(Counted::again);
         let mut outcome = self.inner.next_iter(problem, state);
+        if problem.problem.is_none() {
+            problem.problem = spare;
+        }
         let failure = match &outcome {
             Err(e) => Some(e.to_string()),
             Ok((s, _)) => match &s.termination_status {

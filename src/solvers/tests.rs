@@ -268,6 +268,9 @@ where
     }
     fn next_iter(&mut self, problem: &mut Problem<O>, mut state: St) -> std::result::Result<(St, Option<KV>), argmin::core::Error> {
         if self.fail {
+            // As argmin's L-BFGS does: the problem goes to the line search, which fails
+            // and drops it.
+            drop(problem.take_problem());
             return Err(argmin::core::Error::msg("Search direction must be a descent direction."));
         }
         let x = state.take_param().unwrap();
