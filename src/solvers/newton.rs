@@ -27,9 +27,11 @@
 //! solve), and keeps it when its `rho` (against the same prediction `m(0) - m(z)`) is
 //! higher; the radius then follows the corrected `rho`. This is the second-order
 //! correction of constrained optimisation (N&W section 15.6) with the stiff directions
-//! in the constraints' role. Log rows say `corrected by N products`. On Rosenbrock's
-//! function with walls `1e6` times stiffer than its floor, from (-1.2, 1), newton-tr
-//! needs 492 iterations without it and 22 with it (a test).
+//! in the constraints' role. Log rows say `corrected by N products`. gauss-newton does
+//! the same on every step with `rho <= 3/4` (Levenberg-Marquardt has no boundary), the
+//! correction on the damped model `G + mu I` of `x + z`. On Rosenbrock's function with
+//! walls `1e6` times stiffer than its floor, from (-1.2, 1), newton-tr needs 492
+//! iterations without it and 22 with it, gauss-newton 477 and 218 (a test).
 //!
 //! **`gauss-newton`** (Levenberg-Marquardt): the step solves `(G + mu I) z = -g` by CG,
 //! `G` the Gauss-Newton model `Jr'Jr` of the residual form (positive semidefinite), and
@@ -196,6 +198,14 @@ pub const MAX_TRIALS: usize = 60;
 /// 9.5242 / 9.5211, 3: 9.5256 (the trust region collapsed at 25 s), 4: 9.5266 / 9.5220.
 pub const CORRECTION: usize = 2;
 
+/// The same for gauss-newton, where it applies to every step with `rho <= 3/4` (there is
+/// no boundary). Measured (`trajbench synthesize PROBLEM --method gauss-newton --rule
+/// stationary --tol 1e-9 --max-iter 400`, J at 30 s / 60 s / the end, two runs sharing
+/// the 2 cores): IV-C from K = 0, without 9.5542 / 9.5392 / 9.536155, with 2 products
+/// 9.5400 / 9.5220 / 9.518919; Table I start 0, without 160.4997 / 160.4991 / 160.4991
+/// (the damping grew to inf at iteration 364), with 160.0382 / 159.9818 / 159.9776.
+pub const GN_CORRECTION: usize = 2;
+
 /// CG products per step at most, by default. IV-C (486 gains, Hessian eigenvalues
 /// about -800 to 5e10) is where the cap binds; see the issue note for the measurement.
 pub const MAX_CG: usize = 250;
@@ -257,6 +267,39 @@ where
         f64::NEG_INFINITY
     };
     Ok((x1, c1, g1, rho))
+}
+
+/// A trial point: `x + z`, its cost and gradient, and `rho`.
+type Trial = (Vec<f64>, f64, Vec<f64>, f64);
+
+/// The second-order correction of a trial (see the module docs): `products` Steihaug
+/// products on the model at the trial point (`curvature`, damping `mu`, inside
+/// `radius`), and the corrected point when its `rho` against the same `predicted`
+/// decrease is higher (with the products used), else the trial unchanged.
+#[allow(clippy::too_many_arguments)]
+fn correct<O>(
+    problem: &mut Problem<O>,
+    cost: f64,
+    trial: Trial,
+    predicted: f64,
+    curvature: Curvature,
+    mu: f64,
+    radius: f64,
+    products_at_most: usize,
+) -> std::result::Result<(Trial, Option<usize>), argmin::core::Error>
+where
+    O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>> + HessianProducts,
+{
+    let c = {
+        let mut hvp = products(problem, &trial.0, curvature);
+        steihaug(&mut hvp, &trial.2, mu, radius, 0.0, products_at_most)?
+    };
+    let second = try_step(problem, &trial.0, cost, &c.z, predicted)?;
+    Ok(if second.3 > trial.3 {
+        (second, Some(c.iterations))
+    } else {
+        (trial, None)
+    })
 }
 
 fn products<'a, O: HessianProducts>(
@@ -333,19 +376,12 @@ where
                 )?
             };
             let predicted = step.decrease(&g, 0.0);
-            let (mut x1, mut c1, mut g1, mut rho) = try_step(problem, &x, cost, &step.z, predicted)?;
+            let mut tried = try_step(problem, &x, cost, &step.z, predicted)?;
             let mut corrected = None;
-            if self.correction > 0 && step.boundary && !(rho > 0.75) {
-                let c = {
-                    let mut hvp = products(problem, &x1, Curvature::Exact);
-                    steihaug(&mut hvp, &g1, 0.0, self.radius, 0.0, self.correction)?
-                };
-                let (x2, c2, g2, rho2) = try_step(problem, &x1, cost, &c.z, predicted)?;
-                if rho2 > rho {
-                    corrected = Some(c.iterations);
-                    (x1, c1, g1, rho) = (x2, c2, g2, rho2);
-                }
+            if self.correction > 0 && step.boundary && !(tried.3 > 0.75) {
+                (tried, corrected) = correct(problem, cost, tried, predicted, Curvature::Exact, 0.0, self.radius, self.correction)?;
             }
+            let (x1, c1, g1, rho) = tried;
             let zn = norm(&step.z);
             if !(rho >= 0.25) {
                 self.radius = 0.25 * zn;
@@ -382,6 +418,7 @@ where
 #[derive(Clone, Debug, PartialEq)]
 pub struct GaussNewton {
     max_cg: usize,
+    correction: usize,
     mu: f64,
     nu: f64,
     first_gradient: f64,
@@ -398,6 +435,7 @@ impl GaussNewton {
     pub fn new() -> Self {
         GaussNewton {
             max_cg: MAX_CG,
+            correction: GN_CORRECTION,
             mu: 0.0,
             nu: 2.0,
             first_gradient: 1.0,
@@ -411,6 +449,12 @@ impl GaussNewton {
         }
         self.max_cg = products;
         Ok(self)
+    }
+
+    /// Products of the second-order correction (0 turns it off; see the module docs).
+    pub fn with_correction(mut self, products: usize) -> Self {
+        self.correction = products;
+        self
     }
 }
 
@@ -450,7 +494,21 @@ where
                 )?
             };
             let predicted = step.decrease(&g, self.mu);
-            let (x1, c1, g1, rho) = try_step(problem, &x, cost, &step.z, predicted)?;
+            let mut tried = try_step(problem, &x, cost, &step.z, predicted)?;
+            let mut corrected = None;
+            if self.correction > 0 && !(tried.3 > 0.75) {
+                (tried, corrected) = correct(
+                    problem,
+                    cost,
+                    tried,
+                    predicted,
+                    Curvature::GaussNewton,
+                    self.mu,
+                    f64::INFINITY,
+                    self.correction,
+                )?;
+            }
+            let (x1, c1, g1, rho) = tried;
             let settled = round_off_step(cost, c1, predicted, gnorm, &g1);
             if (rho > 0.0 && c1 < cost) || settled {
                 if !settled {
@@ -458,8 +516,9 @@ where
                 }
                 self.nu = 2.0;
                 let note = format!(
-                    "{}cg {}, mu {:.3e}{}",
+                    "{}{}cg {}, mu {:.3e}{}",
                     if settled { "round-off step; " } else { "" },
+                    corrected.map_or(String::new(), |k| format!("corrected by {k} products; ")),
                     step.iterations,
                     self.mu,
                     if trial > 0 { format!(", {trial} rejected") } else { String::new() }

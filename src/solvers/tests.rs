@@ -586,27 +586,33 @@ fn second_order_methods_take_steps_below_the_costs_round_off() {
 
 #[test]
 fn the_second_order_correction_follows_a_stiff_curved_valley() {
-    // Rosenbrock with walls 1e6 stiffer than its floor: boundary steps along the floor
-    // leave the valley, and without the correction every other iteration steps back.
+    // Rosenbrock with walls 1e6 stiffer than its floor: steps along the floor leave the
+    // valley, and without the correction every other iteration steps back.
     let valley = Rosenbrock { a: 1e6 };
     let s = tight().with_gradient_tolerance(1e-6).unwrap();
-    let mut iterations = Vec::new();
-    for products in [0, super::newton::CORRECTION] {
-        let s = s.clone().with_newton_tr(NewtonTr::new().with_correction(products));
-        let out = run(&valley, Method::NewtonTr, vec![-1.2, 1.0], &s);
-        assert_eq!(out.termination, Termination::GradientNorm, "{products} products: {out:?}");
+    for m in [Method::NewtonTr, Method::GaussNewton] {
+        let mut iterations = Vec::new();
+        for products in [0, super::newton::CORRECTION] {
+            let s = match m {
+                Method::NewtonTr => s.clone().with_newton_tr(NewtonTr::new().with_correction(products)),
+                _ => s.clone().with_gauss_newton(GaussNewton::new().with_correction(products)),
+            };
+            let out = run(&valley, m, vec![-1.2, 1.0], &s);
+            assert_eq!(out.termination, Termination::GradientNorm, "{m}, {products} products: {out:?}");
+            assert!(
+                (out.params[0] - 1.0).abs() < 1e-6 && (out.params[1] - 1.0).abs() < 1e-6,
+                "{m}: {:?}",
+                out.params
+            );
+            let corrected = out.log.iter().filter(|r| r.note.contains("corrected by")).count();
+            assert_eq!(corrected > 0, products > 0, "{m}, {products} products: {corrected} corrected steps");
+            iterations.push(out.iterations);
+        }
+        // Measured: newton-tr 492 iterations without, 22 with; gauss-newton 477 and 218.
+        let factor = if m == Method::NewtonTr { 5 } else { 2 };
         assert!(
-            (out.params[0] - 1.0).abs() < 1e-6 && (out.params[1] - 1.0).abs() < 1e-6,
-            "{:?}",
-            out.params
+            factor * iterations[1] <= iterations[0],
+            "{m}: iterations without / with the correction: {iterations:?}"
         );
-        let corrected = out.log.iter().filter(|r| r.note.contains("corrected by")).count();
-        assert_eq!(corrected > 0, products > 0, "{products} products: {corrected} corrected steps");
-        iterations.push(out.iterations);
     }
-    // Measured: 492 iterations without, 22 with.
-    assert!(
-        5 * iterations[1] <= iterations[0],
-        "iterations without / with the correction: {iterations:?}"
-    );
 }
