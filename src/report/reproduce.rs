@@ -352,7 +352,7 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
                         .map_or(" — |".to_string(), |l| format!(" {:.6} (it {}) |", l.cost, l.iteration))
                 })
                 .collect();
-            let first = out.log.first().map_or(f64::NAN, |r| r.gradient_norm);
+            let first = run.first_gradient();
             let (round_off, lambda, lambda_max, verdict) = match &run.certificate {
                 Ok(cert) => (
                     format!("{:.1e}", cert.gradient_round_off / first),

@@ -193,8 +193,8 @@ pub const MAX_TRIALS: usize = 60;
 
 /// CG products of the second-order correction (0: none; see the module docs). Measured
 /// on IV-C from K = 0 (`trajbench synthesize problems/paper-openloop.toml --method
-/// newton-tr --rule stationary --tol 1e-9 --max-iter 1500`, J at 30 s / 60 s, one run
-/// at a time beside one other): 0 products 9.5346 / 9.5291, 1: 9.5304 / 9.5265, 2:
+/// newton-tr --rule stationary --tol 1e-9 --max-iter 1500`, J at 30 s / 60 s, two runs
+/// sharing the 2 cores): 0 products 9.5346 / 9.5291, 1: 9.5304 / 9.5265, 2:
 /// 9.5242 / 9.5211, 3: 9.5256 (the trust region collapsed at 25 s), 4: 9.5266 / 9.5220.
 pub const CORRECTION: usize = 2;
 

@@ -197,10 +197,14 @@ impl ConvergenceRun {
             .min_by(|a, b| a.cost.total_cmp(&b.cost))
     }
 
+    /// `|g_0|`, the run's first gradient norm (NaN without a log).
+    pub fn first_gradient(&self) -> f64 {
+        self.outcome.log.first().map_or(f64::NAN, |r| r.gradient_norm)
+    }
+
     /// `|g| / |g_0|` of the returned gain.
     pub fn relative_gradient(&self) -> f64 {
-        let first = self.outcome.log.first().map_or(f64::NAN, |r| r.gradient_norm);
-        self.outcome.gradient_norm / first
+        self.outcome.gradient_norm / self.first_gradient()
     }
 }
 

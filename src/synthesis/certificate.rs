@@ -46,9 +46,10 @@
 //! the computed gradient against the exact product `H v`,
 //! `min over eps of |g(p + eps v) - g(p - eps v) - 2 eps H v| / sqrt(2)`, `eps` in
 //! [`ROUND_OFF_STEPS`] times `max(1, |p|)`. Two independent errors of size `sigma`
-//! differ by about `sqrt(2) sigma`, and the steps are small enough that the difference
-//! formula's own error (`eps^2` times the third derivative) is below the round-off on the
-//! paper problems. Where the Hessian is very stiff (a mode the start barely excites,
+//! differ by about `sqrt(2) sigma`. The steps are small enough that on IV-C the
+//! difference formula's own error (`eps^2` times the third derivative) is below the
+//! round-off; where it is not (Table I start 0 at J = 160.3029, see
+//! [`ROUND_OFF_STEPS`]) the estimate is an overestimate. Where the Hessian is very stiff (a mode the start barely excites,
 //! made unstable: IV-C's newton-tr end has `lambda_max` 1e14) the round-off is of the
 //! size of a 1e-6 relative gradient, so no smaller gradient can be resolved there; the
 //! certificate says so beside the verdict instead of leaving "not stationary" to read
