@@ -245,16 +245,12 @@ impl NewtonTr {
     }
 }
 
+/// A trial point: `x + z`, its cost and gradient, and `rho`.
+type Trial = (Vec<f64>, f64, Vec<f64>, f64);
+
 /// The trial point `x + z` with its cost and gradient (one evaluation, cached) and
 /// `rho = (J(x) - J(x + z)) / predicted` (`-inf` when the model predicts no decrease).
-#[allow(clippy::type_complexity)]
-fn try_step<O>(
-    problem: &mut Problem<O>,
-    x: &[f64],
-    cost: f64,
-    z: &[f64],
-    predicted: f64,
-) -> std::result::Result<(Vec<f64>, f64, Vec<f64>, f64), argmin::core::Error>
+fn try_step<O>(problem: &mut Problem<O>, x: &[f64], cost: f64, z: &[f64], predicted: f64) -> std::result::Result<Trial, argmin::core::Error>
 where
     O: CostFunction<Param = Vec<f64>, Output = f64> + Gradient<Param = Vec<f64>, Gradient = Vec<f64>>,
 {
@@ -268,9 +264,6 @@ where
     };
     Ok((x1, c1, g1, rho))
 }
-
-/// A trial point: `x + z`, its cost and gradient, and `rho`.
-type Trial = (Vec<f64>, f64, Vec<f64>, f64);
 
 /// The second-order correction of a trial (see the module docs): `products` Steihaug
 /// products on the model at the trial point (`curvature`, damping `mu`, inside
