@@ -111,6 +111,35 @@ fn expect_error(args: &[&str], needles: &[&str]) {
     }
 }
 
+/// `--time-limit` ends the run on `time_limit` at the first check after the budget has
+/// passed (the start point's or an iteration's), and the design is written as any other.
+#[test]
+fn a_time_limit_ends_the_run_after_the_iteration_that_passes_it() {
+    let dir = scratch("time");
+    let p = small_problem(&dir);
+    let out = dir.join("o").display().to_string();
+    let args = [
+        "synthesize",
+        &p,
+        "--start",
+        "1",
+        "--max-iter",
+        "40",
+        "--out",
+        &out,
+        "--format",
+        "json",
+    ];
+    let (code, stdout, err) = run(&[&args[..], &["--time-limit", "1e-9"]].concat());
+    assert_eq!(code, 0, "{err}");
+    let s = json(&stdout);
+    assert_eq!(s["termination"], "time_limit", "{s}");
+    assert!(s["iterations"].as_u64().unwrap() <= 1, "{s}");
+    let (code, stdout, err) = run(&[&args[..], &["--time-limit", "1e9"]].concat());
+    assert_eq!(code, 0, "{err}");
+    assert_ne!(json(&stdout)["termination"], "time_limit");
+}
+
 #[test]
 fn bad_synthesis_input_gets_one_line_errors() {
     let dir = scratch("bad");
@@ -130,6 +159,10 @@ fn bad_synthesis_input_gets_one_line_errors() {
         &["--rule", "`abs`, `rel` or `stationary`"],
     );
     expect_error(&["synthesize", &p, "--max-iter", "0", "--out", &out], &["--max-iter"]);
+    expect_error(
+        &["synthesize", &p, "--time-limit", "0", "--out", &out],
+        &["--time-limit", "expected a finite number of seconds > 0, found 0"],
+    );
     expect_error(&["synthesize", &p, "--start", "9", "--out", &out], &["--start", "below 4"]);
     let bad_gain = dir.join("g.csv");
     std::fs::write(&bad_gain, "1,2,3\n4,5,6\n").unwrap();

@@ -104,6 +104,10 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
     // gain of a small, well-conditioned problem.
     let (round_off, gradient) = (v["gradient_round_off"].as_f64().unwrap(), v["gradient_norm"].as_f64().unwrap());
     assert!(round_off >= 0.0 && round_off < 1e-8 * gradient, "{v}");
+    // The formed Hessian's asymmetry (its measured error): far below its spectrum here.
+    let size = v["lambda_min"].as_f64().unwrap().abs().max(v["lambda_max"].as_f64().unwrap().abs());
+    let asymmetry = v["hessian_asymmetry"].as_f64().unwrap();
+    assert!(asymmetry >= 0.0 && asymmetry < 1e-10 * size, "{v}");
     // The table says what the count of negative eigenvalues counts (those below the
     // relative band), so a witness inside the band does not contradict a 0.
     let out = run(&["certify", p.to_str().unwrap()]);
@@ -111,7 +115,10 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
     let count = v["negative"].as_u64().unwrap();
     assert!(text.contains(&format!("{count} below -1e-9 max|lambda|")), "{text}");
     assert!(
-        text.contains("round-off     ") && !text.contains("no smaller gradient is resolved"),
+        text.contains("round-off     ")
+            && !text.contains("no smaller gradient is resolved")
+            && text.contains("resolution    ")
+            && !text.contains("barely resolved"),
         "{text}"
     );
     std::fs::write(

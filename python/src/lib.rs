@@ -430,7 +430,7 @@ impl Problem {
 
     /// One static-feedback design (`trajbench synthesize`). `callback(record)` runs after
     /// every iteration; returning True or raising StopIteration ends the run there.
-    #[pyo3(signature = (method="bfgs", init=None, start=None, tol=None, rule=None, gradient_tol=None, max_iter=None, memory=None, line_search=None, then_infinite=false, certify=false, escapes=None, callback=None))]
+    #[pyo3(signature = (method="bfgs", init=None, start=None, tol=None, rule=None, gradient_tol=None, max_iter=None, time_limit=None, memory=None, line_search=None, then_infinite=false, certify=false, escapes=None, callback=None))]
     #[allow(clippy::too_many_arguments)]
     fn synthesize<'py>(
         &self,
@@ -442,6 +442,7 @@ impl Problem {
         rule: Option<String>,
         gradient_tol: Option<f64>,
         max_iter: Option<u64>,
+        time_limit: Option<f64>,
         memory: Option<usize>,
         line_search: Option<String>,
         then_infinite: bool,
@@ -465,6 +466,7 @@ impl Problem {
             max_iter,
             memory,
             line_search,
+            time_limit,
         };
         let token = StopToken::new();
         let st = synthesis::settings_with(&core, &overrides).map_err(err)?.with_stop(token.clone());

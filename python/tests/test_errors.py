@@ -64,7 +64,7 @@ def test_gain_errors_name_the_shape_and_the_entry():
 
 @pytest.mark.parametrize(
     "flag, value, keyword, py_value",
-    [("--tol", "0", "tol", 0.0), ("--method", "newton", "method", "newton"), ("--max-iter", "0", "max_iter", 0), ("--rule", "mean", "rule", "mean")],
+    [("--tol", "0", "tol", 0.0), ("--method", "newton", "method", "newton"), ("--max-iter", "0", "max_iter", 0), ("--rule", "mean", "rule", "mean"), ("--time-limit", "0", "time_limit", 0.0)],
 )
 def test_option_errors_match_the_cli(flag, value, keyword, py_value):
     msg = cli_error("synthesize", "problems/two-masses.toml", flag, value, "--out", "/tmp/trajbench-never-written")

@@ -385,6 +385,7 @@ class Problem:
         rule: Optional[str] = None,
         gradient_tol: Optional[float] = None,
         max_iter: Optional[int] = None,
+        time_limit: Optional[float] = None,
         memory: Optional[int] = None,
         line_search: Optional[str] = None,
         then_infinite: bool = False,
@@ -397,7 +398,8 @@ class Problem:
         ``method``: bb, sd, lbfgs, bfgs, lbfgs-inplace, newton-tr, gauss-newton.
         ``init``: None (the problem's initial gain), ``"zero"``, ``"lqr"``,
         ``"relaxation"`` or an array. ``tol``/``rule``/``max_iter`` default to the
-        problem's. ``callback(record)`` sees every iteration (a dict: iteration, J,
+        problem's; ``time_limit`` (seconds) ends the run after the iteration that passes
+        it (termination ``time_limit``). ``callback(record)`` sees every iteration (a dict: iteration, J,
         gradient_norm, ...); returning True or raising StopIteration stops the run,
         which then ends with termination ``interrupted``. Ctrl-C stops after the
         current iteration and raises :class:`Interrupted` with the design so far.
@@ -409,7 +411,7 @@ class Problem:
         """
         if init is not None and not isinstance(init, str):
             init = self._gain(init)
-        r = self._p.synthesize(method, init, start, tol, rule, gradient_tol, max_iter, memory, line_search, then_infinite, certify, escapes, callback)
+        r = self._p.synthesize(method, init, start, tol, rule, gradient_tol, max_iter, time_limit, memory, line_search, then_infinite, certify, escapes, callback)
         d = Design(
             K=r["K"],
             J=r["J"],

@@ -67,8 +67,9 @@ pub fn run(a: &CertifyArgs) -> Result<()> {
     Ok(())
 }
 
-/// A gradient norm within this factor of its measured round-off is at the resolution of
-/// double precision there (the table says so).
+/// A gradient norm within this factor of its measured round-off, or a negative
+/// `lambda_min` within it of the Hessian's measured error, is at the resolution of double
+/// precision there (the table says so).
 const ROUND_OFF_MARGIN: f64 = 10.0;
 
 /// The certificate for people.
@@ -113,8 +114,21 @@ pub(crate) fn table(c: &Certificate) -> String {
             }
         )
     };
+    let resolution = if c.hessian_asymmetry.is_nan() {
+        "not measured (the Hessian is not formed densely)".to_string()
+    } else {
+        format!(
+            "{} (|H - H'|/2 of the formed Hessian: its eigenvalues' error, measured){}",
+            num(c.hessian_asymmetry),
+            if c.lambda_min < 0.0 && -c.lambda_min <= ROUND_OFF_MARGIN * c.hessian_asymmetry {
+                format!("; lambda_min is within {ROUND_OFF_MARGIN}x of it: its sign is barely resolved")
+            } else {
+                String::new()
+            }
+        )
+    };
     format!(
-        "J             {}\ngradient      {} (relative {})\nround-off     {}\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nexcited       {}\nverdict       {}\n",
+        "J             {}\ngradient      {} (relative {})\nround-off     {}\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nresolution    {}\nexcited       {}\nverdict       {}\n",
         num(c.cost),
         num(c.gradient_norm),
         num(c.relative_gradient),
@@ -122,6 +136,7 @@ pub(crate) fn table(c: &Certificate) -> String {
         c.free,
         c.flat,
         hessian,
+        resolution,
         excited,
         c.verdict
     )

@@ -86,6 +86,9 @@ struct EffectiveSettings {
     tolerance: f64,
     gradient_tolerance: f64,
     max_iter: u64,
+    /// Seconds per design (`--time-limit`), when given.
+    #[serde(default)]
+    time_limit: Option<f64>,
     hash: String,
 }
 
@@ -96,6 +99,7 @@ impl EffectiveSettings {
             tolerance: st.tolerance(),
             gradient_tolerance: st.gradient_tolerance(),
             max_iter: st.max_iter(),
+            time_limit: st.time_limit(),
             hash: crate::synthesis::settings_key(st),
         }
     }
@@ -130,7 +134,7 @@ fn identity_difference(old: &SweepMeta, new: &SweepMeta) -> Option<(&'static str
         let show = |s: &Option<EffectiveSettings>| {
             s.as_ref().map_or("unknown settings".to_string(), |s| {
                 format!(
-                    "rule {} tolerance {:e}, {}, at most {} iterations",
+                    "rule {} tolerance {:e}, {}, at most {} iterations{}",
                     s.rule,
                     s.tolerance,
                     if s.gradient_tolerance > 0.0 {
@@ -138,7 +142,8 @@ fn identity_difference(old: &SweepMeta, new: &SweepMeta) -> Option<(&'static str
                     } else {
                         "no gradient test".into()
                     },
-                    s.max_iter
+                    s.max_iter,
+                    s.time_limit.map_or(String::new(), |t| format!(" or {t} s"))
                 )
             })
         };

@@ -67,6 +67,11 @@ pub struct StopArgs {
     /// Iteration limit; default: the problem's.
     #[arg(long)]
     pub max_iter: Option<u64>,
+    /// Wall-time budget per design in seconds: the run ends after the iteration that
+    /// passes it (termination `time_limit`, best point kept); what it reaches then
+    /// depends on the machine's speed.
+    #[arg(long, value_name = "SECONDS")]
+    pub time_limit: Option<f64>,
 }
 
 /// Settings from the problem file with the command line's overrides; a bad value
@@ -79,6 +84,7 @@ pub(crate) fn settings(s: &Problem, o: &StopArgs, memory: Option<usize>, line_se
         max_iter: o.max_iter,
         memory,
         line_search: line_search.map(str::to_string),
+        time_limit: o.time_limit,
     };
     settings_with(s, &overrides).map_err(|e| super::as_flag(e, OVERRIDES))
 }

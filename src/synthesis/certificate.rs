@@ -177,6 +177,10 @@ pub struct Certificate {
     /// The measured absolute round-off of the computed gradient ([`gradient_round_off`];
     /// NaN when the Hessian is not formed).
     pub gradient_round_off: f64,
+    /// `|(H - H')/2|_2` of the formed Hessian on the non-flat entries: the measured
+    /// error of its eigenvalues, up to a factor of order one (dense path only, else NaN;
+    /// see the module docs).
+    pub hessian_asymmetry: f64,
     pub eigen: Eigen,
     /// Hessian-vector products used.
     pub products: usize,
@@ -289,8 +293,15 @@ pub fn excited_basis(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec
 }
 
 /// The `m x m` matrix of the operator `apply`, column by column (`apply(e_j)`),
-/// symmetrised.
-fn dense_hessian(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize) -> Result<nalgebra::DMatrix<f64>> {
+/// symmetrised, and the spectral norm of the part it drops, `|(H - H')/2|_2`.
+///
+/// The exact Hessian is symmetric, and entries `(i, j)` and `(j, i)` come from two
+/// different products, so the antisymmetric part is the products' own error, measured.
+/// The symmetric part of that error, which symmetrising keeps, is of the same size
+/// when the errors of different products are independent; by Weyl's inequality it
+/// moves every eigenvalue by at most its norm. So the asymmetry is the resolution of
+/// the eigenvalues, up to a factor of order one.
+fn dense_hessian(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize) -> Result<(nalgebra::DMatrix<f64>, f64)> {
     let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
     let mut e = vec![0.0; m];
     let mut col = vec![0.0; m];
@@ -300,7 +311,15 @@ fn dense_hessian(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usi
         e[j] = 0.0;
         h.column_mut(j).copy_from_slice(&col);
     }
-    Ok((&h + h.transpose()) * 0.5)
+    let skew = (&h - h.transpose()) * 0.5;
+    // |A|_2 = sqrt(lambda_max(A'A)) of the antisymmetric A.
+    let asymmetry = (skew.transpose() * &skew)
+        .symmetric_eigenvalues()
+        .iter()
+        .copied()
+        .fold(0.0, f64::max)
+        .sqrt();
+    Ok(((&h + h.transpose()) * 0.5, asymmetry))
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -359,6 +378,7 @@ pub fn certify_with(
             lambda_min_excited: f64::NAN,
             negative: None,
             gradient_round_off: f64::NAN,
+            hessian_asymmetry: f64::NAN,
             eigen: Eigen::Skipped,
             products: 0,
             verdict: Verdict::NotStationary,
@@ -393,10 +413,13 @@ pub fn certify_with(
         full.iter_mut().for_each(|x| *x /= s.max(f64::MIN_POSITIVE));
         full
     };
+    let mut hessian_asymmetry = f64::NAN;
     let (lambda_min, lambda_max, negative, eigen, low) = if m == 0 {
         (0.0, 0.0, Some(0), Eigen::Dense, Vec::new())
     } else if m <= DENSE_LIMIT {
-        let eig = dense_hessian(&mut apply, m)?.symmetric_eigen();
+        let (h, asymmetry) = dense_hessian(&mut apply, m)?;
+        hessian_asymmetry = asymmetry;
+        let eig = h.symmetric_eigen();
         let ev = &eig.eigenvalues;
         let (mut lo, mut hi, mut at) = (f64::INFINITY, f64::NEG_INFINITY, 0);
         for (i, &v) in ev.iter().enumerate() {
@@ -442,7 +465,7 @@ pub fn certify_with(
             Ok(())
         };
         if k <= DENSE_LIMIT {
-            let h = dense_hessian(&mut on_basis, k)?;
+            let (h, _) = dense_hessian(&mut on_basis, k)?;
             h.symmetric_eigen().eigenvalues.iter().copied().fold(f64::INFINITY, f64::min)
         } else {
             lanczos(&mut on_basis, k, LANCZOS_STEPS.min(k))?.0
@@ -480,6 +503,7 @@ pub fn certify_with(
         lambda_min_excited,
         negative,
         gradient_round_off,
+        hessian_asymmetry,
         eigen,
         products,
         verdict,
@@ -595,6 +619,30 @@ mod tests {
         // The Ritz vector of the smallest is (nearly) e_0.
         assert!(v[0].abs() > 1.0 - 1e-6, "{}", v[0]);
         assert!((lo + 3.0).abs() < 1e-6 && (hi - 6.95).abs() < 1e-6, "{lo} {hi}");
+    }
+
+    /// The dropped antisymmetric part is measured: an operator `D + e S`, `D` diagonal and
+    /// `S` antisymmetric with `|S|_2 = 1`, gives back `D` and `e`.
+    #[test]
+    fn dense_hessian_measures_the_asymmetry_it_drops() {
+        let m = 40;
+        let e = 1e-7;
+        // S = rotation generators on the pairs (0, 1), (2, 3), ...: blocks [[0, 1], [-1, 0]].
+        let mut apply = |v: &[f64], out: &mut [f64]| {
+            for i in 0..m {
+                let s = if i % 2 == 0 { v[i + 1] } else { -v[i - 1] };
+                out[i] = (1.0 + i as f64) * v[i] + e * s;
+            }
+            Ok(())
+        };
+        let (h, asymmetry) = dense_hessian(&mut apply, m).unwrap();
+        assert!((asymmetry - e).abs() <= 1e-12 * e + 1e-15, "{asymmetry}");
+        for i in 0..m {
+            for j in 0..m {
+                let want = if i == j { 1.0 + i as f64 } else { 0.0 };
+                assert!((h[(i, j)] - want).abs() < 1e-15, "({i}, {j}): {}", h[(i, j)]);
+            }
+        }
     }
 
     /// `x' A x / 2` with a diagonal `A`, and optionally a gradient error of norm `noise`

@@ -128,6 +128,10 @@ pub struct Overrides {
     pub memory: Option<usize>,
     /// `more-thuente` or `hager-zhang` (sd and lbfgs).
     pub line_search: Option<String>,
+    /// Wall-time budget of a run in seconds (finite, > 0): the run ends after the
+    /// iteration that passes it, on `time_limit`, with its best point. What it reaches
+    /// then depends on the machine's speed.
+    pub time_limit: Option<f64>,
 }
 
 /// The problem file's settings with `o` applied; a bad value is an
@@ -168,6 +172,9 @@ pub fn settings_with(s: &Problem, o: &Overrides) -> Result<Settings> {
     }
     if let Some(l) = o.line_search.as_deref() {
         st = st.with_line_search(l.parse().map_err(|m| Error::invalid(OVERRIDES, "line_search", m))?);
+    }
+    if let Some(t) = o.time_limit {
+        st = st.with_time_limit(t).map_err(|e| named("time_limit", e))?;
     }
     Ok(st)
 }
