@@ -37,7 +37,8 @@
 //! `G` the Gauss-Newton model `Jr'Jr` of the residual form (positive semidefinite), and
 //! `mu` adapts by Nielsen's rule: after an accepted step (`rho > 0`, `rho` against the
 //! undamped model) `mu *= max(1/3, 1 - (2 rho - 1)^3)`, after a rejected one `mu *= nu`,
-//! `nu *= 2`. `mu_0 = 1e-3 g'Gg / g'g`, the model's curvature along the gradient.
+//! `nu *= 2`. `mu_0 = 1e-3 g'Gg / g'g`, the model's curvature along the gradient, and
+//! `mu` stays at or above [`MU_FLOOR`] `g'Gg / g'g` (so it cannot underflow to 0).
 //!
 //! **Steps below the cost's round-off.** On an ill-conditioned Hessian the last of the
 //! gradient sits on the stiffest directions, whose Newton step lowers `J` by less than
@@ -413,9 +414,20 @@ pub struct GaussNewton {
     max_cg: usize,
     correction: usize,
     mu: f64,
+    /// `MU_FLOOR` times the model's curvature along the first gradient.
+    mu_floor: f64,
     nu: f64,
     first_gradient: f64,
 }
+
+/// The damping's floor relative to the Gauss-Newton model's curvature along the first
+/// gradient (`mu_0 = 1e-3` of it). Nielsen's rule shrinks `mu` by up to 3 per accepted
+/// step without a bound: on Figure 1 past its saddle it fell to 1e-119 within 700
+/// iterations and then to 0 (an underflow), from which a rejected step's `mu *= nu`
+/// could never raise it. Below `f64::EPSILON` times the model's scale the damping is
+/// round-off on every direction the model resolves, so the floor changes no step that
+/// the model can tell apart.
+pub const MU_FLOOR: f64 = f64::EPSILON;
 
 impl Default for GaussNewton {
     fn default() -> Self {
@@ -430,6 +442,7 @@ impl GaussNewton {
             max_cg: MAX_CG,
             correction: GN_CORRECTION,
             mu: 0.0,
+            mu_floor: 0.0,
             nu: 2.0,
             first_gradient: 1.0,
         }
@@ -465,6 +478,7 @@ where
         products(problem, &x, Curvature::GaussNewton)(&grad, &mut gg)?;
         let curvature = dot(&grad, &gg) / dot(&grad, &grad).max(f64::MIN_POSITIVE);
         self.mu = 1e-3 * curvature.max(f64::MIN_POSITIVE);
+        self.mu_floor = MU_FLOOR * curvature.max(f64::MIN_POSITIVE);
         self.nu = 2.0;
         self.first_gradient = norm(&grad);
         Ok((state.param(x).cost(cost).gradient(grad), None))
@@ -505,7 +519,7 @@ where
             let settled = round_off_step(cost, c1, predicted, gnorm, &g1);
             if (rho > 0.0 && c1 < cost) || settled {
                 if !settled {
-                    self.mu *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
+                    self.mu = (self.mu * (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0)).max(self.mu_floor);
                 }
                 self.nu = 2.0;
                 let note = format!(

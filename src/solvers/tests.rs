@@ -616,3 +616,37 @@ fn the_second_order_correction_follows_a_stiff_curved_valley() {
         );
     }
 }
+
+#[test]
+fn the_gauss_newton_damping_stays_at_its_floor_instead_of_underflowing() {
+    // One CG product per step on a quadratic (the Gauss-Newton model is exact): every
+    // step decreases the cost as predicted, rho = 1, and Nielsen's rule divides mu by 3,
+    // which from mu_0 ~ 1 reaches 0 (an underflow) within 700 steps, while the
+    // condition number 1000 keeps one-product steps far from the minimiser.
+    let q = Quadratic {
+        a: vec![1.0, 0.0, 0.0, 1000.0],
+        c: vec![0.0, 0.0],
+        radius: f64::INFINITY,
+        offset: 1.0,
+    };
+    let s = tight()
+        .with_max_iter(1000)
+        .unwrap()
+        .with_gauss_newton(GaussNewton::new().with_max_cg(1).unwrap().with_correction(0));
+    let out = run(&q, Method::GaussNewton, vec![1.0, 1.0], &s);
+    assert_eq!(out.termination, Termination::MaxIterations, "{:?}", out.termination);
+    let mu: Vec<f64> = out.log[1..]
+        .iter()
+        .map(|r| {
+            let at = r.note.find("mu ").expect("the note gives mu") + 3;
+            r.note[at..].split([',', ';']).next().unwrap().trim().parse::<f64>().unwrap()
+        })
+        .collect();
+    // The model's curvature along the first gradient (1, 1000): (1 + 1e9) / (1 + 1e6).
+    let floor = super::newton::MU_FLOOR * (1.0 + 1e9) / (1.0 + 1e6);
+    let lowest = mu.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(
+        lowest >= 0.999 * floor && lowest <= 1.001 * floor,
+        "lowest mu {lowest}, floor {floor}"
+    );
+}
