@@ -973,6 +973,19 @@ fn a_certified_sweep_gives_every_design_the_verdict_certify_gives() {
                 "{tag}: start {}",
                 f[0]
             );
+            // The certificate's measured errors and excited directions, as certify gives them.
+            let head: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+            for name in ["excited", "lambda_min_excited", "gradient_round_off", "hessian_asymmetry"] {
+                let at = head
+                    .iter()
+                    .position(|h| *h == name)
+                    .unwrap_or_else(|| panic!("{name} missing: {head:?}"));
+                assert_eq!(
+                    c[name].as_f64(),
+                    f[at].parse::<f64>().ok().filter(|x| x.is_finite()),
+                    "{tag}: {name}"
+                );
+            }
         }
     }
     assert!(

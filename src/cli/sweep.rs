@@ -481,6 +481,10 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
         "free",
         "flat",
         "products",
+        "excited",
+        "lambda_min_excited",
+        "gradient_round_off",
+        "hessian_asymmetry",
         "error",
         "key",
     ])?;
@@ -498,11 +502,15 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
                 c.free.to_string(),
                 c.flat.to_string(),
                 c.products.to_string(),
+                c.excited.to_string(),
+                num(c.lambda_min_excited),
+                num(c.gradient_round_off),
+                num(c.hessian_asymmetry),
                 String::new(),
             ]),
             Err(e) => {
-                // The nine certificate fields stay empty; the error says why.
-                row.extend(std::iter::repeat_n(String::new(), 9));
+                // The thirteen certificate fields stay empty; the error says why.
+                row.extend(std::iter::repeat_n(String::new(), 13));
                 row.push(e.clone());
             }
         }
