@@ -306,7 +306,8 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
          iteration of a run of at most {CONVERGENCE_POINTS} and log-spaced ones of a longer run (first and last \
          included). Beside each verdict, the measured round-off of the gradient at the end (relative to the first \
          gradient, like the relative gradient; see `trajbench certify`), the extreme eigenvalues of the Hessian there \
-         and ρ(Ad - Bd K), the \
+         with the resolution of λ_min (the formed Hessian's measured asymmetry |H - H'|/2: a λ_min within a few \
+         times it has no resolved sign) and ρ(Ad - Bd K), the \
          largest modulus of the sampled closed loop's eigenvalues: above 1, a mode that grows by ρ^N over the N \
          steps of the horizon. On these single-start problems the lower ends tend to have the larger ρ and \
          λ_max (a mode the start barely excites, made unstable), which is where the gradient's round-off \
@@ -322,7 +323,7 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
         let _ = writeln!(
             md,
             "\n{} {}, time limit {} s:\n\n| method |{at} final J | iterations | time [s] | termination | relative \
-             gradient | its round-off | λ_min | λ_max | ρ(Ad - Bd K) | verdict |\n|---|{}---:|---:|---:|---|---:|---:|---:|---:|---:|---|",
+             gradient | its round-off | λ_min | its resolution | λ_max | ρ(Ad - Bd K) | verdict |\n|---|{}---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---|",
             c.problem,
             c.start.map_or("(every design start)".to_string(), |i| format!("start {i}")),
             c.settings.time_limit().map_or("no".to_string(), |t| format!("{t}")),
@@ -353,19 +354,27 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
                 })
                 .collect();
             let first = run.first_gradient();
-            let (round_off, lambda, lambda_max, verdict) = match &run.certificate {
+            let (round_off, lambda, resolution, lambda_max, verdict) = match &run.certificate {
                 Ok(cert) => (
                     format!("{:.1e}", cert.gradient_round_off / first),
                     format!("{:.2e}", cert.lambda_min),
+                    if cert.hessian_asymmetry.is_finite() {
+                        format!("{:.1e}", cert.hessian_asymmetry)
+                    } else {
+                        "—".to_string()
+                    },
                     format!("{:.1e}", cert.lambda_max),
                     cert.verdict.to_string(),
                 ),
-                Err(why) => ("—".to_string(), "—".to_string(), "—".to_string(), format!("none: {why}")),
+                Err(why) => {
+                    let none = || "—".to_string();
+                    (none(), none(), none(), none(), format!("none: {why}"))
+                }
             };
             let radius = run.closed_loop.as_ref().map_or("—".to_string(), |cl| format!("{:.6}", cl.radius));
             let _ = writeln!(
                 md,
-                "| {m} |{at} {:.6} | {} | {:.2} | {} | {:.1e} | {round_off} | {lambda} | {lambda_max} | {radius} | {verdict} |",
+                "| {m} |{at} {:.6} | {} | {:.2} | {} | {:.1e} | {round_off} | {lambda} | {resolution} | {lambda_max} | {radius} | {verdict} |",
                 out.cost,
                 out.iterations,
                 out.seconds,

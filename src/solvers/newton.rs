@@ -377,12 +377,17 @@ where
             }
             let (x1, c1, g1, rho) = tried;
             let zn = norm(&step.z);
-            if !(rho >= 0.25) {
-                self.radius = 0.25 * zn;
-            } else if rho > 0.75 && step.boundary {
-                self.radius = (2.0 * self.radius).min(self.max_radius);
-            }
             let settled = round_off_step(cost, c1, predicted, gnorm, &g1);
+            // A round-off step's rho is noise: it says nothing of the model's reach, and
+            // shrinking the radius to a quarter of such a (tiny) step would leave every
+            // later step below the cost's round-off too.
+            if !settled {
+                if !(rho >= 0.25) {
+                    self.radius = 0.25 * zn;
+                } else if rho > 0.75 && step.boundary {
+                    self.radius = (2.0 * self.radius).min(self.max_radius);
+                }
+            }
             if (rho > 1e-4 && c1 < cost) || settled {
                 if settled {
                     notes.push("round-off step".into());

@@ -650,3 +650,56 @@ fn the_gauss_newton_damping_stays_at_its_floor_instead_of_underflowing() {
         "lowest mu {lowest}, floor {floor}"
     );
 }
+
+/// `1e8 + sum c p_i^4 / 4`, with `c` so small that no difference of two computed costs
+/// resolves anything: every step newton-tr takes is a round-off step.
+struct FlatQuartic {
+    c: f64,
+}
+
+impl Objective for FlatQuartic {
+    type Solution = Vec<f64>;
+    fn dim(&self) -> usize {
+        2
+    }
+    fn cost(&self, p: &[f64]) -> f64 {
+        1e8 + p.iter().map(|x| 0.25 * self.c * x.powi(4)).sum::<f64>()
+    }
+    fn cost_and_gradient(&self, p: &[f64], g: &mut [f64]) -> f64 {
+        g.iter_mut().zip(p).for_each(|(gi, x)| *gi = self.c * x.powi(3));
+        self.cost(p)
+    }
+    fn solution(&self, p: &[f64]) -> Vec<f64> {
+        p.to_vec()
+    }
+    /// `diag(3 c p_i^2)`, positive semidefinite (its own Gauss-Newton model).
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], _c: crate::cost::Curvature) -> crate::error::Result<f64> {
+        hv.iter_mut()
+            .zip(p.iter().zip(v))
+            .for_each(|(h, (x, vi))| *h = 3.0 * self.c * x * x * vi);
+        Ok(self.cost(p))
+    }
+}
+
+/// A round-off step's `rho` is noise, so it leaves newton-tr's radius alone: each Newton
+/// step on the quartic (a third of the way to 0, the gradient falling to 0.3) is
+/// shorter than the first radius 0.1 and is taken. Shrinking the radius to a quarter of
+/// the step, as a poor `rho` would, made the next Newton step longer than the radius;
+/// the boundary step then removed too little of the gradient to count, and the trust
+/// region collapsed after 1 iteration.
+#[test]
+fn a_round_off_step_leaves_the_trust_region_alone() {
+    let q = FlatQuartic { c: 1e-6 };
+    let x0 = vec![0.2, 0.15];
+    let mut g = vec![0.0; 2];
+    assert_eq!(q.cost_and_gradient(&x0, &mut g), 1e8, "the quartic is below the cost's round-off");
+    let g0 = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let s = Settings::new(StopRule::Stationary, 1e-12)
+        .unwrap()
+        .with_gradient_tolerance(1e-6 * g0)
+        .unwrap();
+    let out = run(&q, Method::NewtonTr, x0, &s);
+    assert_eq!(out.termination, Termination::GradientNorm, "{out:?}");
+    assert!(out.log.iter().skip(1).all(|r| r.note.contains("round-off step")), "{:?}", out.log);
+    assert!(out.iterations <= 15, "{} iterations", out.iterations);
+}
