@@ -145,6 +145,8 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap()).unwrap();
     assert!(summary["certificate"]["verdict"].is_string(), "{summary}");
+    // The products the run used (the certificate's are its own).
+    assert!(summary["hessian_products"].as_u64().unwrap() > 0, "{summary}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -347,8 +347,17 @@ fn print_table(s: &Problem, d: &Design, out: &Path) {
         }
     }
     println!(
-        "iterations   {} ({} evaluations, {} diverged trials, {} resets) in {:.3} s",
-        o.iterations, o.cost_evaluations, o.diverged_trials, o.resets, o.seconds
+        "iterations   {} ({} evaluations, {}{} diverged trials, {} resets) in {:.3} s",
+        o.iterations,
+        o.cost_evaluations,
+        if o.hessian_products > 0 {
+            format!("{} Hessian-vector products, ", o.hessian_products)
+        } else {
+            String::new()
+        },
+        o.diverged_trials,
+        o.resets,
+        o.seconds
     );
     println!("termination  {} (gradient norm {:.3e})", o.termination, o.gradient_norm);
     if o.returned_iteration != o.iterations {

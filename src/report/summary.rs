@@ -42,6 +42,7 @@ pub fn design_json(s: &Problem, d: &Design) -> serde_json::Value {
     m.insert("iterations".into(), o.iterations.into());
     m.insert("cost_evaluations".into(), o.cost_evaluations.into());
     m.insert("gradient_evaluations".into(), o.gradient_evaluations.into());
+    m.insert("hessian_products".into(), o.hessian_products.into());
     m.insert("diverged_trials".into(), o.diverged_trials.into());
     m.insert("resets".into(), o.resets.into());
     m.insert("seconds".into(), json_num(o.seconds));

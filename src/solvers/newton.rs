@@ -45,7 +45,8 @@
 //! a difference of two computed costs resolves (`ROUND_OFF |J|`); the ratio `rho` is
 //! then noise. Both methods take such a step when the cost does not rise and the
 //! gradient norm falls to half (`round_off_step`), instead of shrinking the radius or
-//! raising the damping until the run ends on a step no test could judge.
+//! raising the damping until the run ends on a step no test could judge. An accepted
+//! step of that size leaves newton-tr's radius as it was (its `rho` is noise).
 //!
 //! **Why our own solvers.** argmin's `TrustRegion` + `Steihaug` asks the problem for a
 //! materialised Hessian (`Hessian::hessian` returning a value that `ArgminDot`s
@@ -378,17 +379,19 @@ where
             let (x1, c1, g1, rho) = tried;
             let zn = norm(&step.z);
             let settled = round_off_step(cost, c1, predicted, gnorm, &g1);
-            // A round-off step's rho is noise: it says nothing of the model's reach, and
-            // shrinking the radius to a quarter of such a (tiny) step would leave every
-            // later step below the cost's round-off too.
-            if !settled {
+            let accepted = (rho > 1e-4 && c1 < cost) || settled;
+            // The rho of a step whose predicted decrease is below the cost's round-off is
+            // noise: an accepted one says nothing of the model's reach, and shrinking the
+            // radius to a quarter of such a (tiny) step would leave every later step below
+            // the round-off too. A rejected one shrinks it as any other.
+            if !(accepted && predicted.abs() <= ROUND_OFF * cost.abs()) {
                 if !(rho >= 0.25) {
                     self.radius = 0.25 * zn;
                 } else if rho > 0.75 && step.boundary {
                     self.radius = (2.0 * self.radius).min(self.max_radius);
                 }
             }
-            if (rho > 1e-4 && c1 < cost) || settled {
+            if accepted {
                 if settled {
                     notes.push("round-off step".into());
                 }
