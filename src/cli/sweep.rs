@@ -147,10 +147,17 @@ fn identity_difference(old: &SweepMeta, new: &SweepMeta) -> Option<(&'static str
                 )
             })
         };
-        return Some((
-            "settings",
-            format!("the folder's sweep used {}, this one {}", show(&old.settings), show(&new.settings)),
-        ));
+        let (was, is) = (show(&old.settings), show(&new.settings));
+        // The same stopping settings under another hash: the solvers' constants differ (a
+        // flag or another version of trajbench).
+        let (was, is) = match (&old.settings, &new.settings) {
+            (Some(o), Some(n)) if was == is => (
+                format!("{was} (solver constants hashed {})", o.hash),
+                format!("{is} (solver constants hashed {})", n.hash),
+            ),
+            _ => (was, is),
+        };
+        return Some(("settings", format!("the folder's sweep used {was}, this one {is}")));
     }
     if old.shard != new.shard {
         let show = |s: &Option<String>| s.clone().unwrap_or_else(|| "no shard".into());
@@ -673,4 +680,42 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
     })?;
     let wall = all.iter().map(|r| r.seconds).sum::<f64>();
     finish(&s, &all, &methods, &st, wall, 0, &load_baselines(&a.baselines), &a.out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn meta(hash: &str, max_iter: u64) -> SweepMeta {
+        SweepMeta {
+            problem: PathBuf::from("p.toml"),
+            fingerprint: "f".into(),
+            methods: vec!["bfgs".into()],
+            stop: StopArgs::default(),
+            settings: Some(EffectiveSettings {
+                rule: "abs".into(),
+                tolerance: 1e-3,
+                gradient_tolerance: 0.0,
+                max_iter,
+                time_limit: None,
+                hash: hash.into(),
+            }),
+            shard: None,
+        }
+    }
+
+    /// Two sweeps whose stopping settings read the same but whose solver constants differ
+    /// are told apart by the hashes, not by two equal descriptions.
+    #[test]
+    fn a_settings_difference_is_shown_even_when_only_the_hash_differs() {
+        assert_eq!(identity_difference(&meta("a", 10), &meta("a", 10)), None);
+        let (field, why) = identity_difference(&meta("a", 10), &meta("b", 10)).unwrap();
+        assert_eq!(field, "settings");
+        assert!(
+            why.contains("solver constants hashed a") && why.contains("solver constants hashed b"),
+            "{why}"
+        );
+        let (_, why) = identity_difference(&meta("a", 10), &meta("b", 20)).unwrap();
+        assert!(why.contains("at most 10 iterations") && !why.contains("hashed"), "{why}");
+    }
 }

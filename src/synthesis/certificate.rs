@@ -54,6 +54,15 @@
 //! size of a 1e-6 relative gradient, so no smaller gradient can be resolved there; the
 //! certificate says so beside the verdict instead of leaving "not stationary" to read
 //! as "not converged yet". It does not change the verdict.
+//!
+//! And the Hessian's own error, on the dense path: `hessian_asymmetry = |(H - H')/2|_2`
+//! of the formed matrix (see `dense_hessian`), the resolution of its eigenvalues up to a
+//! factor of order one. On the stiff points past the paper problems' saddles it is far
+//! below the verdict's band `CURVATURE_TOLERANCE max|lambda|` and of the size of
+//! `lambda_min`: Table I start 0 at J = 160.0555 has `lambda_min` -0.067, resolution
+//! 0.070, band 2.1e4; IV-C at J = 9.520414 `lambda_min` -0.022, resolution 0.32. There a
+//! `local minimum` verdict means "no negative curvature resolved". It does not change
+//! the verdict either.
 
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
