@@ -206,6 +206,8 @@ pub const CORRECTION: usize = 2;
 /// the 2 cores): IV-C from K = 0, without 9.5542 / 9.5392 / 9.536155, with 2 products
 /// 9.5400 / 9.5220 / 9.518919; Table I start 0, without 160.4997 / 160.4991 / 160.4991
 /// (the damping grew to inf at iteration 364), with 160.0382 / 159.9818 / 159.9776.
+/// (Measured before [`MU_FLOOR`]; with it the damping reaches its floor on Table I start
+/// 0 and the corrected run ends at 159.978345 after 400 iterations.)
 pub const GN_CORRECTION: usize = 2;
 
 /// CG products per step at most, by default. IV-C (486 gains, Hessian eigenvalues
@@ -433,8 +435,11 @@ pub struct GaussNewton {
 /// step without a bound: on Figure 1 past its saddle it fell to 1e-119 within 700
 /// iterations and then to 0 (an underflow), from which a rejected step's `mu *= nu`
 /// could never raise it. Below `f64::EPSILON` times the model's scale the damping is
-/// round-off on every direction the model resolves, so the floor changes no step that
-/// the model can tell apart.
+/// round-off against every curvature the model resolves; the floor changes steps only
+/// along the near-null directions of `G` (gains acting on barely excited states), where
+/// it caps the step at `g_i / mu`. It does change paths that reach it: Table I start 0
+/// from K = 0 (`--rule stationary --tol 1e-9 --max-iter 400`) ends at J = 159.978345,
+/// |g| 0.32, where it ended at 159.977571, |g| 0.049, without it.
 pub const MU_FLOOR: f64 = f64::EPSILON;
 
 impl Default for GaussNewton {

@@ -59,8 +59,10 @@
 //! of the formed matrix (see `dense_hessian`), the resolution of its eigenvalues up to a
 //! factor of order one. On the stiff points past the paper problems' saddles it is far
 //! below the verdict's band `CURVATURE_TOLERANCE max|lambda|` and of the size of
-//! `lambda_min`: Table I start 0 at J = 160.0555 has `lambda_min` -0.067, resolution
-//! 0.070, band 2.1e4; IV-C at J = 9.520414 `lambda_min` -0.022, resolution 0.32. There a
+//! `lambda_min`: Table I start 0 at J = 159.978345 (gauss-newton from K = 0, 400
+//! iterations, then 5 from a fresh damping) has `lambda_min` -0.0096, resolution 0.0073,
+//! band 2.1e3; IV-C at J = 9.520414 (newton-tr from K = 0, iteration 913) `lambda_min`
+//! -0.022, resolution 0.32, band 7.7e4. There a
 //! `local minimum` verdict means "no negative curvature resolved". It does not change
 //! the verdict either.
 
