@@ -305,7 +305,9 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
          stops; the iterations do not. Data: the `.csv` beside each figure, which like the figure keeps every \
          iteration of a run of at most {CONVERGENCE_POINTS} and log-spaced ones of a longer run (first and last \
          included). Beside each verdict, the measured round-off of the gradient at the end (relative to the first \
-         gradient, like the relative gradient; see `trajbench certify`), the extreme eigenvalues of the Hessian there \
+         gradient, like the relative gradient; see `trajbench certify`; beside it the smallest relative gradient the \
+         run passed through, and at which iteration: the stationary rule's bar falls with J, so a run may pass a \
+         point with a smaller gradient than its end), the extreme eigenvalues of the Hessian there \
          with the resolution of λ_min (the formed Hessian's measured asymmetry |H - H'|/2: a λ_min within a few \
          times it has no resolved sign) and ρ(Ad - Bd K), the \
          largest modulus of the sampled closed loop's eigenvalues: above 1, a mode that grows by ρ^N over the N \
@@ -323,7 +325,7 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
         let _ = writeln!(
             md,
             "\n{} {}, time limit {} s:\n\n| method |{at} final J | iterations | time [s] | termination | relative \
-             gradient | its round-off | λ_min | its resolution | λ_max | ρ(Ad - Bd K) | verdict |\n|---|{}---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---|",
+             gradient | smallest on the way (it) | its round-off | λ_min | its resolution | λ_max | ρ(Ad - Bd K) | verdict |\n|---|{}---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---|",
             c.problem,
             c.start.map_or("(every design start)".to_string(), |i| format!("start {i}")),
             c.settings.time_limit().map_or("no".to_string(), |t| format!("{t}")),
@@ -372,9 +374,15 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
                 }
             };
             let radius = run.closed_loop.as_ref().map_or("—".to_string(), |cl| format!("{:.6}", cl.radius));
+            // The run's smallest gradient, where a stopping test may have passed it by.
+            let smallest = out
+                .log
+                .iter()
+                .min_by(|a, b| a.gradient_norm.total_cmp(&b.gradient_norm))
+                .map_or("—".to_string(), |l| format!("{:.1e} ({})", l.gradient_norm / first, l.iteration));
             let _ = writeln!(
                 md,
-                "| {m} |{at} {:.6} | {} | {:.2} | {} | {:.1e} | {round_off} | {lambda} | {resolution} | {lambda_max} | {radius} | {verdict} |",
+                "| {m} |{at} {:.6} | {} | {:.2} | {} | {:.1e} | {smallest} | {round_off} | {lambda} | {resolution} | {lambda_max} | {radius} | {verdict} |",
                 out.cost,
                 out.iterations,
                 out.seconds,
