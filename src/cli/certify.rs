@@ -101,32 +101,20 @@ pub(crate) fn table(c: &Certificate) -> String {
         c.excited,
         num(c.lambda_min_excited)
     );
-    let round_off = if c.gradient_round_off.is_nan() {
-        "not measured (the Hessian is not formed)".to_string()
-    } else {
-        format!(
-            "{} absolute (central differences of the gradient against H v){}",
-            num(c.gradient_round_off),
-            if c.gradient_norm <= ROUND_OFF_MARGIN * c.gradient_round_off {
-                format!("; the gradient is within {ROUND_OFF_MARGIN}x of it: no smaller gradient is resolved here")
-            } else {
-                String::new()
-            }
-        )
-    };
-    let resolution = if c.hessian_asymmetry.is_nan() {
-        "not measured (the Hessian is not formed densely)".to_string()
-    } else {
-        format!(
-            "{} (|H - H'|/2 of the formed Hessian: its eigenvalues' error, measured){}",
-            num(c.hessian_asymmetry),
-            if c.lambda_min < 0.0 && -c.lambda_min <= ROUND_OFF_MARGIN * c.hessian_asymmetry {
-                format!("; lambda_min is within {ROUND_OFF_MARGIN}x of it: its sign is barely resolved")
-            } else {
-                String::new()
-            }
-        )
-    };
+    let round_off = measured(
+        c.gradient_round_off,
+        "the Hessian is not formed",
+        "absolute (central differences of the gradient against H v)",
+        ("the gradient", c.gradient_norm),
+        "no smaller gradient is resolved here",
+    );
+    let resolution = measured(
+        c.hessian_asymmetry,
+        "the Hessian is not formed densely",
+        "(|H - H'|/2 of the formed Hessian: its eigenvalues' error, measured)",
+        ("lambda_min", if c.lambda_min < 0.0 { -c.lambda_min } else { f64::INFINITY }),
+        "its sign is barely resolved",
+    );
     format!(
         "J             {}\ngradient      {} (relative {})\nround-off     {}\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nresolution    {}\nexcited       {}\nverdict       {}\n",
         num(c.cost),
@@ -140,4 +128,19 @@ pub(crate) fn table(c: &Certificate) -> String {
         excited,
         c.verdict
     )
+}
+
+/// A measured error for the table: `value` and what it is, `not measured (why)` when
+/// NaN, and "`subject` is within [`ROUND_OFF_MARGIN`]x of it: `consequence`" when the
+/// subject's size is.
+fn measured(value: f64, why: &str, what: &str, (subject, size): (&str, f64), consequence: &str) -> String {
+    if value.is_nan() {
+        return format!("not measured ({why})");
+    }
+    let near = if size <= ROUND_OFF_MARGIN * value {
+        format!("; {subject} is within {ROUND_OFF_MARGIN}x of it: {consequence}")
+    } else {
+        String::new()
+    };
+    format!("{} {what}{near}", num(value))
 }
