@@ -56,7 +56,7 @@
 //! as "not converged yet". It does not change the verdict.
 //!
 //! And the Hessian's own error, on the dense path: `hessian_asymmetry = |(H - H')/2|_2`
-//! of the formed matrix (see `dense_hessian`), the resolution of its eigenvalues up to a
+//! of the formed matrix (see `asymmetry`), the resolution of its eigenvalues up to a
 //! factor of order one. On the stiff points past the paper problems' saddles it is far
 //! below the verdict's band `CURVATURE_TOLERANCE max|lambda|` and of the size of
 //! `lambda_min`: Table I start 0 at J = 159.978345 (gauss-newton from K = 0, 400
@@ -303,16 +303,9 @@ pub fn excited_basis(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec
     basis
 }
 
-/// The `m x m` matrix of the operator `apply`, column by column (`apply(e_j)`),
-/// symmetrised, and the spectral norm of the part it drops, `|(H - H')/2|_2`.
-///
-/// The exact Hessian is symmetric, and entries `(i, j)` and `(j, i)` come from two
-/// different products, so the antisymmetric part is the products' own error, measured.
-/// The symmetric part of that error, which symmetrising keeps, is of the same size
-/// when the errors of different products are independent; by Weyl's inequality it
-/// moves every eigenvalue by at most its norm. So the asymmetry is the resolution of
-/// the eigenvalues, up to a factor of order one.
-fn dense_hessian(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize) -> Result<(nalgebra::DMatrix<f64>, f64)> {
+/// The `m x m` matrix of the operator `apply`, column by column (`apply(e_j)`), as
+/// formed (not symmetrised: see [`symmetric_part`] and [`asymmetry`]).
+fn dense_operator(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize) -> Result<nalgebra::DMatrix<f64>> {
     let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
     let mut e = vec![0.0; m];
     let mut col = vec![0.0; m];
@@ -322,15 +315,31 @@ fn dense_hessian(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usi
         e[j] = 0.0;
         h.column_mut(j).copy_from_slice(&col);
     }
-    let skew = (&h - h.transpose()) * 0.5;
+    Ok(h)
+}
+
+/// `(H + H')/2`.
+fn symmetric_part(h: &nalgebra::DMatrix<f64>) -> nalgebra::DMatrix<f64> {
+    (h + h.transpose()) * 0.5
+}
+
+/// The spectral norm of the part [`symmetric_part`] drops, `|(H - H')/2|_2`.
+///
+/// The exact Hessian is symmetric, and entries `(i, j)` and `(j, i)` come from two
+/// different products, so the antisymmetric part is the products' own error, measured.
+/// The symmetric part of that error, which symmetrising keeps, is of the same size
+/// when the errors of different products are independent; by Weyl's inequality it
+/// moves every eigenvalue by at most its norm. So the asymmetry is the resolution of
+/// the eigenvalues, up to a factor of order one.
+fn asymmetry(h: &nalgebra::DMatrix<f64>) -> f64 {
+    let skew = (h - h.transpose()) * 0.5;
     // |A|_2 = sqrt(lambda_max(A'A)) of the antisymmetric A.
-    let asymmetry = (skew.transpose() * &skew)
+    (skew.transpose() * &skew)
         .symmetric_eigenvalues()
         .iter()
         .copied()
         .fold(0.0, f64::max)
-        .sqrt();
-    Ok(((&h + h.transpose()) * 0.5, asymmetry))
+        .sqrt()
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -428,9 +437,9 @@ pub fn certify_with(
     let (lambda_min, lambda_max, negative, eigen, low) = if m == 0 {
         (0.0, 0.0, Some(0), Eigen::Dense, Vec::new())
     } else if m <= DENSE_LIMIT {
-        let (h, asymmetry) = dense_hessian(&mut apply, m)?;
-        hessian_asymmetry = asymmetry;
-        let eig = h.symmetric_eigen();
+        let h = dense_operator(&mut apply, m)?;
+        hessian_asymmetry = asymmetry(&h);
+        let eig = symmetric_part(&h).symmetric_eigen();
         let ev = &eig.eigenvalues;
         let (mut lo, mut hi, mut at) = (f64::INFINITY, f64::NEG_INFINITY, 0);
         for (i, &v) in ev.iter().enumerate() {
@@ -476,7 +485,7 @@ pub fn certify_with(
             Ok(())
         };
         if k <= DENSE_LIMIT {
-            let (h, _) = dense_hessian(&mut on_basis, k)?;
+            let h = symmetric_part(&dense_operator(&mut on_basis, k)?);
             h.symmetric_eigen().eigenvalues.iter().copied().fold(f64::INFINITY, f64::min)
         } else {
             lanczos(&mut on_basis, k, LANCZOS_STEPS.min(k))?.0
@@ -635,7 +644,7 @@ mod tests {
     /// The dropped antisymmetric part is measured: an operator `D + e S`, `D` diagonal and
     /// `S` antisymmetric with `|S|_2 = 1`, gives back `D` and `e`.
     #[test]
-    fn dense_hessian_measures_the_asymmetry_it_drops() {
+    fn the_asymmetry_of_a_formed_operator_is_measured() {
         let m = 40;
         let e = 1e-7;
         // S = rotation generators on the pairs (0, 1), (2, 3), ...: blocks [[0, 1], [-1, 0]].
@@ -646,7 +655,8 @@ mod tests {
             }
             Ok(())
         };
-        let (h, asymmetry) = dense_hessian(&mut apply, m).unwrap();
+        let formed = dense_operator(&mut apply, m).unwrap();
+        let (h, asymmetry) = (symmetric_part(&formed), asymmetry(&formed));
         assert!((asymmetry - e).abs() <= 1e-12 * e + 1e-15, "{asymmetry}");
         for i in 0..m {
             for j in 0..m {
