@@ -331,7 +331,12 @@ const ROUND_OFF_DROP: f64 = 0.5;
 /// where the last of the gradient lives, are then solved by their Newton step (whose
 /// quadratic convergence the gradient shows) instead of ending the run.
 fn round_off_step(cost: f64, c1: f64, predicted: f64, gnorm: f64, g1: &[f64]) -> bool {
-    predicted.abs() <= ROUND_OFF * cost.abs() && c1 <= cost && norm(g1) <= ROUND_OFF_DROP * gnorm
+    below_round_off(predicted, cost) && c1 <= cost && norm(g1) <= ROUND_OFF_DROP * gnorm
+}
+
+/// A predicted decrease at or below `ROUND_OFF |J|`: its `rho` is noise.
+fn below_round_off(predicted: f64, cost: f64) -> bool {
+    predicted.abs() <= ROUND_OFF * cost.abs()
 }
 
 /// The CG tolerance `min(cap, sqrt(|g| / |g_0|)) |g|`.
@@ -386,7 +391,7 @@ where
             // noise: an accepted one says nothing of the model's reach, and shrinking the
             // radius to a quarter of such a (tiny) step would leave every later step below
             // the round-off too. A rejected one shrinks it as any other.
-            if !(accepted && predicted.abs() <= ROUND_OFF * cost.abs()) {
+            if !(accepted && below_round_off(predicted, cost)) {
                 if !(rho >= 0.25) {
                     self.radius = 0.25 * zn;
                 } else if rho > 0.75 && step.boundary {
