@@ -59,7 +59,15 @@ pub enum Command {
 /// Runs the program; errors are printed as one line on stderr with exit code 2.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
+    // The command runs on a thread of rayon's pool (this thread waits): a Hessian-vector
+    // product splits its horizon in two halves joined by `rayon::join`, which is cheap
+    // between the pool's threads and costs a hand-over to the pool and back from outside
+    // it. Measured on IV-C (`trajbench synthesize problems/paper-openloop.toml --method
+    // newton-tr --rule stationary --tol 1e-9 --gradient-tol 0.0275`, 42 835 products, 2
+    // cores): 42.7 s on one thread; 40.9 s with a hand-over per join, 34.4 s with one per
+    // product (what a library caller outside the pool gets), 30.4 s inside the pool. The
+    // path is the same bits in every case.
+    let result = rayon::scope(|_| match cli.command {
         Command::Eval(a) => eval::run(&a),
         Command::Certify(a) => certify::run(&a),
         Command::Synthesize(a) => synthesize::run(&a),
@@ -70,7 +78,7 @@ pub fn main() -> ExitCode {
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Import(a) => import::run(&a),
         Command::Benchmark(a) => benchmark::run(&a),
-    };
+    });
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

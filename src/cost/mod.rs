@@ -93,7 +93,10 @@ pub trait CostTerm: Send + Sync {
 
     /// A running term over a horizon: adds `scale * w_k * H_k (dx_k, du_k)` to column k of
     /// `hx` and `hu` (`H_k` as in [`CostTerm::hessian_product`] at grid point k, the
-    /// directions the columns of `tangent`). The default is the per-step loop.
+    /// directions the columns of `tangent`). The default is the per-step loop. As with
+    /// [`CostTerm::accumulate`], the horizon may be a piece of the grid (a product runs
+    /// long horizons in two halves, on two threads): column k is grid point
+    /// [`Horizon::first`] + k.
     fn accumulate_hessian(
         &self,
         horizon: &Horizon<'_>,

@@ -1,6 +1,6 @@
 //! The biquadratic rigidity penalty `sum_k (q_k r_k(x))^2` (paper eqs. 8-14, spec §3).
 
-use super::{CostTerm, Curvature, Horizon};
+use super::{CostTerm, Curvature, Horizon, Tangent};
 use crate::model::StateLayout;
 
 /// `sum_k (q_k r_k(x))^2` with `r_k = (xi_i - xi_j)^T (dxi_i - dxi_j)` for edge k = (i, j):
@@ -95,6 +95,73 @@ impl RigidityPenalty {
     }
 }
 
+impl RigidityPenalty {
+    /// [`CostTerm::hessian_product`] at one grid point with the coordinate count fixed at
+    /// compile time: the same operations in the same order (so the same bits), on
+    /// fixed-size blocks.
+    #[inline(always)]
+    fn point_product<const N: usize>(&self, x: &[f64], dx: &[f64], exact: bool, scale: f64, hx: &mut [f64]) {
+        for (&[pi, pj, vi, vj], &q) in self.offsets.iter().zip(&self.weights) {
+            let block = |z: &[f64], o: usize| -> [f64; N] { z[o..o + N].try_into().expect("N entries") };
+            let difference = |z: &[f64], o1: usize, o2: usize| -> [f64; N] {
+                let (a, b) = (block(z, o1), block(z, o2));
+                core::array::from_fn(|k| a[k] - b[k])
+            };
+            let (dp, dv) = (difference(x, pi, pj), difference(x, vi, vj));
+            let (ddp, ddv) = (difference(dx, pi, pj), difference(dx, vi, vj));
+            let mut r = 0.0;
+            let mut dr = 0.0;
+            for a in 0..N {
+                r += dp[a] * dv[a];
+                dr += ddp[a] * dv[a] + dp[a] * ddv[a];
+            }
+            let c1 = scale * 2.0 * q * q * dr;
+            let c2 = if exact { scale * 2.0 * q * q * r } else { 0.0 };
+            let on_p: [f64; N] = core::array::from_fn(|a| c1 * dv[a] + c2 * ddv[a]);
+            let on_v: [f64; N] = core::array::from_fn(|a| c1 * dp[a] + c2 * ddp[a]);
+            for (o, sign, d) in [(pi, 1.0, &on_p), (pj, -1.0, &on_p), (vi, 1.0, &on_v), (vj, -1.0, &on_v)] {
+                let hb: &mut [f64; N] = (&mut hx[o..o + N]).try_into().expect("N entries");
+                for a in 0..N {
+                    if sign > 0.0 {
+                        hb[a] += d[a];
+                    } else {
+                        hb[a] -= d[a];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// [`RigidityPenalty::point_product`] over a horizon inside pulp's dispatch (as
+/// [`Pass`]).
+struct ProductPass<'a, 'h, const N: usize> {
+    term: &'a RigidityPenalty,
+    h: &'a Horizon<'h>,
+    dx: &'a [f64],
+    exact: bool,
+    scale: f64,
+    hx: &'a mut [f64],
+}
+
+impl<const N: usize> pulp::WithSimd for ProductPass<'_, '_, N> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let nx = self.h.nx;
+        let points = self
+            .h
+            .states
+            .chunks_exact(nx)
+            .zip(self.dx.chunks_exact(nx))
+            .zip(self.h.weights)
+            .zip(self.hx.chunks_exact_mut(nx));
+        for (((x, dx), w), hx) in points {
+            self.term.point_product::<N>(x, dx, self.exact, self.scale * w, hx);
+        }
+    }
+}
+
 /// Runs [`RigidityPenalty::horizon`] inside pulp's dispatch, so the loop is compiled for
 /// the CPU's vector extensions (FMA, AVX-512) rather than the x86-64 baseline.
 struct Pass<'a, 'h, const N: usize> {
@@ -141,6 +208,42 @@ impl CostTerm for RigidityPenalty {
 
     fn second_order(&self) -> bool {
         true
+    }
+
+    /// One pass over the horizon with the coordinate count (1, 2 or 3) fixed at compile
+    /// time ([`RigidityPenalty::point_product`], the same bits as the per-step loop);
+    /// other counts take the per-step path. Measured on IV-C (newton-tr, `perf`): the
+    /// per-step loop took 16% of a run's time.
+    fn accumulate_hessian(&self, h: &Horizon<'_>, t: &Tangent<'_>, c: Curvature, scale: f64, hx: &mut [f64], hu: &mut [f64]) {
+        let exact = c == Curvature::Exact;
+        let dx = t.states;
+        match self.dim {
+            1 => pulp::Arch::new().dispatch(ProductPass::<1> {
+                term: self,
+                h,
+                dx,
+                exact,
+                scale,
+                hx,
+            }),
+            2 => pulp::Arch::new().dispatch(ProductPass::<2> {
+                term: self,
+                h,
+                dx,
+                exact,
+                scale,
+                hx,
+            }),
+            3 => pulp::Arch::new().dispatch(ProductPass::<3> {
+                term: self,
+                h,
+                dx,
+                exact,
+                scale,
+                hx,
+            }),
+            _ => super::per_step_hessian(self, h, t, c, scale, hx, hu),
+        }
     }
 
     /// With `l = sum_k q_k^2 r_k^2` and `r_k = dp . dv` (dp = xi_i - xi_j, dv its
@@ -259,5 +362,42 @@ impl CostTerm for RigidityPenalty {
             }
         }
         total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cost::per_step_hessian;
+
+    /// The horizon pass of the Hessian product is the per-step loop, bit for bit, for
+    /// every coordinate count it specialises (and the general one).
+    #[test]
+    fn the_horizon_product_pass_is_the_per_step_loop() {
+        for dim in 1..=4 {
+            let layout = StateLayout { robots: 3, dim };
+            let (nx, nu, m) = (layout.nx(), layout.nu(), 9);
+            let term = RigidityPenalty::new(layout, vec![(0, 1), (0, 2), (1, 2)], vec![40.0, 3.0, 0.5]);
+            let wave = |n: usize, a: f64| -> Vec<f64> { (0..n).map(|i| (a * i as f64).sin()).collect() };
+            let (x, u, dx, du) = (wave(nx * m, 0.37), wave(nu * m, 0.11), wave(nx * m, 0.73), wave(nu * m, 0.29));
+            let weights = wave(m, 1.3);
+            let h = Horizon {
+                nx,
+                nu,
+                first: 0,
+                states: &x,
+                inputs: &u,
+                weights: &weights,
+            };
+            let t = Tangent { states: &dx, inputs: &du };
+            for c in [Curvature::Exact, Curvature::GaussNewton] {
+                let (mut hx, mut hu) = (wave(nx * m, 0.5), vec![0.0; nu * m]);
+                let (mut hx0, mut hu0) = (hx.clone(), hu.clone());
+                term.accumulate_hessian(&h, &t, c, 0.7, &mut hx, &mut hu);
+                per_step_hessian(&term, &h, &t, c, 0.7, &mut hx0, &mut hu0);
+                assert_eq!(hx, hx0, "dim {dim}, {c:?}");
+                assert_eq!(hu, hu0, "dim {dim}, {c:?}");
+            }
+        }
     }
 }

@@ -384,9 +384,11 @@ impl FeedbackGain {
         }
         let cache = guard.as_mut().expect("just filled");
         let (bases, tangent) = (&cache.bases, &mut cache.tangent);
-        for ws in bases {
-            self.rollout.hessian_product(&ks, &dks, ws, tangent, curvature, &mut hs, w);
-        }
+        in_pool(|| {
+            for ws in bases {
+                self.rollout.hessian_product(&ks, &dks, ws, tangent, curvature, &mut hs, w);
+            }
+        });
         let total = cache.total;
         drop(guard);
         self.add_output_product(&hs, out);
@@ -487,5 +489,64 @@ impl Objective for FeedbackGain {
             *h = out.data[i];
         }
         Ok(j)
+    }
+}
+
+/// Runs `f` on a thread of rayon's pool: a product splits its horizon into two halves
+/// joined by `rayon::join` (the rollout's tangent pass), which is cheap between the
+/// pool's threads and costs a hand-over to the pool and back from outside it, so a
+/// caller outside the pool (the Python package, whose runs stay on the calling thread
+/// for its signal checks) pays one hand-over per product instead of one per join.
+/// Measured on IV-C (`newton-tr`, 42 835 products, 2 cores): 40.9 s with a hand-over per
+/// join, 34.4 s with one per product, 30.4 s with the whole run inside the pool (the
+/// command line).
+fn in_pool(f: impl FnOnce() + Send) {
+    if rayon::current_thread_index().is_some() {
+        f()
+    } else {
+        rayon::scope(|_| f())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::cost::Curvature;
+    use crate::linalg::ColMat;
+    use crate::problem::Problem;
+
+    /// A product split into two pieces of the horizon (any split point, and one piece)
+    /// is the same product: the pieces are the one pass cut in two.
+    #[test]
+    fn a_product_in_two_pieces_is_the_product_in_one() {
+        let p = Problem::load(format!("{}/problems/paper-fig1.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let fb = p.feedback(None).unwrap();
+        let r = &fb.rollout;
+        let (nu, nx, m) = (r.nu(), r.nx(), r.steps + 1);
+        let k = ColMat::from_fn(nu, nx, |i, j| 0.3 * (((3 * i + 5 * j) % 7) as f64 - 3.0) / 3.0);
+        let dk = ColMat::from_fn(nu, nx, |i, j| (((2 * i + 7 * j) % 5) as f64 - 2.0) / 2.0);
+        let mut ws = r.workspace();
+        let mut g = ColMat::zeros(nu, nx);
+        r.load_gain(&k, &mut ws);
+        let ev = r.run(&k, &fb.starts[0], &mut ws, Some((&mut g, 1.0)));
+        assert!(ev.diverged_at.is_none());
+        let mut tw = r.tangent_workspace();
+        for curvature in [Curvature::Exact, Curvature::GaussNewton] {
+            let product = |h: usize, tw: &mut crate::rollout::TangentWorkspace| {
+                let mut out = ColMat::zeros(nu, nx);
+                r.hessian_product_split(&k, &dk, &ws, tw, curvature, &mut out, 1.0, h);
+                out
+            };
+            let whole = product(m, &mut tw);
+            let scale = whole.data.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+            assert!(scale > 0.0);
+            for h in [1, 2, 17, m / 2, m - 1] {
+                let split = product(h, &mut tw);
+                let worst = split.data.iter().zip(&whole.data).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                assert!(
+                    worst <= 1e-13 * scale,
+                    "{curvature:?}, split at {h} of {m}: off by {worst:e} of {scale:e}"
+                );
+            }
+        }
     }
 }

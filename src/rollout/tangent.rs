@@ -37,6 +37,31 @@ pub struct TangentWorkspace {
     u: Vec<f64>,
 }
 
+/// The first column of a product's second half: products split the horizon's grid
+/// points `0..m` into two halves that run on two threads ([`both`]) when the horizon has
+/// at least [`SPLIT_FROM`] points, else one piece (`m`). The split depends on `m` only,
+/// so the product's bits do not depend on how many threads run it.
+fn split_column(m: usize) -> usize {
+    if m >= SPLIT_FROM {
+        m / 2
+    } else {
+        m
+    }
+}
+
+/// Horizons shorter than this run a product in one piece.
+const SPLIT_FROM: usize = 256;
+
+/// `a` and `b`, on two threads (rayon's pool) when `parallel`, else one after the other.
+fn both(parallel: bool, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+    if parallel {
+        rayon::join(a, b);
+    } else {
+        a();
+        b();
+    }
+}
+
 impl Rollout {
     /// Buffers sized for [`Rollout::hessian_product`].
     pub fn tangent_workspace(&self) -> TangentWorkspace {
@@ -77,61 +102,181 @@ impl Rollout {
         out: &mut ColMat,
         weight: f64,
     ) {
+        let h = split_column(self.steps + 1);
+        self.hessian_product_split(gain, direction, ws, tw, curvature, out, weight, h);
+    }
+
+    /// [`Rollout::hessian_product`] with the horizon's grid points split into `0..h` and
+    /// `h..m` (`h = m`: one piece); any split gives the same product (a test).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn hessian_product_split(
+        &self,
+        gain: &ColMat,
+        direction: &ColMat,
+        ws: &Workspace,
+        tw: &mut TangentWorkspace,
+        curvature: Curvature,
+        out: &mut ColMat,
+        weight: f64,
+        h: usize,
+    ) {
         assert!(!ws.structured_active, "hessian_product needs the dense base pass");
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let m = n + 1;
-        let e = columns(&ws.e, nx, 0, m);
+        assert!(h >= 1 && h <= m, "split column {h} outside 1..={m}");
+        let exact = curvature == Curvature::Exact;
+        let TangentWorkspace { de, dv, hx, hu, x, u } = tw;
         // dv = -dK E, then de_{k+1} = A_cl de_k + Bd dv_k (de_0 = 0), then dv -= K dE.
-        gemm(columns_mut(&mut tw.dv, nu, 0, m), false, direction.view(), e, -1.0);
-        tw.de[..nx].fill(0.0);
+        {
+            let (dv_a, dv_b) = dv.split_at_mut(nu * h);
+            let (de_a, de_b) = de.split_at_mut(nx * (h + 1).min(m));
+            both(
+                h < m,
+                || self.tangent_sources(direction, ws, 0, h, dv_a, de_a),
+                || self.tangent_sources(direction, ws, h, m, dv_b, de_b),
+            );
+        }
         if n > 0 {
+            let _ = propagate_driven(&ws.acl_tiled, de, n, f64::INFINITY);
+        }
+        // Stage Hessians, then the tangent adjoint's sources hx - K' hu (- dK' W).
+        {
+            let de = &*de;
+            let (dv_a, dv_b) = dv.split_at_mut(nu * h);
+            let (hx_a, hx_b) = hx.split_at_mut(nx * h);
+            let (hu_a, hu_b) = hu.split_at_mut(nu * h);
+            let (x_a, x_b) = x.split_at_mut(nx * h);
+            let (u_a, u_b) = u.split_at_mut(nu * h);
+            both(
+                h < m,
+                || self.adjoint_sources(gain, direction, ws, curvature, 0, h, de, dv_a, hx_a, hu_a, x_a, u_a),
+                || self.adjoint_sources(gain, direction, ws, curvature, h, m, de, dv_b, hx_b, hu_b, x_b, u_b),
+            );
+        }
+        propagate_adjoint(&ws.aclt_tiled, hx, n);
+        // dw_k = hu_k + Bd' dlambda_{k+1} (k < N).
+        {
+            let hx = &*hx;
+            let (hu_a, hu_b) = hu.split_at_mut(nu * h);
+            both(
+                h < m,
+                || self.adjoint_outputs(hx, 0, h, hu_a),
+                || self.adjoint_outputs(hx, h, m, hu_b),
+            );
+        }
+        // H dK = -(dW E' + W dE'), by halves of its columns (each entry sums over the whole
+        // horizon in one product).
+        let e = columns(&ws.e, nx, 0, m);
+        let (hu, de) = (columns(hu, nu, 0, m), columns(de, nx, 0, m));
+        let gu = columns(&ws.gu, nu, 0, m);
+        let j = nx / 2;
+        let (out_a, out_b) = out.data.split_at_mut(nu * j);
+        let reduce = |out: &mut [f64], j0: usize, j1: usize| {
             gemm(
-                columns_mut(&mut tw.de, nx, 1, n),
+                columns_mut(out, nu, 0, j1 - j0),
+                true,
+                hu,
+                e.transpose().subcols(j0, j1 - j0),
+                -weight,
+            );
+            if exact {
+                gemm(
+                    columns_mut(out, nu, 0, j1 - j0),
+                    true,
+                    gu,
+                    de.transpose().subcols(j0, j1 - j0),
+                    -weight,
+                );
+            }
+        };
+        both(h < m && j > 0, || reduce(out_a, 0, j), || reduce(out_b, j, nx));
+    }
+
+    /// Columns `c0..c1` of `dv = -dK E` into `dv` (those columns) and of the tangent
+    /// recursion's sources `Bd dv_k` into `de`'s columns `k + 1` (`de` holds columns
+    /// `0..=c1` when `c0 = 0`, with column 0 set to 0, else `c0 + 1..`).
+    fn tangent_sources(&self, direction: &ColMat, ws: &Workspace, c0: usize, c1: usize, dv: &mut [f64], de: &mut [f64]) {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        if c1 <= c0 {
+            return;
+        }
+        let e = columns(&ws.e, nx, c0, c1 - c0);
+        gemm(columns_mut(dv, nu, 0, c1 - c0), false, direction.view(), e, -1.0);
+        let (target, first) = if c0 == 0 {
+            de[..nx].fill(0.0);
+            (&mut de[nx..], 0)
+        } else {
+            (de, 0)
+        };
+        let k = c1.min(n).saturating_sub(c0);
+        if k > 0 {
+            gemm(
+                columns_mut(target, nx, first, k),
                 false,
                 self.plant.bd.view(),
-                columns(&tw.dv, nu, 0, n),
+                columns(dv, nu, 0, k),
                 1.0,
             );
-            let _ = propagate_driven(&ws.acl_tiled, &mut tw.de, n, f64::INFINITY);
         }
-        gemm(
-            columns_mut(&mut tw.dv, nu, 0, m),
-            true,
-            gain.view(),
-            columns(&tw.de, nx, 0, m),
-            -1.0,
-        );
+    }
 
-        self.stage_products(ws, tw, curvature);
-
-        // Tangent adjoint: sources hx - K' hu (- dK' W), then the recursion with A_cl'.
+    /// Columns `c0..c1` (`dv`, `hx`, `hu`, `x`, `u` hold those columns; `de` is whole):
+    /// `dv -= K dE`, the stage Hessian products, then `hx -= K' hu` (and `dK' W` for the
+    /// exact product).
+    #[allow(clippy::too_many_arguments)]
+    fn adjoint_sources(
+        &self,
+        gain: &ColMat,
+        direction: &ColMat,
+        ws: &Workspace,
+        curvature: Curvature,
+        c0: usize,
+        c1: usize,
+        de: &[f64],
+        dv: &mut [f64],
+        hx: &mut [f64],
+        hu: &mut [f64],
+        x: &mut [f64],
+        u: &mut [f64],
+    ) {
+        let (nx, nu) = (self.nx(), self.nu());
+        let cols = c1.saturating_sub(c0);
+        if cols == 0 {
+            return;
+        }
+        let de = &de[c0 * nx..c1 * nx];
+        gemm(columns_mut(dv, nu, 0, cols), true, gain.view(), columns(de, nx, 0, cols), -1.0);
+        self.stage_products(ws, c0, c1, de, dv, hx, hu, x, u, curvature);
         gemm(
-            columns_mut(&mut tw.hx, nx, 0, m),
+            columns_mut(hx, nx, 0, cols),
             true,
             gain.view().transpose(),
-            columns(&tw.hu, nu, 0, m),
+            columns(hu, nu, 0, cols),
             -1.0,
         );
-        let exact = curvature == Curvature::Exact;
-        if exact {
+        if curvature == Curvature::Exact {
             gemm(
-                columns_mut(&mut tw.hx, nx, 0, m),
+                columns_mut(hx, nx, 0, cols),
                 true,
                 direction.view().transpose(),
-                columns(&ws.gu, nu, 0, m),
+                columns(&ws.gu, nu, c0, cols),
                 -1.0,
             );
         }
-        self.tangent_adjoint(ws, tw);
-        // H dK = -(dW E' + W dE').
-        gemm(out.view_mut(), true, columns(&tw.hu, nu, 0, m), e.transpose(), -weight);
-        if exact {
+    }
+
+    /// Columns `c0..c1` of `hu` (which holds those columns): `hu_k += Bd' dlambda_{k+1}`
+    /// for `k < N` (`hx` holds the tangent adjoint, whole).
+    fn adjoint_outputs(&self, hx: &[f64], c0: usize, c1: usize, hu: &mut [f64]) {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let k = c1.min(n).saturating_sub(c0);
+        if k > 0 {
             gemm(
-                out.view_mut(),
+                columns_mut(hu, nu, 0, k),
                 true,
-                columns(&ws.gu, nu, 0, m),
-                columns(&tw.de, nx, 0, m).transpose(),
-                -weight,
+                self.plant.bd.view().transpose(),
+                columns(hx, nx, c0 + 1, k),
+                1.0,
             );
         }
     }
@@ -153,46 +298,54 @@ impl Rollout {
         }
     }
 
-    /// `(hx_k, hu_k) = c_k H_k (de_k, dv_k)` into `tw.hx`, `tw.hu` (overwritten), for
-    /// the tangent `tw.de`, `tw.dv`: every running term's stage Hessian (or its
-    /// Gauss-Newton part) at the base pass's absolute states and inputs, the terminal
-    /// terms' at N.
-    fn stage_products(&self, ws: &Workspace, tw: &mut TangentWorkspace, curvature: Curvature) {
-        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
-        let m = n + 1;
-        add_to_columns(&mut tw.x, &ws.e, &self.goal);
-        tw.u.copy_from_slice(&ws.u);
-        self.add_input_offset(&mut tw.u);
-        tw.hx.fill(0.0);
-        tw.hu.fill(0.0);
+    /// `(hx_k, hu_k) = c_k H_k (de_k, dv_k)` for the grid points `c0..c1` into `hx`, `hu`
+    /// (overwritten; every buffer holds those columns only): every running term's stage
+    /// Hessian (or its Gauss-Newton part) at the base pass's absolute states and inputs
+    /// (written into `x`, `u`), the terminal terms' at N when the piece ends there.
+    #[allow(clippy::too_many_arguments)]
+    fn stage_products(
+        &self,
+        ws: &Workspace,
+        c0: usize,
+        c1: usize,
+        de: &[f64],
+        dv: &[f64],
+        hx: &mut [f64],
+        hu: &mut [f64],
+        x: &mut [f64],
+        u: &mut [f64],
+        curvature: Curvature,
+    ) {
+        let (nx, nu, m) = (self.nx(), self.nu(), self.steps + 1);
+        add_to_columns(x, &ws.e[c0 * nx..c1 * nx], &self.goal);
+        u.copy_from_slice(&ws.u[c0 * nu..c1 * nu]);
+        self.add_input_offset(u);
+        hx.fill(0.0);
+        hu.fill(0.0);
         let horizon = Horizon {
             nx,
             nu,
-            first: 0,
-            states: &tw.x,
-            inputs: &tw.u,
-            weights: &ws.quadrature,
+            first: c0,
+            states: x,
+            inputs: u,
+            weights: &ws.quadrature[c0..c1],
         };
-        let tangent = Tangent {
-            states: &tw.de,
-            inputs: &tw.dv,
-        };
-        let end = n * nx..m * nx;
+        let tangent = Tangent { states: de, inputs: dv };
+        let end = (c1 - c0 - 1) * nx..(c1 - c0) * nx;
         for entry in self.costs.entries() {
             match entry.stage {
-                Stage::Running => entry
-                    .term
-                    .accumulate_hessian(&horizon, &tangent, curvature, entry.weight, &mut tw.hx, &mut tw.hu),
-                Stage::Terminal => entry.term.hessian_product(
-                    &tw.x[end.clone()],
+                Stage::Running => entry.term.accumulate_hessian(&horizon, &tangent, curvature, entry.weight, hx, hu),
+                Stage::Terminal if c1 == m => entry.term.hessian_product(
+                    &x[end.clone()],
                     &[],
-                    &tw.de[end.clone()],
+                    &de[end.clone()],
                     &[],
                     curvature,
                     entry.weight,
-                    &mut tw.hx[end.clone()],
+                    &mut hx[end.clone()],
                     &mut [],
                 ),
+                Stage::Terminal => {}
             }
         }
     }
@@ -236,7 +389,8 @@ impl Rollout {
             // ws.acl_tiled holds Ad after an open-loop pass.
             let _ = propagate_driven(&ws.acl_tiled, &mut tw.de, n, f64::INFINITY);
         }
-        self.stage_products(ws, tw, curvature);
+        let m = n + 1;
+        self.stage_products(ws, 0, m, &tw.de, &tw.dv, &mut tw.hx, &mut tw.hu, &mut tw.x, &mut tw.u, curvature);
         self.tangent_adjoint(ws, tw);
         out.copy_from_slice(&tw.hu);
     }

@@ -14,8 +14,11 @@
 //! when `rho > 1e-4`, shrinks `Delta` to `|z| / 4` when `rho < 1/4` and doubles it
 //! (at most `1e10 Delta_0`) when `rho > 3/4` on the boundary. Rejected steps are
 //! retried with the smaller radius inside the same iteration, so an iteration always
-//! moves (the cost-change stopping rule never sees a zero step). `Delta_0 =
-//! first_radius max(1, |x_0|)`, default 0.1 (the first BFGS step's length).
+//! moves (the cost-change stopping rule never sees a zero step). A retry costs no
+//! Hessian-vector product: Steihaug-CG's iterates do not depend on the radius until the
+//! one that leaves it, so the retry repeats the first solve's directions and takes their
+//! products from a memo ([`ProductMemo`]). `Delta_0 = first_radius max(1, |x_0|)`,
+//! default 0.1 (the first BFGS step's length).
 //!
 //! **Second-order correction.** In a curved valley whose walls are much stiffer than
 //! its floor, a step along the floor (a boundary step, often along negative curvature)
@@ -72,6 +75,9 @@ pub(crate) trait HessianProducts {
     fn product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> std::result::Result<(), argmin::core::Error>;
 }
 
+/// A Hessian-vector product `(v, hv) -> hv = H v` at a fixed point.
+type ProductFn<'a> = dyn FnMut(&[f64], &mut [f64]) -> std::result::Result<(), argmin::core::Error> + 'a;
+
 /// A CG step for the model `g'z + z'(H + mu I)z/2`.
 #[derive(Debug)]
 struct CgStep {
@@ -107,7 +113,7 @@ fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
 /// CG that stops at negative curvature), residual tolerance `tol`, at most `max_iter`
 /// products.
 fn steihaug(
-    hvp: &mut dyn FnMut(&[f64], &mut [f64]) -> std::result::Result<(), argmin::core::Error>,
+    hvp: &mut ProductFn<'_>,
     g: &[f64],
     mu: f64,
     radius: f64,
@@ -167,6 +173,73 @@ fn steihaug(
     Ok(step)
 }
 
+/// The Hessian-vector products of one point's CG solves, in call order, so that a retry
+/// with a smaller radius costs no product. Steihaug-CG's iterates do not depend on the
+/// radius until the one that leaves it: a retry at the same point repeats the first
+/// solve's directions `d_0, d_1, ...` bit for bit and stops earlier, so the `j`-th
+/// product of a retry is the `j`-th of the first solve. Each call checks that its
+/// direction is the stored one (and computes afresh when it is not), so the memo can
+/// never hand back a product of another direction.
+///
+/// Measured on IV-C from K = 0 (`trajbench synthesize problems/paper-openloop.toml
+/// --method newton-tr --rule stationary --tol 1e-9 --gradient-tol 0.0275`): 142 rejected
+/// trials had cost 16 000 of the run's 55 000 products.
+struct ProductMemo {
+    n: usize,
+    /// Products kept at most (the memory budget over `2 n` numbers each).
+    capacity: usize,
+    /// `d_0, hd_0, d_1, hd_1, ...`, each `n` long.
+    stored: Vec<f64>,
+    /// The call of the current solve.
+    next: usize,
+}
+
+/// Bytes a point's product memo may hold (64 MiB: every product of a 250-product solve
+/// up to 16 000 parameters; larger problems keep the first products only).
+pub const PRODUCT_MEMORY: usize = 64 << 20;
+
+impl ProductMemo {
+    fn new(n: usize, bytes: usize) -> Self {
+        let capacity = bytes / (16 * n.max(1));
+        ProductMemo {
+            n,
+            capacity,
+            stored: Vec::new(),
+            next: 0,
+        }
+    }
+
+    fn kept(&self) -> usize {
+        self.stored.len() / (2 * self.n.max(1))
+    }
+
+    /// `hd = H d` for the solve's next call: the stored product when this call's
+    /// direction is the stored one, else `compute`'s (kept while the budget allows).
+    fn product(&mut self, d: &[f64], hd: &mut [f64], compute: &mut ProductFn<'_>) -> std::result::Result<(), argmin::core::Error> {
+        let (j, n) = (self.next, self.n);
+        self.next += 1;
+        if j < self.kept() {
+            let at = 2 * n * j;
+            if self.stored[at..at + n] == *d {
+                hd.copy_from_slice(&self.stored[at + n..at + 2 * n]);
+                return Ok(());
+            }
+            self.stored.truncate(at);
+        }
+        compute(d, hd)?;
+        if j == self.kept() && j < self.capacity {
+            self.stored.extend_from_slice(d);
+            self.stored.extend_from_slice(hd);
+        }
+        Ok(())
+    }
+
+    /// The next solve starts again from the first product.
+    fn rewind(&mut self) {
+        self.next = 0;
+    }
+}
+
 /// Trust-region Newton-CG (`newton-tr`); see the module docs.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NewtonTr {
@@ -176,6 +249,8 @@ pub struct NewtonTr {
     radius: f64,
     max_radius: f64,
     first_gradient: f64,
+    /// Bytes of a point's [`ProductMemo`] (0: none).
+    product_memory: usize,
 }
 
 impl Default for NewtonTr {
@@ -224,7 +299,15 @@ impl NewtonTr {
             radius: 0.0,
             max_radius: 0.0,
             first_gradient: 1.0,
+            product_memory: PRODUCT_MEMORY,
         }
+    }
+
+    /// Bytes a point's products may take to be reused by its retries (0: recompute them;
+    /// the path is the same either way, only the product count differs).
+    pub fn with_product_memory(mut self, bytes: usize) -> Self {
+        self.product_memory = bytes;
+        self
     }
 
     /// `Delta_0 = length max(1, |x_0|)`, finite and > 0.
@@ -365,9 +448,12 @@ where
         let cost = state.cost;
         let gnorm = norm(&g);
         let mut notes = Vec::new();
+        let mut memo = ProductMemo::new(x.len(), self.product_memory);
         for trial in 0..MAX_TRIALS {
             let step = {
-                let mut hvp = products(problem, &x, Curvature::Exact);
+                let mut exact = products(problem, &x, Curvature::Exact);
+                memo.rewind();
+                let mut hvp = |d: &[f64], hd: &mut [f64]| memo.product(d, hd, &mut exact);
                 steihaug(
                     &mut hvp,
                     &g,

@@ -703,3 +703,28 @@ fn a_round_off_step_leaves_the_trust_region_alone() {
     assert!(out.log.iter().skip(1).all(|r| r.note.contains("round-off step")), "{:?}", out.log);
     assert!(out.iterations <= 15, "{} iterations", out.iterations);
 }
+
+#[test]
+fn a_rejected_trial_reuses_its_points_products() {
+    // The stiff Rosenbrock valley rejects trial steps; with the product memo a retry
+    // costs no product, and the path is the same bits as recomputing them.
+    let valley = Rosenbrock { a: 1e6 };
+    let s = tight().with_gradient_tolerance(1e-6).unwrap();
+    let with = |bytes: usize| {
+        let s = s.clone().with_newton_tr(NewtonTr::new().with_product_memory(bytes));
+        run(&valley, Method::NewtonTr, vec![-1.2, 1.0], &s)
+    };
+    let (memo, fresh) = (with(super::newton::PRODUCT_MEMORY), with(0));
+    let rejected = fresh.log.iter().filter(|r| r.note.contains("rejected")).count();
+    assert!(rejected > 0, "no rejected trial: the test sees nothing");
+    assert_eq!(memo.params, fresh.params);
+    assert_eq!(memo.iterations, fresh.iterations);
+    let notes = |o: &Outcome| o.log.iter().map(|r| r.note.clone()).collect::<Vec<_>>();
+    assert_eq!(notes(&memo), notes(&fresh));
+    assert!(
+        memo.hessian_products < fresh.hessian_products,
+        "products with the memo {} vs without {}",
+        memo.hessian_products,
+        fresh.hessian_products
+    );
+}
