@@ -514,10 +514,10 @@ mod tests {
     use crate::linalg::ColMat;
     use crate::problem::Problem;
 
-    /// A product split into two pieces of the horizon (any split point, and one piece)
-    /// is the same product: the pieces are the one pass cut in two.
+    /// A product cut into three pieces of the horizon (any cut) is the product in one
+    /// piece: the pieces are the one pass cut up.
     #[test]
-    fn a_product_in_two_pieces_is_the_product_in_one() {
+    fn a_product_in_pieces_is_the_product_in_one() {
         let p = Problem::load(format!("{}/problems/paper-fig1.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
         let fb = p.feedback(None).unwrap();
         let r = &fb.rollout;
@@ -531,20 +531,20 @@ mod tests {
         assert!(ev.diverged_at.is_none());
         let mut tw = r.tangent_workspace();
         for curvature in [Curvature::Exact, Curvature::GaussNewton] {
-            let product = |h: usize, tw: &mut crate::rollout::TangentWorkspace| {
+            let product = |cut: (usize, usize), tw: &mut crate::rollout::TangentWorkspace| {
                 let mut out = ColMat::zeros(nu, nx);
-                r.hessian_product_split(&k, &dk, &ws, tw, curvature, &mut out, 1.0, h);
+                r.hessian_product_split(&k, &dk, &ws, tw, curvature, &mut out, 1.0, cut);
                 out
             };
-            let whole = product(m, &mut tw);
+            let whole = product((m, m), &mut tw);
             let scale = whole.data.iter().fold(0.0f64, |a, b| a.max(b.abs()));
             assert!(scale > 0.0);
-            for h in [1, 2, 17, m / 2, m - 1] {
-                let split = product(h, &mut tw);
+            for cut in [(1, 2), (1, m - 1), (2, 17), (17, m / 2), (m / 3, 2 * m / 3), (m - 2, m - 1)] {
+                let split = product(cut, &mut tw);
                 let worst = split.data.iter().zip(&whole.data).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
                 assert!(
                     worst <= 1e-13 * scale,
-                    "{curvature:?}, split at {h} of {m}: off by {worst:e} of {scale:e}"
+                    "{curvature:?}, cut at {cut:?} of {m}: off by {worst:e} of {scale:e}"
                 );
             }
         }

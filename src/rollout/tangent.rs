@@ -37,20 +37,31 @@ pub struct TangentWorkspace {
     u: Vec<f64>,
 }
 
-/// The first column of a product's second half: products split the horizon's grid
-/// points `0..m` into two halves that run on two threads ([`both`]) when the horizon has
-/// at least [`SPLIT_FROM`] points, else one piece (`m`). The split depends on `m` only,
-/// so the product's bits do not depend on how many threads run it.
-fn split_column(m: usize) -> usize {
+/// Where a product cuts the horizon's grid points `0..m` (see
+/// [`Rollout::hessian_product_split`]): `A` takes [`PIECE_A`] of them and `B1`
+/// [`PIECE_B1`], when the horizon has at least [`SPLIT_FROM`] points, else one piece.
+/// The cut depends on `m` only, so a product's bits do not depend on how many threads
+/// run it.
+fn split_columns(m: usize) -> (usize, usize) {
     if m >= SPLIT_FROM {
-        m / 2
+        let a = (PIECE_A * m as f64).round() as usize;
+        (a, a + (PIECE_B1 * m as f64).round() as usize)
     } else {
-        m
+        (m, m)
     }
 }
 
 /// Horizons shorter than this run a product in one piece.
 const SPLIT_FROM: usize = 256;
+
+/// The pieces' shares, chosen so that both threads finish each stage together. Measured
+/// on IV-C (2001 points, one product on one thread, ms): sources 0.124, forward
+/// recursion 0.130, adjoint sources 0.342, adjoint recursion 0.127, outputs 0.061.
+/// Stage 1 is even when `A (sources + forward) = (1 - A) sources`, `A = 0.33`; stage 3
+/// when `B2 (adjoint sources + adjoint) = B1 adjoint sources`, `B1 = 0.387`.
+const PIECE_A: f64 = 0.33;
+/// See [`PIECE_A`].
+const PIECE_B1: f64 = 0.387;
 
 /// `a` and `b`, on two threads (rayon's pool) when `parallel`, else one after the other.
 fn both(parallel: bool, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
@@ -102,12 +113,24 @@ impl Rollout {
         out: &mut ColMat,
         weight: f64,
     ) {
-        let h = split_column(self.steps + 1);
-        self.hessian_product_split(gain, direction, ws, tw, curvature, out, weight, h);
+        let (a, b) = split_columns(self.steps + 1);
+        self.hessian_product_split(gain, direction, ws, tw, curvature, out, weight, (a, b));
     }
 
-    /// [`Rollout::hessian_product`] with the horizon's grid points split into `0..h` and
-    /// `h..m` (`h = m`: one piece); any split gives the same product (a test).
+    /// [`Rollout::hessian_product`] with the horizon's grid points cut into the pieces
+    /// `A = 0..a`, `B1 = a..b`, `B2 = b..m` (`1 <= a < b < m`; any other pair runs the
+    /// product in one piece, on one thread), any cut giving the same product (a test).
+    /// Two threads share the pieces so that each of the two sequential recursions runs
+    /// beside work the other thread can do:
+    ///
+    /// ```text
+    /// 1. sources(A), forward(A)           | sources(B1 B2)
+    /// 2. forward(B1 B2)                   | adjoint sources(A)
+    /// 3. adjoint sources(B2), adjoint(B2) | adjoint sources(B1)
+    /// 4. adjoint(B1 A)                    | outputs(B2)
+    /// 5. outputs(A)                       | outputs(B1)
+    /// 6. H dK, first half of its columns  | second half
+    /// ```
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn hessian_product_split(
         &self,
@@ -118,54 +141,110 @@ impl Rollout {
         curvature: Curvature,
         out: &mut ColMat,
         weight: f64,
-        h: usize,
+        (a, b): (usize, usize),
     ) {
         assert!(!ws.structured_active, "hessian_product needs the dense base pass");
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let m = n + 1;
-        assert!(h >= 1 && h <= m, "split column {h} outside 1..={m}");
+        let split = 1 <= a && a < b && b < m;
+        let (a, b) = if split { (a, b) } else { (m, m) };
         let exact = curvature == Curvature::Exact;
         let TangentWorkspace { de, dv, hx, hu, x, u } = tw;
-        // dv = -dK E, then de_{k+1} = A_cl de_k + Bd dv_k (de_0 = 0), then dv -= K dE.
+        // 1. dv = -dK E and the recursion's sources Bd dv_k; the tangent recursion
+        // de_{k+1} = A_cl de_k + Bd dv_k (de_0 = 0) through A.
         {
-            let (dv_a, dv_b) = dv.split_at_mut(nu * h);
-            let (de_a, de_b) = de.split_at_mut(nx * (h + 1).min(m));
+            let (dv_a, dv_b) = dv.split_at_mut(nu * a);
+            let (de_a, de_b) = de.split_at_mut(nx * (a + 1).min(m));
             both(
-                h < m,
-                || self.tangent_sources(direction, ws, 0, h, dv_a, de_a),
-                || self.tangent_sources(direction, ws, h, m, dv_b, de_b),
+                split,
+                || {
+                    self.tangent_sources(direction, ws, 0, a, dv_a, de_a);
+                    if a.min(n) > 0 {
+                        let _ = propagate_driven(&ws.acl_tiled, de_a, a.min(n), f64::INFINITY);
+                    }
+                },
+                || self.tangent_sources(direction, ws, a, m, dv_b, de_b),
             );
         }
-        if n > 0 {
-            let _ = propagate_driven(&ws.acl_tiled, de, n, f64::INFINITY);
+        if !split {
+            self.adjoint_sources(gain, direction, ws, curvature, 0, m, de, dv, hx, hu, x, u);
+            propagate_adjoint(&ws.aclt_tiled, hx, n);
+            self.adjoint_outputs(&hx[nx.min(hx.len())..], 0, m, hu);
+        } else {
+            // 2. The tangent recursion through B1 and B2 | dv -= K dE, the stage Hessians
+            // and the tangent adjoint's sources hx - K' hu (- dK' W) on A.
+            {
+                let (de_l, de_r) = de.split_at_mut(nx * a);
+                let (dv_a, _) = dv.split_at_mut(nu * a);
+                let (hx_a, _) = hx.split_at_mut(nx * a);
+                let (hu_a, _) = hu.split_at_mut(nu * a);
+                let (x_a, _) = x.split_at_mut(nx * a);
+                let (u_a, _) = u.split_at_mut(nu * a);
+                both(
+                    true,
+                    || {
+                        let _ = propagate_driven(&ws.acl_tiled, de_r, n - a, f64::INFINITY);
+                    },
+                    || self.adjoint_sources(gain, direction, ws, curvature, 0, a, de_l, dv_a, hx_a, hu_a, x_a, u_a),
+                );
+            }
+            // 3. The adjoint sources on B2, then the tangent adjoint dlambda_k = hx_k +
+            // A_cl' dlambda_{k+1} through B2 | the adjoint sources on B1.
+            {
+                let de = &*de;
+                let (dv_1, dv_2) = dv[nu * a..].split_at_mut(nu * (b - a));
+                let (hx_1, hx_2) = hx[nx * a..].split_at_mut(nx * (b - a));
+                let (hu_1, hu_2) = hu[nu * a..].split_at_mut(nu * (b - a));
+                let (x_1, x_2) = x[nx * a..].split_at_mut(nx * (b - a));
+                let (u_1, u_2) = u[nu * a..].split_at_mut(nu * (b - a));
+                both(
+                    true,
+                    || {
+                        self.adjoint_sources(gain, direction, ws, curvature, b, m, &de[nx * b..], dv_2, hx_2, hu_2, x_2, u_2);
+                        propagate_adjoint(&ws.aclt_tiled, hx_2, n - b);
+                    },
+                    || {
+                        self.adjoint_sources(
+                            gain,
+                            direction,
+                            ws,
+                            curvature,
+                            a,
+                            b,
+                            &de[nx * a..nx * b],
+                            dv_1,
+                            hx_1,
+                            hu_1,
+                            x_1,
+                            u_1,
+                        )
+                    },
+                );
+            }
+            // 4. The tangent adjoint through B1 and A | dw_k = hu_k + Bd' dlambda_{k+1} on B2.
+            {
+                let (hx_l, hx_r) = hx.split_at_mut(nx * (b + 1));
+                let (_, hu_2) = hu.split_at_mut(nu * b);
+                both(
+                    true,
+                    || propagate_adjoint(&ws.aclt_tiled, hx_l, b),
+                    || self.adjoint_outputs(hx_r, b, m, hu_2),
+                );
+            }
+            // 5. dw on A | on B1.
+            {
+                let hx = &*hx;
+                let (hu_a, rest) = hu.split_at_mut(nu * a);
+                let hu_1 = &mut rest[..nu * (b - a)];
+                both(
+                    true,
+                    || self.adjoint_outputs(&hx[nx..], 0, a, hu_a),
+                    || self.adjoint_outputs(&hx[nx * (a + 1)..], a, b, hu_1),
+                );
+            }
         }
-        // Stage Hessians, then the tangent adjoint's sources hx - K' hu (- dK' W).
-        {
-            let de = &*de;
-            let (dv_a, dv_b) = dv.split_at_mut(nu * h);
-            let (hx_a, hx_b) = hx.split_at_mut(nx * h);
-            let (hu_a, hu_b) = hu.split_at_mut(nu * h);
-            let (x_a, x_b) = x.split_at_mut(nx * h);
-            let (u_a, u_b) = u.split_at_mut(nu * h);
-            both(
-                h < m,
-                || self.adjoint_sources(gain, direction, ws, curvature, 0, h, de, dv_a, hx_a, hu_a, x_a, u_a),
-                || self.adjoint_sources(gain, direction, ws, curvature, h, m, de, dv_b, hx_b, hu_b, x_b, u_b),
-            );
-        }
-        propagate_adjoint(&ws.aclt_tiled, hx, n);
-        // dw_k = hu_k + Bd' dlambda_{k+1} (k < N).
-        {
-            let hx = &*hx;
-            let (hu_a, hu_b) = hu.split_at_mut(nu * h);
-            both(
-                h < m,
-                || self.adjoint_outputs(hx, 0, h, hu_a),
-                || self.adjoint_outputs(hx, h, m, hu_b),
-            );
-        }
-        // H dK = -(dW E' + W dE'), by halves of its columns (each entry sums over the whole
-        // horizon in one product).
+        // 6. H dK = -(dW E' + W dE'), by halves of its columns (each entry sums over the
+        // whole horizon in one product).
         let e = columns(&ws.e, nx, 0, m);
         let (hu, de) = (columns(hu, nu, 0, m), columns(de, nx, 0, m));
         let gu = columns(&ws.gu, nu, 0, m);
@@ -189,7 +268,7 @@ impl Rollout {
                 );
             }
         };
-        both(h < m && j > 0, || reduce(out_a, 0, j), || reduce(out_b, j, nx));
+        both(split && j > 0, || reduce(out_a, 0, j), || reduce(out_b, j, nx));
     }
 
     /// Columns `c0..c1` of `dv = -dK E` into `dv` (those columns) and of the tangent
@@ -220,7 +299,7 @@ impl Rollout {
         }
     }
 
-    /// Columns `c0..c1` (`dv`, `hx`, `hu`, `x`, `u` hold those columns; `de` is whole):
+    /// Columns `c0..c1` (`de`, `dv`, `hx`, `hu`, `x`, `u` hold those columns):
     /// `dv -= K dE`, the stage Hessian products, then `hx -= K' hu` (and `dK' W` for the
     /// exact product).
     #[allow(clippy::too_many_arguments)]
@@ -244,7 +323,7 @@ impl Rollout {
         if cols == 0 {
             return;
         }
-        let de = &de[c0 * nx..c1 * nx];
+        let de = &de[..cols * nx];
         gemm(columns_mut(dv, nu, 0, cols), true, gain.view(), columns(de, nx, 0, cols), -1.0);
         self.stage_products(ws, c0, c1, de, dv, hx, hu, x, u, curvature);
         gemm(
@@ -266,8 +345,8 @@ impl Rollout {
     }
 
     /// Columns `c0..c1` of `hu` (which holds those columns): `hu_k += Bd' dlambda_{k+1}`
-    /// for `k < N` (`hx` holds the tangent adjoint, whole).
-    fn adjoint_outputs(&self, hx: &[f64], c0: usize, c1: usize, hu: &mut [f64]) {
+    /// for `k < N` (`next` holds the tangent adjoint from column `c0 + 1` on).
+    fn adjoint_outputs(&self, next: &[f64], c0: usize, c1: usize, hu: &mut [f64]) {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let k = c1.min(n).saturating_sub(c0);
         if k > 0 {
@@ -275,7 +354,7 @@ impl Rollout {
                 columns_mut(hu, nu, 0, k),
                 true,
                 self.plant.bd.view().transpose(),
-                columns(hx, nx, c0 + 1, k),
+                columns(next, nx, 0, k),
                 1.0,
             );
         }
