@@ -182,8 +182,9 @@ fn steihaug(
 /// never hand back a product of another direction.
 ///
 /// Measured on IV-C from K = 0 (`trajbench synthesize problems/paper-openloop.toml
-/// --method newton-tr --rule stationary --tol 1e-9 --gradient-tol 0.0275`): 142 rejected
-/// trials had cost 16 000 of the run's 55 000 products.
+/// --method newton-tr --rule stationary --tol 1e-9 --gradient-tol 0.0275`, 913
+/// iterations, 142 rejected trials): 54 956 products without the memo, 42 835 with it,
+/// the same path.
 struct ProductMemo {
     n: usize,
     /// Products kept at most (the memory budget over `2 n` numbers each).
