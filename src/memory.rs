@@ -94,7 +94,10 @@ pub fn solver_bytes(method: Method, d: usize, memory: usize) -> f64 {
     8.0 * match method {
         Method::Bfgs => d * d + 8.0 * d,
         Method::Lbfgs | Method::LbfgsInPlace => (2.0 * memory as f64 + 6.0) * d,
-        Method::NewtonTr | Method::GaussNewton => 12.0 * d,
+        // newton-tr also keeps a point's products for its retries (the product memo:
+        // `2 d` numbers per product, at most `PRODUCT_MEMORY` bytes).
+        Method::NewtonTr => 12.0 * d + (2.0 * d * crate::solvers::MAX_CG as f64).min(crate::solvers::PRODUCT_MEMORY as f64 / 8.0),
+        Method::GaussNewton => 12.0 * d,
         Method::Bb | Method::Sd => 6.0 * d,
     }
 }
@@ -134,6 +137,10 @@ mod tests {
         assert_eq!(solver_bytes(Method::Bfgs, 1000, 10), 8.0 * (1e6 + 8e3));
         assert_eq!(solver_bytes(Method::Lbfgs, 1000, 10), 8.0 * 26e3);
         assert!(workspace_bytes(27, 18, 2000) > 8.0 * 90.0 * 2001.0);
+        // newton-tr's product memo: 2 d numbers per product, capped by its budget.
+        let memo = |d: usize| solver_bytes(Method::NewtonTr, d, 10) - solver_bytes(Method::GaussNewton, d, 10);
+        assert_eq!(memo(100), 8.0 * 2.0 * 100.0 * crate::solvers::MAX_CG as f64);
+        assert_eq!(memo(1_000_000), crate::solvers::PRODUCT_MEMORY as f64);
     }
 
     #[test]

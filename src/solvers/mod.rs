@@ -25,7 +25,7 @@ pub use adapter::DIVERGED_COST;
 pub use bb::BarzilaiBorwein;
 pub use bfgs::Bfgs;
 pub use lbfgs::InPlaceLbfgs;
-pub use newton::{GaussNewton, NewtonTr};
+pub use newton::{GaussNewton, NewtonTr, MAX_CG, PRODUCT_MEMORY};
 pub use settings::{LineSearch, Method, Settings, StopRule, NO_PROGRESS, WINDOW};
 
 use crate::error::Result;
