@@ -51,11 +51,14 @@ fn split_columns(m: usize) -> (usize, usize) {
     }
 }
 
-/// Horizons shorter than this run a product in one piece.
+/// Horizons shorter than this run a product in one piece (not tuned: such a product
+/// takes some tens of microseconds, where each hand-over between the threads, a few
+/// microseconds, would be a visible share).
 const SPLIT_FROM: usize = 256;
 
 /// The pieces' shares, chosen so that both threads finish each stage together. Measured
-/// on IV-C (2001 points, one product on one thread, ms): sources 0.124, forward
+/// on IV-C (2001 points, one product on one thread, timers around each stage, ms):
+/// sources 0.124, forward
 /// recursion 0.130, adjoint sources 0.342, adjoint recursion 0.127, outputs 0.061.
 /// Stage 1 is even when `A (sources + forward) = (1 - A) sources`, `A = 0.33`; stage 3
 /// when `B2 (adjoint sources + adjoint) = B1 adjoint sources`, `B1 = 0.387`.
