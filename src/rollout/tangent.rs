@@ -51,9 +51,9 @@ fn split_columns(m: usize) -> (usize, usize) {
     }
 }
 
-/// Horizons shorter than this run a product in one piece (not tuned: such a product
-/// takes some tens of microseconds, where each hand-over between the threads, a few
-/// microseconds, would be a visible share).
+/// Horizons shorter than this run a product in one piece (not tuned: at IV-C's 27
+/// states such a product takes about 0.1 ms on one thread, where each of the six
+/// hand-overs between the threads, some microseconds, would be a visible share).
 const SPLIT_FROM: usize = 256;
 
 /// The pieces' shares, chosen so that both threads finish each stage together. Measured
