@@ -97,8 +97,8 @@ impl RigidityPenalty {
 
 impl RigidityPenalty {
     /// [`CostTerm::hessian_product`] at one grid point with the coordinate count fixed at
-    /// compile time: the same operations in the same order (so the same bits), on
-    /// fixed-size blocks.
+    /// compile time: the same operation on each entry (so the same bits), on fixed-size
+    /// blocks.
     #[inline(always)]
     fn point_product<const N: usize>(&self, x: &[f64], dx: &[f64], exact: bool, scale: f64, hx: &mut [f64]) {
         for (&[pi, pj, vi, vj], &q) in self.offsets.iter().zip(&self.weights) {
@@ -119,15 +119,11 @@ impl RigidityPenalty {
             let c2 = if exact { scale * 2.0 * q * q * r } else { 0.0 };
             let on_p: [f64; N] = core::array::from_fn(|a| c1 * dv[a] + c2 * ddv[a]);
             let on_v: [f64; N] = core::array::from_fn(|a| c1 * dp[a] + c2 * ddp[a]);
-            for (o, sign, d) in [(pi, 1.0, &on_p), (pj, -1.0, &on_p), (vi, 1.0, &on_v), (vj, -1.0, &on_v)] {
-                let hb: &mut [f64; N] = (&mut hx[o..o + N]).try_into().expect("N entries");
-                for a in 0..N {
-                    if sign > 0.0 {
-                        hb[a] += d[a];
-                    } else {
-                        hb[a] -= d[a];
-                    }
-                }
+            for (o, d) in [(pi, &on_p), (vi, &on_v)] {
+                hx[o..o + N].iter_mut().zip(d).for_each(|(h, v)| *h += v);
+            }
+            for (o, d) in [(pj, &on_p), (vj, &on_v)] {
+                hx[o..o + N].iter_mut().zip(d).for_each(|(h, v)| *h -= v);
             }
         }
     }

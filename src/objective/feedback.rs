@@ -342,6 +342,12 @@ impl FeedbackGain {
     /// The structured (block) path has no tangent pass: the products run on the dense
     /// closed loop, which costs `nx^2` instead of the blocks' work per step.
     pub fn hessian_product_full(&self, gain: &ColMat, direction: &ColMat, curvature: Curvature, out: &mut ColMat) -> Result<f64> {
+        in_pool(|| self.product_on_this_thread(gain, direction, curvature, out))
+    }
+
+    /// [`FeedbackGain::hessian_product_full`] on the calling thread (a thread of rayon's
+    /// pool, see [`in_pool`]).
+    fn product_on_this_thread(&self, gain: &ColMat, direction: &ColMat, curvature: Curvature, out: &mut ColMat) -> Result<f64> {
         if let Some(name) = self.rollout.first_order_only() {
             return Err(Error::invalid(
                 "cost",
@@ -384,11 +390,9 @@ impl FeedbackGain {
         }
         let cache = guard.as_mut().expect("just filled");
         let (bases, tangent) = (&cache.bases, &mut cache.tangent);
-        in_pool(|| {
-            for ws in bases {
-                self.rollout.hessian_product(&ks, &dks, ws, tangent, curvature, &mut hs, w);
-            }
-        });
+        for ws in bases {
+            self.rollout.hessian_product(&ks, &dks, ws, tangent, curvature, &mut hs, w);
+        }
         let total = cache.total;
         drop(guard);
         self.add_output_product(&hs, out);
@@ -500,7 +504,7 @@ impl Objective for FeedbackGain {
 /// Measured on IV-C (`newton-tr`, 42 835 products, 2 cores): 40.9 s with a hand-over per
 /// join, 34.4 s with one per product, 30.4 s with the whole run inside the pool (the
 /// command line).
-fn in_pool(f: impl FnOnce() + Send) {
+fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     if rayon::current_thread_index().is_some() {
         f()
     } else {
