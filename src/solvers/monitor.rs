@@ -150,8 +150,11 @@ impl<'a, S> Monitor<'a, S> {
         };
         let evaluations = self.evals.count.get();
         let last = (self.iteration, self.cost);
+        // A last cost above the best by no more than the cost's round-off is the same
+        // cost: the last point is handed back (newton-tr's steps below the round-off,
+        // judged by the gradient, may raise the computed cost by that much).
         let (params, cost, grad, returned_iteration) = match self.best {
-            Some((p, c, g, i)) if c < self.cost => (p, c, g, i),
+            Some((p, c, g, i)) if c < self.cost - super::newton::ROUND_OFF * c.abs() => (p, c, g, i),
             _ => (self.point, self.cost, self.grad, self.iteration),
         };
         Outcome {

@@ -46,10 +46,13 @@
 //! **Steps below the cost's round-off.** On an ill-conditioned Hessian the last of the
 //! gradient sits on the stiffest directions, whose Newton step lowers `J` by less than
 //! a difference of two computed costs resolves (`ROUND_OFF |J|`); the ratio `rho` is
-//! then noise. Both methods take such a step when the cost does not rise and the
-//! gradient norm falls to half (`round_off_step`), instead of shrinking the radius or
-//! raising the damping until the run ends on a step no test could judge. An accepted
-//! step of that size leaves newton-tr's radius as it was (its `rho` is noise).
+//! then noise. Such a step is judged by the gradient instead, whose change is not noise,
+//! rather than shrinking the radius or raising the damping until the run ends on a step
+//! no test could judge. newton-tr replaces `rho` by the gradient norm the step removes
+//! over what the model `g + Hz` predicts it removes (`gradient_ratio`), accepts the
+//! step when that is at least 1/4 and the cost has not risen by more than its
+//! round-off, and moves the radius by it as by `rho`. gauss-newton takes such a step
+//! when the cost does not rise and the gradient norm falls to half (`round_off_step`).
 //!
 //! **Why our own solvers.** argmin's `TrustRegion` + `Steihaug` asks the problem for a
 //! materialised Hessian (`Hessian::hessian` returning a value that `ArgminDot`s
@@ -423,6 +426,28 @@ fn below_round_off(predicted: f64, cost: f64) -> bool {
     predicted.abs() <= ROUND_OFF * cost.abs()
 }
 
+/// newton-tr's ratio of a step below the cost's round-off: the gradient norm it removes
+/// over the norm the model `g + H z` predicts it removes,
+/// `(|g| - |g(x + z)|) / (|g| - |g + H z|)` (`-inf` when the model predicts none). Its
+/// cost decrease is noise, but the gradient it changes is not: on Figure 1's problem
+/// at J = 44.020486 (`|g|` = 6.8e-3, the gradient along the stiffest direction, curvature
+/// 9.2e8) the computed cost rose by 3.6e-13 under the full Newton step along the
+/// gradient, which took the gradient to 1.1e-3, as the model says. Judged by the cost
+/// (it must not rise) and by the gradient falling to half, such steps were rejected at
+/// random, and each rejection shrank the radius below the Newton step until the trust
+/// region collapsed; a boundary step that removes what the model predicts now doubles
+/// the radius, as a good `rho` does.
+fn gradient_ratio(g: &[f64], hz: &[f64], g1: &[f64]) -> f64 {
+    let gnorm = norm(g);
+    let model: f64 = g.iter().zip(hz).map(|(a, b)| (a + b) * (a + b)).sum::<f64>().sqrt();
+    let predicted = gnorm - model;
+    if predicted > 0.0 {
+        (gnorm - norm(g1)) / predicted
+    } else {
+        f64::NEG_INFINITY
+    }
+}
+
 /// The CG tolerance `min(cap, sqrt(|g| / |g_0|)) |g|`.
 fn forcing(g: f64, g0: f64, cap: f64) -> f64 {
     (g / g0.max(f64::MIN_POSITIVE)).sqrt().min(cap) * g
@@ -465,28 +490,30 @@ where
                 )?
             };
             let predicted = step.decrease(&g, 0.0);
+            // Below the cost's round-off the ratio of two cost differences is noise; the
+            // step is judged by the gradient it removes against the model's prediction
+            // (`gradient_ratio`), and the correction, chosen by that noise, is skipped.
+            let noise = below_round_off(predicted, cost);
             let mut tried = try_step(problem, &x, cost, &step.z, predicted)?;
             let mut corrected = None;
-            if self.correction > 0 && step.boundary && !(tried.3 > 0.75) {
+            if self.correction > 0 && step.boundary && !noise && !(tried.3 > 0.75) {
                 (tried, corrected) = correct(problem, cost, tried, predicted, Curvature::Exact, 0.0, self.radius, self.correction)?;
             }
             let (x1, c1, g1, rho) = tried;
             let zn = norm(&step.z);
-            let settled = round_off_step(cost, c1, predicted, gnorm, &g1);
-            let accepted = (rho > 1e-4 && c1 < cost) || settled;
-            // The rho of a step whose predicted decrease is below the cost's round-off is
-            // noise: an accepted one says nothing of the model's reach, and shrinking the
-            // radius to a quarter of such a (tiny) step would leave every later step below
-            // the round-off too. A rejected one shrinks it as any other.
-            if !(accepted && below_round_off(predicted, cost)) {
-                if !(rho >= 0.25) {
-                    self.radius = 0.25 * zn;
-                } else if rho > 0.75 && step.boundary {
-                    self.radius = (2.0 * self.radius).min(self.max_radius);
-                }
+            let (ratio, accepted) = if noise {
+                let ratio = gradient_ratio(&g, &step.hz, &g1);
+                (ratio, ratio >= 0.25 && c1 <= cost + ROUND_OFF * cost.abs())
+            } else {
+                (rho, rho > 1e-4 && c1 < cost)
+            };
+            if !(ratio >= 0.25) {
+                self.radius = 0.25 * zn;
+            } else if ratio > 0.75 && step.boundary {
+                self.radius = (2.0 * self.radius).min(self.max_radius);
             }
             if accepted {
-                if settled {
+                if noise {
                     notes.push("round-off step".into());
                 }
                 if let Some(k) = corrected {

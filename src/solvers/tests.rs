@@ -681,12 +681,13 @@ impl Objective for FlatQuartic {
     }
 }
 
-/// A round-off step's `rho` is noise, so it leaves newton-tr's radius alone: each Newton
-/// step on the quartic (a third of the way to 0, the gradient falling to 0.3) is
-/// shorter than the first radius 0.1 and is taken. Shrinking the radius to a quarter of
-/// the step, as a poor `rho` would, made the next Newton step longer than the radius;
-/// the boundary step then removed too little of the gradient to count, and the trust
-/// region collapsed after 1 iteration.
+/// A round-off step's `rho` is noise, so newton-tr judges it by the gradient: each
+/// Newton step on the quartic (a third of the way to 0, the gradient falling to 0.3
+/// where the model predicts about 0) removes 0.7 of what the model predicts, so the
+/// radius neither shrinks nor grows, and every step, shorter than the first radius 0.1,
+/// is taken. Shrinking the radius to a quarter of the step, as a poor `rho` would, made
+/// the next Newton step longer than the radius; the boundary step then removed too
+/// little of the gradient to count, and the trust region collapsed after 1 iteration.
 #[test]
 fn a_round_off_step_leaves_the_trust_region_alone() {
     let q = FlatQuartic { c: 1e-6 };
@@ -727,4 +728,71 @@ fn a_rejected_trial_reuses_its_points_products() {
         memo.hessian_products,
         fresh.hessian_products
     );
+}
+
+/// A stiff quadratic 1e-12 above a cost of 100 whose computed value carries a
+/// deterministic round-off of up to 1e-14 of it, as a rollout's sum of stage costs
+/// does; the gradient and products are exact.
+struct NoisyQuadratic(Quadratic);
+
+impl NoisyQuadratic {
+    /// A pseudo-random round-off in `[-1e-14, 1e-14] |f|`, a function of the point's bits.
+    fn noise(p: &[f64], f: f64) -> f64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for v in p {
+            h = (h ^ v.to_bits()).wrapping_mul(0x0100_0000_01b3);
+        }
+        let unit = (h >> 11) as f64 / (1u64 << 53) as f64;
+        (2.0 * unit - 1.0) * 1e-14 * f.abs()
+    }
+}
+
+impl Objective for NoisyQuadratic {
+    type Solution = Vec<f64>;
+    fn dim(&self) -> usize {
+        self.0.dim()
+    }
+    fn cost(&self, p: &[f64]) -> f64 {
+        let mut g = vec![0.0; p.len()];
+        self.cost_and_gradient(p, &mut g)
+    }
+    fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
+        let f = self.0.cost_and_gradient(p, grad);
+        f + Self::noise(p, f)
+    }
+    fn solution(&self, p: &[f64]) -> Vec<f64> {
+        p.to_vec()
+    }
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], c: crate::cost::Curvature) -> crate::error::Result<f64> {
+        self.0.hessian_product(p, v, hv, c)?;
+        Ok(self.cost(p))
+    }
+}
+
+/// Below the cost's round-off newton-tr judges a step by the gradient it removes
+/// against the model's prediction, so a radius far shorter than the Newton step grows
+/// back to it. Judged by the cost (which rises by its noise half of the time) and by the
+/// gradient halving (which a boundary step short of the Newton step does not do), the
+/// same run collapsed its trust region; Figure 1's problem did so at J = 44.020486.
+#[test]
+fn below_the_round_off_the_trust_region_follows_the_gradient() {
+    let mut q = Quadratic::new(8, f64::INFINITY);
+    q.a.iter_mut().for_each(|v| *v *= 1e6);
+    q.offset = 100.0;
+    let q = NoisyQuadratic(q);
+    let x0: Vec<f64> = q.0.c.iter().enumerate().map(|(i, c)| c + 3e-10 * (1.0 + 0.1 * i as f64)).collect();
+    let mut g = vec![0.0; 8];
+    q.cost_and_gradient(&x0, &mut g);
+    let g0 = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let s = Settings::new(StopRule::Stationary, 1e-12)
+        .unwrap()
+        .with_gradient_tolerance(1e-6 * g0)
+        .unwrap()
+        .with_newton_tr(NewtonTr::new().with_first_radius(1e-13).unwrap());
+    let out = run(&q, Method::NewtonTr, x0, &s);
+    assert_eq!(out.termination, Termination::GradientNorm, "{out:?}");
+    assert!(out.log.iter().skip(1).all(|r| r.note.contains("round-off step")), "{:?}", out.log);
+    let rose = out.log.windows(2).any(|w| w[1].cost > w[0].cost);
+    assert!(rose, "no accepted step raised the computed cost: the noise is not exercised");
+    assert!(out.iterations <= 40, "{} iterations", out.iterations);
 }
