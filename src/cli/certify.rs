@@ -93,7 +93,10 @@ pub(crate) fn table(c: &Certificate) -> String {
         ),
     };
     let hessian = match c.witness {
-        Some(a) => format!("{hessian}; J falls on both sides along lambda_min's eigenvector at step {}", num(a)),
+        Some(a) => format!(
+            "{hessian}; J is not convex along lambda_min's eigenvector (second difference negative at step {})",
+            num(a)
+        ),
         None => hessian,
     };
     let excited = format!(

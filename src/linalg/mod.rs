@@ -133,6 +133,25 @@ pub fn lu_solve(a: &nalgebra::DMatrix<f64>, b: &nalgebra::DMatrix<f64>) -> Optio
     out.iter().all(|v| v.is_finite()).then_some(out)
 }
 
+/// The eigendecomposition of the symmetric `a` (its lower triangle is read) by faer's
+/// self-adjoint solver: eigenvalues in nondecreasing order and the matching unit
+/// eigenvectors as columns; `None` when the iteration fails to converge.
+///
+/// Not nalgebra's `symmetric_eigen`: it can pair an eigenvalue with another's
+/// eigenvector (nalgebra issue 1109, open). On Figure 1's Hessian at J = 44.020387 it
+/// gave the eigenvalue -4.6e-4 the eigenvector of +5.6e-4 (the curvature along it,
+/// differenced from the gradient and from J, is +5.6e-4), which sent the certificate's
+/// witness and a saddle's escape along the wrong direction.
+pub fn symmetric_eigen(a: &nalgebra::DMatrix<f64>) -> Option<(Vec<f64>, nalgebra::DMatrix<f64>)> {
+    let n = a.nrows();
+    let fa = faer::Mat::<f64>::from_fn(n, n, |i, j| a[(i.max(j), i.min(j))]);
+    let evd = fa.self_adjoint_eigen(faer::Side::Lower).ok()?;
+    let values: Vec<f64> = (0..n).map(|i| evd.S()[i]).collect();
+    let u = evd.U();
+    let vectors = nalgebra::DMatrix::from_fn(n, n, |i, j| u[(i, j)]);
+    (values.iter().all(|v| v.is_finite()) && vectors.iter().all(|v| v.is_finite())).then_some((values, vectors))
+}
+
 /// `op(a) b op(a)'`-style triple products: `a' m a` (`transpose`) or `a m a'`.
 pub fn congruence(a: &nalgebra::DMatrix<f64>, m: &nalgebra::DMatrix<f64>, transpose: bool) -> nalgebra::DMatrix<f64> {
     if transpose {
@@ -179,6 +198,43 @@ pub fn columns_mut(data: &mut [f64], rows: usize, first: usize, cols: usize) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// nalgebra issue 1109's matrix (nalgebra pairs two of its eigenvalues with each
+    /// other's eigenvectors) and a graded one of Hessian-like spread: every pair
+    /// satisfies `A v = lambda v` to round-off of `|A|`, the values ascend and the
+    /// vectors are orthonormal.
+    #[test]
+    fn symmetric_eigen_pairs_each_value_with_its_vector() {
+        let issue = nalgebra::DMatrix::from_row_slice(
+            4,
+            4,
+            &[
+                -19884.07, -10.07188, 11.277279, -188560.63, -10.07188, 12.518197, 1.3770627, -102.97504, 11.277279, 1.3770627, 14.587362,
+                113.26099, -188560.63, -102.97504, 113.26099, -1788112.3,
+            ],
+        );
+        let n = 40;
+        let q = nalgebra::DMatrix::from_fn(n, n, |i, j| ((i * 7 + j * 13) % 17) as f64 - 8.0 + if i == j { 30.0 } else { 0.0 })
+            .qr()
+            .q();
+        let d = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_fn(n, |i, _| {
+            (-1.0f64).powi(i as i32) * 10f64.powf(9.0 - 0.3 * i as f64)
+        }));
+        let graded = &q * d * q.transpose();
+        let graded = (&graded + graded.transpose()) * 0.5;
+        for a in [issue, graded] {
+            let (values, vectors) = symmetric_eigen(&a).expect("converges");
+            let size = a.iter().fold(0.0f64, |m, v| m.max(v.abs())) * a.nrows() as f64;
+            for (j, &lambda) in values.iter().enumerate() {
+                let v = vectors.column(j);
+                let r = (&a * v - v * lambda).norm();
+                assert!(r <= 1e-13 * size, "pair {j}: |A v - lambda v| = {r:e} against |A| {size:e}");
+            }
+            assert!(values.windows(2).all(|w| w[0] <= w[1]), "{values:?}");
+            let gram = vectors.transpose() * &vectors;
+            assert!((gram - nalgebra::DMatrix::<f64>::identity(a.nrows(), a.nrows())).norm() < 1e-12);
+        }
+    }
 
     #[test]
     fn gemm_matches_naive_product() {

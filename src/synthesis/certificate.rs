@@ -7,7 +7,7 @@
 //! of the Hessian on the other entries, from Hessian-vector products:
 //!
 //! - exact, when the non-flat dimension is at most [`DENSE_LIMIT`]: the Hessian is
-//!   formed column by column (`H e_i`), symmetrised and decomposed (nalgebra's
+//!   formed column by column (`H e_i`), symmetrised and decomposed (faer's
 //!   symmetric eigensolver);
 //! - otherwise by Lanczos with full reorthogonalisation over [`LANCZOS_STEPS`] steps
 //!   from a fixed start vector: the extreme Ritz values, which bracket the spectrum from
@@ -17,8 +17,9 @@
 //! The verdict:
 //! - `not stationary`: relative gradient above `gradient_tolerance` (default 1e-6);
 //! - `saddle`: stationary, but `lambda_min < -CURVATURE_TOLERANCE max|lambda|`, or a
-//!   smaller negative `lambda_min` whose eigenvector is a *witness*: the cost falls on
-//!   both sides along it (the design can be improved along the eigenvector; the relative
+//!   smaller negative `lambda_min` whose eigenvector is a *witness*: the cost's second
+//!   difference along it is negative beyond round-off (the design can be improved along
+//!   the eigenvector; the relative
 //!   tolerance alone would let a large unrelated `lambda_max` hide real negative
 //!   curvature: Table I start 0's saddle at J = 160.5421 has `lambda_min` -0.0057 against
 //!   `lambda_max` 3.3e5 at bfgs's end point and 1.8e7 at newton-tr's);
@@ -201,7 +202,8 @@ pub struct Certificate {
     #[serde(skip)]
     pub descent: Option<Vec<f64>>,
     /// When `lambda_min` is negative but inside the tolerance: the step length along its
-    /// eigenvector at which the cost falls on both sides (see [`WITNESS_DECREASE`]),
+    /// eigenvector at which the cost's second difference is resolved and negative (see
+    /// [`WITNESS_DECREASE`]),
     /// which makes the verdict `saddle`.
     pub witness: Option<f64>,
 }
@@ -289,11 +291,14 @@ pub fn excited_basis(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec
             continue;
         }
         let sub = nalgebra::DMatrix::from_fn(cols.len(), cols.len(), |r, c| gram[(cols[r], cols[c])]);
-        let eig = sub.symmetric_eigen();
-        for (k, &lambda) in eig.eigenvalues.iter().enumerate() {
+        let Some((values, vectors)) = crate::linalg::symmetric_eigen(&sub) else {
+            // No decomposition, no basis: the excited split is then not reported.
+            return Vec::new();
+        };
+        for (k, &lambda) in values.iter().enumerate() {
             if lambda > EXCITED_TOLERANCE * top {
                 let mut z = vec![0.0; free.len()];
-                for (&q, &v) in at.iter().zip(eig.eigenvectors.column(k).iter()) {
+                for (&q, &v) in at.iter().zip(vectors.column(k).iter()) {
                     z[q] = v;
                 }
                 basis.push(z);
@@ -340,6 +345,12 @@ fn asymmetry(h: &nalgebra::DMatrix<f64>) -> f64 {
         .copied()
         .fold(0.0, f64::max)
         .sqrt()
+}
+
+/// [`crate::linalg::symmetric_eigen`], its failure an error.
+fn decompose(a: &nalgebra::DMatrix<f64>) -> Result<(Vec<f64>, nalgebra::DMatrix<f64>)> {
+    crate::linalg::symmetric_eigen(a)
+        .ok_or_else(|| Error::Solver("the symmetric eigensolver did not converge on the formed Hessian".into()))
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -439,24 +450,12 @@ pub fn certify_with(
     } else if m <= DENSE_LIMIT {
         let h = dense_operator(&mut apply, m)?;
         hessian_asymmetry = asymmetry(&h);
-        let eig = symmetric_part(&h).symmetric_eigen();
-        let ev = &eig.eigenvalues;
-        let (mut lo, mut hi, mut at) = (f64::INFINITY, f64::NEG_INFINITY, 0);
-        for (i, &v) in ev.iter().enumerate() {
-            if v < lo {
-                (lo, at) = (v, i);
-            }
-            hi = hi.max(v);
-        }
+        let (ev, vectors) = decompose(&symmetric_part(&h))?;
+        // Nondecreasing: the first is lambda_min.
+        let (lo, hi) = (ev[0], ev[m - 1]);
         let size = lo.abs().max(hi.abs());
         let neg = ev.iter().filter(|&&v| v < -CURVATURE_TOLERANCE * size).count();
-        (
-            lo,
-            hi,
-            Some(neg),
-            Eigen::Dense,
-            eig.eigenvectors.column(at).iter().copied().collect(),
-        )
+        (lo, hi, Some(neg), Eigen::Dense, vectors.column(0).iter().copied().collect())
     } else {
         let (lo, hi, low) = lanczos(&mut apply, m, LANCZOS_STEPS.min(m))?;
         (lo, hi, None, Eigen::Lanczos, low)
@@ -486,7 +485,7 @@ pub fn certify_with(
         };
         if k <= DENSE_LIMIT {
             let h = symmetric_part(&dense_operator(&mut on_basis, k)?);
-            h.symmetric_eigen().eigenvalues.iter().copied().fold(f64::INFINITY, f64::min)
+            decompose(&h)?.0[0]
         } else {
             lanczos(&mut on_basis, k, LANCZOS_STEPS.min(k))?.0
         }
@@ -496,7 +495,7 @@ pub fn certify_with(
     let size = lambda_min.abs().max(lambda_max.abs());
     let stationary = relative_gradient <= gradient_tolerance;
     // A negative eigenvalue inside the round-off band may still be real curvature: the
-    // cost then falls on both sides along its eigenvector (see `witness`).
+    // cost's second difference along its eigenvector is then negative (see `witness`).
     let witness = if stationary && lambda_min < 0.0 && lambda_min >= -CURVATURE_TOLERANCE * size && !low.is_empty() {
         witness(fb, &p, cost, &lift(&low), lambda_min)
     } else {
@@ -532,19 +531,29 @@ pub fn certify_with(
     })
 }
 
-/// The relative fall of `J` on both sides that counts as a witness of negative
-/// curvature: above the round-off of `J` (about 1e-16 relative) by a factor of 1000.
+/// The second difference of `J` along a line, relative to `|J|`, that counts as
+/// resolved: above the round-off of `J` (about 1e-16 relative, so about 4e-16 for the
+/// three costs of a second difference) by a factor of about 250.
 pub const WITNESS_DECREASE: f64 = 1e-13;
 
-/// A step length `a` along the unit eigenvector `v` of `lambda < 0` at which the cost
-/// falls below `J(p) - WITNESS_DECREASE |J|` on *both* sides, `J(p + a v)` and `J(p - a
-/// v)`: along that line `J` is not convex at `p` beyond round-off (a convex line
-/// function has `J(p + a v) + J(p - a v) >= 2 J(p)`), so `p` is no local minimum
-/// however the relative tolerance on `lambda` reads. From `a_0 = sqrt(2 WITNESS_DECREASE
-/// |J| / |lambda|)` (where the model's fall is the threshold) doubled at most 40 times
-/// (cost-only evaluations, two per length).
+/// A step length `a` along the unit eigenvector `v` of `lambda < 0` at which the line's
+/// second difference `J(p + a v) + J(p - a v) - 2 J(p)` is resolved (beyond
+/// `2 WITNESS_DECREASE |J|`) and negative: along that line `J` is not convex at `p`
+/// beyond round-off (a convex line function has `J(p + a v) + J(p - a v) >= 2 J(p)`),
+/// so `p` is no local minimum however the relative tolerance on `lambda` reads. `a`
+/// starts at `a_0 = sqrt(2 WITNESS_DECREASE |J| / |lambda|)` (where the model's second
+/// difference `lambda a^2` is the threshold) and is doubled, at most 40 times, until the
+/// second difference is resolved; the first resolved one decides (a later, longer step
+/// would measure higher derivatives). Cost-only evaluations, two per length.
+///
+/// The second difference, not "J falls on both sides": the gradient's term `a g'v`
+/// cancels in it, so it decides at the shortest step, where the quadratic model holds;
+/// "both sides" has to wait until `|lambda| a / 2` exceeds `|g'v|`. On Figure 1's
+/// problem at J = 44.020387 (newton-tr, relative gradient 9.1e-9, `lambda_min`
+/// -4.6e-4) the first step, `a_0` = 1.4e-4, gives J -5.7e-11 on one side and +4.8e-11
+/// on the other: a second difference of -9.2e-12, resolved.
 fn witness(fb: &FeedbackGain, p: &[f64], cost: f64, v: &[f64], lambda: f64) -> Option<f64> {
-    let floor = cost - WITNESS_DECREASE * cost.abs();
+    let resolved = 2.0 * WITNESS_DECREASE * cost.abs();
     let mut a = (2.0 * WITNESS_DECREASE * cost.abs().max(f64::MIN_POSITIVE) / lambda.abs()).sqrt();
     for _ in 0..40 {
         let side = |sign: f64| {
@@ -552,11 +561,12 @@ fn witness(fb: &FeedbackGain, p: &[f64], cost: f64, v: &[f64], lambda: f64) -> O
             fb.cost(&q)
         };
         let (up, down) = (side(1.0), side(-1.0));
-        if up < floor && down < floor {
-            return Some(a);
-        }
         if !(up.is_finite() && down.is_finite()) {
             return None;
+        }
+        let second = up + down - 2.0 * cost;
+        if second.abs() > resolved {
+            return (second < 0.0).then_some(a);
         }
         a *= 2.0;
     }
@@ -604,16 +614,10 @@ fn lanczos(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize, k:
             0.0
         }
     });
-    let eig = t.symmetric_eigen();
-    let (mut lo, mut hi, mut at) = (f64::INFINITY, f64::NEG_INFINITY, 0);
-    for (i, &x) in eig.eigenvalues.iter().enumerate() {
-        if x < lo {
-            (lo, at) = (x, i);
-        }
-        hi = hi.max(x);
-    }
+    let (values, vectors) = decompose(&t)?;
+    let (lo, hi) = (values[0], values[j - 1]);
     let mut ritz = vec![0.0; m];
-    for (qi, &c) in q.iter().zip(eig.eigenvectors.column(at).iter()) {
+    for (qi, &c) in q.iter().zip(vectors.column(0).iter()) {
         axpy(&mut ritz, c, qi);
     }
     Ok((lo, hi, ritz))
