@@ -154,8 +154,9 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
 /// second-order correction (with it, newton-tr walks on past this saddle) on Table I
 /// start 0 under the stationary rule ends (relative gradient <= 1e-8) at the saddle
 /// BFGS finds, but with a larger lambda_max, so lambda_min (about -0.0057) lies inside
-/// `-CURVATURE_TOLERANCE max|lambda|`. The certificate's witness shows the cost falling
-/// on both sides along the eigenvector, and calls it a saddle.
+/// `-CURVATURE_TOLERANCE max|lambda|`. The certificate's witness shows the cost's
+/// second difference along the eigenvector negative beyond round-off, and calls it a
+/// saddle.
 #[test]
 fn a_saddle_inside_the_curvature_tolerance_is_found_by_its_witness() {
     use trajbench::studies::certificate::CURVATURE_TOLERANCE;
@@ -183,8 +184,20 @@ fn a_saddle_inside_the_curvature_tolerance_is_found_by_its_witness() {
     );
     let (a, v) = (c.witness.expect("a witness"), c.descent.as_ref().expect("its direction"));
     let j = fb.cost(&out.params);
-    for sign in [1.0, -1.0] {
+    let side = |sign: f64| {
         let q: Vec<f64> = out.params.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
-        assert!(fb.cost(&q) < j - 1e-13 * j, "side {sign}");
+        fb.cost(&q)
+    };
+    let second = side(1.0) + side(-1.0) - 2.0 * j;
+    assert!(second < -2e-13 * j, "second difference {second:e} at step {a:e}");
+    // At the step before (half as long) it was not yet resolved: the witness decides at
+    // the first resolved step.
+    let half = |sign: f64| {
+        let q: Vec<f64> = out.params.iter().zip(v).map(|(x, d)| x + sign * 0.5 * a * d).collect();
+        fb.cost(&q)
+    };
+    let first = (2.0 * 1e-13 * j / c.lambda_min.abs()).sqrt();
+    if a > 1.5 * first {
+        assert!((half(1.0) + half(-1.0) - 2.0 * j).abs() <= 2e-13 * j, "resolved before step {a:e}");
     }
 }
