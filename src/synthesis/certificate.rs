@@ -63,9 +63,10 @@
 //! `lambda_min`: Table I start 0 at J = 159.978345 (gauss-newton from K = 0, 400
 //! iterations, then 5 from a fresh damping) has `lambda_min` -0.0096, resolution 0.0073,
 //! band 2.1e3; IV-C at J = 9.520414 (newton-tr from K = 0, iteration 913) `lambda_min`
-//! -0.022, resolution 0.32, band 7.7e4. There a
-//! `local minimum` verdict means "no negative curvature resolved". It does not change
-//! the verdict either.
+//! -0.11, resolution 0.32, band 7.7e4 (nalgebra's eigensolver, used before faer's, gave
+//! -0.022 there: two solvers' eigenvalues of a matrix of norm 7.7e13 differ by about
+//! its round-off, inside the resolution). There a `local minimum` verdict means "no
+//! negative curvature resolved". It does not change the verdict either.
 
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
