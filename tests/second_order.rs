@@ -184,20 +184,17 @@ fn a_saddle_inside_the_curvature_tolerance_is_found_by_its_witness() {
     );
     let (a, v) = (c.witness.expect("a witness"), c.descent.as_ref().expect("its direction"));
     let j = fb.cost(&out.params);
-    let side = |sign: f64| {
-        let q: Vec<f64> = out.params.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
-        fb.cost(&q)
+    // J(p + s v) + J(p - s v) - 2 J(p).
+    let second_difference = |s: f64| {
+        let at = |t: f64| fb.cost(&out.params.iter().zip(v).map(|(x, d)| x + t * d).collect::<Vec<f64>>());
+        at(s) + at(-s) - 2.0 * j
     };
-    let second = side(1.0) + side(-1.0) - 2.0 * j;
+    let second = second_difference(a);
     assert!(second < -2e-13 * j, "second difference {second:e} at step {a:e}");
     // At the step before (half as long) it was not yet resolved: the witness decides at
     // the first resolved step.
-    let half = |sign: f64| {
-        let q: Vec<f64> = out.params.iter().zip(v).map(|(x, d)| x + sign * 0.5 * a * d).collect();
-        fb.cost(&q)
-    };
     let first = (2.0 * 1e-13 * j / c.lambda_min.abs()).sqrt();
     if a > 1.5 * first {
-        assert!((half(1.0) + half(-1.0) - 2.0 * j).abs() <= 2e-13 * j, "resolved before step {a:e}");
+        assert!(second_difference(0.5 * a).abs() <= 2e-13 * j, "resolved before step {a:e}");
     }
 }

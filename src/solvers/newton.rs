@@ -437,8 +437,7 @@ fn below_round_off(predicted: f64, cost: f64) -> bool {
 /// random, and each rejection shrank the radius below the Newton step until the trust
 /// region collapsed; a boundary step that removes what the model predicts now doubles
 /// the radius, as a good `rho` does.
-fn gradient_ratio(g: &[f64], hz: &[f64], g1: &[f64]) -> f64 {
-    let gnorm = norm(g);
+fn gradient_ratio(g: &[f64], gnorm: f64, hz: &[f64], g1: &[f64]) -> f64 {
     let model: f64 = g.iter().zip(hz).map(|(a, b)| (a + b) * (a + b)).sum::<f64>().sqrt();
     let predicted = gnorm - model;
     if predicted > 0.0 {
@@ -502,7 +501,7 @@ where
             let (x1, c1, g1, rho) = tried;
             let zn = norm(&step.z);
             let (ratio, accepted) = if noise {
-                let ratio = gradient_ratio(&g, &step.hz, &g1);
+                let ratio = gradient_ratio(&g, gnorm, &step.hz, &g1);
                 (ratio, ratio >= 0.25 && c1 <= cost + ROUND_OFF * cost.abs())
             } else {
                 (rho, rho > 1e-4 && c1 < cost)
