@@ -198,3 +198,102 @@ fn a_saddle_inside_the_curvature_tolerance_is_found_by_its_witness() {
         assert!(second_difference(0.5 * a).abs() <= 2e-13 * j, "resolved before step {a:e}");
     }
 }
+
+/// Figure 1's problem on a 4 s horizon (400 steps): three identical robots, starts that
+/// translate the goal formation.
+fn short_fig1() -> Problem {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-fig1.toml"))
+        .unwrap()
+        .replacen("horizon = 40.0", "horizon = 4.0", 1);
+    Problem::from_toml(&text, "short-fig1", Path::new(".")).unwrap()
+}
+
+/// A deterministic gain that treats the robots differently, so the formation deforms.
+fn uneven_gain(s: &Problem) -> ColMat {
+    ColMat::from_fn(s.nu(), s.nx(), |a, b| 0.05 * (((5 * a + 3 * b + a * b) % 13) as f64 - 6.0) / 6.0)
+}
+
+/// The mean over the robots of each per-robot coordinate, and the rest.
+fn split_parts(v: &[f64], robots: usize) -> (Vec<f64>, Vec<f64>) {
+    let per = v.len() / robots;
+    let mean: Vec<f64> = (0..per)
+        .map(|c| (0..robots).map(|r| v[r * per + c]).sum::<f64>() / robots as f64)
+        .collect();
+    let common: Vec<f64> = (0..v.len()).map(|i| mean[i % per]).collect();
+    let internal = v.iter().zip(&common).map(|(x, c)| x - c).collect();
+    (common, internal)
+}
+
+#[test]
+fn the_formation_scaling_keeps_the_common_motion_and_scales_the_internal_one() {
+    use trajbench::synthesis::scaling::{applies, formation_scaling, scaled_gain, SCALING_STEPS};
+    let s = short_fig1();
+    let fb = s.feedback(None).unwrap();
+    assert_eq!(applies(&s, &fb), Some(3));
+    let k = uneven_gain(&s);
+    let e = 0.3;
+    let ke = scaled_gain(&k, 3, e);
+    let (nx, nu) = (s.nx(), s.nu());
+    let (a, b) = (fb.trajectories(&k), fb.trajectories(&ke));
+    let mut internal_max = 0.0f64;
+    for (ta, tb) in a.iter().zip(&b) {
+        for (data, n, goal) in [(&ta.states.data, nx, &s.x_e), (&ta.inputs.data, nu, &vec![0.0; nu])] {
+            let other = if n == nx { &tb.states.data } else { &tb.inputs.data };
+            let size = data.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1.0);
+            for (ca, cb) in data.chunks_exact(n).zip(other.chunks_exact(n)) {
+                let ea: Vec<f64> = ca.iter().zip(goal.iter()).map(|(x, g)| x - g).collect();
+                let eb: Vec<f64> = cb.iter().zip(goal.iter()).map(|(x, g)| x - g).collect();
+                let ((pa, sa), (pb, sb)) = (split_parts(&ea, 3), split_parts(&eb, 3));
+                for i in 0..n {
+                    assert!((pa[i] - pb[i]).abs() <= 1e-12 * size, "common part moved: {} vs {}", pa[i], pb[i]);
+                    assert!(
+                        (e * sa[i] - sb[i]).abs() <= 1e-12 * size,
+                        "internal part: {} vs {}",
+                        e * sa[i],
+                        sb[i]
+                    );
+                    internal_max = internal_max.max(sa[i].abs());
+                }
+            }
+        }
+    }
+    // The gain does deform the formation, so the test is not of zeros.
+    assert!(internal_max > 1e-3, "internal motion {internal_max}");
+    // J falls along the curve, and the certificate reports that fall.
+    let j = fb.cost(&fb.params(&k));
+    let scaling = formation_scaling(&s, &fb, &k, j).unwrap();
+    let mut last = 0.0;
+    for (step, change) in SCALING_STEPS.iter().zip(&scaling.change) {
+        let direct = fb.cost(&fb.params(&scaled_gain(&k, 3, *step))) - j;
+        assert_eq!(*change, direct);
+        assert!(*change < last, "J(K_e) - J = {change} at e = {step}, not below {last}");
+        last = *change;
+    }
+    // A gain that treats the robots alike (here K = 0) leaves the formation rigid: the
+    // scaling changes nothing.
+    let zero = ColMat::zeros(nu, nx);
+    let j0 = fb.cost(&fb.params(&zero));
+    let flat = formation_scaling(&s, &fb, &zero, j0).unwrap();
+    assert!(flat.change.iter().all(|c| c.abs() <= 1e-13 * j0), "{flat:?}");
+}
+
+#[test]
+fn a_gradient_small_enough_is_not_a_minimum_when_the_scaling_lowers_j() {
+    let s = short_fig1();
+    let fb = s.feedback(None).unwrap();
+    let k = uneven_gain(&s);
+    // A tolerance loose enough that the gradient test passes at this gain: the verdict
+    // is then the scaling's.
+    let c = certify(&s, &fb, &k, None, 1e6).unwrap();
+    let scaling = c.scaling.as_ref().expect("the scaling applies");
+    assert!(scaling.change[0] < 0.0, "{c:?}");
+    assert_eq!(c.verdict, Verdict::ScalingDescent, "{c:?}");
+    // The scaling needs the symmetry: IV-C's start is the goal formation turned by 90
+    // degrees (it has an internal part), and a plant file has no robots.
+    let ivc = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();
+    let fb = ivc.feedback(None).unwrap();
+    assert_eq!(trajbench::synthesis::scaling::applies(&ivc, &fb), None);
+    let split = Problem::from_toml(SPLIT, "split", Path::new(".")).unwrap();
+    let fb = split.feedback(None).unwrap();
+    assert_eq!(trajbench::synthesis::scaling::applies(&split, &fb), None);
+}

@@ -118,8 +118,20 @@ pub(crate) fn table(c: &Certificate) -> String {
         ("lambda_min", if c.lambda_min < 0.0 { -c.lambda_min } else { f64::INFINITY }),
         "its sign is barely resolved",
     );
+    let scaling = match &c.scaling {
+        None => String::new(),
+        Some(s) => format!(
+            "scaling       J(K_e) - J along the formation scaling (internal modes times e, their gains over e): {}\n",
+            s.steps
+                .iter()
+                .zip(s.change.iter().zip(&s.gain_norm))
+                .map(|(e, (d, k))| format!("e = {e}: {} at |K_e| {}", num(*d), num(*k)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
     format!(
-        "J             {}\ngradient      {} (relative {})\nround-off     {}\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nresolution    {}\nexcited       {}\nverdict       {}\n",
+        "J             {}\ngradient      {} (relative {})\nround-off     {}\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nresolution    {}\nexcited       {}\n{scaling}verdict       {}\n",
         num(c.cost),
         num(c.gradient_norm),
         num(c.relative_gradient),

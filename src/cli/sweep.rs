@@ -492,6 +492,7 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
         "lambda_min_excited",
         "gradient_round_off",
         "hessian_asymmetry",
+        "scaling_change",
         "error",
         "key",
     ])?;
@@ -513,11 +514,13 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
                 num(c.lambda_min_excited),
                 num(c.gradient_round_off),
                 num(c.hessian_asymmetry),
+                // J(K_e) - J at the first scaling step, where the scaling applies.
+                c.scaling.as_ref().map_or(String::new(), |s| num(s.change[0])),
                 String::new(),
             ]),
             Err(e) => {
-                // The thirteen certificate fields stay empty; the error says why.
-                row.extend(std::iter::repeat_n(String::new(), 13));
+                // The fourteen certificate fields stay empty; the error says why.
+                row.extend(std::iter::repeat_n(String::new(), 14));
                 row.push(e.clone());
             }
         }
@@ -537,9 +540,10 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
             };
             let failed = done.iter().zip(&certs).filter(|(r, c)| r.method == m && c.is_err()).count();
             format!(
-                "{m}: {} local minima, {} saddles, {} not stationary{}",
+                "{m}: {} local minima, {} saddles, {} scaling descents, {} not stationary{}",
                 of(Verdict::LocalMinimum),
                 of(Verdict::Saddle),
+                of(Verdict::ScalingDescent),
                 of(Verdict::NotStationary),
                 if failed > 0 {
                     format!(", {failed} not certified")

@@ -74,6 +74,8 @@ use crate::linalg::ColMat;
 use crate::objective::{FeedbackGain, Objective};
 use crate::problem::Problem;
 
+use super::scaling::{formation_scaling, Scaling};
+
 /// Non-flat dimension up to which the Hessian is formed and decomposed exactly
 /// (Table I: 486 entries, about 1000 evaluations' worth of products).
 pub const DENSE_LIMIT: usize = 600;
@@ -207,6 +209,10 @@ pub struct Certificate {
     /// [`WITNESS_DECREASE`]),
     /// which makes the verdict `saddle`.
     pub witness: Option<f64>,
+    /// `J` along the formation scaling, where it applies (a robot team whose plant and
+    /// starts have the symmetry of [`super::scaling`]; `None` elsewhere, and when the
+    /// Hessian is skipped).
+    pub scaling: Option<Scaling>,
 }
 
 /// See the module docs.
@@ -216,6 +222,10 @@ pub enum Verdict {
     LocalMinimum,
     #[serde(rename = "saddle")]
     Saddle,
+    /// Stationary to the gradient test, but `J` falls along the formation scaling
+    /// ([`super::scaling`]): no local minimum, and the descent leads to infinite gain.
+    #[serde(rename = "scaling descent")]
+    ScalingDescent,
     #[serde(rename = "not stationary")]
     NotStationary,
 }
@@ -225,6 +235,7 @@ impl Verdict {
         match self {
             Verdict::LocalMinimum => "local minimum",
             Verdict::Saddle => "saddle",
+            Verdict::ScalingDescent => "scaling descent",
             Verdict::NotStationary => "not stationary",
         }
     }
@@ -416,6 +427,7 @@ pub fn certify_with(
             verdict: Verdict::NotStationary,
             descent: None,
             witness: None,
+            scaling: None,
         });
     }
     let flat = flat_entries(problem, fb, gain);
@@ -504,8 +516,12 @@ pub fn certify_with(
     };
     let curved = lambda_min < -CURVATURE_TOLERANCE * size || witness.is_some();
     let descent = curved.then(|| lift(&low));
+    let scaling = formation_scaling(problem, fb, gain, cost);
+    let scales_down = scaling.as_ref().is_some_and(|s| s.change[0] < -2.0 * WITNESS_DECREASE * cost.abs());
     let verdict = if !stationary {
         Verdict::NotStationary
+    } else if scales_down {
+        Verdict::ScalingDescent
     } else if curved {
         Verdict::Saddle
     } else {
@@ -529,6 +545,7 @@ pub fn certify_with(
         verdict,
         descent,
         witness,
+        scaling,
     })
 }
 

@@ -7,6 +7,7 @@
 pub mod certificate;
 mod escape;
 mod record;
+pub mod scaling;
 mod sweep;
 
 pub use escape::{certified_design, Certified, Escape, FIRST_DECREASE, MAX_ESCAPES};
