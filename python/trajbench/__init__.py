@@ -427,7 +427,8 @@ class Problem:
 
     def certify(self, K: ArrayLike, start: Optional[int] = None, gradient_tol: float = 1e-6) -> Dict[str, Any]:
         """What gain K is (``trajbench certify``): gradient, Hessian eigenvalues on the
-        non-flat entries and a verdict (local minimum, saddle, not stationary)."""
+        non-flat entries and a verdict (local minimum, saddle, scaling descent, not
+        stationary)."""
         return self._p.certify(self._gain(K), start, gradient_tol)
 
     def openloop(

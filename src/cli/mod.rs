@@ -35,7 +35,7 @@ pub enum Command {
     /// Cost of a gain on a problem: J and its parts, per start and mean.
     Eval(eval::EvalArgs),
     /// What a gain is: gradient, Hessian eigenvalues on the non-flat entries, and a verdict
-    /// (local minimum, saddle, not stationary).
+    /// (local minimum, saddle, scaling descent, not stationary).
     Certify(certify::CertifyArgs),
     /// Design a static gain by iterative optimisation; writes gain.csv, log.csv, summary.json.
     Synthesize(synthesize::SynthesizeArgs),

@@ -7,7 +7,7 @@
 //! - [`beyond`]: scaling, decentralised gains, robustness;
 //! - [`variants`]: the paper's figures under both model variants and several rules;
 //! - [`benchmark`]: the COMPleib static-output-feedback benchmark;
-//! - [`certificate`]: what a design is (local minimum, saddle, not stationary);
+//! - [`certificate`]: what a design is (local minimum, saddle, scaling descent, not stationary);
 //! - [`reproduction`]: `trajbench reproduce` as the list of these studies.
 
 pub mod benchmark;

@@ -23,6 +23,13 @@
 //!   tolerance alone would let a large unrelated `lambda_max` hide real negative
 //!   curvature: Table I start 0's saddle at J = 160.5421 has `lambda_min` -0.0057 against
 //!   `lambda_max` 3.3e5 at bfgs's end point and 1.8e7 at newton-tr's);
+//! - `scaling descent`: stationary, but on a robot team whose plant and starts have the
+//!   symmetry of [`super::scaling`], `J` falls beyond round-off along the formation
+//!   scaling (at `e` = 0.999: beyond `2 WITNESS_DECREASE |J|`); the design is no local
+//!   minimum and the descent leads to infinite gain. It is decided before the
+//!   curvature: a saddle's escape would only follow that descent. Table I start 0 at J =
+//!   159.978345 (below) has `lambda_min` -0.0096 inside its resolution, so the curvature
+//!   alone calls it a local minimum; the scaling lowers J by 4.2e-5 at `e` = 0.999;
 //! - `local minimum`: stationary and `lambda_min >= -CURVATURE_TOLERANCE max|lambda|`
 //!   on the non-flat subspace.
 //!
@@ -66,7 +73,8 @@
 //! -0.11, resolution 0.32, band 7.7e4 (nalgebra's eigensolver, used before faer's, gave
 //! -0.022 there: two solvers' eigenvalues of a matrix of norm 7.7e13 differ by about
 //! its round-off, inside the resolution). There a `local minimum` verdict means "no
-//! negative curvature resolved". It does not change the verdict either.
+//! negative curvature resolved" (IV-C's start turns the goal formation, so the
+//! formation scaling does not apply to it). It does not change the verdict either.
 
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
