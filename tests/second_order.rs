@@ -286,8 +286,13 @@ fn a_gradient_small_enough_is_not_a_minimum_when_the_scaling_lowers_j() {
     // is then the scaling's.
     let c = certify(&s, &fb, &k, None, 1e6).unwrap();
     let scaling = c.scaling.as_ref().expect("the scaling applies");
-    assert!(scaling.change[0] < 0.0, "{c:?}");
-    assert_eq!(c.verdict, Verdict::ScalingDescent, "{c:?}");
+    assert!(scaling.change[0] < -1e-9 * c.cost, "{c:?}");
+    // Negative curvature decides first (a saddle is left along it); without it the
+    // scaling's fall makes the verdict.
+    let size = c.lambda_min.abs().max(c.lambda_max.abs());
+    let curved = c.lambda_min < -trajbench::studies::certificate::CURVATURE_TOLERANCE * size || c.witness.is_some();
+    let expected = if curved { Verdict::Saddle } else { Verdict::ScalingDescent };
+    assert_eq!(c.verdict, expected, "{c:?}");
     // The scaling needs the symmetry: IV-C's start is the goal formation turned by 90
     // degrees (it has an internal part), and a plant file has no robots.
     let ivc = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).unwrap();

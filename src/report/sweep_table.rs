@@ -97,7 +97,7 @@ pub fn summary_body(
     let verdicts = counts_by(rows, methods, |r| r.verdict.split(':').next().unwrap_or(""));
     md.push_str(&format!(
         "Verdicts (the `verdict` column: stationary when |g| is at most {:e} of the design's first, then the Hessian's \
-         sign on the non-flat entries) — {}.\n\n",
+         sign on the non-flat entries, then J along the formation scaling) — {}.\n\n",
         crate::studies::certificate::GRADIENT_TOLERANCE,
         verdicts.join("; ")
     ));
@@ -143,7 +143,7 @@ pub fn summary_body(
              successive costs happen to differ by less than 1e-3, which on these flat valleys is often far from a \
              stationary point, so iteration counts and the BFGS-vs-BB cost comparison depend on those choices; the \
              tight-tolerance sweep in the reproduction report compares designs near stationary points instead, and \
-             its verdicts say which of them are local minima and which saddles.\n",
+             its verdicts say which of them are local minima, which saddles and which scaling descents.\n",
         ));
     }
     md

@@ -23,13 +23,15 @@
 //!   tolerance alone would let a large unrelated `lambda_max` hide real negative
 //!   curvature: Table I start 0's saddle at J = 160.5421 has `lambda_min` -0.0057 against
 //!   `lambda_max` 3.3e5 at bfgs's end point and 1.8e7 at newton-tr's);
-//! - `scaling descent`: stationary, but on a robot team whose plant and starts have the
-//!   symmetry of [`super::scaling`], `J` falls beyond round-off along the formation
-//!   scaling (at `e` = 0.999: beyond `2 WITNESS_DECREASE |J|`); the design is no local
-//!   minimum and the descent leads to infinite gain. It is decided before the
-//!   curvature: a saddle's escape would only follow that descent. Table I start 0 at J =
-//!   159.978345 (below) has `lambda_min` -0.0096 inside its resolution, so the curvature
-//!   alone calls it a local minimum; the scaling lowers J by 4.2e-5 at `e` = 0.999;
+//! - `scaling descent`: stationary and no negative curvature found, but on a robot team
+//!   whose plant and starts have the symmetry of [`super::scaling`], `J` falls beyond
+//!   round-off along the formation scaling (at `e` = 0.999: beyond `2 WITNESS_DECREASE
+//!   |J|`); the design is no local minimum and the descent leads to infinite gain.
+//!   Negative curvature decides first, so that a saddle is left along it (`synthesize
+//!   --certify`); the scaling's figures stand beside either verdict. Table I start 0 at
+//!   J = 159.978345 (below) has `lambda_min` -0.0096 inside its resolution, so the
+//!   curvature alone calls it a local minimum; the scaling lowers J by 4.2e-5 at `e` =
+//!   0.999;
 //! - `local minimum`: stationary and `lambda_min >= -CURVATURE_TOLERANCE max|lambda|`
 //!   on the non-flat subspace.
 //!
@@ -526,15 +528,7 @@ pub fn certify_with(
     let descent = curved.then(|| lift(&low));
     let scaling = formation_scaling(problem, fb, gain, cost);
     let scales_down = scaling.as_ref().is_some_and(|s| s.change[0] < -2.0 * WITNESS_DECREASE * cost.abs());
-    let verdict = if !stationary {
-        Verdict::NotStationary
-    } else if scales_down {
-        Verdict::ScalingDescent
-    } else if curved {
-        Verdict::Saddle
-    } else {
-        Verdict::LocalMinimum
-    };
+    let verdict = verdict_of(stationary, curved, scales_down);
     Ok(Certificate {
         cost,
         gradient_norm,
@@ -555,6 +549,20 @@ pub fn certify_with(
         witness,
         scaling,
     })
+}
+
+/// The verdict from its three tests, in their order (see the module docs): the
+/// gradient's, then negative curvature (a saddle is left along it), then the scaling's.
+fn verdict_of(stationary: bool, curved: bool, scales_down: bool) -> Verdict {
+    if !stationary {
+        Verdict::NotStationary
+    } else if curved {
+        Verdict::Saddle
+    } else if scales_down {
+        Verdict::ScalingDescent
+    } else {
+        Verdict::LocalMinimum
+    }
 }
 
 /// The second difference of `J` along a line, relative to `|J|`, that counts as
@@ -656,6 +664,21 @@ fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Each test decides in its turn: a non-stationary point is that whatever its
+    /// curvature, a saddle is a saddle whatever the scaling says, and only a point that
+    /// passes both of those is a local minimum.
+    #[test]
+    fn the_verdict_takes_the_gradient_then_the_curvature_then_the_scaling() {
+        use Verdict::*;
+        for (curved, scales) in [(false, false), (false, true), (true, false), (true, true)] {
+            assert_eq!(verdict_of(false, curved, scales), NotStationary);
+        }
+        assert_eq!(verdict_of(true, true, false), Saddle);
+        assert_eq!(verdict_of(true, true, true), Saddle);
+        assert_eq!(verdict_of(true, false, true), ScalingDescent);
+        assert_eq!(verdict_of(true, false, false), LocalMinimum);
+    }
 
     /// Lanczos finds the extreme eigenvalues of a diagonal operator.
     #[test]

@@ -30,9 +30,10 @@
 //! (their starts translate the goal formation): the internal modes serve the common
 //! motion as the states of a dynamic compensator, and scaling them down keeps that
 //! service while their own cost vanishes (see `README.md`, "Where the descent ends").
-//! [`formation_scaling`] measures `J(K_e) - J(K)` at [`SCALING_STEPS`]; a certificate
-//! whose decrease at the first step is resolved (beyond `2 WITNESS_DECREASE |J|`, the
-//! witness's threshold) gets the verdict `scaling descent`.
+//! [`formation_scaling`] measures `J(K_e) - J(K)` at [`SCALING_STEPS`]; a stationary
+//! design without negative curvature whose decrease at the first step is resolved
+//! (beyond `2 WITNESS_DECREASE |J|`, the witness's threshold) gets the verdict `scaling
+//! descent`.
 
 use serde::Serialize;
 
