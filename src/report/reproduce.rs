@@ -298,6 +298,7 @@ fn variants_section(v: &Variants) -> String {
 const CONVERGENCE_POINTS: usize = 400;
 
 fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
+    use crate::synthesis::scaling::SCALING_STEPS;
     let mut md = format!(
         "## Convergence\n\nEach method from K = 0 to {} (at most {} iterations) or its time limit, {} runs at a time \
          (each run is single-threaded), and a certificate of where it ended, its gradient relative to its first. The \
@@ -313,7 +314,11 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
          largest modulus of the sampled closed loop's eigenvalues: above 1, a mode that grows by ρ^N over the N \
          steps of the horizon. On these single-start problems the lower ends tend to have the larger ρ and \
          λ_max (a mode the start barely excites, made unstable), which is where the gradient's round-off \
-         (about 1e-16 λ_max |K|) meets the stopping tests.\n",
+         (about 1e-16 λ_max |K|) meets the stopping tests. Last, where the robots are identical and the starts \
+         translate the goal formation (Table I, Figure 1), J(K_e) - J along the formation scaling at e = 0.999 and \
+         e = 0.01 (the formation's deformation times e, the gains acting on it over e; see `trajbench certify`): \
+         negative, the design is no local minimum and the descent it is on ends at no finite gain (the growing \
+         ρ and λ_max there are those gains).\n",
         r.convergence.first().map_or(String::new(), |c| c.settings.rule_text()),
         r.sizes.convergence_max_iter,
         r.convergence.first().map_or(1, |c| c.jobs),
@@ -325,11 +330,13 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
         let _ = writeln!(
             md,
             "\n{} {}, time limit {} s:\n\n| method |{at} final J | iterations | time [s] | termination | relative \
-             gradient | smallest on the way (it) | its round-off | λ_min | its resolution | λ_max | ρ(Ad - Bd K) | verdict |\n|---|{}---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---|",
+             gradient | smallest on the way (it) | its round-off | λ_min | its resolution | λ_max | ρ(Ad - Bd K) | scaling: J(K_e) - J at e = {first_e}, {last_e} | verdict |\n|---|{}---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
             c.problem,
             c.start.map_or("(every design start)".to_string(), |i| format!("start {i}")),
             c.settings.time_limit().map_or("no".to_string(), |t| format!("{t}")),
             "---:|".repeat(checkpoints.len()),
+            first_e = SCALING_STEPS[0],
+            last_e = SCALING_STEPS[SCALING_STEPS.len() - 1],
         );
         let mut by_iter = Vec::new();
         let mut by_time = Vec::new();
@@ -356,7 +363,7 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
                 })
                 .collect();
             let first = run.first_gradient();
-            let (round_off, lambda, resolution, lambda_max, verdict) = match &run.certificate {
+            let (round_off, lambda, resolution, lambda_max, scaling, verdict) = match &run.certificate {
                 Ok(cert) => (
                     format!("{:.1e}", cert.gradient_round_off / first),
                     format!("{:.2e}", cert.lambda_min),
@@ -366,11 +373,15 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
                         "—".to_string()
                     },
                     format!("{:.1e}", cert.lambda_max),
+                    cert.scaling.as_ref().map_or("—".to_string(), |s| {
+                        let last = s.change.len() - 1;
+                        format!("{:.1e}, {:.1e}", s.change[0], s.change[last])
+                    }),
                     cert.verdict.to_string(),
                 ),
                 Err(why) => {
                     let none = || "—".to_string();
-                    (none(), none(), none(), none(), format!("none: {why}"))
+                    (none(), none(), none(), none(), none(), format!("none: {why}"))
                 }
             };
             let radius = run.closed_loop.as_ref().map_or("—".to_string(), |cl| format!("{:.6}", cl.radius));
@@ -382,7 +393,7 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
                 .map_or("—".to_string(), |l| format!("{:.1e} ({})", l.gradient_norm / first, l.iteration));
             let _ = writeln!(
                 md,
-                "| {m} |{at} {:.6} | {} | {:.2} | {} | {:.1e} | {smallest} | {round_off} | {lambda} | {resolution} | {lambda_max} | {radius} | {verdict} |",
+                "| {m} |{at} {:.6} | {} | {:.2} | {} | {:.1e} | {smallest} | {round_off} | {lambda} | {resolution} | {lambda_max} | {radius} | {scaling} | {verdict} |",
                 out.cost,
                 out.iterations,
                 out.seconds,
