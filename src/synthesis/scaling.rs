@@ -64,31 +64,29 @@ pub struct Scaling {
     pub gain_norm: Vec<f64>,
 }
 
-/// `P_c` of `robots` stacked blocks of `per` coordinates, entry `(i, j)`.
-fn common(per: usize, robots: usize, i: usize, j: usize) -> f64 {
-    if i % per == j % per {
-        1.0 / robots as f64
-    } else {
-        0.0
-    }
+/// `S(e) M = e M + (1 - e) P_c M` for `M` whose rows come in `robots` stacked blocks of
+/// `per` (`P_c M`: each row replaced by the mean over the robots of its coordinate's
+/// rows), entry `(i, j)` of the result, with `m(i, j)` the entries of `M`; `robots`
+/// terms per entry, so `applies` and `scaled_gain` cost `O(robots n^2)`, not `O(n^3)`.
+fn left(per: usize, robots: usize, e: f64, m: &dyn Fn(usize, usize) -> f64, i: usize, j: usize) -> f64 {
+    let mean = (0..robots).map(|r| m(r * per + i % per, j)).sum::<f64>() / robots as f64;
+    e * m(i, j) + (1.0 - e) * mean
 }
 
-/// `S(e) = P_c + e P_s` over blocks of `per`, entry `(i, j)`.
-fn split(per: usize, robots: usize, e: f64, i: usize, j: usize) -> f64 {
-    let c = common(per, robots, i, j);
-    let id = if i == j { 1.0 } else { 0.0 };
-    c + e * (id - c)
+/// `M S(e) = e M + (1 - e) M P_c` (columns in blocks of `per`), entry `(i, j)`.
+fn right(per: usize, robots: usize, e: f64, m: &dyn Fn(usize, usize) -> f64, i: usize, j: usize) -> f64 {
+    let mean = (0..robots).map(|r| m(i, r * per + j % per)).sum::<f64>() / robots as f64;
+    e * m(i, j) + (1.0 - e) * mean
 }
 
 /// `K_e = S_u(e) K S_x(e)^-1` (with `S_x(e)^-1 = S_x(1/e)`).
 pub fn scaled_gain(gain: &ColMat, robots: usize, e: f64) -> ColMat {
     let (nu, nx) = (gain.rows, gain.cols);
     let (pu, px) = (nu / robots, nx / robots);
-    // K S_x(1/e), then S_u(e) on the left; both factors are block-structured but small.
-    let right = ColMat::from_fn(nu, nx, |a, b| {
-        (0..nx).map(|j| gain.get(a, j) * split(px, robots, 1.0 / e, j, b)).sum()
-    });
-    ColMat::from_fn(nu, nx, |a, b| (0..nu).map(|i| split(pu, robots, e, a, i) * right.get(i, b)).sum())
+    let k = |i: usize, j: usize| gain.get(i, j);
+    let ks = ColMat::from_fn(nu, nx, |a, b| right(px, robots, 1.0 / e, &k, a, b));
+    let ks = |i: usize, j: usize| ks.get(i, j);
+    ColMat::from_fn(nu, nx, |a, b| left(pu, robots, e, &ks, a, b))
 }
 
 /// The number of robots when the formation scaling applies to `fb` on `problem` (a
@@ -106,18 +104,17 @@ pub fn applies(problem: &Problem, fb: &FeedbackGain) -> Option<usize> {
     let d = problem.sampled();
     let e = 0.5;
     let size = d.ad.max_abs().max(d.bd.max_abs()).max(f64::MIN_POSITIVE);
+    let (ad, bd) = (|i: usize, j: usize| d.ad.get(i, j), |i: usize, j: usize| d.bd.get(i, j));
     for i in 0..nx {
         for j in 0..nx {
-            let l: f64 = (0..nx).map(|q| split(px, robots, e, i, q) * d.ad.get(q, j)).sum();
-            let r: f64 = (0..nx).map(|q| d.ad.get(i, q) * split(px, robots, e, q, j)).sum();
-            if (l - r).abs() > SYMMETRY_TOLERANCE * size {
+            let gap = left(px, robots, e, &ad, i, j) - right(px, robots, e, &ad, i, j);
+            if gap.abs() > SYMMETRY_TOLERANCE * size {
                 return None;
             }
         }
         for j in 0..nu {
-            let l: f64 = (0..nx).map(|q| split(px, robots, e, i, q) * d.bd.get(q, j)).sum();
-            let r: f64 = (0..nu).map(|q| d.bd.get(i, q) * split(pu, robots, e, q, j)).sum();
-            if (l - r).abs() > SYMMETRY_TOLERANCE * size {
+            let gap = left(px, robots, e, &bd, i, j) - right(pu, robots, e, &bd, i, j);
+            if gap.abs() > SYMMETRY_TOLERANCE * size {
                 return None;
             }
         }
@@ -126,8 +123,10 @@ pub fn applies(problem: &Problem, fb: &FeedbackGain) -> Option<usize> {
     for x0 in fb.starts() {
         let err: Vec<f64> = x0.iter().zip(goal).map(|(x, g)| x - g).collect();
         let scale = err.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(f64::MIN_POSITIVE);
+        let v = |i: usize, _: usize| err[i];
         for i in 0..nx {
-            let internal = err[i] - (0..nx).map(|q| common(px, robots, i, q) * err[q]).sum::<f64>();
+            // The internal part x - P_c x (S(0) x = P_c x).
+            let internal = err[i] - left(px, robots, 0.0, &v, i, 0);
             if internal.abs() > SYMMETRY_TOLERANCE * scale {
                 return None;
             }
