@@ -232,8 +232,9 @@ pub enum Verdict {
     LocalMinimum,
     #[serde(rename = "saddle")]
     Saddle,
-    /// Stationary to the gradient test, but `J` falls along the formation scaling
-    /// ([`super::scaling`]): no local minimum, and the descent leads to infinite gain.
+    /// Stationary to the gradient test and without negative curvature found, but `J`
+    /// falls along the formation scaling ([`super::scaling`]): no local minimum, and the
+    /// descent leads to infinite gain.
     #[serde(rename = "scaling descent")]
     ScalingDescent,
     #[serde(rename = "not stationary")]
