@@ -528,7 +528,7 @@ pub fn certify_with(
     let curved = lambda_min < -CURVATURE_TOLERANCE * size || witness.is_some();
     let descent = curved.then(|| lift(&low));
     let scaling = formation_scaling(problem, fb, gain, cost);
-    let scales_down = scaling.as_ref().is_some_and(|s| s.change[0] < -2.0 * WITNESS_DECREASE * cost.abs());
+    let scales_down = scaling.as_ref().is_some_and(|s| s.change[0] < -resolved(cost));
     let verdict = verdict_of(stationary, curved, scales_down);
     Ok(Certificate {
         cost,
@@ -571,6 +571,12 @@ fn verdict_of(stationary: bool, curved: bool, scales_down: bool) -> Verdict {
 /// three costs of a second difference) by a factor of about 250.
 pub const WITNESS_DECREASE: f64 = 1e-13;
 
+/// A change of `J` (a second difference, or the formation scaling's fall) resolved
+/// beyond round-off: `2 WITNESS_DECREASE |J|`.
+fn resolved(cost: f64) -> f64 {
+    2.0 * WITNESS_DECREASE * cost.abs()
+}
+
 /// A step length `a` along the unit eigenvector `v` of `lambda < 0` at which the line's
 /// second difference `J(p + a v) + J(p - a v) - 2 J(p)` is resolved (beyond
 /// `2 WITNESS_DECREASE |J|`) and negative: along that line `J` is not convex at `p`
@@ -588,8 +594,8 @@ pub const WITNESS_DECREASE: f64 = 1e-13;
 /// -4.6e-4) the first step, `a_0` = 1.4e-4, gives J -5.7e-11 on one side and +4.8e-11
 /// on the other: a second difference of -9.2e-12, resolved.
 fn witness(fb: &FeedbackGain, p: &[f64], cost: f64, v: &[f64], lambda: f64) -> Option<f64> {
-    let resolved = 2.0 * WITNESS_DECREASE * cost.abs();
-    let mut a = (2.0 * WITNESS_DECREASE * cost.abs().max(f64::MIN_POSITIVE) / lambda.abs()).sqrt();
+    let threshold = resolved(cost);
+    let mut a = (resolved(cost.abs().max(f64::MIN_POSITIVE)) / lambda.abs()).sqrt();
     for _ in 0..40 {
         let side = |sign: f64| {
             let q: Vec<f64> = p.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
@@ -600,7 +606,7 @@ fn witness(fb: &FeedbackGain, p: &[f64], cost: f64, v: &[f64], lambda: f64) -> O
             return None;
         }
         let second = up + down - 2.0 * cost;
-        if second.abs() > resolved {
+        if second.abs() > threshold {
             return (second < 0.0).then_some(a);
         }
         a *= 2.0;
