@@ -2,7 +2,7 @@
 
 use super::{num, Format};
 use crate::error::{Error, Result};
-use crate::problem::{gain_file, Problem};
+use crate::problem::gain_file;
 use crate::studies::certificate::{certify, Certificate};
 use std::path::PathBuf;
 
@@ -23,13 +23,18 @@ pub struct CertifyArgs {
     /// first row; a sweep's `gradient_norm / relative_gradient`); default |J| / max(1, |K|).
     #[arg(long, value_name = "NORM")]
     pub first_gradient: Option<f64>,
+    /// Gain structure, replacing the problem file's synthesis.mask: `full`, `graph` (a
+    /// team's decentralised mask) or `symmetric` (a team's tied blocks: every robot's own
+    /// block one matrix, every block on another robot's states another).
+    #[arg(long, value_name = "STRUCTURE")]
+    pub mask: Option<String>,
     /// `table` or `json` (csv has no meaning here).
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
 }
 
 pub fn run(a: &CertifyArgs) -> Result<()> {
-    let s = Problem::load(&a.problem)?;
+    let s = super::load_problem(&a.problem, a.mask.as_deref())?;
     if s.infinite {
         return Err(Error::invalid(
             a.problem.display().to_string(),

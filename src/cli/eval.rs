@@ -5,7 +5,7 @@ use crate::error::{Error, Result};
 use crate::model::Variant;
 use crate::objective::OVERFLOW;
 use crate::objective::{gradient_check, GradientCheck, InfiniteEvaluation};
-use crate::problem::{gain_file, Problem};
+use crate::problem::gain_file;
 use crate::rollout::Evaluation;
 use std::path::PathBuf;
 
@@ -16,6 +16,11 @@ pub struct EvalArgs {
     /// Gain file: nu rows of ny comma-separated numbers (default: the problem's initial gain).
     #[arg(long)]
     pub gain: Option<PathBuf>,
+    /// Gain structure, replacing the problem file's synthesis.mask: `full`, `graph` (a
+    /// team's decentralised mask) or `symmetric` (a team's tied blocks: every robot's own
+    /// block one matrix, every block on another robot's states another).
+    #[arg(long, value_name = "STRUCTURE")]
+    pub mask: Option<String>,
     /// Use only design start I (0-based); default: the mean over all design starts.
     #[arg(long, value_name = "I")]
     pub start: Option<usize>,
@@ -45,7 +50,7 @@ fn unstable_reason(e: &InfiniteEvaluation) -> String {
 }
 
 pub fn run(a: &EvalArgs) -> Result<()> {
-    let mut s = Problem::load(&a.problem)?;
+    let mut s = super::load_problem(&a.problem, a.mask.as_deref())?;
     if let Some(h) = a.step {
         s = s.with_step(h)?;
     }

@@ -56,6 +56,15 @@ pub enum Command {
     Benchmark(benchmark::BenchmarkArgs),
 }
 
+/// Loads a problem file, with `--mask`'s gain structure when given.
+fn load_problem(path: &std::path::Path, mask: Option<&str>) -> crate::error::Result<crate::problem::Problem> {
+    let s = crate::problem::Problem::load(path)?;
+    match mask {
+        Some(m) => s.with_structure(m),
+        None => Ok(s),
+    }
+}
+
 /// Runs the program; errors are printed as one line on stderr with exit code 2.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();

@@ -28,6 +28,11 @@ pub struct SweepArgs {
     /// Output folder for runs.csv, summary.md, sweep.json and gains/; default runs/PROBLEM-sweep.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Gain structure, replacing the problem file's synthesis.mask: `full`, `graph` (a
+    /// team's decentralised mask) or `symmetric` (a team's tied blocks: every robot's own
+    /// block one matrix, every block on another robot's states another).
+    #[arg(long, value_name = "STRUCTURE")]
+    pub mask: Option<String>,
     #[command(flatten)]
     pub stop: StopArgs,
     /// Run only shard I of N (designs whose position in (start, method) order is I mod N).
@@ -73,6 +78,9 @@ struct SweepMeta {
     fingerprint: String,
     methods: Vec<String>,
     stop: StopArgs,
+    /// `--mask`, when given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    mask: Option<String>,
     /// The settings the designs ran under, and their hash (the key's settings part).
     #[serde(default)]
     settings: Option<EffectiveSettings>,
@@ -304,7 +312,7 @@ impl RowWriter {
 }
 
 pub fn run(a: &SweepArgs) -> Result<()> {
-    let s = Problem::load(&a.problem)?;
+    let s = super::load_problem(&a.problem, a.mask.as_deref())?;
     let methods = parse_methods(&a.methods)?;
     let st = settings(&s, &a.stop, None, None)?;
     let shard = super::parse_shard(a.shard.as_deref())?;
@@ -329,6 +337,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         fingerprint: format!("{:016x}", s.fingerprint()),
         methods: methods.iter().map(|m| m.to_string()).collect(),
         stop: a.stop.clone(),
+        mask: a.mask.clone(),
         settings: Some(EffectiveSettings::of(&st)),
         shard: a.shard.clone(),
     };
@@ -641,7 +650,7 @@ pub fn merge(a: &MergeArgs) -> Result<()> {
         }
         seen.push((i, n, d));
     }
-    let s = Problem::load(&first.problem)?;
+    let s = super::load_problem(&first.problem, first.mask.as_deref())?;
     let methods = parse_methods(&first.methods.join(","))?;
     let st = settings(&s, &first.stop, None, None)?;
     let parts = s.costs().names();
@@ -696,6 +705,7 @@ mod tests {
             fingerprint: "f".into(),
             methods: vec!["bfgs".into()],
             stop: StopArgs::default(),
+            mask: None,
             settings: Some(EffectiveSettings {
                 rule: "abs".into(),
                 tolerance: 1e-3,

@@ -24,6 +24,11 @@ pub struct FeedbackGain {
     output: Option<ColMat>,
     /// Column-major indices into K of the free entries.
     free: Vec<usize>,
+    /// Parameters shared by several entries ([`FeedbackGain::with_ties`]): parameter
+    /// `p` sets the entries `tied.entries[tied.offsets[p]..tied.offsets[p + 1]]`.
+    tied: Option<Groups>,
+    /// The class the tied parameters span (membership and projection of gains).
+    ties: Option<crate::problem::Ties>,
     /// The robot blocks of K the mask frees, when the rollout knows the plant's block
     /// structure.
     pattern: Option<BlockPattern>,
@@ -42,6 +47,35 @@ pub struct FeedbackGain {
 /// Largest memory the cached base passes of Hessian products may take; past it each
 /// product redoes them start by start (one workspace).
 pub const HESSIAN_CACHE_BYTES: f64 = (1u64 << 30) as f64;
+
+/// A linear map from parameters to K by columns (compressed): parameter `p` sets
+/// `K[entries[i]] += coefficients[i] theta_p` for `i` in `offsets[p]..offsets[p + 1]`.
+/// The columns are orthonormal, so the transpose maps a gain to its parameters (the
+/// projection onto the columns' span) and a full gradient to the parameters' one.
+#[derive(Clone, Debug)]
+struct Groups {
+    entries: Vec<usize>,
+    coefficients: Vec<f64>,
+    offsets: Vec<usize>,
+}
+
+impl Groups {
+    fn of(&self, p: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let r = self.offsets[p]..self.offsets[p + 1];
+        self.entries[r.clone()].iter().copied().zip(self.coefficients[r].iter().copied())
+    }
+
+    fn count(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    /// `theta = E' k`.
+    fn transpose_times(&self, k: &[f64], out: &mut [f64]) {
+        for (p, o) in out.iter_mut().enumerate() {
+            *o = self.of(p).map(|(i, c)| c * k[i]).sum();
+        }
+    }
+}
 
 fn diverged(step: usize) -> Error {
     Error::Solver(format!(
@@ -139,12 +173,75 @@ impl FeedbackGain {
             starts,
             output,
             free,
+            tied: None,
+            ties: None,
             pattern,
             lq: None,
             pool: Mutex::new(Vec::new()),
             hessian_cache: Mutex::new(None),
             hessian_cache_limit: HESSIAN_CACHE_BYTES,
         })
+    }
+
+    /// The same objective over tied parameters (a symmetric team gain, see
+    /// [`crate::problem::Ties`]): K is a linear function of the parameters with
+    /// orthonormal columns, the gradient with respect to the parameters that map's
+    /// transpose applied to K's gradient, and likewise the Hessian-vector product. Every
+    /// entry must be free under the mask.
+    pub fn with_ties(mut self, ties: &crate::problem::Ties) -> Result<Self> {
+        let (nu, ny) = (self.rollout.nu(), self.ny());
+        if ties.shape() != (nu, ny) {
+            let (r, c) = ties.shape();
+            return Err(Error::shape("tied gain", format!("{nu}x{ny}"), format!("{r}x{c}")));
+        }
+        if self.free.len() != nu * ny {
+            return Err(Error::invalid(
+                "problem",
+                "synthesis.mask",
+                "tied parameters need every entry of K free",
+            ));
+        }
+        let mut groups = Groups {
+            entries: Vec::new(),
+            coefficients: Vec::new(),
+            offsets: vec![0],
+        };
+        for col in ties.columns() {
+            for (i, c) in col {
+                groups.entries.push(i);
+                groups.coefficients.push(c);
+            }
+            groups.offsets.push(groups.entries.len());
+        }
+        self.tied = Some(groups);
+        self.ties = Some(ties.clone());
+        Ok(self)
+    }
+
+    /// True when parameters are tied (see [`FeedbackGain::with_ties`]).
+    pub fn is_tied(&self) -> bool {
+        self.tied.is_some()
+    }
+
+    /// Parameter `p`'s column of the map to K: the column-major entries it sets, with
+    /// their coefficients (one entry with coefficient 1, untied).
+    pub fn column_of(&self, p: usize) -> Vec<(usize, f64)> {
+        match &self.tied {
+            Some(g) => g.of(p).collect(),
+            None => vec![(self.free[p], 1.0)],
+        }
+    }
+
+    /// The parameters' components of a full gradient (or product) `full` (`nu x ny`).
+    fn gather(&self, full: &ColMat, out: &mut [f64]) {
+        match &self.tied {
+            None => {
+                for (o, &i) in out.iter_mut().zip(&self.free) {
+                    *o = full.data[i];
+                }
+            }
+            Some(g) => g.transpose_times(&full.data, out),
+        }
     }
 
     /// The same objective with its cost and gradient by doubling (see [`LqHorizon`]);
@@ -197,7 +294,8 @@ impl FeedbackGain {
         &self.starts
     }
 
-    /// Column-major indices of the free entries of K.
+    /// Column-major indices of the free entries of K (with ties, every entry: see
+    /// [`FeedbackGain::entries_of`] for a parameter's).
     pub fn free_entries(&self) -> &[usize] {
         &self.free
     }
@@ -224,13 +322,25 @@ impl FeedbackGain {
         crate::problem::state_gain(self.output.as_ref(), gain)
     }
 
-    /// The full gain to parameters (entries outside the mask are dropped).
+    /// The full gain to parameters (entries outside the mask are dropped; tied, the
+    /// parameters of the gain's projection onto the class).
     pub fn params(&self, gain: &ColMat) -> Vec<f64> {
-        self.free.iter().map(|&i| gain.data[i]).collect()
+        match &self.tied {
+            None => self.free.iter().map(|&i| gain.data[i]).collect(),
+            Some(g) => {
+                let mut out = vec![0.0; g.count()];
+                g.transpose_times(&gain.data, &mut out);
+                out
+            }
+        }
     }
 
-    /// True when `gain` is zero outside the mask.
+    /// True when `gain` is zero outside the mask (and, tied, in the class: a symmetric
+    /// gain's own blocks equal and its other blocks equal).
     pub fn respects_mask(&self, gain: &ColMat) -> bool {
+        if let Some(t) = &self.ties {
+            return t.holds(gain);
+        }
         let mut free = vec![false; gain.data.len()];
         self.free.iter().for_each(|&i| free[i] = true);
         gain.data.iter().zip(&free).all(|(v, f)| *f || *v == 0.0)
@@ -438,8 +548,17 @@ impl FeedbackGain {
 
     fn load_params(&self, p: &[f64], k: &mut ColMat) {
         k.data.fill(0.0);
-        for (&i, &v) in self.free.iter().zip(p) {
-            k.data[i] = v;
+        match &self.tied {
+            None => {
+                for (&i, &v) in self.free.iter().zip(p) {
+                    k.data[i] = v;
+                }
+            }
+            Some(g) => {
+                for (q, &v) in p.iter().enumerate() {
+                    g.of(q).for_each(|(i, c)| k.data[i] += c * v);
+                }
+            }
         }
     }
 }
@@ -461,7 +580,7 @@ impl Objective for FeedbackGain {
     }
 
     fn dim(&self) -> usize {
-        self.free.len()
+        self.tied.as_ref().map_or(self.free.len(), Groups::count)
     }
 
     fn cost(&self, p: &[f64]) -> f64 {
@@ -475,9 +594,7 @@ impl Objective for FeedbackGain {
         self.with_workspace(|b| {
             self.load_params(p, &mut b.k);
             let j = self.output_cost(b, true);
-            for (gi, &i) in grad.iter_mut().zip(&self.free) {
-                *gi = b.g.data[i];
-            }
+            self.gather(&b.g, grad);
             j
         })
     }
@@ -489,9 +606,7 @@ impl Objective for FeedbackGain {
         let direction = self.gain(v);
         let mut out = ColMat::zeros(gain.rows, gain.cols);
         let j = self.hessian_product_full(&gain, &direction, curvature, &mut out)?;
-        for (h, &i) in hv.iter_mut().zip(&self.free) {
-            *h = out.data[i];
-        }
+        self.gather(&out, hv);
         Ok(j)
     }
 }

@@ -316,6 +316,7 @@ pub fn random_plant(spec: &RandomPlant) -> Result<Problem> {
         tolerance: 1e-9,
         max_iter: 10_000,
         mask: None,
+        ties: None,
     };
     debug_assert_eq!(c.as_ref().map_or(nx, |c| c.rows), ny);
     Problem::assemble(

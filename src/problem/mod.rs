@@ -50,6 +50,110 @@ pub struct Synthesis {
     pub max_iter: u64,
     /// `nu x ny` column-major, true = free; `None` = every entry free.
     pub mask: Option<Vec<bool>>,
+    /// Free entries that share one parameter (`mask = "symmetric"`), `None` = each free
+    /// entry is its own parameter.
+    pub ties: Option<Ties>,
+}
+
+/// The symmetric team gain: the one structure that treats identical robots alike.
+/// Every robot's own block of K (its inputs on its own states, `su x sx`) is one matrix
+/// `A`, every block coupling a robot to another robot's states one matrix `B`:
+///
+/// `K = I_N (x) A + (1 1' - I_N) (x) B`.
+///
+/// Such a gain commutes with every relabelling of the robots, so it maps the
+/// formation's common motion (the mean over robots) to common inputs and its
+/// deformation to deforming inputs: from starts that translate the goal formation the
+/// trajectories never deform. Its parameters are the two gains of that split,
+///
+/// `K = (1 1' / N) (x) C + (I_N - 1 1' / N) (x) D / sqrt(N - 1)`,
+///
+/// `C = A + (N - 1) B` on the common motion and `D = sqrt(N - 1) (A - B)` on the
+/// deformation (`2 su sx` parameters for any number of robots). The two terms'
+/// entries are orthonormal directions of the gain space (the `sqrt(N - 1)` makes them
+/// so), so a design moves in the class as it would in the full gain with the other
+/// directions fixed, and at a rigid trajectory the deformation gains `D` are exactly
+/// flat and decoupled from `C` (tying `A` and `B` directly moves `A - B` with every
+/// step on `C`, which makes the deformation's own dynamics whatever the path left).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Ties {
+    robots: usize,
+    sx: usize,
+    su: usize,
+}
+
+impl Ties {
+    /// The symmetric gain of `robots` (at least 2) robots with `sx` states and `su`
+    /// inputs each (robot-major stacking). Parameter `a + su b` is `C[a, b]`,
+    /// `su sx + a + su b` is `D[a, b]`.
+    pub fn symmetric(robots: usize, sx: usize, su: usize) -> Ties {
+        Ties { robots, sx, su }
+    }
+
+    /// Number of parameters.
+    pub fn count(&self) -> usize {
+        2 * self.su * self.sx
+    }
+
+    /// Rows and columns of K, `(nu, nx)`.
+    pub fn shape(&self) -> (usize, usize) {
+        (self.robots * self.su, self.robots * self.sx)
+    }
+
+    /// `(same robot, local entry a + su b)` of column-major entry `idx` of K.
+    fn place(&self, idx: usize) -> (bool, usize) {
+        let nu = self.robots * self.su;
+        let (i, j) = (idx % nu, idx / nu);
+        (i / self.su == j / self.sx, i % self.su + self.su * (j % self.sx))
+    }
+
+    /// Each parameter's column of the map from parameters to K: its column-major
+    /// entries of K with their coefficients (orthonormal columns).
+    pub fn columns(&self) -> Vec<Vec<(usize, f64)>> {
+        let n = self.robots as f64;
+        let d = (n - 1.0).max(1.0).sqrt();
+        let local = self.su * self.sx;
+        let mut cols = vec![Vec::new(); self.count()];
+        let (nu, nx) = self.shape();
+        for idx in 0..nu * nx {
+            let (own, l) = self.place(idx);
+            cols[l].push((idx, 1.0 / n));
+            cols[local + l].push((idx, if own { (1.0 - 1.0 / n) / d } else { -1.0 / (n * d) }));
+        }
+        cols
+    }
+
+    /// The nearest symmetric gain to `k` (Frobenius norm): `A` the mean of the own
+    /// blocks, `B` the mean of the others.
+    pub fn project(&self, k: &mut ColMat) {
+        let local = self.su * self.sx;
+        let (mut sum, mut n) = (vec![0.0; 2 * local], vec![0usize; 2 * local]);
+        let slot = |idx: usize| {
+            let (own, l) = self.place(idx);
+            if own {
+                l
+            } else {
+                local + l
+            }
+        };
+        for (idx, &v) in k.data.iter().enumerate() {
+            sum[slot(idx)] += v;
+            n[slot(idx)] += 1;
+        }
+        for (idx, v) in k.data.iter_mut().enumerate() {
+            *v = sum[slot(idx)] / n[slot(idx)].max(1) as f64;
+        }
+    }
+
+    /// True when `k` is symmetric: its own blocks equal, and its other blocks equal.
+    pub fn holds(&self, k: &ColMat) -> bool {
+        let local = self.su * self.sx;
+        let mut first = vec![None; 2 * local];
+        k.data.iter().enumerate().all(|(idx, &v)| {
+            let (own, l) = self.place(idx);
+            *first[if own { l } else { local + l }].get_or_insert(v) == v
+        })
+    }
 }
 
 /// The quadratic cost weights, checked: `x~'Q x~ + u~'R u~ + 2 x~'N u~` per step and
@@ -254,6 +358,47 @@ impl Problem {
         self
     }
 
+    /// The same problem with the gain structure `name`, replacing the file's
+    /// `synthesis.mask`: `full`, or for a robot team `graph` (the decentralised mask) or
+    /// `symmetric` (the tied blocks of [`Ties`]). What `--mask` gives on the command line.
+    pub fn with_structure(mut self, name: &str) -> Result<Self> {
+        let team = |what: &str| {
+            self.team.as_ref().ok_or_else(|| {
+                Error::invalid(
+                    "command line",
+                    "--mask",
+                    format!("`{what}` is a robot team's structure; this problem has no robots (expected `full`)"),
+                )
+            })
+        };
+        let (mask, ties) =
+            match name {
+                "full" => (None, None),
+                "graph" => {
+                    let t = team("graph")?;
+                    (
+                        Some(generators::graph_mask(t.team.robots.len(), t.team.dim, &t.formation.edges)),
+                        None,
+                    )
+                }
+                "symmetric" => {
+                    let t = team("symmetric")?;
+                    (None, Some(Ties::symmetric(t.team.robots.len(), 3 * t.team.dim, 2 * t.team.dim)))
+                }
+                other => return Err(Error::invalid(
+                    "command line",
+                    "--mask",
+                    format!(
+                        "expected `full`, `graph` or `symmetric`, found `{other}` (a mask file goes in the problem file's synthesis.mask)"
+                    ),
+                )),
+            };
+        self.synthesis.mask = mask;
+        self.synthesis.ties = ties;
+        self.fingerprint = OnceLock::new();
+        Ok(self)
+    }
+
     /// The same continuous problem with the infinite-horizon cost `J_inf` as its design
     /// cost (its finite horizon becomes the warm-up horizon).
     pub fn as_infinite(&self) -> Result<Self> {
@@ -301,7 +446,7 @@ impl Problem {
     pub fn fingerprint(&self) -> u64 {
         *self.fingerprint.get_or_init(|| {
             let text = format!(
-                "{:?}{:?}{:?}{:?}{:?}{:?}{:?}{:?}{}{}{}{:?}{:?}",
+                "{:?}{:?}{:?}{:?}{:?}{:?}{:?}{:?}{}{}{}{:?}{:?}{}",
                 self.plant,
                 self.output,
                 self.x_e,
@@ -314,7 +459,9 @@ impl Problem {
                 self.infinite,
                 self.step,
                 self.synthesis.initial_gain,
-                self.synthesis.mask
+                self.synthesis.mask,
+                // Appended only when present, so untied problems keep their fingerprints.
+                if self.synthesis.ties.is_some() { "symmetric" } else { "" }
             );
             fnv1a(text.as_bytes())
         })
@@ -499,22 +646,42 @@ impl Problem {
             (Some(t), Some(mask)) => t.structured(rollout, mask)?,
             _ => rollout,
         };
-        FeedbackGain::new(rollout, starts, self.synthesis.mask.as_deref(), self.output.clone())
+        self.tied(FeedbackGain::new(
+            rollout,
+            starts,
+            self.synthesis.mask.as_deref(),
+            self.output.clone(),
+        )?)
+    }
+
+    /// The objective with the problem's ties, if it has any.
+    fn tied(&self, fb: FeedbackGain) -> Result<FeedbackGain> {
+        match &self.synthesis.ties {
+            Some(t) => fb.with_ties(t),
+            None => Ok(fb),
+        }
     }
 
     /// The same objective always evaluated dense (for comparisons with the block path).
     pub fn dense_feedback(&self, only: Option<usize>) -> Result<FeedbackGain> {
-        FeedbackGain::new(
+        self.tied(FeedbackGain::new(
             self.rollout()?,
             self.design_states(only)?,
             self.synthesis.mask.as_deref(),
             self.output.clone(),
-        )
+        )?)
     }
 
     /// The infinite-horizon objective `J_inf` over the design starts (or only `only`),
     /// with the mask (continuous plants).
     pub fn infinite_horizon(&self, only: Option<usize>) -> Result<InfiniteHorizon> {
+        if self.synthesis.ties.is_some() {
+            return Err(Error::invalid(
+                &self.source,
+                "synthesis.mask",
+                "J_inf takes a full gain or a 0/1 mask; `symmetric` is for robot teams, whose cost is finite-horizon",
+            ));
+        }
         let Plant::Continuous(c) = &self.plant else {
             return Err(Error::invalid(
                 &self.source,
@@ -766,15 +933,17 @@ pub(crate) fn time_of(t: &schema::TimeSection, ctx: Ctx<'_>) -> Result<(f64, boo
 /// The finite horizon of an infinite-horizon problem's warm-up design (seconds).
 pub const DEFAULT_WARMUP: f64 = 20.0;
 
-/// The `[synthesis]` section for gains of shape `nu x ny`; `graph` is the team's
-/// decentralised mask (given by the caller, `None` where it does not exist).
+/// The `[synthesis]` section for gains of shape `nu x ny`; `team` is the team's
+/// decentralised mask and its symmetric ties (given by the caller, `None` where they
+/// do not exist).
 pub(crate) fn synthesis_of(
     s: &schema::SynthesisSection,
     ctx: Ctx<'_>,
     nu: usize,
     ny: usize,
-    graph: Option<Vec<bool>>,
+    team: Option<(Vec<bool>, Ties)>,
 ) -> Result<Synthesis> {
+    let (graph, symmetric) = team.unzip();
     let tolerance = s.tolerance.unwrap_or(s.rule.default_tolerance());
     if !(tolerance.is_finite() && tolerance > 0.0) {
         return Err(ctx.bad("synthesis.tolerance", format!("expected a finite number > 0, found {tolerance}")));
@@ -787,8 +956,18 @@ pub(crate) fn synthesis_of(
             InitialGain::File(path)
         }
     };
+    let mut ties = None;
     let mask = match &s.mask {
         toml::Value::String(name) if name == "full" => None,
+        toml::Value::String(name) if name == "symmetric" => {
+            ties = Some(symmetric.ok_or_else(|| {
+                ctx.bad(
+                    "synthesis.mask",
+                    "`symmetric` ties a robot team's blocks of K (one own-robot block, one other-robot block); a plant has no robots",
+                )
+            })?);
+            None
+        }
         toml::Value::String(name) if name == "graph" => Some(graph.ok_or_else(|| {
             ctx.bad(
                 "synthesis.mask",
@@ -835,5 +1014,6 @@ pub(crate) fn synthesis_of(
         tolerance,
         max_iter: s.max_iter,
         mask,
+        ties,
     })
 }

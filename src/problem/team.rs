@@ -5,7 +5,7 @@
 
 use super::schema::{EdgeSpec, FormationSection, GoalShape, GoalSpec, ModelSection, ProblemFile, StartGroup};
 use super::values::{self, Ctx};
-use super::{generators, synthesis_of, time_of, Plant, Problem, Weights, MAX_STARTS};
+use super::{generators, synthesis_of, time_of, Plant, Problem, Ties, Weights, MAX_STARTS};
 use crate::cost::{CostSum, EdgeLengthPenalty, RigidityPenalty};
 use crate::error::{Error, Result};
 use crate::model::{centroid, Formation, PlantStructure, Robot, Team};
@@ -148,7 +148,8 @@ pub(crate) fn from_file(f: ProblemFile, ctx: Ctx<'_>) -> Result<Problem> {
         ));
     }
     let graph = generators::graph_mask(count, n, &formation.edges);
-    let synthesis = synthesis_of(&f.synthesis, ctx, nu, nx, Some(graph))?;
+    let ties = Ties::symmetric(count, 3 * n, 2 * n);
+    let synthesis = synthesis_of(&f.synthesis, ctx, nu, nx, Some((graph, ties)))?;
     let plant = Plant::Continuous(team.continuous()?);
     let x_e = layout.rest_state(&formation.goal);
     let states = |s: &[Start]| s.iter().map(|s| layout.rest_state(&s.positions)).collect::<Vec<_>>();
@@ -580,6 +581,7 @@ pub fn ring_team(robots: usize, dim: usize, horizon: f64, step: f64, decentralis
         tolerance: 1e-3,
         max_iter: 10_000,
         mask,
+        ties: None,
     };
     let start_states = starts.iter().map(|s| layout.rest_state(&s.positions)).collect();
     let x_e = layout.rest_state(&formation.goal);

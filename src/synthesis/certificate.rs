@@ -269,7 +269,45 @@ pub fn flat_entries(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec<
         None => excited.contains(&j),
         Some(c) => excited.iter().any(|&l| c.get(j, l) != 0.0),
     };
-    fb.free_entries().iter().map(|&idx| !acts(idx / nu)).collect()
+    (0..fb.dim())
+        .map(|p| !fb.column_of(p).iter().any(|&(idx, _)| acts(idx / nu)))
+        .collect()
+}
+
+/// [`excited_basis`] over tied parameters: a direction `t` moves the inputs by
+/// `dK(t) y_k`, whose squared size summed along the trajectories is `t' M t` with
+/// `M_pq = sum over rows i and the entries (i, j) of p, (i, l) of q of
+/// c_ij c_il Gram[j, l]` (`c` the columns' coefficients);
+/// the eigenvectors of `M` above [`EXCITED_TOLERANCE`] times the largest eigenvalue of
+/// the Gram matrix. (Untied, `M` is block diagonal by rows with the Gram matrix's
+/// restrictions as blocks: the per-row construction.)
+fn tied_excited_basis(fb: &FeedbackGain, gram: &nalgebra::DMatrix<f64>, top: f64) -> Vec<Vec<f64>> {
+    let nu = fb.rollout().nu();
+    let n = fb.dim();
+    // The (parameter, column, coefficient) of each entry in row i.
+    let mut rows: Vec<Vec<(usize, usize, f64)>> = vec![Vec::new(); nu];
+    for p in 0..n {
+        for (idx, c) in fb.column_of(p) {
+            rows[idx % nu].push((p, idx / nu, c));
+        }
+    }
+    let mut m = nalgebra::DMatrix::<f64>::zeros(n, n);
+    for row in &rows {
+        for &(p, j, a) in row {
+            for &(q, l, b) in row {
+                m[(p, q)] += a * b * gram[(j, l)];
+            }
+        }
+    }
+    let Some((values, vectors)) = crate::linalg::symmetric_eigen(&m) else {
+        return Vec::new();
+    };
+    values
+        .iter()
+        .enumerate()
+        .filter(|(_, &lambda)| lambda > EXCITED_TOLERANCE * top)
+        .map(|(k, _)| vectors.column(k).iter().copied().collect())
+        .collect()
 }
 
 /// An orthonormal basis (vectors over the free entries of `fb`) of the directions the
@@ -301,6 +339,9 @@ pub fn excited_basis(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec
     let mut basis = Vec::new();
     if !(top > 0.0 && top.is_finite()) {
         return basis;
+    }
+    if fb.is_tied() {
+        return tied_excited_basis(fb, &gram, top);
     }
     for i in 0..nu {
         // Positions in the parameter vector of row i's free entries, and their columns.
@@ -403,6 +444,17 @@ pub fn certify_with(
     hessian: Hessian,
 ) -> Result<Certificate> {
     Error::positive("certify", "gradient_tolerance", gradient_tolerance)?;
+    if !fb.respects_mask(gain) {
+        return Err(Error::invalid(
+            "certify",
+            "gain",
+            if fb.is_tied() {
+                "expected a symmetric gain (every robot's own block the same matrix, every block on another robot's states another one)"
+            } else {
+                "expected zeros where the mask fixes K"
+            },
+        ));
+    }
     let p = fb.params(gain);
     let n = p.len();
     let mut g = vec![0.0; n];

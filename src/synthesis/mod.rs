@@ -97,10 +97,14 @@ pub fn named_gain(s: &Problem, name: &str, start: Option<usize>) -> Result<Optio
     Ok(Some(masked(s, k)))
 }
 
-/// Zeroes the entries the problem's mask fixes.
+/// Zeroes the entries the problem's mask fixes; with symmetric ties, the nearest
+/// symmetric gain (each parameter the mean of its entries).
 pub fn masked(s: &Problem, mut k: ColMat) -> ColMat {
     if let Some(m) = &s.synthesis.mask {
         k.data.iter_mut().zip(m).filter(|(_, free)| !**free).for_each(|(v, _)| *v = 0.0);
+    }
+    if let Some(t) = &s.synthesis.ties {
+        t.project(&mut k);
     }
     k
 }
@@ -213,7 +217,11 @@ pub fn evaluation_estimate(s: &Problem, starts: Starts) -> f64 {
 pub fn check_memory(s: &Problem, method: Method, starts: Starts, settings: &Settings, concurrent: usize) -> Result<()> {
     use crate::memory;
     let (nu, ny) = s.gain_shape();
-    let d = s.synthesis.mask.as_ref().map_or(nu * ny, |m| m.iter().filter(|v| **v).count());
+    let d = match (&s.synthesis.ties, &s.synthesis.mask) {
+        (Some(t), _) => t.count(),
+        (None, Some(m)) => m.iter().filter(|v| **v).count(),
+        (None, None) => nu * ny,
+    };
     let count = match starts {
         Starts::All => s.starts.len(),
         Starts::One(_) => 1,
@@ -286,7 +294,11 @@ fn first_gain(scenario: &Problem, objective: &FeedbackGain, initial: Option<&Col
         return Err(crate::Error::invalid(
             "initial gain",
             "synthesis.mask",
-            "the initial gain has nonzero entries where the mask fixes K to zero",
+            if objective.is_tied() {
+                "the initial gain is not symmetric: every robot's own block must be the same matrix, and every block on another robot's states another one"
+            } else {
+                "the initial gain has nonzero entries where the mask fixes K to zero"
+            },
         ));
     }
     // An overflowing cost is not a diverging loop: say which it is before a solver

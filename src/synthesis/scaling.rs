@@ -90,14 +90,16 @@ pub fn scaled_gain(gain: &ColMat, robots: usize, e: f64) -> ColMat {
 }
 
 /// The number of robots when the formation scaling applies to `fb` on `problem` (a
-/// robot team with state feedback on every entry, a plant that commutes with the
+/// robot team with state feedback on every entry, untied (a symmetric gain maps the
+/// common motion to common inputs and the deformation to deforming ones, so the scaling
+/// leaves it unchanged), a plant that commutes with the
 /// common/internal split and starts without internal part, each to
 /// [`SYMMETRY_TOLERANCE`]), else `None`.
 pub fn applies(problem: &Problem, fb: &FeedbackGain) -> Option<usize> {
     let team = problem.team_part("the formation scaling").ok()?;
     let robots = team.team.layout().robots;
     let (nx, nu) = (problem.nx(), problem.nu());
-    if robots < 2 || nx % robots != 0 || nu % robots != 0 || fb.output().is_some() || fb.free_entries().len() != nx * nu {
+    if robots < 2 || nx % robots != 0 || nu % robots != 0 || fb.output().is_some() || fb.is_tied() || fb.free_entries().len() != nx * nu {
         return None;
     }
     let (px, pu) = (nx / robots, nu / robots);
