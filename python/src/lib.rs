@@ -308,6 +308,25 @@ impl Problem {
         let (m, nx) = (self.core.holdout.len(), self.core.nx());
         Array2::from_shape_fn((m, nx), |(i, j)| self.core.holdout[i][j]).into_pyarray(py)
     }
+    /// The gain structure: "symmetric" (a team's tied blocks), "mask" (a 0/1 mask) or
+    /// "full".
+    #[getter]
+    fn structure(&self) -> &'static str {
+        match (&self.core.synthesis.ties, &self.core.synthesis.mask) {
+            (Some(_), _) => "symmetric",
+            (None, Some(_)) => "mask",
+            (None, None) => "full",
+        }
+    }
+
+    /// The same problem with another gain structure: "full", or for a robot team
+    /// "graph" (the decentralised mask) or "symmetric" (one own-robot block, one block
+    /// on the other robots); what `--mask` does on the command line.
+    fn with_structure(&self, name: &str) -> PyResult<Self> {
+        let core = self.core.as_ref().clone().with_structure(name).map_err(err)?;
+        Ok(Problem::new(core))
+    }
+
     /// The mask of free gain entries (nu, ny), or None when every entry is free.
     #[getter]
     fn mask<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<bool>>> {

@@ -220,3 +220,21 @@ def test_escapes_need_certify():
     p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
     with pytest.raises(ValueError, match="escapes"):
         p.synthesize(escapes=1)
+
+
+def test_a_symmetric_design_matches_the_cli_and_is_a_certified_local_minimum(tmp_path):
+    # Figure 1 over the symmetric gains (one own-robot block, one block on the other
+    # robots): newton-tr reaches a local minimum that the certificate confirms.
+    args = ["--mask", "symmetric", "--method", "newton-tr", "--rule", "stationary", "--tol", "1e-9", "--certify"]
+    ref = cli_json("synthesize", "problems/paper-fig1.toml", *args, "--out", tmp_path)
+    p = trajbench.Problem.load(ROOT / "problems/paper-fig1.toml").with_structure("symmetric")
+    assert p.structure == "symmetric" and p.mask is None
+    d = p.synthesize(method="newton-tr", rule="stationary", tol=1e-9, certify=True)
+    np.testing.assert_allclose(d.K, read_gain(tmp_path / "gain.csv"), rtol=1e-12, atol=1e-300)
+    assert d.iterations == ref["iterations"]
+    assert d.certificate["verdict"] == ref["certificate"]["verdict"] == "local minimum"
+    assert d.certificate["free"] == 108
+    # Every robot's own block is the same matrix.
+    assert np.array_equal(d.K[:6, :9], d.K[6:12, 9:18])
+    with pytest.raises(ValueError, match="--mask"):
+        trajbench.Problem.load(ROOT / "problems/two-masses.toml").with_structure("symmetric")

@@ -311,7 +311,18 @@ class Problem:
     starts = property(lambda self: self._p.starts, doc="Design starts, one row each.")
     holdout = property(lambda self: self._p.holdout, doc="Held-out starts, one row each.")
     mask = property(lambda self: self._p.mask, doc="Free gain entries (nu, ny), None = all.")
+    structure = property(
+        lambda self: self._p.structure,
+        doc='The gain structure: "symmetric" (a team\'s tied blocks), "mask" or "full".',
+    )
     description = property(lambda self: self._p.description, doc="The plant in one line.")
+
+    def with_structure(self, name: str) -> "Problem":
+        """The same problem with another gain structure (what ``--mask`` does):
+        ``"full"``, or for a robot team ``"graph"`` (the decentralised mask) or
+        ``"symmetric"`` (every robot's own block one matrix, every block on another
+        robot's states another; docs/problem.md §3)."""
+        return Problem(self._p.with_structure(name))
 
     @property
     def gain_shape(self) -> Tuple[int, int]:

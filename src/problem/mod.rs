@@ -371,28 +371,29 @@ impl Problem {
                 )
             })
         };
-        let (mask, ties) =
-            match name {
-                "full" => (None, None),
-                "graph" => {
-                    let t = team("graph")?;
-                    (
-                        Some(generators::graph_mask(t.team.robots.len(), t.team.dim, &t.formation.edges)),
-                        None,
-                    )
-                }
-                "symmetric" => {
-                    let t = team("symmetric")?;
-                    (None, Some(Ties::symmetric(t.team.robots.len(), 3 * t.team.dim, 2 * t.team.dim)))
-                }
-                other => return Err(Error::invalid(
+        let (mask, ties) = match name {
+            "full" => (None, None),
+            "graph" => {
+                let t = team("graph")?;
+                (
+                    Some(generators::graph_mask(t.team.robots.len(), t.team.dim, &t.formation.edges)),
+                    None,
+                )
+            }
+            "symmetric" => {
+                let t = team("symmetric")?;
+                (None, Some(Ties::symmetric(t.team.robots.len(), 3 * t.team.dim, 2 * t.team.dim)))
+            }
+            other => {
+                return Err(Error::invalid(
                     "command line",
                     "--mask",
                     format!(
                         "expected `full`, `graph` or `symmetric`, found `{other}` (a mask file goes in the problem file's synthesis.mask)"
                     ),
-                )),
-            };
+                ))
+            }
+        };
         self.synthesis.mask = mask;
         self.synthesis.ties = ties;
         self.fingerprint = OnceLock::new();
