@@ -35,6 +35,11 @@ fn quick_report_has_every_section_and_valid_figures() {
         assert!(md.contains(section), "missing `{section}`");
     }
     assert!(
+        md.contains("\npaper-table1-symmetric start 0, time limit")
+            && md.contains("\npaper-fig1-symmetric (every design start), time limit"),
+        "the convergence tables over the symmetric gains"
+    );
+    assert!(
         md.contains("| median iterations | ") && md.contains("| 184 |"),
         "Table I beside the paper's figures"
     );
@@ -50,6 +55,8 @@ fn quick_report_has_every_section_and_valid_figures() {
         "convergence-table1-iterations.svg",
         "convergence-ivc-time.svg",
         "convergence-fig1-time.svg",
+        "convergence-table1-symmetric-iterations.svg",
+        "convergence-fig1-symmetric-time.svg",
         "robustness/ivc-disturbance.svg",
         "robustness/fig1-parameters.svg",
         "compleib/ratios.svg",

@@ -397,6 +397,9 @@ impl Problem {
         self.synthesis.mask = mask;
         self.synthesis.ties = ties;
         self.fingerprint = OnceLock::new();
+        // Designs of another structure are other designs: their default folders and
+        // report rows say which.
+        self.name = format!("{}-{name}", self.name);
         Ok(self)
     }
 

@@ -318,12 +318,16 @@ fn convergence_section(r: &Reproduction, o: &Rendering) -> Result<String> {
          translate the goal formation (Table I, Figure 1), J(K_e) - J along the formation scaling at e = 0.999 and \
          e = 0.01 (the formation's deformation times e, the gains acting on it over e; see `trajbench certify`): \
          negative, the design is no local minimum and the descent it is on ends at no finite gain (the growing \
-         ρ and λ_max there are those gains).\n",
+         ρ and λ_max there are those gains). The last two tables run the same two problems over the symmetric \
+         gains (`--mask symmetric`: every robot's own block one matrix, every block on another robot's states \
+         another, 108 parameters), the class of the rigid designs: there the formation never deforms, the \
+         deformation gains are exactly flat, and the scaling does not apply (—).\n",
         r.convergence.first().map_or(String::new(), |c| c.settings.rule_text()),
         r.sizes.convergence_max_iter,
         r.convergence.first().map_or(1, |c| c.jobs),
     );
-    for (tag, c) in ["table1", "fig1", "ivc"].iter().zip(&r.convergence) {
+    let tags = ["table1", "fig1", "ivc", "table1-symmetric", "fig1-symmetric"];
+    for (tag, c) in tags.iter().zip(&r.convergence) {
         let best = c.best();
         let checkpoints = c.checkpoints();
         let at: String = checkpoints.iter().map(|t| format!(" J at {t} s |")).collect();

@@ -22,8 +22,9 @@ pub struct Sizes {
     pub tight_max_iter: u64,
     pub compare_max_iter: u64,
     pub convergence_max_iter: u64,
-    /// The convergence runs' time limits [s] on Table I start 0, Figure 1 and IV-C.
-    pub convergence_seconds: [f64; 3],
+    /// The convergence runs' time limits [s] on Table I start 0, Figure 1 and IV-C,
+    /// then Table I start 0 and Figure 1 over the symmetric gains.
+    pub convergence_seconds: [f64; 5],
     pub trials: usize,
     pub scaling_sizes: Vec<usize>,
     pub scaling_repetitions: usize,
@@ -41,7 +42,7 @@ impl Sizes {
                 tight_max_iter: 300,
                 compare_max_iter: 300,
                 convergence_max_iter: 150,
-                convergence_seconds: [1.0, 1.0, 1.0],
+                convergence_seconds: [1.0; 5],
                 trials: 40,
                 scaling_sizes: vec![3, 6, 12],
                 scaling_repetitions: 3,
@@ -58,8 +59,10 @@ impl Sizes {
                 convergence_max_iter: 1_000_000,
                 // IV-C to the last checkpoint; Figure 1 so that newton-tr gets to its
                 // saddle (64 s alone at 44.020964), Table I start 0 well past every method's end
-                // (newton-tr: 2.8 s).
-                convergence_seconds: [30.0, 90.0, 120.0],
+                // (newton-tr: 2.8 s). Over the symmetric gains: Table I start 0 so that
+                // newton-tr gets to its end (578 iterations, 37 s alone), Figure 1 past
+                // bfgs's (9.7 s).
+                convergence_seconds: [30.0, 90.0, 120.0, 90.0, 30.0],
                 trials: 200,
                 scaling_sizes: vec![3, 6, 12, 24],
                 scaling_repetitions: 7,
@@ -185,11 +188,23 @@ pub fn run(inputs: &Inputs, sizes: Sizes, log: &dyn Fn(&str)) -> Result<Reproduc
             .with_max_iter(sizes.convergence_max_iter)?
             .with_time_limit(seconds)
     };
-    let [t1_seconds, fig1_seconds, ivc_seconds] = sizes.convergence_seconds;
+    let [t1_seconds, fig1_seconds, ivc_seconds, t1_symmetric_seconds, fig1_symmetric_seconds] = sizes.convergence_seconds;
     let conv = vec![
         convergence(&t1, Starts::One(0), &conv_settings(t1_seconds)?, jobs)?,
         convergence(fig1, Starts::All, &conv_settings(fig1_seconds)?, jobs)?,
         convergence(ivc, Starts::One(0), &conv_settings(ivc_seconds)?, jobs)?,
+        convergence(
+            &t1.clone().with_structure("symmetric")?,
+            Starts::One(0),
+            &conv_settings(t1_symmetric_seconds)?,
+            jobs,
+        )?,
+        convergence(
+            &fig1.clone().with_structure("symmetric")?,
+            Starts::All,
+            &conv_settings(fig1_symmetric_seconds)?,
+            jobs,
+        )?,
     ];
     add(
         format!(
