@@ -24,8 +24,8 @@ pub struct FeedbackGain {
     output: Option<ColMat>,
     /// Column-major indices into K of the free entries.
     free: Vec<usize>,
-    /// Parameters shared by several entries ([`FeedbackGain::with_ties`]): parameter
-    /// `p` sets the entries `tied.entries[tied.offsets[p]..tied.offsets[p + 1]]`.
+    /// Tied parameters ([`FeedbackGain::with_ties`]): the columns of the linear map
+    /// from the parameters to K.
     tied: Option<Groups>,
     /// The class the tied parameters span (membership and projection of gains).
     ties: Option<crate::problem::Ties>,
@@ -295,7 +295,7 @@ impl FeedbackGain {
     }
 
     /// Column-major indices of the free entries of K (with ties, every entry: see
-    /// [`FeedbackGain::entries_of`] for a parameter's).
+    /// [`FeedbackGain::column_of`] for a parameter's).
     pub fn free_entries(&self) -> &[usize] {
         &self.free
     }

@@ -98,7 +98,7 @@ pub fn named_gain(s: &Problem, name: &str, start: Option<usize>) -> Result<Optio
 }
 
 /// Zeroes the entries the problem's mask fixes; with symmetric ties, the nearest
-/// symmetric gain (each parameter the mean of its entries).
+/// symmetric gain (the mean of the own blocks, the mean of the others).
 pub fn masked(s: &Problem, mut k: ColMat) -> ColMat {
     if let Some(m) = &s.synthesis.mask {
         k.data.iter_mut().zip(m).filter(|(_, free)| !**free).for_each(|(v, _)| *v = 0.0);
