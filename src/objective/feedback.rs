@@ -24,11 +24,9 @@ pub struct FeedbackGain {
     output: Option<ColMat>,
     /// Column-major indices into K of the free entries.
     free: Vec<usize>,
-    /// Tied parameters ([`FeedbackGain::with_ties`]): the columns of the linear map
-    /// from the parameters to K.
-    tied: Option<Groups>,
-    /// The class the tied parameters span (membership and projection of gains).
-    ties: Option<crate::problem::Ties>,
+    /// Tied parameters ([`FeedbackGain::with_ties`]): the class they span (membership
+    /// and projection of gains) and the columns of the linear map to K.
+    tied: Option<(crate::problem::Ties, Groups)>,
     /// The robot blocks of K the mask frees, when the rollout knows the plant's block
     /// structure.
     pattern: Option<BlockPattern>,
@@ -174,7 +172,6 @@ impl FeedbackGain {
             output,
             free,
             tied: None,
-            ties: None,
             pattern,
             lq: None,
             pool: Mutex::new(Vec::new()),
@@ -213,9 +210,12 @@ impl FeedbackGain {
             }
             groups.offsets.push(groups.entries.len());
         }
-        self.tied = Some(groups);
-        self.ties = Some(ties.clone());
+        self.tied = Some((ties.clone(), groups));
         Ok(self)
+    }
+
+    fn groups(&self) -> Option<&Groups> {
+        self.tied.as_ref().map(|(_, g)| g)
     }
 
     /// True when parameters are tied (see [`FeedbackGain::with_ties`]).
@@ -226,7 +226,7 @@ impl FeedbackGain {
     /// Parameter `p`'s column of the map to K: the column-major entries it sets, with
     /// their coefficients (one entry with coefficient 1, untied).
     pub fn column_of(&self, p: usize) -> Vec<(usize, f64)> {
-        match &self.tied {
+        match self.groups() {
             Some(g) => g.of(p).collect(),
             None => vec![(self.free[p], 1.0)],
         }
@@ -234,7 +234,7 @@ impl FeedbackGain {
 
     /// The parameters' components of a full gradient (or product) `full` (`nu x ny`).
     fn gather(&self, full: &ColMat, out: &mut [f64]) {
-        match &self.tied {
+        match self.groups() {
             None => {
                 for (o, &i) in out.iter_mut().zip(&self.free) {
                     *o = full.data[i];
@@ -325,7 +325,7 @@ impl FeedbackGain {
     /// The full gain to parameters (entries outside the mask are dropped; tied, the
     /// parameters of the gain's projection onto the class).
     pub fn params(&self, gain: &ColMat) -> Vec<f64> {
-        match &self.tied {
+        match self.groups() {
             None => self.free.iter().map(|&i| gain.data[i]).collect(),
             Some(g) => {
                 let mut out = vec![0.0; g.count()];
@@ -338,7 +338,7 @@ impl FeedbackGain {
     /// True when `gain` is zero outside the mask (and, tied, in the class: a symmetric
     /// gain's own blocks equal and its other blocks equal).
     pub fn respects_mask(&self, gain: &ColMat) -> bool {
-        if let Some(t) = &self.ties {
+        if let Some((t, _)) = &self.tied {
             return t.holds(gain);
         }
         let mut free = vec![false; gain.data.len()];
@@ -548,7 +548,7 @@ impl FeedbackGain {
 
     fn load_params(&self, p: &[f64], k: &mut ColMat) {
         k.data.fill(0.0);
-        match &self.tied {
+        match self.groups() {
             None => {
                 for (&i, &v) in self.free.iter().zip(p) {
                     k.data[i] = v;
@@ -580,7 +580,7 @@ impl Objective for FeedbackGain {
     }
 
     fn dim(&self) -> usize {
-        self.tied.as_ref().map_or(self.free.len(), Groups::count)
+        self.groups().map_or(self.free.len(), Groups::count)
     }
 
     fn cost(&self, p: &[f64]) -> f64 {

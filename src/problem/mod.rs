@@ -107,6 +107,17 @@ impl Ties {
         (i / self.su == j / self.sx, i % self.su + self.su * (j % self.sx))
     }
 
+    /// The block slot of entry `idx`: `a + su b` in an own block, `su sx + a + su b`
+    /// in a block on another robot's states.
+    fn slot(&self, idx: usize) -> usize {
+        let (own, l) = self.place(idx);
+        if own {
+            l
+        } else {
+            self.su * self.sx + l
+        }
+    }
+
     /// Each parameter's column of the map from parameters to K: its column-major
     /// entries of K with their coefficients (orthonormal columns).
     pub fn columns(&self) -> Vec<Vec<(usize, f64)>> {
@@ -126,34 +137,28 @@ impl Ties {
     /// The nearest symmetric gain to `k` (Frobenius norm): `A` the mean of the own
     /// blocks, `B` the mean of the others.
     pub fn project(&self, k: &mut ColMat) {
-        let local = self.su * self.sx;
-        let (mut sum, mut n) = (vec![0.0; 2 * local], vec![0usize; 2 * local]);
-        let slot = |idx: usize| {
-            let (own, l) = self.place(idx);
-            if own {
-                l
-            } else {
-                local + l
-            }
-        };
+        let (mut sum, mut n) = (vec![0.0; self.count()], vec![0usize; self.count()]);
         for (idx, &v) in k.data.iter().enumerate() {
-            sum[slot(idx)] += v;
-            n[slot(idx)] += 1;
+            sum[self.slot(idx)] += v;
+            n[self.slot(idx)] += 1;
         }
         for (idx, v) in k.data.iter_mut().enumerate() {
-            *v = sum[slot(idx)] / n[slot(idx)].max(1) as f64;
+            *v = sum[self.slot(idx)] / n[self.slot(idx)].max(1) as f64;
         }
     }
 
     /// True when `k` is symmetric: its own blocks equal, and its other blocks equal.
     pub fn holds(&self, k: &ColMat) -> bool {
-        let local = self.su * self.sx;
-        let mut first = vec![None; 2 * local];
-        k.data.iter().enumerate().all(|(idx, &v)| {
-            let (own, l) = self.place(idx);
-            *first[if own { l } else { local + l }].get_or_insert(v) == v
-        })
+        let mut first = vec![None; self.count()];
+        k.data
+            .iter()
+            .enumerate()
+            .all(|(idx, &v)| *first[self.slot(idx)].get_or_insert(v) == v)
     }
+
+    /// What a symmetric gain is, for messages.
+    pub const DESCRIPTION: &'static str =
+        "every robot's own block of K the same matrix, and every block on another robot's states another one";
 }
 
 /// The quadratic cost weights, checked: `x~'Q x~ + u~'R u~ + 2 x~'N u~` per step and
@@ -362,35 +367,25 @@ impl Problem {
     /// `synthesis.mask`: `full`, or for a robot team `graph` (the decentralised mask) or
     /// `symmetric` (the tied blocks of [`Ties`]). What `--mask` gives on the command line.
     pub fn with_structure(mut self, name: &str) -> Result<Self> {
-        let team = |what: &str| {
-            self.team.as_ref().ok_or_else(|| {
+        let structures = || {
+            let t = self.team.as_ref().ok_or_else(|| {
                 Error::invalid(
                     "command line",
                     "--mask",
-                    format!("`{what}` is a robot team's structure; this problem has no robots (expected `full`)"),
+                    format!("`{name}` is a robot team's structure; this problem has no robots (expected `full`)"),
                 )
-            })
+            })?;
+            Ok::<_, Error>(team::structures(&t.team, &t.formation))
         };
         let (mask, ties) = match name {
             "full" => (None, None),
-            "graph" => {
-                let t = team("graph")?;
-                (
-                    Some(generators::graph_mask(t.team.robots.len(), t.team.dim, &t.formation.edges)),
-                    None,
-                )
-            }
-            "symmetric" => {
-                let t = team("symmetric")?;
-                (None, Some(Ties::symmetric(t.team.robots.len(), 3 * t.team.dim, 2 * t.team.dim)))
-            }
+            "graph" => (Some(structures()?.0), None),
+            "symmetric" => (None, Some(structures()?.1)),
             other => {
                 return Err(Error::invalid(
                     "command line",
                     "--mask",
-                    format!(
-                        "expected `full`, `graph` or `symmetric`, found `{other}` (a mask file goes in the problem file's synthesis.mask)"
-                    ),
+                    format!("expected `full`, `graph` or `symmetric`, found `{other}` (a mask file goes in synthesis.mask)"),
                 ))
             }
         };

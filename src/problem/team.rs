@@ -42,6 +42,16 @@ pub struct TeamPart {
     pub edge_length: Option<(Vec<f64>, Vec<f64>)>,
 }
 
+/// A team's two gain structures: the decentralised (`graph`) mask and the symmetric
+/// gain's ties.
+pub(crate) fn structures(team: &Team, formation: &Formation) -> (Vec<bool>, Ties) {
+    let (robots, n) = (team.robots.len(), team.dim);
+    (
+        generators::graph_mask(robots, n, &formation.edges),
+        Ties::symmetric(robots, 3 * n, 2 * n),
+    )
+}
+
 impl TeamPart {
     /// Adds the `rigidity` term (spec §3).
     pub(crate) fn add_rigidity(&self, sum: &mut CostSum) {
@@ -147,9 +157,7 @@ pub(crate) fn from_file(f: ProblemFile, ctx: Ctx<'_>) -> Result<Problem> {
             "the infinite-horizon cost J_inf is for LQ plants ([plant]); a team's cost has rigidity terms",
         ));
     }
-    let graph = generators::graph_mask(count, n, &formation.edges);
-    let ties = Ties::symmetric(count, 3 * n, 2 * n);
-    let synthesis = synthesis_of(&f.synthesis, ctx, nu, nx, Some((graph, ties)))?;
+    let synthesis = synthesis_of(&f.synthesis, ctx, nu, nx, Some(structures(&team, &formation)))?;
     let plant = Plant::Continuous(team.continuous()?);
     let x_e = layout.rest_state(&formation.goal);
     let states = |s: &[Start]| s.iter().map(|s| layout.rest_state(&s.positions)).collect::<Vec<_>>();

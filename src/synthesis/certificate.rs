@@ -449,9 +449,9 @@ pub fn certify_with(
             "certify",
             "gain",
             if fb.is_tied() {
-                "expected a symmetric gain (every robot's own block the same matrix, every block on another robot's states another one)"
+                format!("expected a symmetric gain: {}", crate::problem::Ties::DESCRIPTION)
             } else {
-                "expected zeros where the mask fixes K"
+                "expected zeros where the mask fixes K".to_string()
             },
         ));
     }

@@ -295,9 +295,9 @@ fn first_gain(scenario: &Problem, objective: &FeedbackGain, initial: Option<&Col
             "initial gain",
             "synthesis.mask",
             if objective.is_tied() {
-                "the initial gain is not symmetric: every robot's own block must be the same matrix, and every block on another robot's states another one"
+                format!("the initial gain is not symmetric: expected {}", crate::problem::Ties::DESCRIPTION)
             } else {
-                "the initial gain has nonzero entries where the mask fixes K to zero"
+                "the initial gain has nonzero entries where the mask fixes K to zero".to_string()
             },
         ));
     }
