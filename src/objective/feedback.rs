@@ -546,6 +546,19 @@ impl FeedbackGain {
         })
     }
 
+    /// `Ok` when `gain` is in the objective's structure ([`FeedbackGain::respects_mask`]),
+    /// else the error naming `source` and `field` with what was expected.
+    pub fn check_structure(&self, gain: &ColMat, source: &str, field: &str) -> Result<()> {
+        if self.respects_mask(gain) {
+            return Ok(());
+        }
+        let expected = match &self.tied {
+            Some(_) => format!("expected a symmetric gain: {}", crate::problem::Ties::DESCRIPTION),
+            None => "expected zeros where the mask fixes K".to_string(),
+        };
+        Err(Error::invalid(source, field, expected))
+    }
+
     fn load_params(&self, p: &[f64], k: &mut ColMat) {
         k.data.fill(0.0);
         match self.groups() {

@@ -444,17 +444,7 @@ pub fn certify_with(
     hessian: Hessian,
 ) -> Result<Certificate> {
     Error::positive("certify", "gradient_tolerance", gradient_tolerance)?;
-    if !fb.respects_mask(gain) {
-        return Err(Error::invalid(
-            "certify",
-            "gain",
-            if fb.is_tied() {
-                format!("expected a symmetric gain: {}", crate::problem::Ties::DESCRIPTION)
-            } else {
-                "expected zeros where the mask fixes K".to_string()
-            },
-        ));
-    }
+    fb.check_structure(gain, "certify", "gain")?;
     let p = fb.params(gain);
     let n = p.len();
     let mut g = vec![0.0; n];

@@ -290,17 +290,7 @@ fn first_gain(scenario: &Problem, objective: &FeedbackGain, initial: Option<&Col
         None => scenario.initial_gain()?,
     };
     scenario.check_gain(&k0, "initial gain")?;
-    if !objective.respects_mask(&k0) {
-        return Err(crate::Error::invalid(
-            "initial gain",
-            "synthesis.mask",
-            if objective.is_tied() {
-                format!("the initial gain is not symmetric: expected {}", crate::problem::Ties::DESCRIPTION)
-            } else {
-                "the initial gain has nonzero entries where the mask fixes K to zero".to_string()
-            },
-        ));
-    }
+    objective.check_structure(&k0, "initial gain", "synthesis.mask")?;
     // An overflowing cost is not a diverging loop: say which it is before a solver
     // reports "infinite cost".
     if !scenario.infinite {
