@@ -335,3 +335,40 @@ fn comparison_of_an_edge_length_problem_runs_every_contender() {
     assert!(c.row(Contender::OpenLoop, "shooting", "zero").is_some());
     assert!(c.row(Contender::Feedback, "bfgs", "relaxation").is_some());
 }
+
+/// The comparison on a structured gain (`compare --mask`): every warm start comes
+/// masked (or projected onto the symmetric class), so every feedback design keeps the
+/// structure; a warm start whose closed loop diverges is one skipped run, named, not
+/// the end of the comparison. (Before, the LQR warm start was not masked and the
+/// comparison of any masked problem failed.)
+#[test]
+fn comparison_keeps_the_gain_structure_and_skips_a_warm_start_it_cannot_run() {
+    let text = std::fs::read_to_string(format!("{}/problems/paper-openloop.toml", env!("CARGO_MANIFEST_DIR")))
+        .unwrap()
+        .replacen("horizon = 20.0", "horizon = 4.0", 1);
+    for structure in ["graph", "symmetric"] {
+        let s = Problem::from_toml(&text, "short-ivc.toml", std::path::Path::new("."))
+            .unwrap()
+            .with_structure(structure)
+            .unwrap();
+        let c = compare(&s, 0, &CompareSettings::new(5, 0).unwrap()).unwrap();
+        let feedback: Vec<_> = c.rows.iter().filter(|r| r.kind == Contender::Feedback).collect();
+        assert!(c.row(Contender::Feedback, "bfgs", "zero").is_some(), "{structure}: {:?}", c.skipped);
+        for init in ["lqr", "relaxation"] {
+            let ran = c.row(Contender::Feedback, "bfgs", init).is_some();
+            let skipped = c.skipped.iter().any(|w| w.starts_with(&format!("bfgs from {init}: ")));
+            assert!(ran != skipped, "{structure}, {init}: ran {ran}, skipped {:?}", c.skipped);
+        }
+        for r in &feedback {
+            let k = gain(&s, &r.result);
+            if let Some(mask) = &s.synthesis.mask {
+                let outside = k.data.iter().zip(mask).filter(|(v, free)| !**free && **v != 0.0).count();
+                assert_eq!(outside, 0, "{structure}: {} from {} sets entries the mask fixes", r.method, r.init);
+            }
+            if let Some(t) = &s.synthesis.ties {
+                assert!(t.holds(&k), "{structure}: {} from {} is not symmetric", r.method, r.init);
+            }
+        }
+        assert!(feedback.len() >= 4, "{structure}: {} feedback rows", feedback.len());
+    }
+}

@@ -23,18 +23,15 @@ pub struct CertifyArgs {
     /// first row; a sweep's `gradient_norm / relative_gradient`); default |J| / max(1, |K|).
     #[arg(long, value_name = "NORM")]
     pub first_gradient: Option<f64>,
-    /// Gain structure, replacing the problem file's synthesis.mask: `full`, `graph` (a
-    /// team's decentralised mask) or `symmetric` (a team's tied blocks: every robot's own
-    /// block one matrix, every block on another robot's states another).
-    #[arg(long, value_name = "STRUCTURE")]
-    pub mask: Option<String>,
+    #[command(flatten)]
+    pub structure: super::Structure,
     /// `table` or `json` (csv has no meaning here).
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
 }
 
 pub fn run(a: &CertifyArgs) -> Result<()> {
-    let s = super::load_problem(&a.problem, a.mask.as_deref())?;
+    let s = a.structure.load(&a.problem)?;
     if s.infinite {
         return Err(Error::invalid(
             a.problem.display().to_string(),

@@ -2,7 +2,7 @@
 //! start (paper IV-C, or any problem file).
 
 use crate::error::{Error, Result};
-use crate::problem::{gain_file, Problem};
+use crate::problem::gain_file;
 use crate::report::{compare_csv, compare_markdown, compare_robustness_csv, Baselines};
 use crate::studies::comparison::{compare, CompareSettings, MAX_TRIALS};
 use clap::Args;
@@ -15,6 +15,8 @@ pub struct CompareArgs {
     /// Design start (0-based).
     #[arg(long, default_value_t = 0)]
     pub start: usize,
+    #[command(flatten)]
+    pub structure: super::Structure,
     /// Iteration limit of the feedback designs.
     #[arg(long, default_value_t = 5000)]
     pub max_iter: u64,
@@ -35,7 +37,7 @@ pub struct CompareArgs {
 }
 
 pub fn run(a: &CompareArgs) -> Result<()> {
-    let s = Problem::load(&a.problem)?;
+    let s = a.structure.load(&a.problem)?;
     if a.max_iter == 0 {
         return Err(Error::invalid("command line", "--max-iter", "expected at least 1"));
     }

@@ -16,11 +16,8 @@ pub struct EvalArgs {
     /// Gain file: nu rows of ny comma-separated numbers (default: the problem's initial gain).
     #[arg(long)]
     pub gain: Option<PathBuf>,
-    /// Gain structure, replacing the problem file's synthesis.mask: `full`, `graph` (a
-    /// team's decentralised mask) or `symmetric` (a team's tied blocks: every robot's own
-    /// block one matrix, every block on another robot's states another).
-    #[arg(long, value_name = "STRUCTURE")]
-    pub mask: Option<String>,
+    #[command(flatten)]
+    pub structure: super::Structure,
     /// Use only design start I (0-based); default: the mean over all design starts.
     #[arg(long, value_name = "I")]
     pub start: Option<usize>,
@@ -50,7 +47,7 @@ fn unstable_reason(e: &InfiniteEvaluation) -> String {
 }
 
 pub fn run(a: &EvalArgs) -> Result<()> {
-    let mut s = super::load_problem(&a.problem, a.mask.as_deref())?;
+    let mut s = a.structure.load(&a.problem)?;
     if let Some(h) = a.step {
         s = s.with_step(h)?;
     }

@@ -56,6 +56,23 @@ pub enum Command {
     Benchmark(benchmark::BenchmarkArgs),
 }
 
+/// `--mask STRUCTURE`, shared by the commands that design or judge a gain.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct Structure {
+    /// Gain structure, replacing the problem file's synthesis.mask: `full`, `graph` (a
+    /// team's decentralised mask) or `symmetric` (a team's tied blocks: every robot's own
+    /// block one matrix, every block on another robot's states another).
+    #[arg(long, value_name = "STRUCTURE")]
+    pub mask: Option<String>,
+}
+
+impl Structure {
+    /// Loads a problem file, with the gain structure when given.
+    fn load(&self, path: &std::path::Path) -> crate::error::Result<crate::problem::Problem> {
+        load_problem(path, self.mask.as_deref())
+    }
+}
+
 /// Loads a problem file, with `--mask`'s gain structure when given.
 fn load_problem(path: &std::path::Path, mask: Option<&str>) -> crate::error::Result<crate::problem::Problem> {
     let s = crate::problem::Problem::load(path)?;

@@ -28,11 +28,8 @@ pub struct SweepArgs {
     /// Output folder for runs.csv, summary.md, sweep.json and gains/; default runs/PROBLEM-sweep.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Gain structure, replacing the problem file's synthesis.mask: `full`, `graph` (a
-    /// team's decentralised mask) or `symmetric` (a team's tied blocks: every robot's own
-    /// block one matrix, every block on another robot's states another).
-    #[arg(long, value_name = "STRUCTURE")]
-    pub mask: Option<String>,
+    #[command(flatten)]
+    pub structure: super::Structure,
     #[command(flatten)]
     pub stop: StopArgs,
     /// Run only shard I of N (designs whose position in (start, method) order is I mod N).
@@ -312,7 +309,7 @@ impl RowWriter {
 }
 
 pub fn run(a: &SweepArgs) -> Result<()> {
-    let s = super::load_problem(&a.problem, a.mask.as_deref())?;
+    let s = a.structure.load(&a.problem)?;
     let methods = parse_methods(&a.methods)?;
     let st = settings(&s, &a.stop, None, None)?;
     let shard = super::parse_shard(a.shard.as_deref())?;
@@ -337,7 +334,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         fingerprint: format!("{:016x}", s.fingerprint()),
         methods: methods.iter().map(|m| m.to_string()).collect(),
         stop: a.stop.clone(),
-        mask: a.mask.clone(),
+        mask: a.structure.mask.clone(),
         settings: Some(EffectiveSettings::of(&st)),
         shard: a.shard.clone(),
     };

@@ -36,11 +36,8 @@ pub struct SynthesizeArgs {
     /// the Gauss-Newton QP's trajectories) or a gain file; default: the problem's.
     #[arg(long)]
     pub init: Option<String>,
-    /// Gain structure, replacing the problem file's synthesis.mask: `full`, `graph` (a
-    /// team's decentralised mask) or `symmetric` (a team's tied blocks: every robot's own
-    /// block one matrix, every block on another robot's states another).
-    #[arg(long, value_name = "STRUCTURE")]
-    pub mask: Option<String>,
+    #[command(flatten)]
+    pub structure: super::Structure,
     #[command(flatten)]
     pub stop: StopArgs,
     /// L-BFGS memory.
@@ -161,7 +158,7 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
             "synthesize prints a table or json, not csv (its rows are in DIR/log.csv)",
         ));
     }
-    let s = super::load_problem(&a.problem, a.mask.as_deref())?;
+    let s = a.structure.load(&a.problem)?;
     let method = parse_method(&a.method, "--method")?;
     // Options a method would ignore are refused rather than silently dropped.
     if a.line_search.is_some() && !matches!(method, Method::Sd | Method::Lbfgs) {

@@ -6,8 +6,7 @@
 
 use super::certificate::{certify, Certificate};
 use crate::baseline::{
-    ddp, fitted_gain, lqr_gain, shooting, shooting_settings, transcription, DdpSettings, Transcription, TranscriptionSettings,
-    SHOOTING_METHOD,
+    ddp, shooting, shooting_settings, transcription, DdpSettings, Transcription, TranscriptionSettings, SHOOTING_METHOD,
 };
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
@@ -15,7 +14,7 @@ use crate::problem::Problem;
 use crate::robustness::{mean_p95, study, Metrics, Perturbation};
 use crate::rollout::TimeVaryingFeedback;
 use crate::solvers::{Method, Settings, StopRule};
-use crate::synthesis::{design, Starts};
+use crate::synthesis::{design, named_gain, Starts};
 
 /// Which of the three policies a row is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -252,8 +251,17 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
             tasks.push(Task::Ddp(init));
         }
     }
-    let runs: Vec<(CompareRow, Option<TimeVaryingFeedback>)> =
-        tasks.par_iter().map(|&t| run_task(s, start, &st, t)).collect::<Result<_>>()?;
+    // A feedback run its warm start cannot begin (the masked LQR gain can destabilise
+    // the closed loop) is one skipped row, not the end of the comparison.
+    let results: Vec<Result<(CompareRow, Option<TimeVaryingFeedback>)>> = tasks.par_iter().map(|&t| run_task(s, start, &st, t)).collect();
+    let mut runs = Vec::new();
+    for (task, result) in tasks.iter().zip(results) {
+        match (task, result) {
+            (_, Ok(run)) => runs.push(run),
+            (Task::Feedback(method, init), Err(e)) => skipped.push(format!("{method} from {init}: {e}")),
+            (_, Err(e)) => return Err(e),
+        }
+    }
     let mut rows = Vec::new();
     let mut time_varying = None;
     for (row, policy) in runs {
@@ -346,11 +354,9 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
     let t0 = std::time::Instant::now();
     match task {
         Task::Feedback(method, init) => {
-            let k0: ColMat = match init {
-                "zero" => ColMat::zeros(s.nu(), s.ny()),
-                "lqr" => lqr_gain(s)?,
-                _ => fitted_gain(s, Some(start))?,
-            };
+            // Named gains come masked (and projected onto tied classes), as for synthesize.
+            let k0: ColMat =
+                named_gain(s, init, Some(start))?.ok_or_else(|| Error::Solver(format!("compare: no warm start named `{init}`")))?;
             let warm = t0.elapsed().as_secs_f64();
             let d = design(s, method, Starts::One(start), Some(&k0), st, &mut |_| {})?;
             let fb = s.dense_feedback(Some(start))?;
