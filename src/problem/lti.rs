@@ -87,7 +87,7 @@ pub(crate) fn from_file(f: ProblemFile, ctx: Ctx<'_>) -> Result<Problem> {
             "J_inf is defined for continuous plants (a, b); for a discrete plant give a finite horizon",
         ));
     }
-    let synthesis = synthesis_of(&f.synthesis, ctx, nu, ny, None)?;
+    let synthesis = synthesis_of(&f.synthesis, &f.solver, ctx, nu, ny, None)?;
     Problem::assemble(
         (f.name, f.description, ctx.source.into()),
         plant,
@@ -317,6 +317,7 @@ pub fn random_plant(spec: &RandomPlant) -> Result<Problem> {
         max_iter: 10_000,
         mask: None,
         ties: None,
+        solver: Default::default(),
     };
     debug_assert_eq!(c.as_ref().map_or(nx, |c| c.rows), ny);
     Problem::assemble(

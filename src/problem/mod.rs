@@ -21,7 +21,7 @@ pub mod team;
 pub mod values;
 
 pub use generators::{boundary_count, boundary_points, place_formation};
-pub use schema::{ProblemFile, RuleName};
+pub use schema::{BbSection, BfgsSection, GaussNewtonSection, NewtonTrSection, ProblemFile, RuleName, SolverSection};
 pub use team::{Start, TeamPart};
 
 use crate::cost::{CostSum, CrossTerm, InputEffort, StateError};
@@ -53,6 +53,8 @@ pub struct Synthesis {
     /// Free entries that share one parameter (`mask = "symmetric"`), `None` = each free
     /// entry is its own parameter.
     pub ties: Option<Ties>,
+    /// The file's `[solver]` table, as written (checked when it becomes settings).
+    pub solver: schema::SolverSection,
 }
 
 /// The symmetric team gain: the one structure that treats identical robots alike.
@@ -937,6 +939,7 @@ pub const DEFAULT_WARMUP: f64 = 20.0;
 /// do not exist).
 pub(crate) fn synthesis_of(
     s: &schema::SynthesisSection,
+    solver: &schema::SolverSection,
     ctx: Ctx<'_>,
     nu: usize,
     ny: usize,
@@ -1014,5 +1017,6 @@ pub(crate) fn synthesis_of(
         max_iter: s.max_iter,
         mask,
         ties,
+        solver: solver.clone(),
     })
 }

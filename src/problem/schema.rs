@@ -28,6 +28,8 @@ pub struct ProblemFile {
     pub time: TimeSection,
     #[serde(default)]
     pub synthesis: SynthesisSection,
+    #[serde(default)]
+    pub solver: SolverSection,
 }
 
 /// `[model]`.
@@ -211,6 +213,67 @@ pub struct SynthesisSection {
     /// the 0/1 rows themselves.
     #[serde(default = "default_mask")]
     pub mask: toml::Value,
+}
+
+/// `[solver]`: constants of the minimisers, each optional (absent: the method's
+/// default). Plain data, like [`RuleName`]: `synthesis::settings_of` passes every value
+/// through the solvers' validating builders, so a bad one is refused there with its
+/// dotted field (`solver.newton_tr.max_cg`), and the data layer does not depend on the
+/// solvers.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SolverSection {
+    /// L-BFGS memory (`lbfgs`, `lbfgs-inplace`).
+    pub memory: Option<usize>,
+    /// `more-thuente` or `hager-zhang` (`sd`, `lbfgs`).
+    pub line_search: Option<String>,
+    /// Wolfe constants `[c1, c2]` of the More-Thuente line search (`sd`, `lbfgs`, `bfgs`).
+    pub wolfe: Option<[f64; 2]>,
+    #[serde(default)]
+    pub bb: BbSection,
+    #[serde(default)]
+    pub bfgs: BfgsSection,
+    #[serde(default)]
+    pub newton_tr: NewtonTrSection,
+    #[serde(default)]
+    pub gauss_newton: GaussNewtonSection,
+}
+
+/// `[solver.bb]`.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BbSection {
+    pub first_step: Option<f64>,
+    pub memory: Option<usize>,
+    /// `[sufficient_decrease, shrink]`.
+    pub acceptance: Option<[f64; 2]>,
+    /// `[step_min, step_max]`.
+    pub bounds: Option<[f64; 2]>,
+}
+
+/// `[solver.bfgs]`.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BfgsSection {
+    pub first_step: Option<f64>,
+}
+
+/// `[solver.newton_tr]`.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct NewtonTrSection {
+    pub first_radius: Option<f64>,
+    pub max_cg: Option<usize>,
+    pub correction: Option<usize>,
+    pub product_memory: Option<usize>,
+}
+
+/// `[solver.gauss_newton]`.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GaussNewtonSection {
+    pub max_cg: Option<usize>,
+    pub correction: Option<usize>,
 }
 
 /// The stopping rule as written: `abs` (`|dJ| < tol`, the paper's), `rel`

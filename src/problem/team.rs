@@ -157,7 +157,7 @@ pub(crate) fn from_file(f: ProblemFile, ctx: Ctx<'_>) -> Result<Problem> {
             "the infinite-horizon cost J_inf is for LQ plants ([plant]); a team's cost has rigidity terms",
         ));
     }
-    let synthesis = synthesis_of(&f.synthesis, ctx, nu, nx, Some(structures(&team, &formation)))?;
+    let synthesis = synthesis_of(&f.synthesis, &f.solver, ctx, nu, nx, Some(structures(&team, &formation)))?;
     let plant = Plant::Continuous(team.continuous()?);
     let x_e = layout.rest_state(&formation.goal);
     let states = |s: &[Start]| s.iter().map(|s| layout.rest_state(&s.positions)).collect::<Vec<_>>();
@@ -590,6 +590,7 @@ pub fn ring_team(robots: usize, dim: usize, horizon: f64, step: f64, decentralis
         max_iter: 10_000,
         mask,
         ties: None,
+        solver: Default::default(),
     };
     let start_states = starts.iter().map(|s| layout.rest_state(&s.positions)).collect();
     let x_e = layout.rest_state(&formation.goal);

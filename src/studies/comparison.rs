@@ -14,7 +14,7 @@ use crate::problem::Problem;
 use crate::robustness::{mean_p95, study, Metrics, Perturbation};
 use crate::rollout::TimeVaryingFeedback;
 use crate::solvers::{Method, Settings, StopRule};
-use crate::synthesis::{design, named_gain, Starts};
+use crate::synthesis::{design, named_gain, with_solver_section, Starts};
 
 /// Which of the three policies a row is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -216,7 +216,8 @@ enum Task {
 pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<Comparison> {
     use rayon::prelude::*;
     s.start_at(start)?;
-    let st = settings.feedback()?;
+    // The comparison's own stopping rule, with the problem file's solver constants.
+    let st = with_solver_section(settings.feedback()?, &s.synthesis.solver, &s.source)?;
     // What the problem's terms allow: the transcription (and the relaxation warm starts,
     // which solve its QP) needs Gauss-Newton models of every term, DDP second derivatives.
     let mut skipped = Vec::new();

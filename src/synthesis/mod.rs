@@ -109,10 +109,79 @@ pub fn masked(s: &Problem, mut k: ColMat) -> ColMat {
     k
 }
 
-/// The problem file's stopping rule, tolerance and iteration limit as [`Settings`].
+/// The problem file's stopping rule, tolerance and iteration limit, and its `[solver]`
+/// constants, as [`Settings`]. Every constant goes through its solver's validating
+/// builder; a bad one is refused as `FILE: solver.FIELD: what was expected`.
 pub fn settings_of(s: &Problem) -> Result<Settings> {
     let syn = &s.synthesis;
-    Settings::new(rule_of(syn.rule), syn.tolerance)?.with_max_iter(syn.max_iter)
+    let st = Settings::new(rule_of(syn.rule), syn.tolerance)?.with_max_iter(syn.max_iter)?;
+    with_solver_section(st, &syn.solver, &s.source)
+}
+
+/// `st` with the constants of a `[solver]` table (from `source`, for messages).
+pub fn with_solver_section(mut st: Settings, t: &crate::problem::SolverSection, source: &str) -> Result<Settings> {
+    use crate::solvers::{BarzilaiBorwein, Bfgs, GaussNewton, NewtonTr};
+    use crate::Error;
+    let named = |field: &'static str| {
+        move |e: Error| match e {
+            Error::Invalid { message, .. } => Error::invalid(source, format!("solver.{field}"), message),
+            other => other,
+        }
+    };
+    if let Some(m) = t.memory {
+        st = st.with_memory(m).map_err(named("memory"))?;
+    }
+    if let Some(l) = t.line_search.as_deref() {
+        st = st.with_line_search(l.parse().map_err(|m: String| Error::invalid(source, "solver.line_search", m))?);
+    }
+    if let Some([c1, c2]) = t.wolfe {
+        st = st.with_wolfe(c1, c2).map_err(named("wolfe"))?;
+    }
+    let b = &t.bb;
+    let mut bb = BarzilaiBorwein::new();
+    if let Some(x) = b.first_step {
+        bb = bb.with_first_step(x).map_err(named("bb.first_step"))?;
+    }
+    if let Some(m) = b.memory {
+        bb = bb.with_memory(m).map_err(named("bb.memory"))?;
+    }
+    if let Some([c, shrink]) = b.acceptance {
+        bb = bb.with_acceptance(c, shrink).map_err(named("bb.acceptance"))?;
+    }
+    if let Some([lo, hi]) = b.bounds {
+        bb = bb.with_bounds(lo, hi).map_err(named("bb.bounds"))?;
+    }
+    let mut bfgs = Bfgs::new();
+    if let Some(x) = t.bfgs.first_step {
+        bfgs = bfgs.with_first_step(x).map_err(named("bfgs.first_step"))?;
+    }
+    let n = &t.newton_tr;
+    let mut tr = NewtonTr::new();
+    if let Some(r) = n.first_radius {
+        tr = tr.with_first_radius(r).map_err(named("newton_tr.first_radius"))?;
+    }
+    if let Some(m) = n.max_cg {
+        tr = tr.with_max_cg(m).map_err(named("newton_tr.max_cg"))?;
+    }
+    if let Some(c) = n.correction {
+        tr = tr.with_correction(c);
+    }
+    if let Some(bytes) = n.product_memory {
+        tr = tr.with_product_memory(bytes);
+    }
+    let g = &t.gauss_newton;
+    let mut gn = GaussNewton::new();
+    if let Some(m) = g.max_cg {
+        gn = gn.with_max_cg(m).map_err(named("gauss_newton.max_cg"))?;
+    }
+    if let Some(c) = g.correction {
+        gn = gn.with_correction(c);
+    }
+    Ok(st
+        .with_barzilai_borwein(bb)
+        .with_bfgs(bfgs)
+        .with_newton_tr(tr)
+        .with_gauss_newton(gn))
 }
 
 /// Source name of the errors of [`settings_with`]; the field is the override's name.
