@@ -327,6 +327,21 @@ impl Problem {
         Ok(Problem::new(core))
     }
 
+    /// The same problem with another `[solver]` table: a dict shaped like the problem
+    /// file's, e.g. `{"newton_tr": {"max_cg": 100}, "memory": 5}` (keys in
+    /// problems/README.md; absent keys take the methods' defaults). Every value is
+    /// checked now, as from a file; synthesize's keywords still win over it.
+    fn with_solver(&self, py: Python<'_>, table: &Bound<'_, PyDict>) -> PyResult<Self> {
+        let json: String = py.import("json")?.call_method1("dumps", (table,))?.extract()?;
+        let section: trajbench::problem::SolverSection =
+            serde_json::from_str(&json).map_err(|e| PyValueError::new_err(format!("with_solver: solver: {e}")))?;
+        let mut core = self.core.as_ref().clone();
+        core.synthesis.solver = Default::default();
+        synthesis::with_solver_section(synthesis::settings_of(&core).map_err(err)?, &section, "with_solver").map_err(err)?;
+        core.synthesis.solver = section;
+        Ok(Problem::new(core))
+    }
+
     /// The mask of free gain entries (nu, ny), or None when every entry is free.
     #[getter]
     fn mask<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<bool>>> {

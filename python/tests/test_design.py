@@ -238,3 +238,23 @@ def test_a_symmetric_design_matches_the_cli_and_is_a_certified_local_minimum(tmp
     assert np.array_equal(d.K[:6, :9], d.K[6:12, 9:18])
     with pytest.raises(ValueError, match="--mask"):
         trajbench.Problem.load(ROOT / "problems/two-masses.toml").with_structure("symmetric")
+
+
+def test_a_solver_table_from_a_dict_is_the_files(tmp_path):
+    # The same [solver] table from a problem file (CLI) and from a dict (Python): the
+    # same run, and a different one from the defaults'.
+    table = "\n[solver.newton_tr]\nmax_cg = 1\nfirst_radius = 0.01\n"
+    path = tmp_path / "two-masses-solver.toml"
+    text = (ROOT / "problems/two-masses.toml").read_text().replace('"two-masses/', f'"{ROOT}/problems/two-masses/')
+    path.write_text(text + table)
+    ref = cli_json("synthesize", path, "--method", "newton-tr", "--max-iter", "50", "--out", tmp_path / "run")
+    base = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
+    p = base.with_solver({"newton_tr": {"max_cg": 1, "first_radius": 0.01}})
+    d = p.synthesize(method="newton-tr", max_iter=50)
+    np.testing.assert_allclose(d.K, read_gain(tmp_path / "run" / "gain.csv"), rtol=1e-12, atol=1e-300)
+    assert d.iterations == ref["iterations"]
+    assert base.synthesize(method="newton-tr", max_iter=50).iterations != d.iterations
+    with pytest.raises(ValueError, match=r"solver\.newton_tr\.max_cg: expected at least 1"):
+        base.with_solver({"newton_tr": {"max_cg": 0}})
+    with pytest.raises(ValueError, match="unknown field `max_cgg`"):
+        base.with_solver({"newton_tr": {"max_cgg": 3}})

@@ -324,6 +324,13 @@ class Problem:
         robot's states another; docs/problem.md §3)."""
         return Problem(self._p.with_structure(name))
 
+    def with_solver(self, table: dict) -> "Problem":
+        """The same problem with another ``[solver]`` table, given as a dict shaped like
+        the problem file's, e.g. ``{"newton_tr": {"max_cg": 100}, "memory": 5}`` (keys
+        in problems/README.md; absent keys take the methods' defaults). Every value is
+        checked now, as from a file; ``synthesize``'s keywords still win over it."""
+        return Problem(self._p.with_solver(table))
+
     @property
     def gain_shape(self) -> Tuple[int, int]:
         return (self.nu, self.ny)
