@@ -1044,3 +1044,73 @@ fn a_saddle_is_left_along_its_negative_curvature() {
     assert_eq!(code, 2);
     assert!(err.contains("--escapes") && err.contains("add --certify"), "{err}");
 }
+
+fn second_text_has(path: &Path, what: &str) -> bool {
+    std::fs::read_to_string(path).unwrap().contains(what)
+}
+
+/// summary.json records the run's settings, its solver constants in the form of a
+/// `[solver]` table: the file's table and flags applied, and pasted back into a problem
+/// file (as TOML) the same constants rerun the same design.
+#[test]
+fn the_summary_records_the_settings_as_a_solver_table_that_reruns_the_design() {
+    let dir = scratch("settings");
+    let text = std::fs::read_to_string(problem("two-masses.toml"))
+        .unwrap()
+        .replace("\"two-masses/", &format!("\"{}/", problem("two-masses")));
+    let first = dir.join("first.toml");
+    std::fs::write(
+        &first,
+        format!("{text}\n[solver]\nmemory = 4\n[solver.newton_tr]\nmax_cg = 2\nfirst_radius = 0.02\n"),
+    )
+    .unwrap();
+    let out = dir.join("a").display().to_string();
+    let args = [
+        "--method",
+        "lbfgs-inplace",
+        "--max-iter",
+        "30",
+        "--gradient-tol",
+        "1e-7",
+        "--format",
+        "json",
+    ];
+    let (code, stdout, err) = run(&[
+        &["synthesize", &first.display().to_string(), "--out", &out][..],
+        &args,
+        &["--memory", "6"],
+    ]
+    .concat());
+    assert_eq!(code, 0, "{err}");
+    let a = json(&stdout);
+    let st = &a["settings"];
+    assert_eq!(st["rule"], "rel");
+    assert_eq!(st["max_iter"], 30);
+    assert_eq!(st["gradient_tolerance"], 1e-7);
+    assert_eq!(st["solver"]["memory"], 6, "the flag wins over the file");
+    assert_eq!(st["solver"]["newton_tr"]["max_cg"], 2);
+    assert_eq!(st["solver"]["newton_tr"]["first_radius"], 0.02);
+    assert_eq!(st["solver"]["gauss_newton"]["max_cg"], 250, "absent keys are the defaults");
+    // The recorded table, written back as TOML, is the same run.
+    let table: toml::Table = serde_json::from_value(st["solver"].clone()).unwrap();
+    let second = dir.join("second.toml");
+    std::fs::write(
+        &second,
+        format!(
+            "{text}\n{}",
+            toml::to_string(&toml::Table::from_iter([("solver".to_string(), toml::Value::Table(table))])).unwrap()
+        ),
+    )
+    .unwrap();
+    let out_b = dir.join("b").display().to_string();
+    let (code, stdout, err) = run(&[&["synthesize", &second.display().to_string(), "--out", &out_b][..], &args].concat());
+    assert!(second_text_has(&second, "memory = 6"));
+    assert_eq!(code, 0, "{err}");
+    let b = json(&stdout);
+    assert_eq!(b["settings"], a["settings"]);
+    assert_eq!((&b["J"], &b["iterations"]), (&a["J"], &a["iterations"]));
+    assert_eq!(
+        std::fs::read_to_string(dir.join("a/gain.csv")).unwrap(),
+        std::fs::read_to_string(dir.join("b/gain.csv")).unwrap()
+    );
+}

@@ -257,6 +257,7 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     gain_file::write_matrix(&dir.join("gain.csv"), &d.gain)?;
     let mut summary = summary_json(&s, &d, &out);
     if let serde_json::Value::Object(m) = &mut summary {
+        m.insert("settings".into(), crate::report::settings_json(&st));
         m.insert("run_id".into(), run.id.clone().into());
     }
     let certificate = match certified {

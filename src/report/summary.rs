@@ -10,6 +10,38 @@ pub fn json_num(x: f64) -> serde_json::Value {
     serde_json::Number::from_f64(x).map_or(serde_json::Value::Null, serde_json::Value::Number)
 }
 
+/// The settings of a run: its stopping tests and, under `solver`, every constant in the
+/// form of the problem file's `[solver]` table (so that it can be pasted back as one).
+pub fn settings_json(st: &crate::solvers::Settings) -> serde_json::Value {
+    let (bb, tr, gn) = (st.barzilai_borwein(), st.newton_tr(), st.gauss_newton());
+    serde_json::json!({
+        "rule": format!("{:?}", st.rule()).to_lowercase(),
+        "tolerance": json_num(st.tolerance()),
+        "gradient_tolerance": json_num(st.gradient_tolerance()),
+        "max_iter": st.max_iter(),
+        "time_limit": st.time_limit().map(json_num),
+        "solver": {
+            "memory": st.memory(),
+            "line_search": st.line_search().name(),
+            "wolfe": [json_num(st.wolfe().0), json_num(st.wolfe().1)],
+            "bb": {
+                "first_step": json_num(bb.first_step()),
+                "memory": bb.memory(),
+                "acceptance": [json_num(bb.acceptance().0), json_num(bb.acceptance().1)],
+                "bounds": [json_num(bb.bounds().0), json_num(bb.bounds().1)],
+            },
+            "bfgs": {"first_step": json_num(st.bfgs().first_step())},
+            "newton_tr": {
+                "first_radius": json_num(tr.first_radius()),
+                "max_cg": tr.max_cg(),
+                "correction": tr.correction(),
+                "product_memory": tr.product_memory(),
+            },
+            "gauss_newton": {"max_cg": gn.max_cg(), "correction": gn.correction()},
+        },
+    })
+}
+
 /// The facts of a design: method, starts, J and its parts, J_inf, warm-up, counts,
 /// termination, closed-loop facts and the held-out cost.
 pub fn design_json(s: &Problem, d: &Design) -> serde_json::Value {

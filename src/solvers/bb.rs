@@ -75,6 +75,26 @@ impl BarzilaiBorwein {
         }
     }
 
+    /// Length of the first trial step.
+    pub fn first_step(&self) -> f64 {
+        self.first_step
+    }
+
+    /// Costs in the non-monotone test.
+    pub fn memory(&self) -> usize {
+        self.memory
+    }
+
+    /// `(sufficient_decrease, shrink)`.
+    pub fn acceptance(&self) -> (f64, f64) {
+        (self.sufficient_decrease, self.shrink)
+    }
+
+    /// `(step_min, step_max)`.
+    pub fn bounds(&self) -> (f64, f64) {
+        (self.step_min, self.step_max)
+    }
+
     /// Length `|x_1 - x_0|` of the first trial step, finite and > 0.
     pub fn with_first_step(mut self, length: f64) -> Result<Self> {
         self.first_step = Error::positive("bb", "first_step", length)?;

@@ -65,6 +65,11 @@ impl Bfgs {
         }
     }
 
+    /// Length of the first trial step along `-g_0`.
+    pub fn first_step(&self) -> f64 {
+        self.first_step
+    }
+
     /// Length of the first trial step along `-g_0`, finite and > 0.
     pub fn with_first_step(mut self, length: f64) -> Result<Self> {
         self.first_step = Error::positive("bfgs", "first_step", length)?;

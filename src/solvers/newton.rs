@@ -307,6 +307,26 @@ impl NewtonTr {
         }
     }
 
+    /// `Delta_0 / max(1, |x_0|)`.
+    pub fn first_radius(&self) -> f64 {
+        self.first_radius
+    }
+
+    /// Products per CG solve at most.
+    pub fn max_cg(&self) -> usize {
+        self.max_cg
+    }
+
+    /// Products of the second-order correction.
+    pub fn correction(&self) -> usize {
+        self.correction
+    }
+
+    /// Bytes of a point's product memo.
+    pub fn product_memory(&self) -> usize {
+        self.product_memory
+    }
+
     /// Bytes a point's products may take to be reused by its retries (0: recompute them;
     /// the path is the same either way, only the product count differs).
     pub fn with_product_memory(mut self, bytes: usize) -> Self {
@@ -577,6 +597,16 @@ impl GaussNewton {
             nu: 2.0,
             first_gradient: 1.0,
         }
+    }
+
+    /// Products per CG solve at most.
+    pub fn max_cg(&self) -> usize {
+        self.max_cg
+    }
+
+    /// Products of the second-order correction.
+    pub fn correction(&self) -> usize {
+        self.correction
     }
 
     /// Products per CG solve at most, >= 1.

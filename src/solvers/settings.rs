@@ -133,6 +133,16 @@ pub enum LineSearch {
     HagerZhang,
 }
 
+impl LineSearch {
+    /// The name `FromStr` reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            LineSearch::MoreThuente => "more-thuente",
+            LineSearch::HagerZhang => "hager-zhang",
+        }
+    }
+}
+
 impl std::str::FromStr for LineSearch {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
