@@ -169,3 +169,23 @@ fn the_documented_table_is_the_defaults() {
     let plain = settings_of(&problem("").unwrap()).unwrap();
     assert_eq!(settings_key(&documented), settings_key(&plain));
 }
+
+/// A table sets only the keys it has: the others keep the settings' own values (the
+/// comparison's settings, say), not the defaults.
+#[test]
+fn the_keys_a_table_leaves_out_keep_the_settings_values() {
+    use trajbench::solvers::{Settings, StopRule};
+    use trajbench::synthesis::with_solver_section;
+    let st = Settings::new(StopRule::Rel, 1e-12)
+        .unwrap()
+        .with_memory(3)
+        .unwrap()
+        .with_newton_tr(NewtonTr::new().with_max_cg(7).unwrap());
+    let table = problem("[solver.newton_tr]\nfirst_radius = 0.3\n").unwrap().synthesis.solver;
+    let out = with_solver_section(st, &table, FILE).unwrap();
+    assert_eq!(
+        out.newton_tr(),
+        &NewtonTr::new().with_max_cg(7).unwrap().with_first_radius(0.3).unwrap()
+    );
+    assert_eq!(out.memory(), 3);
+}

@@ -118,9 +118,9 @@ pub fn settings_of(s: &Problem) -> Result<Settings> {
     with_solver_section(st, &syn.solver, &s.source)
 }
 
-/// `st` with the constants of a `[solver]` table (from `source`, for messages).
+/// `st` with the constants of a `[solver]` table (from `source`, for messages); the keys
+/// the table leaves out keep `st`'s values.
 pub fn with_solver_section(mut st: Settings, t: &crate::problem::SolverSection, source: &str) -> Result<Settings> {
-    use crate::solvers::{BarzilaiBorwein, Bfgs, GaussNewton, NewtonTr};
     use crate::Error;
     let named = |field: &'static str| {
         move |e: Error| match e {
@@ -138,7 +138,7 @@ pub fn with_solver_section(mut st: Settings, t: &crate::problem::SolverSection, 
         st = st.with_wolfe(c1, c2).map_err(named("wolfe"))?;
     }
     let b = &t.bb;
-    let mut bb = BarzilaiBorwein::new();
+    let mut bb = st.barzilai_borwein().clone();
     if let Some(x) = b.first_step {
         bb = bb.with_first_step(x).map_err(named("bb.first_step"))?;
     }
@@ -151,12 +151,12 @@ pub fn with_solver_section(mut st: Settings, t: &crate::problem::SolverSection, 
     if let Some([lo, hi]) = b.bounds {
         bb = bb.with_bounds(lo, hi).map_err(named("bb.bounds"))?;
     }
-    let mut bfgs = Bfgs::new();
+    let mut bfgs = st.bfgs().clone();
     if let Some(x) = t.bfgs.first_step {
         bfgs = bfgs.with_first_step(x).map_err(named("bfgs.first_step"))?;
     }
     let n = &t.newton_tr;
-    let mut tr = NewtonTr::new();
+    let mut tr = st.newton_tr().clone();
     if let Some(r) = n.first_radius {
         tr = tr.with_first_radius(r).map_err(named("newton_tr.first_radius"))?;
     }
@@ -170,7 +170,7 @@ pub fn with_solver_section(mut st: Settings, t: &crate::problem::SolverSection, 
         tr = tr.with_product_memory(bytes);
     }
     let g = &t.gauss_newton;
-    let mut gn = GaussNewton::new();
+    let mut gn = st.gauss_newton().clone();
     if let Some(m) = g.max_cg {
         gn = gn.with_max_cg(m).map_err(named("gauss_newton.max_cg"))?;
     }
