@@ -40,10 +40,10 @@ pub struct SynthesizeArgs {
     pub structure: super::Structure,
     #[command(flatten)]
     pub stop: StopArgs,
-    /// L-BFGS memory.
+    /// L-BFGS memory; default: the problem file's solver.memory, else 10.
     #[arg(long)]
     pub memory: Option<usize>,
-    /// more-thuente | hager-zhang (sd and lbfgs).
+    /// more-thuente | hager-zhang (sd and lbfgs); default: the problem file's solver.line_search, else more-thuente.
     #[arg(long)]
     pub line_search: Option<String>,
     /// Output folder for gain.csv, log.csv and summary.json; default runs/PROBLEM-METHOD.
