@@ -16,6 +16,8 @@ fn base_text() -> String {
 fn exercise(text: &str) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
     if let Ok(s) = Problem::from_toml(text, "fuzz.toml", &dir) {
+        // The [solver] table is checked when it becomes settings: a value or an error.
+        let _ = trajbench::synthesis::settings_of(&s);
         if s.steps() <= 2_000 && s.nx() <= 60 && s.starts.len() <= 50 {
             if let Ok(fb) = s.feedback(Some(0)) {
                 let _ = fb.breakdown(&trajbench::linalg::ColMat::zeros(s.nu(), s.nx()));

@@ -12,6 +12,8 @@ use trajbench::problem::Problem;
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else { return };
     if let Ok(s) = Problem::from_toml(text, "fuzz input", Path::new("/nonexistent")) {
+        // The [solver] table is checked when it becomes settings: a value or an error.
+        let _ = trajbench::synthesis::settings_of(&s);
         // Keep the work per input small: only modest sizes are simulated.
         if s.nx() <= 60 && s.steps() <= 2_000 {
             if let Ok(fb) = s.feedback(None) {
