@@ -331,10 +331,11 @@ impl Problem {
     /// file's, e.g. `{"newton_tr": {"max_cg": 100}, "memory": 5}` (keys in
     /// problems/README.md; absent keys take the methods' defaults). Every value is
     /// checked now, as from a file; synthesize's keywords still win over it.
-    fn with_solver(&self, py: Python<'_>, table: &Bound<'_, PyDict>) -> PyResult<Self> {
-        let json: String = py.import("json")?.call_method1("dumps", (table,))?.extract()?;
-        let section: trajbench::problem::SolverSection =
-            serde_json::from_str(&json).map_err(|e| PyValueError::new_err(format!("with_solver: solver: {e}")))?;
+    fn with_solver(&self, table: &Bound<'_, PyDict>) -> PyResult<Self> {
+        // Through TOML, as a file's table: the same types (inf and nan included) and errors.
+        let section: trajbench::problem::SolverSection = toml_of(table.as_any(), "solver")?
+            .try_into()
+            .map_err(|e: toml::de::Error| PyValueError::new_err(format!("with_solver: solver: {}", e.message())))?;
         let mut core = self.core.as_ref().clone();
         core.synthesis.solver = Default::default();
         synthesis::with_solver_section(synthesis::settings_of(&core).map_err(err)?, &section, "with_solver").map_err(err)?;
@@ -597,6 +598,9 @@ impl Problem {
         let (d, cert) = result.map_err(err)?;
         let out = PyDict::new(py);
         let mut summary = trajbench::report::design_json(&core, &d);
+        if let serde_json::Value::Object(m) = &mut summary {
+            m.insert("settings".into(), trajbench::report::settings_json(&st));
+        }
         if let (Some(serde_json::Value::Object(extra)), serde_json::Value::Object(m)) = (cert, &mut summary) {
             m.extend(extra);
         }

@@ -36,7 +36,8 @@ def test_synthesize_matches_the_cli(path, args, kw, tmp_path):
     np.testing.assert_allclose(d.K, read_gain(tmp_path / "gain.csv"), rtol=1e-12, atol=1e-300)
     assert d.J == pytest.approx(ref["J"], rel=1e-12)
     assert d.iterations == ref["iterations"] and d.termination == ref["termination"]
-    for key in ["cost_evaluations", "design_cost", "closed_loop", "J_inf", "warmup"]:
+    assert "settings" in ref
+    for key in ["cost_evaluations", "design_cost", "closed_loop", "J_inf", "warmup", "settings"]:
         if key in ref:
             assert _same(d.summary[key], ref[key]), key
     rows = list(csv.DictReader(open(tmp_path / "log.csv")))

@@ -106,7 +106,7 @@ class Design:
     #: diverged_trials, seconds, note (a DataFrame with pandas, else a dict of arrays).
     log: Any
     #: summary.json of the command line: counts, closed-loop facts, held-out cost,
-    #: J_inf, the certificate.
+    #: J_inf, the certificate, the settings (stopping tests and ``solver`` constants).
     summary: Dict[str, Any]
     J_inf: Optional[float] = None
 
