@@ -68,6 +68,16 @@ impl Error {
         }
     }
 
+    /// The same refusal attributed to where the value came from: an [`Error::Invalid`]
+    /// (a builder's, which names only itself) with `source_name` and `field` in place of
+    /// its own, its message kept; any other error unchanged.
+    pub fn named_as(self, source_name: &str, field: impl Into<String>) -> Self {
+        match self {
+            Error::Invalid { message, .. } => Error::invalid(source_name, field, message),
+            other => other,
+        }
+    }
+
     /// `value` when it is a finite number > 0, else [`Error::Invalid`] naming
     /// `source_name` and `field` ("expected a finite number > 0, found ...").
     pub fn positive(source_name: &str, field: &str, value: f64) -> Result<f64> {

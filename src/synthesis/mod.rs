@@ -122,12 +122,7 @@ pub fn settings_of(s: &Problem) -> Result<Settings> {
 /// the table leaves out keep `st`'s values.
 pub fn with_solver_section(mut st: Settings, t: &crate::problem::SolverSection, source: &str) -> Result<Settings> {
     use crate::Error;
-    let named = |field: &'static str| {
-        move |e: Error| match e {
-            Error::Invalid { message, .. } => Error::invalid(source, format!("solver.{field}"), message),
-            other => other,
-        }
-    };
+    let named = |field: &'static str| move |e: Error| e.named_as(source, format!("solver.{field}"));
     if let Some(m) = t.memory {
         st = st.with_memory(m).map_err(named("memory"))?;
     }
@@ -212,10 +207,7 @@ pub struct Overrides {
 /// [`Error::Invalid`](crate::Error::Invalid) from [`OVERRIDES`] naming the override.
 pub fn settings_with(s: &Problem, o: &Overrides) -> Result<Settings> {
     use crate::Error;
-    let named = |field: &str, e: Error| match e {
-        Error::Invalid { message, .. } => Error::invalid(OVERRIDES, field, message),
-        other => other,
-    };
+    let named = |field: &str, e: Error| e.named_as(OVERRIDES, field);
     let mut st = settings_of(s)?;
     if let Some(r) = o.rule.as_deref() {
         let rule: crate::solvers::StopRule = r.parse().map_err(|m| Error::invalid(OVERRIDES, "rule", m))?;
