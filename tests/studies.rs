@@ -372,3 +372,27 @@ fn comparison_keeps_the_gain_structure_and_skips_a_warm_start_it_cannot_run() {
         assert!(feedback.len() >= 4, "{structure}: {} feedback rows", feedback.len());
     }
 }
+
+/// A warm start whose closed loop diverges is one skipped run, named, and the rest of
+/// the comparison stands. team12-ring (graph mask) at h = 0.05: the masked relaxation
+/// gain's J overflows (it is finite, about 1e86, on a 10 s horizon).
+#[test]
+fn comparison_skips_a_warm_start_whose_closed_loop_diverges() {
+    let text = std::fs::read_to_string(format!("{}/problems/team12-ring.toml", env!("CARGO_MANIFEST_DIR")))
+        .unwrap()
+        .replacen("step = 0.02", "step = 0.05", 1);
+    let s = Problem::from_toml(&text, "ring.toml", std::path::Path::new(".")).unwrap();
+    let st = CompareSettings::new(5, 0).unwrap().with_methods(&[Method::Bfgs]).unwrap();
+    let c = compare(&s, 0, &st).unwrap();
+    let skipped: Vec<_> = c.skipped.iter().filter(|w| w.starts_with("bfgs from relaxation: ")).collect();
+    assert_eq!(skipped.len(), 1, "{:?}", c.skipped);
+    assert!(skipped[0].contains("diverges"), "{}", skipped[0]);
+    assert!(c.row(Contender::Feedback, "bfgs", "relaxation").is_none());
+    for init in ["zero", "lqr"] {
+        let r = c
+            .row(Contender::Feedback, "bfgs", init)
+            .unwrap_or_else(|| panic!("bfgs from {init} ran"));
+        assert!(r.cost.is_finite());
+    }
+    assert!(c.row(Contender::OpenLoop, "transcription", "relaxation").is_some());
+}
