@@ -1045,10 +1045,6 @@ fn a_saddle_is_left_along_its_negative_curvature() {
     assert!(err.contains("--escapes") && err.contains("add --certify"), "{err}");
 }
 
-fn second_text_has(path: &Path, what: &str) -> bool {
-    std::fs::read_to_string(path).unwrap().contains(what)
-}
-
 /// summary.json records the run's settings, its solver constants in the form of a
 /// `[solver]` table: the file's table and flags applied, and pasted back into a problem
 /// file (as TOML) the same constants rerun the same design.
@@ -1104,7 +1100,7 @@ fn the_summary_records_the_settings_as_a_solver_table_that_reruns_the_design() {
     .unwrap();
     let out_b = dir.join("b").display().to_string();
     let (code, stdout, err) = run(&[&["synthesize", &second.display().to_string(), "--out", &out_b][..], &args].concat());
-    assert!(second_text_has(&second, "memory = 6"));
+    assert!(std::fs::read_to_string(&second).unwrap().contains("memory = 6"));
     assert_eq!(code, 0, "{err}");
     let b = json(&stdout);
     assert_eq!(b["settings"], a["settings"]);

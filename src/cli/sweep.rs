@@ -100,7 +100,7 @@ struct EffectiveSettings {
 impl EffectiveSettings {
     fn of(st: &Settings) -> Self {
         EffectiveSettings {
-            rule: format!("{:?}", st.rule()).to_lowercase(),
+            rule: st.rule().name().into(),
             tolerance: st.tolerance(),
             gradient_tolerance: st.gradient_tolerance(),
             max_iter: st.max_iter(),

@@ -15,7 +15,7 @@ pub fn json_num(x: f64) -> serde_json::Value {
 pub fn settings_json(st: &crate::solvers::Settings) -> serde_json::Value {
     let (bb, tr, gn) = (st.barzilai_borwein(), st.newton_tr(), st.gauss_newton());
     serde_json::json!({
-        "rule": format!("{:?}", st.rule()).to_lowercase(),
+        "rule": st.rule().name(),
         "tolerance": json_num(st.tolerance()),
         "gradient_tolerance": json_num(st.gradient_tolerance()),
         "max_iter": st.max_iter(),

@@ -32,6 +32,15 @@ pub const WINDOW: u64 = 50;
 pub const NO_PROGRESS: f64 = 1e-14;
 
 impl StopRule {
+    /// The name `FromStr` reads (`abs`, `rel`, `stationary`).
+    pub fn name(self) -> &'static str {
+        match self {
+            StopRule::Abs => "abs",
+            StopRule::Rel => "rel",
+            StopRule::Stationary => "stationary",
+        }
+    }
+
     /// True when the step from `previous` to `current` meets the cost-change rule
     /// (`abs`, `rel`); never for `stationary`, which the monitor applies to the
     /// gradient and the best cost.
