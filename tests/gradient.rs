@@ -471,6 +471,102 @@ fn lti_gradients_match_central_differences() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// J_inf Hessian-vector products of random continuous plants (output feedback, masks,
+/// cross weights, equilibria) against central differences of its gradient, and its
+/// Gauss-Newton model symmetric positive semidefinite (`check_hessian`).
+#[test]
+fn infinite_horizon_hessian_products_match_central_differences_of_the_gradient() {
+    let dir = std::env::temp_dir().join(format!("trajbench-inf-hvp-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut rng = Lcg(2027);
+    let mut checked = 0;
+    for seed in 0..24 {
+        let (p, continuous) = random_lti(&mut rng, seed, &dir);
+        if !continuous {
+            continue;
+        }
+        let ih = p.infinite_horizon(None).unwrap();
+        let k: Vec<f64> = (0..ih.dim()).map(|_| 0.1 * rng.next()).collect();
+        if ih.evaluate(&ih.gain(&k), None).unwrap().unstable() {
+            // Unstable: no Hessian, said in one line.
+            let mut hv = vec![0.0; k.len()];
+            let e = ih
+                .hessian_product(&k, &k, &mut hv, trajbench::objective::Curvature::Exact)
+                .unwrap_err();
+            assert!(e.to_string().contains("not Hurwitz"), "{e}");
+            continue;
+        }
+        let v: Vec<f64> = (0..ih.dim()).map(|_| rng.next()).collect();
+        check_hessian(&ih, &k, &v, &format!("J_inf of random{seed} ({})", p.describe()));
+        checked += 1;
+    }
+    assert!(checked >= 6, "only {checked} J_inf products checked");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The Gauss-Newton model of J_inf is its exact Hessian at the LQR gain of state
+/// feedback (`E = R K - B'P - N' = 0` there), and away from it differs; from a
+/// stabilising gain, gauss-newton is Kleinman's iteration and reaches the LQR gain of
+/// the continuous Riccati equation in a handful of iterations (quadratic convergence),
+/// newton-tr too.
+#[test]
+fn gauss_newton_on_j_inf_is_kleinman_iteration_to_the_lqr_gain() {
+    use trajbench::objective::Curvature;
+    use trajbench::solvers::{minimize, Method, Settings, StopRule};
+    let text = "name = \"kleinman\"\n[plant]\na = [[0.0, 1.0, 0.0], [-2.0, -0.3, 1.0], [0.5, 0.0, -1.0]]\n\
+b = [[0.0, 1.0], [1.0, 0.0], [0.3, 0.2]]\n[[starts]]\nkind = \"columns\"\n\
+matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\n[cost]\nstate = [1.0, 2.0, 0.5]\ninput = [0.7, 1.3]\n\
+cross = [[0.1, 0.0], [0.0, -0.2], [0.05, 0.1]]\n[time]\nhorizon = \"infinite\"\nstep = 0.01\n";
+    let s = Problem::from_toml(text, "kleinman", std::path::Path::new(".")).unwrap();
+    let ih = s.infinite_horizon(None).unwrap();
+    let c = s.plant.continuous().unwrap();
+    let w = &s.weights;
+    let (q, r, n) = (
+        w.state.to_dense().to_nalgebra(),
+        w.input.to_dense().to_nalgebra(),
+        w.cross.as_ref().unwrap().to_nalgebra(),
+    );
+    let (_, k_lqr) = trajbench::model::care(&c.a, &c.b, &q, &r, Some(&n)).unwrap();
+    let lqr = ih.params(&ColMat::from_nalgebra(&k_lqr));
+    let dim = lqr.len();
+    let mut g = vec![0.0; dim];
+    let j_lqr = ih.cost_and_gradient(&lqr, &mut g);
+    assert!(g.iter().all(|x| x.abs() < 1e-10 * j_lqr), "gradient at the LQR gain: {g:?}");
+    let v: Vec<f64> = (0..dim).map(|i| ((i * 5 % 7) as f64 - 3.0) / 3.0).collect();
+    let (mut exact, mut gn) = (vec![0.0; dim], vec![0.0; dim]);
+    ih.hessian_product(&lqr, &v, &mut exact, Curvature::Exact).unwrap();
+    ih.hessian_product(&lqr, &v, &mut gn, Curvature::GaussNewton).unwrap();
+    let scale = exact.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    assert!(
+        exact.iter().zip(&gn).all(|(a, b)| (a - b).abs() <= 1e-9 * scale),
+        "{exact:?} vs {gn:?}"
+    );
+    let zero = vec![0.0; dim];
+    ih.hessian_product(&zero, &v, &mut exact, Curvature::Exact).unwrap();
+    ih.hessian_product(&zero, &v, &mut gn, Curvature::GaussNewton).unwrap();
+    assert!(
+        exact.iter().zip(&gn).any(|(a, b)| (a - b).abs() > 1e-3 * scale),
+        "exact = Gauss-Newton at K = 0"
+    );
+    // A is Hurwitz, so K = 0 stabilises.
+    let st = Settings::new(StopRule::Rel, 1e-300)
+        .unwrap()
+        .with_gradient_tolerance(1e-12)
+        .unwrap()
+        .with_max_iter(200)
+        .unwrap();
+    for (method, at_most) in [(Method::GaussNewton, 10), (Method::NewtonTr, 15)] {
+        let out = minimize(&ih, method, zero.clone(), &st, &mut |_| {}).unwrap();
+        let err = out.params.iter().zip(&lqr).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            err <= 1e-8 * lqr.iter().fold(0.0f64, |m, x| m.max(x.abs())) && out.iterations <= at_most,
+            "{method:?}: {} iterations, K - K_lqr {err:.3e}, J {} vs {j_lqr}",
+            out.iterations,
+            out.cost
+        );
+    }
+}
+
 /// The LQ cost by doubling equals the rollout's J_h and gradient on random plants (any
 /// number of steps: odd, even, powers of two), and its gradient central differences.
 #[test]

@@ -126,13 +126,39 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
         SPLIT.replace("horizon = 3.0\nstep = 0.01", "horizon = \"infinite\""),
     )
     .unwrap();
-    let out = run(&["certify", dir.join("inf.toml").to_str().unwrap()]);
+    // An infinite-horizon problem's gains are certified on J_inf (K = 0 stabilises this
+    // plant); its flat entries are the same columns as J_h's.
+    let out = run(&["certify", dir.join("inf.toml").to_str().unwrap(), "--format", "json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let c: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!((c["objective"].as_str(), c["flat"].as_u64()), (Some("J_inf"), Some(4)), "{c}");
+    let ih = Problem::load(dir.join("inf.toml")).unwrap().infinite_horizon(None).unwrap();
+    assert_eq!(c["cost"].as_f64().unwrap(), ih.cost(&vec![0.0; ih.dim()]), "{c}");
+    // So does `certify --infinite` on the finite-horizon problem, and a design on J_inf
+    // gets its certificate; restarts from saddles are for J_h designs.
+    let out = run(&["certify", p.to_str().unwrap(), "--infinite"]);
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("J_inf "), "{out:?}");
+    let then_inf = dir.join("then-inf");
+    let args = [
+        "synthesize",
+        p.to_str().unwrap(),
+        "--method",
+        "gauss-newton",
+        "--then-infinite",
+        "--certify",
+    ];
+    let out = run(&[&args[..], &["--out", then_inf.to_str().unwrap()]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(then_inf.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["certificate"]["objective"], "J_inf", "{summary}");
+    assert_eq!(summary["certificate"]["verdict"], "local minimum", "{summary}");
+    let out = run(&[&args[..], &["--escapes", "1", "--out", dir.join("no").to_str().unwrap()]].concat());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2));
     assert!(
-        err.trim().lines().count() == 1 && err.contains("time.horizon") && err.contains("finite"),
+        out.status.code() == Some(2) && err.contains("--escapes") && err.contains("J_inf"),
         "{err}"
     );
+    assert!(!dir.join("no").exists());
     let out = run(&[
         "synthesize",
         p.to_str().unwrap(),
@@ -301,4 +327,50 @@ fn a_gradient_small_enough_is_not_a_minimum_when_the_scaling_lowers_j() {
     let split = Problem::from_toml(SPLIT, "split", Path::new(".")).unwrap();
     let fb = split.feedback(None).unwrap();
     assert_eq!(trajbench::synthesis::scaling::applies(&split, &fb), None);
+}
+
+/// A sweep of an infinite-horizon problem designs on J_inf, as `synthesize` does: its `J`
+/// column is J_inf of the written gain on its start (no parts), its verdict is J_inf's,
+/// and each design is the J_inf optimum of its start (the LQR gain, for state feedback).
+#[test]
+fn a_sweep_of_an_infinite_horizon_problem_designs_and_certifies_j_inf() {
+    let dir = std::env::temp_dir().join(format!("trajbench-inf-sweep-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = "name = \"kleinman\"\n[plant]\na = [[0.0, 1.0, 0.0], [-2.0, -0.3, 1.0], [0.5, 0.0, -1.0]]\n\
+b = [[0.0, 1.0], [1.0, 0.0], [0.3, 0.2]]\n[[starts]]\nkind = \"states\"\nstates = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.5]]\n\
+[cost]\nstate = [1.0, 2.0, 0.5]\ninput = [0.7, 1.3]\n[time]\nhorizon = \"infinite\"\nstep = 0.01\n";
+    let file = dir.join("kl.toml");
+    std::fs::write(&file, text).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_trajbench"))
+        .args(["sweep", file.to_str().unwrap(), "--methods", "bfgs,gauss-newton", "--out"])
+        .arg(dir.join("sweep"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = Problem::load(&file).unwrap();
+    let mut rows = csv::Reader::from_path(dir.join("sweep/runs.csv")).unwrap();
+    let header = rows.headers().unwrap().clone();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let mut seen = 0;
+    for row in rows.records() {
+        let row = row.unwrap();
+        let start: usize = row[col("start")].parse().unwrap();
+        let method = &row[col("method")];
+        let gain =
+            trajbench::problem::gain_file::read_matrix(&dir.join(format!("sweep/gains/start{start:02}-{method}.csv")), 2, 3).unwrap();
+        let ih = s.infinite_horizon(Some(start)).unwrap();
+        let j: f64 = row[col("J")].parse().unwrap();
+        assert!((j - ih.cost(&ih.params(&gain))).abs() <= 1e-12 * j, "start {start} {method}: J {j}");
+        assert!(row[col("state")].is_empty(), "J_inf has no parts: {row:?}");
+        assert_eq!(&row[col("verdict")], "local minimum", "{row:?}");
+        let mut g = vec![0.0; ih.dim()];
+        let jj = ih.cost_and_gradient(&ih.params(&gain), &mut g);
+        assert!(
+            g.iter().map(|x| x * x).sum::<f64>().sqrt() <= 1e-5 * jj,
+            "start {start} {method}: not a J_inf optimum"
+        );
+        seen += 1;
+    }
+    assert_eq!(seen, 4);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -492,6 +492,12 @@ impl Problem {
                 "restarts designs that certify=True finds to be saddles; add certify=True",
             ));
         }
+        if escapes.is_some() && (then_infinite || core.infinite) {
+            return Err(bad(
+                "escapes",
+                "restarts finite-horizon designs from their saddles; this design ends on J_inf (certify=True certifies it without restarts)",
+            ));
+        }
         let escapes = escapes.unwrap_or(synthesis::MAX_ESCAPES);
         let method: Method = method.parse().map_err(|m: String| bad("method", m))?;
         let overrides = Overrides {
@@ -580,10 +586,23 @@ impl Problem {
         };
         let c = core.clone();
         let result: trajbench::Result<(Design, Option<serde_json::Value>)> = py.detach(|| {
-            if then_infinite {
-                let d = synthesis::design_then_infinite(&c, method, starts, initial.as_ref(), &st, &mut sink)?;
-                Ok((d, None))
-            } else if certify && !c.infinite {
+            if then_infinite || c.infinite {
+                let d = if then_infinite {
+                    synthesis::design_then_infinite(&c, method, starts, initial.as_ref(), &st, &mut sink)?
+                } else {
+                    synthesis::design(&c, method, starts, initial.as_ref(), &st, &mut sink)?
+                };
+                // The J_inf design's certificate, without restarts; a gain that does not
+                // stabilise has none (and the design is returned all the same).
+                let extra =
+                    certify.then(
+                        || match synthesis::certify_infinite_design(&c, &d, trajbench::studies::certificate::Hessian::Always) {
+                            Ok(cert) => serde_json::json!({"certificate": cert, "escapes": []}),
+                            Err(e) => serde_json::json!({"certificate": null, "certificate_error": e.to_string()}),
+                        },
+                    );
+                Ok((d, extra))
+            } else if certify {
                 // Certified, and restarted from saddles along their negative curvature.
                 let r = synthesis::certified_design(&c, method, starts, initial.as_ref(), &st, escapes, &mut sink)?;
                 let extra = serde_json::json!({"certificate": r.certificate, "escapes": r.escapes});
@@ -621,28 +640,27 @@ impl Problem {
 
     /// What a gain is: gradient, Hessian eigenvalues on the non-flat entries, verdict
     /// (`trajbench certify --format json`).
-    #[pyo3(signature = (k, start=None, gradient_tol=1e-6))]
+    #[pyo3(signature = (k, start=None, gradient_tol=1e-6, infinite=false))]
     fn certify<'py>(
         &self,
         py: Python<'py>,
         k: PyReadonlyArray2<'py, f64>,
         start: Option<usize>,
         gradient_tol: f64,
+        infinite: bool,
     ) -> PyResult<Bound<'py, PyAny>> {
         let gain = self.gain(&k)?;
         self.check_start(start)?;
-        if self.core.infinite {
-            return Err(err(trajbench::Error::invalid(
-                self.core.source.clone(),
-                "time.horizon",
-                "certify works on finite horizons (the J_h Hessian); this problem is infinite-horizon",
-            )));
-        }
         let core = self.core.clone();
         let v = py
             .detach(move || -> trajbench::Result<serde_json::Value> {
-                let fb = core.dense_feedback(start)?;
-                let c = trajbench::studies::certificate::certify(&core, &fb, &gain, None, gradient_tol)?;
+                use trajbench::studies::certificate::{certify, certify_infinite, Hessian};
+                let c = if core.infinite || infinite {
+                    let ih = core.infinite_horizon(start)?;
+                    certify_infinite(&core, &ih, &gain, None, gradient_tol, Hessian::Always)?
+                } else {
+                    certify(&core, &core.dense_feedback(start)?, &gain, None, gradient_tol)?
+                };
                 Ok(serde_json::to_value(&c)?)
             })
             .map_err(err)?;

@@ -21,6 +21,12 @@ def read_gain(path):
         ("problems/paper-fig1.toml", ["--method", "lbfgs", "--max-iter", "30", "--init", "lqr"], dict(method="lbfgs", max_iter=30, init="lqr")),
         ("problems/two-masses.toml", ["--method", "bb", "--rule", "rel", "--tol", "1e-9"], dict(method="bb", rule="rel", tol=1e-9)),
         ("problems/compleib/HE1.toml", ["--method", "bfgs", "--then-infinite", "--max-iter", "200"], dict(method="bfgs", then_infinite=True, max_iter=200)),
+        # A J_inf design by newton-tr (J_inf's Hessian-vector products), certified on J_inf.
+        (
+            "problems/compleib/HE1.toml",
+            ["--method", "newton-tr", "--then-infinite", "--max-iter", "200", "--certify"],
+            dict(method="newton-tr", then_infinite=True, max_iter=200, certify=True),
+        ),
         ("problems/two-masses.toml", ["--method", "newton-tr", "--max-iter", "20", "--certify"], dict(method="newton-tr", max_iter=20, certify=True)),
         # A saddle left along its negative curvature: both phases in the log.
         (
@@ -153,6 +159,14 @@ def test_certify_matches_the_cli(tmp_path):
     assert c["verdict"] == ref["verdict"] and c["free"] == ref["free"]
     assert c["gradient_norm"] == pytest.approx(ref["gradient_norm"], rel=1e-12)
     assert c["lambda_max"] == pytest.approx(ref["lambda_max"], rel=1e-12)
+    assert c["objective"] == "J_h"
+    # The same gain on J_inf (certify --infinite).
+    ref = cli_json("certify", "problems/two-masses.toml", "--infinite", "--gain", write_gain(tmp_path / "k.csv", k))
+    c = p.certify(k, infinite=True)
+    assert c["objective"] == ref["objective"] == "J_inf" and c["verdict"] == ref["verdict"]
+    assert c["cost"] == pytest.approx(p.evaluate(k, infinite=True).J_inf, rel=1e-12)
+    assert c["gradient_norm"] == pytest.approx(ref["gradient_norm"], rel=1e-12)
+    assert c["lambda_min"] == pytest.approx(ref["lambda_min"], rel=1e-12)
 
 
 @pytest.mark.parametrize("method, extra", [("transcription", []), ("shooting", ["--max-iter", "200"])])

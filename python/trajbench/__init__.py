@@ -443,11 +443,14 @@ class Problem:
             raise Interrupted(d)
         return d
 
-    def certify(self, K: ArrayLike, start: Optional[int] = None, gradient_tol: float = 1e-6) -> Dict[str, Any]:
+    def certify(
+        self, K: ArrayLike, start: Optional[int] = None, gradient_tol: float = 1e-6, infinite: bool = False
+    ) -> Dict[str, Any]:
         """What gain K is (``trajbench certify``): gradient, Hessian eigenvalues on the
         non-flat entries and a verdict (local minimum, saddle, scaling descent, not
-        stationary)."""
-        return self._p.certify(self._gain(K), start, gradient_tol)
+        stationary). ``infinite=True`` certifies it on J_inf (``certify --infinite``;
+        always on an infinite-horizon problem)."""
+        return self._p.certify(self._gain(K), start, gradient_tol, infinite)
 
     def openloop(
         self,

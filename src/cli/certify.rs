@@ -3,7 +3,7 @@
 use super::{num, Format};
 use crate::error::{Error, Result};
 use crate::problem::gain_file;
-use crate::studies::certificate::{certify, Certificate};
+use crate::studies::certificate::{certify, certify_infinite, Certificate, Hessian};
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
@@ -23,6 +23,10 @@ pub struct CertifyArgs {
     /// first row; a sweep's `gradient_norm / relative_gradient`); default |J| / max(1, |K|).
     #[arg(long, value_name = "NORM")]
     pub first_gradient: Option<f64>,
+    /// Certify the gain as a design on the infinite-horizon cost J_inf (continuous LQ
+    /// plants; always for a problem with horizon = "infinite").
+    #[arg(long)]
+    pub infinite: bool,
     #[command(flatten)]
     pub structure: super::Structure,
     /// `table` or `json` (csv has no meaning here).
@@ -32,19 +36,11 @@ pub struct CertifyArgs {
 
 pub fn run(a: &CertifyArgs) -> Result<()> {
     let s = a.structure.load(&a.problem)?;
-    if s.infinite {
-        return Err(Error::invalid(
-            a.problem.display().to_string(),
-            "time.horizon",
-            "certify works on finite horizons (the J_h Hessian); this problem is infinite-horizon",
-        ));
-    }
     let (nu, ny) = s.gain_shape();
     let gain = match &a.gain {
         Some(p) => gain_file::read_matrix(p, nu, ny)?,
         None => s.initial_gain()?,
     };
-    let fb = s.dense_feedback(a.start)?;
     if let Some(g) = a.first_gradient {
         if !(g.is_finite() && g > 0.0) {
             return Err(Error::invalid(
@@ -54,7 +50,12 @@ pub fn run(a: &CertifyArgs) -> Result<()> {
             ));
         }
     }
-    let c = certify(&s, &fb, &gain, a.first_gradient, a.gradient_tol)?;
+    let c = if s.infinite || a.infinite {
+        let ih = s.infinite_horizon(a.start)?;
+        certify_infinite(&s, &ih, &gain, a.first_gradient, a.gradient_tol, Hessian::Always)?
+    } else {
+        certify(&s, &s.dense_feedback(a.start)?, &gain, a.first_gradient, a.gradient_tol)?
+    };
     match a.format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&c)?),
         Format::Table => print!("{}", table(&c)),
@@ -133,7 +134,9 @@ pub(crate) fn table(c: &Certificate) -> String {
         ),
     };
     format!(
-        "J             {}\ngradient      {} (relative {})\nround-off     {}\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nresolution    {}\nexcited       {}\n{scaling}verdict       {}\n",
+        "{:<14}{}\ngradient      {} (relative {})\nround-off     {}\nfree entries  {} ({} flat: act on outputs no start excites)\nHessian       {}\nresolution    {}\nexcited       {}\n{scaling}verdict       {}\n",
+        // "J" for J_h, as everywhere else in the command line's tables.
+        if c.objective == "J_inf" { "J_inf" } else { "J" },
         num(c.cost),
         num(c.gradient_norm),
         num(c.relative_gradient),

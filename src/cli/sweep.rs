@@ -473,11 +473,24 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
         .map(|r| {
             let gain = gain_file::read_matrix(&out.join("gains").join(format!("start{:02}-{}.csv", r.start, r.method)), nu, ny)
                 .map_err(|e| e.to_string())?;
-            let fb = s.dense_feedback(Some(r.start)).map_err(|e| e.to_string())?;
             // Against the design's first gradient, as its runs.csv verdict.
             let first = (r.gradient_norm / r.relative_gradient)
                 .is_finite()
                 .then(|| r.gradient_norm / r.relative_gradient);
+            if s.infinite {
+                // The design cost is J_inf.
+                let ih = s.infinite_horizon(Some(r.start)).map_err(|e| e.to_string())?;
+                return crate::studies::certificate::certify_infinite(
+                    s,
+                    &ih,
+                    &gain,
+                    first,
+                    CERTIFY_TOLERANCE,
+                    crate::studies::certificate::Hessian::Always,
+                )
+                .map_err(|e| e.to_string());
+            }
+            let fb = s.dense_feedback(Some(r.start)).map_err(|e| e.to_string())?;
             certify(s, &fb, &gain, first, CERTIFY_TOLERANCE).map_err(|e| e.to_string())
         })
         .collect();

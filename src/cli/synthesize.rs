@@ -182,11 +182,12 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
             "restarts designs that --certify finds to be saddles; add --certify",
         ));
     }
-    if a.certify && (s.infinite || a.then_infinite) {
+    let on_infinite = s.infinite || a.then_infinite;
+    if a.escapes.is_some() && on_infinite {
         return Err(Error::invalid(
             "command line",
-            "--certify",
-            "certifies finite-horizon designs (the J_h Hessian); this design ends on J_inf",
+            "--escapes",
+            "restarts finite-horizon designs from their saddles; this design ends on J_inf (--certify certifies it without restarts)",
         ));
     }
     if a.memory.is_some() && !matches!(method, Method::Lbfgs | Method::LbfgsInPlace) {
@@ -240,11 +241,26 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     super::install_interrupt_handler();
     let certify = a.certify;
     let escapes = a.escapes.unwrap_or(crate::synthesis::MAX_ESCAPES);
-    let (d, certified) = if a.then_infinite {
-        (
-            design_then_infinite(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?,
-            None,
-        )
+    let mut no_certificate = None;
+    let (d, certified) = if on_infinite {
+        let d = if a.then_infinite {
+            design_then_infinite(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?
+        } else {
+            design(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?
+        };
+        // The J_inf design's certificate (no restarts); a gain that does not stabilise has
+        // none, and the design is written all the same.
+        let certified =
+            match certify.then(|| crate::synthesis::certify_infinite_design(&s, &d, crate::studies::certificate::Hessian::Always)) {
+                Some(Ok(c)) => Some((c, Vec::new())),
+                Some(Err(e)) => {
+                    eprintln!("warning: no certificate: {e}");
+                    no_certificate = Some(e.to_string());
+                    None
+                }
+                None => None,
+            };
+        (d, certified)
     } else if certify {
         let c = crate::synthesis::certified_design(&s, method, starts, initial.as_ref(), &st, escapes, &mut |r| log.row(r))?;
         (c.design, Some((c.certificate, c.escapes)))
@@ -268,7 +284,13 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
             }
             Some((c, escapes))
         }
-        None => None,
+        None => {
+            if let (Some(e), serde_json::Value::Object(m)) = (&no_certificate, &mut summary) {
+                m.insert("certificate".into(), serde_json::Value::Null);
+                m.insert("certificate_error".into(), e.clone().into());
+            }
+            None
+        }
     };
     gain_file::write_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
     drop(log);

@@ -8,8 +8,30 @@
 //!
 //! `+inf` (and a zero gradient) when `A_cl` is not Hurwitz. Both Lyapunov equations are
 //! solved on one real Schur form of `A_cl` ([`crate::model::Schur`], Bartels-Stewart).
+//!
+//! **Hessian-vector products.** Write the gradient as `dJ/dK = 2 E L C'` with
+//! `E = R K C - B'P - N'` (`nu x nx`). Along a gain direction `V` (`dA_cl = -B V C`,
+//! `dQ_cl = C'V'(R K C - N') + (C'K'R - N) V C`) the derivative of the first Lyapunov
+//! equation collects into `A_cl' dP + dP A_cl + C'V'E + E'V C = 0`, that of the second
+//! into `A_cl dL + dL A_cl' - B V C L - L C'V'B' = 0`, and
+//!
+//! ```text
+//! H V = 2 (R V C - B' dP) L C' + 2 E dL C'
+//! ```
+//!
+//! two more Lyapunov solves on the same Schur form. The Gauss-Newton model keeps the
+//! first term only, `G V = 2 R V C L C'`: positive semidefinite (`<V, G V> = 2 tr(V'R V
+//! C L C') >= 0`, `L` a Gramian), and the exact Hessian wherever `E = 0` (the LQR gain
+//! of state feedback: there `dP = 0` too). Its full step `V = -G^-1 dJ/dK` from a state
+//! feedback gain is `K + V = R^-1 (B'P + N')`, Kleinman's policy iteration (Newton's
+//! method on the Riccati equation), so `gauss-newton` on `J_inf` converges
+//! quadratically to the LQR gain of state feedback. Reference: D. L. Kleinman, On an
+//! iterative technique for Riccati equation computations, IEEE TAC 13 (1968) 114-115;
+//! M. Fazel, R. Ge, S. Kakade, M. Mesbahi, Global convergence of policy gradient methods
+//! for the linear quadratic regulator, ICML 2018 (the Gauss-Newton step of the
+//! discrete-time problem).
 
-use super::Objective;
+use super::{Curvature, Objective};
 use crate::error::{Error, Result};
 use crate::linalg::mul;
 use crate::linalg::ColMat;
@@ -119,6 +141,52 @@ impl InfiniteHorizon {
         self.free.iter().map(|&i| gain.data[i]).collect()
     }
 
+    /// The entries of K (column-major indices) the parameters are.
+    pub fn free_entries(&self) -> &[usize] {
+        &self.free
+    }
+
+    /// C, or `None` for state feedback.
+    pub fn output(&self) -> Option<ColMat> {
+        (self.c.nrows() != self.c.ncols() || self.c != DMatrix::identity(self.c.nrows(), self.c.ncols()))
+            .then(|| ColMat::from_nalgebra(&self.c))
+    }
+
+    /// `Ok` when `gain` (`nu x ny`) is zero where the mask fixes K; the error names
+    /// `source` and `field`.
+    pub fn check_structure(&self, gain: &ColMat, source: &str, field: &str) -> Result<()> {
+        let (nu, ny) = (self.b.ncols(), self.c.nrows());
+        if (gain.rows, gain.cols) != (nu, ny) {
+            return Err(Error::invalid(
+                source,
+                field,
+                format!("expected a {nu}x{ny} gain, found {}x{}", gain.rows, gain.cols),
+            ));
+        }
+        let mut free = vec![false; nu * ny];
+        self.free.iter().for_each(|&i| free[i] = true);
+        if gain.data.iter().zip(&free).any(|(&v, &f)| !f && v != 0.0) {
+            return Err(Error::invalid(source, field, "expected zeros where the mask fixes K"));
+        }
+        Ok(())
+    }
+
+    /// The outputs' Gramian `C L C'` (`ny x ny`) of a gain, `A_cl L + L A_cl' + W = 0`:
+    /// `L` is the integral of `e(t) e(t)'` over the infinite horizon, the mean over the
+    /// starts. An error when the loop is not Hurwitz.
+    pub fn output_gramian(&self, gain: &ColMat) -> Result<DMatrix<f64>> {
+        let acl = &self.a - &self.b * (&gain.to_nalgebra() * &self.c);
+        let schur = Schur::new(&acl)?;
+        let abscissa = schur.abscissa();
+        if abscissa >= 0.0 {
+            return Err(Error::Solver(format!(
+                "the closed loop is not Hurwitz at this gain (spectral abscissa {abscissa:.3e})"
+            )));
+        }
+        let l = schur.solve(&self.w);
+        Ok(mul(&mul(&self.c, false, &l, false), false, &self.c, true))
+    }
+
     /// `J_inf` and the abscissa of a full gain; with `grad`, `dJ/dK` (`nu x ny`).
     pub fn evaluate(&self, gain: &ColMat, grad: Option<&mut DMatrix<f64>>) -> Result<InfiniteEvaluation> {
         let k = gain.to_nalgebra();
@@ -153,6 +221,40 @@ impl InfiniteHorizon {
             abscissa,
             starts,
         })
+    }
+
+    /// `J_inf` at the full gain `gain` and `H V` (or its Gauss-Newton model, see the
+    /// module docs) for the full direction `direction` (`nu x ny` each).
+    pub fn hessian_product_full(&self, gain: &ColMat, direction: &ColMat, curvature: Curvature) -> Result<(f64, DMatrix<f64>)> {
+        let kc = &gain.to_nalgebra() * &self.c;
+        let vc = &direction.to_nalgebra() * &self.c;
+        let acl = &self.a - &self.b * &kc;
+        let schur = Schur::new(&acl)?;
+        let abscissa = schur.abscissa();
+        if abscissa >= 0.0 {
+            return Err(Error::Solver(format!(
+                "the closed loop is not Hurwitz at this gain (spectral abscissa {abscissa:.3e}): J_inf is infinite and has no Hessian"
+            )));
+        }
+        let nkc = &self.n * &kc;
+        let qcl = &self.q - &nkc - nkc.transpose() + kc.transpose() * &self.r * &kc;
+        let p = schur.solve_transposed(&qcl);
+        let total = p.iter().zip(self.w.iter()).map(|(a, b)| a * b).sum::<f64>();
+        let l = schur.solve(&self.w);
+        let lc = mul(&l, false, &self.c, true);
+        let mut lead = &self.r * &vc;
+        if curvature == Curvature::Exact {
+            let e = &self.r * &kc - mul(&self.b, true, &p, false) - self.n.transpose();
+            let ev = mul(&vc, true, &e, false);
+            let dp = schur.solve_transposed(&(&ev + ev.transpose()));
+            let bvl = &self.b * mul(&vc, false, &l, false);
+            let dl = schur.solve(&(-(&bvl + bvl.transpose())));
+            lead -= mul(&self.b, true, &dp, false);
+            lead = mul(&lead, false, &lc, false) + mul(&e, false, &mul(&dl, false, &self.c, true), false);
+        } else {
+            lead = mul(&lead, false, &lc, false);
+        }
+        Ok((total, lead * 2.0))
     }
 
     fn value(&self, p: &[f64], grad: Option<&mut [f64]>) -> f64 {
@@ -192,5 +294,13 @@ impl Objective for InfiniteHorizon {
 
     fn solution(&self, p: &[f64]) -> (ColMat, f64) {
         (self.gain(p), self.value(p, None))
+    }
+
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
+        let (total, h) = self.hessian_product_full(&self.gain(p), &self.gain(v), curvature)?;
+        for (o, &i) in hv.iter_mut().zip(&self.free) {
+            *o = h.as_slice()[i];
+        }
+        Ok(total)
     }
 }

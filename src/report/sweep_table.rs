@@ -72,13 +72,20 @@ pub fn summary_body(
     let mut md = String::new();
     let rule = settings.rule_text();
     md.push_str(&format!(
-        "{} designs ({} starts x {}), one start each, h = {}, T = {}, stopping rule {rule}{}, at most {} iterations; \
+        "{} designs ({} starts x {}), one start each, {}, stopping rule {rule}{}, at most {} iterations; \
          {:.2} s wall on {jobs} threads.\n\n",
         rows.len(),
         scenario.starts.len(),
         methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
-        scenario.step,
-        scenario.horizon,
+        if scenario.infinite {
+            // The J column is then J_inf, without parts (RunRecord::new).
+            format!(
+                "on J_inf (the infinite horizon; a warm-up on J_h with h = {}, T = {} where the initial gain does not stabilise)",
+                scenario.step, scenario.horizon
+            )
+        } else {
+            format!("h = {}, T = {}", scenario.step, scenario.horizon)
+        },
         if settings.gradient_tolerance() > 0.0 {
             format!(" or |g| <= {:e}", settings.gradient_tolerance())
         } else {

@@ -81,7 +81,7 @@
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::objective::{FeedbackGain, Objective};
+use crate::objective::{FeedbackGain, InfiniteHorizon, Objective};
 use crate::problem::Problem;
 
 use super::scaling::{formation_scaling, Scaling};
@@ -180,6 +180,8 @@ pub enum Hessian {
 /// A design's certificate.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Certificate {
+    /// The cost certified: `J_h` (finite horizon) or `J_inf`.
+    pub objective: &'static str,
     pub cost: f64,
     pub gradient_norm: f64,
     /// `|g| / reference`, the reference being the first iterate's gradient norm when
@@ -263,14 +265,30 @@ impl std::fmt::Display for Verdict {
 /// zero when `C_j` vanishes on every excited state; changing such an entry couples
 /// only unexcited states, so the excited set, and J, do not change.
 pub fn flat_entries(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec<bool> {
-    let excited = problem.excited_states(gain);
+    let acts = acting_outputs(problem, fb.output(), gain);
     let nu = problem.nu();
-    let acts = |j: usize| match fb.output() {
-        None => excited.contains(&j),
-        Some(c) => excited.iter().any(|&l| c.get(j, l) != 0.0),
-    };
     (0..fb.dim())
-        .map(|p| !fb.column_of(p).iter().any(|&(idx, _)| acts(idx / nu)))
+        .map(|p| !fb.column_of(p).iter().any(|&(idx, _)| acts[idx / nu]))
+        .collect()
+}
+
+/// [`flat_entries`] of the J_inf objective `ih` (no tied entries: each parameter is one
+/// entry of K).
+pub fn infinite_flat_entries(problem: &Problem, ih: &InfiniteHorizon, gain: &ColMat) -> Vec<bool> {
+    let acts = acting_outputs(problem, ih.output().as_ref(), gain);
+    let nu = problem.nu();
+    ih.free_entries().iter().map(|&idx| !acts[idx / nu]).collect()
+}
+
+/// For each output `j` (each column of K): whether it reads a state the starts excite
+/// under `gain` (`C_j` nonzero on an excited state; state feedback: state `j` excited).
+fn acting_outputs(problem: &Problem, output: Option<&ColMat>, gain: &ColMat) -> Vec<bool> {
+    let excited = problem.excited_states(gain);
+    (0..gain.cols)
+        .map(|j| match output {
+            None => excited.contains(&j),
+            Some(c) => excited.iter().any(|&l| c.get(j, l) != 0.0),
+        })
         .collect()
 }
 
@@ -334,15 +352,39 @@ pub fn excited_basis(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec
             gram.ger(1.0, &y, &y, 1.0);
         }
     }
-    let top = gram.clone().symmetric_eigenvalues().iter().copied().fold(0.0, f64::max);
-    let free = fb.free_entries();
-    let mut basis = Vec::new();
+    let top = top_eigenvalue(&gram);
     if !(top > 0.0 && top.is_finite()) {
-        return basis;
+        return Vec::new();
     }
     if fb.is_tied() {
         return tied_excited_basis(fb, &gram, top);
     }
+    row_basis(&gram, top, fb.free_entries(), nu)
+}
+
+/// [`excited_basis`] of the J_inf objective `ih`: the outputs' Gram matrix is `C L C'`,
+/// `L = integral of e e' dt` over the infinite horizon (mean over the starts; the
+/// Gramian of [`InfiniteHorizon::output_gramian`]); empty when the loop is not Hurwitz.
+pub fn infinite_excited_basis(ih: &InfiniteHorizon, gain: &ColMat) -> Vec<Vec<f64>> {
+    let Ok(gram) = ih.output_gramian(gain) else {
+        return Vec::new();
+    };
+    let top = top_eigenvalue(&gram);
+    if !(top > 0.0 && top.is_finite()) {
+        return Vec::new();
+    }
+    row_basis(&gram, top, ih.free_entries(), gain.rows)
+}
+
+/// The largest eigenvalue of a symmetric Gram matrix.
+fn top_eigenvalue(gram: &nalgebra::DMatrix<f64>) -> f64 {
+    gram.clone().symmetric_eigenvalues().iter().copied().fold(0.0, f64::max)
+}
+
+/// The per-row construction of [`excited_basis`] over untied free entries `free`
+/// (indices into K, `nu` rows).
+fn row_basis(gram: &nalgebra::DMatrix<f64>, top: f64, free: &[usize], nu: usize) -> Vec<Vec<f64>> {
+    let mut basis = Vec::new();
     for i in 0..nu {
         // Positions in the parameter vector of row i's free entries, and their columns.
         let (at, cols): (Vec<usize>, Vec<usize>) = free
@@ -443,16 +485,71 @@ pub fn certify_with(
     gradient_tolerance: f64,
     hessian: Hessian,
 ) -> Result<Certificate> {
-    Error::positive("certify", "gradient_tolerance", gradient_tolerance)?;
     fb.check_structure(gain, "certify", "gain")?;
-    let p = fb.params(gain);
+    let subject = Subject {
+        flat: &|| flat_entries(problem, fb, gain),
+        basis: &|| excited_basis(problem, fb, gain),
+        scaling: &|cost| formation_scaling(problem, fb, gain, cost),
+        unbounded: "the closed loop diverges at this gain: J is infinite, nothing to certify",
+        objective: "J_h",
+    };
+    certify_objective(fb, fb.params(gain), first_gradient, gradient_tolerance, hessian, &subject)
+}
+
+/// The certificate of `gain` as a design on `J_inf` (the objective `ih` of `problem`),
+/// with the same tests as [`certify_with`]: the flat entries act on outputs no start
+/// excites ([`infinite_flat_entries`]), the excited directions come from the
+/// infinite-horizon Gramian ([`infinite_excited_basis`]), and the formation scaling does
+/// not apply (J_inf is defined for LTI plants with quadratic costs).
+pub fn certify_infinite(
+    problem: &Problem,
+    ih: &InfiniteHorizon,
+    gain: &ColMat,
+    first_gradient: Option<f64>,
+    gradient_tolerance: f64,
+    hessian: Hessian,
+) -> Result<Certificate> {
+    ih.check_structure(gain, "certify", "gain")?;
+    let subject = Subject {
+        flat: &|| infinite_flat_entries(problem, ih, gain),
+        basis: &|| infinite_excited_basis(ih, gain),
+        scaling: &|_| None,
+        unbounded: "the closed loop is not Hurwitz at this gain: J_inf is infinite, nothing to certify",
+        objective: "J_inf",
+    };
+    certify_objective(ih, ih.params(gain), first_gradient, gradient_tolerance, hessian, &subject)
+}
+
+/// What a certificate reads of a design besides its objective's cost, gradient and
+/// Hessian-vector products.
+struct Subject<'a> {
+    /// The flat parameters.
+    flat: &'a dyn Fn() -> Vec<bool>,
+    /// The excited directions (orthonormal, over the parameters).
+    basis: &'a dyn Fn() -> Vec<Vec<f64>>,
+    /// `J` along the formation scaling, where it applies.
+    scaling: &'a dyn Fn(f64) -> Option<Scaling>,
+    /// The error when the cost at the gain is infinite.
+    unbounded: &'static str,
+    /// [`Certificate::objective`].
+    objective: &'static str,
+}
+
+/// The certificate of the parameters `p` of `obj` (see the module docs).
+fn certify_objective<O: Objective>(
+    obj: &O,
+    p: Vec<f64>,
+    first_gradient: Option<f64>,
+    gradient_tolerance: f64,
+    hessian: Hessian,
+    subject: &Subject<'_>,
+) -> Result<Certificate> {
+    Error::positive("certify", "gradient_tolerance", gradient_tolerance)?;
     let n = p.len();
     let mut g = vec![0.0; n];
-    let cost = fb.cost_and_gradient(&p, &mut g);
+    let cost = obj.cost_and_gradient(&p, &mut g);
     if !cost.is_finite() {
-        return Err(Error::Solver(
-            "the closed loop diverges at this gain: J is infinite, nothing to certify".into(),
-        ));
+        return Err(Error::Solver(subject.unbounded.into()));
     }
     let gradient_norm = dot(&g, &g).sqrt();
     let reference = match first_gradient {
@@ -461,8 +558,9 @@ pub fn certify_with(
     };
     let relative_gradient = gradient_norm / reference;
     if hessian == Hessian::IfStationary && relative_gradient > gradient_tolerance {
-        let flat = flat_entries(problem, fb, gain).iter().filter(|&&f| f).count();
+        let flat = (subject.flat)().iter().filter(|&&f| f).count();
         return Ok(Certificate {
+            objective: subject.objective,
             cost,
             gradient_norm,
             relative_gradient,
@@ -470,7 +568,7 @@ pub fn certify_with(
             flat,
             lambda_min: f64::NAN,
             lambda_max: f64::NAN,
-            excited: excited_basis(problem, fb, gain).len(),
+            excited: (subject.basis)().len(),
             lambda_min_excited: f64::NAN,
             negative: None,
             gradient_round_off: f64::NAN,
@@ -483,7 +581,7 @@ pub fn certify_with(
             scaling: None,
         });
     }
-    let flat = flat_entries(problem, fb, gain);
+    let flat = (subject.flat)();
     let live: Vec<usize> = (0..n).filter(|&i| !flat[i]).collect();
     let m = live.len();
     let mut products = 0;
@@ -493,7 +591,7 @@ pub fn certify_with(
         for (&i, &vi) in live.iter().zip(v) {
             full[i] = vi;
         }
-        fb.hessian_product(&p, &full, &mut hv_full, Curvature::Exact)?;
+        obj.hessian_product(&p, &full, &mut hv_full, Curvature::Exact)?;
         products += 1;
         for (o, &i) in out.iter_mut().zip(&live) {
             *o = hv_full[i];
@@ -526,7 +624,7 @@ pub fn certify_with(
         let (lo, hi, low) = lanczos(&mut apply, m, LANCZOS_STEPS.min(m))?;
         (lo, hi, None, Eigen::Lanczos, low)
     };
-    let basis = excited_basis(problem, fb, gain);
+    let basis = (subject.basis)();
     // The excited directions lie in the non-flat subspace (an unexcited output's row and
     // column of the Gram matrix vanish); of the same dimension, they are that subspace.
     let lambda_min_excited = if basis.is_empty() {
@@ -542,7 +640,7 @@ pub fn certify_with(
             for (z, &c) in basis.iter().zip(v) {
                 axpy(&mut full, c, z);
             }
-            fb.hessian_product(&p, &full, &mut hz, Curvature::Exact)?;
+            obj.hessian_product(&p, &full, &mut hz, Curvature::Exact)?;
             products += 1;
             for (o, z) in out.iter_mut().zip(&basis) {
                 *o = dot(z, &hz);
@@ -556,23 +654,24 @@ pub fn certify_with(
             lanczos(&mut on_basis, k, LANCZOS_STEPS.min(k))?.0
         }
     };
-    let gradient_round_off = gradient_round_off(fb, &p)?;
+    let gradient_round_off = gradient_round_off(obj, &p)?;
     products += 1;
     let size = lambda_min.abs().max(lambda_max.abs());
     let stationary = relative_gradient <= gradient_tolerance;
     // A negative eigenvalue inside the round-off band may still be real curvature: the
     // cost's second difference along its eigenvector is then negative (see `witness`).
     let witness = if stationary && lambda_min < 0.0 && lambda_min >= -CURVATURE_TOLERANCE * size && !low.is_empty() {
-        witness(fb, &p, cost, &lift(&low), lambda_min)
+        witness(obj, &p, cost, &lift(&low), lambda_min)
     } else {
         None
     };
     let curved = lambda_min < -CURVATURE_TOLERANCE * size || witness.is_some();
     let descent = curved.then(|| lift(&low));
-    let scaling = formation_scaling(problem, fb, gain, cost);
+    let scaling = (subject.scaling)(cost);
     let scales_down = scaling.as_ref().is_some_and(|s| s.change[0] < -resolved(cost));
     let verdict = verdict_of(stationary, curved, scales_down);
     Ok(Certificate {
+        objective: subject.objective,
         cost,
         gradient_norm,
         relative_gradient,
@@ -635,13 +734,13 @@ fn resolved(cost: f64) -> f64 {
 /// problem at J = 44.020387 (newton-tr, relative gradient 9.1e-9, `lambda_min`
 /// -4.6e-4) the first step, `a_0` = 1.4e-4, gives J -5.7e-11 on one side and +4.8e-11
 /// on the other: a second difference of -9.2e-12, resolved.
-fn witness(fb: &FeedbackGain, p: &[f64], cost: f64, v: &[f64], lambda: f64) -> Option<f64> {
+fn witness<O: Objective>(obj: &O, p: &[f64], cost: f64, v: &[f64], lambda: f64) -> Option<f64> {
     let threshold = resolved(cost);
     let mut a = (resolved(cost.abs().max(f64::MIN_POSITIVE)) / lambda.abs()).sqrt();
     for _ in 0..40 {
         let side = |sign: f64| {
             let q: Vec<f64> = p.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
-            fb.cost(&q)
+            obj.cost(&q)
         };
         let (up, down) = (side(1.0), side(-1.0));
         if !(up.is_finite() && down.is_finite()) {

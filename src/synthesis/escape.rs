@@ -11,7 +11,7 @@
 //! certified again. A saddle whose negative curvature yields no decrease at any step
 //! length (round-off-sized curvature) stays the design, its verdict unchanged.
 
-use super::certificate::{certify, Certificate, Verdict, GRADIENT_TOLERANCE};
+use super::certificate::{certify, certify_infinite, Certificate, Hessian, Verdict, GRADIENT_TOLERANCE};
 use super::{design, design_on, Design, DesignCost, Starts};
 use crate::error::{Error, Result};
 use crate::objective::Objective;
@@ -75,6 +75,19 @@ fn step_along<O: Objective>(objective: &O, p: &[f64], cost: f64, g: &[f64], v: &
         }
     }
     None
+}
+
+/// The certificate of a design that ends on `J_inf` (`--then-infinite`, or an
+/// infinite-horizon problem), relative to its `J_inf` phase's first gradient. There are
+/// no restarts from a saddle here: [`certified_design`]'s escapes are finite-horizon
+/// designs. An error when the design's gain does not stabilise.
+pub fn certify_infinite_design(scenario: &Problem, d: &Design, hessian: Hessian) -> Result<Certificate> {
+    let ih = scenario.infinite_horizon(d.starts.only())?;
+    let first = match d.cost {
+        DesignCost::Infinite => d.outcome.log.first().map(|r| r.gradient_norm),
+        DesignCost::Finite => None,
+    };
+    certify_infinite(scenario, &ih, &d.gain, first, GRADIENT_TOLERANCE, hessian)
 }
 
 /// [`design`] of a finite-horizon problem, certified (against the run's first gradient,

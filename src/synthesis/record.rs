@@ -109,8 +109,15 @@ impl RunRecord {
         match design {
             Ok(d) => {
                 let o = &d.outcome;
-                r.cost = Some(d.breakdown.total);
-                r.parts = d.breakdown.parts.clone();
+                match &d.infinite {
+                    // An infinite-horizon problem's design cost: J_inf (+inf when no
+                    // stabilising gain was found), without parts.
+                    Some(e) if scenario.infinite => r.cost = Some(e.total),
+                    _ => {
+                        r.cost = Some(d.breakdown.total);
+                        r.parts = d.breakdown.parts.clone();
+                    }
+                }
                 r.iterations = o.iterations;
                 r.evaluations = o.cost_evaluations;
                 r.diverged_trials = o.diverged_trials;

@@ -3,7 +3,7 @@
 
 use super::certificate::{certify_with, Certificate, Hessian, GRADIENT_TOLERANCE};
 use super::record::{design_key, RunRecord};
-use super::{design_on, Design, Starts};
+use super::{design, design_on, Design, Starts};
 use crate::error::{Error, Result};
 use crate::problem::Problem;
 use crate::solvers::{Method, Settings};
@@ -117,10 +117,16 @@ pub fn sweep(
                 if settings.stop().requested() {
                     return None;
                 }
-                let design = scenario
-                    .feedback(Some(*start))
-                    .and_then(|obj| design_on(scenario, &obj, *method, Starts::One(*start), None, settings, &mut |_| {}))
-                    .map_err(|e| e.to_string());
+                let design = if scenario.infinite {
+                    // The design cost is J_inf (after a warm-up on J_h when the initial
+                    // gain does not stabilise), as synthesize's.
+                    design(scenario, *method, Starts::One(*start), None, settings, &mut |_| {})
+                } else {
+                    scenario
+                        .feedback(Some(*start))
+                        .and_then(|obj| design_on(scenario, &obj, *method, Starts::One(*start), None, settings, &mut |_| {}))
+                }
+                .map_err(|e| e.to_string());
                 let certificate = match &design {
                     Ok(d) => Some(verdict_of(scenario, *start, d)),
                     Err(_) => None,
@@ -141,6 +147,9 @@ pub fn sweep(
 /// gradient, the Hessian formed only when the gradient test passes
 /// ([`Hessian::IfStationary`]): at a loose rule the verdict costs one evaluation.
 fn verdict_of(scenario: &Problem, start: usize, d: &Design) -> Result<Certificate> {
+    if scenario.infinite {
+        return super::certify_infinite_design(scenario, d, Hessian::IfStationary);
+    }
     let first = d.outcome.log.first().map(|r| r.gradient_norm);
     let fb = scenario.dense_feedback(Some(start))?;
     certify_with(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::IfStationary)
