@@ -11,6 +11,12 @@
 //! simulates the closed loop and runs the discrete adjoint; an [`objective::Objective`]
 //! exposes cost and exact gradient over a flat parameter vector to every solver.
 
+// `!(x > 0.0)` is how this crate says "not a positive number, NaN included": the
+// negated comparison is deliberate wherever clippy would rewrite it.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// Index loops over several arrays at once are the clearer form in the numerical kernels.
+#![allow(clippy::needless_range_loop)]
+
 pub mod baseline;
 pub mod cli;
 pub mod cost;

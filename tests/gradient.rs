@@ -370,7 +370,7 @@ fn toml_rows(m: &ColMat) -> String {
 fn random_lti(rng: &mut Lcg, seed: usize, dir: &std::path::Path) -> (Problem, bool) {
     let nx = 2 + rng.below(11);
     let nu = 1 + rng.below(3);
-    let output = seed % 3 != 0;
+    let output = !seed.is_multiple_of(3);
     let ny = if output { 1 + rng.below(nx) } else { nx };
     let discrete = seed % 4 == 3;
     let m = ColMat::from_fn(nx, nx, |_, _| rng.next());
@@ -423,7 +423,7 @@ fn random_lti(rng: &mut Lcg, seed: usize, dir: &std::path::Path) -> (Problem, bo
         text += &format!("cross = {}\n", toml_rows(&n));
     }
     text += "[time]\nhorizon = 1.0\nstep = 0.02\n";
-    let masked = seed % 2 == 0;
+    let masked = seed.is_multiple_of(2);
     if masked {
         let mask = ColMat::from_fn(nu, ny, |i, j| if (i + j) % 3 == 0 || rng.next() > 0.2 { 1.0 } else { 0.0 });
         let path = dir.join(format!("random{seed}-mask.csv"));

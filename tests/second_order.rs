@@ -203,7 +203,10 @@ fn a_saddle_inside_the_curvature_tolerance_is_found_by_its_witness() {
     // The trajectory moves in a few state directions only (4 of 27 above the
     // threshold here, so 72 of the 324 non-flat gain directions are excited); on them
     // the smallest eigenvalue is at least the whole one's (Cauchy interlacing).
-    assert!(c.excited > 0 && c.excited % s.nu() == 0 && c.excited < c.free - c.flat, "{c:?}");
+    assert!(
+        c.excited > 0 && c.excited.is_multiple_of(s.nu()) && c.excited < c.free - c.flat,
+        "{c:?}"
+    );
     assert!(
         c.lambda_min_excited >= c.lambda_min && c.lambda_min_excited <= c.lambda_max,
         "{c:?}"

@@ -78,10 +78,7 @@ fn a_symmetric_gain_keeps_a_translated_formation_rigid_and_costs_what_the_full_g
     let theta: Vec<f64> = (0..fb.dim()).map(|i| 0.3 * (((7 * i) % 11) as f64 - 5.0) / 5.0).collect();
     let gain = fb.gain(&theta);
     assert!(fb.respects_mask(&gain));
-    assert_eq!(
-        fb.params(&gain).iter().zip(&theta).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) < 1e-14,
-        true
-    );
+    assert!(fb.params(&gain).iter().zip(&theta).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) < 1e-14);
     // The same gain through the untied objective: the same cost, to the bit.
     let full = s.clone().with_structure("full").unwrap().feedback(None).unwrap();
     assert_eq!(fb.cost(&theta), full.cost(&full.params(&gain)));

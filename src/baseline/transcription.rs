@@ -181,7 +181,7 @@ impl Transcription {
         if let Some(name) = full.first_order_only() {
             return Err(Error::invalid(
                 &scenario.source,
-                &format!("cost.{name}"),
+                format!("cost.{name}"),
                 "the transcription needs a Gauss-Newton model of every cost term and this one has no second-order information; use --method shooting",
             ));
         }

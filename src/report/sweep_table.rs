@@ -21,6 +21,7 @@ fn cell(x: Option<f64>, digits: usize) -> String {
 }
 
 /// Table I beside the paper's figures, with what was run and why the numbers differ.
+#[allow(clippy::too_many_arguments)]
 pub fn summary_markdown(
     scenario: &Problem,
     rows: &[RunRecord],

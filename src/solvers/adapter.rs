@@ -52,6 +52,9 @@ impl Params for nalgebra::DVector<f64> {
 /// their way (argmin's Hager-Zhang on a NaN step, for one).
 pub const ITERATION_EVALUATIONS: u64 = 200;
 
+/// A point with its cost and gradient.
+type Evaluated = (Vec<f64>, f64, Vec<f64>);
+
 /// Evaluation counters and the last point, shared by the problem and the monitor.
 #[derive(Debug, Default)]
 pub(crate) struct Evaluations {
@@ -59,7 +62,7 @@ pub(crate) struct Evaluations {
     pub diverged: Cell<u64>,
     /// Hessian-vector products.
     pub products: Cell<u64>,
-    last: RefCell<Option<(Vec<f64>, f64, Vec<f64>)>>,
+    last: RefCell<Option<Evaluated>>,
     /// While an iteration runs: the count at which a new evaluation is refused
     /// (`None` outside iterations: the monitor's own evaluations are never refused).
     budget: Cell<Option<u64>>,

@@ -414,9 +414,12 @@ fn row_basis(gram: &nalgebra::DMatrix<f64>, top: f64, free: &[usize], nu: usize)
     basis
 }
 
+/// A symmetric operator `(v, out) -> out = A v` (Hessian-vector products).
+type Operator<'a> = dyn FnMut(&[f64], &mut [f64]) -> Result<()> + 'a;
+
 /// The `m x m` matrix of the operator `apply`, column by column (`apply(e_j)`), as
 /// formed (not symmetrised: see [`symmetric_part`] and [`asymmetry`]).
-fn dense_operator(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize) -> Result<nalgebra::DMatrix<f64>> {
+fn dense_operator(apply: &mut Operator<'_>, m: usize) -> Result<nalgebra::DMatrix<f64>> {
     let mut h = nalgebra::DMatrix::<f64>::zeros(m, m);
     let mut e = vec![0.0; m];
     let mut col = vec![0.0; m];
@@ -758,7 +761,7 @@ fn witness<O: Objective>(obj: &O, p: &[f64], cost: f64, v: &[f64], lambda: f64) 
 /// Extreme Ritz values of `k` Lanczos steps with full reorthogonalisation, from the
 /// start vector `(1, -1/2, 1/3, ...)` normalised (fixed, so the result is deterministic),
 /// and the Ritz vector of the smallest.
-fn lanczos(apply: &mut dyn FnMut(&[f64], &mut [f64]) -> Result<()>, m: usize, k: usize) -> Result<(f64, f64, Vec<f64>)> {
+fn lanczos(apply: &mut Operator<'_>, m: usize, k: usize) -> Result<(f64, f64, Vec<f64>)> {
     let mut q: Vec<Vec<f64>> = Vec::with_capacity(k);
     let mut v: Vec<f64> = (0..m)
         .map(|i| if i % 2 == 0 { 1.0 } else { -0.5 } / (1.0 + i as f64).sqrt())

@@ -354,13 +354,11 @@ fn first_gain(scenario: &Problem, objective: &FeedbackGain, initial: Option<&Col
     objective.check_structure(&k0, "initial gain", "synthesis.mask")?;
     // An overflowing cost is not a diverging loop: say which it is before a solver
     // reports "infinite cost".
-    if !scenario.infinite {
-        if objective.breakdown(&k0).overflows() {
-            return Err(crate::Error::Solver(format!(
-                "at the initial gain the {}",
-                crate::objective::OVERFLOW
-            )));
-        }
+    if !scenario.infinite && objective.breakdown(&k0).overflows() {
+        return Err(crate::Error::Solver(format!(
+            "at the initial gain the {}",
+            crate::objective::OVERFLOW
+        )));
     }
     Ok(k0)
 }
