@@ -37,9 +37,10 @@ use crate::linalg::mul;
 use crate::linalg::ColMat;
 use crate::model::{Continuous, Schur};
 use nalgebra::DMatrix;
+use std::sync::Mutex;
 
 /// `J_inf` over the free entries of K (`nu x ny`, column-major under the mask).
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct InfiniteHorizon {
     a: DMatrix<f64>,
     b: DMatrix<f64>,
@@ -54,6 +55,22 @@ pub struct InfiniteHorizon {
     /// The start deviations `x~0i`.
     starts: Vec<nalgebra::DVector<f64>>,
     free: Vec<usize>,
+    /// The last gain whose Hessian products were asked for, with what they share.
+    product_cache: Mutex<Option<ProductCache>>,
+}
+
+/// What every Hessian-vector product at one gain shares: the Schur form of `A_cl`, P, L,
+/// `L C'`, `E = R K C - B'P - N'` and `J_inf`. A CG solve asks for many products at one
+/// gain; with these kept, each costs two Lyapunov solves on the kept Schur form instead
+/// of a new Schur form and four solves (the same numbers either way).
+#[derive(Debug)]
+struct ProductCache {
+    kc: DMatrix<f64>,
+    schur: Schur,
+    l: DMatrix<f64>,
+    lc: DMatrix<f64>,
+    e: DMatrix<f64>,
+    total: f64,
 }
 
 /// `J_inf` of one gain, with what a user needs to read it.
@@ -124,6 +141,7 @@ impl InfiniteHorizon {
             w,
             starts,
             free,
+            product_cache: Mutex::new(None),
         })
     }
 
@@ -175,24 +193,48 @@ impl InfiniteHorizon {
     /// `L` is the integral of `e(t) e(t)'` over the infinite horizon, the mean over the
     /// starts. An error when the loop is not Hurwitz.
     pub fn output_gramian(&self, gain: &ColMat) -> Result<DMatrix<f64>> {
-        let acl = &self.a - &self.b * (&gain.to_nalgebra() * &self.c);
-        let schur = Schur::new(&acl)?;
-        let abscissa = schur.abscissa();
-        if abscissa >= 0.0 {
-            return Err(Error::Solver(format!(
-                "the closed loop is not Hurwitz at this gain (spectral abscissa {abscissa:.3e})"
-            )));
-        }
+        let schur = self.hurwitz(&(&gain.to_nalgebra() * &self.c), "")?;
         let l = schur.solve(&self.w);
         Ok(mul(&mul(&self.c, false, &l, false), false, &self.c, true))
     }
 
+    /// The real Schur form of `A_cl = A - B K C` (`kc = K C`).
+    fn closed_loop(&self, kc: &DMatrix<f64>) -> Result<Schur> {
+        Schur::new(&(&self.a - &self.b * kc))
+    }
+
+    /// [`InfiniteHorizon::closed_loop`], an error naming the abscissa (and `why`) when
+    /// the loop is not Hurwitz.
+    fn hurwitz(&self, kc: &DMatrix<f64>, why: &str) -> Result<Schur> {
+        let schur = self.closed_loop(kc)?;
+        let abscissa = schur.abscissa();
+        if abscissa >= 0.0 {
+            return Err(Error::Solver(format!(
+                "the closed loop is not Hurwitz at this gain (spectral abscissa {abscissa:.3e}){why}"
+            )));
+        }
+        Ok(schur)
+    }
+
+    /// P of `A_cl' P + P A_cl + Q_cl = 0` and `J_inf = tr(P W)` (symmetric P, W: the sum
+    /// of entrywise products).
+    fn value_matrix(&self, kc: &DMatrix<f64>, schur: &Schur) -> (DMatrix<f64>, f64) {
+        let nkc = &self.n * kc;
+        let qcl = &self.q - &nkc - nkc.transpose() + kc.transpose() * &self.r * kc;
+        let p = schur.solve_transposed(&qcl);
+        let total = p.iter().zip(self.w.iter()).map(|(a, b)| a * b).sum::<f64>();
+        (p, total)
+    }
+
+    /// `E = R K C - B'P - N'`.
+    fn lead(&self, kc: &DMatrix<f64>, p: &DMatrix<f64>) -> DMatrix<f64> {
+        &self.r * kc - mul(&self.b, true, p, false) - self.n.transpose()
+    }
+
     /// `J_inf` and the abscissa of a full gain; with `grad`, `dJ/dK` (`nu x ny`).
     pub fn evaluate(&self, gain: &ColMat, grad: Option<&mut DMatrix<f64>>) -> Result<InfiniteEvaluation> {
-        let k = gain.to_nalgebra();
-        let kc = &k * &self.c;
-        let acl = &self.a - &self.b * &kc;
-        let schur = Schur::new(&acl)?;
+        let kc = &gain.to_nalgebra() * &self.c;
+        let schur = self.closed_loop(&kc)?;
         let abscissa = schur.abscissa();
         if abscissa >= 0.0 {
             if let Some(g) = grad {
@@ -204,15 +246,10 @@ impl InfiniteHorizon {
                 starts: vec![f64::INFINITY; self.starts.len()],
             });
         }
-        let nkc = &self.n * &kc;
-        let qcl = &self.q - &nkc - nkc.transpose() + kc.transpose() * &self.r * &kc;
-        let p = schur.solve_transposed(&qcl);
-        // tr(P W) for symmetric P, W: the sum of entrywise products.
-        let total = p.iter().zip(self.w.iter()).map(|(a, b)| a * b).sum::<f64>();
+        let (p, total) = self.value_matrix(&kc, &schur);
         if let Some(g) = grad {
             let l = schur.solve(&self.w);
-            let lead = &self.r * &kc - mul(&self.b, true, &p, false) - self.n.transpose();
-            *g = mul(&mul(&lead, false, &l, false), false, &self.c, true) * 2.0;
+            *g = mul(&mul(&self.lead(&kc, &p), false, &l, false), false, &self.c, true) * 2.0;
         }
         let finite = |v: f64| if v.is_finite() { v } else { f64::INFINITY };
         let starts = self.starts.iter().map(|x| finite(x.dot(&(&p * x)))).collect();
@@ -228,33 +265,38 @@ impl InfiniteHorizon {
     pub fn hessian_product_full(&self, gain: &ColMat, direction: &ColMat, curvature: Curvature) -> Result<(f64, DMatrix<f64>)> {
         let kc = &gain.to_nalgebra() * &self.c;
         let vc = &direction.to_nalgebra() * &self.c;
-        let acl = &self.a - &self.b * &kc;
-        let schur = Schur::new(&acl)?;
-        let abscissa = schur.abscissa();
-        if abscissa >= 0.0 {
-            return Err(Error::Solver(format!(
-                "the closed loop is not Hurwitz at this gain (spectral abscissa {abscissa:.3e}): J_inf is infinite and has no Hessian"
-            )));
+        let mut guard = self
+            .product_cache
+            .lock()
+            .map_err(|_| Error::Solver("J_inf product cache poisoned".into()))?;
+        if !matches!(&*guard, Some(c) if c.kc == kc) {
+            let schur = self.hurwitz(&kc, ": J_inf is infinite and has no Hessian")?;
+            let (p, total) = self.value_matrix(&kc, &schur);
+            let l = schur.solve(&self.w);
+            let lc = mul(&l, false, &self.c, true);
+            let e = self.lead(&kc, &p);
+            *guard = Some(ProductCache {
+                kc,
+                schur,
+                l,
+                lc,
+                e,
+                total,
+            });
         }
-        let nkc = &self.n * &kc;
-        let qcl = &self.q - &nkc - nkc.transpose() + kc.transpose() * &self.r * &kc;
-        let p = schur.solve_transposed(&qcl);
-        let total = p.iter().zip(self.w.iter()).map(|(a, b)| a * b).sum::<f64>();
-        let l = schur.solve(&self.w);
-        let lc = mul(&l, false, &self.c, true);
+        let c = guard.as_ref().expect("just filled");
         let mut lead = &self.r * &vc;
         if curvature == Curvature::Exact {
-            let e = &self.r * &kc - mul(&self.b, true, &p, false) - self.n.transpose();
-            let ev = mul(&vc, true, &e, false);
-            let dp = schur.solve_transposed(&(&ev + ev.transpose()));
-            let bvl = &self.b * mul(&vc, false, &l, false);
-            let dl = schur.solve(&(-(&bvl + bvl.transpose())));
+            let ev = mul(&vc, true, &c.e, false);
+            let dp = c.schur.solve_transposed(&(&ev + ev.transpose()));
+            let bvl = &self.b * mul(&vc, false, &c.l, false);
+            let dl = c.schur.solve(&(-(&bvl + bvl.transpose())));
             lead -= mul(&self.b, true, &dp, false);
-            lead = mul(&lead, false, &lc, false) + mul(&e, false, &mul(&dl, false, &self.c, true), false);
+            lead = mul(&lead, false, &c.lc, false) + mul(&c.e, false, &mul(&dl, false, &self.c, true), false);
         } else {
-            lead = mul(&lead, false, &lc, false);
+            lead = mul(&lead, false, &c.lc, false);
         }
-        Ok((total, lead * 2.0))
+        Ok((c.total, lead * 2.0))
     }
 
     fn value(&self, p: &[f64], grad: Option<&mut [f64]>) -> f64 {
