@@ -498,6 +498,24 @@ fn infinite_horizon_hessian_products_match_central_differences_of_the_gradient()
         }
         let v: Vec<f64> = (0..ih.dim()).map(|_| rng.next()).collect();
         check_hessian(&ih, &k, &v, &format!("J_inf of random{seed} ({})", p.describe()));
+        // What the products keep of their gain: a product at another gain (0.9 K, also
+        // stabilising here or skipped) is recomputed, and the kept one has the bits of a
+        // fresh objective's.
+        use trajbench::objective::Curvature::Exact;
+        let fresh = |at: &[f64]| {
+            let mut out = vec![0.0; at.len()];
+            p.infinite_horizon(None)
+                .unwrap()
+                .hessian_product(at, &v, &mut out, Exact)
+                .map(|_| out)
+        };
+        let mut kept = vec![0.0; k.len()];
+        let other: Vec<f64> = k.iter().map(|x| 0.9 * x).collect();
+        if ih.hessian_product(&other, &v, &mut kept, Exact).is_ok() {
+            assert_eq!(kept, fresh(&other).unwrap(), "random{seed}: J_inf product at another gain");
+            ih.hessian_product(&k, &v, &mut kept, Exact).unwrap();
+            assert_eq!(kept, fresh(&k).unwrap(), "random{seed}: J_inf product back at K");
+        }
         checked += 1;
     }
     assert!(checked >= 6, "only {checked} J_inf products checked");

@@ -4,7 +4,8 @@
 //! An [`Objective`] is a smooth function of a flat parameter vector with an exact
 //! gradient. [`FeedbackGain`] maps the free entries of K (under the structure mask) to
 //! the mean of `J_h` over the design starts, with the discrete-adjoint gradient;
-//! [`InfiniteHorizon`] maps them to `J_inf` (two Lyapunov solves); [`OpenLoop`] maps an
+//! [`InfiniteHorizon`] maps them to `J_inf` (two Lyapunov solves; two more per Hessian-vector
+//! product); [`OpenLoop`] maps an
 //! input sequence to `J_h` from one start.
 
 mod check;
