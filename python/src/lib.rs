@@ -411,6 +411,38 @@ impl Problem {
         Ok(d)
     }
 
+    /// `(J, H V)`: the Hessian of J (J_h, or J_inf for an infinite-horizon problem) at K
+    /// times the direction V, both over every entry of K (nu, ny); with `gauss_newton`,
+    /// the methods' positive semidefinite Gauss-Newton model instead of the exact
+    /// Hessian. Raises where the closed loop diverges (J_h) or is not Hurwitz (J_inf).
+    #[pyo3(signature = (k, v, start=None, gauss_newton=false))]
+    fn hessian_product<'py>(
+        &self,
+        py: Python<'py>,
+        k: PyReadonlyArray2<'py, f64>,
+        v: PyReadonlyArray2<'py, f64>,
+        start: Option<usize>,
+        gauss_newton: bool,
+    ) -> PyResult<(f64, Bound<'py, PyArray2<f64>>)> {
+        use trajbench::objective::Curvature;
+        let gain = self.gain(&k)?;
+        let direction = self.gain(&v)?;
+        self.check_start(start)?;
+        let curvature = if gauss_newton { Curvature::GaussNewton } else { Curvature::Exact };
+        if self.core.infinite {
+            let ih = self.infinite_of(start)?;
+            let (j, h) = py.detach(|| ih.hessian_product_full(&gain, &direction, curvature)).map_err(err)?;
+            return Ok((j, array(py, &ColMat::from_nalgebra(&h))));
+        }
+        let fb = self.feedback_of(start)?;
+        let (nu, ny) = self.core.gain_shape();
+        let mut out = ColMat::zeros(nu, ny);
+        let j = py
+            .detach(|| fb.hessian_product_full(&gain, &direction, curvature, &mut out))
+            .map_err(err)?;
+        Ok((j, array(py, &out)))
+    }
+
     /// dJ/dK over every entry of K (nu, ny): of J_h, or of J_inf for an
     /// infinite-horizon problem (raises when the loop is not stable).
     #[pyo3(signature = (k, start=None))]

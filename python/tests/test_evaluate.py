@@ -161,3 +161,35 @@ def test_integer_arrays_are_accepted():
     p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
     k = np.zeros(p.gain_shape, dtype=np.int64)
     assert p.evaluate(k).J == p.evaluate(0).J
+
+
+@pytest.mark.parametrize("path, infinite", [("problems/two-masses.toml", False), ("problems/compleib/HE1.toml", True)])
+def test_hessian_product_is_the_derivative_of_the_gradient(path, infinite, tmp_path):
+    """H V against central differences of the gradient along V (J_h, and J_inf of an
+    infinite-horizon copy of HE1); the Gauss-Newton model is symmetric and not below 0."""
+    import re
+
+    if infinite:
+        text = re.sub(r"horizon\s*=\s*[0-9.]+", 'horizon = "infinite"', (ROOT / path).read_text())
+        (tmp_path / "p.toml").write_text(text)
+        p = trajbench.Problem.load(tmp_path / "p.toml")
+        assert p.infinite
+    else:
+        p = trajbench.Problem.load(ROOT / path)
+    k, v, u = (random_gain(p, s) for s in (4, 5, 6))
+    if infinite:
+        # HE1 is open-loop unstable: near its J_inf design the loop is Hurwitz.
+        k = p.synthesize(max_iter=100).K + 0.2 * k
+        with pytest.raises(trajbench.Error, match="not Hurwitz"):
+            p.hessian_product(np.zeros(p.gain_shape), v)
+    hv = p.hessian_product(k, v)
+    assert hv.shape == p.gain_shape and hv.dtype == np.float64
+    errors = []
+    for t in (1e-4, 1e-5, 1e-6):
+        fd = (p.gradient(k + t * v) - p.gradient(k - t * v)) / (2 * t)
+        errors.append(np.abs(fd - hv).max() / np.abs(hv).max())
+    assert min(errors) < 1e-6, errors
+    gv, gu = p.hessian_product(k, v, gauss_newton=True), p.hessian_product(k, u, gauss_newton=True)
+    assert np.sum(u * gv) == pytest.approx(np.sum(v * gu), rel=1e-10)
+    assert np.sum(v * gv) >= 0.0
+    assert not np.allclose(gv, hv, rtol=1e-6)

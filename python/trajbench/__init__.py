@@ -380,6 +380,15 @@ class Problem:
         J_inf for an infinite-horizon problem."""
         return self._p.gradient(self._gain(K), start)[1]
 
+    def hessian_product(
+        self, K: ArrayLike, V: ArrayLike, start: Optional[int] = None, gauss_newton: bool = False
+    ) -> np.ndarray:
+        """H V (nu, ny): the Hessian of J at K (J_h, or J_inf for an infinite-horizon
+        problem; over every entry of K, as ``gradient``) times the direction V, exact
+        (forward-over-adjoint, or two more Lyapunov solves for J_inf) or, with
+        ``gauss_newton=True``, the second-order methods' Gauss-Newton model."""
+        return self._p.hessian_product(self._gain(K), self._gain(V), start, gauss_newton)[1]
+
     def cost_and_gradient(self, K: ArrayLike, start: Optional[int] = None) -> Tuple[float, np.ndarray]:
         """J and dJ/dK in one pass."""
         return self._p.gradient(self._gain(K), start)

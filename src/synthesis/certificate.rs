@@ -65,6 +65,12 @@
 //! certificate says so beside the verdict instead of leaving "not stationary" to read
 //! as "not converged yet". It does not change the verdict.
 //!
+//! A design on `J_inf` ([`certify_infinite`]) has the same certificate with two
+//! changes: the excited directions come from the outputs' Gramian over the infinite
+//! horizon, `C L C'` with `A_cl L + L A_cl' + W = 0` (the trajectories' Gram matrix as
+//! the horizon grows), and there is no formation scaling (`J_inf` is for LTI plants with
+//! quadratic costs). Its flat entries are found as `J_h`'s, from the excited states.
+//!
 //! And the Hessian's own error, on the dense path: `hessian_asymmetry = |(H - H')/2|_2`
 //! of the formed matrix (see `asymmetry`), the resolution of its eigenvalues up to a
 //! factor of order one. On the stiff points past the paper problems' saddles it is far
