@@ -114,4 +114,10 @@ fn one_system_designed_end_to_end_respects_its_bound() {
     assert!(row.respects_bound() && inf.cost >= bound, "J_inf {} vs bound {bound}", inf.cost);
     // AC15's static output feedback comes within a few per cent of full-state LQR.
     assert!(row.ratio().unwrap() < 1.1, "{:?}", row.ratio());
+    // The J_inf design has its certificate's verdict.
+    assert!(
+        ["local minimum", "saddle", "not stationary"].contains(&row.verdict.as_str()),
+        "{}",
+        row.verdict
+    );
 }

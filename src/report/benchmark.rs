@@ -25,6 +25,9 @@ pub struct BenchmarkRecord {
     pub infinite_seconds: Option<f64>,
     pub infinite_termination: String,
     pub infinite_start: String,
+    /// The J_inf design's certificate verdict (empty in files written before it).
+    #[serde(default)]
+    pub verdict: String,
     pub reached_abscissa: Option<f64>,
     pub lqr_bound: Option<f64>,
     pub bound_note: String,
@@ -58,6 +61,7 @@ impl From<&BenchmarkRow> for BenchmarkRecord {
             infinite_seconds: i.map(|p| p.seconds),
             infinite_termination: i.map_or(String::new(), |p| p.termination.clone()),
             infinite_start: r.infinite_start.clone(),
+            verdict: r.verdict.clone(),
             reached_abscissa: finite(r.reached_abscissa),
             lqr_bound: r.lqr_bound,
             bound_note: r.bound_note.clone(),
@@ -155,6 +159,21 @@ pub fn benchmark_findings(records: &[BenchmarkRecord]) -> Vec<String> {
             s.iter().filter(|r| **r <= 1.01).count()
         ));
     }
+    let mut verdicts: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+    for r in rows.iter().filter(|r| r.j_inf.is_some() && !r.verdict.is_empty()) {
+        let v = if r.verdict.starts_with("not certified") {
+            "not certified"
+        } else {
+            r.verdict.as_str()
+        };
+        *verdicts.entry(v).or_default() += 1;
+    }
+    if !verdicts.is_empty() {
+        out.push(format!(
+            "J_inf designs' certificates (stationary when the gradient is at most 1e-6 of the J_inf phase's first, then the Hessian's sign): {}.",
+            verdicts.iter().map(|(v, n)| format!("{v} {n}")).collect::<Vec<_>>().join(", ")
+        ));
+    }
     out.push(format!("Wall time of all systems: {total:.1} s (sum over systems)."));
     if !failed.is_empty() {
         out.push(format!(
@@ -209,13 +228,13 @@ pub fn benchmark_report(dir: &Path, records: &[BenchmarkRecord], b: &BenchmarkSe
         let _ = writeln!(md, "- {line}");
     }
     md.push_str(
-        "\n| system | nx | nu | ny | starts | open-loop abscissa | J_h (finite design) | J_inf (infinite design) | LQR bound | J_inf / bound | iterations (J_h, J_inf) | seconds | stop (J_h, J_inf) | notes |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|\n",
+        "\n| system | nx | nu | ny | starts | open-loop abscissa | J_h (finite design) | J_inf (infinite design) | LQR bound | J_inf / bound | iterations (J_h, J_inf) | seconds | stop (J_h, J_inf) | verdict (J_inf) | notes |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|\n",
     );
     for r in &rows {
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}, {} | {:.2} | {}, {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}, {} | {:.2} | {}, {} | {} | {} |",
             r.name,
             r.nx,
             r.nu,
@@ -246,6 +265,7 @@ pub fn benchmark_report(dir: &Path, records: &[BenchmarkRecord], b: &BenchmarkSe
             } else {
                 &r.infinite_termination
             },
+            if r.verdict.is_empty() { "—" } else { &r.verdict },
             notes(r),
         );
     }

@@ -8,7 +8,8 @@ use crate::linalg::ColMat;
 use crate::model::{care, Schur};
 use crate::problem::{Plant, Problem};
 use crate::solvers::{Method, Settings, StopRule};
-use crate::synthesis::{design, Starts};
+use crate::synthesis::certificate::Hessian;
+use crate::synthesis::{certify_infinite_design, design, Starts};
 use std::time::Instant;
 
 /// How every system is designed.
@@ -65,6 +66,10 @@ pub struct BenchmarkRow {
     /// Which start the infinite-horizon design took (`finite design`, `LQR fit`, `zero`,
     /// or `finite design from the LQR fit`).
     pub infinite_start: String,
+    /// The certificate's verdict of the infinite-horizon design on `J_inf`
+    /// ([`crate::synthesis::certify_infinite_design`], the Hessian formed only when the
+    /// gradient test passes), `not certified: why`, or empty without a `J_inf` design.
+    pub verdict: String,
     /// Spectral abscissa of `A - B K C` at the last gain reached.
     pub reached_abscissa: f64,
     /// `trace(X0' P_lqr X0) / m`: the full-state LQR value, `None` when the Riccati
@@ -202,6 +207,7 @@ pub fn benchmark_problem(p: &Problem, b: &BenchmarkSettings) -> BenchmarkRow {
         infinite: None,
         reached_abscissa: f64::NAN,
         infinite_start: String::new(),
+        verdict: String::new(),
         lqr_bound: None,
         bound_note: String::new(),
         round_off: negligible(p),
@@ -265,14 +271,20 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
         }
     }
     if let Some((label, k, _)) = best {
-        let inf = design(&p.as_infinite()?, b.method, Starts::All, Some(&k), &b.settings, &mut |_| {})?;
+        let on_infinite = p.as_infinite()?;
+        let inf = design(&on_infinite, b.method, Starts::All, Some(&k), &b.settings, &mut |_| {})?;
         let e = inf
             .infinite
+            .clone()
             .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))?;
         row.reached_abscissa = e.abscissa;
         if !e.unstable() {
             row.infinite = Some(phase(&inf.outcome, e.total));
             row.infinite_start = label.into();
+            row.verdict = match certify_infinite_design(&on_infinite, &inf, Hessian::IfStationary) {
+                Ok(c) => c.verdict.to_string(),
+                Err(e) => format!("not certified: {e}"),
+            };
         }
     }
     Ok(())
@@ -298,6 +310,7 @@ mod tests {
                 termination: "cost_change".into(),
             }),
             infinite_start: "zero".into(),
+            verdict: String::new(),
             reached_abscissa: -1.0,
             lqr_bound: Some(bound),
             bound_note: String::new(),
