@@ -289,3 +289,27 @@ pub fn benchmark_report(dir: &Path, records: &[BenchmarkRecord], b: &BenchmarkSe
     md.push_str(".\n");
     Ok(md)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `benchmark.csv` written before the verdict column (a `--resume` or `--merge`
+    /// of an older run) still reads, with an empty verdict; a new one reads back whole.
+    #[test]
+    fn rows_without_the_verdict_column_still_read() {
+        let old = "name,nx,nu,ny,starts,open_loop_abscissa,j_h,finite_iterations,finite_seconds,finite_termination,j_inf,\
+infinite_iterations,infinite_seconds,infinite_termination,infinite_start,reached_abscissa,lqr_bound,bound_note,ratio,respects_bound,seconds,error\n\
+AC15,4,2,3,4,-0.0105,39.6,100,0.01,cost_change,39.77,22,0.01,cost_change,finite design,-0.5,37.8,,1.05,true,0.02,\n";
+        let rows = read_benchmark_csv(old);
+        assert_eq!(rows.len(), 1);
+        assert_eq!(
+            (rows[0].name.as_str(), rows[0].verdict.as_str(), rows[0].j_inf),
+            ("AC15", "", Some(39.77))
+        );
+        let mut r = rows[0].clone();
+        r.verdict = "local minimum".into();
+        let text = String::from_utf8(benchmark_csv(&[r.clone()]).unwrap()).unwrap();
+        assert_eq!(read_benchmark_csv(&text), vec![r]);
+    }
+}
