@@ -686,13 +686,7 @@ impl Problem {
         let core = self.core.clone();
         let v = py
             .detach(move || -> trajbench::Result<serde_json::Value> {
-                use trajbench::studies::certificate::{certify, certify_infinite, Hessian};
-                let c = if core.infinite || infinite {
-                    let ih = core.infinite_horizon(start)?;
-                    certify_infinite(&core, &ih, &gain, None, gradient_tol, Hessian::Always)?
-                } else {
-                    certify(&core, &core.dense_feedback(start)?, &gain, None, gradient_tol)?
-                };
+                let c = trajbench::studies::certificate::certify_gain(&core, &gain, start, infinite, None, gradient_tol)?;
                 Ok(serde_json::to_value(&c)?)
             })
             .map_err(err)?;

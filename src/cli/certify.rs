@@ -3,7 +3,7 @@
 use super::{num, Format};
 use crate::error::{Error, Result};
 use crate::problem::gain_file;
-use crate::studies::certificate::{certify, certify_infinite, Certificate, Hessian};
+use crate::studies::certificate::{certify_gain, Certificate};
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
@@ -50,12 +50,7 @@ pub fn run(a: &CertifyArgs) -> Result<()> {
             ));
         }
     }
-    let c = if s.infinite || a.infinite {
-        let ih = s.infinite_horizon(a.start)?;
-        certify_infinite(&s, &ih, &gain, a.first_gradient, a.gradient_tol, Hessian::Always)?
-    } else {
-        certify(&s, &s.dense_feedback(a.start)?, &gain, a.first_gradient, a.gradient_tol)?
-    };
+    let c = certify_gain(&s, &gain, a.start, a.infinite, a.first_gradient, a.gradient_tol)?;
     match a.format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&c)?),
         Format::Table => print!("{}", table(&c)),

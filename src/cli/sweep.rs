@@ -464,7 +464,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
 /// Certificates of every finished design of `all` (from its gain file in `out/gains`),
 /// in parallel, into `out/certificates.csv`; the summary's sentence of verdict counts.
 fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Path) -> Result<String> {
-    use crate::studies::certificate::{certify, Verdict};
+    use crate::studies::certificate::{certify_gain, Verdict};
     use rayon::prelude::*;
     let (nu, ny) = s.gain_shape();
     let done: Vec<&RunRecord> = all.iter().filter(|r| r.finished()).collect();
@@ -477,21 +477,8 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
             let first = (r.gradient_norm / r.relative_gradient)
                 .is_finite()
                 .then(|| r.gradient_norm / r.relative_gradient);
-            if s.infinite {
-                // The design cost is J_inf.
-                let ih = s.infinite_horizon(Some(r.start)).map_err(|e| e.to_string())?;
-                return crate::studies::certificate::certify_infinite(
-                    s,
-                    &ih,
-                    &gain,
-                    first,
-                    CERTIFY_TOLERANCE,
-                    crate::studies::certificate::Hessian::Always,
-                )
-                .map_err(|e| e.to_string());
-            }
-            let fb = s.dense_feedback(Some(r.start)).map_err(|e| e.to_string())?;
-            certify(s, &fb, &gain, first, CERTIFY_TOLERANCE).map_err(|e| e.to_string())
+            // On the design cost: J_inf for an infinite-horizon problem.
+            certify_gain(s, &gain, Some(r.start), false, first, CERTIFY_TOLERANCE).map_err(|e| e.to_string())
         })
         .collect();
     let mut w = csv::Writer::from_writer(Vec::new());

@@ -164,10 +164,9 @@ impl InfiniteHorizon {
         &self.free
     }
 
-    /// C, or `None` for state feedback.
-    pub fn output(&self) -> Option<ColMat> {
-        (self.c.nrows() != self.c.ncols() || self.c != DMatrix::identity(self.c.nrows(), self.c.ncols()))
-            .then(|| ColMat::from_nalgebra(&self.c))
+    /// C (`ny x nx`; the identity for state feedback).
+    pub fn output(&self) -> ColMat {
+        ColMat::from_nalgebra(&self.c)
     }
 
     /// `Ok` when `gain` (`nu x ny`) is zero where the mask fixes K; the error names

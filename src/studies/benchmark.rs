@@ -275,7 +275,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
         let inf = design(&on_infinite, b.method, Starts::All, Some(&k), &b.settings, &mut |_| {})?;
         let e = inf
             .infinite
-            .clone()
+            .as_ref()
             .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))?;
         row.reached_abscissa = e.abscissa;
         if !e.unstable() {

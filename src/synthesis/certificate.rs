@@ -281,7 +281,7 @@ pub fn flat_entries(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec<
 /// [`flat_entries`] of the J_inf objective `ih` (no tied entries: each parameter is one
 /// entry of K).
 pub fn infinite_flat_entries(problem: &Problem, ih: &InfiniteHorizon, gain: &ColMat) -> Vec<bool> {
-    let acts = acting_outputs(problem, ih.output().as_ref(), gain);
+    let acts = acting_outputs(problem, Some(&ih.output()), gain);
     let nu = problem.nu();
     ih.free_entries().iter().map(|&idx| !acts[idx / nu]).collect()
 }
@@ -527,6 +527,25 @@ pub fn certify_infinite(
         objective: "J_inf",
     };
     certify_objective(ih, ih.params(gain), first_gradient, gradient_tolerance, hessian, &subject)
+}
+
+/// The certificate of `gain` on the problem's design cost from design start `start` (or
+/// the mean over all): `J_inf` for an infinite-horizon problem or when `infinite`, else
+/// `J_h`, the Hessian always formed (`trajbench certify`, `sweep --certify`, Python).
+pub fn certify_gain(
+    problem: &Problem,
+    gain: &ColMat,
+    start: Option<usize>,
+    infinite: bool,
+    first_gradient: Option<f64>,
+    gradient_tolerance: f64,
+) -> Result<Certificate> {
+    if problem.infinite || infinite {
+        let ih = problem.infinite_horizon(start)?;
+        certify_infinite(problem, &ih, gain, first_gradient, gradient_tolerance, Hessian::Always)
+    } else {
+        certify(problem, &problem.dense_feedback(start)?, gain, first_gradient, gradient_tolerance)
+    }
 }
 
 /// What a certificate reads of a design besides its objective's cost, gradient and
