@@ -1,20 +1,25 @@
 //! Plants: the robot team's LTI model (paper eqs. 1-7, spec §1), the zero-order-hold
 //! discretisation of any continuous plant, closed-loop eigenvalue facts and Lyapunov
-//! equations.
+//! equations; the plant interface [`Dynamics`] (one sampled step and its Jacobians)
+//! that a nonlinear plant implements, with the fixed-step integrator [`Rk4`].
 //!
 //! State of robot i: `x_i = [xi_d_i; xi_i; dxi_i]` (3n), input `u_i = [dxi_d_i; f_d_i]`
 //! (2n), stacked robot by robot.
 
 mod closed_loop;
+mod dynamics;
 mod formation;
 mod lyapunov;
+mod pendulum;
 mod riccati;
 mod structure;
 mod zoh;
 
 pub use closed_loop::{spectral_abscissa, ClosedLoop, Stability, MARGINAL};
+pub use dynamics::{jacobian_error, Dynamics, Rk4, VectorField};
 pub use formation::{centroid, Formation, StateLayout};
 pub use lyapunov::Schur;
+pub use pendulum::InvertedPendulum;
 pub use riccati::{care, dare};
 pub use structure::{PlantStructure, RANK_TOLERANCE};
 pub use zoh::{zoh, Discrete};

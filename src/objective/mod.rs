@@ -6,11 +6,14 @@
 //! the mean of `J_h` over the design starts, with the discrete-adjoint gradient;
 //! [`InfiniteHorizon`] maps them to `J_inf` (two Lyapunov solves; two more per Hessian-vector
 //! product); [`OpenLoop`] maps an
-//! input sequence to `J_h` from one start.
+//! input sequence to `J_h` from one start. [`NonlinearFeedback`] and
+//! [`NonlinearOpenLoop`] are the same costs on a plant given as a
+//! [`crate::model::Dynamics`] (a nonlinear plant), with the per-step adjoint.
 
 mod check;
 mod feedback;
 mod infinite;
+mod nonlinear;
 mod open_loop;
 
 pub use crate::cost::Curvature;
@@ -19,6 +22,7 @@ pub use check::{gradient_check, GradientCheck};
 
 pub use feedback::{FeedbackGain, GainBreakdown, GainSolution, HESSIAN_CACHE_BYTES, OVERFLOW};
 pub use infinite::{InfiniteEvaluation, InfiniteHorizon};
+pub use nonlinear::{NonlinearFeedback, NonlinearOpenLoop, NonlinearOpenLoopSolution};
 pub use open_loop::{OpenLoop, OpenLoopSolution};
 
 /// A cost over a flat parameter vector, with its exact gradient.

@@ -27,11 +27,11 @@ pub use team::{Start, TeamPart};
 use crate::cost::{CostSum, CrossTerm, InputEffort, StateError};
 use crate::error::{Error, Result};
 use crate::linalg::{gemm, ColMat, SymWeight};
-use crate::model::{zoh, ClosedLoop, Continuous, Discrete, Variant};
-use crate::objective::{FeedbackGain, InfiniteHorizon, OpenLoop};
+use crate::model::{zoh, ClosedLoop, Continuous, Discrete, Dynamics, Variant};
+use crate::objective::{FeedbackGain, InfiniteHorizon, NonlinearFeedback, NonlinearOpenLoop, OpenLoop};
 use crate::rollout::{LqHorizon, Rollout};
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 use values::Ctx;
 
 /// Where the first gain comes from.
@@ -736,6 +736,42 @@ impl Problem {
             ));
         }
         OpenLoop::new(self.rollout()?, self.start_at(index)?.clone())
+    }
+
+    /// The feedback objective of this problem's cost, grid, output map and design
+    /// starts (or only `only`) on the plant `dynamics` in place of the problem's own (a
+    /// nonlinear plant; the problem's `[plant]` then gives the sizes and the grid step,
+    /// and is typically its linearisation at the equilibrium). Every entry of K is
+    /// free: a problem with a mask or a structure is refused.
+    pub fn nonlinear_feedback(&self, dynamics: Arc<dyn Dynamics>, only: Option<usize>) -> Result<NonlinearFeedback> {
+        self.finite_for("the nonlinear feedback objective")?;
+        if self.synthesis.mask.is_some() || self.synthesis.ties.is_some() {
+            return Err(Error::invalid(
+                &self.source,
+                "synthesis.mask",
+                "the nonlinear feedback objective takes every entry of K: expected no mask",
+            ));
+        }
+        NonlinearFeedback::new(dynamics, self.rollout()?, self.output.clone(), self.design_states(only)?)
+    }
+
+    /// The open-loop objective from design start `index` (0-based) on the plant
+    /// `dynamics` (as [`Problem::nonlinear_feedback`]).
+    pub fn nonlinear_open_loop(&self, dynamics: Arc<dyn Dynamics>, index: usize) -> Result<NonlinearOpenLoop> {
+        self.finite_for("the nonlinear open-loop objective")?;
+        NonlinearOpenLoop::new(dynamics, self.rollout()?, self.start_at(index)?.clone())
+    }
+
+    /// `Ok` for a finite horizon, else the error naming `time.horizon` and `what`.
+    fn finite_for(&self, what: &str) -> Result<()> {
+        if self.infinite {
+            return Err(Error::invalid(
+                &self.source,
+                "time.horizon",
+                format!("{what} needs a finite horizon (horizon = T), this problem's is infinite"),
+            ));
+        }
+        Ok(())
     }
 
     /// The Riccati coordinates of the quadratic terms (`Q`, `R`, `N`, `S`) over this

@@ -22,6 +22,7 @@
 
 mod blocked;
 mod lq;
+mod nonlinear;
 mod open_loop;
 mod policy;
 mod riccati;
@@ -30,6 +31,7 @@ mod tangent;
 
 pub use blocked::{buffer_len as blocked_buffer_len, eligible as blocked_eligible, Blocked, BLOCK, BLOCKED_MIN_STATES};
 pub use lq::LqHorizon;
+pub use nonlinear::{Linearisation, DYNAMICS};
 pub use open_loop::StageBuffers;
 pub use policy::TimeVaryingFeedback;
 pub use riccati::RiccatiCoordinates;

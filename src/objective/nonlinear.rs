@@ -1,0 +1,396 @@
+//! `J_h` of a static gain and of an open-loop input sequence on a plant given as a
+//! [`Dynamics`] (a nonlinear plant, e.g. a [`crate::model::VectorField`] under
+//! [`crate::model::Rk4`]), as [`Objective`]s: every first-order solver of
+//! [`crate::solvers`] takes them as it takes [`super::FeedbackGain`] and
+//! [`super::OpenLoop`].
+//!
+//! The cost, the grid, the goal, the equilibrium input and the starts are those of a
+//! [`crate::problem::Problem`] (its `[plant]` gives the sizes, the grid step and, for a
+//! warm start, the linearisation); only the step `x_{k+1} = F(x_k, u_k)` is the given
+//! plant's, through the per-step passes of
+//! [`Rollout::run_feedback_through`]. The gradients are the exact discrete adjoints of
+//! those passes (their module docs; a test checks them against central differences).
+//! Neither objective has a Hessian-vector product yet: the second-order methods and the
+//! certificates refuse them with [`Objective::hessian_product`]'s message.
+
+use super::{GainBreakdown, GainSolution, Objective};
+use crate::error::{Error, Result};
+use crate::linalg::{columns_mut, gemm, ColMat};
+use crate::model::Dynamics;
+use crate::rollout::{Evaluation, Linearisation, Rollout, Trajectory, Workspace};
+use std::sync::{Arc, Mutex};
+
+/// The buffers of one evaluation.
+struct Buffers {
+    ws: Workspace,
+    lin: Linearisation,
+    /// The state gain `K C` (output feedback only, else empty).
+    ks: ColMat,
+    /// The gradient with respect to the state gain (`nu x nx`).
+    gs: ColMat,
+}
+
+/// Bytes of one [`Buffers`] (the workspace and the per-step Jacobians).
+fn buffer_bytes(r: &Rollout) -> f64 {
+    let (nx, nu, n) = (r.nx() as f64, r.nu() as f64, r.steps as f64);
+    crate::memory::workspace_bytes(r.nx(), r.nu(), r.steps) + 8.0 * nx * (nx + nu) * n
+}
+
+/// Refuses a rollout whose buffers (one set per core) would not fit.
+fn check_memory(r: &Rollout, sets: usize) -> Result<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let at_once = sets.clamp(1, cores);
+    crate::memory::Estimate::default()
+        .add(
+            format!(
+                "{at_once} rollout workspace(s) with per-step Jacobians of {} states x {} grid points",
+                r.nx(),
+                r.steps + 1
+            ),
+            at_once as f64 * buffer_bytes(r),
+        )
+        .check(crate::memory::available_bytes(), "shorten the horizon or lengthen the step")
+}
+
+/// A pool of [`Buffers`], one per thread that evaluates at once.
+struct Pool {
+    free: Mutex<Vec<Buffers>>,
+}
+
+impl Pool {
+    fn new() -> Self {
+        Pool {
+            free: Mutex::new(Vec::new()),
+        }
+    }
+
+    fn with<R>(&self, make: impl FnOnce() -> Buffers, f: impl FnOnce(&mut Buffers) -> R) -> R {
+        let mut b = self.free.lock().ok().and_then(|mut p| p.pop()).unwrap_or_else(make);
+        let r = f(&mut b);
+        if let Ok(mut p) = self.free.lock() {
+            p.push(b);
+        }
+        r
+    }
+}
+
+/// Mean `J_h` over the starts of the static (state or output) feedback
+/// `u = u_e - K C (x - x_e)` on the plant `dynamics`, over every entry of K
+/// (`nu x ny`, column-major).
+pub struct NonlinearFeedback {
+    dynamics: Arc<dyn Dynamics>,
+    rollout: Rollout,
+    output: Option<ColMat>,
+    starts: Vec<Vec<f64>>,
+    pool: Pool,
+}
+
+impl std::fmt::Debug for NonlinearFeedback {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NonlinearFeedback")
+            .field("nx", &self.rollout.nx())
+            .field("nu", &self.rollout.nu())
+            .field("steps", &self.rollout.steps)
+            .field("starts", &self.starts.len())
+            .finish()
+    }
+}
+
+impl NonlinearFeedback {
+    /// The objective of `rollout`'s cost and grid on `dynamics` (same sizes and grid
+    /// step, [`Rollout::check_dynamics`]) from `starts`, with the output map `output`
+    /// (`ny x nx`; `None` is state feedback).
+    pub fn new(dynamics: Arc<dyn Dynamics>, rollout: Rollout, output: Option<ColMat>, starts: Vec<Vec<f64>>) -> Result<Self> {
+        rollout.check_dynamics(dynamics.as_ref())?;
+        if starts.is_empty() {
+            return Err(Error::invalid("starts", "starts", "expected at least one start, found none"));
+        }
+        if let Some(s) = starts.iter().find(|s| s.len() != rollout.nx()) {
+            return Err(Error::shape(
+                "start state",
+                format!("{} entries", rollout.nx()),
+                s.len().to_string(),
+            ));
+        }
+        if let Some(c) = &output {
+            if c.cols != rollout.nx() || c.rows == 0 {
+                return Err(Error::shape(
+                    "output map C",
+                    format!("ny x {} with ny >= 1", rollout.nx()),
+                    format!("{} x {}", c.rows, c.cols),
+                ));
+            }
+        }
+        check_memory(&rollout, starts.len())?;
+        Ok(NonlinearFeedback {
+            dynamics,
+            rollout,
+            output,
+            starts,
+            pool: Pool::new(),
+        })
+    }
+
+    /// The rollout (cost terms, grid, goal).
+    pub fn rollout(&self) -> &Rollout {
+        &self.rollout
+    }
+
+    /// The design starts.
+    pub fn starts(&self) -> &[Vec<f64>] {
+        &self.starts
+    }
+
+    /// The gain's shape `(nu, ny)`.
+    pub fn gain_shape(&self) -> (usize, usize) {
+        (self.rollout.nu(), self.output.as_ref().map_or(self.rollout.nx(), |c| c.rows))
+    }
+
+    /// The gain (`nu x ny`) of the parameters `p`.
+    pub fn gain(&self, p: &[f64]) -> ColMat {
+        let (nu, ny) = self.gain_shape();
+        ColMat {
+            rows: nu,
+            cols: ny,
+            data: p.to_vec(),
+        }
+    }
+
+    fn buffers(&self) -> Buffers {
+        let (nu, nx) = (self.rollout.nu(), self.rollout.nx());
+        let state = if self.output.is_some() { (nu, nx) } else { (0, 0) };
+        Buffers {
+            ws: self.rollout.workspace(),
+            lin: self.rollout.linearisation(),
+            ks: ColMat::zeros(state.0, state.1),
+            gs: ColMat::zeros(nu, nx),
+        }
+    }
+
+    /// Every start's evaluation under the gain `k` (`nu x ny`) up to the first that
+    /// diverged, and with `grad` the mean's gradient (zero when a start diverged).
+    fn evaluate(&self, k: &ColMat, grad: Option<&mut [f64]>) -> Vec<Evaluation> {
+        self.pool.with(
+            || self.buffers(),
+            |b| {
+                let ks = match &self.output {
+                    None => k,
+                    Some(c) => {
+                        gemm(b.ks.view_mut(), false, k.view(), c.view(), 1.0);
+                        &b.ks
+                    }
+                };
+                let w = 1.0 / self.starts.len() as f64;
+                b.gs.data.fill(0.0);
+                let mut evals = Vec::with_capacity(self.starts.len());
+                for x0 in &self.starts {
+                    let g = grad.is_some().then_some((&mut b.gs, w));
+                    let ev = self
+                        .rollout
+                        .run_feedback_through(self.dynamics.as_ref(), ks, x0, &mut b.ws, &mut b.lin, g);
+                    let diverged = ev.diverged_at.is_some();
+                    evals.push(ev);
+                    if diverged {
+                        break;
+                    }
+                }
+                if let Some(g) = grad {
+                    let (nu, ny) = self.gain_shape();
+                    if evals.iter().any(|e| e.diverged_at.is_some()) {
+                        g.fill(0.0);
+                    } else if let Some(c) = &self.output {
+                        // dJ/dK = dJ/d(KC) C'.
+                        gemm(columns_mut(g, nu, 0, ny), false, b.gs.view(), c.view().transpose(), 1.0);
+                    } else {
+                        g.copy_from_slice(&b.gs.data);
+                    }
+                }
+                evals
+            },
+        )
+    }
+
+    /// The mean cost of the gain and its parts, per start (a diverged start is `+inf`).
+    pub fn breakdown(&self, gain: &ColMat) -> GainBreakdown {
+        let evals = self.evaluate(gain, None);
+        let m = self.starts.len() as f64;
+        let nparts = self.rollout.costs.entries().len();
+        let diverged = evals.len() < self.starts.len() || evals.iter().any(|e| e.diverged_at.is_some());
+        let parts = (0..nparts)
+            .map(|i| {
+                if diverged {
+                    f64::INFINITY
+                } else {
+                    evals.iter().map(|e| e.parts[i]).sum::<f64>() / m
+                }
+            })
+            .collect();
+        let total = if diverged {
+            f64::INFINITY
+        } else {
+            evals.iter().map(|e| e.total).sum::<f64>() / m
+        };
+        GainBreakdown {
+            parts,
+            total,
+            starts: evals,
+        }
+    }
+
+    /// The closed-loop trajectory (absolute states and inputs) from every start.
+    pub fn trajectories(&self, gain: &ColMat) -> Vec<Trajectory> {
+        let ks = match &self.output {
+            None => gain.clone(),
+            Some(c) => crate::problem::state_gain(Some(c), gain),
+        };
+        let mut b = self.buffers();
+        self.starts
+            .iter()
+            .map(|x0| {
+                let _ = self
+                    .rollout
+                    .run_feedback_through(self.dynamics.as_ref(), &ks, x0, &mut b.ws, &mut b.lin, None);
+                self.rollout.trajectory_of(&b.ws)
+            })
+            .collect()
+    }
+
+    fn mean(evals: &[Evaluation], starts: usize) -> f64 {
+        if evals.len() < starts || evals.iter().any(|e| e.diverged_at.is_some()) {
+            return f64::INFINITY;
+        }
+        evals.iter().map(|e| e.total).sum::<f64>() / starts as f64
+    }
+}
+
+impl Objective for NonlinearFeedback {
+    type Solution = GainSolution;
+
+    fn dim(&self) -> usize {
+        let (nu, ny) = self.gain_shape();
+        nu * ny
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        Self::mean(&self.evaluate(&self.gain(p), None), self.starts.len())
+    }
+
+    fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
+        Self::mean(&self.evaluate(&self.gain(p), Some(grad)), self.starts.len())
+    }
+
+    fn solution(&self, p: &[f64]) -> GainSolution {
+        let gain = self.gain(p);
+        let breakdown = self.breakdown(&gain);
+        GainSolution { gain, breakdown }
+    }
+}
+
+/// `J_h` of a free input sequence from one start on the plant `dynamics`. Parameters
+/// are the input deviations `v_k = u_k - u_e`, column-major `nu x (steps+1)`.
+pub struct NonlinearOpenLoop {
+    dynamics: Arc<dyn Dynamics>,
+    rollout: Rollout,
+    start: Vec<f64>,
+    pool: Pool,
+}
+
+impl std::fmt::Debug for NonlinearOpenLoop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NonlinearOpenLoop")
+            .field("nx", &self.rollout.nx())
+            .field("nu", &self.rollout.nu())
+            .field("steps", &self.rollout.steps)
+            .finish()
+    }
+}
+
+/// An input sequence on a [`Dynamics`] with its states and cost.
+#[derive(Clone, Debug)]
+pub struct NonlinearOpenLoopSolution {
+    /// Absolute states and inputs.
+    pub trajectory: Trajectory,
+    pub evaluation: Evaluation,
+}
+
+impl NonlinearOpenLoop {
+    /// The objective of `rollout`'s cost and grid on `dynamics` from `start`.
+    pub fn new(dynamics: Arc<dyn Dynamics>, rollout: Rollout, start: Vec<f64>) -> Result<Self> {
+        rollout.check_dynamics(dynamics.as_ref())?;
+        if start.len() != rollout.nx() {
+            return Err(Error::shape(
+                "start state",
+                format!("{} entries", rollout.nx()),
+                start.len().to_string(),
+            ));
+        }
+        check_memory(&rollout, 1)?;
+        Ok(NonlinearOpenLoop {
+            dynamics,
+            rollout,
+            start,
+            pool: Pool::new(),
+        })
+    }
+
+    /// The rollout (cost terms, grid, goal).
+    pub fn rollout(&self) -> &Rollout {
+        &self.rollout
+    }
+
+    /// The start.
+    pub fn start(&self) -> &[f64] {
+        &self.start
+    }
+
+    fn buffers(&self) -> Buffers {
+        Buffers {
+            ws: self.rollout.workspace(),
+            lin: self.rollout.linearisation(),
+            ks: ColMat::zeros(0, 0),
+            gs: ColMat::zeros(0, 0),
+        }
+    }
+
+    /// The evaluation of `v` (with `grad`, its gradient), and with `trajectory` the
+    /// trajectory it simulated.
+    fn run(&self, v: &[f64], grad: Option<&mut [f64]>, trajectory: bool) -> (Evaluation, Option<Trajectory>) {
+        self.pool.with(
+            || self.buffers(),
+            |b| {
+                let ev = self
+                    .rollout
+                    .run_open_loop_through(self.dynamics.as_ref(), v, &self.start, &mut b.ws, &mut b.lin, grad);
+                (ev, trajectory.then(|| self.rollout.trajectory_of(&b.ws)))
+            },
+        )
+    }
+}
+
+impl Objective for NonlinearOpenLoop {
+    type Solution = NonlinearOpenLoopSolution;
+
+    fn dim(&self) -> usize {
+        self.rollout.nu() * (self.rollout.steps + 1)
+    }
+
+    fn cost(&self, p: &[f64]) -> f64 {
+        self.run(p, None, false).0.total
+    }
+
+    fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
+        let ev = self.run(p, Some(&mut *grad), false).0;
+        if ev.diverged_at.is_some() {
+            grad.fill(0.0);
+        }
+        ev.total
+    }
+
+    fn solution(&self, p: &[f64]) -> NonlinearOpenLoopSolution {
+        let (evaluation, trajectory) = self.run(p, None, true);
+        NonlinearOpenLoopSolution {
+            trajectory: trajectory.expect("asked for"),
+            evaluation,
+        }
+    }
+}

@@ -1,0 +1,294 @@
+//! The rollout and its adjoint through any [`Dynamics`]: a nonlinear plant, stepped
+//! one grid point at a time, with the Jacobians of each step kept for the adjoint.
+//!
+//! The grid, the cost terms, the goal `x_e` and the equilibrium input `u_e` are the
+//! rollout's own (so `J_h` is the same sum, [`Rollout::cost_of`]'s); only the step
+//! `x_{k+1} = F(x_k, u_k)` differs from the LTI passes, which batch the constant
+//! Jacobians over the horizon and stay the fast path for LTI plants. With `e_k = x_k -
+//! x_e`, `v_k = u_k - u_e`, the stage gradients `gx_k = c_k dl/dx`, `gu_k = c_k dl/du`
+//! (terminal terms at N) and `F_x`, `F_u` at step k:
+//!
+//! ```text
+//! static feedback v_k = -K e_k:
+//!   w_N = gu_N,  lambda_N = gx_N - K' w_N
+//!   w_k = gu_k + F_u' lambda_{k+1},  lambda_k = gx_k - K' w_k + F_x' lambda_{k+1}
+//!   dJ/dK = -sum_k w_k e_k'
+//! open loop (inputs v_k free):
+//!   lambda_N = gx_N,  lambda_k = gx_k + F_x' lambda_{k+1}
+//!   dJ/dv_k = gu_k + F_u' lambda_{k+1}   (gu_N at N)
+//! ```
+//!
+//! For `F(x, u) = Ad x + Bd u` these are the LTI passes' equations (a test checks the
+//! two paths against each other).
+
+use super::{Evaluation, Rollout, Workspace, DIVERGENCE_FACTOR};
+use crate::error::{Error, Result};
+use crate::linalg::{matvec_add, matvec_t_add, ColMat};
+use crate::model::Dynamics;
+
+/// The Jacobians `F_x`, `F_u` of every step of the last pass through a [`Dynamics`]
+/// (`nx x nx` and `nx x nu` per step), and the per-step buffers.
+#[derive(Clone, Debug)]
+pub struct Linearisation {
+    fx: Vec<f64>,
+    fu: Vec<f64>,
+    x: Vec<f64>,
+    u: Vec<f64>,
+    next: Vec<f64>,
+}
+
+impl Linearisation {
+    /// `F_x` of step k (column-major `nx x nx`), of the last pass with Jacobians.
+    pub fn state_jacobian(&self, k: usize) -> &[f64] {
+        let nx = self.x.len();
+        &self.fx[k * nx * nx..(k + 1) * nx * nx]
+    }
+
+    /// `F_u` of step k (column-major `nx x nu`).
+    pub fn input_jacobian(&self, k: usize) -> &[f64] {
+        let (nx, nu) = (self.x.len(), self.u.len());
+        &self.fu[k * nx * nu..(k + 1) * nx * nu]
+    }
+}
+
+/// Source name of the errors of [`Rollout::check_dynamics`].
+pub const DYNAMICS: &str = "dynamics";
+
+impl Rollout {
+    /// `Ok` when `dynamics` has this rollout's states, inputs and grid step.
+    pub fn check_dynamics(&self, dynamics: &dyn Dynamics) -> Result<()> {
+        if (dynamics.nx(), dynamics.nu()) != (self.nx(), self.nu()) {
+            return Err(Error::invalid(
+                DYNAMICS,
+                "size",
+                format!(
+                    "expected {} states and {} inputs (the problem's), found {} and {}",
+                    self.nx(),
+                    self.nu(),
+                    dynamics.nx(),
+                    dynamics.nu()
+                ),
+            ));
+        }
+        let h = dynamics.step_length();
+        if !(h.is_finite() && (h - self.plant.step).abs() <= 1e-12 * self.plant.step) {
+            return Err(Error::invalid(
+                DYNAMICS,
+                "step_length",
+                format!("expected the problem's grid step {}, found {h}", self.plant.step),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Buffers of the per-step Jacobians, sized for this rollout (`nx (nx + nu)` numbers
+    /// per step).
+    pub fn linearisation(&self) -> Linearisation {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        Linearisation {
+            fx: vec![0.0; nx * nx * n],
+            fu: vec![0.0; nx * nu * n],
+            x: vec![0.0; nx],
+            u: vec![0.0; nu],
+            next: vec![0.0; nx],
+        }
+    }
+
+    /// Simulates from `x0` through `dynamics`, the input deviation of step k written by
+    /// `input(k, e_k, v_k)`, into `ws`'s errors and inputs (and with `jacobians` the
+    /// steps' Jacobians into `lin`); the step at which the state left the bound (or
+    /// became non-finite), if it did.
+    fn pass_through(
+        &self,
+        dynamics: &dyn Dynamics,
+        x0: &[f64],
+        ws: &mut Workspace,
+        lin: &mut Linearisation,
+        jacobians: bool,
+        mut input: impl FnMut(usize, &[f64], &mut [f64]),
+    ) -> Option<usize> {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let limit = DIVERGENCE_FACTOR * self.set_initial_error(x0, ws);
+        let ue = self.input_offset.as_deref();
+        for k in 0..=n {
+            let (e_now, e_rest) = ws.e[k * nx..].split_at_mut(nx);
+            let v = &mut ws.u[k * nu..(k + 1) * nu];
+            input(k, e_now, v);
+            if k == n {
+                break;
+            }
+            for ((x, e), g) in lin.x.iter_mut().zip(&*e_now).zip(&self.goal) {
+                *x = e + g;
+            }
+            lin.u.copy_from_slice(v);
+            if let Some(ue) = ue {
+                lin.u.iter_mut().zip(ue).for_each(|(a, b)| *a += b);
+            }
+            if jacobians {
+                let fx = &mut lin.fx[k * nx * nx..(k + 1) * nx * nx];
+                let fu = &mut lin.fu[k * nx * nu..(k + 1) * nx * nu];
+                dynamics.linearise(&lin.x, &lin.u, &mut lin.next, fx, fu);
+            } else {
+                dynamics.step(&lin.x, &lin.u, &mut lin.next);
+            }
+            let e_next = &mut e_rest[..nx];
+            let mut bad = false;
+            for ((e, x), g) in e_next.iter_mut().zip(&lin.next).zip(&self.goal) {
+                *e = x - g;
+                bad |= !(e.abs() <= limit);
+            }
+            if bad {
+                // The columns past the divergence are not the trajectory's: NaN.
+                ws.e[(k + 2) * nx..].fill(f64::NAN);
+                ws.u[(k + 1) * nu..].fill(f64::NAN);
+                return Some(k + 1);
+            }
+        }
+        None
+    }
+
+    /// `J_h` from `x0` under the state gain `gain` (`nu x nx`, `u_k = u_e - K e_k`) on
+    /// the plant `dynamics` (checked by [`Rollout::check_dynamics`] beforehand). With
+    /// `grad = Some((g, w))`, adds `w dJ/dK` to `g` (the adjoint of the module docs).
+    pub fn run_feedback_through(
+        &self,
+        dynamics: &dyn Dynamics,
+        gain: &ColMat,
+        x0: &[f64],
+        ws: &mut Workspace,
+        lin: &mut Linearisation,
+        grad: Option<(&mut ColMat, f64)>,
+    ) -> Evaluation {
+        assert_eq!((gain.rows, gain.cols), (self.nu(), self.nx()), "gain shape");
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let entries = self.costs.entries().len();
+        let diverged = self.pass_through(dynamics, x0, ws, lin, grad.is_some(), |_, e, v| {
+            v.fill(0.0);
+            matvec_add(v, &gain.data, e, -1.0);
+        });
+        if let Some(k) = diverged {
+            return Evaluation::diverged(entries, k);
+        }
+        let parts = self.cost_parts(ws, grad.is_some());
+        if let Some((g, w)) = grad {
+            for k in (0..=n).rev() {
+                let (now, later) = ws.gx[k * nx..].split_at_mut(nx);
+                let wk = &mut ws.gu[k * nu..(k + 1) * nu];
+                if k < n {
+                    let next = &later[..nx];
+                    matvec_t_add(wk, lin.input_jacobian(k), next, 1.0);
+                    matvec_t_add(now, lin.state_jacobian(k), next, 1.0);
+                }
+                matvec_t_add(now, &gain.data, wk, -1.0);
+                // g -= w w_k e_k'
+                let e = &ws.e[k * nx..(k + 1) * nx];
+                for (j, ej) in e.iter().enumerate() {
+                    let col = &mut g.data[j * nu..(j + 1) * nu];
+                    col.iter_mut().zip(&*wk).for_each(|(gi, wi)| *gi -= w * wi * ej);
+                }
+            }
+        }
+        Evaluation::of_parts(parts, None, n)
+    }
+
+    /// `J_h` of the input deviations `inputs` (`nu x (steps+1)`) from `x0` on the plant
+    /// `dynamics`; with `grad` (same shape), overwrites it with dJ/dv.
+    pub fn run_open_loop_through(
+        &self,
+        dynamics: &dyn Dynamics,
+        inputs: &[f64],
+        x0: &[f64],
+        ws: &mut Workspace,
+        lin: &mut Linearisation,
+        grad: Option<&mut [f64]>,
+    ) -> Evaluation {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        assert_eq!(inputs.len(), nu * (n + 1), "input sequence shape");
+        let entries = self.costs.entries().len();
+        let diverged = self.pass_through(dynamics, x0, ws, lin, grad.is_some(), |k, _, v| {
+            v.copy_from_slice(&inputs[k * nu..(k + 1) * nu])
+        });
+        if let Some(k) = diverged {
+            return Evaluation::diverged(entries, k);
+        }
+        let parts = self.cost_parts(ws, grad.is_some());
+        if let Some(g) = grad {
+            for k in (0..n).rev() {
+                let (now, later) = ws.gx[k * nx..].split_at_mut(nx);
+                let next = &later[..nx];
+                matvec_t_add(&mut ws.gu[k * nu..(k + 1) * nu], lin.input_jacobian(k), next, 1.0);
+                matvec_t_add(now, lin.state_jacobian(k), next, 1.0);
+            }
+            g.copy_from_slice(&ws.gu);
+        }
+        Evaluation::of_parts(parts, None, n)
+    }
+
+    /// The states and inputs (absolute) of the last pass through a [`Dynamics`] in `ws`
+    /// (NaN past the step a diverging pass stopped at).
+    pub fn trajectory_of(&self, ws: &Workspace) -> super::Trajectory {
+        let (nx, nu, m) = (self.nx(), self.nu(), self.steps + 1);
+        let mut states = ColMat::zeros(nx, m);
+        crate::linalg::add_to_columns(&mut states.data, &ws.e, &self.goal);
+        let mut inputs = ColMat::zeros(nu, m);
+        inputs.data.copy_from_slice(&ws.u);
+        self.add_input_offset(&mut inputs.data);
+        super::Trajectory { states, inputs }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::linalg::ColMat;
+    use crate::problem::Problem;
+
+    /// The LTI plant through the per-step passes gives the LTI kernels' cost and
+    /// gradients: the general path is the fast path's equations.
+    #[test]
+    fn an_lti_plant_through_the_dynamics_passes_is_the_fast_path() {
+        let p = Problem::load(format!("{}/problems/paper-fig1.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let r = p.rollout().unwrap();
+        let (nu, nx, m) = (r.nu(), r.nx(), r.steps + 1);
+        r.check_dynamics(&r.plant).unwrap();
+        let k = ColMat::from_fn(nu, nx, |i, j| 0.2 * (((3 * i + 5 * j) % 7) as f64 - 3.0) / 3.0);
+        let x0 = &p.starts[0];
+        let mut ws = r.workspace();
+        let mut lin = r.linearisation();
+        let (mut g_fast, mut g_slow) = (ColMat::zeros(nu, nx), ColMat::zeros(nu, nx));
+        r.load_gain(&k, &mut ws);
+        let fast = r.run(&k, x0, &mut ws, Some((&mut g_fast, 0.5)));
+        let slow = r.run_feedback_through(&r.plant, &k, x0, &mut ws, &mut lin, Some((&mut g_slow, 0.5)));
+        assert!(fast.diverged_at.is_none());
+        let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-300);
+        assert!(rel(slow.total, fast.total) < 1e-11, "{} vs {}", slow.total, fast.total);
+        let scale = g_fast.max_abs();
+        let worst = g_slow.data.iter().zip(&g_fast.data).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-10 * scale, "gain gradient off by {worst:e} of {scale:e}");
+
+        let v: Vec<f64> = (0..nu * m).map(|i| 0.1 * ((i * 7 % 11) as f64 - 5.0) / 5.0).collect();
+        let (mut u_fast, mut u_slow) = (vec![0.0; nu * m], vec![0.0; nu * m]);
+        let fast = r.run_open_loop(&v, x0, &mut ws, Some(&mut u_fast));
+        let slow = r.run_open_loop_through(&r.plant, &v, x0, &mut ws, &mut lin, Some(&mut u_slow));
+        assert!(rel(slow.total, fast.total) < 1e-11, "{} vs {}", slow.total, fast.total);
+        let scale = u_fast.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+        let worst = u_slow.iter().zip(&u_fast).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-10 * scale, "input gradient off by {worst:e} of {scale:e}");
+    }
+
+    #[test]
+    fn a_plant_of_another_size_or_step_is_refused_by_name() {
+        let p = Problem::load(format!("{}/problems/two-masses.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let r = p.rollout().unwrap();
+        let mut other = r.plant.clone();
+        other.step *= 2.0;
+        let e = r.check_dynamics(&other).unwrap_err().to_string();
+        assert!(e.contains("step_length") && e.contains("grid step"), "{e}");
+        let small = crate::model::Discrete {
+            ad: ColMat::zeros(1, 1),
+            bd: ColMat::zeros(1, 1),
+            step: r.plant.step,
+        };
+        let e = r.check_dynamics(&small).unwrap_err().to_string();
+        assert!(e.contains("size") && e.contains("states"), "{e}");
+    }
+}

@@ -1,0 +1,160 @@
+//! A plant given as `trajbench::model::Dynamics`: the per-step passes' gradients
+//! against central differences, the LTI plant through them against the fast kernels,
+//! and a static gain designed on the nonlinear pendulum.
+
+use std::sync::Arc;
+use trajbench::baseline::lqr_gain;
+use trajbench::linalg::ColMat;
+use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
+use trajbench::objective::{gradient_check, Objective};
+use trajbench::problem::Problem;
+use trajbench::solvers::{minimize, Method, Settings, StopRule, Termination};
+
+fn problem(name: &str) -> Problem {
+    Problem::load(format!("{}/problems/{name}", env!("CARGO_MANIFEST_DIR"))).unwrap()
+}
+
+/// `problems/pendulum.toml`'s plant itself, not its linearisation.
+fn pendulum(p: &Problem, substeps: usize) -> Arc<dyn Dynamics> {
+    Arc::new(Rk4::new(InvertedPendulum::new(9.81, 0.5, 1.0).unwrap(), p.step, substeps).unwrap())
+}
+
+#[test]
+fn the_pendulum_file_is_the_linearisation_of_the_nonlinear_plant() {
+    let p = problem("pendulum.toml");
+    let c = p.plant.continuous().unwrap();
+    let f = InvertedPendulum::new(9.81, 0.5, 1.0).unwrap();
+    let (mut dx, mut a, mut b) = (vec![0.0; 2], vec![0.0; 4], vec![0.0; 2]);
+    trajbench::model::VectorField::jacobians(&f, &[0.0, 0.0], &[0.0], &mut dx, &mut a, &mut b);
+    assert_eq!(ColMat::from_nalgebra(&c.a).data, a);
+    assert_eq!(ColMat::from_nalgebra(&c.b).data, b);
+    assert_eq!(dx, vec![0.0, 0.0]);
+}
+
+#[test]
+fn gradients_through_a_nonlinear_plant_match_central_differences() {
+    let p = problem("pendulum.toml");
+    let fb = p.nonlinear_feedback(pendulum(&p, 2), None).unwrap();
+    let k = lqr_gain(&p).unwrap();
+    for gain in [k.data.clone(), k.data.iter().map(|v| 0.7 * v).collect()] {
+        let c = gradient_check(&fb, &gain, None, 1e-5);
+        assert!(c.normwise < 1e-6, "feedback: {c:?}");
+    }
+    let ol = p.nonlinear_open_loop(pendulum(&p, 1), 1).unwrap();
+    let m = p.steps() + 1;
+    let v: Vec<f64> = (0..m)
+        .map(|k| -8.0 * (-(k as f64) / 60.0).exp() + 0.3 * ((k % 7) as f64 - 3.0))
+        .collect();
+    let picks: Vec<usize> = (0..m).step_by(37).chain([m - 2, m - 1]).collect();
+    let c = gradient_check(&ol, &v, Some(&picks), 1e-5);
+    assert!(c.normwise < 1e-6, "open loop: {c:?}");
+    assert!(c.scale > 0.0);
+}
+
+/// Asserts that `a` and `b` have the same cost (1e-11) and gradient (1e-10 of its
+/// largest entry) at `p`; returns `b`'s cost.
+fn same_cost_and_gradient(a: &dyn ObjectiveCost, b: &dyn ObjectiveCost, p: &[f64]) -> f64 {
+    let (mut g1, mut g2) = (vec![0.0; p.len()], vec![0.0; p.len()]);
+    let (j1, j2) = (a.both(p, &mut g1), b.both(p, &mut g2));
+    assert!((j1 - j2).abs() <= 1e-11 * j2.abs(), "{j1} vs {j2}");
+    let scale = g2.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+    let worst = g1.iter().zip(&g2).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(worst <= 1e-10 * scale, "{worst:e} of {scale:e}");
+    j2
+}
+
+/// An [`Objective`]'s cost and gradient, whatever its solution type.
+trait ObjectiveCost {
+    fn both(&self, p: &[f64], g: &mut [f64]) -> f64;
+}
+
+impl<O: Objective> ObjectiveCost for O {
+    fn both(&self, p: &[f64], g: &mut [f64]) -> f64 {
+        self.cost_and_gradient(p, g)
+    }
+}
+
+#[test]
+fn the_lti_plant_through_the_nonlinear_objectives_is_the_lti_objectives() {
+    // Output feedback over four starts, and the open loop.
+    let p = problem("two-masses.toml");
+    let plant: Arc<dyn Dynamics> = Arc::new(p.sampled().clone());
+    let general = p.nonlinear_feedback(plant.clone(), None).unwrap();
+    let fast = p.dense_feedback(None).unwrap();
+    assert_eq!(general.dim(), fast.dim());
+    let k: Vec<f64> = (0..general.dim()).map(|i| 0.4 + 0.3 * ((i * 5 % 3) as f64 - 1.0)).collect();
+    let j2 = same_cost_and_gradient(&general, &fast, &k);
+    let parts = general.solution(&k).breakdown;
+    assert_eq!(parts.starts.len(), 4);
+    assert!((parts.total - j2).abs() <= 1e-11 * j2.abs());
+
+    let general = p.nonlinear_open_loop(plant, 2).unwrap();
+    let fast = p.open_loop(2).unwrap();
+    let v: Vec<f64> = (0..general.dim()).map(|i| ((i * 7 % 13) as f64 - 6.0) / 6.0).collect();
+    let j2 = same_cost_and_gradient(&general, &fast, &v);
+    let sol = general.solution(&v);
+    assert!((sol.evaluation.total - j2).abs() <= 1e-11 * j2.abs());
+    assert_eq!(sol.trajectory.states.cols, p.steps() + 1);
+}
+
+#[test]
+fn a_gain_designed_on_the_nonlinear_pendulum_beats_the_gains_designed_on_its_linearisation() {
+    let p = problem("pendulum.toml");
+    let fb = p.nonlinear_feedback(pendulum(&p, 1), None).unwrap();
+    let lqr = lqr_gain(&p).unwrap();
+    let j_lqr = fb.cost(&lqr.data);
+    assert!(j_lqr.is_finite());
+    // The linear design: the gain designed on the linearisation (the problem itself).
+    let settings = Settings::new(StopRule::Rel, 1e-12).unwrap().with_gradient_tolerance(1e-9).unwrap();
+    let linear = p.dense_feedback(None).unwrap();
+    let on_linear = minimize(&linear, Method::Bfgs, lqr.data.clone(), &settings, &mut |_| {}).unwrap();
+    let j_linear_design = fb.cost(&on_linear.params);
+    // The nonlinear design, from the LQR gain.
+    let out = minimize(&fb, Method::Bfgs, lqr.data.clone(), &settings, &mut |_| {}).unwrap();
+    assert!(
+        matches!(out.termination, Termination::CostChange | Termination::GradientNorm),
+        "{:?}",
+        out.termination
+    );
+    // Both gains designed on the linearisation do worse on the pendulum itself (27.89 for
+    // the J_h design, 27.66 for the LQR gain, against 27.15 when this test was written).
+    assert!(
+        out.cost < 0.99 * j_linear_design.min(j_lqr),
+        "{} {} {}",
+        out.cost,
+        j_linear_design,
+        j_lqr
+    );
+    // It is stationary: the gradient is small against the first.
+    let mut g = vec![0.0; 2];
+    fb.cost_and_gradient(&lqr.data, &mut g);
+    let first = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+    assert!(out.gradient_norm < 1e-6 * first, "{} of {first}", out.gradient_norm);
+    // Every start ends near the top: the loop stabilises the nonlinear plant.
+    for t in fb.trajectories(&fb.gain(&out.params)) {
+        let last = t.states.cols - 1;
+        assert!(t.states.get(0, last).abs() < 1e-3, "theta_T = {}", t.states.get(0, last));
+    }
+}
+
+#[test]
+fn a_plant_of_the_wrong_size_a_mask_and_an_infinite_horizon_are_refused() {
+    let p = problem("two-masses.toml");
+    let e = p.nonlinear_feedback(pendulum(&p, 1), None).unwrap_err().to_string();
+    assert!(e.starts_with("dynamics: size: expected 4 states and 1 inputs"), "{e}");
+    let pend = problem("pendulum.toml");
+    let long = Arc::new(Rk4::new(InvertedPendulum::new(9.81, 0.5, 1.0).unwrap(), 0.02, 1).unwrap());
+    let e = pend.nonlinear_open_loop(long, 0).unwrap_err().to_string();
+    assert!(e.contains("step_length") && e.contains("0.01"), "{e}");
+    let infinite = pend.as_infinite().unwrap();
+    let e = infinite.nonlinear_feedback(pendulum(&pend, 1), None).unwrap_err().to_string();
+    assert!(e.contains("time.horizon") && e.contains("finite horizon"), "{e}");
+    let mut masked = p.clone();
+    let (nu, ny) = p.gain_shape();
+    masked.synthesis.mask = Some((0..nu * ny).map(|i| i != 0).collect());
+    let e = masked
+        .nonlinear_feedback(Arc::new(p.sampled().clone()), None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("synthesis.mask") && e.contains("every entry"), "{e}");
+}
