@@ -3,7 +3,7 @@
 //! and a static gain designed on the nonlinear pendulum.
 
 use std::sync::Arc;
-use trajbench::baseline::lqr_gain;
+use trajbench::baseline::{ddp, ddp_through, lqr_gain, DdpSettings};
 use trajbench::linalg::ColMat;
 use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
 use trajbench::objective::{gradient_check, Objective};
@@ -157,4 +157,57 @@ fn a_plant_of_the_wrong_size_a_mask_and_an_infinite_horizon_are_refused() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("synthesis.mask") && e.contains("every entry"), "{e}");
+}
+
+#[test]
+fn ddp_through_the_lti_plant_is_ddp_on_its_kernels() {
+    let p = problem("two-masses.toml");
+    let plant: Arc<dyn Dynamics> = Arc::new(p.sampled().clone());
+    let general = p.nonlinear_open_loop(plant, 1).unwrap();
+    let fast = p.open_loop(1).unwrap();
+    let st = DdpSettings::default();
+    let a = ddp_through(&general, vec![0.0; general.dim()], &st).unwrap();
+    let b = ddp(&fast, vec![0.0; fast.dim()], &st).unwrap();
+    assert_eq!((a.iterations, a.termination.as_str()), (b.iterations, b.termination.as_str()));
+    assert!((a.cost - b.cost).abs() <= 1e-10 * b.cost, "{} vs {}", a.cost, b.cost);
+    let (ga, gb) = (&a.policy.as_ref().unwrap().gains, &b.policy.as_ref().unwrap().gains);
+    let worst = ga.data.iter().zip(&gb.data).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(worst <= 1e-8 * gb.max_abs(), "time-varying gains differ by {worst:e}");
+}
+
+#[test]
+fn ddp_on_the_pendulum_reaches_the_open_loop_optimum_below_the_static_gain() {
+    let p = problem("pendulum.toml");
+    let start = 2; // released at rest from 1.5 rad
+    let ol = p.nonlinear_open_loop(pendulum(&p, 1), start).unwrap();
+    let st = DdpSettings::new(1e-13, 1000, trajbench::cost::Curvature::GaussNewton).unwrap();
+    let d = ddp_through(&ol, vec![0.0; ol.dim()], &st).unwrap();
+    assert_eq!(d.termination, "expected_decrease");
+    // Single shooting by L-BFGS on the exact adjoint gradient, from zero, ends at most a
+    // few 1e-6 above (it stops on the cost-change rule on the ill-conditioned floor), and
+    // DDP's end is stationary.
+    let settings = Settings::new(StopRule::Rel, 1e-14).unwrap().with_max_iter(20_000).unwrap();
+    let shot = minimize(&ol, Method::LbfgsInPlace, vec![0.0; ol.dim()], &settings, &mut |_| {}).unwrap();
+    // Measured: lbfgs 58.5877059 after 724 iterations, DDP 58.5875956 after 16.
+    assert!(
+        d.cost <= shot.cost * (1.0 + 1e-12) && shot.cost - d.cost <= 1e-5 * d.cost,
+        "lbfgs {} vs ddp {}",
+        shot.cost,
+        d.cost
+    );
+    let mut g = vec![0.0; ol.dim()];
+    let v: Vec<f64> = d.inputs.data.clone(); // u_e = 0: the deviations are the inputs
+    ol.cost_and_gradient(&v, &mut g);
+    let mut g0 = vec![0.0; ol.dim()];
+    ol.cost_and_gradient(&vec![0.0; ol.dim()], &mut g0);
+    let norm = |g: &[f64]| g.iter().map(|x| x * x).sum::<f64>().sqrt();
+    // Measured: 5.0e-7 of 2.43.
+    assert!(norm(&g) <= 1e-6 * norm(&g0), "|g| = {:e} of {:e}", norm(&g), norm(&g0));
+    // A static gain from that start alone does no better than the free inputs.
+    let fb = p.nonlinear_feedback(pendulum(&p, 1), Some(start)).unwrap();
+    let lqr = lqr_gain(&p).unwrap();
+    let fbs = Settings::new(StopRule::Rel, 1e-12).unwrap();
+    let stat = minimize(&fb, Method::Bfgs, lqr.data.clone(), &fbs, &mut |_| {}).unwrap();
+    assert!(d.cost <= stat.cost * (1.0 + 1e-9), "ddp {} vs static {}", d.cost, stat.cost);
+    assert!(d.cost < fb.cost(&lqr.data));
 }

@@ -2,7 +2,11 @@
 //!
 //! **What it does.** Minimises the same `J_h` as shooting and transcription over the
 //! input deviations `v_0..v_N` (the zero-order-hold grid, the trapezoid weights, the
-//! terminal term), one start, on `e_{k+1} = Ad e_k + Bd v_k`. Grid point k's cost is
+//! terminal term), one start, on `e_{k+1} = Ad e_k + Bd v_k` ([`ddp`]) or on any plant
+//! `x_{k+1} = F(x_k, u_k)` given as a [`Dynamics`](crate::model::Dynamics)
+//! ([`ddp_through`]: iLQR proper, `A`, `B` below then being step k's Jacobians `F_x`,
+//! `F_u` at the current trajectory, and the forward pass simulating the plant itself;
+//! on the LTI plant the two are the same iteration, a test). Grid point k's cost is
 //! `l_k(e, v) = c_k l(x, u)` (plus the terminal terms at N); `v_N` only enters `l_N`,
 //! so the last stage has no dynamics. Each iteration:
 //!
@@ -48,8 +52,8 @@ use super::{OpenLoopMethod, OpenLoopResult};
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::{gemm, ColMat};
-use crate::objective::{Objective, OpenLoop};
-use crate::rollout::{Rollout, StageBuffers, TimeVaryingFeedback, Workspace};
+use crate::objective::{NonlinearOpenLoop, Objective, OpenLoop};
+use crate::rollout::{Linearisation, Rollout, StageBuffers, TimeVaryingFeedback, Workspace};
 use crate::solvers::StopToken;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
@@ -191,10 +195,20 @@ fn mirror_lower(m: &mut [f64], n: usize) {
 /// Cholesky factorisation of `nu x nu`, all in buffers reused from step to step
 /// (faer's products; nalgebra's, with a fresh matrix per product, took three quarters
 /// of an IV-C iteration).
-fn backward(r: &Rollout, ws: &Workspace, curvature: Curvature, mu: f64, sb: &mut StageBuffers, out: &mut Backward) -> bool {
+#[allow(clippy::too_many_arguments)]
+fn backward(
+    r: &Rollout,
+    ws: &Workspace,
+    lin: Option<&Linearisation>,
+    curvature: Curvature,
+    mu: f64,
+    sb: &mut StageBuffers,
+    out: &mut Backward,
+) -> bool {
     let (nx, nu, n) = (r.nx(), r.nu(), r.steps);
     let nz = nx + nu;
-    let f = ColMat::from_fn(nx, nz, |i, j| if j < nx { r.plant.ad.get(i, j) } else { r.plant.bd.get(i, j - nx) });
+    // F = [A B]: the LTI plant's, or step k's Jacobians of the last pass.
+    let mut f = ColMat::from_fn(nx, nz, |i, j| if j < nx { r.plant.ad.get(i, j) } else { r.plant.bd.get(i, j - nx) });
     let (gx, gu) = ws.stage_gradients();
     let mut q = ColMat::zeros(nz, nz);
     let mut qz = ColMat::zeros(nz, 1);
@@ -215,6 +229,10 @@ fn backward(r: &Rollout, ws: &Workspace, curvature: Curvature, mu: f64, sb: &mut
         qz.data[..nx].copy_from_slice(&gx[k * nx..(k + 1) * nx]);
         qz.data[nx..].copy_from_slice(&gu[k * nu..(k + 1) * nu]);
         if k < n {
+            if let Some(lin) = lin {
+                f.data[..nx * nx].copy_from_slice(lin.state_jacobian(k));
+                f.data[nx * nx..].copy_from_slice(lin.input_jacobian(k));
+            }
             gemm(qz.view_mut(), true, f.view().transpose(), vx.view(), 1.0);
             gemm(vf.view_mut(), false, vxx.view(), f.view(), 1.0);
             // Only the lower triangle of the symmetric F' V F (then mirrored).
@@ -292,8 +310,11 @@ fn backward(r: &Rollout, ws: &Workspace, curvature: Curvature, mu: f64, sb: &mut
 
 /// The inputs of the step `alpha`: `v_k = vbar_k + alpha k_k + K_k (e_k - ebar_k)`
 /// simulated from `e_0 = ebar_0`.
-fn forward(r: &Rollout, vbar: &[f64], ebar: &[f64], pass: &Backward, alpha: f64) -> Vec<f64> {
-    let (nx, nu, n) = (r.nx(), r.nu(), r.steps);
+fn forward(plant: &mut Plant<'_>, vbar: &[f64], ebar: &[f64], pass: &Backward, alpha: f64) -> Vec<f64> {
+    let (nx, nu, n) = {
+        let r = plant.rollout();
+        (r.nx(), r.nu(), r.steps)
+    };
     let mut v = vec![0.0; nu * (n + 1)];
     let mut e = ebar[..nx].to_vec();
     let mut next = vec![0.0; nx];
@@ -312,13 +333,77 @@ fn forward(r: &Rollout, vbar: &[f64], ebar: &[f64], pass: &Backward, alpha: f64)
         }
         crate::linalg::matvec_add(vk, pass.gain(k), &dev, 1.0);
         if k < n {
-            next.fill(0.0);
-            crate::linalg::matvec_add(&mut next, &r.plant.ad.data, &e, 1.0);
-            crate::linalg::matvec_add(&mut next, &r.plant.bd.data, vk, 1.0);
+            plant.step(&e, vk, &mut next);
             std::mem::swap(&mut e, &mut next);
         }
     }
     v
+}
+
+/// The plant DDP steps: the LTI rollout's own (its kernels, `e_{k+1} = Ad e_k + Bd v_k`)
+/// or a [`Dynamics`](crate::model::Dynamics) with the Jacobians of the last stage pass.
+enum Plant<'a> {
+    Lti(&'a OpenLoop),
+    Through(&'a NonlinearOpenLoop, Linearisation),
+}
+
+impl<'a> Plant<'a> {
+    fn rollout(&self) -> &'a Rollout {
+        match self {
+            Plant::Lti(p) => p.rollout(),
+            Plant::Through(p, _) => p.rollout(),
+        }
+    }
+
+    /// The pass of `v` with DDP's stage data in `ws` (and the Jacobians).
+    fn stages(&mut self, v: &[f64], ws: &mut Workspace) -> crate::rollout::Evaluation {
+        match self {
+            Plant::Lti(p) => p.rollout().open_loop_stages(v, p.start(), ws),
+            Plant::Through(p, lin) => p.rollout().open_loop_stages_through(p.dynamics(), v, p.start(), ws, lin),
+        }
+    }
+
+    /// The Jacobians of the last [`Plant::stages`] (`None`: the LTI plant's own).
+    fn linearisation(&self) -> Option<&Linearisation> {
+        match self {
+            Plant::Lti(_) => None,
+            Plant::Through(_, lin) => Some(lin),
+        }
+    }
+
+    fn cost(&self, v: &[f64]) -> f64 {
+        match self {
+            Plant::Lti(p) => p.evaluate(v).total,
+            Plant::Through(p, _) => p.evaluate(v).total,
+        }
+    }
+
+    /// `next` = the error after one step from the error `e` under the input deviation `v`.
+    fn step(&mut self, e: &[f64], v: &[f64], next: &mut [f64]) {
+        match self {
+            Plant::Lti(p) => {
+                let r = p.rollout();
+                next.fill(0.0);
+                crate::linalg::matvec_add(next, &r.plant.ad.data, e, 1.0);
+                crate::linalg::matvec_add(next, &r.plant.bd.data, v, 1.0);
+            }
+            Plant::Through(p, lin) => p.rollout().step_through(p.dynamics(), e, v, next, lin),
+        }
+    }
+
+    /// The states, inputs (absolute) and cost parts of `v`.
+    fn solution(&self, v: &[f64]) -> (ColMat, ColMat, crate::rollout::Evaluation) {
+        match self {
+            Plant::Lti(p) => {
+                let s = p.solution(v);
+                (s.states, s.inputs, s.evaluation)
+            }
+            Plant::Through(p, _) => {
+                let s = p.solution(v);
+                (s.trajectory.states, s.trajectory.inputs, s.evaluation)
+            }
+        }
+    }
 }
 
 /// Minimises `J_h` of `problem` (plain inputs, not Riccati coordinates) from the input
@@ -332,7 +417,19 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
             "DDP takes the inputs themselves (`inputs`)",
         ));
     }
-    let r = problem.rollout();
+    run(Plant::Lti(problem), initial, st)
+}
+
+/// [`ddp`] on a plant given as a [`Dynamics`](crate::model::Dynamics) (a nonlinear
+/// plant): the same iteration with each step's Jacobians `F_x`, `F_u` of the current
+/// trajectory in the backward pass (iLQR), the forward pass through the plant itself.
+pub fn ddp_through(problem: &NonlinearOpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<OpenLoopResult> {
+    let lin = problem.rollout().linearisation();
+    run(Plant::Through(problem, lin), initial, st)
+}
+
+fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<OpenLoopResult> {
+    let r = plant.rollout();
     if let Some(term) = r.first_order_only() {
         return Err(Error::invalid(
             SETTINGS,
@@ -349,11 +446,10 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
         ));
     }
     let t0 = Instant::now();
-    let x0 = problem.start();
     let mut ws = r.workspace();
     let mut sb = r.stage_buffers();
     let mut v = initial;
-    let mut eval = r.open_loop_stages(&v, x0, &mut ws);
+    let mut eval = plant.stages(&v, &mut ws);
     let mut evaluations = 1u64;
     if !eval.total.is_finite() {
         return Err(Error::invalid(SETTINGS, "init", "the initial inputs give a non-finite J_h"));
@@ -376,7 +472,7 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
             termination = "interrupted";
             break;
         }
-        if !backward(r, &ws, st.curvature, mu, &mut sb, &mut bw) {
+        if !backward(r, &ws, plant.linearisation(), st.curvature, mu, &mut sb, &mut bw) {
             // Q_uu not positive definite: more regularisation.
             factor = factor.max(1.0) * MU_FACTOR;
             mu = (mu * factor).max(MU_MIN);
@@ -401,8 +497,8 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
         let mut accepted = None;
         let mut alpha = 1.0;
         for _ in 0..LINE_SEARCH_STEPS {
-            let trial = forward(r, &v, &ebar, &bw, alpha);
-            let cost = problem.evaluate(&trial).total;
+            let trial = forward(&mut plant, &v, &ebar, &bw, alpha);
+            let cost = plant.cost(&trial);
             evaluations += 1;
             let predicted = bw.predicted(alpha);
             if cost.is_finite() && predicted > 0.0 && eval.total - cost >= ARMIJO * predicted {
@@ -414,7 +510,7 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
         match accepted {
             Some(trial) => {
                 v = trial;
-                eval = r.open_loop_stages(&v, x0, &mut ws);
+                eval = plant.stages(&v, &mut ws);
                 evaluations += 1;
                 fresh = false;
                 log.push((iterations, eval.total, t0.elapsed().as_secs_f64()));
@@ -436,7 +532,7 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
     let mut m = mu;
     let mut used_mu = bw_mu;
     while !fresh {
-        fresh = backward(r, &ws, st.curvature, m, &mut sb, &mut bw);
+        fresh = backward(r, &ws, plant.linearisation(), st.curvature, m, &mut sb, &mut bw);
         used_mu = m;
         m = (m * MU_FACTOR).max(MU_MIN);
         if !fresh && m > MU_MAX {
@@ -448,7 +544,7 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
         }
     }
     let pass = bw;
-    let sol = problem.solution(&v);
+    let (states, inputs, evaluation) = plant.solution(&v);
     let mut gains = ColMat::zeros(nu, nx * (n + 1));
     for (dst, src) in gains.data.iter_mut().zip(&pass.feedback.data) {
         *dst = -src;
@@ -458,8 +554,8 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
         Curvature::Exact => "exact",
     };
     let policy = TimeVaryingFeedback {
-        states: sol.states.clone(),
-        inputs: sol.inputs.clone(),
+        states: states.clone(),
+        inputs: inputs.clone(),
         gains,
         origin: format!(
             "the gains -K_k of DDP's last backward pass, run at the returned trajectory ({hessians} stage Hessians, regularisation mu = {used_mu:e})"
@@ -467,10 +563,10 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
     };
     Ok(OpenLoopResult {
         method: OpenLoopMethod::Ddp,
-        inputs: sol.inputs,
-        states: sol.states,
-        cost: sol.evaluation.total,
-        parts: sol.evaluation.parts,
+        inputs,
+        states,
+        cost: evaluation.total,
+        parts: evaluation.parts,
         iterations,
         evaluations,
         seconds: t0.elapsed().as_secs_f64(),

@@ -9,7 +9,7 @@ mod relaxation;
 mod shooting;
 mod transcription;
 
-pub use ddp::{ddp, DdpSettings, DEFAULT_TOLERANCE as DDP_TOLERANCE};
+pub use ddp::{ddp, ddp_through, DdpSettings, DEFAULT_TOLERANCE as DDP_TOLERANCE};
 pub use relaxation::{fitted_gain, lqr_gain};
 pub use shooting::{shooting, shooting_settings, SHOOTING_METHOD};
 pub use transcription::{transcription, Transcription, TranscriptionSettings};

@@ -343,6 +343,16 @@ impl NonlinearOpenLoop {
         &self.start
     }
 
+    /// The plant.
+    pub fn dynamics(&self) -> &dyn Dynamics {
+        self.dynamics.as_ref()
+    }
+
+    /// The cost parts of the input deviations `v`.
+    pub fn evaluate(&self, v: &[f64]) -> Evaluation {
+        self.run(v, None, false).0
+    }
+
     fn buffers(&self) -> Buffers {
         Buffers {
             ws: self.rollout.workspace(),

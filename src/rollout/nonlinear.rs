@@ -203,15 +203,10 @@ impl Rollout {
         grad: Option<&mut [f64]>,
     ) -> Evaluation {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
-        assert_eq!(inputs.len(), nu * (n + 1), "input sequence shape");
-        let entries = self.costs.entries().len();
-        let diverged = self.pass_through(dynamics, x0, ws, lin, grad.is_some(), |k, _, v| {
-            v.copy_from_slice(&inputs[k * nu..(k + 1) * nu])
-        });
-        if let Some(k) = diverged {
-            return Evaluation::diverged(entries, k);
-        }
-        let parts = self.cost_parts(ws, grad.is_some());
+        let parts = match self.open_loop_parts(dynamics, inputs, x0, ws, lin, grad.is_some()) {
+            Ok(parts) => parts,
+            Err(diverged) => return diverged,
+        };
         if let Some(g) = grad {
             for k in (0..n).rev() {
                 let (now, later) = ws.gx[k * nx..].split_at_mut(nx);
@@ -222,6 +217,62 @@ impl Rollout {
             g.copy_from_slice(&ws.gu);
         }
         Evaluation::of_parts(parts, None, n)
+    }
+
+    /// The open-loop pass of `inputs` from `x0` through `dynamics` with the stage data of
+    /// DDP kept: the errors and inputs in `ws` ([`Workspace::errors`]), the stage
+    /// gradients ([`Workspace::stage_gradients`]) and every step's Jacobians in `lin`
+    /// (as [`Rollout::open_loop_stages`] for the LTI plant).
+    pub fn open_loop_stages_through(
+        &self,
+        dynamics: &dyn Dynamics,
+        inputs: &[f64],
+        x0: &[f64],
+        ws: &mut Workspace,
+        lin: &mut Linearisation,
+    ) -> Evaluation {
+        match self.open_loop_parts(dynamics, inputs, x0, ws, lin, true) {
+            Ok(parts) => Evaluation::of_parts(parts, None, self.steps),
+            Err(diverged) => diverged,
+        }
+    }
+
+    /// The open-loop pass of `inputs` through `dynamics` and its cost parts; with
+    /// `first_order`, the steps' Jacobians (in `lin`) and the stage gradients (in `ws`).
+    /// `Err` holds the evaluation of a pass that diverged.
+    #[allow(clippy::too_many_arguments)]
+    fn open_loop_parts(
+        &self,
+        dynamics: &dyn Dynamics,
+        inputs: &[f64],
+        x0: &[f64],
+        ws: &mut Workspace,
+        lin: &mut Linearisation,
+        first_order: bool,
+    ) -> std::result::Result<Vec<f64>, Evaluation> {
+        let nu = self.nu();
+        assert_eq!(inputs.len(), nu * (self.steps + 1), "input sequence shape");
+        let diverged = self.pass_through(dynamics, x0, ws, lin, first_order, |k, _, v| {
+            v.copy_from_slice(&inputs[k * nu..(k + 1) * nu])
+        });
+        match diverged {
+            Some(k) => Err(Evaluation::diverged(self.costs.entries().len(), k)),
+            None => Ok(self.cost_parts(ws, first_order)),
+        }
+    }
+
+    /// One step in deviations through `dynamics`: `next = F(x_e + e, u_e + v) - x_e`
+    /// (`lin` lends its per-step buffers).
+    pub fn step_through(&self, dynamics: &dyn Dynamics, e: &[f64], v: &[f64], next: &mut [f64], lin: &mut Linearisation) {
+        for ((x, e), g) in lin.x.iter_mut().zip(e).zip(&self.goal) {
+            *x = e + g;
+        }
+        lin.u.copy_from_slice(v);
+        if let Some(ue) = &self.input_offset {
+            lin.u.iter_mut().zip(ue).for_each(|(a, b)| *a += b);
+        }
+        dynamics.step(&lin.x, &lin.u, next);
+        next.iter_mut().zip(&self.goal).for_each(|(n, g)| *n -= g);
     }
 
     /// The states and inputs (absolute) of the last pass through a [`Dynamics`] in `ws`
