@@ -1,0 +1,64 @@
+//! A nonlinear plant through the plant interface: the inverted pendulum of
+//! `problems/pendulum.toml` (whose `[plant]` is its linearisation at the top), stepped
+//! by RK4 with exact Jacobians. Static gains designed on the linearisation and on the
+//! pendulum itself, against DDP's optimised inputs (and time-varying feedback) from
+//! each start, all evaluated on the pendulum.
+//!
+//! `cargo run --release --example pendulum`
+
+use std::sync::Arc;
+use trajbench::baseline::{ddp_through, lqr_gain, DdpSettings};
+use trajbench::model::{jacobian_error, Dynamics, InvertedPendulum, Rk4};
+use trajbench::objective::Objective;
+use trajbench::problem::Problem;
+use trajbench::solvers::{minimize, Method, Settings, StopRule};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let p = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/pendulum.toml"))?;
+    // g/l = 9.81, damping 0.5, inertia 1: the file's A = [0 1; 9.81 -0.5], B = [0; 1].
+    let field = InvertedPendulum::new(9.81, 0.5, 1.0)?;
+    let plant: Arc<dyn Dynamics> = Arc::new(Rk4::new(field, p.step, 1)?);
+    println!(
+        "plant: RK4 over h = {} with the torque held; its Jacobians against central differences at (1.0, -0.5; 2.0): {:.1e}",
+        p.step,
+        jacobian_error(plant.as_ref(), &[1.0, -0.5], &[2.0], 1e-6)
+    );
+
+    let nonlinear = p.nonlinear_feedback(plant.clone(), None)?;
+    let linear = p.dense_feedback(None)?;
+    let settings = Settings::new(StopRule::Rel, 1e-12)?.with_gradient_tolerance(1e-9)?;
+    let lqr = lqr_gain(&p)?.data;
+    let on_linear = minimize(&linear, Method::Bfgs, lqr.clone(), &settings, &mut |_| {})?;
+    let on_plant = minimize(&nonlinear, Method::Bfgs, lqr.clone(), &settings, &mut |_| {})?;
+    println!("\nStatic gains u = -K x, mean J_h over the {} starts:\n", p.starts.len());
+    println!("| gain | K | J_h on the linearisation | J_h on the pendulum |");
+    println!("|---|---|---:|---:|");
+    for (name, k) in [
+        ("discrete LQR of the linearisation", &lqr),
+        ("bfgs on the linearisation", &on_linear.params),
+        ("bfgs on the pendulum", &on_plant.params),
+    ] {
+        println!(
+            "| {name} | [{:.4}, {:.4}] | {:.6} | {:.6} |",
+            k[0],
+            k[1],
+            linear.cost(k),
+            nonlinear.cost(k)
+        );
+    }
+
+    println!("\nFrom each start on the pendulum: the static gain designed on it, and DDP's inputs:\n");
+    println!("| start (theta, omega) | static gain J_h | DDP J_h | DDP iterations | DDP termination |");
+    println!("|---|---:|---:|---:|---|");
+    let gain = nonlinear.gain(&on_plant.params);
+    let breakdown = nonlinear.breakdown(&gain);
+    for (i, x0) in p.starts.iter().enumerate() {
+        let ol = p.nonlinear_open_loop(plant.clone(), i)?;
+        let d = ddp_through(&ol, vec![0.0; ol.dim()], &DdpSettings::default())?;
+        println!(
+            "| ({}, {}) | {:.6} | {:.6} | {} | {} |",
+            x0[0], x0[1], breakdown.starts[i].total, d.cost, d.iterations, d.termination
+        );
+    }
+    Ok(())
+}
