@@ -52,12 +52,42 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("|---|---:|---:|---:|---|");
     let gain = nonlinear.gain(&on_plant.params);
     let breakdown = nonlinear.breakdown(&gain);
+    let mut designs = Vec::new();
     for (i, x0) in p.starts.iter().enumerate() {
         let ol = p.nonlinear_open_loop(plant.clone(), i)?;
         let d = ddp_through(&ol, vec![0.0; ol.dim()], &DdpSettings::default())?;
         println!(
             "| ({}, {}) | {:.6} | {:.6} | {} | {} |",
             x0[0], x0[1], breakdown.starts[i].total, d.cost, d.iterations, d.termination
+        );
+        designs.push(d);
+    }
+
+    // The same three policies when the world is not the model: the start 0.2 rad further
+    // out, and a torque pulse of -2 for 0.2 s from t = 1 s.
+    let r = nonlinear.rollout();
+    let mut pulse = vec![0.0; r.steps];
+    pulse[100..120].fill(-2.0);
+    println!("\nStarted 0.2 rad further out, with a torque pulse of -2 over t = 1..1.2 s, on the pendulum:\n");
+    println!("| nominal start | DDP's inputs played blindly | static gain | DDP's time-varying feedback |");
+    println!("|---|---:|---:|---:|");
+    for (x0, d) in p.starts.iter().zip(&designs) {
+        let off = [x0[0] + 0.2_f64.copysign(x0[0]), x0[1]];
+        let blind = r.simulate_through(plant.as_ref(), &off, |k, _, v| v[0] = d.inputs.data[k], Some(&pulse));
+        let stat = r.simulate_through(
+            plant.as_ref(),
+            &off,
+            |_, e, v| v[0] = -gain.data[0] * e[0] - gain.data[1] * e[1],
+            Some(&pulse),
+        );
+        let (_, fed) = r.run_time_varying_through(plant.as_ref(), d.policy.as_ref().expect("DDP's policy"), &off, Some(&pulse))?;
+        println!(
+            "| ({}, {}) | {:.6} | {:.6} | {:.6} |",
+            x0[0],
+            x0[1],
+            r.cost_of(&blind).total,
+            r.cost_of(&stat).total,
+            fed.total
         );
     }
     Ok(())

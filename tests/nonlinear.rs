@@ -210,4 +210,24 @@ fn ddp_on_the_pendulum_reaches_the_open_loop_optimum_below_the_static_gain() {
     let stat = minimize(&fb, Method::Bfgs, lqr.data.clone(), &fbs, &mut |_| {}).unwrap();
     assert!(d.cost <= stat.cost * (1.0 + 1e-9), "ddp {} vs static {}", d.cost, stat.cost);
     assert!(d.cost < fb.cost(&lqr.data));
+
+    // DDP's time-varying feedback on the pendulum: from its own start it retraces the
+    // optimal trajectory; 0.2 rad off, it does better than the optimal inputs played
+    // blindly.
+    let r = ol.rollout();
+    let policy = d.policy.as_ref().unwrap();
+    let plant = pendulum(&p, 1);
+    let (_, own) = r.run_time_varying_through(plant.as_ref(), policy, ol.start(), None).unwrap();
+    assert!((own.total - d.cost).abs() <= 1e-10 * d.cost, "{} vs {}", own.total, d.cost);
+    let off = [ol.start()[0] + 0.2, ol.start()[1]];
+    let (_, fed_back) = r.run_time_varying_through(plant.as_ref(), policy, &off, None).unwrap();
+    let blind = r.cost_of(&r.simulate_through(plant.as_ref(), &off, |k, _, v| v.copy_from_slice(&d.inputs.data[k..k + 1]), None));
+    assert!(fed_back.total < blind.total, "feedback {} vs blind {}", fed_back.total, blind.total);
+    let other = problem("two-masses.toml");
+    let e = other
+        .rollout()
+        .unwrap()
+        .run_time_varying_through(plant.as_ref(), policy, &[0.0; 4], None)
+        .unwrap_err();
+    assert!(e.to_string().contains("time-varying feedback"), "{e}");
 }

@@ -481,7 +481,40 @@ impl Rollout {
     /// `v_k = input(k, e_k)` (`e_k = x_k - x_e`) and `d_k` column k of `disturbance`
     /// (`nu x steps`) when given. The trajectory holds the absolute states and inputs
     /// `u_k` (without `d_k`).
-    pub fn simulate(&self, x0: &[f64], mut input: impl FnMut(usize, &[f64], &mut [f64]), disturbance: Option<&[f64]>) -> Trajectory {
+    pub fn simulate(&self, x0: &[f64], input: impl FnMut(usize, &[f64], &mut [f64]), disturbance: Option<&[f64]>) -> Trajectory {
+        // The deviation v_k drives e (the equilibrium input cancels with x_e).
+        self.simulate_with(x0, input, disturbance, |e, v, next| {
+            next.fill(0.0);
+            matvec_add(next, &self.plant.ad.data, e, 1.0);
+            matvec_add(next, &self.plant.bd.data, v, 1.0);
+        })
+    }
+
+    /// [`Rollout::simulate`] on the plant `dynamics` (see [`crate::model::Dynamics`];
+    /// sizes and step as [`Rollout::check_dynamics`] checks them) in place of the
+    /// rollout's own.
+    pub fn simulate_through(
+        &self,
+        dynamics: &dyn crate::model::Dynamics,
+        x0: &[f64],
+        input: impl FnMut(usize, &[f64], &mut [f64]),
+        disturbance: Option<&[f64]>,
+    ) -> Trajectory {
+        let mut lin = self.step_buffers();
+        self.simulate_with(x0, input, disturbance, |e, v, next| {
+            self.step_through(dynamics, e, v, next, &mut lin)
+        })
+    }
+
+    /// The simulation of [`Rollout::simulate`] with the step in deviations
+    /// `step(e_k, v_k + d_k, e_{k+1})`.
+    fn simulate_with(
+        &self,
+        x0: &[f64],
+        mut input: impl FnMut(usize, &[f64], &mut [f64]),
+        disturbance: Option<&[f64]>,
+        mut step: impl FnMut(&[f64], &[f64], &mut [f64]),
+    ) -> Trajectory {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let mut states = ColMat::zeros(nx, n + 1);
         let mut inputs = ColMat::zeros(nu, n + 1);
@@ -498,15 +531,12 @@ impl Rollout {
                 break;
             }
             applied.copy_from_slice(u);
-            // The deviation v_k drives e (the equilibrium input cancels with x_e).
             if let Some(d) = disturbance {
                 for (a, di) in applied.iter_mut().zip(&d[k * nu..(k + 1) * nu]) {
                     *a += di;
                 }
             }
-            next.fill(0.0);
-            matvec_add(&mut next, &self.plant.ad.data, &e, 1.0);
-            matvec_add(&mut next, &self.plant.bd.data, &applied, 1.0);
+            step(&e, &applied, &mut next);
             std::mem::swap(&mut e, &mut next);
         }
         self.add_input_offset(&mut inputs.data);

@@ -88,6 +88,16 @@ impl Rollout {
         Linearisation {
             fx: vec![0.0; nx * nx * n],
             fu: vec![0.0; nx * nu * n],
+            ..self.step_buffers()
+        }
+    }
+
+    /// The per-step buffers alone (no Jacobians: for [`Rollout::step_through`]).
+    pub(super) fn step_buffers(&self) -> Linearisation {
+        let (nx, nu) = (self.nx(), self.nu());
+        Linearisation {
+            fx: Vec::new(),
+            fu: Vec::new(),
             x: vec![0.0; nx],
             u: vec![0.0; nu],
             next: vec![0.0; nx],

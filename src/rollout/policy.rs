@@ -73,6 +73,22 @@ impl Rollout {
         Ok((trajectory, evaluation))
     }
 
+    /// [`Rollout::run_time_varying`] on the plant `dynamics` in place of the rollout's
+    /// own (a nonlinear plant: DDP's policy from [`crate::baseline::ddp_through`]).
+    pub fn run_time_varying_through(
+        &self,
+        dynamics: &dyn crate::model::Dynamics,
+        policy: &TimeVaryingFeedback,
+        x0: &[f64],
+        disturbance: Option<&[f64]>,
+    ) -> Result<(Trajectory, Evaluation)> {
+        policy.check(self)?;
+        self.check_dynamics(dynamics)?;
+        let trajectory = self.simulate_through(dynamics, x0, self.policy_input(policy), disturbance);
+        let evaluation = self.cost_of(&trajectory);
+        Ok((trajectory, evaluation))
+    }
+
     /// The trajectory of [`Rollout::run_time_varying`] for a policy known to fit
     /// (internal callers that built the policy on this problem; a misfit panics).
     pub fn time_varying_trajectory(&self, policy: &TimeVaryingFeedback, x0: &[f64], disturbance: Option<&[f64]>) -> Trajectory {
@@ -82,22 +98,23 @@ impl Rollout {
 
     /// The simulation itself (the policy fits).
     fn simulate_policy(&self, policy: &TimeVaryingFeedback, x0: &[f64], disturbance: Option<&[f64]>) -> Trajectory {
+        self.simulate(x0, self.policy_input(policy), disturbance)
+    }
+
+    /// The policy's input deviation `v_k = ubar_k - u_e - K_k (e_k + x_e - xbar_k)`, as
+    /// [`Rollout::simulate`] asks for it.
+    fn policy_input<'a>(&'a self, policy: &'a TimeVaryingFeedback) -> impl FnMut(usize, &[f64], &mut [f64]) + 'a {
         let (nx, nu) = (self.nx(), self.nu());
         let ue = self.input_offset.clone().unwrap_or_else(|| vec![0.0; nu]);
         let mut dev = vec![0.0; nx];
-        self.simulate(
-            x0,
-            |k, e, v| {
-                // v = ubar_k - u_e - K_k (e + x_e - xbar_k).
-                for (((d, ei), g), xb) in dev.iter_mut().zip(e).zip(&self.goal).zip(&policy.states.data[k * nx..(k + 1) * nx]) {
-                    *d = ei + g - xb;
-                }
-                for ((vi, ub), u0) in v.iter_mut().zip(&policy.inputs.data[k * nu..(k + 1) * nu]).zip(&ue) {
-                    *vi = ub - u0;
-                }
-                matvec_add(v, policy.gain(k), &dev, -1.0);
-            },
-            disturbance,
-        )
+        move |k, e, v| {
+            for (((d, ei), g), xb) in dev.iter_mut().zip(e).zip(&self.goal).zip(&policy.states.data[k * nx..(k + 1) * nx]) {
+                *d = ei + g - xb;
+            }
+            for ((vi, ub), u0) in v.iter_mut().zip(&policy.inputs.data[k * nu..(k + 1) * nu]).zip(&ue) {
+                *vi = ub - u0;
+            }
+            matvec_add(v, policy.gain(k), &dev, -1.0);
+        }
     }
 }
