@@ -4,10 +4,12 @@
 
 use std::sync::Arc;
 use trajbench::baseline::{ddp, ddp_through, lqr_gain, DdpSettings};
+use trajbench::cost::Curvature;
 use trajbench::linalg::ColMat;
 use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
 use trajbench::objective::{gradient_check, Objective};
 use trajbench::problem::Problem;
+use trajbench::rollout::Trajectory;
 use trajbench::solvers::{minimize, Method, Settings, StopRule, Termination};
 
 fn problem(name: &str) -> Problem {
@@ -63,14 +65,20 @@ fn same_cost_and_gradient(a: &dyn ObjectiveCost, b: &dyn ObjectiveCost, p: &[f64
     j2
 }
 
-/// An [`Objective`]'s cost and gradient, whatever its solution type.
+/// An [`Objective`]'s cost and gradient and Gauss-Newton product, whatever its solution
+/// type.
 trait ObjectiveCost {
     fn both(&self, p: &[f64], g: &mut [f64]) -> f64;
+    fn gauss_newton(&self, p: &[f64], v: &[f64], out: &mut [f64]);
 }
 
 impl<O: Objective> ObjectiveCost for O {
     fn both(&self, p: &[f64], g: &mut [f64]) -> f64 {
         self.cost_and_gradient(p, g)
+    }
+
+    fn gauss_newton(&self, p: &[f64], v: &[f64], out: &mut [f64]) {
+        self.hessian_product(p, v, out, Curvature::GaussNewton).unwrap();
     }
 }
 
@@ -230,4 +238,110 @@ fn ddp_on_the_pendulum_reaches_the_open_loop_optimum_below_the_static_gain() {
         .run_time_varying_through(plant.as_ref(), policy, &[0.0; 4], None)
         .unwrap_err();
     assert!(e.to_string().contains("time-varying feedback"), "{e}");
+}
+
+/// `(Jv)' H (Jv)`: twice the quadratic cost of the trajectory direction `Jv`, formed by
+/// central differences of the simulated trajectories (the pendulum's cost is quadratic
+/// around x_e = 0, u_e = 0, so its stage Hessians are exactly twice its weights).
+fn quadratic_form_of_differences(r: &trajbench::rollout::Rollout, plus: &[Trajectory], minus: &[Trajectory], eps: f64) -> f64 {
+    let m = plus.len() as f64;
+    plus.iter()
+        .zip(minus)
+        .map(|(a, b)| {
+            let diff = |x: &ColMat, y: &ColMat| ColMat {
+                rows: x.rows,
+                cols: x.cols,
+                data: x.data.iter().zip(&y.data).map(|(p, q)| (p - q) / (2.0 * eps)).collect(),
+            };
+            let d = Trajectory {
+                states: diff(&a.states, &b.states),
+                inputs: diff(&a.inputs, &b.inputs),
+            };
+            2.0 * r.cost_of(&d).total / m
+        })
+        .sum()
+}
+
+#[test]
+fn gauss_newton_products_through_a_nonlinear_plant_are_jr_transpose_jr() {
+    let p = problem("pendulum.toml");
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    // Static feedback over the four starts.
+    let fb = p.nonlinear_feedback(pendulum(&p, 2), None).unwrap();
+    let k = lqr_gain(&p).unwrap().data;
+    let (v, w) = (vec![1.5, -0.4], vec![-0.3, 0.9]);
+    let (mut gv, mut gw) = (vec![0.0; 2], vec![0.0; 2]);
+    let j = fb.hessian_product(&k, &v, &mut gv, Curvature::GaussNewton).unwrap();
+    assert!((j - fb.cost(&k)).abs() <= 1e-12 * j);
+    fb.hessian_product(&k, &w, &mut gw, Curvature::GaussNewton).unwrap();
+    assert!((dot(&w, &gv) - dot(&v, &gw)).abs() <= 1e-10 * dot(&v, &gv).abs(), "not symmetric");
+    let eps = 1e-5;
+    let at = |s: f64| fb.trajectories(&fb.gain(&k.iter().zip(&v).map(|(a, b)| a + s * b).collect::<Vec<_>>()));
+    let fd = quadratic_form_of_differences(fb.rollout(), &at(eps), &at(-eps), eps);
+    let exact = dot(&v, &gv);
+    assert!((exact - fd).abs() <= 1e-7 * fd, "v'Gv {exact} vs differences {fd}");
+    // The open loop from start 1.
+    let ol = p.nonlinear_open_loop(pendulum(&p, 1), 1).unwrap();
+    let n = ol.dim();
+    let u: Vec<f64> = (0..n).map(|i| -6.0 * (-(i as f64) / 80.0).exp()).collect();
+    let dv: Vec<f64> = (0..n).map(|i| ((i * 7 % 11) as f64 - 5.0) / 5.0).collect();
+    let mut g = vec![0.0; n];
+    ol.hessian_product(&u, &dv, &mut g, Curvature::GaussNewton).unwrap();
+    let at = |s: f64| {
+        vec![
+            ol.solution(&u.iter().zip(&dv).map(|(a, b)| a + s * b).collect::<Vec<_>>())
+                .trajectory,
+        ]
+    };
+    let fd = quadratic_form_of_differences(ol.rollout(), &at(eps), &at(-eps), eps);
+    let exact = dot(&dv, &g);
+    assert!((exact - fd).abs() <= 1e-7 * fd, "v'Gv {exact} vs differences {fd}");
+    // No exact Hessian: the plant has no second derivatives.
+    let e = ol.hessian_product(&u, &dv, &mut g, Curvature::Exact).unwrap_err().to_string();
+    assert!(e.starts_with("dynamics: curvature:") && e.contains("Gauss-Newton"), "{e}");
+}
+
+/// Asserts that `a` and `b` have the same Gauss-Newton product at `p` along `v` (1e-10
+/// of its largest entry).
+fn same_gauss_newton_product(a: &dyn ObjectiveCost, b: &dyn ObjectiveCost, p: &[f64], v: &[f64], what: &str) {
+    let (mut x, mut y) = (vec![0.0; p.len()], vec![0.0; p.len()]);
+    a.gauss_newton(p, v, &mut x);
+    b.gauss_newton(p, v, &mut y);
+    let scale = y.iter().fold(0.0f64, |m, q| m.max(q.abs()));
+    let worst = x.iter().zip(&y).map(|(q, r)| (q - r).abs()).fold(0.0, f64::max);
+    assert!(scale > 0.0 && worst <= 1e-10 * scale, "{what}: {worst:e} of {scale:e}");
+}
+
+#[test]
+fn gauss_newton_through_the_lti_plant_is_the_lti_gauss_newton_product() {
+    let p = problem("two-masses.toml");
+    let plant: Arc<dyn Dynamics> = Arc::new(p.sampled().clone());
+    let general = p.nonlinear_feedback(plant.clone(), None).unwrap();
+    let k: Vec<f64> = (0..general.dim()).map(|i| 0.4 + 0.3 * ((i * 5 % 3) as f64 - 1.0)).collect();
+    let v: Vec<f64> = (0..general.dim()).map(|i| ((i * 3 % 5) as f64 - 2.0) / 2.0).collect();
+    same_gauss_newton_product(&general, &p.dense_feedback(None).unwrap(), &k, &v, "feedback");
+    let general = p.nonlinear_open_loop(plant, 0).unwrap();
+    let u: Vec<f64> = (0..general.dim()).map(|i| ((i * 7 % 13) as f64 - 6.0) / 6.0).collect();
+    let dv: Vec<f64> = (0..general.dim()).map(|i| ((i * 5 % 9) as f64 - 4.0) / 4.0).collect();
+    same_gauss_newton_product(&general, &p.open_loop(0).unwrap(), &u, &dv, "open loop");
+}
+
+#[test]
+fn gauss_newton_on_the_pendulum_reaches_the_bfgs_design() {
+    // (The open loop is left to DDP: in the raw inputs, without the Riccati coordinates
+    // of the LTI shooting, Levenberg-Marquardt crawls: 7366 iterations and 40 559
+    // products to DDP's cost on start 2, against DDP's 16 iterations.)
+    let p = problem("pendulum.toml");
+    let settings = Settings::new(StopRule::Rel, 1e-13).unwrap();
+    let fb = p.nonlinear_feedback(pendulum(&p, 1), None).unwrap();
+    let lqr = lqr_gain(&p).unwrap().data;
+    let gn = minimize(&fb, Method::GaussNewton, lqr.clone(), &settings, &mut |_| {}).unwrap();
+    let bfgs = minimize(&fb, Method::Bfgs, lqr, &settings, &mut |_| {}).unwrap();
+    assert!(
+        (gn.cost - bfgs.cost).abs() <= 1e-9 * bfgs.cost,
+        "gauss-newton {} vs bfgs {}",
+        gn.cost,
+        bfgs.cost
+    );
+    assert!(gn.hessian_products > 0 && gn.iterations <= 20, "{} iterations", gn.iterations);
 }

@@ -10,14 +10,16 @@
 //! plant's, through the per-step passes of
 //! [`Rollout::run_feedback_through`]. The gradients are the exact discrete adjoints of
 //! those passes (their module docs; a test checks them against central differences).
-//! Neither objective has a Hessian-vector product yet: the second-order methods and the
-//! certificates refuse them with [`Objective::hessian_product`]'s message.
+//! Both have the Gauss-Newton model's product (the residuals' Jacobian through the
+//! steps' Jacobians), so `gauss-newton` runs on them; the exact Hessian needs the
+//! plant's second derivatives, which [`Dynamics`] does not supply, so `newton-tr` and
+//! the certificates refuse them, saying so.
 
-use super::{GainBreakdown, GainSolution, Objective};
+use super::{Curvature, GainBreakdown, GainSolution, Objective};
 use crate::error::{Error, Result};
 use crate::linalg::{columns_mut, gemm, ColMat};
 use crate::model::Dynamics;
-use crate::rollout::{Evaluation, Linearisation, Rollout, Trajectory, Workspace};
+use crate::rollout::{Evaluation, Linearisation, Rollout, TangentWorkspace, Trajectory, Workspace};
 use std::sync::{Arc, Mutex};
 
 /// The buffers of one evaluation.
@@ -28,6 +30,28 @@ struct Buffers {
     ks: ColMat,
     /// The gradient with respect to the state gain (`nu x nx`).
     gs: ColMat,
+    /// The buffers of a Gauss-Newton product, made at the first.
+    tangent: Option<TangentWorkspace>,
+}
+
+/// `Ok` for the Gauss-Newton model and a cost whose terms have second derivatives; the
+/// error that says why not, else.
+fn check_curvature(rollout: &Rollout, curvature: Curvature) -> Result<()> {
+    if curvature == Curvature::Exact {
+        return Err(Error::invalid(
+            crate::rollout::DYNAMICS,
+            "curvature",
+            "a plant given as Dynamics supplies no second derivatives, so its cost has the Gauss-Newton product only (gauss-newton); newton-tr and the certificates need the exact one",
+        ));
+    }
+    if let Some(name) = rollout.first_order_only() {
+        return Err(Error::invalid(
+            "cost",
+            name,
+            "this term has no second derivatives (CostTerm::second_order is false), so the cost has no Hessian-vector product",
+        ));
+    }
+    Ok(())
 }
 
 /// Bytes of one [`Buffers`] (the workspace and the per-step Jacobians).
@@ -164,6 +188,7 @@ impl NonlinearFeedback {
             lin: self.rollout.linearisation(),
             ks: ColMat::zeros(state.0, state.1),
             gs: ColMat::zeros(nu, nx),
+            tangent: None,
         }
     }
 
@@ -284,6 +309,51 @@ impl Objective for NonlinearFeedback {
         let breakdown = self.breakdown(&gain);
         GainSolution { gain, breakdown }
     }
+
+    /// The Gauss-Newton model's product only ([`Rollout::gauss_newton_feedback_through`],
+    /// mean over the starts; output feedback `G dK = G_s[dK C] C'`). Each product reruns
+    /// the base pass of every start (no cache across products yet).
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
+        check_curvature(&self.rollout, curvature)?;
+        let (gain, direction) = (self.gain(p), self.gain(v));
+        let state = |k: &ColMat| crate::problem::state_gain(self.output.as_ref(), k);
+        let (ks, dks) = (state(&gain), state(&direction));
+        let (nu, nx) = (self.rollout.nu(), self.rollout.nx());
+        let w = 1.0 / self.starts.len() as f64;
+        let mut hs = ColMat::zeros(nu, nx);
+        let total = self.pool.with(
+            || self.buffers(),
+            |b| {
+                let tw = b.tangent.get_or_insert_with(|| self.rollout.tangent_workspace());
+                let mut total = 0.0;
+                for x0 in &self.starts {
+                    b.gs.data.fill(0.0);
+                    let ev =
+                        self.rollout
+                            .run_feedback_through(self.dynamics.as_ref(), &ks, x0, &mut b.ws, &mut b.lin, Some((&mut b.gs, w)));
+                    if let Some(step) = ev.diverged_at {
+                        return Err(diverged(step));
+                    }
+                    total += w * ev.total;
+                    self.rollout.gauss_newton_feedback_through(&ks, &dks, &b.ws, &b.lin, tw, &mut hs, w);
+                }
+                Ok(total)
+            },
+        )?;
+        match &self.output {
+            None => hv.copy_from_slice(&hs.data),
+            Some(c) => {
+                let (_, ny) = self.gain_shape();
+                gemm(columns_mut(hv, nu, 0, ny), false, hs.view(), c.view().transpose(), 1.0);
+            }
+        }
+        Ok(total)
+    }
+}
+
+/// The error of a product at a point whose closed loop diverges.
+fn diverged(step: usize) -> Error {
+    Error::Solver(format!("the closed loop diverges at step {step}: no Hessian-vector product there"))
 }
 
 /// `J_h` of a free input sequence from one start on the plant `dynamics`. Parameters
@@ -359,6 +429,7 @@ impl NonlinearOpenLoop {
             lin: self.rollout.linearisation(),
             ks: ColMat::zeros(0, 0),
             gs: ColMat::zeros(0, 0),
+            tangent: None,
         }
     }
 
@@ -402,5 +473,25 @@ impl Objective for NonlinearOpenLoop {
             trajectory: trajectory.expect("asked for"),
             evaluation,
         }
+    }
+
+    /// The Gauss-Newton model's product only
+    /// ([`Rollout::gauss_newton_open_loop_through`]); each product reruns the base pass.
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
+        check_curvature(&self.rollout, curvature)?;
+        self.pool.with(
+            || self.buffers(),
+            |b| {
+                let tw = b.tangent.get_or_insert_with(|| self.rollout.tangent_workspace());
+                let ev = self
+                    .rollout
+                    .open_loop_stages_through(self.dynamics.as_ref(), p, &self.start, &mut b.ws, &mut b.lin);
+                if let Some(step) = ev.diverged_at {
+                    return Err(diverged(step));
+                }
+                self.rollout.gauss_newton_open_loop_through(v, &b.ws, &b.lin, tw, hv);
+                Ok(ev.total)
+            },
+        )
     }
 }

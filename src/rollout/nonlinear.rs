@@ -21,7 +21,8 @@
 //! For `F(x, u) = Ad x + Bd u` these are the LTI passes' equations (a test checks the
 //! two paths against each other).
 
-use super::{Evaluation, Rollout, Workspace, DIVERGENCE_FACTOR};
+use super::{Evaluation, Rollout, TangentWorkspace, Workspace, DIVERGENCE_FACTOR};
+use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::{matvec_add, matvec_t_add, ColMat};
 use crate::model::Dynamics;
@@ -283,6 +284,103 @@ impl Rollout {
         }
         dynamics.step(&lin.x, &lin.u, next);
         next.iter_mut().zip(&self.goal).for_each(|(n, g)| *n -= g);
+    }
+
+    /// Adds `weight G dK` to `out` (`nu x nx`): `G` the Gauss-Newton model `Jr' Jr` of
+    /// `J_h` from one start in the state gain on the plant of the base pass that `ws`
+    /// and `lin` hold ([`Rollout::run_feedback_through`] with a gradient, at `gain`,
+    /// not diverged). The residuals' Jacobian `Jr` is taken through the steps'
+    /// Jacobians (the plant's second derivatives are the part Gauss-Newton drops, with
+    /// the bilinear `K e_k` terms, as in [`Rollout::hessian_product`]):
+    ///
+    /// ```text
+    /// de_0 = 0,  dv_k = -dK e_k - K de_k,  de_{k+1} = F_x de_k + F_u dv_k
+    /// (hx_k, hu_k) = c_k G_k (de_k, dv_k)         (stage Gauss-Newton Hessians)
+    /// dw_k = hu_k + F_u' dlambda_{k+1},  dlambda_k = hx_k - K' dw_k + F_x' dlambda_{k+1}
+    /// G dK = -sum_k dw_k e_k'
+    /// ```
+    #[allow(clippy::too_many_arguments)]
+    pub fn gauss_newton_feedback_through(
+        &self,
+        gain: &ColMat,
+        direction: &ColMat,
+        ws: &Workspace,
+        lin: &Linearisation,
+        tw: &mut TangentWorkspace,
+        out: &mut ColMat,
+        weight: f64,
+    ) {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let TangentWorkspace { de, dv, hx, hu, x, u } = tw;
+        de[..nx].fill(0.0);
+        for k in 0..=n {
+            let e = &ws.e[k * nx..(k + 1) * nx];
+            let (de_now, de_rest) = de[k * nx..].split_at_mut(nx);
+            let dvk = &mut dv[k * nu..(k + 1) * nu];
+            dvk.fill(0.0);
+            matvec_add(dvk, &direction.data, e, -1.0);
+            matvec_add(dvk, &gain.data, de_now, -1.0);
+            if k < n {
+                let next = &mut de_rest[..nx];
+                next.fill(0.0);
+                matvec_add(next, lin.state_jacobian(k), de_now, 1.0);
+                matvec_add(next, lin.input_jacobian(k), dvk, 1.0);
+            }
+        }
+        self.stage_products(ws, 0, n + 1, de, dv, hx, hu, x, u, Curvature::GaussNewton);
+        for k in (0..=n).rev() {
+            let (now, later) = hx[k * nx..].split_at_mut(nx);
+            let dw = &mut hu[k * nu..(k + 1) * nu];
+            if k < n {
+                let next = &later[..nx];
+                matvec_t_add(dw, lin.input_jacobian(k), next, 1.0);
+                matvec_t_add(now, lin.state_jacobian(k), next, 1.0);
+            }
+            matvec_t_add(now, &gain.data, dw, -1.0);
+            let e = &ws.e[k * nx..(k + 1) * nx];
+            for (j, ej) in e.iter().enumerate() {
+                let col = &mut out.data[j * nu..(j + 1) * nu];
+                col.iter_mut().zip(&*dw).for_each(|(o, w)| *o -= weight * w * ej);
+            }
+        }
+    }
+
+    /// Writes `G dv` into `out` (`nu x (steps+1)`): `G` the Gauss-Newton model `Jr' Jr`
+    /// of the open-loop `J_h` in the input deviations on the plant of the base pass that
+    /// `ws` and `lin` hold ([`Rollout::run_open_loop_through`] with a gradient):
+    ///
+    /// ```text
+    /// de_0 = 0,  de_{k+1} = F_x de_k + F_u dv_k,  (hx_k, hu_k) = c_k G_k (de_k, dv_k)
+    /// dlambda_k = hx_k + F_x' dlambda_{k+1},  (G dv)_k = hu_k + F_u' dlambda_{k+1}
+    /// ```
+    pub fn gauss_newton_open_loop_through(
+        &self,
+        direction: &[f64],
+        ws: &Workspace,
+        lin: &Linearisation,
+        tw: &mut TangentWorkspace,
+        out: &mut [f64],
+    ) {
+        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        assert_eq!(direction.len(), nu * (n + 1), "input direction shape");
+        let TangentWorkspace { de, dv, hx, hu, x, u } = tw;
+        dv.copy_from_slice(direction);
+        de[..nx].fill(0.0);
+        for k in 0..n {
+            let (de_now, de_rest) = de[k * nx..].split_at_mut(nx);
+            let next = &mut de_rest[..nx];
+            next.fill(0.0);
+            matvec_add(next, lin.state_jacobian(k), de_now, 1.0);
+            matvec_add(next, lin.input_jacobian(k), &dv[k * nu..(k + 1) * nu], 1.0);
+        }
+        self.stage_products(ws, 0, n + 1, de, dv, hx, hu, x, u, Curvature::GaussNewton);
+        for k in (0..n).rev() {
+            let (now, later) = hx[k * nx..].split_at_mut(nx);
+            let next = &later[..nx];
+            matvec_t_add(&mut hu[k * nu..(k + 1) * nu], lin.input_jacobian(k), next, 1.0);
+            matvec_t_add(now, lin.state_jacobian(k), next, 1.0);
+        }
+        out.copy_from_slice(hu);
     }
 
     /// The states and inputs (absolute) of the last pass through a [`Dynamics`] in `ws`

@@ -29,12 +29,12 @@ use crate::linalg::{add_to_columns, columns, columns_mut, gemm, propagate_adjoin
 /// Hessian products, the absolute states and inputs the stage Hessians are taken at).
 #[derive(Clone, Debug)]
 pub struct TangentWorkspace {
-    de: Vec<f64>,
-    dv: Vec<f64>,
-    hx: Vec<f64>,
-    hu: Vec<f64>,
-    x: Vec<f64>,
-    u: Vec<f64>,
+    pub(super) de: Vec<f64>,
+    pub(super) dv: Vec<f64>,
+    pub(super) hx: Vec<f64>,
+    pub(super) hu: Vec<f64>,
+    pub(super) x: Vec<f64>,
+    pub(super) u: Vec<f64>,
 }
 
 /// Where a product cuts the horizon's grid points `0..m` (see
@@ -385,7 +385,7 @@ impl Rollout {
     /// Hessian (or its Gauss-Newton part) at the base pass's absolute states and inputs
     /// (written into `x`, `u`), the terminal terms' at N when the piece ends there.
     #[allow(clippy::too_many_arguments)]
-    fn stage_products(
+    pub(super) fn stage_products(
         &self,
         ws: &Workspace,
         c0: usize,
