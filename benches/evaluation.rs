@@ -5,6 +5,9 @@
 //! Also ring teams of N = 3..24 robots (n = 3, graph mask, T = 40, h = 0.01): block by
 //! block where the scenario chooses it, and dense for comparison.
 //!
+//! And the per-step passes through a `Dynamics` (a nonlinear plant's path) against the
+//! LTI kernels on the same plant.
+//!
 //! `cargo bench --bench evaluation`
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -106,5 +109,36 @@ fn lti(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(lti_benches, lti);
+/// The per-step passes through a `Dynamics` against the LTI kernels: the Table I plant
+/// (27 states, 4000 steps) given as a `Dynamics` (`Discrete` itself) beside its own fast
+/// path, and the nonlinear pendulum of `problems/pendulum.toml` under RK4 (4 starts,
+/// 500 steps).
+fn through_dynamics(c: &mut Criterion) {
+    use std::sync::Arc;
+    use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
+    let mut group = c.benchmark_group("dynamics");
+    group.sample_size(20);
+    let s = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).expect("bundled problem");
+    let k = ColMat::from_fn(s.nu(), s.nx(), |a, b| 0.001 * (((7 * a + 3 * b) % 11) as f64 - 5.0));
+    let fast = s.dense_feedback(Some(0)).expect("start 0");
+    let general = s.nonlinear_feedback(Arc::new(s.sampled().clone()), Some(0)).expect("start 0");
+    let mut g = vec![0.0; k.data.len()];
+    group.bench_function("table1_start0_kernels", |b| {
+        b.iter(|| black_box(fast.cost_and_gradient(black_box(&k.data), &mut g)))
+    });
+    group.bench_function("table1_start0_through_dynamics", |b| {
+        b.iter(|| black_box(general.cost_and_gradient(black_box(&k.data), &mut g)))
+    });
+    let p = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/pendulum.toml")).expect("bundled problem");
+    let plant: Arc<dyn Dynamics> = Arc::new(Rk4::new(InvertedPendulum::new(9.81, 0.5, 1.0).expect("pendulum"), p.step, 1).expect("rk4"));
+    let fb = p.nonlinear_feedback(plant, None).expect("objective");
+    let k = [20.0, 6.0];
+    let mut g = vec![0.0; 2];
+    group.bench_function("pendulum_rk4_cost_and_gradient", |b| {
+        b.iter(|| black_box(fb.cost_and_gradient(black_box(&k), &mut g)))
+    });
+    group.finish();
+}
+
+criterion_group!(lti_benches, lti, through_dynamics);
 criterion_main!(benches, lti_benches);
