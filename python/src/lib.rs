@@ -20,6 +20,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions, OPTIONS};
 use trajbench::linalg::ColMat;
+use trajbench::model::{jacobian_error, Dynamics, Rk4, VectorField};
 use trajbench::objective::{FeedbackGain, InfiniteHorizon};
 use trajbench::problem::Problem as Core;
 use trajbench::solvers::{Method, Record, StopToken, Termination};
@@ -126,6 +127,9 @@ fn py_of_json<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py
         }
     })
 }
+
+/// States (points, nx) and inputs (points, nu) of a trajectory, time-major.
+type StatesInputs<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
 
 /// A column-major matrix as a (rows, cols) float64 array.
 fn array<'py>(py: Python<'py>, m: &ColMat) -> Bound<'py, PyArray2<f64>> {
@@ -481,12 +485,7 @@ impl Problem {
     /// The closed loop from design start `start`: states (steps+1, nx) and inputs
     /// (steps+1, nu), absolute.
     #[pyo3(signature = (k, start=0))]
-    fn simulate<'py>(
-        &self,
-        py: Python<'py>,
-        k: PyReadonlyArray2<'py, f64>,
-        start: usize,
-    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn simulate<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: usize) -> PyResult<StatesInputs<'py>> {
         let gain = self.gain(&k)?;
         self.check_start(Some(start))?;
         let fb = self.feedback_of(Some(start))?;
@@ -866,9 +865,299 @@ impl Problem {
     }
 }
 
+/// A continuous plant `dx/dt = f(x, u)` given by two Python callables: `f(x, u)` returns
+/// `dx` and `jacobians(x, u)` returns `(A, B)` (float64 arrays; `trajbench/__init__.py`
+/// coerces what the user's functions return). The first exception (or a result of the
+/// wrong shape) is kept and every later call returns NaN, so the run in progress ends
+/// (a diverged pass) and the binding raises the kept error afterwards.
+struct PyField {
+    nx: usize,
+    nu: usize,
+    f: Py<PyAny>,
+    jacobians: Py<PyAny>,
+    error: Arc<Mutex<Option<PyErr>>>,
+}
+
+impl PyField {
+    fn failed(&self) -> bool {
+        self.error.lock().map_or(true, |e| e.is_some())
+    }
+
+    fn keep(&self, e: PyErr) {
+        if let Ok(mut slot) = self.error.lock() {
+            slot.get_or_insert(e);
+        }
+    }
+
+    /// `f(x, u)` into `dx`.
+    fn call_f(&self, py: Python<'_>, x: &[f64], u: &[f64], dx: &mut [f64]) -> PyResult<()> {
+        let out = self
+            .f
+            .call1(py, (numpy::PyArray1::from_slice(py, x), numpy::PyArray1::from_slice(py, u)))?;
+        let v: numpy::PyReadonlyArray1<'_, f64> = out.extract(py)?;
+        let v = v.as_array();
+        if v.len() != self.nx {
+            return Err(bad(
+                "f",
+                format!("expected f(x, u) to return {} numbers, found {}", self.nx, v.len()),
+            ));
+        }
+        dx.iter_mut().zip(v.iter()).for_each(|(d, s)| *d = *s);
+        Ok(())
+    }
+
+    /// `jacobians(x, u)` into `a` (`nx x nx`) and `b` (`nx x nu`), column-major.
+    fn call_jacobians(&self, py: Python<'_>, x: &[f64], u: &[f64], a: &mut [f64], b: &mut [f64]) -> PyResult<()> {
+        let out = self
+            .jacobians
+            .call1(py, (numpy::PyArray1::from_slice(py, x), numpy::PyArray1::from_slice(py, u)))?;
+        let (ja, jb): (PyReadonlyArray2<'_, f64>, PyReadonlyArray2<'_, f64>) = out.extract(py)?;
+        let (ma, mb) = (matrix_of(&ja), matrix_of(&jb));
+        if (ma.rows, ma.cols) != (self.nx, self.nx) || (mb.rows, mb.cols) != (self.nx, self.nu) {
+            return Err(bad(
+                "jacobians",
+                format!(
+                    "expected jacobians(x, u) to return (A, B) of shapes ({0}, {0}) and ({0}, {1}), found ({2}, {3}) and ({4}, {5})",
+                    self.nx, self.nu, ma.rows, ma.cols, mb.rows, mb.cols
+                ),
+            ));
+        }
+        a.copy_from_slice(&ma.data);
+        b.copy_from_slice(&mb.data);
+        Ok(())
+    }
+}
+
+impl VectorField for PyField {
+    fn nx(&self) -> usize {
+        self.nx
+    }
+
+    fn nu(&self) -> usize {
+        self.nu
+    }
+
+    fn derivative(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        if !self.failed() {
+            if let Err(e) = Python::attach(|py| self.call_f(py, x, u, dx)) {
+                self.keep(e);
+            }
+        }
+        if self.failed() {
+            dx.fill(f64::NAN);
+        }
+    }
+
+    fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
+        self.derivative(x, u, dx);
+        if !self.failed() {
+            if let Err(e) = Python::attach(|py| self.call_jacobians(py, x, u, a, b)) {
+                self.keep(e);
+            }
+        }
+        if self.failed() {
+            a.fill(f64::NAN);
+            b.fill(f64::NAN);
+        }
+    }
+}
+
+/// The largest relative difference this module accepts between a user's Jacobians and
+/// central differences of the integrator's step at construction (round-off of the
+/// differences is about 1e-10 at the step used, so 1e-5 passes every right Jacobian
+/// and fails a wrong entry of any visible size).
+const JACOBIAN_TOLERANCE: f64 = 1e-5;
+
+/// A problem's cost, grid and starts on a nonlinear plant given from Python (RK4 over
+/// the problem's step).
+#[pyclass(frozen, name = "Nonlinear", module = "trajbench._native")]
+struct Nonlinear {
+    core: Arc<Core>,
+    plant: Arc<Rk4<PyField>>,
+    error: Arc<Mutex<Option<PyErr>>>,
+}
+
+impl Nonlinear {
+    /// `Err` with the callbacks' kept error, if any (and clears it).
+    fn raise_kept(&self) -> PyResult<()> {
+        match self.error.lock().ok().and_then(|mut e| e.take()) {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    fn dynamics(&self) -> Arc<dyn Dynamics> {
+        self.plant.clone()
+    }
+
+    fn feedback(&self, start: Option<usize>) -> PyResult<trajbench::objective::NonlinearFeedback> {
+        self.core.nonlinear_feedback(self.dynamics(), start).map_err(err)
+    }
+
+    fn gain(&self, k: &PyReadonlyArray2<'_, f64>) -> PyResult<ColMat> {
+        let k = matrix_of(k);
+        let (nu, ny) = self.core.gain_shape();
+        if (k.rows, k.cols) != (nu, ny) {
+            return Err(bad("K", format!("expected a ({nu}, {ny}) array, found ({}, {})", k.rows, k.cols)));
+        }
+        Ok(k)
+    }
+}
+
+#[pymethods]
+impl Nonlinear {
+    /// The plant `dx/dt = f(x, u)` with `jacobians(x, u) = (df/dx, df/du)` in place of
+    /// `problem`'s own, stepped by RK4 in `substeps` substeps of the problem's grid step.
+    /// The Jacobians are checked against central differences at the equilibrium and at
+    /// the first design start.
+    #[new]
+    #[pyo3(signature = (problem, f, jacobians, substeps=1))]
+    fn new(py: Python<'_>, problem: &Problem, f: Py<PyAny>, jacobians: Py<PyAny>, substeps: usize) -> PyResult<Self> {
+        let core = problem.core.clone();
+        let error = Arc::new(Mutex::new(None));
+        let field = PyField {
+            nx: core.nx(),
+            nu: core.nu(),
+            f,
+            jacobians,
+            error: error.clone(),
+        };
+        let plant = Arc::new(Rk4::new(field, core.step, substeps).map_err(err)?);
+        let nl = Nonlinear { core, plant, error };
+        // Sizes, step, structure and horizon, checked before any call of f.
+        nl.feedback(None)?;
+        let mut points = vec![(nl.core.x_e.clone(), nl.core.u_e.clone())];
+        if let Some(x0) = nl.core.starts.first() {
+            points.push((x0.clone(), nl.core.u_e.clone()));
+        }
+        for (x, u) in points {
+            let plant = nl.plant.clone();
+            let (xs, us) = (x.clone(), u.clone());
+            let worst = py.detach(move || jacobian_error(plant.as_ref(), &xs, &us, 1e-6));
+            nl.raise_kept()?;
+            if worst.is_nan() || worst > JACOBIAN_TOLERANCE {
+                return Err(bad(
+                    "jacobians",
+                    format!(
+                        "expected the Jacobians of f: the integrator's step differs from its central differences by {worst:.1e} (relative) at x = {x:?}, u = {u:?}"
+                    ),
+                ));
+            }
+        }
+        Ok(nl)
+    }
+
+    /// Mean J_h over the design starts (or start `start`) and each start's J_h.
+    #[pyo3(signature = (k, start=None))]
+    fn evaluate(&self, py: Python<'_>, k: PyReadonlyArray2<'_, f64>, start: Option<usize>) -> PyResult<(f64, Vec<f64>)> {
+        let gain = self.gain(&k)?;
+        let fb = self.feedback(start)?;
+        let b = py.detach(|| fb.breakdown(&gain));
+        self.raise_kept()?;
+        Ok((b.total, b.starts.iter().map(|e| e.total).collect()))
+    }
+
+    /// J_h and dJ/dK.
+    #[pyo3(signature = (k, start=None))]
+    fn gradient<'py>(
+        &self,
+        py: Python<'py>,
+        k: PyReadonlyArray2<'py, f64>,
+        start: Option<usize>,
+    ) -> PyResult<(f64, Bound<'py, PyArray2<f64>>)> {
+        let gain = self.gain(&k)?;
+        let fb = self.feedback(start)?;
+        let mut g = vec![0.0; gain.data.len()];
+        let j = py.detach(|| trajbench::objective::Objective::cost_and_gradient(&fb, &gain.data, &mut g));
+        self.raise_kept()?;
+        let g = ColMat {
+            rows: gain.rows,
+            cols: gain.cols,
+            data: g,
+        };
+        Ok((j, array(py, &g)))
+    }
+
+    /// The closed loop from design start `start`: states (steps+1, nx), inputs (steps+1, nu).
+    fn simulate<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: usize) -> PyResult<StatesInputs<'py>> {
+        let gain = self.gain(&k)?;
+        let fb = self.feedback(Some(start))?;
+        let mut t = py.detach(|| fb.trajectories(&gain));
+        self.raise_kept()?;
+        let t = t.pop().ok_or_else(|| Error::new_err("no trajectory"))?;
+        Ok((rows_of(py, &t.states), rows_of(py, &t.inputs)))
+    }
+
+    /// A static gain designed on the plant from `init` (an array): method, cost-change
+    /// rule and tolerance, gradient tolerance and iteration limit as `synthesize`'s.
+    #[pyo3(signature = (init, method="bfgs", start=None, tol=1e-10, rule="rel", gradient_tol=0.0, max_iter=10_000))]
+    #[allow(clippy::too_many_arguments)]
+    fn synthesize<'py>(
+        &self,
+        py: Python<'py>,
+        init: PyReadonlyArray2<'py, f64>,
+        method: &str,
+        start: Option<usize>,
+        tol: f64,
+        rule: &str,
+        gradient_tol: f64,
+        max_iter: u64,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let k0 = self.gain(&init)?;
+        let method: Method = method.parse().map_err(|m: String| bad("method", m))?;
+        let rule: trajbench::solvers::StopRule = rule.parse().map_err(|m: String| bad("rule", m))?;
+        let settings = trajbench::solvers::Settings::new(rule, tol)
+            .and_then(|s| s.with_gradient_tolerance(gradient_tol))
+            .and_then(|s| s.with_max_iter(max_iter))
+            .map_err(|e| bad("settings", e.to_string()))?;
+        let fb = self.feedback(start)?;
+        let out = py
+            .detach(|| trajbench::solvers::minimize(&fb, method, k0.data.clone(), &settings, &mut |_| {}))
+            .map_err(err);
+        self.raise_kept()?;
+        let out = out?;
+        let d = PyDict::new(py);
+        d.set_item("K", array(py, &fb.gain(&out.params)))?;
+        d.set_item("J", out.cost)?;
+        d.set_item("gradient_norm", out.gradient_norm)?;
+        d.set_item("iterations", out.iterations)?;
+        d.set_item("termination", out.termination.name())?;
+        d.set_item("seconds", out.seconds)?;
+        d.set_item("log", log_columns(py, &out.log)?)?;
+        Ok(d)
+    }
+
+    /// DDP (iLQR, Gauss-Newton stage Hessians) from zero input deviations at design
+    /// start `start`: J, inputs and states (rows per grid point), and the time-varying
+    /// gains (steps+1, nu, nx).
+    #[pyo3(signature = (start=0, tol=trajbench::baseline::DDP_TOLERANCE, max_iter=1000))]
+    fn ddp<'py>(&self, py: Python<'py>, start: usize, tol: f64, max_iter: u64) -> PyResult<Bound<'py, PyDict>> {
+        let st = trajbench::baseline::DdpSettings::new(tol, max_iter, trajbench::cost::Curvature::GaussNewton)
+            .map_err(|e| bad("settings", e.to_string()))?;
+        let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
+        let n = trajbench::objective::Objective::dim(&ol);
+        let r = py.detach(|| trajbench::baseline::ddp_through(&ol, vec![0.0; n], &st));
+        self.raise_kept()?;
+        let r = r.map_err(err)?;
+        let d = PyDict::new(py);
+        d.set_item("J", r.cost)?;
+        d.set_item("inputs", rows_of(py, &r.inputs))?;
+        d.set_item("states", rows_of(py, &r.states))?;
+        d.set_item("iterations", r.iterations)?;
+        d.set_item("termination", r.termination)?;
+        if let Some(p) = &r.policy {
+            let (nu, nx, m) = (r.inputs.rows, r.states.rows, r.states.cols);
+            let g = numpy::ndarray::Array3::from_shape_fn((m, nu, nx), |(k, i, j)| p.gain(k)[i + j * nu]);
+            d.set_item("gains", g.into_pyarray(py))?;
+        }
+        Ok(d)
+    }
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Problem>()?;
+    m.add_class::<Nonlinear>()?;
     m.add("Error", m.py().get_type::<Error>())?;
     Ok(())
 }

@@ -33,6 +33,8 @@ __all__ = [
     "StartEvaluation",
     "Design",
     "OpenLoop",
+    "Nonlinear",
+    "NonlinearDesign",
     "sweep",
 ]
 
@@ -483,6 +485,32 @@ class Problem:
             r["J"], dict(zip(self._p.cost_names, r["parts"])), r["inputs"], r["states"], _log_frame(r["log"]), r["summary"], gains
         )
 
+    def nonlinear(
+        self,
+        f: Callable[[np.ndarray, np.ndarray], ArrayLike],
+        jacobians: Callable[[np.ndarray, np.ndarray], Tuple[ArrayLike, ArrayLike]],
+        substeps: int = 1,
+    ) -> "Nonlinear":
+        """This problem's cost, grid, output map and starts on the continuous plant
+        ``dx/dt = f(x, u)`` in place of its ``[plant]`` (which then gives the sizes and,
+        typically, the linearisation at the equilibrium). ``jacobians(x, u)`` returns
+        ``(df/dx, df/du)``; both take and return float arrays of the absolute state and
+        input. The plant is stepped by RK4 in ``substeps`` substeps of the problem's
+        step with the input held; the Jacobians are checked against central differences
+        at the equilibrium and the first start (``Error`` naming ``jacobians`` when they
+        are not f's). Each step calls f and the Jacobians four times per substep from
+        Rust (with the GIL), so a run costs about as many Python calls."""
+        def f_(x, u):
+            return np.asarray(f(x, u), dtype=np.float64).reshape(-1)
+
+        def jac_(x, u):
+            a, b = jacobians(x, u)
+            a = np.asarray(a, dtype=np.float64)
+            b = np.asarray(b, dtype=np.float64)
+            return (a.reshape(len(x), -1) if a.ndim < 2 else a, b.reshape(len(x), -1) if b.ndim < 2 else b)
+
+        return Nonlinear(self, _native.Nonlinear(self._p, f_, jac_, substeps))
+
     def compare(
         self, start: int = 0, max_iter: int = 5000, methods: Optional[Sequence[str]] = None
     ) -> List[Dict[str, Any]]:
@@ -492,6 +520,84 @@ class Problem:
         record per row (kind, method, init, J, iterations, evaluations, seconds,
         termination, certificate: the feedback rows' verdict, else None)."""
         return self._p.compare(start, max_iter, None if methods is None else list(methods))
+
+
+@dataclass(frozen=True)
+class NonlinearDesign:
+    """A static gain designed on a nonlinear plant (:meth:`Nonlinear.synthesize`)."""
+
+    K: np.ndarray
+    J: float
+    gradient_norm: float
+    iterations: int
+    termination: str
+    seconds: float
+    log: Any
+
+
+class Nonlinear:
+    """A problem's cost, grid and starts on a nonlinear plant (:meth:`Problem.nonlinear`):
+    J_h, its exact gradient (the discrete adjoint through the integrator's Jacobians),
+    closed-loop simulation, static-gain designs (first-order methods and gauss-newton)
+    and DDP, as the library's ``Problem::nonlinear_feedback`` and
+    ``baseline::ddp_through``."""
+
+    def __init__(self, problem: Problem, native: "_native.Nonlinear"):
+        self.problem = problem
+        self._n = native
+
+    def evaluate(self, K: ArrayLike, start: Optional[int] = None) -> Tuple[float, List[float]]:
+        """Mean J_h over the design starts (or start ``start``) and each start's J_h
+        (``inf`` where the closed loop diverges)."""
+        return self._n.evaluate(self.problem._gain(K), start)
+
+    def cost_and_gradient(self, K: ArrayLike, start: Optional[int] = None) -> Tuple[float, np.ndarray]:
+        """J_h and dJ_h/dK (nu, ny)."""
+        return self._n.gradient(self.problem._gain(K), start)
+
+    def gradient(self, K: ArrayLike, start: Optional[int] = None) -> np.ndarray:
+        return self.cost_and_gradient(K, start)[1]
+
+    def simulate(self, K: ArrayLike, start: int = 0) -> Tuple[np.ndarray, np.ndarray]:
+        """The closed loop from design start ``start`` on the plant: states (steps+1, nx)
+        and inputs (steps+1, nu)."""
+        return self._n.simulate(self.problem._gain(K), start)
+
+    def synthesize(
+        self,
+        method: str = "bfgs",
+        init: Union[str, ArrayLike] = "lqr",
+        start: Optional[int] = None,
+        tol: float = 1e-10,
+        rule: str = "rel",
+        gradient_tol: float = 0.0,
+        max_iter: int = 10_000,
+    ) -> NonlinearDesign:
+        """A static gain designed on the plant. ``init``: ``"lqr"`` (the problem's LQR
+        gain, of its linearisation), ``"zero"`` or an array; ``method``: bb, sd, lbfgs,
+        bfgs, lbfgs-inplace, gauss-newton (newton-tr needs the exact Hessian, which a
+        plant given by f and its Jacobians does not have)."""
+        if isinstance(init, str):
+            if init == "lqr":
+                k0 = self.problem.lqr_gain()
+            elif init == "zero":
+                k0 = np.zeros(self.problem.gain_shape())
+            else:
+                raise Error(f"keyword: init: expected lqr, zero or an array, found `{init}`")
+        else:
+            k0 = self.problem._gain(init)
+        r = self._n.synthesize(k0, method, start, tol, rule, gradient_tol, max_iter)
+        return NonlinearDesign(
+            r["K"], r["J"], r["gradient_norm"], r["iterations"], r["termination"], r["seconds"], _log_frame(r["log"])
+        )
+
+    def ddp(self, start: int = 0, tol: Optional[float] = None, max_iter: int = 1000) -> Dict[str, Any]:
+        """DDP (iLQR) on the plant from zero inputs at design start ``start``: a dict of
+        J, inputs (steps+1, nu), states (steps+1, nx), gains (steps+1, nu, nx; the law
+        u_k = inputs[k] - gains[k] (x_k - states[k])), iterations, termination."""
+        if tol is None:
+            return self._n.ddp(start, max_iter=max_iter)
+        return self._n.ddp(start, tol, max_iter)
 
 
 def sweep(
