@@ -73,13 +73,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("|---|---:|---:|---:|");
     for (x0, d) in p.starts.iter().zip(&designs) {
         let off = [x0[0] + 0.2_f64.copysign(x0[0]), x0[1]];
-        let blind = r.simulate_through(plant.as_ref(), &off, |k, _, v| v[0] = d.inputs.data[k], Some(&pulse));
+        let blind = r.simulate_through(plant.as_ref(), &off, |k, _, v| v[0] = d.inputs.data[k], Some(&pulse))?;
         let stat = r.simulate_through(
             plant.as_ref(),
             &off,
             |_, e, v| v[0] = -gain.data[0] * e[0] - gain.data[1] * e[1],
             Some(&pulse),
-        );
+        )?;
         let (_, fed) = r.run_time_varying_through(plant.as_ref(), d.policy.as_ref().expect("DDP's policy"), &off, Some(&pulse))?;
         println!(
             "| ({}, {}) | {:.6} | {:.6} | {:.6} |",

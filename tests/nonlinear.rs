@@ -229,7 +229,14 @@ fn ddp_on_the_pendulum_reaches_the_open_loop_optimum_below_the_static_gain() {
     assert!((own.total - d.cost).abs() <= 1e-10 * d.cost, "{} vs {}", own.total, d.cost);
     let off = [ol.start()[0] + 0.2, ol.start()[1]];
     let (_, fed_back) = r.run_time_varying_through(plant.as_ref(), policy, &off, None).unwrap();
-    let blind = r.cost_of(&r.simulate_through(plant.as_ref(), &off, |k, _, v| v.copy_from_slice(&d.inputs.data[k..k + 1]), None));
+    let blind = r.cost_of(
+        &r.simulate_through(plant.as_ref(), &off, |k, _, v| v.copy_from_slice(&d.inputs.data[k..k + 1]), None)
+            .unwrap(),
+    );
+    let e = r
+        .simulate_through(plant.as_ref(), &[0.0; 3], |_, _, v| v.fill(0.0), None)
+        .unwrap_err();
+    assert!(e.to_string().contains("start state"), "{e}");
     assert!(fed_back.total < blind.total, "feedback {} vs blind {}", fed_back.total, blind.total);
     let other = problem("two-masses.toml");
     let e = other

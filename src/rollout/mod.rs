@@ -490,20 +490,35 @@ impl Rollout {
         })
     }
 
-    /// [`Rollout::simulate`] on the plant `dynamics` (see [`crate::model::Dynamics`];
-    /// sizes and step as [`Rollout::check_dynamics`] checks them) in place of the
-    /// rollout's own.
+    /// [`Rollout::simulate`] on the plant `dynamics` (see [`crate::model::Dynamics`]) in
+    /// place of the rollout's own; the error of [`Rollout::check_dynamics`] for a plant of
+    /// other sizes or another step, and of a start or disturbance of the wrong length.
     pub fn simulate_through(
         &self,
         dynamics: &dyn crate::model::Dynamics,
         x0: &[f64],
         input: impl FnMut(usize, &[f64], &mut [f64]),
         disturbance: Option<&[f64]>,
-    ) -> Trajectory {
+    ) -> crate::error::Result<Trajectory> {
+        self.check_dynamics(dynamics)?;
+        if x0.len() != self.nx() {
+            return Err(crate::error::Error::shape(
+                "start state",
+                format!("{} entries", self.nx()),
+                x0.len().to_string(),
+            ));
+        }
+        if let Some(d) = disturbance.filter(|d| d.len() != self.nu() * self.steps) {
+            return Err(crate::error::Error::shape(
+                "input disturbance",
+                format!("{} entries (nu x steps)", self.nu() * self.steps),
+                d.len().to_string(),
+            ));
+        }
         let mut lin = self.step_buffers();
-        self.simulate_with(x0, input, disturbance, |e, v, next| {
+        Ok(self.simulate_with(x0, input, disturbance, |e, v, next| {
             self.step_through(dynamics, e, v, next, &mut lin)
-        })
+        }))
     }
 
     /// The simulation of [`Rollout::simulate`] with the step in deviations

@@ -83,8 +83,7 @@ impl Rollout {
         disturbance: Option<&[f64]>,
     ) -> Result<(Trajectory, Evaluation)> {
         policy.check(self)?;
-        self.check_dynamics(dynamics)?;
-        let trajectory = self.simulate_through(dynamics, x0, self.policy_input(policy), disturbance);
+        let trajectory = self.simulate_through(dynamics, x0, self.policy_input(policy), disturbance)?;
         let evaluation = self.cost_of(&trajectory);
         Ok((trajectory, evaluation))
     }
