@@ -146,7 +146,7 @@ fn a_gain_designed_on_the_nonlinear_pendulum_beats_the_gains_designed_on_its_lin
 }
 
 #[test]
-fn a_plant_of_the_wrong_size_a_mask_and_an_infinite_horizon_are_refused() {
+fn a_plant_of_the_wrong_size_tied_gains_and_an_infinite_horizon_are_refused() {
     let p = problem("two-masses.toml");
     let e = p.nonlinear_feedback(pendulum(&p, 1), None).unwrap_err().to_string();
     assert!(e.starts_with("dynamics: size: expected 4 states and 1 inputs"), "{e}");
@@ -157,14 +157,35 @@ fn a_plant_of_the_wrong_size_a_mask_and_an_infinite_horizon_are_refused() {
     let infinite = pend.as_infinite().unwrap();
     let e = infinite.nonlinear_feedback(pendulum(&pend, 1), None).unwrap_err().to_string();
     assert!(e.contains("time.horizon") && e.contains("finite horizon"), "{e}");
-    let mut masked = p.clone();
-    let (nu, ny) = p.gain_shape();
-    masked.synthesis.mask = Some((0..nu * ny).map(|i| i != 0).collect());
-    let e = masked
-        .nonlinear_feedback(Arc::new(p.sampled().clone()), None)
+    let team = problem("paper-fig1.toml").with_structure("symmetric").unwrap();
+    let e = team
+        .nonlinear_feedback(Arc::new(team.sampled().clone()), None)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("synthesis.mask") && e.contains("every entry"), "{e}");
+    assert!(e.contains("synthesis.mask") && e.contains("symmetric"), "{e}");
+}
+
+#[test]
+fn a_masked_gain_through_the_lti_plant_is_the_masked_lti_objective() {
+    // The decentralised mask of a 12-robot ring, on its first start.
+    let p = problem("team12-ring.toml");
+    assert!(p.synthesis.mask.is_some());
+    let general = p.nonlinear_feedback(Arc::new(p.sampled().clone()), Some(0)).unwrap();
+    let fast = p.dense_feedback(Some(0)).unwrap();
+    assert_eq!(general.dim(), fast.dim());
+    assert!(general.dim() < p.nu() * p.ny());
+    let k: Vec<f64> = (0..general.dim()).map(|i| 0.01 * ((i * 7 % 11) as f64 - 5.0)).collect();
+    same_cost_and_gradient(&general, &fast, &k);
+    let v: Vec<f64> = (0..general.dim()).map(|i| ((i * 3 % 5) as f64 - 2.0) / 2.0).collect();
+    same_gauss_newton_product(&general, &fast, &k, &v, "masked feedback");
+    assert_eq!(general.params(&general.gain(&k)), k);
+    // The full gradient holds the fixed entries too.
+    let mut full = ColMat::zeros(p.nu(), p.ny());
+    general.cost_and_full_gradient(&general.gain(&k), &mut full);
+    let mut g = vec![0.0; k.len()];
+    general.cost_and_gradient(&k, &mut g);
+    assert_eq!(general.params(&full), g);
+    assert!(full.data.iter().filter(|v| **v != 0.0).count() > g.len());
 }
 
 #[test]

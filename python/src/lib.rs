@@ -996,10 +996,7 @@ impl Nonlinear {
 
     fn gain(&self, k: &PyReadonlyArray2<'_, f64>) -> PyResult<ColMat> {
         let k = matrix_of(k);
-        let (nu, ny) = self.core.gain_shape();
-        if (k.rows, k.cols) != (nu, ny) {
-            return Err(bad("K", format!("expected a ({nu}, {ny}) array, found ({}, {})", k.rows, k.cols)));
-        }
+        self.core.check_gain(&k, "K").map_err(err)?;
         Ok(k)
     }
 }
@@ -1057,7 +1054,7 @@ impl Nonlinear {
         Ok((b.total, b.starts.iter().map(|e| e.total).collect()))
     }
 
-    /// J_h and dJ/dK.
+    /// J_h and dJ/dK over every entry of K (masked ones included, as `Problem.gradient`).
     #[pyo3(signature = (k, start=None))]
     fn gradient<'py>(
         &self,
@@ -1067,14 +1064,9 @@ impl Nonlinear {
     ) -> PyResult<(f64, Bound<'py, PyArray2<f64>>)> {
         let gain = self.gain(&k)?;
         let fb = self.feedback(start)?;
-        let mut g = vec![0.0; gain.data.len()];
-        let j = py.detach(|| trajbench::objective::Objective::cost_and_gradient(&fb, &gain.data, &mut g));
+        let mut g = ColMat::zeros(gain.rows, gain.cols);
+        let j = py.detach(|| fb.cost_and_full_gradient(&gain, &mut g));
         self.raise_kept()?;
-        let g = ColMat {
-            rows: gain.rows,
-            cols: gain.cols,
-            data: g,
-        };
         Ok((j, array(py, &g)))
     }
 
@@ -1088,7 +1080,8 @@ impl Nonlinear {
         Ok((rows_of(py, &t.states), rows_of(py, &t.inputs)))
     }
 
-    /// A static gain designed on the plant from `init` (an array): method, cost-change
+    /// A static gain designed on the plant from `init` (an array; under the problem's
+    /// mask, its free entries): method, cost-change
     /// rule and tolerance, gradient tolerance and iteration limit as `synthesize`'s.
     #[pyo3(signature = (init, method="bfgs", start=None, tol=1e-10, rule="rel", gradient_tol=0.0, max_iter=10_000))]
     #[allow(clippy::too_many_arguments)]
@@ -1112,7 +1105,7 @@ impl Nonlinear {
             .map_err(|e| bad("settings", e.to_string()))?;
         let fb = self.feedback(start)?;
         let out = py
-            .detach(|| trajbench::solvers::minimize(&fb, method, k0.data.clone(), &settings, &mut |_| {}))
+            .detach(|| trajbench::solvers::minimize(&fb, method, fb.params(&k0), &settings, &mut |_| {}))
             .map_err(err);
         self.raise_kept()?;
         let out = out?;

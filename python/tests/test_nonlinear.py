@@ -96,3 +96,20 @@ def test_wrong_jacobians_a_wrong_shape_and_an_exception_are_reported(tmp_path):
     infinite.write_text(open(PENDULUM).read().replace("horizon = 5.0", 'horizon = "infinite"'))
     with pytest.raises(trajbench.Error, match="time.horizon: the nonlinear feedback objective needs a finite horizon"):
         trajbench.Problem.load(str(infinite)).nonlinear(f, jac)
+
+
+def test_a_masked_gain_on_the_pendulum_keeps_its_fixed_entry_at_zero():
+    base = trajbench.Problem.load(PENDULUM)
+    A = [[0.0, 1.0], [9.81, -0.5]]
+    B = [[0.0], [1.0]]
+    p = trajbench.Problem.lti(A, B, Q=np.diag([10.0, 1.0]), R=0.5, starts=base.starts, horizon=5.0, step=0.01, mask=[[1, 0]])
+    assert p.structure == "mask"
+    nl = p.nonlinear(*pendulum())
+    # Proportional on the angle alone (stabilising above K = g/l, thanks to the damping):
+    # the design keeps the velocity entry at 0 and does worse than the full gain.
+    d = nl.synthesize(method="bfgs", init=[[20.0, 0.0]], tol=1e-12)
+    assert d.K[0, 1] == 0.0 and d.K[0, 0] != 20.0
+    g = nl.gradient(d.K)
+    assert g.shape == (1, 2) and abs(g[0, 0]) < 1e-4 * abs(g[0, 1])
+    full = base.nonlinear(*pendulum()).synthesize(method="bfgs", init="lqr", tol=1e-12)
+    assert full.J < d.J

@@ -99,13 +99,16 @@ impl Pool {
 }
 
 /// Mean `J_h` over the starts of the static (state or output) feedback
-/// `u = u_e - K C (x - x_e)` on the plant `dynamics`, over every entry of K
-/// (`nu x ny`, column-major).
+/// `u = u_e - K C (x - x_e)` on the plant `dynamics`. Parameters are the free entries of
+/// K (`nu x ny`, column-major order; every entry without a mask, see
+/// [`NonlinearFeedback::with_mask`]), the fixed ones zero.
 pub struct NonlinearFeedback {
     dynamics: Arc<dyn Dynamics>,
     rollout: Rollout,
     output: Option<ColMat>,
     starts: Vec<Vec<f64>>,
+    /// The column-major indices of the free entries; `None` = all.
+    free: Option<Vec<usize>>,
     pool: Pool,
 }
 
@@ -151,8 +154,38 @@ impl NonlinearFeedback {
             rollout,
             output,
             starts,
+            free: None,
             pool: Pool::new(),
         })
+    }
+
+    /// The same objective over the entries of K where `mask` (`nu x ny`, column-major)
+    /// is true (a decentralised or otherwise structured gain); the others are fixed at 0.
+    pub fn with_mask(mut self, mask: &[bool]) -> Result<Self> {
+        let (nu, ny) = self.gain_shape();
+        if mask.len() != nu * ny {
+            return Err(Error::shape(
+                "gain mask",
+                format!("{} entries ({nu} x {ny})", nu * ny),
+                mask.len().to_string(),
+            ));
+        }
+        self.free = Some((0..mask.len()).filter(|&i| mask[i]).collect());
+        Ok(self)
+    }
+
+    /// The parameters of a full gain (its free entries).
+    pub fn params(&self, gain: &ColMat) -> Vec<f64> {
+        match &self.free {
+            None => gain.data.clone(),
+            Some(f) => f.iter().map(|&i| gain.data[i]).collect(),
+        }
+    }
+
+    /// The mean cost of a full gain and its gradient with respect to every entry of K
+    /// (fixed ones included).
+    pub fn cost_and_full_gradient(&self, gain: &ColMat, grad: &mut ColMat) -> f64 {
+        Self::mean(&self.evaluate(gain, Some(&mut grad.data)), self.starts.len())
     }
 
     /// The rollout (cost terms, grid, goal).
@@ -173,10 +206,25 @@ impl NonlinearFeedback {
     /// The gain (`nu x ny`) of the parameters `p`.
     pub fn gain(&self, p: &[f64]) -> ColMat {
         let (nu, ny) = self.gain_shape();
-        ColMat {
-            rows: nu,
-            cols: ny,
-            data: p.to_vec(),
+        match &self.free {
+            None => ColMat {
+                rows: nu,
+                cols: ny,
+                data: p.to_vec(),
+            },
+            Some(f) => {
+                let mut k = ColMat::zeros(nu, ny);
+                f.iter().zip(p).for_each(|(&i, &v)| k.data[i] = v);
+                k
+            }
+        }
+    }
+
+    /// `full`'s free entries into `out`.
+    fn gather(&self, full: &[f64], out: &mut [f64]) {
+        match &self.free {
+            None => out.copy_from_slice(full),
+            Some(f) => f.iter().zip(out).for_each(|(&i, o)| *o = full[i]),
         }
     }
 
@@ -293,7 +341,7 @@ impl Objective for NonlinearFeedback {
 
     fn dim(&self) -> usize {
         let (nu, ny) = self.gain_shape();
-        nu * ny
+        self.free.as_ref().map_or(nu * ny, Vec::len)
     }
 
     fn cost(&self, p: &[f64]) -> f64 {
@@ -301,7 +349,14 @@ impl Objective for NonlinearFeedback {
     }
 
     fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
-        Self::mean(&self.evaluate(&self.gain(p), Some(grad)), self.starts.len())
+        if self.free.is_none() {
+            return Self::mean(&self.evaluate(&self.gain(p), Some(grad)), self.starts.len());
+        }
+        let (nu, ny) = self.gain_shape();
+        let mut full = vec![0.0; nu * ny];
+        let j = Self::mean(&self.evaluate(&self.gain(p), Some(&mut full)), self.starts.len());
+        self.gather(&full, grad);
+        j
     }
 
     fn solution(&self, p: &[f64]) -> GainSolution {
@@ -340,13 +395,13 @@ impl Objective for NonlinearFeedback {
                 Ok(total)
             },
         )?;
+        let (_, ny) = self.gain_shape();
+        let mut full = vec![0.0; nu * ny];
         match &self.output {
-            None => hv.copy_from_slice(&hs.data),
-            Some(c) => {
-                let (_, ny) = self.gain_shape();
-                gemm(columns_mut(hv, nu, 0, ny), false, hs.view(), c.view().transpose(), 1.0);
-            }
+            None => full.copy_from_slice(&hs.data),
+            Some(c) => gemm(columns_mut(&mut full, nu, 0, ny), false, hs.view(), c.view().transpose(), 1.0),
         }
+        self.gather(&full, hv);
         Ok(total)
     }
 }

@@ -741,18 +741,22 @@ impl Problem {
     /// The feedback objective of this problem's cost, grid, output map and design
     /// starts (or only `only`) on the plant `dynamics` in place of the problem's own (a
     /// nonlinear plant; the problem's `[plant]` then gives the sizes and the grid step,
-    /// and is typically its linearisation at the equilibrium). Every entry of K is
-    /// free: a problem with a mask or a structure is refused.
+    /// and is typically its linearisation at the equilibrium), over the free entries of
+    /// the problem's mask. Tied (symmetric) gains are refused.
     pub fn nonlinear_feedback(&self, dynamics: Arc<dyn Dynamics>, only: Option<usize>) -> Result<NonlinearFeedback> {
         self.finite_for("the nonlinear feedback objective")?;
-        if self.synthesis.mask.is_some() || self.synthesis.ties.is_some() {
+        if self.synthesis.ties.is_some() {
             return Err(Error::invalid(
                 &self.source,
                 "synthesis.mask",
-                "the nonlinear feedback objective takes every entry of K: expected no mask",
+                "the nonlinear feedback objective takes free or masked entries of K, not tied ones: expected a mask other than `symmetric`",
             ));
         }
-        NonlinearFeedback::new(dynamics, self.rollout()?, self.output.clone(), self.design_states(only)?)
+        let fb = NonlinearFeedback::new(dynamics, self.rollout()?, self.output.clone(), self.design_states(only)?)?;
+        match &self.synthesis.mask {
+            None => Ok(fb),
+            Some(mask) => fb.with_mask(mask),
+        }
     }
 
     /// The open-loop objective from design start `index` (0-based) on the plant
