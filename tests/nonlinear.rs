@@ -373,3 +373,64 @@ fn gauss_newton_on_the_pendulum_reaches_the_bfgs_design() {
     );
     assert!(gn.hessian_products > 0 && gn.iterations <= 20, "{} iterations", gn.iterations);
 }
+
+/// A plant that counts its calls.
+struct Counting {
+    inner: Arc<dyn Dynamics>,
+    calls: std::sync::atomic::AtomicUsize,
+}
+
+impl Dynamics for Counting {
+    fn nx(&self) -> usize {
+        self.inner.nx()
+    }
+    fn nu(&self) -> usize {
+        self.inner.nu()
+    }
+    fn step_length(&self) -> f64 {
+        self.inner.step_length()
+    }
+    fn step(&self, x: &[f64], u: &[f64], next: &mut [f64]) {
+        self.calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.inner.step(x, u, next)
+    }
+    fn linearise(&self, x: &[f64], u: &[f64], next: &mut [f64], fx: &mut [f64], fu: &mut [f64]) {
+        self.calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.inner.linearise(x, u, next, fx, fu)
+    }
+}
+
+#[test]
+fn products_at_one_point_reuse_its_base_passes_and_call_the_plant_once() {
+    let p = problem("pendulum.toml");
+    let counting = Arc::new(Counting {
+        inner: pendulum(&p, 1),
+        calls: Default::default(),
+    });
+    let calls = || counting.calls.load(std::sync::atomic::Ordering::Relaxed);
+    let fb = p.nonlinear_feedback(counting.clone(), None).unwrap();
+    let (k, k2) = (lqr_gain(&p).unwrap().data, vec![15.0, 4.0]);
+    let (v, w) = (vec![1.0, -0.5], vec![0.2, 0.7]);
+    let product = |at: &[f64], d: &[f64]| {
+        let mut out = vec![0.0; 2];
+        fb.hessian_product(at, d, &mut out, Curvature::GaussNewton).unwrap();
+        out
+    };
+    let first = product(&k, &v);
+    let after_first = calls();
+    assert_eq!(after_first, p.starts.len() * p.steps(), "one base pass per start");
+    let _ = product(&k, &w);
+    assert_eq!(calls(), after_first, "a second product at the same gain called the plant");
+    let _ = product(&k2, &v);
+    assert_eq!(product(&k, &v), first, "the cache changes no bit");
+    // The open loop likewise.
+    let ol = p.nonlinear_open_loop(counting.clone(), 0).unwrap();
+    let u = vec![0.5; ol.dim()];
+    let dv: Vec<f64> = (0..ol.dim()).map(|i| ((i % 5) as f64 - 2.0) / 2.0).collect();
+    let mut h = vec![0.0; ol.dim()];
+    ol.hessian_product(&u, &dv, &mut h, Curvature::GaussNewton).unwrap();
+    let before = calls();
+    let mut h2 = vec![0.0; ol.dim()];
+    ol.hessian_product(&u, &dv, &mut h2, Curvature::GaussNewton).unwrap();
+    assert_eq!((calls(), h2), (before, h));
+}

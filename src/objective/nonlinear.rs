@@ -76,6 +76,24 @@ fn check_memory(r: &Rollout, sets: usize) -> Result<()> {
         .check(crate::memory::available_bytes(), "shorten the horizon or lengthen the step")
 }
 
+/// The base passes (one per start) of the last point whose Gauss-Newton products were
+/// asked for, and their mean cost: further products at that point (a CG solve) cost one
+/// tangent pass each and call the plant no more (a plant written in Python is not
+/// called at all).
+struct ProductBase {
+    /// The point: the state gain's entries, or the inputs.
+    at: Vec<f64>,
+    passes: Vec<Buffers>,
+    total: f64,
+}
+
+/// True when the base passes of `starts` starts fit the cache's budget
+/// ([`super::HESSIAN_CACHE_BYTES`], as [`super::FeedbackGain`]'s); else each product
+/// redoes them start by start in one set of buffers.
+fn cacheable(r: &Rollout, starts: usize) -> bool {
+    starts as f64 * buffer_bytes(r) <= super::HESSIAN_CACHE_BYTES
+}
+
 /// A pool of [`Buffers`], one per thread that evaluates at once.
 struct Pool {
     free: Mutex<Vec<Buffers>>,
@@ -110,6 +128,8 @@ pub struct NonlinearFeedback {
     /// The column-major indices of the free entries; `None` = all.
     free: Option<Vec<usize>>,
     pool: Pool,
+    /// The base passes of the last state gain whose products were asked for.
+    products: Mutex<Option<ProductBase>>,
 }
 
 impl std::fmt::Debug for NonlinearFeedback {
@@ -156,6 +176,7 @@ impl NonlinearFeedback {
             starts,
             free: None,
             pool: Pool::new(),
+            products: Mutex::new(None),
         })
     }
 
@@ -328,6 +349,19 @@ impl NonlinearFeedback {
             .collect()
     }
 
+    /// The base pass of start `x0` under the state gain `ks` into `b` (the Jacobians
+    /// kept for Gauss-Newton products); its cost, or the error of a diverged loop.
+    fn base_pass(&self, ks: &ColMat, x0: &[f64], b: &mut Buffers, w: f64) -> Result<f64> {
+        b.gs.data.fill(0.0);
+        let ev = self
+            .rollout
+            .run_feedback_through(self.dynamics.as_ref(), ks, x0, &mut b.ws, &mut b.lin, Some((&mut b.gs, w)));
+        match ev.diverged_at {
+            Some(step) => Err(diverged(step)),
+            None => Ok(ev.total),
+        }
+    }
+
     fn mean(evals: &[Evaluation], starts: usize) -> f64 {
         if evals.len() < starts || evals.iter().any(|e| e.diverged_at.is_some()) {
             return f64::INFINITY;
@@ -366,8 +400,9 @@ impl Objective for NonlinearFeedback {
     }
 
     /// The Gauss-Newton model's product only ([`Rollout::gauss_newton_feedback_through`],
-    /// mean over the starts; output feedback `G dK = G_s[dK C] C'`). Each product reruns
-    /// the base pass of every start (no cache across products yet).
+    /// mean over the starts; output feedback `G dK = G_s[dK C] C'`). The base passes of
+    /// the last gain are kept ([`ProductBase`]), so the products of a CG solve cost one
+    /// tangent pass each and do not call the plant.
     fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
         check_curvature(&self.rollout, curvature)?;
         let (gain, direction) = (self.gain(p), self.gain(v));
@@ -376,25 +411,41 @@ impl Objective for NonlinearFeedback {
         let (nu, nx) = (self.rollout.nu(), self.rollout.nx());
         let w = 1.0 / self.starts.len() as f64;
         let mut hs = ColMat::zeros(nu, nx);
-        let total = self.pool.with(
-            || self.buffers(),
-            |b| {
-                let tw = b.tangent.get_or_insert_with(|| self.rollout.tangent_workspace());
+        let mut product = |b: &mut Buffers| {
+            let tw = b.tangent.get_or_insert_with(|| self.rollout.tangent_workspace());
+            self.rollout.gauss_newton_feedback_through(&ks, &dks, &b.ws, &b.lin, tw, &mut hs, w);
+        };
+        let total = if cacheable(&self.rollout, self.starts.len()) {
+            let mut guard = self.products.lock().map_err(|_| Error::Solver("product cache poisoned".into()))?;
+            if !matches!(&*guard, Some(c) if c.at == ks.data) {
+                let mut passes = guard.take().map(|c| c.passes).unwrap_or_default();
+                passes.resize_with(self.starts.len(), || self.buffers());
                 let mut total = 0.0;
-                for x0 in &self.starts {
-                    b.gs.data.fill(0.0);
-                    let ev =
-                        self.rollout
-                            .run_feedback_through(self.dynamics.as_ref(), &ks, x0, &mut b.ws, &mut b.lin, Some((&mut b.gs, w)));
-                    if let Some(step) = ev.diverged_at {
-                        return Err(diverged(step));
-                    }
-                    total += w * ev.total;
-                    self.rollout.gauss_newton_feedback_through(&ks, &dks, &b.ws, &b.lin, tw, &mut hs, w);
+                for (x0, b) in self.starts.iter().zip(&mut passes) {
+                    total += w * self.base_pass(&ks, x0, b, w)?;
                 }
-                Ok(total)
-            },
-        )?;
+                *guard = Some(ProductBase {
+                    at: ks.data.clone(),
+                    passes,
+                    total,
+                });
+            }
+            let c = guard.as_mut().expect("just filled");
+            c.passes.iter_mut().for_each(&mut product);
+            c.total
+        } else {
+            self.pool.with(
+                || self.buffers(),
+                |b| {
+                    let mut total = 0.0;
+                    for x0 in &self.starts {
+                        total += w * self.base_pass(&ks, x0, b, w)?;
+                        product(b);
+                    }
+                    Ok::<f64, Error>(total)
+                },
+            )?
+        };
         let (_, ny) = self.gain_shape();
         let mut full = vec![0.0; nu * ny];
         match &self.output {
@@ -418,6 +469,8 @@ pub struct NonlinearOpenLoop {
     rollout: Rollout,
     start: Vec<f64>,
     pool: Pool,
+    /// The base pass of the last inputs whose products were asked for.
+    products: Mutex<Option<ProductBase>>,
 }
 
 impl std::fmt::Debug for NonlinearOpenLoop {
@@ -455,6 +508,7 @@ impl NonlinearOpenLoop {
             rollout,
             start,
             pool: Pool::new(),
+            products: Mutex::new(None),
         })
     }
 
@@ -531,22 +585,32 @@ impl Objective for NonlinearOpenLoop {
     }
 
     /// The Gauss-Newton model's product only
-    /// ([`Rollout::gauss_newton_open_loop_through`]); each product reruns the base pass.
+    /// ([`Rollout::gauss_newton_open_loop_through`]), the base pass of the last inputs
+    /// kept as for the feedback.
     fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
         check_curvature(&self.rollout, curvature)?;
-        self.pool.with(
-            || self.buffers(),
-            |b| {
-                let tw = b.tangent.get_or_insert_with(|| self.rollout.tangent_workspace());
-                let ev = self
-                    .rollout
-                    .open_loop_stages_through(self.dynamics.as_ref(), p, &self.start, &mut b.ws, &mut b.lin);
-                if let Some(step) = ev.diverged_at {
-                    return Err(diverged(step));
-                }
-                self.rollout.gauss_newton_open_loop_through(v, &b.ws, &b.lin, tw, hv);
-                Ok(ev.total)
-            },
-        )
+        let mut guard = self.products.lock().map_err(|_| Error::Solver("product cache poisoned".into()))?;
+        if !matches!(&*guard, Some(c) if c.at == p) {
+            let mut b = guard
+                .take()
+                .and_then(|c| c.passes.into_iter().next())
+                .unwrap_or_else(|| self.buffers());
+            let ev = self
+                .rollout
+                .open_loop_stages_through(self.dynamics.as_ref(), p, &self.start, &mut b.ws, &mut b.lin);
+            if let Some(step) = ev.diverged_at {
+                return Err(diverged(step));
+            }
+            *guard = Some(ProductBase {
+                at: p.to_vec(),
+                passes: vec![b],
+                total: ev.total,
+            });
+        }
+        let c = guard.as_mut().expect("just filled");
+        let b = &mut c.passes[0];
+        let tw = b.tangent.get_or_insert_with(|| self.rollout.tangent_workspace());
+        self.rollout.gauss_newton_open_loop_through(v, &b.ws, &b.lin, tw, hv);
+        Ok(c.total)
     }
 }
