@@ -207,7 +207,7 @@ impl CostTerm for RigidityPenalty {
     }
 
     /// One pass over the horizon with the coordinate count (1, 2 or 3) fixed at compile
-    /// time ([`RigidityPenalty::point_product`], the same bits as the per-step loop);
+    /// time (`RigidityPenalty::point_product`, the same bits as the per-step loop);
     /// other counts take the per-step path. Measured on IV-C (newton-tr, `perf`): the
     /// per-step loop took 16% of a run's time.
     fn accumulate_hessian(&self, h: &Horizon<'_>, t: &Tangent<'_>, c: Curvature, scale: f64, hx: &mut [f64], hu: &mut [f64]) {

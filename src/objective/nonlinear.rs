@@ -401,7 +401,7 @@ impl Objective for NonlinearFeedback {
 
     /// The Gauss-Newton model's product only ([`Rollout::gauss_newton_feedback_through`],
     /// mean over the starts; output feedback `G dK = G_s[dK C] C'`). The base passes of
-    /// the last gain are kept ([`ProductBase`]), so the products of a CG solve cost one
+    /// the last gain are kept (`ProductBase`), so the products of a CG solve cost one
     /// tangent pass each and do not call the plant.
     fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
         check_curvature(&self.rollout, curvature)?;

@@ -640,7 +640,7 @@ impl Problem {
     }
 
     /// As [`Problem::feedback`], on a given rollout. A team's decentralised mask is
-    /// evaluated block by block when that pays (see [`TeamPart::structured`]).
+    /// evaluated block by block when that pays (see `TeamPart::structured`).
     pub fn feedback_with(&self, rollout: Rollout, only: Option<usize>) -> Result<FeedbackGain> {
         let starts = self.design_states(only)?;
         let rollout = match (&self.team, &self.synthesis.mask) {

@@ -2,8 +2,8 @@
 //! Barzilai-Borwein step (Alg. 1, eq. 20), steepest descent with a Wolfe line search
 //! (eq. 19), L-BFGS, and dense BFGS (Alg. 2).
 //!
-//! Every method runs as an argmin [`Solver`](argmin::core::Solver) inside one
-//! [`Monitor`](monitor) that applies the stopping rules of spec §6, writes one
+//! Every method runs as an argmin [`Solver`] inside one
+//! `Monitor` (its module `monitor`) that applies the stopping rules of spec §6, writes one
 //! [`Record`] per iteration, counts evaluations and turns argmin's line-search failures
 //! into a logged recovery (quasi-Newton memory reset) or a [`Termination`] value.
 //! Two methods are argmin's own (`SteepestDescent`, `LBFGS`); three are ours, written as

@@ -20,7 +20,7 @@ pub struct BenchmarkSettings {
     pub settings: Settings,
 }
 
-/// The default time budget of one design phase [s]: the whole benchmark of COMPleib's
+/// The default time budget of one design phase (s): the whole benchmark of COMPleib's
 /// 48 eligible systems stays within minutes on 2 cores even where a phase would crawl.
 pub const PHASE_SECONDS: f64 = 30.0;
 
@@ -79,7 +79,7 @@ pub struct BenchmarkRow {
     /// The round-off scale of the system's costs, `NEGLIGIBLE_BOUND |Q| tr(W) / |A|`
     /// (see [`NEGLIGIBLE_BOUND`]).
     pub round_off: f64,
-    /// Total wall time of the system [s].
+    /// Total wall time of the system (s).
     pub seconds: f64,
     /// Why the system failed, empty when it did not.
     pub error: String,

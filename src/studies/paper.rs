@@ -168,7 +168,7 @@ pub fn edge_error_over_time(s: &TeamPart, states: &ColMat) -> Vec<f64> {
 /// second-order ones.
 pub const CONVERGENCE_METHODS: [Method; 5] = [Method::Bb, Method::Lbfgs, Method::Bfgs, Method::NewtonTr, Method::GaussNewton];
 
-/// The wall times [s] at which the report reads where every run is.
+/// The wall times (s) at which the report reads where every run is.
 pub const CHECKPOINTS: [f64; 3] = [5.0, 30.0, 120.0];
 
 /// One method's run of a [`Convergence`] study and the certificate of where it ended.

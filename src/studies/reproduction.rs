@@ -22,7 +22,7 @@ pub struct Sizes {
     pub tight_max_iter: u64,
     pub compare_max_iter: u64,
     pub convergence_max_iter: u64,
-    /// The convergence runs' time limits [s] on Table I start 0, Figure 1 and IV-C,
+    /// The convergence runs' time limits (s) on Table I start 0, Figure 1 and IV-C,
     /// then Table I start 0 and Figure 1 over the symmetric gains.
     pub convergence_seconds: [f64; 5],
     pub trials: usize,
