@@ -144,7 +144,7 @@ impl<F: VectorField> Rk4<F> {
 
     /// One Runge-Kutta step of length `q` from `x` (into `next`), and with `jac` its
     /// Jacobian `[dx+/dx | dx+/du]` (`nx x (nx + nu)`, column-major) into `jac`.
-    fn substep(&self, x: &[f64], u: &[f64], q: f64, next: &mut [f64], jac: Option<&mut [f64]>, s: &mut Scratch) {
+    fn substep(&self, x: &[f64], u: &[f64], q: f64, next: &mut [f64], jac: Option<&mut [f64]>, s: &mut Scratch<'_>) {
         let (nx, nu) = (self.field.nx(), self.field.nu());
         let nz = nx + nu;
         let Scratch {
@@ -155,6 +155,7 @@ impl<F: VectorField> Rk4<F> {
             d,
             dnew,
             sum,
+            ..
         } = s;
         // Stage i's point is x + c_i k_{i-1}, c = (0, q/2, q/2, q); its weight in the sum
         // is 1, 2, 2, 1.
@@ -203,29 +204,76 @@ impl<F: VectorField> Rk4<F> {
     }
 }
 
-/// Buffers of one [`Rk4`] step (small: a few `nx (nx + nu)` blocks), made per call.
-struct Scratch {
-    k: Vec<f64>,
-    stage: Vec<f64>,
-    a: Vec<f64>,
-    b: Vec<f64>,
-    d: Vec<f64>,
-    dnew: Vec<f64>,
-    sum: Vec<f64>,
+/// Buffers of one [`Rk4`] step (a few `nx (nx + nu)` blocks), slices of one
+/// thread-local buffer (see [`with_scratch`]) so that stepping allocates nothing.
+struct Scratch<'a> {
+    k: &'a mut [f64],
+    stage: &'a mut [f64],
+    a: &'a mut [f64],
+    b: &'a mut [f64],
+    d: &'a mut [f64],
+    dnew: &'a mut [f64],
+    sum: &'a mut [f64],
+    /// The substep's start, the substep's Jacobian and the previous `F_x`, `F_u`.
+    at: &'a mut [f64],
+    jac: &'a mut [f64],
+    old_x: &'a mut [f64],
+    old_u: &'a mut [f64],
 }
 
-impl Scratch {
-    fn new(nx: usize, nu: usize) -> Self {
+impl<'a> Scratch<'a> {
+    /// Numbers [`Scratch::carve`] takes for `nx` states and `nu` inputs.
+    fn len(nx: usize, nu: usize) -> usize {
+        let nz = nx + nu;
+        4 * nx + nx + nx * nx + nx * nu + 4 * nx * nz + nx + nx * nx + nx * nu
+    }
+
+    fn carve(buf: &'a mut [f64], nx: usize, nu: usize) -> Self {
+        let nz = nx + nu;
+        let (k, rest) = buf.split_at_mut(4 * nx);
+        let (stage, rest) = rest.split_at_mut(nx);
+        let (a, rest) = rest.split_at_mut(nx * nx);
+        let (b, rest) = rest.split_at_mut(nx * nu);
+        let (d, rest) = rest.split_at_mut(nx * nz);
+        let (dnew, rest) = rest.split_at_mut(nx * nz);
+        let (sum, rest) = rest.split_at_mut(nx * nz);
+        let (jac, rest) = rest.split_at_mut(nx * nz);
+        let (at, rest) = rest.split_at_mut(nx);
+        let (old_x, rest) = rest.split_at_mut(nx * nx);
+        let (old_u, _) = rest.split_at_mut(nx * nu);
         Scratch {
-            k: vec![0.0; 4 * nx],
-            stage: vec![0.0; nx],
-            a: vec![0.0; nx * nx],
-            b: vec![0.0; nx * nu],
-            d: vec![0.0; nx * (nx + nu)],
-            dnew: vec![0.0; nx * (nx + nu)],
-            sum: vec![0.0; nx * (nx + nu)],
+            k,
+            stage,
+            a,
+            b,
+            d,
+            dnew,
+            sum,
+            at,
+            jac,
+            old_x,
+            old_u,
         }
     }
+}
+
+thread_local! {
+    /// The buffer [`Scratch`] is carved from, grown to the largest plant seen.
+    static SCRATCH: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` on `len` numbers of this thread's scratch buffer, or (for a call made while
+/// the buffer is in use, e.g. a vector field that itself steps an `Rk4`) on fresh ones.
+fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f64]) -> R) -> R {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut v) => {
+            if v.len() < len {
+                v.resize(len, 0.0);
+            }
+            f(&mut v[..len])
+        }
+        Err(_) => f(&mut vec![0.0; len]),
+    })
 }
 
 impl<F: VectorField> Dynamics for Rk4<F> {
@@ -242,41 +290,50 @@ impl<F: VectorField> Dynamics for Rk4<F> {
     }
 
     fn step(&self, x: &[f64], u: &[f64], next: &mut [f64]) {
+        let (nx, nu) = (self.nx(), self.nu());
         let q = self.h / self.substeps as f64;
-        let mut s = Scratch::new(self.nx(), self.nu());
-        let mut at = x.to_vec();
-        for _ in 0..self.substeps {
-            self.substep(&at, u, q, next, None, &mut s);
-            at.copy_from_slice(next);
-        }
+        with_scratch(Scratch::len(nx, nu), |buf| {
+            let mut s = Scratch::carve(buf, nx, nu);
+            s.at.copy_from_slice(x);
+            for _ in 0..self.substeps {
+                let at = std::mem::take(&mut s.at);
+                self.substep(at, u, q, next, None, &mut s);
+                at.copy_from_slice(next);
+                s.at = at;
+            }
+        })
     }
 
     fn linearise(&self, x: &[f64], u: &[f64], next: &mut [f64], fx: &mut [f64], fu: &mut [f64]) {
         let (nx, nu) = (self.nx(), self.nu());
         let q = self.h / self.substeps as f64;
-        let mut s = Scratch::new(nx, nu);
-        let mut jac = vec![0.0; nx * (nx + nu)];
-        let mut at = x.to_vec();
-        for i in 0..self.substeps {
-            self.substep(&at, u, q, next, Some(&mut jac), &mut s);
-            at.copy_from_slice(next);
-            let (jx, ju) = jac.split_at(nx * nx);
-            if i == 0 {
-                fx.copy_from_slice(jx);
-                fu.copy_from_slice(ju);
-            } else {
-                // F_x <- J_x F_x, F_u <- J_x F_u + J_u.
-                let (old_x, old_u) = (fx.to_vec(), fu.to_vec());
-                fx.fill(0.0);
-                for col in 0..nx {
-                    matvec_add(&mut fx[col * nx..(col + 1) * nx], jx, &old_x[col * nx..(col + 1) * nx], 1.0);
+        with_scratch(Scratch::len(nx, nu), |buf| {
+            let mut s = Scratch::carve(buf, nx, nu);
+            s.at.copy_from_slice(x);
+            for i in 0..self.substeps {
+                let (at, jac) = (std::mem::take(&mut s.at), std::mem::take(&mut s.jac));
+                self.substep(at, u, q, next, Some(&mut *jac), &mut s);
+                at.copy_from_slice(next);
+                let (jx, ju) = jac.split_at(nx * nx);
+                if i == 0 {
+                    fx.copy_from_slice(jx);
+                    fu.copy_from_slice(ju);
+                } else {
+                    // F_x <- J_x F_x, F_u <- J_x F_u + J_u.
+                    s.old_x.copy_from_slice(fx);
+                    s.old_u.copy_from_slice(fu);
+                    fx.fill(0.0);
+                    for col in 0..nx {
+                        matvec_add(&mut fx[col * nx..(col + 1) * nx], jx, &s.old_x[col * nx..(col + 1) * nx], 1.0);
+                    }
+                    fu.copy_from_slice(ju);
+                    for col in 0..nu {
+                        matvec_add(&mut fu[col * nx..(col + 1) * nx], jx, &s.old_u[col * nx..(col + 1) * nx], 1.0);
+                    }
                 }
-                fu.copy_from_slice(ju);
-                for col in 0..nu {
-                    matvec_add(&mut fu[col * nx..(col + 1) * nx], jx, &old_u[col * nx..(col + 1) * nx], 1.0);
-                }
+                (s.at, s.jac) = (at, jac);
             }
-        }
+        })
     }
 }
 
