@@ -113,3 +113,8 @@ def test_a_masked_gain_on_the_pendulum_keeps_its_fixed_entry_at_zero():
     assert g.shape == (1, 2) and abs(g[0, 0]) < 1e-4 * abs(g[0, 1])
     full = base.nonlinear(*pendulum()).synthesize(method="bfgs", init="lqr", tol=1e-12)
     assert full.J < d.J
+    # From the zero gain (the upright pendulum falls): a few iterations still lower J.
+    z = base.nonlinear(*pendulum()).synthesize(method="bfgs", init="zero", max_iter=3)
+    assert z.iterations == 3 and z.J < base.nonlinear(*pendulum()).evaluate(0)[0]
+    with pytest.raises(trajbench.Error, match="init: expected lqr, zero or an array"):
+        nl.synthesize(init="relaxation")

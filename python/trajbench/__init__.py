@@ -581,7 +581,7 @@ class Nonlinear:
             if init == "lqr":
                 k0 = self.problem.lqr_gain()
             elif init == "zero":
-                k0 = np.zeros(self.problem.gain_shape())
+                k0 = np.zeros(self.problem.gain_shape)
             else:
                 raise Error(f"keyword: init: expected lqr, zero or an array, found `{init}`")
         else:
