@@ -50,6 +50,52 @@ impl Linearisation {
         let (nx, nu) = (self.x.len(), self.u.len());
         &self.fu[k * nx * nu..(k + 1) * nx * nu]
     }
+
+    /// The backward sweep of every adjoint of the module docs, in place: `lam` holds the
+    /// state sources `s_k` (`nx x (steps+1)`), `w` the input sources `r_k` (`nu x
+    /// (steps+1)`); afterwards `w_k = r_k + F_u' lam_{k+1}` (`w_N = r_N`) and `lam_k =
+    /// s_k - K' w_k + F_x' lam_{k+1}` (without the `K` term for the open loop, `gain =
+    /// None`).
+    fn sweep_back(&self, gain: Option<&ColMat>, lam: &mut [f64], w: &mut [f64]) {
+        let (nx, nu) = (self.x.len(), self.u.len());
+        let n = lam.len() / nx - 1;
+        for k in (0..=n).rev() {
+            let (now, later) = lam[k * nx..].split_at_mut(nx);
+            let wk = &mut w[k * nu..(k + 1) * nu];
+            if k < n {
+                let next = &later[..nx];
+                matvec_t_add(wk, self.input_jacobian(k), next, 1.0);
+                matvec_t_add(now, self.state_jacobian(k), next, 1.0);
+            }
+            if let Some(gain) = gain {
+                matvec_t_add(now, &gain.data, wk, -1.0);
+            }
+        }
+    }
+
+    /// `(x, u) = (x_e + e, u_e + v)` of one step into the per-step buffers.
+    fn load_point(&mut self, r: &Rollout, e: &[f64], v: &[f64]) {
+        for ((x, e), g) in self.x.iter_mut().zip(e).zip(&r.goal) {
+            *x = e + g;
+        }
+        self.u.copy_from_slice(v);
+        if let Some(ue) = &r.input_offset {
+            self.u.iter_mut().zip(ue).for_each(|(a, b)| *a += b);
+        }
+    }
+}
+
+/// `out -= weight sum_k w_k e_k'` (`out` `nu x nx`, `w` and `e` the columns of every
+/// grid point), last point first: the gain gradient of a feedback adjoint.
+fn subtract_outer(out: &mut ColMat, w: &[f64], e: &[f64], weight: f64) {
+    let (nu, nx) = (out.rows, out.cols);
+    for k in (0..e.len() / nx).rev() {
+        let wk = &w[k * nu..(k + 1) * nu];
+        for (j, ej) in e[k * nx..(k + 1) * nx].iter().enumerate() {
+            let col = &mut out.data[j * nu..(j + 1) * nu];
+            col.iter_mut().zip(wk).for_each(|(o, wi)| *o -= weight * wi * ej);
+        }
+    }
 }
 
 /// Source name of the errors of [`Rollout::check_dynamics`].
@@ -120,7 +166,6 @@ impl Rollout {
     ) -> Option<usize> {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let limit = DIVERGENCE_FACTOR * self.set_initial_error(x0, ws);
-        let ue = self.input_offset.as_deref();
         for k in 0..=n {
             let (e_now, e_rest) = ws.e[k * nx..].split_at_mut(nx);
             let v = &mut ws.u[k * nu..(k + 1) * nu];
@@ -128,13 +173,7 @@ impl Rollout {
             if k == n {
                 break;
             }
-            for ((x, e), g) in lin.x.iter_mut().zip(&*e_now).zip(&self.goal) {
-                *x = e + g;
-            }
-            lin.u.copy_from_slice(v);
-            if let Some(ue) = ue {
-                lin.u.iter_mut().zip(ue).for_each(|(a, b)| *a += b);
-            }
+            lin.load_point(self, e_now, v);
             if jacobians {
                 let fx = &mut lin.fx[k * nx * nx..(k + 1) * nx * nx];
                 let fu = &mut lin.fu[k * nx * nu..(k + 1) * nx * nu];
@@ -171,7 +210,7 @@ impl Rollout {
         grad: Option<(&mut ColMat, f64)>,
     ) -> Evaluation {
         assert_eq!((gain.rows, gain.cols), (self.nu(), self.nx()), "gain shape");
-        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let n = self.steps;
         let entries = self.costs.entries().len();
         let diverged = self.pass_through(dynamics, x0, ws, lin, grad.is_some(), |_, e, v| {
             v.fill(0.0);
@@ -182,22 +221,8 @@ impl Rollout {
         }
         let parts = self.cost_parts(ws, grad.is_some());
         if let Some((g, w)) = grad {
-            for k in (0..=n).rev() {
-                let (now, later) = ws.gx[k * nx..].split_at_mut(nx);
-                let wk = &mut ws.gu[k * nu..(k + 1) * nu];
-                if k < n {
-                    let next = &later[..nx];
-                    matvec_t_add(wk, lin.input_jacobian(k), next, 1.0);
-                    matvec_t_add(now, lin.state_jacobian(k), next, 1.0);
-                }
-                matvec_t_add(now, &gain.data, wk, -1.0);
-                // g -= w w_k e_k'
-                let e = &ws.e[k * nx..(k + 1) * nx];
-                for (j, ej) in e.iter().enumerate() {
-                    let col = &mut g.data[j * nu..(j + 1) * nu];
-                    col.iter_mut().zip(&*wk).for_each(|(gi, wi)| *gi -= w * wi * ej);
-                }
-            }
+            lin.sweep_back(Some(gain), &mut ws.gx, &mut ws.gu);
+            subtract_outer(g, &ws.gu, &ws.e, w);
         }
         Evaluation::of_parts(parts, None, n)
     }
@@ -213,21 +238,15 @@ impl Rollout {
         lin: &mut Linearisation,
         grad: Option<&mut [f64]>,
     ) -> Evaluation {
-        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let parts = match self.open_loop_parts(dynamics, inputs, x0, ws, lin, grad.is_some()) {
             Ok(parts) => parts,
             Err(diverged) => return diverged,
         };
         if let Some(g) = grad {
-            for k in (0..n).rev() {
-                let (now, later) = ws.gx[k * nx..].split_at_mut(nx);
-                let next = &later[..nx];
-                matvec_t_add(&mut ws.gu[k * nu..(k + 1) * nu], lin.input_jacobian(k), next, 1.0);
-                matvec_t_add(now, lin.state_jacobian(k), next, 1.0);
-            }
+            lin.sweep_back(None, &mut ws.gx, &mut ws.gu);
             g.copy_from_slice(&ws.gu);
         }
-        Evaluation::of_parts(parts, None, n)
+        Evaluation::of_parts(parts, None, self.steps)
     }
 
     /// The open-loop pass of `inputs` from `x0` through `dynamics` with the stage data of
@@ -275,13 +294,7 @@ impl Rollout {
     /// One step in deviations through `dynamics`: `next = F(x_e + e, u_e + v) - x_e`
     /// (`lin` lends its per-step buffers).
     pub fn step_through(&self, dynamics: &dyn Dynamics, e: &[f64], v: &[f64], next: &mut [f64], lin: &mut Linearisation) {
-        for ((x, e), g) in lin.x.iter_mut().zip(e).zip(&self.goal) {
-            *x = e + g;
-        }
-        lin.u.copy_from_slice(v);
-        if let Some(ue) = &self.input_offset {
-            lin.u.iter_mut().zip(ue).for_each(|(a, b)| *a += b);
-        }
+        lin.load_point(self, e, v);
         dynamics.step(&lin.x, &lin.u, next);
         next.iter_mut().zip(&self.goal).for_each(|(n, g)| *n -= g);
     }
@@ -328,21 +341,8 @@ impl Rollout {
             }
         }
         self.stage_products(ws, 0, n + 1, de, dv, hx, hu, x, u, Curvature::GaussNewton);
-        for k in (0..=n).rev() {
-            let (now, later) = hx[k * nx..].split_at_mut(nx);
-            let dw = &mut hu[k * nu..(k + 1) * nu];
-            if k < n {
-                let next = &later[..nx];
-                matvec_t_add(dw, lin.input_jacobian(k), next, 1.0);
-                matvec_t_add(now, lin.state_jacobian(k), next, 1.0);
-            }
-            matvec_t_add(now, &gain.data, dw, -1.0);
-            let e = &ws.e[k * nx..(k + 1) * nx];
-            for (j, ej) in e.iter().enumerate() {
-                let col = &mut out.data[j * nu..(j + 1) * nu];
-                col.iter_mut().zip(&*dw).for_each(|(o, w)| *o -= weight * w * ej);
-            }
-        }
+        lin.sweep_back(Some(gain), hx, hu);
+        subtract_outer(out, hu, &ws.e, weight);
     }
 
     /// Writes `G dv` into `out` (`nu x (steps+1)`): `G` the Gauss-Newton model `Jr' Jr`
@@ -374,12 +374,7 @@ impl Rollout {
             matvec_add(next, lin.input_jacobian(k), &dv[k * nu..(k + 1) * nu], 1.0);
         }
         self.stage_products(ws, 0, n + 1, de, dv, hx, hu, x, u, Curvature::GaussNewton);
-        for k in (0..n).rev() {
-            let (now, later) = hx[k * nx..].split_at_mut(nx);
-            let next = &later[..nx];
-            matvec_t_add(&mut hu[k * nu..(k + 1) * nu], lin.input_jacobian(k), next, 1.0);
-            matvec_t_add(now, lin.state_jacobian(k), next, 1.0);
-        }
+        lin.sweep_back(None, hx, hu);
         out.copy_from_slice(hu);
     }
 
