@@ -56,6 +56,37 @@ fn evaluation(c: &mut Criterion) {
     group.finish();
 }
 
+/// One Hessian-vector product of IV-C (`problems/paper-openloop.toml`, 27 states, 2000
+/// steps) at its LQR gain along its gradient: a planar formation, so the product runs
+/// on the 18 in-plane states and 6 inputs it reaches (`Rollout::reduction`), against
+/// the same product on all 27 (`without_reduction`).
+fn planar(c: &mut Criterion) {
+    let s = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).expect("bundled problem");
+    let k = trajbench::baseline::lqr_gain(&s).expect("lqr");
+    let mut group = c.benchmark_group("ivc_planar");
+    for (name, fb) in [
+        ("hessian_product_reduced", s.feedback(None).expect("objective")),
+        (
+            "hessian_product_all_states",
+            s.feedback(None).expect("objective").without_reduction(),
+        ),
+    ] {
+        let p = fb.params(&k);
+        let mut v = vec![0.0; fb.dim()];
+        black_box(fb.cost_and_gradient(&p, &mut v));
+        let mut hv = vec![0.0; fb.dim()];
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                black_box(
+                    fb.hessian_product(black_box(&p), black_box(&v), &mut hv, trajbench::objective::Curvature::Exact)
+                        .expect("second order"),
+                )
+            })
+        });
+    }
+    group.finish();
+}
+
 fn teams(c: &mut Criterion) {
     let mut group = c.benchmark_group("ring_team_n3");
     group.sample_size(20);
@@ -79,7 +110,7 @@ fn teams(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, evaluation, teams);
+criterion_group!(benches, evaluation, planar, teams);
 
 /// A random 100-state, 10-input continuous plant over 4000 steps (T = 40, h = 0.01), one
 /// start: cost and gradient with identity weights and with dense Q, R.

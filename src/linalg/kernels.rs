@@ -57,64 +57,83 @@ const ACC: usize = 4;
 
 /// `y = M x`, or `y += M x` when `accumulate`, for `n` rows. Each tile of rows is
 /// written only after all of it is computed, and reads only its own rows of `y`.
+///
+/// The last sub-tile of the matrix takes only the registers its rows fill: at `n = 18`
+/// on AVX2 (4 lanes, 16-row sub-tiles) the rows 16 and 17 take one register where a
+/// whole sub-tile would take four for 14 rows of padding, 90 instead of 144 FMAs a
+/// step; at `n = 27` 189 instead of 216.
 #[inline(always)]
 fn tile_matvec<S: Simd>(simd: S, m: &PaddedMat, x: &[f64], accumulate: bool, y: &mut [f64]) {
     let n = m.n;
     let x = &x[..n];
     let sub = ACC * S::F64_LANES;
-    let zero = simd.splat_f64s(0.0);
     for (t, cols) in m.blocks.chunks_exact(n).enumerate() {
         for s0 in (0..TILE).step_by(sub) {
             let r0 = t * TILE + s0;
             if r0 >= n {
                 break;
             }
-            // Four interleaved accumulator sets (columns j mod 4) keep four independent
-            // FMA chains per register.
-            let mut acc = [[zero; ACC]; 4];
-            let part = |blk: &Tile| -> [S::f64s; ACC] {
-                let (v, _) = S::as_simd_f64s(&blk.0[s0..s0 + sub]);
-                core::array::from_fn(|i| v[i])
-            };
-            let mut quads = cols.chunks_exact(4);
-            let mut xs = x.chunks_exact(4);
-            for (qc, qx) in (&mut quads).zip(&mut xs) {
-                for q in 0..4 {
-                    let (c, xq) = (part(&qc[q]), simd.splat_f64s(qx[q]));
-                    for v in 0..ACC {
-                        acc[q][v] = simd.mul_add_f64s(c[v], xq, acc[q][v]);
-                    }
-                }
-            }
-            for (q, (c, &xj)) in quads.remainder().iter().zip(xs.remainder()).enumerate() {
-                let (c, xj) = (part(c), simd.splat_f64s(xj));
-                for v in 0..ACC {
-                    acc[q][v] = simd.mul_add_f64s(c[v], xj, acc[q][v]);
-                }
-            }
-            let res: [S::f64s; ACC] =
-                core::array::from_fn(|v| simd.add_f64s(simd.add_f64s(acc[0][v], acc[1][v]), simd.add_f64s(acc[2][v], acc[3][v])));
-            // Whole vectors go straight into y, the last partial one by a masked load and
-            // store (a copy loop there compiled to a memcpy call per step).
             let rows = sub.min(n - r0);
-            let lanes = S::F64_LANES;
-            let full = rows / lanes;
-            {
-                let (yv, _) = S::as_mut_simd_f64s(&mut y[r0..r0 + full * lanes]);
-                for (yi, ri) in yv.iter_mut().zip(&res) {
-                    *yi = if accumulate { simd.add_f64s(*yi, *ri) } else { *ri };
-                }
-            }
-            if full * lanes < rows {
-                let tail = &mut y[r0 + full * lanes..r0 + rows];
-                let v = if accumulate {
-                    simd.add_f64s(simd.partial_load_f64s(tail), res[full])
-                } else {
-                    res[full]
-                };
-                simd.partial_store_f64s(tail, v);
+            match rows.div_ceil(S::F64_LANES) {
+                1 => sub_tile::<S, 1>(simd, cols, x, s0, accumulate, &mut y[r0..r0 + rows]),
+                2 => sub_tile::<S, 2>(simd, cols, x, s0, accumulate, &mut y[r0..r0 + rows]),
+                3 => sub_tile::<S, 3>(simd, cols, x, s0, accumulate, &mut y[r0..r0 + rows]),
+                _ => sub_tile::<S, ACC>(simd, cols, x, s0, accumulate, &mut y[r0..r0 + rows]),
             }
         }
+    }
+}
+
+/// Rows `s0 .. s0 + y.len()` of one tile of `M x` (`cols`: the tile's columns) into `y`
+/// (`+=` when `accumulate`), in `V` registers (`y.len() <= V * lanes`).
+#[inline(always)]
+fn sub_tile<S: Simd, const V: usize>(simd: S, cols: &[Tile], x: &[f64], s0: usize, accumulate: bool, y: &mut [f64]) {
+    let zero = simd.splat_f64s(0.0);
+    let width = V * S::F64_LANES;
+    // Four interleaved accumulator sets (columns j mod 4) keep four independent
+    // FMA chains per register.
+    let mut acc = [[zero; V]; 4];
+    let part = |blk: &Tile| -> [S::f64s; V] {
+        let (v, _) = S::as_simd_f64s(&blk.0[s0..s0 + width]);
+        core::array::from_fn(|i| v[i])
+    };
+    let mut quads = cols.chunks_exact(4);
+    let mut xs = x.chunks_exact(4);
+    for (qc, qx) in (&mut quads).zip(&mut xs) {
+        for q in 0..4 {
+            let (c, xq) = (part(&qc[q]), simd.splat_f64s(qx[q]));
+            for v in 0..V {
+                acc[q][v] = simd.mul_add_f64s(c[v], xq, acc[q][v]);
+            }
+        }
+    }
+    for (q, (c, &xj)) in quads.remainder().iter().zip(xs.remainder()).enumerate() {
+        let (c, xj) = (part(c), simd.splat_f64s(xj));
+        for v in 0..V {
+            acc[q][v] = simd.mul_add_f64s(c[v], xj, acc[q][v]);
+        }
+    }
+    let res: [S::f64s; V] =
+        core::array::from_fn(|v| simd.add_f64s(simd.add_f64s(acc[0][v], acc[1][v]), simd.add_f64s(acc[2][v], acc[3][v])));
+    // Whole vectors go straight into y, the last partial one by a masked load and
+    // store (a copy loop there compiled to a memcpy call per step).
+    let rows = y.len();
+    let lanes = S::F64_LANES;
+    let full = rows / lanes;
+    {
+        let (yv, _) = S::as_mut_simd_f64s(&mut y[..full * lanes]);
+        for (yi, ri) in yv.iter_mut().zip(&res) {
+            *yi = if accumulate { simd.add_f64s(*yi, *ri) } else { *ri };
+        }
+    }
+    if full * lanes < rows {
+        let tail = &mut y[full * lanes..rows];
+        let v = if accumulate {
+            simd.add_f64s(simd.partial_load_f64s(tail), res[full])
+        } else {
+            res[full]
+        };
+        simd.partial_store_f64s(tail, v);
     }
 }
 
@@ -404,7 +423,7 @@ mod tests {
 
     #[test]
     fn forward_and_adjoint_match_naive_loops() {
-        for n in [1, 2, 5, 27, 32, 33, 70] {
+        for n in [1, 2, 5, 9, 13, 18, 27, 32, 33, 45, 70] {
             check(n, 9);
         }
     }

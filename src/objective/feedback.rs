@@ -8,7 +8,7 @@ use super::Objective;
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::rollout::{BlockPattern, Evaluation, LqHorizon, Rollout, TangentWorkspace, Trajectory, Workspace};
+use crate::rollout::{BlockPattern, Evaluation, LqHorizon, Reduction, Rollout, TangentWorkspace, Trajectory, Workspace};
 use std::sync::Mutex;
 
 /// Mean of `J_h` over several starts as a function of the free entries of K.
@@ -40,6 +40,8 @@ pub struct FeedbackGain {
     hessian_cache: Mutex<Option<HessianCache>>,
     /// Bytes the cache may take (default [`HESSIAN_CACHE_BYTES`]).
     hessian_cache_limit: f64,
+    /// Products run on the coordinates the base pass reaches ([`Rollout::reduction`]).
+    reduce: bool,
 }
 
 /// Largest memory the cached base passes of Hessian products may take; past it each
@@ -88,6 +90,8 @@ fn diverged(step: usize) -> Error {
 struct HessianCache {
     gain: ColMat,
     bases: Vec<Workspace>,
+    /// The coordinates each base pass's products reach (see [`Rollout::reduction`]).
+    reductions: Vec<Option<Reduction>>,
     tangent: TangentWorkspace,
     total: f64,
 }
@@ -177,6 +181,7 @@ impl FeedbackGain {
             pool: Mutex::new(Vec::new()),
             hessian_cache: Mutex::new(None),
             hessian_cache_limit: HESSIAN_CACHE_BYTES,
+            reduce: true,
         })
     }
 
@@ -255,6 +260,15 @@ impl FeedbackGain {
     /// products (0: never cache, every product redoes its base passes).
     pub fn with_hessian_cache_limit(mut self, bytes: f64) -> Self {
         self.hessian_cache_limit = bytes;
+        self
+    }
+
+    /// The same objective with every Hessian-vector product on all coordinates, never
+    /// on the ones its base pass reaches ([`Rollout::reduction`]): the reference the
+    /// reduced products are tested and benchmarked against (the same products up to
+    /// round-off).
+    pub fn without_reduction(mut self) -> Self {
+        self.reduce = false;
         self
     }
 
@@ -500,8 +514,9 @@ impl FeedbackGain {
         }
         let cache = guard.as_mut().expect("just filled");
         let (bases, tangent) = (&cache.bases, &mut cache.tangent);
-        for ws in bases {
-            self.rollout.hessian_product(&ks, &dks, ws, tangent, curvature, &mut hs, w);
+        for (ws, red) in bases.iter().zip(&cache.reductions) {
+            self.rollout
+                .hessian_product_reduced(&ks, &dks, ws, red.as_ref(), tangent, curvature, &mut hs, w);
         }
         let total = cache.total;
         drop(guard);
@@ -538,9 +553,14 @@ impl FeedbackGain {
             }
             total += w * ev.total;
         }
+        let reductions = bases
+            .iter()
+            .map(|ws| if self.reduce { self.rollout.reduction(ks, ws) } else { None })
+            .collect();
         Ok(HessianCache {
             gain: ks.clone(),
             bases,
+            reductions,
             tangent,
             total,
         })

@@ -21,9 +21,66 @@
 //! recursion with `A_cl`, the tangent adjoint the adjoint recursion with `A_cl'`, and
 //! every other step is a GEMM over the horizon.
 
+use super::reduction::Reduction;
 use super::{Rollout, Workspace};
 use crate::cost::{Curvature, Horizon, Stage, Tangent};
-use crate::linalg::{add_to_columns, columns, columns_mut, gemm, propagate_adjoint, propagate_driven, ColMat};
+use crate::linalg::{add_to_columns, columns, columns_mut, gemm, propagate_adjoint, propagate_driven, ColMat, PaddedMat};
+use std::cell::RefCell;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// The coordinates one product runs on: every state and input of the rollout, or those
+/// of a [`Reduction`] (the base pass's matrices restricted to them).
+struct Space<'a> {
+    nx: usize,
+    nu: usize,
+    /// `E` and `W` on these coordinates.
+    e: &'a [f64],
+    gu: &'a [f64],
+    bd: &'a ColMat,
+    gain: &'a ColMat,
+    direction: &'a ColMat,
+    acl: &'a PaddedMat,
+    aclt: &'a PaddedMat,
+    reduction: Option<&'a Reduction>,
+    /// Set when a stage product leaves the reduction's coordinates.
+    escaped: &'a AtomicBool,
+}
+
+thread_local! {
+    /// Stage products of a reduced product run on all coordinates: the tangent states
+    /// and inputs expanded into these (`de`, `dv`, `hx`, `hu` of one piece).
+    static EXPANDED: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Writes the columns of `src` (rows `keep`, in order) into `dst` (rows `keep` and
+/// `rest` of each column), zeros in rows `rest`.
+fn expand(src: &[f64], keep: &[usize], rest: &[usize], dst: &mut [f64]) {
+    let (t, full) = (keep.len(), keep.len() + rest.len());
+    for (d, s) in dst.chunks_exact_mut(full).zip(src.chunks_exact(t.max(1))) {
+        for (&i, &v) in keep.iter().zip(s) {
+            d[i] = v;
+        }
+        for &i in rest {
+            d[i] = 0.0;
+        }
+    }
+}
+
+/// Gathers rows `keep` of the columns of `src` (rows `keep` and `rest`) into `dst`;
+/// false when a row of `rest` holds a non-zero somewhere.
+fn contract(src: &[f64], keep: &[usize], rest: &[usize], dst: &mut [f64]) -> bool {
+    let (t, full) = (keep.len(), keep.len() + rest.len());
+    let mut stray = false;
+    for (s, d) in src.chunks_exact(full).zip(dst.chunks_exact_mut(t.max(1))) {
+        for (o, &i) in d.iter_mut().zip(keep) {
+            *o = s[i];
+        }
+        for &i in rest {
+            stray |= s[i] != 0.0;
+        }
+    }
+    !stray
+}
 
 /// Buffers of one Hessian-vector product (tangent states and inputs, the stage
 /// Hessian products, the absolute states and inputs the stage Hessians are taken at).
@@ -144,10 +201,85 @@ impl Rollout {
         curvature: Curvature,
         out: &mut ColMat,
         weight: f64,
+        cut: (usize, usize),
+    ) {
+        let escaped = AtomicBool::new(false);
+        let sp = Space {
+            nx: self.nx(),
+            nu: self.nu(),
+            e: &ws.e,
+            gu: &ws.gu,
+            bd: &self.plant.bd,
+            gain,
+            direction,
+            acl: &ws.acl_tiled,
+            aclt: &ws.aclt_tiled,
+            reduction: None,
+            escaped: &escaped,
+        };
+        self.product_in(&sp, ws, tw, curvature, out, weight, cut);
+    }
+
+    /// [`Rollout::hessian_product`] on the coordinates of `reduction` when it holds (the
+    /// direction is zero outside them, and so are the stage products: see
+    /// [`super::reduction`]), else on all of them; the same product either way, up to
+    /// the order of summation. `reduction` must be [`Rollout::reduction`] of `gain` and
+    /// `ws`. True when the product ran on the reduced coordinates.
+    #[allow(clippy::too_many_arguments)]
+    pub fn hessian_product_reduced(
+        &self,
+        gain: &ColMat,
+        direction: &ColMat,
+        ws: &Workspace,
+        reduction: Option<&Reduction>,
+        tw: &mut TangentWorkspace,
+        curvature: Curvature,
+        out: &mut ColMat,
+        weight: f64,
+    ) -> bool {
+        if let Some(red) = reduction.filter(|r| r.holds(direction)) {
+            let dk = red.restrict(direction);
+            let mut part = ColMat::zeros(red.inputs.len(), red.states.len());
+            let escaped = AtomicBool::new(false);
+            let sp = Space {
+                nx: red.states.len(),
+                nu: red.inputs.len(),
+                e: &red.e,
+                gu: &red.w,
+                bd: &red.bd,
+                gain: &red.gain,
+                direction: &dk,
+                acl: &red.acl_tiled,
+                aclt: &red.aclt_tiled,
+                reduction: Some(red),
+                escaped: &escaped,
+            };
+            self.product_in(&sp, ws, tw, curvature, &mut part, weight, split_columns(self.steps + 1));
+            if !escaped.load(Ordering::Relaxed) {
+                red.add_into(&part, out);
+                return true;
+            }
+        }
+        self.hessian_product(gain, direction, ws, tw, curvature, out, weight);
+        false
+    }
+
+    /// The product of [`Rollout::hessian_product_split`] on the coordinates `sp`.
+    #[allow(clippy::too_many_arguments)]
+    fn product_in(
+        &self,
+        sp: &Space<'_>,
+        ws: &Workspace,
+        tw: &mut TangentWorkspace,
+        curvature: Curvature,
+        out: &mut ColMat,
+        weight: f64,
         (a, b): (usize, usize),
     ) {
         assert!(!ws.structured_active, "hessian_product needs the dense base pass");
-        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let (nx, nu, n) = (sp.nx, sp.nu, self.steps);
+        // The absolute states and inputs stay on every coordinate.
+        let (fx, fu) = (self.nx(), self.nu());
         let m = n + 1;
         let split = 1 <= a && a < b && b < m;
         let (a, b) = if split { (a, b) } else { (m, m) };
@@ -161,18 +293,18 @@ impl Rollout {
             both(
                 split,
                 || {
-                    self.tangent_sources(direction, ws, 0, a, dv_a, de_a);
+                    self.tangent_sources(sp, 0, a, dv_a, de_a);
                     if a.min(n) > 0 {
-                        let _ = propagate_driven(&ws.acl_tiled, de_a, a.min(n), f64::INFINITY);
+                        let _ = propagate_driven(sp.acl, de_a, a.min(n), f64::INFINITY);
                     }
                 },
-                || self.tangent_sources(direction, ws, a, m, dv_b, de_b),
+                || self.tangent_sources(sp, a, m, dv_b, de_b),
             );
         }
         if !split {
-            self.adjoint_sources(gain, direction, ws, curvature, 0, m, de, dv, hx, hu, x, u);
-            propagate_adjoint(&ws.aclt_tiled, hx, n);
-            self.adjoint_outputs(&hx[nx.min(hx.len())..], 0, m, hu);
+            self.adjoint_sources(sp, ws, curvature, 0, m, de, dv, hx, hu, x, u);
+            propagate_adjoint(sp.aclt, hx, n);
+            self.adjoint_outputs(sp, &hx[nx.min(hx.len())..], 0, m, hu);
         } else {
             // 2. The tangent recursion through B1 and B2 | dv -= K dE, the stage Hessians
             // and the tangent adjoint's sources hx - K' hu (- dK' W) on A.
@@ -181,14 +313,14 @@ impl Rollout {
                 let (dv_a, _) = dv.split_at_mut(nu * a);
                 let (hx_a, _) = hx.split_at_mut(nx * a);
                 let (hu_a, _) = hu.split_at_mut(nu * a);
-                let (x_a, _) = x.split_at_mut(nx * a);
-                let (u_a, _) = u.split_at_mut(nu * a);
+                let (x_a, _) = x.split_at_mut(fx * a);
+                let (u_a, _) = u.split_at_mut(fu * a);
                 both(
                     true,
                     || {
-                        let _ = propagate_driven(&ws.acl_tiled, de_r, n - a, f64::INFINITY);
+                        let _ = propagate_driven(sp.acl, de_r, n - a, f64::INFINITY);
                     },
-                    || self.adjoint_sources(gain, direction, ws, curvature, 0, a, de_l, dv_a, hx_a, hu_a, x_a, u_a),
+                    || self.adjoint_sources(sp, ws, curvature, 0, a, de_l, dv_a, hx_a, hu_a, x_a, u_a),
                 );
             }
             // 3. The adjoint sources on B2, then the tangent adjoint dlambda_k = hx_k +
@@ -198,30 +330,15 @@ impl Rollout {
                 let (dv_1, dv_2) = dv[nu * a..].split_at_mut(nu * (b - a));
                 let (hx_1, hx_2) = hx[nx * a..].split_at_mut(nx * (b - a));
                 let (hu_1, hu_2) = hu[nu * a..].split_at_mut(nu * (b - a));
-                let (x_1, x_2) = x[nx * a..].split_at_mut(nx * (b - a));
-                let (u_1, u_2) = u[nu * a..].split_at_mut(nu * (b - a));
+                let (x_1, x_2) = x[fx * a..fx * m].split_at_mut(fx * (b - a));
+                let (u_1, u_2) = u[fu * a..fu * m].split_at_mut(fu * (b - a));
                 both(
                     true,
                     || {
-                        self.adjoint_sources(gain, direction, ws, curvature, b, m, &de[nx * b..], dv_2, hx_2, hu_2, x_2, u_2);
-                        propagate_adjoint(&ws.aclt_tiled, hx_2, n - b);
+                        self.adjoint_sources(sp, ws, curvature, b, m, &de[nx * b..], dv_2, hx_2, hu_2, x_2, u_2);
+                        propagate_adjoint(sp.aclt, hx_2, n - b);
                     },
-                    || {
-                        self.adjoint_sources(
-                            gain,
-                            direction,
-                            ws,
-                            curvature,
-                            a,
-                            b,
-                            &de[nx * a..nx * b],
-                            dv_1,
-                            hx_1,
-                            hu_1,
-                            x_1,
-                            u_1,
-                        )
-                    },
+                    || self.adjoint_sources(sp, ws, curvature, a, b, &de[nx * a..nx * b], dv_1, hx_1, hu_1, x_1, u_1),
                 );
             }
             // 4. The tangent adjoint through B1 and A | dw_k = hu_k + Bd' dlambda_{k+1} on B2.
@@ -230,8 +347,8 @@ impl Rollout {
                 let (_, hu_2) = hu.split_at_mut(nu * b);
                 both(
                     true,
-                    || propagate_adjoint(&ws.aclt_tiled, hx_l, b),
-                    || self.adjoint_outputs(hx_r, b, m, hu_2),
+                    || propagate_adjoint(sp.aclt, hx_l, b),
+                    || self.adjoint_outputs(sp, hx_r, b, m, hu_2),
                 );
             }
             // 5. dw on A | on B1.
@@ -241,16 +358,16 @@ impl Rollout {
                 let hu_1 = &mut rest[..nu * (b - a)];
                 both(
                     true,
-                    || self.adjoint_outputs(&hx[nx..], 0, a, hu_a),
-                    || self.adjoint_outputs(&hx[nx * (a + 1)..], a, b, hu_1),
+                    || self.adjoint_outputs(sp, &hx[nx..], 0, a, hu_a),
+                    || self.adjoint_outputs(sp, &hx[nx * (a + 1)..], a, b, hu_1),
                 );
             }
         }
         // 6. H dK = -(dW E' + W dE'), by halves of its columns (each entry sums over the
         // whole horizon in one product).
-        let e = columns(&ws.e, nx, 0, m);
+        let e = columns(sp.e, nx, 0, m);
         let (hu, de) = (columns(hu, nu, 0, m), columns(de, nx, 0, m));
-        let gu = columns(&ws.gu, nu, 0, m);
+        let gu = columns(sp.gu, nu, 0, m);
         let j = nx / 2;
         let (out_a, out_b) = out.data.split_at_mut(nu * j);
         let reduce = |out: &mut [f64], j0: usize, j1: usize| {
@@ -277,13 +394,13 @@ impl Rollout {
     /// Columns `c0..c1` of `dv = -dK E` into `dv` (those columns) and of the tangent
     /// recursion's sources `Bd dv_k` into `de`'s columns `k + 1` (`de` holds columns
     /// `0..=c1` when `c0 = 0`, with column 0 set to 0, else `c0 + 1..`).
-    fn tangent_sources(&self, direction: &ColMat, ws: &Workspace, c0: usize, c1: usize, dv: &mut [f64], de: &mut [f64]) {
-        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+    fn tangent_sources(&self, sp: &Space<'_>, c0: usize, c1: usize, dv: &mut [f64], de: &mut [f64]) {
+        let (nx, nu, n) = (sp.nx, sp.nu, self.steps);
         if c1 <= c0 {
             return;
         }
-        let e = columns(&ws.e, nx, c0, c1 - c0);
-        gemm(columns_mut(dv, nu, 0, c1 - c0), false, direction.view(), e, -1.0);
+        let e = columns(sp.e, nx, c0, c1 - c0);
+        gemm(columns_mut(dv, nu, 0, c1 - c0), false, sp.direction.view(), e, -1.0);
         let (target, first) = if c0 == 0 {
             de[..nx].fill(0.0);
             (&mut de[nx..], 0)
@@ -292,13 +409,7 @@ impl Rollout {
         };
         let k = c1.min(n).saturating_sub(c0);
         if k > 0 {
-            gemm(
-                columns_mut(target, nx, first, k),
-                false,
-                self.plant.bd.view(),
-                columns(dv, nu, 0, k),
-                1.0,
-            );
+            gemm(columns_mut(target, nx, first, k), false, sp.bd.view(), columns(dv, nu, 0, k), 1.0);
         }
     }
 
@@ -308,8 +419,7 @@ impl Rollout {
     #[allow(clippy::too_many_arguments)]
     fn adjoint_sources(
         &self,
-        gain: &ColMat,
-        direction: &ColMat,
+        sp: &Space<'_>,
         ws: &Workspace,
         curvature: Curvature,
         c0: usize,
@@ -321,18 +431,50 @@ impl Rollout {
         x: &mut [f64],
         u: &mut [f64],
     ) {
-        let (nx, nu) = (self.nx(), self.nu());
+        let (nx, nu) = (sp.nx, sp.nu);
         let cols = c1.saturating_sub(c0);
         if cols == 0 {
             return;
         }
         let de = &de[..cols * nx];
-        gemm(columns_mut(dv, nu, 0, cols), true, gain.view(), columns(de, nx, 0, cols), -1.0);
-        self.stage_products(ws, c0, c1, de, dv, hx, hu, x, u, curvature);
+        gemm(columns_mut(dv, nu, 0, cols), true, sp.gain.view(), columns(de, nx, 0, cols), -1.0);
+        let (x, u) = (&mut x[..cols * self.nx()], &mut u[..cols * self.nu()]);
+        match sp.reduction {
+            None => self.stage_products(
+                ws,
+                c0,
+                c1,
+                de,
+                &dv[..cols * nu],
+                &mut hx[..cols * nx],
+                &mut hu[..cols * nu],
+                x,
+                u,
+                curvature,
+            ),
+            Some(red) => {
+                let (fx, fu) = (self.nx(), self.nu());
+                let clean = EXPANDED.with(|buf| {
+                    let mut buf = buf.borrow_mut();
+                    buf.resize(2 * cols * (fx + fu), 0.0);
+                    let (fde, rest) = buf.split_at_mut(cols * fx);
+                    let (fdv, rest) = rest.split_at_mut(cols * fu);
+                    let (fhx, fhu) = rest.split_at_mut(cols * fx);
+                    expand(de, &red.states, &red.other_states, fde);
+                    expand(&dv[..cols * nu], &red.inputs, &red.other_inputs, fdv);
+                    self.stage_products(ws, c0, c1, fde, fdv, fhx, fhu, x, u, curvature);
+                    contract(fhx, &red.states, &red.other_states, &mut hx[..cols * nx])
+                        & contract(fhu, &red.inputs, &red.other_inputs, &mut hu[..cols * nu])
+                });
+                if !clean {
+                    sp.escaped.store(true, Ordering::Relaxed);
+                }
+            }
+        }
         gemm(
             columns_mut(hx, nx, 0, cols),
             true,
-            gain.view().transpose(),
+            sp.gain.view().transpose(),
             columns(hu, nu, 0, cols),
             -1.0,
         );
@@ -340,8 +482,8 @@ impl Rollout {
             gemm(
                 columns_mut(hx, nx, 0, cols),
                 true,
-                direction.view().transpose(),
-                columns(&ws.gu, nu, c0, cols),
+                sp.direction.view().transpose(),
+                columns(sp.gu, nu, c0, cols),
                 -1.0,
             );
         }
@@ -349,14 +491,14 @@ impl Rollout {
 
     /// Columns `c0..c1` of `hu` (which holds those columns): `hu_k += Bd' dlambda_{k+1}`
     /// for `k < N` (`next` holds the tangent adjoint from column `c0 + 1` on).
-    fn adjoint_outputs(&self, next: &[f64], c0: usize, c1: usize, hu: &mut [f64]) {
-        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+    fn adjoint_outputs(&self, sp: &Space<'_>, next: &[f64], c0: usize, c1: usize, hu: &mut [f64]) {
+        let (nx, nu, n) = (sp.nx, sp.nu, self.steps);
         let k = c1.min(n).saturating_sub(c0);
         if k > 0 {
             gemm(
                 columns_mut(hu, nu, 0, k),
                 true,
-                self.plant.bd.view().transpose(),
+                sp.bd.view().transpose(),
                 columns(next, nx, 0, k),
                 1.0,
             );
