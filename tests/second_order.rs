@@ -182,12 +182,16 @@ fn certify_command_reports_and_refuses_what_it_cannot_do() {
 /// BFGS finds, but with a larger lambda_max, so lambda_min (about -0.0057) lies inside
 /// `-CURVATURE_TOLERANCE max|lambda|`. The certificate's witness shows the cost's
 /// second difference along the eigenvector negative beyond round-off, and calls it a
-/// saddle.
+/// saddle. Which point the run reaches is round-off's choice: the products run on all
+/// 27 states (`without_reduction`), the path this test was written on. With the planar
+/// products (the same products up to the order of summation) the run takes another
+/// path, which creeps along a valley at J = 160.5401 and is not stationary after 500
+/// iterations.
 #[test]
 fn a_saddle_inside_the_curvature_tolerance_is_found_by_its_witness() {
     use trajbench::studies::certificate::CURVATURE_TOLERANCE;
     let s = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-table1.toml")).unwrap();
-    let fb = s.dense_feedback(Some(0)).unwrap();
+    let fb = s.dense_feedback(Some(0)).unwrap().without_reduction();
     let st = Settings::new(StopRule::Stationary, 1e-8)
         .unwrap()
         .with_max_iter(500)
