@@ -89,8 +89,8 @@ pub fn main() -> ExitCode {
     // product splits its horizon in two halves joined by `rayon::join`, which is cheap
     // between the pool's threads and costs a hand-over to the pool and back from outside
     // it. Measured on IV-C (`trajbench synthesize problems/paper-openloop.toml --method
-    // newton-tr --rule stationary --tol 1e-9 --gradient-tol 0.0275`, 42 835 products, 2
-    // cores): 42.7 s on one thread; 40.9 s with a hand-over per join, 34.4 s with one per
+    // newton-tr --rule stationary --tol 1e-9 --gradient-tol 0.0275`, 42 835 products before the
+    // planar products of `Rollout::reduction`, 2 cores): 42.7 s on one thread; 40.9 s with a hand-over per join, 34.4 s with one per
     // product (what a library caller outside the pool gets), 30.4 s inside the pool. The
     // path is the same bits in every case.
     let result = rayon::scope(|_| match cli.command {

@@ -649,9 +649,9 @@ impl Objective for FeedbackGain {
 /// pool's threads and costs a hand-over to the pool and back from outside it, so a
 /// caller outside the pool (the Python package, whose runs stay on the calling thread
 /// for its signal checks) pays one hand-over per product instead of one per join.
-/// Measured on IV-C (`newton-tr`, 42 835 products, 2 cores): 40.9 s with a hand-over per
-/// join, 34.4 s with one per product, 30.4 s with the whole run inside the pool (the
-/// command line).
+/// Measured on IV-C (`newton-tr`, 42 835 products, before the planar products, 2
+/// cores): 40.9 s with a hand-over per join, 34.4 s with one per product, 30.4 s with
+/// the whole run inside the pool (the command line).
 fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     if rayon::current_thread_index().is_some() {
         f()

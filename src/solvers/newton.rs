@@ -186,7 +186,8 @@ fn steihaug(
 ///
 /// Measured on IV-C from K = 0 (`trajbench synthesize problems/paper-openloop.toml
 /// --method newton-tr --rule stationary --tol 1e-9 --gradient-tol 0.0275`, 913
-/// iterations, 142 rejected trials): 54 956 products without the memo, 42 835 with it,
+/// iterations, 142 rejected trials, before the planar products of `Rollout::reduction`
+/// changed the path): 54 956 products without the memo, 42 835 with it,
 /// the same path.
 struct ProductMemo {
     n: usize,
