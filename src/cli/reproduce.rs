@@ -99,3 +99,30 @@ pub fn run(a: &ReproduceArgs) -> Result<()> {
     println!("wrote {}/README.md in {:.1} s", a.out.display(), t0.elapsed().as_secs_f64());
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::REPORT_ENTRIES;
+    use crate::cli::run_folder::foreign_entry;
+    use std::path::Path;
+
+    /// `reproduce` replaces `reports/` whole and refuses a folder holding anything it does
+    /// not write, so the bundled `reports/` must hold its entries only: a file another
+    /// script wrote there would make the README's main command fail on a fresh clone.
+    #[test]
+    fn the_bundled_reports_folder_is_one_reproduce_may_replace() {
+        let reports = Path::new(env!("CARGO_MANIFEST_DIR")).join("reports");
+        assert!(reports.is_dir());
+        assert_eq!(foreign_entry(&reports, &REPORT_ENTRIES).unwrap(), None);
+        let dir = std::env::temp_dir().join(format!("trajbench-foreign-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in ["convergence-ivc.svg", "notes.md"] {
+            std::fs::write(dir.join(name), "").unwrap();
+        }
+        assert_eq!(foreign_entry(&dir, &["convergence-*"]).unwrap().as_deref(), Some("notes.md"));
+        assert_eq!(foreign_entry(&dir, &["convergence-*", "notes.md"]).unwrap(), None);
+        assert_eq!(foreign_entry(&dir.join("absent"), &[]).unwrap(), None);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

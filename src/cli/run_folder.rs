@@ -18,33 +18,40 @@ fn write_err(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
     move |source| Error::Write { path: path.into(), source }
 }
 
+/// The first entry of the folder `target` (if it exists) that is none of `known`
+/// (`name*` matches a prefix), in name order.
+pub fn foreign_entry(target: &Path, known: &[&str]) -> Result<Option<String>> {
+    if !target.exists() {
+        return Ok(None);
+    }
+    let entries = std::fs::read_dir(target).map_err(|source| Error::Io {
+        path: target.into(),
+        source,
+    })?;
+    let mut names: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
+    names.sort();
+    Ok(names.into_iter().find(|name| {
+        !known
+            .iter()
+            .any(|k| k.strip_suffix('*').map_or(k == name, |prefix| name.starts_with(prefix)))
+    }))
+}
+
 impl RunFolder {
     /// Prepares a run of `target`: refuses a target that holds anything but the entries
     /// `known` (what the command writes; `name*` matches a prefix), so that replacing it
     /// loses nothing else.
     pub fn create(target: &Path, known: &[&str]) -> Result<Self> {
-        if target.exists() {
-            let entries = std::fs::read_dir(target).map_err(|source| Error::Io {
-                path: target.into(),
-                source,
-            })?;
-            for e in entries.flatten() {
-                let name = e.file_name().to_string_lossy().to_string();
-                let ours = known
-                    .iter()
-                    .any(|k| k.strip_suffix('*').map_or(*k == name, |prefix| name.starts_with(prefix)));
-                if !ours {
-                    return Err(Error::invalid(
-                        target.display().to_string(),
-                        "--out",
-                        format!(
-                            "the folder holds `{name}`, which this command did not write; a run replaces its whole folder, so \
-                             choose a new or empty folder (this command writes {})",
-                            known.join(", ")
-                        ),
-                    ));
-                }
-            }
+        if let Some(name) = foreign_entry(target, known)? {
+            return Err(Error::invalid(
+                target.display().to_string(),
+                "--out",
+                format!(
+                    "the folder holds `{name}`, which this command did not write; a run replaces its whole folder, so \
+                     choose a new or empty folder (this command writes {})",
+                    known.join(", ")
+                ),
+            ));
         }
         let millis = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
