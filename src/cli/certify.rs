@@ -29,13 +29,15 @@ pub struct CertifyArgs {
     pub infinite: bool,
     #[command(flatten)]
     pub structure: super::Structure,
+    #[command(flatten)]
+    pub products: super::Products,
     /// `table` or `json` (csv has no meaning here).
     #[arg(long, value_enum, default_value_t = Format::Table)]
     pub format: Format,
 }
 
 pub fn run(a: &CertifyArgs) -> Result<()> {
-    let s = a.structure.load(&a.problem)?;
+    let s = a.products.apply(a.structure.load(&a.problem)?);
     let (nu, ny) = s.gain_shape();
     let gain = match &a.gain {
         Some(p) => gain_file::read_matrix(p, nu, ny)?,

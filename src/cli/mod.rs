@@ -66,6 +66,26 @@ pub struct Structure {
     pub mask: Option<String>,
 }
 
+/// `--all-state-products`, for the commands whose Hessian-vector products a user may
+/// want as they were before they ran on the states a product reaches.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct Products {
+    /// Run every Hessian-vector product on all states, not only on those its base pass
+    /// reaches (a planar formation leaves a third out): the products up to the order of
+    /// summation, slower, and on a stiff problem another path (to rerun a figure
+    /// measured before the reduction)
+    #[arg(long)]
+    pub all_state_products: bool,
+}
+
+impl Products {
+    /// `s` with the choice applied.
+    fn apply(&self, mut s: crate::problem::Problem) -> crate::problem::Problem {
+        s.synthesis.all_state_products |= self.all_state_products;
+        s
+    }
+}
+
 impl Structure {
     /// Loads a problem file, with the gain structure when given.
     fn load(&self, path: &std::path::Path) -> crate::error::Result<crate::problem::Problem> {

@@ -39,6 +39,8 @@ pub struct SynthesizeArgs {
     #[command(flatten)]
     pub structure: super::Structure,
     #[command(flatten)]
+    pub products: super::Products,
+    #[command(flatten)]
     pub stop: StopArgs,
     /// L-BFGS memory; default: the problem file's solver.memory, else 10.
     #[arg(long)]
@@ -158,7 +160,7 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
             "synthesize prints a table or json, not csv (its rows are in DIR/log.csv)",
         ));
     }
-    let s = a.structure.load(&a.problem)?;
+    let s = a.products.apply(a.structure.load(&a.problem)?);
     let method = parse_method(&a.method, "--method")?;
     // Options a method would ignore are refused rather than silently dropped.
     if a.line_search.is_some() && !matches!(method, Method::Sd | Method::Lbfgs) {
@@ -274,6 +276,7 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     let mut summary = summary_json(&s, &d, &out);
     if let serde_json::Value::Object(m) = &mut summary {
         m.insert("settings".into(), crate::report::settings_json(&st));
+        m.insert("all_state_products".into(), s.synthesis.all_state_products.into());
         m.insert("run_id".into(), run.id.clone().into());
     }
     let certificate = match certified {

@@ -318,6 +318,7 @@ pub fn random_plant(spec: &RandomPlant) -> Result<Problem> {
         mask: None,
         ties: None,
         solver: Default::default(),
+        all_state_products: false,
     };
     debug_assert_eq!(c.as_ref().map_or(nx, |c| c.rows), ny);
     Problem::assemble(

@@ -55,6 +55,11 @@ pub struct Synthesis {
     pub ties: Option<Ties>,
     /// The file's `[solver]` table, as written (checked when it becomes settings).
     pub solver: schema::SolverSection,
+    /// Every Hessian-vector product on all states, never on the ones its base pass
+    /// reaches ([`crate::rollout::Rollout::reduction`]); not a file field (the command
+    /// line's `--all-state-products`): the products up to the order of summation, for
+    /// reproducing a path measured before the reduction.
+    pub all_state_products: bool,
 }
 
 /// The symmetric team gain: the one structure that treats identical robots alike.
@@ -657,6 +662,11 @@ impl Problem {
 
     /// The objective with the problem's ties, if it has any.
     fn tied(&self, fb: FeedbackGain) -> Result<FeedbackGain> {
+        let fb = if self.synthesis.all_state_products {
+            fb.without_reduction()
+        } else {
+            fb
+        };
         match &self.synthesis.ties {
             Some(t) => fb.with_ties(t),
             None => Ok(fb),
@@ -1058,5 +1068,6 @@ pub(crate) fn synthesis_of(
         mask,
         ties,
         solver: solver.clone(),
+        all_state_products: false,
     })
 }

@@ -591,6 +591,7 @@ pub fn ring_team(robots: usize, dim: usize, horizon: f64, step: f64, decentralis
         mask,
         ties: None,
         solver: Default::default(),
+        all_state_products: false,
     };
     let start_states = starts.iter().map(|s| layout.rest_state(&s.positions)).collect();
     let x_e = layout.rest_state(&formation.goal);

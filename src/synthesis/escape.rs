@@ -7,9 +7,12 @@
 //! decrease is [`FIRST_DECREASE`] of `|J|` (`a_0 = sqrt(2 FIRST_DECREASE |J| / |lambda|)`,
 //! above the round-off of `J`), is doubled while the cost keeps falling, on the side
 //! where `g'v <= 0` first and on the other when that side gives nothing, and the method
-//! restarts from the best point. At most `max_escapes` restarts; each new end point is
-//! certified again. A saddle whose negative curvature yields no decrease at any step
-//! length (round-off-sized curvature) stays the design, its verdict unchanged.
+//! restarts from the best point. When `a_0` already raises the cost on both sides (a
+//! degenerate saddle, whose tiny `lambda` puts `a_0` past where the quartic and higher
+//! terms take over), the step is halved from `a_0`, at most [`HALVINGS`] times, until
+//! one side falls. At most `max_escapes` restarts; each new end point is certified
+//! again. A saddle whose negative curvature yields no decrease at any step length
+//! (round-off-sized curvature) stays the design, its verdict unchanged.
 
 use super::certificate::{certify, certify_infinite, Certificate, Hessian, Verdict, GRADIENT_TOLERANCE};
 use super::{design, design_on, Design, DesignCost, Starts};
@@ -27,6 +30,14 @@ pub const FIRST_DECREASE: f64 = 1e-10;
 
 /// Doublings of the step length at most (from `a_0`, a factor of about 1e12).
 const DOUBLINGS: usize = 40;
+
+/// Halvings of `a_0` at most when it raises the cost on both sides (a factor of about
+/// 1e6). Found on Table I start 0 over the symmetric gains (`synthesize
+/// problems/paper-table1.toml --start 0 --mask symmetric --method newton-tr --rule
+/// stationary --tol 1e-9 --gradient-tol 1e-9 --certify`): the saddle at J = 159.956537
+/// has lambda_min -4.9e-8, so `a_0` = 0.81, and its certificate's witness finds J not
+/// convex along the eigenvector at a step of 0.051; no doubling from 0.81 lowers J.
+const HALVINGS: usize = 20;
 
 /// One restart from a saddle.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -72,6 +83,17 @@ fn step_along<O: Objective>(objective: &O, p: &[f64], cost: f64, g: &[f64], v: &
         }
         if best.is_some() {
             return best;
+        }
+    }
+    let mut a = first;
+    for _ in 0..HALVINGS {
+        a *= 0.5;
+        for sign in [downhill, -downhill] {
+            let q: Vec<f64> = p.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
+            let j = objective.cost(&q);
+            if j < cost {
+                return Some((sign * a, j));
+            }
         }
     }
     None
@@ -211,5 +233,40 @@ mod tests {
         assert!(j < 1.0 && step.abs() >= 1.0, "{step} {j}");
         assert_eq!(j, q.cost(&[0.0, step]));
         assert!(step_along(&q, &p, 1.0, &[0.0, 0.0], &[1.0, 0.0], -0.01).is_none());
+    }
+
+    /// `1 + x^2 - eps y^2 + y^4` with `eps = 1e-6`: a degenerate saddle at 0, where the
+    /// first step `a_0 = 0.01` is past the quartic's turn (`y^2 > eps`) and raises the
+    /// cost on both sides; the halved step finds the fall (at `|y| < 1e-3`).
+    struct Degenerate;
+
+    impl Objective for Degenerate {
+        type Solution = ();
+        fn solution(&self, _p: &[f64]) {}
+        fn dim(&self) -> usize {
+            2
+        }
+        fn cost(&self, p: &[f64]) -> f64 {
+            1.0 + p[0] * p[0] - 1e-6 * p[1] * p[1] + p[1].powi(4)
+        }
+        fn cost_and_gradient(&self, p: &[f64], g: &mut [f64]) -> f64 {
+            g[0] = 2.0 * p[0];
+            g[1] = -2e-6 * p[1] + 4.0 * p[1].powi(3);
+            self.cost(p)
+        }
+    }
+
+    #[test]
+    fn a_degenerate_saddle_is_left_by_a_halved_step() {
+        let d = Degenerate;
+        let lambda = -2e-6;
+        let first = (2.0 * FIRST_DECREASE / 2e-6f64).sqrt();
+        assert!(d.cost(&[0.0, first]) > 1.0 && d.cost(&[0.0, -first]) > 1.0);
+        let (step, j) = step_along(&d, &[0.0, 0.0], 1.0, &[0.0, 0.0], &[0.0, 1.0], lambda).expect("a halved step");
+        assert!(
+            j < 1.0 && step.abs() < 1e-3 && step.abs() >= first / 2f64.powi(HALVINGS as i32),
+            "{step} {j}"
+        );
+        assert_eq!(j, d.cost(&[0.0, step]));
     }
 }
