@@ -85,7 +85,8 @@ fn diverged(step: usize) -> Error {
 
 /// Rollout and adjoint of every start at one state gain (see
 /// [`FeedbackGain::hessian_product_full`]): `starts x (2 nx + 2 nu) x (steps + 1)`
-/// numbers, made on the first product.
+/// numbers, and each start's [`Reduction`] (its `E` and `W`: at most `nx + nu` more
+/// numbers a grid point), made on the first product.
 #[derive(Debug)]
 struct HessianCache {
     gain: ColMat,
@@ -485,7 +486,8 @@ impl FeedbackGain {
         let mut hs = ColMat::zeros(nu, nx);
         let w = 1.0 / self.starts.len() as f64;
         let m = (self.rollout.steps + 1) as f64;
-        let cache_bytes = 8.0 * self.starts.len() as f64 * m * (3 * nx + 3 * nu) as f64;
+        // The base passes, the tangent buffers and the reductions' E and W.
+        let cache_bytes = 8.0 * self.starts.len() as f64 * m * (4 * nx + 4 * nu) as f64;
         if cache_bytes > self.hessian_cache_limit {
             // Too many starts to keep every base pass: redo each start's per product.
             let mut ws = self.rollout.workspace();
