@@ -287,7 +287,8 @@ pub const CORRECTION: usize = 2;
 /// 9.5400 / 9.5220 / 9.518919; Table I start 0, without 160.4997 / 160.4991 / 160.4991
 /// (the damping grew to inf at iteration 364), with 160.0382 / 159.9818 / 159.9776.
 /// (Measured before [`MU_FLOOR`]; with it the damping reaches its floor on Table I start
-/// 0 and the corrected run ends at 159.978345 after 400 iterations.)
+/// 0 and the corrected run ends at 159.978345 after 400 iterations. These are paths of
+/// the products on all states, `--all-state-products` since the planar products.)
 pub const GN_CORRECTION: usize = 2;
 
 /// CG products per step at most, by default. IV-C (486 gains, Hessian eigenvalues
@@ -577,8 +578,9 @@ pub struct GaussNewton {
 /// round-off against every curvature the model resolves; the floor changes steps only
 /// along the near-null directions of `G` (gains acting on barely excited states), where
 /// it caps the step at `g_i / mu`. It does change paths that reach it: Table I start 0
-/// from K = 0 (`--rule stationary --tol 1e-9 --max-iter 400`) ends at J = 159.978345,
-/// |g| 0.32, where it ended at 159.977571, |g| 0.049, without it.
+/// from K = 0 (`--rule stationary --tol 1e-9 --max-iter 400`, products on all states:
+/// `--all-state-products`) ends at J = 159.978345, |g| 0.32, where it ended at
+/// 159.977571, |g| 0.049, without it.
 pub const MU_FLOOR: f64 = f64::EPSILON;
 
 impl Default for GaussNewton {
