@@ -35,7 +35,9 @@ use super::{Rollout, Workspace};
 use crate::linalg::{ColMat, PaddedMat};
 
 /// The states and inputs a product at one base pass can reach, and the base pass's
-/// matrices on them (see the module docs). Built by [`Rollout::reduction`].
+/// matrices on them. Built by [`Rollout::reduction`]. When the reduced product is
+/// exact (the fixed point over the sparsity patterns, and the check on every stage
+/// product) is derived in the docs of `src/rollout/reduction.rs`.
 #[derive(Debug)]
 pub struct Reduction {
     /// `T`, ascending.
@@ -122,7 +124,7 @@ fn gather_rows(data: &[f64], rows: usize, keep: &[usize]) -> Vec<f64> {
 
 impl Rollout {
     /// The coordinates a Hessian-vector product at the base pass in `ws` reaches (see
-    /// [`super::reduction`]), or `None` when that is every state. `ws` must hold the
+    /// [`Reduction`]), or `None` when that is every state. `ws` must hold the
     /// dense base pass with its gradient at `gain` ([`Rollout::load_gain`], then
     /// [`Rollout::run`] with a gradient), as for [`Rollout::hessian_product`].
     pub fn reduction(&self, gain: &ColMat, ws: &Workspace) -> Option<Reduction> {

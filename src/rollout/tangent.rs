@@ -222,7 +222,7 @@ impl Rollout {
 
     /// [`Rollout::hessian_product`] on the coordinates of `reduction` when it holds (the
     /// direction is zero outside them, and so are the stage products: see
-    /// [`super::reduction`]), else on all of them; the same product either way, up to
+    /// [`Reduction`]), else on all of them; the same product either way, up to
     /// the order of summation. `reduction` must be [`Rollout::reduction`] of `gain` and
     /// `ws`. True when the product ran on the reduced coordinates.
     #[allow(clippy::too_many_arguments)]
