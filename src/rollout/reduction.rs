@@ -21,8 +21,9 @@
 //! K(r, j) != 0 or Bd(j, r) != 0, j in T        =>  r in R     (T feeds back and adjoins R only)
 //! ```
 //!
-//! (a fixed point over the sparsity patterns, `O(nx (nx + nu))` per round). Then for a
-//! direction `dK` that is zero outside `R x T` every recursion of the product (see
+//! (a search over the sparsity patterns, which link states and inputs both ways,
+//! `O((nx + nu)^2)`). Then for a direction `dK` that is zero outside `R x T` every
+//! recursion of the product (see
 //! [`super::tangent`]) keeps `de_k`, `dlambda_k` in `T` and `dv_k`, `dw_k` in `R`,
 //! provided the stage Hessians do too: `c_k H_k (de_k, dv_k)` zero outside `T x R`.
 //! The stage Hessians are the cost terms' own (a dense `Q` couples everything), so
@@ -36,7 +37,7 @@ use crate::linalg::{ColMat, PaddedMat};
 
 /// The states and inputs a product at one base pass can reach, and the base pass's
 /// matrices on them. Built by [`Rollout::reduction`]. When the reduced product is
-/// exact (the fixed point over the sparsity patterns, and the check on every stage
+/// exact (the search over the sparsity patterns, and the check on every stage
 /// product) is derived in the docs of `src/rollout/reduction.rs`.
 #[derive(Debug)]
 pub struct Reduction {
@@ -132,45 +133,33 @@ impl Rollout {
         if ws.structured_active {
             return None;
         }
-        let mut in_states = vec![false; nx];
-        let mut in_inputs = vec![false; nu];
-        support(&ws.e, &mut in_states);
-        support(&ws.gu, &mut in_inputs);
+        // Nodes 0..nx are the states, nx..nx+nu the inputs; the rules of the module docs
+        // link two nodes both ways, so T and R are what a search from E_s and W_s reaches.
         let (acl, bd) = (&ws.acl, &self.plant.bd);
-        loop {
-            let mut changed = false;
-            for j in 0..nx {
-                if !in_states[j] {
-                    continue;
+        let state_input = |i: usize, r: usize| gain.get(r, i) != 0.0 || bd.get(i, r) != 0.0;
+        let linked = |a: usize, b: usize| match (a < nx, b < nx) {
+            (true, true) => acl.get(a, b) != 0.0 || acl.get(b, a) != 0.0,
+            (true, false) => state_input(a, b - nx),
+            (false, true) => state_input(b, a - nx),
+            (false, false) => false,
+        };
+        let mut reached = vec![false; nx + nu];
+        {
+            let (in_states, in_inputs) = reached.split_at_mut(nx);
+            support(&ws.e, in_states);
+            support(&ws.gu, in_inputs);
+        }
+        let mut stack: Vec<usize> = (0..nx + nu).filter(|&a| reached[a]).collect();
+        while let Some(a) = stack.pop() {
+            for b in 0..nx + nu {
+                if !reached[b] && linked(a, b) {
+                    reached[b] = true;
+                    stack.push(b);
                 }
-                for i in 0..nx {
-                    if !in_states[i] && (acl.get(i, j) != 0.0 || acl.get(j, i) != 0.0) {
-                        in_states[i] = true;
-                        changed = true;
-                    }
-                }
-                for r in 0..nu {
-                    if !in_inputs[r] && (gain.get(r, j) != 0.0 || bd.get(j, r) != 0.0) {
-                        in_inputs[r] = true;
-                        changed = true;
-                    }
-                }
-            }
-            for r in 0..nu {
-                if !in_inputs[r] {
-                    continue;
-                }
-                for i in 0..nx {
-                    if !in_states[i] && (bd.get(i, r) != 0.0 || gain.get(r, i) != 0.0) {
-                        in_states[i] = true;
-                        changed = true;
-                    }
-                }
-            }
-            if !changed {
-                break;
             }
         }
+        let in_inputs = reached.split_off(nx);
+        let in_states = reached;
         let states: Vec<usize> = (0..nx).filter(|&i| in_states[i]).collect();
         let inputs: Vec<usize> = (0..nu).filter(|&r| in_inputs[r]).collect();
         if states.len() == nx || states.is_empty() {

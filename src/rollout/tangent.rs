@@ -43,7 +43,43 @@ struct Space<'a> {
     aclt: &'a PaddedMat,
     reduction: Option<&'a Reduction>,
     /// Set when a stage product leaves the reduction's coordinates.
-    escaped: &'a AtomicBool,
+    escaped: AtomicBool,
+}
+
+impl<'a> Space<'a> {
+    /// Every state and input of `r`, at the base pass in `ws`.
+    fn full(r: &'a Rollout, ws: &'a Workspace, gain: &'a ColMat, direction: &'a ColMat) -> Self {
+        Space {
+            nx: r.nx(),
+            nu: r.nu(),
+            e: &ws.e,
+            gu: &ws.gu,
+            bd: &r.plant.bd,
+            gain,
+            direction,
+            acl: &ws.acl_tiled,
+            aclt: &ws.aclt_tiled,
+            reduction: None,
+            escaped: AtomicBool::new(false),
+        }
+    }
+
+    /// The coordinates of `red`, `direction` restricted to them.
+    fn reduced(red: &'a Reduction, direction: &'a ColMat) -> Self {
+        Space {
+            nx: red.states.len(),
+            nu: red.inputs.len(),
+            e: &red.e,
+            gu: &red.w,
+            bd: &red.bd,
+            gain: &red.gain,
+            direction,
+            acl: &red.acl_tiled,
+            aclt: &red.aclt_tiled,
+            reduction: Some(red),
+            escaped: AtomicBool::new(false),
+        }
+    }
 }
 
 thread_local! {
@@ -203,21 +239,7 @@ impl Rollout {
         weight: f64,
         cut: (usize, usize),
     ) {
-        let escaped = AtomicBool::new(false);
-        let sp = Space {
-            nx: self.nx(),
-            nu: self.nu(),
-            e: &ws.e,
-            gu: &ws.gu,
-            bd: &self.plant.bd,
-            gain,
-            direction,
-            acl: &ws.acl_tiled,
-            aclt: &ws.aclt_tiled,
-            reduction: None,
-            escaped: &escaped,
-        };
-        self.product_in(&sp, ws, tw, curvature, out, weight, cut);
+        self.product_in(&Space::full(self, ws, gain, direction), ws, tw, curvature, out, weight, cut);
     }
 
     /// [`Rollout::hessian_product`] on the coordinates of `reduction` when it holds (the
@@ -240,22 +262,9 @@ impl Rollout {
         if let Some(red) = reduction.filter(|r| r.holds(direction)) {
             let dk = red.restrict(direction);
             let mut part = ColMat::zeros(red.inputs.len(), red.states.len());
-            let escaped = AtomicBool::new(false);
-            let sp = Space {
-                nx: red.states.len(),
-                nu: red.inputs.len(),
-                e: &red.e,
-                gu: &red.w,
-                bd: &red.bd,
-                gain: &red.gain,
-                direction: &dk,
-                acl: &red.acl_tiled,
-                aclt: &red.aclt_tiled,
-                reduction: Some(red),
-                escaped: &escaped,
-            };
+            let sp = Space::reduced(red, &dk);
             self.product_in(&sp, ws, tw, curvature, &mut part, weight, split_columns(self.steps + 1));
-            if !escaped.load(Ordering::Relaxed) {
+            if !sp.escaped.load(Ordering::Relaxed) {
                 red.add_into(&part, out);
                 return true;
             }

@@ -69,12 +69,17 @@ fn step_along<O: Objective>(objective: &O, p: &[f64], cost: f64, g: &[f64], v: &
     let slope: f64 = g.iter().zip(v).map(|(a, b)| a * b).sum();
     let first = (2.0 * FIRST_DECREASE * cost.abs().max(f64::MIN_POSITIVE) / lambda.abs()).sqrt();
     let downhill = if slope <= 0.0 { 1.0 } else { -1.0 };
+    // The cost at the signed step `a` along v, buffer reused.
+    let mut q = p.to_vec();
+    let mut at = |a: f64| {
+        q.iter_mut().zip(p.iter().zip(v)).for_each(|(qi, (x, d))| *qi = x + a * d);
+        objective.cost(&q)
+    };
     for sign in [downhill, -downhill] {
         let mut best: Option<(f64, f64)> = None;
         let mut a = first;
         for _ in 0..DOUBLINGS {
-            let q: Vec<f64> = p.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
-            let j = objective.cost(&q);
+            let j = at(sign * a);
             if !(j < best.map_or(cost, |b| b.1)) {
                 break;
             }
@@ -89,8 +94,7 @@ fn step_along<O: Objective>(objective: &O, p: &[f64], cost: f64, g: &[f64], v: &
     for _ in 0..HALVINGS {
         a *= 0.5;
         for sign in [downhill, -downhill] {
-            let q: Vec<f64> = p.iter().zip(v).map(|(x, d)| x + sign * a * d).collect();
-            let j = objective.cost(&q);
+            let j = at(sign * a);
             if j < cost {
                 return Some((sign * a, j));
             }
