@@ -626,29 +626,9 @@ fn check_hessian<O: Objective + ?Sized>(fb: &O, p: &[f64], v: &[f64], what: &str
     let mut hv = vec![0.0; n];
     let j = fb.hessian_product(p, v, &mut hv, Curvature::Exact).unwrap();
     assert!((j - fb.cost(p)).abs() <= 1e-12 * j.abs(), "{what}: cost of the Hessian pass");
-    let grad_at = |s: f64| {
-        let q: Vec<f64> = p.iter().zip(v).map(|(a, b)| a + s * b).collect();
-        let mut g = vec![0.0; n];
-        fb.cost_and_gradient(&q, &mut g);
-        g
-    };
     let scale = hv.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
-    let size = p.iter().fold(1.0f64, |m, x| m.max(x.abs())) / v.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
-    // Steps from 1e-4 to 1e-7 of the point's size: the best balances truncation (the
-    // rigidity term is quartic) against round-off.
-    let errors: Vec<f64> = [1e-4, 1e-5, 1e-6, 1e-7]
-        .iter()
-        .map(|f| {
-            let t = f * size;
-            let (gp, gm) = (grad_at(t), grad_at(-t));
-            hv.iter()
-                .zip(gp.iter().zip(&gm))
-                .fold(0.0f64, |m, (a, (b, c))| m.max((a - (b - c) / (2.0 * t)).abs()))
-                / scale
-        })
-        .collect();
-    let err = errors.iter().fold(f64::INFINITY, |m, e| m.min(*e));
-    assert!(err < 1e-6, "{what}: H v vs central differences, relative errors {errors:?}");
+    let err = trajbench::objective::hessian_check(fb, p, v).unwrap();
+    assert!(err < 1e-6, "{what}: H v vs central differences, relative error {err:e}");
     let u: Vec<f64> = (0..n).map(|i| ((i * 7 % 5) as f64 - 2.0) * 0.3).collect();
     let (mut gu, mut gv) = (vec![0.0; n], vec![0.0; n]);
     fb.hessian_product(p, &u, &mut gu, Curvature::GaussNewton).unwrap();

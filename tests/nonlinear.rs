@@ -1,16 +1,19 @@
-//! A plant given as `trajbench::model::Dynamics`: the per-step passes' gradients
-//! against central differences, the LTI plant through them against the fast kernels,
-//! and a static gain designed on the nonlinear pendulum.
+//! A plant given as `trajbench::model::Dynamics`: the per-step passes' gradients and
+//! exact Hessian-vector products against central differences, the LTI plant through
+//! them against the fast kernels, and static gains designed and certified on the
+//! nonlinear pendulum.
 
 use std::sync::Arc;
 use trajbench::baseline::{ddp, ddp_through, lqr_gain, DdpSettings};
 use trajbench::cost::Curvature;
 use trajbench::linalg::ColMat;
-use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
-use trajbench::objective::{gradient_check, Objective};
+use trajbench::model::{Dynamics, InvertedPendulum, Rk4, VectorField};
+use trajbench::objective::{gradient_check, hessian_check, NonlinearFeedback, Objective};
 use trajbench::problem::Problem;
 use trajbench::rollout::Trajectory;
 use trajbench::solvers::{minimize, Method, Settings, StopRule, Termination};
+use trajbench::synthesis::certificate::{Hessian, Verdict};
+use trajbench::synthesis::certify_nonlinear;
 
 fn problem(name: &str) -> Problem {
     Problem::load(format!("{}/problems/{name}", env!("CARGO_MANIFEST_DIR"))).unwrap()
@@ -65,11 +68,11 @@ fn same_cost_and_gradient(a: &dyn ObjectiveCost, b: &dyn ObjectiveCost, p: &[f64
     j2
 }
 
-/// An [`Objective`]'s cost and gradient and Gauss-Newton product, whatever its solution
-/// type.
+/// An [`Objective`]'s cost and gradient and Hessian-vector products, whatever its
+/// solution type.
 trait ObjectiveCost {
     fn both(&self, p: &[f64], g: &mut [f64]) -> f64;
-    fn gauss_newton(&self, p: &[f64], v: &[f64], out: &mut [f64]);
+    fn product(&self, p: &[f64], v: &[f64], out: &mut [f64], curvature: Curvature);
 }
 
 impl<O: Objective> ObjectiveCost for O {
@@ -77,8 +80,8 @@ impl<O: Objective> ObjectiveCost for O {
         self.cost_and_gradient(p, g)
     }
 
-    fn gauss_newton(&self, p: &[f64], v: &[f64], out: &mut [f64]) {
-        self.hessian_product(p, v, out, Curvature::GaussNewton).unwrap();
+    fn product(&self, p: &[f64], v: &[f64], out: &mut [f64], curvature: Curvature) {
+        self.hessian_product(p, v, out, curvature).unwrap();
     }
 }
 
@@ -177,7 +180,7 @@ fn a_masked_gain_through_the_lti_plant_is_the_masked_lti_objective() {
     let k: Vec<f64> = (0..general.dim()).map(|i| 0.01 * ((i * 7 % 11) as f64 - 5.0)).collect();
     same_cost_and_gradient(&general, &fast, &k);
     let v: Vec<f64> = (0..general.dim()).map(|i| ((i * 3 % 5) as f64 - 2.0) / 2.0).collect();
-    same_gauss_newton_product(&general, &fast, &k, &v, "masked feedback");
+    same_product(&general, &fast, &k, &v, Curvature::GaussNewton, "masked feedback");
     assert_eq!(general.params(&general.gain(&k)), k);
     // The full gradient holds the fixed entries too.
     let mut full = ColMat::zeros(p.nu(), p.ny());
@@ -324,17 +327,271 @@ fn gauss_newton_products_through_a_nonlinear_plant_are_jr_transpose_jr() {
     let fd = quadratic_form_of_differences(ol.rollout(), &at(eps), &at(-eps), eps);
     let exact = dot(&dv, &g);
     assert!((exact - fd).abs() <= 1e-7 * fd, "v'Gv {exact} vs differences {fd}");
-    // No exact Hessian: the plant has no second derivatives.
+    // No exact Hessian on a plant without second derivatives.
+    let plain: Arc<dyn Dynamics> = Arc::new(Rk4::new(FirstOrderOnly(pendulum_field()), p.step, 1).unwrap());
+    let ol = p.nonlinear_open_loop(plain.clone(), 1).unwrap();
     let e = ol.hessian_product(&u, &dv, &mut g, Curvature::Exact).unwrap_err().to_string();
-    assert!(e.starts_with("dynamics: curvature:") && e.contains("Gauss-Newton"), "{e}");
+    assert!(e.starts_with("dynamics: second_order:") && e.contains("Gauss-Newton"), "{e}");
+    let fb = p.nonlinear_feedback(plain, None).unwrap();
+    let mut hk = vec![0.0; 2];
+    let e = fb.hessian_product(&k, &v, &mut hk, Curvature::Exact).unwrap_err().to_string();
+    assert!(e.starts_with("dynamics: second_order:"), "{e}");
+    let e = certify_nonlinear(&fb, &fb.gain(&k), None, 1e-6, Hessian::Always)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("second_order") && e.contains("newton-tr and the certificates"), "{e}");
 }
 
-/// Asserts that `a` and `b` have the same Gauss-Newton product at `p` along `v` (1e-10
-/// of its largest entry).
-fn same_gauss_newton_product(a: &dyn ObjectiveCost, b: &dyn ObjectiveCost, p: &[f64], v: &[f64], what: &str) {
+/// `problems/pendulum.toml`'s pendulum as a vector field.
+fn pendulum_field() -> InvertedPendulum {
+    InvertedPendulum::new(9.81, 0.5, 1.0).unwrap()
+}
+
+/// A vector field that supplies its Jacobians but no second derivatives (the default of
+/// [`VectorField::second_order`]), as a user's plant may.
+struct FirstOrderOnly<F>(F);
+
+impl<F: VectorField> VectorField for FirstOrderOnly<F> {
+    fn nx(&self) -> usize {
+        self.0.nx()
+    }
+    fn nu(&self) -> usize {
+        self.0.nu()
+    }
+    fn derivative(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        self.0.derivative(x, u, dx)
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
+        self.0.jacobians(x, u, dx, a, b)
+    }
+}
+
+/// A vector field that claims second derivatives and supplies none: the products then
+/// miss the plant's curvature, which the central differences must see.
+struct ClaimsSecondOrder<F>(F);
+
+impl<F: VectorField> VectorField for ClaimsSecondOrder<F> {
+    fn nx(&self) -> usize {
+        self.0.nx()
+    }
+    fn nu(&self) -> usize {
+        self.0.nu()
+    }
+    fn derivative(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        self.0.derivative(x, u, dx)
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
+        self.0.jacobians(x, u, dx, a, b)
+    }
+    fn second_order(&self) -> bool {
+        true
+    }
+}
+
+#[test]
+fn exact_products_through_a_nonlinear_plant_match_central_differences_of_the_gradient() {
+    let p = problem("pendulum.toml");
+    let k = lqr_gain(&p).unwrap().data;
+    let soft: Vec<f64> = k.iter().map(|x| 0.7 * x).collect();
+    let check = |obj: &dyn HessianCheck, at: &[f64], v: &[f64], what: &str| {
+        let err = obj.check(at, v);
+        assert!(err < 1e-6, "{what}: H v vs central differences of the gradient, {err:e}");
+    };
+    for substeps in [1, 3] {
+        // State feedback over the four starts, at two gains.
+        let fb = p.nonlinear_feedback(pendulum(&p, substeps), None).unwrap();
+        check(&fb, &k, &[1.5, -0.4], "state feedback");
+        check(&fb, &soft, &[-0.3, 0.9], "state feedback, softer gain");
+        // A mask: the angle's entry alone.
+        let masked = p
+            .nonlinear_feedback(pendulum(&p, substeps), None)
+            .unwrap()
+            .with_mask(&[true, false])
+            .unwrap();
+        check(&masked, &k[..1], &[0.8], "masked feedback");
+        // Output feedback on the angle (y = theta).
+        let c = ColMat::from_fn(1, 2, |_, j| if j == 0 { 1.0 } else { 0.0 });
+        let of = NonlinearFeedback::new(pendulum(&p, substeps), p.rollout().unwrap(), Some(c), p.starts.clone()).unwrap();
+        check(&of, &[k[0] * 1.2], &[1.0], "output feedback");
+        // The open loop from start 1.
+        let ol = p.nonlinear_open_loop(pendulum(&p, substeps), 1).unwrap();
+        let n = ol.dim();
+        let u: Vec<f64> = (0..n).map(|i| -6.0 * (-(i as f64) / 80.0).exp()).collect();
+        let dv: Vec<f64> = (0..n).map(|i| ((i * 7 % 11) as f64 - 5.0) / 5.0).collect();
+        check(&ol, &u, &dv, "open loop");
+    }
+    // Without the plant's curvature the products are visibly wrong: the check can fail.
+    let blind: Arc<dyn Dynamics> = Arc::new(Rk4::new(ClaimsSecondOrder(pendulum_field()), p.step, 1).unwrap());
+    let fb = p.nonlinear_feedback(blind.clone(), None).unwrap();
+    assert!(fb.check(&k, &[1.5, -0.4]) > 1e-3);
+    let ol = p.nonlinear_open_loop(blind, 1).unwrap();
+    let u: Vec<f64> = (0..ol.dim()).map(|i| -6.0 * (-(i as f64) / 80.0).exp()).collect();
+    assert!(ol.check(&u, &vec![1.0; ol.dim()]) > 1e-3);
+}
+
+/// [`hessian_check`] of an [`Objective`], whatever its solution type.
+trait HessianCheck {
+    fn check(&self, p: &[f64], v: &[f64]) -> f64;
+}
+
+impl<O: Objective> HessianCheck for O {
+    fn check(&self, p: &[f64], v: &[f64]) -> f64 {
+        hessian_check(self, p, v).unwrap()
+    }
+}
+
+#[test]
+fn exact_products_through_the_lti_plant_are_the_lti_exact_products() {
+    // Output feedback over four starts, a decentralised mask, and the open loop.
+    let p = problem("two-masses.toml");
+    let plant: Arc<dyn Dynamics> = Arc::new(p.sampled().clone());
+    let general = p.nonlinear_feedback(plant.clone(), None).unwrap();
+    let k: Vec<f64> = (0..general.dim()).map(|i| 0.4 + 0.3 * ((i * 5 % 3) as f64 - 1.0)).collect();
+    let v: Vec<f64> = (0..general.dim()).map(|i| ((i * 3 % 5) as f64 - 2.0) / 2.0).collect();
+    let fast = p.dense_feedback(None).unwrap();
+    same_product(&general, &fast, &k, &v, Curvature::Exact, "output feedback");
+    let ol = p.nonlinear_open_loop(plant, 0).unwrap();
+    let u: Vec<f64> = (0..ol.dim()).map(|i| ((i * 7 % 13) as f64 - 6.0) / 6.0).collect();
+    let dv: Vec<f64> = (0..ol.dim()).map(|i| ((i * 5 % 9) as f64 - 4.0) / 4.0).collect();
+    same_product(&ol, &p.open_loop(0).unwrap(), &u, &dv, Curvature::Exact, "open loop");
+    let ring = problem("team12-ring.toml");
+    let general = ring.nonlinear_feedback(Arc::new(ring.sampled().clone()), Some(0)).unwrap();
+    let k: Vec<f64> = (0..general.dim()).map(|i| 0.01 * ((i * 7 % 11) as f64 - 5.0)).collect();
+    let v: Vec<f64> = (0..general.dim()).map(|i| ((i * 3 % 5) as f64 - 2.0) / 2.0).collect();
+    same_product(
+        &general,
+        &ring.dense_feedback(Some(0)).unwrap(),
+        &k,
+        &v,
+        Curvature::Exact,
+        "masked feedback",
+    );
+}
+
+#[test]
+fn newton_tr_on_the_pendulum_reaches_a_certified_local_minimum_in_fewer_iterations_than_bfgs() {
+    let p = problem("pendulum.toml");
+    let settings = Settings::new(StopRule::Rel, 1e-300)
+        .unwrap()
+        .with_gradient_tolerance(1e-10)
+        .unwrap()
+        .with_max_iter(2000)
+        .unwrap();
+    let fb = p.nonlinear_feedback(pendulum(&p, 2), None).unwrap();
+    let lqr = lqr_gain(&p).unwrap().data;
+    let newton = minimize(&fb, Method::NewtonTr, lqr.clone(), &settings, &mut |_| {}).unwrap();
+    let bfgs = minimize(&fb, Method::Bfgs, lqr, &settings, &mut |_| {}).unwrap();
+    assert!(newton.hessian_products > 0, "{newton:?}");
+    assert!(
+        (newton.cost - bfgs.cost).abs() <= 1e-9 * bfgs.cost,
+        "newton-tr {} vs bfgs {}",
+        newton.cost,
+        bfgs.cost
+    );
+    assert!(
+        newton.iterations < bfgs.iterations,
+        "newton-tr {} vs bfgs {} iterations",
+        newton.iterations,
+        bfgs.iterations
+    );
+    let first = newton.log[0].gradient_norm;
+    let c = certify_nonlinear(&fb, &fb.gain(&newton.params), Some(first), 1e-8, Hessian::Always).unwrap();
+    assert_eq!(c.verdict, Verdict::LocalMinimum, "{c:?}");
+    assert!(c.relative_gradient <= 1e-8 && c.lambda_min > 0.0, "{c:?}");
+    assert_eq!((c.free, c.flat, c.excited), (2, 0, 2), "{c:?}");
+    assert!((c.cost - newton.cost).abs() <= 1e-12 * c.cost);
+    // At the LQR gain of the linearisation the gradient is not small.
+    let c = certify_nonlinear(&fb, &fb.gain(&lqr_gain(&p).unwrap().data), Some(first), 1e-8, Hessian::IfStationary).unwrap();
+    assert_eq!(c.verdict, Verdict::NotStationary, "{c:?}");
+    // A gain of the wrong shape is refused by name.
+    let e = certify_nonlinear(&fb, &ColMat::zeros(2, 2), None, 1e-8, Hessian::Always)
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with("certify: gain: expected a 1 x 2 gain"), "{e}");
+}
+
+/// Two uncoupled pendulums (states 0-1 and 2-3, inputs 0 and 1), `problems/pendulum.toml`'s
+/// each; the start moves only the first.
+struct TwoPendulums(InvertedPendulum);
+
+impl VectorField for TwoPendulums {
+    fn nx(&self) -> usize {
+        4
+    }
+    fn nu(&self) -> usize {
+        2
+    }
+    fn derivative(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        self.0.derivative(&x[..2], &u[..1], &mut dx[..2]);
+        self.0.derivative(&x[2..], &u[1..], &mut dx[2..]);
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
+        let (mut a1, mut a2, mut b1, mut b2) = ([0.0; 4], [0.0; 4], [0.0; 2], [0.0; 2]);
+        self.0.jacobians(&x[..2], &u[..1], &mut dx[..2], &mut a1, &mut b1);
+        self.0.jacobians(&x[2..], &u[1..], &mut dx[2..], &mut a2, &mut b2);
+        a.fill(0.0);
+        b.fill(0.0);
+        for j in 0..2 {
+            for i in 0..2 {
+                a[i + 4 * j] = a1[i + 2 * j];
+                a[2 + i + 4 * (2 + j)] = a2[i + 2 * j];
+            }
+        }
+        b[..2].copy_from_slice(&b1);
+        b[6..].copy_from_slice(&b2);
+    }
+    fn second_order(&self) -> bool {
+        true
+    }
+    fn second_derivative_product(&self, x: &[f64], u: &[f64], w: &[f64], dx: &[f64], du: &[f64], hx: &mut [f64], hu: &mut [f64]) {
+        let (hx1, hx2) = hx.split_at_mut(2);
+        let (hu1, hu2) = hu.split_at_mut(1);
+        self.0
+            .second_derivative_product(&x[..2], &u[..1], &w[..2], &dx[..2], &du[..1], hx1, hu1);
+        self.0
+            .second_derivative_product(&x[2..], &u[1..], &w[2..], &dx[2..], &du[1..], hx2, hu2);
+    }
+}
+
+#[test]
+fn entries_acting_on_states_the_nonlinear_loop_never_moves_are_flat() {
+    const TWO: &str = "name = \"two pendulums\"\n[plant]\n\
+a = [[0.0, 1.0, 0.0, 0.0], [9.81, -0.5, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 9.81, -0.5]]\n\
+b = [[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 1.0]]\n[[starts]]\nkind = \"states\"\nstates = [[0.8, 0.0, 0.0, 0.0]]\n\
+[cost]\nstate = [1.0, 0.1, 1.0, 0.1]\ninput = [0.01, 0.01]\n[time]\nhorizon = 4.0\nstep = 0.01\n";
+    let p = Problem::from_toml(TWO, "two pendulums", std::path::Path::new(".")).unwrap();
+    let plant: Arc<dyn Dynamics> = Arc::new(Rk4::new(TwoPendulums(pendulum_field()), p.step, 1).unwrap());
+    assert!(
+        trajbench::model::second_derivative_error(plant.as_ref(), &[0.4, -1.0, 0.2, 0.3], &[0.5, -0.7], &[1.0, 2.0, -0.5, 0.4], 1e-5)
+            < 1e-8
+    );
+    let fb = p.nonlinear_feedback(plant, None).unwrap();
+    let settings = Settings::new(StopRule::Rel, 1e-300)
+        .unwrap()
+        .with_gradient_tolerance(1e-10)
+        .unwrap();
+    let k0 = lqr_gain(&p).unwrap();
+    let out = minimize(&fb, Method::NewtonTr, fb.params(&k0), &settings, &mut |_| {}).unwrap();
+    let gain = fb.gain(&out.params);
+    let c = certify_nonlinear(&fb, &gain, Some(out.log[0].gradient_norm), 1e-8, Hessian::Always).unwrap();
+    assert_eq!(c.verdict, Verdict::LocalMinimum, "{c:?}");
+    // Columns 2 and 3 of K read the second pendulum, which stays at rest: 4 of 8 flat.
+    assert_eq!((c.free, c.flat, c.excited), (8, 4, 4), "{c:?}");
+    let mut moved = gain.clone();
+    for j in 2..4 {
+        for i in 0..2 {
+            moved.set(i, j, moved.get(i, j) + 0.37 * (1 + i + j) as f64);
+        }
+    }
+    assert_eq!(fb.cost(&fb.params(&moved)), fb.cost(&out.params), "a flat entry changed J");
+}
+
+/// Asserts that `a` and `b` have the same Hessian-vector product (of `curvature`) at `p`
+/// along `v` (1e-10 of its largest entry).
+fn same_product(a: &dyn ObjectiveCost, b: &dyn ObjectiveCost, p: &[f64], v: &[f64], curvature: Curvature, what: &str) {
     let (mut x, mut y) = (vec![0.0; p.len()], vec![0.0; p.len()]);
-    a.gauss_newton(p, v, &mut x);
-    b.gauss_newton(p, v, &mut y);
+    a.product(p, v, &mut x, curvature);
+    b.product(p, v, &mut y, curvature);
     let scale = y.iter().fold(0.0f64, |m, q| m.max(q.abs()));
     let worst = x.iter().zip(&y).map(|(q, r)| (q - r).abs()).fold(0.0, f64::max);
     assert!(scale > 0.0 && worst <= 1e-10 * scale, "{what}: {worst:e} of {scale:e}");
@@ -347,11 +604,18 @@ fn gauss_newton_through_the_lti_plant_is_the_lti_gauss_newton_product() {
     let general = p.nonlinear_feedback(plant.clone(), None).unwrap();
     let k: Vec<f64> = (0..general.dim()).map(|i| 0.4 + 0.3 * ((i * 5 % 3) as f64 - 1.0)).collect();
     let v: Vec<f64> = (0..general.dim()).map(|i| ((i * 3 % 5) as f64 - 2.0) / 2.0).collect();
-    same_gauss_newton_product(&general, &p.dense_feedback(None).unwrap(), &k, &v, "feedback");
+    same_product(
+        &general,
+        &p.dense_feedback(None).unwrap(),
+        &k,
+        &v,
+        Curvature::GaussNewton,
+        "feedback",
+    );
     let general = p.nonlinear_open_loop(plant, 0).unwrap();
     let u: Vec<f64> = (0..general.dim()).map(|i| ((i * 7 % 13) as f64 - 6.0) / 6.0).collect();
     let dv: Vec<f64> = (0..general.dim()).map(|i| ((i * 5 % 9) as f64 - 4.0) / 4.0).collect();
-    same_gauss_newton_product(&general, &p.open_loop(0).unwrap(), &u, &dv, "open loop");
+    same_product(&general, &p.open_loop(0).unwrap(), &u, &dv, Curvature::GaussNewton, "open loop");
 }
 
 #[test]

@@ -27,10 +27,34 @@
 //!
 //! (`f_z(.) [I 0]` is `f_x`, and the input column block adds `f_u`). Substeps chain:
 //! `F_x = F_x^(s) ... F_x^(1)`, `F_u = F_x^(s) F_u^(s-1) + F_u^(s)` and so on.
+//!
+//! **Second derivatives.** The exact Hessian of a cost through the plant (`newton-tr`,
+//! the certificates) needs, at each step, the derivative along a direction `dz = (dx,
+//! du)` of the adjoint product `F_z' lambda`: `S(lambda) dz = sum_i lambda_i
+//! (d^2 F_i / dz^2) dz` ([`Dynamics::second_derivative_product`]). For [`Rk4`] it is
+//! forward-over-reverse through the stages, from the field's own
+//! [`VectorField::second_derivative_product`]. One substep, with `y_1 = x`, `y_i = x +
+//! c_i k_{i-1}`, `k_i = f(y_i, u)`, `A_i`, `B_i` the field's Jacobians at `(y_i, u)`,
+//! weights `b = (1, 2, 2, 1)` and `c = (0, q/2, q/2, q)`:
+//!
+//! ```text
+//! forward:  dy_1 = dx,  dk_i = A_i dy_i + B_i du,  dy_{i+1} = dx + c_{i+1} dk_i
+//! reverse:  kbar_i = q/6 b_i lambda + c_{i+1} ybar_{i+1},  ybar_i = A_i' kbar_i
+//!           xbar = lambda + sum_i ybar_i                         (= F_x' lambda)
+//! tangent:  dkbar_i = q/6 b_i dlambda + c_{i+1} dybar_{i+1}
+//!           (sx_i, su_i) = S_f(y_i, u; kbar_i) (dy_i, du)         (the field's product)
+//!           dybar_i = A_i' dkbar_i + sx_i,  dxbar = dlambda + sum_i dybar_i
+//!           dubar = sum_i (B_i' dkbar_i + su_i)
+//! ```
+//!
+//! (no `c_5` terms for `i = 4`). With `dlambda = 0` this is `S(lambda) dz` of one substep.
+//! Substeps chain backwards: from the last, `(lambda, dlambda) <- (xbar, dxbar)` of each
+//! substep, its start point and tangent `dx` from a forward sweep, and the `dubar` of
+//! every substep summed (the input is held over all of them).
 
 use super::Discrete;
 use crate::error::{Error, Result};
-use crate::linalg::{matvec_add, ColMat};
+use crate::linalg::{matvec_add, matvec_t_add, ColMat};
 
 /// One step of a sampled plant, `x_{k+1} = F(x_k, u_k)`, in absolute states and inputs,
 /// with its Jacobians. Implement it for a nonlinear plant (or wrap a [`VectorField`] in
@@ -47,6 +71,24 @@ pub trait Dynamics: Send + Sync {
     /// `next = F(x, u)`, `fx = dF/dx` (`nx x nx`) and `fu = dF/du` (`nx x nu`), both
     /// column-major and overwritten.
     fn linearise(&self, x: &[f64], u: &[f64], next: &mut [f64], fx: &mut [f64], fu: &mut [f64]);
+
+    /// True when the plant supplies its second derivatives through
+    /// [`Dynamics::second_derivative_product`]. The exact Hessian-vector products of a
+    /// cost through the plant (`newton-tr`, the certificates, DDP with exact curvature)
+    /// are refused, saying so, when it does not; first-order methods and Gauss-Newton
+    /// never ask.
+    fn second_order(&self) -> bool {
+        false
+    }
+
+    /// Adds to `hx` (`nx`) and `hu` (`nu`) the derivative along `(dx, du)` of the adjoint
+    /// product `F_z(x, u)' lambda` (`z = (x, u)`): `sum_i lambda_i (d^2 F_i / dz^2) (dx,
+    /// du)`, split into its state and input parts. Called only when
+    /// [`Dynamics::second_order`] is true; the default adds nothing.
+    #[allow(clippy::too_many_arguments)]
+    fn second_derivative_product(&self, x: &[f64], u: &[f64], lambda: &[f64], dx: &[f64], du: &[f64], hx: &mut [f64], hu: &mut [f64]) {
+        let _ = (x, u, lambda, dx, du, hx, hu);
+    }
 
     /// The LTI plant `x+ = Ad x + Bd u` of the linearisation at `(x, u)` (an equilibrium
     /// for the usual use: the plant a [`crate::rollout::Rollout`] needs for its sizes and
@@ -90,6 +132,11 @@ impl Dynamics for Discrete {
         fx.copy_from_slice(&self.ad.data);
         fu.copy_from_slice(&self.bd.data);
     }
+
+    /// A linear step has no second derivatives: the product adds nothing.
+    fn second_order(&self) -> bool {
+        true
+    }
 }
 
 /// A continuous-time plant `dx/dt = f(x, u)` with its Jacobians, for [`Rk4`].
@@ -103,6 +150,21 @@ pub trait VectorField: Send + Sync {
     /// `dx = f(x, u)`, `a = df/dx` (`nx x nx`), `b = df/du` (`nx x nu`), column-major,
     /// overwritten.
     fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]);
+
+    /// True when the field supplies its second derivatives through
+    /// [`VectorField::second_derivative_product`] (then [`Rk4`] of it supplies
+    /// [`Dynamics::second_derivative_product`]).
+    fn second_order(&self) -> bool {
+        false
+    }
+
+    /// Adds to `hx` (`nx`) and `hu` (`nu`) `sum_i w_i (d^2 f_i / dz^2) (dx, du)` at `(x,
+    /// u)`, `z = (x, u)`: the derivative along `(dx, du)` of `f_z(x, u)' w`. Called only
+    /// when [`VectorField::second_order`] is true; the default adds nothing.
+    #[allow(clippy::too_many_arguments)]
+    fn second_derivative_product(&self, x: &[f64], u: &[f64], w: &[f64], dx: &[f64], du: &[f64], hx: &mut [f64], hu: &mut [f64]) {
+        let _ = (x, u, w, dx, du, hx, hu);
+    }
 }
 
 /// The classical fourth-order Runge-Kutta map of a [`VectorField`] over one grid step
@@ -202,6 +264,128 @@ impl<F: VectorField> Rk4<F> {
             }
         }
     }
+}
+
+impl<F: VectorField> Rk4<F> {
+    /// One substep of length `q` from `x` along `(dx, du)`: its end point into `next`,
+    /// the tangent into `dnext`, and every stage's point, tangent and Jacobians into `s`
+    /// (for [`Rk4::substep_reverse`]; the module docs' forward sweep).
+    #[allow(clippy::too_many_arguments)]
+    fn substep_forward(
+        &self,
+        x: &[f64],
+        dx: &[f64],
+        u: &[f64],
+        du: &[f64],
+        q: f64,
+        s: &mut Stages<'_>,
+        next: &mut [f64],
+        dnext: &mut [f64],
+    ) {
+        let (nx, nu) = (self.field.nx(), self.field.nu());
+        let c = [0.0, 0.5 * q, 0.5 * q, q];
+        next.copy_from_slice(x);
+        dnext.copy_from_slice(dx);
+        for i in 0..4 {
+            let (y, dy) = (&mut s.y[i * nx..(i + 1) * nx], &mut s.dy[i * nx..(i + 1) * nx]);
+            for j in 0..nx {
+                y[j] = x[j] + c[i] * s.k[j];
+                dy[j] = dx[j] + c[i] * s.dk[j];
+            }
+            let (a, b) = (&mut s.a[i * nx * nx..(i + 1) * nx * nx], &mut s.b[i * nx * nu..(i + 1) * nx * nu]);
+            self.field.jacobians(y, u, s.k, a, b);
+            s.dk.fill(0.0);
+            matvec_add(s.dk, a, dy, 1.0);
+            matvec_add(s.dk, b, du, 1.0);
+            let w = q / 6.0 * RK4_WEIGHTS[i];
+            for j in 0..nx {
+                next[j] += w * s.k[j];
+                dnext[j] += w * s.dk[j];
+            }
+        }
+        // The next substep's first stage has no `c_1 k_0` term.
+        s.k.fill(0.0);
+        s.dk.fill(0.0);
+    }
+
+    /// The reverse sweep and its tangent over the stages [`Rk4::substep_forward`] left in
+    /// `s`: `xbar = Phi_x' lambda`, `dxbar` its derivative (with `dlambda` the tangent of
+    /// `lambda`), and `dubar` added to `hu` (the module docs).
+    #[allow(clippy::too_many_arguments)]
+    fn substep_reverse(
+        &self,
+        u: &[f64],
+        du: &[f64],
+        q: f64,
+        s: &mut Stages<'_>,
+        lambda: &[f64],
+        dlambda: &[f64],
+        xbar: &mut [f64],
+        dxbar: &mut [f64],
+        hu: &mut [f64],
+    ) {
+        let (nx, nu) = (self.field.nx(), self.field.nu());
+        let c = [0.0, 0.5 * q, 0.5 * q, q];
+        xbar.copy_from_slice(lambda);
+        dxbar.copy_from_slice(dlambda);
+        for i in (0..4).rev() {
+            let w = q / 6.0 * RK4_WEIGHTS[i];
+            // kbar_i = q/6 b_i lambda + c_{i+1} ybar_{i+1} (ybar_{i+1} still in `ybar`).
+            let later = if i < 3 { c[i + 1] } else { 0.0 };
+            for j in 0..nx {
+                s.kbar[j] = w * lambda[j] + later * s.ybar[j];
+                s.dkbar[j] = w * dlambda[j] + later * s.dybar[j];
+            }
+            let a = &s.a[i * nx * nx..(i + 1) * nx * nx];
+            let b = &s.b[i * nx * nu..(i + 1) * nx * nu];
+            s.ybar.fill(0.0);
+            s.dybar.fill(0.0);
+            matvec_t_add(s.ybar, a, s.kbar, 1.0);
+            matvec_t_add(s.dybar, a, s.dkbar, 1.0);
+            matvec_t_add(hu, b, s.dkbar, 1.0);
+            let (y, dy) = (&s.y[i * nx..(i + 1) * nx], &s.dy[i * nx..(i + 1) * nx]);
+            self.field.second_derivative_product(y, u, s.kbar, dy, du, s.dybar, hu);
+            for j in 0..nx {
+                xbar[j] += s.ybar[j];
+                dxbar[j] += s.dybar[j];
+            }
+        }
+    }
+}
+
+/// The Runge-Kutta stages' weights `b_i` (the sum's `1, 2, 2, 1`, times `q / 6`).
+const RK4_WEIGHTS: [f64; 4] = [1.0, 2.0, 2.0, 1.0];
+
+/// The stage data of one substep's forward-over-reverse ([`Rk4::substep_forward`] and
+/// [`Rk4::substep_reverse`]): each stage's point and tangent (`4 nx`), Jacobians (`4 nx
+/// nx`, `4 nx nu`), and the vectors of one stage at a time.
+struct Stages<'a> {
+    y: &'a mut [f64],
+    dy: &'a mut [f64],
+    a: &'a mut [f64],
+    b: &'a mut [f64],
+    k: &'a mut [f64],
+    dk: &'a mut [f64],
+    kbar: &'a mut [f64],
+    dkbar: &'a mut [f64],
+    ybar: &'a mut [f64],
+    dybar: &'a mut [f64],
+}
+
+impl Stages<'_> {
+    /// Numbers one [`Stages`] takes.
+    fn len(nx: usize, nu: usize) -> usize {
+        8 * nx + 4 * nx * (nx + nu) + 6 * nx
+    }
+}
+
+/// Splits `buf` into consecutive slices of the lengths `lens` (the rest unused).
+fn carve<const N: usize>(mut buf: &mut [f64], lens: [usize; N]) -> [&mut [f64]; N] {
+    lens.map(|n| {
+        let (head, rest) = std::mem::take(&mut buf).split_at_mut(n);
+        buf = rest;
+        head
+    })
 }
 
 /// Buffers of one [`Rk4`] step (a few `nx (nx + nu)` blocks), slices of one
@@ -335,6 +519,112 @@ impl<F: VectorField> Dynamics for Rk4<F> {
             }
         })
     }
+
+    fn second_order(&self) -> bool {
+        self.field.second_order()
+    }
+
+    /// Forward-over-reverse through the stages and substeps (the module docs): a forward
+    /// sweep for the substeps' start points and tangents, then each substep's stages
+    /// again, last substep first, with their reverse sweep and its tangent.
+    fn second_derivative_product(&self, x: &[f64], u: &[f64], lambda: &[f64], dx: &[f64], du: &[f64], hx: &mut [f64], hu: &mut [f64]) {
+        let (nx, nu, m) = (self.nx(), self.nu(), self.substeps);
+        let q = self.h / m as f64;
+        let stage_len = Stages::len(nx, nu);
+        with_scratch(2 * m * nx + 6 * nx + stage_len, |buf| {
+            let [xs, dxs, lam, dlam, xbar, dxbar, next, dnext, stage] = carve(buf, [m * nx, m * nx, nx, nx, nx, nx, nx, nx, stage_len]);
+            let [y, dy, a, b, k, dk, kbar, dkbar, ybar, dybar] =
+                carve(stage, [4 * nx, 4 * nx, 4 * nx * nx, 4 * nx * nu, nx, nx, nx, nx, nx, nx]);
+            let mut s = Stages {
+                y,
+                dy,
+                a,
+                b,
+                k,
+                dk,
+                kbar,
+                dkbar,
+                ybar,
+                dybar,
+            };
+            s.k.fill(0.0);
+            s.dk.fill(0.0);
+            xs[..nx].copy_from_slice(x);
+            dxs[..nx].copy_from_slice(dx);
+            for j in 0..m - 1 {
+                let (now, later) = xs.split_at_mut((j + 1) * nx);
+                let (dnow, dlater) = dxs.split_at_mut((j + 1) * nx);
+                self.substep_forward(
+                    &now[j * nx..],
+                    &dnow[j * nx..],
+                    u,
+                    du,
+                    q,
+                    &mut s,
+                    &mut later[..nx],
+                    &mut dlater[..nx],
+                );
+            }
+            lam.copy_from_slice(lambda);
+            dlam.fill(0.0);
+            for j in (0..m).rev() {
+                let (xj, dxj) = (&xs[j * nx..(j + 1) * nx], &dxs[j * nx..(j + 1) * nx]);
+                self.substep_forward(xj, dxj, u, du, q, &mut s, next, dnext);
+                self.substep_reverse(u, du, q, &mut s, lam, dlam, xbar, dxbar, hu);
+                lam.copy_from_slice(xbar);
+                dlam.copy_from_slice(dxbar);
+            }
+            hx.iter_mut().zip(dlam.iter()).for_each(|(h, d)| *h += d);
+        })
+    }
+}
+
+/// The largest difference between [`Dynamics::second_derivative_product`] at `(x, u)`
+/// with the adjoint `lambda` along each unit direction of `z = (x, u)` and the central
+/// differences (step `delta` relative to `max(1, |z_i|)`) of the Jacobians' adjoint
+/// product `F_z' lambda`, relative to `max(1, max |entry|)`: what a user checks
+/// hand-written second derivatives with (`NaN` when the plant supplies none).
+pub fn second_derivative_error(dynamics: &dyn Dynamics, x: &[f64], u: &[f64], lambda: &[f64], delta: f64) -> f64 {
+    if !dynamics.second_order() {
+        return f64::NAN;
+    }
+    let (nx, nu) = (dynamics.nx(), dynamics.nu());
+    let nz = nx + nu;
+    let mut next = vec![0.0; nx];
+    let (mut fx, mut fu) = (vec![0.0; nx * nx], vec![0.0; nx * nu]);
+    // F_z' lambda at z, as one vector (x part, then u part).
+    let mut adjoint = |z: &[f64], out: &mut [f64]| {
+        dynamics.linearise(&z[..nx], &z[nx..], &mut next, &mut fx, &mut fu);
+        out.fill(0.0);
+        matvec_t_add(&mut out[..nx], &fx, lambda, 1.0);
+        matvec_t_add(&mut out[nx..], &fu, lambda, 1.0);
+    };
+    let mut z: Vec<f64> = x.iter().chain(u).copied().collect();
+    let (mut plus, mut minus) = (vec![0.0; nz], vec![0.0; nz]);
+    let mut exact = vec![vec![0.0; nz]; nz];
+    let mut dz = vec![0.0; nz];
+    for (j, col) in exact.iter_mut().enumerate() {
+        dz[j] = 1.0;
+        let (hx, hu) = col.split_at_mut(nx);
+        dynamics.second_derivative_product(x, u, lambda, &dz[..nx], &dz[nx..], hx, hu);
+        dz[j] = 0.0;
+    }
+    let scale = exact.iter().flatten().fold(1.0_f64, |m, v| m.max(v.abs()));
+    let mut worst = 0.0_f64;
+    for (j, col) in exact.iter().enumerate() {
+        let h = delta * z[j].abs().max(1.0);
+        let z0 = z[j];
+        z[j] = z0 + h;
+        adjoint(&z, &mut plus);
+        z[j] = z0 - h;
+        adjoint(&z, &mut minus);
+        z[j] = z0;
+        for i in 0..nz {
+            let fd = (plus[i] - minus[i]) / (2.0 * h);
+            worst = worst.max((fd - col[i]).abs() / scale);
+        }
+    }
+    worst
 }
 
 /// The largest difference between the Jacobians `dynamics` returns at `(x, u)` and their
@@ -412,6 +702,95 @@ mod tests {
                 assert!(err < 1e-8, "substeps {substeps} at {x:?}: {err:e}");
             }
         }
+    }
+
+    /// A field whose second derivatives couple states and inputs in every block:
+    /// `f = (x_1 u_0 - x_0, sin(x_0) x_1 + u_0^2 u_1 - x_1)`.
+    struct Coupled;
+
+    impl VectorField for Coupled {
+        fn nx(&self) -> usize {
+            2
+        }
+        fn nu(&self) -> usize {
+            2
+        }
+        fn derivative(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+            dx[0] = x[1] * u[0] - x[0];
+            dx[1] = x[0].sin() * x[1] + u[0] * u[0] * u[1] - x[1];
+        }
+        fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
+            self.derivative(x, u, dx);
+            a.copy_from_slice(&[-1.0, x[0].cos() * x[1], u[0], x[0].sin() - 1.0]);
+            b.copy_from_slice(&[x[1], 2.0 * u[0] * u[1], 0.0, u[0] * u[0]]);
+        }
+        fn second_order(&self) -> bool {
+            true
+        }
+        fn second_derivative_product(&self, x: &[f64], u: &[f64], w: &[f64], dx: &[f64], du: &[f64], hx: &mut [f64], hu: &mut [f64]) {
+            // f_0: d2/dx1du0 = 1. f_1: d2/dx0^2 = -sin(x0) x1, d2/dx0dx1 = cos(x0),
+            // d2/du0^2 = 2 u1, d2/du0du1 = 2 u0.
+            hx[1] += w[0] * du[0];
+            hu[0] += w[0] * dx[1];
+            hx[0] += w[1] * (-x[0].sin() * x[1] * dx[0] + x[0].cos() * dx[1]);
+            hx[1] += w[1] * x[0].cos() * dx[0];
+            hu[0] += w[1] * (2.0 * u[1] * du[0] + 2.0 * u[0] * du[1]);
+            hu[1] += w[1] * 2.0 * u[0] * du[0];
+        }
+    }
+
+    #[test]
+    fn rk4_second_derivatives_match_central_differences_of_its_jacobians() {
+        for substeps in [1, 2, 5] {
+            let rk = Rk4::new(pendulum(), 0.05, substeps).unwrap();
+            for (x, u, lam) in [([0.3, -1.2], [0.7], [1.5, -0.4]), ([2.9, 4.0], [-3.0], [-0.2, 2.0])] {
+                let err = second_derivative_error(&rk, &x, &u, &lam, 1e-5);
+                assert!(err < 1e-8, "pendulum, substeps {substeps} at {x:?}: {err:e}");
+            }
+            let rk = Rk4::new(Coupled, 0.1, substeps).unwrap();
+            assert!(jacobian_error(&rk, &[0.4, -0.9], &[0.6, 1.3], 1e-6) < 1e-8);
+            for (x, u, lam) in [([0.4, -0.9], [0.6, 1.3], [0.8, -1.1]), ([-1.3, 0.2], [-0.5, 0.1], [-2.0, 0.3])] {
+                let err = second_derivative_error(&rk, &x, &u, &lam, 1e-5);
+                assert!(err < 1e-8, "coupled field, substeps {substeps} at {x:?}: {err:e}");
+            }
+        }
+        // A wrong second derivative is seen: the pendulum's without its sine term.
+        struct Wrong(crate::model::InvertedPendulum);
+        impl VectorField for Wrong {
+            fn nx(&self) -> usize {
+                2
+            }
+            fn nu(&self) -> usize {
+                1
+            }
+            fn derivative(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+                self.0.derivative(x, u, dx)
+            }
+            fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
+                self.0.jacobians(x, u, dx, a, b)
+            }
+            fn second_order(&self) -> bool {
+                true
+            }
+        }
+        let rk = Rk4::new(Wrong(pendulum()), 0.05, 2).unwrap();
+        let err = second_derivative_error(&rk, &[0.9, 0.1], &[0.0], &[1.0, 1.0], 1e-5);
+        assert!(err > 1e-4, "{err:e}");
+        // A plant without second derivatives says so; the LTI plant's are zero.
+        let plain = Rk4::new(
+            Linear(
+                crate::model::Team::identical(2, 1, 1.0, 0.8, 2.0, crate::model::Variant::Paper)
+                    .continuous()
+                    .unwrap(),
+            ),
+            0.1,
+            1,
+        )
+        .unwrap();
+        assert!(!plain.second_order());
+        assert!(second_derivative_error(&plain, &[0.0; 12], &[0.0; 4], &[1.0; 12], 1e-5).is_nan());
+        let zoh = crate::model::zoh(&plain.field().0, 0.1);
+        assert_eq!(second_derivative_error(&zoh, &[0.1; 12], &[0.2; 4], &[1.0; 12], 1e-5), 0.0);
     }
 
     #[test]

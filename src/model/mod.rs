@@ -16,7 +16,7 @@ mod structure;
 mod zoh;
 
 pub use closed_loop::{spectral_abscissa, ClosedLoop, Stability, MARGINAL};
-pub use dynamics::{jacobian_error, Dynamics, Rk4, VectorField};
+pub use dynamics::{jacobian_error, second_derivative_error, Dynamics, Rk4, VectorField};
 pub use formation::{centroid, Formation, StateLayout};
 pub use lyapunov::Schur;
 pub use pendulum::InvertedPendulum;

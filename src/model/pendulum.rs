@@ -66,4 +66,13 @@ impl VectorField for InvertedPendulum {
         a.copy_from_slice(&[0.0, self.gravity_over_length * x[0].cos(), 1.0, -self.damping]);
         b.copy_from_slice(&[0.0, 1.0 / self.inertia]);
     }
+
+    fn second_order(&self) -> bool {
+        true
+    }
+
+    /// The one nonzero second derivative is `d^2 f_2 / dtheta^2 = -(g/l) sin(theta)`.
+    fn second_derivative_product(&self, x: &[f64], _u: &[f64], w: &[f64], dx: &[f64], _du: &[f64], hx: &mut [f64], _hu: &mut [f64]) {
+        hx[0] -= w[1] * self.gravity_over_length * x[0].sin() * dx[0];
+    }
 }

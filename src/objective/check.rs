@@ -1,6 +1,9 @@
-//! Central finite-difference check of an [`Objective`]'s gradient.
+//! Central finite-difference checks of an [`Objective`]'s gradient and of its exact
+//! Hessian-vector product.
 
 use super::Objective;
+use crate::cost::Curvature;
+use crate::error::Result;
 
 /// How far an exact gradient is from central differences.
 #[derive(Clone, Debug, PartialEq)]
@@ -65,4 +68,40 @@ pub fn gradient_check<O: Objective + ?Sized>(obj: &O, p: &[f64], indices: Option
         }
     }
     out
+}
+
+/// Steps of [`hessian_check`], relative to `max(1, |p|_inf) / |v|_inf`: the best of them
+/// balances the truncation of the difference (a quartic term such as the rigidity
+/// penalty) against the round-off of the gradient.
+pub const HESSIAN_CHECK_STEPS: [f64; 4] = [1e-4, 1e-5, 1e-6, 1e-7];
+
+/// How far `obj`'s exact Hessian-vector product at `p` along `v` is from central
+/// differences of its exact gradient, `(g(p + t v) - g(p - t v)) / 2t`: the smallest
+/// over the steps [`HESSIAN_CHECK_STEPS`] of `max_i |(H v)_i - fd_i| / max_i |(H v)_i|`.
+/// The error is the product's (for instance a plant whose second derivatives are
+/// refused).
+pub fn hessian_check<O: Objective + ?Sized>(obj: &O, p: &[f64], v: &[f64]) -> Result<f64> {
+    let n = p.len();
+    let mut hv = vec![0.0; n];
+    obj.hessian_product(p, v, &mut hv, Curvature::Exact)?;
+    let gradient_at = |s: f64| {
+        let q: Vec<f64> = p.iter().zip(v).map(|(a, b)| a + s * b).collect();
+        let mut g = vec![0.0; n];
+        obj.cost_and_gradient(&q, &mut g);
+        g
+    };
+    let largest = |x: &[f64], floor: f64| x.iter().fold(floor, |m, y| m.max(y.abs()));
+    let scale = largest(&hv, f64::MIN_POSITIVE);
+    let size = largest(p, 1.0) / largest(v, f64::MIN_POSITIVE);
+    Ok(HESSIAN_CHECK_STEPS
+        .iter()
+        .map(|f| {
+            let t = f * size;
+            let (gp, gm) = (gradient_at(t), gradient_at(-t));
+            hv.iter()
+                .zip(gp.iter().zip(&gm))
+                .fold(0.0f64, |m, (a, (b, c))| m.max((a - (b - c) / (2.0 * t)).abs()))
+                / scale
+        })
+        .fold(f64::INFINITY, f64::min))
 }

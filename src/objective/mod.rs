@@ -18,7 +18,7 @@ mod open_loop;
 
 pub use crate::cost::Curvature;
 use crate::error::{Error, Result};
-pub use check::{gradient_check, GradientCheck};
+pub use check::{gradient_check, hessian_check, GradientCheck, HESSIAN_CHECK_STEPS};
 
 pub use feedback::{FeedbackGain, GainBreakdown, GainSolution, HESSIAN_CACHE_BYTES, OVERFLOW};
 pub use infinite::{InfiniteEvaluation, InfiniteHorizon};

@@ -11,9 +11,13 @@
 //! [`Rollout::run_feedback_through`]. The gradients are the exact discrete adjoints of
 //! those passes (their module docs; a test checks them against central differences).
 //! Both have the Gauss-Newton model's product (the residuals' Jacobian through the
-//! steps' Jacobians), so `gauss-newton` runs on them; the exact Hessian needs the
-//! plant's second derivatives, which [`Dynamics`] does not supply, so `newton-tr` and
-//! the certificates refuse them, saying so.
+//! steps' Jacobians), so `gauss-newton` runs on them on any plant; and, on a plant that
+//! supplies its second derivatives ([`Dynamics::second_order`]: the LTI plant, a
+//! [`crate::model::VectorField`] under [`crate::model::Rk4`] that supplies its own),
+//! the exact Hessian's (forward-over-adjoint through the steps, the plant's curvature
+//! included: [`Rollout::hessian_feedback_through`]), so `newton-tr` and the
+//! certificates ([`crate::synthesis::certify_nonlinear`]) run on them too. On a plant
+//! without second derivatives they are refused, saying so.
 
 use super::{Curvature, GainBreakdown, GainSolution, Objective};
 use crate::error::{Error, Result};
@@ -34,14 +38,15 @@ struct Buffers {
     tangent: Option<TangentWorkspace>,
 }
 
-/// `Ok` for the Gauss-Newton model and a cost whose terms have second derivatives; the
-/// error that says why not, else.
-fn check_curvature(rollout: &Rollout, curvature: Curvature) -> Result<()> {
-    if curvature == Curvature::Exact {
+/// `Ok` for the Gauss-Newton model, or the exact Hessian on a plant with second
+/// derivatives, and a cost whose terms have second derivatives; the error that says why
+/// not, else.
+fn check_curvature(rollout: &Rollout, dynamics: &dyn Dynamics, curvature: Curvature) -> Result<()> {
+    if curvature == Curvature::Exact && !dynamics.second_order() {
         return Err(Error::invalid(
             crate::rollout::DYNAMICS,
-            "curvature",
-            "a plant given as Dynamics supplies no second derivatives, so its cost has the Gauss-Newton product only (gauss-newton); newton-tr and the certificates need the exact one",
+            "second_order",
+            "this plant supplies no second derivatives (Dynamics::second_order is false), so its cost has the Gauss-Newton product only (gauss-newton); newton-tr and the certificates need the exact one",
         ));
     }
     if let Some(name) = rollout.first_order_only() {
@@ -217,6 +222,36 @@ impl NonlinearFeedback {
     /// The design starts.
     pub fn starts(&self) -> &[Vec<f64>] {
         &self.starts
+    }
+
+    /// The output map `C` (`ny x nx`; `None` for state feedback).
+    pub fn output(&self) -> Option<&ColMat> {
+        self.output.as_ref()
+    }
+
+    /// The column-major indices into K of the free entries (the parameters' order).
+    pub fn free_entries(&self) -> Vec<usize> {
+        let (nu, ny) = self.gain_shape();
+        self.free.clone().unwrap_or_else(|| (0..nu * ny).collect())
+    }
+
+    /// `Ok` when `gain` has the gain's shape and zeros where the mask fixes K; else the
+    /// error naming `source` and `field`.
+    pub fn check_gain(&self, gain: &ColMat, source: &str, field: &str) -> Result<()> {
+        let (nu, ny) = self.gain_shape();
+        if (gain.rows, gain.cols) != (nu, ny) {
+            return Err(Error::invalid(
+                source,
+                field,
+                format!("expected a {nu} x {ny} gain, found {} x {}", gain.rows, gain.cols),
+            ));
+        }
+        let mut free = vec![self.free.is_none(); gain.data.len()];
+        self.free.iter().flatten().for_each(|&i| free[i] = true);
+        if gain.data.iter().zip(&free).any(|(v, f)| !f && *v != 0.0) {
+            return Err(Error::invalid(source, field, "expected zeros where the mask fixes K"));
+        }
+        Ok(())
     }
 
     /// The gain's shape `(nu, ny)`.
@@ -399,12 +434,13 @@ impl Objective for NonlinearFeedback {
         GainSolution { gain, breakdown }
     }
 
-    /// The Gauss-Newton model's product only ([`Rollout::gauss_newton_feedback_through`],
-    /// mean over the starts; output feedback `G dK = G_s[dK C] C'`). The base passes of
-    /// the last gain are kept (`ProductBase`), so the products of a CG solve cost one
-    /// tangent pass each and do not call the plant.
+    /// The exact Hessian's product or the Gauss-Newton model's
+    /// ([`Rollout::hessian_feedback_through`], mean over the starts; output feedback `H
+    /// dK = H_s[dK C] C'`). The base passes of the last gain are kept (`ProductBase`), so
+    /// the products of a CG solve cost one tangent pass each and call the plant only for
+    /// its second derivatives (the Gauss-Newton product not at all).
     fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
-        check_curvature(&self.rollout, curvature)?;
+        check_curvature(&self.rollout, self.dynamics.as_ref(), curvature)?;
         let (gain, direction) = (self.gain(p), self.gain(v));
         let state = |k: &ColMat| crate::problem::state_gain(self.output.as_ref(), k);
         let (ks, dks) = (state(&gain), state(&direction));
@@ -413,7 +449,9 @@ impl Objective for NonlinearFeedback {
         let mut hs = ColMat::zeros(nu, nx);
         let mut product = |b: &mut Buffers| {
             let tw = b.tangent.get_or_insert_with(|| self.rollout.tangent_workspace());
-            self.rollout.gauss_newton_feedback_through(&ks, &dks, &b.ws, &b.lin, tw, &mut hs, w);
+            let plant = self.dynamics.as_ref();
+            self.rollout
+                .hessian_feedback_through(plant, &ks, &dks, &b.ws, &b.lin, tw, &mut hs, w, curvature);
         };
         let total = if cacheable(&self.rollout, self.starts.len()) {
             let mut guard = self.products.lock().map_err(|_| Error::Solver("product cache poisoned".into()))?;
@@ -584,20 +622,21 @@ impl Objective for NonlinearOpenLoop {
         }
     }
 
-    /// The Gauss-Newton model's product only
-    /// ([`Rollout::gauss_newton_open_loop_through`]), the base pass of the last inputs
-    /// kept as for the feedback.
+    /// The exact Hessian's product or the Gauss-Newton model's
+    /// ([`Rollout::hessian_open_loop_through`]), the base pass of the last inputs (with
+    /// its adjoint) kept as for the feedback.
     fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
-        check_curvature(&self.rollout, curvature)?;
+        check_curvature(&self.rollout, self.dynamics.as_ref(), curvature)?;
         let mut guard = self.products.lock().map_err(|_| Error::Solver("product cache poisoned".into()))?;
         if !matches!(&*guard, Some(c) if c.at == p) {
             let mut b = guard
                 .take()
                 .and_then(|c| c.passes.into_iter().next())
                 .unwrap_or_else(|| self.buffers());
+            let mut gradient = vec![0.0; p.len()];
             let ev = self
                 .rollout
-                .open_loop_stages_through(self.dynamics.as_ref(), p, &self.start, &mut b.ws, &mut b.lin);
+                .run_open_loop_through(self.dynamics.as_ref(), p, &self.start, &mut b.ws, &mut b.lin, Some(&mut gradient));
             if let Some(step) = ev.diverged_at {
                 return Err(diverged(step));
             }
@@ -610,7 +649,8 @@ impl Objective for NonlinearOpenLoop {
         let c = guard.as_mut().expect("just filled");
         let b = &mut c.passes[0];
         let tw = b.tangent.get_or_insert_with(|| self.rollout.tangent_workspace());
-        self.rollout.gauss_newton_open_loop_through(v, &b.ws, &b.lin, tw, hv);
+        self.rollout
+            .hessian_open_loop_through(self.dynamics.as_ref(), v, &b.ws, &b.lin, tw, hv, curvature);
         Ok(c.total)
     }
 }

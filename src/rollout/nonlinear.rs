@@ -299,22 +299,30 @@ impl Rollout {
         next.iter_mut().zip(&self.goal).for_each(|(n, g)| *n -= g);
     }
 
-    /// Adds `weight G dK` to `out` (`nu x nx`): `G` the Gauss-Newton model `Jr' Jr` of
-    /// `J_h` from one start in the state gain on the plant of the base pass that `ws`
-    /// and `lin` hold ([`Rollout::run_feedback_through`] with a gradient, at `gain`,
-    /// not diverged). The residuals' Jacobian `Jr` is taken through the steps'
-    /// Jacobians (the plant's second derivatives are the part Gauss-Newton drops, with
-    /// the bilinear `K e_k` terms, as in [`Rollout::hessian_product`]):
+    /// Adds `weight H dK` to `out` (`nu x nx`): `H` the Hessian of `J_h` from one start
+    /// in the state gain on the plant `dynamics`, at the base pass that `ws` and `lin`
+    /// hold ([`Rollout::run_feedback_through`] with a gradient, at `gain`, not
+    /// diverged: `ws` then holds the states, the inputs and the adjoints `lambda_k`,
+    /// `w_k`). With [`Curvature::Exact`] (the plant's second derivatives,
+    /// [`Dynamics::second_order`], checked by the caller) it is the exact Hessian; with
+    /// [`Curvature::GaussNewton`] the model `Jr' Jr`, the residuals' Jacobian `Jr` taken
+    /// through the steps' Jacobians, which drops the plant's second derivatives and the
+    /// bilinear `K e_k` terms (the starred ones), as [`Rollout::hessian_product`] does:
     ///
     /// ```text
     /// de_0 = 0,  dv_k = -dK e_k - K de_k,  de_{k+1} = F_x de_k + F_u dv_k
-    /// (hx_k, hu_k) = c_k G_k (de_k, dv_k)         (stage Gauss-Newton Hessians)
+    /// (hx_k, hu_k) = c_k H_k (de_k, dv_k)           (stage Hessians, or Gauss-Newton's)
+    ///   * + S_k(lambda_{k+1}) (de_k, dv_k)           (the plant's, k < N)
+    ///   * hx_k -= dK' w_k
     /// dw_k = hu_k + F_u' dlambda_{k+1},  dlambda_k = hx_k - K' dw_k + F_x' dlambda_{k+1}
-    /// G dK = -sum_k dw_k e_k'
+    /// H dK = -sum_k (dw_k e_k' + * w_k de_k')
     /// ```
+    ///
+    /// (`S_k(lambda) dz` is [`Dynamics::second_derivative_product`] at step k's point.)
     #[allow(clippy::too_many_arguments)]
-    pub fn gauss_newton_feedback_through(
+    pub fn hessian_feedback_through(
         &self,
+        dynamics: &dyn Dynamics,
         gain: &ColMat,
         direction: &ColMat,
         ws: &Workspace,
@@ -322,6 +330,7 @@ impl Rollout {
         tw: &mut TangentWorkspace,
         out: &mut ColMat,
         weight: f64,
+        curvature: Curvature,
     ) {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let TangentWorkspace { de, dv, hx, hu, x, u } = tw;
@@ -340,26 +349,74 @@ impl Rollout {
                 matvec_add(next, lin.input_jacobian(k), dvk, 1.0);
             }
         }
-        self.stage_products(ws, 0, n + 1, de, dv, hx, hu, x, u, Curvature::GaussNewton);
+        self.stage_products(ws, 0, n + 1, de, dv, hx, hu, x, u, curvature);
+        if curvature == Curvature::Exact {
+            // The stage products left the absolute states and inputs in `x` and `u`.
+            self.add_plant_curvature(dynamics, ws, de, dv, hx, hu, x, u);
+            for k in 0..=n {
+                let wk = &ws.gu[k * nu..(k + 1) * nu];
+                matvec_t_add(&mut hx[k * nx..(k + 1) * nx], &direction.data, wk, -1.0);
+            }
+        }
         lin.sweep_back(Some(gain), hx, hu);
         subtract_outer(out, hu, &ws.e, weight);
+        if curvature == Curvature::Exact {
+            subtract_outer(out, &ws.gu, de, weight);
+        }
     }
 
-    /// Writes `G dv` into `out` (`nu x (steps+1)`): `G` the Gauss-Newton model `Jr' Jr`
-    /// of the open-loop `J_h` in the input deviations on the plant of the base pass that
-    /// `ws` and `lin` hold ([`Rollout::run_open_loop_through`] with a gradient):
+    /// Adds the plant's curvature `S_k(lambda_{k+1}) (de_k, dv_k)` of every step to
+    /// `(hx_k, hu_k)`: `lambda` from the base pass's adjoint in `ws`, the absolute
+    /// states and inputs in `x` and `u`.
+    #[allow(clippy::too_many_arguments)]
+    fn add_plant_curvature(
+        &self,
+        dynamics: &dyn Dynamics,
+        ws: &Workspace,
+        de: &[f64],
+        dv: &[f64],
+        hx: &mut [f64],
+        hu: &mut [f64],
+        x: &[f64],
+        u: &[f64],
+    ) {
+        let (nx, nu) = (self.nx(), self.nu());
+        for k in 0..self.steps {
+            let (sx, su) = (k * nx..(k + 1) * nx, k * nu..(k + 1) * nu);
+            dynamics.second_derivative_product(
+                &x[sx.clone()],
+                &u[su.clone()],
+                &ws.gx[(k + 1) * nx..(k + 2) * nx],
+                &de[sx.clone()],
+                &dv[su.clone()],
+                &mut hx[sx],
+                &mut hu[su],
+            );
+        }
+    }
+
+    /// Writes `H dv` into `out` (`nu x (steps+1)`): `H` the Hessian of the open-loop
+    /// `J_h` in the input deviations on the plant `dynamics`, at the base pass that `ws`
+    /// and `lin` hold ([`Rollout::run_open_loop_through`] with a gradient: `ws` then
+    /// holds the adjoints `lambda_k`). [`Curvature::Exact`] is the exact Hessian (the
+    /// plant's second derivatives, checked by the caller), [`Curvature::GaussNewton`]
+    /// the model `Jr' Jr` without the starred term:
     ///
     /// ```text
-    /// de_0 = 0,  de_{k+1} = F_x de_k + F_u dv_k,  (hx_k, hu_k) = c_k G_k (de_k, dv_k)
-    /// dlambda_k = hx_k + F_x' dlambda_{k+1},  (G dv)_k = hu_k + F_u' dlambda_{k+1}
+    /// de_0 = 0,  de_{k+1} = F_x de_k + F_u dv_k
+    /// (hx_k, hu_k) = c_k H_k (de_k, dv_k)  * + S_k(lambda_{k+1}) (de_k, dv_k)
+    /// dlambda_k = hx_k + F_x' dlambda_{k+1},  (H dv)_k = hu_k + F_u' dlambda_{k+1}
     /// ```
-    pub fn gauss_newton_open_loop_through(
+    #[allow(clippy::too_many_arguments)]
+    pub fn hessian_open_loop_through(
         &self,
+        dynamics: &dyn Dynamics,
         direction: &[f64],
         ws: &Workspace,
         lin: &Linearisation,
         tw: &mut TangentWorkspace,
         out: &mut [f64],
+        curvature: Curvature,
     ) {
         let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         assert_eq!(direction.len(), nu * (n + 1), "input direction shape");
@@ -373,7 +430,10 @@ impl Rollout {
             matvec_add(next, lin.state_jacobian(k), de_now, 1.0);
             matvec_add(next, lin.input_jacobian(k), &dv[k * nu..(k + 1) * nu], 1.0);
         }
-        self.stage_products(ws, 0, n + 1, de, dv, hx, hu, x, u, Curvature::GaussNewton);
+        self.stage_products(ws, 0, n + 1, de, dv, hx, hu, x, u, curvature);
+        if curvature == Curvature::Exact {
+            self.add_plant_curvature(dynamics, ws, de, dv, hx, hu, x, u);
+        }
         lin.sweep_back(None, hx, hu);
         out.copy_from_slice(hu);
     }

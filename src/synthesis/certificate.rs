@@ -87,7 +87,7 @@
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
-use crate::objective::{FeedbackGain, InfiniteHorizon, Objective};
+use crate::objective::{FeedbackGain, InfiniteHorizon, NonlinearFeedback, Objective};
 use crate::problem::Problem;
 
 use super::scaling::{formation_scaling, Scaling};
@@ -339,16 +339,28 @@ fn tied_excited_basis(fb: &FeedbackGain, gram: &nalgebra::DMatrix<f64>, top: f64
 /// outputs' Gram matrix restricted to the row's free columns with eigenvalues above
 /// [`EXCITED_TOLERANCE`] times the largest eigenvalue of the whole Gram matrix.
 pub fn excited_basis(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec<Vec<f64>> {
-    let nu = problem.nu();
-    let ny = fb.ny();
-    let nx = problem.x_e.len();
+    let gram = output_gram(&fb.trajectories(gain), &problem.x_e, fb.output(), fb.ny());
+    let top = top_eigenvalue(&gram);
+    if !(top > 0.0 && top.is_finite()) {
+        return Vec::new();
+    }
+    if fb.is_tied() {
+        return tied_excited_basis(fb, &gram, top);
+    }
+    row_basis(&gram, top, fb.free_entries(), problem.nu())
+}
+
+/// The outputs' Gram matrix `sum over trajectories and grid points of y_k y_k'`, `y_k =
+/// C (x_k - x_e)` (`C = I` for `output = None`), `ny x ny`.
+fn output_gram(trajectories: &[crate::rollout::Trajectory], x_e: &[f64], output: Option<&ColMat>, ny: usize) -> nalgebra::DMatrix<f64> {
+    let nx = x_e.len();
     let mut gram = nalgebra::DMatrix::<f64>::zeros(ny, ny);
     let mut e = nalgebra::DVector::<f64>::zeros(nx);
     let mut y = nalgebra::DVector::<f64>::zeros(ny);
-    for t in fb.trajectories(gain) {
+    for t in trajectories {
         for col in t.states.data.chunks_exact(nx) {
-            e.iter_mut().zip(col.iter().zip(&problem.x_e)).for_each(|(ei, (x, g))| *ei = x - g);
-            match fb.output() {
+            e.iter_mut().zip(col.iter().zip(x_e)).for_each(|(ei, (x, g))| *ei = x - g);
+            match output {
                 None => y.copy_from(&e),
                 Some(c) => y
                     .iter_mut()
@@ -358,14 +370,30 @@ pub fn excited_basis(problem: &Problem, fb: &FeedbackGain, gain: &ColMat) -> Vec
             gram.ger(1.0, &y, &y, 1.0);
         }
     }
+    gram
+}
+
+/// The free entries of the nonlinear objective `fb` that act on an output that stays
+/// exactly zero along every start's closed-loop trajectory under `gain`. Such a column
+/// of K multiplies zero at every step, so changing it leaves every trajectory, and J,
+/// unchanged (the same trajectories solve the changed loop's recursion): J does not
+/// depend on it at all. This is [`flat_entries`]' test read off the trajectories, as a
+/// nonlinear plant has no structure to read it from.
+pub fn nonlinear_flat_entries(fb: &NonlinearFeedback, gain: &ColMat) -> Vec<bool> {
+    let nu = fb.rollout().nu();
+    let gram = output_gram(&fb.trajectories(gain), &fb.rollout().goal, fb.output(), gain.cols);
+    fb.free_entries().iter().map(|&idx| gram[(idx / nu, idx / nu)] == 0.0).collect()
+}
+
+/// [`excited_basis`] of the nonlinear objective `fb`: the outputs' Gram matrix along its
+/// closed-loop trajectories through the plant.
+pub fn nonlinear_excited_basis(fb: &NonlinearFeedback, gain: &ColMat) -> Vec<Vec<f64>> {
+    let gram = output_gram(&fb.trajectories(gain), &fb.rollout().goal, fb.output(), gain.cols);
     let top = top_eigenvalue(&gram);
     if !(top > 0.0 && top.is_finite()) {
         return Vec::new();
     }
-    if fb.is_tied() {
-        return tied_excited_basis(fb, &gram, top);
-    }
-    row_basis(&gram, top, fb.free_entries(), nu)
+    row_basis(&gram, top, &fb.free_entries(), fb.rollout().nu())
 }
 
 /// [`excited_basis`] of the J_inf objective `ih`: the outputs' Gram matrix is `C L C'`,
@@ -527,6 +555,31 @@ pub fn certify_infinite(
         objective: "J_inf",
     };
     certify_objective(ih, ih.params(gain), first_gradient, gradient_tolerance, hessian, &subject)
+}
+
+/// The certificate of `gain` (`nu x ny`) as a design of the static feedback `fb` on a
+/// plant given as [`crate::model::Dynamics`], with the tests of [`certify_with`]: the
+/// flat entries and the excited directions are read off the closed-loop trajectories
+/// through the plant ([`nonlinear_flat_entries`], [`nonlinear_excited_basis`]), and the
+/// formation scaling does not apply. It needs the exact Hessian, so a plant with second
+/// derivatives ([`crate::model::Dynamics::second_order`]); on another it is refused,
+/// saying so.
+pub fn certify_nonlinear(
+    fb: &NonlinearFeedback,
+    gain: &ColMat,
+    first_gradient: Option<f64>,
+    gradient_tolerance: f64,
+    hessian: Hessian,
+) -> Result<Certificate> {
+    fb.check_gain(gain, "certify", "gain")?;
+    let subject = Subject {
+        flat: &|| nonlinear_flat_entries(fb, gain),
+        basis: &|| nonlinear_excited_basis(fb, gain),
+        scaling: &|_| None,
+        unbounded: "the closed loop diverges at this gain: J is infinite, nothing to certify",
+        objective: "J_h",
+    };
+    certify_objective(fb, fb.params(gain), first_gradient, gradient_tolerance, hessian, &subject)
 }
 
 /// The certificate of `gain` on the problem's design cost from design start `start` (or

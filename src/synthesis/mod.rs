@@ -10,6 +10,7 @@ mod record;
 pub mod scaling;
 mod sweep;
 
+pub use certificate::certify_nonlinear;
 pub use escape::{certified_design, certify_infinite_design, Certified, Escape, FIRST_DECREASE, MAX_ESCAPES};
 pub use record::{design_key, read_records, records_csv, settings_key, RunRecord};
 pub use sweep::{arrange, sweep, sweep_tasks, worker_threads, SweepPlan, SweepSummary, MAX_JOBS_PER_CORE};
