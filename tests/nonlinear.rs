@@ -271,6 +271,66 @@ fn ddp_on_the_pendulum_reaches_the_open_loop_optimum_below_the_static_gain() {
     assert!(e.to_string().contains("time-varying feedback"), "{e}");
 }
 
+#[test]
+fn exact_ddp_on_the_pendulum_reaches_ilqr_s_optimum_with_the_optimal_feedback_and_needs_second_derivatives() {
+    let p = problem("pendulum.toml");
+    let start = 2;
+    let ol = p.nonlinear_open_loop(pendulum(&p, 1), start).unwrap();
+    let settings = |c| DdpSettings::new(1e-13, 1000, c).unwrap();
+    let ilqr = ddp_through(&ol, vec![0.0; ol.dim()], &settings(Curvature::GaussNewton)).unwrap();
+    let exact = ddp_through(&ol, vec![0.0; ol.dim()], &settings(Curvature::Exact)).unwrap();
+    assert_eq!(exact.termination, "expected_decrease");
+    assert!(
+        (exact.cost - ilqr.cost).abs() <= 1e-10 * ilqr.cost,
+        "exact DDP {} vs iLQR {}",
+        exact.cost,
+        ilqr.cost
+    );
+    // Its end is stationary.
+    let mut g = vec![0.0; ol.dim()];
+    ol.cost_and_gradient(&exact.inputs.data, &mut g);
+    let mut g0 = vec![0.0; ol.dim()];
+    ol.cost_and_gradient(&vec![0.0; ol.dim()], &mut g0);
+    let norm = |g: &[f64]| g.iter().map(|x| x * x).sum::<f64>().sqrt();
+    assert!(norm(&g) <= 1e-6 * norm(&g0), "|g| = {:e} of {:e}", norm(&g), norm(&g0));
+    // Exact DDP's feedback at the optimum is the optimum's sensitivity to the start: the
+    // first optimal input of a start moved by +-eps, re-solved, moves by -K_0 (central
+    // differences; measured 4e-5 relative), where iLQR's gain, which drops the plant's
+    // curvature, is off by a factor up to 2 (17.5 against 8.70 on the angle).
+    let (k_exact, k_ilqr) = (&exact.policy.as_ref().unwrap().gains, &ilqr.policy.as_ref().unwrap().gains);
+    let eps = 1e-5;
+    for j in 0..2 {
+        let first_input = |shift: f64| {
+            let mut q = p.clone();
+            q.starts[start][j] += shift;
+            let ol = q.nonlinear_open_loop(pendulum(&q, 1), start).unwrap();
+            ddp_through(&ol, vec![0.0; ol.dim()], &settings(Curvature::Exact))
+                .unwrap()
+                .inputs
+                .data[0]
+        };
+        let sensitivity = (first_input(eps) - first_input(-eps)) / (2.0 * eps);
+        let (ex, gn) = (-k_exact.data[j], -k_ilqr.data[j]);
+        assert!(
+            (ex - sensitivity).abs() <= 1e-3 * sensitivity.abs(),
+            "state {j}: exact DDP's gain {ex} vs {sensitivity}"
+        );
+        assert!(
+            (gn - sensitivity).abs() >= 0.1 * sensitivity.abs(),
+            "state {j}: iLQR's gain {gn} vs {sensitivity}"
+        );
+    }
+    assert!(exact.policy.as_ref().unwrap().origin.contains("exact stage Hessians"));
+    // On a plant without second derivatives exact DDP is refused; iLQR runs.
+    let plain: Arc<dyn Dynamics> = Arc::new(Rk4::new(FirstOrderOnly(pendulum_field()), p.step, 1).unwrap());
+    let ol = p.nonlinear_open_loop(plain, start).unwrap();
+    let e = ddp_through(&ol, vec![0.0; ol.dim()], &settings(Curvature::Exact))
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with("ddp settings: curvature:") && e.contains("second derivatives"), "{e}");
+    assert!(ddp_through(&ol, vec![0.0; ol.dim()], &settings(Curvature::GaussNewton)).is_ok());
+}
+
 /// `(Jv)' H (Jv)`: twice the quadratic cost of the trajectory direction `Jv`, formed by
 /// central differences of the simulated trajectories (the pendulum's cost is quadratic
 /// around x_e = 0, u_e = 0, so its stage Hessians are exactly twice its weights).

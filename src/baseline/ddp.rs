@@ -1,12 +1,13 @@
-//! # Differential dynamic programming (iLQR) for the open loop
+//! # Differential dynamic programming (DDP and iLQR) for the open loop
 //!
 //! **What it does.** Minimises the same `J_h` as shooting and transcription over the
 //! input deviations `v_0..v_N` (the zero-order-hold grid, the trapezoid weights, the
 //! terminal term), one start, on `e_{k+1} = Ad e_k + Bd v_k` ([`ddp`]) or on any plant
 //! `x_{k+1} = F(x_k, u_k)` given as a [`Dynamics`](crate::model::Dynamics)
-//! ([`ddp_through`]: iLQR proper, `A`, `B` below then being step k's Jacobians `F_x`,
-//! `F_u` at the current trajectory, and the forward pass simulating the plant itself;
-//! on the LTI plant the two are the same iteration, a test). Grid point k's cost is
+//! ([`ddp_through`]: iLQR with the Gauss-Newton stage Hessians and DDP proper with the
+//! exact ones, `A`, `B` below then being step k's Jacobians `F_x`, `F_u` at the current
+//! trajectory, and the forward pass simulating the plant itself; on the LTI plant the
+//! two are the same iteration, a test). Grid point k's cost is
 //! `l_k(e, v) = c_k l(x, u)` (plus the terminal terms at N); `v_N` only enters `l_N`,
 //! so the last stage has no dynamics. Each iteration:
 //!
@@ -23,7 +24,20 @@
 //!    V_xx = Q_xx + K' Q_uu K + K' Q_ux + Q_ux' K
 //!    ```
 //!    (no `A`, `B` terms at N). When `Q_uu + mu I` is not positive definite at some
-//!    step, `mu` grows and the pass restarts.
+//!    step, `mu` grows and the pass restarts. With exact stage Hessians on a plant given
+//!    as a `Dynamics`, `Q_zz` (`z = (x, u)`) also takes the plant's curvature `sum_i
+//!    (V_x)_i d^2 F_i / dz^2` of step k (`V_x` of step k+1; formed from `nz` products of
+//!    [`crate::model::Dynamics::second_derivative_product`]): DDP proper, whose model
+//!    of the cost is the second-order expansion along the trajectory, where iLQR's
+//!    drops the plant's second derivatives. On the LTI plant they are zero, so both are
+//!    the same iteration; on a plant without second derivatives exact DDP is refused.
+//!    Far from the optimum that curvature can make `Q_uu` indefinite at every
+//!    regularisation worth trying: on the pendulum from rest at 1.5 rad, a backward pass
+//!    whose `V_x` has grown to 2.5e4 meets it, and regularising alone took exact DDP 28 to
+//!    40 iterations where iLQR takes 6 to 16, on one start to a worse end. So an
+//!    iteration whose exact pass fails, or whose exact step the line search rejects,
+//!    takes the Gauss-Newton pass at the same `mu` instead; the next tries the exact one
+//!    again. Near the optimum the exact passes succeed and converge quadratically.
 //! 3. **Forward pass** with a line search on the true `J_h`: for `alpha = 1, 1/2, ...`,
 //!    `v_k = vbar_k + alpha k_k + K_k (e_k - ebar_k)` simulated from `e_0`, accepted when
 //!    `J - J_new >= c (alpha d_1 + alpha^2 d_2 / 2)`-decrease holds with `c = 1e-4`,
@@ -52,6 +66,7 @@ use super::{OpenLoopMethod, OpenLoopResult};
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::{gemm, ColMat};
+use crate::model::Dynamics;
 use crate::objective::{NonlinearOpenLoop, Objective, OpenLoop};
 use crate::rollout::{Linearisation, Rollout, StageBuffers, TimeVaryingFeedback, Workspace};
 use crate::solvers::StopToken;
@@ -199,7 +214,7 @@ fn mirror_lower(m: &mut [f64], n: usize) {
 fn backward(
     r: &Rollout,
     ws: &Workspace,
-    lin: Option<&Linearisation>,
+    lin: Option<(&Linearisation, &dyn Dynamics)>,
     curvature: Curvature,
     mu: f64,
     sb: &mut StageBuffers,
@@ -224,14 +239,25 @@ fn backward(
     let mut sol = ColMat::zeros(nu, 1 + nx);
     let mut qsol = ColMat::zeros(nu, 1 + nx);
     let (mut d1, mut d2) = (0.0, 0.0);
+    let mut unit = vec![0.0; nz];
     for k in (0..=n).rev() {
         r.stage_hessian(k, ws, curvature, sb, &mut q.data);
         qz.data[..nx].copy_from_slice(&gx[k * nx..(k + 1) * nx]);
         qz.data[nx..].copy_from_slice(&gu[k * nu..(k + 1) * nu]);
         if k < n {
-            if let Some(lin) = lin {
+            if let Some((lin, plant)) = lin {
                 f.data[..nx * nx].copy_from_slice(lin.state_jacobian(k));
                 f.data[nx * nx..].copy_from_slice(lin.input_jacobian(k));
+                if curvature == Curvature::Exact {
+                    // Q_zz += sum_i (V_x)_i d^2 F_i / dz^2, a column per unit direction.
+                    let (x, u) = sb.point();
+                    for (j, col) in q.data.chunks_exact_mut(nz).enumerate() {
+                        unit[j] = 1.0;
+                        let (hx, hu) = col.split_at_mut(nx);
+                        plant.second_derivative_product(x, u, &vx.data, &unit[..nx], &unit[nx..], hx, hu);
+                        unit[j] = 0.0;
+                    }
+                }
             }
             gemm(qz.view_mut(), true, f.view().transpose(), vx.view(), 1.0);
             gemm(vf.view_mut(), false, vxx.view(), f.view(), 1.0);
@@ -363,11 +389,12 @@ impl<'a> Plant<'a> {
         }
     }
 
-    /// The Jacobians of the last [`Plant::stages`] (`None`: the LTI plant's own).
-    fn linearisation(&self) -> Option<&Linearisation> {
+    /// The Jacobians of the last [`Plant::stages`] and the plant (`None`: the LTI
+    /// plant's own).
+    fn linearisation(&self) -> Option<(&Linearisation, &dyn Dynamics)> {
         match self {
             Plant::Lti(_) => None,
-            Plant::Through(_, lin) => Some(lin),
+            Plant::Through(p, lin) => Some((lin, p.dynamics())),
         }
     }
 
@@ -420,10 +447,19 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
     run(Plant::Lti(problem), initial, st)
 }
 
-/// [`ddp`] on a plant given as a [`Dynamics`](crate::model::Dynamics) (a nonlinear
-/// plant): the same iteration with each step's Jacobians `F_x`, `F_u` of the current
-/// trajectory in the backward pass (iLQR), the forward pass through the plant itself.
+/// [`ddp`] on a plant given as a [`Dynamics`] (a nonlinear plant): the same iteration
+/// with each step's Jacobians `F_x`, `F_u` of the current trajectory in the backward
+/// pass, the forward pass through the plant itself. With Gauss-Newton stage Hessians it
+/// is iLQR; with exact ones, DDP proper, the plant's second derivatives included (see
+/// the module docs; refused on a plant without them).
 pub fn ddp_through(problem: &NonlinearOpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<OpenLoopResult> {
+    if st.curvature == Curvature::Exact && !problem.dynamics().second_order() {
+        return Err(Error::invalid(
+            SETTINGS,
+            "curvature",
+            "exact DDP needs the plant's second derivatives, and this plant supplies none (Dynamics::second_order is false); use the Gauss-Newton stage Hessians (iLQR)",
+        ));
+    }
     let lin = problem.rollout().linearisation();
     run(Plant::Through(problem, lin), initial, st)
 }
@@ -465,14 +501,26 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
     let mut bw = Backward::new(nx, nu, n);
     // True when `bw` is a pass at the current trajectory.
     let mut fresh = false;
-    // The regularisation of the pass in `bw`.
+    // The regularisation and the stage Hessians of the pass in `bw`.
     let mut bw_mu = 0.0;
+    let mut bw_curvature = st.curvature;
+    // Exact DDP on a plant given as a Dynamics falls back to the Gauss-Newton pass, at
+    // the same regularisation, for an iteration whose exact pass has no positive
+    // definite Q_uu or whose step the line search rejects (see the module docs).
+    let hybrid = st.curvature == Curvature::Exact && plant.linearisation().is_some();
+    let mut gauss_newton_next = false;
     loop {
         if st.stop.requested() {
             termination = "interrupted";
             break;
         }
-        if !backward(r, &ws, plant.linearisation(), st.curvature, mu, &mut sb, &mut bw) {
+        let mut curvature = if gauss_newton_next { Curvature::GaussNewton } else { st.curvature };
+        let mut ok = backward(r, &ws, plant.linearisation(), curvature, mu, &mut sb, &mut bw);
+        if !ok && hybrid && curvature == Curvature::Exact {
+            curvature = Curvature::GaussNewton;
+            ok = backward(r, &ws, plant.linearisation(), curvature, mu, &mut sb, &mut bw);
+        }
+        if !ok {
             // Q_uu not positive definite: more regularisation.
             factor = factor.max(1.0) * MU_FACTOR;
             mu = (mu * factor).max(MU_MIN);
@@ -484,6 +532,7 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
         }
         fresh = true;
         bw_mu = mu;
+        bw_curvature = curvature;
         if mu <= MU_MIN && bw.predicted(1.0) <= (st.tolerance * eval.total.abs()).max(floor) {
             termination = "expected_decrease";
             break;
@@ -517,7 +566,10 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
                 // Success: shrink the regularisation.
                 factor = (factor / MU_FACTOR).min(1.0 / MU_FACTOR);
                 mu = if mu * factor < MU_MIN { 0.0 } else { mu * factor };
+                gauss_newton_next = false;
             }
+            // The exact model's step failed: the Gauss-Newton one, same regularisation.
+            None if hybrid && curvature == Curvature::Exact => gauss_newton_next = true,
             None => {
                 factor = factor.max(1.0) * MU_FACTOR;
                 mu = (mu * factor).max(MU_MIN);
@@ -532,7 +584,12 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
     let mut m = mu;
     let mut used_mu = bw_mu;
     while !fresh {
-        fresh = backward(r, &ws, plant.linearisation(), st.curvature, m, &mut sb, &mut bw);
+        bw_curvature = st.curvature;
+        fresh = backward(r, &ws, plant.linearisation(), bw_curvature, m, &mut sb, &mut bw);
+        if !fresh && hybrid {
+            bw_curvature = Curvature::GaussNewton;
+            fresh = backward(r, &ws, plant.linearisation(), bw_curvature, m, &mut sb, &mut bw);
+        }
         used_mu = m;
         m = (m * MU_FACTOR).max(MU_MIN);
         if !fresh && m > MU_MAX {
@@ -549,7 +606,7 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
     for (dst, src) in gains.data.iter_mut().zip(&pass.feedback.data) {
         *dst = -src;
     }
-    let hessians = match st.curvature {
+    let hessians = match bw_curvature {
         Curvature::GaussNewton => "Gauss-Newton",
         Curvature::Exact => "exact",
     };

@@ -70,6 +70,14 @@ pub struct StageBuffers {
     terminal: Vec<f64>,
 }
 
+impl StageBuffers {
+    /// The absolute state and input of the grid point of the last
+    /// [`Rollout::stage_hessian`].
+    pub fn point(&self) -> (&[f64], &[f64]) {
+        (&self.x, &self.u)
+    }
+}
+
 impl Rollout {
     /// Buffers sized for [`Rollout::stage_hessian`].
     pub fn stage_buffers(&self) -> StageBuffers {
