@@ -20,7 +20,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions, OPTIONS};
 use trajbench::linalg::ColMat;
-use trajbench::model::{jacobian_error, Dynamics, Rk4, VectorField};
+use trajbench::model::{jacobian_error, second_derivative_error, Dynamics, Rk4, VectorField};
 use trajbench::objective::{FeedbackGain, InfiniteHorizon};
 use trajbench::problem::Problem as Core;
 use trajbench::solvers::{Method, Record, StopToken, Termination};
@@ -865,16 +865,19 @@ impl Problem {
     }
 }
 
-/// A continuous plant `dx/dt = f(x, u)` given by two Python callables: `f(x, u)` returns
-/// `dx` and `jacobians(x, u)` returns `(A, B)` (float64 arrays; `trajbench/__init__.py`
-/// coerces what the user's functions return). The first exception (or a result of the
-/// wrong shape) is kept and every later call returns NaN, so the run in progress ends
-/// (a diverged pass) and the binding raises the kept error afterwards.
+/// A continuous plant `dx/dt = f(x, u)` given by Python callables: `f(x, u)` returns
+/// `dx`, `jacobians(x, u)` returns `(A, B)`, and the optional `hessian(x, u, w, dx, du)`
+/// returns `(hx, hu)`, the second derivatives of f contracted with `w` along `(dx, du)`
+/// (float64 arrays; `trajbench/__init__.py` coerces what the user's functions return).
+/// The first exception (or a result of the wrong shape) is kept and every later call
+/// returns NaN, so the run in progress ends (a diverged pass) and the binding raises the
+/// kept error afterwards.
 struct PyField {
     nx: usize,
     nu: usize,
     f: Py<PyAny>,
     jacobians: Py<PyAny>,
+    hessian: Option<Py<PyAny>>,
     error: Arc<Mutex<Option<PyErr>>>,
 }
 
@@ -928,6 +931,32 @@ impl PyField {
     }
 }
 
+impl PyField {
+    /// `hessian(x, u, w, dx, du)` added to `hx` (`nx`) and `hu` (`nu`).
+    #[allow(clippy::too_many_arguments)]
+    fn call_hessian(&self, py: Python<'_>, hessian: &Py<PyAny>, at: [&[f64]; 5], hx: &mut [f64], hu: &mut [f64]) -> PyResult<()> {
+        let [x, u, w, dx, du] = at.map(|v| numpy::PyArray1::from_slice(py, v));
+        let out = hessian.call1(py, (x, u, w, dx, du))?;
+        let (a, b): (numpy::PyReadonlyArray1<'_, f64>, numpy::PyReadonlyArray1<'_, f64>) = out.extract(py)?;
+        let (a, b) = (a.as_array(), b.as_array());
+        if a.len() != self.nx || b.len() != self.nu {
+            return Err(bad(
+                "hessian",
+                format!(
+                    "expected hessian(x, u, w, dx, du) to return (hx, hu) of {} and {} numbers, found {} and {}",
+                    self.nx,
+                    self.nu,
+                    a.len(),
+                    b.len()
+                ),
+            ));
+        }
+        hx.iter_mut().zip(a.iter()).for_each(|(h, v)| *h += v);
+        hu.iter_mut().zip(b.iter()).for_each(|(h, v)| *h += v);
+        Ok(())
+    }
+}
+
 impl VectorField for PyField {
     fn nx(&self) -> usize {
         self.nx
@@ -958,6 +987,22 @@ impl VectorField for PyField {
         if self.failed() {
             a.fill(f64::NAN);
             b.fill(f64::NAN);
+        }
+    }
+
+    fn second_order(&self) -> bool {
+        self.hessian.is_some()
+    }
+
+    fn second_derivative_product(&self, x: &[f64], u: &[f64], w: &[f64], dx: &[f64], du: &[f64], hx: &mut [f64], hu: &mut [f64]) {
+        if let (Some(h), false) = (&self.hessian, self.failed()) {
+            if let Err(e) = Python::attach(|py| self.call_hessian(py, h, [x, u, w, dx, du], hx, hu)) {
+                self.keep(e);
+            }
+        }
+        if self.failed() {
+            hx.fill(f64::NAN);
+            hu.fill(f64::NAN);
         }
     }
 }
@@ -1003,13 +1048,22 @@ impl Nonlinear {
 
 #[pymethods]
 impl Nonlinear {
-    /// The plant `dx/dt = f(x, u)` with `jacobians(x, u) = (df/dx, df/du)` in place of
-    /// `problem`'s own, stepped by RK4 in `substeps` substeps of the problem's grid step.
-    /// The Jacobians are checked against central differences at the equilibrium and at
-    /// the first design start.
+    /// The plant `dx/dt = f(x, u)` with `jacobians(x, u) = (df/dx, df/du)` (and,
+    /// optionally, `hessian(x, u, w, dx, du)`, its second derivatives contracted with
+    /// `w` along `(dx, du)`) in place of `problem`'s own, stepped by RK4 in `substeps`
+    /// substeps of the problem's grid step. The Jacobians (and second derivatives) are
+    /// checked against central differences at the equilibrium and at the first design
+    /// start.
     #[new]
-    #[pyo3(signature = (problem, f, jacobians, substeps=1))]
-    fn new(py: Python<'_>, problem: &Problem, f: Py<PyAny>, jacobians: Py<PyAny>, substeps: usize) -> PyResult<Self> {
+    #[pyo3(signature = (problem, f, jacobians, substeps=1, hessian=None))]
+    fn new(
+        py: Python<'_>,
+        problem: &Problem,
+        f: Py<PyAny>,
+        jacobians: Py<PyAny>,
+        substeps: usize,
+        hessian: Option<Py<PyAny>>,
+    ) -> PyResult<Self> {
         let core = problem.core.clone();
         let error = Arc::new(Mutex::new(None));
         let field = PyField {
@@ -1017,6 +1071,7 @@ impl Nonlinear {
             nu: core.nu(),
             f,
             jacobians,
+            hessian,
             error: error.clone(),
         };
         let plant = Arc::new(Rk4::new(field, core.step, substeps).map_err(err)?);
@@ -1039,6 +1094,22 @@ impl Nonlinear {
                         "expected the Jacobians of f: the integrator's step differs from its central differences by {worst:.1e} (relative) at x = {x:?}, u = {u:?}"
                     ),
                 ));
+            }
+            if nl.plant.second_order() {
+                // A fixed adjoint with entries of both signs and several sizes.
+                let lambda: Vec<f64> = (0..nl.core.nx()).map(|i| 1.0 - 0.37 * i as f64).collect();
+                let plant = nl.plant.clone();
+                let (xs, us) = (x.clone(), u.clone());
+                let worst = py.detach(move || second_derivative_error(plant.as_ref(), &xs, &us, &lambda, 1e-5));
+                nl.raise_kept()?;
+                if worst.is_nan() || worst > JACOBIAN_TOLERANCE {
+                    return Err(bad(
+                        "hessian",
+                        format!(
+                            "expected the second derivatives of f: the integrator's differ from central differences of its Jacobians by {worst:.1e} (relative) at x = {x:?}, u = {u:?}"
+                        ),
+                    ));
+                }
             }
         }
         Ok(nl)
@@ -1104,6 +1175,16 @@ impl Nonlinear {
             .and_then(|s| s.with_max_iter(max_iter))
             .map_err(|e| bad("settings", e.to_string()))?;
         let fb = self.feedback(start)?;
+        // A second-order method on a plant (or cost) without its products is refused
+        // here, not after its first iteration.
+        let curvature = match method {
+            Method::NewtonTr => Some(trajbench::cost::Curvature::Exact),
+            Method::GaussNewton => Some(trajbench::cost::Curvature::GaussNewton),
+            _ => None,
+        };
+        if let Some(c) = curvature {
+            fb.check_curvature(c).map_err(err)?;
+        }
         let out = py
             .detach(|| trajbench::solvers::minimize(&fb, method, fb.params(&k0), &settings, &mut |_| {}))
             .map_err(err);
@@ -1120,13 +1201,58 @@ impl Nonlinear {
         Ok(d)
     }
 
-    /// DDP (iLQR, Gauss-Newton stage Hessians) from zero input deviations at design
-    /// start `start`: J, inputs and states (rows per grid point), and the time-varying
-    /// gains (steps+1, nu, nx).
-    #[pyo3(signature = (start=0, tol=trajbench::baseline::DDP_TOLERANCE, max_iter=1000))]
-    fn ddp<'py>(&self, py: Python<'py>, start: usize, tol: f64, max_iter: u64) -> PyResult<Bound<'py, PyDict>> {
-        let st = trajbench::baseline::DdpSettings::new(tol, max_iter, trajbench::cost::Curvature::GaussNewton)
-            .map_err(|e| bad("settings", e.to_string()))?;
+    /// `(J, H V)`: the Hessian of J_h at K times the direction V over every entry of K
+    /// (nu, ny), exact (the plant's second derivatives, given as `hessian`) or, with
+    /// `gauss_newton`, the Gauss-Newton model's.
+    #[pyo3(signature = (k, v, start=None, gauss_newton=false))]
+    fn hessian_product<'py>(
+        &self,
+        py: Python<'py>,
+        k: PyReadonlyArray2<'py, f64>,
+        v: PyReadonlyArray2<'py, f64>,
+        start: Option<usize>,
+        gauss_newton: bool,
+    ) -> PyResult<(f64, Bound<'py, PyArray2<f64>>)> {
+        use trajbench::cost::Curvature;
+        let (gain, direction) = (self.gain(&k)?, self.gain(&v)?);
+        let fb = self.feedback(start)?;
+        let curvature = if gauss_newton { Curvature::GaussNewton } else { Curvature::Exact };
+        let mut out = ColMat::zeros(gain.rows, gain.cols);
+        let j = py.detach(|| fb.hessian_product_full(&gain, &direction, curvature, &mut out));
+        self.raise_kept()?;
+        Ok((j.map_err(err)?, array(py, &out)))
+    }
+
+    /// What gain K is on the plant (as `Problem.certify`): gradient, Hessian eigenvalues
+    /// on the non-flat entries, verdict. Needs the plant's second derivatives.
+    #[pyo3(signature = (k, start=None, gradient_tol=1e-6, first_gradient=None))]
+    fn certify<'py>(
+        &self,
+        py: Python<'py>,
+        k: PyReadonlyArray2<'py, f64>,
+        start: Option<usize>,
+        gradient_tol: f64,
+        first_gradient: Option<f64>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        use trajbench::studies::certificate::Hessian;
+        let gain = self.gain(&k)?;
+        let fb = self.feedback(start)?;
+        let v = py.detach(|| -> trajbench::Result<serde_json::Value> {
+            let c = trajbench::synthesis::certify_nonlinear(&fb, &gain, first_gradient, gradient_tol, Hessian::Always)?;
+            Ok(serde_json::to_value(&c)?)
+        });
+        self.raise_kept()?;
+        py_of_json(py, &v.map_err(err)?)
+    }
+
+    /// DDP from zero input deviations at design start `start`: iLQR (`hessian` =
+    /// `gauss-newton`) or DDP proper (`exact`, the plant's second derivatives). J,
+    /// inputs and states (rows per grid point), and the time-varying gains (steps+1,
+    /// nu, nx).
+    #[pyo3(signature = (start=0, tol=trajbench::baseline::DDP_TOLERANCE, max_iter=1000, hessian="gauss-newton"))]
+    fn ddp<'py>(&self, py: Python<'py>, start: usize, tol: f64, max_iter: u64, hessian: &str) -> PyResult<Bound<'py, PyDict>> {
+        let curvature: trajbench::cost::Curvature = hessian.parse().map_err(|m: String| bad("hessian", m))?;
+        let st = trajbench::baseline::DdpSettings::new(tol, max_iter, curvature).map_err(|e| bad("settings", e.to_string()))?;
         let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
         let n = trajbench::objective::Objective::dim(&ol);
         let r = py.detach(|| trajbench::baseline::ddp_through(&ol, vec![0.0; n], &st));

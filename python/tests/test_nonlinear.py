@@ -1,5 +1,6 @@
 """A nonlinear plant from Python callables: its cost against the LTI path, its gradient
-against central differences, designs, DDP, and bad callables."""
+and Hessian-vector products against central differences, designs, certificates, DDP,
+and bad callables."""
 
 import numpy as np
 import pytest
@@ -21,6 +22,15 @@ def pendulum(g_over_l=9.81, damping=0.5, inertia=1.0):
         return [[0.0, 1.0], [g_over_l * np.cos(x[0]), -damping]], [[0.0], [1.0 / inertia]]
 
     return f, jacobians
+
+
+def pendulum_hessian(g_over_l=9.81):
+    """The pendulum's second derivatives: only d2 f_2 / dtheta2 = -(g/l) sin(theta)."""
+
+    def hessian(x, u, w, dx, du):
+        return [-w[1] * g_over_l * np.sin(x[0]) * dx[0], 0.0], [0.0]
+
+    return hessian
 
 
 def test_a_linear_field_through_rk4_is_the_lti_problem():
@@ -118,3 +128,46 @@ def test_a_masked_gain_on_the_pendulum_keeps_its_fixed_entry_at_zero():
     assert z.iterations == 3 and z.J < base.nonlinear(*pendulum()).evaluate(0)[0]
     with pytest.raises(trajbench.Error, match="init: expected lqr, zero or an array"):
         nl.synthesize(init="relaxation")
+
+
+def test_with_second_derivatives_newton_tr_designs_and_certify_certifies_on_the_plant():
+    p = trajbench.Problem.load(PENDULUM)
+    nl = p.nonlinear(*pendulum(), hessian=pendulum_hessian())
+    K, V = p.lqr_gain(), np.array([[1.5, -0.4]])
+    # H V against central differences of the exact gradient.
+    hv = nl.hessian_product(K, V)
+    t = 1e-6 * np.abs(K).max()
+    fd = (nl.gradient(K + t * V) - nl.gradient(K - t * V)) / (2 * t)
+    assert np.abs(hv - fd).max() <= 1e-6 * np.abs(hv).max()
+    gn = nl.hessian_product(K, V, gauss_newton=True)
+    assert np.abs(gn - hv).max() > 1e-3 * np.abs(hv).max()
+    # (Its iterations against bfgs's: tests/nonlinear.rs, with the plant in Rust.)
+    d = nl.synthesize(method="newton-tr", init="lqr", tol=1e-300, gradient_tol=1e-10)
+    assert d.termination == "gradient_norm" and d.iterations <= 10
+    c = nl.certify(d.K, first_gradient=float(d.log["gradient_norm"][0]), gradient_tol=1e-8)
+    assert c["verdict"] == "local minimum" and c["lambda_min"] > 0 and c["flat"] == 0
+    assert nl.certify(K, gradient_tol=1e-8)["verdict"] == "not stationary"
+    # DDP proper: the same optimum as iLQR, other gains.
+    exact, ilqr = nl.ddp(start=2, tol=1e-13, hessian="exact"), nl.ddp(start=2, tol=1e-13)
+    assert abs(exact["J"] - ilqr["J"]) <= 1e-10 * ilqr["J"]
+    assert abs(exact["gains"][0, 0, 0] - ilqr["gains"][0, 0, 0]) > 0.1 * abs(exact["gains"][0, 0, 0])
+    with pytest.raises(trajbench.Error, match="hessian: expected `gauss-newton` or `exact`"):
+        nl.ddp(hessian="newton")
+
+
+def test_without_or_with_wrong_second_derivatives_the_exact_methods_are_refused():
+    p = trajbench.Problem.load(PENDULUM)
+    plain = p.nonlinear(*pendulum())
+    K = p.lqr_gain()
+    with pytest.raises(trajbench.Error, match="second_order"):
+        plain.certify(K)
+    with pytest.raises(trajbench.Error, match="second_order"):
+        plain.hessian_product(K, K)
+    with pytest.raises(trajbench.Error, match="second_order"):
+        plain.synthesize(method="newton-tr")
+    with pytest.raises(trajbench.Error, match="curvature: exact DDP needs the plant's second derivatives"):
+        plain.ddp(hessian="exact")
+    with pytest.raises(trajbench.Error, match="hessian: expected the second derivatives of f"):
+        p.nonlinear(*pendulum(), hessian=lambda x, u, w, dx, du: ([0.0, 0.0], [0.0]))
+    with pytest.raises(trajbench.Error, match=r"hessian: expected hessian\(x, u, w, dx, du\) to return \(hx, hu\) of 2 and 1 numbers, found 3 and 1"):
+        p.nonlinear(*pendulum(), hessian=lambda x, u, w, dx, du: ([0.0, 0.0, 0.0], [0.0]))

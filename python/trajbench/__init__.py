@@ -490,6 +490,7 @@ class Problem:
         f: Callable[[np.ndarray, np.ndarray], ArrayLike],
         jacobians: Callable[[np.ndarray, np.ndarray], Tuple[ArrayLike, ArrayLike]],
         substeps: int = 1,
+        hessian: Optional[Callable[..., Tuple[ArrayLike, ArrayLike]]] = None,
     ) -> "Nonlinear":
         """This problem's cost, grid, output map and starts on the continuous plant
         ``dx/dt = f(x, u)`` in place of its ``[plant]`` (which then gives the sizes and,
@@ -499,7 +500,15 @@ class Problem:
         step with the input held; the Jacobians are checked against central differences
         at the equilibrium and the first start (``Error`` naming ``jacobians`` when they
         are not f's). Each step calls f and the Jacobians four times per substep from
-        Rust (with the GIL), so a run costs about as many Python calls."""
+        Rust (with the GIL), so a run costs about as many Python calls.
+
+        ``hessian(x, u, w, dx, du)``, optional, returns ``(hx, hu)``: the second
+        derivatives of f contracted with the weights ``w`` (nx) along the direction
+        ``(dx, du)``, that is ``hx = sum_i w_i (d2 f_i/dx dx @ dx + d2 f_i/dx du @ du)``
+        and ``hu = sum_i w_i (d2 f_i/du dx @ dx + d2 f_i/du du @ du)``. With it the
+        plant has an exact Hessian: ``newton-tr``, :meth:`Nonlinear.certify`,
+        :meth:`Nonlinear.hessian_product` and exact DDP run on it (checked against
+        central differences of the Jacobians like them, ``Error`` naming ``hessian``)."""
         def f_(x, u):
             return np.asarray(f(x, u), dtype=np.float64).reshape(-1)
 
@@ -509,7 +518,16 @@ class Problem:
             b = np.asarray(b, dtype=np.float64)
             return (a.reshape(len(x), -1) if a.ndim < 2 else a, b.reshape(len(x), -1) if b.ndim < 2 else b)
 
-        return Nonlinear(self, _native.Nonlinear(self._p, f_, jac_, substeps))
+        hess_ = None
+        if hessian is not None:
+            def hess_(x, u, w, dx, du):
+                hx, hu = hessian(x, u, w, dx, du)
+                return (
+                    np.asarray(hx, dtype=np.float64).reshape(-1),
+                    np.asarray(hu, dtype=np.float64).reshape(-1),
+                )
+
+        return Nonlinear(self, _native.Nonlinear(self._p, f_, jac_, substeps, hess_))
 
     def compare(
         self, start: int = 0, max_iter: int = 5000, methods: Optional[Sequence[str]] = None
@@ -538,8 +556,10 @@ class NonlinearDesign:
 class Nonlinear:
     """A problem's cost, grid and starts on a nonlinear plant (:meth:`Problem.nonlinear`):
     J_h, its exact gradient (the discrete adjoint through the integrator's Jacobians),
-    closed-loop simulation, static-gain designs (first-order methods and gauss-newton)
-    and DDP, as the library's ``Problem::nonlinear_feedback`` and
+    closed-loop simulation, static-gain designs (first-order methods and gauss-newton;
+    newton-tr too when the plant has second derivatives, ``hessian=``), their
+    certificates, Hessian-vector products and DDP, as the library's
+    ``Problem::nonlinear_feedback``, ``synthesis::certify_nonlinear`` and
     ``baseline::ddp_through``."""
 
     def __init__(self, problem: Problem, native: "_native.Nonlinear"):
@@ -563,6 +583,28 @@ class Nonlinear:
         and inputs (steps+1, nu)."""
         return self._n.simulate(self.problem._gain(K), start)
 
+    def hessian_product(
+        self, K: ArrayLike, V: ArrayLike, start: Optional[int] = None, gauss_newton: bool = False
+    ) -> np.ndarray:
+        """H V (nu, ny): the Hessian of J_h at K on the plant times the direction V, over
+        every entry of K; exact (needs the plant's ``hessian``) or, with
+        ``gauss_newton=True``, the Gauss-Newton model's."""
+        return self._n.hessian_product(self.problem._gain(K), self.problem._gain(V), start, gauss_newton)[1]
+
+    def certify(
+        self,
+        K: ArrayLike,
+        start: Optional[int] = None,
+        gradient_tol: float = 1e-6,
+        first_gradient: Optional[float] = None,
+    ) -> Dict[str, Any]:
+        """What gain K is on the plant, as :meth:`Problem.certify` (gradient, Hessian
+        eigenvalues on the non-flat entries, verdict; the flat entries and excited
+        directions read off the closed-loop trajectories). ``first_gradient``: the
+        reference of the relative gradient (a run's first gradient norm). Needs the
+        plant's second derivatives (``hessian=`` of :meth:`Problem.nonlinear`)."""
+        return self._n.certify(self.problem._gain(K), start, gradient_tol, first_gradient)
+
     def synthesize(
         self,
         method: str = "bfgs",
@@ -575,8 +617,8 @@ class Nonlinear:
     ) -> NonlinearDesign:
         """A static gain designed on the plant. ``init``: ``"lqr"`` (the problem's LQR
         gain, of its linearisation), ``"zero"`` or an array; ``method``: bb, sd, lbfgs,
-        bfgs, lbfgs-inplace, gauss-newton (newton-tr needs the exact Hessian, which a
-        plant given by f and its Jacobians does not have)."""
+        bfgs, lbfgs-inplace, gauss-newton, and newton-tr when the plant has second
+        derivatives (``hessian=`` of :meth:`Problem.nonlinear`)."""
         if isinstance(init, str):
             if init == "lqr":
                 k0 = self.problem.lqr_gain()
@@ -591,13 +633,18 @@ class Nonlinear:
             r["K"], r["J"], r["gradient_norm"], r["iterations"], r["termination"], r["seconds"], _log_frame(r["log"])
         )
 
-    def ddp(self, start: int = 0, tol: Optional[float] = None, max_iter: int = 1000) -> Dict[str, Any]:
-        """DDP (iLQR) on the plant from zero inputs at design start ``start``: a dict of
-        J, inputs (steps+1, nu), states (steps+1, nx), gains (steps+1, nu, nx; the law
-        u_k = inputs[k] - gains[k] (x_k - states[k])), iterations, termination."""
+    def ddp(
+        self, start: int = 0, tol: Optional[float] = None, max_iter: int = 1000, hessian: str = "gauss-newton"
+    ) -> Dict[str, Any]:
+        """DDP on the plant from zero inputs at design start ``start``: iLQR
+        (``hessian="gauss-newton"``) or DDP proper (``"exact"``: the plant's second
+        derivatives too, whose gains at the optimum are the optimal inputs' sensitivity
+        to the state). A dict of J, inputs (steps+1, nu), states (steps+1, nx), gains
+        (steps+1, nu, nx; the law u_k = inputs[k] - gains[k] (x_k - states[k])),
+        iterations, termination."""
         if tol is None:
-            return self._n.ddp(start, max_iter=max_iter)
-        return self._n.ddp(start, tol, max_iter)
+            return self._n.ddp(start, max_iter=max_iter, hessian=hessian)
+        return self._n.ddp(start, tol, max_iter, hessian)
 
 
 def sweep(

@@ -158,17 +158,7 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
             ))
         }
     };
-    let curvature = match a.hessian.as_str() {
-        "gauss-newton" => crate::cost::Curvature::GaussNewton,
-        "exact" => crate::cost::Curvature::Exact,
-        other => {
-            return Err(Error::invalid(
-                OPTIONS,
-                "hessian",
-                format!("expected `gauss-newton` or `exact`, found `{other}`"),
-            ))
-        }
-    };
+    let curvature: crate::cost::Curvature = a.hessian.parse().map_err(|m: String| Error::invalid(OPTIONS, "hessian", m))?;
     if method == OpenLoopMethod::Shooting && riccati && solver.second_order() {
         return Err(Error::invalid(
             OPTIONS,

@@ -120,6 +120,19 @@ pub enum Curvature {
     GaussNewton,
 }
 
+impl std::str::FromStr for Curvature {
+    type Err = String;
+
+    /// `exact` or `gauss-newton` (the command line's and Python's `hessian` options).
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "gauss-newton" => Ok(Curvature::GaussNewton),
+            "exact" => Ok(Curvature::Exact),
+            other => Err(format!("expected `gauss-newton` or `exact`, found `{other}`")),
+        }
+    }
+}
+
 /// Directions `(dx_k, du_k)` over a horizon, laid out like [`Horizon`]'s states and
 /// inputs.
 #[derive(Clone, Copy, Debug)]

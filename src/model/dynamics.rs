@@ -328,6 +328,10 @@ impl<F: VectorField> Rk4<F> {
         let c = [0.0, 0.5 * q, 0.5 * q, q];
         xbar.copy_from_slice(lambda);
         dxbar.copy_from_slice(dlambda);
+        // No stage after the last: its `ybar_{i+1}` terms are zero (and the buffers may
+        // hold anything, a NaN of an earlier diverged step included).
+        s.ybar.fill(0.0);
+        s.dybar.fill(0.0);
         for i in (0..4).rev() {
             let w = q / 6.0 * RK4_WEIGHTS[i];
             // kbar_i = q/6 b_i lambda + c_{i+1} ybar_{i+1} (ybar_{i+1} still in `ybar`).

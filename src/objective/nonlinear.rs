@@ -224,6 +224,13 @@ impl NonlinearFeedback {
         &self.starts
     }
 
+    /// `Ok` when this objective has the Hessian-vector products of `curvature` (the exact
+    /// ones need the plant's second derivatives; both, every cost term's); else the
+    /// error that says why not (what a second-order method would end on).
+    pub fn check_curvature(&self, curvature: Curvature) -> Result<()> {
+        check_curvature(&self.rollout, self.dynamics.as_ref(), curvature)
+    }
+
     /// The output map `C` (`ny x nx`; `None` for state feedback).
     pub fn output(&self) -> Option<&ColMat> {
         self.output.as_ref()
@@ -440,10 +447,29 @@ impl Objective for NonlinearFeedback {
     /// the products of a CG solve cost one tangent pass each and call the plant only for
     /// its second derivatives (the Gauss-Newton product not at all).
     fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
+        let (nu, ny) = self.gain_shape();
+        let mut full = ColMat::zeros(nu, ny);
+        let total = self.hessian_product_full(&self.gain(p), &self.gain(v), curvature, &mut full)?;
+        self.gather(&full.data, hv);
+        Ok(total)
+    }
+}
+
+impl NonlinearFeedback {
+    /// The mean cost at the gain `gain` (`nu x ny`) and into `out` (same shape) the
+    /// Hessian-vector product along `direction` over every entry of K, fixed ones
+    /// included (as [`NonlinearFeedback::cost_and_full_gradient`]; the
+    /// [`Objective::hessian_product`] is its free entries).
+    pub fn hessian_product_full(&self, gain: &ColMat, direction: &ColMat, curvature: Curvature, out: &mut ColMat) -> Result<f64> {
+        let (nu, ny) = self.gain_shape();
+        for (m, what) in [(gain, "gain"), (direction, "direction"), (&*out, "product")] {
+            if (m.rows, m.cols) != (nu, ny) {
+                return Err(Error::shape(what, format!("{nu} x {ny}"), format!("{} x {}", m.rows, m.cols)));
+            }
+        }
         check_curvature(&self.rollout, self.dynamics.as_ref(), curvature)?;
-        let (gain, direction) = (self.gain(p), self.gain(v));
         let state = |k: &ColMat| crate::problem::state_gain(self.output.as_ref(), k);
-        let (ks, dks) = (state(&gain), state(&direction));
+        let (ks, dks) = (state(gain), state(direction));
         let (nu, nx) = (self.rollout.nu(), self.rollout.nx());
         let w = 1.0 / self.starts.len() as f64;
         let mut hs = ColMat::zeros(nu, nx);
@@ -485,12 +511,10 @@ impl Objective for NonlinearFeedback {
             )?
         };
         let (_, ny) = self.gain_shape();
-        let mut full = vec![0.0; nu * ny];
         match &self.output {
-            None => full.copy_from_slice(&hs.data),
-            Some(c) => gemm(columns_mut(&mut full, nu, 0, ny), false, hs.view(), c.view().transpose(), 1.0),
+            None => out.data.copy_from_slice(&hs.data),
+            Some(c) => gemm(columns_mut(&mut out.data, nu, 0, ny), false, hs.view(), c.view().transpose(), 1.0),
         }
-        self.gather(&full, hv);
         Ok(total)
     }
 }
