@@ -87,6 +87,9 @@ def test_wrong_jacobians_a_wrong_shape_and_an_exception_are_reported(tmp_path):
     f, jac = pendulum()
     with pytest.raises(trajbench.Error, match="jacobians: expected the Jacobians of f"):
         p.nonlinear(f, lambda x, u: ([[0.0, 1.0], [9.81, -0.5]], [[0.0], [2.0]]))
+    # A NaN entry is no Jacobian either (the check's maximum keeps it).
+    with pytest.raises(trajbench.Error, match="jacobians: expected the Jacobians of f.*NaN"):
+        p.nonlinear(f, lambda x, u: ([[0.0, 1.0], [float("nan"), -0.5]], [[0.0], [1.0]]))
     with pytest.raises(trajbench.Error, match=r"f: expected f\(x, u\) to return 2 numbers, found 3"):
         p.nonlinear(lambda x, u: [0.0, 0.0, 0.0], jac)
     calls = {"n": 0}

@@ -583,11 +583,22 @@ impl<F: VectorField> Dynamics for Rk4<F> {
     }
 }
 
+/// `max(m, d)`, NaN when either is (`f64::max` drops a NaN, which would hide a NaN
+/// derivative from the checks below).
+fn worse(m: f64, d: f64) -> f64 {
+    if m.is_nan() || d.is_nan() {
+        f64::NAN
+    } else {
+        m.max(d)
+    }
+}
+
 /// The largest difference between [`Dynamics::second_derivative_product`] at `(x, u)`
 /// with the adjoint `lambda` along each unit direction of `z = (x, u)` and the central
 /// differences (step `delta` relative to `max(1, |z_i|)`) of the Jacobians' adjoint
 /// product `F_z' lambda`, relative to `max(1, max |entry|)`: what a user checks
-/// hand-written second derivatives with (`NaN` when the plant supplies none).
+/// hand-written second derivatives with (NaN when the plant supplies none, or when an
+/// entry is NaN).
 pub fn second_derivative_error(dynamics: &dyn Dynamics, x: &[f64], u: &[f64], lambda: &[f64], delta: f64) -> f64 {
     if !dynamics.second_order() {
         return f64::NAN;
@@ -613,7 +624,7 @@ pub fn second_derivative_error(dynamics: &dyn Dynamics, x: &[f64], u: &[f64], la
         dynamics.second_derivative_product(x, u, lambda, &dz[..nx], &dz[nx..], hx, hu);
         dz[j] = 0.0;
     }
-    let scale = exact.iter().flatten().fold(1.0_f64, |m, v| m.max(v.abs()));
+    let scale = exact.iter().flatten().fold(1.0_f64, |m, v| worse(m, v.abs()));
     let mut worst = 0.0_f64;
     for (j, col) in exact.iter().enumerate() {
         let h = delta * z[j].abs().max(1.0);
@@ -625,7 +636,7 @@ pub fn second_derivative_error(dynamics: &dyn Dynamics, x: &[f64], u: &[f64], la
         z[j] = z0;
         for i in 0..nz {
             let fd = (plus[i] - minus[i]) / (2.0 * h);
-            worst = worst.max((fd - col[i]).abs() / scale);
+            worst = worse(worst, (fd - col[i]).abs() / scale);
         }
     }
     worst
@@ -633,14 +644,15 @@ pub fn second_derivative_error(dynamics: &dyn Dynamics, x: &[f64], u: &[f64], la
 
 /// The largest difference between the Jacobians `dynamics` returns at `(x, u)` and their
 /// central differences (step `delta` relative to `max(1, |z_i|)`), relative to
-/// `max(1, max |entry|)`: what a user checks a hand-written Jacobian with.
+/// `max(1, max |entry|)`: what a user checks a hand-written Jacobian with (NaN when a
+/// Jacobian entry or a step is NaN).
 pub fn jacobian_error(dynamics: &dyn Dynamics, x: &[f64], u: &[f64], delta: f64) -> f64 {
     let (nx, nu) = (dynamics.nx(), dynamics.nu());
     let mut next = vec![0.0; nx];
     let mut fx = vec![0.0; nx * nx];
     let mut fu = vec![0.0; nx * nu];
     dynamics.linearise(x, u, &mut next, &mut fx, &mut fu);
-    let scale = fx.iter().chain(&fu).fold(1.0_f64, |m, v| m.max(v.abs()));
+    let scale = fx.iter().chain(&fu).fold(1.0_f64, |m, v| worse(m, v.abs()));
     let (mut plus, mut minus) = (vec![0.0; nx], vec![0.0; nx]);
     let mut worst = 0.0_f64;
     let mut z: Vec<f64> = x.iter().chain(u).copied().collect();
@@ -659,7 +671,7 @@ pub fn jacobian_error(dynamics: &dyn Dynamics, x: &[f64], u: &[f64], delta: f64)
         };
         for i in 0..nx {
             let fd = (plus[i] - minus[i]) / (2.0 * h);
-            worst = worst.max((fd - exact[i]).abs() / scale);
+            worst = worse(worst, (fd - exact[i]).abs() / scale);
         }
     }
     worst
@@ -747,6 +759,9 @@ mod tests {
     fn rk4_second_derivatives_match_central_differences_of_its_jacobians() {
         for substeps in [1, 2, 5] {
             let rk = Rk4::new(pendulum(), 0.05, substeps).unwrap();
+            // This thread's scratch buffer may hold anything (a NaN of a diverged step, of
+            // a failed user callback): the products must not read it.
+            with_scratch(4096, |b| b.fill(f64::NAN));
             for (x, u, lam) in [([0.3, -1.2], [0.7], [1.5, -0.4]), ([2.9, 4.0], [-3.0], [-0.2, 2.0])] {
                 let err = second_derivative_error(&rk, &x, &u, &lam, 1e-5);
                 assert!(err < 1e-8, "pendulum, substeps {substeps} at {x:?}: {err:e}");

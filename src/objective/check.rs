@@ -58,7 +58,9 @@ pub fn gradient_check<O: Objective + ?Sized>(obj: &O, p: &[f64], indices: Option
     };
     for (&i, &f) in idx.iter().zip(&fd) {
         let diff = (g[i] - f).abs();
-        out.normwise = out.normwise.max(diff / denom);
+        // A NaN (of the gradient or the differences) makes the check fail: `max` alone
+        // would drop it.
+        out.normwise = if diff.is_nan() { f64::NAN } else { out.normwise.max(diff / denom) };
         if f.abs() >= 1e-3 * scale {
             let rel = diff / f.abs();
             if rel > out.entrywise {
@@ -77,7 +79,8 @@ pub const HESSIAN_CHECK_STEPS: [f64; 4] = [1e-4, 1e-5, 1e-6, 1e-7];
 
 /// How far `obj`'s exact Hessian-vector product at `p` along `v` is from central
 /// differences of its exact gradient, `(g(p + t v) - g(p - t v)) / 2t`: the smallest
-/// over the steps [`HESSIAN_CHECK_STEPS`] of `max_i |(H v)_i - fd_i| / max_i |(H v)_i|`.
+/// over the steps [`HESSIAN_CHECK_STEPS`] of `max_i |(H v)_i - fd_i| / max_i |(H v)_i|`
+/// (NaN when an entry is).
 /// The error is the product's (for instance a plant whose second derivatives are
 /// refused).
 pub fn hessian_check<O: Objective + ?Sized>(obj: &O, p: &[f64], v: &[f64]) -> Result<f64> {
@@ -90,7 +93,9 @@ pub fn hessian_check<O: Objective + ?Sized>(obj: &O, p: &[f64], v: &[f64]) -> Re
         obj.cost_and_gradient(&q, &mut g);
         g
     };
-    let largest = |x: &[f64], floor: f64| x.iter().fold(floor, |m, y| m.max(y.abs()));
+    // `max` and `min` that keep a NaN (of the product or the gradients): it fails the check.
+    let max = |m: f64, y: f64| if m.is_nan() || y.is_nan() { f64::NAN } else { m.max(y) };
+    let largest = |x: &[f64], floor: f64| x.iter().fold(floor, |m, y| max(m, y.abs()));
     let scale = largest(&hv, f64::MIN_POSITIVE);
     let size = largest(p, 1.0) / largest(v, f64::MIN_POSITIVE);
     Ok(HESSIAN_CHECK_STEPS
@@ -100,8 +105,8 @@ pub fn hessian_check<O: Objective + ?Sized>(obj: &O, p: &[f64], v: &[f64]) -> Re
             let (gp, gm) = (gradient_at(t), gradient_at(-t));
             hv.iter()
                 .zip(gp.iter().zip(&gm))
-                .fold(0.0f64, |m, (a, (b, c))| m.max((a - (b - c) / (2.0 * t)).abs()))
+                .fold(0.0f64, |m, (a, (b, c))| max(m, (a - (b - c) / (2.0 * t)).abs()))
                 / scale
         })
-        .fold(f64::INFINITY, f64::min))
+        .fold(f64::INFINITY, |m, e| if m.is_nan() || e.is_nan() { f64::NAN } else { m.min(e) }))
 }
