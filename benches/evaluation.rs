@@ -143,7 +143,7 @@ fn lti(c: &mut Criterion) {
 /// The per-step passes through a `Dynamics` against the LTI kernels: the Table I plant
 /// (27 states, 4000 steps) given as a `Dynamics` (`Discrete` itself) beside its own fast
 /// path, and the nonlinear pendulum of `problems/pendulum.toml` under RK4 (4 starts,
-/// 500 steps).
+/// 500 steps): its cost and gradient, and its Hessian-vector products.
 fn through_dynamics(c: &mut Criterion) {
     use std::sync::Arc;
     use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
@@ -168,6 +168,20 @@ fn through_dynamics(c: &mut Criterion) {
     group.bench_function("pendulum_rk4_cost_and_gradient", |b| {
         b.iter(|| black_box(fb.cost_and_gradient(black_box(&k), &mut g)))
     });
+    // One Hessian-vector product at a point whose base passes are cached (a CG step of
+    // newton-tr or gauss-newton): the exact one calls the plant's second derivatives
+    // (RK4's forward-over-reverse, two Jacobian sweeps of its stages per step), the
+    // Gauss-Newton one does not call the plant.
+    let (v, mut hv) = ([1.0, -0.5], vec![0.0; 2]);
+    for (name, curvature) in [
+        ("pendulum_rk4_exact_product", trajbench::cost::Curvature::Exact),
+        ("pendulum_rk4_gauss_newton_product", trajbench::cost::Curvature::GaussNewton),
+    ] {
+        fb.hessian_product(&k, &v, &mut hv, curvature).expect("a product");
+        group.bench_function(name, |b| {
+            b.iter(|| black_box(fb.hessian_product(black_box(&k), &v, &mut hv, curvature)))
+        });
+    }
     group.finish();
 }
 

@@ -1,17 +1,22 @@
 //! A nonlinear plant through the plant interface: the inverted pendulum of
 //! `problems/pendulum.toml` (whose `[plant]` is its linearisation at the top), stepped
-//! by RK4 with exact Jacobians. Static gains designed on the linearisation and on the
-//! pendulum itself, against DDP's optimised inputs (and time-varying feedback) from
-//! each start, all evaluated on the pendulum.
+//! by RK4 with exact Jacobians and second derivatives. Static gains designed on the
+//! linearisation and on the pendulum itself (bfgs, and newton-tr on the exact Hessian,
+//! with the certificate of what the design is), against DDP's optimised inputs (iLQR
+//! and DDP proper) and time-varying feedback from each start, all evaluated on the
+//! pendulum.
 //!
 //! `cargo run --release --example pendulum`
 
 use std::sync::Arc;
 use trajbench::baseline::{ddp_through, lqr_gain, DdpSettings};
-use trajbench::model::{jacobian_error, Dynamics, InvertedPendulum, Rk4};
+use trajbench::cost::Curvature;
+use trajbench::model::{jacobian_error, second_derivative_error, Dynamics, InvertedPendulum, Rk4};
 use trajbench::objective::Objective;
 use trajbench::problem::Problem;
 use trajbench::solvers::{minimize, Method, Settings, StopRule};
+use trajbench::synthesis::certificate::Hessian;
+use trajbench::synthesis::certify_nonlinear;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let p = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/pendulum.toml"))?;
@@ -23,6 +28,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         p.step,
         jacobian_error(plant.as_ref(), &[1.0, -0.5], &[2.0], 1e-6)
     );
+    println!(
+        "its second derivatives against central differences of its Jacobians there: {:.1e}",
+        second_derivative_error(plant.as_ref(), &[1.0, -0.5], &[2.0], &[1.0, 1.0], 1e-5)
+    );
 
     let nonlinear = p.nonlinear_feedback(plant.clone(), None)?;
     let linear = p.dense_feedback(None)?;
@@ -30,6 +39,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let lqr = lqr_gain(&p)?.data;
     let on_linear = minimize(&linear, Method::Bfgs, lqr.clone(), &settings, &mut |_| {})?;
     let on_plant = minimize(&nonlinear, Method::Bfgs, lqr.clone(), &settings, &mut |_| {})?;
+    let newton = minimize(&nonlinear, Method::NewtonTr, lqr.clone(), &settings, &mut |_| {})?;
     println!("\nStatic gains u = -K x, mean J_h over the {} starts:\n", p.starts.len());
     println!("| gain | K | J_h on the linearisation | J_h on the pendulum |");
     println!("|---|---|---:|---:|");
@@ -37,6 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ("discrete LQR of the linearisation", &lqr),
         ("bfgs on the linearisation", &on_linear.params),
         ("bfgs on the pendulum", &on_plant.params),
+        ("newton-tr on the pendulum", &newton.params),
     ] {
         println!(
             "| {name} | [{:.4}, {:.4}] | {:.6} | {:.6} |",
@@ -47,20 +58,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
     }
 
-    println!("\nFrom each start on the pendulum: the static gain designed on it, and DDP's inputs:\n");
-    println!("| start (theta, omega) | static gain J_h | DDP J_h | DDP iterations | DDP termination |");
-    println!("|---|---:|---:|---:|---|");
+    println!(
+        "\nbfgs: {} iterations; newton-tr: {} iterations, {} Hessian-vector products.",
+        on_plant.iterations, newton.iterations, newton.hessian_products
+    );
+    let first = newton.log[0].gradient_norm;
+    let c = certify_nonlinear(&nonlinear, &nonlinear.gain(&newton.params), Some(first), 1e-8, Hessian::Always)?;
+    println!(
+        "Certificate of the newton-tr gain: {} (relative gradient {:.1e}, Hessian eigenvalues {:.4} to {:.4}).",
+        c.verdict, c.relative_gradient, c.lambda_min, c.lambda_max
+    );
+
+    println!("\nFrom each start on the pendulum: the static gain designed on it, and DDP's inputs (iLQR; DDP proper, with the plant's second derivatives):\n");
+    println!("| start (theta, omega) | static gain J_h | iLQR J_h | iLQR iterations | DDP J_h | DDP iterations |");
+    println!("|---|---:|---:|---:|---:|---:|");
     let gain = nonlinear.gain(&on_plant.params);
     let breakdown = nonlinear.breakdown(&gain);
     let mut designs = Vec::new();
     for (i, x0) in p.starts.iter().enumerate() {
         let ol = p.nonlinear_open_loop(plant.clone(), i)?;
         let d = ddp_through(&ol, vec![0.0; ol.dim()], &DdpSettings::default())?;
+        let exact = DdpSettings::new(trajbench::baseline::DDP_TOLERANCE, 1000, Curvature::Exact)?;
+        let e = ddp_through(&ol, vec![0.0; ol.dim()], &exact)?;
         println!(
-            "| ({}, {}) | {:.6} | {:.6} | {} | {} |",
-            x0[0], x0[1], breakdown.starts[i].total, d.cost, d.iterations, d.termination
+            "| ({}, {}) | {:.6} | {:.6} | {} | {:.6} | {} |",
+            x0[0], x0[1], breakdown.starts[i].total, d.cost, d.iterations, e.cost, e.iterations
         );
-        designs.push(d);
+        designs.push((d, e));
     }
 
     // The same three policies when the world is not the model: the start 0.2 rad further
@@ -69,9 +93,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut pulse = vec![0.0; r.steps];
     pulse[100..120].fill(-2.0);
     println!("\nStarted 0.2 rad further out, with a torque pulse of -2 over t = 1..1.2 s, on the pendulum:\n");
-    println!("| nominal start | DDP's inputs played blindly | static gain | DDP's time-varying feedback |");
-    println!("|---|---:|---:|---:|");
-    for (x0, d) in p.starts.iter().zip(&designs) {
+    println!("| nominal start | iLQR's inputs played blindly | static gain | iLQR's time-varying feedback | DDP's time-varying feedback |");
+    println!("|---|---:|---:|---:|---:|");
+    for (x0, (d, e)) in p.starts.iter().zip(&designs) {
         let off = [x0[0] + 0.2_f64.copysign(x0[0]), x0[1]];
         let blind = r.simulate_through(plant.as_ref(), &off, |k, _, v| v[0] = d.inputs.data[k], Some(&pulse))?;
         let stat = r.simulate_through(
@@ -80,14 +104,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             |_, e, v| v[0] = -gain.data[0] * e[0] - gain.data[1] * e[1],
             Some(&pulse),
         )?;
-        let (_, fed) = r.run_time_varying_through(plant.as_ref(), d.policy.as_ref().expect("DDP's policy"), &off, Some(&pulse))?;
+        let (_, fed) = r.run_time_varying_through(plant.as_ref(), d.policy.as_ref().expect("iLQR's policy"), &off, Some(&pulse))?;
+        let (_, proper) = r.run_time_varying_through(plant.as_ref(), e.policy.as_ref().expect("DDP's policy"), &off, Some(&pulse))?;
         println!(
-            "| ({}, {}) | {:.6} | {:.6} | {:.6} |",
+            "| ({}, {}) | {:.6} | {:.6} | {:.6} | {:.6} |",
             x0[0],
             x0[1],
             r.cost_of(&blind).total,
             r.cost_of(&stat).total,
-            fed.total
+            fed.total,
+            proper.total
         );
     }
     Ok(())
