@@ -2,14 +2,14 @@
 //! `problems/pendulum.toml` (whose `[plant]` is its linearisation at the top), stepped
 //! by RK4 with exact Jacobians and second derivatives. Static gains designed on the
 //! linearisation and on the pendulum itself (bfgs, and newton-tr on the exact Hessian,
-//! with the certificate of what the design is), against DDP's optimised inputs (iLQR
-//! and DDP proper) and time-varying feedback from each start, all evaluated on the
-//! pendulum.
+//! with the certificate of what the design is), against the optimised inputs of DDP
+//! (iLQR and DDP proper, with their time-varying feedback) and of direct transcription
+//! from each start, all evaluated on the pendulum.
 //!
 //! `cargo run --release --example pendulum`
 
 use std::sync::Arc;
-use trajbench::baseline::{ddp_through, lqr_gain, DdpSettings};
+use trajbench::baseline::{ddp_through, lqr_gain, transcription_through, DdpSettings, Transcription, TranscriptionSettings};
 use trajbench::cost::Curvature;
 use trajbench::model::{jacobian_error, second_derivative_error, Dynamics, InvertedPendulum, Rk4};
 use trajbench::objective::Objective;
@@ -69,9 +69,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         c.verdict, c.relative_gradient, c.lambda_min, c.lambda_max
     );
 
-    println!("\nFrom each start on the pendulum: the static gain designed on it, and DDP's inputs (iLQR; DDP proper, with the plant's second derivatives):\n");
-    println!("| start (theta, omega) | static gain J_h | iLQR J_h | iLQR iterations | DDP J_h | DDP iterations |");
-    println!("|---|---:|---:|---:|---:|---:|");
+    println!("\nFrom each start on the pendulum: the static gain designed on it, and the optimised inputs of iLQR, DDP proper (with the plant's second derivatives) and direct transcription (SQP on states and inputs):\n");
+    println!("| start (theta, omega) | static gain J_h | iLQR J_h | iLQR iterations | DDP J_h | DDP iterations | transcription J_h | transcription iterations |");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
     let gain = nonlinear.gain(&on_plant.params);
     let breakdown = nonlinear.breakdown(&gain);
     let mut designs = Vec::new();
@@ -80,9 +80,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let d = ddp_through(&ol, vec![0.0; ol.dim()], &DdpSettings::default())?;
         let exact = DdpSettings::new(trajbench::baseline::DDP_TOLERANCE, 1000, Curvature::Exact)?;
         let e = ddp_through(&ol, vec![0.0; ol.dim()], &exact)?;
+        let t = Transcription::through(&p, i, plant.clone())?;
+        let sqp = transcription_through(&t, &ol, vec![0.0; ol.dim()], &TranscriptionSettings::default())?;
         println!(
-            "| ({}, {}) | {:.6} | {:.6} | {} | {:.6} | {} |",
-            x0[0], x0[1], breakdown.starts[i].total, d.cost, d.iterations, e.cost, e.iterations
+            "| ({}, {}) | {:.6} | {:.6} | {} | {:.6} | {} | {:.6} | {} |",
+            x0[0], x0[1], breakdown.starts[i].total, d.cost, d.iterations, e.cost, e.iterations, sqp.cost, sqp.iterations
         );
         designs.push((d, e));
     }

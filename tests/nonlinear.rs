@@ -4,7 +4,9 @@
 //! nonlinear pendulum.
 
 use std::sync::Arc;
-use trajbench::baseline::{ddp, ddp_through, lqr_gain, DdpSettings};
+use trajbench::baseline::{
+    ddp, ddp_through, lqr_gain, transcription, transcription_through, DdpSettings, Transcription, TranscriptionSettings,
+};
 use trajbench::cost::Curvature;
 use trajbench::linalg::ColMat;
 use trajbench::model::{Dynamics, InvertedPendulum, Rk4, VectorField};
@@ -329,6 +331,78 @@ fn exact_ddp_on_the_pendulum_reaches_ilqr_s_optimum_with_the_optimal_feedback_an
         .to_string();
     assert!(e.starts_with("ddp settings: curvature:") && e.contains("second derivatives"), "{e}");
     assert!(ddp_through(&ol, vec![0.0; ol.dim()], &settings(Curvature::GaussNewton)).is_ok());
+}
+
+#[test]
+fn transcription_through_the_lti_plant_is_the_lti_transcription() {
+    // An LQ plant (one QP) and IV-C's rigidity (a few SQP iterations), coarse grid.
+    for (name, step) in [("two-masses.toml", None), ("paper-openloop.toml", Some(0.1))] {
+        let mut p = problem(name);
+        if let Some(h) = step {
+            p = p.with_step(h).unwrap();
+        }
+        let plant: Arc<dyn Dynamics> = Arc::new(p.sampled().clone());
+        let st = TranscriptionSettings::default();
+        let lti = p.open_loop(0).unwrap();
+        let fast = transcription(&Transcription::new(&p, 0).unwrap(), &lti, vec![0.0; lti.dim()], &st).unwrap();
+        let ol = p.nonlinear_open_loop(plant.clone(), 0).unwrap();
+        let t = Transcription::through(&p, 0, plant).unwrap();
+        let general = transcription_through(&t, &ol, vec![0.0; ol.dim()], &st).unwrap();
+        assert!(
+            (general.cost - fast.cost).abs() <= 1e-10 * fast.cost,
+            "{name}: {} vs {}",
+            general.cost,
+            fast.cost
+        );
+        assert!(
+            general.iterations <= fast.iterations + 1,
+            "{name}: {} vs {} iterations",
+            general.iterations,
+            fast.iterations
+        );
+        assert!(
+            general.max_dynamics_violation <= 1e-9,
+            "{name}: {:e}",
+            general.max_dynamics_violation
+        );
+    }
+}
+
+#[test]
+fn transcription_on_the_unstable_pendulum_reaches_ddp_s_optimum() {
+    let p = problem("pendulum.toml");
+    let start = 2;
+    let plant = pendulum(&p, 1);
+    let ol = p.nonlinear_open_loop(plant.clone(), start).unwrap();
+    let t = Transcription::through(&p, start, plant).unwrap();
+    let st = TranscriptionSettings::default();
+    let sqp = transcription_through(&t, &ol, vec![0.0; ol.dim()], &st).unwrap();
+    let d = ddp_through(
+        &ol,
+        vec![0.0; ol.dim()],
+        &DdpSettings::new(1e-13, 1000, Curvature::GaussNewton).unwrap(),
+    )
+    .unwrap();
+    assert!(
+        (sqp.cost - d.cost).abs() <= 1e-9 * d.cost,
+        "transcription {} ({}, {} iterations) vs ddp {}",
+        sqp.cost,
+        sqp.termination,
+        sqp.iterations,
+        d.cost
+    );
+    assert!(sqp.max_dynamics_violation <= 1e-9, "{:e}", sqp.max_dynamics_violation);
+    // The states are the plant's own, simulated from the inputs.
+    assert_eq!(sqp.states.data, ol.solution(&sqp.inputs.data).trajectory.states.data);
+    // Another start's objective, or the LTI runner, is refused.
+    let other = p.nonlinear_open_loop(pendulum(&p, 1), 0).unwrap();
+    let e = transcription_through(&t, &other, vec![0.0; ol.dim()], &st).unwrap_err().to_string();
+    assert!(e.starts_with("transcription: plant:"), "{e}");
+    let e = Transcription::through(&problem("two-masses.toml"), 0, pendulum(&p, 1))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("dynamics: size"), "{e}");
 }
 
 /// `(Jv)' H (Jv)`: twice the quadratic cost of the trajectory direction `Jv`, formed by

@@ -1245,6 +1245,33 @@ impl Nonlinear {
         py_of_json(py, &v.map_err(err)?)
     }
 
+    /// Direct transcription on the plant (SQP on states and inputs, Clarabel for the
+    /// QPs) from zero input deviations at design start `start`: J, inputs and states
+    /// (rows per grid point; the states simulated from the inputs), iterations,
+    /// termination and the largest dynamics defect of its own states.
+    #[pyo3(signature = (start=0, tol=1e-12, max_iter=100))]
+    fn transcription<'py>(&self, py: Python<'py>, start: usize, tol: f64, max_iter: u64) -> PyResult<Bound<'py, PyDict>> {
+        use trajbench::baseline::{transcription_through, Transcription, TranscriptionSettings};
+        let st = TranscriptionSettings::default()
+            .with_tolerance(tol)
+            .and_then(|s| s.with_max_iter(max_iter))
+            .map_err(|e| bad("settings", e.to_string()))?;
+        let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
+        let t = Transcription::through(&self.core, start, self.dynamics()).map_err(err)?;
+        let n = trajbench::objective::Objective::dim(&ol);
+        let r = py.detach(|| transcription_through(&t, &ol, vec![0.0; n], &st));
+        self.raise_kept()?;
+        let r = r.map_err(err)?;
+        let d = PyDict::new(py);
+        d.set_item("J", r.cost)?;
+        d.set_item("inputs", rows_of(py, &r.inputs))?;
+        d.set_item("states", rows_of(py, &r.states))?;
+        d.set_item("iterations", r.iterations)?;
+        d.set_item("termination", r.termination)?;
+        d.set_item("max_dynamics_violation", r.max_dynamics_violation)?;
+        Ok(d)
+    }
+
     /// DDP from zero input deviations at design start `start`: iLQR (`hessian` =
     /// `gauss-newton`) or DDP proper (`exact`, the plant's second derivatives). J,
     /// inputs and states (rows per grid point), and the time-varying gains (steps+1,

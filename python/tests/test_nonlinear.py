@@ -78,6 +78,10 @@ def test_a_design_on_the_pendulum_beats_the_lqr_gain_and_ddp_beats_the_design_on
     r = nl.ddp(start=2)
     assert r["termination"] == "expected_decrease"
     assert r["J"] < nl.evaluate(d.K, start=2)[0]
+    # Transcription on the (unstable) plant reaches DDP's optimum.
+    t = nl.transcription(start=2)
+    assert t["termination"] == "cost_change" and abs(t["J"] - r["J"]) <= 1e-8 * r["J"]
+    assert t["max_dynamics_violation"] <= 1e-9 and t["states"].shape == (p.steps + 1, 2)
     assert r["gains"].shape == (p.steps + 1, 1, 2)
     assert r["states"][0, 0] == p.starts[2, 0]
 

@@ -558,9 +558,9 @@ class Nonlinear:
     J_h, its exact gradient (the discrete adjoint through the integrator's Jacobians),
     closed-loop simulation, static-gain designs (first-order methods and gauss-newton;
     newton-tr too when the plant has second derivatives, ``hessian=``), their
-    certificates, Hessian-vector products and DDP, as the library's
-    ``Problem::nonlinear_feedback``, ``synthesis::certify_nonlinear`` and
-    ``baseline::ddp_through``."""
+    certificates, Hessian-vector products, transcription and DDP, as the library's
+    ``Problem::nonlinear_feedback``, ``synthesis::certify_nonlinear``,
+    ``baseline::transcription_through`` and ``baseline::ddp_through``."""
 
     def __init__(self, problem: Problem, native: "_native.Nonlinear"):
         self.problem = problem
@@ -632,6 +632,14 @@ class Nonlinear:
         return NonlinearDesign(
             r["K"], r["J"], r["gradient_norm"], r["iterations"], r["termination"], r["seconds"], _log_frame(r["log"])
         )
+
+    def transcription(self, start: int = 0, tol: float = 1e-12, max_iter: int = 100) -> Dict[str, Any]:
+        """Direct transcription on the plant from zero inputs at design start ``start``:
+        SQP on states and inputs together (the linearised dynamics as the QP's
+        constraints, Clarabel; an exact penalty for the steps, so it works on unstable
+        plants). A dict of J, inputs (steps+1, nu), states (steps+1, nx; simulated from
+        the inputs), iterations, termination, max_dynamics_violation."""
+        return self._n.transcription(start, tol, max_iter)
 
     def ddp(
         self, start: int = 0, tol: Optional[float] = None, max_iter: int = 1000, hessian: str = "gauss-newton"

@@ -12,7 +12,7 @@ mod transcription;
 pub use ddp::{ddp, ddp_through, DdpSettings, DEFAULT_TOLERANCE as DDP_TOLERANCE};
 pub use relaxation::{fitted_gain, lqr_gain};
 pub use shooting::{shooting, shooting_settings, SHOOTING_METHOD};
-pub use transcription::{transcription, Transcription, TranscriptionSettings};
+pub use transcription::{transcription, transcription_through, Transcription, TranscriptionSettings, DEFECT_TOLERANCE};
 
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;

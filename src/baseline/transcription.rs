@@ -36,6 +36,36 @@
 //! QP is the problem itself and one iteration solves it; the variables are then the
 //! deviations `e_k`, `u_k - u_e`.
 //!
+//! **A plant given as a [`Dynamics`]** ([`Transcription::through`],
+//! [`transcription_through`]: a nonlinear plant). Iterating on the inputs alone, with
+//! the states simulated from them, fails there when the plant is unstable: the QP's
+//! states follow the plant's linearisation, the simulated ones drift away from them
+//! exponentially, and the line search takes ever smaller steps (the upright pendulum:
+//! J = 227 after 100 iterations against the optimum 58.59). So the iterates are the
+//! states and inputs `z = (e, v)` together, which need not satisfy the dynamics, as in
+//! SQP proper (Nocedal and Wright, ch. 18). At the iterate `z_bar`, with step k's
+//! Jacobians `F_x`, `F_u` and prediction `f_k = F(x_bar_k, u_bar_k) - x_e`, the QP's
+//! constraints are the linearised dynamics
+//!
+//! ```text
+//! e_0 = e0,   e_{k+1} - F_x e_k - F_u v_k = f_k - F_x e_bar_k - F_u v_bar_k
+//! ```
+//!
+//! (A stores every entry of the Jacobian blocks, zeros included, one fixed pattern;
+//! each iteration replaces its values and b, `update_A`, `update_b`), its objective the
+//! same Gauss-Newton model at `z_bar` (the stage data of the given trajectory,
+//! [`crate::rollout::Rollout::stages_at`]). The step `p` to its solution is globalised
+//! on the exact penalty `phi(z) = J_h(z) + mu c(z)`, `c(z) = |e_0 - e0|_1 + sum_k
+//! |e_{k+1} - F(x_k, u_k) + x_e|_1`, with `mu >= 2 |y|_inf` (`y` the QP's multipliers,
+//! `mu` never decreased): backtracking until `phi(z_bar + alpha p) <= phi(z_bar) + 1e-4
+//! alpha D`, `D = g'p - mu c(z_bar)` (the penalty's directional derivative along a step
+//! that satisfies the linearised constraints). It stops when the relative change of
+//! `phi` is below the tolerance with the dynamics met to [`DEFECT_TOLERANCE`]. The
+//! result's states are simulated from its inputs through the plant, as everywhere, and
+//! `max_dynamics_violation` is the defect of the iterate's own states. Started from
+//! states simulated from the initial inputs (feasible), on an LTI plant every QP step
+//! is feasible and the iteration is the one above.
+//!
 //! **Requirements.** Every cost term must have second-order information
 //! ([`crate::cost::CostTerm::second_order`]); a term without it is refused by name.
 //!
@@ -48,11 +78,13 @@ use super::{OpenLoopMethod, OpenLoopResult};
 use crate::cost::{Curvature, Stage};
 use crate::error::{Error, Result};
 use crate::model::Discrete;
-use crate::objective::{Objective, OpenLoop};
+use crate::model::Dynamics;
+use crate::objective::{NonlinearOpenLoop, Objective, OpenLoop};
 use crate::problem::Problem;
-use crate::rollout::Rollout;
+use crate::rollout::{Linearisation, Rollout};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Settings of the SQP.
@@ -116,12 +148,19 @@ impl Default for TranscriptionSettings {
     }
 }
 
+/// The largest defect `|e_{k+1} - F(x_k, u_k) + x_e|_inf` (relative to `max(1,
+/// |e|_inf)`) at which [`transcription_through`] may stop: a few hundred ulps of the
+/// states.
+pub const DEFECT_TOLERANCE: f64 = 1e-10;
+
 /// The transcribed problem of one start: sizes, pattern and data that do not change.
 pub struct Transcription {
     nx: usize,
     nu: usize,
     steps: usize,
     plant: Discrete,
+    /// A plant given as a [`Dynamics`] ([`Transcription::through`]).
+    through: Option<Arc<dyn Dynamics>>,
     x0: Vec<f64>,
     e0: Vec<f64>,
     /// The problem's cost, every term, and its quadratic part (the LQ relaxation).
@@ -170,6 +209,19 @@ enum Qp {
 impl Transcription {
     /// The transcription of `scenario` from design start `start`.
     pub fn new(scenario: &Problem, start: usize) -> Result<Self> {
+        Self::build(scenario, start, None)
+    }
+
+    /// The transcription of `scenario`'s cost, grid and design start `start` on the
+    /// plant `dynamics` (a nonlinear plant, the module docs), in place of the problem's
+    /// `[plant]`, which gives the sizes and the grid step
+    /// ([`Rollout::check_dynamics`]). Run it with [`transcription_through`].
+    pub fn through(scenario: &Problem, start: usize, dynamics: Arc<dyn Dynamics>) -> Result<Self> {
+        scenario.rollout()?.check_dynamics(dynamics.as_ref())?;
+        Self::build(scenario, start, Some(dynamics))
+    }
+
+    fn build(scenario: &Problem, start: usize, through: Option<Arc<dyn Dynamics>>) -> Result<Self> {
         if scenario.infinite {
             return Err(Error::invalid(
                 &scenario.source,
@@ -213,16 +265,19 @@ impl Transcription {
             .collect();
         let pattern = Pattern::new(keep, nz, steps);
 
-        // A: rows 0..nx: e_0 = e0; rows (k+1) nx..: e_{k+1} - Ad e_k - Bd u_k = 0.
+        // A: rows 0..nx: e_0 = e0; rows (k+1) nx..: e_{k+1} - Ad e_k - Bd u_k = 0 (for
+        // a plant given as a Dynamics every entry of the blocks is stored: their values
+        // are each iterate's Jacobians).
         let m = nx * (steps + 1);
         let n = nz * (steps + 1);
+        let dense = through.is_some();
         let (mut colptr, mut rowval, mut nzval) = (vec![0], Vec::new(), Vec::new());
         // The dynamics rows of step k+1 for column j of `block` (Ad or Bd), negated.
         let dynamics = |block: &crate::linalg::ColMat, j: usize, k: usize, rowval: &mut Vec<usize>, nzval: &mut Vec<f64>| {
             if k < steps {
                 for i in 0..nx {
                     let v = block.get(i, j);
-                    if v != 0.0 {
+                    if v != 0.0 || dense {
                         rowval.push((k + 1) * nx + i);
                         nzval.push(-v);
                     }
@@ -249,6 +304,7 @@ impl Transcription {
             nu,
             steps,
             plant,
+            through,
             x0,
             e0,
             full,
@@ -275,10 +331,16 @@ impl Transcription {
     /// keeps the quadratic terms only.
     fn qp(&self, u: &[f64], full: bool, pattern: &Pattern) -> Qp {
         let rollout = if full { &self.full } else { &self.quadratic };
-        let (nx, nz) = (self.nx, self.nx + self.nu);
         let mut ws = rollout.workspace();
+        let constant = rollout.open_loop_stages(u, &self.x0, &mut ws).total;
+        self.stage_qp(rollout, &ws, u, constant, pattern)
+    }
+
+    /// The Gauss-Newton QP's objective at the trajectory `ws` holds (errors, the input
+    /// deviations `u` and their stage gradients, cost `cost`): see [`Transcription::qp`].
+    fn stage_qp(&self, rollout: &Rollout, ws: &crate::rollout::Workspace, u: &[f64], mut constant: f64, pattern: &Pattern) -> Qp {
+        let (nx, nz) = (self.nx, self.nx + self.nu);
         let mut buffers = rollout.stage_buffers();
-        let mut constant = rollout.open_loop_stages(u, &self.x0, &mut ws).total;
         let (e, (gx, gu)) = (ws.errors(), ws.stage_gradients());
         let mut pz = vec![0.0; pattern.rowval.len()];
         let mut q = vec![0.0; self.variables()];
@@ -286,7 +348,7 @@ impl Transcription {
         let (mut z, mut g, mut hz) = (vec![0.0; nz], vec![0.0; nz], vec![0.0; nz]);
         let mut grown: Option<Vec<bool>> = None;
         for k in 0..=self.steps {
-            rollout.stage_hessian(k, &ws, Curvature::GaussNewton, &mut buffers, &mut h);
+            rollout.stage_hessian(k, ws, Curvature::GaussNewton, &mut buffers, &mut h);
             z[..nx].copy_from_slice(&e[k * nx..(k + 1) * nx]);
             z[nx..].copy_from_slice(&u[k * self.nu..(k + 1) * self.nu]);
             g[..nx].copy_from_slice(&gx[k * nx..(k + 1) * nx]);
@@ -350,6 +412,11 @@ impl Transcription {
     }
 
     fn solver(&self, pattern: &Pattern, pz: Vec<f64>, q: &[f64]) -> Result<DefaultSolver<f64>> {
+        self.solver_with(pattern, pz, q, &self.a, &self.b)
+    }
+
+    /// [`Transcription::solver`] with the constraints `a x = b` (A's pattern).
+    fn solver_with(&self, pattern: &Pattern, pz: Vec<f64>, q: &[f64], a: &CscMatrix<f64>, b: &[f64]) -> Result<DefaultSolver<f64>> {
         let p = CscMatrix::new(
             self.variables(),
             self.variables(),
@@ -357,8 +424,50 @@ impl Transcription {
             pattern.rowval.clone(),
             pz,
         );
-        let cones = [SupportedConeT::ZeroConeT(self.b.len())];
-        DefaultSolver::new(&p, q, &self.a, &self.b, &cones, Self::settings()).map_err(|e| Error::Solver(format!("Clarabel setup: {e}")))
+        let cones = [SupportedConeT::ZeroConeT(b.len())];
+        DefaultSolver::new(&p, q, a, b, &cones, Self::settings()).map_err(|e| Error::Solver(format!("Clarabel setup: {e}")))
+    }
+
+    /// A's values (its CSC order) and b of the linearised dynamics at the iterate `e`,
+    /// `v`, step k's Jacobians in `lin` and prediction in column k of `next` (the module
+    /// docs): state column j of step k holds `1` at row `k nx + j`, then `-F_x[:, j]`
+    /// at rows `(k+1) nx..` (`k < steps`); its input columns `-F_u[:, j]`.
+    fn linearised(&self, lin: &Linearisation, e: &[f64], v: &[f64], next: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let (nx, nu) = (self.nx, self.nu);
+        let mut a = Vec::with_capacity(self.a.nzval.len());
+        let mut b = vec![0.0; self.b.len()];
+        b[..nx].copy_from_slice(&self.e0);
+        for k in 0..=self.steps {
+            let last = k == self.steps;
+            for j in 0..nx {
+                a.push(1.0);
+                if !last {
+                    a.extend(lin.state_jacobian(k)[j * nx..(j + 1) * nx].iter().map(|x| -x));
+                }
+            }
+            if !last {
+                for j in 0..nu {
+                    a.extend(lin.input_jacobian(k)[j * nx..(j + 1) * nx].iter().map(|x| -x));
+                }
+                let row = &mut b[(k + 1) * nx..(k + 2) * nx];
+                row.copy_from_slice(&next[k * nx..(k + 1) * nx]);
+                crate::linalg::matvec_add(row, lin.state_jacobian(k), &e[k * nx..(k + 1) * nx], -1.0);
+                crate::linalg::matvec_add(row, lin.input_jacobian(k), &v[k * nu..(k + 1) * nu], -1.0);
+            }
+        }
+        assert_eq!(a.len(), self.a.nzval.len(), "A's dense pattern");
+        (a, b)
+    }
+
+    /// The dynamics' defects of the iterate `e` with the predictions `next`: `|e_0 -
+    /// e0|_1 + sum_k |e_{k+1} - next_k|_1`, and the largest one.
+    fn defects(&self, e: &[f64], next: &[f64]) -> (f64, f64) {
+        let nx = self.nx;
+        let first = e[..nx].iter().zip(&self.e0).map(|(a, b)| a - b);
+        let rest = e[nx..].iter().zip(next).map(|(a, b)| a - b);
+        first
+            .chain(rest)
+            .fold((0.0, 0.0), |(sum, max): (f64, f64), d| (sum + d.abs(), max.max(d.abs())))
     }
 
     /// Splits a Clarabel solution into inputs (`nu x (steps+1)`) and states; returns the
@@ -496,6 +605,176 @@ pub fn transcription(
         seconds: started.elapsed().as_secs_f64(),
         termination,
         max_dynamics_violation: violation,
+        log,
+        policy: None,
+    })
+}
+
+/// Runs the SQP of a plant given as a [`Dynamics`] (the module docs) from the inputs
+/// `initial` on `t` ([`Transcription::through`]); `objective` is that plant's open loop
+/// from the same start (the result's states are simulated through it).
+pub fn transcription_through(
+    t: &Transcription,
+    objective: &NonlinearOpenLoop,
+    initial: Vec<f64>,
+    settings: &TranscriptionSettings,
+) -> Result<OpenLoopResult> {
+    let plant = match &t.through {
+        Some(p)
+            if std::ptr::addr_eq(Arc::as_ptr(p), objective.dynamics() as *const dyn Dynamics) && objective.start() == t.x0.as_slice() =>
+        {
+            p.clone()
+        }
+        _ => {
+            return Err(Error::invalid(
+                "transcription",
+                "plant",
+                "expected a transcription made by Transcription::through and the open loop of its own plant (the same Arc) and start",
+            ))
+        }
+    };
+    let (nx, nu, n) = (t.nx, t.nu, t.steps);
+    let nz = nx + nu;
+    if initial.len() != nu * (n + 1) {
+        return Err(Error::shape(
+            "initial inputs",
+            format!("{} entries", nu * (n + 1)),
+            initial.len().to_string(),
+        ));
+    }
+    let rollout = if settings.rigidity { &t.full } else { &t.quadratic };
+    let started = Instant::now();
+    let mut ws = rollout.workspace();
+    let mut lin = rollout.linearisation();
+    let mut next = vec![0.0; nx * n];
+    // A feasible start: the states simulated from the initial inputs.
+    let mut v = initial;
+    if !rollout
+        .run_open_loop_through(plant.as_ref(), &v, &t.x0, &mut ws, &mut lin, None)
+        .total
+        .is_finite()
+    {
+        return Err(Error::invalid(
+            "transcription",
+            "init",
+            "the initial inputs give a non-finite J_h on the plant",
+        ));
+    }
+    let mut e = ws.errors().to_vec();
+    let (mut cost, mut evaluations) = (rollout.stages_at(&e, &v, &mut ws).total, 1u64);
+    rollout.predict_at(plant.as_ref(), &e, &v, &mut lin, &mut next, false);
+    let (mut defect, mut worst) = t.defects(&e, &next);
+    let mut log = vec![(0, cost, started.elapsed().as_secs_f64())];
+    let (mut solver, mut pattern) = (None::<DefaultSolver<f64>>, t.pattern.clone());
+    let mut a = t.a.clone();
+    let mut mu = 0.0_f64;
+    let mut termination = format!("max_iterations ({})", settings.max_iter);
+    let mut iterations = 0;
+    // One trial point's penalty, J_h and defects (its stage data left in `ws`).
+    let trial_at = |e: &[f64], v: &[f64], ws: &mut crate::rollout::Workspace, lin: &mut Linearisation, next: &mut [f64], mu: f64| {
+        let j = rollout.stages_at(e, v, ws).total;
+        rollout.predict_at(plant.as_ref(), e, v, lin, next, false);
+        let (sum, max) = t.defects(e, next);
+        (j + mu * sum, j, sum, max)
+    };
+    for it in 1..=settings.max_iter {
+        // The QP at the iterate: its stage data (cost and gradients in `ws`), Jacobians.
+        let stage = rollout.stages_at(&e, &v, &mut ws);
+        rollout.predict_at(plant.as_ref(), &e, &v, &mut lin, &mut next, true);
+        let (values, b) = t.linearised(&lin, &e, &v, &next);
+        let model = loop {
+            match t.stage_qp(rollout, &ws, &v, stage.total, &pattern) {
+                Qp::Model { pz, q, .. } => break (pz, q),
+                Qp::Grow(keep) => {
+                    pattern = Pattern::new(keep, nz, n);
+                    solver = None;
+                }
+            }
+        };
+        a.nzval.copy_from_slice(&values);
+        let s = match solver.as_mut() {
+            Some(s) => {
+                let fail = |what: &str, e: clarabel::solver::DataUpdateError| Error::Solver(format!("Clarabel {what}: {e:?}"));
+                s.update_P(&model.0).map_err(|e| fail("update_P", e))?;
+                s.update_q(&model.1).map_err(|e| fail("update_q", e))?;
+                s.update_A(&values).map_err(|e| fail("update_A", e))?;
+                s.update_b(&b).map_err(|e| fail("update_b", e))?;
+                s
+            }
+            None => solver.insert(t.solver_with(&pattern, model.0, &model.1, &a, &b)?),
+        };
+        s.solve();
+        if let Err(err) = check(s.solution.status, it) {
+            termination = format!("qp_failed ({err})");
+            break;
+        }
+        // The step in z = [e_0, v_0, e_1, ...] and the penalty's directional derivative.
+        let (gx, gu) = ws.stage_gradients();
+        let mut slope = 0.0;
+        let mut step = vec![0.0; s.solution.x.len()];
+        for k in 0..=n {
+            for i in 0..nz {
+                let (now, g) = if i < nx {
+                    (e[k * nx + i], gx[k * nx + i])
+                } else {
+                    (v[k * nu + i - nx], gu[k * nu + i - nx])
+                };
+                let p = s.solution.x[k * nz + i] - now;
+                step[k * nz + i] = p;
+                slope += g * p;
+            }
+        }
+        mu = mu.max(2.0 * s.solution.z.iter().fold(0.0_f64, |m, y| m.max(y.abs())));
+        let merit = cost + mu * defect;
+        let derivative = slope - mu * defect;
+        let mut alpha = 1.0;
+        let mut accepted = None;
+        let (mut te, mut tv) = (e.clone(), v.clone());
+        for _ in 0..30 {
+            for k in 0..=n {
+                for i in 0..nx {
+                    te[k * nx + i] = e[k * nx + i] + alpha * step[k * nz + i];
+                }
+                for i in 0..nu {
+                    tv[k * nu + i] = v[k * nu + i] + alpha * step[k * nz + nx + i];
+                }
+            }
+            let (phi, j, sum, max) = trial_at(&te, &tv, &mut ws, &mut lin, &mut next, mu);
+            evaluations += 1;
+            // Armijo on the penalty (a step the model calls no descent must still lower it).
+            if phi < merit && phi <= merit + 1e-4 * alpha * derivative.min(0.0) {
+                accepted = Some((j, sum, max, phi));
+                break;
+            }
+            alpha *= 0.5;
+        }
+        iterations = it;
+        let Some((j, sum, max, phi)) = accepted else {
+            termination = "no_decrease (the SQP step does not lower the penalty: converged to round-off)".into();
+            break;
+        };
+        std::mem::swap(&mut e, &mut te);
+        std::mem::swap(&mut v, &mut tv);
+        (cost, defect, worst) = (j, sum, max);
+        log.push((it, cost, started.elapsed().as_secs_f64()));
+        let scale = e.iter().fold(1.0_f64, |m, x| m.max(x.abs()));
+        if worst <= DEFECT_TOLERANCE * scale && (merit - phi).abs() <= settings.tolerance * merit.abs() {
+            termination = "cost_change".into();
+            break;
+        }
+    }
+    let sol = objective.solution(&v);
+    Ok(OpenLoopResult {
+        method: OpenLoopMethod::Transcription,
+        inputs: sol.trajectory.inputs,
+        states: sol.trajectory.states,
+        cost: sol.evaluation.total,
+        parts: sol.evaluation.parts,
+        iterations,
+        evaluations,
+        seconds: started.elapsed().as_secs_f64(),
+        termination,
+        max_dynamics_violation: worst,
         log,
         policy: None,
     })

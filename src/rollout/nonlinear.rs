@@ -438,6 +438,38 @@ impl Rollout {
         out.copy_from_slice(hu);
     }
 
+    /// The cost parts and stage gradients ([`Workspace::stage_gradients`]) of the
+    /// trajectory given by its errors `e` (`nx x (steps+1)`) and input deviations `v`
+    /// (`nu x (steps+1)`), not simulated: a transcription's iterate, whose states need
+    /// not follow the plant. `ws` then holds the trajectory ([`Workspace::errors`]).
+    pub fn stages_at(&self, e: &[f64], v: &[f64], ws: &mut Workspace) -> Evaluation {
+        assert_eq!((e.len(), v.len()), (ws.e.len(), ws.u.len()), "trajectory shape");
+        ws.e.copy_from_slice(e);
+        ws.u.copy_from_slice(v);
+        let parts = self.cost_parts(ws, true);
+        Evaluation::of_parts(parts, None, self.steps)
+    }
+
+    /// The one-step predictions `F(x_k, u_k) - x_e` at the points of the given
+    /// trajectory (`e`, `v` as in [`Rollout::stages_at`]) into column k of `next` (`nx x
+    /// steps`), and with `jacobians` step k's Jacobians there into `lin` (which lends
+    /// its per-step buffers either way).
+    pub fn predict_at(&self, dynamics: &dyn Dynamics, e: &[f64], v: &[f64], lin: &mut Linearisation, next: &mut [f64], jacobians: bool) {
+        let (nx, nu) = (self.nx(), self.nu());
+        for k in 0..self.steps {
+            lin.load_point(self, &e[k * nx..(k + 1) * nx], &v[k * nu..(k + 1) * nu]);
+            let out = &mut next[k * nx..(k + 1) * nx];
+            if jacobians {
+                let fx = &mut lin.fx[k * nx * nx..(k + 1) * nx * nx];
+                let fu = &mut lin.fu[k * nx * nu..(k + 1) * nx * nu];
+                dynamics.linearise(&lin.x, &lin.u, out, fx, fu);
+            } else {
+                dynamics.step(&lin.x, &lin.u, out);
+            }
+            out.iter_mut().zip(&self.goal).for_each(|(o, g)| *o -= g);
+        }
+    }
+
     /// The states and inputs (absolute) of the last pass through a [`Dynamics`] in `ws`
     /// (NaN past the step a diverging pass stopped at).
     pub fn trajectory_of(&self, ws: &Workspace) -> super::Trajectory {
