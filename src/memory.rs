@@ -19,6 +19,15 @@ use crate::solvers::Method;
 /// Fraction of the available memory a run may plan to use.
 pub const USABLE_FRACTION: f64 = 0.8;
 
+/// Bytes of a transcription's QP over `steps` steps: P about `(nx+nu)^2` and the
+/// dynamics about `nx (nx+nu)` numbers per grid point; Clarabel's KKT matrix, its factors
+/// and our copies took 3.4 (IV-C, 178 MB) and 4.5 (team12-ring, 499 MB) times that, so 6
+/// times.
+pub fn transcription_bytes(nx: usize, nu: usize, steps: usize) -> f64 {
+    let (nx, nu, m) = (nx as f64, nu as f64, steps as f64 + 1.0);
+    6.0 * 8.0 * ((nx + nu) * (nx + nu) + nx * (nx + nu)) * m
+}
+
 /// Bytes the machine can give a new allocation: `MemAvailable` of `/proc/meminfo`
 /// (free memory plus reclaimable caches), `None` where that is not known.
 pub fn available_bytes() -> Option<f64> {

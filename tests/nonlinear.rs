@@ -403,6 +403,13 @@ fn transcription_on_the_unstable_pendulum_reaches_ddp_s_optimum() {
         .unwrap()
         .to_string();
     assert!(e.contains("dynamics: size"), "{e}");
+    // A horizon whose QP would not fit is refused before it is allocated.
+    let ring = problem("team12-ring.toml");
+    let h = ring.horizon / 1e6;
+    let fine = ring.with_step(h).unwrap();
+    let plant: Arc<dyn Dynamics> = Arc::new(fine.sampled().clone());
+    let e = Transcription::through(&fine, 0, plant).err().unwrap().to_string();
+    assert!(e.contains("transcription's QP") && e.contains("fewer grid points"), "{e}");
 }
 
 /// `(Jv)' H (Jv)`: twice the quadratic cost of the trajectory direction `Jv`, formed by

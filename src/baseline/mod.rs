@@ -184,11 +184,8 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
         way_out.push_str(" or --method shooting");
     }
     if method == OpenLoopMethod::Transcription || init == "relaxation" {
-        // The QP's stage blocks: P about (nx+nu)^2 and the dynamics about nx (nx+nu)
-        // numbers per grid point; Clarabel's KKT matrix, its factors and our copies took
-        // 3.4 (IV-C, 178 MB) and 4.5 (team12-ring, 499 MB) times that, so 6 times.
-        let unit = 8.0 * ((nx + nu) * (nx + nu) + nx * (nx + nu)) * m;
-        need = need.add("the transcription's QP (KKT matrix and its factors)", 6.0 * unit);
+        let qp = crate::memory::transcription_bytes(s.nx(), s.nu(), s.steps());
+        need = need.add("the transcription's QP (KKT matrix and its factors)", qp);
         way_out.push_str(", --method ddp or --method shooting from zero");
     }
     need.check(crate::memory::available_bytes(), &way_out)?;

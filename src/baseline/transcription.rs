@@ -218,6 +218,22 @@ impl Transcription {
     /// ([`Rollout::check_dynamics`]). Run it with [`transcription_through`].
     pub fn through(scenario: &Problem, start: usize, dynamics: Arc<dyn Dynamics>) -> Result<Self> {
         scenario.rollout()?.check_dynamics(dynamics.as_ref())?;
+        // Memory, before anything of the horizon's size is allocated: the QP, and the
+        // iterate's Jacobians and trajectories beside the rollout's workspace.
+        let (nx, nu, steps) = (scenario.nx(), scenario.nu(), scenario.steps());
+        crate::memory::rollout_estimate(nx, nu, steps, 1)
+            .add(
+                "the transcription's QP (KKT matrix and its factors)",
+                crate::memory::transcription_bytes(nx, nu, steps),
+            )
+            .add(
+                "the steps' Jacobians and the iterates",
+                8.0 * (nx * (nx + nu) + 6 * (nx + nu)) as f64 * (steps + 1) as f64,
+            )
+            .check(
+                crate::memory::available_bytes(),
+                "use fewer grid points (a larger [time] step or a shorter horizon), or ddp_through",
+            )?;
         Self::build(scenario, start, Some(dynamics))
     }
 
