@@ -570,6 +570,80 @@ fn exact_products_through_a_nonlinear_plant_match_central_differences_of_the_gra
     assert!(ol.check(&u, &vec![1.0; ol.dim()]) > 1e-3);
 }
 
+/// A team's own plant made nonlinear in every state, `dx/dt = A x + B u + eps sin(x)`
+/// (the sine elementwise), with its exact second derivatives.
+struct Bent {
+    a: ColMat,
+    b: ColMat,
+    eps: f64,
+}
+
+impl VectorField for Bent {
+    fn nx(&self) -> usize {
+        self.a.rows
+    }
+    fn nu(&self) -> usize {
+        self.b.cols
+    }
+    fn derivative(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        dx.iter_mut().zip(x).for_each(|(d, xi)| *d = self.eps * xi.sin());
+        trajbench::linalg::matvec_add(dx, &self.a.data, x, 1.0);
+        trajbench::linalg::matvec_add(dx, &self.b.data, u, 1.0);
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
+        self.derivative(x, u, dx);
+        a.copy_from_slice(&self.a.data);
+        let n = self.a.rows;
+        x.iter().enumerate().for_each(|(i, xi)| a[i + i * n] += self.eps * xi.cos());
+        b.copy_from_slice(&self.b.data);
+    }
+    fn second_order(&self) -> bool {
+        true
+    }
+    fn second_derivative_product(&self, x: &[f64], _u: &[f64], w: &[f64], dx: &[f64], _du: &[f64], hx: &mut [f64], _hu: &mut [f64]) {
+        for i in 0..x.len() {
+            hx[i] -= self.eps * x[i].sin() * w[i] * dx[i];
+        }
+    }
+}
+
+#[test]
+fn exact_products_through_a_nonlinear_team_plant_with_the_rigidity_term_match_central_differences() {
+    // Figure 1's team (the biquadratic rigidity term, four starts) on 4 s at h = 0.05,
+    // its plant bent by eps sin(x).
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-fig1.toml"))
+        .unwrap()
+        .replacen("horizon = 40.0", "horizon = 4.0", 1);
+    let p = Problem::from_toml(&text, "short-fig1", std::path::Path::new("."))
+        .unwrap()
+        .with_step(0.05)
+        .unwrap();
+    let c = p.plant.continuous().unwrap();
+    let field = Bent {
+        a: ColMat::from_nalgebra(&c.a),
+        b: ColMat::from_nalgebra(&c.b),
+        eps: 0.05,
+    };
+    let plant: Arc<dyn Dynamics> = Arc::new(Rk4::new(field, p.step, 1).unwrap());
+    let x: Vec<f64> = (0..p.nx()).map(|i| 0.3 * ((i * 7 % 5) as f64 - 2.0)).collect();
+    let u: Vec<f64> = (0..p.nu()).map(|i| 0.2 * ((i * 3 % 4) as f64 - 1.5)).collect();
+    let w: Vec<f64> = (0..p.nx()).map(|i| 1.0 - 0.1 * i as f64).collect();
+    assert!(trajbench::model::second_derivative_error(plant.as_ref(), &x, &u, &w, 1e-5) < 1e-8);
+    let fb = p.nonlinear_feedback(plant.clone(), None).unwrap();
+    let k: Vec<f64> = (0..fb.dim())
+        .map(|i| 0.001 * (((7 * (i % p.nu()) + 3 * (i / p.nu())) % 11) as f64 - 5.0))
+        .collect();
+    let v: Vec<f64> = (0..fb.dim()).map(|i| ((i * 5 % 7) as f64 - 3.0) / 3.0).collect();
+    assert!(fb.cost(&k).is_finite());
+    let err = fb.check(&k, &v);
+    assert!(err < 1e-6, "feedback: H v vs central differences of the gradient, {err:e}");
+    let ol = p.nonlinear_open_loop(plant, 0).unwrap();
+    let inputs: Vec<f64> = (0..ol.dim()).map(|i| 0.05 * ((i * 7 % 13) as f64 - 6.0)).collect();
+    let dv: Vec<f64> = (0..ol.dim()).map(|i| ((i * 5 % 9) as f64 - 4.0) / 4.0).collect();
+    let err = ol.check(&inputs, &dv);
+    assert!(err < 1e-6, "open loop: H v vs central differences of the gradient, {err:e}");
+}
+
 /// [`hessian_check`] of an [`Objective`], whatever its solution type.
 trait HessianCheck {
     fn check(&self, p: &[f64], v: &[f64]) -> f64;
