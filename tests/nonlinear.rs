@@ -324,7 +324,7 @@ fn exact_ddp_on_the_pendulum_reaches_ilqr_s_optimum_with_the_optimal_feedback_an
     }
     assert!(exact.policy.as_ref().unwrap().origin.contains("exact stage Hessians"));
     // On a plant without second derivatives exact DDP is refused; iLQR runs.
-    let plain: Arc<dyn Dynamics> = Arc::new(Rk4::new(FirstOrderOnly(pendulum_field()), p.step, 1).unwrap());
+    let plain: Arc<dyn Dynamics> = Arc::new(Rk4::new(first_order_only(pendulum_field()), p.step, 1).unwrap());
     let ol = p.nonlinear_open_loop(plain, start).unwrap();
     let e = ddp_through(&ol, vec![0.0; ol.dim()], &settings(Curvature::Exact))
         .unwrap_err()
@@ -469,7 +469,7 @@ fn gauss_newton_products_through_a_nonlinear_plant_are_jr_transpose_jr() {
     let exact = dot(&dv, &g);
     assert!((exact - fd).abs() <= 1e-7 * fd, "v'Gv {exact} vs differences {fd}");
     // No exact Hessian on a plant without second derivatives.
-    let plain: Arc<dyn Dynamics> = Arc::new(Rk4::new(FirstOrderOnly(pendulum_field()), p.step, 1).unwrap());
+    let plain: Arc<dyn Dynamics> = Arc::new(Rk4::new(first_order_only(pendulum_field()), p.step, 1).unwrap());
     let ol = p.nonlinear_open_loop(plain.clone(), 1).unwrap();
     let e = ol.hessian_product(&u, &dv, &mut g, Curvature::Exact).unwrap_err().to_string();
     assert!(e.starts_with("dynamics: second_order:") && e.contains("Gauss-Newton"), "{e}");
@@ -488,44 +488,38 @@ fn pendulum_field() -> InvertedPendulum {
     InvertedPendulum::new(9.81, 0.5, 1.0).unwrap()
 }
 
-/// A vector field that supplies its Jacobians but no second derivatives (the default of
-/// [`VectorField::second_order`]), as a user's plant may.
-struct FirstOrderOnly<F>(F);
-
-impl<F: VectorField> VectorField for FirstOrderOnly<F> {
-    fn nx(&self) -> usize {
-        self.0.nx()
-    }
-    fn nu(&self) -> usize {
-        self.0.nu()
-    }
-    fn derivative(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
-        self.0.derivative(x, u, dx)
-    }
-    fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
-        self.0.jacobians(x, u, dx, a, b)
-    }
+/// A vector field's value and Jacobians without its second derivatives: with `claims`
+/// false it says so (the default of [`VectorField::second_order`], as a user's plant may),
+/// with `claims` true it claims them and supplies none, so the products miss the
+/// plant's curvature, which the central differences must see.
+struct Without<F> {
+    field: F,
+    claims: bool,
 }
 
-/// A vector field that claims second derivatives and supplies none: the products then
-/// miss the plant's curvature, which the central differences must see.
-struct ClaimsSecondOrder<F>(F);
+fn first_order_only<F>(field: F) -> Without<F> {
+    Without { field, claims: false }
+}
 
-impl<F: VectorField> VectorField for ClaimsSecondOrder<F> {
+fn claims_second_order<F>(field: F) -> Without<F> {
+    Without { field, claims: true }
+}
+
+impl<F: VectorField> VectorField for Without<F> {
     fn nx(&self) -> usize {
-        self.0.nx()
+        self.field.nx()
     }
     fn nu(&self) -> usize {
-        self.0.nu()
+        self.field.nu()
     }
     fn derivative(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
-        self.0.derivative(x, u, dx)
+        self.field.derivative(x, u, dx)
     }
     fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
-        self.0.jacobians(x, u, dx, a, b)
+        self.field.jacobians(x, u, dx, a, b)
     }
     fn second_order(&self) -> bool {
-        true
+        self.claims
     }
 }
 
@@ -562,7 +556,7 @@ fn exact_products_through_a_nonlinear_plant_match_central_differences_of_the_gra
         check(&ol, &u, &dv, "open loop");
     }
     // Without the plant's curvature the products are visibly wrong: the check can fail.
-    let blind: Arc<dyn Dynamics> = Arc::new(Rk4::new(ClaimsSecondOrder(pendulum_field()), p.step, 1).unwrap());
+    let blind: Arc<dyn Dynamics> = Arc::new(Rk4::new(claims_second_order(pendulum_field()), p.step, 1).unwrap());
     let fb = p.nonlinear_feedback(blind.clone(), None).unwrap();
     assert!(fb.check(&k, &[1.5, -0.4]) > 1e-3);
     let ol = p.nonlinear_open_loop(blind, 1).unwrap();
