@@ -677,6 +677,7 @@ pub fn transcription_through(
         ));
     }
     let mut e = ws.errors().to_vec();
+    // The iterate's stage data stay in `ws` (see the loop).
     let (mut cost, mut evaluations) = (rollout.stages_at(&e, &v, &mut ws).total, 1u64);
     rollout.predict_at(plant.as_ref(), &e, &v, &mut lin, &mut next, false);
     let (mut defect, mut worst) = t.defects(&e, &next);
@@ -694,12 +695,12 @@ pub fn transcription_through(
         (j + mu * sum, j, sum, max)
     };
     for it in 1..=settings.max_iter {
-        // The QP at the iterate: its stage data (cost and gradients in `ws`), Jacobians.
-        let stage = rollout.stages_at(&e, &v, &mut ws);
+        // The QP at the iterate: its stage data are in `ws` (from the start, or from the
+        // accepted trial, the line search's last evaluation); its Jacobians.
         rollout.predict_at(plant.as_ref(), &e, &v, &mut lin, &mut next, true);
         let (values, b) = t.linearised(&lin, &e, &v, &next);
         let model = loop {
-            match t.stage_qp(rollout, &ws, &v, stage.total, &pattern) {
+            match t.stage_qp(rollout, &ws, &v, cost, &pattern) {
                 Qp::Model { pz, q, .. } => break (pz, q),
                 Qp::Grow(keep) => {
                     pattern = Pattern::new(keep, nz, n);
