@@ -143,7 +143,8 @@ fn lti(c: &mut Criterion) {
 /// The per-step passes through a `Dynamics` against the LTI kernels: the Table I plant
 /// (27 states, 4000 steps) given as a `Dynamics` (`Discrete` itself) beside its own fast
 /// path, and the nonlinear pendulum of `problems/pendulum.toml` under RK4 (4 starts,
-/// 500 steps): its cost and gradient, and its Hessian-vector products.
+/// 500 steps): its cost and gradient, its Hessian-vector products, and the open loop of
+/// one start by iLQR, DDP proper and direct transcription.
 fn through_dynamics(c: &mut Criterion) {
     use std::sync::Arc;
     use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
@@ -182,6 +183,24 @@ fn through_dynamics(c: &mut Criterion) {
             b.iter(|| black_box(fb.hessian_product(black_box(&k), &v, &mut hv, curvature)))
         });
     }
+    // The open loop of start 2 (released at rest from 1.5 rad) from zero inputs: iLQR,
+    // DDP proper and direct transcription, each to its own stopping test.
+    use trajbench::baseline::{ddp_through, transcription_through, DdpSettings, Transcription, TranscriptionSettings};
+    let plant: Arc<dyn Dynamics> = Arc::new(Rk4::new(InvertedPendulum::new(9.81, 0.5, 1.0).expect("pendulum"), p.step, 1).expect("rk4"));
+    let ol = p.nonlinear_open_loop(plant.clone(), 2).expect("start 2");
+    let zero = vec![0.0; ol.dim()];
+    for (name, curvature) in [
+        ("pendulum_ilqr", trajbench::cost::Curvature::GaussNewton),
+        ("pendulum_ddp_exact", trajbench::cost::Curvature::Exact),
+    ] {
+        let st = DdpSettings::new(trajbench::baseline::DDP_TOLERANCE, 1000, curvature).expect("settings");
+        group.bench_function(name, |b| b.iter(|| black_box(ddp_through(&ol, zero.clone(), &st).expect("ddp"))));
+    }
+    let t = Transcription::through(&p, 2, plant).expect("transcription");
+    let st = TranscriptionSettings::default();
+    group.bench_function("pendulum_transcription", |b| {
+        b.iter(|| black_box(transcription_through(&t, &ol, zero.clone(), &st).expect("transcription")))
+    });
     group.finish();
 }
 
