@@ -331,6 +331,17 @@ impl Problem {
         Ok(Problem::new(core))
     }
 
+    /// The same problem with every Hessian-vector product on all states (`on`), or on
+    /// the states its base pass reaches (the default): what `--all-state-products` does
+    /// on the command line (the products agree to round-off; on a stiff problem a
+    /// second-order method's path may differ).
+    #[pyo3(signature = (on=true))]
+    fn with_all_state_products(&self, on: bool) -> Self {
+        let mut core = self.core.as_ref().clone();
+        core.synthesis.all_state_products = on;
+        Problem::new(core)
+    }
+
     /// The same problem with another `[solver]` table: a dict shaped like the problem
     /// file's, e.g. `{"newton_tr": {"max_cg": 100}, "memory": 5}` (keys in
     /// problems/README.md; absent keys take the methods' defaults). Every value is

@@ -255,6 +255,21 @@ def test_a_symmetric_design_matches_the_cli_and_is_a_certified_local_minimum(tmp
         trajbench.Problem.load(ROOT / "problems/two-masses.toml").with_structure("symmetric")
 
 
+def test_all_state_products_are_the_cli_flag_and_agree_with_the_reduced_ones(tmp_path):
+    args = ["--mask", "symmetric", "--method", "newton-tr", "--rule", "stationary", "--tol", "1e-9", "--all-state-products"]
+    ref = cli_json("synthesize", "problems/paper-fig1.toml", *args, "--out", tmp_path)
+    base = trajbench.Problem.load(ROOT / "problems/paper-fig1.toml").with_structure("symmetric")
+    p = base.with_all_state_products()
+    d = p.synthesize(method="newton-tr", rule="stationary", tol=1e-9)
+    np.testing.assert_allclose(d.K, read_gain(tmp_path / "gain.csv"), rtol=1e-12, atol=1e-300)
+    assert d.iterations == ref["iterations"]
+    # The two kinds of product agree to round-off at the design, along an in-plane
+    # direction (the gain's own) and an out-of-plane one (every entry).
+    for V in (d.K, np.ones_like(d.K)):
+        a, b = p.hessian_product(d.K, V), p.with_all_state_products(False).hessian_product(d.K, V)
+        assert np.abs(a - b).max() <= 1e-10 * np.abs(a).max()
+
+
 def test_a_solver_table_from_a_dict_is_the_files(tmp_path):
     # The same [solver] table from a problem file (CLI) and from a dict (Python): the
     # same run, and a different one from the defaults'.

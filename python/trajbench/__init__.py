@@ -326,6 +326,13 @@ class Problem:
         robot's states another; docs/problem.md §3)."""
         return Problem(self._p.with_structure(name))
 
+    def with_all_state_products(self, on: bool = True) -> "Problem":
+        """The same problem with every Hessian-vector product on all states (what
+        ``--all-state-products`` does), or with ``on=False`` on the states its base pass
+        reaches (the default: a planar formation leaves a third out). The products agree
+        to round-off; on a stiff problem a second-order method may take another path."""
+        return Problem(self._p.with_all_state_products(on))
+
     def with_solver(self, table: dict) -> "Problem":
         """The same problem with another ``[solver]`` table, given as a dict shaped like
         the problem file's, e.g. ``{"newton_tr": {"max_cg": 100}, "memory": 5}`` (keys

@@ -31,6 +31,8 @@ pub struct SweepArgs {
     #[command(flatten)]
     pub structure: super::Structure,
     #[command(flatten)]
+    pub products: super::Products,
+    #[command(flatten)]
     pub stop: StopArgs,
     /// Run only shard I of N (designs whose position in (start, method) order is I mod N).
     #[arg(long)]
@@ -82,6 +84,9 @@ struct SweepMeta {
     #[serde(default)]
     settings: Option<EffectiveSettings>,
     shard: Option<String>,
+    /// `--all-state-products` (absent in the folders of sweeps before it: false).
+    #[serde(default)]
+    all_state_products: bool,
 }
 
 /// The stopping settings in effect (the problem file's with the command line's overrides).
@@ -163,6 +168,23 @@ fn identity_difference(old: &SweepMeta, new: &SweepMeta) -> Option<(&'static str
             _ => (was, is),
         };
         return Some(("settings", format!("the folder's sweep used {was}, this one {is}")));
+    }
+    if old.all_state_products != new.all_state_products {
+        let show = |all: bool| {
+            if all {
+                "every product on all states (--all-state-products)"
+            } else {
+                "the products on the states they reach"
+            }
+        };
+        return Some((
+            "all_state_products",
+            format!(
+                "the folder's sweep ran {}, this one asks for {}",
+                show(old.all_state_products),
+                show(new.all_state_products)
+            ),
+        ));
     }
     if old.shard != new.shard {
         let show = |s: &Option<String>| s.clone().unwrap_or_else(|| "no shard".into());
@@ -309,7 +331,7 @@ impl RowWriter {
 }
 
 pub fn run(a: &SweepArgs) -> Result<()> {
-    let s = a.structure.load(&a.problem)?;
+    let s = a.products.apply(a.structure.load(&a.problem)?);
     let methods = parse_methods(&a.methods)?;
     let st = settings(&s, &a.stop, None, None)?;
     let shard = super::parse_shard(a.shard.as_deref())?;
@@ -337,6 +359,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
         mask: a.structure.mask.clone(),
         settings: Some(EffectiveSettings::of(&st)),
         shard: a.shard.clone(),
+        all_state_products: s.synthesis.all_state_products,
     };
     let meta_path = out.join("sweep.json");
     if a.resume && meta_path.exists() {
@@ -712,7 +735,28 @@ mod tests {
                 hash: hash.into(),
             }),
             shard: None,
+            all_state_products: false,
         }
+    }
+
+    /// A sweep folder's products are part of its identity (`--resume` and `merge` refuse
+    /// the other kind), and a folder written before the flag reads as the reduced kind.
+    #[test]
+    fn the_kind_of_products_is_part_of_a_sweep_s_identity() {
+        let all = SweepMeta {
+            all_state_products: true,
+            ..meta("a", 10)
+        };
+        let (field, why) = identity_difference(&meta("a", 10), &all).unwrap();
+        assert_eq!(field, "all_state_products");
+        assert!(
+            why.contains("on the states they reach") && why.contains("--all-state-products"),
+            "{why}"
+        );
+        let mut old = serde_json::to_value(meta("a", 10)).unwrap();
+        old.as_object_mut().unwrap().remove("all_state_products");
+        let read: SweepMeta = serde_json::from_value(old).unwrap();
+        assert_eq!(identity_difference(&read, &meta("a", 10)), None);
     }
 
     /// Two sweeps whose stopping settings read the same but whose solver constants differ
