@@ -380,20 +380,35 @@ fn output_gram(trajectories: &[crate::rollout::Trajectory], x_e: &[f64], output:
 /// depend on it at all. This is [`flat_entries`]' test read off the trajectories, as a
 /// nonlinear plant has no structure to read it from.
 pub fn nonlinear_flat_entries(fb: &NonlinearFeedback, gain: &ColMat) -> Vec<bool> {
-    let nu = fb.rollout().nu();
-    let gram = output_gram(&fb.trajectories(gain), &fb.rollout().goal, fb.output(), gain.cols);
-    fb.free_entries().iter().map(|&idx| gram[(idx / nu, idx / nu)] == 0.0).collect()
+    flat_of_gram(&nonlinear_gram(fb, gain), &fb.free_entries(), fb.rollout().nu())
 }
 
 /// [`excited_basis`] of the nonlinear objective `fb`: the outputs' Gram matrix along its
 /// closed-loop trajectories through the plant.
 pub fn nonlinear_excited_basis(fb: &NonlinearFeedback, gain: &ColMat) -> Vec<Vec<f64>> {
-    let gram = output_gram(&fb.trajectories(gain), &fb.rollout().goal, fb.output(), gain.cols);
-    let top = top_eigenvalue(&gram);
+    basis_of_gram(&nonlinear_gram(fb, gain), &fb.free_entries(), fb.rollout().nu())
+}
+
+/// The outputs' Gram matrix of `fb`'s closed-loop trajectories under `gain` (one
+/// simulation of every start through the plant).
+fn nonlinear_gram(fb: &NonlinearFeedback, gain: &ColMat) -> nalgebra::DMatrix<f64> {
+    output_gram(&fb.trajectories(gain), &fb.rollout().goal, fb.output(), gain.cols)
+}
+
+/// The free entries (indices into K, `nu` rows) whose output's diagonal entry of the Gram
+/// matrix is exactly zero: outputs that stay zero along every trajectory.
+fn flat_of_gram(gram: &nalgebra::DMatrix<f64>, free: &[usize], nu: usize) -> Vec<bool> {
+    free.iter().map(|&idx| gram[(idx / nu, idx / nu)] == 0.0).collect()
+}
+
+/// [`row_basis`] of an outputs' Gram matrix over the untied free entries `free` (`nu`
+/// rows); empty when the matrix has no positive finite eigenvalue.
+fn basis_of_gram(gram: &nalgebra::DMatrix<f64>, free: &[usize], nu: usize) -> Vec<Vec<f64>> {
+    let top = top_eigenvalue(gram);
     if !(top > 0.0 && top.is_finite()) {
         return Vec::new();
     }
-    row_basis(&gram, top, &fb.free_entries(), fb.rollout().nu())
+    row_basis(gram, top, free, nu)
 }
 
 /// [`excited_basis`] of the J_inf objective `ih`: the outputs' Gram matrix is `C L C'`,
@@ -403,11 +418,7 @@ pub fn infinite_excited_basis(ih: &InfiniteHorizon, gain: &ColMat) -> Vec<Vec<f6
     let Ok(gram) = ih.output_gramian(gain) else {
         return Vec::new();
     };
-    let top = top_eigenvalue(&gram);
-    if !(top > 0.0 && top.is_finite()) {
-        return Vec::new();
-    }
-    row_basis(&gram, top, ih.free_entries(), gain.rows)
+    basis_of_gram(&gram, ih.free_entries(), gain.rows)
 }
 
 /// The largest eigenvalue of a symmetric Gram matrix.
@@ -572,9 +583,14 @@ pub fn certify_nonlinear(
     hessian: Hessian,
 ) -> Result<Certificate> {
     fb.check_gain(gain, "certify", "gain")?;
+    // The flat entries and the excited directions read one Gram matrix: the starts are
+    // simulated through the plant once (a plant written in Python costs a call per stage).
+    let gram = std::cell::OnceCell::new();
+    let gram = || gram.get_or_init(|| nonlinear_gram(fb, gain));
+    let (free, nu) = (fb.free_entries(), fb.rollout().nu());
     let subject = Subject {
-        flat: &|| nonlinear_flat_entries(fb, gain),
-        basis: &|| nonlinear_excited_basis(fb, gain),
+        flat: &|| flat_of_gram(gram(), &free, nu),
+        basis: &|| basis_of_gram(gram(), &free, nu),
         scaling: &|_| None,
         unbounded: "the closed loop diverges at this gain: J is infinite, nothing to certify",
         objective: "J_h",
