@@ -144,7 +144,8 @@ fn lti(c: &mut Criterion) {
 /// (27 states, 4000 steps) given as a `Dynamics` (`Discrete` itself) beside its own fast
 /// path, and the nonlinear pendulum of `problems/pendulum.toml` under RK4 (4 starts,
 /// 500 steps): its cost and gradient, its Hessian-vector products, and the open loop of
-/// one start by iLQR, DDP proper and direct transcription.
+/// one start by iLQR, DDP proper and direct transcription; and the same pendulum
+/// written as formulas (`problems/pendulum-nonlinear.toml`).
 fn through_dynamics(c: &mut Criterion) {
     use std::sync::Arc;
     use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
@@ -169,6 +170,36 @@ fn through_dynamics(c: &mut Criterion) {
     group.bench_function("pendulum_rk4_cost_and_gradient", |b| {
         b.iter(|| black_box(fb.cost_and_gradient(black_box(&k), &mut g)))
     });
+    // The same pendulum written as formulas (problems/pendulum-nonlinear.toml's
+    // [dynamics], exmex's parsed expressions and their symbolic derivatives).
+    let file = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/pendulum-nonlinear.toml")).expect("bundled problem");
+    let formulas = file.dynamics_feedback(None).expect("objective");
+    group.bench_function("pendulum_formulas_cost_and_gradient", |b| {
+        b.iter(|| black_box(formulas.cost_and_gradient(black_box(&k), &mut g)))
+    });
+    {
+        let (v, mut hv) = ([1.0, -0.5], vec![0.0; 2]);
+        formulas
+            .hessian_product(&k, &v, &mut hv, trajbench::cost::Curvature::Exact)
+            .expect("a product");
+        group.bench_function("pendulum_formulas_exact_product", |b| {
+            b.iter(|| black_box(formulas.hessian_product(black_box(&k), &v, &mut hv, trajbench::cost::Curvature::Exact)))
+        });
+        // problems/cart-pole.toml (4 states, 200 steps of 2 RK4 substeps, 4 starts) at
+        // its linearisation's LQR gain.
+        let cart = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/cart-pole.toml")).expect("bundled problem");
+        let fb = cart.dynamics_feedback(None).expect("objective");
+        let kc = trajbench::baseline::lqr_gain(&cart).expect("lqr").data;
+        let (mut gc, vc, mut hc) = (vec![0.0; 4], [1.0, -0.5, 0.25, 2.0], vec![0.0; 4]);
+        group.bench_function("cart_pole_formulas_cost_and_gradient", |b| {
+            b.iter(|| black_box(fb.cost_and_gradient(black_box(&kc), &mut gc)))
+        });
+        fb.hessian_product(&kc, &vc, &mut hc, trajbench::cost::Curvature::Exact)
+            .expect("a product");
+        group.bench_function("cart_pole_formulas_exact_product", |b| {
+            b.iter(|| black_box(fb.hessian_product(black_box(&kc), &vc, &mut hc, trajbench::cost::Curvature::Exact)))
+        });
+    }
     // One Hessian-vector product at a point whose base passes are cached (a CG step of
     // newton-tr or gauss-newton): the exact one calls the plant's second derivatives
     // (RK4's forward-over-reverse, two Jacobian sweeps of its stages per step), the

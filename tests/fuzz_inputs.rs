@@ -92,6 +92,105 @@ proptest! {
     }
 }
 
+/// A `[dynamics]` file with `f[1] = formula`, on a short grid.
+fn dynamics_text(formula: &str) -> String {
+    format!(
+        "name = \"fuzz\"\n[dynamics]\nstates = [\"x\", \"v\"]\ninputs = [\"u\"]\nf = [\"v\", {formula:?}]\nparameters = {{ k = 2.0 }}\n\
+         [[starts]]\nkind = \"states\"\nstates = [[0.1, 0.0]]\n[cost]\nstate = 1.0\ninput = 1.0\n[time]\nhorizon = 0.5\nstep = 0.1\n"
+    )
+}
+
+/// Well-formed formulas: names, numbers (tiny, huge, zero), functions of them and binary
+/// operations, nested.
+fn formula() -> impl Strategy<Value = String> {
+    let leaf = prop_oneof![
+        Just("x".to_string()),
+        Just("v".to_string()),
+        Just("u".to_string()),
+        Just("k".to_string()),
+        Just("0".to_string()),
+        Just("1e-300".to_string()),
+        Just("1e300".to_string()),
+        (-10.0f64..10.0).prop_map(|c| format!("({c})")),
+    ];
+    leaf.prop_recursive(4, 24, 2, |inner| {
+        prop_oneof![
+            (
+                prop_oneof![
+                    Just("sin"),
+                    Just("cos"),
+                    Just("exp"),
+                    Just("ln"),
+                    Just("sqrt"),
+                    Just("tanh"),
+                    Just("asin"),
+                    Just("atan")
+                ],
+                inner.clone()
+            )
+                .prop_map(|(f, a)| format!("{f}({a})")),
+            (
+                inner.clone(),
+                prop_oneof![Just("+"), Just("-"), Just("*"), Just("/"), Just("^")],
+                inner
+            )
+                .prop_map(|(a, o, b)| format!("({a} {o} {b})")),
+        ]
+    })
+}
+
+/// Loads the `[dynamics]` file of `formula` and, when it loads, evaluates its cost,
+/// gradient and Hessian-vector product; an error is one line naming the file.
+fn exercise_formula(formula: &str) -> Result<bool, TestCaseError> {
+    match Problem::from_toml(&dynamics_text(formula), "fuzz.toml", Path::new(".")) {
+        Ok(s) => {
+            let fb = s.dynamics_feedback(None).unwrap();
+            let k = [0.5, 0.25];
+            let mut g = [0.0; 2];
+            let _ = trajbench::objective::Objective::cost_and_gradient(&fb, &k, &mut g);
+            let mut hv = [0.0; 2];
+            let _ = trajbench::objective::Objective::hessian_product(&fb, &k, &[1.0, -1.0], &mut hv, trajbench::cost::Curvature::Exact);
+            Ok(true)
+        }
+        Err(e) => {
+            let m = e.to_string();
+            prop_assert!(m.starts_with("fuzz.toml: ") && !m.contains('\n'), "{m}");
+            Ok(false)
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 512, ..ProptestConfig::default() })]
+
+    /// Well-formed formulas, the same times the input (so that the equilibrium holds),
+    /// and with one character cut out: a plant or a one-line error; never a panic.
+    #[test]
+    fn random_well_formed_formulas_never_panic(f in formula(), cut in 0usize..40) {
+        exercise_formula(&f)?;
+        // Zero at the equilibrium (x, v, u) = 0 where it is finite there: most load.
+        exercise_formula(&format!("u * {f}"))?;
+        let mut chars: Vec<char> = f.chars().collect();
+        if cut < chars.len() {
+            chars.remove(cut);
+            exercise_formula(&chars.into_iter().collect::<String>())?;
+        }
+    }
+
+    /// Formulas of operators, functions, names and numbers in any order: the file loads
+    /// (and its plant, gradient and Hessian-vector product are evaluated) or is refused
+    /// with one line naming the file; never a panic.
+    #[test]
+    fn random_formulas_never_panic(pieces in proptest::collection::vec(prop_oneof![
+        Just("x"), Just("v"), Just("u"), Just("k"), Just("q"), Just("e"), Just("PI"),
+        Just("+"), Just("-"), Just("*"), Just("/"), Just("^"), Just("("), Just(")"), Just(","), Just("{"), Just("}"),
+        Just("sin"), Just("cos"), Just("exp"), Just("ln"), Just("sqrt"), Just("abs"), Just("atan2"), Just("min"),
+        Just("tanh"), Just("asin"), Just("0"), Just("2.5"), Just("1e308"), Just("-0"), Just(" "), Just("!"), Just("\u{3c0}"),
+    ], 0..14)) {
+        exercise_formula(&pieces.concat())?;
+    }
+}
+
 fn floor_char(s: &str, mut i: usize) -> usize {
     while !s.is_char_boundary(i) {
         i -= 1;

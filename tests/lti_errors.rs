@@ -42,7 +42,7 @@ fn every_mistake_names_its_key() {
         ),
         (
             GOOD.replace("[plant]\na = [[0.0, 1.0], [-2.0, -0.3]]\nb = [[0.0], [1.0]]\n", ""),
-            &["found neither"],
+            &["found none"],
         ),
         (with("a = [[0.0, 1.0], [-2.0, -0.3]]", "a = [[0.0, 1.0]]"), &["plant.a", "square"]),
         (with("b = [[0.0], [1.0]]", "b = [[0.0]]"), &["plant.b", "2 rows"]),

@@ -292,6 +292,11 @@ impl Problem {
     fn infinite(&self) -> bool {
         self.core.infinite
     }
+    /// True for a nonlinear plant written in the file (`[dynamics]`).
+    #[getter]
+    fn has_dynamics(&self) -> bool {
+        self.core.nonlinear.is_some()
+    }
     #[getter]
     fn description(&self) -> String {
         self.core.describe()
@@ -1029,7 +1034,7 @@ const JACOBIAN_TOLERANCE: f64 = 1e-5;
 #[pyclass(frozen, name = "Nonlinear", module = "trajbench._native")]
 struct Nonlinear {
     core: Arc<Core>,
-    plant: Arc<Rk4<PyField>>,
+    plant: Arc<dyn Dynamics>,
     error: Arc<Mutex<Option<PyErr>>>,
 }
 
@@ -1085,7 +1090,7 @@ impl Nonlinear {
             hessian,
             error: error.clone(),
         };
-        let plant = Arc::new(Rk4::new(field, core.step, substeps).map_err(err)?);
+        let plant: Arc<dyn Dynamics> = Arc::new(Rk4::new(field, core.step, substeps).map_err(err)?);
         let nl = Nonlinear { core, plant, error };
         // Sizes, step, structure and horizon, checked before any call of f.
         nl.feedback(None)?;
@@ -1123,6 +1128,21 @@ impl Nonlinear {
                 }
             }
         }
+        Ok(nl)
+    }
+
+    /// The problem's own nonlinear plant, its file's `[dynamics]` (formulas with exact
+    /// derivatives, under RK4).
+    #[staticmethod]
+    fn of_file(problem: &Problem) -> PyResult<Self> {
+        let core = problem.core.clone();
+        let plant = core.nonlinear_plant("Problem.nonlinear() without f").map_err(err)?;
+        let nl = Nonlinear {
+            core,
+            plant,
+            error: Arc::new(Mutex::new(None)),
+        };
+        nl.feedback(None)?;
         Ok(nl)
     }
 

@@ -9,7 +9,8 @@ import pytest
 import trajbench
 from conftest import ROOT, cli_json, write_gain
 
-PAPER = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "problems").glob("*.toml"))
+# The linear ones: a [dynamics] file's plant is test_dynamics_file.py's.
+PAPER = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "problems").glob("*.toml") if "[dynamics]" not in p.read_text())
 COMPLEIB = ["problems/compleib/AC2.toml", "problems/compleib/HE1.toml", "problems/compleib/DIS1.toml", "problems/compleib/NN5.toml"]
 
 

@@ -309,6 +309,10 @@ class Problem:
     step = property(lambda self: self._p.step, doc="Time step h.")
     horizon = property(lambda self: self._p.horizon, doc="T in seconds (inf for J_inf problems).")
     infinite = property(lambda self: self._p.infinite, doc="True for a J_inf problem.")
+    has_dynamics = property(
+        lambda self: self._p.has_dynamics,
+        doc="True when the file's plant is nonlinear ([dynamics]): then the LTI methods refuse it and :meth:`nonlinear` runs on it.",
+    )
     cost_names = property(lambda self: self._p.cost_names, doc="Names of the cost parts.")
     starts = property(lambda self: self._p.starts, doc="Design starts, one row each.")
     holdout = property(lambda self: self._p.holdout, doc="Held-out starts, one row each.")
@@ -494,12 +498,16 @@ class Problem:
 
     def nonlinear(
         self,
-        f: Callable[[np.ndarray, np.ndarray], ArrayLike],
-        jacobians: Callable[[np.ndarray, np.ndarray], Tuple[ArrayLike, ArrayLike]],
+        f: Optional[Callable[[np.ndarray, np.ndarray], ArrayLike]] = None,
+        jacobians: Optional[Callable[[np.ndarray, np.ndarray], Tuple[ArrayLike, ArrayLike]]] = None,
         substeps: int = 1,
         hessian: Optional[Callable[..., Tuple[ArrayLike, ArrayLike]]] = None,
     ) -> "Nonlinear":
-        """This problem's cost, grid, output map and starts on the continuous plant
+        """Without arguments: the problem's own nonlinear plant, its file's
+        ``[dynamics]`` (formulas whose derivatives are exact; ``Error`` naming
+        ``dynamics`` when the problem has none).
+
+        With ``f`` and ``jacobians``: this problem's cost, grid, output map and starts on the continuous plant
         ``dx/dt = f(x, u)`` in place of its ``[plant]`` (which then gives the sizes and,
         typically, the linearisation at the equilibrium). ``jacobians(x, u)`` returns
         ``(df/dx, df/du)``; both take and return float arrays of the absolute state and
@@ -516,6 +524,13 @@ class Problem:
         plant has an exact Hessian: ``newton-tr``, :meth:`Nonlinear.certify`,
         :meth:`Nonlinear.hessian_product` and exact DDP run on it (checked against
         central differences of the Jacobians like them, ``Error`` naming ``hessian``)."""
+        if f is None and jacobians is None:
+            if hessian is not None or substeps != 1:
+                raise Error("Problem.nonlinear: hessian, substeps: they go with f and jacobians; a [dynamics] plant has its own in its file")
+            return Nonlinear(self, _native.Nonlinear.of_file(self._p))
+        if f is None or jacobians is None:
+            raise Error("Problem.nonlinear: f, jacobians: expected both, or neither (the file's [dynamics])")
+
         def f_(x, u):
             return np.asarray(f(x, u), dtype=np.float64).reshape(-1)
 

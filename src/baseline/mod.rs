@@ -11,7 +11,7 @@ mod transcription;
 
 pub use ddp::{ddp, ddp_through, DdpSettings, DEFAULT_TOLERANCE as DDP_TOLERANCE};
 pub use relaxation::{fitted_gain, lqr_gain};
-pub use shooting::{shooting, shooting_settings, SHOOTING_METHOD};
+pub use shooting::{shooting, shooting_settings, shooting_through, SHOOTING_METHOD};
 pub use transcription::{transcription, transcription_through, Transcription, TranscriptionSettings, DEFECT_TOLERANCE};
 
 use crate::error::{Error, Result};
@@ -194,8 +194,43 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
         .with_memory(a.memory)
         .map_err(|_| Error::invalid(OPTIONS, "memory", "expected at least 1"))?
         .with_stop(a.stop.clone());
-    let objective = s.open_loop(start)?;
     let points = s.steps() + 1;
+    if s.nonlinear.is_some() {
+        if riccati {
+            return Err(Error::invalid(
+                OPTIONS,
+                "coordinates",
+                "the Riccati coordinates are a linear plant's; a [dynamics] plant takes the inputs themselves (`inputs`)",
+            ));
+        }
+        // One plant for the objective and the transcription (which checks it is the same).
+        let plant = s.nonlinear_plant("the nonlinear open loop")?;
+        let objective = s.nonlinear_open_loop(plant.clone(), start)?;
+        let initial = match init {
+            "zero" => vec![0.0; s.nu() * points],
+            // The Gauss-Newton QP of the linearisation at the equilibrium.
+            "relaxation" => Transcription::new(&s.linearised(), start)?.gauss_newton_relaxation()?,
+            other => {
+                return Err(Error::invalid(
+                    OPTIONS,
+                    "init",
+                    format!("expected `zero` or `relaxation`, found `{other}`"),
+                ))
+            }
+        };
+        return match method {
+            OpenLoopMethod::Shooting => shooting_through(&objective, initial, solver, &shooting_st),
+            OpenLoopMethod::Transcription => {
+                let st = TranscriptionSettings::default()
+                    .with_tolerance(tol)?
+                    .with_max_iter(max_iter.min(1000))?;
+                let t = Transcription::through(s, start, plant)?;
+                transcription_through(&t, &objective, initial, &st)
+            }
+            OpenLoopMethod::Ddp => ddp_through(&objective, initial, &ddp_st),
+        };
+    }
+    let objective = s.open_loop(start)?;
     let t = match (method, init) {
         (OpenLoopMethod::Transcription, _) | (_, "relaxation") => Some(Transcription::new(s, start)?),
         _ => None,

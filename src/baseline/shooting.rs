@@ -25,12 +25,46 @@ pub fn shooting_settings() -> Result<Settings> {
 pub fn shooting(problem: &OpenLoop, initial: Vec<f64>, method: Method, settings: &Settings) -> Result<OpenLoopResult> {
     let out = minimize(problem, method, problem.params_of(&initial)?, settings, &mut |_| {})?;
     let sol = problem.solution(&out.params);
-    Ok(OpenLoopResult {
+    Ok(result(&out, sol.inputs, sol.states, sol.evaluation))
+}
+
+/// [`shooting`] on a plant given as a [`crate::model::Dynamics`] (the inputs themselves
+/// as parameters).
+pub fn shooting_through(
+    problem: &crate::objective::NonlinearOpenLoop,
+    initial: Vec<f64>,
+    method: Method,
+    settings: &Settings,
+) -> Result<OpenLoopResult> {
+    if initial.len() != problem.dim() {
+        return Err(crate::Error::invalid(
+            "shooting",
+            "initial",
+            format!(
+                "expected {} input deviations (nu x grid points), found {}",
+                problem.dim(),
+                initial.len()
+            ),
+        ));
+    }
+    let out = minimize(problem, method, initial, settings, &mut |_| {})?;
+    let sol = problem.solution(&out.params);
+    Ok(result(&out, sol.trajectory.inputs, sol.trajectory.states, sol.evaluation))
+}
+
+/// The result of a shooting run `out` whose inputs simulate `states` at cost `evaluation`.
+fn result(
+    out: &crate::solvers::Outcome,
+    inputs: crate::linalg::ColMat,
+    states: crate::linalg::ColMat,
+    evaluation: crate::rollout::Evaluation,
+) -> OpenLoopResult {
+    OpenLoopResult {
         method: OpenLoopMethod::Shooting,
-        inputs: sol.inputs,
-        states: sol.states,
-        cost: sol.evaluation.total,
-        parts: sol.evaluation.parts,
+        inputs,
+        states,
+        cost: evaluation.total,
+        parts: evaluation.parts,
         iterations: out.iterations,
         evaluations: out.cost_evaluations,
         seconds: out.seconds,
@@ -38,5 +72,5 @@ pub fn shooting(problem: &OpenLoop, initial: Vec<f64>, method: Method, settings:
         max_dynamics_violation: 0.0,
         log: out.log.iter().map(|r| (r.iteration, r.cost, r.seconds)).collect(),
         policy: None,
-    })
+    }
 }

@@ -4,7 +4,7 @@ use super::{json_num, num, Format};
 use crate::error::{Error, Result};
 use crate::model::Variant;
 use crate::objective::OVERFLOW;
-use crate::objective::{gradient_check, GradientCheck, InfiniteEvaluation};
+use crate::objective::{gradient_check, GainBreakdown, GradientCheck, InfiniteEvaluation, Objective};
 use crate::problem::gain_file;
 use crate::rollout::Evaluation;
 use std::path::PathBuf;
@@ -88,21 +88,22 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let finite = if s.infinite {
         None
     } else {
-        let fb = s.feedback(a.start)?;
-        let b = fb.breakdown(&gain);
-        let check = if a.gradient_check {
-            if b.diverged() {
-                return Err(Error::invalid(
-                    "command line",
-                    "--gradient-check",
-                    "the closed loop diverges with this gain: no gradient to check",
-                ));
-            }
-            Some(gradient_check(&fb, &fb.params(&gain), None, 1e-5))
+        if s.nonlinear.is_some() {
+            let fb = s.dynamics_feedback(a.start)?;
+            let b = fb.breakdown(&gain);
+            let check = checked(a.gradient_check, &fb, &b, || fb.params(&gain))?;
+            Some((fb.rollout().costs.names(), b, check))
         } else {
-            None
-        };
-        Some((fb.rollout().costs.names(), b, check))
+            let fb = s.feedback(a.start)?;
+            let b = fb.breakdown(&gain);
+            let check = checked(a.gradient_check, &fb, &b, || fb.params(&gain))?;
+            Some((fb.rollout().costs.names(), b, check))
+        }
+    };
+    // A nonlinear plant's cost beside its linearisation's, same gain and starts.
+    let linearised = match (&s.nonlinear, s.infinite) {
+        (Some(_), false) => Some(s.linearised().feedback(a.start)?.breakdown(&gain).total),
+        _ => None,
     };
     match a.format {
         Format::Json => {
@@ -120,6 +121,9 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                 }
                 obj.insert("diverged".into(), b.diverged().into());
                 obj.insert("overflow".into(), b.overflows().into());
+                if let Some(l) = linearised {
+                    obj.insert("J_linearised".into(), json_num(l));
+                }
                 let starts: Vec<serde_json::Value> = indices.iter().zip(&b.starts).map(|(i, ev)| start_json(*i, ev, names)).collect();
                 obj.insert("starts".into(), starts.into());
                 if let Some(c) = check {
@@ -228,6 +232,13 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                     };
                     line(i.to_string(), ev.total, &ev.parts, note);
                 }
+                if let Some(l) = linearised {
+                    println!(
+                        "{:<10}{:>24}  (J of the linearisation at the equilibrium, same gain and starts)",
+                        "linearised",
+                        num(l)
+                    );
+                }
                 if let Some(c) = check {
                     print_check(c);
                 }
@@ -249,6 +260,27 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The gradient check of `objective` at `params()` when asked for (`--gradient-check`),
+/// refused when the closed loop diverges there.
+fn checked<O: Objective>(
+    wanted: bool,
+    objective: &O,
+    b: &GainBreakdown,
+    params: impl FnOnce() -> Vec<f64>,
+) -> Result<Option<GradientCheck>> {
+    if !wanted {
+        return Ok(None);
+    }
+    if b.diverged() {
+        return Err(Error::invalid(
+            "command line",
+            "--gradient-check",
+            "the closed loop diverges with this gain: no gradient to check",
+        ));
+    }
+    Ok(Some(gradient_check(objective, &params(), None, 1e-5)))
 }
 
 fn check_json(c: &GradientCheck) -> serde_json::Value {

@@ -228,8 +228,12 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
         // Checked before any file is created.
         s.infinite_horizon(a.start)?;
     }
-    // Check the start index before creating any file.
-    s.feedback(a.start)?;
+    // Check the start index (and that the objective can be built) before creating any file.
+    if s.nonlinear.is_some() {
+        s.dynamics_feedback(a.start)?;
+    } else {
+        s.feedback(a.start)?;
+    }
     let out = a.out.clone().unwrap_or_else(|| {
         let mut name = format!("{}-{}", s.name, method);
         if let Some(i) = a.start {
@@ -397,6 +401,9 @@ fn print_table(s: &Problem, d: &Design, out: &Path) {
         );
     }
     let cl = &d.closed_loop;
+    if s.nonlinear.is_some() {
+        println!("linearised   the closed loop below is the linearisation's at the equilibrium (its local stability)");
+    }
     println!(
         "closed loop  max Re eig(A-BK) = {:.4e}, max |eig(Ad-BdK)| = {:.10}; excited subsystem ({} states): {:.4e}, {:.10}",
         cl.abscissa,

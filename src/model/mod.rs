@@ -8,6 +8,7 @@
 
 mod closed_loop;
 mod dynamics;
+mod expression;
 mod formation;
 mod lyapunov;
 mod pendulum;
@@ -17,6 +18,7 @@ mod zoh;
 
 pub use closed_loop::{spectral_abscissa, ClosedLoop, Stability, MARGINAL};
 pub use dynamics::{jacobian_error, second_derivative_error, Dynamics, Rk4, VectorField};
+pub use expression::Expressions;
 pub use formation::{centroid, Formation, StateLayout};
 pub use lyapunov::Schur;
 pub use pendulum::InvertedPendulum;

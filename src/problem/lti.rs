@@ -15,36 +15,32 @@ use crate::model::Continuous;
 /// `max(1, |A| |x_e| + |B| |u_e|)`: round-off of the data, not a modelling error.
 pub const EQUILIBRIUM_TOLERANCE: f64 = 1e-9;
 
-/// Validates a plant problem file (`[plant]`).
+/// Validates a plant problem file (`[plant]`, or `[dynamics]`: a nonlinear plant whose
+/// linearisation at the equilibrium is then the problem's LTI plant).
 pub(crate) fn from_file(f: ProblemFile, ctx: Ctx<'_>) -> Result<Problem> {
-    let Some(p) = &f.plant else {
-        unreachable!("Problem::from_file dispatches plant files only")
-    };
-    let plant = plant_of(p, ctx)?;
-    let (nx, nu) = (plant.nx(), plant.nu());
-    let output = match &p.c {
-        Some(v) => {
-            let c = values::any_matrix(ctx, v, "plant.c")?;
-            if c.cols != nx || c.rows == 0 {
-                return Err(ctx.bad(
-                    "plant.c",
-                    format!("expected ny rows of {nx} numbers (C is ny x nx), found {}x{}", c.rows, c.cols),
-                ));
-            }
-            Some(c)
+    let (plant, output, x_e, u_e, nonlinear) = match (&f.plant, &f.dynamics) {
+        (Some(p), None) => {
+            let plant = plant_of(p, ctx)?;
+            let output = output_of(p.c.as_ref(), plant.nx(), "plant.c", ctx)?;
+            let x_e = match &p.x_e {
+                Some(v) => values::vector(ctx, v, "plant.x_e", plant.nx())?,
+                None => vec![0.0; plant.nx()],
+            };
+            let u_e = match &p.u_e {
+                Some(v) => values::vector(ctx, v, "plant.u_e", plant.nu())?,
+                None => vec![0.0; plant.nu()],
+            };
+            check_equilibrium(&plant, &x_e, &u_e, ctx)?;
+            (plant, output, x_e, u_e, None)
         }
-        None => None,
+        (None, Some(d)) => {
+            let (nonlinear, plant, output, x_e, u_e) = super::dynamics::plant_of(d, ctx)?;
+            (plant, output, x_e, u_e, Some(nonlinear))
+        }
+        _ => unreachable!("Problem::from_file dispatches files with exactly one of [plant] and [dynamics] here"),
     };
+    let (nx, nu) = (plant.nx(), plant.nu());
     let ny = output.as_ref().map_or(nx, |c| c.rows);
-    let x_e = match &p.x_e {
-        Some(v) => values::vector(ctx, v, "plant.x_e", nx)?,
-        None => vec![0.0; nx],
-    };
-    let u_e = match &p.u_e {
-        Some(v) => values::vector(ctx, v, "plant.u_e", nu)?,
-        None => vec![0.0; nu],
-    };
-    check_equilibrium(&plant, &x_e, &u_e, ctx)?;
 
     let starts = start_groups(&f.starts, &x_e, ctx, "starts")?;
     if starts.is_empty() {
@@ -81,6 +77,12 @@ pub(crate) fn from_file(f: ProblemFile, ctx: Ctx<'_>) -> Result<Problem> {
     }
 
     let time = time_of(&f.time, ctx)?;
+    if time.1 && nonlinear.is_some() {
+        return Err(ctx.bad(
+            "time.horizon",
+            "J_inf is defined for linear plants; a [dynamics] plant needs a finite horizon (horizon = T)",
+        ));
+    }
     if time.1 && matches!(plant, Plant::Discrete { .. }) {
         return Err(ctx.bad(
             "time.horizon",
@@ -88,7 +90,7 @@ pub(crate) fn from_file(f: ProblemFile, ctx: Ctx<'_>) -> Result<Problem> {
         ));
     }
     let synthesis = synthesis_of(&f.synthesis, &f.solver, ctx, nu, ny, None)?;
-    Problem::assemble(
+    let mut problem = Problem::assemble(
         (f.name, f.description, ctx.source.into()),
         plant,
         output,
@@ -98,7 +100,22 @@ pub(crate) fn from_file(f: ProblemFile, ctx: Ctx<'_>) -> Result<Problem> {
         time,
         synthesis,
         None,
-    )
+    )?;
+    problem.nonlinear = nonlinear;
+    Ok(problem)
+}
+
+/// The output map `C` (`ny x nx`, `ny >= 1`) at `key`, when given.
+pub(crate) fn output_of(v: Option<&toml::Value>, nx: usize, key: &str, ctx: Ctx<'_>) -> Result<Option<ColMat>> {
+    let Some(v) = v else { return Ok(None) };
+    let c = values::any_matrix(ctx, v, key)?;
+    if c.cols != nx || c.rows == 0 {
+        return Err(ctx.bad(
+            key,
+            format!("expected ny rows of {nx} numbers (C is ny x nx), found {}x{}", c.rows, c.cols),
+        ));
+    }
+    Ok(Some(c))
 }
 
 /// `a`, `b` or `ad`, `bd`, with their shapes checked.

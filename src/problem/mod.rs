@@ -13,6 +13,7 @@
 
 pub mod baselines;
 pub mod compleib;
+mod dynamics;
 pub mod gain_file;
 mod generators;
 pub mod lti;
@@ -20,6 +21,7 @@ mod schema;
 pub mod team;
 pub mod values;
 
+pub use dynamics::{NonlinearPlant, MAX_SUBSTEPS};
 pub use generators::{boundary_count, boundary_points, place_formation};
 pub use schema::{BbSection, BfgsSection, GaussNewtonSection, NewtonTrSection, ProblemFile, RuleName, SolverSection};
 pub use team::{Start, TeamPart};
@@ -246,6 +248,9 @@ pub struct Problem {
     /// What the robot-team builder adds (formation, rigidity and edge-length terms,
     /// block structure); `None` for other plants.
     pub team: Option<TeamPart>,
+    /// A `[dynamics]` problem's nonlinear plant (then `plant` is its linearisation at the
+    /// equilibrium); `None` for linear plants and teams.
+    pub nonlinear: Option<NonlinearPlant>,
     sampled: OnceLock<Discrete>,
     fingerprint: OnceLock<u64>,
 }
@@ -292,9 +297,16 @@ impl Problem {
     /// Validates a parsed file: a team (`[model]` + `[formation]`) or a plant (`[plant]`).
     pub fn from_file(f: ProblemFile, source: &str, base: &Path) -> Result<Self> {
         let ctx = Ctx { source, base };
+        if f.dynamics.is_some() && (f.plant.is_some() || f.model.is_some()) {
+            return Err(ctx.bad(
+                "dynamics",
+                "a [dynamics] plant comes alone: expected no [plant] (its linearisation is computed) and no [model]",
+            ));
+        }
         match (&f.model, &f.formation, &f.plant) {
             (Some(_), Some(_), None) => team::from_file(f, ctx),
             (None, None, Some(_)) => lti::from_file(f, ctx),
+            (None, None, None) if f.dynamics.is_some() => lti::from_file(f, ctx),
             (Some(_), None, None) => Err(ctx.bad("formation", "a team problem ([model]) needs a [formation] section")),
             (None, Some(_), None) => Err(ctx.bad("model", "a [formation] needs the team's [model] section")),
             (_, _, Some(_)) => Err(ctx.bad(
@@ -303,7 +315,7 @@ impl Problem {
             )),
             (None, None, None) => Err(ctx.bad(
                 "plant",
-                "expected a [plant] section (any linear plant) or [model] + [formation] (a robot team), found neither",
+                "expected a [plant] section (any linear plant), [dynamics] (a nonlinear plant) or [model] + [formation] (a robot team), found none",
             )),
         }
     }
@@ -338,6 +350,7 @@ impl Problem {
             step,
             synthesis,
             team,
+            nonlinear: None,
             sampled: OnceLock::new(),
             fingerprint: OnceLock::new(),
         };
@@ -469,6 +482,11 @@ impl Problem {
                 // Appended only when present, so untied problems keep their fingerprints.
                 if self.synthesis.ties.is_some() { "symmetric" } else { "" }
             );
+            // Likewise: linear plants keep theirs.
+            let text = match &self.nonlinear {
+                Some(n) => format!("{text}{}", n.text),
+                None => text,
+            };
             fnv1a(text.as_bytes())
         })
     }
@@ -517,6 +535,10 @@ impl Problem {
     /// A short description of the plant for reports: continuous/discrete, sizes.
     pub fn describe(&self) -> String {
         let kind = match (&self.team, &self.plant) {
+            _ if self.nonlinear.is_some() => format!(
+                "nonlinear plant ([dynamics], RK4 with {} substep(s) per grid step)",
+                self.nonlinear.as_ref().map_or(1, |n| n.substeps)
+            ),
             (Some(t), _) => format!(
                 "robot team (N = {}, n = {}, variant {:?})",
                 t.team.robots.len(),
@@ -611,6 +633,7 @@ impl Problem {
     /// A plant's LQ cost over many starts is evaluated by doubling when that pays (see
     /// [`LqHorizon`]).
     pub fn feedback(&self, only: Option<usize>) -> Result<FeedbackGain> {
+        self.linear_only("the LTI feedback objective")?;
         let fb = self.feedback_with(self.rollout()?, only)?;
         if !LqHorizon::pays(self.nx(), self.nu(), fb.starts().len(), self.steps()) {
             return Ok(fb);
@@ -647,6 +670,7 @@ impl Problem {
     /// As [`Problem::feedback`], on a given rollout. A team's decentralised mask is
     /// evaluated block by block when that pays (see `TeamPart::structured`).
     pub fn feedback_with(&self, rollout: Rollout, only: Option<usize>) -> Result<FeedbackGain> {
+        self.linear_only("the LTI feedback objective")?;
         let starts = self.design_states(only)?;
         let rollout = match (&self.team, &self.synthesis.mask) {
             (Some(t), Some(mask)) => t.structured(rollout, mask)?,
@@ -675,6 +699,7 @@ impl Problem {
 
     /// The same objective always evaluated dense (for comparisons with the block path).
     pub fn dense_feedback(&self, only: Option<usize>) -> Result<FeedbackGain> {
+        self.linear_only("the LTI feedback objective")?;
         self.tied(FeedbackGain::new(
             self.rollout()?,
             self.design_states(only)?,
@@ -686,6 +711,7 @@ impl Problem {
     /// The infinite-horizon objective `J_inf` over the design starts (or only `only`),
     /// with the mask (continuous plants).
     pub fn infinite_horizon(&self, only: Option<usize>) -> Result<InfiniteHorizon> {
+        self.linear_only("J_inf")?;
         if self.synthesis.ties.is_some() {
             return Err(Error::invalid(
                 &self.source,
@@ -738,6 +764,7 @@ impl Problem {
 
     /// The open-loop objective from design start `index` (0-based).
     pub fn open_loop(&self, index: usize) -> Result<OpenLoop> {
+        self.linear_only("the LTI open-loop objective")?;
         if self.infinite {
             return Err(Error::invalid(
                 &self.source,
@@ -774,6 +801,58 @@ impl Problem {
     pub fn nonlinear_open_loop(&self, dynamics: Arc<dyn Dynamics>, index: usize) -> Result<NonlinearOpenLoop> {
         self.finite_for("the nonlinear open-loop objective")?;
         NonlinearOpenLoop::new(dynamics, self.rollout()?, self.start_at(index)?.clone())
+    }
+
+    /// The feedback objective on this problem's own nonlinear plant (`[dynamics]`, under
+    /// RK4 on the grid), over the design starts or only `only`, with the mask.
+    pub fn dynamics_feedback(&self, only: Option<usize>) -> Result<NonlinearFeedback> {
+        self.nonlinear_feedback(self.nonlinear_plant("the nonlinear feedback objective")?, only)
+    }
+
+    /// The open-loop objective from design start `index` on this problem's own nonlinear
+    /// plant (as [`Problem::dynamics_feedback`]).
+    pub fn dynamics_open_loop(&self, index: usize) -> Result<NonlinearOpenLoop> {
+        self.nonlinear_open_loop(self.nonlinear_plant("the nonlinear open-loop objective")?, index)
+    }
+
+    /// The `[dynamics]` plant sampled on the grid, or the error saying `what` needs one.
+    pub fn nonlinear_plant(&self, what: &str) -> Result<Arc<dyn Dynamics>> {
+        match &self.nonlinear {
+            Some(n) => n.sampled(self.step),
+            None => Err(Error::invalid(
+                &self.source,
+                "dynamics",
+                format!("{what} needs a nonlinear plant ([dynamics]); this problem's plant is linear"),
+            )),
+        }
+    }
+
+    /// The same problem on its linearisation at the equilibrium (the `[plant]` a
+    /// `[dynamics]` problem computes): every objective then runs on the LTI plant. A
+    /// linear problem is returned as it is.
+    pub fn linearised(&self) -> Problem {
+        let mut p = self.clone();
+        if p.nonlinear.take().is_some() {
+            p.name = format!("{}-linearised", p.name);
+            p.fingerprint = OnceLock::new();
+        }
+        p
+    }
+
+    /// `Ok` unless the plant is nonlinear: then the error saying `what` runs on linear
+    /// plants and what does run on this one.
+    pub fn linear_only(&self, what: &str) -> Result<()> {
+        match self.nonlinear {
+            None => Ok(()),
+            Some(_) => Err(Error::invalid(
+                &self.source,
+                "dynamics",
+                format!(
+                    "{what} is for linear plants; this problem's plant is nonlinear ([dynamics]): \
+                     expected eval, synthesize, certify, sweep or openloop (Python: Problem.nonlinear()), or its linearisation (Problem::linearised)"
+                ),
+            )),
+        }
     }
 
     /// `Ok` for a finite horizon, else the error naming `time.horizon` and `what`.

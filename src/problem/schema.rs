@@ -19,6 +19,8 @@ pub struct ProblemFile {
     pub formation: Option<FormationSection>,
     /// Any linear plant.
     pub plant: Option<PlantSection>,
+    /// A nonlinear plant `dx/dt = f(x, u)` written as formulas (in place of `[plant]`).
+    pub dynamics: Option<DynamicsSection>,
     /// Design starts, concatenated in order.
     pub starts: Vec<StartGroup>,
     /// Starts a designed gain is also evaluated on, never designed for.
@@ -72,6 +74,26 @@ pub struct PlantSection {
     pub b: Option<toml::Value>,
     pub ad: Option<toml::Value>,
     pub bd: Option<toml::Value>,
+    pub c: Option<toml::Value>,
+    pub x_e: Option<toml::Value>,
+    pub u_e: Option<toml::Value>,
+}
+
+/// `[dynamics]`: `dx/dt = f(x, u)`, one formula per state in the named states, inputs
+/// and parameters, stepped on the grid by RK4 with the input held; the output map and
+/// the equilibrium as in `[plant]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DynamicsSection {
+    pub states: Vec<String>,
+    pub inputs: Vec<String>,
+    /// `f[i]` is `d(states[i])/dt`.
+    pub f: Vec<String>,
+    /// Named constants of the formulas (numbers).
+    #[serde(default)]
+    pub parameters: toml::Table,
+    /// RK4 substeps per grid step (default 1).
+    pub substeps: Option<toml::Value>,
     pub c: Option<toml::Value>,
     pub x_e: Option<toml::Value>,
     pub u_e: Option<toml::Value>,

@@ -612,6 +612,15 @@ pub fn certify_gain(
     if problem.infinite || infinite {
         let ih = problem.infinite_horizon(start)?;
         certify_infinite(problem, &ih, gain, first_gradient, gradient_tolerance, Hessian::Always)
+    } else if problem.nonlinear.is_some() {
+        problem.check_gain(gain, "gain")?;
+        certify_nonlinear(
+            &problem.dynamics_feedback(start)?,
+            gain,
+            first_gradient,
+            gradient_tolerance,
+            Hessian::Always,
+        )
     } else {
         certify(problem, &problem.dense_feedback(start)?, gain, first_gradient, gradient_tolerance)
     }

@@ -14,9 +14,10 @@
 //! again. A saddle whose negative curvature yields no decrease at any step length
 //! (round-off-sized curvature) stays the design, its verdict unchanged.
 
-use super::certificate::{certify, certify_infinite, Certificate, Hessian, Verdict, GRADIENT_TOLERANCE};
+use super::certificate::{certify, certify_infinite, certify_nonlinear, Certificate, Hessian, Verdict, GRADIENT_TOLERANCE};
 use super::{design, design_on, Design, DesignCost, Starts};
 use crate::error::{Error, Result};
+use crate::linalg::ColMat;
 use crate::objective::Objective;
 use crate::problem::Problem;
 use crate::solvers::{Method, Record, Settings};
@@ -124,7 +125,7 @@ pub fn certified_design(
     scenario: &Problem,
     method: Method,
     starts: Starts,
-    initial: Option<&crate::linalg::ColMat>,
+    initial: Option<&ColMat>,
     settings: &Settings,
     max_escapes: usize,
     sink: &mut dyn FnMut(&Record),
@@ -136,18 +137,60 @@ pub fn certified_design(
             "certificates are of finite-horizon designs (the J_h Hessian); this problem is infinite-horizon",
         ));
     }
-    let mut d = design(scenario, method, starts, initial, settings, sink)?;
-    let only = match starts {
-        Starts::All => None,
-        Starts::One(i) => Some(i),
-    };
-    let fb = scenario.dense_feedback(only)?;
+    let d = design(scenario, method, starts, initial, settings, sink)?;
     let first = d.outcome.log.first().map(|r| r.gradient_norm);
-    let mut escapes = Vec::new();
+    let only = starts.only();
+    if scenario.nonlinear.is_some() {
+        let fb = scenario.dynamics_feedback(only)?;
+        let certify = |d: &Design| certify_nonlinear(&fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::Always);
+        let restart = |k: &ColMat, sink: &mut dyn FnMut(&Record)| design(scenario, method, starts, Some(k), settings, sink);
+        let at = Along {
+            objective: &fb,
+            params: &|k| fb.params(k),
+            gain: &|p| fb.gain(p),
+        };
+        return escape(d, &at, max_escapes, &certify, restart, sink);
+    }
+    let fb = scenario.dense_feedback(only)?;
+    let certify = |d: &Design| certify(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE);
     // The restarts' objective (block-structured where the problem allows), built once.
     let mut restarts = None;
+    let restart = |k: &ColMat, sink: &mut dyn FnMut(&Record)| {
+        if restarts.is_none() {
+            restarts = Some(scenario.feedback(only)?);
+        }
+        let objective = restarts.as_ref().expect("just built");
+        design_on(scenario, objective, method, starts, Some(k), settings, sink)
+    };
+    let at = Along {
+        objective: &fb,
+        params: &|k| fb.params(k),
+        gain: &|p| fb.gain(p),
+    };
+    escape(d, &at, max_escapes, &certify, restart, sink)
+}
+
+/// The objective a saddle is left on, with its gain-to-parameters maps.
+struct Along<'a, O> {
+    objective: &'a O,
+    params: &'a dyn Fn(&ColMat) -> Vec<f64>,
+    gain: &'a dyn Fn(&[f64]) -> ColMat,
+}
+
+/// The loop of [`certified_design`]: certify `d`; while it is a saddle (and the run was
+/// not interrupted, and fewer than `max_escapes` restarts were made), step along its
+/// negative curvature and `restart` the method from there.
+fn escape<O: Objective>(
+    mut d: Design,
+    at: &Along<'_, O>,
+    max_escapes: usize,
+    certify: &dyn Fn(&Design) -> Result<Certificate>,
+    mut restart: impl FnMut(&ColMat, &mut dyn FnMut(&Record)) -> Result<Design>,
+    sink: &mut dyn FnMut(&Record),
+) -> Result<Certified> {
+    let mut escapes = Vec::new();
     loop {
-        let c = certify(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE)?;
+        let c = certify(&d)?;
         let stopped = d.outcome.termination == crate::solvers::Termination::Interrupted;
         let (Verdict::Saddle, Some(v), false) = (c.verdict, &c.descent, stopped) else {
             return Ok(Certified {
@@ -163,10 +206,10 @@ pub fn certified_design(
                 escapes,
             });
         }
-        let p = fb.params(&d.gain);
+        let p = (at.params)(&d.gain);
         let mut g = vec![0.0; p.len()];
-        let cost = fb.cost_and_gradient(&p, &mut g);
-        let Some((step, stepped_cost)) = step_along(&fb, &p, cost, &g, v, c.lambda_min) else {
+        let cost = at.objective.cost_and_gradient(&p, &mut g);
+        let Some((step, stepped_cost)) = step_along(at.objective, &p, cost, &g, v, c.lambda_min) else {
             return Ok(Certified {
                 design: d,
                 certificate: c,
@@ -174,12 +217,8 @@ pub fn certified_design(
             });
         };
         let q: Vec<f64> = p.iter().zip(v).map(|(x, dv)| x + step * dv).collect();
-        let k1 = fb.gain(&q);
+        let k1 = (at.gain)(&q);
         let n = escapes.len() + 1;
-        if restarts.is_none() {
-            restarts = Some(scenario.feedback(only)?);
-        }
-        let objective = restarts.as_ref().expect("just built");
         let mut tag = |r: &Record| {
             let mut r = r.clone();
             r.note = if r.note.is_empty() {
@@ -189,7 +228,7 @@ pub fn certified_design(
             };
             sink(&r)
         };
-        let next = design_on(scenario, objective, method, starts, Some(&k1), settings, &mut tag)?;
+        let next = restart(&k1, &mut tag)?;
         debug_assert_eq!(next.cost, DesignCost::Finite);
         escapes.push(Escape {
             saddle_cost: c.cost,

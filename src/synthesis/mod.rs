@@ -18,7 +18,7 @@ pub use sweep::{arrange, sweep, sweep_tasks, worker_threads, SweepPlan, SweepSum
 use crate::error::Result;
 use crate::linalg::ColMat;
 use crate::model::ClosedLoop;
-use crate::objective::{FeedbackGain, GainBreakdown, InfiniteEvaluation};
+use crate::objective::{FeedbackGain, GainBreakdown, InfiniteEvaluation, NonlinearFeedback, Objective};
 use crate::problem::Problem;
 use crate::solvers::{minimize, Method, Outcome, Record, Settings};
 
@@ -323,6 +323,9 @@ pub fn design(
     sink: &mut dyn FnMut(&Record),
 ) -> Result<Design> {
     check_memory(scenario, method, starts, settings, 1)?;
+    if scenario.nonlinear.is_some() {
+        return design_nonlinear(scenario, method, starts, initial, settings, sink);
+    }
     let objective = scenario.feedback(starts.only())?;
     if scenario.infinite {
         return design_infinite(scenario, &objective, method, starts, initial, settings, sink, false);
@@ -345,14 +348,76 @@ pub fn design_then_infinite(
     design_infinite(scenario, &objective, method, starts, initial, settings, sink, true)
 }
 
+/// What a design reads of its objective besides the [`Objective`]: the gain and its
+/// parameters, the structure check and the cost parts, for the LTI feedback objective
+/// and the one through a nonlinear plant alike.
+trait GainObjective: Objective {
+    fn params(&self, gain: &ColMat) -> Vec<f64>;
+    fn gain(&self, p: &[f64]) -> ColMat;
+    /// `Ok` when `gain` has the objective's structure (mask, ties).
+    fn check_structure(&self, gain: &ColMat) -> Result<()>;
+    fn breakdown(&self, gain: &ColMat) -> GainBreakdown;
+    /// The cost of `gain` on other starts (the held-out ones).
+    fn breakdown_on(&self, scenario: &Problem, gain: &ColMat, starts: &[Vec<f64>]) -> Result<GainBreakdown>;
+    fn part_names(&self) -> Vec<String>;
+}
+
+impl GainObjective for FeedbackGain {
+    fn params(&self, gain: &ColMat) -> Vec<f64> {
+        FeedbackGain::params(self, gain)
+    }
+    fn gain(&self, p: &[f64]) -> ColMat {
+        FeedbackGain::gain(self, p)
+    }
+    fn check_structure(&self, gain: &ColMat) -> Result<()> {
+        FeedbackGain::check_structure(self, gain, "initial gain", "synthesis.mask")
+    }
+    fn breakdown(&self, gain: &ColMat) -> GainBreakdown {
+        FeedbackGain::breakdown(self, gain)
+    }
+    fn breakdown_on(&self, _: &Problem, gain: &ColMat, starts: &[Vec<f64>]) -> Result<GainBreakdown> {
+        Ok(FeedbackGain::breakdown_on(self, gain, starts))
+    }
+    fn part_names(&self) -> Vec<String> {
+        self.rollout().costs.names()
+    }
+}
+
+impl GainObjective for NonlinearFeedback {
+    fn params(&self, gain: &ColMat) -> Vec<f64> {
+        NonlinearFeedback::params(self, gain)
+    }
+    fn gain(&self, p: &[f64]) -> ColMat {
+        NonlinearFeedback::gain(self, p)
+    }
+    fn check_structure(&self, gain: &ColMat) -> Result<()> {
+        NonlinearFeedback::check_gain(self, gain, "initial gain", "synthesis.mask")
+    }
+    fn breakdown(&self, gain: &ColMat) -> GainBreakdown {
+        NonlinearFeedback::breakdown(self, gain)
+    }
+    fn breakdown_on(&self, scenario: &Problem, gain: &ColMat, starts: &[Vec<f64>]) -> Result<GainBreakdown> {
+        let on = NonlinearFeedback::new(
+            scenario.nonlinear_plant("the held-out cost")?,
+            self.rollout().clone(),
+            scenario.output.clone(),
+            starts.to_vec(),
+        )?;
+        Ok(on.breakdown(gain))
+    }
+    fn part_names(&self) -> Vec<String> {
+        self.rollout().costs.names()
+    }
+}
+
 /// The initial gain (the given one or the problem's), checked against the mask.
-fn first_gain(scenario: &Problem, objective: &FeedbackGain, initial: Option<&ColMat>) -> Result<ColMat> {
+fn first_gain<O: GainObjective>(scenario: &Problem, objective: &O, initial: Option<&ColMat>) -> Result<ColMat> {
     let k0 = match initial {
         Some(k) => k.clone(),
         None => scenario.initial_gain()?,
     };
     scenario.check_gain(&k0, "initial gain")?;
-    objective.check_structure(&k0, "initial gain", "synthesis.mask")?;
+    objective.check_structure(&k0)?;
     // An overflowing cost is not a diverging loop: say which it is before a solver
     // reports "infinite cost".
     if !scenario.infinite && objective.breakdown(&k0).overflows() {
@@ -424,17 +489,55 @@ pub fn design_on(
     settings: &Settings,
     sink: &mut dyn FnMut(&Record),
 ) -> Result<Design> {
+    run_design(scenario, objective, method, starts, initial, settings, sink)
+}
+
+/// [`design_on`] on either kind of feedback objective.
+fn run_design<O: GainObjective>(
+    scenario: &Problem,
+    objective: &O,
+    method: Method,
+    starts: Starts,
+    initial: Option<&ColMat>,
+    settings: &Settings,
+    sink: &mut dyn FnMut(&Record),
+) -> Result<Design> {
     let k0 = first_gain(scenario, objective, initial)?;
     let outcome = minimize(objective, method, objective.params(&k0), settings, sink)?;
     let gain = objective.gain(&outcome.params);
     finish(scenario, objective, method, starts, outcome, gain)
 }
 
+/// The design on a `[dynamics]` problem's nonlinear plant: the cost, its parts and the
+/// held-out cost through the plant; the closed-loop facts of its linearisation at the
+/// equilibrium (the local stability of the equilibrium under the gain).
+fn design_nonlinear(
+    scenario: &Problem,
+    method: Method,
+    starts: Starts,
+    initial: Option<&ColMat>,
+    settings: &Settings,
+    sink: &mut dyn FnMut(&Record),
+) -> Result<Design> {
+    let objective = scenario.dynamics_feedback(starts.only())?;
+    run_design(scenario, &objective, method, starts, initial, settings, sink)
+}
+
 /// The design of `outcome` with gain `gain`: its cost parts, held-out cost and
 /// closed-loop facts.
-fn finish(scenario: &Problem, objective: &FeedbackGain, method: Method, starts: Starts, outcome: Outcome, gain: ColMat) -> Result<Design> {
+fn finish<O: GainObjective>(
+    scenario: &Problem,
+    objective: &O,
+    method: Method,
+    starts: Starts,
+    outcome: Outcome,
+    gain: ColMat,
+) -> Result<Design> {
     let breakdown = objective.breakdown(&gain);
-    let holdout = (!scenario.holdout.is_empty()).then(|| objective.breakdown_on(&gain, &scenario.holdout));
+    let holdout = match scenario.holdout.is_empty() {
+        true => None,
+        false => Some(objective.breakdown_on(scenario, &gain, &scenario.holdout)?),
+    };
     let closed_loop = scenario.closed_loop(&gain)?;
     Ok(Design {
         method,
@@ -444,7 +547,7 @@ fn finish(scenario: &Problem, objective: &FeedbackGain, method: Method, starts: 
         breakdown,
         closed_loop,
         holdout,
-        part_names: objective.rollout().costs.names(),
+        part_names: objective.part_names(),
         cost: DesignCost::Finite,
         warmup: None,
         infinite: None,

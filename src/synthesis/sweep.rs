@@ -117,9 +117,10 @@ pub fn sweep(
                 if settings.stop().requested() {
                     return None;
                 }
-                let design = if scenario.infinite {
+                let design = if scenario.infinite || scenario.nonlinear.is_some() {
                     // The design cost is J_inf (after a warm-up on J_h when the initial
-                    // gain does not stabilise), as synthesize's.
+                    // gain does not stabilise), as synthesize's; or J_h through a
+                    // nonlinear plant.
                     design(scenario, *method, Starts::One(*start), None, settings, &mut |_| {})
                 } else {
                     scenario
@@ -151,6 +152,10 @@ fn verdict_of(scenario: &Problem, start: usize, d: &Design) -> Result<Certificat
         return super::certify_infinite_design(scenario, d, Hessian::IfStationary);
     }
     let first = d.outcome.log.first().map(|r| r.gradient_norm);
+    if scenario.nonlinear.is_some() {
+        let fb = scenario.dynamics_feedback(Some(start))?;
+        return super::certify_nonlinear(&fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::IfStationary);
+    }
     let fb = scenario.dense_feedback(Some(start))?;
     certify_with(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::IfStationary)
 }

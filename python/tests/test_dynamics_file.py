@@ -1,0 +1,46 @@
+"""A nonlinear plant written in a problem file ([dynamics]): Problem.nonlinear() without
+callables is the file's plant, the same as the hand-written pendulum; the LTI methods
+refuse it, naming dynamics."""
+
+import numpy as np
+import pytest
+
+import trajbench
+from conftest import ROOT
+from test_nonlinear import pendulum, pendulum_hessian
+
+FILE = str(ROOT / "problems" / "pendulum-nonlinear.toml")
+PENDULUM = str(ROOT / "problems" / "pendulum.toml")
+
+
+def test_the_file_plant_is_the_python_pendulum():
+    own = trajbench.Problem.load(FILE).nonlinear()
+    theirs = trajbench.Problem.load(PENDULUM).nonlinear(*pendulum(), hessian=pendulum_hessian())
+    for K in (np.array([[20.0, 6.0]]), np.array([[3.0, 0.4]]), 0):
+        J, per_start = own.evaluate(K)
+        J_ref, per_start_ref = theirs.evaluate(K)
+        assert abs(J - J_ref) <= 1e-12 * J_ref
+        assert np.allclose(per_start, per_start_ref, rtol=1e-12, atol=0)
+    K = np.array([[20.0, 6.0]])
+    V = np.array([[1.0, -0.5]])
+    assert np.allclose(own.hessian_product(K, V), theirs.hessian_product(K, V), rtol=1e-10, atol=0)
+
+
+def test_newton_tr_on_the_file_plant_ends_at_a_certified_minimum():
+    nl = trajbench.Problem.load(FILE).nonlinear()
+    d = nl.synthesize("newton-tr", tol=1e-12, gradient_tol=1e-9)
+    assert abs(d.J - 27.152142540604) <= 1e-9 * d.J
+    first = float(np.asarray(d.log["gradient_norm"])[0])
+    c = nl.certify(d.K, first_gradient=first)
+    assert c["verdict"] == "local minimum"
+
+
+def test_the_lti_methods_refuse_a_nonlinear_plant():
+    p = trajbench.Problem.load(FILE)
+    assert p.has_dynamics and not trajbench.Problem.load(PENDULUM).has_dynamics
+    with pytest.raises(trajbench.Error, match="dynamics: the LTI feedback objective is for linear plants"):
+        p.evaluate(0)
+    with pytest.raises(trajbench.Error, match="f, jacobians"):
+        p.nonlinear(lambda x, u: x)
+    with pytest.raises(trajbench.Error, match="needs a nonlinear plant"):
+        trajbench.Problem.load(PENDULUM).nonlinear()

@@ -1,0 +1,285 @@
+//! Nonlinear plants written in a problem file (`[dynamics]`): the formulas' plant equals
+//! the hand-written one, its derivatives match central differences, its linearisation
+//! is the LTI plant, bad sections are refused naming the file and the field, and the
+//! commands (eval, synthesize, certify, sweep, openloop) run on it.
+
+use std::path::Path;
+use std::process::Command;
+use std::sync::Arc;
+use trajbench::baseline::lqr_gain;
+use trajbench::linalg::ColMat;
+use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
+use trajbench::objective::{gradient_check, hessian_check, Objective};
+use trajbench::problem::Problem;
+
+fn problem(name: &str) -> Problem {
+    Problem::load(format!("{}/problems/{name}", env!("CARGO_MANIFEST_DIR"))).unwrap()
+}
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_trajbench"))
+}
+
+fn relative(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1e-300)
+}
+
+#[test]
+fn the_formulas_are_the_hand_written_pendulum() {
+    let (file, lti) = (problem("pendulum-nonlinear.toml"), problem("pendulum.toml"));
+    // The linearisation the file computes is pendulum.toml's [plant], exactly.
+    let (a, b) = (file.plant.continuous().unwrap(), lti.plant.continuous().unwrap());
+    assert_eq!(a.a, b.a);
+    assert_eq!(a.b, b.b);
+    let own = file.dynamics_feedback(None).unwrap();
+    let plant: Arc<dyn Dynamics> = Arc::new(Rk4::new(InvertedPendulum::new(9.81, 0.5, 1.0).unwrap(), lti.step, 1).unwrap());
+    let theirs = lti.nonlinear_feedback(plant, None).unwrap();
+    let k = lqr_gain(&lti).unwrap();
+    for gain in [k.clone(), ColMat::from_fn(1, 2, |_, j| [3.0, 0.4][j]), ColMat::zeros(1, 2)] {
+        let (x, y) = (own.breakdown(&gain).total, theirs.breakdown(&gain).total);
+        assert!(relative(x, y) < 1e-12, "{x} against {y}");
+    }
+    // And not the linearisation's cost: the plant is really nonlinear.
+    let linear = file.linearised().feedback(None).unwrap().breakdown(&k).total;
+    assert!(relative(own.breakdown(&k).total, linear) > 1e-3);
+}
+
+#[test]
+fn derivatives_through_the_cart_pole_match_central_differences() {
+    let p = problem("cart-pole.toml");
+    let fb = p.dynamics_feedback(None).unwrap();
+    let k = lqr_gain(&p).unwrap();
+    let params = fb.params(&k);
+    let c = gradient_check(&fb, &params, None, 1e-5);
+    assert!(c.normwise < 1e-6, "{c:?}");
+    let v: Vec<f64> = (0..params.len()).map(|i| 1.0 - 0.3 * i as f64).collect();
+    let e = hessian_check(&fb, &params, &v).unwrap();
+    assert!(e < 1e-6, "H v against central differences of the gradient: {e}");
+    let ol = p.dynamics_open_loop(1).unwrap();
+    let u: Vec<f64> = (0..ol.dim()).map(|i| 2.0 * (i as f64 / 17.0).sin()).collect();
+    let picks: Vec<usize> = (0..ol.dim()).step_by(23).collect();
+    let c = gradient_check(&ol, &u, Some(&picks), 1e-5);
+    assert!(c.normwise < 1e-6, "open loop: {c:?}");
+    let w: Vec<f64> = (0..ol.dim()).map(|i| ((i * 7 % 11) as f64 - 5.0) / 5.0).collect();
+    let e = hessian_check(&ol, &u, &w).unwrap();
+    assert!(e < 1e-6, "open loop H v: {e}");
+}
+
+/// The error of loading `text` as `bad.toml`.
+fn refusal(text: &str) -> String {
+    Problem::from_toml(text, "bad.toml", Path::new(".")).unwrap_err().to_string()
+}
+
+const TAIL: &str = r#"
+[[starts]]
+kind = "states"
+states = [[0.1, 0.0]]
+
+[cost]
+state = 1.0
+input = 1.0
+
+[time]
+horizon = 1.0
+step = 0.1
+"#;
+
+fn with(dynamics: &str) -> String {
+    format!("name = \"bad\"\n\n[dynamics]\n{dynamics}\n{TAIL}")
+}
+
+#[test]
+fn bad_sections_are_refused_naming_the_file_and_the_field() {
+    let ok = "states = [\"x\", \"v\"]\ninputs = [\"u\"]\nf = [\"v\", \"-k * sin(x) + u\"]\nparameters = { k = 2 }";
+    Problem::from_toml(&with(ok), "ok.toml", Path::new(".")).unwrap();
+    let cases = [
+        (
+            with(&ok.replace("-k * sin(x)", "-q * sin(x)")),
+            "bad.toml: dynamics.f[1]: `q` in `-q * sin(x) + u` is not a state",
+        ),
+        (
+            with(&ok.replace("f = [\"v\", ", "f = [")),
+            "bad.toml: dynamics.f: expected one formula per state (2",
+        ),
+        (
+            with(&ok.replace("sin(x)", "abs(x)")),
+            "bad.toml: dynamics.f[1]: `-k * abs(x) + u` has no derivative in `x`",
+        ),
+        (
+            with(&ok.replace("k = 2", "k = \"two\"")),
+            "bad.toml: dynamics.parameters.k: expected a number",
+        ),
+        (
+            with(&format!("{ok}\nx_e = [1.0, 0.0]")),
+            "bad.toml: dynamics.x_e: (x_e, u_e) is not an equilibrium: expected f(x_e, u_e) = 0",
+        ),
+        (
+            with(&format!("{ok}\nsubsteps = 0")),
+            "bad.toml: dynamics.substeps: expected a whole number of RK4 substeps",
+        ),
+        (
+            with(&format!("{ok}\nc = [[1.0]]")),
+            "bad.toml: dynamics.c: expected ny rows of 2 numbers",
+        ),
+        (with(&format!("{ok}\nstiffness = 1")), "unknown field `stiffness`"),
+        (
+            with(&ok.replace("\"u\"]\nf", "\"sin\"]\nf")),
+            "bad.toml: dynamics.inputs[0]: `sin` is an operator or constant",
+        ),
+        (
+            with(ok).replace("horizon = 1.0", "horizon = \"infinite\""),
+            "bad.toml: time.horizon: J_inf is defined for linear plants",
+        ),
+        (
+            with(ok).replace("[dynamics]", "[plant]\na = [[0.0]]\nb = [[1.0]]\n\n[dynamics]"),
+            "bad.toml: dynamics: a [dynamics] plant comes alone",
+        ),
+    ];
+    for (text, expected) in cases {
+        let e = refusal(&text);
+        assert!(e.contains(expected), "expected `{expected}` in: {e}");
+        assert!(!e.contains('\n'), "one line: {e}");
+    }
+    // The equilibrium where f vanishes is accepted, and the linearisation is taken there.
+    let shifted = with(&format!("{ok}\nx_e = [3.141592653589793, 0.0]"));
+    let p = Problem::from_toml(&shifted, "ok.toml", Path::new(".")).unwrap();
+    let a = &p.plant.continuous().unwrap().a;
+    assert!((a[(1, 0)] - 2.0).abs() < 1e-12, "d(-2 sin x)/dx at pi is +2: {a}");
+    // The LTI objectives are refused on a nonlinear plant, saying what runs on it.
+    let e = p.feedback(None).unwrap_err().to_string();
+    assert!(
+        e.starts_with("ok.toml: dynamics: the LTI feedback objective is for linear plants"),
+        "{e}"
+    );
+    assert!(p.open_loop(0).is_err() && p.infinite_horizon(None).is_err() && p.dense_feedback(None).is_err());
+    // A formula is part of the problem's identity (sweep folders, caches).
+    let other = Problem::from_toml(&with(&ok.replace("k = 2", "k = 2.5")), "ok.toml", Path::new(".")).unwrap();
+    let same = Problem::from_toml(&with(ok), "ok.toml", Path::new(".")).unwrap();
+    assert_ne!(other.fingerprint(), same.fingerprint());
+    assert_ne!(same.fingerprint(), same.linearised().fingerprint());
+}
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let o = bin().args(args).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn json(text: &str) -> serde_json::Value {
+    serde_json::from_str(text).unwrap_or_else(|e| panic!("{e}: {text}"))
+}
+
+#[test]
+fn the_commands_run_on_a_nonlinear_plant() {
+    let dir = std::env::temp_dir().join(format!("trajbench-dynamics-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = |name: &str| dir.join(name).display().to_string();
+    let file = "problems/pendulum-nonlinear.toml";
+    // newton-tr from the linearisation's LQR gain, certified: the minimum of the
+    // hand-written pendulum's example (J = 27.152143, two positive eigenvalues).
+    let (ok, stdout, stderr) = run(&[
+        "synthesize",
+        file,
+        "--method",
+        "newton-tr",
+        "--init",
+        "lqr",
+        "--certify",
+        "--tol",
+        "1e-12",
+        "--gradient-tol",
+        "1e-9",
+        "--out",
+        &out("newton"),
+        "--format",
+        "json",
+    ]);
+    assert!(ok, "{stderr}");
+    let s = json(&stdout);
+    let j = s["J"].as_f64().unwrap();
+    assert!(relative(j, 27.152142540604) < 1e-9, "{j}");
+    assert_eq!(s["certificate"]["verdict"], "local minimum");
+    let gain = dir.join("newton/gain.csv").display().to_string();
+    // eval of that gain: the same J through the plant, and its linearisation's beside it.
+    let (ok, stdout, stderr) = run(&["eval", file, "--gain", &gain, "--format", "json"]);
+    assert!(ok, "{stderr}");
+    let e = json(&stdout);
+    assert!(relative(e["J"].as_f64().unwrap(), j) < 1e-12);
+    assert!(relative(e["J_linearised"].as_f64().unwrap(), j) > 1e-4);
+    // The gradient away from the minimum (the file's zero gain: the pendulum falls).
+    let (ok, stdout, stderr) = run(&["eval", file, "--format", "json", "--gradient-check"]);
+    assert!(ok, "{stderr}");
+    let c = json(&stdout)["gradient_check"]["normwise"].as_f64().unwrap();
+    assert!(c < 1e-6, "{c}");
+    let (ok, stdout, stderr) = run(&["certify", file, "--gain", &gain, "--format", "json"]);
+    assert!(ok, "{stderr}");
+    assert_eq!(json(&stdout)["verdict"], "local minimum");
+    // Open loop from start 2: DDP proper, iLQR and the transcription reach one optimum.
+    let mut costs = Vec::new();
+    for (name, extra) in [
+        ("ddp", &["--method", "ddp", "--hessian", "exact"][..]),
+        ("ilqr", &["--method", "ddp"]),
+        ("sqp", &["--method", "transcription"]),
+    ] {
+        let mut args = vec!["openloop", file, "--start", "2", "--format", "json", "--out"];
+        let o = out(name);
+        args.push(&o);
+        args.extend_from_slice(extra);
+        let (ok, stdout, stderr) = run(&args);
+        assert!(ok, "{name}: {stderr}");
+        costs.push(json(&stdout)["J"].as_f64().unwrap());
+    }
+    assert!(costs.iter().all(|c| relative(*c, costs[0]) < 1e-8), "{costs:?}");
+    // A static gain cannot beat the optimised inputs of its own start.
+    let (ok, stdout, _) = run(&["eval", file, "--gain", &gain, "--start", "2", "--format", "json"]);
+    assert!(ok && json(&stdout)["J"].as_f64().unwrap() > costs[0]);
+    // A sweep designs and certifies each start through the plant.
+    let (ok, _, stderr) = run(&["sweep", file, "--methods", "newton-tr", "--out", &out("sweep")]);
+    assert!(ok, "{stderr}");
+    let runs = std::fs::read_to_string(dir.join("sweep/runs.csv")).unwrap();
+    assert_eq!(runs.lines().count(), 5, "{runs}");
+    assert!(runs.lines().skip(1).all(|l| l.contains("local minimum")), "{runs}");
+    // The cart-pole of the README, from its linearisation's LQR gain.
+    let (ok, stdout, stderr) = run(&[
+        "synthesize",
+        "problems/cart-pole.toml",
+        "--method",
+        "bfgs",
+        "--init",
+        "lqr",
+        "--certify",
+        "--rule",
+        "stationary",
+        "--tol",
+        "1e-9",
+        "--out",
+        &out("cart"),
+        "--format",
+        "json",
+    ]);
+    assert!(ok, "{stderr}");
+    let s = json(&stdout);
+    assert!(relative(s["J"].as_f64().unwrap(), 4.2047602) < 1e-7, "{}", s["J"]);
+    assert_eq!(s["certificate"]["verdict"], "local minimum");
+    // What runs only on linear plants says so.
+    let (ok, _, stderr) = run(&["compare", file, "--out", &out("compare")]);
+    assert!(
+        !ok && stderr.contains("dynamics: ") && stderr.contains("is for linear plants"),
+        "{stderr}"
+    );
+    let (ok, _, stderr) = run(&[
+        "openloop",
+        file,
+        "--method",
+        "shooting",
+        "--coordinates",
+        "riccati",
+        "--out",
+        &out("r"),
+    ]);
+    assert!(!ok && stderr.contains("--coordinates"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
