@@ -264,12 +264,46 @@ fn the_commands_run_on_a_nonlinear_plant() {
     let s = json(&stdout);
     assert!(relative(s["J"].as_f64().unwrap(), 4.2047602) < 1e-7, "{}", s["J"]);
     assert_eq!(s["certificate"]["verdict"], "local minimum");
-    // What runs only on linear plants says so.
-    let (ok, _, stderr) = run(&["compare", file, "--out", &out("compare")]);
-    assert!(
-        !ok && stderr.contains("dynamics: ") && stderr.contains("is for linear plants"),
-        "{stderr}"
+    // The comparison through the plant: the open loop below every static gain, DDP's
+    // time-varying feedback at the open loop's optimum; what it cannot run, it says.
+    let (ok, _, stderr) = run(&[
+        "compare",
+        file,
+        "--start",
+        "2",
+        "--methods",
+        "bfgs",
+        "--trials",
+        "5",
+        "--out",
+        &out("compare"),
+    ]);
+    assert!(ok, "{stderr}");
+    let md = std::fs::read_to_string(dir.join("compare/compare.md")).unwrap();
+    let mut rows = csv::Reader::from_path(dir.join("compare/compare.csv")).unwrap();
+    let head = rows.headers().unwrap().clone();
+    let (k, c) = (
+        head.iter().position(|h| h == "kind").unwrap(),
+        head.iter().position(|h| h == "J").unwrap(),
     );
+    let rows: Vec<(String, f64)> = rows
+        .records()
+        .map(|r| r.unwrap())
+        .map(|r| (r[k].to_string(), r[c].parse().unwrap()))
+        .collect();
+    let of = |kind: &str| -> Vec<f64> { rows.iter().filter(|r| r.0 == kind).map(|r| r.1).collect() };
+    let (feedback, open, varying) = (of("feedback"), of("open loop"), of("time-varying feedback"));
+    assert_eq!((feedback.len(), open.len(), varying.len()), (2, 3, 1), "{rows:?}");
+    let best = open.iter().cloned().fold(f64::INFINITY, f64::min);
+    assert!(relative(best, costs[0]) < 1e-8 && feedback.iter().all(|j| *j > best), "{rows:?}");
+    assert!(relative(varying[0], costs[0]) < 1e-8, "{rows:?}");
+    assert!(
+        md.contains("Not run: the robustness lines") && md.contains("Not run: the relaxation warm starts"),
+        "{md}"
+    );
+    // What runs only on linear plants says so.
+    let (_, stdout, stderr) = run(&["benchmark", file, "--out", &out("benchmark")]);
+    assert!(format!("{stdout}{stderr}").contains("dynamics: J_inf is for linear plants"), "{stdout} {stderr}");
     let (ok, _, stderr) = run(&[
         "openloop",
         file,

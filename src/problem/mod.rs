@@ -849,7 +849,7 @@ impl Problem {
                 "dynamics",
                 format!(
                     "{what} is for linear plants; this problem's plant is nonlinear ([dynamics]): \
-                     expected eval, synthesize, certify, sweep or openloop (Python: Problem.nonlinear()), or its linearisation (Problem::linearised)"
+                     expected eval, synthesize, certify, sweep, openloop or compare (Python: Problem.nonlinear()), or its linearisation (Problem::linearised)"
                 ),
             )),
         }

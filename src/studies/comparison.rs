@@ -4,9 +4,10 @@
 //! relaxation, DDP's time-varying feedback evaluated as a policy, the best static design
 //! certified, and the three policies run on the same seeded perturbations.
 
-use super::certificate::{certify, Certificate};
+use super::certificate::{certify, Certificate, Hessian};
 use crate::baseline::{
-    ddp, shooting, shooting_settings, transcription, DdpSettings, Transcription, TranscriptionSettings, SHOOTING_METHOD,
+    ddp, ddp_through, shooting, shooting_settings, shooting_through, transcription, transcription_through, DdpSettings, OpenLoopResult,
+    Transcription, TranscriptionSettings, SHOOTING_METHOD,
 };
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
@@ -14,6 +15,7 @@ use crate::problem::Problem;
 use crate::robustness::{mean_p95, study, Metrics, Perturbation};
 use crate::rollout::TimeVaryingFeedback;
 use crate::solvers::{Method, Settings, StopRule};
+use crate::synthesis::certify_nonlinear;
 use crate::synthesis::{design, named_gain, with_solver_section, Starts};
 
 /// Which of the three policies a row is.
@@ -221,24 +223,31 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     // What the problem's terms allow: the transcription (and the relaxation warm starts,
     // which solve its QP) needs Gauss-Newton models of every term, DDP second derivatives.
     let mut skipped = Vec::new();
-    let transcribable = match Transcription::new(s, start) {
+    let nonlinear = s.nonlinear.is_some();
+    let transcribable = match Transcription::new(&s.linearised(), start) {
         Ok(_) => true,
         Err(e) => {
             skipped.push(format!("transcription and the relaxation warm starts: {e}"));
             false
         }
     };
-    let first_order = s.open_loop(start)?.rollout().first_order_only().map(str::to_string);
+    // The relaxation warm starts solve the linear plant's QP: a nonlinear plant's
+    // comparison starts from zero (and the feedback from the linearisation's LQR gain).
+    let relaxation = transcribable && !nonlinear;
+    if transcribable && nonlinear {
+        skipped.push("the relaxation warm starts: they solve a linear plant's QP, and this plant is nonlinear ([dynamics])".into());
+    }
+    let first_order = s.rollout()?.first_order_only().map(str::to_string);
     if let Some(term) = &first_order {
         skipped.push(format!(
             "ddp and the time-varying feedback: the cost term `{term}` has no second derivatives"
         ));
     }
-    let inits: &[&'static str] = if transcribable { &["zero", "relaxation"] } else { &["zero"] };
+    let inits: &[&'static str] = if relaxation { &["zero", "relaxation"] } else { &["zero"] };
     let mut tasks = Vec::new();
     for &method in &settings.methods {
         for init in ["zero", "lqr", "relaxation"] {
-            if init != "relaxation" || transcribable {
+            if init != "relaxation" || relaxation {
                 tasks.push(Task::Feedback(method, init));
             }
         }
@@ -270,7 +279,15 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
         rows.push(row);
         if let (Some(p), true) = (policy, from_zero) {
             let r = rows.last().expect("just pushed");
-            let (_, evaluation) = s.rollout()?.run_time_varying(&p, &s.starts[start], None)?;
+            let (_, evaluation) = match &s.nonlinear {
+                Some(_) => s.rollout()?.run_time_varying_through(
+                    s.nonlinear_plant("the time-varying feedback")?.as_ref(),
+                    &p,
+                    &s.starts[start],
+                    None,
+                )?,
+                None => s.rollout()?.run_time_varying(&p, &s.starts[start], None)?,
+            };
             let tv = CompareRow {
                 kind: Contender::TimeVarying,
                 method: r.method.clone(),
@@ -316,7 +333,11 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
         .into_iter()
         .flatten()
         .collect();
-    if settings.trials > 0 {
+    if settings.trials > 0 && nonlinear {
+        out.skipped.push(
+            "the robustness lines: their perturbations are of a linear plant's model, and this plant is nonlinear ([dynamics])".into(),
+        );
+    } else if settings.trials > 0 {
         // A problem with the one start, so policy index 0 is that start's.
         let mut one = s.clone();
         one.starts = vec![s.starts[start].clone()];
@@ -360,9 +381,17 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
                 named_gain(s, init, Some(start))?.ok_or_else(|| Error::Solver(format!("compare: no warm start named `{init}`")))?;
             let warm = t0.elapsed().as_secs_f64();
             let d = design(s, method, Starts::One(start), Some(&k0), st, &mut |_| {})?;
-            let fb = s.dense_feedback(Some(start))?;
             let first = d.outcome.log.first().map(|r| r.gradient_norm);
-            let certificate = certify(s, &fb, &d.gain, first, CERTIFICATE_TOLERANCE).ok();
+            let certificate = match &s.nonlinear {
+                Some(_) => s
+                    .dynamics_feedback(Some(start))
+                    .and_then(|fb| certify_nonlinear(&fb, &d.gain, first, CERTIFICATE_TOLERANCE, Hessian::Always))
+                    .ok(),
+                None => s
+                    .dense_feedback(Some(start))
+                    .and_then(|fb| certify(s, &fb, &d.gain, first, CERTIFICATE_TOLERANCE))
+                    .ok(),
+            };
             Ok((
                 CompareRow {
                     kind: Contender::Feedback,
@@ -385,6 +414,23 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
                 None,
             ))
         }
+        Task::Transcription(_) | Task::Shooting(_) | Task::Ddp(_) if s.nonlinear.is_some() => {
+            // From zero inputs (the relaxation is a linear plant's), through the plant.
+            let plant = s.nonlinear_plant("the open loop")?;
+            let ol = s.nonlinear_open_loop(plant.clone(), start)?;
+            let u0 = vec![0.0; crate::objective::Objective::dim(&ol)];
+            let r = match task {
+                Task::Transcription(_) => transcription_through(
+                    &Transcription::through(s, start, plant)?,
+                    &ol,
+                    u0,
+                    &TranscriptionSettings::default(),
+                )?,
+                Task::Ddp(_) => ddp_through(&ol, u0, &DdpSettings::default())?,
+                _ => shooting_through(&ol, u0, SHOOTING_METHOD, &shooting_settings()?)?,
+            };
+            Ok(open_loop_row(task, "zero", t0.elapsed().as_secs_f64() - r.seconds, r))
+        }
         Task::Transcription(init) | Task::Shooting(init) | Task::Ddp(init) => {
             let ol = s.open_loop(start)?;
             // Built once, when the run or its warm start needs it.
@@ -402,26 +448,32 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
                 (Task::Ddp(_), _) => ddp(&ol, u0, &DdpSettings::default())?,
                 _ => shooting(&ol, u0, SHOOTING_METHOD, &shooting_settings()?)?,
             };
-            Ok((
-                CompareRow {
-                    kind: Contender::OpenLoop,
-                    method: r.method.name().into(),
-                    init,
-                    cost: r.cost,
-                    iterations: r.iterations,
-                    evaluations: r.evaluations,
-                    seconds: warm + r.seconds,
-                    termination: r.termination.clone(),
-                    note: match task {
-                        Task::Transcription(_) => format!("max dynamics violation {:.1e}", r.max_dynamics_violation),
-                        Task::Ddp(_) => "also returns time-varying feedback gains (openloop --method ddp writes them)".into(),
-                        _ => String::new(),
-                    },
-                    result: r.inputs.data.clone(),
-                    certificate: None,
-                },
-                r.policy,
-            ))
+            Ok(open_loop_row(task, init, warm, r))
         }
     }
+}
+
+/// The row of an open-loop run `r` of `task` from `init` (`warm` seconds of warm start
+/// before it), with DDP's policy.
+fn open_loop_row(task: Task, init: &'static str, warm: f64, r: OpenLoopResult) -> (CompareRow, Option<TimeVaryingFeedback>) {
+    (
+        CompareRow {
+            kind: Contender::OpenLoop,
+            method: r.method.name().into(),
+            init,
+            cost: r.cost,
+            iterations: r.iterations,
+            evaluations: r.evaluations,
+            seconds: warm + r.seconds,
+            termination: r.termination.clone(),
+            note: match task {
+                Task::Transcription(_) => format!("max dynamics violation {:.1e}", r.max_dynamics_violation),
+                Task::Ddp(_) => "also returns time-varying feedback gains (openloop --method ddp writes them)".into(),
+                _ => String::new(),
+            },
+            result: r.inputs.data.clone(),
+            certificate: None,
+        },
+        r.policy,
+    )
 }
