@@ -297,13 +297,33 @@ fn the_commands_run_on_a_nonlinear_plant() {
     let best = open.iter().cloned().fold(f64::INFINITY, f64::min);
     assert!(relative(best, costs[0]) < 1e-8 && feedback.iter().all(|j| *j > best), "{rows:?}");
     assert!(relative(varying[0], costs[0]) < 1e-8, "{rows:?}");
+    assert!(md.contains("Not run: the relaxation warm starts"), "{md}");
+    // The robustness lines run through the plant (its parameters perturbed, or an input
+    // disturbance): disturbed, the open loop played blindly does far worse than feedback.
+    let mut lines = csv::Reader::from_path(dir.join("compare/robustness.csv")).unwrap();
+    let head = lines.headers().unwrap().clone();
+    let at = |name: &str| head.iter().position(|h| h == name).unwrap();
+    let (which, policy, mean) = (at("perturbation"), at("policy"), at("mean_J"));
+    let lines: Vec<csv::StringRecord> = lines.records().map(|r| r.unwrap()).collect();
+    assert_eq!(lines.len(), 9, "{lines:?}");
     assert!(
-        md.contains("Not run: the robustness lines") && md.contains("Not run: the relaxation warm starts"),
-        "{md}"
+        lines.iter().any(|l| l[which].starts_with("parameters of the formulas")),
+        "{lines:?}"
     );
+    let disturbed = |p: &str| -> f64 {
+        let l = lines
+            .iter()
+            .find(|l| l[which].starts_with("input disturbance") && &l[policy] == p)
+            .unwrap();
+        l[mean].parse().unwrap()
+    };
+    assert!(disturbed("open loop") > 2.0 * disturbed("feedback"), "{lines:?}");
     // What runs only on linear plants says so.
     let (_, stdout, stderr) = run(&["benchmark", file, "--out", &out("benchmark")]);
-    assert!(format!("{stdout}{stderr}").contains("dynamics: J_inf is for linear plants"), "{stdout} {stderr}");
+    assert!(
+        format!("{stdout}{stderr}").contains("dynamics: J_inf is for linear plants"),
+        "{stdout} {stderr}"
+    );
     let (ok, _, stderr) = run(&[
         "openloop",
         file,

@@ -87,6 +87,17 @@ pub struct Expressions {
     first: Vec<Entry>,
     /// `d^2 f_i / dz_j dz_k` for `j <= k`, the entries not identically zero.
     second: Vec<(usize, usize, usize, Entry)>,
+    /// What it was made of (for [`Expressions::with_parameters`]).
+    source: Source,
+}
+
+/// The arguments of [`Expressions::new`].
+#[derive(Clone, Debug)]
+struct Source {
+    states: Vec<String>,
+    inputs: Vec<String>,
+    parameters: Vec<(String, f64)>,
+    formulas: Vec<String>,
 }
 
 /// Whether `name` is one exmex reads as a variable: `[a-zA-Z_][a-zA-Z_0-9]*` and not
@@ -261,6 +272,12 @@ impl Expressions {
             }
             f.push(Formula { expr, slots });
         }
+        let source = Source {
+            states: states.to_vec(),
+            inputs: inputs.to_vec(),
+            parameters: parameters.to_vec(),
+            formulas: formulas.to_vec(),
+        };
         let parameters: Vec<f64> = parameters.iter().map(|(_, v)| *v).collect();
         // A first derivative whose own derivatives in z all vanish is a number: taken
         // once, here, at a point where it is finite (exmex does not simplify `0.0-{c}`).
@@ -282,7 +299,29 @@ impl Expressions {
             f,
             first,
             second,
+            source,
         })
+    }
+
+    /// The parameters, by name, in the order they were given.
+    pub fn parameters(&self) -> &[(String, f64)] {
+        &self.source.parameters
+    }
+
+    /// The same formulas with other parameter values (one per parameter, in the order
+    /// of [`Expressions::parameters`]); the derivatives are formed again, as the
+    /// numbers they fold depend on the values.
+    pub fn with_parameters(&self, values: &[f64]) -> Result<Self> {
+        let p = &self.source.parameters;
+        if values.len() != p.len() {
+            return Err(Error::invalid(
+                SOURCE,
+                "parameters",
+                format!("expected {} values (one per parameter), found {}", p.len(), values.len()),
+            ));
+        }
+        let parameters: Vec<(String, f64)> = p.iter().zip(values).map(|((n, _), v)| (n.clone(), *v)).collect();
+        Expressions::new(&self.source.states, &self.source.inputs, &parameters, &self.source.formulas)
     }
 
     /// `body` of the point `(x, u, p)` the formulas read (on the stack for up to 32
@@ -419,6 +458,15 @@ mod tests {
         }
         // Only d^2 f_1 / dtheta^2 varies.
         assert_eq!(e.second_derivatives(), 1);
+        // Other parameters are another pendulum (the folded d f_1 / d omega = -c too).
+        let heavier = e.with_parameters(&[9.81, 0.7, 4.0]).unwrap();
+        let q = InvertedPendulum::new(9.81, 0.7, 4.0).unwrap();
+        heavier.jacobians(&x, &u, &mut d1, &mut a1, &mut b1);
+        q.jacobians(&x, &u, &mut d2, &mut a2, &mut b2);
+        for (l, r) in d1.iter().chain(&a1).chain(&b1).zip(d2.iter().chain(&a2).chain(&b2)) {
+            assert!((l - r).abs() <= 1e-14 * (1.0 + r.abs()), "{l} against {r}");
+        }
+        assert!(e.with_parameters(&[1.0]).is_err());
     }
 
     #[test]

@@ -9,16 +9,19 @@
 //!
 //! For a robot team the disturbance acts on the force channels and the parameter error
 //! scales each robot's M, D and K; for any other plant the disturbance acts on every
-//! input channel and the parameter error scales every entry of A (or Ad) on its own.
+//! input channel and the parameter error scales every entry of A (or Ad) on its own, or
+//! for a nonlinear plant (`[dynamics]`) every parameter of its formulas; its runs go
+//! through the plant.
 
 use crate::error::Result;
 use crate::linalg::ColMat;
-use crate::model::Continuous;
+use crate::model::{Continuous, Dynamics, Rk4};
 use crate::problem::{Plant, Problem};
 use crate::rollout::{Rollout, TimeVaryingFeedback, Trajectory};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// What is perturbed.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -45,6 +48,9 @@ impl Perturbation {
     pub fn label_on(&self, s: &Problem) -> String {
         match (self, s.team.is_some()) {
             (_, true) => self.label(),
+            (Perturbation::Parameters { spread }, false) if s.nonlinear.is_some() => {
+                format!("parameters of the formulas off by up to ±{:.0} %", spread * 100.0)
+            }
             (Perturbation::Disturbance { amplitude, hold }, false) => format!("input disturbance ±{amplitude}, held {hold} s"),
             (Perturbation::Parameters { spread }, false) => format!("entries of A off by up to ±{:.0} %", spread * 100.0),
         }
@@ -117,32 +123,55 @@ pub fn metrics(s: &Problem, rollout: &Rollout, t: &Trajectory) -> Metrics {
 
 /// Runs `policy` from design start `start` on `rollout` (possibly perturbed).
 pub fn run_policy(rollout: &Rollout, x0: &[f64], policy: Policy<'_>, start: usize, disturbance: Option<&[f64]>) -> Trajectory {
+    match policy {
+        Policy::TimeVarying(policies) => rollout.time_varying_trajectory(&policies[start], x0, disturbance),
+        _ => rollout.simulate(x0, input_of(rollout, policy, start), disturbance),
+    }
+}
+
+/// [`run_policy`] through the plant `plant` in place of the rollout's own (a nonlinear
+/// plant, possibly perturbed); the rollout's own when `None`.
+pub fn run_policy_on(
+    rollout: &Rollout,
+    plant: Option<&dyn Dynamics>,
+    x0: &[f64],
+    policy: Policy<'_>,
+    start: usize,
+    disturbance: Option<&[f64]>,
+) -> Result<Trajectory> {
+    let Some(plant) = plant else {
+        return Ok(run_policy(rollout, x0, policy, start, disturbance));
+    };
+    match policy {
+        Policy::TimeVarying(policies) => Ok(rollout.run_time_varying_through(plant, &policies[start], x0, disturbance)?.0),
+        _ => rollout.simulate_through(plant, x0, input_of(rollout, policy, start), disturbance),
+    }
+}
+
+/// A policy's input law as [`Rollout::simulate`] takes it: step k, the state error,
+/// the input deviation to write.
+type InputLaw<'a> = Box<dyn FnMut(usize, &[f64], &mut [f64]) + 'a>;
+
+/// The input deviation a static gain or an open-loop sequence asks for at step k
+/// (`TimeVarying` is the rollout's own).
+fn input_of<'a>(rollout: &'a Rollout, policy: Policy<'a>, start: usize) -> InputLaw<'a> {
     let nu = rollout.nu();
     match policy {
-        Policy::Feedback(k) => rollout.simulate(
-            x0,
-            |_, e, u| {
-                for (r, ur) in u.iter_mut().enumerate() {
-                    *ur = -(0..k.cols).map(|c| k.get(r, c) * e[c]).sum::<f64>();
-                }
-            },
-            disturbance,
-        ),
+        Policy::Feedback(k) => Box::new(move |_, e, u| {
+            for (r, ur) in u.iter_mut().enumerate() {
+                *ur = -(0..k.cols).map(|c| k.get(r, c) * e[c]).sum::<f64>();
+            }
+        }),
         Policy::OpenLoop(seqs) => {
             let seq = &seqs[start];
-            let zero = vec![0.0; nu];
-            let ue = rollout.input_offset.as_deref().unwrap_or(&zero);
-            rollout.simulate(
-                x0,
-                |k, _, v| {
-                    for ((vi, u), e) in v.iter_mut().zip(&seq[k * nu..(k + 1) * nu]).zip(ue) {
-                        *vi = u - e;
-                    }
-                },
-                disturbance,
-            )
+            let ue = rollout.input_offset.clone().unwrap_or_else(|| vec![0.0; nu]);
+            Box::new(move |k, _, v| {
+                for ((vi, u), e) in v.iter_mut().zip(&seq[k * nu..(k + 1) * nu]).zip(&ue) {
+                    *vi = u - e;
+                }
+            })
         }
-        Policy::TimeVarying(policies) => rollout.time_varying_trajectory(&policies[start], x0, disturbance),
+        Policy::TimeVarying(_) => unreachable!("time-varying feedback runs through its own simulation"),
     }
 }
 
@@ -162,6 +191,11 @@ pub fn study(
     seed: u64,
 ) -> Result<Trials> {
     let nominal = s.rollout()?;
+    // A nonlinear plant's runs go through it (or through it with other parameters).
+    let plant = match &s.nonlinear {
+        Some(_) => Some(s.nonlinear_plant("the robustness study")?),
+        None => None,
+    };
     let state_gain = s.state_gain(gain);
     let (nu, n) = (s.nu(), s.steps());
     // The disturbed channels: a team's force inputs (u_i = [dxi_d; f_d], the second
@@ -181,9 +215,20 @@ pub fn study(
             let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(i as u64));
             let start = starts[i % starts.len()];
             let x0 = s.starts[start].clone();
-            let (rollout, disturbance) = match perturbation {
-                Perturbation::Parameters { spread } => (perturbed(s, spread, &mut rng)?.rollout()?, None),
-                Perturbation::Disturbance { amplitude, hold } => {
+            let (rollout, plant, disturbance) = match (perturbation, &s.nonlinear) {
+                (Perturbation::Parameters { spread }, Some(n)) => {
+                    let values: Vec<f64> = n
+                        .field
+                        .parameters()
+                        .iter()
+                        .map(|(_, v)| v * (1.0 + spread * rng.random_range(-1.0..=1.0)))
+                        .collect();
+                    let field = n.field.with_parameters(&values)?;
+                    let other: Arc<dyn Dynamics> = Arc::new(Rk4::new(field, s.step, n.substeps)?);
+                    (nominal.clone(), Some(other), None)
+                }
+                (Perturbation::Parameters { spread }, None) => (perturbed(s, spread, &mut rng)?.rollout()?, None, None),
+                (Perturbation::Disturbance { amplitude, hold }, _) => {
                     let every = ((hold / s.step).round() as usize).max(1);
                     let mut d = vec![0.0; nu * n];
                     let mut current = vec![0.0; nu];
@@ -195,13 +240,16 @@ pub fn study(
                         }
                         d[k * nu..(k + 1) * nu].copy_from_slice(&current);
                     }
-                    (nominal.clone(), Some(d))
+                    (nominal.clone(), plant.clone(), Some(d))
                 }
             };
-            let fb = run_policy(&rollout, &x0, Policy::Feedback(&state_gain), start, disturbance.as_deref());
-            let ol = run_policy(&rollout, &x0, Policy::OpenLoop(open_loop), start, disturbance.as_deref());
-            let tv = (!time_varying.is_empty())
-                .then(|| run_policy(&rollout, &x0, Policy::TimeVarying(time_varying), start, disturbance.as_deref()));
+            let run = |policy| run_policy_on(&rollout, plant.as_deref(), &x0, policy, start, disturbance.as_deref());
+            let fb = run(Policy::Feedback(&state_gain))?;
+            let ol = run(Policy::OpenLoop(open_loop))?;
+            let tv = match time_varying.is_empty() {
+                true => None,
+                false => Some(run(Policy::TimeVarying(time_varying))?),
+            };
             Ok((
                 metrics(s, &rollout, &fb),
                 metrics(s, &rollout, &ol),
@@ -292,5 +340,14 @@ mod tests {
         assert!(((r.cost_of(&t).total - ol) / ol).abs() < 1e-12);
         let m = metrics(&s, &r, &t);
         assert!(m.goal_error > 0.0 && m.edge_error >= 0.0);
+        // Through the plant as a `Dynamics` (a nonlinear plant's path), the same runs.
+        let plant = s.sampled().clone();
+        let mut d = vec![0.0; s.nu() * s.steps()];
+        d.iter_mut().enumerate().for_each(|(i, v)| *v = 0.01 * ((i % 13) as f64 - 6.0));
+        for policy in [Policy::Feedback(&k), Policy::OpenLoop(std::slice::from_ref(&u))] {
+            let lti = r.cost_of(&run_policy(&r, &x0, policy, 0, Some(&d))).total;
+            let through = r.cost_of(&run_policy_on(&r, Some(&plant), &x0, policy, 0, Some(&d)).unwrap()).total;
+            assert!(((through - lti) / lti).abs() < 1e-12, "{through} against {lti}");
+        }
     }
 }

@@ -333,11 +333,7 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
         .into_iter()
         .flatten()
         .collect();
-    if settings.trials > 0 && nonlinear {
-        out.skipped.push(
-            "the robustness lines: their perturbations are of a linear plant's model, and this plant is nonlinear ([dynamics])".into(),
-        );
-    } else if settings.trials > 0 {
+    if settings.trials > 0 {
         // A problem with the one start, so policy index 0 is that start's.
         let mut one = s.clone();
         one.starts = vec![s.starts[start].clone()];
