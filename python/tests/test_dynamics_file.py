@@ -35,6 +35,16 @@ def test_newton_tr_on_the_file_plant_ends_at_a_certified_minimum():
     assert c["verdict"] == "local minimum"
 
 
+def test_the_commands_methods_run_through_the_file_plant():
+    p = trajbench.Problem.load(FILE)
+    d = p.synthesize("newton-tr", init="lqr", tol=1e-12, gradient_tol=1e-9, certify=True)
+    assert abs(d.J - 27.152142540604) <= 1e-9 * d.J
+    o = p.openloop("ddp", start=2)
+    assert abs(o.J - 58.5875955858) <= 1e-8 * o.J
+    # A static gain cannot beat its own start's optimised inputs.
+    assert p.nonlinear().evaluate(d.K, start=2)[0] > o.J
+
+
 def test_the_lti_methods_refuse_a_nonlinear_plant():
     p = trajbench.Problem.load(FILE)
     assert p.has_dynamics and not trajbench.Problem.load(PENDULUM).has_dynamics

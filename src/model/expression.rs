@@ -18,8 +18,9 @@
 //! [`VectorField`].
 //!
 //! exmex's operators without a derivative (`abs`, `signum`, `min`, `max`, `atan2`,
-//! `cbrt`, `floor`, ...) are refused where a formula uses them on a state or input,
-//! saying which.
+//! `cbrt`, `floor`, ...) are refused anywhere in a formula that has a state or an input
+//! (exmex differentiates the whole expression, so `abs(k) * x` is refused too; write
+//! the parameter's value instead), saying which.
 
 use super::VectorField;
 use crate::error::{Error, Result};

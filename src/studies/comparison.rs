@@ -2,7 +2,9 @@
 //! and any problem file): every static-feedback method from zero and from its warm
 //! starts, every open-loop method (transcription, shooting, DDP) from zero and from the
 //! relaxation, DDP's time-varying feedback evaluated as a policy, the best static design
-//! certified, and the three policies run on the same seeded perturbations.
+//! certified, and the three policies run on the same seeded perturbations. On a
+//! nonlinear plant (`[dynamics]`) every run and every perturbed simulation goes through
+//! the plant, from zero inputs and from the linearisation's LQR gain.
 
 use super::certificate::{certify, Certificate, Hessian};
 use crate::baseline::{
@@ -224,7 +226,12 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     // which solve its QP) needs Gauss-Newton models of every term, DDP second derivatives.
     let mut skipped = Vec::new();
     let nonlinear = s.nonlinear.is_some();
-    let transcribable = match Transcription::new(&s.linearised(), start) {
+    let linear = if nonlinear {
+        std::borrow::Cow::Owned(s.linearised())
+    } else {
+        std::borrow::Cow::Borrowed(s)
+    };
+    let transcribable = match Transcription::new(&linear, start) {
         Ok(_) => true,
         Err(e) => {
             skipped.push(format!("transcription and the relaxation warm starts: {e}"));
