@@ -6,7 +6,7 @@
 //! nonlinear plant (`[dynamics]`) every run and every perturbed simulation goes through
 //! the plant, from zero inputs and from the linearisation's LQR gain.
 
-use super::certificate::{certify, Certificate, Hessian};
+use super::certificate::{certify_finite, Certificate, Hessian};
 use crate::baseline::{
     ddp, ddp_through, shooting, shooting_settings, shooting_through, transcription, transcription_through, DdpSettings, OpenLoopResult,
     Transcription, TranscriptionSettings, SHOOTING_METHOD,
@@ -17,7 +17,6 @@ use crate::problem::Problem;
 use crate::robustness::{mean_p95, study, Metrics, Perturbation};
 use crate::rollout::TimeVaryingFeedback;
 use crate::solvers::{Method, Settings, StopRule};
-use crate::synthesis::certify_nonlinear;
 use crate::synthesis::{design, named_gain, with_solver_section, Starts};
 
 /// Which of the three policies a row is.
@@ -385,16 +384,7 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
             let warm = t0.elapsed().as_secs_f64();
             let d = design(s, method, Starts::One(start), Some(&k0), st, &mut |_| {})?;
             let first = d.outcome.log.first().map(|r| r.gradient_norm);
-            let certificate = match &s.nonlinear {
-                Some(_) => s
-                    .dynamics_feedback(Some(start))
-                    .and_then(|fb| certify_nonlinear(&fb, &d.gain, first, CERTIFICATE_TOLERANCE, Hessian::Always))
-                    .ok(),
-                None => s
-                    .dense_feedback(Some(start))
-                    .and_then(|fb| certify(s, &fb, &d.gain, first, CERTIFICATE_TOLERANCE))
-                    .ok(),
-            };
+            let certificate = certify_finite(s, &d.gain, Some(start), first, CERTIFICATE_TOLERANCE, Hessian::Always).ok();
             Ok((
                 CompareRow {
                     kind: Contender::Feedback,

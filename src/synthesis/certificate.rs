@@ -612,17 +612,42 @@ pub fn certify_gain(
     if problem.infinite || infinite {
         let ih = problem.infinite_horizon(start)?;
         certify_infinite(problem, &ih, gain, first_gradient, gradient_tolerance, Hessian::Always)
-    } else if problem.nonlinear.is_some() {
-        problem.check_gain(gain, "gain")?;
-        certify_nonlinear(
-            &problem.dynamics_feedback(start)?,
+    } else {
+        certify_finite(problem, gain, start, first_gradient, gradient_tolerance, Hessian::Always)
+    }
+}
+
+/// The certificate of `gain` on the problem's `J_h` from design start `start` (or the
+/// mean over all) through the problem's own plant: the LTI objective (dense), or a
+/// `[dynamics]` problem's nonlinear one; the Hessian's eigenvalues formed as `hessian`
+/// says.
+pub fn certify_finite(
+    problem: &Problem,
+    gain: &ColMat,
+    start: Option<usize>,
+    first_gradient: Option<f64>,
+    gradient_tolerance: f64,
+    hessian: Hessian,
+) -> Result<Certificate> {
+    match &problem.nonlinear {
+        Some(_) => {
+            problem.check_gain(gain, "gain")?;
+            certify_nonlinear(
+                &problem.dynamics_feedback(start)?,
+                gain,
+                first_gradient,
+                gradient_tolerance,
+                hessian,
+            )
+        }
+        None => certify_with(
+            problem,
+            &problem.dense_feedback(start)?,
             gain,
             first_gradient,
             gradient_tolerance,
-            Hessian::Always,
-        )
-    } else {
-        certify(problem, &problem.dense_feedback(start)?, gain, first_gradient, gradient_tolerance)
+            hessian,
+        ),
     }
 }
 

@@ -1,7 +1,7 @@
 //! One design per start and method, in parallel, in a fixed output order; optionally
 //! one shard of them, skipping designs already finished.
 
-use super::certificate::{certify_with, Certificate, Hessian, GRADIENT_TOLERANCE};
+use super::certificate::{certify_finite, Certificate, Hessian, GRADIENT_TOLERANCE};
 use super::record::{design_key, RunRecord};
 use super::{design, design_on, Design, Starts};
 use crate::error::{Error, Result};
@@ -152,12 +152,7 @@ fn verdict_of(scenario: &Problem, start: usize, d: &Design) -> Result<Certificat
         return super::certify_infinite_design(scenario, d, Hessian::IfStationary);
     }
     let first = d.outcome.log.first().map(|r| r.gradient_norm);
-    if scenario.nonlinear.is_some() {
-        let fb = scenario.dynamics_feedback(Some(start))?;
-        return super::certify_nonlinear(&fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::IfStationary);
-    }
-    let fb = scenario.dense_feedback(Some(start))?;
-    certify_with(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::IfStationary)
+    certify_finite(scenario, &d.gain, Some(start), first, GRADIENT_TOLERANCE, Hessian::IfStationary)
 }
 
 /// Sorts records into (start, method in `methods` order) and keeps the last record of
