@@ -202,6 +202,25 @@ fn the_commands_run_on_a_nonlinear_plant() {
     let j = s["J"].as_f64().unwrap();
     assert!(relative(j, 27.152142540604) < 1e-9, "{j}");
     assert_eq!(s["certificate"]["verdict"], "local minimum");
+    // From the gain fitted to the linearisation's relaxation: the same minimum.
+    let (ok, stdout, stderr) = run(&[
+        "synthesize",
+        file,
+        "--method",
+        "newton-tr",
+        "--init",
+        "relaxation",
+        "--tol",
+        "1e-12",
+        "--gradient-tol",
+        "1e-9",
+        "--out",
+        &out("relaxation"),
+        "--format",
+        "json",
+    ]);
+    assert!(ok, "{stderr}");
+    assert!(relative(json(&stdout)["J"].as_f64().unwrap(), j) < 1e-9, "{stdout}");
     let gain = dir.join("newton/gain.csv").display().to_string();
     // eval of that gain: the same J through the plant, and its linearisation's beside it.
     let (ok, stdout, stderr) = run(&["eval", file, "--gain", &gain, "--format", "json"]);
@@ -265,7 +284,8 @@ fn the_commands_run_on_a_nonlinear_plant() {
     assert!(relative(s["J"].as_f64().unwrap(), 4.2047602) < 1e-7, "{}", s["J"]);
     assert_eq!(s["certificate"]["verdict"], "local minimum");
     // The comparison through the plant: the open loop below every static gain, DDP's
-    // time-varying feedback at the open loop's optimum; what it cannot run, it says.
+    // time-varying feedback at the open loop's optimum; the warm starts (the LQR gain,
+    // the relaxation's inputs and fitted gain) are the linearisation's.
     let (ok, _, stderr) = run(&[
         "compare",
         file,
@@ -286,18 +306,33 @@ fn the_commands_run_on_a_nonlinear_plant() {
         head.iter().position(|h| h == "kind").unwrap(),
         head.iter().position(|h| h == "J").unwrap(),
     );
-    let rows: Vec<(String, f64)> = rows
+    let (m, i) = (
+        head.iter().position(|h| h == "method").unwrap(),
+        head.iter().position(|h| h == "init").unwrap(),
+    );
+    let rows: Vec<(String, String, f64)> = rows
         .records()
         .map(|r| r.unwrap())
-        .map(|r| (r[k].to_string(), r[c].parse().unwrap()))
+        .map(|r| (r[k].to_string(), format!("{} from {}", &r[m], &r[i]), r[c].parse().unwrap()))
         .collect();
-    let of = |kind: &str| -> Vec<f64> { rows.iter().filter(|r| r.0 == kind).map(|r| r.1).collect() };
+    let of = |kind: &str| -> Vec<f64> { rows.iter().filter(|r| r.0 == kind).map(|r| r.2).collect() };
+    let named = |kind: &str, run: &str| rows.iter().find(|r| r.0 == kind && r.1 == run).map(|r| r.2);
     let (feedback, open, varying) = (of("feedback"), of("open loop"), of("time-varying feedback"));
-    assert_eq!((feedback.len(), open.len(), varying.len()), (2, 3, 1), "{rows:?}");
+    assert_eq!((feedback.len(), open.len(), varying.len()), (3, 6, 1), "{rows:?}");
     let best = open.iter().cloned().fold(f64::INFINITY, f64::min);
     assert!(relative(best, costs[0]) < 1e-8 && feedback.iter().all(|j| *j > best), "{rows:?}");
     assert!(relative(varying[0], costs[0]) < 1e-8, "{rows:?}");
-    assert!(md.contains("Not run: the relaxation warm starts"), "{md}");
+    // From the relaxation: DDP to the open loop's optimum, bfgs to the LQR start's gain.
+    assert!(
+        relative(named("open loop", "ddp from relaxation").unwrap(), costs[0]) < 1e-8,
+        "{rows:?}"
+    );
+    let (from_lqr, from_relaxation) = (
+        named("feedback", "bfgs from lqr").unwrap(),
+        named("feedback", "bfgs from relaxation").unwrap(),
+    );
+    assert!(relative(from_relaxation, from_lqr) < 1e-6, "{rows:?}");
+    assert!(!md.contains("Not run"), "{md}");
     // The robustness lines run through the plant (its parameters perturbed, or an input
     // disturbance): disturbed, the open loop played blindly does far worse than feedback.
     let mut lines = csv::Reader::from_path(dir.join("compare/robustness.csv")).unwrap();

@@ -8,7 +8,7 @@ use trajbench::objective::Objective;
 use trajbench::problem::baselines::Baselines;
 use trajbench::problem::Problem;
 use trajbench::robustness::{study, Perturbation};
-use trajbench::solvers::{Method, Settings, StopRule};
+use trajbench::solvers::{Method, Settings, StopRule, StopToken};
 use trajbench::studies::beyond::{decentralised, log_slope, mean_cost, ring_design_problem, robustness, scaling, scaling_problem, SEED};
 use trajbench::studies::comparison::{compare, CompareSettings, Contender, PERTURBATIONS};
 use trajbench::studies::paper::{
@@ -319,6 +319,31 @@ fn comparison_runs_the_static_methods_it_is_given() {
         let e = CompareSettings::new(50, 0).unwrap().with_methods(&bad).unwrap_err().to_string();
         assert!(e.contains("methods"), "{e}");
     }
+}
+
+/// `CompareSettings::with_stop`: every run watches the comparison's token. Set before
+/// the comparison starts, each run ends at its start (`interrupted`, its warm start as
+/// its result), nothing is certified, and the robustness lines are left out, saying so.
+#[test]
+fn an_interrupted_comparison_stops_every_run() {
+    let s = load("two-masses.toml");
+    let token = StopToken::new();
+    token.request();
+    let st = CompareSettings::new(50, 3).unwrap().with_stop(token);
+    let c = compare(&s, 0, &st).unwrap();
+    assert!(c.rows.len() >= 10, "{:?}", c.rows);
+    for r in &c.rows {
+        assert_eq!(r.iterations, 0, "{r:?}");
+        assert!(r.termination.starts_with("interrupted"), "{r:?}");
+        assert!(r.certificate.is_none(), "{r:?}");
+    }
+    let zero = s.feedback(Some(0)).unwrap().cost(&vec![0.0; s.nu() * s.ny()]);
+    assert!(rel(c.row(Contender::Feedback, "bfgs", "zero").unwrap().cost, zero) < 1e-12);
+    assert!(c.robustness.is_empty());
+    assert!(c.skipped.iter().any(|n| n.contains("interrupted")), "{:?}", c.skipped);
+    // Not set, the same settings run (the token is the comparison's own, not the process's).
+    let c = compare(&s, 0, &CompareSettings::new(50, 0).unwrap().with_stop(StopToken::new())).unwrap();
+    assert!(c.rows.iter().all(|r| !r.termination.starts_with("interrupted")), "{:?}", c.rows);
 }
 
 /// The edge-length penalty has a residual form, so its problem gets every contender:

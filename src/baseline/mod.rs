@@ -97,7 +97,8 @@ pub struct OpenLoopOptions {
     pub coordinates: String,
     /// DDP's stage Hessians: `gauss-newton` or `exact`.
     pub hessian: String,
-    /// The stop request a shooting run watches.
+    /// The stop request the run watches (shooting, transcription and DDP alike: each
+    /// ends after its current iteration with termination `interrupted`).
     pub stop: StopToken,
 }
 
@@ -194,6 +195,11 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
         .with_memory(a.memory)
         .map_err(|_| Error::invalid(OPTIONS, "memory", "expected at least 1"))?
         .with_stop(a.stop.clone());
+    // The SQP runs at most 1000 iterations, whatever `max_iter`.
+    let transcription_st = TranscriptionSettings::default()
+        .with_tolerance(tol)?
+        .with_max_iter(max_iter.min(1000))?
+        .with_stop(a.stop.clone());
     let points = s.steps() + 1;
     if s.nonlinear.is_some() {
         if riccati {
@@ -221,11 +227,8 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
         return match method {
             OpenLoopMethod::Shooting => shooting_through(&objective, initial, solver, &shooting_st),
             OpenLoopMethod::Transcription => {
-                let st = TranscriptionSettings::default()
-                    .with_tolerance(tol)?
-                    .with_max_iter(max_iter.min(1000))?;
                 let t = Transcription::through(s, start, plant)?;
-                transcription_through(&t, &objective, initial, &st)
+                transcription_through(&t, &objective, initial, &transcription_st)
             }
             OpenLoopMethod::Ddp => ddp_through(&objective, initial, &ddp_st),
         };
@@ -255,12 +258,7 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
             };
             shooting(&objective, initial, solver, &shooting_st)
         }
-        OpenLoopMethod::Transcription => {
-            let st = TranscriptionSettings::default()
-                .with_tolerance(tol)?
-                .with_max_iter(max_iter.min(1000))?;
-            transcription(t.as_ref().expect("built above"), &objective, initial, &st)
-        }
+        OpenLoopMethod::Transcription => transcription(t.as_ref().expect("built above"), &objective, initial, &transcription_st),
         OpenLoopMethod::Ddp => ddp(&objective, initial, &ddp_st),
     }
 }

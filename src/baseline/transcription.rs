@@ -82,6 +82,7 @@ use crate::model::Dynamics;
 use crate::objective::{NonlinearOpenLoop, Objective, OpenLoop};
 use crate::problem::Problem;
 use crate::rollout::{Linearisation, Rollout};
+use crate::solvers::StopToken;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use std::sync::Arc;
@@ -96,6 +97,8 @@ pub struct TranscriptionSettings {
     /// Keep the terms beyond the quadratic ones (rigidity, edge length); false = the
     /// pure LQ relaxation, one QP.
     rigidity: bool,
+    /// The stop request the run watches (before each SQP iteration).
+    stop: StopToken,
 }
 
 impl TranscriptionSettings {
@@ -125,6 +128,18 @@ impl TranscriptionSettings {
         self
     }
 
+    /// The stop request the run watches: once it is set, the SQP ends before its next
+    /// iteration with termination `interrupted`, keeping the inputs it has. Default: the
+    /// process's token ([`StopToken::process`]).
+    pub fn with_stop(mut self, stop: StopToken) -> Self {
+        self.stop = stop;
+        self
+    }
+
+    pub fn stop(&self) -> &StopToken {
+        &self.stop
+    }
+
     pub fn tolerance(&self) -> f64 {
         self.tolerance
     }
@@ -144,6 +159,7 @@ impl Default for TranscriptionSettings {
             tolerance: 1e-12,
             max_iter: 100,
             rigidity: true,
+            stop: StopToken::process(),
         }
     }
 }
@@ -564,6 +580,10 @@ pub fn transcription(
     let mut termination = format!("max_iterations ({})", settings.max_iter);
     let mut iterations = 0;
     for it in 1..=settings.max_iter {
+        if settings.stop.requested() {
+            termination = "interrupted".into();
+            break;
+        }
         let (pz, q, _) = t.model(&u, settings.rigidity, &mut pattern, &mut solver);
         let s = match solver.as_mut() {
             Some(s) => {
@@ -695,6 +715,10 @@ pub fn transcription_through(
         (j + mu * sum, j, sum, max)
     };
     for it in 1..=settings.max_iter {
+        if settings.stop.requested() {
+            termination = "interrupted".into();
+            break;
+        }
         // The QP at the iterate: its stage data are in `ws` (from the start, or from the
         // accepted trial, the line search's last evaluation); its Jacobians.
         rollout.predict_at(plant.as_ref(), &e, &v, &mut lin, &mut next, true);

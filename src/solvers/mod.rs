@@ -147,6 +147,14 @@ pub struct Outcome {
 #[derive(Clone, Debug, Default)]
 pub struct StopToken(Arc<AtomicBool>);
 
+/// Two tokens are equal when they are clones of one (they share the flag), so that
+/// settings which carry one compare equal only when they stop together.
+impl PartialEq for StopToken {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
+}
+
 impl StopToken {
     /// A fresh token of its own (not set).
     pub fn new() -> Self {

@@ -4,7 +4,8 @@
 //! relaxation, DDP's time-varying feedback evaluated as a policy, the best static design
 //! certified, and the three policies run on the same seeded perturbations. On a
 //! nonlinear plant (`[dynamics]`) every run and every perturbed simulation goes through
-//! the plant, from zero inputs and from the linearisation's LQR gain.
+//! the plant; its warm starts are its linearisation's (the LQR gain, the relaxation's
+//! inputs and the gain fitted to them).
 
 use super::certificate::{certify_finite, Certificate, Hessian};
 use crate::baseline::{
@@ -16,7 +17,7 @@ use crate::linalg::ColMat;
 use crate::problem::Problem;
 use crate::robustness::{mean_p95, study, Metrics, Perturbation};
 use crate::rollout::TimeVaryingFeedback;
-use crate::solvers::{Method, Settings, StopRule};
+use crate::solvers::{Method, Settings, StopRule, StopToken};
 use crate::synthesis::{design, named_gain, with_solver_section, Starts};
 
 /// Which of the three policies a row is.
@@ -118,6 +119,7 @@ pub struct CompareSettings {
     trials: usize,
     seed: u64,
     methods: Vec<Method>,
+    stop: StopToken,
 }
 
 /// The static-feedback methods of a comparison unless told otherwise.
@@ -145,6 +147,7 @@ impl CompareSettings {
             trials,
             seed: COMPARE_SEED,
             methods: COMPARE_METHODS.to_vec(),
+            stop: StopToken::process(),
         })
     }
 
@@ -165,6 +168,19 @@ impl CompareSettings {
         &self.methods
     }
 
+    /// The stop request every run of the comparison watches: once it is set, each run
+    /// ends after its current iteration (termination `interrupted`), the runs not begun
+    /// end at their start, and the robustness lines are left out. Default: the process's
+    /// token ([`StopToken::process`], the command line's Ctrl-C).
+    pub fn with_stop(mut self, stop: StopToken) -> Self {
+        self.stop = stop;
+        self
+    }
+
+    pub fn stop(&self) -> &StopToken {
+        &self.stop
+    }
+
     pub fn with_seed(mut self, seed: u64) -> Self {
         self.seed = seed;
         self
@@ -182,9 +198,10 @@ impl CompareSettings {
         self.seed
     }
 
-    /// The feedback runs' settings: relative 1e-12, at most `max_iter`.
+    /// The feedback runs' settings: relative 1e-12, at most `max_iter`, watching the
+    /// comparison's stop token.
     pub fn feedback(&self) -> Result<Settings> {
-        compare_settings(self.max_iter)
+        Ok(compare_settings(self.max_iter)?.with_stop(self.stop.clone()))
     }
 }
 
@@ -237,12 +254,9 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
             false
         }
     };
-    // The relaxation warm starts solve the linear plant's QP: a nonlinear plant's
-    // comparison starts from zero (and the feedback from the linearisation's LQR gain).
-    let relaxation = transcribable && !nonlinear;
-    if transcribable && nonlinear {
-        skipped.push("the relaxation warm starts: they solve a linear plant's QP, and this plant is nonlinear ([dynamics])".into());
-    }
+    // The relaxation warm starts solve the linear plant's QP (a nonlinear plant's: its
+    // linearisation's, as its LQR gain).
+    let relaxation = transcribable;
     let first_order = s.rollout()?.first_order_only().map(str::to_string);
     if let Some(term) = &first_order {
         skipped.push(format!(
@@ -269,7 +283,8 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     }
     // A feedback run its warm start cannot begin (the masked LQR gain can destabilise
     // the closed loop) is one skipped row, not the end of the comparison.
-    let results: Vec<Result<(CompareRow, Option<TimeVaryingFeedback>)>> = tasks.par_iter().map(|&t| run_task(s, start, &st, t)).collect();
+    let results: Vec<Result<(CompareRow, Option<TimeVaryingFeedback>)>> =
+        tasks.par_iter().map(|&t| run_task(s, start, &st, &settings.stop, t)).collect();
     let mut runs = Vec::new();
     for (task, result) in tasks.iter().zip(results) {
         match (task, result) {
@@ -339,7 +354,9 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
         .into_iter()
         .flatten()
         .collect();
-    if settings.trials > 0 {
+    if settings.trials > 0 && settings.stop.requested() {
+        out.skipped.push("the robustness lines: the comparison was interrupted".into());
+    } else if settings.trials > 0 {
         // A problem with the one start, so policy index 0 is that start's.
         let mut one = s.clone();
         one.starts = vec![s.starts[start].clone()];
@@ -374,8 +391,11 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     Ok(out)
 }
 
-fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(CompareRow, Option<TimeVaryingFeedback>)> {
+fn run_task(s: &Problem, start: usize, st: &Settings, stop: &StopToken, task: Task) -> Result<(CompareRow, Option<TimeVaryingFeedback>)> {
     let t0 = std::time::Instant::now();
+    let ddp_settings = DdpSettings::default().with_stop(stop.clone());
+    let transcription_settings = TranscriptionSettings::default().with_stop(stop.clone());
+    let shooting_st = || Ok::<_, Error>(shooting_settings()?.with_stop(stop.clone()));
     match task {
         Task::Feedback(method, init) => {
             // Named gains come masked (and projected onto tied classes), as for synthesize.
@@ -384,7 +404,10 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
             let warm = t0.elapsed().as_secs_f64();
             let d = design(s, method, Starts::One(start), Some(&k0), st, &mut |_| {})?;
             let first = d.outcome.log.first().map(|r| r.gradient_norm);
-            let certificate = certify_finite(s, &d.gain, Some(start), first, CERTIFICATE_TOLERANCE, Hessian::Always).ok();
+            // An interrupted comparison is not kept waiting for the eigenvalues.
+            let certificate = (!stop.requested())
+                .then(|| certify_finite(s, &d.gain, Some(start), first, CERTIFICATE_TOLERANCE, Hessian::Always).ok())
+                .flatten();
             Ok((
                 CompareRow {
                     kind: Contender::Feedback,
@@ -407,22 +430,23 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
                 None,
             ))
         }
-        Task::Transcription(_) | Task::Shooting(_) | Task::Ddp(_) if s.nonlinear.is_some() => {
-            // From zero inputs (the relaxation is a linear plant's), through the plant.
+        Task::Transcription(init) | Task::Shooting(init) | Task::Ddp(init) if s.nonlinear.is_some() => {
+            // Through the plant, from zero inputs or from the relaxation's: the
+            // linearisation's QP at the equilibrium, as `openloop --init relaxation`.
             let plant = s.nonlinear_plant("the open loop")?;
             let ol = s.nonlinear_open_loop(plant.clone(), start)?;
-            let u0 = vec![0.0; crate::objective::Objective::dim(&ol)];
-            let r = match task {
-                Task::Transcription(_) => transcription_through(
-                    &Transcription::through(s, start, plant)?,
-                    &ol,
-                    u0,
-                    &TranscriptionSettings::default(),
-                )?,
-                Task::Ddp(_) => ddp_through(&ol, u0, &DdpSettings::default())?,
-                _ => shooting_through(&ol, u0, SHOOTING_METHOD, &shooting_settings()?)?,
+            let u0 = match init {
+                "relaxation" => Transcription::new(&s.linearised(), start)?.gauss_newton_relaxation()?,
+                _ => vec![0.0; crate::objective::Objective::dim(&ol)],
             };
-            Ok(open_loop_row(task, "zero", t0.elapsed().as_secs_f64() - r.seconds, r))
+            let r = match task {
+                Task::Transcription(_) => {
+                    transcription_through(&Transcription::through(s, start, plant)?, &ol, u0, &transcription_settings)?
+                }
+                Task::Ddp(_) => ddp_through(&ol, u0, &ddp_settings)?,
+                _ => shooting_through(&ol, u0, SHOOTING_METHOD, &shooting_st()?)?,
+            };
+            Ok(open_loop_row(task, init, t0.elapsed().as_secs_f64() - r.seconds, r))
         }
         Task::Transcription(init) | Task::Shooting(init) | Task::Ddp(init) => {
             let ol = s.open_loop(start)?;
@@ -437,9 +461,9 @@ fn run_task(s: &Problem, start: usize, st: &Settings, task: Task) -> Result<(Com
             };
             let warm = t0.elapsed().as_secs_f64();
             let r = match (task, &qp) {
-                (Task::Transcription(_), Some(t)) => transcription(t, &ol, u0, &TranscriptionSettings::default())?,
-                (Task::Ddp(_), _) => ddp(&ol, u0, &DdpSettings::default())?,
-                _ => shooting(&ol, u0, SHOOTING_METHOD, &shooting_settings()?)?,
+                (Task::Transcription(_), Some(t)) => transcription(t, &ol, u0, &transcription_settings)?,
+                (Task::Ddp(_), _) => ddp(&ol, u0, &ddp_settings)?,
+                _ => shooting(&ol, u0, SHOOTING_METHOD, &shooting_st()?)?,
             };
             Ok(open_loop_row(task, init, warm, r))
         }

@@ -87,11 +87,14 @@ impl DesignCost {
 /// output feedback its least-squares fit `K C ~ K_lqr`), `relaxation` (fitted to the
 /// Gauss-Newton QP's trajectories of design start `start`, or of every start), with the
 /// entries the problem's mask fixes set to zero. `None` for any other name (a gain file,
-/// which the caller reads).
+/// which the caller reads). On a nonlinear plant (`[dynamics]`) both warm starts are
+/// its linearisation's at the equilibrium: the LQR gain of the linear plant the file
+/// computes, and the gain fitted to that plant's relaxation.
 pub fn named_gain(s: &Problem, name: &str, start: Option<usize>) -> Result<Option<ColMat>> {
     let k = match name {
         "zero" => ColMat::zeros(s.nu(), s.ny()),
         "lqr" => crate::baseline::lqr_gain(s)?,
+        "relaxation" if s.nonlinear.is_some() => crate::baseline::fitted_gain(&s.linearised(), start)?,
         "relaxation" => crate::baseline::fitted_gain(s, start)?,
         _ => return Ok(None),
     };
