@@ -7,7 +7,9 @@
 //!
 //! Long calls release the GIL; a design re-attaches once per iteration to run the
 //! callback and to check for Ctrl-C, and stops through its own
-//! [`StopToken`](trajbench::solvers::StopToken).
+//! [`StopToken`](trajbench::solvers::StopToken); `openloop`, `compare` and `sweep` run
+//! on a thread of their own while Python's thread checks for Ctrl-C ([`interruptible`])
+//! and sets theirs.
 
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2};
@@ -51,6 +53,55 @@ fn err(e: trajbench::Error) -> PyErr {
 
 fn bad(field: &str, message: impl Into<String>) -> PyErr {
     err(trajbench::Error::invalid("keyword", field, message))
+}
+
+/// How often a call [`interruptible`] runs lets Python's signal handlers run: the
+/// longest a Ctrl-C waits before the run is asked to stop.
+const SIGNAL_POLL: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// Runs `work` (a run watching `token`) on a thread of its own while the calling
+/// thread, Python's, waits for it without the GIL and every [`SIGNAL_POLL`] takes the
+/// GIL back to run the signal handlers (Python runs them on its main thread only, so a
+/// run on this thread could not see Ctrl-C). A `KeyboardInterrupt` requests `token`:
+/// the run ends after its current iteration and its result comes back with `true`. Any
+/// other exception a handler raises also stops the run, and is returned once it has
+/// ended. Nothing computed is lost either way.
+fn interruptible<T: Send>(py: Python<'_>, token: &StopToken, work: impl FnOnce() -> T + Send) -> PyResult<(T, bool)> {
+    use std::sync::mpsc::{channel, RecvTimeoutError};
+    let (done, mut finished) = channel::<()>();
+    std::thread::scope(|scope| {
+        let worker = scope.spawn(move || {
+            let value = work();
+            let _ = done.send(());
+            value
+        });
+        let (mut interrupted, mut failure) = (false, None);
+        loop {
+            // The receiver moves in and out: the closure that runs without the GIL
+            // must be Send, and a Receiver is not Sync.
+            let (waited, back) = py.detach(move || (finished.recv_timeout(SIGNAL_POLL), finished));
+            finished = back;
+            if !matches!(waited, Err(RecvTimeoutError::Timeout)) {
+                break;
+            }
+            if interrupted || failure.is_some() {
+                continue;
+            }
+            if let Err(e) = py.check_signals() {
+                if e.is_instance_of::<PyKeyboardInterrupt>(py) {
+                    interrupted = true;
+                } else {
+                    failure = Some(e);
+                }
+                token.request();
+            }
+        }
+        let value = worker.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        match failure {
+            Some(e) => Err(e),
+            None => Ok((value, interrupted)),
+        }
+    })
 }
 
 /// A Python value (dict, list, tuple, str, bool, int, float) as a TOML value.
@@ -737,8 +788,11 @@ impl Problem {
             stop: StopToken::new(),
         };
         let core = self.core.clone();
-        let r = py.detach(move || solve_open_loop(&core, m, &o)).map_err(err)?;
+        let token = o.stop.clone();
+        let (r, interrupted) = interruptible(py, &token, move || solve_open_loop(&core, m, &o))?;
+        let r = r.map_err(err)?;
         let out = PyDict::new(py);
+        out.set_item("interrupted", interrupted)?;
         out.set_item("summary", py_of_json(py, &trajbench::report::open_loop_json(&self.core, &r))?)?;
         out.set_item("J", r.cost)?;
         out.set_item("parts", r.parts.clone())?;
@@ -766,8 +820,15 @@ impl Problem {
     /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting, ddp) and DDP's
     /// time-varying feedback on one start, each from zero and warm starts (`trajbench
     /// compare --trials 0`): one dict per row.
+    /// With whether Ctrl-C stopped it (the rows then hold what each run had reached).
     #[pyo3(signature = (start=0, max_iter=5000, methods=None))]
-    fn compare<'py>(&self, py: Python<'py>, start: usize, max_iter: u64, methods: Option<Vec<String>>) -> PyResult<Bound<'py, PyList>> {
+    fn compare<'py>(
+        &self,
+        py: Python<'py>,
+        start: usize,
+        max_iter: u64,
+        methods: Option<Vec<String>>,
+    ) -> PyResult<(Bound<'py, PyList>, bool)> {
         if max_iter == 0 {
             return Err(bad("max_iter", "expected at least 1"));
         }
@@ -781,9 +842,10 @@ impl Problem {
                 .collect::<PyResult<Vec<_>>>()?;
             settings = settings.with_methods(&methods).map_err(err)?;
         }
-        let c = py
-            .detach(move || trajbench::studies::compare(&core, start, &settings))
-            .map_err(err)?;
+        let token = StopToken::new();
+        let settings = settings.with_stop(token.clone());
+        let (c, interrupted) = interruptible(py, &token, move || trajbench::studies::compare(&core, start, &settings))?;
+        let c = c.map_err(err)?;
         let l = PyList::empty(py);
         for r in &c.rows {
             let d = PyDict::new(py);
@@ -800,11 +862,12 @@ impl Problem {
             d.set_item("certificate", r.certificate.as_ref().map(|c| c.verdict.name()))?;
             l.append(d)?;
         }
-        Ok(l)
+        Ok((l, interrupted))
     }
 
     /// One design per start and method, on `jobs` threads (0: one per core;
-    /// `trajbench sweep`): one dict per design, in (start, method) order.
+    /// `trajbench sweep`): one dict per design, in (start, method) order, and whether
+    /// Ctrl-C stopped it (the designs then begun are there, the last ones interrupted).
     #[pyo3(signature = (methods, tol=None, rule=None, max_iter=None, jobs=1))]
     fn sweep<'py>(
         &self,
@@ -814,7 +877,7 @@ impl Problem {
         rule: Option<String>,
         max_iter: Option<u64>,
         jobs: usize,
-    ) -> PyResult<Bound<'py, PyList>> {
+    ) -> PyResult<(Bound<'py, PyList>, bool)> {
         let methods = methods
             .iter()
             .map(|m| m.parse::<Method>().map_err(|e| bad("methods", e)))
@@ -829,13 +892,11 @@ impl Problem {
             ..Overrides::default()
         };
         let core = self.core.clone();
-        let st = synthesis::settings_with(&core, &overrides)
-            .map_err(err)?
-            .with_stop(StopToken::new());
+        let token = StopToken::new();
+        let st = synthesis::settings_with(&core, &overrides).map_err(err)?.with_stop(token.clone());
         let plan = synthesis::SweepPlan::default();
-        let records = py
-            .detach(move || synthesis::sweep(&core, &methods, &st, jobs, &plan, &|_, _| {}))
-            .map_err(err)?;
+        let (records, interrupted) = interruptible(py, &token, move || synthesis::sweep(&core, &methods, &st, jobs, &plan, &|_, _| {}))?;
+        let records = records.map_err(err)?;
         let names = self.core.costs().names();
         let l = PyList::empty(py);
         for r in &records {
@@ -859,7 +920,7 @@ impl Problem {
             d.set_item("error", &r.error)?;
             l.append(d)?;
         }
-        Ok(l)
+        Ok((l, interrupted))
     }
 
     /// Seconds of `repeats` evaluations of `K` timed inside Rust (the reference of the

@@ -151,6 +151,81 @@ def test_ctrl_c_without_a_callback_stops_a_long_design(ctrl_c):
     assert 0 < info.value.design.iterations < 3000
 
 
+def interrupt_after(seconds):
+    """Sends this process SIGINT (what Ctrl-C sends) after ``seconds``."""
+    import os
+    import signal
+    import threading
+
+    timer = threading.Timer(seconds, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    return timer
+
+
+def test_ctrl_c_stops_an_open_loop_keeping_its_inputs(ctrl_c):
+    p = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml")
+    timer = interrupt_after(0.5)
+    try:
+        with pytest.raises(trajbench.Interrupted) as info:
+            p.openloop(method="shooting", tol=1e-300, max_iter=10**7)
+    finally:
+        timer.cancel()
+    o = info.value.result
+    assert isinstance(o, trajbench.OpenLoop) and info.value.design is None
+    assert o.summary["termination"] == "interrupted"
+    assert 0 < o.summary["iterations"] < 10**7
+    # What was reached: below the zero input's cost, and the cost of its own inputs.
+    zero = p.openloop(method="shooting", max_iter=1)
+    assert o.J < zero.log["J"][0]
+    assert len(o.log["J"]) == o.summary["iterations"] + 1 and o.log["J"][-1] == pytest.approx(o.J, rel=1e-9)
+
+
+def test_an_exception_from_a_signal_handler_stops_an_open_loop_and_is_raised():
+    import signal
+
+    def alarm(signum, frame):
+        raise RuntimeError("from the alarm handler")
+
+    p = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml")
+    old = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, 0.3)
+    try:
+        with pytest.raises(RuntimeError, match="from the alarm handler"):
+            p.openloop(method="shooting", tol=1e-300, max_iter=10**7)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def test_ctrl_c_stops_every_run_of_a_comparison(ctrl_c):
+    p = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml")
+    timer = interrupt_after(0.5)
+    try:
+        with pytest.raises(trajbench.Interrupted) as info:
+            p.compare(max_iter=100_000, methods=["bfgs"])
+    finally:
+        timer.cancel()
+    rows = info.value.result
+    assert {r["kind"] for r in rows} >= {"feedback", "open loop"}
+    assert any(r["termination"] == "interrupted" for r in rows), rows
+    # An interrupted comparison certifies nothing.
+    assert all(r["certificate"] is None for r in rows if r["termination"] == "interrupted")
+
+
+def test_ctrl_c_stops_a_sweep_keeping_the_designs_begun(ctrl_c):
+    p = trajbench.Problem.load(ROOT / "problems/paper-table1.toml")
+    timer = interrupt_after(0.5)
+    try:
+        with pytest.raises(trajbench.Interrupted) as info:
+            # Steepest descent to a tolerance it never meets: the first design runs on.
+            trajbench.sweep(p, ["sd"], tol=1e-300, rule="rel", max_iter=10**6, jobs=1)
+    finally:
+        timer.cancel()
+    records = info.value.result
+    assert len(records) == 1, records
+    assert records[-1]["termination"] == "interrupted" and not records[-1]["error"]
+
+
 def test_certify_matches_the_cli(tmp_path):
     p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
     k = p.synthesize(max_iter=50).K

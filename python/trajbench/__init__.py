@@ -42,15 +42,21 @@ ArrayLike = Union[np.ndarray, Sequence[Sequence[float]], float, int]
 
 
 class Interrupted(KeyboardInterrupt):
-    """Ctrl-C during a design: the run stopped after its iteration.
+    """Ctrl-C during a long call: its runs stopped after their current iteration.
 
-    ``design`` holds what was reached (gain, cost, the log so far), exactly as a
-    finished design would.
+    ``result`` holds what was reached, as the call returns it when it finishes: a
+    :class:`Design` from :meth:`Problem.synthesize` (also as ``design``; the gain, the
+    cost and the log so far), an :class:`OpenLoop` from :meth:`Problem.openloop`, the rows
+    of :meth:`Problem.compare` and the records of :func:`sweep` (each interrupted run with
+    termination ``interrupted``; a sweep's designs not begun are left out).
     """
 
-    def __init__(self, design: "Design"):
-        super().__init__("interrupted: the design so far is in .design")
-        self.design = design
+    def __init__(self, result: Any):
+        what = "design" if isinstance(result, Design) else "result"
+        super().__init__(f"interrupted: what was reached is in .{what}")
+        self.result = result
+        #: The design so far (synthesize), else None.
+        self.design = result if isinstance(result, Design) else None
 
 
 @dataclass(frozen=True)
@@ -489,12 +495,16 @@ class Problem:
         """The optimised open-loop input of start ``start`` (``trajbench openloop``):
         ``transcription`` (Gauss-Newton SQP on Clarabel), ``shooting``, or ``ddp``
         (iLQR with ``hessian`` = ``gauss-newton`` or ``exact`` stage Hessians, which
-        also returns its time-varying gains)."""
+        also returns its time-varying gains). Ctrl-C stops the run after its current
+        iteration and raises :class:`Interrupted` with the inputs reached."""
         r = self._p.openloop(method, start, init, tol, max_iter, memory, solver, coordinates, hessian)
         gains = None if r.get("gains") is None else np.asarray(r["gains"], dtype=np.float64)
-        return OpenLoop(
+        o = OpenLoop(
             r["J"], dict(zip(self._p.cost_names, r["parts"])), r["inputs"], r["states"], _log_frame(r["log"]), r["summary"], gains
         )
+        if r["interrupted"]:
+            raise Interrupted(o)
+        return o
 
     def nonlinear(
         self,
@@ -558,8 +568,13 @@ class Problem:
         relaxation) against open loop (transcription, shooting, ddp) and DDP's
         time-varying feedback on one start (``trajbench compare --trials 0``): one
         record per row (kind, method, init, J, iterations, evaluations, seconds,
-        termination, certificate: the feedback rows' verdict, else None)."""
-        return self._p.compare(start, max_iter, None if methods is None else list(methods))
+        termination, certificate: the feedback rows' verdict, else None). Ctrl-C stops
+        every run after its current iteration and raises :class:`Interrupted` with the
+        rows so far."""
+        rows, interrupted = self._p.compare(start, max_iter, None if methods is None else list(methods))
+        if interrupted:
+            raise Interrupted(rows)
+        return rows
 
 
 @dataclass(frozen=True)
@@ -686,8 +701,13 @@ def sweep(
     jobs: int = 1,
 ) -> List[Dict[str, Any]]:
     """One design per design start and method (``trajbench sweep``), on ``jobs``
-    threads (0: one per core): one record per design, in (start, method) order."""
-    return problem._p.sweep(list(methods), tol, rule, max_iter, jobs)
+    threads (0: one per core): one record per design, in (start, method) order. Ctrl-C
+    stops the designs in progress after their current iteration, starts no other, and
+    raises :class:`Interrupted` with the records of the designs begun."""
+    records, interrupted = problem._p.sweep(list(methods), tol, rule, max_iter, jobs)
+    if interrupted:
+        raise Interrupted(records)
+    return records
 
 
 _KEYWORDS = {
