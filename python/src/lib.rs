@@ -71,7 +71,13 @@ fn interruptible<T: Send>(py: Python<'_>, token: &StopToken, work: impl FnOnce()
     let (done, mut finished) = channel::<()>();
     std::thread::scope(|scope| {
         let worker = scope.spawn(move || {
-            let value = work();
+            // A Python thread state for the whole run (attach, then detach around the
+            // work): a callable the run calls (a nonlinear plant's f, thousands of
+            // times) then re-takes the GIL on it instead of creating and destroying a
+            // thread state per call (which made the pendulum tests' designs on a
+            // Python f take 12 s instead of 2.4 s; with it they take what they did on
+            // Python's own thread).
+            let value = Python::attach(|py| py.detach(work));
             let _ = done.send(());
             value
         });
@@ -96,7 +102,10 @@ fn interruptible<T: Send>(py: Python<'_>, token: &StopToken, work: impl FnOnce()
                 token.request();
             }
         }
-        let value = worker.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        // Without the GIL: the worker takes it once more as it leaves its thread state.
+        let value = py
+            .detach(move || worker.join())
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
         match failure {
             Some(e) => Err(e),
             None => Ok((value, interrupted)),
@@ -1262,10 +1271,12 @@ impl Nonlinear {
         let k0 = self.gain(&init)?;
         let method: Method = method.parse().map_err(|m: String| bad("method", m))?;
         let rule: trajbench::solvers::StopRule = rule.parse().map_err(|m: String| bad("rule", m))?;
+        let token = StopToken::new();
         let settings = trajbench::solvers::Settings::new(rule, tol)
             .and_then(|s| s.with_gradient_tolerance(gradient_tol))
             .and_then(|s| s.with_max_iter(max_iter))
-            .map_err(|e| bad("settings", e.to_string()))?;
+            .map_err(|e| bad("settings", e.to_string()))?
+            .with_stop(token.clone());
         let fb = self.feedback(start)?;
         // A second-order method on a plant (or cost) without its products is refused
         // here, not after its first iteration.
@@ -1277,12 +1288,13 @@ impl Nonlinear {
         if let Some(c) = curvature {
             fb.check_curvature(c).map_err(err)?;
         }
-        let out = py
-            .detach(|| trajbench::solvers::minimize(&fb, method, fb.params(&k0), &settings, &mut |_| {}))
-            .map_err(err);
+        let (out, interrupted) = interruptible(py, &token, || {
+            trajbench::solvers::minimize(&fb, method, fb.params(&k0), &settings, &mut |_| {})
+        })?;
         self.raise_kept()?;
-        let out = out?;
+        let out = out.map_err(err)?;
         let d = PyDict::new(py);
+        d.set_item("interrupted", interrupted)?;
         d.set_item("K", array(py, &fb.gain(&out.params)))?;
         d.set_item("J", out.cost)?;
         d.set_item("gradient_norm", out.gradient_norm)?;
@@ -1344,17 +1356,20 @@ impl Nonlinear {
     #[pyo3(signature = (start=0, tol=1e-12, max_iter=100))]
     fn transcription<'py>(&self, py: Python<'py>, start: usize, tol: f64, max_iter: u64) -> PyResult<Bound<'py, PyDict>> {
         use trajbench::baseline::{transcription_through, Transcription, TranscriptionSettings};
+        let token = StopToken::new();
         let st = TranscriptionSettings::default()
             .with_tolerance(tol)
             .and_then(|s| s.with_max_iter(max_iter))
-            .map_err(|e| bad("settings", e.to_string()))?;
+            .map_err(|e| bad("settings", e.to_string()))?
+            .with_stop(token.clone());
         let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
         let t = Transcription::through(&self.core, start, self.dynamics()).map_err(err)?;
         let n = trajbench::objective::Objective::dim(&ol);
-        let r = py.detach(|| transcription_through(&t, &ol, vec![0.0; n], &st));
+        let (r, interrupted) = interruptible(py, &token, || transcription_through(&t, &ol, vec![0.0; n], &st))?;
         self.raise_kept()?;
         let r = r.map_err(err)?;
         let d = PyDict::new(py);
+        d.set_item("interrupted", interrupted)?;
         d.set_item("J", r.cost)?;
         d.set_item("inputs", rows_of(py, &r.inputs))?;
         d.set_item("states", rows_of(py, &r.states))?;
@@ -1371,13 +1386,17 @@ impl Nonlinear {
     #[pyo3(signature = (start=0, tol=trajbench::baseline::DDP_TOLERANCE, max_iter=1000, hessian="gauss-newton"))]
     fn ddp<'py>(&self, py: Python<'py>, start: usize, tol: f64, max_iter: u64, hessian: &str) -> PyResult<Bound<'py, PyDict>> {
         let curvature: trajbench::cost::Curvature = hessian.parse().map_err(|m: String| bad("hessian", m))?;
-        let st = trajbench::baseline::DdpSettings::new(tol, max_iter, curvature).map_err(|e| bad("settings", e.to_string()))?;
+        let token = StopToken::new();
+        let st = trajbench::baseline::DdpSettings::new(tol, max_iter, curvature)
+            .map_err(|e| bad("settings", e.to_string()))?
+            .with_stop(token.clone());
         let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
         let n = trajbench::objective::Objective::dim(&ol);
-        let r = py.detach(|| trajbench::baseline::ddp_through(&ol, vec![0.0; n], &st));
+        let (r, interrupted) = interruptible(py, &token, || trajbench::baseline::ddp_through(&ol, vec![0.0; n], &st))?;
         self.raise_kept()?;
         let r = r.map_err(err)?;
         let d = PyDict::new(py);
+        d.set_item("interrupted", interrupted)?;
         d.set_item("J", r.cost)?;
         d.set_item("inputs", rows_of(py, &r.inputs))?;
         d.set_item("states", rows_of(py, &r.states))?;

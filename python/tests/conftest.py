@@ -51,3 +51,25 @@ def write_gain(path: Path, k) -> Path:
 @pytest.fixture
 def root():
     return ROOT
+
+
+@pytest.fixture
+def ctrl_c():
+    """Python's Ctrl-C handler, installed as in an interactive session (a shell starts
+    background jobs with SIGINT ignored, and Python then installs none)."""
+    import signal
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def interrupt_after(seconds):
+    """Sends this process SIGINT (what Ctrl-C sends) after ``seconds``; cancel the
+    returned timer when the call has returned."""
+    import signal
+    import threading
+
+    timer = threading.Timer(seconds, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    return timer

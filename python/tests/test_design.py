@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import trajbench
-from conftest import ROOT, cli, cli_json, write_gain
+from conftest import ROOT, cli, cli_json, interrupt_after, write_gain
 
 
 def read_gain(path):
@@ -105,17 +105,6 @@ def test_an_error_in_the_callback_propagates():
         p.synthesize(callback=boom)
 
 
-@pytest.fixture
-def ctrl_c():
-    """Python's Ctrl-C handler, installed as in an interactive session (a shell starts
-    background jobs with SIGINT ignored, and Python then installs none)."""
-    import signal
-
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
-    yield
-    signal.signal(signal.SIGINT, old)
-
-
 def test_ctrl_c_through_a_callback_raises_interrupted_with_the_log(ctrl_c):
     import os
     import signal
@@ -149,17 +138,6 @@ def test_ctrl_c_without_a_callback_stops_a_long_design(ctrl_c):
     finally:
         timer.cancel()
     assert 0 < info.value.design.iterations < 3000
-
-
-def interrupt_after(seconds):
-    """Sends this process SIGINT (what Ctrl-C sends) after ``seconds``."""
-    import os
-    import signal
-    import threading
-
-    timer = threading.Timer(seconds, lambda: os.kill(os.getpid(), signal.SIGINT))
-    timer.start()
-    return timer
 
 
 def test_ctrl_c_stops_an_open_loop_keeping_its_inputs(ctrl_c):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import trajbench
-from conftest import ROOT
+from conftest import ROOT, interrupt_after
 
 PENDULUM = str(ROOT / "problems" / "pendulum.toml")
 TWO_MASSES = str(ROOT / "problems" / "two-masses.toml")
@@ -178,3 +178,23 @@ def test_without_or_with_wrong_second_derivatives_the_exact_methods_are_refused(
         p.nonlinear(*pendulum(), hessian=lambda x, u, w, dx, du: ([0.0, 0.0], [0.0]))
     with pytest.raises(trajbench.Error, match=r"hessian: expected hessian\(x, u, w, dx, du\) to return \(hx, hu\) of 2 and 1 numbers, found 3 and 1"):
         p.nonlinear(*pendulum(), hessian=lambda x, u, w, dx, du: ([0.0, 0.0, 0.0], [0.0]))
+
+
+@pytest.mark.parametrize("plant", ["callables", "formulas"])
+def test_ctrl_c_stops_a_design_on_a_nonlinear_plant_keeping_it(ctrl_c, plant):
+    # The callables' f runs on the design's own thread; Python's thread sees the signal.
+    if plant == "callables":
+        nl = trajbench.Problem.load(PENDULUM).nonlinear(*pendulum())
+    else:
+        nl = trajbench.Problem.load(ROOT / "problems" / "pendulum-nonlinear.toml").nonlinear()
+    K0 = nl.problem.lqr_gain()
+    timer = interrupt_after(0.5)
+    try:
+        with pytest.raises(trajbench.Interrupted) as info:
+            nl.synthesize(method="sd", init=K0, tol=1e-300, max_iter=10**7)
+    finally:
+        timer.cancel()
+    d = info.value.design
+    assert isinstance(d, trajbench.NonlinearDesign) and d.termination == "interrupted"
+    assert 0 < d.iterations < 10**7
+    assert d.J == pytest.approx(nl.evaluate(d.K)[0], rel=1e-12) and d.J <= nl.evaluate(K0)[0]

@@ -48,15 +48,17 @@ class Interrupted(KeyboardInterrupt):
     :class:`Design` from :meth:`Problem.synthesize` (also as ``design``; the gain, the
     cost and the log so far), an :class:`OpenLoop` from :meth:`Problem.openloop`, the rows
     of :meth:`Problem.compare` and the records of :func:`sweep` (each interrupted run with
-    termination ``interrupted``; a sweep's designs not begun are left out).
+    termination ``interrupted``; a sweep's designs not begun are left out); from a
+    :class:`Nonlinear` plant, the :class:`NonlinearDesign` (also as ``design``) or the
+    dict of ``transcription`` and ``ddp``.
     """
 
     def __init__(self, result: Any):
-        what = "design" if isinstance(result, Design) else "result"
-        super().__init__(f"interrupted: what was reached is in .{what}")
+        design = isinstance(result, (Design, NonlinearDesign))
+        super().__init__(f"interrupted: what was reached is in .{'design' if design else 'result'}")
         self.result = result
         #: The design so far (synthesize), else None.
-        self.design = result if isinstance(result, Design) else None
+        self.design = result if design else None
 
 
 @dataclass(frozen=True)
@@ -666,9 +668,12 @@ class Nonlinear:
         else:
             k0 = self.problem._gain(init)
         r = self._n.synthesize(k0, method, start, tol, rule, gradient_tol, max_iter)
-        return NonlinearDesign(
+        d = NonlinearDesign(
             r["K"], r["J"], r["gradient_norm"], r["iterations"], r["termination"], r["seconds"], _log_frame(r["log"])
         )
+        if r["interrupted"]:
+            raise Interrupted(d)
+        return d
 
     def transcription(self, start: int = 0, tol: float = 1e-12, max_iter: int = 100) -> Dict[str, Any]:
         """Direct transcription on the plant from zero inputs at design start ``start``:
@@ -676,7 +681,7 @@ class Nonlinear:
         constraints, Clarabel; an exact penalty for the steps, so it works on unstable
         plants). A dict of J, inputs (steps+1, nu), states (steps+1, nx; simulated from
         the inputs), iterations, termination, max_dynamics_violation."""
-        return self._n.transcription(start, tol, max_iter)
+        return _raise_if_interrupted(self._n.transcription(start, tol, max_iter))
 
     def ddp(
         self, start: int = 0, tol: Optional[float] = None, max_iter: int = 1000, hessian: str = "gauss-newton"
@@ -688,8 +693,15 @@ class Nonlinear:
         (steps+1, nu, nx; the law u_k = inputs[k] - gains[k] (x_k - states[k])),
         iterations, termination."""
         if tol is None:
-            return self._n.ddp(start, max_iter=max_iter, hessian=hessian)
-        return self._n.ddp(start, tol, max_iter, hessian)
+            return _raise_if_interrupted(self._n.ddp(start, max_iter=max_iter, hessian=hessian))
+        return _raise_if_interrupted(self._n.ddp(start, tol, max_iter, hessian))
+
+
+def _raise_if_interrupted(r: Dict[str, Any]) -> Dict[str, Any]:
+    """A run's dict, or :class:`Interrupted` with it when Ctrl-C stopped the run."""
+    if r.pop("interrupted"):
+        raise Interrupted(r)
+    return r
 
 
 def sweep(
