@@ -45,24 +45,29 @@ fn the_formulas_are_the_hand_written_pendulum() {
 }
 
 #[test]
-fn derivatives_through_the_cart_pole_match_central_differences() {
-    let p = problem("cart-pole.toml");
+fn derivatives_through_the_cart_pole_and_the_quadrotor_match_central_differences() {
+    for name in ["cart-pole.toml", "planar-quadrotor.toml"] {
+        derivatives_match(&problem(name));
+    }
+}
+
+fn derivatives_match(p: &Problem) {
     let fb = p.dynamics_feedback(None).unwrap();
-    let k = lqr_gain(&p).unwrap();
+    let k = lqr_gain(p).unwrap();
     let params = fb.params(&k);
     let c = gradient_check(&fb, &params, None, 1e-5);
-    assert!(c.normwise < 1e-6, "{c:?}");
+    assert!(c.normwise < 1e-6, "{}: {c:?}", p.name);
     let v: Vec<f64> = (0..params.len()).map(|i| 1.0 - 0.3 * i as f64).collect();
     let e = hessian_check(&fb, &params, &v).unwrap();
-    assert!(e < 1e-6, "H v against central differences of the gradient: {e}");
+    assert!(e < 1e-6, "{}: H v against central differences of the gradient: {e}", p.name);
     let ol = p.dynamics_open_loop(1).unwrap();
     let u: Vec<f64> = (0..ol.dim()).map(|i| 2.0 * (i as f64 / 17.0).sin()).collect();
     let picks: Vec<usize> = (0..ol.dim()).step_by(23).collect();
     let c = gradient_check(&ol, &u, Some(&picks), 1e-5);
-    assert!(c.normwise < 1e-6, "open loop: {c:?}");
+    assert!(c.normwise < 1e-6, "{}: open loop: {c:?}", p.name);
     let w: Vec<f64> = (0..ol.dim()).map(|i| ((i * 7 % 11) as f64 - 5.0) / 5.0).collect();
     let e = hessian_check(&ol, &u, &w).unwrap();
-    assert!(e < 1e-6, "open loop H v: {e}");
+    assert!(e < 1e-6, "{}: open loop H v: {e}", p.name);
 }
 
 /// The error of loading `text` as `bad.toml`.
@@ -370,5 +375,87 @@ fn the_commands_run_on_a_nonlinear_plant() {
         &out("r"),
     ]);
     assert!(!ok && stderr.contains("--coordinates"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The planar quadrotor of the README: bfgs and newton-tr from its linearisation's LQR
+/// gain reach one certified local minimum; the comparison with the open-loop methods it
+/// is given (single shooting left out: it crawls on this unstable plant), where
+/// transcription and DDP agree and DDP's time-varying feedback costs their optimum.
+#[test]
+fn the_quadrotor_designs_and_compares_through_its_formulas() {
+    let file = "problems/planar-quadrotor.toml";
+    let dir = std::env::temp_dir().join(format!("trajbench-quadrotor-{}", std::process::id()));
+    let out = |name: &str| dir.join(name).display().to_string();
+    let mut costs = Vec::new();
+    for method in ["bfgs", "newton-tr"] {
+        let o = out(method);
+        let args = [
+            "synthesize",
+            file,
+            "--method",
+            method,
+            "--init",
+            "lqr",
+            "--certify",
+            "--rule",
+            "stationary",
+            "--tol",
+            "1e-9",
+            "--out",
+            &o,
+            "--format",
+            "json",
+        ];
+        let r = bin().args(args).output().unwrap();
+        assert!(r.status.success(), "{method}: {}", String::from_utf8_lossy(&r.stderr));
+        let s: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+        assert_eq!(s["certificate"]["verdict"], "local minimum", "{method}");
+        costs.push(s["J"].as_f64().unwrap());
+    }
+    assert!(relative(costs[0], costs[1]) < 1e-9, "{costs:?}");
+    let o = out("compare");
+    let args = [
+        "compare",
+        file,
+        "--start",
+        "2",
+        "--methods",
+        "bfgs",
+        "--open-loop",
+        "transcription,ddp",
+        "--max-iter",
+        "300",
+        "--trials",
+        "0",
+        "--out",
+        &o,
+    ];
+    let r = bin().args(args).output().unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let mut rows = csv::Reader::from_path(dir.join("compare/compare.csv")).unwrap();
+    let head = rows.headers().unwrap().clone();
+    let at = |name: &str| head.iter().position(|h| h == name).unwrap();
+    let (kind, method, cost) = (at("kind"), at("method"), at("J"));
+    let rows: Vec<csv::StringRecord> = rows.records().map(|r| r.unwrap()).collect();
+    let open: Vec<f64> = rows
+        .iter()
+        .filter(|r| &r[kind] == "open loop")
+        .map(|r| r[cost].parse().unwrap())
+        .collect();
+    assert!(rows.iter().filter(|r| &r[kind] != "feedback").all(|r| &r[method] != "shooting"));
+    assert_eq!(open.len(), 4, "{rows:?}");
+    assert!(open.iter().all(|j| relative(*j, open[0]) < 1e-8), "{open:?}");
+    let varying: Vec<f64> = rows
+        .iter()
+        .filter(|r| &r[kind] == "time-varying feedback")
+        .map(|r| r[cost].parse().unwrap())
+        .collect();
+    assert!(varying.len() == 1 && relative(varying[0], open[0]) < 1e-8, "{varying:?}");
+    let md = std::fs::read_to_string(dir.join("compare/compare.md")).unwrap();
+    assert!(
+        md.contains("Open loop: transcription (Gauss-Newton SQP on Clarabel) and DDP"),
+        "{md}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

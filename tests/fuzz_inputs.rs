@@ -21,6 +21,9 @@ fn exercise(text: &str) {
         if s.steps() <= 2_000 && s.nx() <= 60 && s.starts.len() <= 50 {
             if let Ok(fb) = s.feedback(Some(0)) {
                 let _ = fb.breakdown(&trajbench::linalg::ColMat::zeros(s.nu(), s.nx()));
+            } else if let Ok(fb) = s.dynamics_feedback(Some(0)) {
+                // A [dynamics] plant: the cost through its formulas under RK4.
+                let _ = fb.breakdown(&trajbench::linalg::ColMat::zeros(s.nu(), s.ny()));
             }
         }
     }

@@ -1,7 +1,7 @@
 //! One test per typed study: each checks the study's result (not its Markdown) against
 //! numbers recomputed here, by another path where one exists.
 
-use trajbench::baseline::{ddp, DdpSettings};
+use trajbench::baseline::{ddp, DdpSettings, OpenLoopMethod};
 use trajbench::linalg::ColMat;
 use trajbench::model::Variant;
 use trajbench::objective::Objective;
@@ -318,6 +318,43 @@ fn comparison_runs_the_static_methods_it_is_given() {
     for bad in [vec![], vec![Method::Bfgs, Method::Bb, Method::Bfgs]] {
         let e = CompareSettings::new(50, 0).unwrap().with_methods(&bad).unwrap_err().to_string();
         assert!(e.contains("methods"), "{e}");
+    }
+}
+
+/// `CompareSettings::with_open_loop`: the open-loop rows are the methods asked for, each
+/// from zero and the relaxation; without DDP there is no time-varying feedback, and the
+/// robustness lines run the two policies left. Empty and repeated lists are refused.
+#[test]
+fn comparison_runs_the_open_loop_methods_it_is_given() {
+    let s = load("two-masses.toml");
+    let st = CompareSettings::new(50, 2).unwrap().with_open_loop(&[OpenLoopMethod::Ddp]).unwrap();
+    let c = compare(&s, 0, &st).unwrap();
+    let open: Vec<_> = c
+        .rows
+        .iter()
+        .filter(|r| r.kind == Contender::OpenLoop)
+        .map(|r| (r.method.as_str(), r.init))
+        .collect();
+    assert_eq!(open, [("ddp", "zero"), ("ddp", "relaxation")]);
+    assert!(c.time_varying.is_some() && c.robustness.iter().all(|l| l.cost.len() == 3));
+    let st = CompareSettings::new(50, 2)
+        .unwrap()
+        .with_open_loop(&[OpenLoopMethod::Transcription])
+        .unwrap();
+    let c = compare(&s, 0, &st).unwrap();
+    assert!(
+        c.rows
+            .iter()
+            .filter(|r| r.kind != Contender::Feedback)
+            .all(|r| r.method == "transcription"),
+        "{:?}",
+        c.rows
+    );
+    assert!(c.time_varying.is_none() && c.policies.len() == 2);
+    assert!(!c.robustness.is_empty() && c.robustness.iter().all(|l| l.cost.len() == 2));
+    for bad in [vec![], vec![OpenLoopMethod::Ddp, OpenLoopMethod::Shooting, OpenLoopMethod::Ddp]] {
+        let e = CompareSettings::new(50, 0).unwrap().with_open_loop(&bad).unwrap_err().to_string();
+        assert!(e.contains("open_loop"), "{e}");
     }
 }
 

@@ -18,6 +18,9 @@ fuzz_target!(|data: &[u8]| {
         if s.nx() <= 60 && s.steps() <= 2_000 {
             if let Ok(fb) = s.feedback(None) {
                 let _ = trajbench::objective::Objective::cost(&fb, &vec![0.0; trajbench::objective::Objective::dim(&fb)]);
+            } else if let Ok(fb) = s.dynamics_feedback(None) {
+                // A [dynamics] plant: the cost through its formulas under RK4.
+                let _ = trajbench::objective::Objective::cost(&fb, &vec![0.0; trajbench::objective::Objective::dim(&fb)]);
             }
         }
     }

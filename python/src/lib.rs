@@ -826,17 +826,19 @@ impl Problem {
         Ok(out)
     }
 
-    /// Feedback (bfgs, lbfgs) against open loop (transcription, shooting, ddp) and DDP's
-    /// time-varying feedback on one start, each from zero and warm starts (`trajbench
-    /// compare --trials 0`): one dict per row.
+    /// Feedback (`methods`, default bfgs and lbfgs) against open loop (`open_loop`,
+    /// default transcription, shooting and ddp) and DDP's time-varying feedback on one
+    /// start, each from zero and warm starts (`trajbench compare --trials 0`): one dict
+    /// per row.
     /// With whether Ctrl-C stopped it (the rows then hold what each run had reached).
-    #[pyo3(signature = (start=0, max_iter=5000, methods=None))]
+    #[pyo3(signature = (start=0, max_iter=5000, methods=None, open_loop=None))]
     fn compare<'py>(
         &self,
         py: Python<'py>,
         start: usize,
         max_iter: u64,
         methods: Option<Vec<String>>,
+        open_loop: Option<Vec<String>>,
     ) -> PyResult<(Bound<'py, PyList>, bool)> {
         if max_iter == 0 {
             return Err(bad("max_iter", "expected at least 1"));
@@ -850,6 +852,13 @@ impl Problem {
                 .map(|m| m.parse::<Method>().map_err(|e| bad("methods", e)))
                 .collect::<PyResult<Vec<_>>>()?;
             settings = settings.with_methods(&methods).map_err(err)?;
+        }
+        if let Some(open_loop) = open_loop {
+            let open_loop = open_loop
+                .iter()
+                .map(|m| m.parse::<OpenLoopMethod>().map_err(|e| bad("open_loop", e)))
+                .collect::<PyResult<Vec<_>>>()?;
+            settings = settings.with_open_loop(&open_loop).map_err(err)?;
         }
         let token = StopToken::new();
         let settings = settings.with_stop(token.clone());

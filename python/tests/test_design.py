@@ -272,6 +272,22 @@ def test_compare_methods_match_the_cli(tmp_path):
         p.compare(methods=["bfgs", "bfgs"])
 
 
+def test_compare_open_loop_methods_match_the_cli(tmp_path):
+    args = ["--methods", "bfgs", "--open-loop", "ddp,transcription", "--max-iter", "20", "--trials", "0"]
+    cli("compare", "problems/two-masses.toml", *args, "--out", tmp_path)
+    ref = list(csv.DictReader(open(tmp_path / "compare.csv")))
+    p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
+    rows = p.compare(max_iter=20, methods=["bfgs"], open_loop=["ddp", "transcription"])
+    assert [(r["kind"], r["method"], r["init"]) for r in rows] == [(b["kind"], b["method"], b["init"]) for b in ref]
+    assert {r["method"] for r in rows if r["kind"] == "open loop"} == {"ddp", "transcription"}
+    for a, b in zip(rows, ref):
+        assert a["J"] == pytest.approx(float(b["J"]), rel=1e-12)
+    with pytest.raises(ValueError, match="open_loop"):
+        p.compare(open_loop=["ddp", "ddp"])
+    with pytest.raises(ValueError, match="open_loop"):
+        p.compare(open_loop=["multiple-shooting"])
+
+
 def test_sweep_matches_the_cli(tmp_path):
     cli("sweep", "problems/paper-table1.toml", "--methods", "bb,bfgs", "--max-iter", "15", "--out", tmp_path)
     ref = list(csv.DictReader(open(tmp_path / "runs.csv")))

@@ -564,16 +564,22 @@ class Problem:
         return Nonlinear(self, _native.Nonlinear(self._p, f_, jac_, substeps, hess_))
 
     def compare(
-        self, start: int = 0, max_iter: int = 5000, methods: Optional[Sequence[str]] = None
+        self,
+        start: int = 0,
+        max_iter: int = 5000,
+        methods: Optional[Sequence[str]] = None,
+        open_loop: Optional[Sequence[str]] = None,
     ) -> List[Dict[str, Any]]:
         """Feedback (``methods``, default bfgs and lbfgs, each from zero, lqr and the
-        relaxation) against open loop (transcription, shooting, ddp) and DDP's
-        time-varying feedback on one start (``trajbench compare --trials 0``): one
-        record per row (kind, method, init, J, iterations, evaluations, seconds,
+        relaxation) against open loop (``open_loop``, default transcription, shooting and
+        ddp, each from zero and the relaxation) and DDP's time-varying feedback on one
+        start (``trajbench compare --trials 0``): one record per row (kind, method, init, J, iterations, evaluations, seconds,
         termination, certificate: the feedback rows' verdict, else None). Ctrl-C stops
         every run after its current iteration and raises :class:`Interrupted` with the
         rows so far."""
-        rows, interrupted = self._p.compare(start, max_iter, None if methods is None else list(methods))
+        rows, interrupted = self._p.compare(
+            start, max_iter, None if methods is None else list(methods), None if open_loop is None else list(open_loop)
+        )
         if interrupted:
             raise Interrupted(rows)
         return rows

@@ -1,10 +1,11 @@
 //! `trajbench compare`: feedback against open loop against time-varying feedback on one
 //! start (paper IV-C, or any problem file).
 
+use crate::baseline::OpenLoopMethod;
 use crate::error::{Error, Result};
 use crate::problem::gain_file;
 use crate::report::{compare_csv, compare_markdown, compare_robustness_csv, Baselines};
-use crate::studies::comparison::{compare, CompareSettings, MAX_TRIALS};
+use crate::studies::comparison::{compare, CompareSettings, COMPARE, MAX_TRIALS};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -24,6 +25,11 @@ pub struct CompareArgs {
     /// bb, sd, lbfgs, bfgs, lbfgs-inplace, newton-tr, gauss-newton.
     #[arg(long, default_value = "bfgs,lbfgs")]
     pub methods: String,
+    /// Comma-separated open-loop methods, each from zero and the relaxation:
+    /// transcription, shooting, ddp (ddp also gives the time-varying feedback). Single
+    /// shooting is slow on unstable plants; leave it out for a quick comparison there.
+    #[arg(long, default_value = "transcription,shooting,ddp")]
+    pub open_loop: String,
     /// Seeded perturbed runs per perturbation for the robustness lines (0: none).
     #[arg(long, default_value_t = 100)]
     pub trials: usize,
@@ -48,7 +54,20 @@ pub fn run(a: &CompareArgs) -> Result<()> {
             format!("expected at most {MAX_TRIALS}, found {}", a.trials),
         ));
     }
-    let settings = CompareSettings::new(a.max_iter, a.trials)?.with_methods(&super::sweep::parse_methods(&a.methods)?)?;
+    let open_loop = a
+        .open_loop
+        .split(',')
+        .map(|m| {
+            m.trim()
+                .parse::<OpenLoopMethod>()
+                .map_err(|e| Error::invalid("command line", "--open-loop", e))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let methods = super::sweep::parse_methods(&a.methods)?;
+    let settings = CompareSettings::new(a.max_iter, a.trials)
+        .and_then(|st| st.with_methods(&methods))
+        .and_then(|st| st.with_open_loop(&open_loop))
+        .map_err(|e| super::as_flag(e, COMPARE))?;
     s.start_at(a.start)?;
     let baselines = Baselines::load_or_paper(&a.baselines).unwrap_or_else(|e| {
         eprintln!("warning: {e} (the summary will not show the paper's figures)");

@@ -2,7 +2,7 @@
 //! on one start) as `compare.csv` and `compare.md`.
 
 use super::Baselines;
-use crate::baseline::{shooting_settings, SHOOTING_METHOD};
+use crate::baseline::{shooting_settings, OpenLoopMethod, SHOOTING_METHOD};
 use crate::error::Result;
 use crate::problem::Problem;
 use crate::studies::comparison::{Comparison, Contender, CERTIFICATE_TOLERANCE};
@@ -99,21 +99,40 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
     let mut md = String::new();
     let shooting = shooting_settings().ok();
     let st = c.settings.feedback().ok();
+    let open_loop: Vec<String> = c
+        .settings
+        .open_loop()
+        .iter()
+        .map(|m| match m {
+            OpenLoopMethod::Transcription => "transcription (Gauss-Newton SQP on Clarabel)".to_string(),
+            OpenLoopMethod::Shooting => format!(
+                "single shooting ({SHOOTING_METHOD}, memory {}, relative change < {})",
+                shooting.as_ref().map_or("—".into(), |x| x.memory().to_string()),
+                shooting.as_ref().map_or("—".into(), |x| format!("{:e}", x.tolerance())),
+            ),
+            OpenLoopMethod::Ddp => "DDP (Gauss-Newton backward pass)".to_string(),
+        })
+        .collect();
+    let open_loop = match open_loop.split_last() {
+        Some((last, rest)) if !rest.is_empty() => format!("{} and {last}", rest.join(", ")),
+        _ => open_loop.join(""),
+    };
+    let varying = if c.settings.open_loop().contains(&OpenLoopMethod::Ddp) {
+        " Time-varying feedback: DDP's gains around its optimum, simulated as a policy."
+    } else {
+        ""
+    };
     md.push_str(&format!(
         "Start {}, h = {}, T = {}. Feedback: static gain, {} or {} iterations, each design certified (exact or \
          Lanczos Hessian of J_h; stationary when |g| is at most {CERTIFICATE_TOLERANCE:e} of its first value). Open loop: \
-         transcription (Gauss-Newton SQP on Clarabel), single shooting ({SHOOTING_METHOD}, memory {}, relative change < {}) \
-         and DDP (Gauss-Newton backward pass). Time-varying feedback: DDP's gains around its optimum, simulated as a \
-         policy. Warm starts: `lqr` = infinite-horizon discrete LQR gain, `relaxation` = the Gauss-Newton QP at the start \
-         formation (its inputs for the open loop, a gain fitted to its trajectory for the feedback). Times include \
-         computing the warm start.\n\n",
+         {open_loop}.{varying} Warm starts: `lqr` = infinite-horizon discrete LQR gain, `relaxation` = the Gauss-Newton QP \
+         at the start formation (its inputs for the open loop, a gain fitted to its trajectory for the feedback). Times \
+         include computing the warm start.\n\n",
         c.start,
         s.step,
         s.horizon,
         st.map_or("—".into(), |st| st.rule_text()),
         c.settings.max_iter(),
-        shooting.as_ref().map_or("—".into(), |x| x.memory().to_string()),
-        shooting.as_ref().map_or("—".into(), |x| format!("{:e}", x.tolerance())),
     ));
     md.push_str(
         "| kind | method | init | J | iterations | evaluations | time [s] | termination | certificate |\n\

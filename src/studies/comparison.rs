@@ -9,8 +9,8 @@
 
 use super::certificate::{certify_finite, Certificate, Hessian};
 use crate::baseline::{
-    ddp, ddp_through, shooting, shooting_settings, shooting_through, transcription, transcription_through, DdpSettings, OpenLoopResult,
-    Transcription, TranscriptionSettings, SHOOTING_METHOD,
+    ddp, ddp_through, shooting, shooting_settings, shooting_through, transcription, transcription_through, DdpSettings, OpenLoopMethod,
+    OpenLoopResult, Transcription, TranscriptionSettings, SHOOTING_METHOD,
 };
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
@@ -119,11 +119,15 @@ pub struct CompareSettings {
     trials: usize,
     seed: u64,
     methods: Vec<Method>,
+    open_loop: Vec<OpenLoopMethod>,
     stop: StopToken,
 }
 
 /// The static-feedback methods of a comparison unless told otherwise.
 pub const COMPARE_METHODS: [Method; 2] = [Method::Bfgs, Method::Lbfgs];
+
+/// The open-loop methods of a comparison unless told otherwise: all three.
+pub const COMPARE_OPEN_LOOP: [OpenLoopMethod; 3] = [OpenLoopMethod::Transcription, OpenLoopMethod::Shooting, OpenLoopMethod::Ddp];
 
 /// The robustness lines' seed (trial `i` draws from ChaCha8 seeded with `seed + i`).
 pub const COMPARE_SEED: u64 = 20240611;
@@ -147,6 +151,7 @@ impl CompareSettings {
             trials,
             seed: COMPARE_SEED,
             methods: COMPARE_METHODS.to_vec(),
+            open_loop: COMPARE_OPEN_LOOP.to_vec(),
             stop: StopToken::process(),
         })
     }
@@ -166,6 +171,26 @@ impl CompareSettings {
 
     pub fn methods(&self) -> &[Method] {
         &self.methods
+    }
+
+    /// The open-loop methods (each from zero and from the relaxation; DDP's run also
+    /// gives the time-varying feedback): at least one, none twice. Default
+    /// [`COMPARE_OPEN_LOOP`]. Single shooting is the slow one on unstable plants (its
+    /// gradient passes through the open-loop plant's growing modes), so leaving it out
+    /// is the way to a quick comparison there.
+    pub fn with_open_loop(mut self, methods: &[OpenLoopMethod]) -> Result<Self> {
+        if methods.is_empty() {
+            return Err(Error::invalid(COMPARE, "open_loop", "expected at least one open-loop method"));
+        }
+        if let Some(m) = methods.iter().enumerate().find_map(|(i, m)| methods[..i].contains(m).then_some(m)) {
+            return Err(Error::invalid(COMPARE, "open_loop", format!("`{}` is listed twice", m.name())));
+        }
+        self.open_loop = methods.to_vec();
+        Ok(self)
+    }
+
+    pub fn open_loop(&self) -> &[OpenLoopMethod] {
+        &self.open_loop
     }
 
     /// The stop request every run of the comparison watches: once it is set, each run
@@ -272,12 +297,15 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
             }
         }
     }
+    let chosen = |m| settings.open_loop.contains(&m);
     for &init in inits {
-        if transcribable {
+        if transcribable && chosen(OpenLoopMethod::Transcription) {
             tasks.push(Task::Transcription(init));
         }
-        tasks.push(Task::Shooting(init));
-        if first_order.is_none() {
+        if chosen(OpenLoopMethod::Shooting) {
+            tasks.push(Task::Shooting(init));
+        }
+        if first_order.is_none() && chosen(OpenLoopMethod::Ddp) {
             tasks.push(Task::Ddp(init));
         }
     }
@@ -348,7 +376,14 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
             .map(|(i, _)| i)
     };
     let (Some(fb), Some(ol)) = (best(Contender::Feedback), best(Contender::OpenLoop)) else {
-        return Err(Error::Solver("the comparison has no feedback or no open-loop row".into()));
+        return Err(Error::Solver(format!(
+            "the comparison has no feedback or no open-loop row (not run: {})",
+            if out.skipped.is_empty() {
+                "none".into()
+            } else {
+                out.skipped.join("; ")
+            }
+        )));
     };
     out.policies = [Some(fb), Some(ol), time_varying.as_ref().map(|t| t.0)]
         .into_iter()
