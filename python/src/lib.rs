@@ -23,7 +23,7 @@ use std::time::Instant;
 use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions, OPTIONS};
 use trajbench::linalg::ColMat;
 use trajbench::model::{jacobian_error, second_derivative_error, Dynamics, Rk4, VectorField};
-use trajbench::objective::{FeedbackGain, InfiniteHorizon};
+use trajbench::objective::{FeedbackGain, InfiniteHorizon, NonlinearFeedback};
 use trajbench::problem::Problem as Core;
 use trajbench::solvers::{Method, Record, StopToken, Termination};
 use trajbench::synthesis::{self, Design, Overrides, Starts};
@@ -242,11 +242,57 @@ fn log_columns<'py>(py: Python<'py>, log: &[Record]) -> PyResult<Bound<'py, PyDi
     Ok(d)
 }
 
+/// J_h of a gain through the problem's own plant: the LTI kernels, or a `[dynamics]`
+/// file's formulas under RK4 (what `trajbench eval` evaluates). The two objectives have
+/// the same calls; this picks one.
+#[derive(Clone)]
+enum GainCost {
+    Linear(Arc<FeedbackGain>),
+    Formulas(Arc<NonlinearFeedback>),
+}
+
+impl GainCost {
+    fn breakdown(&self, gain: &ColMat) -> trajbench::objective::GainBreakdown {
+        match self {
+            GainCost::Linear(f) => f.breakdown(gain),
+            GainCost::Formulas(f) => f.breakdown(gain),
+        }
+    }
+
+    fn cost_and_full_gradient(&self, gain: &ColMat, grad: &mut ColMat) -> f64 {
+        match self {
+            GainCost::Linear(f) => f.cost_and_full_gradient(gain, grad),
+            GainCost::Formulas(f) => f.cost_and_full_gradient(gain, grad),
+        }
+    }
+
+    fn hessian_product_full(
+        &self,
+        gain: &ColMat,
+        direction: &ColMat,
+        curvature: trajbench::objective::Curvature,
+        out: &mut ColMat,
+    ) -> trajbench::Result<f64> {
+        match self {
+            GainCost::Linear(f) => f.hessian_product_full(gain, direction, curvature, out),
+            GainCost::Formulas(f) => f.hessian_product_full(gain, direction, curvature, out),
+        }
+    }
+
+    fn trajectories(&self, gain: &ColMat) -> Vec<trajbench::rollout::Trajectory> {
+        match self {
+            GainCost::Linear(f) => f.trajectories(gain),
+            GainCost::Formulas(f) => f.trajectories(gain),
+        }
+    }
+}
+
 /// A validated problem, with the objectives it has built (one per start selection).
 #[pyclass(frozen, name = "Problem", module = "trajbench._native")]
 struct Problem {
     core: Arc<Core>,
     feedback: Mutex<HashMap<Option<usize>, Arc<FeedbackGain>>>,
+    dynamics: Mutex<HashMap<Option<usize>, Arc<NonlinearFeedback>>>,
     infinite: Mutex<HashMap<Option<usize>, Arc<InfiniteHorizon>>>,
 }
 
@@ -255,8 +301,23 @@ impl Problem {
         Problem {
             core: Arc::new(core),
             feedback: Mutex::new(HashMap::new()),
+            dynamics: Mutex::new(HashMap::new()),
             infinite: Mutex::new(HashMap::new()),
         }
+    }
+
+    /// J_h through the problem's own plant, LTI or `[dynamics]`.
+    fn cost_of(&self, start: Option<usize>) -> PyResult<GainCost> {
+        if self.core.nonlinear.is_none() {
+            return Ok(GainCost::Linear(self.feedback_of(start)?));
+        }
+        let mut cache = self.dynamics.lock().map_err(|_| Error::new_err("problem cache poisoned"))?;
+        if let Some(f) = cache.get(&start) {
+            return Ok(GainCost::Formulas(f.clone()));
+        }
+        let f = Arc::new(self.core.dynamics_feedback(start).map_err(err)?);
+        cache.insert(start, f.clone());
+        Ok(GainCost::Formulas(f))
     }
 
     fn feedback_of(&self, start: Option<usize>) -> PyResult<Arc<FeedbackGain>> {
@@ -468,8 +529,16 @@ impl Problem {
         };
         d.set_item("indices", indices)?;
         if !self.core.infinite {
-            let fb = self.feedback_of(start)?;
+            let fb = self.cost_of(start)?;
             let b = py.detach(|| fb.breakdown(&gain));
+            if self.core.nonlinear.is_some() {
+                // As `trajbench eval`: the linearisation's J beside the plant's.
+                let linear = self.core.linearised();
+                let j = py
+                    .detach(|| linear.feedback(start).map(|f| f.breakdown(&gain).total))
+                    .map_err(err)?;
+                d.set_item("J_linearised", j)?;
+            }
             d.set_item("J", b.total)?;
             d.set_item("parts", b.parts.clone())?;
             d.set_item("start_J", b.starts.iter().map(|e| e.total).collect::<Vec<_>>())?;
@@ -514,7 +583,7 @@ impl Problem {
             let (j, h) = py.detach(|| ih.hessian_product_full(&gain, &direction, curvature)).map_err(err)?;
             return Ok((j, array(py, &ColMat::from_nalgebra(&h))));
         }
-        let fb = self.feedback_of(start)?;
+        let fb = self.cost_of(start)?;
         let (nu, ny) = self.core.gain_shape();
         let mut out = ColMat::zeros(nu, ny);
         let j = py
@@ -552,7 +621,7 @@ impl Problem {
             let out = Array2::from_shape_fn((nu, ny), |(i, j)| g[(i, j)]).into_pyarray(py);
             return Ok((e.total, out));
         }
-        let fb = self.feedback_of(start)?;
+        let fb = self.cost_of(start)?;
         let mut g = ColMat::zeros(nu, ny);
         let j = py.detach(|| fb.cost_and_full_gradient(&gain, &mut g));
         Ok((j, array(py, &g)))
@@ -564,7 +633,7 @@ impl Problem {
     fn simulate<'py>(&self, py: Python<'py>, k: PyReadonlyArray2<'py, f64>, start: usize) -> PyResult<StatesInputs<'py>> {
         let gain = self.gain(&k)?;
         self.check_start(Some(start))?;
-        let fb = self.feedback_of(Some(start))?;
+        let fb = self.cost_of(Some(start))?;
         let mut t = py.detach(|| fb.trajectories(&gain));
         let t = t.pop().ok_or_else(|| Error::new_err("no trajectory"))?;
         Ok((rows_of(py, &t.states), rows_of(py, &t.inputs)))

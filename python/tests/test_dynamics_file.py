@@ -1,12 +1,13 @@
 """A nonlinear plant written in a problem file ([dynamics]): Problem.nonlinear() without
-callables is the file's plant, the same as the hand-written pendulum; the LTI methods
-refuse it, naming dynamics."""
+callables is the file's plant, the same as the hand-written pendulum; the problem's own
+methods run through it, and what is for linear plants (J_inf) refuses it, naming
+dynamics."""
 
 import numpy as np
 import pytest
 
 import trajbench
-from conftest import ROOT
+from conftest import ROOT, cli_json, write_gain
 from test_nonlinear import pendulum, pendulum_hessian
 
 FILE = str(ROOT / "problems" / "pendulum-nonlinear.toml")
@@ -45,12 +46,32 @@ def test_the_commands_methods_run_through_the_file_plant():
     assert p.nonlinear().evaluate(d.K, start=2)[0] > o.J
 
 
-def test_the_lti_methods_refuse_a_nonlinear_plant():
+def test_evaluate_gradient_products_and_simulate_run_through_the_file_plant(tmp_path):
     p = trajbench.Problem.load(FILE)
     assert p.has_dynamics and not trajbench.Problem.load(PENDULUM).has_dynamics
-    with pytest.raises(trajbench.Error, match="dynamics: the LTI feedback objective is for linear plants"):
-        p.evaluate(0)
+    nl = p.nonlinear()
+    K, V = np.array([[20.0, 6.0]]), np.array([[1.0, -0.5]])
+    e = p.evaluate(K)
+    J, per_start = nl.evaluate(K)
+    assert e.J == J and [s.J for s in e.starts] == per_start
+    # As `trajbench eval`: the plant's J and its linearisation's beside it.
+    ref = cli_json("eval", "problems/pendulum-nonlinear.toml", "--gain", write_gain(tmp_path / "k.csv", K))
+    assert e.J == pytest.approx(ref["J"], rel=1e-12)
+    assert e.J_linearised == pytest.approx(ref["J_linearised"], rel=1e-12) and abs(e.J_linearised - e.J) > 1e-4 * e.J
+    assert np.array_equal(p.gradient(K), nl.gradient(K))
+    assert np.array_equal(p.hessian_product(K, V), nl.hessian_product(K, V))
+    x, u = p.simulate(K, start=1)
+    x_ref, u_ref = nl.simulate(K, start=1)
+    assert np.array_equal(x, x_ref) and np.array_equal(u, u_ref)
+    assert trajbench.Problem.load(PENDULUM).evaluate(K).J_linearised is None
+
+
+def test_what_is_for_linear_plants_refuses_a_nonlinear_plant():
+    p = trajbench.Problem.load(FILE)
+    with pytest.raises(trajbench.Error, match="dynamics: J_inf is for linear plants"):
+        p.evaluate(0, infinite=True)
     with pytest.raises(trajbench.Error, match="f, jacobians"):
         p.nonlinear(lambda x, u: x)
     with pytest.raises(trajbench.Error, match="needs a nonlinear plant"):
         trajbench.Problem.load(PENDULUM).nonlinear()
+

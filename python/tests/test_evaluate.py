@@ -9,8 +9,8 @@ import pytest
 import trajbench
 from conftest import ROOT, cli_json, write_gain
 
-# The linear ones: a [dynamics] file's plant is test_dynamics_file.py's.
-PAPER = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "problems").glob("*.toml") if "[dynamics]" not in p.read_text())
+# Every bundled problem file, the [dynamics] ones (evaluated through their formulas) too.
+PAPER = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "problems").glob("*.toml"))
 COMPLEIB = ["problems/compleib/AC2.toml", "problems/compleib/HE1.toml", "problems/compleib/DIS1.toml", "problems/compleib/NN5.toml"]
 
 
@@ -46,6 +46,9 @@ def test_evaluate_matches_eval(path, tmp_path):
             assert e.diverged == ref["diverged"]
         if "J_inf" in ref:
             assert close(e.J_inf, ref["J_inf"]) and e.unstable == ref["unstable"]
+        assert (e.J_linearised is None) == ("J_linearised" not in ref), path
+        if "J_linearised" in ref:
+            assert close(e.J_linearised, ref["J_linearised"]), path
 
 
 def _continuous_lq(p):
@@ -96,7 +99,9 @@ def _check_fd(f, k, g, h=1e-6, tol=1e-6):
     assert np.abs(fd - g).max() <= tol * scale, (fd, g)
 
 
-@pytest.mark.parametrize("path", ["problems/two-masses.toml", "problems/compleib/HE1.toml", "problems/paper-fig1.toml"])
+@pytest.mark.parametrize(
+    "path", ["problems/two-masses.toml", "problems/compleib/HE1.toml", "problems/paper-fig1.toml", "problems/cart-pole.toml"]
+)
 def test_gradient_is_dJ_dK_in_nu_by_ny_order(path):
     p = trajbench.Problem.load(ROOT / path)
     k = random_gain(p, 2)
@@ -164,10 +169,13 @@ def test_integer_arrays_are_accepted():
     assert p.evaluate(k).J == p.evaluate(0).J
 
 
-@pytest.mark.parametrize("path, infinite", [("problems/two-masses.toml", False), ("problems/compleib/HE1.toml", True)])
+@pytest.mark.parametrize(
+    "path, infinite", [("problems/two-masses.toml", False), ("problems/compleib/HE1.toml", True), ("problems/cart-pole.toml", False)]
+)
 def test_hessian_product_is_the_derivative_of_the_gradient(path, infinite, tmp_path):
-    """H V against central differences of the gradient along V (J_h, and J_inf of an
-    infinite-horizon copy of HE1); the Gauss-Newton model is symmetric and not below 0."""
+    """H V against central differences of the gradient along V (J_h, J_inf of an
+    infinite-horizon copy of HE1, and J_h through the cart-pole's formulas); the
+    Gauss-Newton model is symmetric and not below 0."""
     import re
 
     if infinite:

@@ -80,7 +80,8 @@ class Evaluation:
 
     For an infinite-horizon problem ``J`` is J_inf; ``J_inf`` is set whenever it was
     evaluated (``unstable`` then says whether A - B K C is not Hurwitz, ``abscissa``
-    is its spectral abscissa).
+    is its spectral abscissa). For a nonlinear plant (``[dynamics]``) ``J`` is through
+    the plant and ``J_linearised`` is the same gain's J_h on its linearisation.
     """
 
     J: float
@@ -90,6 +91,7 @@ class Evaluation:
     J_inf: Optional[float] = None
     abscissa: Optional[float] = None
     unstable: Optional[bool] = None
+    J_linearised: Optional[float] = None
 
 
 def _log_frame(log: Dict[str, list]):
@@ -319,7 +321,7 @@ class Problem:
     infinite = property(lambda self: self._p.infinite, doc="True for a J_inf problem.")
     has_dynamics = property(
         lambda self: self._p.has_dynamics,
-        doc="True when the file's plant is nonlinear ([dynamics]): then the LTI methods refuse it and :meth:`nonlinear` runs on it.",
+        doc="True when the file's plant is nonlinear ([dynamics]): every method runs through it (J_inf refuses it), and :meth:`nonlinear` is the plant itself.",
     )
     cost_names = property(lambda self: self._p.cost_names, doc="Names of the cost parts.")
     starts = property(lambda self: self._p.starts, doc="Design starts, one row each.")
@@ -381,7 +383,8 @@ class Problem:
     def evaluate(self, K: ArrayLike, start: Optional[int] = None, infinite: bool = False) -> Evaluation:
         """J of gain K (``trajbench eval``): the mean over the design starts, or start
         ``start`` only; ``infinite=True`` also evaluates J_inf (continuous LQ plants).
-        ``K`` = 0 is the zero gain."""
+        ``K`` = 0 is the zero gain. Through a ``[dynamics]`` plant's formulas, with its
+        linearisation's J beside it (``J_linearised``)."""
         r = self._p.evaluate(self._gain(K), start, infinite)
         names = self._p.cost_names
         inf = r.get("start_J_inf")
@@ -394,7 +397,9 @@ class Problem:
         else:
             starts = [StartEvaluation(i, v, {}, None, v) for i, v in zip(r["indices"], inf)]
             parts, diverged = {}, bool(r["unstable"])
-        return Evaluation(r["J"], parts, starts, diverged, r.get("J_inf"), r.get("abscissa"), r.get("unstable"))
+        return Evaluation(
+            r["J"], parts, starts, diverged, r.get("J_inf"), r.get("abscissa"), r.get("unstable"), r.get("J_linearised")
+        )
 
     def gradient(self, K: ArrayLike, start: Optional[int] = None) -> np.ndarray:
         """dJ/dK (nu, ny) over every entry (masked entries included): of J_h, or of
