@@ -68,6 +68,34 @@ fn derivatives_match(p: &Problem) {
     let w: Vec<f64> = (0..ol.dim()).map(|i| ((i * 7 % 11) as f64 - 5.0) / 5.0).collect();
     let e = hessian_check(&ol, &u, &w).unwrap();
     assert!(e < 1e-6, "{}: open loop H v: {e}", p.name);
+    // In the linearisation's Riccati coordinates closed around the plant: the gradient in
+    // w, the inputs of the parameters of some inputs, and no Hessian-vector products.
+    let ol = p
+        .dynamics_open_loop(1)
+        .unwrap()
+        .with_riccati_coordinates(p.riccati_coordinates().unwrap())
+        .unwrap();
+    let small: Vec<f64> = u.iter().map(|x| 0.1 * x).collect();
+    let c = gradient_check(&ol, &small, Some(&picks), 1e-5);
+    assert!(c.normwise < 1e-6, "{}: Riccati coordinates: {c:?}", p.name);
+    let params = ol.params_of(&small).unwrap();
+    let back = ol.inputs_of(&params);
+    let worst = back.iter().zip(&small).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    // Not to round-off: the inverse map runs the loop closed by the linearisation's LQR
+    // gains along a trajectory far from the equilibrium (the cart-pole's pole tilted
+    // 0.6 rad), where it amplifies rounding errors (6e-10 of the parameters measured).
+    let scale = params.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+    assert!(
+        worst < 1e-8 * scale,
+        "{}: inputs of their parameters off by {worst:e} (parameters up to {scale:e})",
+        p.name
+    );
+    let mut hv = vec![0.0; ol.dim()];
+    let e = ol
+        .hessian_product(&params, &w, &mut hv, trajbench::cost::Curvature::Exact)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("coordinates"), "{e}");
 }
 
 /// The error of loading `text` as `bad.toml`.
@@ -364,6 +392,8 @@ fn the_commands_run_on_a_nonlinear_plant() {
         format!("{stdout}{stderr}").contains("dynamics: J_inf is for linear plants"),
         "{stdout} {stderr}"
     );
+    // The Riccati coordinates run on such a plant (closed around it), but the products of
+    // newton-tr stay in the inputs, as for a linear plant.
     let (ok, _, stderr) = run(&[
         "openloop",
         file,
@@ -371,10 +401,12 @@ fn the_commands_run_on_a_nonlinear_plant() {
         "shooting",
         "--coordinates",
         "riccati",
+        "--solver",
+        "newton-tr",
         "--out",
         &out("r"),
     ]);
-    assert!(!ok && stderr.contains("--coordinates"), "{stderr}");
+    assert!(!ok && stderr.contains("--coordinates") && stderr.contains("inputs"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -414,6 +446,22 @@ fn the_quadrotor_designs_and_compares_through_its_formulas() {
         costs.push(s["J"].as_f64().unwrap());
     }
     assert!(relative(costs[0], costs[1]) < 1e-9, "{costs:?}");
+    // Single shooting in the linearisation's Riccati coordinates, closed around the plant,
+    // reaches the transcription's optimum (in the inputs it crawls: the README's 69 s).
+    let mut open = Vec::new();
+    for (name, extra) in [
+        ("riccati", &["--method", "shooting", "--coordinates", "riccati"][..]),
+        ("sqp", &["--method", "transcription"]),
+    ] {
+        let o = out(name);
+        let mut args = vec!["openloop", file, "--start", "2", "--format", "json", "--out", &o];
+        args.extend_from_slice(extra);
+        let r = bin().args(&args).output().unwrap();
+        assert!(r.status.success(), "{name}: {}", String::from_utf8_lossy(&r.stderr));
+        let s: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+        open.push(s["J"].as_f64().unwrap());
+    }
+    assert!(relative(open[0], open[1]) < 1e-8, "{open:?}");
     let o = out("compare");
     let args = [
         "compare",

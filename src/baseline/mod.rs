@@ -202,13 +202,6 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
         .with_stop(a.stop.clone());
     let points = s.steps() + 1;
     if s.nonlinear.is_some() {
-        if riccati {
-            return Err(Error::invalid(
-                OPTIONS,
-                "coordinates",
-                "the Riccati coordinates are a linear plant's; a [dynamics] plant takes the inputs themselves (`inputs`)",
-            ));
-        }
         // One plant for the objective and the transcription (which checks it is the same).
         let plant = s.nonlinear_plant("the nonlinear open loop")?;
         let objective = s.nonlinear_open_loop(plant.clone(), start)?;
@@ -225,7 +218,15 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
             }
         };
         return match method {
-            OpenLoopMethod::Shooting => shooting_through(&objective, initial, solver, &shooting_st),
+            OpenLoopMethod::Shooting => {
+                // The linearisation's Riccati coordinates, closed around the plant itself.
+                let objective = if riccati {
+                    objective.with_riccati_coordinates(s.riccati_coordinates()?)?
+                } else {
+                    objective
+                };
+                shooting_through(&objective, initial, solver, &shooting_st)
+            }
             OpenLoopMethod::Transcription => {
                 let t = Transcription::through(s, start, plant)?;
                 transcription_through(&t, &objective, initial, &transcription_st)

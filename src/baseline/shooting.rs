@@ -28,8 +28,9 @@ pub fn shooting(problem: &OpenLoop, initial: Vec<f64>, method: Method, settings:
     Ok(result(&out, sol.inputs, sol.states, sol.evaluation))
 }
 
-/// [`shooting`] on a plant given as a [`crate::model::Dynamics`] (the inputs themselves
-/// as parameters).
+/// [`shooting`] on a plant given as a [`crate::model::Dynamics`] from the input
+/// deviations `initial`, over the problem's parameters (the inputs, or the Riccati
+/// coordinates of [`crate::objective::NonlinearOpenLoop::with_riccati_coordinates`]).
 pub fn shooting_through(
     problem: &crate::objective::NonlinearOpenLoop,
     initial: Vec<f64>,
@@ -47,7 +48,7 @@ pub fn shooting_through(
             ),
         ));
     }
-    let out = minimize(problem, method, initial, settings, &mut |_| {})?;
+    let out = minimize(problem, method, problem.params_of(&initial)?, settings, &mut |_| {})?;
     let sol = problem.solution(&out.params);
     Ok(result(&out, sol.trajectory.inputs, sol.trajectory.states, sol.evaluation))
 }

@@ -23,7 +23,7 @@ use super::{Curvature, GainBreakdown, GainSolution, Objective};
 use crate::error::{Error, Result};
 use crate::linalg::{columns_mut, gemm, ColMat};
 use crate::model::Dynamics;
-use crate::rollout::{Evaluation, Linearisation, Rollout, TangentWorkspace, Trajectory, Workspace};
+use crate::rollout::{Evaluation, Linearisation, RiccatiCoordinates, Rollout, TangentWorkspace, Trajectory, Workspace};
 use std::sync::{Arc, Mutex};
 
 /// The buffers of one evaluation.
@@ -530,6 +530,8 @@ pub struct NonlinearOpenLoop {
     dynamics: Arc<dyn Dynamics>,
     rollout: Rollout,
     start: Vec<f64>,
+    /// With [`NonlinearOpenLoop::with_riccati_coordinates`], the parameters are their `w`.
+    coordinates: Option<RiccatiCoordinates>,
     pool: Pool,
     /// The base pass of the last inputs whose products were asked for.
     products: Mutex<Option<ProductBase>>,
@@ -569,9 +571,59 @@ impl NonlinearOpenLoop {
             dynamics,
             rollout,
             start,
+            coordinates: None,
             pool: Pool::new(),
             products: Mutex::new(None),
         })
+    }
+
+    /// Parametrises the inputs by Riccati coordinates `c` of the linearisation's
+    /// quadratic terms ([`crate::problem::Problem::riccati_coordinates`]) closed around
+    /// the plant itself, `v_k = C_k w_k - K_k e_k` ([`Rollout::run_riccati_through`]): the
+    /// same minima, and on a plant whose equilibrium is unstable the LQR gains keep the
+    /// simulated trajectories bounded, so single shooting does not crawl. Hessian-vector
+    /// products stay in the inputs themselves (they refuse such an objective). `c` must
+    /// be of this rollout's sizes and horizon.
+    pub fn with_riccati_coordinates(mut self, c: RiccatiCoordinates) -> Result<Self> {
+        if !c.fits(&self.rollout) {
+            return Err(Error::invalid(
+                "open loop",
+                "coordinates",
+                "expected the Riccati coordinates of this problem's sizes and horizon",
+            ));
+        }
+        self.coordinates = Some(c);
+        Ok(self)
+    }
+
+    /// The Riccati coordinates, if the parameters are in them.
+    pub fn coordinates(&self) -> Option<&RiccatiCoordinates> {
+        self.coordinates.as_ref()
+    }
+
+    /// The parameters that produce the input deviations `inputs` (the deviations
+    /// themselves without coordinates).
+    pub fn params_of(&self, inputs: &[f64]) -> Result<Vec<f64>> {
+        match &self.coordinates {
+            None => Ok(inputs.to_vec()),
+            Some(c) => self.rollout.riccati_params_through(self.dynamics.as_ref(), c, inputs, &self.start),
+        }
+    }
+
+    /// The input deviations the parameters `p` produce (the inverse of
+    /// [`NonlinearOpenLoop::params_of`]).
+    pub fn inputs_of(&self, p: &[f64]) -> Vec<f64> {
+        match &self.coordinates {
+            None => p.to_vec(),
+            Some(c) => self.pool.with(
+                || self.buffers(),
+                |b| {
+                    self.rollout
+                        .run_riccati_through(self.dynamics.as_ref(), c, p, &self.start, &mut b.ws, &mut b.lin, None);
+                    b.ws.input_deviations().to_vec()
+                },
+            ),
+        }
     }
 
     /// The rollout (cost terms, grid, goal).
@@ -610,9 +662,14 @@ impl NonlinearOpenLoop {
         self.pool.with(
             || self.buffers(),
             |b| {
-                let ev = self
-                    .rollout
-                    .run_open_loop_through(self.dynamics.as_ref(), v, &self.start, &mut b.ws, &mut b.lin, grad);
+                let ev = match &self.coordinates {
+                    None => self
+                        .rollout
+                        .run_open_loop_through(self.dynamics.as_ref(), v, &self.start, &mut b.ws, &mut b.lin, grad),
+                    Some(c) => self
+                        .rollout
+                        .run_riccati_through(self.dynamics.as_ref(), c, v, &self.start, &mut b.ws, &mut b.lin, grad),
+                };
                 (ev, trajectory.then(|| self.rollout.trajectory_of(&b.ws)))
             },
         )
@@ -651,6 +708,13 @@ impl Objective for NonlinearOpenLoop {
     /// its adjoint) kept as for the feedback.
     fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
         check_curvature(&self.rollout, self.dynamics.as_ref(), curvature)?;
+        if self.coordinates.is_some() {
+            return Err(Error::invalid(
+                "open loop",
+                "coordinates",
+                "Hessian-vector products are in the inputs themselves, not in Riccati coordinates",
+            ));
+        }
         let mut guard = self.products.lock().map_err(|_| Error::Solver("product cache poisoned".into()))?;
         if !matches!(&*guard, Some(c) if c.at == p) {
             let mut b = guard

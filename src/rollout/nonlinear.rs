@@ -16,12 +16,15 @@
 //! open loop (inputs v_k free):
 //!   lambda_N = gx_N,  lambda_k = gx_k + F_x' lambda_{k+1}
 //!   dJ/dv_k = gu_k + F_u' lambda_{k+1}   (gu_N at N)
+//! open loop in Riccati coordinates (v_k = C_k w_k - K_k e_k, w_k free):
+//!   g_k = gu_k + F_u' lambda_{k+1},  lambda_k = gx_k - K_k' g_k + F_x' lambda_{k+1}
+//!   dJ/dw_k = C_k' g_k
 //! ```
 //!
 //! For `F(x, u) = Ad x + Bd u` these are the LTI passes' equations (a test checks the
 //! two paths against each other).
 
-use super::{Evaluation, Rollout, TangentWorkspace, Workspace, DIVERGENCE_FACTOR};
+use super::{Evaluation, RiccatiCoordinates, Rollout, TangentWorkspace, Workspace, DIVERGENCE_FACTOR};
 use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::{matvec_add, matvec_t_add, ColMat};
@@ -57,6 +60,12 @@ impl Linearisation {
     /// s_k - K' w_k + F_x' lam_{k+1}` (without the `K` term for the open loop, `gain =
     /// None`).
     fn sweep_back(&self, gain: Option<&ColMat>, lam: &mut [f64], w: &mut [f64]) {
+        self.sweep_back_with(|_| gain.map(|g| g.data.as_slice()), lam, w)
+    }
+
+    /// [`Linearisation::sweep_back`] with the gain of each grid point, `K_k` (`nu x nx`)
+    /// or none: the adjoint of a time-varying feedback law.
+    fn sweep_back_with<'g>(&self, gain: impl Fn(usize) -> Option<&'g [f64]>, lam: &mut [f64], w: &mut [f64]) {
         let (nx, nu) = (self.x.len(), self.u.len());
         let n = lam.len() / nx - 1;
         for k in (0..=n).rev() {
@@ -67,8 +76,8 @@ impl Linearisation {
                 matvec_t_add(wk, self.input_jacobian(k), next, 1.0);
                 matvec_t_add(now, self.state_jacobian(k), next, 1.0);
             }
-            if let Some(gain) = gain {
-                matvec_t_add(now, &gain.data, wk, -1.0);
+            if let Some(g) = gain(k) {
+                matvec_t_add(now, g, wk, -1.0);
             }
         }
     }
@@ -247,6 +256,79 @@ impl Rollout {
             g.copy_from_slice(&ws.gu);
         }
         Evaluation::of_parts(parts, None, self.steps)
+    }
+
+    /// `J_h` of the parameters `w` (`nu x (steps+1)`) in the Riccati coordinates `c` (of
+    /// the linearisation, [`crate::problem::Problem::riccati_coordinates`]) from `x0` on the
+    /// plant `dynamics`: the input deviations are `v_k = C_k w_k - K_k e_k`, `e_k` the
+    /// plant's own errors, so the LQR gains of the linearisation hold the simulated
+    /// trajectory near the equilibrium while `w` moves the inputs. With `grad`, overwrites
+    /// it with dJ/dw, the adjoint of that time-varying loop:
+    ///
+    /// ```text
+    /// g_k = gu_k + F_u' lambda_{k+1},  lambda_k = gx_k - K_k' g_k + F_x' lambda_{k+1},  dJ/dw_k = C_k' g_k
+    /// ```
+    ///
+    /// For the LTI plant as a `Dynamics` it is [`Rollout::run_riccati`] (a test). The
+    /// input deviations are left in `ws`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_riccati_through(
+        &self,
+        dynamics: &dyn Dynamics,
+        c: &RiccatiCoordinates,
+        w: &[f64],
+        x0: &[f64],
+        ws: &mut Workspace,
+        lin: &mut Linearisation,
+        grad: Option<&mut [f64]>,
+    ) -> Evaluation {
+        assert!(c.fits(self), "Riccati coordinates of another problem");
+        let nu = self.nu();
+        assert_eq!(w.len(), nu * (self.steps + 1), "parameter shape");
+        let diverged = self.pass_through(dynamics, x0, ws, lin, grad.is_some(), |k, e, v| {
+            v.fill(0.0);
+            matvec_add(v, c.scale(k), &w[k * nu..(k + 1) * nu], 1.0);
+            if let Some(g) = c.gain_at(k) {
+                matvec_add(v, g, e, -1.0);
+            }
+        });
+        if let Some(k) = diverged {
+            return Evaluation::diverged(self.costs.entries().len(), k);
+        }
+        let parts = self.cost_parts(ws, grad.is_some());
+        if let Some(g) = grad {
+            lin.sweep_back_with(|k| c.gain_at(k), &mut ws.gx, &mut ws.gu);
+            for (k, out) in g.chunks_exact_mut(nu).enumerate() {
+                out.fill(0.0);
+                matvec_t_add(out, c.scale(k), &ws.gu[k * nu..(k + 1) * nu], 1.0);
+            }
+        }
+        Evaluation::of_parts(parts, None, self.steps)
+    }
+
+    /// The parameters in the Riccati coordinates `c` of the input deviations `inputs`
+    /// from `x0` on the plant `dynamics` (the inverse of [`Rollout::run_riccati_through`]:
+    /// `w_k = C_k^-1 (v_k + K_k e_k)` along the plant's trajectory).
+    pub fn riccati_params_through(&self, dynamics: &dyn Dynamics, c: &RiccatiCoordinates, inputs: &[f64], x0: &[f64]) -> Result<Vec<f64>> {
+        if !c.fits(self) {
+            return Err(Error::invalid(
+                DYNAMICS,
+                "coordinates",
+                "expected the Riccati coordinates of this rollout's sizes and horizon",
+            ));
+        }
+        let (mut ws, mut lin) = (self.workspace(), self.step_buffers());
+        if let Err(diverged) = self.open_loop_parts(dynamics, inputs, x0, &mut ws, &mut lin, false) {
+            return Err(Error::invalid(
+                DYNAMICS,
+                "inputs",
+                format!(
+                    "the initial inputs drive the plant out of bounds at step {}: no Riccati coordinates of them",
+                    diverged.diverged_at.unwrap_or(0)
+                ),
+            ));
+        }
+        c.params_from(inputs, &ws.e)
     }
 
     /// The open-loop pass of `inputs` from `x0` through `dynamics` with the stage data of
@@ -519,6 +601,21 @@ mod tests {
         let scale = u_fast.iter().fold(0.0f64, |a, b| a.max(b.abs()));
         let worst = u_slow.iter().zip(&u_fast).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         assert!(worst < 1e-10 * scale, "input gradient off by {worst:e} of {scale:e}");
+
+        // The Riccati coordinates closed around the plant: the LTI kernels' run_riccati,
+        // and the parameters of its inputs are the parameters again.
+        let c = p.riccati_coordinates().unwrap();
+        let (mut w_fast, mut w_slow) = (vec![0.0; nu * m], vec![0.0; nu * m]);
+        let fast = r.run_riccati(&c, &v, x0, &mut ws, Some(&mut w_fast));
+        let inputs = ws.input_deviations().to_vec();
+        let slow = r.run_riccati_through(&r.plant, &c, &v, x0, &mut ws, &mut lin, Some(&mut w_slow));
+        assert!(rel(slow.total, fast.total) < 1e-11, "{} vs {}", slow.total, fast.total);
+        let scale = w_fast.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+        let worst = w_slow.iter().zip(&w_fast).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-10 * scale, "Riccati gradient off by {worst:e} of {scale:e}");
+        let back = r.riccati_params_through(&r.plant, &c, &inputs, x0).unwrap();
+        let worst = back.iter().zip(&v).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-9, "parameters of the inputs off by {worst:e}");
     }
 
     #[test]

@@ -139,6 +139,11 @@ impl Workspace {
         &self.e
     }
 
+    /// The input deviations `v_k = u_k - u_e` of the last rollout (`nu x (steps+1)`).
+    pub fn input_deviations(&self) -> &[f64] {
+        &self.u
+    }
+
     /// The stage gradients `c_k dl/dx_k` (`nx x (steps+1)`) and `c_k dl/du_k`
     /// (`nu x (steps+1)`) of the last [`Rollout::open_loop_stages`].
     pub fn stage_gradients(&self) -> (&[f64], &[f64]) {

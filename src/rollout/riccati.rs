@@ -135,20 +135,57 @@ impl RiccatiCoordinates {
         })
     }
 
-    fn gain(&self, k: usize) -> &[f64] {
+    /// `K_k` (k < steps).
+    pub(super) fn gain(&self, k: usize) -> &[f64] {
         &self.gains[k * self.nu * self.nx..(k + 1) * self.nu * self.nx]
     }
 
-    fn scale(&self, k: usize) -> &[f64] {
+    /// The gain of grid point k, `K_k` before the last and `K_N` (if any) at it.
+    pub(super) fn gain_at(&self, k: usize) -> Option<&[f64]> {
+        if k < self.steps {
+            Some(self.gain(k))
+        } else {
+            self.terminal_gain.as_deref()
+        }
+    }
+
+    pub(super) fn scale(&self, k: usize) -> &[f64] {
         &self.scales[k * self.nu * self.nu..(k + 1) * self.nu * self.nu]
     }
 
+    /// True when these are coordinates of `rollout`'s sizes and horizon.
+    pub fn fits(&self, rollout: &Rollout) -> bool {
+        (self.nx, self.nu, self.steps) == (rollout.nx(), rollout.nu(), rollout.steps)
+    }
+
     fn check(&self, rollout: &Rollout) {
-        assert_eq!(
-            (self.nx, self.nu, self.steps),
-            (rollout.nx(), rollout.nu(), rollout.steps),
-            "Riccati coordinates of another problem"
-        );
+        assert!(self.fits(rollout), "Riccati coordinates of another problem");
+    }
+
+    /// The parameters `w_k = C_k^-1 (v_k + K_k e_k)` of the input deviations `inputs`
+    /// whose pass gave the errors `errors` (both column by column).
+    pub(super) fn params_from(&self, inputs: &[f64], errors: &[f64]) -> Result<Vec<f64>> {
+        let (nx, nu, n) = (self.nx, self.nu, self.steps);
+        let mut w = vec![0.0; nu * (n + 1)];
+        let mut v = vec![0.0; nu];
+        for k in 0..=n {
+            v.copy_from_slice(&inputs[k * nu..(k + 1) * nu]);
+            if let Some(g) = self.gain_at(k) {
+                matvec_add(&mut v, g, &errors[k * nx..(k + 1) * nx], 1.0);
+            }
+            // w_k = C_k^-1 v_k: C_k is upper triangular, back substitution.
+            let ck = self.scale(k);
+            let wk = &mut w[k * nu..(k + 1) * nu];
+            for i in (0..nu).rev() {
+                let tail: f64 = (i + 1..nu).map(|j| ck[i + j * nu] * wk[j]).sum();
+                let d = ck[i + i * nu];
+                if d == 0.0 {
+                    return Err(Error::Solver(format!("Riccati coordinates: singular scaling at step {k}")));
+                }
+                wk[i] = (v[i] - tail) / d;
+            }
+        }
+        Ok(w)
     }
 }
 
@@ -215,30 +252,8 @@ impl Rollout {
     /// `x0` (the inverse of [`Rollout::riccati_inputs`]).
     pub fn riccati_params(&self, c: &RiccatiCoordinates, inputs: &[f64], x0: &[f64]) -> Result<Vec<f64>> {
         c.check(self);
-        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
         let mut ws = self.workspace();
         self.run_open_loop(inputs, x0, &mut ws, None);
-        let mut w = vec![0.0; nu * (n + 1)];
-        let mut v = vec![0.0; nu];
-        for k in 0..=n {
-            v.copy_from_slice(&inputs[k * nu..(k + 1) * nu]);
-            if k < n {
-                matvec_add(&mut v, c.gain(k), &ws.e[k * nx..(k + 1) * nx], 1.0);
-            } else if let Some(kn) = &c.terminal_gain {
-                matvec_add(&mut v, kn, &ws.e[k * nx..(k + 1) * nx], 1.0);
-            }
-            // w_k = C_k^-1 v_k: C_k is upper triangular, back substitution.
-            let ck = c.scale(k);
-            let wk = &mut w[k * nu..(k + 1) * nu];
-            for i in (0..nu).rev() {
-                let tail: f64 = (i + 1..nu).map(|j| ck[i + j * nu] * wk[j]).sum();
-                let d = ck[i + i * nu];
-                if d == 0.0 {
-                    return Err(Error::Solver(format!("Riccati coordinates: singular scaling at step {k}")));
-                }
-                wk[i] = (v[i] - tail) / d;
-            }
-        }
-        Ok(w)
+        c.params_from(inputs, &ws.e)
     }
 }
