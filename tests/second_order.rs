@@ -50,6 +50,14 @@ fn newton_tr_reaches_a_certified_local_minimum_and_flat_entries_are_flat() {
     let c = certify(&s, &fb, &gain, Some(first), 1e-8).unwrap();
     assert_eq!(c.verdict, Verdict::LocalMinimum, "{c:?}");
     assert!(c.relative_gradient <= 1e-8 && c.lambda_min > 0.0, "{c:?}");
+    // A positive lambda_min is resolved; a negative one within ten times the formed
+    // Hessian's measured error is not (the comparison's table says so), beyond it it is.
+    assert!(c.hessian_asymmetry.is_finite() && !c.sign_unresolved(), "{c:?}");
+    let mut u = c.clone();
+    u.lambda_min = -5.0 * c.hessian_asymmetry.max(1e-300);
+    assert!(u.sign_unresolved());
+    u.lambda_min = -20.0 * c.hessian_asymmetry.max(1e-300);
+    assert!(!u.sign_unresolved());
     // Columns 2 and 3 of K (inputs x states 2, 3): 4 flat entries, and J ignores them.
     assert_eq!((c.free, c.flat), (8, 4), "{c:?}");
     // The trajectory moves in both states of the first subsystem: every non-flat

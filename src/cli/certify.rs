@@ -67,10 +67,7 @@ pub fn run(a: &CertifyArgs) -> Result<()> {
     Ok(())
 }
 
-/// A gradient norm within this factor of its measured round-off, or a negative
-/// `lambda_min` within it of the Hessian's measured error, is at the resolution of double
-/// precision there (the table says so).
-const ROUND_OFF_MARGIN: f64 = 10.0;
+use crate::synthesis::certificate::ROUND_OFF_MARGIN;
 
 /// The certificate for people.
 pub(crate) fn table(c: &Certificate) -> String {

@@ -141,8 +141,15 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
     for r in &c.rows {
         let cert = r.certificate.as_ref().map_or(String::new(), |c| {
             format!(
-                "{} (λ_min {:.2e}, rel. gradient {:.1e})",
-                c.verdict, c.lambda_min, c.relative_gradient
+                "{} (λ_min {:.2e}{}, rel. gradient {:.1e})",
+                c.verdict,
+                c.lambda_min,
+                if c.sign_unresolved() {
+                    ", its sign below the Hessian's round-off"
+                } else {
+                    ""
+                },
+                c.relative_gradient
             )
         });
         md.push_str(&format!(

@@ -183,6 +183,11 @@ pub enum Hessian {
     IfStationary,
 }
 
+/// A gradient norm within this factor of its measured round-off, or a negative
+/// `lambda_min` within it of the Hessian's measured error, is at the resolution of double
+/// precision there (`trajbench certify` and the comparison say so).
+pub const ROUND_OFF_MARGIN: f64 = 10.0;
+
 /// A design's certificate.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Certificate {
@@ -231,6 +236,15 @@ pub struct Certificate {
     /// starts have the symmetry of [`super::scaling`]; `None` elsewhere, and when the
     /// Hessian is skipped).
     pub scaling: Option<Scaling>,
+}
+
+impl Certificate {
+    /// True when `lambda_min` is negative but within [`ROUND_OFF_MARGIN`] of the formed
+    /// Hessian's measured error: its sign is not resolved in double precision (a verdict
+    /// of `local minimum` then has a negative `lambda_min` that is round-off).
+    pub fn sign_unresolved(&self) -> bool {
+        self.lambda_min < 0.0 && -self.lambda_min <= ROUND_OFF_MARGIN * self.hessian_asymmetry
+    }
 }
 
 /// See the module docs.
