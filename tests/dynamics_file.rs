@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
-use trajbench::baseline::lqr_gain;
+use trajbench::baseline::{ddp_through, lqr_gain, transcription_through, DdpSettings, Transcription, TranscriptionSettings};
 use trajbench::linalg::ColMat;
 use trajbench::model::{Dynamics, InvertedPendulum, Rk4};
 use trajbench::objective::{gradient_check, hessian_check, Objective};
@@ -93,6 +93,22 @@ fn derivatives_match(p: &Problem) {
     let mut hv = vec![0.0; ol.dim()];
     let e = ol
         .hessian_product(&params, &w, &mut hv, trajbench::cost::Curvature::Exact)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("coordinates"), "{e}");
+    // DDP and the transcription take the inputs themselves: such an objective is refused.
+    let plant = p.nonlinear_plant("the test").unwrap();
+    let ol = p
+        .nonlinear_open_loop(plant.clone(), 1)
+        .unwrap()
+        .with_riccati_coordinates(p.riccati_coordinates().unwrap())
+        .unwrap();
+    let e = ddp_through(&ol, vec![0.0; ol.dim()], &DdpSettings::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("coordinates"), "{e}");
+    let t = Transcription::through(p, 1, plant).unwrap();
+    let e = transcription_through(&t, &ol, vec![0.0; ol.dim()], &TranscriptionSettings::default())
         .unwrap_err()
         .to_string();
     assert!(e.contains("coordinates"), "{e}");

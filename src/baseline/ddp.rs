@@ -453,6 +453,13 @@ pub fn ddp(problem: &OpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<Op
 /// is iLQR; with exact ones, DDP proper, the plant's second derivatives included (see
 /// the module docs; refused on a plant without them).
 pub fn ddp_through(problem: &NonlinearOpenLoop, initial: Vec<f64>, st: &DdpSettings) -> Result<OpenLoopResult> {
+    if problem.coordinates().is_some() {
+        return Err(Error::invalid(
+            SETTINGS,
+            "coordinates",
+            "DDP takes the inputs themselves (`inputs`)",
+        ));
+    }
     if st.curvature == Curvature::Exact && !problem.dynamics().second_order() {
         return Err(Error::invalid(
             SETTINGS,

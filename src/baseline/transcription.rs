@@ -562,6 +562,13 @@ fn check(status: SolverStatus, iteration: u64) -> Result<()> {
     }
 }
 
+/// The refusal of an objective in Riccati coordinates: the SQP's variables are the
+/// inputs and states themselves.
+const IN_INPUTS: (&str, &str) = (
+    "transcription",
+    "the transcription takes the inputs themselves (`inputs`), not Riccati coordinates",
+);
+
 /// Runs the SQP from the inputs `initial` on `objective` (the same start as `t`).
 pub fn transcription(
     t: &Transcription,
@@ -569,6 +576,9 @@ pub fn transcription(
     initial: Vec<f64>,
     settings: &TranscriptionSettings,
 ) -> Result<OpenLoopResult> {
+    if objective.coordinates().is_some() {
+        return Err(Error::invalid(IN_INPUTS.0, "coordinates", IN_INPUTS.1));
+    }
     let started = Instant::now();
     let mut u = initial;
     let mut cost = objective.cost(&u);
@@ -655,6 +665,9 @@ pub fn transcription_through(
     initial: Vec<f64>,
     settings: &TranscriptionSettings,
 ) -> Result<OpenLoopResult> {
+    if objective.coordinates().is_some() {
+        return Err(Error::invalid(IN_INPUTS.0, "coordinates", IN_INPUTS.1));
+    }
     let plant = match &t.through {
         Some(p)
             if std::ptr::addr_eq(Arc::as_ptr(p), objective.dynamics() as *const dyn Dynamics) && objective.start() == t.x0.as_slice() =>
