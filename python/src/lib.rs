@@ -1427,6 +1427,52 @@ impl Nonlinear {
         py_of_json(py, &v.map_err(err)?)
     }
 
+    /// Single shooting on the plant from zero input deviations at design start `start`
+    /// (`trajbench openloop --method shooting`): L-BFGS (`solver`) over the inputs, or over
+    /// the Riccati coordinates of the problem's linear plant closed around this plant
+    /// (`coordinates="riccati"`). J, inputs and states, iterations, termination.
+    #[pyo3(signature = (start=0, tol=1e-10, max_iter=20_000, solver="lbfgs-inplace", coordinates="inputs"))]
+    fn shooting<'py>(
+        &self,
+        py: Python<'py>,
+        start: usize,
+        tol: f64,
+        max_iter: u64,
+        solver: &str,
+        coordinates: &str,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let method: Method = solver.parse().map_err(|m: String| bad("solver", m))?;
+        let token = StopToken::new();
+        let st = trajbench::solvers::Settings::new(trajbench::solvers::StopRule::Rel, tol)
+            .and_then(|s| s.with_max_iter(max_iter))
+            .map_err(|e| bad("settings", e.to_string()))?
+            .with_stop(token.clone());
+        let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
+        let ol = match coordinates {
+            "inputs" => ol,
+            "riccati" => {
+                if method.second_order() {
+                    return Err(bad("coordinates", format!("{method} takes the inputs themselves (`inputs`)")));
+                }
+                ol.with_riccati_coordinates(self.core.riccati_coordinates().map_err(err)?)
+                    .map_err(err)?
+            }
+            other => return Err(bad("coordinates", format!("expected `inputs` or `riccati`, found `{other}`"))),
+        };
+        let n = trajbench::objective::Objective::dim(&ol);
+        let (r, interrupted) = interruptible(py, &token, || trajbench::baseline::shooting_through(&ol, vec![0.0; n], method, &st))?;
+        self.raise_kept()?;
+        let r = r.map_err(err)?;
+        let d = PyDict::new(py);
+        d.set_item("interrupted", interrupted)?;
+        d.set_item("J", r.cost)?;
+        d.set_item("inputs", rows_of(py, &r.inputs))?;
+        d.set_item("states", rows_of(py, &r.states))?;
+        d.set_item("iterations", r.iterations)?;
+        d.set_item("termination", r.termination)?;
+        Ok(d)
+    }
+
     /// Direct transcription on the plant (SQP on states and inputs, Clarabel for the
     /// QPs) from zero input deviations at design start `start`: J, inputs and states
     /// (rows per grid point; the states simulated from the inputs), iterations,

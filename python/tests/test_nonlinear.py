@@ -84,6 +84,15 @@ def test_a_design_on_the_pendulum_beats_the_lqr_gain_and_ddp_beats_the_design_on
     assert t["max_dynamics_violation"] <= 1e-9 and t["states"].shape == (p.steps + 1, 2)
     assert r["gains"].shape == (p.steps + 1, 1, 2)
     assert r["states"][0, 0] == p.starts[2, 0]
+    # Single shooting in the Riccati coordinates of the file's linearisation, closed
+    # around the Python plant, reaches it too; in the inputs, newton-tr needs hessian=.
+    s = nl.shooting(start=2, coordinates="riccati")
+    assert s["termination"] == "cost_change" and abs(s["J"] - r["J"]) <= 1e-8 * r["J"], (s["J"], r["J"])
+    assert s["inputs"].shape == (p.steps + 1, 1)
+    with pytest.raises(trajbench.Error, match="coordinates"):
+        nl.shooting(coordinates="riccati", solver="newton-tr")
+    with pytest.raises(trajbench.Error, match="coordinates"):
+        nl.shooting(coordinates="polar")
 
 
 def test_wrong_jacobians_a_wrong_shape_and_an_exception_are_reported(tmp_path):

@@ -608,9 +608,10 @@ class Nonlinear:
     J_h, its exact gradient (the discrete adjoint through the integrator's Jacobians),
     closed-loop simulation, static-gain designs (first-order methods and gauss-newton;
     newton-tr too when the plant has second derivatives, ``hessian=``), their
-    certificates, Hessian-vector products, transcription and DDP, as the library's
-    ``Problem::nonlinear_feedback``, ``synthesis::certify_nonlinear``,
-    ``baseline::transcription_through`` and ``baseline::ddp_through``."""
+    certificates, Hessian-vector products, transcription, shooting and DDP, as the
+    library's ``Problem::nonlinear_feedback``, ``synthesis::certify_nonlinear``,
+    ``baseline::transcription_through``, ``baseline::shooting_through`` and
+    ``baseline::ddp_through``."""
 
     def __init__(self, problem: Problem, native: "_native.Nonlinear"):
         self.problem = problem
@@ -685,6 +686,23 @@ class Nonlinear:
         if r["interrupted"]:
             raise Interrupted(d)
         return d
+
+    def shooting(
+        self,
+        start: int = 0,
+        tol: float = 1e-10,
+        max_iter: int = 20_000,
+        solver: str = "lbfgs-inplace",
+        coordinates: str = "inputs",
+    ) -> Dict[str, Any]:
+        """Single shooting on the plant from zero inputs at design start ``start``
+        (``trajbench openloop --method shooting``): ``solver`` (lbfgs-inplace, lbfgs, sd,
+        bb, and newton-tr or gauss-newton in the inputs) over the inputs, or with
+        ``coordinates="riccati"`` over the Riccati coordinates of the problem's linear
+        plant (its linearisation, typically) closed around this plant, which keeps the
+        simulated trajectories near an unstable equilibrium bounded. A dict of J, inputs
+        (steps+1, nu), states (steps+1, nx), iterations, termination."""
+        return _raise_if_interrupted(self._n.shooting(start, tol, max_iter, solver, coordinates))
 
     def transcription(self, start: int = 0, tol: float = 1e-12, max_iter: int = 100) -> Dict[str, Any]:
         """Direct transcription on the plant from zero inputs at design start ``start``:

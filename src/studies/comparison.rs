@@ -159,12 +159,7 @@ impl CompareSettings {
     /// The static-feedback methods (each from zero, LQR and the relaxation): at least
     /// one, none twice. Default [`COMPARE_METHODS`].
     pub fn with_methods(mut self, methods: &[Method]) -> Result<Self> {
-        if methods.is_empty() {
-            return Err(Error::invalid(COMPARE, "methods", "expected at least one method"));
-        }
-        if let Some(m) = methods.iter().enumerate().find_map(|(i, m)| methods[..i].contains(m).then_some(m)) {
-            return Err(Error::invalid(COMPARE, "methods", format!("`{m}` is listed twice")));
-        }
+        once_each(methods, "methods", "method", |m| m.to_string())?;
         self.methods = methods.to_vec();
         Ok(self)
     }
@@ -179,12 +174,7 @@ impl CompareSettings {
     /// gradient passes through the open-loop plant's growing modes), so leaving it out
     /// is the way to a quick comparison there.
     pub fn with_open_loop(mut self, methods: &[OpenLoopMethod]) -> Result<Self> {
-        if methods.is_empty() {
-            return Err(Error::invalid(COMPARE, "open_loop", "expected at least one open-loop method"));
-        }
-        if let Some(m) = methods.iter().enumerate().find_map(|(i, m)| methods[..i].contains(m).then_some(m)) {
-            return Err(Error::invalid(COMPARE, "open_loop", format!("`{}` is listed twice", m.name())));
-        }
+        once_each(methods, "open_loop", "open-loop method", |m| m.name().to_string())?;
         self.open_loop = methods.to_vec();
         Ok(self)
     }
@@ -227,6 +217,17 @@ impl CompareSettings {
     /// comparison's stop token.
     pub fn feedback(&self) -> Result<Settings> {
         Ok(compare_settings(self.max_iter)?.with_stop(self.stop.clone()))
+    }
+}
+
+/// `Ok` when `list` (the setting `field`) names at least one `what` and none twice.
+fn once_each<T: PartialEq>(list: &[T], field: &str, what: &str, name: impl Fn(&T) -> String) -> Result<()> {
+    if list.is_empty() {
+        return Err(Error::invalid(COMPARE, field, format!("expected at least one {what}")));
+    }
+    match list.iter().enumerate().find(|(i, m)| list[..*i].contains(m)) {
+        Some((_, m)) => Err(Error::invalid(COMPARE, field, format!("`{}` is listed twice", name(m)))),
+        None => Ok(()),
     }
 }
 
