@@ -1199,6 +1199,29 @@ impl Nonlinear {
         self.plant.clone()
     }
 
+    /// Runs an open-loop method (`run`, watching `token`) off Python's thread
+    /// ([`interruptible`]), raises the callbacks' kept error or the run's, and returns
+    /// the dict every open-loop method has: interrupted, J, inputs, states (rows per grid
+    /// point), iterations, termination; with the result for the method's own entries.
+    fn open_loop_dict<'py>(
+        &self,
+        py: Python<'py>,
+        token: &StopToken,
+        run: impl FnOnce() -> trajbench::Result<trajbench::baseline::OpenLoopResult> + Send,
+    ) -> PyResult<(Bound<'py, PyDict>, trajbench::baseline::OpenLoopResult)> {
+        let (r, interrupted) = interruptible(py, token, run)?;
+        self.raise_kept()?;
+        let r = r.map_err(err)?;
+        let d = PyDict::new(py);
+        d.set_item("interrupted", interrupted)?;
+        d.set_item("J", r.cost)?;
+        d.set_item("inputs", rows_of(py, &r.inputs))?;
+        d.set_item("states", rows_of(py, &r.states))?;
+        d.set_item("iterations", r.iterations)?;
+        d.set_item("termination", &r.termination)?;
+        Ok((d, r))
+    }
+
     fn feedback(&self, start: Option<usize>) -> PyResult<trajbench::objective::NonlinearFeedback> {
         self.core.nonlinear_feedback(self.dynamics(), start).map_err(err)
     }
@@ -1460,16 +1483,7 @@ impl Nonlinear {
             other => return Err(bad("coordinates", format!("expected `inputs` or `riccati`, found `{other}`"))),
         };
         let n = trajbench::objective::Objective::dim(&ol);
-        let (r, interrupted) = interruptible(py, &token, || trajbench::baseline::shooting_through(&ol, vec![0.0; n], method, &st))?;
-        self.raise_kept()?;
-        let r = r.map_err(err)?;
-        let d = PyDict::new(py);
-        d.set_item("interrupted", interrupted)?;
-        d.set_item("J", r.cost)?;
-        d.set_item("inputs", rows_of(py, &r.inputs))?;
-        d.set_item("states", rows_of(py, &r.states))?;
-        d.set_item("iterations", r.iterations)?;
-        d.set_item("termination", r.termination)?;
+        let (d, _) = self.open_loop_dict(py, &token, || trajbench::baseline::shooting_through(&ol, vec![0.0; n], method, &st))?;
         Ok(d)
     }
 
@@ -1489,16 +1503,7 @@ impl Nonlinear {
         let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
         let t = Transcription::through(&self.core, start, self.dynamics()).map_err(err)?;
         let n = trajbench::objective::Objective::dim(&ol);
-        let (r, interrupted) = interruptible(py, &token, || transcription_through(&t, &ol, vec![0.0; n], &st))?;
-        self.raise_kept()?;
-        let r = r.map_err(err)?;
-        let d = PyDict::new(py);
-        d.set_item("interrupted", interrupted)?;
-        d.set_item("J", r.cost)?;
-        d.set_item("inputs", rows_of(py, &r.inputs))?;
-        d.set_item("states", rows_of(py, &r.states))?;
-        d.set_item("iterations", r.iterations)?;
-        d.set_item("termination", r.termination)?;
+        let (d, r) = self.open_loop_dict(py, &token, || transcription_through(&t, &ol, vec![0.0; n], &st))?;
         d.set_item("max_dynamics_violation", r.max_dynamics_violation)?;
         Ok(d)
     }
@@ -1516,16 +1521,7 @@ impl Nonlinear {
             .with_stop(token.clone());
         let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
         let n = trajbench::objective::Objective::dim(&ol);
-        let (r, interrupted) = interruptible(py, &token, || trajbench::baseline::ddp_through(&ol, vec![0.0; n], &st))?;
-        self.raise_kept()?;
-        let r = r.map_err(err)?;
-        let d = PyDict::new(py);
-        d.set_item("interrupted", interrupted)?;
-        d.set_item("J", r.cost)?;
-        d.set_item("inputs", rows_of(py, &r.inputs))?;
-        d.set_item("states", rows_of(py, &r.states))?;
-        d.set_item("iterations", r.iterations)?;
-        d.set_item("termination", r.termination)?;
+        let (d, r) = self.open_loop_dict(py, &token, || trajbench::baseline::ddp_through(&ol, vec![0.0; n], &st))?;
         if let Some(p) = &r.policy {
             let (nu, nx, m) = (r.inputs.rows, r.states.rows, r.states.cols);
             let g = numpy::ndarray::Array3::from_shape_fn((m, nu, nx), |(k, i, j)| p.gain(k)[i + j * nu]);
