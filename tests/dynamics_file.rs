@@ -427,9 +427,9 @@ fn the_commands_run_on_a_nonlinear_plant() {
 }
 
 /// The planar quadrotor of the README: bfgs and newton-tr from its linearisation's LQR
-/// gain reach one certified local minimum; the comparison with the open-loop methods it
-/// is given (single shooting left out: it crawls on this unstable plant), where
-/// transcription and DDP agree and DDP's time-varying feedback costs their optimum.
+/// gain reach one certified local minimum; the comparison, its single shooting in the
+/// linearisation's Riccati coordinates (in the inputs it crawls on this unstable plant),
+/// where every open-loop run agrees and DDP's time-varying feedback costs their optimum.
 #[test]
 fn the_quadrotor_designs_and_compares_through_its_formulas() {
     let file = "problems/planar-quadrotor.toml";
@@ -486,8 +486,8 @@ fn the_quadrotor_designs_and_compares_through_its_formulas() {
         "2",
         "--methods",
         "bfgs",
-        "--open-loop",
-        "transcription,ddp",
+        "--shooting-coordinates",
+        "riccati",
         "--max-iter",
         "300",
         "--trials",
@@ -507,8 +507,8 @@ fn the_quadrotor_designs_and_compares_through_its_formulas() {
         .filter(|r| &r[kind] == "open loop")
         .map(|r| r[cost].parse().unwrap())
         .collect();
-    assert!(rows.iter().filter(|r| &r[kind] != "feedback").all(|r| &r[method] != "shooting"));
-    assert_eq!(open.len(), 4, "{rows:?}");
+    let shooting = rows.iter().filter(|r| &r[kind] == "open loop" && &r[method] == "shooting").count();
+    assert!(open.len() == 6 && shooting == 2, "{rows:?}");
     assert!(open.iter().all(|j| relative(*j, open[0]) < 1e-8), "{open:?}");
     let varying: Vec<f64> = rows
         .iter()
@@ -518,7 +518,7 @@ fn the_quadrotor_designs_and_compares_through_its_formulas() {
     assert!(varying.len() == 1 && relative(varying[0], open[0]) < 1e-8, "{varying:?}");
     let md = std::fs::read_to_string(dir.join("compare/compare.md")).unwrap();
     assert!(
-        md.contains("Open loop: transcription (Gauss-Newton SQP on Clarabel) and DDP"),
+        md.contains("relative change < 1e-10, in the Riccati coordinates of the LQ part)"),
         "{md}"
     );
     let _ = std::fs::remove_dir_all(&dir);

@@ -1,7 +1,7 @@
 //! One test per typed study: each checks the study's result (not its Markdown) against
 //! numbers recomputed here, by another path where one exists.
 
-use trajbench::baseline::{ddp, DdpSettings, OpenLoopMethod};
+use trajbench::baseline::{ddp, DdpSettings, OpenLoopMethod, ShootingCoordinates, Transcription};
 use trajbench::linalg::ColMat;
 use trajbench::model::Variant;
 use trajbench::objective::Objective;
@@ -16,7 +16,7 @@ use trajbench::studies::paper::{
 };
 use trajbench::studies::variants;
 use trajbench::synthesis::certificate::{certify, GRADIENT_TOLERANCE};
-use trajbench::synthesis::{design, settings_of, Starts};
+use trajbench::synthesis::{design, named_gain, settings_of, Starts};
 
 fn load(name: &str) -> Problem {
     Problem::load(format!("{}/problems/{name}", env!("CARGO_MANIFEST_DIR"))).unwrap()
@@ -356,6 +356,28 @@ fn comparison_runs_the_open_loop_methods_it_is_given() {
         let e = CompareSettings::new(50, 0).unwrap().with_open_loop(&bad).unwrap_err().to_string();
         assert!(e.contains("open_loop"), "{e}");
     }
+    // Shooting in the Riccati coordinates reaches DDP's optimum from both starts; from
+    // zero, in fewer iterations than in the inputs (the LQ cost is |w|^2 in them).
+    let runs = |c: ShootingCoordinates| {
+        let st = CompareSettings::new(50, 0)
+            .unwrap()
+            .with_open_loop(&[OpenLoopMethod::Shooting, OpenLoopMethod::Ddp])
+            .unwrap()
+            .with_shooting_coordinates(c);
+        assert_eq!(st.shooting_coordinates(), c);
+        compare(&s, 0, &st).unwrap()
+    };
+    let (riccati, inputs) = (runs(ShootingCoordinates::Riccati), runs(ShootingCoordinates::Inputs));
+    let optimum = riccati.row(Contender::OpenLoop, "ddp", "zero").unwrap().cost;
+    for init in ["zero", "relaxation"] {
+        let r = riccati.row(Contender::OpenLoop, "shooting", init).unwrap();
+        assert!(rel(r.cost, optimum) < 1e-8, "{init}: {} against {optimum}", r.cost);
+        let i = inputs.row(Contender::OpenLoop, "shooting", init).unwrap();
+        assert!(rel(i.cost, optimum) < 1e-8, "{init}: {} against {optimum}", i.cost);
+        if init == "zero" {
+            assert!(r.iterations < i.iterations, "{} against {}", r.iterations, i.iterations);
+        }
+    }
 }
 
 /// `CompareSettings::with_stop`: every run watches the comparison's token. Set before
@@ -376,6 +398,20 @@ fn an_interrupted_comparison_stops_every_run() {
     }
     let zero = s.feedback(Some(0)).unwrap().cost(&vec![0.0; s.nu() * s.ny()]);
     assert!(rel(c.row(Contender::Feedback, "bfgs", "zero").unwrap().cost, zero) < 1e-12);
+    // The relaxation, solved once for every run, is the warm start synthesize and
+    // openloop compute for themselves: the fitted gain and the QP's inputs.
+    let fitted = named_gain(&s, "relaxation", Some(0)).unwrap().unwrap();
+    let inputs = Transcription::new(&s, 0).unwrap().gauss_newton_relaxation().unwrap();
+    let same = |a: &[f64], b: &[f64]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-12 * (1.0 + y.abs()));
+    for m in ["bfgs", "lbfgs"] {
+        assert!(
+            same(&c.row(Contender::Feedback, m, "relaxation").unwrap().result, &fitted.data),
+            "{m}"
+        );
+    }
+    for m in ["transcription", "shooting", "ddp"] {
+        assert!(same(&c.row(Contender::OpenLoop, m, "relaxation").unwrap().result, &inputs), "{m}");
+    }
     assert!(c.robustness.is_empty());
     assert!(c.skipped.iter().any(|n| n.contains("interrupted")), "{:?}", c.skipped);
     // Not set, the same settings run (the token is the comparison's own, not the process's).

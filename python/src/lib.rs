@@ -20,7 +20,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
-use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions, OPTIONS};
+use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions, ShootingCoordinates, OPTIONS};
 use trajbench::linalg::ColMat;
 use trajbench::model::{jacobian_error, second_derivative_error, Dynamics, Rk4, VectorField};
 use trajbench::objective::{FeedbackGain, InfiniteHorizon, NonlinearFeedback};
@@ -900,7 +900,8 @@ impl Problem {
     /// start, each from zero and warm starts (`trajbench compare --trials 0`): one dict
     /// per row.
     /// With whether Ctrl-C stopped it (the rows then hold what each run had reached).
-    #[pyo3(signature = (start=0, max_iter=5000, methods=None, open_loop=None))]
+    /// `shooting_coordinates`: the shooting runs' parameters, `inputs` or `riccati`.
+    #[pyo3(signature = (start=0, max_iter=5000, methods=None, open_loop=None, shooting_coordinates="inputs"))]
     fn compare<'py>(
         &self,
         py: Python<'py>,
@@ -908,13 +909,17 @@ impl Problem {
         max_iter: u64,
         methods: Option<Vec<String>>,
         open_loop: Option<Vec<String>>,
+        shooting_coordinates: &str,
     ) -> PyResult<(Bound<'py, PyList>, bool)> {
         if max_iter == 0 {
             return Err(bad("max_iter", "expected at least 1"));
         }
         self.check_start(Some(start))?;
         let core = self.core.clone();
-        let mut settings = trajbench::studies::CompareSettings::new(max_iter, 0).map_err(err)?;
+        let coordinates: ShootingCoordinates = shooting_coordinates.parse().map_err(|e| bad("shooting_coordinates", e))?;
+        let mut settings = trajbench::studies::CompareSettings::new(max_iter, 0)
+            .map_err(err)?
+            .with_shooting_coordinates(coordinates);
         if let Some(methods) = methods {
             let methods = methods
                 .iter()

@@ -574,16 +574,23 @@ class Problem:
         max_iter: int = 5000,
         methods: Optional[Sequence[str]] = None,
         open_loop: Optional[Sequence[str]] = None,
+        shooting_coordinates: str = "inputs",
     ) -> List[Dict[str, Any]]:
         """Feedback (``methods``, default bfgs and lbfgs, each from zero, lqr and the
         relaxation) against open loop (``open_loop``, default transcription, shooting and
         ddp, each from zero and the relaxation) and DDP's time-varying feedback on one
         start (``trajbench compare --trials 0``): one record per row (kind, method, init, J, iterations, evaluations, seconds,
-        termination, certificate: the feedback rows' verdict, else None). Ctrl-C stops
-        every run after its current iteration and raises :class:`Interrupted` with the
-        rows so far."""
+        termination, certificate: the feedback rows' verdict, else None). The shooting
+        runs go over ``shooting_coordinates``: ``inputs``, or ``riccati`` (the Riccati
+        coordinates of the LQ part, ``compare --shooting-coordinates riccati``). Ctrl-C
+        stops every run after its current iteration and raises :class:`Interrupted` with
+        the rows so far."""
         rows, interrupted = self._p.compare(
-            start, max_iter, None if methods is None else list(methods), None if open_loop is None else list(open_loop)
+            start,
+            max_iter,
+            None if methods is None else list(methods),
+            None if open_loop is None else list(open_loop),
+            shooting_coordinates,
         )
         if interrupted:
             raise Interrupted(rows)

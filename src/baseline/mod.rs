@@ -10,7 +10,7 @@ mod shooting;
 mod transcription;
 
 pub use ddp::{ddp, ddp_through, DdpSettings, DEFAULT_TOLERANCE as DDP_TOLERANCE};
-pub use relaxation::{fitted_gain, lqr_gain};
+pub use relaxation::{fitted_gain, gain_fitted_to, lqr_gain};
 pub use shooting::{shooting, shooting_settings, shooting_through, SHOOTING_METHOD};
 pub use transcription::{transcription, transcription_through, Transcription, TranscriptionSettings, DEFECT_TOLERANCE};
 
@@ -45,6 +45,39 @@ impl std::str::FromStr for OpenLoopMethod {
             "transcription" => Ok(OpenLoopMethod::Transcription),
             "ddp" => Ok(OpenLoopMethod::Ddp),
             other => Err(format!("expected `shooting`, `transcription` or `ddp`, found `{other}`")),
+        }
+    }
+}
+
+/// The parameters single shooting runs over.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ShootingCoordinates {
+    /// The input sequence itself, like the paper's fminunc.
+    #[default]
+    Inputs,
+    /// The Riccati coordinates `w` of the problem's finite-horizon LQ part (on a
+    /// nonlinear plant its linearisation's, closed around the plant itself): `v_k = C_k
+    /// w_k - K_k e_k`, in which the quadratic part of `J_h` is `|w|^2`. The same optimum;
+    /// fewer iterations, each dearer by the time-varying loop, and a Riccati sweep first.
+    Riccati,
+}
+
+impl ShootingCoordinates {
+    pub fn name(self) -> &'static str {
+        match self {
+            ShootingCoordinates::Inputs => "inputs",
+            ShootingCoordinates::Riccati => "riccati",
+        }
+    }
+}
+
+impl std::str::FromStr for ShootingCoordinates {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "inputs" => Ok(ShootingCoordinates::Inputs),
+            "riccati" => Ok(ShootingCoordinates::Riccati),
+            other => Err(format!("expected `riccati` or `inputs`, found `{other}`")),
         }
     }
 }
@@ -148,17 +181,11 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
             ))
         }
     };
-    let riccati = match a.coordinates.as_str() {
-        "riccati" => true,
-        "inputs" => false,
-        other => {
-            return Err(Error::invalid(
-                OPTIONS,
-                "coordinates",
-                format!("expected `riccati` or `inputs`, found `{other}`"),
-            ))
-        }
-    };
+    let coordinates: ShootingCoordinates = a
+        .coordinates
+        .parse()
+        .map_err(|m: String| Error::invalid(OPTIONS, "coordinates", m))?;
+    let riccati = coordinates == ShootingCoordinates::Riccati;
     let curvature: crate::cost::Curvature = a.hessian.parse().map_err(|m: String| Error::invalid(OPTIONS, "hessian", m))?;
     if method == OpenLoopMethod::Shooting && riccati && solver.second_order() {
         return Err(Error::invalid(

@@ -41,36 +41,79 @@ pub fn lqr_gain(s: &Problem) -> Result<ColMat> {
 /// `rho = 1e-4 tr(Y Y') / ny` (a weaker ridge gave IV-C a gain whose closed loop diverges:
 /// the fit extrapolates wildly in the directions one start hardly excites).
 pub fn fitted_gain(s: &Problem, only: Option<usize>) -> Result<ColMat> {
-    let (nx, nu, ny) = (s.nx(), s.nu(), s.ny());
     let starts: Vec<usize> = match only {
         Some(i) => vec![i],
         None => (0..s.starts.len()).collect(),
     };
-    let c = s.output.as_ref().map(ColMat::to_nalgebra);
-    let mut yyt = DMatrix::<f64>::zeros(ny, ny);
-    let mut vyt = DMatrix::<f64>::zeros(nu, ny);
+    let mut fit = Fit::new(s);
     for i in starts {
-        let t = Transcription::new(s, i)?;
+        let v = Transcription::new(s, i)?.gauss_newton_relaxation()?;
+        fit.add(s, i, &v)?;
+    }
+    fit.gain()
+}
+
+/// [`fitted_gain`] of one start `start` from its relaxation's inputs `inputs` (what
+/// `Transcription::gauss_newton_relaxation` returned), for a caller that has them
+/// already.
+pub fn gain_fitted_to(s: &Problem, start: usize, inputs: &[f64]) -> Result<ColMat> {
+    let mut fit = Fit::new(s);
+    fit.add(s, start, inputs)?;
+    fit.gain()
+}
+
+/// The sums `Y Y'` and `V Y'` of the fit, one start's trajectory at a time.
+struct Fit {
+    yyt: DMatrix<f64>,
+    vyt: DMatrix<f64>,
+}
+
+impl Fit {
+    fn new(s: &Problem) -> Self {
+        Fit {
+            yyt: DMatrix::zeros(s.ny(), s.ny()),
+            vyt: DMatrix::zeros(s.nu(), s.ny()),
+        }
+    }
+
+    /// Adds the trajectory of start `i` under the input deviations `v`.
+    fn add(&mut self, s: &Problem, i: usize, v: &[f64]) -> Result<()> {
+        let (nx, nu) = (s.nx(), s.nu());
         let ol = s.open_loop(i)?;
-        let v = t.gauss_newton_relaxation()?;
-        let x = ol.rollout().open_loop_states(&v, ol.start());
+        if v.len() != nu * (s.steps() + 1) {
+            return Err(Error::invalid(
+                "gain fit",
+                "inputs",
+                format!(
+                    "expected {} input deviations (nu x grid points), found {}",
+                    nu * (s.steps() + 1),
+                    v.len()
+                ),
+            ));
+        }
+        let x = ol.rollout().open_loop_states(v, ol.start());
         let goal = s.goal_state();
         let e = DMatrix::from_fn(nx, x.cols, |r, col| x.get(r, col) - goal[r]);
-        let y = match &c {
-            Some(c) => c * e,
+        let y = match &s.output {
+            Some(c) => c.to_nalgebra() * e,
             None => e,
         };
-        let vm = DMatrix::from_column_slice(nu, x.cols, &v);
-        yyt += &y * y.transpose();
-        vyt += vm * y.transpose();
+        let vm = DMatrix::from_column_slice(nu, x.cols, v);
+        self.yyt += &y * y.transpose();
+        self.vyt += vm * y.transpose();
+        Ok(())
     }
-    let rho = 1e-4 * yyt.trace() / ny as f64;
-    let reg = yyt + DMatrix::<f64>::identity(ny, ny) * rho;
-    let k = reg
-        .lu()
-        .solve(&vyt.transpose())
-        .ok_or_else(|| Error::Solver("gain fit: Y Y' + rho I is singular".into()))?
-        .transpose()
-        * -1.0;
-    Ok(ColMat::from_nalgebra(&k))
+
+    fn gain(self) -> Result<ColMat> {
+        let ny = self.yyt.nrows();
+        let rho = 1e-4 * self.yyt.trace() / ny as f64;
+        let reg = self.yyt + DMatrix::<f64>::identity(ny, ny) * rho;
+        let k = reg
+            .lu()
+            .solve(&self.vyt.transpose())
+            .ok_or_else(|| Error::Solver("gain fit: Y Y' + rho I is singular".into()))?
+            .transpose()
+            * -1.0;
+        Ok(ColMat::from_nalgebra(&k))
+    }
 }

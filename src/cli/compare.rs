@@ -1,7 +1,7 @@
 //! `trajbench compare`: feedback against open loop against time-varying feedback on one
 //! start (paper IV-C, or any problem file).
 
-use crate::baseline::OpenLoopMethod;
+use crate::baseline::{OpenLoopMethod, ShootingCoordinates};
 use crate::error::{Error, Result};
 use crate::problem::gain_file;
 use crate::report::{compare_csv, compare_markdown, compare_robustness_csv, Baselines};
@@ -30,6 +30,11 @@ pub struct CompareArgs {
     /// shooting is slow on unstable plants; leave it out for a quick comparison there.
     #[arg(long, default_value = "transcription,shooting,ddp")]
     pub open_loop: String,
+    /// The single-shooting runs' parameters: inputs | riccati (the Riccati coordinates of
+    /// the LQ part, on a nonlinear plant its linearisation's closed around the plant: the
+    /// same optimum, and convergence where the open-loop plant is unstable).
+    #[arg(long, default_value = "inputs")]
+    pub shooting_coordinates: String,
     /// Seeded perturbed runs per perturbation for the robustness lines (0: none).
     #[arg(long, default_value_t = 100)]
     pub trials: usize,
@@ -64,10 +69,15 @@ pub fn run(a: &CompareArgs) -> Result<()> {
         })
         .collect::<Result<Vec<_>>>()?;
     let methods = super::sweep::parse_methods(&a.methods)?;
+    let coordinates: ShootingCoordinates = a
+        .shooting_coordinates
+        .parse()
+        .map_err(|e| Error::invalid("command line", "--shooting-coordinates", e))?;
     let settings = CompareSettings::new(a.max_iter, a.trials)
         .and_then(|st| st.with_methods(&methods))
         .and_then(|st| st.with_open_loop(&open_loop))
-        .map_err(|e| super::as_flag(e, COMPARE))?;
+        .map_err(|e| super::as_flag(e, COMPARE))?
+        .with_shooting_coordinates(coordinates);
     s.start_at(a.start)?;
     let baselines = Baselines::load_or_paper(&a.baselines).unwrap_or_else(|e| {
         eprintln!("warning: {e} (the summary will not show the paper's figures)");

@@ -2,7 +2,7 @@
 //! on one start) as `compare.csv` and `compare.md`.
 
 use super::Baselines;
-use crate::baseline::{shooting_settings, OpenLoopMethod, SHOOTING_METHOD};
+use crate::baseline::{shooting_settings, OpenLoopMethod, ShootingCoordinates, SHOOTING_METHOD};
 use crate::error::Result;
 use crate::problem::Problem;
 use crate::studies::comparison::{Comparison, Contender, CERTIFICATE_TOLERANCE};
@@ -106,9 +106,13 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
         .map(|m| match m {
             OpenLoopMethod::Transcription => "transcription (Gauss-Newton SQP on Clarabel)".to_string(),
             OpenLoopMethod::Shooting => format!(
-                "single shooting ({SHOOTING_METHOD}, memory {}, relative change < {})",
+                "single shooting ({SHOOTING_METHOD}, memory {}, relative change < {}{})",
                 shooting.as_ref().map_or("—".into(), |x| x.memory().to_string()),
                 shooting.as_ref().map_or("—".into(), |x| format!("{:e}", x.tolerance())),
+                match c.settings.shooting_coordinates() {
+                    ShootingCoordinates::Inputs => "",
+                    ShootingCoordinates::Riccati => ", in the Riccati coordinates of the LQ part",
+                }
             ),
             OpenLoopMethod::Ddp => "DDP (Gauss-Newton backward pass)".to_string(),
         })

@@ -9,8 +9,8 @@
 
 use super::certificate::{certify_finite, Certificate, Hessian};
 use crate::baseline::{
-    ddp, ddp_through, shooting, shooting_settings, shooting_through, transcription, transcription_through, DdpSettings, OpenLoopMethod,
-    OpenLoopResult, Transcription, TranscriptionSettings, SHOOTING_METHOD,
+    ddp, ddp_through, gain_fitted_to, shooting, shooting_settings, shooting_through, transcription, transcription_through, DdpSettings,
+    OpenLoopMethod, OpenLoopResult, ShootingCoordinates, Transcription, TranscriptionSettings, SHOOTING_METHOD,
 };
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
@@ -18,7 +18,7 @@ use crate::problem::Problem;
 use crate::robustness::{mean_p95, study, Metrics, Perturbation};
 use crate::rollout::TimeVaryingFeedback;
 use crate::solvers::{Method, Settings, StopRule, StopToken};
-use crate::synthesis::{design, named_gain, with_solver_section, Starts};
+use crate::synthesis::{design, masked, named_gain, with_solver_section, Starts};
 
 /// Which of the three policies a row is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -120,6 +120,7 @@ pub struct CompareSettings {
     seed: u64,
     methods: Vec<Method>,
     open_loop: Vec<OpenLoopMethod>,
+    shooting_coordinates: ShootingCoordinates,
     stop: StopToken,
 }
 
@@ -152,6 +153,7 @@ impl CompareSettings {
             seed: COMPARE_SEED,
             methods: COMPARE_METHODS.to_vec(),
             open_loop: COMPARE_OPEN_LOOP.to_vec(),
+            shooting_coordinates: ShootingCoordinates::Inputs,
             stop: StopToken::process(),
         })
     }
@@ -181,6 +183,20 @@ impl CompareSettings {
 
     pub fn open_loop(&self) -> &[OpenLoopMethod] {
         &self.open_loop
+    }
+
+    /// The parameters of the single-shooting runs. Default
+    /// [`ShootingCoordinates::Inputs`]; [`ShootingCoordinates::Riccati`] is the one that
+    /// converges where the open-loop plant is unstable and its linearisation's gains hold
+    /// the plant (the planar quadrotor's hover), and may stall where they do not (the
+    /// cart-pole far from upright).
+    pub fn with_shooting_coordinates(mut self, c: ShootingCoordinates) -> Self {
+        self.shooting_coordinates = c;
+        self
+    }
+
+    pub fn shooting_coordinates(&self) -> ShootingCoordinates {
+        self.shooting_coordinates
     }
 
     /// The stop request every run of the comparison watches: once it is set, each run
@@ -273,27 +289,44 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     } else {
         std::borrow::Cow::Borrowed(s)
     };
-    let transcribable = match Transcription::new(&linear, start) {
-        Ok(_) => true,
+    // The relaxation warm starts solve the linear plant's QP (a nonlinear plant's: its
+    // linearisation's, as its LQR gain), once, before the runs; each row that starts
+    // from it is charged the time of building and solving it.
+    let t0 = std::time::Instant::now();
+    let (transcribable, relaxation) = match Transcription::new(&linear, start) {
+        Ok(qp) => match qp.gauss_newton_relaxation() {
+            Ok(inputs) => (
+                true,
+                Some(Relaxation {
+                    inputs,
+                    seconds: t0.elapsed().as_secs_f64(),
+                }),
+            ),
+            Err(e) => {
+                skipped.push(format!("the relaxation warm starts: {e}"));
+                (true, None)
+            }
+        },
         Err(e) => {
             skipped.push(format!("transcription and the relaxation warm starts: {e}"));
-            false
+            (false, None)
         }
     };
-    // The relaxation warm starts solve the linear plant's QP (a nonlinear plant's: its
-    // linearisation's, as its LQR gain).
-    let relaxation = transcribable;
+    let warm_starts = Warm {
+        linear: &linear,
+        relaxation: relaxation.as_ref(),
+    };
     let first_order = s.rollout()?.first_order_only().map(str::to_string);
     if let Some(term) = &first_order {
         skipped.push(format!(
             "ddp and the time-varying feedback: the cost term `{term}` has no second derivatives"
         ));
     }
-    let inits: &[&'static str] = if relaxation { &["zero", "relaxation"] } else { &["zero"] };
+    let inits: &[&'static str] = if relaxation.is_some() { &["zero", "relaxation"] } else { &["zero"] };
     let mut tasks = Vec::new();
     for &method in &settings.methods {
         for init in ["zero", "lqr", "relaxation"] {
-            if init != "relaxation" || relaxation {
+            if init != "relaxation" || relaxation.is_some() {
                 tasks.push(Task::Feedback(method, init));
             }
         }
@@ -312,8 +345,10 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     }
     // A feedback run its warm start cannot begin (the masked LQR gain can destabilise
     // the closed loop) is one skipped row, not the end of the comparison.
-    let results: Vec<Result<(CompareRow, Option<TimeVaryingFeedback>)>> =
-        tasks.par_iter().map(|&t| run_task(s, start, &st, &settings.stop, t)).collect();
+    let results: Vec<Result<(CompareRow, Option<TimeVaryingFeedback>)>> = tasks
+        .par_iter()
+        .map(|&t| run_task(s, start, &st, settings, &warm_starts, t))
+        .collect();
     let mut runs = Vec::new();
     for (task, result) in tasks.iter().zip(results) {
         match (task, result) {
@@ -427,17 +462,59 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     Ok(out)
 }
 
-fn run_task(s: &Problem, start: usize, st: &Settings, stop: &StopToken, task: Task) -> Result<(CompareRow, Option<TimeVaryingFeedback>)> {
+/// The relaxation's inputs and the time building and solving its QP took.
+struct Relaxation {
+    inputs: Vec<f64>,
+    seconds: f64,
+}
+
+/// What the runs share: the linear plant the warm starts are computed on (a nonlinear
+/// plant's linearisation) and the relaxation, when its QP could be solved.
+struct Warm<'a> {
+    linear: &'a Problem,
+    relaxation: Option<&'a Relaxation>,
+}
+
+impl Warm<'_> {
+    /// The relaxation's inputs, for a run from `init = "relaxation"`.
+    fn inputs(&self) -> Result<Vec<f64>> {
+        self.relaxation
+            .map(|r| r.inputs.clone())
+            .ok_or_else(|| Error::Solver("compare: the relaxation warm start was not computed".into()))
+    }
+
+    /// The seconds a run from `init` is charged for its shared warm start.
+    fn seconds(&self, init: &str) -> f64 {
+        match (init, self.relaxation) {
+            ("relaxation", Some(r)) => r.seconds,
+            _ => 0.0,
+        }
+    }
+}
+
+fn run_task(
+    s: &Problem,
+    start: usize,
+    st: &Settings,
+    settings: &CompareSettings,
+    warm_starts: &Warm,
+    task: Task,
+) -> Result<(CompareRow, Option<TimeVaryingFeedback>)> {
     let t0 = std::time::Instant::now();
+    let stop = &settings.stop;
+    let riccati = settings.shooting_coordinates == ShootingCoordinates::Riccati;
     let ddp_settings = DdpSettings::default().with_stop(stop.clone());
     let transcription_settings = TranscriptionSettings::default().with_stop(stop.clone());
     let shooting_st = || Ok::<_, Error>(shooting_settings()?.with_stop(stop.clone()));
     match task {
         Task::Feedback(method, init) => {
-            // Named gains come masked (and projected onto tied classes), as for synthesize.
-            let k0: ColMat =
-                named_gain(s, init, Some(start))?.ok_or_else(|| Error::Solver(format!("compare: no warm start named `{init}`")))?;
-            let warm = t0.elapsed().as_secs_f64();
+            // Named gains come masked (and projected onto tied classes), as for synthesize;
+            // the relaxation's, fitted to the inputs solved once for every run.
+            let k0: ColMat = match init {
+                "relaxation" => masked(s, gain_fitted_to(warm_starts.linear, start, &warm_starts.inputs()?)?),
+                _ => named_gain(s, init, Some(start))?.ok_or_else(|| Error::Solver(format!("compare: no warm start named `{init}`")))?,
+            };
+            let warm = warm_starts.seconds(init) + t0.elapsed().as_secs_f64();
             let d = design(s, method, Starts::One(start), Some(&k0), st, &mut |_| {})?;
             let first = d.outcome.log.first().map(|r| r.gradient_norm);
             // An interrupted comparison is not kept waiting for the eigenvalues.
@@ -472,7 +549,7 @@ fn run_task(s: &Problem, start: usize, st: &Settings, stop: &StopToken, task: Ta
             let plant = s.nonlinear_plant("the open loop")?;
             let ol = s.nonlinear_open_loop(plant.clone(), start)?;
             let u0 = match init {
-                "relaxation" => Transcription::new(&s.linearised(), start)?.gauss_newton_relaxation()?,
+                "relaxation" => warm_starts.inputs()?,
                 _ => vec![0.0; crate::objective::Objective::dim(&ol)],
             };
             let r = match task {
@@ -480,22 +557,38 @@ fn run_task(s: &Problem, start: usize, st: &Settings, stop: &StopToken, task: Ta
                     transcription_through(&Transcription::through(s, start, plant)?, &ol, u0, &transcription_settings)?
                 }
                 Task::Ddp(_) => ddp_through(&ol, u0, &ddp_settings)?,
+                // The linearisation's Riccati coordinates, closed around the plant itself.
+                _ if riccati => shooting_through(
+                    &ol.with_riccati_coordinates(s.riccati_coordinates()?)?,
+                    u0,
+                    SHOOTING_METHOD,
+                    &shooting_st()?,
+                )?,
                 _ => shooting_through(&ol, u0, SHOOTING_METHOD, &shooting_st()?)?,
             };
-            Ok(open_loop_row(task, init, t0.elapsed().as_secs_f64() - r.seconds, r))
+            Ok(open_loop_row(
+                task,
+                init,
+                warm_starts.seconds(init) + t0.elapsed().as_secs_f64() - r.seconds,
+                r,
+            ))
         }
         Task::Transcription(init) | Task::Shooting(init) | Task::Ddp(init) => {
             let ol = s.open_loop(start)?;
-            // Built once, when the run or its warm start needs it.
-            let qp = match (task, init) {
-                (Task::Transcription(_), _) | (_, "relaxation") => Some(Transcription::new(s, start)?),
+            // The coordinates' Riccati sweep counts as warm start.
+            let ol = match task {
+                Task::Shooting(_) if riccati => ol.with_riccati_coordinates(s.riccati_coordinates()?),
+                _ => ol,
+            };
+            let qp = match task {
+                Task::Transcription(_) => Some(Transcription::new(s, start)?),
                 _ => None,
             };
-            let u0 = match (&qp, init) {
-                (Some(t), "relaxation") => t.gauss_newton_relaxation()?,
+            let u0 = match init {
+                "relaxation" => warm_starts.inputs()?,
                 _ => vec![0.0; crate::objective::Objective::dim(&ol)],
             };
-            let warm = t0.elapsed().as_secs_f64();
+            let warm = warm_starts.seconds(init) + t0.elapsed().as_secs_f64();
             let r = match (task, &qp) {
                 (Task::Transcription(_), Some(t)) => transcription(t, &ol, u0, &transcription_settings)?,
                 (Task::Ddp(_), _) => ddp(&ol, u0, &ddp_settings)?,
