@@ -7,12 +7,10 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
-use trajbench::baseline::{
-    ddp, shooting, shooting_settings, transcription, DdpSettings, Transcription, TranscriptionSettings, SHOOTING_METHOD,
-};
+use trajbench::baseline::{ddp, shooting, transcription, DdpSettings, Transcription, TranscriptionSettings, SHOOTING_METHOD};
 use trajbench::objective::Objective;
 use trajbench::problem::Problem;
-use trajbench::solvers::Method;
+use trajbench::solvers::{Method, Settings, StopRule};
 
 fn ivc() -> Problem {
     Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/paper-openloop.toml")).expect("bundled problem")
@@ -52,7 +50,13 @@ fn openloop(c: &mut Criterion) {
         })
     });
     group.sample_size(10);
-    let st = shooting_settings().expect("settings");
+    // The README's shooting figures were measured under |dJ|/|J| < 1e-10 (the default
+    // rule before the stationary one): one fixed path for ours against argmin's
+    // bookkeeping, whatever the default.
+    let st = Settings::new(StopRule::Rel, 1e-10)
+        .and_then(|s| s.with_max_iter(20_000))
+        .and_then(|s| s.with_memory(5))
+        .expect("settings");
     group.bench_function("shooting_newton_tr", |b| {
         b.iter(|| black_box(shooting(&ol, vec![0.0; n], Method::NewtonTr, &st).expect("shooting").cost))
     });

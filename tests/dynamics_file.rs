@@ -518,8 +518,40 @@ fn the_quadrotor_designs_and_compares_through_its_formulas() {
     assert!(varying.len() == 1 && relative(varying[0], open[0]) < 1e-8, "{varying:?}");
     let md = std::fs::read_to_string(dir.join("compare/compare.md")).unwrap();
     assert!(
-        md.contains("relative change < 1e-10, in the Riccati coordinates of the LQ part)"),
+        md.contains("over 50 iterations, in the Riccati coordinates of the LQ part)"),
         "{md}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Single shooting stops on the stationary rule, not on one small step: on the
+/// pendulum's start 0 the one-step rule (`--rule rel --tol 1e-10`, the default before)
+/// stops 20 % above the optimum DDP reaches; the default reaches it. A bad rule is
+/// refused naming the flag.
+#[test]
+fn shooting_stops_at_the_optimum_not_at_one_small_step() {
+    let file = "problems/pendulum-nonlinear.toml";
+    let dir = std::env::temp_dir().join(format!("trajbench-shooting-rule-{}", std::process::id()));
+    let open = |name: &str, extra: &[&str]| {
+        let o = dir.join(name).display().to_string();
+        let mut args = vec!["openloop", file, "--start", "0", "--format", "json", "--out", &o];
+        args.extend_from_slice(extra);
+        let (ok, out, err) = run(&args);
+        assert!(ok, "{name}: {err}");
+        json(&out)
+    };
+    let ddp = open("ddp", &["--method", "ddp"])["J"].as_f64().unwrap();
+    let stationary = open("stationary", &["--method", "shooting"]);
+    assert!(
+        relative(stationary["J"].as_f64().unwrap(), ddp) < 1e-8,
+        "{stationary} against {ddp}"
+    );
+    let t = stationary["termination"].as_str().unwrap();
+    assert!(t == "no_progress" || t == "relative_gradient", "{t}");
+    let one_step = open("rel", &["--method", "shooting", "--rule", "rel", "--tol", "1e-10"]);
+    assert_eq!(one_step["termination"], "cost_change");
+    assert!(one_step["J"].as_f64().unwrap() > 1.1 * ddp, "{one_step} against {ddp}");
+    let (ok, _, err) = run(&["openloop", file, "--method", "shooting", "--rule", "often"]);
+    assert!(!ok && err.contains("--rule") && err.contains("`often`"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

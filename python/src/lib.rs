@@ -838,7 +838,7 @@ impl Problem {
     }
 
     /// The optimised open-loop input of one start (`trajbench openloop`).
-    #[pyo3(signature = (method="transcription", start=0, init="zero", tol=None, max_iter=20_000, memory=5, solver="lbfgs-inplace", coordinates="inputs", hessian="gauss-newton"))]
+    #[pyo3(signature = (method="transcription", start=0, init="zero", tol=None, max_iter=20_000, memory=5, solver="lbfgs-inplace", coordinates="inputs", hessian="gauss-newton", rule=None))]
     #[allow(clippy::too_many_arguments)]
     fn openloop<'py>(
         &self,
@@ -852,6 +852,7 @@ impl Problem {
         solver: &str,
         coordinates: &str,
         hessian: &str,
+        rule: Option<String>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let m: OpenLoopMethod = method.parse().map_err(|e: String| bad("method", e))?;
         let o = OpenLoopOptions {
@@ -862,6 +863,7 @@ impl Problem {
             memory,
             solver: solver.into(),
             coordinates: coordinates.into(),
+            rule,
             hessian: hessian.into(),
             stop: StopToken::new(),
         };
@@ -1458,21 +1460,30 @@ impl Nonlinear {
     /// Single shooting on the plant from zero input deviations at design start `start`
     /// (`trajbench openloop --method shooting`): L-BFGS (`solver`) over the inputs, or over
     /// the Riccati coordinates of the problem's linear plant closed around this plant
-    /// (`coordinates="riccati"`). J, inputs and states, iterations, termination.
-    #[pyo3(signature = (start=0, tol=1e-10, max_iter=20_000, solver="lbfgs-inplace", coordinates="inputs"))]
+    /// (`coordinates="riccati"`). `tol` and `rule` default to the command's (the
+    /// stationary rule at 1e-8). J, inputs and states, iterations, termination.
+    #[pyo3(signature = (start=0, tol=None, max_iter=20_000, solver="lbfgs-inplace", coordinates="inputs", rule=None))]
+    #[allow(clippy::too_many_arguments)]
     fn shooting<'py>(
         &self,
         py: Python<'py>,
         start: usize,
-        tol: f64,
+        tol: Option<f64>,
         max_iter: u64,
         solver: &str,
         coordinates: &str,
+        rule: Option<&str>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let method: Method = solver.parse().map_err(|m: String| bad("solver", m))?;
         let token = StopToken::new();
-        let st = trajbench::solvers::Settings::new(trajbench::solvers::StopRule::Rel, tol)
+        let default = trajbench::baseline::shooting_settings().map_err(err)?;
+        let rule = match rule {
+            Some(r) => r.parse().map_err(|m: String| bad("rule", m))?,
+            None => default.rule(),
+        };
+        let st = trajbench::solvers::Settings::new(rule, tol.unwrap_or(default.tolerance()))
             .and_then(|s| s.with_max_iter(max_iter))
+            .and_then(|s| s.with_memory(default.memory()))
             .map_err(|e| bad("settings", e.to_string()))?
             .with_stop(token.clone());
         let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
@@ -1496,7 +1507,7 @@ impl Nonlinear {
     /// QPs) from zero input deviations at design start `start`: J, inputs and states
     /// (rows per grid point; the states simulated from the inputs), iterations,
     /// termination and the largest dynamics defect of its own states.
-    #[pyo3(signature = (start=0, tol=1e-12, max_iter=100))]
+    #[pyo3(signature = (start=0, tol=1e-12, max_iter=trajbench::baseline::TRANSCRIPTION_MAX_ITER))]
     fn transcription<'py>(&self, py: Python<'py>, start: usize, tol: f64, max_iter: u64) -> PyResult<Bound<'py, PyDict>> {
         use trajbench::baseline::{transcription_through, Transcription, TranscriptionSettings};
         let token = StopToken::new();

@@ -87,8 +87,13 @@ def test_a_design_on_the_pendulum_beats_the_lqr_gain_and_ddp_beats_the_design_on
     # Single shooting in the Riccati coordinates of the file's linearisation, closed
     # around the Python plant, reaches it too; in the inputs, newton-tr needs hessian=.
     s = nl.shooting(start=2, coordinates="riccati")
-    assert s["termination"] == "cost_change" and abs(s["J"] - r["J"]) <= 1e-8 * r["J"], (s["J"], r["J"])
+    # (the stationary rule, the command's default: it ends on the gradient or on no progress)
+    assert s["termination"] in ("relative_gradient", "no_progress") and abs(s["J"] - r["J"]) <= 1e-8 * r["J"], (s["J"], r["J"])
     assert s["inputs"].shape == (p.steps + 1, 1)
+    # The one-step rule is there when asked for, and says so.
+    assert nl.shooting(start=2, coordinates="riccati", rule="rel", tol=1e-10)["termination"] == "cost_change"
+    with pytest.raises(trajbench.Error, match="rule"):
+        nl.shooting(rule="sometimes")
     with pytest.raises(trajbench.Error, match="coordinates"):
         nl.shooting(coordinates="riccati", solver="newton-tr")
     with pytest.raises(trajbench.Error, match="coordinates"):

@@ -498,13 +498,16 @@ class Problem:
         solver: str = "lbfgs-inplace",
         coordinates: str = "inputs",
         hessian: str = "gauss-newton",
+        rule: Optional[str] = None,
     ) -> OpenLoop:
         """The optimised open-loop input of start ``start`` (``trajbench openloop``):
         ``transcription`` (Gauss-Newton SQP on Clarabel), ``shooting``, or ``ddp``
         (iLQR with ``hessian`` = ``gauss-newton`` or ``exact`` stage Hessians, which
-        also returns its time-varying gains). Ctrl-C stops the run after its current
-        iteration and raises :class:`Interrupted` with the inputs reached."""
-        r = self._p.openloop(method, start, init, tol, max_iter, memory, solver, coordinates, hessian)
+        also returns its time-varying gains). ``rule``: shooting's stopping rule
+        (``stationary``, the default, ``rel`` or ``abs``; ``openloop --rule``). Ctrl-C
+        stops the run after its current iteration and raises :class:`Interrupted` with
+        the inputs reached."""
+        r = self._p.openloop(method, start, init, tol, max_iter, memory, solver, coordinates, hessian, rule)
         gains = None if r.get("gains") is None else np.asarray(r["gains"], dtype=np.float64)
         o = OpenLoop(
             r["J"], dict(zip(self._p.cost_names, r["parts"])), r["inputs"], r["states"], _log_frame(r["log"]), r["summary"], gains
@@ -697,21 +700,24 @@ class Nonlinear:
     def shooting(
         self,
         start: int = 0,
-        tol: float = 1e-10,
+        tol: Optional[float] = None,
         max_iter: int = 20_000,
         solver: str = "lbfgs-inplace",
         coordinates: str = "inputs",
+        rule: Optional[str] = None,
     ) -> Dict[str, Any]:
         """Single shooting on the plant from zero inputs at design start ``start``
         (``trajbench openloop --method shooting``): ``solver`` (lbfgs-inplace, lbfgs, sd,
         bb, and newton-tr or gauss-newton in the inputs) over the inputs, or with
         ``coordinates="riccati"`` over the Riccati coordinates of the problem's linear
         plant (its linearisation, typically) closed around this plant, which keeps the
-        simulated trajectories near an unstable equilibrium bounded. A dict of J, inputs
-        (steps+1, nu), states (steps+1, nx), iterations, termination."""
-        return _raise_if_interrupted(self._n.shooting(start, tol, max_iter, solver, coordinates))
+        simulated trajectories near an unstable equilibrium bounded. ``rule`` and ``tol``:
+        the stopping rule (``stationary``, ``rel``, ``abs``), by default the command's
+        (stationary, 1e-8). A dict of J, inputs (steps+1, nu), states (steps+1, nx),
+        iterations, termination."""
+        return _raise_if_interrupted(self._n.shooting(start, tol, max_iter, solver, coordinates, rule))
 
-    def transcription(self, start: int = 0, tol: float = 1e-12, max_iter: int = 100) -> Dict[str, Any]:
+    def transcription(self, start: int = 0, tol: float = 1e-12, max_iter: int = 1000) -> Dict[str, Any]:
         """Direct transcription on the plant from zero inputs at design start ``start``:
         SQP on states and inputs together (the linearised dynamics as the QP's
         constraints, Clarabel; an exact penalty for the steps, so it works on unstable

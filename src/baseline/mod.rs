@@ -12,7 +12,9 @@ mod transcription;
 pub use ddp::{ddp, ddp_through, DdpSettings, DEFAULT_TOLERANCE as DDP_TOLERANCE};
 pub use relaxation::{fitted_gain, gain_fitted_to, lqr_gain};
 pub use shooting::{shooting, shooting_settings, shooting_through, SHOOTING_METHOD};
-pub use transcription::{transcription, transcription_through, Transcription, TranscriptionSettings, DEFECT_TOLERANCE};
+pub use transcription::{
+    transcription, transcription_through, Transcription, TranscriptionSettings, DEFECT_TOLERANCE, TRANSCRIPTION_MAX_ITER,
+};
 
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
@@ -128,6 +130,10 @@ pub struct OpenLoopOptions {
     pub solver: String,
     /// Shooting parameters: `inputs` or `riccati`.
     pub coordinates: String,
+    /// Shooting's stopping rule: `rel` (`|dJ| / |J| < tol`), `stationary` (`|g| / J <=
+    /// tol |g_0| / J_0`, or no progress over a window) or `abs`; `None`: the shooting
+    /// default's ([`shooting_settings`]).
+    pub rule: Option<String>,
     /// DDP's stage Hessians: `gauss-newton` or `exact`.
     pub hessian: String,
     /// The stop request the run watches (shooting, transcription and DDP alike: each
@@ -145,6 +151,7 @@ impl Default for OpenLoopOptions {
             memory: 5,
             solver: "lbfgs-inplace".into(),
             coordinates: "inputs".into(),
+            rule: None,
             hessian: "gauss-newton".into(),
             stop: StopToken::process(),
         }
@@ -217,15 +224,19 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
         way_out.push_str(", --method ddp or --method shooting from zero");
     }
     need.check(crate::memory::available_bytes(), &way_out)?;
-    let shooting_st = Settings::new(StopRule::Rel, tol)?
+    let rule = match &a.rule {
+        Some(r) => r.parse::<StopRule>().map_err(|m| Error::invalid(OPTIONS, "rule", m))?,
+        None => shooting_settings()?.rule(),
+    };
+    let shooting_st = Settings::new(rule, tol)?
         .with_max_iter(max_iter)?
         .with_memory(a.memory)
         .map_err(|_| Error::invalid(OPTIONS, "memory", "expected at least 1"))?
         .with_stop(a.stop.clone());
-    // The SQP runs at most 1000 iterations, whatever `max_iter`.
+    // The SQP runs at most its default limit, whatever `max_iter`.
     let transcription_st = TranscriptionSettings::default()
         .with_tolerance(tol)?
-        .with_max_iter(max_iter.min(1000))?
+        .with_max_iter(max_iter.min(TRANSCRIPTION_MAX_ITER))?
         .with_stop(a.stop.clone());
     let points = s.steps() + 1;
     if s.nonlinear.is_some() {

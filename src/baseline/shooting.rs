@@ -11,12 +11,19 @@ use crate::solvers::{minimize, Method, Settings, StopRule};
 /// spends more time copying vectors than evaluating `J_h` (see [`crate::solvers::InPlaceLbfgs`]).
 pub const SHOOTING_METHOD: Method = Method::LbfgsInPlace;
 
-/// The default stopping rule of single shooting: `|dJ| / |J| < 1e-10`, at most 20 000
-/// iterations, memory 5. On IV-C this ends within 1e-8 (relative) of the optimum that
-/// the transcription's Newton-type SQP finds; memory 5 reaches it in as many iterations
-/// as 10 with half the two-loop work.
+/// The default stopping rule of single shooting: stationary, `|g| / J <= 1e-8 |g_0| /
+/// J_0` or no progress over the window, at most 20 000 iterations, memory 5.
+///
+/// Not one small `|dJ|`: `|dJ| / |J| < 1e-10` (the rule before this one) ended the
+/// pendulum's shooting from zero (`problems/pendulum-nonlinear.toml`, start 0) at J =
+/// 10.4227 after 734 iterations, 20 % above the optimum 8.6904 that transcription and
+/// DDP reach and that this rule reaches (2342 iterations), and the cart-pole's start 0
+/// at 126.46, where this rule goes on to 81.97 at its iteration limit. On IV-C it ends
+/// at 9.5084779346 (1171 iterations, against 645 and 9.5084780190 under the old rule),
+/// within 1e-10 of DDP's optimum. Memory 5 reached IV-C's optimum in as many
+/// iterations as 10 with half the two-loop work.
 pub fn shooting_settings() -> Result<Settings> {
-    Settings::new(StopRule::Rel, 1e-10)?.with_max_iter(20_000)?.with_memory(5)
+    Settings::new(StopRule::Stationary, 1e-8)?.with_max_iter(20_000)?.with_memory(5)
 }
 
 /// Minimises `J_h` from the input sequence `initial` (`nu (steps+1)` entries) with

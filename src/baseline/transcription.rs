@@ -88,6 +88,12 @@ use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, I
 use std::sync::Arc;
 use std::time::Instant;
 
+/// The SQP's iteration limit unless told otherwise (`openloop`'s, compare's). A linear
+/// plant's SQP ends in about ten (IV-C: 9); a nonlinear plant's can need hundreds (the
+/// cart-pole's start 0 from the relaxation: 234, where 100, the limit before, stopped
+/// it at J = 73.24 with its dynamics violated by 2.5e-3, against the optimum 1.4599).
+pub const TRANSCRIPTION_MAX_ITER: u64 = 1000;
+
 /// Settings of the SQP.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TranscriptionSettings {
@@ -154,10 +160,11 @@ impl TranscriptionSettings {
 }
 
 impl Default for TranscriptionSettings {
+    /// Relative 1e-12, at most [`TRANSCRIPTION_MAX_ITER`] iterations, every term.
     fn default() -> Self {
         TranscriptionSettings {
             tolerance: 1e-12,
-            max_iter: 100,
+            max_iter: TRANSCRIPTION_MAX_ITER,
             rigidity: true,
             stop: StopToken::process(),
         }

@@ -20,8 +20,9 @@ pub struct OpenLoopArgs {
     /// zero | relaxation (the Gauss-Newton QP at the start formation, solved by Clarabel).
     #[arg(long, default_value = "zero")]
     pub init: String,
-    /// Relative cost-change tolerance [default: 1e-12 for transcription, 1e-10 for shooting];
-    /// for ddp the model's predicted decrease relative to J [default: 1e-10].
+    /// Tolerance: transcription's relative cost change [default: 1e-12]; shooting's
+    /// stopping rule's (`--rule`) [default: 1e-8, of the stationary rule's gradient
+    /// test]; for ddp the model's predicted decrease relative to J [default: 1e-10].
     #[arg(long)]
     pub tol: Option<f64>,
     /// Iteration limit.
@@ -38,6 +39,11 @@ pub struct OpenLoopArgs {
     /// |w|^2: same optimum, fewer iterations, each dearer).
     #[arg(long, default_value = "inputs")]
     pub coordinates: String,
+    /// Shooting's stopping rule: stationary (|g|/J <= tol |g_0|/J_0, or no progress over
+    /// 50 iterations) | rel (|dJ|/|J| < tol, which one small step meets far from a
+    /// minimum) | abs [default: stationary].
+    #[arg(long)]
+    pub rule: Option<String>,
     /// DDP's stage Hessians: gauss-newton (each term's 2 r_z' r_z) | exact.
     #[arg(long, default_value = "gauss-newton")]
     pub hessian: String,
@@ -58,6 +64,7 @@ pub fn solve(s: &Problem, method: OpenLoopMethod, a: &OpenLoopArgs) -> Result<Op
         memory: a.memory,
         solver: a.solver.clone(),
         coordinates: a.coordinates.clone(),
+        rule: a.rule.clone(),
         hessian: a.hessian.clone(),
         stop: crate::solvers::StopToken::process(),
     };

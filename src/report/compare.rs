@@ -94,6 +94,11 @@ pub fn compare_markdown(s: &Problem, c: &Comparison, baselines: &Baselines, comm
     )
 }
 
+/// The relative spread of the open-loop rows' J up to which the summary says they agree:
+/// runs at one optimum agree to about their solvers' tolerances (IV-C's six rows: 1e-10
+/// with shooting's stationary rule); beyond it they are reported as not agreeing.
+pub const OPEN_LOOP_AGREEMENT: f64 = 1e-6;
+
 /// [`compare_markdown`] without its title and command line (a section of a report).
 pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> String {
     let mut md = String::new();
@@ -106,9 +111,9 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
         .map(|m| match m {
             OpenLoopMethod::Transcription => "transcription (Gauss-Newton SQP on Clarabel)".to_string(),
             OpenLoopMethod::Shooting => format!(
-                "single shooting ({SHOOTING_METHOD}, memory {}, relative change < {}{})",
+                "single shooting ({SHOOTING_METHOD}, memory {}, {}{})",
                 shooting.as_ref().map_or("—".into(), |x| x.memory().to_string()),
-                shooting.as_ref().map_or("—".into(), |x| format!("{:e}", x.tolerance())),
+                shooting.as_ref().map_or("—".into(), |x| x.rule_text()),
                 match c.settings.shooting_coordinates() {
                     ShootingCoordinates::Inputs => "",
                     ShootingCoordinates::Riccati => ", in the Riccati coordinates of the LQ part",
@@ -169,10 +174,23 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
     };
     let ol_rows: Vec<f64> = c.rows.iter().filter(|r| r.kind == Contender::OpenLoop).map(|r| r.cost).collect();
     let spread = ol_rows.iter().fold(0.0f64, |m, x| m.max(((x - ol.cost) / ol.cost).abs()));
+    let worst = ol_rows.iter().fold(ol.cost, |m, x| m.max(*x));
+    // Runs that end in one optimum agree to the solvers' tolerances (IV-C: 1e-10 or
+    // so); far apart, they ended in different local optima or did not converge.
+    let agreement = if spread <= OPEN_LOOP_AGREEMENT {
+        format!("The {} open-loop runs agree to {spread:.1e} relative.", ol_rows.len())
+    } else {
+        format!(
+            "The {} open-loop runs do not agree: J from {:.6} to {worst:.6} (different local optima, or runs that ended \
+             unconverged: see their terminations).",
+            ol_rows.len(),
+            ol.cost
+        )
+    };
     md.push_str(&format!(
         "\nBest feedback J = {:.6} ({} from {}), best open-loop J = {:.6} ({} from {}): the open loop is {:.2} % lower \
-         (any static gain's input sequence is one feasible open-loop input, so it cannot be higher at an optimum). The {} \
-         open-loop runs agree to {spread:.1e} relative.",
+         (any static gain's input sequence is one feasible open-loop input, so it cannot be higher at an optimum). \
+         {agreement}",
         fb.cost,
         fb.method,
         fb.init,
@@ -180,16 +198,18 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
         ol.method,
         ol.init,
         100.0 * (fb.cost - ol.cost) / fb.cost,
-        ol_rows.len(),
     ));
-    if let (Some(tv), Some(ddp)) = (c.best(Contender::TimeVarying), c.row(Contender::OpenLoop, "ddp", "zero")) {
-        md.push_str(&format!(
-            " The time-varying feedback simulated from the start costs {:.10} against DDP's own {:.10} (relative \
-             difference {:.1e}).",
-            tv.cost,
-            ddp.cost,
-            ((tv.cost - ddp.cost) / ddp.cost).abs()
-        ));
+    if let Some(tv) = c.best(Contender::TimeVarying) {
+        if let Some(ddp) = c.row(Contender::OpenLoop, "ddp", tv.init) {
+            md.push_str(&format!(
+                " The time-varying feedback (the policy of ddp from {}) simulated from the start costs {:.10} against \
+                 DDP's own {:.10} (relative difference {:.1e}).",
+                tv.init,
+                tv.cost,
+                ddp.cost,
+                ((tv.cost - ddp.cost) / ddp.cost).abs()
+            ));
+        }
     }
     md.push_str("\n\n");
     if !c.robustness.is_empty() {

@@ -91,7 +91,7 @@ pub struct Comparison {
     pub policies: Vec<usize>,
     /// Nominal first, then one line per perturbation (empty with `trials = 0`).
     pub robustness: Vec<RobustnessLine>,
-    /// DDP's time-varying feedback from zero (when DDP applies).
+    /// The time-varying feedback of the lowest-cost DDP run (when DDP applies).
     pub time_varying: Option<TimeVaryingFeedback>,
     /// The runs the problem's cost terms do not allow, and why.
     pub skipped: Vec<String>,
@@ -357,37 +357,47 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
             (_, Err(e)) => return Err(e),
         }
     }
+    // The time-varying feedback is the policy of the lowest-cost DDP run (the first of
+    // equal ones, from zero): from zero DDP can end in a worse local optimum than from
+    // the relaxation (the cart-pole's start 0: 81.91 against 1.46), and the contender is
+    // time-varying feedback at its best, as the other two are.
     let mut rows = Vec::new();
-    let mut time_varying = None;
+    let mut best_policy: Option<(usize, TimeVaryingFeedback)> = None;
     for (row, policy) in runs {
-        let from_zero = row.init == "zero";
         rows.push(row);
-        if let (Some(p), true) = (policy, from_zero) {
-            let r = rows.last().expect("just pushed");
-            let (_, evaluation) = match &s.nonlinear {
-                Some(_) => s.rollout()?.run_time_varying_through(
-                    s.nonlinear_plant("the time-varying feedback")?.as_ref(),
-                    &p,
-                    &s.starts[start],
-                    None,
-                )?,
-                None => s.rollout()?.run_time_varying(&p, &s.starts[start], None)?,
-            };
-            let tv = CompareRow {
-                kind: Contender::TimeVarying,
-                method: r.method.clone(),
-                init: r.init,
-                cost: evaluation.total,
-                iterations: r.iterations,
-                evaluations: r.evaluations,
-                seconds: r.seconds,
-                termination: r.termination.clone(),
-                note: "the gains of DDP's last backward pass around its optimum, simulated as a policy from the start".into(),
-                result: r.result.clone(),
-                certificate: None,
-            };
-            time_varying = Some((tv, p));
+        if let Some(p) = policy {
+            let i = rows.len() - 1;
+            if best_policy.as_ref().is_none_or(|(b, _)| rows[i].cost < rows[*b].cost) {
+                best_policy = Some((i, p));
+            }
         }
+    }
+    let mut time_varying = None;
+    if let Some((i, p)) = best_policy {
+        let r = &rows[i];
+        let (_, evaluation) = match &s.nonlinear {
+            Some(_) => s.rollout()?.run_time_varying_through(
+                s.nonlinear_plant("the time-varying feedback")?.as_ref(),
+                &p,
+                &s.starts[start],
+                None,
+            )?,
+            None => s.rollout()?.run_time_varying(&p, &s.starts[start], None)?,
+        };
+        let tv = CompareRow {
+            kind: Contender::TimeVarying,
+            method: r.method.clone(),
+            init: r.init,
+            cost: evaluation.total,
+            iterations: r.iterations,
+            evaluations: r.evaluations,
+            seconds: r.seconds,
+            termination: r.termination.clone(),
+            note: "the gains of DDP's last backward pass around its optimum, simulated as a policy from the start".into(),
+            result: r.result.clone(),
+            certificate: None,
+        };
+        time_varying = Some((tv, p));
     }
     let time_varying = time_varying.map(|(row, p)| {
         rows.push(row);
