@@ -516,6 +516,15 @@ fn the_quadrotor_designs_and_compares_through_its_formulas() {
         .map(|r| r[cost].parse().unwrap())
         .collect();
     assert!(varying.len() == 1 && relative(varying[0], open[0]) < 1e-8, "{varying:?}");
+    // The time-varying feedback is the policy of the lowest-cost DDP run.
+    let init = at("init");
+    let ddp = rows
+        .iter()
+        .filter(|r| &r[kind] == "open loop" && &r[method] == "ddp")
+        .min_by(|a, b| a[cost].parse::<f64>().unwrap().total_cmp(&b[cost].parse().unwrap()))
+        .unwrap();
+    let tv = rows.iter().find(|r| &r[kind] == "time-varying feedback").unwrap();
+    assert_eq!(&tv[init], &ddp[init], "{rows:?}");
     let md = std::fs::read_to_string(dir.join("compare/compare.md")).unwrap();
     assert!(
         md.contains("over 50 iterations, in the Riccati coordinates of the LQ part)"),

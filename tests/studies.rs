@@ -7,6 +7,7 @@ use trajbench::model::Variant;
 use trajbench::objective::Objective;
 use trajbench::problem::baselines::Baselines;
 use trajbench::problem::Problem;
+use trajbench::report::compare_markdown;
 use trajbench::robustness::{study, Perturbation};
 use trajbench::solvers::{Method, Settings, StopRule, StopToken};
 use trajbench::studies::beyond::{decentralised, log_slope, mean_cost, ring_design_problem, robustness, scaling, scaling_problem, SEED};
@@ -378,6 +379,39 @@ fn comparison_runs_the_open_loop_methods_it_is_given() {
             assert!(r.iterations < i.iterations, "{} against {}", r.iterations, i.iterations);
         }
     }
+}
+
+/// `CompareSettings::with_ddp_hessian(Exact)`: DDP proper on the pendulum (its
+/// formulas' second derivatives) reaches iLQR's optima from both starts, the time-varying
+/// row is its policy, and the report says which DDP ran.
+#[test]
+fn comparison_runs_ddp_with_the_stage_hessians_it_is_given() {
+    use trajbench::cost::Curvature;
+    let s = load("pendulum-nonlinear.toml");
+    let run = |c: Curvature| {
+        let st = CompareSettings::new(20, 0)
+            .unwrap()
+            .with_methods(&[Method::Bfgs])
+            .unwrap()
+            .with_open_loop(&[OpenLoopMethod::Ddp])
+            .unwrap()
+            .with_ddp_hessian(c);
+        assert_eq!(st.ddp_hessian(), c);
+        compare(&s, 1, &st).unwrap()
+    };
+    let (gn, exact) = (run(Curvature::GaussNewton), run(Curvature::Exact));
+    for init in ["zero", "relaxation"] {
+        let (a, b) = (
+            exact.row(Contender::OpenLoop, "ddp", init).unwrap(),
+            gn.row(Contender::OpenLoop, "ddp", init).unwrap(),
+        );
+        assert!(rel(a.cost, b.cost) < 1e-8, "{init}: {} against {}", a.cost, b.cost);
+    }
+    let tv = exact.best(Contender::TimeVarying).unwrap();
+    assert!(rel(tv.cost, exact.best(Contender::OpenLoop).unwrap().cost) < 1e-8);
+    let md = |c: &trajbench::studies::Comparison| compare_markdown(&s, c, &Baselines::default(), "test");
+    assert!(md(&exact).contains("DDP (exact stage Hessians: DDP proper)"));
+    assert!(md(&gn).contains("DDP (Gauss-Newton backward pass)"));
 }
 
 /// `CompareSettings::with_stop`: every run watches the comparison's token. Set before

@@ -902,8 +902,10 @@ impl Problem {
     /// start, each from zero and warm starts (`trajbench compare --trials 0`): one dict
     /// per row.
     /// With whether Ctrl-C stopped it (the rows then hold what each run had reached).
-    /// `shooting_coordinates`: the shooting runs' parameters, `inputs` or `riccati`.
-    #[pyo3(signature = (start=0, max_iter=5000, methods=None, open_loop=None, shooting_coordinates="inputs"))]
+    /// `shooting_coordinates`: the shooting runs' parameters, `inputs` or `riccati`;
+    /// `ddp_hessian`: DDP's stage Hessians, `gauss-newton` or `exact`.
+    #[pyo3(signature = (start=0, max_iter=5000, methods=None, open_loop=None, shooting_coordinates="inputs", ddp_hessian="gauss-newton"))]
+    #[allow(clippy::too_many_arguments)]
     fn compare<'py>(
         &self,
         py: Python<'py>,
@@ -912,6 +914,7 @@ impl Problem {
         methods: Option<Vec<String>>,
         open_loop: Option<Vec<String>>,
         shooting_coordinates: &str,
+        ddp_hessian: &str,
     ) -> PyResult<(Bound<'py, PyList>, bool)> {
         if max_iter == 0 {
             return Err(bad("max_iter", "expected at least 1"));
@@ -921,7 +924,8 @@ impl Problem {
         let coordinates: ShootingCoordinates = shooting_coordinates.parse().map_err(|e| bad("shooting_coordinates", e))?;
         let mut settings = trajbench::studies::CompareSettings::new(max_iter, 0)
             .map_err(err)?
-            .with_shooting_coordinates(coordinates);
+            .with_shooting_coordinates(coordinates)
+            .with_ddp_hessian(ddp_hessian.parse().map_err(|e: String| bad("ddp_hessian", e))?);
         if let Some(methods) = methods {
             let methods = methods
                 .iter()
@@ -1528,7 +1532,7 @@ impl Nonlinear {
     /// `gauss-newton`) or DDP proper (`exact`, the plant's second derivatives). J,
     /// inputs and states (rows per grid point), and the time-varying gains (steps+1,
     /// nu, nx).
-    #[pyo3(signature = (start=0, tol=trajbench::baseline::DDP_TOLERANCE, max_iter=1000, hessian="gauss-newton"))]
+    #[pyo3(signature = (start=0, tol=trajbench::baseline::DDP_TOLERANCE, max_iter=trajbench::baseline::OPEN_LOOP_MAX_ITER, hessian="gauss-newton"))]
     fn ddp<'py>(&self, py: Python<'py>, start: usize, tol: f64, max_iter: u64, hessian: &str) -> PyResult<Bound<'py, PyDict>> {
         let curvature: trajbench::cost::Curvature = hessian.parse().map_err(|m: String| bad("hessian", m))?;
         let token = StopToken::new();

@@ -288,20 +288,30 @@ def test_compare_open_loop_methods_match_the_cli(tmp_path):
         p.compare(open_loop=["multiple-shooting"])
 
 
-def test_compare_shooting_coordinates_match_the_cli(tmp_path):
-    args = ["--methods", "bfgs", "--open-loop", "shooting", "--max-iter", "20", "--trials", "0"]
-    cli("compare", "problems/two-masses.toml", *args, "--shooting-coordinates", "riccati", "--out", tmp_path)
+def test_compare_shooting_coordinates_and_ddp_hessian_match_the_cli(tmp_path):
+    args = ["--methods", "bfgs", "--open-loop", "shooting,ddp", "--max-iter", "20", "--trials", "0"]
+    extra = ["--shooting-coordinates", "riccati", "--ddp-hessian", "exact"]
+    cli("compare", "problems/two-masses.toml", *args, *extra, "--out", tmp_path)
     ref = list(csv.DictReader(open(tmp_path / "compare.csv")))
+    assert "DDP (exact stage Hessians: DDP proper)" in open(tmp_path / "compare.md").read()
     p = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
-    rows = p.compare(max_iter=20, methods=["bfgs"], open_loop=["shooting"], shooting_coordinates="riccati")
+    rows = p.compare(
+        max_iter=20, methods=["bfgs"], open_loop=["shooting", "ddp"], shooting_coordinates="riccati", ddp_hessian="exact"
+    )
+    assert len(rows) == len(ref)
     inputs = p.compare(max_iter=20, methods=["bfgs"], open_loop=["shooting"])
     for a, b in zip(rows, ref):
         assert (a["method"], a["init"], a["iterations"]) == (b["method"], b["init"], int(b["iterations"]))
         assert a["J"] == pytest.approx(float(b["J"]), rel=1e-12)
-    shooting = [(r, i) for r, i in zip(rows, inputs) if r["method"] == "shooting" and r["init"] == "zero"]
-    assert len(shooting) == 1 and shooting[0][0]["iterations"] < shooting[0][1]["iterations"]
+    def shooting_from_zero(rs):
+        return [r for r in rs if r["kind"] == "open loop" and r["method"] == "shooting" and r["init"] == "zero"]
+
+    (riccati,), (plain,) = shooting_from_zero(rows), shooting_from_zero(inputs)
+    assert riccati["iterations"] < plain["iterations"]
     with pytest.raises(ValueError, match="shooting_coordinates"):
         p.compare(shooting_coordinates="states")
+    with pytest.raises(ValueError, match="ddp_hessian"):
+        p.compare(ddp_hessian="newton")
 
 
 def test_sweep_matches_the_cli(tmp_path):

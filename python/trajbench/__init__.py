@@ -578,6 +578,7 @@ class Problem:
         methods: Optional[Sequence[str]] = None,
         open_loop: Optional[Sequence[str]] = None,
         shooting_coordinates: str = "inputs",
+        ddp_hessian: str = "gauss-newton",
     ) -> List[Dict[str, Any]]:
         """Feedback (``methods``, default bfgs and lbfgs, each from zero, lqr and the
         relaxation) against open loop (``open_loop``, default transcription, shooting and
@@ -585,7 +586,8 @@ class Problem:
         start (``trajbench compare --trials 0``): one record per row (kind, method, init, J, iterations, evaluations, seconds,
         termination, certificate: the feedback rows' verdict, else None). The shooting
         runs go over ``shooting_coordinates``: ``inputs``, or ``riccati`` (the Riccati
-        coordinates of the LQ part, ``compare --shooting-coordinates riccati``). Ctrl-C
+        coordinates of the LQ part, ``compare --shooting-coordinates riccati``), DDP with
+        ``ddp_hessian`` stage Hessians (``gauss-newton`` or ``exact``). Ctrl-C
         stops every run after its current iteration and raises :class:`Interrupted` with
         the rows so far."""
         rows, interrupted = self._p.compare(
@@ -594,6 +596,7 @@ class Problem:
             None if methods is None else list(methods),
             None if open_loop is None else list(open_loop),
             shooting_coordinates,
+            ddp_hessian,
         )
         if interrupted:
             raise Interrupted(rows)
@@ -726,7 +729,7 @@ class Nonlinear:
         return _raise_if_interrupted(self._n.transcription(start, tol, max_iter))
 
     def ddp(
-        self, start: int = 0, tol: Optional[float] = None, max_iter: int = 1000, hessian: str = "gauss-newton"
+        self, start: int = 0, tol: Optional[float] = None, max_iter: int = 20_000, hessian: str = "gauss-newton"
     ) -> Dict[str, Any]:
         """DDP on the plant from zero inputs at design start ``start``: iLQR
         (``hessian="gauss-newton"``) or DDP proper (``"exact"``: the plant's second

@@ -105,11 +105,14 @@ pub struct DdpSettings {
 }
 
 impl Default for DdpSettings {
-    /// [`DEFAULT_TOLERANCE`], at most 1000 iterations, Gauss-Newton stage Hessians.
+    /// [`DEFAULT_TOLERANCE`], at most [`super::OPEN_LOOP_MAX_ITER`] iterations (as
+    /// `openloop --method ddp`; 1000, the limit before, stopped compare's DDP on the
+    /// cart-pole's start 0 from zero at J = 81.910, where it converges after 2172 to
+    /// 81.9005), Gauss-Newton stage Hessians.
     fn default() -> Self {
         DdpSettings {
             tolerance: DEFAULT_TOLERANCE,
-            max_iter: 1000,
+            max_iter: super::OPEN_LOOP_MAX_ITER,
             curvature: Curvature::GaussNewton,
             stop: StopToken::process(),
         }
@@ -130,6 +133,12 @@ impl DdpSettings {
             curvature,
             stop: StopToken::process(),
         })
+    }
+
+    /// The stage Hessians: Gauss-Newton (iLQR, the default) or exact (DDP proper).
+    pub fn with_curvature(mut self, curvature: Curvature) -> Self {
+        self.curvature = curvature;
+        self
     }
 
     /// The stop request the run watches (between iterations).

@@ -107,6 +107,10 @@ pub struct OpenLoopResult {
     pub policy: Option<crate::rollout::TimeVaryingFeedback>,
 }
 
+/// The open-loop runs' iteration limit unless told otherwise (`openloop --max-iter`,
+/// compare's shooting and DDP; the SQP stops at [`TRANSCRIPTION_MAX_ITER`]).
+pub const OPEN_LOOP_MAX_ITER: u64 = 20_000;
+
 /// Source name of the errors of [`OpenLoopOptions`] (fields: `tol`, `max_iter`,
 /// `memory`, `solver`, `coordinates`, `hessian`, `init`).
 pub const OPTIONS: &str = "open-loop options";
@@ -147,7 +151,7 @@ impl Default for OpenLoopOptions {
             start: 0,
             init: "zero".into(),
             tol: None,
-            max_iter: 20_000,
+            max_iter: OPEN_LOOP_MAX_ITER,
             memory: 5,
             solver: "lbfgs-inplace".into(),
             coordinates: "inputs".into(),

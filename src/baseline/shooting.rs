@@ -12,7 +12,8 @@ use crate::solvers::{minimize, Method, Settings, StopRule};
 pub const SHOOTING_METHOD: Method = Method::LbfgsInPlace;
 
 /// The default stopping rule of single shooting: stationary, `|g| / J <= 1e-8 |g_0| /
-/// J_0` or no progress over the window, at most 20 000 iterations, memory 5.
+/// J_0` or no progress over the window, at most [`super::OPEN_LOOP_MAX_ITER`] iterations,
+/// memory 5.
 ///
 /// Not one small `|dJ|`: `|dJ| / |J| < 1e-10` (the rule before this one) ended the
 /// pendulum's shooting from zero (`problems/pendulum-nonlinear.toml`, start 0) at J =
@@ -23,7 +24,9 @@ pub const SHOOTING_METHOD: Method = Method::LbfgsInPlace;
 /// within 1e-10 of DDP's optimum. Memory 5 reached IV-C's optimum in as many
 /// iterations as 10 with half the two-loop work.
 pub fn shooting_settings() -> Result<Settings> {
-    Settings::new(StopRule::Stationary, 1e-8)?.with_max_iter(20_000)?.with_memory(5)
+    Settings::new(StopRule::Stationary, 1e-8)?
+        .with_max_iter(super::OPEN_LOOP_MAX_ITER)?
+        .with_memory(5)
 }
 
 /// Minimises `J_h` from the input sequence `initial` (`nu (steps+1)` entries) with

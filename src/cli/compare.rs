@@ -35,6 +35,10 @@ pub struct CompareArgs {
     /// same optimum, and convergence where the open-loop plant is unstable).
     #[arg(long, default_value = "inputs")]
     pub shooting_coordinates: String,
+    /// DDP's stage Hessians: gauss-newton (iLQR) | exact (DDP proper, the plant's and the
+    /// terms' second derivatives; as openloop --hessian).
+    #[arg(long, default_value = "gauss-newton")]
+    pub ddp_hessian: String,
     /// Seeded perturbed runs per perturbation for the robustness lines (0: none).
     #[arg(long, default_value_t = 100)]
     pub trials: usize,
@@ -73,11 +77,16 @@ pub fn run(a: &CompareArgs) -> Result<()> {
         .shooting_coordinates
         .parse()
         .map_err(|e| Error::invalid("command line", "--shooting-coordinates", e))?;
+    let ddp_hessian: crate::cost::Curvature = a
+        .ddp_hessian
+        .parse()
+        .map_err(|e| Error::invalid("command line", "--ddp-hessian", e))?;
     let settings = CompareSettings::new(a.max_iter, a.trials)
         .and_then(|st| st.with_methods(&methods))
         .and_then(|st| st.with_open_loop(&open_loop))
         .map_err(|e| super::as_flag(e, COMPARE))?
-        .with_shooting_coordinates(coordinates);
+        .with_shooting_coordinates(coordinates)
+        .with_ddp_hessian(ddp_hessian);
     s.start_at(a.start)?;
     let baselines = Baselines::load_or_paper(&a.baselines).unwrap_or_else(|e| {
         eprintln!("warning: {e} (the summary will not show the paper's figures)");

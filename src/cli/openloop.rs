@@ -26,7 +26,7 @@ pub struct OpenLoopArgs {
     #[arg(long)]
     pub tol: Option<f64>,
     /// Iteration limit.
-    #[arg(long, default_value_t = 20_000)]
+    #[arg(long, default_value_t = crate::baseline::OPEN_LOOP_MAX_ITER)]
     pub max_iter: u64,
     /// L-BFGS memory (shooting).
     #[arg(long, default_value_t = 5)]

@@ -3,6 +3,7 @@
 
 use super::Baselines;
 use crate::baseline::{shooting_settings, OpenLoopMethod, ShootingCoordinates, SHOOTING_METHOD};
+use crate::cost::Curvature;
 use crate::error::Result;
 use crate::problem::Problem;
 use crate::studies::comparison::{Comparison, Contender, CERTIFICATE_TOLERANCE};
@@ -119,7 +120,10 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
                     ShootingCoordinates::Riccati => ", in the Riccati coordinates of the LQ part",
                 }
             ),
-            OpenLoopMethod::Ddp => "DDP (Gauss-Newton backward pass)".to_string(),
+            OpenLoopMethod::Ddp => match c.settings.ddp_hessian() {
+                Curvature::GaussNewton => "DDP (Gauss-Newton backward pass)".to_string(),
+                Curvature::Exact => "DDP (exact stage Hessians: DDP proper)".to_string(),
+            },
         })
         .collect();
     let open_loop = match open_loop.split_last() {

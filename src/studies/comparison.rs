@@ -12,6 +12,7 @@ use crate::baseline::{
     ddp, ddp_through, gain_fitted_to, shooting, shooting_settings, shooting_through, transcription, transcription_through, DdpSettings,
     OpenLoopMethod, OpenLoopResult, ShootingCoordinates, Transcription, TranscriptionSettings, SHOOTING_METHOD,
 };
+use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
 use crate::problem::Problem;
@@ -121,6 +122,7 @@ pub struct CompareSettings {
     methods: Vec<Method>,
     open_loop: Vec<OpenLoopMethod>,
     shooting_coordinates: ShootingCoordinates,
+    ddp_hessian: Curvature,
     stop: StopToken,
 }
 
@@ -154,6 +156,7 @@ impl CompareSettings {
             methods: COMPARE_METHODS.to_vec(),
             open_loop: COMPARE_OPEN_LOOP.to_vec(),
             shooting_coordinates: ShootingCoordinates::Inputs,
+            ddp_hessian: Curvature::GaussNewton,
             stop: StopToken::process(),
         })
     }
@@ -197,6 +200,20 @@ impl CompareSettings {
 
     pub fn shooting_coordinates(&self) -> ShootingCoordinates {
         self.shooting_coordinates
+    }
+
+    /// DDP's stage Hessians. Default [`Curvature::GaussNewton`] (iLQR);
+    /// [`Curvature::Exact`] is DDP proper (the plant's and the terms' second
+    /// derivatives), whose gains at the optimum are the optimal inputs' sensitivity to the
+    /// state: on the cart-pole's start 0 from zero it reaches the Gauss-Newton run's
+    /// optimum in 55 iterations against 2172.
+    pub fn with_ddp_hessian(mut self, c: Curvature) -> Self {
+        self.ddp_hessian = c;
+        self
+    }
+
+    pub fn ddp_hessian(&self) -> Curvature {
+        self.ddp_hessian
     }
 
     /// The stop request every run of the comparison watches: once it is set, each run
@@ -359,7 +376,7 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     }
     // The time-varying feedback is the policy of the lowest-cost DDP run (the first of
     // equal ones, from zero): from zero DDP can end in a worse local optimum than from
-    // the relaxation (the cart-pole's start 0: 81.91 against 1.46), and the contender is
+    // the relaxation (the cart-pole's start 0: 81.90 against 1.46), and the contender is
     // time-varying feedback at its best, as the other two are.
     let mut rows = Vec::new();
     let mut best_policy: Option<(usize, TimeVaryingFeedback)> = None;
@@ -513,7 +530,7 @@ fn run_task(
     let t0 = std::time::Instant::now();
     let stop = &settings.stop;
     let riccati = settings.shooting_coordinates == ShootingCoordinates::Riccati;
-    let ddp_settings = DdpSettings::default().with_stop(stop.clone());
+    let ddp_settings = DdpSettings::default().with_curvature(settings.ddp_hessian).with_stop(stop.clone());
     let transcription_settings = TranscriptionSettings::default().with_stop(stop.clone());
     let shooting_st = || Ok::<_, Error>(shooting_settings()?.with_stop(stop.clone()));
     match task {
