@@ -1491,16 +1491,15 @@ impl Nonlinear {
             .map_err(|e| bad("settings", e.to_string()))?
             .with_stop(token.clone());
         let ol = self.core.nonlinear_open_loop(self.dynamics(), start).map_err(err)?;
-        let ol = match coordinates {
-            "inputs" => ol,
-            "riccati" => {
+        let ol = match coordinates.parse().map_err(|m: String| bad("coordinates", m))? {
+            ShootingCoordinates::Inputs => ol,
+            ShootingCoordinates::Riccati => {
                 if method.second_order() {
                     return Err(bad("coordinates", format!("{method} takes the inputs themselves (`inputs`)")));
                 }
                 ol.with_riccati_coordinates(self.core.riccati_coordinates().map_err(err)?)
                     .map_err(err)?
             }
-            other => return Err(bad("coordinates", format!("expected `inputs` or `riccati`, found `{other}`"))),
         };
         let n = trajbench::objective::Objective::dim(&ol);
         let (d, _) = self.open_loop_dict(py, &token, || trajbench::baseline::shooting_through(&ol, vec![0.0; n], method, &st))?;
