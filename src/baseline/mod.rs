@@ -64,15 +64,6 @@ pub enum ShootingCoordinates {
     Riccati,
 }
 
-impl ShootingCoordinates {
-    pub fn name(self) -> &'static str {
-        match self {
-            ShootingCoordinates::Inputs => "inputs",
-            ShootingCoordinates::Riccati => "riccati",
-        }
-    }
-}
-
 impl std::str::FromStr for ShootingCoordinates {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {

@@ -575,6 +575,11 @@ fn run_task(
             // linearisation's QP at the equilibrium, as `openloop --init relaxation`.
             let plant = s.nonlinear_plant("the open loop")?;
             let ol = s.nonlinear_open_loop(plant.clone(), start)?;
+            // The linearisation's Riccati coordinates, closed around the plant itself.
+            let ol = match task {
+                Task::Shooting(_) if riccati => ol.with_riccati_coordinates(s.riccati_coordinates()?)?,
+                _ => ol,
+            };
             let u0 = match init {
                 "relaxation" => warm_starts.inputs()?,
                 _ => vec![0.0; crate::objective::Objective::dim(&ol)],
@@ -584,13 +589,6 @@ fn run_task(
                     transcription_through(&Transcription::through(s, start, plant)?, &ol, u0, &transcription_settings)?
                 }
                 Task::Ddp(_) => ddp_through(&ol, u0, &ddp_settings)?,
-                // The linearisation's Riccati coordinates, closed around the plant itself.
-                _ if riccati => shooting_through(
-                    &ol.with_riccati_coordinates(s.riccati_coordinates()?)?,
-                    u0,
-                    SHOOTING_METHOD,
-                    &shooting_st()?,
-                )?,
                 _ => shooting_through(&ol, u0, SHOOTING_METHOD, &shooting_st()?)?,
             };
             Ok(open_loop_row(
