@@ -8,22 +8,23 @@
 //!
 //! The formulas are parsed once by [exmex](https://docs.rs/exmex) (operators `+ - * / ^`,
 //! `sin cos tan asin acos atan sinh cosh tanh asinh acosh atanh exp ln log log2 log10
-//! sqrt`, constants `PI`, `E`, `TAU`). At construction their first and second partial
-//! derivatives in `z = (x, u)` are formed symbolically, once, to find which derivatives
-//! are numbers (most of a Hessian's entries are `0`, and `d f_i / d z_j` is a number
-//! when `f_i` is affine in `z_j`): those are kept as numbers. The ones that vary are
-//! evaluated by forward-mode automatic differentiation ([`jet`]): `f_i` run on dual
-//! numbers seeded along the variables its derivatives vary in, one evaluation giving
-//! the whole row of `f_z` (and, on hyper-dual numbers, of `(d^2 f_i / dz^2) dz`). The
-//! Jacobians and second derivatives are exact to rounding, not finite differences.
-//! Under [`super::Rk4`] it is a plant with exact Jacobians and second derivatives like
-//! any hand-written [`VectorField`].
-//!
-//! Evaluating the symbolic derivative formulas instead, as this module did before,
-//! took 3.20 µs per `jacobians` call and 11.3 µs per second-derivative product on the
-//! cart-pole (`problems/cart-pole.toml`): exmex does not simplify the derivatives or
-//! share their common parts, so they grow with each differentiation. The numbers this
-//! module's evaluation takes are in the README ("Speed").
+//! sqrt`, constants `PI`, `E`, `TAU`). At construction their first partial derivatives
+//! in `z = (x, u)` are formed symbolically, once: a derivative whose text is a number,
+//! or has no state or input in it, is kept as a number (most of a Jacobian's entries,
+//! `d f_i / d z_j` when `f_i` is affine in `z_j`), and the second derivative in `z_j`,
+//! `z_k` is zero unless `d f_i / d z_j` has `z_k` in it or `d f_i / d z_k` has `z_j`.
+//! The derivatives that vary are evaluated one of two ways, whichever is cheaper by
+//! [`JET_COST`] and [`JET2_COST`]: as their symbolic formulas (and the second
+//! derivatives' formed symbolically too), or by forward-mode automatic differentiation
+//! ([`jet`]), `f_i` run on dual numbers seeded along the variables its derivatives vary
+//! in, one evaluation giving its whole row of `f_z` (and, on hyper-dual numbers, of
+//! `(d^2 f_i / dz^2) dz`). exmex does not simplify a derivative or share its common
+//! parts, so the symbolic formulas grow with each differentiation: on the cart-pole
+//! (`problems/cart-pole.toml`) they took 3.20 µs per `jacobians` call and 11.3 µs per
+//! second-derivative product, the jets 1.9 and 2.0 µs (one run each; the README's
+//! "Speed" has the benchmarks). Either way the Jacobians and second derivatives are
+//! exact to rounding, not finite differences, and under [`super::Rk4`] it is a plant
+//! with exact Jacobians and second derivatives like any hand-written [`VectorField`].
 //!
 //! exmex's operators without a derivative (`abs`, `signum`, `min`, `max`, `atan2`,
 //! `cbrt`, `floor`, ...) are refused anywhere in a formula that has a state or an input
@@ -286,7 +287,7 @@ impl Expressions {
     /// exmex parses and differentiates recursively, with a stack that grows with a
     /// formula's length (a sum of 20 `sin` terms overflows the 2 MiB of a spawned
     /// thread, of 40 fits in 4 MiB), so the work runs on a thread of its own with
-    /// [`BUILD_STACK`], whichever thread calls.
+    /// a 64 MiB stack, whichever thread calls.
     pub fn new(states: &[String], inputs: &[String], parameters: &[(String, f64)], formulas: &[String]) -> Result<Self> {
         std::thread::scope(|scope| {
             std::thread::Builder::new()
