@@ -644,6 +644,10 @@ impl VectorField for Expressions {
 
     fn jacobians(&self, x: &[f64], u: &[f64], dx: &mut [f64], a: &mut [f64], b: &mut [f64]) {
         self.at_point(x, u, |z| {
+            // The value from the float formulas, to the bit what `derivative` gives (a
+            // jet's value can differ in the last bit: num-dual divides by multiplying
+            // with the reciprocal), so that a cost is the same with its gradient or
+            // without.
             for (d, f) in dx.iter_mut().zip(&self.f) {
                 *d = f.at(z);
             }
