@@ -14,7 +14,7 @@ use trajbench::cost::Curvature;
 use trajbench::model::{jacobian_error, second_derivative_error, Dynamics, InvertedPendulum, Rk4};
 use trajbench::objective::Objective;
 use trajbench::problem::Problem;
-use trajbench::solvers::{minimize, Method, Settings, StopRule};
+use trajbench::solvers::{minimize, Method, Settings, StopRule, StopToken};
 use trajbench::synthesis::certificate::Hessian;
 use trajbench::synthesis::certify_nonlinear;
 
@@ -63,7 +63,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         on_plant.iterations, newton.iterations, newton.hessian_products
     );
     let first = newton.log[0].gradient_norm;
-    let c = certify_nonlinear(&nonlinear, &nonlinear.gain(&newton.params), Some(first), 1e-8, Hessian::Always)?;
+    let c = certify_nonlinear(
+        &nonlinear,
+        &nonlinear.gain(&newton.params),
+        Some(first),
+        1e-8,
+        Hessian::Always,
+        &StopToken::new(),
+    )?;
     println!(
         "Certificate of the newton-tr gain: {} (relative gradient {:.1e}, Hessian eigenvalues {:.4} to {:.4}).",
         c.verdict, c.relative_gradient, c.lambda_min, c.lambda_max

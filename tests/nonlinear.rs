@@ -13,7 +13,7 @@ use trajbench::model::{Dynamics, InvertedPendulum, Rk4, VectorField};
 use trajbench::objective::{gradient_check, hessian_check, NonlinearFeedback, Objective};
 use trajbench::problem::Problem;
 use trajbench::rollout::Trajectory;
-use trajbench::solvers::{minimize, Method, Settings, StopRule, Termination};
+use trajbench::solvers::{minimize, Method, Settings, StopRule, StopToken, Termination};
 use trajbench::synthesis::certificate::{Hessian, Verdict};
 use trajbench::synthesis::certify_nonlinear;
 
@@ -477,7 +477,7 @@ fn gauss_newton_products_through_a_nonlinear_plant_are_jr_transpose_jr() {
     let mut hk = vec![0.0; 2];
     let e = fb.hessian_product(&k, &v, &mut hk, Curvature::Exact).unwrap_err().to_string();
     assert!(e.starts_with("dynamics: second_order:"), "{e}");
-    let e = certify_nonlinear(&fb, &fb.gain(&k), None, 1e-6, Hessian::Always)
+    let e = certify_nonlinear(&fb, &fb.gain(&k), None, 1e-6, Hessian::Always, &StopToken::new())
         .unwrap_err()
         .to_string();
     assert!(e.contains("second_order") && e.contains("newton-tr and the certificates"), "{e}");
@@ -704,19 +704,34 @@ fn newton_tr_on_the_pendulum_reaches_a_certified_local_minimum_in_fewer_iteratio
         bfgs.iterations
     );
     let first = newton.log[0].gradient_norm;
-    let c = certify_nonlinear(&fb, &fb.gain(&newton.params), Some(first), 1e-8, Hessian::Always).unwrap();
+    let c = certify_nonlinear(&fb, &fb.gain(&newton.params), Some(first), 1e-8, Hessian::Always, &StopToken::new()).unwrap();
     assert_eq!(c.verdict, Verdict::LocalMinimum, "{c:?}");
     assert!(c.relative_gradient <= 1e-8 && c.lambda_min > 0.0, "{c:?}");
     assert_eq!((c.free, c.flat, c.excited), (2, 0, 2), "{c:?}");
     assert!((c.cost - newton.cost).abs() <= 1e-12 * c.cost);
     // At the LQR gain of the linearisation the gradient is not small.
-    let c = certify_nonlinear(&fb, &fb.gain(&lqr_gain(&p).unwrap().data), Some(first), 1e-8, Hessian::IfStationary).unwrap();
+    let c = certify_nonlinear(
+        &fb,
+        &fb.gain(&lqr_gain(&p).unwrap().data),
+        Some(first),
+        1e-8,
+        Hessian::IfStationary,
+        &StopToken::new(),
+    )
+    .unwrap();
     assert_eq!(c.verdict, Verdict::NotStationary, "{c:?}");
     // A gain of the wrong shape is refused by name.
-    let e = certify_nonlinear(&fb, &ColMat::zeros(2, 2), None, 1e-8, Hessian::Always)
+    let e = certify_nonlinear(&fb, &ColMat::zeros(2, 2), None, 1e-8, Hessian::Always, &StopToken::new())
         .unwrap_err()
         .to_string();
     assert!(e.starts_with("certify: gain: expected a 1 x 2 gain"), "{e}");
+    // A stop request ends a certificate before its Hessian is formed (Python's Ctrl-C).
+    let stop = StopToken::new();
+    stop.request();
+    let e = certify_nonlinear(&fb, &fb.gain(&newton.params), Some(first), 1e-8, Hessian::Always, &stop)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("interrupted: the certificate was stopped"), "{e}");
 }
 
 /// Two uncoupled pendulums (states 0-1 and 2-3, inputs 0 and 1), `problems/pendulum.toml`'s
@@ -782,7 +797,7 @@ b = [[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 1.0]]\n[[starts]]\nkind = \"state
     let k0 = lqr_gain(&p).unwrap();
     let out = minimize(&fb, Method::NewtonTr, fb.params(&k0), &settings, &mut |_| {}).unwrap();
     let gain = fb.gain(&out.params);
-    let c = certify_nonlinear(&fb, &gain, Some(out.log[0].gradient_norm), 1e-8, Hessian::Always).unwrap();
+    let c = certify_nonlinear(&fb, &gain, Some(out.log[0].gradient_norm), 1e-8, Hessian::Always, &StopToken::new()).unwrap();
     assert_eq!(c.verdict, Verdict::LocalMinimum, "{c:?}");
     // Columns 2 and 3 of K read the second pendulum, which stays at rest: 4 of 8 flat.
     assert_eq!((c.free, c.flat, c.excited), (8, 4, 4), "{c:?}");

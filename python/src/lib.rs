@@ -113,6 +113,19 @@ fn interruptible<T: Send>(py: Python<'_>, token: &StopToken, work: impl FnOnce()
     })
 }
 
+/// A certificate as a Python dict, or `KeyboardInterrupt` when Ctrl-C ended it (it has
+/// no partial result: the Hessian was not formed).
+fn certificate_or_interrupt<'py>(
+    py: Python<'py>,
+    v: trajbench::Result<serde_json::Value>,
+    interrupted: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    if interrupted {
+        return Err(PyKeyboardInterrupt::new_err("certify: interrupted before the Hessian was formed"));
+    }
+    py_of_json(py, &v.map_err(err)?)
+}
+
 /// A Python value (dict, list, tuple, str, bool, int, float) as a TOML value.
 fn toml_of(ob: &Bound<'_, PyAny>, path: &str) -> PyResult<toml::Value> {
     if ob.is_instance_of::<PyBool>() {
@@ -828,13 +841,13 @@ impl Problem {
         let gain = self.gain(&k)?;
         self.check_start(start)?;
         let core = self.core.clone();
-        let v = py
-            .detach(move || -> trajbench::Result<serde_json::Value> {
-                let c = trajbench::studies::certificate::certify_gain(&core, &gain, start, infinite, None, gradient_tol)?;
-                Ok(serde_json::to_value(&c)?)
-            })
-            .map_err(err)?;
-        py_of_json(py, &v)
+        let token = StopToken::new();
+        let stop = token.clone();
+        let (v, interrupted) = interruptible(py, &token, move || -> trajbench::Result<serde_json::Value> {
+            let c = trajbench::studies::certificate::certify_gain(&core, &gain, start, infinite, None, gradient_tol, &stop)?;
+            Ok(serde_json::to_value(&c)?)
+        })?;
+        certificate_or_interrupt(py, v, interrupted)
     }
 
     /// The optimised open-loop input of one start (`trajbench openloop`).
@@ -1453,12 +1466,14 @@ impl Nonlinear {
         use trajbench::studies::certificate::Hessian;
         let gain = self.gain(&k)?;
         let fb = self.feedback(start)?;
-        let v = py.detach(|| -> trajbench::Result<serde_json::Value> {
-            let c = trajbench::synthesis::certify_nonlinear(&fb, &gain, first_gradient, gradient_tol, Hessian::Always)?;
+        let token = StopToken::new();
+        let stop = token.clone();
+        let (v, interrupted) = interruptible(py, &token, move || -> trajbench::Result<serde_json::Value> {
+            let c = trajbench::synthesis::certify_nonlinear(&fb, &gain, first_gradient, gradient_tol, Hessian::Always, &stop)?;
             Ok(serde_json::to_value(&c)?)
-        });
+        })?;
         self.raise_kept()?;
-        py_of_json(py, &v.map_err(err)?)
+        certificate_or_interrupt(py, v, interrupted)
     }
 
     /// Single shooting on the plant from zero input deviations at design start `start`

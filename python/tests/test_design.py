@@ -158,6 +158,23 @@ def test_ctrl_c_stops_an_open_loop_keeping_its_inputs(ctrl_c):
     assert len(o.log["J"]) == o.summary["iterations"] + 1 and o.log["J"][-1] == pytest.approx(o.J, rel=1e-9)
 
 
+def test_ctrl_c_stops_a_certificate(ctrl_c):
+    import time
+
+    # Table I's Hessian at K = 0 takes 361 products over 4000 steps (about 20 s).
+    p = trajbench.Problem.load(ROOT / "problems/paper-table1.toml")
+    timer = interrupt_after(0.5)
+    began = time.monotonic()
+    try:
+        # The certificate's own KeyboardInterrupt, with its message: not Python's, which
+        # would come only after the certificate had finished.
+        with pytest.raises(KeyboardInterrupt, match="certify: interrupted before the Hessian was formed"):
+            p.certify(0)
+    finally:
+        timer.cancel()
+    assert time.monotonic() - began < 5.0
+
+
 def test_an_exception_from_a_signal_handler_stops_an_open_loop_and_is_raised():
     import signal
 

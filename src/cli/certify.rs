@@ -52,7 +52,17 @@ pub fn run(a: &CertifyArgs) -> Result<()> {
             ));
         }
     }
-    let c = certify_gain(&s, &gain, a.start, a.infinite, a.first_gradient, a.gradient_tol)?;
+    // No Ctrl-C handler here: the default one ends the command at once, and a
+    // certificate has nothing to write before it is finished.
+    let c = certify_gain(
+        &s,
+        &gain,
+        a.start,
+        a.infinite,
+        a.first_gradient,
+        a.gradient_tol,
+        &crate::solvers::StopToken::new(),
+    )?;
     match a.format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&c)?),
         Format::Table => print!("{}", table(&c)),

@@ -501,7 +501,16 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
                 .is_finite()
                 .then(|| r.gradient_norm / r.relative_gradient);
             // On the design cost: J_inf for an infinite-horizon problem.
-            certify_gain(s, &gain, Some(r.start), false, first, CERTIFY_TOLERANCE).map_err(|e| e.to_string())
+            certify_gain(
+                s,
+                &gain,
+                Some(r.start),
+                false,
+                first,
+                CERTIFY_TOLERANCE,
+                &crate::solvers::StopToken::new(),
+            )
+            .map_err(|e| e.to_string())
         })
         .collect();
     let mut w = csv::Writer::from_writer(Vec::new());

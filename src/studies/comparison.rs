@@ -544,9 +544,10 @@ fn run_task(
             let warm = warm_starts.seconds(init) + t0.elapsed().as_secs_f64();
             let d = design(s, method, Starts::One(start), Some(&k0), st, &mut |_| {})?;
             let first = d.outcome.log.first().map(|r| r.gradient_norm);
-            // An interrupted comparison is not kept waiting for the eigenvalues.
+            // An interrupted comparison is not kept waiting for the eigenvalues: none
+            // begun after the request, and one under way ends at its next product.
             let certificate = (!stop.requested())
-                .then(|| certify_finite(s, &d.gain, Some(start), first, CERTIFICATE_TOLERANCE, Hessian::Always).ok())
+                .then(|| certify_finite(s, &d.gain, Some(start), first, CERTIFICATE_TOLERANCE, Hessian::Always, stop).ok())
                 .flatten();
             Ok((
                 CompareRow {

@@ -89,6 +89,7 @@ use crate::error::{Error, Result};
 use crate::linalg::ColMat;
 use crate::objective::{FeedbackGain, InfiniteHorizon, NonlinearFeedback, Objective};
 use crate::problem::Problem;
+use crate::solvers::StopToken;
 
 use super::scaling::{formation_scaling, Scaling};
 
@@ -535,10 +536,20 @@ pub fn certify(
     first_gradient: Option<f64>,
     gradient_tolerance: f64,
 ) -> Result<Certificate> {
-    certify_with(problem, fb, gain, first_gradient, gradient_tolerance, Hessian::Always)
+    certify_with(
+        problem,
+        fb,
+        gain,
+        first_gradient,
+        gradient_tolerance,
+        Hessian::Always,
+        &StopToken::new(),
+    )
 }
 
-/// [`certify`], forming the Hessian's eigenvalues as `hessian` says.
+/// [`certify`], forming the Hessian's eigenvalues as `hessian` says; a request on `stop`
+/// ends it before its next Hessian-vector product with an error saying so (a
+/// certificate has no partial result).
 pub fn certify_with(
     problem: &Problem,
     fb: &FeedbackGain,
@@ -546,6 +557,7 @@ pub fn certify_with(
     first_gradient: Option<f64>,
     gradient_tolerance: f64,
     hessian: Hessian,
+    stop: &StopToken,
 ) -> Result<Certificate> {
     fb.check_structure(gain, "certify", "gain")?;
     let subject = Subject {
@@ -554,6 +566,7 @@ pub fn certify_with(
         scaling: &|cost| formation_scaling(problem, fb, gain, cost),
         unbounded: "the closed loop diverges at this gain: J is infinite, nothing to certify",
         objective: "J_h",
+        stop,
     };
     certify_objective(fb, fb.params(gain), first_gradient, gradient_tolerance, hessian, &subject)
 }
@@ -570,6 +583,7 @@ pub fn certify_infinite(
     first_gradient: Option<f64>,
     gradient_tolerance: f64,
     hessian: Hessian,
+    stop: &StopToken,
 ) -> Result<Certificate> {
     ih.check_structure(gain, "certify", "gain")?;
     let subject = Subject {
@@ -578,6 +592,7 @@ pub fn certify_infinite(
         scaling: &|_| None,
         unbounded: "the closed loop is not Hurwitz at this gain: J_inf is infinite, nothing to certify",
         objective: "J_inf",
+        stop,
     };
     certify_objective(ih, ih.params(gain), first_gradient, gradient_tolerance, hessian, &subject)
 }
@@ -595,6 +610,7 @@ pub fn certify_nonlinear(
     first_gradient: Option<f64>,
     gradient_tolerance: f64,
     hessian: Hessian,
+    stop: &StopToken,
 ) -> Result<Certificate> {
     fb.check_gain(gain, "certify", "gain")?;
     // The flat entries and the excited directions read one Gram matrix: the starts are
@@ -608,6 +624,7 @@ pub fn certify_nonlinear(
         scaling: &|_| None,
         unbounded: "the closed loop diverges at this gain: J is infinite, nothing to certify",
         objective: "J_h",
+        stop,
     };
     certify_objective(fb, fb.params(gain), first_gradient, gradient_tolerance, hessian, &subject)
 }
@@ -622,12 +639,13 @@ pub fn certify_gain(
     infinite: bool,
     first_gradient: Option<f64>,
     gradient_tolerance: f64,
+    stop: &StopToken,
 ) -> Result<Certificate> {
     if problem.infinite || infinite {
         let ih = problem.infinite_horizon(start)?;
-        certify_infinite(problem, &ih, gain, first_gradient, gradient_tolerance, Hessian::Always)
+        certify_infinite(problem, &ih, gain, first_gradient, gradient_tolerance, Hessian::Always, stop)
     } else {
-        certify_finite(problem, gain, start, first_gradient, gradient_tolerance, Hessian::Always)
+        certify_finite(problem, gain, start, first_gradient, gradient_tolerance, Hessian::Always, stop)
     }
 }
 
@@ -642,6 +660,7 @@ pub fn certify_finite(
     first_gradient: Option<f64>,
     gradient_tolerance: f64,
     hessian: Hessian,
+    stop: &StopToken,
 ) -> Result<Certificate> {
     match &problem.nonlinear {
         Some(_) => {
@@ -652,6 +671,7 @@ pub fn certify_finite(
                 first_gradient,
                 gradient_tolerance,
                 hessian,
+                stop,
             )
         }
         None => certify_with(
@@ -661,6 +681,7 @@ pub fn certify_finite(
             first_gradient,
             gradient_tolerance,
             hessian,
+            stop,
         ),
     }
 }
@@ -678,6 +699,13 @@ struct Subject<'a> {
     unbounded: &'static str,
     /// [`Certificate::objective`].
     objective: &'static str,
+    /// Ends the certificate before its next Hessian-vector product.
+    stop: &'a StopToken,
+}
+
+/// The error of a certificate ended by its stop token.
+fn interrupted() -> Error {
+    Error::Solver("interrupted: the certificate was stopped before its Hessian was formed".into())
 }
 
 /// The certificate of the parameters `p` of `obj` (see the module docs).
@@ -732,6 +760,9 @@ fn certify_objective<O: Objective>(
     let mut products = 0;
     let mut hv_full = vec![0.0; n];
     let mut apply = |v: &[f64], out: &mut [f64]| -> Result<()> {
+        if subject.stop.requested() {
+            return Err(interrupted());
+        }
         let mut full = vec![0.0; n];
         for (&i, &vi) in live.iter().zip(v) {
             full[i] = vi;
@@ -781,6 +812,9 @@ fn certify_objective<O: Objective>(
         let mut full = vec![0.0; n];
         let mut hz = vec![0.0; n];
         let mut on_basis = |v: &[f64], out: &mut [f64]| -> Result<()> {
+            if subject.stop.requested() {
+                return Err(interrupted());
+            }
             full.fill(0.0);
             for (z, &c) in basis.iter().zip(v) {
                 axpy(&mut full, c, z);

@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 use crate::linalg::ColMat;
 use crate::objective::Objective;
 use crate::problem::Problem;
-use crate::solvers::{Method, Record, Settings};
+use crate::solvers::{Method, Record, Settings, StopToken};
 
 /// Restarts from saddles by default (`synthesize --certify`).
 pub const MAX_ESCAPES: usize = 3;
@@ -114,7 +114,7 @@ pub fn certify_infinite_design(scenario: &Problem, d: &Design, hessian: Hessian)
         DesignCost::Infinite => d.outcome.log.first().map(|r| r.gradient_norm),
         DesignCost::Finite => None,
     };
-    certify_infinite(scenario, &ih, &d.gain, first, GRADIENT_TOLERANCE, hessian)
+    certify_infinite(scenario, &ih, &d.gain, first, GRADIENT_TOLERANCE, hessian, &StopToken::new())
 }
 
 /// [`design`] of a finite-horizon problem, certified (against the run's first gradient,
@@ -142,7 +142,7 @@ pub fn certified_design(
     let only = starts.only();
     if scenario.nonlinear.is_some() {
         let fb = scenario.dynamics_feedback(only)?;
-        let certify = |d: &Design| certify_nonlinear(&fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::Always);
+        let certify = |d: &Design| certify_nonlinear(&fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::Always, &StopToken::new());
         let restart = |k: &ColMat, sink: &mut dyn FnMut(&Record)| design(scenario, method, starts, Some(k), settings, sink);
         let at = Along {
             objective: &fb,

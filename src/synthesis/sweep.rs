@@ -6,7 +6,7 @@ use super::record::{design_key, RunRecord};
 use super::{design, design_on, Design, Starts};
 use crate::error::{Error, Result};
 use crate::problem::Problem;
-use crate::solvers::{Method, Settings};
+use crate::solvers::{Method, Settings, StopToken};
 use rayon::prelude::*;
 use std::collections::HashSet;
 
@@ -152,7 +152,15 @@ fn verdict_of(scenario: &Problem, start: usize, d: &Design) -> Result<Certificat
         return super::certify_infinite_design(scenario, d, Hessian::IfStationary);
     }
     let first = d.outcome.log.first().map(|r| r.gradient_norm);
-    certify_finite(scenario, &d.gain, Some(start), first, GRADIENT_TOLERANCE, Hessian::IfStationary)
+    certify_finite(
+        scenario,
+        &d.gain,
+        Some(start),
+        first,
+        GRADIENT_TOLERANCE,
+        Hessian::IfStationary,
+        &StopToken::new(),
+    )
 }
 
 /// Sorts records into (start, method in `methods` order) and keeps the last record of
