@@ -60,21 +60,25 @@ struct Formula {
 impl Formula {
     /// The formula at the point `point = (x, u, p)`.
     fn at(&self, point: &[f64]) -> f64 {
-        const ON_STACK: usize = 16;
-        let n = self.slots.len();
-        let result = if n <= ON_STACK {
-            let mut vars = [0.0; ON_STACK];
-            for (v, &s) in vars.iter_mut().zip(&self.slots) {
-                *v = point[s];
-            }
-            self.expr.eval(&vars[..n])
-        } else {
-            self.expr.eval(&self.slots.iter().map(|&s| point[s]).collect::<Vec<_>>())
-        };
-        // The slice always has the formula's length, so exmex cannot refuse it; NaN
-        // rather than a panic if it ever did.
-        result.unwrap_or(f64::NAN)
+        eval_at(&self.expr, self.slots.len(), |s| point[self.slots[s]], f64::NAN)
     }
+}
+
+/// `expr` at the variables `seed(0), seed(1), ...` (`n` of them; on the stack for up
+/// to 16), on floats or forward-mode numbers. The slice always has the formula's
+/// length, so exmex cannot refuse it; `nan` rather than a panic if it ever did.
+fn eval_at<'a, T: Copy, E: Express<'a, T>>(expr: &E, n: usize, seed: impl Fn(usize) -> T, nan: T) -> T {
+    const ON_STACK: usize = 16;
+    let result = if n <= ON_STACK {
+        let mut vars = [nan; ON_STACK];
+        for (s, v) in vars[..n].iter_mut().enumerate() {
+            *v = seed(s);
+        }
+        expr.eval(&vars[..n])
+    } else {
+        expr.eval(&(0..n).map(seed).collect::<Vec<_>>())
+    };
+    result.unwrap_or(nan)
 }
 
 /// A derivative: identically zero, a number, a (symbolic) formula, or one that
@@ -136,22 +140,9 @@ struct Varying {
     second: Option<FlatEx<Ad<Jet2>, AdOps<Jet2>>>,
 }
 
-/// `expr` at the variables `seed(0), seed(1), ...` (`n` of them; on the stack for up
-/// to 16).
+/// [`eval_at`] on the forward-mode numbers `D`.
 fn evaluate<D: Tangent>(expr: &FlatEx<Ad<D>, AdOps<D>>, n: usize, seed: impl Fn(usize) -> D) -> D {
-    const ON_STACK: usize = 16;
-    let result = if n <= ON_STACK {
-        let mut vars = [Ad(D::from(0.0)); ON_STACK];
-        for (s, v) in vars[..n].iter_mut().enumerate() {
-            *v = Ad(seed(s));
-        }
-        expr.eval(&vars[..n])
-    } else {
-        expr.eval(&(0..n).map(|s| Ad(seed(s))).collect::<Vec<_>>())
-    };
-    // The slice always has the formula's length, so exmex cannot refuse it; NaN
-    // rather than a panic if it ever did.
-    result.map(|r| r.0).unwrap_or(D::from(f64::NAN))
+    eval_at(expr, n, |s| Ad(seed(s)), Ad(D::from(f64::NAN))).0
 }
 
 impl Varying {
