@@ -187,6 +187,49 @@ fn bad_synthesis_input_gets_one_line_errors() {
     );
 }
 
+/// The partial sibling folder `DIR/.o.partial-*` a run writes into until it is complete.
+fn partial_run(dir: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.file_name().unwrap().to_string_lossy().starts_with(".o.partial-"))
+}
+
+/// Waits (60 s at most) until the partial run in `dir` has `rows` lines of log.csv
+/// (the header included); the lines seen.
+fn wait_for_log_rows(dir: &Path, rows: usize) -> usize {
+    let t0 = std::time::Instant::now();
+    loop {
+        let n = partial_run(dir)
+            .and_then(|p| std::fs::read_to_string(p.join("log.csv")).ok())
+            .map(|t| t.lines().count())
+            .unwrap_or(0);
+        if n >= rows {
+            return n;
+        }
+        assert!(t0.elapsed().as_secs() < 60, "no log rows after 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// Sends `child` SIGINT (what Ctrl-C sends) and waits: it must exit 2 within `seconds`;
+/// its standard error.
+fn interrupt_within(child: std::process::Child, seconds: f64) -> String {
+    let sent = std::time::Instant::now();
+    let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let output = child.wait_with_output().unwrap();
+    assert!(
+        sent.elapsed().as_secs_f64() < seconds,
+        "it ran on for {:?} after SIGINT",
+        sent.elapsed()
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    assert_eq!(output.status.code(), Some(2), "stderr: {stderr}");
+    stderr
+}
+
 #[test]
 fn ctrl_c_keeps_the_log_and_writes_the_result() {
     let dir = scratch("int");
@@ -208,26 +251,8 @@ fn ctrl_c_keeps_the_log_and_writes_the_result() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // The run writes into a partial sibling folder until it is complete.
-    let partial = || {
-        std::fs::read_dir(&dir)
-            .unwrap()
-            .flatten()
-            .map(|e| e.path())
-            .find(|p| p.file_name().unwrap().to_string_lossy().starts_with(".o.partial-"))
-    };
-    let t0 = std::time::Instant::now();
-    let rows_seen = loop {
-        let n = partial()
-            .and_then(|p| std::fs::read_to_string(p.join("log.csv")).ok())
-            .map(|t| t.lines().count())
-            .unwrap_or(0);
-        if n >= 6 {
-            break n;
-        }
-        assert!(t0.elapsed().as_secs() < 60, "no log rows after 60 s");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    };
+    let partial = || partial_run(&dir);
+    let rows_seen = wait_for_log_rows(&dir, 6);
     let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
     assert!(status.success());
     let output = child.wait_with_output().unwrap();
@@ -248,6 +273,89 @@ fn ctrl_c_keeps_the_log_and_writes_the_result() {
     assert!(partial().is_none(), "the interrupted run was committed whole");
     let summary = json(&std::fs::read_to_string(out.join("summary.json")).unwrap());
     assert_eq!(summary["run_id"], s["run_id"]);
+}
+
+/// Ctrl-C during `--certify`'s certificate ends it before its next Hessian-vector
+/// product: the design is written whole, the summary says why it has no certificate, and
+/// the message gives the command that certifies it.
+#[test]
+fn ctrl_c_during_the_certificate_keeps_the_design() {
+    let dir = scratch("intcert");
+    let out = dir.join("o");
+    // Table I (its 40 starts) after one iteration: its certificate forms a 486-entry
+    // Hessian from products over 40 starts (about 20 s).
+    let t = problem("paper-table1.toml");
+    let child = bin()
+        .args(["synthesize", &t, "--method", "bfgs", "--max-iter", "1", "--certify"])
+        .args(["--out", &out.display().to_string(), "--format", "json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The header and iterations 0 and 1: the design is done, the certificate runs.
+    wait_for_log_rows(&dir, 3);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let stderr = interrupt_within(child, 5.0);
+    let last = stderr.trim().lines().last().unwrap();
+    assert!(
+        last.starts_with("error: solver: interrupted during the certificate, before its Hessian was formed: the design is in ")
+            && last.contains(&format!("certify {t} --gain {}", out.join("gain.csv").display()))
+            && last.contains(" --first-gradient "),
+        "{stderr}"
+    );
+    let summary = json(&std::fs::read_to_string(out.join("summary.json")).unwrap());
+    assert_eq!(summary["termination"], "max_iterations");
+    assert!(summary["certificate"].is_null(), "{summary}");
+    assert!(summary["certificate_error"].as_str().unwrap().contains("interrupted"));
+    assert_eq!(summary["escapes"], serde_json::json!([]));
+    assert!(out.join("gain.csv").exists() && partial_run(&dir).is_none());
+}
+
+/// Ctrl-C during `sweep --certify`'s certificates ends those in flight and those not
+/// begun, each with the reason in certificates.csv; the designs and the summary stay.
+#[test]
+fn ctrl_c_during_a_sweeps_certificates_ends_them() {
+    let dir = scratch("sweepcert");
+    let out = dir.join("o");
+    // 40 one-iteration designs in well under a second, then 40 certificates (about 13 s
+    // on 2 cores).
+    let child = bin()
+        .args([
+            "sweep",
+            &problem("paper-table1.toml"),
+            "--methods",
+            "bfgs",
+            "--max-iter",
+            "1",
+            "--certify",
+        ])
+        .args(["--out", &out.display().to_string()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // summary.md is written when the designs are done, before the certificates begin.
+    let t0 = std::time::Instant::now();
+    while !out.join("summary.md").exists() {
+        assert!(t0.elapsed().as_secs() < 60, "no summary after 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let stderr = interrupt_within(child, 5.0);
+    assert!(stderr.contains("interrupted: rerun with --resume"), "{stderr}");
+    let certificates = std::fs::read_to_string(out.join("certificates.csv")).unwrap();
+    let rows: Vec<&str> = certificates.lines().skip(1).collect();
+    assert_eq!(rows.len(), 40);
+    // Each row a verdict (a certificate finished before the request) or the reason.
+    let stopped = rows
+        .iter()
+        .filter(|r| r.contains("the certificate was stopped before its Hessian was formed"))
+        .count();
+    let verdicts = rows.iter().filter(|r| r.contains(",bfgs,not stationary,")).count();
+    assert!(stopped > 0 && stopped + verdicts == 40, "{stopped} of 40 stopped:\n{certificates}");
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(summary.contains(&format!("{stopped} not certified")), "{summary}");
+    assert_eq!(std::fs::read_to_string(out.join("runs.csv")).unwrap().lines().count(), 41);
 }
 
 /// An interrupted open-loop run writes its result and exits 2, as synthesize and sweep do.

@@ -774,7 +774,12 @@ impl Problem {
             })
         };
         let c = core.clone();
-        let result: trajbench::Result<(Design, Option<serde_json::Value>)> = py.detach(|| {
+        // A certificate, or why there is none, as the summary has it.
+        let certificate_json = |c: std::result::Result<serde_json::Value, String>| match c {
+            Ok(cert) => serde_json::json!({ "certificate": cert }),
+            Err(e) => serde_json::json!({ "certificate": null, "certificate_error": e }),
+        };
+        let run = || -> trajbench::Result<(Design, Option<serde_json::Value>)> {
             if then_infinite || c.infinite {
                 let d = if then_infinite {
                     synthesis::design_then_infinite(&c, method, starts, initial.as_ref(), &st, &mut sink)?
@@ -783,27 +788,36 @@ impl Problem {
                 };
                 // The J_inf design's certificate, without restarts; a gain that does not
                 // stabilise has none (and the design is returned all the same).
-                let extra =
-                    certify.then(
-                        || match synthesis::certify_infinite_design(&c, &d, trajbench::studies::certificate::Hessian::Always) {
-                            Ok(cert) => serde_json::json!({"certificate": cert, "escapes": []}),
-                            Err(e) => serde_json::json!({"certificate": null, "certificate_error": e.to_string()}),
-                        },
-                    );
+                let extra = certify.then(|| {
+                    let cert = synthesis::certify_infinite_design(&c, &d, trajbench::studies::certificate::Hessian::Always, st.stop());
+                    let mut v = certificate_json(cert.map(|c| serde_json::json!(c)).map_err(|e| e.to_string()));
+                    v["escapes"] = serde_json::json!([]);
+                    v
+                });
                 Ok((d, extra))
             } else if certify {
                 // Certified, and restarted from saddles along their negative curvature.
                 let r = synthesis::certified_design(&c, method, starts, initial.as_ref(), &st, escapes, &mut sink)?;
-                let extra = serde_json::json!({"certificate": r.certificate, "escapes": r.escapes});
+                let mut extra = certificate_json(r.certificate.map(|c| serde_json::json!(c)));
+                extra["escapes"] = serde_json::json!(r.escapes);
                 Ok((r.design, Some(extra)))
             } else {
                 Ok((synthesis::design(&c, method, starts, initial.as_ref(), &st, &mut sink)?, None))
             }
-        });
+        };
+        // Ctrl-C is seen by the records' sink, after an iteration; a certificate has no
+        // records, so with one Python's signals are polled while it runs (interruptible),
+        // and its certificate stops before its next Hessian-vector product.
+        let (result, polled) = if certify {
+            interruptible(py, &token, run)?
+        } else {
+            (py.detach(run), false)
+        };
         if let Some(e) = failure.lock().expect("slot").take() {
             return Err(e);
         }
         let (d, cert) = result.map_err(err)?;
+        let uncertified = cert.as_ref().is_some_and(|v| v["certificate"].is_null());
         let out = PyDict::new(py);
         let mut summary = trajbench::report::design_json(&core, &d);
         if let serde_json::Value::Object(m) = &mut summary {
@@ -822,8 +836,11 @@ impl Problem {
         if let Some(e) = &d.infinite {
             out.set_item("J_inf", e.total)?;
         }
-        let was_interrupted = *interrupted.lock().expect("flag");
-        out.set_item("interrupted", was_interrupted && d.outcome.termination == Termination::Interrupted)?;
+        let was_interrupted = *interrupted.lock().expect("flag") || polled;
+        out.set_item(
+            "interrupted",
+            was_interrupted && (d.outcome.termination == Termination::Interrupted || uncertified),
+        )?;
         Ok(out)
     }
 

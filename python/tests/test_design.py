@@ -175,6 +175,28 @@ def test_ctrl_c_stops_a_certificate(ctrl_c):
     assert time.monotonic() - began < 5.0
 
 
+def test_ctrl_c_during_a_designs_certificate_keeps_the_design(ctrl_c):
+    import time
+
+    # One iteration over Table I's 40 starts, then its certificate (about 20 s).
+    p = trajbench.Problem.load(ROOT / "problems/paper-table1.toml")
+    timer = interrupt_after(1.0)
+    began = time.monotonic()
+    try:
+        with pytest.raises(trajbench.Interrupted) as info:
+            p.synthesize(method="bfgs", max_iter=1, certify=True)
+    finally:
+        timer.cancel()
+    assert time.monotonic() - began < 6.0
+    d = info.value.design
+    # The design is whole: it ended on its own, and its summary says why it has no
+    # certificate.
+    assert d.termination == "max_iterations" and d.iterations == 1
+    assert d.summary["certificate"] is None and d.summary["escapes"] == []
+    assert "the certificate was stopped before its Hessian was formed" in d.summary["certificate_error"]
+    assert d.J == pytest.approx(p.evaluate(d.K).J, rel=1e-12)
+
+
 def test_an_exception_from_a_signal_handler_stops_an_open_loop_and_is_raised():
     import signal
 

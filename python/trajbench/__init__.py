@@ -458,7 +458,11 @@ class Problem:
         current iteration and raises :class:`Interrupted` with the design so far.
         ``certify=True`` certifies the design and restarts it from a saddle along its
         negative curvature at most ``escapes`` times (default 3; the summary's
-        ``escapes`` lists them). ``rule="stationary"`` (the default of a problem that
+        ``escapes`` lists them). Ctrl-C during a certificate stops it before its next
+        Hessian-vector product and raises :class:`Interrupted` with the design, whose
+        summary then has ``certificate`` None and ``certificate_error`` saying why; a
+        callback's stop ends the certificate too. With ``certify=True`` Ctrl-C is seen
+        within 50 ms rather than after the current iteration. ``rule="stationary"`` (the default of a problem that
         names no rule) stops at ``|g|/J <= tol |g_0|/J_0`` or when the cost stops
         falling over 50 iterations.
         """

@@ -456,7 +456,7 @@ pub fn run(a: &SweepArgs) -> Result<()> {
     finish(&s, &all, &methods, &st, wall, jobs, &baselines, &out)?;
     if a.certify && !crate::solvers::stop_requested() {
         let t0 = Instant::now();
-        let line = certify_designs(&s, &all, &methods, &out)?;
+        let line = certify_designs(&s, &all, &methods, &out, st.stop())?;
         let line = format!("{line} ({:.1} s)", t0.elapsed().as_secs_f64());
         let summary = out.join("summary.md");
         let text = std::fs::read_to_string(&summary).map_err(|source| Error::Io {
@@ -485,8 +485,10 @@ pub fn run(a: &SweepArgs) -> Result<()> {
 }
 
 /// Certificates of every finished design of `all` (from its gain file in `out/gains`),
-/// in parallel, into `out/certificates.csv`; the summary's sentence of verdict counts.
-fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Path) -> Result<String> {
+/// in parallel, into `out/certificates.csv`; the summary's sentence of verdict counts. A
+/// request on `stop` (Ctrl-C) ends the certificates in flight and those not begun, each
+/// with an error saying so (a rerun with `--resume --certify` certifies them all again).
+fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Path, stop: &crate::solvers::StopToken) -> Result<String> {
     use crate::studies::certificate::{certify_gain, Verdict};
     use rayon::prelude::*;
     let (nu, ny) = s.gain_shape();
@@ -501,16 +503,7 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
                 .is_finite()
                 .then(|| r.gradient_norm / r.relative_gradient);
             // On the design cost: J_inf for an infinite-horizon problem.
-            certify_gain(
-                s,
-                &gain,
-                Some(r.start),
-                false,
-                first,
-                CERTIFY_TOLERANCE,
-                &crate::solvers::StopToken::new(),
-            )
-            .map_err(|e| e.to_string())
+            certify_gain(s, &gain, Some(r.start), false, first, CERTIFY_TOLERANCE, stop).map_err(|e| e.to_string())
         })
         .collect();
     let mut w = csv::Writer::from_writer(Vec::new());

@@ -247,25 +247,24 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
     super::install_interrupt_handler();
     let certify = a.certify;
     let escapes = a.escapes.unwrap_or(crate::synthesis::MAX_ESCAPES);
-    let mut no_certificate = None;
-    let (d, certified) = if on_infinite {
+    // The certificate (or why there is none: a gain that does not stabilise, a Ctrl-C
+    // before its Hessian was formed) and the saddles left; the design is written either
+    // way.
+    type Certified = (
+        std::result::Result<crate::studies::certificate::Certificate, String>,
+        Vec<crate::synthesis::Escape>,
+    );
+    let (d, certified): (Design, Option<Certified>) = if on_infinite {
         let d = if a.then_infinite {
             design_then_infinite(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?
         } else {
             design(&s, method, starts, initial.as_ref(), &st, &mut |r| log.row(r))?
         };
-        // The J_inf design's certificate (no restarts); a gain that does not stabilise has
-        // none, and the design is written all the same.
-        let certified =
-            match certify.then(|| crate::synthesis::certify_infinite_design(&s, &d, crate::studies::certificate::Hessian::Always)) {
-                Some(Ok(c)) => Some((c, Vec::new())),
-                Some(Err(e)) => {
-                    eprintln!("warning: no certificate: {e}");
-                    no_certificate = Some(e.to_string());
-                    None
-                }
-                None => None,
-            };
+        // The J_inf design's certificate (no restarts).
+        let certified = certify.then(|| {
+            let c = crate::synthesis::certify_infinite_design(&s, &d, crate::studies::certificate::Hessian::Always, st.stop());
+            (c.map_err(|e| e.to_string()), Vec::new())
+        });
         (d, certified)
     } else if certify {
         let c = crate::synthesis::certified_design(&s, method, starts, initial.as_ref(), &st, escapes, &mut |r| log.row(r))?;
@@ -283,22 +282,21 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
         m.insert("all_state_products".into(), s.synthesis.all_state_products.into());
         m.insert("run_id".into(), run.id.clone().into());
     }
-    let certificate = match certified {
-        Some((c, escapes)) => {
-            if let serde_json::Value::Object(m) = &mut summary {
-                m.insert("certificate".into(), serde_json::to_value(&c)?);
-                m.insert("escapes".into(), serde_json::to_value(&escapes)?);
+    let mut uncertified = false;
+    if let (Some((c, escapes)), serde_json::Value::Object(m)) = (&certified, &mut summary) {
+        match c {
+            Ok(c) => {
+                m.insert("certificate".into(), serde_json::to_value(c)?);
             }
-            Some((c, escapes))
-        }
-        None => {
-            if let (Some(e), serde_json::Value::Object(m)) = (&no_certificate, &mut summary) {
+            Err(e) => {
+                eprintln!("warning: no certificate: {e}");
+                uncertified = true;
                 m.insert("certificate".into(), serde_json::Value::Null);
                 m.insert("certificate_error".into(), e.clone().into());
             }
-            None
         }
-    };
+        m.insert("escapes".into(), serde_json::to_value(escapes)?);
+    }
     gain_file::write_atomic(&dir.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
     drop(log);
     run.commit()?;
@@ -306,7 +304,7 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
         Format::Json => println!("{}", serde_json::to_string_pretty(&summary)?),
         Format::Csv | Format::Table => {
             print_table(&s, &d, &out);
-            if let Some((c, escapes)) = &certificate {
+            if let Some((c, escapes)) = &certified {
                 for e in escapes {
                     println!(
                         "escape       saddle J = {} (lambda_min {}): step {} along it gives {}, restarted to J = {} in {} iterations",
@@ -318,8 +316,10 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
                         e.iterations
                     );
                 }
-                for line in super::certify::table(c).lines() {
-                    println!("certificate  {line}");
+                if let Ok(c) = c {
+                    for line in super::certify::table(c).lines() {
+                        println!("certificate  {line}");
+                    }
                 }
             }
         }
@@ -331,6 +331,34 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
             d.outcome.iterations,
             out.display(),
             out.join("gain.csv").display()
+        )));
+    }
+    if uncertified && st.stop().requested() {
+        // A Ctrl-C during the certificate: the design is whole and written; the command
+        // that gives the certificate it would have had (restarts from a saddle aside).
+        let mut command = format!(
+            "trajbench certify {} --gain {}",
+            a.problem.display(),
+            out.join("gain.csv").display()
+        );
+        if let Some(i) = a.start {
+            command.push_str(&format!(" --start {i}"));
+        }
+        if let Some(m) = &a.structure.mask {
+            command.push_str(&format!(" --mask {m}"));
+        }
+        if on_infinite && !s.infinite {
+            command.push_str(" --infinite");
+        }
+        if a.products.all_state_products {
+            command.push_str(" --all-state-products");
+        }
+        if let Some(first) = d.outcome.log.first() {
+            command.push_str(&format!(" --first-gradient {:?}", first.gradient_norm));
+        }
+        return Err(Error::Solver(format!(
+            "interrupted during the certificate, before its Hessian was formed: the design is in {}/{{gain.csv, log.csv, summary.json}}; certify it with `{command}`",
+            out.display()
         )));
     }
     Ok(())

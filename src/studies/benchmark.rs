@@ -281,7 +281,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
         if !e.unstable() {
             row.infinite = Some(phase(&inf.outcome, e.total));
             row.infinite_start = label.into();
-            row.verdict = match certify_infinite_design(&on_infinite, &inf, Hessian::IfStationary) {
+            row.verdict = match certify_infinite_design(&on_infinite, &inf, Hessian::IfStationary, b.settings.stop()) {
                 Ok(c) => c.verdict.to_string(),
                 Err(e) => format!("not certified: {e}"),
             };

@@ -703,9 +703,12 @@ struct Subject<'a> {
     stop: &'a StopToken,
 }
 
+/// The message of a certificate ended by its stop token.
+pub const INTERRUPTED: &str = "interrupted: the certificate was stopped before its Hessian was formed";
+
 /// The error of a certificate ended by its stop token.
 fn interrupted() -> Error {
-    Error::Solver("interrupted: the certificate was stopped before its Hessian was formed".into())
+    Error::Solver(INTERRUPTED.into())
 }
 
 /// The certificate of the parameters `p` of `obj` (see the module docs).

@@ -14,7 +14,7 @@
 //! again. A saddle whose negative curvature yields no decrease at any step length
 //! (round-off-sized curvature) stays the design, its verdict unchanged.
 
-use super::certificate::{certify, certify_infinite, certify_nonlinear, Certificate, Hessian, Verdict, GRADIENT_TOLERANCE};
+use super::certificate::{certify_infinite, certify_nonlinear, certify_with, Certificate, Hessian, Verdict, GRADIENT_TOLERANCE};
 use super::{design, design_on, Design, DesignCost, Starts};
 use crate::error::{Error, Result};
 use crate::linalg::ColMat;
@@ -59,7 +59,9 @@ pub struct Escape {
 #[derive(Clone, Debug)]
 pub struct Certified {
     pub design: Design,
-    pub certificate: Certificate,
+    /// The last design's certificate, or why it has none (e.g. a request on the run's
+    /// stop token before its Hessian was formed); the design is kept either way.
+    pub certificate: std::result::Result<Certificate, String>,
     pub escapes: Vec<Escape>,
 }
 
@@ -107,20 +109,24 @@ fn step_along<O: Objective>(objective: &O, p: &[f64], cost: f64, g: &[f64], v: &
 /// The certificate of a design that ends on `J_inf` (`--then-infinite`, or an
 /// infinite-horizon problem), relative to its `J_inf` phase's first gradient. There are
 /// no restarts from a saddle here: [`certified_design`]'s escapes are finite-horizon
-/// designs. An error when the design's gain does not stabilise.
-pub fn certify_infinite_design(scenario: &Problem, d: &Design, hessian: Hessian) -> Result<Certificate> {
+/// designs. An error when the design's gain does not stabilise, or when `stop` is
+/// requested before the Hessian is formed.
+pub fn certify_infinite_design(scenario: &Problem, d: &Design, hessian: Hessian, stop: &StopToken) -> Result<Certificate> {
     let ih = scenario.infinite_horizon(d.starts.only())?;
     let first = match d.cost {
         DesignCost::Infinite => d.outcome.log.first().map(|r| r.gradient_norm),
         DesignCost::Finite => None,
     };
-    certify_infinite(scenario, &ih, &d.gain, first, GRADIENT_TOLERANCE, hessian, &StopToken::new())
+    certify_infinite(scenario, &ih, &d.gain, first, GRADIENT_TOLERANCE, hessian, stop)
 }
 
 /// [`design`] of a finite-horizon problem, certified (against the run's first gradient,
 /// [`GRADIENT_TOLERANCE`]), restarted from each saddle along its negative curvature at
 /// most `max_escapes` times. `sink` sees every phase's records, a restart's with the
-/// note `escape N`.
+/// note `escape N`. The certificates watch the settings' stop token: a request (during
+/// a design or a certificate) ends the loop with the design reached and, when its
+/// certificate was not finished, the reason in [`Certified::certificate`]; so does any
+/// other failure of a certificate (the design is never lost to it).
 pub fn certified_design(
     scenario: &Problem,
     method: Method,
@@ -142,7 +148,7 @@ pub fn certified_design(
     let only = starts.only();
     if scenario.nonlinear.is_some() {
         let fb = scenario.dynamics_feedback(only)?;
-        let certify = |d: &Design| certify_nonlinear(&fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::Always, &StopToken::new());
+        let certify = |d: &Design| certify_nonlinear(&fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::Always, settings.stop());
         let restart = |k: &ColMat, sink: &mut dyn FnMut(&Record)| design(scenario, method, starts, Some(k), settings, sink);
         let at = Along {
             objective: &fb,
@@ -152,7 +158,7 @@ pub fn certified_design(
         return escape(d, &at, max_escapes, &certify, restart, sink);
     }
     let fb = scenario.dense_feedback(only)?;
-    let certify = |d: &Design| certify(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE);
+    let certify = |d: &Design| certify_with(scenario, &fb, &d.gain, first, GRADIENT_TOLERANCE, Hessian::Always, settings.stop());
     // The restarts' objective (block-structured where the problem allows), built once.
     let mut restarts = None;
     let restart = |k: &ColMat, sink: &mut dyn FnMut(&Record)| {
@@ -190,19 +196,28 @@ fn escape<O: Objective>(
 ) -> Result<Certified> {
     let mut escapes = Vec::new();
     loop {
-        let c = certify(&d)?;
+        let c = match certify(&d) {
+            Ok(c) => c,
+            Err(e) => {
+                return Ok(Certified {
+                    design: d,
+                    certificate: Err(e.to_string()),
+                    escapes,
+                })
+            }
+        };
         let stopped = d.outcome.termination == crate::solvers::Termination::Interrupted;
         let (Verdict::Saddle, Some(v), false) = (c.verdict, &c.descent, stopped) else {
             return Ok(Certified {
                 design: d,
-                certificate: c,
+                certificate: Ok(c),
                 escapes,
             });
         };
         if escapes.len() >= max_escapes {
             return Ok(Certified {
                 design: d,
-                certificate: c,
+                certificate: Ok(c),
                 escapes,
             });
         }
@@ -212,7 +227,7 @@ fn escape<O: Objective>(
         let Some((step, stepped_cost)) = step_along(at.objective, &p, cost, &g, v, c.lambda_min) else {
             return Ok(Certified {
                 design: d,
-                certificate: c,
+                certificate: Ok(c),
                 escapes,
             });
         };

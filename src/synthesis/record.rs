@@ -147,9 +147,13 @@ impl RunRecord {
         self
     }
 
-    /// A design that ended on its own (not failed, not interrupted): a resumed sweep keeps it.
+    /// A design that ended on its own (not failed, not interrupted) with its verdict
+    /// (not one stopped by the sweep's stop token): a resumed sweep keeps it.
     pub fn finished(&self) -> bool {
-        self.error.is_empty() && self.cost.is_some() && self.termination != "interrupted"
+        self.error.is_empty()
+            && self.cost.is_some()
+            && self.termination != "interrupted"
+            && !self.verdict.contains(super::certificate::INTERRUPTED)
     }
 
     /// The header of `runs.csv` for cost parts `parts`.
@@ -363,10 +367,20 @@ mod tests {
         let (good, bad) = read_records(&edited, &parts);
         assert!(good.is_empty(), "{good:?}");
         assert!(bad[0].1.contains("start 3, bfgs: the row does not match its checksum"), "{bad:?}");
+        assert!(r.finished());
         assert!(!RunRecord {
             termination: "interrupted".into(),
-            ..r
+            ..r.clone()
         }
         .finished());
+        // A design whose verdict a Ctrl-C stopped is run again; one with a verdict error
+        // of another kind (a cost that is not finite) is kept.
+        let stopped = r
+            .clone()
+            .certified(&Err(crate::error::Error::Solver(super::super::certificate::INTERRUPTED.into())));
+        assert!(stopped.verdict.starts_with("not certified: ") && !stopped.finished());
+        assert!(r
+            .certified(&Err(crate::error::Error::Solver("the cost is not finite".into())))
+            .finished());
     }
 }

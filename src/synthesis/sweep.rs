@@ -129,7 +129,7 @@ pub fn sweep(
                 }
                 .map_err(|e| e.to_string());
                 let certificate = match &design {
-                    Ok(d) => Some(verdict_of(scenario, *start, d)),
+                    Ok(d) => Some(verdict_of(scenario, *start, d, settings.stop())),
                     Err(_) => None,
                 };
                 let mut record = RunRecord::new(key.clone(), scenario, *start, *method, &design);
@@ -146,10 +146,11 @@ pub fn sweep(
 
 /// The certificate of a sweep's design on its start, against the design's first
 /// gradient, the Hessian formed only when the gradient test passes
-/// ([`Hessian::IfStationary`]): at a loose rule the verdict costs one evaluation.
-fn verdict_of(scenario: &Problem, start: usize, d: &Design) -> Result<Certificate> {
+/// ([`Hessian::IfStationary`]): at a loose rule the verdict costs one evaluation. A
+/// request on `stop` (the sweep's) ends it before its next Hessian-vector product.
+fn verdict_of(scenario: &Problem, start: usize, d: &Design, stop: &StopToken) -> Result<Certificate> {
     if scenario.infinite {
-        return super::certify_infinite_design(scenario, d, Hessian::IfStationary);
+        return super::certify_infinite_design(scenario, d, Hessian::IfStationary, stop);
     }
     let first = d.outcome.log.first().map(|r| r.gradient_norm);
     certify_finite(
@@ -159,7 +160,7 @@ fn verdict_of(scenario: &Problem, start: usize, d: &Design) -> Result<Certificat
         first,
         GRADIENT_TOLERANCE,
         Hessian::IfStationary,
-        &StopToken::new(),
+        stop,
     )
 }
 
