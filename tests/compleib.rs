@@ -121,3 +121,69 @@ fn one_system_designed_end_to_end_respects_its_bound() {
         row.verdict
     );
 }
+
+/// Ctrl-C ends a benchmark run: the system in flight is written as interrupted, the
+/// exit status is 2, and `--resume` keeps only the systems that ran to their end.
+#[test]
+fn an_interrupted_benchmark_is_resumed_without_its_cut_rows() {
+    use std::process::{Command, Stdio};
+    let out = std::env::temp_dir().join(format!("trajbench-bench-int-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let system = |n: &str| root().join(format!("problems/compleib/{n}.toml")).display().to_string();
+    let small = ["AC15", "HE1", "DIS1"].map(system);
+    // IH's designs take about 17 s on 2 cores, the three others milliseconds.
+    let child = Command::new(env!("CARGO_BIN_EXE_trajbench"))
+        .arg("benchmark")
+        .args(&small)
+        .arg(system("IH"))
+        .args(["--out", &out.display().to_string()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let csv = out.join("benchmark.csv");
+    let rows = || std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count());
+    let t0 = std::time::Instant::now();
+    while rows() < 4 {
+        assert!(t0.elapsed().as_secs() < 60, "the small systems took over 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let sent = std::time::Instant::now();
+    assert!(Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let output = child.wait_with_output().unwrap();
+    assert!(sent.elapsed().as_secs_f64() < 10.0, "ran on for {:?} after SIGINT", sent.elapsed());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("interrupted: 1 systems stopped before their end, 0 not begun; rerun with --resume"),
+        "{stderr}"
+    );
+    let read = || trajbench::report::read_benchmark_csv(&std::fs::read_to_string(&csv).unwrap());
+    let first = read();
+    assert_eq!(first.len(), 4);
+    for r in &first {
+        assert_eq!(r.interrupted, r.name == "IH", "{r:?}");
+    }
+    let report = std::fs::read_to_string(out.join("README.md")).unwrap();
+    assert!(report.contains("interrupted: what was reached"), "{report}");
+    // Resumed on the three small systems: nothing is left to run, and the cut row goes.
+    let resumed = Command::new(env!("CARGO_BIN_EXE_trajbench"))
+        .arg("benchmark")
+        .args(&small)
+        .args(["--resume", "--out", &out.display().to_string()])
+        .output()
+        .unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let kept = read();
+    assert_eq!(kept.len(), 3);
+    for r in &kept {
+        let before = first.iter().find(|b| b.name == r.name).unwrap();
+        assert!(!r.interrupted && r.j_inf == before.j_inf && r.j_h == before.j_h, "{r:?}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

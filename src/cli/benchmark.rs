@@ -101,7 +101,12 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
     }
     let shard = super::parse_shard(a.shard.as_deref())?;
     let csv_path = a.out.join("benchmark.csv");
-    let kept = if a.resume { read_csv(&csv_path)? } else { Vec::new() };
+    // An interrupted system's row is what it reached: --resume runs it again.
+    let kept: Vec<BenchmarkRecord> = if a.resume {
+        read_csv(&csv_path)?.into_iter().filter(BenchmarkRecord::finished).collect()
+    } else {
+        Vec::new()
+    };
     let files: Vec<PathBuf> = problem_files(&a.inputs)?
         .into_iter()
         .enumerate()
@@ -112,12 +117,12 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
     let problems: Vec<Problem> = files.iter().map(Problem::load).collect::<Result<_>>()?;
     let todo: Vec<&Problem> = problems.iter().filter(|p| !kept.iter().any(|r| r.name == p.name)).collect();
     // Rows are appended and flushed as systems finish (so an interrupted run loses
-    // nothing finished); the file is rewritten sorted at the end.
+    // nothing finished), after the kept ones (the file rewritten with them first: that
+    // drops the rows to be run again and a torn line, and gives the file this version's
+    // columns); the file is rewritten sorted at the end.
+    gain_file::write_atomic(&csv_path, &benchmark_csv(&kept)?)?;
     let file = std::fs::OpenOptions::new()
-        .create(true)
-        .write(true)
-        .truncate(!a.resume)
-        .append(a.resume)
+        .append(true)
         .open(&csv_path)
         .map_err(|source| Error::Write {
             path: csv_path.clone(),
@@ -152,5 +157,13 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
     let done: Vec<BenchmarkRecord> = rows.iter().map(BenchmarkRecord::from).collect();
     let mut records = kept;
     records.extend(done);
-    write_report(&a.out, &records, &b)
+    write_report(&a.out, &records, &b)?;
+    if b.settings.stop().requested() {
+        let cut = records.iter().filter(|r| !r.finished()).count();
+        return Err(Error::Solver(format!(
+            "interrupted: {cut} systems stopped before their end, {} not begun; rerun with --resume to finish them",
+            todo.len() - rows.len()
+        )));
+    }
+    Ok(())
 }

@@ -35,6 +35,10 @@ pub struct BenchmarkRecord {
     pub respects_bound: bool,
     pub seconds: f64,
     pub error: String,
+    /// Stopped while it ran (Ctrl-C): what was reached, run again by `--resume`
+    /// (false in files written before it).
+    #[serde(default)]
+    pub interrupted: bool,
 }
 
 fn finite(x: f64) -> Option<f64> {
@@ -69,11 +73,17 @@ impl From<&BenchmarkRow> for BenchmarkRecord {
             respects_bound: r.respects_bound(),
             seconds: r.seconds,
             error: r.error.clone(),
+            interrupted: r.interrupted,
         }
     }
 }
 
 impl BenchmarkRecord {
+    /// A system whose run ended on its own: a resumed benchmark keeps it.
+    pub fn finished(&self) -> bool {
+        !self.interrupted
+    }
+
     /// The phase of the infinite-horizon design, when it ran.
     pub fn infinite(&self) -> Option<Phase> {
         Some(Phase {
@@ -114,6 +124,9 @@ pub fn read_benchmark_csv(text: &str) -> Vec<BenchmarkRecord> {
 /// The notes column: where the J_inf design started, and why a bound is missing.
 fn notes(r: &BenchmarkRecord) -> String {
     let mut n = Vec::new();
+    if r.interrupted {
+        n.push("interrupted: what was reached (`--resume` runs it again)".to_string());
+    }
     if !r.infinite_start.is_empty() {
         n.push(format!("J_inf from {}", r.infinite_start));
     }

@@ -83,6 +83,10 @@ pub struct BenchmarkRow {
     pub seconds: f64,
     /// Why the system failed, empty when it did not.
     pub error: String,
+    /// The settings' stop token was requested while the system ran: a phase, a
+    /// certificate or the fallback design may have been cut short, so the row is what
+    /// was reached, not the benchmark's result (`benchmark --resume` runs it again).
+    pub interrupted: bool,
 }
 
 /// A bound below `NEGLIGIBLE_BOUND |Q| tr(W) / |A|` (max-norms; `W = X0 X0' / m`: the
@@ -183,10 +187,14 @@ pub fn benchmark_all(problems: &[&Problem], b: &BenchmarkSettings, on_row: &(dyn
     use rayon::prelude::*;
     let mut rows: Vec<BenchmarkRow> = problems
         .par_iter()
-        .map(|p| {
+        .filter_map(|p| {
+            // Once the stop token is requested no other system begins.
+            if b.settings.stop().requested() {
+                return None;
+            }
             let row = benchmark_problem(p, b);
             on_row(&row);
-            row
+            Some(row)
         })
         .collect();
     rows.sort_by(|x, y| x.name.cmp(&y.name));
@@ -213,11 +221,13 @@ pub fn benchmark_problem(p: &Problem, b: &BenchmarkSettings) -> BenchmarkRow {
         round_off: negligible(p),
         seconds: 0.0,
         error: String::new(),
+        interrupted: false,
     };
     if let Err(e) = run(p, b, &mut row) {
         row.error = e.to_string();
     }
     row.seconds = t0.elapsed().as_secs_f64();
+    row.interrupted = b.settings.stop().requested();
     row
 }
 
@@ -317,7 +327,22 @@ mod tests {
             round_off,
             seconds: 0.0,
             error: String::new(),
+            interrupted: false,
         }
+    }
+
+    /// A requested stop token begins no system; a system run under one is marked.
+    #[test]
+    fn a_stop_request_begins_no_system_and_marks_the_one_it_cuts() {
+        let p = Problem::load(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/compleib/AC15.toml")).unwrap();
+        let mut b = BenchmarkSettings::standard().unwrap();
+        assert!(!benchmark_problem(&p, &b).interrupted);
+        let token = crate::solvers::StopToken::new();
+        b.settings = b.settings.with_stop(token.clone());
+        token.request();
+        assert!(benchmark_all(&[&p, &p], &b, &|_| panic!("a system began")).is_empty());
+        let cut = benchmark_problem(&p, &b);
+        assert!(cut.interrupted && cut.finite.unwrap().termination == "interrupted");
     }
 
     /// A J_inf of -1e-13 on a bound that is round-off of zero respects it (IH of
