@@ -564,3 +564,25 @@ fn shooting_stops_at_the_optimum_not_at_one_small_step() {
     assert!(!ok && err.contains("--rule") && err.contains("`often`"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `Problem::gain_objective` is the problem's own plant: the formulas for a
+/// `[dynamics]` file, the LTI kernels otherwise; its held-out cost is the cost of an
+/// objective built on those starts.
+#[test]
+fn the_gain_objective_is_the_problems_own_plant() {
+    let (file, lti) = (problem("pendulum-nonlinear.toml"), problem("pendulum.toml"));
+    let k = lqr_gain(&lti).unwrap();
+    let own = file.gain_objective(None).unwrap();
+    assert_eq!(own.breakdown(&k).total, file.dynamics_feedback(None).unwrap().breakdown(&k).total);
+    assert_eq!(
+        lti.gain_objective(None).unwrap().breakdown(&k).total,
+        lti.feedback(None).unwrap().breakdown(&k).total
+    );
+    assert_eq!(own.part_names(), file.dynamics_feedback(None).unwrap().rollout().costs.names());
+    // The second start alone, as held-out starts of the objective over the first.
+    let first = file.gain_objective(Some(0)).unwrap();
+    let held = first.breakdown_on(&k, &file.starts[1..2]).unwrap();
+    assert_eq!(held.total, file.gain_objective(Some(1)).unwrap().breakdown(&k).total);
+    let e = first.breakdown_on(&k, &[vec![0.0; 3]]).unwrap_err().to_string();
+    assert!(e.contains("start state") && e.contains("2 entries"), "{e}");
+}

@@ -23,7 +23,7 @@ use std::time::Instant;
 use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions, ShootingCoordinates, OPTIONS};
 use trajbench::linalg::ColMat;
 use trajbench::model::{jacobian_error, second_derivative_error, Dynamics, Rk4, VectorField};
-use trajbench::objective::{FeedbackGain, InfiniteHorizon, NonlinearFeedback};
+use trajbench::objective::{FeedbackGain, GainObjective, InfiniteHorizon, NonlinearFeedback};
 use trajbench::problem::Problem as Core;
 use trajbench::solvers::{Method, Record, StopToken, Termination};
 use trajbench::synthesis::{self, Design, Overrides, Starts};
@@ -255,51 +255,6 @@ fn log_columns<'py>(py: Python<'py>, log: &[Record]) -> PyResult<Bound<'py, PyDi
     Ok(d)
 }
 
-/// J_h of a gain through the problem's own plant: the LTI kernels, or a `[dynamics]`
-/// file's formulas under RK4 (what `trajbench eval` evaluates). The two objectives have
-/// the same calls; this picks one.
-#[derive(Clone)]
-enum GainCost {
-    Linear(Arc<FeedbackGain>),
-    Formulas(Arc<NonlinearFeedback>),
-}
-
-impl GainCost {
-    fn breakdown(&self, gain: &ColMat) -> trajbench::objective::GainBreakdown {
-        match self {
-            GainCost::Linear(f) => f.breakdown(gain),
-            GainCost::Formulas(f) => f.breakdown(gain),
-        }
-    }
-
-    fn cost_and_full_gradient(&self, gain: &ColMat, grad: &mut ColMat) -> f64 {
-        match self {
-            GainCost::Linear(f) => f.cost_and_full_gradient(gain, grad),
-            GainCost::Formulas(f) => f.cost_and_full_gradient(gain, grad),
-        }
-    }
-
-    fn hessian_product_full(
-        &self,
-        gain: &ColMat,
-        direction: &ColMat,
-        curvature: trajbench::objective::Curvature,
-        out: &mut ColMat,
-    ) -> trajbench::Result<f64> {
-        match self {
-            GainCost::Linear(f) => f.hessian_product_full(gain, direction, curvature, out),
-            GainCost::Formulas(f) => f.hessian_product_full(gain, direction, curvature, out),
-        }
-    }
-
-    fn trajectories(&self, gain: &ColMat) -> Vec<trajbench::rollout::Trajectory> {
-        match self {
-            GainCost::Linear(f) => f.trajectories(gain),
-            GainCost::Formulas(f) => f.trajectories(gain),
-        }
-    }
-}
-
 /// A validated problem, with the objectives it has built (one per start selection).
 #[pyclass(frozen, name = "Problem", module = "trajbench._native")]
 struct Problem {
@@ -319,18 +274,19 @@ impl Problem {
         }
     }
 
-    /// J_h through the problem's own plant, LTI or `[dynamics]`.
-    fn cost_of(&self, start: Option<usize>) -> PyResult<GainCost> {
+    /// J_h through the problem's own plant, LTI or `[dynamics]` (each objective built
+    /// once per start selection).
+    fn cost_of(&self, start: Option<usize>) -> PyResult<Arc<dyn GainObjective>> {
         if self.core.nonlinear.is_none() {
-            return Ok(GainCost::Linear(self.feedback_of(start)?));
+            return Ok(self.feedback_of(start)?);
         }
         let mut cache = self.dynamics.lock().map_err(|_| Error::new_err("problem cache poisoned"))?;
         if let Some(f) = cache.get(&start) {
-            return Ok(GainCost::Formulas(f.clone()));
+            return Ok(f.clone());
         }
         let f = Arc::new(self.core.dynamics_feedback(start).map_err(err)?);
         cache.insert(start, f.clone());
-        Ok(GainCost::Formulas(f))
+        Ok(f)
     }
 
     fn feedback_of(&self, start: Option<usize>) -> PyResult<Arc<FeedbackGain>> {

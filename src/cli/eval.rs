@@ -88,17 +88,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let finite = if s.infinite {
         None
     } else {
-        if s.nonlinear.is_some() {
-            let fb = s.dynamics_feedback(a.start)?;
-            let b = fb.breakdown(&gain);
-            let check = checked(a.gradient_check, &fb, &b, || fb.params(&gain))?;
-            Some((fb.rollout().costs.names(), b, check))
-        } else {
-            let fb = s.feedback(a.start)?;
-            let b = fb.breakdown(&gain);
-            let check = checked(a.gradient_check, &fb, &b, || fb.params(&gain))?;
-            Some((fb.rollout().costs.names(), b, check))
-        }
+        let fb = s.gain_objective(a.start)?;
+        let b = fb.breakdown(&gain);
+        let check = checked(a.gradient_check, fb.as_ref(), &b, || fb.params(&gain))?;
+        Some((fb.part_names(), b, check))
     };
     // A nonlinear plant's cost beside its linearisation's, same gain and starts.
     let linearised = match (&s.nonlinear, s.infinite) {
@@ -264,7 +257,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
 
 /// The gradient check of `objective` at `params()` when asked for (`--gradient-check`),
 /// refused when the closed loop diverges there.
-fn checked<O: Objective>(
+fn checked<O: Objective + ?Sized>(
     wanted: bool,
     objective: &O,
     b: &GainBreakdown,

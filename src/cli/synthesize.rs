@@ -229,11 +229,7 @@ pub fn run(a: &SynthesizeArgs) -> Result<()> {
         s.infinite_horizon(a.start)?;
     }
     // Check the start index (and that the objective can be built) before creating any file.
-    if s.nonlinear.is_some() {
-        s.dynamics_feedback(a.start)?;
-    } else {
-        s.feedback(a.start)?;
-    }
+    s.gain_objective(a.start)?;
     let out = a.out.clone().unwrap_or_else(|| {
         let mut name = format!("{}-{}", s.name, method);
         if let Some(i) = a.start {

@@ -12,6 +12,7 @@
 
 mod check;
 mod feedback;
+mod gain;
 mod infinite;
 mod nonlinear;
 mod open_loop;
@@ -21,6 +22,7 @@ use crate::error::{Error, Result};
 pub use check::{gradient_check, hessian_check, GradientCheck, HESSIAN_CHECK_STEPS};
 
 pub use feedback::{FeedbackGain, GainBreakdown, GainSolution, HESSIAN_CACHE_BYTES, OVERFLOW};
+pub use gain::GainObjective;
 pub use infinite::{InfiniteEvaluation, InfiniteHorizon};
 pub use nonlinear::{NonlinearFeedback, NonlinearOpenLoop, NonlinearOpenLoopSolution};
 pub use open_loop::{OpenLoop, OpenLoopSolution};

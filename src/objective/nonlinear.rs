@@ -373,6 +373,13 @@ impl NonlinearFeedback {
         }
     }
 
+    /// The cost of a full gain on other starts (e.g. held-out ones); an error when a
+    /// start has the wrong size or there is none.
+    pub fn breakdown_on(&self, gain: &ColMat, starts: &[Vec<f64>]) -> Result<GainBreakdown> {
+        let on = NonlinearFeedback::new(self.dynamics.clone(), self.rollout.clone(), self.output.clone(), starts.to_vec())?;
+        Ok(on.breakdown(gain))
+    }
+
     /// The closed-loop trajectory (absolute states and inputs) from every start.
     pub fn trajectories(&self, gain: &ColMat) -> Vec<Trajectory> {
         let ks = match &self.output {

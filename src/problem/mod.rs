@@ -30,7 +30,7 @@ use crate::cost::{CostSum, CrossTerm, InputEffort, StateError};
 use crate::error::{Error, Result};
 use crate::linalg::{gemm, ColMat, SymWeight};
 use crate::model::{zoh, ClosedLoop, Continuous, Discrete, Dynamics, Variant};
-use crate::objective::{FeedbackGain, InfiniteHorizon, NonlinearFeedback, NonlinearOpenLoop, OpenLoop};
+use crate::objective::{FeedbackGain, GainObjective, InfiniteHorizon, NonlinearFeedback, NonlinearOpenLoop, OpenLoop};
 use crate::rollout::{LqHorizon, Rollout};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
@@ -807,6 +807,16 @@ impl Problem {
     /// RK4 on the grid), over the design starts or only `only`, with the mask.
     pub fn dynamics_feedback(&self, only: Option<usize>) -> Result<NonlinearFeedback> {
         self.nonlinear_feedback(self.nonlinear_plant("the nonlinear feedback objective")?, only)
+    }
+
+    /// `J_h` of a static gain through this problem's own plant, whichever it is: the LTI
+    /// kernels ([`Problem::feedback`]) or a `[dynamics]` file's formulas under RK4
+    /// ([`Problem::dynamics_feedback`]), over the design starts or only `only`.
+    pub fn gain_objective(&self, only: Option<usize>) -> Result<Box<dyn GainObjective>> {
+        Ok(match self.nonlinear {
+            None => Box::new(self.feedback(only)?),
+            Some(_) => Box::new(self.dynamics_feedback(only)?),
+        })
     }
 
     /// The open-loop objective from design start `index` on this problem's own nonlinear

@@ -18,7 +18,7 @@ pub use sweep::{arrange, sweep, sweep_tasks, worker_threads, SweepPlan, SweepSum
 use crate::error::Result;
 use crate::linalg::ColMat;
 use crate::model::ClosedLoop;
-use crate::objective::{FeedbackGain, GainBreakdown, InfiniteEvaluation, NonlinearFeedback, Objective};
+use crate::objective::{FeedbackGain, GainBreakdown, GainObjective, InfiniteEvaluation};
 use crate::problem::Problem;
 use crate::solvers::{minimize, Method, Outcome, Record, Settings};
 
@@ -351,68 +351,6 @@ pub fn design_then_infinite(
     design_infinite(scenario, &objective, method, starts, initial, settings, sink, true)
 }
 
-/// What a design reads of its objective besides the [`Objective`]: the gain and its
-/// parameters, the structure check and the cost parts, for the LTI feedback objective
-/// and the one through a nonlinear plant alike.
-trait GainObjective: Objective {
-    fn params(&self, gain: &ColMat) -> Vec<f64>;
-    fn gain(&self, p: &[f64]) -> ColMat;
-    /// `Ok` when `gain` has the objective's structure (mask, ties).
-    fn check_structure(&self, gain: &ColMat) -> Result<()>;
-    fn breakdown(&self, gain: &ColMat) -> GainBreakdown;
-    /// The cost of `gain` on other starts (the held-out ones).
-    fn breakdown_on(&self, scenario: &Problem, gain: &ColMat, starts: &[Vec<f64>]) -> Result<GainBreakdown>;
-    fn part_names(&self) -> Vec<String>;
-}
-
-impl GainObjective for FeedbackGain {
-    fn params(&self, gain: &ColMat) -> Vec<f64> {
-        FeedbackGain::params(self, gain)
-    }
-    fn gain(&self, p: &[f64]) -> ColMat {
-        FeedbackGain::gain(self, p)
-    }
-    fn check_structure(&self, gain: &ColMat) -> Result<()> {
-        FeedbackGain::check_structure(self, gain, "initial gain", "synthesis.mask")
-    }
-    fn breakdown(&self, gain: &ColMat) -> GainBreakdown {
-        FeedbackGain::breakdown(self, gain)
-    }
-    fn breakdown_on(&self, _: &Problem, gain: &ColMat, starts: &[Vec<f64>]) -> Result<GainBreakdown> {
-        Ok(FeedbackGain::breakdown_on(self, gain, starts))
-    }
-    fn part_names(&self) -> Vec<String> {
-        self.rollout().costs.names()
-    }
-}
-
-impl GainObjective for NonlinearFeedback {
-    fn params(&self, gain: &ColMat) -> Vec<f64> {
-        NonlinearFeedback::params(self, gain)
-    }
-    fn gain(&self, p: &[f64]) -> ColMat {
-        NonlinearFeedback::gain(self, p)
-    }
-    fn check_structure(&self, gain: &ColMat) -> Result<()> {
-        NonlinearFeedback::check_gain(self, gain, "initial gain", "synthesis.mask")
-    }
-    fn breakdown(&self, gain: &ColMat) -> GainBreakdown {
-        NonlinearFeedback::breakdown(self, gain)
-    }
-    fn breakdown_on(&self, scenario: &Problem, gain: &ColMat, starts: &[Vec<f64>]) -> Result<GainBreakdown> {
-        let on = NonlinearFeedback::new(
-            scenario.nonlinear_plant("the held-out cost")?,
-            self.rollout().clone(),
-            scenario.output.clone(),
-            starts.to_vec(),
-        )?;
-        Ok(on.breakdown(gain))
-    }
-    fn part_names(&self) -> Vec<String> {
-        self.rollout().costs.names()
-    }
-}
-
 /// The initial gain (the given one or the problem's), checked against the mask.
 fn first_gain<O: GainObjective>(scenario: &Problem, objective: &O, initial: Option<&ColMat>) -> Result<ColMat> {
     let k0 = match initial {
@@ -420,7 +358,7 @@ fn first_gain<O: GainObjective>(scenario: &Problem, objective: &O, initial: Opti
         None => scenario.initial_gain()?,
     };
     scenario.check_gain(&k0, "initial gain")?;
-    objective.check_structure(&k0)?;
+    objective.check_structure(&k0, "initial gain", "synthesis.mask")?;
     // An overflowing cost is not a diverging loop: say which it is before a solver
     // reports "infinite cost".
     if !scenario.infinite && objective.breakdown(&k0).overflows() {
@@ -539,7 +477,7 @@ fn finish<O: GainObjective>(
     let breakdown = objective.breakdown(&gain);
     let holdout = match scenario.holdout.is_empty() {
         true => None,
-        false => Some(objective.breakdown_on(scenario, &gain, &scenario.holdout)?),
+        false => Some(objective.breakdown_on(&gain, &scenario.holdout)?),
     };
     let closed_loop = scenario.closed_loop(&gain)?;
     Ok(Design {
