@@ -199,6 +199,13 @@ fn through_dynamics(c: &mut Criterion) {
         group.bench_function("cart_pole_formulas_exact_product", |b| {
             b.iter(|| black_box(fb.hessian_product(black_box(&kc), &vc, &mut hc, trajbench::cost::Curvature::Exact)))
         });
+        // The plant of one robustness trial (`compare --trials`): its formulas at other
+        // parameter values (5 % heavier pole and cart).
+        let field = &cart.nonlinear.as_ref().expect("a [dynamics] plant").field;
+        let values: Vec<f64> = field.parameters().iter().map(|(_, v)| 1.05 * v).collect();
+        group.bench_function("cart_pole_formulas_with_parameters", |b| {
+            b.iter(|| black_box(field.with_parameters(black_box(&values)).expect("finite values")))
+        });
     }
     // One Hessian-vector product at a point whose base passes are cached (a CG step of
     // newton-tr or gauss-newton): the exact one calls the plant's second derivatives

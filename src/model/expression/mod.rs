@@ -208,6 +208,14 @@ pub struct Expressions {
     varying: Vec<Varying>,
     /// Number of second derivatives not identically zero (`j <= k`).
     curvature: usize,
+    /// The first derivatives folded to numbers at load because no state or input is in
+    /// them (their index in `first`, their formula): [`Expressions::with_parameters`]
+    /// folds them again at other parameter values.
+    folded: Vec<(usize, Formula)>,
+    /// A derivative with no state or input was not finite at the parameters' values (and
+    /// so varies): at others it may fold, so [`Expressions::with_parameters`] reads the
+    /// formulas anew.
+    unfolded: bool,
     /// What it was made of (for [`Expressions::with_parameters`]).
     source: Source,
 }
@@ -255,6 +263,22 @@ fn message(e: &exmex::ExError) -> String {
         .min()
         .unwrap_or(text.len());
     text[..cut].trim().to_string()
+}
+
+/// The point `(z, p)` the derivatives with no state or input in them are folded at:
+/// any `z` would do, and this one keeps the test of `build` simple to reproduce.
+fn fold_point(nz: usize, parameters: &[f64]) -> Vec<f64> {
+    (0..nz).map(|z| 0.5 + 0.1 * z as f64).chain(parameters.iter().copied()).collect()
+}
+
+/// A derivative with no state or input in it, at the parameters' values: zero, a number,
+/// or `None` where it is not finite (it is then evaluated as it varies).
+fn fold(c: f64) -> Option<Entry> {
+    match c {
+        0.0 => Some(Entry::Zero),
+        c if c.is_finite() => Some(Entry::Number(c)),
+        _ => None,
+    }
 }
 
 /// What a symbolic derivative is: [`Entry::Zero`] or [`Entry::Number`] when its text is
@@ -366,6 +390,7 @@ impl Expressions {
         let parameter_values: Vec<f64> = parameters.iter().map(|(_, v)| *v).collect();
         let mut f = Vec::with_capacity(nx);
         let mut first = vec![Entry::Zero; nx * nz];
+        let (mut folded, mut unfolded) = (Vec::new(), false);
         let (mut second, mut varying, mut curvature) = (Vec::new(), Vec::new(), 0);
         for (i, text) in formulas.iter().enumerate() {
             let field = format!("f[{i}]");
@@ -408,10 +433,7 @@ impl Expressions {
             // is then taken once, here, at a point where it is finite: exmex does not
             // simplify `0.0-{c}`). The second derivative in z_j and z_k is zero when
             // neither d f_i / d z_j has z_k in it nor d f_i / d z_k has z_j.
-            let point: Vec<f64> = (0..nz)
-                .map(|z| 0.5 + 0.1 * z as f64)
-                .chain(parameter_values.iter().copied())
-                .collect();
+            let point = fold_point(nz, &parameter_values);
             let mut wrt: Vec<(usize, usize, Box<FlatEx<f64>>)> = Vec::new();
             let mut reads: Vec<(usize, usize)> = Vec::new();
             for j in 0..nz {
@@ -429,19 +451,23 @@ impl Expressions {
                         wrt.push((at, j, d));
                         Entry::Jet
                     }
-                    Err(d) => match (Formula {
-                        expr: (*d).clone(),
-                        slots: slots.clone(),
-                    })
-                    .at(&point)
-                    {
-                        0.0 => Entry::Zero,
-                        c if c.is_finite() => Entry::Number(c),
-                        _ => {
-                            wrt.push((at, j, d));
-                            Entry::Jet
+                    Err(d) => {
+                        let constant = Formula {
+                            expr: (*d).clone(),
+                            slots: slots.clone(),
+                        };
+                        match fold(constant.at(&point)) {
+                            Some(e) => {
+                                folded.push((i + nx * j, constant));
+                                e
+                            }
+                            None => {
+                                unfolded = true;
+                                wrt.push((at, j, d));
+                                Entry::Jet
+                            }
                         }
-                    },
+                    }
                 };
             }
             let structural = {
@@ -555,6 +581,8 @@ impl Expressions {
             second,
             varying,
             curvature,
+            folded,
+            unfolded,
             source,
         })
     }
@@ -565,8 +593,13 @@ impl Expressions {
     }
 
     /// The same formulas with other parameter values (one per parameter, in the order
-    /// of [`Expressions::parameters`]); the derivatives are formed again, as the
-    /// numbers they fold depend on the values.
+    /// of [`Expressions::parameters`]). The formulas and their derivatives read the
+    /// parameters at evaluation, so only the derivatives folded to numbers are taken
+    /// again (what reading the formulas anew would give, to the bit, without parsing
+    /// and differentiating them: 17.6 ms on the cart-pole, once per robustness trial);
+    /// they are read anew when a folded one is not finite at the new values (it then
+    /// varies), when one was not at these (it may fold at the new ones), or when a value
+    /// is not finite (the error says so).
     pub fn with_parameters(&self, values: &[f64]) -> Result<Self> {
         let p = &self.source.parameters;
         if values.len() != p.len() {
@@ -577,7 +610,21 @@ impl Expressions {
             ));
         }
         let parameters: Vec<(String, f64)> = p.iter().zip(values).map(|((n, _), v)| (n.clone(), *v)).collect();
-        Expressions::new(&self.source.states, &self.source.inputs, &parameters, &self.source.formulas)
+        let anew = || Expressions::new(&self.source.states, &self.source.inputs, &parameters, &self.source.formulas);
+        if self.unfolded || values.iter().any(|v| !v.is_finite()) {
+            return anew();
+        }
+        let mut e = self.clone();
+        e.parameters = values.to_vec();
+        e.source.parameters = parameters.clone();
+        let point = fold_point(self.nx + self.nu, values);
+        for (at, constant) in &self.folded {
+            match fold(constant.at(&point)) {
+                Some(entry) => e.first[*at] = entry,
+                None => return anew(),
+            }
+        }
+        Ok(e)
     }
 
     /// The same formulas, their varying derivatives all evaluated one way (on the calling
@@ -757,6 +804,46 @@ mod tests {
             assert!((l - r).abs() <= 1e-14 * (1.0 + r.abs()), "{l} against {r}");
         }
         assert!(e.with_parameters(&[1.0]).is_err());
+    }
+
+    /// Other parameter values by refolding are the formulas read anew with them, to the
+    /// bit: a folded derivative that was zero and is not (`c x` at c = 0, then 2), one
+    /// that stops being finite (`x / c` at c = 0: read anew, it varies), and the
+    /// varying derivatives on both evaluations.
+    #[test]
+    fn with_parameters_is_reading_the_formulas_anew() {
+        let formulas = ["c * x + sin(y) * k", "x / c + k * y^2 * u", "exp(k * x) * cos(c * y) + u^3"];
+        let params = |c: f64, k: f64| vec![("c".to_string(), c), ("k".to_string(), k)];
+        let read = |c: f64, k: f64| Expressions::new(&names(&["x", "y", "z"]), &names(&["u"]), &params(c, k), &names(&formulas));
+        let base = read(0.0, 1.5).unwrap();
+        assert!(matches!(base.first[0], Entry::Zero), "d f_0 / dx = c folds to zero at c = 0");
+        // At c = 0 d f_1 / dx = 1 / c is not finite: it is evaluated as it varies.
+        assert!(matches!(base.first[1], Entry::Jet | Entry::Formula(_)));
+        let from = read(0.5, -0.3).unwrap();
+        assert!(base.unfolded && !from.unfolded && from.folded.len() == 2);
+        for (c, k) in [(2.0, 0.7), (0.0, 1.5), (-1.25, 0.0), (1e-3, 4.0)] {
+            let anew = read(c, k).unwrap();
+            for start in [&base, &from] {
+                let e = start.with_parameters(&[c, k]).unwrap();
+                assert_eq!(e.parameters(), anew.parameters());
+                assert_eq!(e.second_derivatives(), anew.second_derivatives());
+                for (x, u) in [([0.3, -0.8, 0.1], [0.6]), ([-1.1, 0.4, 2.0], [-0.2])] {
+                    let run = |e: &Expressions| {
+                        let (mut d, mut a, mut b) = (vec![0.0; 3], vec![0.0; 9], vec![0.0; 3]);
+                        e.jacobians(&x, &u, &mut d, &mut a, &mut b);
+                        let (mut hx, mut hu) = (vec![0.0; 3], vec![0.0; 1]);
+                        e.second_derivative_product(&x, &u, &[0.4, -0.9, 1.3], &[0.2, 0.5, -0.1], &[0.7], &mut hx, &mut hu);
+                        // Bits: at c = 0 f_1 itself is not finite.
+                        [d, a, b, hx, hu].concat().iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                    };
+                    assert_eq!(run(&e), run(&anew), "c = {c}, k = {k}");
+                }
+            }
+        }
+        // A value that is not finite is refused as reading anew refuses it.
+        let e = base.with_parameters(&[f64::NAN, 1.0]).unwrap_err().to_string();
+        assert!(e.contains("parameters.c"), "{e}");
+        assert!(base.with_parameters(&[1.0]).is_err());
     }
 
     #[test]
