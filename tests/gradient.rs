@@ -758,8 +758,8 @@ fn gauss_newton_product_equals_explicit_jacobian_product() {
 
 /// Open-loop Hessian-vector products (with respect to the input sequence) against
 /// central differences of the adjoint gradient, on random plants (cross weights,
-/// equilibria, discrete plants) and on the paper's team problems (rigidity terms);
-/// Riccati coordinates are refused by name.
+/// equilibria, discrete plants) and on the paper's team problems (rigidity terms), in
+/// the inputs and in Riccati coordinates.
 #[test]
 fn open_loop_hessian_products_match_central_differences_of_the_gradient() {
     let dir = std::env::temp_dir().join(format!("trajbench-ol-hvp-{}", std::process::id()));
@@ -780,12 +780,7 @@ fn open_loop_hessian_products_match_central_differences_of_the_gradient() {
         let v: Vec<f64> = (0..ol.dim()).map(|_| rng.next()).collect();
         check_hessian(&ol, &u, &v, &format!("open loop {file}"));
         let riccati = s.open_loop(0).unwrap().with_riccati_coordinates(s.riccati_coordinates().unwrap());
-        let mut hv = vec![0.0; ol.dim()];
-        let e = riccati
-            .hessian_product(&u, &v, &mut hv, trajbench::objective::Curvature::Exact)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("coordinates") && e.contains("inputs"), "{e}");
+        check_hessian(&riccati, &u, &v, &format!("open loop {file}, Riccati coordinates"));
     }
 }
 

@@ -95,7 +95,7 @@ fn transcription_and_shooting_reach_the_same_optimum() {
 /// The second-order methods on the input sequence meet the transcription's optimum far
 /// closer than L-BFGS does (IV-C on its own grid: newton-tr 9.508477934629553 against
 /// the SQP's 9.508477934629632, `trajbench openloop problems/paper-openloop.toml
-/// --method shooting --solver newton-tr`); in Riccati coordinates they are refused.
+/// --method shooting --solver newton-tr`), in the inputs and in Riccati coordinates.
 #[test]
 fn second_order_shooting_meets_the_transcription_optimum() {
     use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions};
@@ -114,13 +114,21 @@ fn second_order_shooting_meets_the_transcription_optimum() {
         );
         assert!(sh.iterations < 100, "{m}: {} iterations", sh.iterations);
     }
-    let refused = OpenLoopOptions {
-        solver: "newton-tr".into(),
-        coordinates: "riccati".into(),
-        ..Default::default()
-    };
-    let e = solve_open_loop(&s, OpenLoopMethod::Shooting, &refused).unwrap_err().to_string();
-    assert!(e.contains("coordinates") && e.contains("inputs"), "{e}");
+    for solver in ["newton-tr", "gauss-newton"] {
+        let riccati = OpenLoopOptions {
+            solver: solver.into(),
+            coordinates: "riccati".into(),
+            max_iter: 500,
+            ..Default::default()
+        };
+        let r = solve_open_loop(&s, OpenLoopMethod::Shooting, &riccati).unwrap();
+        assert!(
+            ((tr.cost - r.cost) / tr.cost).abs() < 1e-10,
+            "{solver} in Riccati coordinates: transcription {} vs {}",
+            tr.cost,
+            r.cost
+        );
+    }
 }
 
 /// The transcription builds its QPs from the cost terms' residual layer, so a term with
@@ -185,4 +193,58 @@ fn riccati_coordinates_give_the_same_inputs_and_a_checked_gradient() {
         let off = g.iter().zip(&w).map(|(gi, wi)| (gi - 2.0 * wi).abs()).fold(0.0, f64::max);
         assert!(off < 1e-10, "h = {step}: gradient differs from 2 w by {off}");
     }
+}
+
+/// In Riccati coordinates the Hessian-vector product is `M' H_u M v` (the map to the
+/// inputs is affine): against central differences of the gradient, `2 v` without the
+/// rigidity terms, symmetric, and `M`, `M'` are the affine map's linear part and its
+/// transpose.
+#[test]
+fn riccati_coordinates_hessian_products_match_central_differences() {
+    use trajbench::cost::Curvature;
+    use trajbench::objective::hessian_check;
+    let s = ivc(0.05);
+    let c = s.riccati_coordinates().unwrap();
+    let ric = s.open_loop(0).unwrap().with_riccati_coordinates(c.clone());
+    let n = ric.dim();
+    let w: Vec<f64> = (0..n).map(|i| 0.05 * (((i * 7919) % 23) as f64 - 11.0) / 11.0).collect();
+    let v: Vec<f64> = (0..n).map(|i| (((i * 104_729) % 31) as f64 - 15.0) / 15.0).collect();
+    let y: Vec<f64> = (0..n).map(|i| (0.37 * i as f64).sin()).collect();
+    // M v is the change of the inputs; <M v, y> = <v, M' y>.
+    let rollout = ric.rollout();
+    let (mut mv, mut mty) = (vec![0.0; n], vec![0.0; n]);
+    c.tangent(rollout, &v, &mut mv);
+    c.adjoint(rollout, &y, &mut mty);
+    let wv: Vec<f64> = w.iter().zip(&v).map(|(a, b)| a + b).collect();
+    let (u1, u0) = (ric.inputs_of(&wv), ric.inputs_of(&w));
+    let off = mv
+        .iter()
+        .zip(u1.iter().zip(&u0))
+        .map(|(m, (a, b))| (m - (a - b)).abs())
+        .fold(0.0, f64::max);
+    let scale = mv.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    assert!(off <= 1e-12 * scale, "M v against the affine map's difference: {off} of {scale}");
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let (l, r) = (dot(&mv, &y), dot(&v, &mty));
+    assert!((l - r).abs() <= 1e-12 * l.abs().max(r.abs()), "<Mv, y> = {l}, <v, M'y> = {r}");
+    // The exact product against central differences of the gradient.
+    let e = hessian_check(&ric, &w, &v).unwrap();
+    assert!(e < 1e-6, "H v in Riccati coordinates: {e}");
+    // Both curvatures symmetric: <H v, y> = <v, H y>.
+    for curvature in [Curvature::Exact, Curvature::GaussNewton] {
+        let (mut hv, mut hy) = (vec![0.0; n], vec![0.0; n]);
+        let j = ric.hessian_product(&w, &v, &mut hv, curvature).unwrap();
+        assert_eq!(j, ric.cost(&w));
+        ric.hessian_product(&w, &y, &mut hy, curvature).unwrap();
+        let (l, r) = (dot(&hv, &y), dot(&v, &hy));
+        assert!((l - r).abs() <= 1e-9 * l.abs().max(r.abs()), "{curvature:?}: {l} against {r}");
+    }
+    // Without the rigidity terms the cost is const + |w|^2: H v = 2 v.
+    let mut lq = s.clone();
+    lq.team.as_mut().unwrap().rigidity.iter_mut().for_each(|q| *q = 0.0);
+    let ric = lq.open_loop(0).unwrap().with_riccati_coordinates(lq.riccati_coordinates().unwrap());
+    let mut hv = vec![0.0; n];
+    ric.hessian_product(&w, &v, &mut hv, Curvature::Exact).unwrap();
+    let off = hv.iter().zip(&v).map(|(h, x)| (h - 2.0 * x).abs()).fold(0.0, f64::max);
+    assert!(off < 1e-9, "H v differs from 2 v by {off}");
 }

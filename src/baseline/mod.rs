@@ -189,11 +189,14 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
         .map_err(|m: String| Error::invalid(OPTIONS, "coordinates", m))?;
     let riccati = coordinates == ShootingCoordinates::Riccati;
     let curvature: crate::cost::Curvature = a.hessian.parse().map_err(|m: String| Error::invalid(OPTIONS, "hessian", m))?;
-    if method == OpenLoopMethod::Shooting && riccati && solver.second_order() {
+    if method == OpenLoopMethod::Shooting && riccati && solver.second_order() && s.nonlinear.is_some() {
+        // Closed around the plant itself the map to the inputs is not affine.
         return Err(Error::invalid(
             OPTIONS,
             "coordinates",
-            format!("{solver} takes the inputs themselves (`inputs`): its Hessian-vector products are in input coordinates"),
+            format!(
+                "{solver} takes the inputs themselves (`inputs`) on a nonlinear plant: its Hessian-vector products there are in input coordinates"
+            ),
         ));
     }
     if method == OpenLoopMethod::Ddp && riccati {

@@ -31,7 +31,7 @@ pub struct OpenLoopArgs {
     /// L-BFGS memory (shooting).
     #[arg(long, default_value_t = 5)]
     pub memory: usize,
-    /// Shooting solver: lbfgs-inplace (ours) | lbfgs (argmin's) | sd | bb | newton-tr | gauss-newton (the last two: inputs coordinates).
+    /// Shooting solver: lbfgs-inplace (ours) | lbfgs (argmin's) | sd | bb | newton-tr | gauss-newton (the last two in Riccati coordinates on linear plants only).
     #[arg(long, default_value = "lbfgs-inplace")]
     pub solver: String,
     /// Shooting parameters: inputs (the input sequence itself, like the paper's fminunc) |

@@ -719,7 +719,7 @@ impl Objective for NonlinearOpenLoop {
             return Err(Error::invalid(
                 "open loop",
                 "coordinates",
-                "Hessian-vector products are in the inputs themselves, not in Riccati coordinates",
+                "Hessian-vector products through a nonlinear plant are in the inputs themselves, not in Riccati coordinates (closed around the plant, the map to the inputs is not affine)",
             ));
         }
         let mut guard = self.products.lock().map_err(|_| Error::Solver("product cache poisoned".into()))?;

@@ -24,7 +24,8 @@ pub struct OpenLoop {
 
 #[derive(Debug)]
 struct HessianBase {
-    inputs: Vec<f64>,
+    /// The parameters of the base pass (the inputs, or their Riccati coordinates).
+    params: Vec<f64>,
     cost: f64,
     ws: Workspace,
     tangent: TangentWorkspace,
@@ -143,18 +144,13 @@ impl Objective for OpenLoop {
         self.with_workspace(|ws| self.run(p, ws, Some(grad)).total)
     }
 
-    /// `H v` of `J_h` with respect to the input deviations (see
-    /// [`Rollout::open_loop_hessian_product`]). Refused in Riccati coordinates (the
-    /// map from them to the inputs is affine, so the product would be `M' H M v`; not
-    /// done) and for a cost with a first-order-only term.
+    /// `H v` of `J_h` with respect to the parameters: the input deviations (see
+    /// [`Rollout::open_loop_hessian_product`]), or in Riccati coordinates, whose map to
+    /// the inputs is affine (`u = M w + u_0`), `M' H_u M v`
+    /// ([`RiccatiCoordinates::tangent`], the product in the inputs,
+    /// [`RiccatiCoordinates::adjoint`]; the Gauss-Newton model the same way, so it stays
+    /// positive semidefinite). Refused for a cost with a first-order-only term.
     fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> Result<f64> {
-        if self.coordinates.is_some() {
-            return Err(Error::invalid(
-                "open-loop options",
-                "coordinates",
-                "Hessian-vector products of the open loop are in input coordinates only (coordinates = \"inputs\")",
-            ));
-        }
         if let Some(name) = self.rollout.first_order_only() {
             return Err(Error::invalid(
                 "cost",
@@ -174,27 +170,43 @@ impl Objective for OpenLoop {
             .hessian_cache
             .lock()
             .map_err(|_| Error::Solver("Hessian cache poisoned".into()))?;
-        if !matches!(&*guard, Some(b) if b.inputs == p) {
+        if !matches!(&*guard, Some(b) if b.params == p) {
             let (mut ws, tangent) = match guard.take() {
                 Some(b) => (b.ws, b.tangent),
                 None => (self.rollout.workspace(), self.rollout.tangent_workspace()),
             };
-            let ev = self.rollout.run_open_loop(p, &self.start, &mut ws, None);
+            let ev = self.rollout.run_open_loop(&self.inputs_of(p), &self.start, &mut ws, None);
             if let Some(step) = ev.diverged_at {
                 return Err(Error::Solver(format!(
                     "the open-loop states leave the bound at step {step}: no Hessian-vector product there"
                 )));
             }
+            // The cost as `cost` gives it, to the bit: in Riccati coordinates the pass over
+            // the inputs rounds otherwise than the one over the parameters.
+            let cost = match &self.coordinates {
+                None => ev.total,
+                Some(_) => self.evaluate(p).total,
+            };
             *guard = Some(HessianBase {
-                inputs: p.to_vec(),
-                cost: ev.total,
+                params: p.to_vec(),
+                cost,
                 ws,
                 tangent,
             });
         }
         let base = guard.as_mut().expect("just filled");
-        self.rollout
-            .open_loop_hessian_product(v, &base.ws, &mut base.tangent, curvature, hv);
+        match &self.coordinates {
+            None => self
+                .rollout
+                .open_loop_hessian_product(v, &base.ws, &mut base.tangent, curvature, hv),
+            Some(c) => {
+                let (mut du, mut hu) = (vec![0.0; n], vec![0.0; n]);
+                c.tangent(&self.rollout, v, &mut du);
+                self.rollout
+                    .open_loop_hessian_product(&du, &base.ws, &mut base.tangent, curvature, &mut hu);
+                c.adjoint(&self.rollout, &hu, hv);
+            }
+        }
         Ok(base.cost)
     }
 

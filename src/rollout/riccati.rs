@@ -162,6 +162,64 @@ impl RiccatiCoordinates {
         assert!(self.fits(rollout), "Riccati coordinates of another problem");
     }
 
+    /// `M dw`: the input deviations' change for a change `dw` of the parameters. The map
+    /// `w -> u` is affine (`u = M w + u_0`, `u_0` the inputs of `w = 0` from the start),
+    /// and its linear part is the same closed loop from `de_0 = 0`:
+    ///
+    /// ```text
+    /// du_k = C_k dw_k - K_k de_k,   de_{k+1} = Ad de_k + Bd du_k,   du_N = C_N dw_N - K_N de_N.
+    /// ```
+    pub fn tangent(&self, rollout: &Rollout, dw: &[f64], du: &mut [f64]) {
+        self.check(rollout);
+        let (nx, nu, n) = (self.nx, self.nu, self.steps);
+        assert!(dw.len() == nu * (n + 1) && du.len() == nu * (n + 1), "parameter shape");
+        let (mut de, mut next) = (vec![0.0; nx], vec![0.0; nx]);
+        for k in 0..=n {
+            let u = &mut du[k * nu..(k + 1) * nu];
+            u.fill(0.0);
+            matvec_add(u, self.scale(k), &dw[k * nu..(k + 1) * nu], 1.0);
+            if let Some(g) = self.gain_at(k) {
+                matvec_add(u, g, &de, -1.0);
+            }
+            if k < n {
+                next.fill(0.0);
+                matvec_add(&mut next, &rollout.plant.ad.data, &de, 1.0);
+                matvec_add(&mut next, &rollout.plant.bd.data, u, 1.0);
+                std::mem::swap(&mut de, &mut next);
+            }
+        }
+    }
+
+    /// `M' y`: the transpose of [`RiccatiCoordinates::tangent`], by the adjoint of its
+    /// recursion (the gradient's of [`Rollout::run_riccati`] with `y` for `gu` and no
+    /// state gradient):
+    ///
+    /// ```text
+    /// g_N = y_N,  l_N = -K_N' g_N;  g_k = y_k + Bd' l_{k+1},  l_k = Ad' l_{k+1} - K_k' g_k;  (M' y)_k = C_k' g_k.
+    /// ```
+    pub fn adjoint(&self, rollout: &Rollout, y: &[f64], out: &mut [f64]) {
+        self.check(rollout);
+        let (nx, nu, n) = (self.nx, self.nu, self.steps);
+        assert!(y.len() == nu * (n + 1) && out.len() == nu * (n + 1), "parameter shape");
+        let (mut lambda, mut g, mut next) = (vec![0.0; nx], vec![0.0; nu], vec![0.0; nx]);
+        for k in (0..=n).rev() {
+            g.copy_from_slice(&y[k * nu..(k + 1) * nu]);
+            if k < n {
+                // lambda holds l_{k+1}.
+                matvec_t_add(&mut g, &rollout.plant.bd.data, &lambda, 1.0);
+                next.fill(0.0);
+                matvec_t_add(&mut next, &rollout.plant.ad.data, &lambda, 1.0);
+                std::mem::swap(&mut lambda, &mut next);
+            }
+            if let Some(gain) = self.gain_at(k) {
+                matvec_t_add(&mut lambda, gain, &g, -1.0);
+            }
+            let o = &mut out[k * nu..(k + 1) * nu];
+            o.fill(0.0);
+            matvec_t_add(o, self.scale(k), &g, 1.0);
+        }
+    }
+
     /// The parameters `w_k = C_k^-1 (v_k + K_k e_k)` of the input deviations `inputs`
     /// whose pass gave the errors `errors` (both column by column).
     pub(super) fn params_from(&self, inputs: &[f64], errors: &[f64]) -> Result<Vec<f64>> {
