@@ -175,18 +175,21 @@ impl Objective for OpenLoop {
                 Some(b) => (b.ws, b.tangent),
                 None => (self.rollout.workspace(), self.rollout.tangent_workspace()),
             };
-            let ev = self.rollout.run_open_loop(&self.inputs_of(p), &self.start, &mut ws, None);
+            // In Riccati coordinates, their pass gives the inputs and the cost as `cost`
+            // gives it, to the bit (the pass over the inputs rounds otherwise); the pass
+            // over the inputs then leaves what the products read in `ws`.
+            let riccati = self.coordinates.as_ref().map(|c| {
+                let j = self.rollout.run_riccati(c, p, &self.start, &mut ws, None).total;
+                (ws.input_deviations().to_vec(), j)
+            });
+            let inputs = riccati.as_ref().map_or(p, |(u, _)| u.as_slice());
+            let ev = self.rollout.run_open_loop(inputs, &self.start, &mut ws, None);
             if let Some(step) = ev.diverged_at {
                 return Err(Error::Solver(format!(
                     "the open-loop states leave the bound at step {step}: no Hessian-vector product there"
                 )));
             }
-            // The cost as `cost` gives it, to the bit: in Riccati coordinates the pass over
-            // the inputs rounds otherwise than the one over the parameters.
-            let cost = match &self.coordinates {
-                None => ev.total,
-                Some(_) => self.evaluate(p).total,
-            };
+            let cost = riccati.map_or(ev.total, |(_, j)| j);
             *guard = Some(HessianBase {
                 params: p.to_vec(),
                 cost,
