@@ -248,3 +248,45 @@ fn riccati_coordinates_hessian_products_match_central_differences() {
     let off = hv.iter().zip(&v).map(|(h, x)| (h - 2.0 * x).abs()).fold(0.0, f64::max);
     assert!(off < 1e-9, "H v differs from 2 v by {off}");
 }
+
+/// `init = "lqr"` starts from the finite-horizon LQR loop of the quadratic terms (`w =
+/// 0` in Riccati coordinates): on a pure LQ problem that is the optimum, so every method
+/// ends there, where from zero inputs the transcription stops 1.1 % above it on a
+/// strongly unstable plant (COMPleib NN1, e^36 growth: 8.69024 against 8.59478).
+#[test]
+fn the_lqr_start_is_the_lq_optimum() {
+    use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions};
+    let nn1 = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/compleib/NN1.toml")).unwrap();
+    let run = |method, init: &str, solver: &str, coordinates: &str| {
+        let o = OpenLoopOptions {
+            init: init.into(),
+            solver: solver.into(),
+            coordinates: coordinates.into(),
+            ..Default::default()
+        };
+        solve_open_loop(&nn1, method, &o).unwrap().cost
+    };
+    let optimum = run(OpenLoopMethod::Ddp, "zero", "lbfgs-inplace", "inputs");
+    for (method, solver, coordinates) in [
+        (OpenLoopMethod::Transcription, "lbfgs-inplace", "inputs"),
+        (OpenLoopMethod::Ddp, "lbfgs-inplace", "inputs"),
+        (OpenLoopMethod::Shooting, "newton-tr", "riccati"),
+        (OpenLoopMethod::Shooting, "lbfgs-inplace", "riccati"),
+    ] {
+        let j = run(method, "lqr", solver, coordinates);
+        assert!(
+            ((j - optimum) / optimum).abs() < 1e-12,
+            "{method:?} {solver} {coordinates}: {j} against {optimum}"
+        );
+    }
+    let from_zero = run(OpenLoopMethod::Transcription, "zero", "lbfgs-inplace", "inputs");
+    assert!(from_zero > optimum * 1.001, "the transcription from zero now reaches {from_zero}");
+    // Through a nonlinear plant there are no such coordinates to start from.
+    let pendulum = Problem::load(concat!(env!("CARGO_MANIFEST_DIR"), "/problems/pendulum-nonlinear.toml")).unwrap();
+    let o = OpenLoopOptions {
+        init: "lqr".into(),
+        ..Default::default()
+    };
+    let e = solve_open_loop(&pendulum, OpenLoopMethod::Shooting, &o).unwrap_err().to_string();
+    assert!(e.contains("init") && e.contains("`lqr` is for linear plants"), "{e}");
+}

@@ -507,7 +507,9 @@ class Problem:
         """The optimised open-loop input of start ``start`` (``trajbench openloop``):
         ``transcription`` (Gauss-Newton SQP on Clarabel), ``shooting``, or ``ddp``
         (iLQR with ``hessian`` = ``gauss-newton`` or ``exact`` stage Hessians, which
-        also returns its time-varying gains). ``rule``: shooting's stopping rule
+        also returns its time-varying gains). ``init``: ``zero`` inputs, the
+        ``relaxation`` (the Gauss-Newton QP) or, on a linear plant, ``lqr`` (the
+        finite-horizon LQR loop of the quadratic terms). ``rule``: shooting's stopping rule
         (``stationary``, the default, ``rel`` or ``abs``; ``openloop --rule``). Ctrl-C
         stops the run after its current iteration and raises :class:`Interrupted` with
         the inputs reached."""

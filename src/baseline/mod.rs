@@ -11,7 +11,7 @@ mod transcription;
 
 pub use ddp::{ddp, ddp_through, DdpSettings, DEFAULT_TOLERANCE as DDP_TOLERANCE};
 pub use relaxation::{fitted_gain, gain_fitted_to, lqr_gain};
-pub use shooting::{shooting, shooting_settings, shooting_through, SHOOTING_METHOD};
+pub use shooting::{shooting, shooting_from, shooting_settings, shooting_through, SHOOTING_METHOD};
 pub use transcription::{
     transcription, transcription_through, Transcription, TranscriptionSettings, DEFECT_TOLERANCE, TRANSCRIPTION_MAX_ITER,
 };
@@ -249,7 +249,7 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
                 return Err(Error::invalid(
                     OPTIONS,
                     "init",
-                    format!("expected `zero` or `relaxation`, found `{other}`"),
+                    format!("expected `zero` or `relaxation` (`lqr` is for linear plants), found `{other}`"),
                 ))
             }
         };
@@ -275,24 +275,38 @@ pub fn solve_open_loop(s: &Problem, method: OpenLoopMethod, a: &OpenLoopOptions)
         (OpenLoopMethod::Transcription, _) | (_, "relaxation") => Some(Transcription::new(s, start)?),
         _ => None,
     };
-    let initial = match init {
-        "zero" => vec![0.0; s.nu() * points],
-        "relaxation" => t.as_ref().map(|t| t.gauss_newton_relaxation()).transpose()?.unwrap_or_default(),
-        other => {
+    // `lqr`: the finite-horizon LQR loop of the quadratic terms, `w = 0` in Riccati
+    // coordinates (the quadratic part's optimum).
+    let lqr = (init == "lqr").then(|| s.riccati_coordinates()).transpose()?;
+    let initial = match (init, &lqr) {
+        ("zero", _) => vec![0.0; s.nu() * points],
+        ("relaxation", _) => t.as_ref().map(|t| t.gauss_newton_relaxation()).transpose()?.unwrap_or_default(),
+        ("lqr", Some(c)) => objective
+            .rollout()
+            .riccati_inputs(c, &vec![0.0; s.nu() * points], objective.start()),
+        (other, _) => {
             return Err(Error::invalid(
                 OPTIONS,
                 "init",
-                format!("expected `zero` or `relaxation`, found `{other}`"),
+                format!("expected `zero`, `relaxation` or `lqr`, found `{other}`"),
             ))
         }
     };
     match method {
         OpenLoopMethod::Shooting => {
-            let objective = if riccati {
-                objective.with_riccati_coordinates(s.riccati_coordinates()?)
-            } else {
-                objective
-            };
+            if riccati {
+                let objective = objective.with_riccati_coordinates(match lqr {
+                    Some(c) => c,
+                    None => s.riccati_coordinates()?,
+                });
+                // From `w = 0` itself: its inputs, simulated open loop, would not give
+                // it back on a strongly unstable plant.
+                let params = match init {
+                    "lqr" => vec![0.0; s.nu() * points],
+                    _ => objective.params_of(&initial)?,
+                };
+                return shooting_from(&objective, params, solver, &shooting_st);
+            }
             shooting(&objective, initial, solver, &shooting_st)
         }
         OpenLoopMethod::Transcription => transcription(t.as_ref().expect("built above"), &objective, initial, &transcription_st),

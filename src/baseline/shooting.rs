@@ -33,7 +33,15 @@ pub fn shooting_settings() -> Result<Settings> {
 /// `method` over the problem's parameters (the inputs, or the Riccati coordinates when
 /// the problem has [`OpenLoop::with_riccati_coordinates`]); the result holds the inputs.
 pub fn shooting(problem: &OpenLoop, initial: Vec<f64>, method: Method, settings: &Settings) -> Result<OpenLoopResult> {
-    let out = minimize(problem, method, problem.params_of(&initial)?, settings, &mut |_| {})?;
+    shooting_from(problem, problem.params_of(&initial)?, method, settings)
+}
+
+/// [`shooting`] from the parameters `params` themselves (in Riccati coordinates `w = 0`
+/// is the finite-horizon LQR loop, which no input sequence reaches through
+/// [`OpenLoop::params_of`] on a strongly unstable plant: that map simulates the inputs
+/// open loop).
+pub fn shooting_from(problem: &OpenLoop, params: Vec<f64>, method: Method, settings: &Settings) -> Result<OpenLoopResult> {
+    let out = minimize(problem, method, params, settings, &mut |_| {})?;
     let sol = problem.solution(&out.params);
     Ok(result(&out, sol.inputs, sol.states, sol.evaluation))
 }

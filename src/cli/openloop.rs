@@ -17,7 +17,7 @@ pub struct OpenLoopArgs {
     /// Design start (0-based).
     #[arg(long, default_value_t = 0)]
     pub start: usize,
-    /// zero | relaxation (the Gauss-Newton QP at the start formation, solved by Clarabel).
+    /// zero | relaxation (the Gauss-Newton QP at the start formation, solved by Clarabel) | lqr (linear plants: the finite-horizon LQR loop of the quadratic terms, w = 0 in Riccati coordinates).
     #[arg(long, default_value = "zero")]
     pub init: String,
     /// Tolerance: transcription's relative cost change [default: 1e-12]; shooting's
