@@ -171,23 +171,8 @@ impl RiccatiCoordinates {
     /// ```
     pub fn tangent(&self, rollout: &Rollout, dw: &[f64], du: &mut [f64]) {
         self.check(rollout);
-        let (nx, nu, n) = (self.nx, self.nu, self.steps);
-        assert!(dw.len() == nu * (n + 1) && du.len() == nu * (n + 1), "parameter shape");
-        let (mut de, mut next) = (vec![0.0; nx], vec![0.0; nx]);
-        for k in 0..=n {
-            let u = &mut du[k * nu..(k + 1) * nu];
-            u.fill(0.0);
-            matvec_add(u, self.scale(k), &dw[k * nu..(k + 1) * nu], 1.0);
-            if let Some(g) = self.gain_at(k) {
-                matvec_add(u, g, &de, -1.0);
-            }
-            if k < n {
-                next.fill(0.0);
-                matvec_add(&mut next, &rollout.plant.ad.data, &de, 1.0);
-                matvec_add(&mut next, &rollout.plant.bd.data, u, 1.0);
-                std::mem::swap(&mut de, &mut next);
-            }
-        }
+        let mut de = vec![0.0; self.nx * (self.steps + 1)];
+        self.forward(rollout, dw, &mut de, du);
     }
 
     /// `M' y`: the transpose of [`RiccatiCoordinates::tangent`], by the adjoint of its
@@ -199,24 +184,65 @@ impl RiccatiCoordinates {
     /// ```
     pub fn adjoint(&self, rollout: &Rollout, y: &[f64], out: &mut [f64]) {
         self.check(rollout);
+        let (mut lambda, mut g) = (vec![0.0; self.nx * (self.steps + 1)], y.to_vec());
+        self.backward(rollout, &mut lambda, &mut g, out);
+    }
+
+    /// The loop `u_k = C_k w_k - K_k e_k`, `e_{k+1} = Ad e_k + Bd u_k` (`u_N = C_N w_N -
+    /// K_N e_N`) from the `e_0` in `e` (column by column): [`Rollout::run_riccati`]'s
+    /// pass, and from `e_0 = 0` the linear part `M` of the map.
+    fn forward(&self, rollout: &Rollout, w: &[f64], e: &mut [f64], u: &mut [f64]) {
         let (nx, nu, n) = (self.nx, self.nu, self.steps);
-        assert!(y.len() == nu * (n + 1) && out.len() == nu * (n + 1), "parameter shape");
-        let (mut lambda, mut g, mut next) = (vec![0.0; nx], vec![0.0; nu], vec![0.0; nx]);
-        for k in (0..=n).rev() {
-            g.copy_from_slice(&y[k * nu..(k + 1) * nu]);
-            if k < n {
-                // lambda holds l_{k+1}.
-                matvec_t_add(&mut g, &rollout.plant.bd.data, &lambda, 1.0);
-                next.fill(0.0);
-                matvec_t_add(&mut next, &rollout.plant.ad.data, &lambda, 1.0);
-                std::mem::swap(&mut lambda, &mut next);
+        assert!(
+            w.len() == nu * (n + 1) && u.len() == nu * (n + 1) && e.len() == nx * (n + 1),
+            "parameter shape"
+        );
+        for k in 0..=n {
+            let uk = &mut u[k * nu..(k + 1) * nu];
+            uk.fill(0.0);
+            matvec_add(uk, self.scale(k), &w[k * nu..(k + 1) * nu], 1.0);
+            if k == n {
+                if let Some(kn) = &self.terminal_gain {
+                    matvec_add(uk, kn, &e[k * nx..(k + 1) * nx], -1.0);
+                }
+                break;
             }
-            if let Some(gain) = self.gain_at(k) {
-                matvec_t_add(&mut lambda, gain, &g, -1.0);
+            let (done, next) = e.split_at_mut((k + 1) * nx);
+            let (ek, next) = (&done[k * nx..], &mut next[..nx]);
+            matvec_add(uk, self.gain(k), ek, -1.0);
+            next.fill(0.0);
+            matvec_add(next, &rollout.plant.ad.data, ek, 1.0);
+            matvec_add(next, &rollout.plant.bd.data, uk, 1.0);
+        }
+    }
+
+    /// The adjoint of [`RiccatiCoordinates::forward`]: with the stage gradients `gx`
+    /// (`nx x (steps+1)`, overwritten by `lambda`) and `gu` (overwritten by `g`),
+    ///
+    /// ```text
+    /// lambda_N = gx_N - K_N' g_N,  g_k = gu_k + Bd' lambda_{k+1},  lambda_k = gx_k + Ad' lambda_{k+1} - K_k' g_k,
+    /// out_k = C_k' g_k.
+    /// ```
+    fn backward(&self, rollout: &Rollout, gx: &mut [f64], gu: &mut [f64], out: &mut [f64]) {
+        let (nx, nu, n) = (self.nx, self.nu, self.steps);
+        for k in (0..=n).rev() {
+            if k == n {
+                if let Some(kn) = &self.terminal_gain {
+                    let (lambda, gk) = (&mut gx[k * nx..(k + 1) * nx], &gu[k * nu..(k + 1) * nu]);
+                    matvec_t_add(lambda, kn, gk, -1.0);
+                }
+            }
+            if k < n {
+                let (now, later) = gx.split_at_mut((k + 1) * nx);
+                let (lambda, next) = (&mut now[k * nx..], &later[..nx]);
+                let gk = &mut gu[k * nu..(k + 1) * nu];
+                matvec_t_add(gk, &rollout.plant.bd.data, next, 1.0);
+                matvec_t_add(lambda, &rollout.plant.ad.data, next, 1.0);
+                matvec_t_add(lambda, self.gain(k), gk, -1.0);
             }
             let o = &mut out[k * nu..(k + 1) * nu];
             o.fill(0.0);
-            matvec_t_add(o, self.scale(k), &g, 1.0);
+            matvec_t_add(o, self.scale(k), &gu[k * nu..(k + 1) * nu], 1.0);
         }
     }
 
@@ -252,49 +278,14 @@ impl Rollout {
     /// from `x0`; with `grad`, overwrites it with dJ/dw. The inputs are left in `ws`.
     pub fn run_riccati(&self, c: &RiccatiCoordinates, w: &[f64], x0: &[f64], ws: &mut Workspace, grad: Option<&mut [f64]>) -> Evaluation {
         c.check(self);
-        let (nx, nu, n) = (self.nx(), self.nu(), self.steps);
+        let (nu, n) = (self.nu(), self.steps);
         assert_eq!(w.len(), nu * (n + 1), "parameter shape");
         self.set_initial_error(x0, ws);
-        for k in 0..=n {
-            let u = &mut ws.u[k * nu..(k + 1) * nu];
-            u.fill(0.0);
-            matvec_add(u, c.scale(k), &w[k * nu..(k + 1) * nu], 1.0);
-            if k == n {
-                if let Some(kn) = &c.terminal_gain {
-                    matvec_add(u, kn, &ws.e[k * nx..(k + 1) * nx], -1.0);
-                }
-                break;
-            }
-            let (done, next) = ws.e.split_at_mut((k + 1) * nx);
-            let (e, next) = (&done[k * nx..], &mut next[..nx]);
-            matvec_add(u, c.gain(k), e, -1.0);
-            next.fill(0.0);
-            matvec_add(next, &self.plant.ad.data, e, 1.0);
-            matvec_add(next, &self.plant.bd.data, u, 1.0);
-        }
+        c.forward(self, w, &mut ws.e, &mut ws.u);
         let parts = self.cost_parts(ws, grad.is_some());
         if let Some(g) = grad {
-            // lambda_N = gx_N - K_N' g_N (K_N = 0 without a cross weight); lambda in place
-            // of gx, g_k in place of gu.
-            for k in (0..=n).rev() {
-                if k == n {
-                    if let Some(kn) = &c.terminal_gain {
-                        let (lambda, gk) = (&mut ws.gx[k * nx..(k + 1) * nx], &ws.gu[k * nu..(k + 1) * nu]);
-                        matvec_t_add(lambda, kn, gk, -1.0);
-                    }
-                }
-                if k < n {
-                    let (now, later) = ws.gx.split_at_mut((k + 1) * nx);
-                    let (lambda, next) = (&mut now[k * nx..], &later[..nx]);
-                    let gk = &mut ws.gu[k * nu..(k + 1) * nu];
-                    matvec_t_add(gk, &self.plant.bd.data, next, 1.0);
-                    matvec_t_add(lambda, &self.plant.ad.data, next, 1.0);
-                    matvec_t_add(lambda, c.gain(k), gk, -1.0);
-                }
-                let out = &mut g[k * nu..(k + 1) * nu];
-                out.fill(0.0);
-                matvec_t_add(out, c.scale(k), &ws.gu[k * nu..(k + 1) * nu], 1.0);
-            }
+            // lambda in place of gx, g_k in place of gu.
+            c.backward(self, &mut ws.gx, &mut ws.gu, g);
         }
         Evaluation::of_parts(parts, None, n)
     }
