@@ -81,6 +81,9 @@ fn every_method_writes_a_gain_that_eval_reproduces() {
             assert!(s.get(key).is_some(), "{m}: `{key}` missing in {s}");
         }
         assert_eq!(s["method"], m);
+        // A stable closed loop: J is reproducible to the unit roundoff, with no warning.
+        let rho = s["rounding_sensitivity"].as_f64().unwrap();
+        assert!(rho < 1e-13 && s.get("warning").is_none(), "{m}: {rho:e}");
         let j = s["J"].as_f64().unwrap();
         assert!(j < 5701.0 * 0.9, "{m}: the design must improve on K = 0");
         let log = std::fs::read_to_string(dir.join(m).join("log.csv")).unwrap();

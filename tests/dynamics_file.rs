@@ -585,4 +585,24 @@ fn the_gain_objective_is_the_problems_own_plant() {
     assert_eq!(held.total, file.gain_objective(Some(1)).unwrap().breakdown(&k).total);
     let e = first.breakdown_on(&k, &[vec![0.0; 3]]).unwrap_err().to_string();
     assert!(e.contains("start state") && e.contains("2 entries"), "{e}");
+    // A design's rounding figure is its objective's, through the plant and through the
+    // kernels alike, and small where the loop is stable.
+    let st = trajbench::solvers::Settings::new(trajbench::solvers::StopRule::Rel, 1e-9)
+        .unwrap()
+        .with_max_iter(30)
+        .unwrap();
+    for s in [&file, &lti] {
+        let d = trajbench::synthesis::design(
+            s,
+            trajbench::solvers::Method::Bfgs,
+            trajbench::synthesis::Starts::All,
+            Some(&k),
+            &st,
+            &mut |_| {},
+        )
+        .unwrap();
+        let again = s.gain_objective(None).unwrap().rounding_sensitivity(&d.gain).unwrap();
+        assert_eq!(d.rounding.to_bits(), again.to_bits(), "{}", s.name);
+        assert!(d.rounding < 1e-13, "{}: {:e}", s.name, d.rounding);
+    }
 }

@@ -290,3 +290,39 @@ fn the_lqr_start_is_the_lq_optimum() {
     let e = solve_open_loop(&pendulum, OpenLoopMethod::Shooting, &o).unwrap_err().to_string();
     assert!(e.contains("init") && e.contains("`lqr` is for linear plants"), "{e}");
 }
+
+/// `OpenLoopResult::rounding` says where an open-loop cost is noise: on a stable plant
+/// (IV-C) and on the nonlinear pendulum about the unit roundoff; on COMPleib NN1 (e^36
+/// growth) a few digits lost; on AC11 (e^54) every digit, with the warning in the
+/// summary. The same run gives the same figure, bit for bit.
+#[test]
+fn the_rounding_figure_marks_open_loop_costs_the_plant_amplifies() {
+    use trajbench::baseline::{solve_open_loop, OpenLoopMethod, OpenLoopOptions};
+    let load = |name: &str| Problem::load(format!("{}/problems/{name}.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    let ddp = |s: &Problem| solve_open_loop(s, OpenLoopMethod::Ddp, &OpenLoopOptions::default()).unwrap();
+    let stable = ddp(&ivc(0.05));
+    assert!(stable.rounding < 1e-13, "IV-C: {:e}", stable.rounding);
+    let warning = |s: &Problem, r| trajbench::report::open_loop_json(s, r)["warning"].as_str().map(str::to_string);
+    assert_eq!(warning(&ivc(0.05), &stable), None);
+    let pendulum = load("pendulum-nonlinear");
+    let through = solve_open_loop(&pendulum, OpenLoopMethod::Transcription, &OpenLoopOptions::default()).unwrap();
+    assert!(through.rounding < 1e-13, "pendulum: {:e}", through.rounding);
+    let nn1 = load("compleib/NN1");
+    let r = ddp(&nn1);
+    assert!(r.rounding > 1e-7 && r.rounding < 1e-4, "NN1: {:e}", r.rounding);
+    assert!(warning(&nn1, &r).unwrap().contains("significant digits only"));
+    let ac11 = load("compleib/AC11");
+    let r = ddp(&ac11);
+    assert!(r.rounding > 0.1, "AC11: {:e}", r.rounding);
+    assert!(warning(&ac11, &r).unwrap().contains("not reproducible in any digit"));
+    assert_eq!(r.rounding.to_bits(), ddp(&ac11).rounding.to_bits());
+    // Shooting in Riccati coordinates measures its inputs, simulated open loop.
+    let o = OpenLoopOptions {
+        init: "lqr".into(),
+        solver: "newton-tr".into(),
+        coordinates: "riccati".into(),
+        ..Default::default()
+    };
+    let riccati = solve_open_loop(&ac11, OpenLoopMethod::Shooting, &o).unwrap();
+    assert!(riccati.rounding > 0.1, "AC11 in Riccati coordinates: {:e}", riccati.rounding);
+}

@@ -528,3 +528,44 @@ fn comparison_skips_a_warm_start_whose_closed_loop_diverges() {
     }
     assert!(c.row(Contender::OpenLoop, "transcription", "relaxation").is_some());
 }
+
+/// The comparison's rounding column: each row's figure recomputed from its gain or its
+/// inputs; on COMPleib AC11 (open-loop growth e^54) the open-loop rows are noise and the
+/// summary says the costs are not comparable instead of stating how much lower the open
+/// loop is; on a stable plant every figure is at the unit roundoff and the summary
+/// compares.
+#[test]
+fn the_comparison_says_when_open_loop_costs_are_noise() {
+    let md = |s: &Problem, c: &trajbench::studies::Comparison| compare_markdown(s, c, &Baselines::default(), "test");
+    let ac11 = load("compleib/AC11.toml");
+    let c = compare(&ac11, 0, &CompareSettings::new(5000, 0).unwrap()).unwrap();
+    let feedback = ac11.gain_objective(Some(0)).unwrap();
+    let ol = ac11.open_loop(0).unwrap();
+    for r in &c.rows {
+        let again = match r.kind {
+            Contender::Feedback => Some(feedback.rounding_sensitivity(&gain(&ac11, &r.result)).unwrap()),
+            Contender::OpenLoop => Some(ol.rounding_sensitivity(&r.result)),
+            Contender::TimeVarying => None,
+        };
+        assert_eq!(
+            r.rounding.map(f64::to_bits),
+            again.map(f64::to_bits),
+            "{} {} {}",
+            r.kind,
+            r.method,
+            r.init
+        );
+    }
+    assert!(c.open_loop_rounding() > 1.0, "{:e}", c.open_loop_rounding());
+    let text = md(&ac11, &c);
+    assert!(
+        text.contains("the open-loop costs are not comparable with it") && !text.contains("the open loop is"),
+        "{text}"
+    );
+    let s = load("two-masses.toml");
+    let c = compare(&s, 0, &CompareSettings::new(100, 0).unwrap()).unwrap();
+    for r in c.rows.iter().filter(|r| r.kind != Contender::TimeVarying) {
+        assert!(r.rounding.unwrap() < 1e-13, "{} {} {}: {:?}", r.kind, r.method, r.init, r.rounding);
+    }
+    assert!(md(&s, &c).contains("the open loop is"));
+}

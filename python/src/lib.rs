@@ -944,6 +944,7 @@ impl Problem {
             d.set_item("note", &r.note)?;
             d.set_item("result", r.result.clone())?;
             d.set_item("certificate", r.certificate.as_ref().map(|c| c.verdict.name()))?;
+            d.set_item("rounding", r.rounding)?;
             l.append(d)?;
         }
         Ok((l, interrupted))
@@ -1216,6 +1217,7 @@ impl Nonlinear {
         d.set_item("states", rows_of(py, &r.states))?;
         d.set_item("iterations", r.iterations)?;
         d.set_item("termination", &r.termination)?;
+        d.set_item("rounding", r.rounding)?;
         Ok((d, r))
     }
 

@@ -268,6 +268,8 @@ def test_openloop_matches_the_cli(method, extra, tmp_path):
     r = trajbench.Problem.load(ROOT / "problems/paper-openloop.toml").openloop(method=method, **kw)
     assert r.J == pytest.approx(ref["J"], rel=1e-12)
     assert r.summary["iterations"] == ref["iterations"]
+    assert r.summary["rounding_sensitivity"] == pytest.approx(ref["rounding_sensitivity"], rel=1e-9)
+    assert r.summary["rounding_sensitivity"] < 1e-13 and "warning" not in r.summary
     rows = list(csv.reader(open(tmp_path / "inputs.csv")))[1:]
     np.testing.assert_allclose(r.inputs, [[float(v) for v in row[1:]] for row in rows], rtol=1e-12, atol=1e-14)
     assert r.states.shape[1] == 27 and r.inputs.shape[1] == 18
@@ -285,6 +287,13 @@ def test_openloop_ddp_returns_the_gains_the_cli_writes(tmp_path):
     assert trajbench.Problem.load(ROOT / "problems/compleib/HE2.toml").openloop().gains is None
 
 
+def test_an_open_loop_cost_the_plant_amplifies_carries_a_warning():
+    # COMPleib AC11 grows by e^54 over the horizon: one rounding unit in the inputs moves J.
+    r = trajbench.Problem.load(ROOT / "problems/compleib/AC11.toml").openloop(method="ddp")
+    assert r.summary["rounding_sensitivity"] > 0.1
+    assert "not reproducible in any digit" in r.summary["warning"]
+
+
 def test_compare_matches_the_cli(tmp_path):
     cli("compare", "problems/paper-openloop.toml", "--max-iter", "15", "--trials", "0", "--out", tmp_path)
     ref = list(csv.DictReader(open(tmp_path / "compare.csv")))
@@ -295,6 +304,7 @@ def test_compare_matches_the_cli(tmp_path):
         assert a["J"] == pytest.approx(float(b["J"]), rel=1e-12)
         assert a["iterations"] == int(b["iterations"])
         assert (a["certificate"] or "") == b["certificate"]
+        assert a["rounding"] == (float(b["rounding"]) if b["rounding"] else None)
     assert {r["kind"] for r in rows} == {"feedback", "open loop", "time-varying feedback"}
 
 

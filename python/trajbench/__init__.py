@@ -151,6 +151,9 @@ class OpenLoop:
     inputs: np.ndarray
     states: np.ndarray
     log: Any
+    #: ``summary.json``'s facts, among them ``rounding_sensitivity`` (the relative change
+    #: of J when the inputs and the start move by one rounding unit) and, above 1e-6, a
+    #: ``warning`` that J is not reproducible in its printed digits.
     summary: Dict[str, Any]
     #: ``ddp`` only: the time-varying gains K_k (steps+1, nu, nx) of the law
     #: u_k = inputs[k] - K_k (x_k - states[k]); None for the other methods.
@@ -590,7 +593,8 @@ class Problem:
         relaxation) against open loop (``open_loop``, default transcription, shooting and
         ddp, each from zero and the relaxation) and DDP's time-varying feedback on one
         start (``trajbench compare --trials 0``): one record per row (kind, method, init, J, iterations, evaluations, seconds,
-        termination, certificate: the feedback rows' verdict, else None). The shooting
+        termination, certificate: the feedback rows' verdict, else None; rounding: the open-loop rows' relative change
+        of J when their inputs and the start move by one rounding unit, else None). The shooting
         runs go over ``shooting_coordinates``: ``inputs``, or ``riccati`` (the Riccati
         coordinates of the LQ part, ``compare --shooting-coordinates riccati``), DDP with
         ``ddp_hessian`` stage Hessians (``gauss-newton`` or ``exact``). Ctrl-C
@@ -731,7 +735,8 @@ class Nonlinear:
         SQP on states and inputs together (the linearised dynamics as the QP's
         constraints, Clarabel; an exact penalty for the steps, so it works on unstable
         plants). A dict of J, inputs (steps+1, nu), states (steps+1, nx; simulated from
-        the inputs), iterations, termination, max_dynamics_violation."""
+        the inputs), iterations, termination, rounding (the relative change of J when the
+        inputs and the start move by one rounding unit), max_dynamics_violation."""
         return _raise_if_interrupted(self._n.transcription(start, tol, max_iter))
 
     def ddp(

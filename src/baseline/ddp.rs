@@ -427,6 +427,14 @@ impl<'a> Plant<'a> {
         }
     }
 
+    /// [`OpenLoopResult::rounding`] of the input deviations `v`.
+    fn rounding_sensitivity(&self, v: &[f64]) -> f64 {
+        match self {
+            Plant::Lti(p) => p.rounding_sensitivity(v),
+            Plant::Through(p, _) => p.rounding_sensitivity(v),
+        }
+    }
+
     /// The states, inputs (absolute) and cost parts of `v`.
     fn solution(&self, v: &[f64]) -> (ColMat, ColMat, crate::rollout::Evaluation) {
         match self {
@@ -645,6 +653,7 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
         seconds: t0.elapsed().as_secs_f64(),
         termination: termination.into(),
         max_dynamics_violation: 0.0,
+        rounding: plant.rounding_sensitivity(&v),
         log,
         policy: Some(policy),
     })

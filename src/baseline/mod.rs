@@ -92,6 +92,11 @@ pub struct OpenLoopResult {
     /// `max_k |x_{k+1} - Ad x_k - Bd u_k|_inf` of the solver's own states (0 for shooting,
     /// whose states are simulated).
     pub max_dynamics_violation: f64,
+    /// The relative change of `cost` when the inputs and the start move by one rounding
+    /// unit (`rho` of [`crate::objective::rounding`]): about 1e-16 where `cost` is
+    /// reproducible, above [`crate::objective::rounding::ROUNDING_WARNING`] where the
+    /// plant's growth over the horizon makes it noise in its printed digits.
+    pub rounding: f64,
     /// One row per iteration: (iteration, cost, seconds).
     pub log: Vec<(u64, f64, f64)>,
     /// DDP's time-varying feedback around the result (`None` for the other methods).

@@ -43,7 +43,8 @@ pub fn shooting(problem: &OpenLoop, initial: Vec<f64>, method: Method, settings:
 pub fn shooting_from(problem: &OpenLoop, params: Vec<f64>, method: Method, settings: &Settings) -> Result<OpenLoopResult> {
     let out = minimize(problem, method, params, settings, &mut |_| {})?;
     let sol = problem.solution(&out.params);
-    Ok(result(&out, sol.inputs, sol.states, sol.evaluation))
+    let rounding = problem.rounding_sensitivity(&problem.inputs_of(&out.params));
+    Ok(result(&out, sol.inputs, sol.states, sol.evaluation, rounding))
 }
 
 /// [`shooting`] on a plant given as a [`crate::model::Dynamics`] from the input
@@ -68,15 +69,18 @@ pub fn shooting_through(
     }
     let out = minimize(problem, method, problem.params_of(&initial)?, settings, &mut |_| {})?;
     let sol = problem.solution(&out.params);
-    Ok(result(&out, sol.trajectory.inputs, sol.trajectory.states, sol.evaluation))
+    let rounding = problem.rounding_sensitivity(&problem.inputs_of(&out.params));
+    Ok(result(&out, sol.trajectory.inputs, sol.trajectory.states, sol.evaluation, rounding))
 }
 
-/// The result of a shooting run `out` whose inputs simulate `states` at cost `evaluation`.
+/// The result of a shooting run `out` whose inputs simulate `states` at cost `evaluation`
+/// (`rounding`: its [`OpenLoopResult::rounding`]).
 fn result(
     out: &crate::solvers::Outcome,
     inputs: crate::linalg::ColMat,
     states: crate::linalg::ColMat,
     evaluation: crate::rollout::Evaluation,
+    rounding: f64,
 ) -> OpenLoopResult {
     OpenLoopResult {
         method: OpenLoopMethod::Shooting,
@@ -89,6 +93,7 @@ fn result(
         seconds: out.seconds,
         termination: out.termination.to_string(),
         max_dynamics_violation: 0.0,
+        rounding,
         log: out.log.iter().map(|r| (r.iteration, r.cost, r.seconds)).collect(),
         policy: None,
     }

@@ -658,6 +658,7 @@ pub fn transcription(
         seconds: started.elapsed().as_secs_f64(),
         termination,
         max_dynamics_violation: violation,
+        rounding: objective.rounding_sensitivity(&u),
         log,
         policy: None,
     })
@@ -836,6 +837,7 @@ pub fn transcription_through(
         seconds: started.elapsed().as_secs_f64(),
         termination,
         max_dynamics_violation: worst,
+        rounding: objective.rounding_sensitivity(&v),
         log,
         policy: None,
     })

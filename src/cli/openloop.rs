@@ -113,6 +113,13 @@ pub fn run(a: &OpenLoopArgs) -> Result<()> {
             );
             println!("termination  {}", r.termination);
             println!("dynamics     max violation {:.3e}", r.max_dynamics_violation);
+            println!(
+                "rounding     J moves by {:.1e} relative when the inputs and the start move by one rounding unit",
+                r.rounding
+            );
+            if let Some(w) = crate::report::rounding_warning(r.rounding) {
+                eprintln!("warning: {w}");
+            }
             let gains = if r.policy.is_some() { ", gains.csv" } else { "" };
             println!("wrote        {}/{{inputs.csv, trajectory.csv{gains}, summary.json}}", out.display());
         }

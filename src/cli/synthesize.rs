@@ -384,6 +384,13 @@ fn print_table(s: &Problem, d: &Design, out: &Path) {
     for (n, v) in d.part_names.iter().zip(&d.breakdown.parts) {
         println!("  {n:<10} {}", num(*v));
     }
+    println!(
+        "rounding     J moves by {:.1e} relative when the gain and the starts move by one rounding unit",
+        d.rounding
+    );
+    if let Some(w) = crate::report::design_rounding_warning(d.rounding) {
+        eprintln!("warning: {w}");
+    }
     if let Some(w) = &d.warmup {
         println!(
             "warm-up      J_h = {} after {} iterations ({}), then J_inf",

@@ -34,6 +34,37 @@ pub trait GainObjective: Objective<Solution = GainSolution> {
     fn trajectories(&self, gain: &ColMat) -> Vec<Trajectory>;
     /// The names of the cost parts, in [`GainBreakdown::parts`] order.
     fn part_names(&self) -> Vec<String>;
+    /// The design starts.
+    fn starts(&self) -> &[Vec<f64>];
+
+    /// How far the mean `J_h` of `gain` on the design starts moves when every entry of
+    /// the gain and of the starts moves by one rounding unit: `rho` of
+    /// [`super::rounding`], about 1e-16 for a loop that keeps rounding in check and large
+    /// where a closed-loop mode that the starts barely excite grows over the horizon.
+    fn rounding_sensitivity(&self, gain: &ColMat) -> Result<f64> {
+        let nx = self.starts().first().map_or(0, Vec::len);
+        let starts: Vec<f64> = self.starts().concat();
+        let mut failure = None;
+        let rho = super::rounding::rounding_sensitivity(&gain.data, &gain.data, &starts, |k, x| {
+            let k = ColMat {
+                rows: gain.rows,
+                cols: gain.cols,
+                data: k.to_vec(),
+            };
+            let x: Vec<Vec<f64>> = x.chunks(nx.max(1)).map(<[f64]>::to_vec).collect();
+            match self.breakdown_on(&k, &x) {
+                Ok(b) => b.total,
+                Err(e) => {
+                    failure.get_or_insert(e);
+                    f64::INFINITY
+                }
+            }
+        });
+        match failure {
+            Some(e) => Err(e),
+            None => Ok(rho),
+        }
+    }
 }
 
 /// The inherent methods of both objectives, as the trait's.
@@ -66,6 +97,9 @@ macro_rules! gain_objective {
             }
             fn part_names(&self) -> Vec<String> {
                 self.rollout().costs.names()
+            }
+            fn starts(&self) -> &[Vec<f64>] {
+                <$t>::starts(self)
             }
         }
     };

@@ -16,6 +16,7 @@ mod gain;
 mod infinite;
 mod nonlinear;
 mod open_loop;
+pub mod rounding;
 
 pub use crate::cost::Curvature;
 use crate::error::{Error, Result};

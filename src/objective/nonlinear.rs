@@ -653,6 +653,24 @@ impl NonlinearOpenLoop {
         self.run(v, None, false).0
     }
 
+    /// How far the cost of the input deviations `deviations`, simulated open loop
+    /// through the plant (whatever the coordinates), moves when every input and the
+    /// start move by one rounding unit: `rho` of [`super::rounding`].
+    pub fn rounding_sensitivity(&self, deviations: &[f64]) -> f64 {
+        let mut absolute = deviations.to_vec();
+        self.rollout.add_input_offset(&mut absolute);
+        self.pool.with(
+            || self.buffers(),
+            |b| {
+                super::rounding::rounding_sensitivity(&absolute, deviations, &self.start, |v, x| {
+                    self.rollout
+                        .run_open_loop_through(self.dynamics.as_ref(), v, x, &mut b.ws, &mut b.lin, None)
+                        .total
+                })
+            },
+        )
+    }
+
     fn buffers(&self) -> Buffers {
         Buffers {
             ws: self.rollout.workspace(),

@@ -127,6 +127,19 @@ impl OpenLoop {
     pub fn evaluate(&self, p: &[f64]) -> Evaluation {
         self.with_workspace(|ws| self.run(p, ws, None))
     }
+
+    /// How far the cost of the input deviations `deviations`, simulated open loop (in
+    /// the inputs, whatever the coordinates), moves when every input and the start move
+    /// by one rounding unit: `rho` of [`super::rounding`].
+    pub fn rounding_sensitivity(&self, deviations: &[f64]) -> f64 {
+        let mut absolute = deviations.to_vec();
+        self.rollout.add_input_offset(&mut absolute);
+        self.with_workspace(|ws| {
+            super::rounding::rounding_sensitivity(&absolute, deviations, &self.start, |v, x| {
+                self.rollout.run_open_loop(v, x, ws, None).total
+            })
+        })
+    }
 }
 
 impl Objective for OpenLoop {

@@ -5,11 +5,12 @@ use super::Baselines;
 use crate::baseline::{shooting_settings, OpenLoopMethod, ShootingCoordinates, SHOOTING_METHOD};
 use crate::cost::Curvature;
 use crate::error::Result;
+use crate::objective::rounding::ROUNDING_WARNING;
 use crate::problem::Problem;
 use crate::studies::comparison::{Comparison, Contender, CERTIFICATE_TOLERANCE};
 
 /// `compare.csv`: one row per run (the certificate's verdict and lambda_min on feedback
-/// rows), then one per robustness line and policy.
+/// rows, the rounding sensitivity on open-loop rows).
 pub fn compare_csv(c: &Comparison) -> Result<Vec<u8>> {
     let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record([
@@ -23,6 +24,7 @@ pub fn compare_csv(c: &Comparison) -> Result<Vec<u8>> {
         "termination",
         "certificate",
         "lambda_min",
+        "rounding",
         "note",
     ])?;
     for r in &c.rows {
@@ -37,6 +39,7 @@ pub fn compare_csv(c: &Comparison) -> Result<Vec<u8>> {
             r.termination.clone(),
             r.certificate.as_ref().map_or(String::new(), |c| c.verdict.to_string()),
             r.certificate.as_ref().map_or(String::new(), |c| format!("{:?}", c.lambda_min)),
+            r.rounding.map_or(String::new(), |x| format!("{x:?}")),
             r.note.clone(),
         ])?;
     }
@@ -140,7 +143,9 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
          Lanczos Hessian of J_h; stationary when |g| is at most {CERTIFICATE_TOLERANCE:e} of its first value). Open loop: \
          {open_loop}.{varying} Warm starts: `lqr` = infinite-horizon discrete LQR gain, `relaxation` = the Gauss-Newton QP \
          at the start formation (its inputs for the open loop, a gain fitted to its trajectory for the feedback). Times \
-         include computing the warm start.\n\n",
+         include computing the warm start. Rounding: the relative change of a row's J when its gain or inputs and the \
+         start move by one rounding unit (about 1e-16 where J is reproducible; above {ROUNDING_WARNING:e} the printed \
+         digits are noise).\n\n",
         c.start,
         s.step,
         s.horizon,
@@ -148,8 +153,8 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
         c.settings.max_iter(),
     ));
     md.push_str(
-        "| kind | method | init | J | iterations | evaluations | time [s] | termination | certificate |\n\
-         |---|---|---|---:|---:|---:|---:|---|---|\n",
+        "| kind | method | init | J | iterations | evaluations | time [s] | termination | certificate | rounding |\n\
+         |---|---|---|---:|---:|---:|---:|---|---|---:|\n",
     );
     for r in &c.rows {
         let cert = r.certificate.as_ref().map_or(String::new(), |c| {
@@ -165,8 +170,9 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
                 c.relative_gradient
             )
         });
+        let rounding = r.rounding.map_or(String::new(), |rho| format!("{rho:.1e}"));
         md.push_str(&format!(
-            "| {} | {} | {} | {:.6} | {} | {} | {:.3} | {} | {cert} |\n",
+            "| {} | {} | {} | {:.6} | {} | {} | {:.3} | {} | {cert} | {rounding} |\n",
             r.kind, r.method, r.init, r.cost, r.iterations, r.evaluations, r.seconds, r.termination
         ));
     }
@@ -191,18 +197,37 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
             ol.cost
         )
     };
-    md.push_str(&format!(
-        "\nBest feedback J = {:.6} ({} from {}), best open-loop J = {:.6} ({} from {}): the open loop is {:.2} % lower \
-         (any static gain's input sequence is one feasible open-loop input, so it cannot be higher at an optimum). \
-         {agreement}",
-        fb.cost,
-        fb.method,
-        fb.init,
-        ol.cost,
-        ol.method,
-        ol.init,
-        100.0 * (fb.cost - ol.cost) / fb.cost,
-    ));
+    let worst_rounding = c.open_loop_rounding();
+    if worst_rounding > ROUNDING_WARNING {
+        // Noise in the printed digits: no "lower" or "agree" to state.
+        md.push_str(&format!(
+            "\nBest feedback J = {:.6} ({} from {}); the open-loop costs are not comparable with it: moving an \
+             open-loop row's inputs and the start by one rounding unit changes its J by up to {worst_rounding:.1e} \
+             relative, as the plant amplifies rounding over the horizon (its open-loop growth), so an input sequence's \
+             cost here is not reproducible in its printed digits. The static gains and the time-varying feedback \
+             close the loop and are figures to compare.",
+            fb.cost, fb.method, fb.init,
+        ));
+    } else {
+        md.push_str(&format!(
+            "\nBest feedback J = {:.6} ({} from {}), best open-loop J = {:.6} ({} from {}): the open loop is {:.2} % lower \
+             (any static gain's input sequence is one feasible open-loop input, so it cannot be higher at an optimum). \
+             {agreement}",
+            fb.cost,
+            fb.method,
+            fb.init,
+            ol.cost,
+            ol.method,
+            ol.init,
+            100.0 * (fb.cost - ol.cost) / fb.cost,
+        ));
+    }
+    if let Some(rho) = fb.rounding.filter(|rho| *rho > ROUNDING_WARNING) {
+        md.push_str(&format!(
+            " The best feedback design's own J moves by {rho:.1e} relative when its gain and the start move by one \
+             rounding unit: its closed loop amplifies rounding too (a mode the start barely excites grows)."
+        ));
+    }
     if let Some(tv) = c.best(Contender::TimeVarying) {
         if let Some(ddp) = c.row(Contender::OpenLoop, "ddp", tv.init) {
             md.push_str(&format!(

@@ -2,6 +2,7 @@
 //! `synthesize` and `openloop`, and the Python package's summaries): rendering only.
 
 use crate::baseline::OpenLoopResult;
+use crate::objective::rounding::ROUNDING_WARNING;
 use crate::problem::Problem;
 use crate::synthesis::{Design, Starts};
 
@@ -42,8 +43,9 @@ pub fn settings_json(st: &crate::solvers::Settings) -> serde_json::Value {
     })
 }
 
-/// The facts of a design: method, starts, J and its parts, J_inf, warm-up, counts,
-/// termination, closed-loop facts and the held-out cost.
+/// The facts of a design: method, starts, J and its parts, how far rounding moves J
+/// (with its warning), J_inf, warm-up, counts, termination, closed-loop facts and the
+/// held-out cost.
 pub fn design_json(s: &Problem, d: &Design) -> serde_json::Value {
     let o = &d.outcome;
     let mut m = serde_json::Map::new();
@@ -59,6 +61,10 @@ pub fn design_json(s: &Problem, d: &Design) -> serde_json::Value {
     m.insert("J".into(), json_num(d.breakdown.total));
     for (n, v) in d.part_names.iter().zip(&d.breakdown.parts) {
         m.insert(n.clone(), json_num(*v));
+    }
+    m.insert("rounding_sensitivity".into(), json_num(d.rounding));
+    if let Some(w) = design_rounding_warning(d.rounding) {
+        m.insert("warning".into(), w.into());
     }
     m.insert("design_cost".into(), d.cost.name().into());
     if let Some(e) = &d.infinite {
@@ -110,8 +116,43 @@ pub fn design_json(s: &Problem, d: &Design) -> serde_json::Value {
     serde_json::Value::Object(m)
 }
 
-/// The facts of an open-loop result: J and its parts, counts, termination and the
-/// largest violation of the dynamics.
+/// The warning of an open-loop cost whose [`OpenLoopResult::rounding`] is above
+/// [`ROUNDING_WARNING`] (`None` below it): one line, for the table, `summary.json` and the
+/// comparison.
+pub fn rounding_warning(rho: f64) -> Option<String> {
+    (rho > ROUNDING_WARNING).then(|| {
+        format!(
+            "this open-loop cost {}: moving the inputs and the start by one rounding unit changes it by {rho:.1e} \
+             relative (the plant amplifies rounding over the horizon); the time-varying feedback (ddp) or a static gain \
+             is the honest figure here",
+            reproducible(rho)
+        )
+    })
+}
+
+/// The warning of a static design whose [`Design::rounding`] is above
+/// [`ROUNDING_WARNING`] (`None` below it).
+pub fn design_rounding_warning(rho: f64) -> Option<String> {
+    (rho > ROUNDING_WARNING).then(|| {
+        format!(
+            "this design's cost {}: moving the gain and the starts by one rounding unit changes it by {rho:.1e} \
+             relative (a closed-loop mode that the starts barely excite grows over the horizon: see max Re eig(A-BK) of \
+             every state)",
+            reproducible(rho)
+        )
+    })
+}
+
+/// "is reproducible to about d significant digits only" for `rho` = 10^-d.
+fn reproducible(rho: f64) -> String {
+    match (-rho.log10()).floor() {
+        d if d >= 1.0 => format!("is reproducible to about {d} significant digits only"),
+        _ => "is not reproducible in any digit".to_string(),
+    }
+}
+
+/// The facts of an open-loop result: J and its parts, counts, termination, the
+/// largest violation of the dynamics and how far rounding moves J (with its warning).
 pub fn open_loop_json(s: &Problem, r: &OpenLoopResult) -> serde_json::Value {
     let mut m = serde_json::Map::new();
     m.insert("problem".into(), s.name.clone().into());
@@ -125,6 +166,10 @@ pub fn open_loop_json(s: &Problem, r: &OpenLoopResult) -> serde_json::Value {
     m.insert("seconds".into(), json_num(r.seconds));
     m.insert("termination".into(), r.termination.clone().into());
     m.insert("max_dynamics_violation".into(), json_num(r.max_dynamics_violation));
+    m.insert("rounding_sensitivity".into(), json_num(r.rounding));
+    if let Some(w) = rounding_warning(r.rounding) {
+        m.insert("warning".into(), w.into());
+    }
     if let Some(p) = &r.policy {
         m.insert(
             "time_varying_feedback".into(),

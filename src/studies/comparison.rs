@@ -67,6 +67,10 @@ pub struct CompareRow {
     pub result: Vec<f64>,
     /// The second-order certificate of a feedback row's gain.
     pub certificate: Option<Certificate>,
+    /// How far `cost` moves when the row's result (a feedback row's gain, an open-loop
+    /// row's inputs) and the start move by one rounding unit ([`crate::synthesis::Design::rounding`],
+    /// [`OpenLoopResult::rounding`]); `None` on the time-varying row.
+    pub rounding: Option<f64>,
 }
 
 /// One perturbation's mean and 95th-percentile `J` for the three policies.
@@ -102,6 +106,17 @@ impl Comparison {
     /// The lowest-cost row of a kind.
     pub fn best(&self, kind: Contender) -> Option<&CompareRow> {
         self.rows.iter().filter(|r| r.kind == kind).min_by(|a, b| a.cost.total_cmp(&b.cost))
+    }
+
+    /// The largest rounding sensitivity of the open-loop rows (0 without any): above
+    /// [`crate::objective::rounding::ROUNDING_WARNING`] their costs are noise in the
+    /// printed digits and not to be ranked against the static designs.
+    pub fn open_loop_rounding(&self) -> f64 {
+        self.rows
+            .iter()
+            .filter(|r| r.kind == Contender::OpenLoop)
+            .filter_map(|r| r.rounding)
+            .fold(0.0, f64::max)
     }
 
     /// The row of a method and initialisation.
@@ -377,35 +392,36 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
     // The time-varying feedback is the policy of the lowest-cost DDP run (the first of
     // equal ones, from zero): from zero DDP can end in a worse local optimum than from
     // the relaxation (the cart-pole's start 0: 81.90 against 1.46), and the contender is
-    // time-varying feedback at its best, as the other two are.
+    // time-varying feedback at its best, as the other two are. Lowest by the policy's
+    // own cost, simulated closed loop (the contender is the policy), not by its open-loop
+    // row's, which on a strongly unstable plant is the rounding noise of its inputs.
+    let rollout = s.rollout()?;
+    let plant = match &s.nonlinear {
+        Some(_) => Some(s.nonlinear_plant("the time-varying feedback")?),
+        None => None,
+    };
     let mut rows = Vec::new();
-    let mut best_policy: Option<(usize, TimeVaryingFeedback)> = None;
+    let mut best_policy: Option<(usize, TimeVaryingFeedback, f64)> = None;
     for (row, policy) in runs {
         rows.push(row);
         if let Some(p) = policy {
-            let i = rows.len() - 1;
-            if best_policy.as_ref().is_none_or(|(b, _)| rows[i].cost < rows[*b].cost) {
-                best_policy = Some((i, p));
+            let (_, evaluation) = match &plant {
+                Some(plant) => rollout.run_time_varying_through(plant.as_ref(), &p, &s.starts[start], None)?,
+                None => rollout.run_time_varying(&p, &s.starts[start], None)?,
+            };
+            if best_policy.as_ref().is_none_or(|(_, _, j)| evaluation.total < *j) {
+                best_policy = Some((rows.len() - 1, p, evaluation.total));
             }
         }
     }
     let mut time_varying = None;
-    if let Some((i, p)) = best_policy {
+    if let Some((i, p, cost)) = best_policy {
         let r = &rows[i];
-        let (_, evaluation) = match &s.nonlinear {
-            Some(_) => s.rollout()?.run_time_varying_through(
-                s.nonlinear_plant("the time-varying feedback")?.as_ref(),
-                &p,
-                &s.starts[start],
-                None,
-            )?,
-            None => s.rollout()?.run_time_varying(&p, &s.starts[start], None)?,
-        };
         let tv = CompareRow {
             kind: Contender::TimeVarying,
             method: r.method.clone(),
             init: r.init,
-            cost: evaluation.total,
+            cost,
             iterations: r.iterations,
             evaluations: r.evaluations,
             seconds: r.seconds,
@@ -413,6 +429,7 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
             note: "the gains of DDP's last backward pass around its optimum, simulated as a policy from the start".into(),
             result: r.result.clone(),
             certificate: None,
+            rounding: None,
         };
         time_varying = Some((tv, p));
     }
@@ -567,6 +584,7 @@ fn run_task(
                     ),
                     result: d.gain.data.clone(),
                     certificate,
+                    rounding: Some(d.rounding),
                 },
                 None,
             ))
@@ -645,6 +663,7 @@ fn open_loop_row(task: Task, init: &'static str, warm: f64, r: OpenLoopResult) -
             },
             result: r.inputs.data.clone(),
             certificate: None,
+            rounding: Some(r.rounding),
         },
         r.policy,
     )

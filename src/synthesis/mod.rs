@@ -63,6 +63,9 @@ pub struct Design {
     /// `J_inf` of the gain (infinite-horizon designs; unstable when no stabilising gain
     /// was found).
     pub infinite: Option<InfiniteEvaluation>,
+    /// The relative change of `breakdown.total` when the gain and the design starts
+    /// move by one rounding unit ([`GainObjective::rounding_sensitivity`]).
+    pub rounding: f64,
 }
 
 /// The cost a design phase minimises.
@@ -480,6 +483,7 @@ fn finish<O: GainObjective>(
         false => Some(objective.breakdown_on(&gain, &scenario.holdout)?),
     };
     let closed_loop = scenario.closed_loop(&gain)?;
+    let rounding = objective.rounding_sensitivity(&gain)?;
     Ok(Design {
         method,
         starts,
@@ -492,5 +496,6 @@ fn finish<O: GainObjective>(
         cost: DesignCost::Finite,
         warmup: None,
         infinite: None,
+        rounding,
     })
 }
