@@ -316,3 +316,28 @@ fn robustness_study_runs_the_time_varying_feedback_on_the_same_trials() {
         windy.open_loop.iter().map(|m| m.cost).collect::<Vec<_>>()
     );
 }
+
+/// On a strongly unstable plant (COMPleib AC11, open-loop growth e^54) DDP keeps its
+/// forward pass's own trajectory instead of simulating its inputs again: from zero
+/// inputs (J_0 = 2.3e47) it ends at the finite-horizon LQ optimum, the cost of the LQR
+/// loop (`w = 0` in Riccati coordinates, simulated closed loop), and its policy
+/// reproduces that cost closed loop, while the same inputs simulated open loop are
+/// rounding noise (the row's `cost`, flagged by its rounding sensitivity).
+#[test]
+fn ddp_reaches_the_lq_optimum_where_its_inputs_alone_are_noise() {
+    let s = problem("compleib/AC11.toml");
+    let r = solve_open_loop(&s, OpenLoopMethod::Ddp, &OpenLoopOptions::default()).unwrap();
+    let own = r.log.last().unwrap().1;
+    let lqr = s.open_loop(0).unwrap().with_riccati_coordinates(s.riccati_coordinates().unwrap());
+    let optimum = lqr.cost(&vec![0.0; lqr.dim()]);
+    assert!(rel(own, optimum) < 1e-9, "DDP's own {own} against the LQ optimum {optimum}");
+    let policy = r.policy.as_ref().unwrap();
+    let (_, closed) = s.rollout().unwrap().run_time_varying(policy, &s.starts[0], None).unwrap();
+    assert!(rel(closed.total, optimum) < 1e-9, "the policy's {} against {optimum}", closed.total);
+    assert!(
+        r.cost > 1e3 * optimum && r.rounding > 1.0,
+        "open loop {} (rounding {:e})",
+        r.cost,
+        r.rounding
+    );
+}

@@ -557,6 +557,14 @@ fn the_comparison_says_when_open_loop_costs_are_noise() {
         );
     }
     assert!(c.open_loop_rounding() > 1.0, "{:e}", c.open_loop_rounding());
+    // The time-varying feedback is DDP's policy at the LQ optimum, below every static gain.
+    let (tv, fb) = (c.best(Contender::TimeVarying).unwrap(), c.best(Contender::Feedback).unwrap());
+    assert!(
+        tv.cost < fb.cost && tv.cost > 0.9 * fb.cost,
+        "time-varying {} against static {}",
+        tv.cost,
+        fb.cost
+    );
     let text = md(&ac11, &c);
     assert!(
         text.contains("the open-loop costs are not comparable with it") && !text.contains("the open loop is"),

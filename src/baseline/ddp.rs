@@ -39,11 +39,14 @@
 //!    takes the Gauss-Newton pass at the same `mu` instead; the next tries the exact one
 //!    again. Near the optimum the exact passes succeed and converge quadratically.
 //! 3. **Forward pass** with a line search on the true `J_h`: for `alpha = 1, 1/2, ...`,
-//!    `v_k = vbar_k + alpha k_k + K_k (e_k - ebar_k)` simulated from `e_0`, accepted when
+//!    `v_k = vbar_k + alpha k_k + K_k (e_k - ebar_k)` simulated from `e_0` (on the LTI
+//!    plant its states are the next trajectory as they are, not the inputs simulated
+//!    again: on a strongly unstable plant those differ by the amplified rounding), accepted when
 //!    `J - J_new >= c (alpha d_1 + alpha^2 d_2 / 2)`-decrease holds with `c = 1e-4`,
 //!    where `d_1 = -sum k' Q_u`, `d_2 = -sum k' Q_uu k` are the model's predictions.
 //! 4. **Stop** when the predicted decrease of the full step, `d_1 + d_2 / 2`, is at
-//!    most `tolerance |J|` (or below the round-off `64 eps J_0` of the first cost) with
+//!    most `tolerance |J|` (or below the round-off `64 eps sum_i |J_i|` of the current
+//!    cost parts `J_i`) with
 //!    at most the smallest regularisation left (`mu <= MU_MIN`: a value function that
 //!    is positive semidefinite only to round-off, as where `Q - N R^-1 N' = 0`, needs
 //!    that much at some steps).
@@ -52,9 +55,14 @@
 //! by [`MU_FACTOR`] on each failure and shrinks on each success; `mu` below
 //! [`MU_MIN`] is 0).
 //!
-//! **What it returns.** The inputs, the states simulated from them, and the gains of
-//! the last backward pass (run at the returned trajectory) as the time-varying
-//! feedback `u_k = ubar_k - K^fb_k (x_k - xbar_k)`, `K^fb_k = -K_k`.
+//! **What it returns.** The inputs with their cost simulated open loop (the open-loop
+//! input's, with its rounding sensitivity), DDP's own last trajectory as the states,
+//! and the gains of the last backward pass (run at that trajectory) as the time-varying
+//! feedback `u_k = ubar_k - K^fb_k (x_k - xbar_k)`, `K^fb_k = -K_k`, around it: the
+//! policy reproduces DDP's own cost (the log's last) closed loop, also where the inputs
+//! simulated open loop are rounding noise (COMPleib AC11: 7.2671739141 against 8.4e15).
+//! Where the rounding sensitivity is small the states are those of the inputs
+//! simulated open loop, to it.
 //!
 //! **Reference.** D. H. Jacobson, D. Q. Mayne, Differential Dynamic Programming,
 //! Elsevier 1970; W. Li, E. Todorov, Iterative linear quadratic regulator design for
@@ -344,8 +352,9 @@ fn backward(
 }
 
 /// The inputs of the step `alpha`: `v_k = vbar_k + alpha k_k + K_k (e_k - ebar_k)`
-/// simulated from `e_0 = ebar_0`.
-fn forward(plant: &mut Plant<'_>, vbar: &[f64], ebar: &[f64], pass: &Backward, alpha: f64) -> Vec<f64> {
+/// simulated from `e_0 = ebar_0`; the errors `e_k` of that closed-loop pass into
+/// `states` (`nx x (steps+1)`).
+fn forward(plant: &mut Plant<'_>, vbar: &[f64], ebar: &[f64], pass: &Backward, alpha: f64, states: &mut [f64]) -> Vec<f64> {
     let (nx, nu, n) = {
         let r = plant.rollout();
         (r.nx(), r.nu(), r.steps)
@@ -355,6 +364,7 @@ fn forward(plant: &mut Plant<'_>, vbar: &[f64], ebar: &[f64], pass: &Backward, a
     let mut next = vec![0.0; nx];
     let mut dev = vec![0.0; nx];
     for k in 0..=n {
+        states[k * nx..(k + 1) * nx].copy_from_slice(&e);
         for ((d, ei), eb) in dev.iter_mut().zip(&e).zip(&ebar[k * nx..(k + 1) * nx]) {
             *d = ei - eb;
         }
@@ -407,9 +417,23 @@ impl<'a> Plant<'a> {
         }
     }
 
-    fn cost(&self, v: &[f64]) -> f64 {
+    /// [`Plant::stages`] along the forward pass that simulated the errors `e` from the
+    /// input deviations `v`: the LTI plant takes that pass's states as they are (its
+    /// open-loop kernels would round otherwise, and a strongly unstable plant amplifies
+    /// the difference over the horizon: COMPleib AC11, e^54); through a `Dynamics` the
+    /// stage pass steps the plant again, for its Jacobians.
+    fn stages_along(&mut self, e: &[f64], v: &[f64], ws: &mut Workspace) -> crate::rollout::Evaluation {
         match self {
-            Plant::Lti(p) => p.evaluate(v).total,
+            Plant::Lti(p) => p.rollout().open_loop_stages_along(e, v, ws, true),
+            Plant::Through(..) => self.stages(v, ws),
+        }
+    }
+
+    /// `J_h` of the forward pass that simulated `e` from `v` (see [`Plant::stages_along`];
+    /// `ws` a scratch workspace).
+    fn cost_along(&self, e: &[f64], v: &[f64], ws: &mut Workspace) -> f64 {
+        match self {
+            Plant::Lti(p) => p.rollout().open_loop_stages_along(e, v, ws, false).total,
             Plant::Through(p, _) => p.evaluate(v).total,
         }
     }
@@ -507,6 +531,8 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
     }
     let t0 = Instant::now();
     let mut ws = r.workspace();
+    // The line search's trial passes: their states and a workspace for their costs.
+    let (mut trial_ws, mut trial_states) = (r.workspace(), vec![0.0; nx * (n + 1)]);
     let mut sb = r.stage_buffers();
     let mut v = initial;
     let mut eval = plant.stages(&v, &mut ws);
@@ -515,10 +541,13 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
         return Err(Error::invalid(SETTINGS, "init", "the initial inputs give a non-finite J_h"));
     }
     let mut log = vec![(0u64, eval.total, 0.0)];
-    // A predicted decrease below the round-off of J's sum of terms (measured by the first
-    // cost) cannot be confirmed by the line search: where the cost nearly cancels
-    // (COMPleib HE1: J = 5e-6 from 16) the relative test alone never passes.
-    let floor = 64.0 * f64::EPSILON * eval.total.abs();
+    // A predicted decrease below the round-off of J's sum of terms cannot be confirmed by
+    // the line search: where the cost nearly cancels (COMPleib HE1: J = 4.9e-6 from
+    // parts of 0.038, 0.038 and -0.077) the relative test alone never passes. The
+    // round-off is that of the current parts, not of the first cost: from zero inputs on
+    // a strongly unstable plant J_0 is huge (AC11: 2.3e47) and the first step's 7.3e24
+    // still far from the optimum.
+    let floor = |e: &crate::rollout::Evaluation| 64.0 * f64::EPSILON * e.parts.iter().map(|p| p.abs()).sum::<f64>();
     let (mut mu, mut factor) = (0.0_f64, 1.0_f64);
     let mut iterations = 0u64;
     let termination;
@@ -557,7 +586,7 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
         fresh = true;
         bw_mu = mu;
         bw_curvature = curvature;
-        if mu <= MU_MIN && bw.predicted(1.0) <= (st.tolerance * eval.total.abs()).max(floor) {
+        if mu <= MU_MIN && bw.predicted(1.0) <= (st.tolerance * eval.total.abs()).max(floor(&eval)) {
             termination = "expected_decrease";
             break;
         }
@@ -570,8 +599,8 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
         let mut accepted = None;
         let mut alpha = 1.0;
         for _ in 0..LINE_SEARCH_STEPS {
-            let trial = forward(&mut plant, &v, &ebar, &bw, alpha);
-            let cost = plant.cost(&trial);
+            let trial = forward(&mut plant, &v, &ebar, &bw, alpha, &mut trial_states);
+            let cost = plant.cost_along(&trial_states, &trial, &mut trial_ws);
             evaluations += 1;
             let predicted = bw.predicted(alpha);
             if cost.is_finite() && predicted > 0.0 && eval.total - cost >= ARMIJO * predicted {
@@ -583,7 +612,7 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
         match accepted {
             Some(trial) => {
                 v = trial;
-                eval = plant.stages(&v, &mut ws);
+                eval = plant.stages_along(&trial_states, &v, &mut ws);
                 evaluations += 1;
                 fresh = false;
                 log.push((iterations, eval.total, t0.elapsed().as_secs_f64()));
@@ -625,7 +654,11 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
         }
     }
     let pass = bw;
-    let (states, inputs, evaluation) = plant.solution(&v);
+    // The cost is the open-loop input's (its inputs simulated open loop, with its
+    // rounding sensitivity); the states are DDP's own last trajectory, around which the
+    // policy's gains were computed and which it reproduces closed loop.
+    let (_, inputs, evaluation) = plant.solution(&v);
+    let own = r.trajectory_of(&ws);
     let mut gains = ColMat::zeros(nu, nx * (n + 1));
     for (dst, src) in gains.data.iter_mut().zip(&pass.feedback.data) {
         *dst = -src;
@@ -635,8 +668,8 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
         Curvature::Exact => "exact",
     };
     let policy = TimeVaryingFeedback {
-        states: states.clone(),
-        inputs: inputs.clone(),
+        states: own.states.clone(),
+        inputs: own.inputs,
         gains,
         origin: format!(
             "the gains -K_k of DDP's last backward pass, run at the returned trajectory ({hessians} stage Hessians, regularisation mu = {used_mu:e})"
@@ -645,7 +678,7 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
     Ok(OpenLoopResult {
         method: OpenLoopMethod::Ddp,
         inputs,
-        states,
+        states: own.states,
         cost: evaluation.total,
         parts: evaluation.parts,
         iterations,

@@ -81,7 +81,9 @@ pub struct OpenLoopResult {
     pub method: OpenLoopMethod,
     /// `nu x (steps+1)`.
     pub inputs: ColMat,
-    /// `nx x (steps+1)`, simulated from the inputs (not the transcription's variables).
+    /// `nx x (steps+1)`, simulated from the inputs (not the transcription's variables);
+    /// DDP's: its own last trajectory, the nominal of its policy (the same to within
+    /// [`OpenLoopResult::rounding`]).
     pub states: ColMat,
     pub cost: f64,
     pub parts: Vec<f64>,

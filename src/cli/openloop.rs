@@ -120,6 +120,12 @@ pub fn run(a: &OpenLoopArgs) -> Result<()> {
             if let Some(w) = crate::report::rounding_warning(r.rounding) {
                 eprintln!("warning: {w}");
             }
+            if r.policy.is_some() {
+                println!(
+                    "policy       J = {} on DDP's own last trajectory, which its gains (gains.csv) reproduce closed loop",
+                    num(r.log.last().map_or(f64::NAN, |l| l.1))
+                );
+            }
             let gains = if r.policy.is_some() { ", gains.csv" } else { "" };
             println!("wrote        {}/{{inputs.csv, trajectory.csv{gains}, summary.json}}", out.display());
         }

@@ -22,8 +22,8 @@
 //!
 //! Measured on the open-loop rows of `trajbench compare PROBLEM --trials 0` (start 0):
 //! IV-C (`paper-openloop`, stable) 1.9e-16 to 5.6e-16; COMPleib NN1 (open-loop
-//! eigenvalue 3.6 over 10 s, e^36) 2.6e-6 to 4.1e-4; AC11 (abscissa 5.45, e^54) 0.94 to
-//! 2.5e4. [`ROUNDING_WARNING`] sits at the six significant digits the reports print.
+//! eigenvalue 3.6 over 10 s, e^36) 2.6e-6 to 4.1e-4; AC11 (abscissa 5.45, e^54) 2.4 to
+//! 28. [`ROUNDING_WARNING`] sits at the six significant digits the reports print.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

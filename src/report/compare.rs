@@ -228,7 +228,16 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
              rounding unit: its closed loop amplifies rounding too (a mode the start barely excites grows)."
         ));
     }
-    if let Some(tv) = c.best(Contender::TimeVarying) {
+    if let Some(tv) = c.best(Contender::TimeVarying).filter(|_| worst_rounding > ROUNDING_WARNING) {
+        // DDP's open-loop row is noise here: the policy is compared with the static gain.
+        md.push_str(&format!(
+            " The time-varying feedback (the policy of ddp from {}) simulated from the start costs {:.10}, {:.2} % below \
+             the best static design.",
+            tv.init,
+            tv.cost,
+            100.0 * (fb.cost - tv.cost) / fb.cost
+        ));
+    } else if let Some(tv) = c.best(Contender::TimeVarying) {
         if let Some(ddp) = c.row(Contender::OpenLoop, "ddp", tv.init) {
             md.push_str(&format!(
                 " The time-varying feedback (the policy of ddp from {}) simulated from the start costs {:.10} against \

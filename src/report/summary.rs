@@ -174,7 +174,8 @@ pub fn open_loop_json(s: &Problem, r: &OpenLoopResult) -> serde_json::Value {
         m.insert(
             "time_varying_feedback".into(),
             serde_json::json!({
-                "law": "u_k = ubar_k - K_k (x_k - xbar_k), ubar = inputs.csv, xbar = trajectory.csv",
+                "law": "u_k = ubar_k - K_k (x_k - xbar_k), ubar = inputs.csv, xbar = trajectory.csv (DDP's own last trajectory)",
+                "J": json_num(r.log.last().map_or(f64::NAN, |l| l.1)),
                 "gains": "gains.csv (one row per grid point: t, then K_k row by row, k_i_j = gain of input i on state j)",
                 "computed": p.origin,
             }),

@@ -99,6 +99,20 @@ impl Rollout {
         Evaluation::of_parts(parts, diverged, self.steps)
     }
 
+    /// [`Rollout::open_loop_stages`] (with `gradient`; else the cost parts alone) along a
+    /// trajectory simulated elsewhere: the errors `errors` (`nx x (steps+1)`) and the
+    /// input deviations `inputs` that produced them (DDP's forward pass), not simulated
+    /// again. On a strongly unstable plant the two differ: simulating the inputs open
+    /// loop amplifies the rounding of the pass that made them.
+    pub fn open_loop_stages_along(&self, errors: &[f64], inputs: &[f64], ws: &mut Workspace, gradient: bool) -> Evaluation {
+        let (nx, nu, m) = (self.nx(), self.nu(), self.steps + 1);
+        assert_eq!((errors.len(), inputs.len()), (nx * m, nu * m), "trajectory shape");
+        ws.e.copy_from_slice(errors);
+        ws.u.copy_from_slice(inputs);
+        let parts = self.cost_parts(ws, gradient);
+        Evaluation::of_parts(parts, None, self.steps)
+    }
+
     /// Writes into `h` (column-major, `nz x nz`, `z = (x, u)`, `nz = nx + nu`) the
     /// Hessian of grid point k's weighted cost `c_k l(x_k, u_k)` (plus the terminal terms
     /// at k = N) at the rollout that `ws` holds (see [`Rollout::open_loop_stages`]):

@@ -409,7 +409,8 @@ pub fn compare(s: &Problem, start: usize, settings: &CompareSettings) -> Result<
                 Some(plant) => rollout.run_time_varying_through(plant.as_ref(), &p, &s.starts[start], None)?,
                 None => rollout.run_time_varying(&p, &s.starts[start], None)?,
             };
-            if best_policy.as_ref().is_none_or(|(_, _, j)| evaluation.total < *j) {
+            // Equal to 1e-9 relative (one optimum, its last bits) keeps the first.
+            if best_policy.as_ref().is_none_or(|(_, _, j)| evaluation.total < *j - 1e-9 * j.abs()) {
                 best_policy = Some((rows.len() - 1, p, evaluation.total));
             }
         }
@@ -658,7 +659,11 @@ fn open_loop_row(task: Task, init: &'static str, warm: f64, r: OpenLoopResult) -
             termination: r.termination.clone(),
             note: match task {
                 Task::Transcription(_) => format!("max dynamics violation {:.1e}", r.max_dynamics_violation),
-                Task::Ddp(_) => "also returns time-varying feedback gains (openloop --method ddp writes them)".into(),
+                Task::Ddp(_) => format!(
+                    "its own last trajectory costs {:.10}; also returns time-varying feedback gains around it (openloop \
+                     --method ddp writes them)",
+                    r.log.last().map_or(f64::NAN, |l| l.1)
+                ),
                 _ => String::new(),
             },
             result: r.inputs.data.clone(),
