@@ -28,8 +28,8 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// Sign patterns of [`rounding_sensitivity`]: the largest change over four is within a
-/// small factor of the worst case of a random perturbation, at four simulations.
+/// Sign patterns of the figure (`rho` of the module docs): four simulations per result,
+/// the largest change kept.
 pub const ROUNDING_PATTERNS: usize = 4;
 
 /// Seed of the sign patterns ("round" in ASCII), so the figure is reproducible.
