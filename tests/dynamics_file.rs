@@ -516,15 +516,17 @@ fn the_quadrotor_designs_and_compares_through_its_formulas() {
         .map(|r| r[cost].parse().unwrap())
         .collect();
     assert!(varying.len() == 1 && relative(varying[0], open[0]) < 1e-8, "{varying:?}");
-    // The time-varying feedback is the policy of the lowest-cost DDP run.
+    // The time-varying feedback is the DDP policy of lowest closed-loop cost, the first
+    // (from zero) of those equal to 1e-9; here, where the open loop's rounding is small,
+    // the DDP rows' costs stand for their policies'.
     let init = at("init");
-    let ddp = rows
-        .iter()
-        .filter(|r| &r[kind] == "open loop" && &r[method] == "ddp")
-        .min_by(|a, b| a[cost].parse::<f64>().unwrap().total_cmp(&b[cost].parse().unwrap()))
-        .unwrap();
+    let ddp: Vec<&csv::StringRecord> = rows.iter().filter(|r| &r[kind] == "open loop" && &r[method] == "ddp").collect();
+    let j = |r: &csv::StringRecord| r[cost].parse::<f64>().unwrap();
+    let lowest = ddp.iter().map(|r| j(r)).fold(f64::INFINITY, f64::min);
+    let first = ddp.iter().find(|r| j(r) <= lowest + 1e-9 * lowest).unwrap();
     let tv = rows.iter().find(|r| &r[kind] == "time-varying feedback").unwrap();
-    assert_eq!(&tv[init], &ddp[init], "{rows:?}");
+    assert_eq!(&tv[init], &first[init], "{rows:?}");
+    assert!(relative(j(tv), lowest) < 1e-9, "{rows:?}");
     let md = std::fs::read_to_string(dir.join("compare/compare.md")).unwrap();
     assert!(
         md.contains("over 50 iterations, in the Riccati coordinates of the LQ part)"),
