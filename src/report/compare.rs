@@ -10,7 +10,7 @@ use crate::problem::Problem;
 use crate::studies::comparison::{Comparison, Contender, CERTIFICATE_TOLERANCE};
 
 /// `compare.csv`: one row per run (the certificate's verdict and lambda_min on feedback
-/// rows, the rounding sensitivity on open-loop rows).
+/// rows, the rounding sensitivity on feedback and open-loop rows).
 pub fn compare_csv(c: &Comparison) -> Result<Vec<u8>> {
     let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record([
@@ -230,12 +230,14 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
     }
     if let Some(tv) = c.best(Contender::TimeVarying).filter(|_| worst_rounding > ROUNDING_WARNING) {
         // DDP's open-loop row is noise here: the policy is compared with the static gain.
+        let gap = 100.0 * (fb.cost - tv.cost) / fb.cost;
         md.push_str(&format!(
-            " The time-varying feedback (the policy of ddp from {}) simulated from the start costs {:.10}, {:.2} % below \
+            " The time-varying feedback (the policy of ddp from {}) simulated from the start costs {:.10}, {:.2} % {} \
              the best static design.",
             tv.init,
             tv.cost,
-            100.0 * (fb.cost - tv.cost) / fb.cost
+            gap.abs(),
+            if gap >= 0.0 { "below" } else { "above" }
         ));
     } else if let Some(tv) = c.best(Contender::TimeVarying) {
         if let Some(ddp) = c.row(Contender::OpenLoop, "ddp", tv.init) {
