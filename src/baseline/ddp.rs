@@ -75,7 +75,7 @@ use crate::cost::Curvature;
 use crate::error::{Error, Result};
 use crate::linalg::{gemm, ColMat};
 use crate::model::Dynamics;
-use crate::objective::{NonlinearOpenLoop, Objective, OpenLoop};
+use crate::objective::{NonlinearOpenLoop, OpenLoop};
 use crate::rollout::{Linearisation, Rollout, StageBuffers, TimeVaryingFeedback, Workspace};
 use crate::solvers::StopToken;
 use faer::dyn_stack::{MemBuffer, MemStack};
@@ -459,17 +459,11 @@ impl<'a> Plant<'a> {
         }
     }
 
-    /// The states, inputs (absolute) and cost parts of `v`.
-    fn solution(&self, v: &[f64]) -> (ColMat, ColMat, crate::rollout::Evaluation) {
+    /// The cost parts of `v` simulated open loop (the open-loop input's).
+    fn open_loop_cost(&self, v: &[f64]) -> crate::rollout::Evaluation {
         match self {
-            Plant::Lti(p) => {
-                let s = p.solution(v);
-                (s.states, s.inputs, s.evaluation)
-            }
-            Plant::Through(p, _) => {
-                let s = p.solution(v);
-                (s.trajectory.states, s.trajectory.inputs, s.evaluation)
-            }
+            Plant::Lti(p) => p.evaluate(v),
+            Plant::Through(p, _) => p.evaluate(v),
         }
     }
 }
@@ -657,7 +651,8 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
     // The cost is the open-loop input's (its inputs simulated open loop, with its
     // rounding sensitivity); the states are DDP's own last trajectory, around which the
     // policy's gains were computed and which it reproduces closed loop.
-    let (_, inputs, evaluation) = plant.solution(&v);
+    let evaluation = plant.open_loop_cost(&v);
+    // `ws` holds the last trajectory: `v` and the states it came with.
     let own = r.trajectory_of(&ws);
     let mut gains = ColMat::zeros(nu, nx * (n + 1));
     for (dst, src) in gains.data.iter_mut().zip(&pass.feedback.data) {
@@ -669,7 +664,7 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
     };
     let policy = TimeVaryingFeedback {
         states: own.states.clone(),
-        inputs: own.inputs,
+        inputs: own.inputs.clone(),
         gains,
         origin: format!(
             "the gains -K_k of DDP's last backward pass, run at the returned trajectory ({hessians} stage Hessians, regularisation mu = {used_mu:e})"
@@ -677,7 +672,7 @@ fn run(mut plant: Plant<'_>, initial: Vec<f64>, st: &DdpSettings) -> Result<Open
     };
     Ok(OpenLoopResult {
         method: OpenLoopMethod::Ddp,
-        inputs,
+        inputs: own.inputs,
         states: own.states,
         cost: evaluation.total,
         parts: evaluation.parts,

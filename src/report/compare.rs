@@ -228,7 +228,8 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
              rounding unit: its closed loop amplifies rounding too (a mode the start barely excites grows)."
         ));
     }
-    if let Some(tv) = c.best(Contender::TimeVarying).filter(|_| worst_rounding > ROUNDING_WARNING) {
+    let tv = c.best(Contender::TimeVarying);
+    if let Some(tv) = tv.filter(|_| worst_rounding > ROUNDING_WARNING) {
         // DDP's open-loop row is noise here: the policy is compared with the static gain.
         let gap = 100.0 * (fb.cost - tv.cost) / fb.cost;
         md.push_str(&format!(
@@ -239,7 +240,7 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
             gap.abs(),
             if gap >= 0.0 { "below" } else { "above" }
         ));
-    } else if let Some(tv) = c.best(Contender::TimeVarying) {
+    } else if let Some(tv) = tv {
         if let Some(ddp) = c.row(Contender::OpenLoop, "ddp", tv.init) {
             md.push_str(&format!(
                 " The time-varying feedback (the policy of ddp from {}) simulated from the start costs {:.10} against \
