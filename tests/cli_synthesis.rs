@@ -1221,3 +1221,46 @@ fn the_summary_records_the_settings_as_a_solver_table_that_reruns_the_design() {
         std::fs::read_to_string(dir.join("b/gain.csv")).unwrap()
     );
 }
+
+/// COMPleib problem files say `[solver] scale = "log"`: the minimiser runs on ln J. On
+/// AC11 (open-loop abscissa 5.45, J_h = 2.3e47 at K = 0) bfgs from K = 0 ends at
+/// J_h = 3.0089 on ln J and at 27.42 on J (`--scale linear`); the log and the summary
+/// stay in J, summary.json says which scale ran, and a bad value is a one-line error
+/// naming the flag or the file's field.
+#[test]
+fn the_log_scale_designs_from_k_zero_on_a_strongly_unstable_plant() {
+    let dir = scratch("scale");
+    let p = problem("compleib/AC11.toml");
+    let design = |extra: &[&str], tag: &str| {
+        let out = dir.join(tag).display().to_string();
+        let (code, stdout, err) = run(&[&["synthesize", &p, "--out", &out, "--format", "json"][..], extra].concat());
+        assert_eq!(code, 0, "{err}");
+        let s = json(&stdout);
+        let log = std::fs::read_to_string(dir.join(tag).join("log.csv")).unwrap();
+        (s, log)
+    };
+    let (log, rows) = design(&[], "log");
+    let (linear, _) = design(&["--scale", "linear"], "linear");
+    let (flag, _) = design(&["--scale", "log"], "flag");
+    assert_eq!(log["settings"]["solver"]["scale"], "log", "{log}");
+    assert_eq!(linear["settings"]["solver"]["scale"], "linear", "{linear}");
+    assert_eq!(flag["J"], log["J"]);
+    let (jl, jg) = (linear["J"].as_f64().unwrap(), log["J"].as_f64().unwrap());
+    assert!(jl > 27.0 && jg < 3.01 && jg > 2.29, "linear {jl}, log {jg}");
+    // The log's first row is J at K = 0 itself, not its logarithm.
+    let first: f64 = rows.lines().nth(1).unwrap().split(',').nth(1).unwrap().parse().unwrap();
+    assert!(first > 1e40, "{first}");
+    let out = dir.join("bad").display().to_string();
+    expect_error(
+        &["synthesize", &p, "--scale", "cubic", "--out", &out],
+        &["--scale", "expected `linear` or `log`, found `cubic`"],
+    );
+    let text = std::fs::read_to_string(&p).unwrap();
+    assert!(text.contains("scale = \"log\""));
+    let bad = dir.join("ac11-bad.toml");
+    std::fs::write(&bad, text.replace("scale = \"log\"", "scale = \"cubic\"")).unwrap();
+    expect_error(
+        &["synthesize", &bad.display().to_string(), "--out", &out],
+        &["ac11-bad.toml", "solver.scale", "expected `linear` or `log`"],
+    );
+}

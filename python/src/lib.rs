@@ -610,7 +610,7 @@ impl Problem {
 
     /// One static-feedback design (`trajbench synthesize`). `callback(record)` runs after
     /// every iteration; returning True or raising StopIteration ends the run there.
-    #[pyo3(signature = (method="bfgs", init=None, start=None, tol=None, rule=None, gradient_tol=None, max_iter=None, time_limit=None, memory=None, line_search=None, then_infinite=false, certify=false, escapes=None, callback=None))]
+    #[pyo3(signature = (method="bfgs", init=None, start=None, tol=None, rule=None, gradient_tol=None, max_iter=None, time_limit=None, memory=None, line_search=None, scale=None, then_infinite=false, certify=false, escapes=None, callback=None))]
     #[allow(clippy::too_many_arguments)]
     fn synthesize<'py>(
         &self,
@@ -625,6 +625,7 @@ impl Problem {
         time_limit: Option<f64>,
         memory: Option<usize>,
         line_search: Option<String>,
+        scale: Option<String>,
         then_infinite: bool,
         certify: bool,
         escapes: Option<usize>,
@@ -653,6 +654,7 @@ impl Problem {
             memory,
             line_search,
             time_limit,
+            scale,
         };
         let token = StopToken::new();
         let st = synthesis::settings_with(&core, &overrides).map_err(err)?.with_stop(token.clone());
@@ -953,7 +955,8 @@ impl Problem {
     /// One design per start and method, on `jobs` threads (0: one per core;
     /// `trajbench sweep`): one dict per design, in (start, method) order, and whether
     /// Ctrl-C stopped it (the designs then begun are there, the last ones interrupted).
-    #[pyo3(signature = (methods, tol=None, rule=None, max_iter=None, jobs=1))]
+    #[pyo3(signature = (methods, tol=None, rule=None, max_iter=None, scale=None, jobs=1))]
+    #[allow(clippy::too_many_arguments)]
     fn sweep<'py>(
         &self,
         py: Python<'py>,
@@ -961,6 +964,7 @@ impl Problem {
         tol: Option<f64>,
         rule: Option<String>,
         max_iter: Option<u64>,
+        scale: Option<String>,
         jobs: usize,
     ) -> PyResult<(Bound<'py, PyList>, bool)> {
         let methods = methods
@@ -974,6 +978,7 @@ impl Problem {
             tol,
             rule,
             max_iter,
+            scale,
             ..Overrides::default()
         };
         let core = self.core.clone();

@@ -28,6 +28,9 @@ def read_gain(path):
             dict(method="newton-tr", then_infinite=True, max_iter=200, certify=True),
         ),
         ("problems/two-masses.toml", ["--method", "newton-tr", "--max-iter", "20", "--certify"], dict(method="newton-tr", max_iter=20, certify=True)),
+        # The COMPleib files' ln J, and J itself.
+        ("problems/compleib/AC11.toml", ["--method", "lbfgs"], dict(method="lbfgs")),
+        ("problems/compleib/AC11.toml", ["--method", "bfgs", "--scale", "linear"], dict(method="bfgs", scale="linear")),
         # A saddle left along its negative curvature: both phases in the log.
         (
             "problems/paper-table1.toml",
@@ -432,3 +435,27 @@ def test_a_solver_table_from_a_dict_is_the_files(tmp_path):
         base.with_solver({"newton_tr": {"max_cg": 0}})
     with pytest.raises(ValueError, match="unknown field `max_cgg`"):
         base.with_solver({"newton_tr": {"max_cgg": 3}})
+
+
+def test_the_minimiser_sees_ln_j_where_the_file_or_the_keyword_says_so(tmp_path):
+    # AC11 is unstable at K = 0 (J_h = 2.3e47): on J, bfgs stops at 27.42; on ln J (the
+    # COMPleib files' scale) it reaches 3.0089. The log and J stay in J either way.
+    p = trajbench.Problem.load(ROOT / "problems/compleib/AC11.toml")
+    log = p.synthesize(method="bfgs")
+    lin = p.synthesize(method="bfgs", scale="linear")
+    assert log.summary["settings"]["solver"]["scale"] == "log"
+    assert lin.summary["settings"]["solver"]["scale"] == "linear"
+    assert log.J < 3.01 and lin.J > 27.0
+    assert log.log["J"][0] == lin.log["J"][0] > 1e40
+    assert p.synthesize(method="bfgs", scale="log").J == log.J
+    two = trajbench.Problem.load(ROOT / "problems/two-masses.toml")
+    assert two.with_solver({"scale": "log"}).synthesize(max_iter=5).summary["settings"]["solver"]["scale"] == "log"
+    with pytest.raises(ValueError, match="scale.*expected `linear` or `log`, found `cubic`"):
+        p.synthesize(scale="cubic")
+    with pytest.raises(ValueError, match=r"solver\.scale"):
+        two.with_solver({"scale": "cubic"})
+    on_log = trajbench.sweep(p, ["bfgs"], max_iter=300)
+    on_j = trajbench.sweep(p, ["bfgs"], max_iter=300, scale="linear")
+    assert len(on_log) == len(on_j) == 5
+    assert all(a["key"] != b["key"] for a, b in zip(on_log, on_j)), "the scale is part of a design's key"
+    assert any(abs(a["J"] - b["J"]) > 1e-6 * abs(b["J"]) for a, b in zip(on_log, on_j))

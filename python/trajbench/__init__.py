@@ -444,6 +444,7 @@ class Problem:
         time_limit: Optional[float] = None,
         memory: Optional[int] = None,
         line_search: Optional[str] = None,
+        scale: Optional[str] = None,
         then_infinite: bool = False,
         certify: bool = False,
         escapes: Optional[int] = None,
@@ -467,11 +468,14 @@ class Problem:
         callback's stop ends the certificate too. With ``certify=True`` Ctrl-C is seen
         within 50 ms rather than after the current iteration. ``rule="stationary"`` (the default of a problem that
         names no rule) stops at ``|g|/J <= tol |g_0|/J_0`` or when the cost stops
-        falling over 50 iterations.
+        falling over 50 iterations. ``scale="log"`` lets the minimiser see ``ln J``
+        instead of ``J`` (the same minimisers; the log, the rules and the result stay in
+        ``J``): for plants whose cost spans tens of decades from the initial gain, such
+        as an unstable plant from K = 0. Default: the problem's ``solver.scale``.
         """
         if init is not None and not isinstance(init, str):
             init = self._gain(init)
-        r = self._p.synthesize(method, init, start, tol, rule, gradient_tol, max_iter, time_limit, memory, line_search, then_infinite, certify, escapes, callback)
+        r = self._p.synthesize(method, init, start, tol, rule, gradient_tol, max_iter, time_limit, memory, line_search, scale, then_infinite, certify, escapes, callback)
         d = Design(
             K=r["K"],
             J=r["J"],
@@ -767,12 +771,14 @@ def sweep(
     rule: Optional[str] = None,
     max_iter: Optional[int] = None,
     jobs: int = 1,
+    scale: Optional[str] = None,
 ) -> List[Dict[str, Any]]:
     """One design per design start and method (``trajbench sweep``), on ``jobs``
     threads (0: one per core): one record per design, in (start, method) order. Ctrl-C
     stops the designs in progress after their current iteration, starts no other, and
-    raises :class:`Interrupted` with the records of the designs begun."""
-    records, interrupted = problem._p.sweep(list(methods), tol, rule, max_iter, jobs)
+    raises :class:`Interrupted` with the records of the designs begun. ``scale``:
+    ``"linear"`` or ``"log"`` (see :meth:`Problem.synthesize`)."""
+    records, interrupted = problem._p.sweep(list(methods), tol, rule, max_iter, scale, jobs)
     if interrupted:
         raise Interrupted(records)
     return records

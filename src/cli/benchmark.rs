@@ -28,6 +28,10 @@ pub struct BenchmarkArgs {
     /// Wall-time budget of one design phase [s].
     #[arg(long, default_value_t = crate::studies::benchmark::PHASE_SECONDS)]
     pub seconds: f64,
+    /// linear | log: what the minimiser sees of the cost in both phases (default log:
+    /// ln J, the same minimisers; linear: J itself).
+    #[arg(long)]
+    pub scale: Option<String>,
     /// Treat the inputs as benchmark output folders (shards) and merge their
     /// benchmark.csv into OUT instead of running anything.
     #[arg(long)]
@@ -86,6 +90,11 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
             format!("expected a finite number > 0, found {}", a.seconds),
         )
     })?;
+    if let Some(scale) = a.scale.as_deref() {
+        b.settings = b
+            .settings
+            .with_scale(scale.parse().map_err(|m| Error::invalid("command line", "--scale", m))?);
+    }
     std::fs::create_dir_all(&a.out).map_err(|source| Error::Write {
         path: a.out.clone(),
         source,

@@ -76,6 +76,11 @@ pub struct StopArgs {
     /// depends on the machine's speed.
     #[arg(long, value_name = "SECONDS")]
     pub time_limit: Option<f64>,
+    /// linear | log: what the minimisers see of J (log: ln J, the same minimisers, for
+    /// plants whose cost spans tens of decades from the initial gain, an unstable plant
+    /// from K = 0); default: the problem file's solver.scale, else linear.
+    #[arg(long)]
+    pub scale: Option<String>,
 }
 
 /// Settings from the problem file with the command line's overrides; a bad value
@@ -89,6 +94,7 @@ pub(crate) fn settings(s: &Problem, o: &StopArgs, memory: Option<usize>, line_se
         memory,
         line_search: line_search.map(str::to_string),
         time_limit: o.time_limit,
+        scale: o.scale.clone(),
     };
     settings_with(s, &overrides).map_err(|e| super::as_flag(e, OVERRIDES))
 }

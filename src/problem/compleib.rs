@@ -63,6 +63,9 @@ struct JsonExample {
 /// problem file (`NAME/A.csv`, ...); smaller ones are written inline.
 pub const INLINE_NUMBERS: usize = 2_000;
 
+/// Why an imported problem's minimisers see `ln J` (its `[solver]` table's comment).
+pub const SOLVER_SCALE_COMMENT: &str = "# The minimisers see ln J (the same minimisers as J): 21 of the 48 plants are unstable at K = 0,\n# where J_h spans tens of decades along a line search (docs/problem.md, \"What the minimiser sees\").";
+
 /// Default horizon and step of an imported problem (seconds).
 pub const DEFAULT_HORIZON: f64 = 10.0;
 pub const DEFAULT_STEP: f64 = 0.01;
@@ -220,6 +223,7 @@ impl Example {
         }
         let _ = writeln!(t, "\n[time]\nhorizon = {horizon:?}\nstep = {step:?}");
         let _ = writeln!(t, "\n[synthesis]\nrule = \"rel\"\ntolerance = 1e-10\nmax_iter = 2000");
+        let _ = writeln!(t, "\n[solver]\n{SOLVER_SCALE_COMMENT}\nscale = \"log\"");
         Ok((t, files))
     }
 }

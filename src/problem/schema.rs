@@ -249,6 +249,9 @@ pub struct SolverSection {
     pub memory: Option<usize>,
     /// `more-thuente` or `hager-zhang` (`sd`, `lbfgs`).
     pub line_search: Option<String>,
+    /// `linear` (minimise J) or `log` (minimise ln J: the same minimisers, and line
+    /// searches that survive costs spanning tens of decades; every method).
+    pub scale: Option<String>,
     /// Wolfe constants `[c1, c2]` of the More-Thuente line search (`sd`, `lbfgs`, `bfgs`).
     pub wolfe: Option<[f64; 2]>,
     #[serde(default)]

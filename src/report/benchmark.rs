@@ -226,12 +226,16 @@ pub fn benchmark_report(dir: &Path, records: &[BenchmarkRecord], b: &BenchmarkSe
         "Every system: a finite-horizon design on J_h from K = 0, then an infinite-horizon design on J_inf from the \
          stabilising gain with the lowest J_inf among the finite design's, the least-squares fit K_lqr C^+ of the \
          full-state LQR gain and K = 0 (when none stabilises, a second finite design from the LQR fit is tried). \
-         Method {}, relative cost change < {:e} or gradient norm <= {:e}, at most {} iterations and {} s per phase \
+         Method {}{}, relative cost change < {:e} or gradient norm <= {:e}, at most {} iterations and {} s per phase \
          (a phase stops after the iteration that passes the limit). The lower bound is the full-state LQR value \
          trace(X0' X X0) / m (X the stabilising solution of the continuous Riccati equation): no static output \
          feedback can do better. The problem definitions are in `docs/problem.md`, the problems in \
          `problems/compleib/`.\n",
         b.method,
+        match st.scale() {
+            crate::solvers::CostScale::Linear => String::new(),
+            crate::solvers::CostScale::Log => " on ln J (the same minimisers as J; `docs/problem.md`, \"What the minimiser sees\")".into(),
+        },
         st.tolerance(),
         st.gradient_tolerance(),
         st.max_iter(),

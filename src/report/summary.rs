@@ -24,6 +24,7 @@ pub fn settings_json(st: &crate::solvers::Settings) -> serde_json::Value {
         "solver": {
             "memory": st.memory(),
             "line_search": st.line_search().name(),
+            "scale": st.scale().name(),
             "wolfe": [json_num(st.wolfe().0), json_num(st.wolfe().1)],
             "bb": {
                 "first_step": json_num(bb.first_step()),

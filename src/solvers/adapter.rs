@@ -6,6 +6,7 @@
 //! the price of one, so [`Counted`] always computes both and caches the last point.
 //! It counts real evaluations, not argmin's calls.
 
+use super::CostScale;
 use crate::objective::Objective;
 use argmin::core::{CostFunction, Error, Gradient};
 use std::cell::{Cell, RefCell};
@@ -68,6 +69,12 @@ pub(crate) struct Evaluations {
     budget: Cell<Option<u64>>,
     /// The run's stop request, honoured between evaluations inside an iteration.
     stop: Option<super::StopToken>,
+    /// What the solver sees of the cost (the monitor always sees `J`).
+    scale: CostScale,
+    /// With [`CostScale::Log`]: the point and gradient of the last Hessian-vector
+    /// product, whose scaled form needs `g` (newton-tr's products at a point whose
+    /// rejected trial step was evaluated after it).
+    anchor: RefCell<Option<(Vec<f64>, Vec<f64>)>>,
 }
 
 /// What a refused evaluation's error says when the point has a NaN or infinite entry.
@@ -77,12 +84,62 @@ pub(crate) const NON_FINITE: &str = "the solver proposed a step with non-finite 
 pub(crate) const REFUSED_STOP: &str = "interrupted during the line search";
 
 impl Evaluations {
-    /// Counters for a run that watches `stop`.
-    pub fn watching(stop: super::StopToken) -> Self {
+    /// Counters for a run that watches `stop` and shows its solver the cost on `scale`.
+    pub fn watching(stop: super::StopToken, scale: CostScale) -> Self {
         Evaluations {
             stop: Some(stop),
+            scale,
             ..Default::default()
         }
+    }
+
+    /// The cost and gradient the solver sees at a point of cost `c` and gradient `g`:
+    /// `J` and `g`, or `ln J` and `g / J`. A diverged point (`c` infinite) is
+    /// [`DIVERGED_COST`] on either scale; `ln J` of `J <= 0` is an error.
+    pub fn seen(&self, c: f64, g: &[f64]) -> Result<(f64, Vec<f64>), Error> {
+        let seen = self.seen_cost(c)?;
+        let g = match self.scale {
+            CostScale::Log if c.is_finite() => g.iter().map(|v| v / c).collect(),
+            _ => g.to_vec(),
+        };
+        Ok((seen, g))
+    }
+
+    /// The cost the solver sees (see [`Evaluations::seen`]).
+    pub fn seen_cost(&self, c: f64) -> Result<f64, Error> {
+        if !c.is_finite() {
+            return Ok(DIVERGED_COST);
+        }
+        match self.scale {
+            CostScale::Linear => Ok(c),
+            CostScale::Log if c > 0.0 => Ok(c.ln()),
+            CostScale::Log => Err(Error::msg(format!(
+                "the cost reached J = {c:e}, and ln J needs J > 0 (solver.scale = \"log\"; \"linear\" minimises J itself)"
+            ))),
+        }
+    }
+
+    /// The size of a cost the solver sees, for round-off tests `|dJ| <= eps size`:
+    /// `|J|` on the linear scale, 1 on the log scale (the round-off of `ln J` is the
+    /// relative round-off of `J`).
+    pub fn cost_size(&self, seen: f64) -> f64 {
+        match self.scale {
+            CostScale::Linear => seen.abs(),
+            CostScale::Log => 1.0,
+        }
+    }
+
+    /// The gradient at `p`, for the scaled Hessian-vector product: from the last point
+    /// evaluated or the last product's point, else one more evaluation.
+    fn gradient_for_product<O: Objective + ?Sized>(&self, obj: &O, p: &[f64]) -> Result<Vec<f64>, String> {
+        if let Some((q, g)) = self.anchor.borrow().as_ref() {
+            if q.as_slice() == p {
+                return Ok(g.clone());
+            }
+        }
+        let (_, g) = self.at(obj, p)?;
+        *self.anchor.borrow_mut() = Some((p.to_vec(), g.clone()));
+        Ok(g)
     }
 
     /// Opens an iteration's window: at most [`ITERATION_EVALUATIONS`] new evaluations.
@@ -182,7 +239,7 @@ impl<O: Objective + ?Sized, P: Params> CostFunction for Counted<'_, O, P> {
     type Output = f64;
     fn cost(&self, p: &P) -> Result<f64, Error> {
         let c = self.evals.cost(self.obj, p.values()).map_err(Error::msg)?;
-        Ok(if c.is_finite() { c } else { DIVERGED_COST })
+        self.evals.seen_cost(c)
     }
 }
 
@@ -190,16 +247,39 @@ impl<O: Objective + ?Sized, P: Params> Gradient for Counted<'_, O, P> {
     type Param = P;
     type Gradient = P;
     fn gradient(&self, p: &P) -> Result<P, Error> {
-        Ok(P::from_values(self.evaluate(p.values())?.1))
+        let (c, g) = self.evaluate(p.values())?;
+        Ok(P::from_values(match self.evals.scale {
+            CostScale::Linear => g,
+            CostScale::Log => self.evals.seen(c, &g)?.1,
+        }))
     }
 }
 
 impl<O: Objective + ?Sized> super::newton::HessianProducts for Counted<'_, O, Vec<f64>> {
+    /// On the log scale: `(H / J) v - g (g'v) / J^2` (exact), `(H_GN / J) v`
+    /// (Gauss-Newton: the rank-one term is negative semidefinite, and leaving it out
+    /// keeps the model positive semidefinite).
     fn product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: crate::cost::Curvature) -> Result<(), Error> {
         self.evals.products.set(self.evals.products.get() + 1);
-        self.obj
+        let c = self
+            .obj
             .hessian_product(p, v, hv, curvature)
-            .map(|_| ())
-            .map_err(|e| Error::msg(e.to_string()))
+            .map_err(|e| Error::msg(e.to_string()))?;
+        if self.evals.scale == CostScale::Log {
+            if !(c.is_finite() && c > 0.0) {
+                return Err(Error::msg(format!("a Hessian-vector product on ln J at J = {c:e}")));
+            }
+            hv.iter_mut().for_each(|h| *h /= c);
+            if curvature == crate::cost::Curvature::Exact {
+                let g = self.evals.gradient_for_product(self.obj, p).map_err(Error::msg)?;
+                let gv = super::dot(&g, v) / (c * c);
+                hv.iter_mut().zip(&g).for_each(|(h, gi)| *h -= gi * gv);
+            }
+        }
+        Ok(())
+    }
+
+    fn cost_size(&self, seen: f64) -> f64 {
+        self.evals.cost_size(seen)
     }
 }

@@ -26,7 +26,7 @@ pub use bb::BarzilaiBorwein;
 pub use bfgs::Bfgs;
 pub use lbfgs::InPlaceLbfgs;
 pub use newton::{GaussNewton, NewtonTr, MAX_CG, PRODUCT_MEMORY};
-pub use settings::{LineSearch, Method, Settings, StopRule, NO_PROGRESS, WINDOW};
+pub use settings::{CostScale, LineSearch, Method, Settings, StopRule, NO_PROGRESS, WINDOW};
 
 use crate::error::Result;
 use crate::objective::Objective;
@@ -207,7 +207,7 @@ pub fn minimize<O: Objective + ?Sized>(
             x0.len().to_string(),
         ));
     }
-    let evals = Evaluations::watching(settings.stop().clone());
+    let evals = Evaluations::watching(settings.stop().clone(), settings.scale());
     let started = Instant::now();
     let s = settings;
     // Our solvers work on Vec<f64>; argmin's on nalgebra vectors (faster long dot products).

@@ -213,7 +213,8 @@ where
         self.best_costs.push(c);
         self.record(0.0, String::new());
         self.check_gradient();
-        let state = state.cost(c).gradient(P::from_values(g));
+        let (seen, g) = self.evals.seen(c, &g)?;
+        let state = state.cost(seen).gradient(P::from_values(g));
         self.inner.init(problem, state)
     }
 
@@ -243,10 +244,11 @@ where
                     note = "not a descent direction: quasi-Newton memory reset, step along -g".into();
                     self.inner = fresh();
                     // A clean state at the last accepted point (the failed one may have lost it).
+                    let (seen, g) = self.evals.seen(self.cost, &self.grad)?;
                     let mut restored = State::new()
                         .param(P::from_values(self.point.clone()))
-                        .cost(self.cost)
-                        .gradient(P::from_values(self.grad.clone()))
+                        .cost(seen)
+                        .gradient(P::from_values(g))
                         .max_iters(max_iters);
                     restored.iter = iter;
                     outcome = self.inner.next_iter(problem, restored);
@@ -295,6 +297,14 @@ where
             ));
             return Ok((state.param(P::from_values(self.point.clone())), kv));
         }
+        let seen = match self.evals.seen_cost(c) {
+            Ok(seen) => seen,
+            Err(e) => {
+                // ln J of J <= 0: the point cannot be handed to the solver; keep the last one.
+                self.stop = Some(Termination::LineSearchFailed(e.to_string()));
+                return Ok((state.param(P::from_values(self.point.clone())), kv));
+            }
+        };
         if let Some(extra) = kv.as_ref().and_then(|kv| kv.get("note")).and_then(|v| v.get_string()) {
             if !extra.is_empty() {
                 note = if note.is_empty() { extra } else { format!("{note}; {extra}") };
@@ -320,7 +330,7 @@ where
         if self.stop.is_none() && self.settings.rule() == super::StopRule::Stationary {
             self.check_stationary();
         }
-        state.cost = c;
+        state.cost = seen;
         Ok((state, kv))
     }
 

@@ -76,6 +76,12 @@ type State = IterState<Vec<f64>, Vec<f64>, (), (), (), f64>;
 pub(crate) trait HessianProducts {
     /// `hv = H(p) v` (or the Gauss-Newton model's product).
     fn product(&self, p: &[f64], v: &[f64], hv: &mut [f64], curvature: Curvature) -> std::result::Result<(), argmin::core::Error>;
+
+    /// The size of a cost for the round-off tests (`ROUND_OFF` times it): `|J|`, or 1
+    /// for a cost on the log scale (see [`super::CostScale`]).
+    fn cost_size(&self, cost: f64) -> f64 {
+        cost.abs()
+    }
 }
 
 /// A Hessian-vector product `(v, hv) -> hv = H v` at a fixed point.
@@ -439,13 +445,19 @@ const ROUND_OFF_DROP: f64 = 0.5;
 /// `ROUND_OFF_DROP` of `gnorm`: the stiff directions of an ill-conditioned Hessian,
 /// where the last of the gradient lives, are then solved by their Newton step (whose
 /// quadratic convergence the gradient shows) instead of ending the run.
-fn round_off_step(cost: f64, c1: f64, predicted: f64, gnorm: f64, g1: &[f64]) -> bool {
-    below_round_off(predicted, cost) && c1 <= cost && norm(g1) <= ROUND_OFF_DROP * gnorm
+fn round_off_step(cost: f64, size: f64, c1: f64, predicted: f64, gnorm: f64, g1: &[f64]) -> bool {
+    below_round_off(predicted, size) && c1 <= cost && norm(g1) <= ROUND_OFF_DROP * gnorm
 }
 
-/// A predicted decrease at or below `ROUND_OFF |J|`: its `rho` is noise.
-fn below_round_off(predicted: f64, cost: f64) -> bool {
-    predicted.abs() <= ROUND_OFF * cost.abs()
+/// A predicted decrease at or below `ROUND_OFF size` (`size` the cost's
+/// [`HessianProducts::cost_size`], `|J|`): its `rho` is noise.
+fn below_round_off(predicted: f64, size: f64) -> bool {
+    predicted.abs() <= ROUND_OFF * size
+}
+
+/// The size of `cost` for the round-off tests, as the problem measures it.
+fn size_of<O: HessianProducts>(problem: &Problem<O>, cost: f64) -> f64 {
+    problem.problem.as_ref().map_or(cost.abs(), |p| p.cost_size(cost))
 }
 
 /// newton-tr's ratio of a step below the cost's round-off: the gradient norm it removes
@@ -514,7 +526,8 @@ where
             // Below the cost's round-off the ratio of two cost differences is noise; the
             // step is judged by the gradient it removes against the model's prediction
             // (`gradient_ratio`), and the correction, chosen by that noise, is skipped.
-            let noise = below_round_off(predicted, cost);
+            let size = size_of(problem, cost);
+            let noise = below_round_off(predicted, size);
             let mut tried = try_step(problem, &x, cost, &step.z, predicted)?;
             let mut corrected = None;
             if self.correction > 0 && step.boundary && !noise && !(tried.3 > 0.75) {
@@ -524,7 +537,7 @@ where
             let zn = norm(&step.z);
             let (ratio, accepted) = if noise {
                 let ratio = gradient_ratio(&g, gnorm, &step.hz, &g1);
-                (ratio, ratio >= 0.25 && c1 <= cost + ROUND_OFF * cost.abs())
+                (ratio, ratio >= 0.25 && c1 <= cost + ROUND_OFF * size)
             } else {
                 (rho, rho > 1e-4 && c1 < cost)
             };
@@ -680,7 +693,7 @@ where
                 )?;
             }
             let (x1, c1, g1, rho) = tried;
-            let settled = round_off_step(cost, c1, predicted, gnorm, &g1);
+            let settled = round_off_step(cost, size_of(problem, cost), c1, predicted, gnorm, &g1);
             if (rho > 0.0 && c1 < cost) || settled {
                 if !settled {
                     self.mu = (self.mu * (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0)).max(self.mu_floor);

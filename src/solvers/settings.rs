@@ -163,6 +163,49 @@ impl std::str::FromStr for LineSearch {
     }
 }
 
+/// What the minimisers see of the cost `J`. The run's log, its stopping rules, its
+/// result and every certificate stay in `J` itself; only the line searches, the
+/// quasi-Newton updates and the trust-region models see the scaled cost.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum CostScale {
+    /// `J` itself.
+    #[default]
+    Linear,
+    /// `ln J` (defined where `J > 0`): gradient `g / J`, Hessian
+    /// `H / J - g g' / J^2` (the Gauss-Newton model `H_GN / J`, positive semidefinite),
+    /// and the same minimisers and stationary points as `J`. Where the closed loop grows
+    /// like `e^(a t)`, `J` grows like `e^(2 a T)` in the gain while `ln J` grows like
+    /// `2 a T`: a line search along `-g` from `K = 0` on an unstable plant meets costs
+    /// spanning tens of decades on `J`, and a few units on `ln J`. bfgs from K = 0 on
+    /// COMPleib AC11 (`J_h` = 2.3e47 there) ends at 27.42 on J and at 3.0089 on `ln J`
+    /// (the test `the_log_scale_designs_from_k_zero_on_a_strongly_unstable_plant`); over
+    /// the library, see [`crate::studies::BenchmarkSettings::standard`]. The round-off
+    /// tests of the second-order methods read the size of `ln J` as 1 (the round-off of
+    /// `ln J` is the relative round-off of `J`).
+    Log,
+}
+
+impl CostScale {
+    /// The name `FromStr` reads (`linear`, `log`).
+    pub fn name(self) -> &'static str {
+        match self {
+            CostScale::Linear => "linear",
+            CostScale::Log => "log",
+        }
+    }
+}
+
+impl std::str::FromStr for CostScale {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "linear" => Ok(CostScale::Linear),
+            "log" => Ok(CostScale::Log),
+            other => Err(format!("expected `linear` or `log`, found `{other}`")),
+        }
+    }
+}
+
 /// Stopping rules and solver constants.
 #[derive(Clone, Debug)]
 pub struct Settings {
@@ -177,6 +220,8 @@ pub struct Settings {
     /// L-BFGS memory.
     memory: usize,
     line_search: LineSearch,
+    /// What the minimisers see of the cost.
+    scale: CostScale,
     /// Wolfe constants `(c1, c2)` of the More-Thuente line search (`sd`, `lbfgs`, `bfgs`).
     wolfe: (f64, f64),
     barzilai_borwein: BarzilaiBorwein,
@@ -222,6 +267,10 @@ impl Settings {
         self.wolfe
     }
 
+    pub fn scale(&self) -> CostScale {
+        self.scale
+    }
+
     pub fn barzilai_borwein(&self) -> &BarzilaiBorwein {
         &self.barzilai_borwein
     }
@@ -265,6 +314,7 @@ impl Settings {
             time_limit: None,
             memory: 10,
             line_search: LineSearch::default(),
+            scale: CostScale::default(),
             wolfe: (1e-4, 0.9),
             barzilai_borwein: BarzilaiBorwein::new(),
             bfgs: Bfgs::new(),
@@ -376,6 +426,12 @@ impl Settings {
 
     pub fn with_line_search(mut self, line_search: LineSearch) -> Self {
         self.line_search = line_search;
+        self
+    }
+
+    /// What the minimisers see of the cost (see [`CostScale`]).
+    pub fn with_scale(mut self, scale: CostScale) -> Self {
+        self.scale = scale;
         self
     }
 }

@@ -796,3 +796,141 @@ fn below_the_round_off_the_trust_region_follows_the_gradient() {
     assert!(rose, "no accepted step raised the computed cost: the noise is not exercised");
     assert!(out.iterations <= 40, "{} iterations", out.iterations);
 }
+
+/// What a solver sees through the adapter on `scale`, as an [`Objective`], so that the
+/// finite-difference checks apply to it (a fresh adapter per call: each has its own cache).
+struct Seen<'a, O> {
+    obj: &'a O,
+    scale: CostScale,
+}
+
+impl<O: Objective> Objective for Seen<'_, O> {
+    type Solution = ();
+    fn dim(&self) -> usize {
+        self.obj.dim()
+    }
+    fn cost(&self, p: &[f64]) -> f64 {
+        let evals = Evaluations::watching(StopToken::new(), self.scale);
+        Counted::<O, Vec<f64>>::new(self.obj, &evals).cost(&p.to_vec()).unwrap()
+    }
+    fn cost_and_gradient(&self, p: &[f64], grad: &mut [f64]) -> f64 {
+        let evals = Evaluations::watching(StopToken::new(), self.scale);
+        let counted = Counted::<O, Vec<f64>>::new(self.obj, &evals);
+        grad.copy_from_slice(&counted.gradient(&p.to_vec()).unwrap());
+        counted.cost(&p.to_vec()).unwrap()
+    }
+    fn solution(&self, _: &[f64]) {}
+    fn hessian_product(&self, p: &[f64], v: &[f64], hv: &mut [f64], c: crate::cost::Curvature) -> crate::error::Result<f64> {
+        use super::newton::HessianProducts;
+        let evals = Evaluations::watching(StopToken::new(), self.scale);
+        let counted = Counted::<O, Vec<f64>>::new(self.obj, &evals);
+        counted.product(p, v, hv, c).map_err(|e| crate::Error::Solver(e.to_string()))?;
+        Ok(counted.cost(&p.to_vec()).unwrap())
+    }
+}
+
+/// On the log scale the solver sees `ln J`, `g / J` and `(H / J - g g' / J^2) v`
+/// (`(H_GN / J) v` for Gauss-Newton): the first two against central differences of
+/// `ln J`, the product against central differences of that gradient, on Rosenbrock and
+/// on an unstable COMPleib system's `J_h` (NN1, e^36 over the horizon from K = 0).
+#[test]
+fn the_log_scale_hands_the_solver_ln_j_and_its_exact_derivatives() {
+    use crate::cost::Curvature;
+    let rosen = Rosenbrock { a: 10.0 };
+    let seen = Seen {
+        obj: &rosen,
+        scale: CostScale::Log,
+    };
+    let p = [-0.7, 1.3];
+    assert_eq!(seen.cost(&p), rosen.cost(&p).ln());
+    let c = gradient_check(&seen, &p, None, 1e-6);
+    assert!(c.normwise < 1e-8, "{c:?}");
+    for v in [[1.0, 0.0], [0.3, -0.8]] {
+        let err = crate::objective::hessian_check(&seen, &p, &v).unwrap();
+        assert!(err < 1e-6, "{v:?}: {err:e}");
+        let (mut gn, mut plain) = ([0.0; 2], [0.0; 2]);
+        seen.hessian_product(&p, &v, &mut gn, Curvature::GaussNewton).unwrap();
+        rosen.hessian_product(&p, &v, &mut plain, Curvature::GaussNewton).unwrap();
+        let j = rosen.cost(&p);
+        assert!(
+            gn.iter().zip(&plain).all(|(a, b)| (a - b / j).abs() <= 1e-15 * (b / j).abs()),
+            "{gn:?}"
+        );
+    }
+
+    let path = format!("{}/problems/compleib/NN1.toml", env!("CARGO_MANIFEST_DIR"));
+    let s = crate::problem::Problem::load(path).unwrap();
+    let fb = s.feedback(None).unwrap();
+    let seen = Seen {
+        obj: &fb,
+        scale: CostScale::Log,
+    };
+    for p in [[0.0, 0.0], [-3.0, -40.0]] {
+        let j = fb.cost(&p);
+        assert!(j > 1e2 && j.is_finite(), "{j}");
+        assert_eq!(seen.cost(&p), j.ln());
+        let c = gradient_check(&seen, &p, None, 1e-6);
+        assert!(c.normwise < 1e-6, "{p:?}: {c:?}");
+        for v in [[1.0, 0.0], [0.0, 1.0], [0.6, -0.8]] {
+            let err = crate::objective::hessian_check(&seen, &p, &v).unwrap();
+            assert!(err < 1e-6, "{p:?} {v:?}: {err:e}");
+        }
+    }
+
+    // A product at a point other than the last one evaluated (newton-tr's products
+    // after a rejected trial) takes that point's gradient: the same product.
+    let evals = Evaluations::watching(StopToken::new(), CostScale::Log);
+    let counted = Counted::<_, Vec<f64>>::new(&fb, &evals);
+    let (p, v) = (vec![-3.0, -40.0], [0.6, -0.8]);
+    let mut first = [0.0; 2];
+    super::newton::HessianProducts::product(&counted, &p, &v, &mut first, Curvature::Exact).unwrap();
+    counted.cost(&vec![-2.0, -30.0]).unwrap();
+    let mut again = [0.0; 2];
+    super::newton::HessianProducts::product(&counted, &p, &v, &mut again, Curvature::Exact).unwrap();
+    assert_eq!(first, again);
+}
+
+/// On the log scale every method finds the same minimiser as on J, and the log, the
+/// stopping rules and the result are in J (the first row is J(x0), not ln J(x0)).
+#[test]
+fn on_the_log_scale_every_method_finds_the_minimiser_in_j() {
+    let q = Quadratic {
+        offset: 1.0,
+        ..Quadratic::new(8, f64::INFINITY)
+    };
+    let x0 = vec![2.0; 8];
+    for m in Method::EVERY {
+        let out = run(&q, m, x0.clone(), &tight().with_scale(CostScale::Log));
+        // J settles at its floor 1 to the last bit, where `rel` stops on a zero change.
+        assert!(
+            matches!(out.termination, Termination::GradientNorm | Termination::CostChange),
+            "{m}: {out:?}"
+        );
+        let err = out.params.iter().zip(&q.c).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(err < 1e-7, "{m}: {err:e}");
+        assert_eq!(out.log[0].cost, q.cost(&x0), "{m}");
+        assert_eq!(out.cost, q.cost(&out.params), "{m}");
+        assert!((out.cost - 1.0).abs() < 1e-15, "{m}: {}", out.cost);
+    }
+}
+
+/// `ln J` of `J <= 0` does not exist: a start there is refused with a message naming
+/// the setting, and a run that reaches `J <= 0` ends on the last point with `J > 0`.
+#[test]
+fn the_log_scale_refuses_a_cost_at_or_below_zero() {
+    let q = Quadratic {
+        offset: -0.5,
+        ..Quadratic::new(4, f64::INFINITY)
+    };
+    let st = tight().with_scale(CostScale::Log);
+    let e = minimize(&q, Method::Bfgs, q.c.clone(), &st, &mut |_| {}).unwrap_err().to_string();
+    assert!(e.contains("ln J needs J > 0") && e.contains("solver.scale"), "{e}");
+    for m in Method::EVERY {
+        let out = run(&q, m, vec![2.0; 4], &st);
+        match &out.termination {
+            Termination::LineSearchFailed(why) => assert!(why.contains("ln J needs J > 0"), "{m}: {why}"),
+            t => panic!("{m}: {t:?}"),
+        }
+        assert!(out.cost > 0.0 && out.cost == q.cost(&out.params), "{m}: {}", out.cost);
+    }
+}

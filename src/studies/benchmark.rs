@@ -7,7 +7,7 @@ use crate::error::{Error, Result};
 use crate::linalg::ColMat;
 use crate::model::{care, Schur};
 use crate::problem::{Plant, Problem};
-use crate::solvers::{Method, Settings, StopRule};
+use crate::solvers::{CostScale, Method, Settings, StopRule};
 use crate::synthesis::certificate::Hessian;
 use crate::synthesis::{certify_infinite_design, design, Starts};
 use std::time::Instant;
@@ -25,15 +25,26 @@ pub struct BenchmarkSettings {
 pub const PHASE_SECONDS: f64 = 30.0;
 
 impl BenchmarkSettings {
-    /// BFGS, `|dJ| / |J| < 1e-10` or `|g| <= 1e-9`, at most 2000 iterations and
-    /// [`PHASE_SECONDS`] per phase.
+    /// BFGS on `ln J` ([`CostScale::Log`]), `|dJ| / |J| < 1e-10` or `|g| <= 1e-9`, at
+    /// most 2000 iterations and [`PHASE_SECONDS`] per phase.
+    ///
+    /// Why `ln J`: the finite phase starts at K = 0, where 21 of the 48 systems are
+    /// unstable and `J_h` reaches 2.3e47 (AC11). Measured against BFGS on J over the
+    /// whole library (`trajbench benchmark problems/compleib --scale log`, then
+    /// `--scale linear`, 2 cores): `J_h` lower on 9 systems (AC11 27.42 to 3.009, DIS4
+    /// 1.647 to 0.4678, NN1 7.8e13 to 1.9e12), higher on HE4 (1.3 %) and IH (round-off
+    /// of zero either way); NN7 stabilised (`J_inf` = 3551; none found on J); `J_inf`
+    /// within 0.1 % on 39 of the 45 systems both stabilise, 1.2 % lower on AC5, 1.1 %
+    /// higher on AC11 and 4.6 % higher on HE4 (each from another start), and on BDT2
+    /// and TL where the 30 s limit, not the rule, ends a phase.
     pub fn standard() -> Result<Self> {
         Ok(BenchmarkSettings {
             method: Method::Bfgs,
             settings: Settings::new(StopRule::Rel, 1e-10)?
                 .with_gradient_tolerance(1e-9)?
                 .with_max_iter(2000)?
-                .with_time_limit(PHASE_SECONDS)?,
+                .with_time_limit(PHASE_SECONDS)?
+                .with_scale(CostScale::Log),
         })
     }
 }

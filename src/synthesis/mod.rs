@@ -136,6 +136,9 @@ pub fn with_solver_section(mut st: Settings, t: &crate::problem::SolverSection, 
     if let Some(l) = t.line_search.as_deref() {
         st = st.with_line_search(l.parse().map_err(|m: String| Error::invalid(source, "solver.line_search", m))?);
     }
+    if let Some(l) = t.scale.as_deref() {
+        st = st.with_scale(l.parse().map_err(|m: String| Error::invalid(source, "solver.scale", m))?);
+    }
     if let Some([c1, c2]) = t.wolfe {
         st = st.with_wolfe(c1, c2).map_err(named("wolfe"))?;
     }
@@ -204,6 +207,9 @@ pub struct Overrides {
     pub memory: Option<usize>,
     /// `more-thuente` or `hager-zhang` (sd and lbfgs).
     pub line_search: Option<String>,
+    /// `linear` or `log`: what the minimisers see of the cost (see
+    /// [`crate::solvers::CostScale`]).
+    pub scale: Option<String>,
     /// Wall-time budget of a run in seconds (finite, > 0): the run ends after the
     /// iteration that passes it, on `time_limit`, with its best point. What it reaches
     /// then depends on the machine's speed.
@@ -245,6 +251,9 @@ pub fn settings_with(s: &Problem, o: &Overrides) -> Result<Settings> {
     }
     if let Some(l) = o.line_search.as_deref() {
         st = st.with_line_search(l.parse().map_err(|m| Error::invalid(OVERRIDES, "line_search", m))?);
+    }
+    if let Some(l) = o.scale.as_deref() {
+        st = st.with_scale(l.parse().map_err(|m| Error::invalid(OVERRIDES, "scale", m))?);
     }
     if let Some(t) = o.time_limit {
         st = st.with_time_limit(t).map_err(|e| named("time_limit", e))?;

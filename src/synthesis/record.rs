@@ -57,6 +57,12 @@ pub fn settings_key(settings: &Settings) -> String {
         settings.gauss_newton(),
         settings.time_limit()
     );
+    // The linear scale (the default) adds nothing, so the keys of designs made before
+    // the scale existed stay theirs.
+    let st = match settings.scale() {
+        crate::solvers::CostScale::Linear => st,
+        scale => format!("{st}{scale:?}"),
+    };
     format!("{:016x}", fnv1a(st.as_bytes()))
 }
 
