@@ -114,12 +114,38 @@ fn one_system_designed_end_to_end_respects_its_bound() {
     assert!(row.respects_bound() && inf.cost >= bound, "J_inf {} vs bound {bound}", inf.cost);
     // AC15's static output feedback comes within a few per cent of full-state LQR.
     assert!(row.ratio().unwrap() < 1.1, "{:?}", row.ratio());
-    // The J_inf design has its certificate's verdict.
+    // The J_inf phase ends on the stationary rule, and its certificate finds the
+    // design stationary: a local minimum (under the relative rule 1e-10 it stopped after
+    // 22 iterations, `not stationary`).
+    assert_eq!(row.verdict, "local minimum");
     assert!(
-        ["local minimum", "saddle", "not stationary"].contains(&row.verdict.as_str()),
+        ["relative_gradient", "no_progress"].contains(&inf.termination.as_str()),
         "{}",
-        row.verdict
+        inf.termination
     );
+}
+
+/// The J_inf phase's stationary rule goes on where the relative rule stopped: on AC18
+/// (10 states) J_inf falls from 182.49 (relative rule, `not stationary`) to 129.08, a
+/// certified local minimum; on J itself (`--scale linear`) the finite phase from K = 0
+/// ends where it did before the scale existed.
+#[test]
+fn the_infinite_phase_ends_at_a_stationary_point() {
+    let p = Problem::load(root().join("problems/compleib/AC18.toml")).unwrap();
+    let row = benchmark_problem(&p, &BenchmarkSettings::standard().unwrap());
+    let inf = row.infinite.as_ref().unwrap();
+    assert!(inf.cost < 129.1 && inf.cost >= row.lqr_bound.unwrap(), "{}", inf.cost);
+    assert_eq!(row.verdict, "local minimum");
+    let linear = BenchmarkSettings::standard()
+        .unwrap()
+        .with_scale(trajbench::solvers::CostScale::Linear);
+    let ac11 = Problem::load(root().join("problems/compleib/AC11.toml")).unwrap();
+    let (on_log, on_j) = (
+        benchmark_problem(&ac11, &BenchmarkSettings::standard().unwrap()),
+        benchmark_problem(&ac11, &linear),
+    );
+    let (jl, jj) = (on_log.finite.unwrap().cost, on_j.finite.unwrap().cost);
+    assert!(jl < 3.01 && jj > 27.0, "J_h on ln J {jl}, on J {jj}");
 }
 
 /// Ctrl-C ends a benchmark run: the system in flight is written as interrupted, the

@@ -82,8 +82,7 @@ fn write_report(out: &Path, records: &[BenchmarkRecord], b: &BenchmarkSettings) 
 }
 
 pub fn run(a: &BenchmarkArgs) -> Result<()> {
-    let mut b = BenchmarkSettings::standard()?;
-    b.settings = b.settings.with_time_limit(a.seconds).map_err(|_| {
+    let mut b = BenchmarkSettings::standard()?.with_time_limit(a.seconds).map_err(|_| {
         Error::invalid(
             "command line",
             "--seconds",
@@ -91,9 +90,7 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
         )
     })?;
     if let Some(scale) = a.scale.as_deref() {
-        b.settings = b
-            .settings
-            .with_scale(scale.parse().map_err(|m| Error::invalid("command line", "--scale", m))?);
+        b = b.with_scale(scale.parse().map_err(|m| Error::invalid("command line", "--scale", m))?);
     }
     std::fs::create_dir_all(&a.out).map_err(|source| Error::Write {
         path: a.out.clone(),
@@ -167,7 +164,7 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
     let mut records = kept;
     records.extend(done);
     write_report(&a.out, &records, &b)?;
-    if b.settings.stop().requested() {
+    if b.stop().requested() {
         let cut = records.iter().filter(|r| !r.finished()).count();
         return Err(Error::Solver(format!(
             "interrupted: {cut} systems stopped before their end, {} not begun; rerun with --resume to finish them",

@@ -12,40 +12,102 @@ use crate::synthesis::certificate::Hessian;
 use crate::synthesis::{certify_infinite_design, design, Starts};
 use std::time::Instant;
 
-/// How every system is designed.
+/// How every system is designed: the method and each phase's settings, set through
+/// the builders below (both phases share the stop token, the time limit and the scale).
 #[derive(Clone, Debug)]
 pub struct BenchmarkSettings {
-    pub method: Method,
-    /// The stopping rule of both phases (the time limit is per phase).
-    pub settings: Settings,
+    method: Method,
+    finite: Settings,
+    infinite: Settings,
 }
 
 /// The default time budget of one design phase (s): the whole benchmark of COMPleib's
 /// 48 eligible systems stays within minutes on 2 cores even where a phase would crawl.
 pub const PHASE_SECONDS: f64 = 30.0;
 
+/// The stationary rule's tolerance of the J_inf phase: `|g| / J <= 1e-8 |g_0| / J_0`,
+/// two decades inside the certificate's bar (1e-6), so that a phase that ends on it is
+/// certified as stationary.
+pub const INFINITE_TOLERANCE: f64 = 1e-8;
+
 impl BenchmarkSettings {
-    /// BFGS on `ln J` ([`CostScale::Log`]), `|dJ| / |J| < 1e-10` or `|g| <= 1e-9`, at
-    /// most 2000 iterations and [`PHASE_SECONDS`] per phase.
+    /// BFGS on `ln J` ([`CostScale::Log`]), at most 2000 iterations and
+    /// [`PHASE_SECONDS`] per phase. The finite phase (from K = 0) stops on
+    /// `|dJ| / |J| < 1e-10` or `|g| <= 1e-9`; the J_inf phase on the stationary rule at
+    /// [`INFINITE_TOLERANCE`] (or no progress over 50 iterations).
     ///
     /// Why `ln J`: the finite phase starts at K = 0, where 21 of the 48 systems are
     /// unstable and `J_h` reaches 2.3e47 (AC11). Measured against BFGS on J over the
     /// whole library (`trajbench benchmark problems/compleib --scale log`, then
-    /// `--scale linear`, 2 cores): `J_h` lower on 9 systems (AC11 27.42 to 3.009, DIS4
-    /// 1.647 to 0.4678, NN1 7.8e13 to 1.9e12), higher on HE4 (1.3 %) and IH (round-off
-    /// of zero either way); NN7 stabilised (`J_inf` = 3551; none found on J); `J_inf`
-    /// within 0.1 % on 39 of the 45 systems both stabilise, 1.2 % lower on AC5, 1.1 %
-    /// higher on AC11 and 4.6 % higher on HE4 (each from another start), and on BDT2
-    /// and TL where the 30 s limit, not the rule, ends a phase.
+    /// `--scale linear`, 2 cores, both phases on the rule of the finite one): `J_h`
+    /// lower on 9 systems (AC11 27.42 to 3.009, DIS4 1.647 to 0.4678, NN1 7.8e13 to
+    /// 1.9e12), higher on HE4 (1.3 %) and IH (round-off of zero either way); NN7
+    /// stabilised (`J_inf` = 3551; none found on J).
+    ///
+    /// Why the stationary rule for J_inf: under the finite phase's relative rule, 35 of
+    /// the 46 J_inf designs ended where one step changed J_inf by less than 1e-10 and
+    /// were certified `not stationary`. Under the stationary rule (same command, 2
+    /// cores) 38 are certified local minima; J_inf is lower on AC10 (2.0 %), AC18
+    /// (29 %), JE1 (53 %) and TL (1.7 %, where 30 s end the phase either way), and
+    /// higher on none by more than 0.1 %. Of the 8 left `not stationary`, AC16 and DIS4
+    /// start at the LQR bound itself (a first gradient of round-off size), NN18 and TL
+    /// reach the time limit, CSE2 the iteration limit; the sum of the systems' wall
+    /// times went from 289.7 to 300.5 s.
     pub fn standard() -> Result<Self> {
+        let finite = Settings::new(StopRule::Rel, 1e-10)?
+            .with_gradient_tolerance(1e-9)?
+            .with_max_iter(2000)?
+            .with_time_limit(PHASE_SECONDS)?
+            .with_scale(CostScale::Log);
+        let infinite = Settings::new(StopRule::Stationary, INFINITE_TOLERANCE)?
+            .with_max_iter(2000)?
+            .with_time_limit(PHASE_SECONDS)?
+            .with_scale(CostScale::Log);
         Ok(BenchmarkSettings {
             method: Method::Bfgs,
-            settings: Settings::new(StopRule::Rel, 1e-10)?
-                .with_gradient_tolerance(1e-9)?
-                .with_max_iter(2000)?
-                .with_time_limit(PHASE_SECONDS)?
-                .with_scale(CostScale::Log),
+            finite,
+            infinite,
         })
+    }
+
+    pub fn method(&self) -> Method {
+        self.method
+    }
+
+    /// The finite-horizon phase's settings (from K = 0).
+    pub fn finite(&self) -> &Settings {
+        &self.finite
+    }
+
+    /// The infinite-horizon phase's settings (from a stabilising gain).
+    pub fn infinite(&self) -> &Settings {
+        &self.infinite
+    }
+
+    /// The stop request both phases watch.
+    pub fn stop(&self) -> &crate::solvers::StopToken {
+        self.finite.stop()
+    }
+
+    /// Both phases watch `token`.
+    pub fn with_stop(mut self, token: crate::solvers::StopToken) -> Self {
+        self.finite = self.finite.with_stop(token.clone());
+        self.infinite = self.infinite.with_stop(token);
+        self
+    }
+
+    /// A wall-time budget per phase in seconds, finite and > 0.
+    pub fn with_time_limit(mut self, seconds: f64) -> Result<Self> {
+        self.finite = self.finite.with_time_limit(seconds)?;
+        self.infinite = self.infinite.with_time_limit(seconds)?;
+        Ok(self)
+    }
+
+    /// What the minimiser sees of the cost in both phases.
+    pub fn with_scale(mut self, scale: CostScale) -> Self {
+        self.finite = self.finite.with_scale(scale);
+        self.infinite = self.infinite.with_scale(scale);
+        self
     }
 }
 
@@ -200,7 +262,7 @@ pub fn benchmark_all(problems: &[&Problem], b: &BenchmarkSettings, on_row: &(dyn
         .par_iter()
         .filter_map(|p| {
             // Once the stop token is requested no other system begins.
-            if b.settings.stop().requested() {
+            if b.stop().requested() {
                 return None;
             }
             let row = benchmark_problem(p, b);
@@ -238,7 +300,7 @@ pub fn benchmark_problem(p: &Problem, b: &BenchmarkSettings) -> BenchmarkRow {
         row.error = e.to_string();
     }
     row.seconds = t0.elapsed().as_secs_f64();
-    row.interrupted = b.settings.stop().requested();
+    row.interrupted = b.stop().requested();
     row
 }
 
@@ -263,7 +325,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
         }
     };
     let zero = ColMat::zeros(p.nu(), p.ny());
-    let fin = design(p, b.method, Starts::All, Some(&zero), &b.settings, &mut |_| {})?;
+    let fin = design(p, b.method, Starts::All, Some(&zero), &b.finite, &mut |_| {})?;
     row.finite = Some(phase(&fin.outcome, fin.breakdown.total));
     let ih = p.infinite_horizon(None)?;
     let at_finite = ih.evaluate(&fin.gain, None)?;
@@ -284,7 +346,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
     if best.is_none() {
         // Last try: a finite-horizon design from the LQR fit.
         if let Some(k) = &fit {
-            let again = design(p, b.method, Starts::All, Some(k), &b.settings, &mut |_| {})?;
+            let again = design(p, b.method, Starts::All, Some(k), &b.finite, &mut |_| {})?;
             let e = ih.evaluate(&again.gain, None)?;
             if !e.unstable() {
                 best = Some(("finite design from the LQR fit", again.gain, e.total));
@@ -293,7 +355,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
     }
     if let Some((label, k, _)) = best {
         let on_infinite = p.as_infinite()?;
-        let inf = design(&on_infinite, b.method, Starts::All, Some(&k), &b.settings, &mut |_| {})?;
+        let inf = design(&on_infinite, b.method, Starts::All, Some(&k), &b.infinite, &mut |_| {})?;
         let e = inf
             .infinite
             .as_ref()
@@ -302,7 +364,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
         if !e.unstable() {
             row.infinite = Some(phase(&inf.outcome, e.total));
             row.infinite_start = label.into();
-            row.verdict = match certify_infinite_design(&on_infinite, &inf, Hessian::IfStationary, b.settings.stop()) {
+            row.verdict = match certify_infinite_design(&on_infinite, &inf, Hessian::IfStationary, b.stop()) {
                 Ok(c) => c.verdict.to_string(),
                 Err(e) => format!("not certified: {e}"),
             };
@@ -346,10 +408,10 @@ mod tests {
     #[test]
     fn a_stop_request_begins_no_system_and_marks_the_one_it_cuts() {
         let p = Problem::load(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/compleib/AC15.toml")).unwrap();
-        let mut b = BenchmarkSettings::standard().unwrap();
+        let b = BenchmarkSettings::standard().unwrap();
         assert!(!benchmark_problem(&p, &b).interrupted);
         let token = crate::solvers::StopToken::new();
-        b.settings = b.settings.with_stop(token.clone());
+        let b = b.with_stop(token.clone());
         token.request();
         assert!(benchmark_all(&[&p, &p], &b, &|_| panic!("a system began")).is_empty());
         let cut = benchmark_problem(&p, &b);
