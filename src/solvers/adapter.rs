@@ -267,7 +267,9 @@ impl<O: Objective + ?Sized> super::newton::HessianProducts for Counted<'_, O, Ve
             .map_err(|e| Error::msg(e.to_string()))?;
         if self.evals.scale == CostScale::Log {
             if !(c.is_finite() && c > 0.0) {
-                return Err(Error::msg(format!("a Hessian-vector product on ln J at J = {c:e}")));
+                return Err(Error::msg(format!(
+                    "a Hessian-vector product at J = {c:e}, and ln J needs J > 0 (solver.scale = \"log\")"
+                )));
             }
             hv.iter_mut().for_each(|h| *h /= c);
             if curvature == crate::cost::Curvature::Exact {
