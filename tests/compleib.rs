@@ -5,8 +5,9 @@
 
 use std::path::{Path, PathBuf};
 use trajbench::linalg::ColMat;
+use trajbench::objective::Objective;
 use trajbench::problem::compleib::{Example, DEFAULT_HORIZON, DEFAULT_STEP};
-use trajbench::problem::Problem;
+use trajbench::problem::{Plant, Problem};
 use trajbench::studies::{benchmark_problem, lqr_bound, BenchmarkSettings};
 
 fn root() -> PathBuf {
@@ -146,6 +147,44 @@ fn the_infinite_phase_ends_at_a_stationary_point() {
     );
     let (jl, jj) = (on_log.finite.unwrap().cost, on_j.finite.unwrap().cost);
     assert!(jl < 3.01 && jj > 27.0, "J_h on ln J {jl}, on J {jj}");
+}
+
+/// A design at the LQR bound is a global minimum, whatever its gradient's size relative
+/// to a first gradient of round-off: AC16's C is invertible, so the LQR fit `K_lqr C^-1`
+/// is the full-state optimum. The benchmark starts its J_inf phase there, ends at the
+/// bound and says `global minimum`; certified against its own gradient (a run that
+/// starts at the optimum: relative gradient 1 against the first), the fit is a local
+/// minimum, as the relative gradient is taken against `|J| / max(1, |K|)` too.
+#[test]
+fn a_design_at_the_lqr_bound_is_a_global_minimum() {
+    use trajbench::studies::certificate::{certify_infinite, Hessian, Verdict, GRADIENT_TOLERANCE};
+    let p = Problem::load(root().join("problems/compleib/AC16.toml")).unwrap();
+    let row = benchmark_problem(&p, &BenchmarkSettings::standard().unwrap());
+    assert_eq!((row.infinite_start.as_str(), row.verdict.as_str()), ("LQR fit", "global minimum"));
+    assert!(row.at_bound() && row.respects_bound(), "{row:?}");
+    let Plant::Continuous(c) = &p.plant else {
+        panic!("AC16 is continuous")
+    };
+    let w = &p.weights;
+    let (q, r) = (w.state.to_dense().to_nalgebra(), w.input.to_dense().to_nalgebra());
+    let n = w.cross.as_ref().map(ColMat::to_nalgebra);
+    let (_, k) = trajbench::model::care(&c.a, &c.b, &q, &r, n.as_ref()).unwrap();
+    let cinv = p.output.as_ref().unwrap().to_nalgebra().try_inverse().unwrap();
+    let fit = ColMat::from_nalgebra(&(k * cinv));
+    let ih = p.infinite_horizon(None).unwrap();
+    let x = ih.params(&fit);
+    let mut g = vec![0.0; x.len()];
+    let j = ih.cost_and_gradient(&x, &mut g);
+    let g0 = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+    assert!(g0 < 1e-10 * j, "the fit's gradient {g0:e} at J_inf {j}");
+    let stop = trajbench::solvers::StopToken::new();
+    let cert = certify_infinite(&p, &ih, &fit, Some(g0), GRADIENT_TOLERANCE, Hessian::Always, &stop).unwrap();
+    assert_eq!(cert.verdict, Verdict::LocalMinimum, "{cert:?}");
+    assert!(cert.relative_gradient < 1e-10 && cert.lambda_min > 0.0, "{cert:?}");
+    // A gain away from the bound is not a global minimum (the row's test).
+    let mut away = row.clone();
+    away.infinite.as_mut().unwrap().cost *= 1.0 + 1e-8;
+    assert!(!away.at_bound());
 }
 
 /// Ctrl-C ends a benchmark run: the system in flight is written as interrupted, the

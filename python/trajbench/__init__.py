@@ -678,8 +678,9 @@ class Nonlinear:
     ) -> Dict[str, Any]:
         """What gain K is on the plant, as :meth:`Problem.certify` (gradient, Hessian
         eigenvalues on the non-flat entries, verdict; the flat entries and excited
-        directions read off the closed-loop trajectories). ``first_gradient``: the
-        reference of the relative gradient (a run's first gradient norm). Needs the
+        directions read off the closed-loop trajectories). ``first_gradient``: a run's
+        first gradient norm; the relative gradient is taken against the larger of it
+        and |J| / max(1, |K|). Needs the
         plant's second derivatives (``hessian=`` of :meth:`Problem.nonlinear`)."""
         return self._n.certify(self.problem._gain(K), start, gradient_tol, first_gradient)
 

@@ -19,8 +19,9 @@ pub struct CertifyArgs {
     /// Relative gradient at or below which the gain counts as stationary.
     #[arg(long, default_value_t = crate::studies::certificate::GRADIENT_TOLERANCE, value_name = "TOL")]
     pub gradient_tol: f64,
-    /// The reference of the relative gradient: a run's first gradient norm (log.csv's
-    /// first row; a sweep's `gradient_norm / relative_gradient`); default |J| / max(1, |K|).
+    /// A run's first gradient norm (log.csv's first row; a sweep's `gradient_norm /
+    /// relative_gradient`): the relative gradient is taken against the larger of it and
+    /// |J| / max(1, |K|) (without it, against |J| / max(1, |K|) alone).
     #[arg(long, value_name = "NORM")]
     pub first_gradient: Option<f64>,
     /// Certify the gain as a design on the infinite-horizon cost J_inf (continuous LQ

@@ -498,7 +498,8 @@ fn certify_designs(s: &Problem, all: &[RunRecord], methods: &[Method], out: &Pat
         .map(|r| {
             let gain = gain_file::read_matrix(&out.join("gains").join(format!("start{:02}-{}.csv", r.start, r.method)), nu, ny)
                 .map_err(|e| e.to_string())?;
-            // Against the design's first gradient, as its runs.csv verdict.
+            // Against the reference of its runs.csv verdict (the larger of the first
+            // gradient and |J| / max(1, |p|): the same at the same gain).
             let first = (r.gradient_norm / r.relative_gradient)
                 .is_finite()
                 .then(|| r.gradient_norm / r.relative_gradient);

@@ -183,7 +183,7 @@ pub fn benchmark_findings(records: &[BenchmarkRecord]) -> Vec<String> {
     }
     if !verdicts.is_empty() {
         out.push(format!(
-            "J_inf designs' certificates (stationary when the gradient is at most 1e-6 of the J_inf phase's first, then the Hessian's sign): {}.",
+            "J_inf designs' verdicts (`global minimum`: J_inf at the LQR bound, to 1e-9 relative or the round-off scale, so no static output feedback does better; else the certificate's: stationary when the gradient is at most 1e-6 of the larger of the J_inf phase's first and |J_inf| / max(1, |K|), then the Hessian's sign): {}.",
             verdicts.iter().map(|(v, n)| format!("{v} {n}")).collect::<Vec<_>>().join(", ")
         ));
     }

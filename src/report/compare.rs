@@ -140,7 +140,7 @@ pub fn compare_body(s: &Problem, c: &Comparison, baselines: &Baselines) -> Strin
     };
     md.push_str(&format!(
         "Start {}, h = {}, T = {}. Feedback: static gain, {} or {} iterations, each design certified (exact or \
-         Lanczos Hessian of J_h; stationary when |g| is at most {CERTIFICATE_TOLERANCE:e} of its first value). Open loop: \
+         Lanczos Hessian of J_h; stationary when |g| is at most {CERTIFICATE_TOLERANCE:e} of the larger of its first value and |J| / max(1, |K|)). Open loop: \
          {open_loop}.{varying} Warm starts: `lqr` = infinite-horizon discrete LQR gain, `relaxation` = the Gauss-Newton QP \
          at the start formation (its inputs for the open loop, a gain fitted to its trajectory for the feedback). Times \
          include computing the warm start. Rounding: the relative change of a row's J when its gain or inputs and the \

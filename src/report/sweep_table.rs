@@ -104,7 +104,8 @@ pub fn summary_body(
     md.push_str(&format!("Terminations — {}.\n\n", terms.join("; ")));
     let verdicts = counts_by(rows, methods, |r| r.verdict.split(':').next().unwrap_or(""));
     md.push_str(&format!(
-        "Verdicts (the `verdict` column: stationary when |g| is at most {:e} of the design's first, then the Hessian's \
+        "Verdicts (the `verdict` column: stationary when |g| is at most {:e} of the larger of the design's first and \
+         |J| / max(1, |K|), then the Hessian's \
          sign on the non-flat entries, then J along the formation scaling) — {}.\n\n",
         crate::studies::certificate::GRADIENT_TOLERANCE,
         verdicts.join("; ")

@@ -139,9 +139,11 @@ pub struct BenchmarkRow {
     /// Which start the infinite-horizon design took (`finite design`, `LQR fit`, `zero`,
     /// or `finite design from the LQR fit`).
     pub infinite_start: String,
-    /// The certificate's verdict of the infinite-horizon design on `J_inf`
-    /// ([`crate::synthesis::certify_infinite_design`], the Hessian formed only when the
-    /// gradient test passes), `not certified: why`, or empty without a `J_inf` design.
+    /// [`GLOBAL_MINIMUM`] when the infinite-horizon design's `J_inf` is at the LQR bound
+    /// ([`BenchmarkRow::at_bound`]); else the certificate's verdict of the design on
+    /// `J_inf` ([`crate::synthesis::certify_infinite_design`], the Hessian formed only
+    /// when the gradient test passes), `not certified: why`, or empty without a `J_inf`
+    /// design.
     pub verdict: String,
     /// Spectral abscissa of `A - B K C` at the last gain reached.
     pub reached_abscissa: f64,
@@ -168,7 +170,31 @@ pub struct BenchmarkRow {
 /// is reported as 0 and no ratio is formed.
 pub const NEGLIGIBLE_BOUND: f64 = 1e-9;
 
+/// The verdict of a `J_inf` design at the LQR bound ([`BenchmarkRow::at_bound`]): no
+/// static output feedback does better (the bound is the optimum over all stabilising
+/// controllers), so the design is a global minimum of `J_inf` to the bound's tolerance,
+/// which says more than the certificate's local verdict. Measured (`trajbench benchmark
+/// problems/compleib`): AC16 and DIS4 (C invertible: the LQR fit `K_lqr C^-1` is the
+/// full-state optimum) end at 1.1e-15 and 5.8e-16 of their bounds, and IH at J_inf
+/// 2.0e-12 on a bound that is round-off of zero (1.05e-12 from the Riccati equation);
+/// the next closest, CSE2 and CSE1, at 2.4e-9 and 6.0e-8.
+pub const GLOBAL_MINIMUM: &str = "global minimum";
+
+/// Relative distance to the LQR bound within which a `J_inf` is at it: the tolerance
+/// [`BenchmarkRow::respects_bound`] allows below it.
+pub const AT_BOUND: f64 = 1e-9;
+
 impl BenchmarkRow {
+    /// True when the design's `J_inf` is at the LQR bound: at most [`AT_BOUND`] above it
+    /// relative, or at most the round-off scale [`BenchmarkRow::round_off`] above it
+    /// (which matters only where the bound is round-off of zero).
+    pub fn at_bound(&self) -> bool {
+        match (&self.infinite, self.lqr_bound) {
+            (Some(p), Some(b)) => p.cost <= b * (1.0 + AT_BOUND) + self.round_off,
+            _ => false,
+        }
+    }
+
     /// `J_inf / bound`, when both exist and the bound is positive.
     pub fn ratio(&self) -> Option<f64> {
         match (&self.infinite, self.lqr_bound) {
@@ -177,13 +203,13 @@ impl BenchmarkRow {
         }
     }
 
-    /// False when `J_inf` is below the LQR bound by more than 1e-9 relative and more
+    /// False when `J_inf` is below the LQR bound by more than [`AT_BOUND`] relative and more
     /// than the round-off scale [`BenchmarkRow::round_off`] (which would be an error: no
     /// static output feedback beats full-state LQR). The second slack matters only
     /// where the bound is round-off of zero: a `J_inf` of -1e-13 there is zero too.
     pub fn respects_bound(&self) -> bool {
         match (&self.infinite, self.lqr_bound) {
-            (Some(p), Some(b)) => p.cost >= b * (1.0 - 1e-9) - self.round_off,
+            (Some(p), Some(b)) => p.cost >= b * (1.0 - AT_BOUND) - self.round_off,
             _ => true,
         }
     }
@@ -364,9 +390,13 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
         if !e.unstable() {
             row.infinite = Some(phase(&inf.outcome, e.total));
             row.infinite_start = label.into();
-            row.verdict = match certify_infinite_design(&on_infinite, &inf, Hessian::IfStationary, b.stop()) {
-                Ok(c) => c.verdict.to_string(),
-                Err(e) => format!("not certified: {e}"),
+            row.verdict = if row.at_bound() {
+                GLOBAL_MINIMUM.into()
+            } else {
+                match certify_infinite_design(&on_infinite, &inf, Hessian::IfStationary, b.stop()) {
+                    Ok(c) => c.verdict.to_string(),
+                    Err(e) => format!("not certified: {e}"),
+                }
             };
         }
     }
@@ -427,5 +457,21 @@ mod tests {
         assert!(row(10.0, 10.0 * (1.0 - 1e-10), 1e-12).respects_bound());
         assert!(!row(10.0, 10.0 * (1.0 - 1e-8), 1e-12).respects_bound());
         assert!(!row(10.0, f64::NAN, 1e-12).respects_bound());
+    }
+
+    /// At the bound: within 1e-9 above it relative, or within the round-off scale
+    /// above a bound of zero; never without a bound or a J_inf design.
+    #[test]
+    fn at_the_bound_means_within_its_tolerance_above_it() {
+        assert!(row(10.0, 10.0 * (1.0 + 5e-10), 1e-12).at_bound());
+        assert!(!row(10.0, 10.0 * (1.0 + 2e-9), 1e-12).at_bound());
+        assert!(row(0.0, 2e-12, 3e-12).at_bound() && !row(0.0, 4e-12, 3e-12).at_bound());
+        assert!(!row(10.0, f64::NAN, 1e-12).at_bound());
+        let mut none = row(10.0, 10.0, 1e-12);
+        none.lqr_bound = None;
+        assert!(!none.at_bound());
+        none.lqr_bound = Some(10.0);
+        none.infinite = None;
+        assert!(!none.at_bound());
     }
 }

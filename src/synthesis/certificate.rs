@@ -196,9 +196,9 @@ pub struct Certificate {
     pub objective: &'static str,
     pub cost: f64,
     pub gradient_norm: f64,
-    /// `|g| / reference`, the reference being the first iterate's gradient norm when
-    /// known, else `|J| / max(1, |p|)` (the gradient of a cost that halves over a unit
-    /// relative change of the gain).
+    /// `|g| / reference`, the reference being the larger of the first iterate's
+    /// gradient norm (when known) and `|J| / max(1, |p|)`, the gradient of a cost that
+    /// halves over a unit relative change of the gain ([`gradient_reference`]).
     pub relative_gradient: f64,
     /// Free entries of the gain.
     pub free: usize,
@@ -728,10 +728,7 @@ fn certify_objective<O: Objective>(
         return Err(Error::Solver(subject.unbounded.into()));
     }
     let gradient_norm = dot(&g, &g).sqrt();
-    let reference = match first_gradient {
-        Some(r) if r > 0.0 => r,
-        _ => cost.abs() / dot(&p, &p).sqrt().max(1.0),
-    };
+    let reference = gradient_reference(first_gradient, cost, &p);
     let relative_gradient = gradient_norm / reference;
     if hessian == Hessian::IfStationary && relative_gradient > gradient_tolerance {
         let flat = (subject.flat)().iter().filter(|&&f| f).count();
@@ -875,6 +872,29 @@ fn certify_objective<O: Objective>(
     })
 }
 
+/// The gradient norm a certificate's relative gradient is taken against: the larger of
+/// the first iterate's gradient norm (when known and positive) and the cost's own
+/// gradient scale `|J| / max(1, |p|)`, the gradient of a cost that halves over a unit
+/// relative change of the gain. Against the second, a relative gradient of 1e-6 says
+/// that a relative change `delta` of the gain moves `J` by at most `1e-6 |J| delta`
+/// to first order, whatever the gain's or the cost's units.
+///
+/// The first gradient alone fails where the run starts at a stationary point: its
+/// gradient is round-off and so is every later one, and their ratio is of order one.
+/// Measured on the COMPleib benchmark's J_inf designs (`trajbench benchmark
+/// problems/compleib`): AC16 and DIS4 (C invertible, so the LQR fit `K_lqr C^-1` is the
+/// full-state optimum) start at the LQR bound with first gradients 3.1e-14 and 1.1e-15
+/// and end at 5.6e-13 and 1.7e-15, relative gradients 18 and 1.5 against the first,
+/// 1.3e-13 and 1.1e-14 against `|J| / |p|` (J_inf 37.81 and 0.4774, |p| 8.5 and 3.3);
+/// their Hessians are positive (lambda_min 0.19 and 0.028).
+pub fn gradient_reference(first_gradient: Option<f64>, cost: f64, p: &[f64]) -> f64 {
+    let scale = cost.abs() / dot(p, p).sqrt().max(1.0);
+    match first_gradient {
+        Some(r) if r > 0.0 => r.max(scale),
+        _ => scale,
+    }
+}
+
 /// The verdict from its three tests, in their order (see the module docs): the
 /// gradient's, then negative curvature (a saddle is left along it), then the scaling's.
 fn verdict_of(stationary: bool, curved: bool, scales_down: bool) -> Verdict {
@@ -994,6 +1014,20 @@ fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The reference is the first gradient unless the cost's own scale `|J| / max(1,
+    /// |p|)` is larger (a run that starts at a stationary point), and that scale alone
+    /// without a positive first gradient.
+    #[test]
+    fn the_gradient_reference_is_the_larger_of_the_first_and_the_cost_scale() {
+        let p = [3.0, 4.0];
+        assert_eq!(gradient_reference(Some(100.0), 10.0, &p), 100.0);
+        assert_eq!(gradient_reference(Some(1e-14), 10.0, &p), 2.0);
+        assert_eq!(gradient_reference(Some(1e-14), -10.0, &p), 2.0);
+        assert_eq!(gradient_reference(None, 10.0, &p), 2.0);
+        assert_eq!(gradient_reference(Some(0.0), 10.0, &p), 2.0);
+        assert_eq!(gradient_reference(Some(1e-14), 10.0, &[0.1, 0.0]), 10.0);
+    }
 
     /// Each test decides in its turn: a non-stationary point is that whatever its
     /// curvature, a saddle is a saddle whatever the scaling says, and only a point that
