@@ -877,7 +877,9 @@ fn certify_objective<O: Objective>(
 /// gradient scale `|J| / max(1, |p|)`, the gradient of a cost that halves over a unit
 /// relative change of the gain. Against the second, a relative gradient of 1e-6 says
 /// that a relative change `delta` of the gain moves `J` by at most `1e-6 |J| delta`
-/// to first order, whatever the gain's or the cost's units.
+/// to first order, whatever the gain's or the cost's units (a norm form of the relative
+/// gradient of Dennis and Schnabel, *Numerical Methods for Unconstrained Optimization
+/// and Nonlinear Equations*, 1983, §7.2).
 ///
 /// The first gradient alone fails where the run starts at a stationary point: its
 /// gradient is round-off and so is every later one, and their ratio is of order one.
@@ -886,7 +888,11 @@ fn certify_objective<O: Objective>(
 /// full-state optimum) start at the LQR bound with first gradients 3.1e-14 and 1.1e-15
 /// and end at 5.6e-13 and 1.7e-15, relative gradients 18 and 1.5 against the first,
 /// 1.3e-13 and 1.1e-14 against `|J| / |p|` (J_inf 37.81 and 0.4774, |p| 8.5 and 3.3);
-/// their Hessians are positive (lambda_min 0.19 and 0.028).
+/// their Hessians are positive (lambda_min 0.19 and 0.028). A `J_inf` phase that
+/// continues a finite design starts near its optimum too: on the same systems
+/// (`bash scripts/compleib-second-order.sh 20`), 7 gauss-newton designs end at 1.3e-6 to
+/// 1.2e-5 of first gradients that were already 6 to 410 times below `|J| / |p|`, and
+/// at 7e-9 to 4e-7 of `|J| / |p|`, with positive Hessians.
 pub fn gradient_reference(first_gradient: Option<f64>, cost: f64, p: &[f64]) -> f64 {
     let scale = cost.abs() / dot(p, p).sqrt().max(1.0);
     match first_gradient {
