@@ -1013,6 +1013,27 @@ impl Problem {
         Ok((l, interrupted))
     }
 
+    /// The COMPleib benchmark of this system (`trajbench benchmark`): its row of
+    /// `benchmark.csv` as a dict (`interrupted` true when Ctrl-C cut it: what it reached).
+    #[pyo3(signature = (seconds=30.0, scale=None))]
+    fn benchmark<'py>(&self, py: Python<'py>, seconds: f64, scale: Option<String>) -> PyResult<Bound<'py, PyAny>> {
+        use trajbench::report::BenchmarkRecord;
+        use trajbench::studies::{benchmark_problem, BenchmarkSettings};
+        let mut b = BenchmarkSettings::standard()
+            .map_err(err)?
+            .with_time_limit(seconds)
+            .map_err(|_| bad("seconds", format!("expected a finite number > 0, found {seconds}")))?;
+        if let Some(scale) = scale {
+            b = b.with_scale(scale.parse().map_err(|m: String| bad("scale", m))?);
+        }
+        let token = StopToken::new();
+        let b = b.with_stop(token.clone());
+        let core = self.core.clone();
+        let (row, _) = interruptible(py, &token, move || benchmark_problem(&core, &b))?;
+        let record = serde_json::to_value(BenchmarkRecord::from(&row)).map_err(|e| bad("benchmark", e.to_string()))?;
+        py_of_json(py, &record)
+    }
+
     /// Seconds of `repeats` evaluations of `K` timed inside Rust (the reference of the
     /// Python overhead benchmark: the same call `evaluate` makes, without Python).
     #[pyo3(signature = (k, repeats, start=None))]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import trajbench
-from conftest import ROOT, cli, cli_json, interrupt_after, write_gain
+from conftest import ROOT, cli, cli_error, cli_json, interrupt_after, write_gain
 
 
 def read_gain(path):
@@ -459,3 +459,52 @@ def test_the_minimiser_sees_ln_j_where_the_file_or_the_keyword_says_so(tmp_path)
     assert len(on_log) == len(on_j) == 5
     assert all(a["key"] != b["key"] for a, b in zip(on_log, on_j)), "the scale is part of a design's key"
     assert any(abs(a["J"] - b["J"]) > 1e-6 * abs(b["J"]) for a, b in zip(on_log, on_j))
+
+
+@pytest.mark.parametrize("system", ["AC15", "AC16"])
+def test_benchmark_matches_the_cli(system, tmp_path):
+    path = f"problems/compleib/{system}.toml"
+    cli("benchmark", path, "--out", tmp_path)
+    ref = next(csv.DictReader(open(tmp_path / "benchmark.csv")))
+    row = trajbench.Problem.load(ROOT / path).benchmark()
+    assert set(row) == set(ref) - {"interrupted"}
+    for key, value in ref.items():
+        if key.endswith("seconds") or key == "interrupted":
+            continue
+        got = row[key]
+        if isinstance(got, bool):
+            assert str(got).lower() == value, key
+        elif isinstance(got, (int, float)):
+            assert got == pytest.approx(float(value), rel=1e-12), key
+        else:
+            assert (got or "") == value, key
+    # AC16's C is invertible: its LQR fit is the full-state optimum, at the bound.
+    assert row["verdict"] == ("global minimum" if system == "AC16" else "local minimum")
+
+
+def test_benchmark_refuses_what_the_cli_refuses():
+    p = trajbench.Problem.load(ROOT / "problems/compleib/AC15.toml")
+    for flag, value, keyword, py_value in [("--seconds", "0", "seconds", 0.0), ("--scale", "cubic", "scale", "cubic")]:
+        msg = cli_error("benchmark", "problems/compleib/AC15.toml", flag, value, "--out", "/tmp/trajbench-never-written")
+        assert msg.startswith(f"command line: {flag}: ")
+        with pytest.raises(trajbench.Error) as info:
+            p.benchmark(**{keyword: py_value})
+        assert str(info.value) == f"keyword: {keyword}: " + msg[len(f"command line: {flag}: "):]
+    # A discrete plant has no J_inf: the row says so, as the CLI's does.
+    d = trajbench.Problem.lti(Ad=[[0.9]], Bd=[[0.1]], starts=[[1.0]], horizon=1.0, step=0.1)
+    row = d.benchmark()
+    assert "plant" in row["error"] and "continuous" in row["error"] and row["j_inf"] is None
+
+
+def test_ctrl_c_stops_a_benchmark_keeping_the_row_reached(ctrl_c):
+    # BDT2 (82 states): its finite phase runs to its 30 s budget.
+    p = trajbench.Problem.load(ROOT / "problems/compleib/BDT2.toml")
+    timer = interrupt_after(1.0)
+    try:
+        with pytest.raises(trajbench.Interrupted) as info:
+            p.benchmark()
+    finally:
+        timer.cancel()
+    row = info.value.result
+    assert row["name"] == "BDT2" and row["finite_termination"] == "interrupted"
+    assert 0 < row["finite_iterations"] and row["seconds"] < 10

@@ -48,7 +48,8 @@ class Interrupted(KeyboardInterrupt):
     :class:`Design` from :meth:`Problem.synthesize` (also as ``design``; the gain, the
     cost and the log so far), an :class:`OpenLoop` from :meth:`Problem.openloop`, the rows
     of :meth:`Problem.compare` and the records of :func:`sweep` (each interrupted run with
-    termination ``interrupted``; a sweep's designs not begun are left out); from a
+    termination ``interrupted``; a sweep's designs not begun are left out), the row of
+    :meth:`Problem.benchmark` (its phase in progress with termination ``interrupted``); from a
     :class:`Nonlinear` plant, the :class:`NonlinearDesign` (also as ``design``) or the
     dict of ``transcription`` and ``ddp``.
     """
@@ -497,6 +498,18 @@ class Problem:
         stationary). ``infinite=True`` certifies it on J_inf (``certify --infinite``;
         always on an infinite-horizon problem)."""
         return self._p.certify(self._gain(K), start, gradient_tol, infinite)
+
+    def benchmark(self, seconds: float = 30.0, scale: Optional[str] = None) -> Dict[str, Any]:
+        """The COMPleib benchmark of this system (``trajbench benchmark``; a continuous
+        LQ problem, such as the files in ``problems/compleib``): a design on J_h from
+        K = 0, then one on J_inf from the best stabilising start, against the full-state
+        LQR bound, each phase at most ``seconds``; ``scale``: ``"log"`` (the default) or
+        ``"linear"``. Returns the system's row of ``benchmark.csv`` as a dict (``j_h``,
+        ``j_inf``, ``lqr_bound``, ``ratio``, ``verdict``: ``global minimum`` at the bound,
+        else the J_inf design's certificate, ...; ``error`` says why a system failed).
+        Ctrl-C stops the phase in progress after its current iteration and raises
+        :class:`Interrupted` with the row reached."""
+        return _raise_if_interrupted(self._p.benchmark(seconds, scale))
 
     def openloop(
         self,
