@@ -187,6 +187,60 @@ fn a_design_at_the_lqr_bound_is_a_global_minimum() {
     assert!(!away.at_bound());
 }
 
+/// The benchmark writes each design's gain where `--gain` reads it: `eval` of the J_h
+/// and J_inf gains gives the row's J_h and J_inf to the last digit; `--merge` of two
+/// shards carries their gains over, and a system rerun without a J_inf design loses the
+/// stale file of the earlier run.
+#[test]
+fn the_benchmark_writes_the_gains_it_designed_and_merge_keeps_them() {
+    use std::process::Command;
+    let dir = std::env::temp_dir().join(format!("trajbench-bench-gains-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let bin = env!("CARGO_BIN_EXE_trajbench");
+    let run = |args: &[&str]| {
+        let o = Command::new(bin).args(args).current_dir(root()).output().unwrap();
+        assert!(o.status.success(), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let out = |name: &str| dir.join(name).display().to_string();
+    let systems = ["problems/compleib/AC15.toml", "problems/compleib/HE1.toml"];
+    for shard in ["0/2", "1/2"] {
+        let folder = out(&format!("shard{}", &shard[..1]));
+        run(&["benchmark", systems[0], systems[1], "--shard", shard, "--out", &folder]);
+    }
+    run(&["benchmark", "--merge", &out("shard0"), &out("shard1"), "--out", &out("merged")]);
+    let rows = trajbench::report::read_benchmark_csv(&std::fs::read_to_string(dir.join("merged/benchmark.csv")).unwrap());
+    assert_eq!(rows.len(), 2);
+    for (r, shard) in rows.iter().zip(["shard0", "shard1"]) {
+        for (file, expected, key) in [("jh", r.j_h, "J"), ("jinf", r.j_inf, "J_inf")] {
+            let merged = dir.join(format!("merged/gains/{}-{file}.csv", r.name));
+            let from = dir.join(format!("{shard}/gains/{}-{file}.csv", r.name));
+            assert_eq!(
+                std::fs::read(&merged).unwrap(),
+                std::fs::read(&from).unwrap(),
+                "{}",
+                merged.display()
+            );
+            let mut args = vec!["eval", systems[if r.name == "AC15" { 0 } else { 1 }], "--format", "json"];
+            let gain = merged.display().to_string();
+            args.extend(["--gain", &gain]);
+            if file == "jinf" {
+                args.push("--infinite");
+            }
+            let v: serde_json::Value = serde_json::from_str(&run(&args)).unwrap();
+            let got = v[key].as_f64().unwrap();
+            assert_eq!(Some(got), expected, "{}: {file}", r.name);
+        }
+    }
+    // A stale J_inf gain goes when the system's new row has no J_inf design.
+    let p = Problem::load(root().join(systems[0])).unwrap();
+    let mut row = benchmark_problem(&p, &BenchmarkSettings::standard().unwrap());
+    row.infinite_gain = None;
+    trajbench::report::write_benchmark_gains(&dir.join("merged"), &row).unwrap();
+    assert!(!dir.join("merged/gains/AC15-jinf.csv").exists() && dir.join("merged/gains/AC15-jh.csv").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Ctrl-C ends a benchmark run: the system in flight is written as interrupted, the
 /// exit status is 2, and `--resume` keeps only the systems that ran to their end.
 #[test]

@@ -1014,7 +1014,8 @@ impl Problem {
     }
 
     /// The COMPleib benchmark of this system (`trajbench benchmark`): its row of
-    /// `benchmark.csv` as a dict (`interrupted` true when Ctrl-C cut it: what it reached).
+    /// `benchmark.csv` as a dict, with the designs' gains `K_h` and `K_inf` (the files of
+    /// `gains/`; None without the design), `interrupted` true when Ctrl-C cut it.
     #[pyo3(signature = (seconds=30.0, scale=None))]
     fn benchmark<'py>(&self, py: Python<'py>, seconds: f64, scale: Option<String>) -> PyResult<Bound<'py, PyAny>> {
         use trajbench::report::BenchmarkRecord;
@@ -1031,7 +1032,10 @@ impl Problem {
         let core = self.core.clone();
         let (row, _) = interruptible(py, &token, move || benchmark_problem(&core, &b))?;
         let record = serde_json::to_value(BenchmarkRecord::from(&row)).map_err(|e| bad("benchmark", e.to_string()))?;
-        py_of_json(py, &record)
+        let d = py_of_json(py, &record)?;
+        d.set_item("K_h", row.finite_gain.as_ref().map(|k| array(py, k)))?;
+        d.set_item("K_inf", row.infinite_gain.as_ref().map(|k| array(py, k)))?;
+        Ok(d)
     }
 
     /// Seconds of `repeats` evaluations of `K` timed inside Rust (the reference of the

@@ -467,7 +467,9 @@ def test_benchmark_matches_the_cli(system, tmp_path):
     cli("benchmark", path, "--out", tmp_path)
     ref = next(csv.DictReader(open(tmp_path / "benchmark.csv")))
     row = trajbench.Problem.load(ROOT / path).benchmark()
-    assert set(row) == set(ref) - {"interrupted"}
+    assert set(row) == set(ref) - {"interrupted"} | {"K_h", "K_inf"}
+    for key, file in [("K_h", "jh"), ("K_inf", "jinf")]:
+        assert np.array_equal(row.pop(key), read_gain(tmp_path / "gains" / f"{system}-{file}.csv")), key
     for key, value in ref.items():
         if key.endswith("seconds") or key == "interrupted":
             continue
@@ -494,6 +496,7 @@ def test_benchmark_refuses_what_the_cli_refuses():
     d = trajbench.Problem.lti(Ad=[[0.9]], Bd=[[0.1]], starts=[[1.0]], horizon=1.0, step=0.1)
     row = d.benchmark()
     assert "plant" in row["error"] and "continuous" in row["error"] and row["j_inf"] is None
+    assert row["K_h"] is None and row["K_inf"] is None
 
 
 def test_ctrl_c_stops_a_benchmark_keeping_the_row_reached(ctrl_c):

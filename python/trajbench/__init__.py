@@ -506,7 +506,8 @@ class Problem:
         LQR bound, each phase at most ``seconds``; ``scale``: ``"log"`` (the default) or
         ``"linear"``. Returns the system's row of ``benchmark.csv`` as a dict (``j_h``,
         ``j_inf``, ``lqr_bound``, ``ratio``, ``verdict``: ``global minimum`` at the bound,
-        else the J_inf design's certificate, ...; ``error`` says why a system failed).
+        else the J_inf design's certificate, ...; ``error`` says why a system failed),
+        with the designs' gains ``K_h`` and ``K_inf`` (None where there is no such design).
         Ctrl-C stops the phase in progress after its current iteration and raises
         :class:`Interrupted` with the row reached."""
         return _raise_if_interrupted(self._p.benchmark(seconds, scale))

@@ -4,7 +4,10 @@
 
 use crate::error::{Error, Result};
 use crate::problem::{gain_file, Problem};
-use crate::report::{benchmark_csv, benchmark_report, read_benchmark_csv, record_line, BenchmarkRecord};
+use crate::report::{
+    benchmark_csv, benchmark_gain_files, benchmark_report, read_benchmark_csv, record_line, write_benchmark_gains, BenchmarkRecord,
+    BENCHMARK_GAINS,
+};
 use crate::studies::{benchmark_all, BenchmarkSettings};
 use clap::Args;
 use std::io::Write;
@@ -16,7 +19,8 @@ pub struct BenchmarkArgs {
     /// Problem files or folders of them (every *.toml inside, in name order).
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
-    /// Output folder for benchmark.csv, README.md and ratios.svg.
+    /// Output folder for benchmark.csv, README.md, ratios.svg and gains/ (each system's
+    /// J_h and J_inf gains, NAME-jh.csv and NAME-jinf.csv).
     #[arg(long, default_value = "reports/compleib")]
     pub out: PathBuf,
     /// Run only shard I of N (systems whose position in name order is I mod N).
@@ -33,7 +37,7 @@ pub struct BenchmarkArgs {
     #[arg(long)]
     pub scale: Option<String>,
     /// Treat the inputs as benchmark output folders (shards) and merge their
-    /// benchmark.csv into OUT instead of running anything.
+    /// benchmark.csv (and gains/) into OUT instead of running anything.
     #[arg(long)]
     pub merge: bool,
 }
@@ -77,7 +81,7 @@ fn write_report(out: &Path, records: &[BenchmarkRecord], b: &BenchmarkSettings) 
     let command = format!("trajbench {}", std::env::args().skip(1).collect::<Vec<_>>().join(" "));
     let md = benchmark_report(out, records, b, &command)?;
     gain_file::write_atomic(&out.join("README.md"), md.as_bytes())?;
-    println!("wrote {}/{{benchmark.csv, README.md, ratios.svg}}", out.display());
+    println!("wrote {}/{{benchmark.csv, README.md, ratios.svg, gains/}}", out.display());
     Ok(())
 }
 
@@ -99,10 +103,14 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
     if a.merge {
         let mut records = Vec::new();
         for dir in &a.inputs {
-            records.extend(read_csv(&dir.join("benchmark.csv"))?);
+            records.extend(read_csv(&dir.join("benchmark.csv"))?.into_iter().map(|r| (r, dir)));
         }
-        records.sort_by(|x, y| x.name.cmp(&y.name));
-        records.dedup_by(|x, y| x.name == y.name);
+        records.sort_by(|x, y| x.0.name.cmp(&y.0.name));
+        records.dedup_by(|x, y| x.0.name == y.0.name);
+        for (r, dir) in &records {
+            copy_gains(dir, &a.out, &r.name)?;
+        }
+        let records: Vec<BenchmarkRecord> = records.into_iter().map(|(r, _)| r).collect();
         return write_report(&a.out, &records, &b);
     }
     let shard = super::parse_shard(a.shard.as_deref())?;
@@ -135,6 +143,9 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
             source,
         })?;
     let sink = Mutex::new((file, kept.is_empty()));
+    // The first gain file that could not be written: reported after the rows and the
+    // report are (they lose nothing to it).
+    let gain_error: Mutex<Option<Error>> = Mutex::new(None);
     super::install_interrupt_handler();
     let rows = benchmark_all(&todo, &b, &|row| {
         let rec = BenchmarkRecord::from(row);
@@ -152,6 +163,11 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
                 format!("  error: {}", rec.error)
             }
         );
+        if let Err(e) = write_benchmark_gains(&a.out, row) {
+            if let Ok(mut first) = gain_error.lock() {
+                first.get_or_insert(e);
+            }
+        }
         if let Ok(mut s) = sink.lock() {
             let header = s.1;
             if let Ok(line) = record_line(&rec, header) {
@@ -164,12 +180,38 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
     let mut records = kept;
     records.extend(done);
     write_report(&a.out, &records, &b)?;
+    if let Some(e) = gain_error.into_inner().ok().flatten() {
+        return Err(e);
+    }
     if b.stop().requested() {
         let cut = records.iter().filter(|r| !r.finished()).count();
         return Err(Error::Solver(format!(
             "interrupted: {cut} systems stopped before their end, {} not begun; rerun with --resume to finish them",
             todo.len() - rows.len()
         )));
+    }
+    Ok(())
+}
+
+/// Copies the gain files of system `name` from the shard folder `from` into `out`
+/// (those it has; nothing when both are the same folder).
+fn copy_gains(from: &Path, out: &Path, name: &str) -> Result<()> {
+    let (src, dst) = (from.join(BENCHMARK_GAINS), out.join(BENCHMARK_GAINS));
+    if !src.is_dir() {
+        return Ok(());
+    }
+    if let (Ok(a), Ok(b)) = (src.canonicalize(), dst.canonicalize()) {
+        if a == b {
+            return Ok(());
+        }
+    }
+    std::fs::create_dir_all(&dst).map_err(|source| Error::Write { path: dst.clone(), source })?;
+    for file in benchmark_gain_files(name) {
+        let (s, d) = (src.join(&file), dst.join(&file));
+        if s.is_file() {
+            let bytes = std::fs::read(&s).map_err(|source| Error::Io { path: s.clone(), source })?;
+            gain_file::write_atomic(&d, &bytes)?;
+        }
     }
     Ok(())
 }

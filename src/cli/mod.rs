@@ -52,7 +52,7 @@ pub enum Command {
     /// Write problem files from a benchmark library's examples (COMPleib JSON exports).
     Import(import::ImportArgs),
     /// Static output feedback over a folder of LTI problems (COMPleib): J_h and J_inf designs
-    /// against the full-state LQR bound; writes benchmark.csv, README.md, ratios.svg.
+    /// against the full-state LQR bound; writes benchmark.csv, README.md, ratios.svg and gains/.
     Benchmark(benchmark::BenchmarkArgs),
 }
 

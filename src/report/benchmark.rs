@@ -106,6 +106,38 @@ pub fn benchmark_csv(records: &[BenchmarkRecord]) -> Result<Vec<u8>> {
     w.into_inner().map_err(|e| Error::Solver(format!("csv buffer: {e}")))
 }
 
+/// The folder, beside `benchmark.csv`, of the designs' gains.
+pub const BENCHMARK_GAINS: &str = "gains";
+
+/// The gain files of system `name` in [`BENCHMARK_GAINS`]: its J_h design's and its J_inf
+/// design's (`K`, `nu x ny`, one row per line: what `--gain` reads).
+pub fn benchmark_gain_files(name: &str) -> [String; 2] {
+    [format!("{name}-jh.csv"), format!("{name}-jinf.csv")]
+}
+
+/// Writes the gains of `row` into `dir/gains/` ([`benchmark_gain_files`]), and removes
+/// the file of a design the row does not have (left by an earlier run of the system).
+pub fn write_benchmark_gains(dir: &Path, row: &BenchmarkRow) -> Result<()> {
+    let folder = dir.join(BENCHMARK_GAINS);
+    std::fs::create_dir_all(&folder).map_err(|source| Error::Write {
+        path: folder.clone(),
+        source,
+    })?;
+    for (file, gain) in benchmark_gain_files(&row.name).iter().zip([&row.finite_gain, &row.infinite_gain]) {
+        let path = folder.join(file);
+        match gain {
+            Some(k) => crate::problem::gain_file::write_matrix(&path, k)?,
+            None => match std::fs::remove_file(&path) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(Error::Write { path, source: e });
+                }
+                _ => {}
+            },
+        }
+    }
+    Ok(())
+}
+
 /// One CSV line of a record without the header (for appending as systems finish).
 pub fn record_line(r: &BenchmarkRecord, header: bool) -> Result<Vec<u8>> {
     let mut w = csv::WriterBuilder::new().has_headers(header).from_writer(Vec::new());
@@ -237,7 +269,9 @@ pub fn benchmark_report(dir: &Path, records: &[BenchmarkRecord], b: &BenchmarkSe
          (a phase stops after the iteration that passes the limit). The lower bound is the full-state LQR value \
          trace(X0' X X0) / m (X the stabilising solution of the continuous Riccati equation): no static output \
          feedback can do better. The problem definitions are in `docs/problem.md`, the problems in \
-         `problems/compleib/`.\n",
+         `problems/compleib/`. The designs' gains K (nu x ny, a row of K per line) are in `gains/`: `NAME-jh.csv` \
+         (J_h) and `NAME-jinf.csv` (J_inf); `trajbench certify problems/compleib/NAME.toml --infinite --gain \
+         gains/NAME-jinf.csv` certifies one, `trajbench eval` evaluates it.\n",
         b.method(),
         match fin.scale() {
             crate::solvers::CostScale::Linear => String::new(),

@@ -7,7 +7,7 @@
 use super::plots::{chart, formation_plot, line_chart, log_spaced, Motion, Series};
 use super::{
     benchmark_csv, benchmark_findings, benchmark_report, compare_body, compare_csv, compare_markdown, compare_robustness_csv,
-    figures_table, runs_csv, summary_body, summary_document, Baselines, BenchmarkRecord,
+    figures_table, runs_csv, summary_body, summary_document, write_benchmark_gains, Baselines, BenchmarkRecord,
 };
 use crate::error::{Error, Result};
 use crate::problem::gain_file::{write_atomic, write_matrix};
@@ -727,6 +727,9 @@ fn compleib_section(r: &Reproduction, o: &Rendering) -> Result<(String, String)>
     let out = o.out.join("compleib");
     mkdir(&out)?;
     write_atomic(&out.join("benchmark.csv"), &benchmark_csv(&records)?)?;
+    for row in &r.compleib {
+        write_benchmark_gains(&out, row)?;
+    }
     put(
         &out.join("README.md"),
         &benchmark_report(&out, &records, &r.compleib_settings, &o.command)?,

@@ -147,6 +147,10 @@ pub struct BenchmarkRow {
     pub verdict: String,
     /// Spectral abscissa of `A - B K C` at the last gain reached.
     pub reached_abscissa: f64,
+    /// The finite-horizon design's gain (`nu x ny`, from K = 0), when that phase ran.
+    pub finite_gain: Option<ColMat>,
+    /// The infinite-horizon design's gain, when it stabilises (beside `infinite`).
+    pub infinite_gain: Option<ColMat>,
     /// `trace(X0' P_lqr X0) / m`: the full-state LQR value, `None` when the Riccati
     /// equation has no stabilising solution (then `bound_note` says why).
     pub lqr_bound: Option<f64>,
@@ -313,6 +317,8 @@ pub fn benchmark_problem(p: &Problem, b: &BenchmarkSettings) -> BenchmarkRow {
         finite: None,
         infinite: None,
         reached_abscissa: f64::NAN,
+        finite_gain: None,
+        infinite_gain: None,
         infinite_start: String::new(),
         verdict: String::new(),
         lqr_bound: None,
@@ -353,6 +359,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
     let zero = ColMat::zeros(p.nu(), p.ny());
     let fin = design(p, b.method, Starts::All, Some(&zero), &b.finite, &mut |_| {})?;
     row.finite = Some(phase(&fin.outcome, fin.breakdown.total));
+    row.finite_gain = Some(fin.gain.clone());
     let ih = p.infinite_horizon(None)?;
     let at_finite = ih.evaluate(&fin.gain, None)?;
     row.reached_abscissa = at_finite.abscissa;
@@ -389,6 +396,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
         row.reached_abscissa = e.abscissa;
         if !e.unstable() {
             row.infinite = Some(phase(&inf.outcome, e.total));
+            row.infinite_gain = Some(inf.gain.clone());
             row.infinite_start = label.into();
             row.verdict = if row.at_bound() {
                 GLOBAL_MINIMUM.into()
@@ -425,6 +433,8 @@ mod tests {
             infinite_start: "zero".into(),
             verdict: String::new(),
             reached_abscissa: -1.0,
+            finite_gain: None,
+            infinite_gain: None,
             lqr_bound: Some(bound),
             bound_note: String::new(),
             round_off,
