@@ -189,8 +189,8 @@ fn a_design_at_the_lqr_bound_is_a_global_minimum() {
 
 /// The benchmark writes each design's gain where `--gain` reads it: `eval` of the J_h
 /// and J_inf gains gives the row's J_h and J_inf to the last digit; `--merge` of two
-/// shards carries their gains over, and a system rerun without a J_inf design loses the
-/// stale file of the earlier run.
+/// shards carries their gains over, and a system whose new row has no J_inf design loses
+/// the stale file of the earlier run, in its folder and in a merge.
 #[test]
 fn the_benchmark_writes_the_gains_it_designed_and_merge_keeps_them() {
     use std::process::Command;
@@ -232,11 +232,15 @@ fn the_benchmark_writes_the_gains_it_designed_and_merge_keeps_them() {
             assert_eq!(Some(got), expected, "{}: {file}", r.name);
         }
     }
-    // A stale J_inf gain goes when the system's new row has no J_inf design.
+    // A stale J_inf gain goes when the system's new row has no J_inf design, in a run
+    // and in a merge from a shard that has none.
     let p = Problem::load(root().join(systems[0])).unwrap();
     let mut row = benchmark_problem(&p, &BenchmarkSettings::standard().unwrap());
     row.infinite_gain = None;
-    trajbench::report::write_benchmark_gains(&dir.join("merged"), &row).unwrap();
+    trajbench::report::write_benchmark_gains(&dir.join("shard0"), &row).unwrap();
+    assert!(!dir.join("shard0/gains/AC15-jinf.csv").exists() && dir.join("shard0/gains/AC15-jh.csv").exists());
+    assert!(dir.join("merged/gains/AC15-jinf.csv").exists());
+    run(&["benchmark", "--merge", &out("shard0"), &out("shard1"), "--out", &out("merged")]);
     assert!(!dir.join("merged/gains/AC15-jinf.csv").exists() && dir.join("merged/gains/AC15-jh.csv").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -181,7 +181,14 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
     records.extend(done);
     write_report(&a.out, &records, &b)?;
     if let Some(e) = gain_error.into_inner().ok().flatten() {
-        return Err(e);
+        return Err(Error::Solver(format!(
+            "the rows and the report are written, but not every gain: {e}{}",
+            if b.stop().requested() {
+                " (and the run was interrupted: rerun with --resume)"
+            } else {
+                ""
+            }
+        )));
     }
     if b.stop().requested() {
         let cut = records.iter().filter(|r| !r.finished()).count();
@@ -193,8 +200,10 @@ pub fn run(a: &BenchmarkArgs) -> Result<()> {
     Ok(())
 }
 
-/// Copies the gain files of system `name` from the shard folder `from` into `out`
-/// (those it has; nothing when both are the same folder).
+/// Copies the gain files of system `name` from the shard folder `from` into `out`, and
+/// removes from `out` the file of a design the shard's row does not have (nothing when
+/// both are the same folder, or when the shard has no gains folder: one written before
+/// the benchmark wrote gains).
 fn copy_gains(from: &Path, out: &Path, name: &str) -> Result<()> {
     let (src, dst) = (from.join(BENCHMARK_GAINS), out.join(BENCHMARK_GAINS));
     if !src.is_dir() {
@@ -211,6 +220,10 @@ fn copy_gains(from: &Path, out: &Path, name: &str) -> Result<()> {
         if s.is_file() {
             let bytes = std::fs::read(&s).map_err(|source| Error::Io { path: s.clone(), source })?;
             gain_file::write_atomic(&d, &bytes)?;
+        } else if let Err(source) = std::fs::remove_file(&d) {
+            if source.kind() != std::io::ErrorKind::NotFound {
+                return Err(Error::Write { path: d, source });
+            }
         }
     }
     Ok(())
