@@ -220,10 +220,8 @@ fn copy_gains(from: &Path, out: &Path, name: &str) -> Result<()> {
         if s.is_file() {
             let bytes = std::fs::read(&s).map_err(|source| Error::Io { path: s.clone(), source })?;
             gain_file::write_atomic(&d, &bytes)?;
-        } else if let Err(source) = std::fs::remove_file(&d) {
-            if source.kind() != std::io::ErrorKind::NotFound {
-                return Err(Error::Write { path: d, source });
-            }
+        } else {
+            gain_file::remove_if_present(&d)?;
         }
     }
     Ok(())

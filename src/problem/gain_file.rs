@@ -103,6 +103,15 @@ pub fn write_matrix(path: &Path, m: &ColMat) -> Result<()> {
     write_atomic(path, format_matrix(m).as_bytes())
 }
 
+/// Removes the file `path` when it exists (a file left by an earlier run that this one
+/// has nothing for).
+pub fn remove_if_present(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Err(source) if source.kind() != std::io::ErrorKind::NotFound => Err(Error::Write { path: path.into(), source }),
+        _ => Ok(()),
+    }
+}
+
 /// Writes bytes to `path` through a temporary file and a rename, so a reader never
 /// sees half a file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {

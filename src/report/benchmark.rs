@@ -127,12 +127,7 @@ pub fn write_benchmark_gains(dir: &Path, row: &BenchmarkRow) -> Result<()> {
         let path = folder.join(file);
         match gain {
             Some(k) => crate::problem::gain_file::write_matrix(&path, k)?,
-            None => match std::fs::remove_file(&path) {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                    return Err(Error::Write { path, source: e });
-                }
-                _ => {}
-            },
+            None => crate::problem::gain_file::remove_if_present(&path)?,
         }
     }
     Ok(())

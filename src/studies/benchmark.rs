@@ -50,7 +50,8 @@ impl BenchmarkSettings {
     /// cores) 38 are certified local minima; J_inf is lower on AC10 (2.0 %), AC18
     /// (29 %), JE1 (53 %) and TL (1.7 %, where 30 s end the phase either way), and
     /// higher on none by more than 0.1 %. Of the 8 left `not stationary`, AC16 and DIS4
-    /// start at the LQR bound itself (a first gradient of round-off size), NN18 and TL
+    /// start at the LQR bound itself (a first gradient of round-off size; now `global
+    /// minimum`, and local minima to the certificate's reference), NN18 and TL
     /// reach the time limit, CSE2 the iteration limit; the sum of the systems' wall
     /// times went from 289.7 to 300.5 s.
     pub fn standard() -> Result<Self> {
