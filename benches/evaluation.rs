@@ -8,6 +8,8 @@
 //! And the per-step passes through a `Dynamics` (a nonlinear plant's path) against the
 //! LTI kernels on the same plant.
 //!
+//! And the real Schur form behind the Lyapunov equations of J_inf, by both QR iterations.
+//!
 //! `cargo bench --bench evaluation`
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -242,5 +244,35 @@ fn through_dynamics(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(lti_benches, lti, through_dynamics);
+/// The real Schur form (balancing, Hessenberg reduction, QR, Schur vectors) of a random
+/// stable dense matrix by nalgebra's Francis QR and by faer's multishift QR, either side
+/// of `trajbench::model::FAER_ORDER`; and one Lyapunov solve on the form.
+fn schur(c: &mut Criterion) {
+    use nalgebra::DMatrix;
+    use trajbench::model::{Schur, SchurAlgorithm};
+    let mut group = c.benchmark_group("schur");
+    group.sample_size(10);
+    let mut seed = 7u64;
+    let mut next = move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    };
+    for n in [64usize, 96, 128, 256] {
+        // Gershgorin: shifting by the largest absolute row sum makes the matrix stable.
+        let a0 = DMatrix::from_fn(n, n, |_, _| next());
+        let radius = a0.row_iter().map(|r| r.iter().map(|v| v.abs()).sum::<f64>()).fold(0.0, f64::max);
+        let a = &a0 - DMatrix::<f64>::identity(n, n) * (radius + 0.5);
+        for (name, alg) in [("francis", SchurAlgorithm::Francis), ("multishift", SchurAlgorithm::Multishift)] {
+            group.bench_function(format!("{name}_{n}"), |b| {
+                b.iter(|| black_box(Schur::with_algorithm(black_box(&a), alg).expect("Schur form")))
+            });
+        }
+        let w = DMatrix::<f64>::identity(n, n);
+        let s = Schur::new(&a).expect("Schur form");
+        group.bench_function(format!("lyapunov_solve_{n}"), |b| b.iter(|| black_box(s.solve(black_box(&w)))));
+    }
+    group.finish();
+}
+
+criterion_group!(lti_benches, lti, through_dynamics, schur);
 criterion_main!(benches, lti_benches);

@@ -24,6 +24,13 @@
 //! shifts, so on the rare matrix where it stalls the form is retried on `V A_b V` for a
 //! fixed Householder reflection `V` (another Hessenberg form of the same matrix).
 //!
+//! From order [`FAER_ORDER`] on, the Schur form is faer's instead: its blocked Hessenberg
+//! reduction and multishift QR with aggressive early deflation (Braman, Byers and
+//! Mathias; LAPACK's `dlaqr0`), with the 2x2 blocks standardised (`dlanv2`: each holds a
+//! complex pair). nalgebra's unblocked QR is faster below that order and keeps the small
+//! problems' figures to the bit; where faer's QR reports no convergence, nalgebra's path
+//! above is tried.
+//!
 //! Reference: R. H. Bartels, G. W. Stewart, Solution of the matrix equation AX + XB = C,
 //! Comm. ACM 15 (1972) 820-826; G. H. Golub, C. F. Van Loan, Matrix Computations,
 //! 4th ed., section 7.6.3.
@@ -47,9 +54,34 @@ pub struct Schur {
 /// Iterations of the Schur QR at most (nalgebra's limit per eigenvalue is this over n).
 const MAX_QR_ITERATIONS: usize = 100_000;
 
+/// Order from which the real Schur form is faer's multishift QR rather than nalgebra's
+/// Francis QR. Measured by `cargo bench --bench evaluation -- schur` (random stable
+/// dense matrices, balancing + Schur form with vectors, one thread; medians, faer against
+/// nalgebra): 2.2 against 1.3 ms at order 64, 4.6 against 3.6 ms at 96, 8.2 against
+/// 9.8 ms at 128, 53 against 102 ms at 256.
+pub const FAER_ORDER: usize = 128;
+
+/// Which QR iteration computes the real Schur form.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SchurAlgorithm {
+    /// nalgebra's below [`FAER_ORDER`], faer's from it on (what [`Schur::new`] uses).
+    Auto,
+    /// nalgebra's Francis double-shift QR (unblocked), at every order.
+    Francis,
+    /// faer's multishift QR with aggressive early deflation, at every order from 2 on
+    /// (nalgebra's where it reports no convergence).
+    Multishift,
+}
+
 impl Schur {
     /// The real Schur form of a square matrix with finite entries.
     pub fn new(a: &DMatrix<f64>) -> Result<Self> {
+        Self::with_algorithm(a, SchurAlgorithm::Auto)
+    }
+
+    /// The real Schur form by a chosen QR iteration (for comparisons and benchmarks; the
+    /// Lyapunov solves are the same whatever the choice).
+    pub fn with_algorithm(a: &DMatrix<f64>, algorithm: SchurAlgorithm) -> Result<Self> {
         let n = a.nrows();
         if a.ncols() != n {
             return Err(Error::shape("Schur form", "a square matrix", format!("{}x{}", n, a.ncols())));
@@ -59,8 +91,8 @@ impl Schur {
         }
         let mut ab = a.clone();
         let d = nalgebra::linalg::balancing::balance_parlett_reinsch(&mut ab).as_slice().to_vec();
-        let (q, t) =
-            real_schur(&ab).ok_or_else(|| Error::Solver(format!("Schur form of a {n}x{n} matrix: the QR iteration did not converge")))?;
+        let (q, t) = real_schur(&ab, algorithm)
+            .ok_or_else(|| Error::Solver(format!("Schur form of a {n}x{n} matrix: the QR iteration did not converge")))?;
         let mut blocks = Vec::new();
         let mut i = 0;
         while i < n {
@@ -135,9 +167,92 @@ impl Schur {
     }
 }
 
+/// The real Schur form `(Q, T)` of `a`: faer's from [`FAER_ORDER`] on (or at every
+/// order if asked), else (or where faer's QR does not converge) nalgebra's.
+fn real_schur(a: &DMatrix<f64>, algorithm: SchurAlgorithm) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    let n = a.nrows();
+    let faer = match algorithm {
+        SchurAlgorithm::Auto => n >= FAER_ORDER,
+        SchurAlgorithm::Francis => false,
+        SchurAlgorithm::Multishift => true,
+    };
+    if faer {
+        if let Some(qt) = faer_real_schur(a) {
+            return Some(qt);
+        }
+    }
+    nalgebra_real_schur(a)
+}
+
+/// The real Schur form by faer's blocked Hessenberg reduction `A = U H U'` and its
+/// multishift QR on H (accumulating Z = U Q); None when the QR does not converge.
+fn faer_real_schur(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    use faer_schur::dyn_stack::{GlobalPodBuffer, PodStack};
+    use faer_schur::linalg::evd::{self, hessenberg, hessenberg_real_evd, ComputeVectors};
+    use faer_schur::linalg::householder::apply_block_householder_sequence_on_the_right_in_place_with_conj;
+    use faer_schur::reborrow::ReborrowMut;
+    use faer_schur::{Conj, Mat, Parallelism};
+    let n = a.nrows();
+    if n < 2 {
+        return None;
+    }
+    let par = Parallelism::None;
+    let params = evd::EvdParams::default();
+    // The eigendecomposition's workspace covers both steps below.
+    let req = evd::compute_evd_req::<f64>(n, ComputeVectors::Yes, par, params).ok()?;
+    let mut buffer = GlobalPodBuffer::try_new(req).ok()?;
+    let mut stack = PodStack::new(&mut buffer);
+    let block = faer_schur::linalg::qr::no_pivoting::compute::recommended_blocksize::<f64>(n - 1, n - 1);
+    let mut h = Mat::<f64>::from_fn(n, n, |i, j| a[(i, j)]);
+    let mut z = Mat::<f64>::identity(n, n);
+    let mut householder = Mat::<f64>::zeros(block, n - 1);
+    hessenberg::make_hessenberg_in_place(h.as_mut(), householder.as_mut().transpose_mut(), par, stack.rb_mut());
+    apply_block_householder_sequence_on_the_right_in_place_with_conj(
+        h.as_ref().submatrix(1, 0, n - 1, n - 1),
+        householder.as_ref(),
+        Conj::No,
+        z.as_mut().submatrix_mut(1, 1, n - 1, n - 1),
+        par,
+        stack.rb_mut(),
+    );
+    // The reduction leaves its reflectors below the subdiagonal, and the QR uses that
+    // space as workspace: zeroed before and after.
+    let clear = |h: &mut Mat<f64>| {
+        for j in 0..n {
+            for i in j + 2..n {
+                h.write(i, j, 0.0);
+            }
+        }
+    };
+    clear(&mut h);
+    let mut re = Mat::<f64>::zeros(n, 1);
+    let mut im = Mat::<f64>::zeros(n, 1);
+    let (info, _, _) = hessenberg_real_evd::multishift_qr(
+        true,
+        h.as_mut(),
+        Some(z.as_mut()),
+        re.as_mut().col_mut(0),
+        im.as_mut().col_mut(0),
+        0,
+        n,
+        f64::EPSILON,
+        f64::MIN_POSITIVE,
+        par,
+        stack.rb_mut(),
+        params,
+    );
+    if info != 0 {
+        return None;
+    }
+    clear(&mut h);
+    let q = DMatrix::from_fn(n, n, |i, j| z.read(i, j));
+    let t = DMatrix::from_fn(n, n, |i, j| h.read(i, j));
+    (q.iter().chain(t.iter()).all(|v| v.is_finite())).then_some((q, t))
+}
+
 /// nalgebra's real Schur form `(Q, T)` of `a`; where its QR iteration stalls, the form
 /// of `V a V` for a fixed Householder reflection V, mapped back (`Q <- V Q`).
-fn real_schur(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+fn nalgebra_real_schur(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
     let n = a.nrows();
     if let Some(s) = nalgebra::linalg::Schur::try_new(a.clone(), f64::EPSILON, MAX_QR_ITERATIONS) {
         return Some(s.unpack());
@@ -314,6 +429,72 @@ mod tests {
             assert!((&xt - &want_t).amax() <= 1e-10 * want_t.amax(), "n = {n} (transposed)");
             let residual = &a * &x + &x * a.transpose() + &w;
             assert!(residual.amax() <= 1e-11 * w.amax() * (1.0 + a.amax()));
+        }
+    }
+
+    /// faer's multishift QR and nalgebra's Francis QR: different Schur forms, the same
+    /// eigenvalues and Lyapunov solutions, on random stable matrices either side of
+    /// FAER_ORDER; each form orthogonal and reproducing the balanced matrix.
+    #[test]
+    fn both_schur_algorithms_give_the_same_solutions() {
+        let mut seed = 11u64;
+        for n in [40usize, FAER_ORDER + 22] {
+            let a0 = DMatrix::from_fn(n, n, |_, _| lcg(&mut seed));
+            let shift = a0.complex_eigenvalues().iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max) + 0.5;
+            let a = &a0 - DMatrix::<f64>::identity(n, n) * shift;
+            let f = DMatrix::from_fn(n, n, |_, _| lcg(&mut seed));
+            let w = &f * f.transpose();
+            let forms: Vec<Schur> = [SchurAlgorithm::Francis, SchurAlgorithm::Multishift]
+                .into_iter()
+                .map(|alg| Schur::with_algorithm(&a, alg).unwrap())
+                .collect();
+            let mut solutions = Vec::new();
+            let mut spectra = Vec::new();
+            for s in &forms {
+                let eye = DMatrix::<f64>::identity(n, n);
+                assert!((s.q.transpose() * &s.q - eye).amax() <= 1e-12, "n = {n}: Q not orthogonal");
+                let balanced = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * s.d[j] / s.d[i]);
+                let back = &s.q * &s.t * s.q.transpose();
+                assert!((back - &balanced).amax() <= 1e-12 * balanced.amax(), "n = {n}: Q T Q' is not A");
+                for &(i, size) in &s.blocks {
+                    assert!(
+                        (i + size..n).all(|r| (i..i + size).all(|c| s.t[(r, c)] == 0.0)),
+                        "n = {n}: T not quasi-triangular"
+                    );
+                }
+                let x = s.solve(&w);
+                let residual = &a * &x + &x * a.transpose() + &w;
+                assert!(
+                    residual.amax() <= 1e-11 * w.amax() * (1.0 + a.amax()),
+                    "n = {n}: residual {}",
+                    residual.amax()
+                );
+                let xt = s.solve_transposed(&w);
+                let residual = a.transpose() * &xt + &xt * &a + &w;
+                assert!(
+                    residual.amax() <= 1e-11 * w.amax() * (1.0 + a.amax()),
+                    "n = {n}: transposed residual {}",
+                    residual.amax()
+                );
+                let mut ev = s.eigenvalues();
+                ev.sort_by(|p, q| p.0.total_cmp(&q.0).then(p.1.total_cmp(&q.1)));
+                spectra.push(ev);
+                solutions.push((x, xt));
+            }
+            let (x0, xt0) = &solutions[0];
+            let (x1, xt1) = &solutions[1];
+            assert!((x0 - x1).amax() <= 1e-10 * x0.amax(), "n = {n}: {}", (x0 - x1).amax());
+            assert!((xt0 - xt1).amax() <= 1e-10 * xt0.amax(), "n = {n} (transposed)");
+            for (p, q) in spectra[0].iter().zip(&spectra[1]) {
+                assert!(
+                    (p.0 - q.0).abs() <= 1e-9 && (p.1 - q.1).abs() <= 1e-9,
+                    "n = {n}: eigenvalues {p:?} and {q:?}"
+                );
+            }
+            // Schur::new takes the faer form from FAER_ORDER on, nalgebra's below it.
+            let auto = Schur::new(&a).unwrap();
+            let expected = if n >= FAER_ORDER { &forms[1] } else { &forms[0] };
+            assert_eq!(auto.t, expected.t, "n = {n}");
         }
     }
 

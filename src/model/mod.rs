@@ -20,7 +20,7 @@ pub use closed_loop::{spectral_abscissa, ClosedLoop, Stability, MARGINAL};
 pub use dynamics::{jacobian_error, second_derivative_error, Dynamics, Rk4, VectorField};
 pub use expression::Expressions;
 pub use formation::{centroid, Formation, StateLayout};
-pub use lyapunov::Schur;
+pub use lyapunov::{Schur, SchurAlgorithm, FAER_ORDER};
 pub use pendulum::InvertedPendulum;
 pub use riccati::{care, dare};
 pub use structure::{PlantStructure, RANK_TOLERANCE};

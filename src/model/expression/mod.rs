@@ -304,11 +304,22 @@ impl Expressions {
     /// thread, of 40 fits in 4 MiB), so the work runs on a thread of its own with
     /// a 64 MiB stack, whichever thread calls.
     pub fn new(states: &[String], inputs: &[String], parameters: &[(String, f64)], formulas: &[String]) -> Result<Self> {
+        Self::build_on_own_thread(states, inputs, parameters, formulas, Evaluation::Cheaper)
+    }
+
+    /// [`Expressions::build`] on a thread of its own with a [`BUILD_STACK`] stack.
+    fn build_on_own_thread(
+        states: &[String],
+        inputs: &[String],
+        parameters: &[(String, f64)],
+        formulas: &[String],
+        how: Evaluation,
+    ) -> Result<Self> {
         std::thread::scope(|scope| {
             std::thread::Builder::new()
                 .name("trajbench-formulas".into())
                 .stack_size(BUILD_STACK)
-                .spawn_scoped(scope, || Self::build(states, inputs, parameters, formulas, Evaluation::Cheaper))
+                .spawn_scoped(scope, || Self::build(states, inputs, parameters, formulas, how))
                 .map_err(|e| Error::invalid(SOURCE, "f", format!("cannot start the thread that reads the formulas: {e}")))?
                 .join()
                 .unwrap_or_else(|_| {
@@ -627,12 +638,13 @@ impl Expressions {
         Ok(e)
     }
 
-    /// The same formulas, their varying derivatives all evaluated one way (on the calling
-    /// thread), for the tests that check each way.
+    /// The same formulas, their varying derivatives all evaluated one way, for the tests
+    /// that check each way (on a thread of its own as in [`Expressions::new`]: the 2 MiB
+    /// of a test thread overflowed in a release build of the operator test).
     #[cfg(test)]
     fn evaluated(&self, how: Evaluation) -> Self {
         let s = &self.source;
-        Expressions::build(&s.states, &s.inputs, &s.parameters, &s.formulas, how).unwrap()
+        Expressions::build_on_own_thread(&s.states, &s.inputs, &s.parameters, &s.formulas, how).unwrap()
     }
 
     /// `body` of the point `(x, u, p)` the formulas read (on the stack for up to 32
