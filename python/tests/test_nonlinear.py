@@ -202,7 +202,9 @@ def test_ctrl_c_stops_a_design_on_a_nonlinear_plant_keeping_it(ctrl_c, plant):
     else:
         nl = trajbench.Problem.load(ROOT / "problems" / "pendulum-nonlinear.toml").nonlinear()
     K0 = nl.problem.lqr_gain()
-    timer = interrupt_after(0.5)
+    # The formulas' design ends by itself (cost_change at round-off, 236 iterations) after
+    # 0.5-0.65 s on a 2-core machine, about 2 ms an iteration: the signal comes well before.
+    timer = interrupt_after(0.1)
     try:
         with pytest.raises(trajbench.Interrupted) as info:
             nl.synthesize(method="sd", init=K0, tol=1e-300, max_iter=10**7)
