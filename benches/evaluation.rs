@@ -249,17 +249,15 @@ fn through_dynamics(c: &mut Criterion) {
 /// of `trajbench::model::FAER_ORDER`; and one Lyapunov solve on the form.
 fn schur(c: &mut Criterion) {
     use nalgebra::DMatrix;
+    use rand::{Rng, SeedableRng};
     use trajbench::model::{Schur, SchurAlgorithm};
     let mut group = c.benchmark_group("schur");
     group.sample_size(10);
-    let mut seed = 7u64;
-    let mut next = move || {
-        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     for n in [64usize, 96, 128, 256] {
-        // Gershgorin: shifting by the largest absolute row sum makes the matrix stable.
-        let a0 = DMatrix::from_fn(n, n, |_, _| next());
+        // Entries uniform on [-1, 1); Gershgorin: shifting by the largest absolute row
+        // sum makes the matrix stable.
+        let a0 = DMatrix::from_fn(n, n, |_, _| rng.random_range(-1.0f64..1.0));
         let radius = a0.row_iter().map(|r| r.iter().map(|v| v.abs()).sum::<f64>()).fold(0.0, f64::max);
         let a = &a0 - DMatrix::<f64>::identity(n, n) * (radius + 0.5);
         for (name, alg) in [("francis", SchurAlgorithm::Francis), ("multishift", SchurAlgorithm::Multishift)] {

@@ -56,9 +56,11 @@ const MAX_QR_ITERATIONS: usize = 100_000;
 
 /// Order from which the real Schur form is faer's multishift QR rather than nalgebra's
 /// Francis QR. Measured by `cargo bench --bench evaluation -- schur` (random stable
-/// dense matrices, balancing + Schur form with vectors, one thread; medians, faer against
-/// nalgebra): 2.2 against 1.3 ms at order 64, 4.6 against 3.6 ms at 96, 8.2 against
-/// 9.8 ms at 128, 53 against 102 ms at 256.
+/// dense matrices, balancing + Schur form with vectors, one thread, 2 cores; medians,
+/// faer against nalgebra): 1.51 against 0.86 ms at order 64, 3.10 against 3.24 ms at 96,
+/// 5.90 against 6.24 ms at 128, 29.0 against 82.6 ms at 256 (on another machine with
+/// another generator, 2.2/1.3, 4.6/3.6, 8.2/9.8 and 53/102 ms): even at 96, ahead from
+/// 128 on.
 pub const FAER_ORDER: usize = 128;
 
 /// Which QR iteration computes the real Schur form.
