@@ -149,6 +149,32 @@ fn the_infinite_phase_ends_at_a_stationary_point() {
     assert!(jl < 3.01 && jj > 27.0, "J_h on ln J {jl}, on J {jj}");
 }
 
+/// The J_inf phase runs from every stabilising start and keeps the lowest end: on
+/// AC11 the finite design's gain starts lowest (and runs first) but ends at a local
+/// minimum 1.1 % above the one the LQR fit reaches; on AC15 all three starts reach one
+/// minimum and the first is kept.
+#[test]
+fn the_infinite_phase_keeps_the_lowest_of_every_stabilising_start() {
+    let b = BenchmarkSettings::standard().unwrap();
+    let ac11 = benchmark_problem(&Problem::load(root().join("problems/compleib/AC11.toml")).unwrap(), &b);
+    let tries: Vec<&str> = ac11.infinite_tries.iter().map(|(s, _)| s.as_str()).collect();
+    assert_eq!(tries, ["finite design", "LQR fit"], "{:?}", ac11.infinite_tries);
+    let (first, fit) = (ac11.infinite_tries[0].1, ac11.infinite_tries[1].1);
+    assert!(fit < first * (1.0 - 0.01), "{first} {fit}");
+    assert_eq!(ac11.infinite_start, "LQR fit");
+    assert_eq!(ac11.infinite.as_ref().unwrap().cost, fit);
+    let ac15 = benchmark_problem(&Problem::load(root().join("problems/compleib/AC15.toml")).unwrap(), &b);
+    assert_eq!(ac15.infinite_tries.len(), 3, "{:?}", ac15.infinite_tries);
+    let lowest = ac15.infinite_tries.iter().map(|t| t.1).fold(f64::INFINITY, f64::min);
+    let kept = ac15.infinite.as_ref().unwrap().cost;
+    assert!(
+        kept <= lowest * (1.0 + trajbench::studies::BETTER_START),
+        "{:?}",
+        ac15.infinite_tries
+    );
+    assert_eq!(ac15.infinite_start, ac15.infinite_tries[0].0);
+}
+
 /// A design at the LQR bound is a global minimum, whatever its gradient's size relative
 /// to a first gradient of round-off: AC16's C is invertible, so the LQR fit `K_lqr C^-1`
 /// is the full-state optimum. The benchmark starts its J_inf phase there, ends at the

@@ -468,7 +468,8 @@ class Problem:
         summary then has ``certificate`` None and ``certificate_error`` saying why; a
         callback's stop ends the certificate too. With ``certify=True`` Ctrl-C is seen
         within 50 ms rather than after the current iteration. ``rule="stationary"`` (the default of a problem that
-        names no rule) stops at ``|g|/J <= tol |g_0|/J_0`` or when the cost stops
+        names no rule) stops at ``|g| <= tol max(|g_0| min(J/J_0, 1), |J|/max(1, |K|))``
+        (the gradient relative to the first or to the cost's own scale) or when the cost stops
         falling over 50 iterations. ``scale="log"`` lets the minimiser see ``ln J``
         instead of ``J`` (the same minimisers; the log, the rules and the result stay in
         ``J``): for plants whose cost spans tens of decades from the initial gain, such

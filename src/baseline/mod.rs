@@ -132,8 +132,8 @@ pub struct OpenLoopOptions {
     pub solver: String,
     /// Shooting parameters: `inputs` or `riccati`.
     pub coordinates: String,
-    /// Shooting's stopping rule: `rel` (`|dJ| / |J| < tol`), `stationary` (`|g| / J <=
-    /// tol |g_0| / J_0`, or no progress over a window) or `abs`; `None`: the shooting
+    /// Shooting's stopping rule: `rel` (`|dJ| / |J| < tol`), `stationary` (`|g| <= tol
+    /// max(|g_0| min(J / J_0, 1), |J| / max(1, |u|))`, or no progress over a window) or `abs`; `None`: the shooting
     /// default's ([`shooting_settings`]).
     pub rule: Option<String>,
     /// DDP's stage Hessians: `gauss-newton` or `exact`.

@@ -39,8 +39,8 @@ pub struct OpenLoopArgs {
     /// |w|^2: same optimum, fewer iterations, each dearer).
     #[arg(long, default_value = "inputs")]
     pub coordinates: String,
-    /// Shooting's stopping rule: stationary (|g|/J <= tol |g_0|/J_0, or no progress over
-    /// 50 iterations) | rel (|dJ|/|J| < tol, which one small step meets far from a
+    /// Shooting's stopping rule: stationary (|g| <= tol max(|g_0| min(J/J_0, 1), |J|/max(1,
+    /// |u|)), or no progress over 50 iterations) | rel (|dJ|/|J| < tol, which one small step meets far from a
     /// minimum) | abs [default: stationary].
     #[arg(long)]
     pub rule: Option<String>,

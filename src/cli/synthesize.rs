@@ -61,7 +61,8 @@ pub struct StopArgs {
     /// Tolerance of the cost-change rule (> 0); default: the problem's.
     #[arg(long)]
     pub tol: Option<f64>,
-    /// abs | rel | stationary (|g|/J <= tol |g_0|/J_0, or no progress over 50 iterations);
+    /// abs | rel | stationary (|g| <= tol max(|g_0| min(J/J_0, 1), |J|/max(1, |K|)), or no
+    /// progress over 50 iterations);
     /// default: the problem's.
     #[arg(long)]
     pub rule: Option<String>,

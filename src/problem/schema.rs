@@ -302,8 +302,8 @@ pub struct GaussNewtonSection {
 }
 
 /// The stopping rule as written: `abs` (`|dJ| < tol`, the paper's), `rel`
-/// (`|dJ| / |J| < tol`) or `stationary`, the default (`|g| / J <= tol |g_0| / J_0`, or
-/// no progress over a window of iterations; see `solvers::StopRule::Stationary`). Kept
+/// (`|dJ| / |J| < tol`) or `stationary`, the default (`|g| <= tol max(|g_0| min(J / J_0,
+/// 1), |J| / max(1, |K|))`, or no progress over a window of iterations; see `solvers::StopRule::Stationary`). Kept
 /// here, not in `solvers`, so that the data layer does not depend on the solvers.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(rename_all = "snake_case")]

@@ -110,13 +110,22 @@ impl<'a, S> Monitor<'a, S> {
         }
     }
 
-    /// [`super::StopRule::Stationary`]: the gradient test on `log J`, then the window.
+    /// [`super::StopRule::Stationary`]: the gradient test, then the window.
     ///
-    /// `|g| / J <= tol |g_0| / J_0` (for `J <= J_0`): the gradient relative to the
-    /// first, its bar lowered as the cost falls below the first cost. From a start
-    /// whose closed loop grows fast, `J_0` and `|g_0|` are huge together (an unstable
-    /// 2-state plant from K = 0: J_0 = 6.5e16, |g_0| = 1.2e18), and `|g| <= tol |g_0|`
-    /// alone held at J = 6.8e10, far from any stationary point.
+    /// `|g| <= tol max(|g_0| min(J / J_0, 1), |J| / max(1, |p|))`: the gradient relative
+    /// to the larger of two references, those of the certificate's relative gradient
+    /// (`synthesis::certificate::gradient_reference`), the first gradient's lowered as
+    /// the cost falls below the first cost. So a run that ends on this
+    /// test has a certificate relative gradient of at most `tol`.
+    ///
+    /// - The first gradient, lowered by `J / J_0`: from a start whose closed loop grows
+    ///   fast, `J_0` and `|g_0|` are huge together (an unstable 2-state plant from
+    ///   K = 0: J_0 = 6.5e16, |g_0| = 1.2e18), and `|g| <= tol |g_0|` alone held at
+    ///   J = 6.8e10, far from any stationary point.
+    /// - The cost's own gradient scale `|J| / max(1, |p|)`: from a start that is
+    ///   already stationary the first gradient is round-off, every later one is too,
+    ///   and the first reference alone never passes (the run then ended on the window
+    ///   after 50 iterations that changed nothing).
     fn check_stationary(&mut self) {
         let first_cost = self.best_costs[0].abs();
         let fallen = if first_cost > 0.0 {
@@ -124,7 +133,9 @@ impl<'a, S> Monitor<'a, S> {
         } else {
             1.0
         };
-        if norm(&self.grad) <= self.settings.tolerance() * self.first_gradient * fallen {
+        let scale = self.cost.abs() / norm(&self.point).max(1.0);
+        let reference = (self.first_gradient * fallen).max(scale);
+        if norm(&self.grad) <= self.settings.tolerance() * reference {
             self.stop = Some(Termination::RelativeGradient);
             return;
         }

@@ -13,10 +13,11 @@ pub enum StopRule {
     Abs,
     /// `|J_k - J_{k-1}| / |J_{k-1}| < tol` (paper algorithms 1 and 2).
     Rel,
-    /// Stop at a stationary point: `|g| / J <= tol |g_0| / J_0` (the gradient of
-    /// `log J` relative to the first; `J / J_0` capped at 1), or when the best cost has
-    /// fallen by at most [`NO_PROGRESS`] `|J|` over the last [`WINDOW`] iterations (no
-    /// progress). One small `|dJ|` never stops it, nor does a gradient that is small
+    /// Stop at a stationary point: `|g| <= tol max(|g_0| min(J / J_0, 1), |J| / max(1,
+    /// |p|))` (the gradient relative to the first, lowered as the cost falls, or to the
+    /// cost's own gradient scale at the gain `p`, whichever is larger: the references of
+    /// a certificate's relative gradient), or when the best cost has fallen by at most
+    /// [`NO_PROGRESS`] `|J|` over the last [`WINDOW`] iterations (no progress). One small `|dJ|` never stops it, nor does a gradient that is small
     /// only beside a huge first one (an unstable start).
     Stationary,
 }
@@ -297,7 +298,7 @@ impl Settings {
             StopRule::Abs => format!("|ΔJ| < {:e}", self.tolerance),
             StopRule::Rel => format!("|ΔJ|/|J| < {:e}", self.tolerance),
             StopRule::Stationary => format!(
-                "|g|/J <= {:e} |g_0|/J_0 or the best J down by at most {NO_PROGRESS:e} |J| over {WINDOW} iterations",
+                "|g| <= {:e} max(|g_0| min(J/J_0, 1), |J|/max(1, |p|)) or the best J down by at most {NO_PROGRESS:e} |J| over {WINDOW} iterations",
                 self.tolerance
             ),
         }

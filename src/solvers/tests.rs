@@ -523,19 +523,29 @@ fn one_iteration_needs_few_evaluations() {
     assert!(largest * 4 <= adapter::ITERATION_EVALUATIONS, "{largest}");
 }
 
-/// `stationary` stops at the first iterate with `|g| / J <= tol |g_0| / J_0` (`J / J_0`
-/// capped at 1; never on one small cost change), for every method.
+/// `stationary` stops at the first iterate with `|g| <= tol max(|g_0| min(J / J_0, 1),
+/// |J| / max(1, |p|))` (never on one small cost change), for every method. Here the
+/// minimiser is far from the origin, so the first term decides (the next test has the
+/// second decide).
 #[test]
 fn the_stationary_rule_stops_on_the_relative_gradient() {
-    let shifted = Quadratic {
+    let mut shifted = Quadratic {
         offset: 10.0,
         ..Quadratic::new(6, f64::INFINITY)
     };
+    shifted.c.iter_mut().for_each(|c| *c += 1000.0);
+    let c_norm = shifted.c.iter().map(|c| c * c).sum::<f64>().sqrt();
     for m in Method::EVERY {
         let st = Settings::new(StopRule::Stationary, 1e-6).unwrap();
-        let out = run(&shifted, m, vec![2.0; 6], &st);
+        let out = run(&shifted, m, shifted.c.iter().map(|c| c + 1.5).collect(), &st);
         let (g0, j0) = (out.log[0].gradient_norm, out.log[0].cost);
         let bar = |r: &Record| 1e-6 * g0 * (r.cost / j0).min(1.0);
+        // The second term is at most J / (|c| - |p - c|), with |p - c|^2 <= 4 (J - 10)
+        // (the Hessian's eigenvalues are above 0.5 by Gershgorin): far below the first.
+        for r in &out.log {
+            let scale = r.cost / (c_norm - (4.0 * (r.cost - 10.0)).sqrt());
+            assert!(1e-6 * scale < 0.01 * bar(r), "{m}: {scale} {}", bar(r));
+        }
         let n = out.log.len();
         // An exactly zero gradient meets the (default, zero) absolute test first.
         let zero = out.log[n - 1].gradient_norm == 0.0;
@@ -553,6 +563,31 @@ fn the_stationary_rule_stops_on_the_relative_gradient() {
     assert!("stationary".parse::<StopRule>().is_ok() && "station".parse::<StopRule>().is_err());
 }
 
+/// From a start that is already stationary (the first gradient 1e-9, of the size
+/// round-off leaves) the stationary rule stops on the gradient relative to the cost's
+/// own scale `|J| / max(1, |p|)` after the first iteration, for every method: against
+/// the first gradient alone it would need `|g| <= 1e-15`, and a first-order method
+/// ends on the no-progress window after 50 iterations instead.
+#[test]
+fn the_stationary_rule_stops_at_once_at_a_stationary_start() {
+    let shifted = Quadratic {
+        offset: 10.0,
+        ..Quadratic::new(6, f64::INFINITY)
+    };
+    let x0: Vec<f64> = shifted.c.iter().enumerate().map(|(i, c)| c + 1e-9 * (1.0 + i as f64)).collect();
+    for m in Method::EVERY {
+        let st = Settings::new(StopRule::Stationary, 1e-6).unwrap();
+        let out = run(&shifted, m, x0.clone(), &st);
+        assert!(out.log[0].gradient_norm < 1e-7, "{m}: {}", out.log[0].gradient_norm);
+        assert_eq!(
+            (out.termination.clone(), out.iterations),
+            (Termination::RelativeGradient, 1),
+            "{m}: {:?}",
+            out.log
+        );
+    }
+}
+
 /// Where the cost's round-off hides a Newton step's decrease (J = 1e8 + a stiff
 /// quadratic 1e-9 above it: every difference of two computed costs is 0), the
 /// second-order methods still take the step, judged by the gradient it removes, and
@@ -568,7 +603,9 @@ fn second_order_methods_take_steps_below_the_costs_round_off() {
     assert_eq!(j0, 1e8, "the start's excess over the offset is below the cost's round-off");
     let g0 = g.iter().map(|v| v * v).sum::<f64>().sqrt();
     assert!(g0 > 1e-2, "{g0}");
-    let s = Settings::new(StopRule::Stationary, 1e-12)
+    // The rule's tolerance so small that only the gradient test ends the run: against
+    // the cost's own scale |J| / max(1, |p|) = 1e8, 1e-12 already passes at |g| 1e-4.
+    let s = Settings::new(StopRule::Stationary, 1e-30)
         .unwrap()
         .with_gradient_tolerance(1e-6 * g0)
         .unwrap();
@@ -695,7 +732,8 @@ fn a_round_off_step_leaves_the_trust_region_alone() {
     let mut g = vec![0.0; 2];
     assert_eq!(q.cost_and_gradient(&x0, &mut g), 1e8, "the quartic is below the cost's round-off");
     let g0 = g.iter().map(|v| v * v).sum::<f64>().sqrt();
-    let s = Settings::new(StopRule::Stationary, 1e-12)
+    // Only the gradient test ends the run (as in the test above).
+    let s = Settings::new(StopRule::Stationary, 1e-30)
         .unwrap()
         .with_gradient_tolerance(1e-6 * g0)
         .unwrap();

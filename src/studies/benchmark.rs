@@ -25,9 +25,9 @@ pub struct BenchmarkSettings {
 /// 48 eligible systems stays within minutes on 2 cores even where a phase would crawl.
 pub const PHASE_SECONDS: f64 = 30.0;
 
-/// The stationary rule's tolerance of the J_inf phase: `|g| / J <= 1e-8 |g_0| / J_0`,
-/// two decades inside the certificate's bar (1e-6), so that a phase that ends on it is
-/// certified as stationary.
+/// The stationary rule's tolerance of the J_inf phase: `|g| <= 1e-8 max(|g_0| min(J /
+/// J_0, 1), |J| / max(1, |K|))`, two decades inside the certificate's bar (1e-6), so
+/// that a phase that ends on it is certified as stationary.
 pub const INFINITE_TOLERANCE: f64 = 1e-8;
 
 impl BenchmarkSettings {
@@ -54,6 +54,15 @@ impl BenchmarkSettings {
     /// minimum`, and local minima to the certificate's reference), NN18 and TL
     /// reach the time limit, CSE2 the iteration limit; the sum of the systems' wall
     /// times went from 289.7 to 300.5 s.
+    ///
+    /// Why a J_inf phase from every stabilising start, not from the one with the lowest
+    /// J_inf: the phase ends at a local minimum, and which one depends on the start.
+    /// Measured (`trajbench benchmark problems/compleib`, 2 cores), against the phase
+    /// from the lowest start only: J_inf lower on AC11 (1.1 %, from the LQR fit), HE4
+    /// (4.4 %, the LQR fit) and TL (45 %: from the finite design a local minimum, where
+    /// the LQR fit's phase crawled to its time limit); no other row moved by more than
+    /// round-off. The sum of the systems' wall times went from 157.6 to 272.2 s (104 to
+    /// 145 s of wall time on 2 cores), most of it NN18's two extra phases (74 s).
     pub fn standard() -> Result<Self> {
         let finite = Settings::new(StopRule::Rel, 1e-10)?
             .with_gradient_tolerance(1e-9)?
@@ -133,13 +142,18 @@ pub struct BenchmarkRow {
     pub open_loop_abscissa: f64,
     /// The finite-horizon design from K = 0 (its `J_h`).
     pub finite: Option<Phase>,
-    /// The infinite-horizon design (its `J_inf`) from the best stabilising start among
-    /// the finite design's gain, the LQR fit `K_lqr C^+` and K = 0 (when A is Hurwitz);
-    /// `None` when no stabilising gain was found.
+    /// The infinite-horizon design (its `J_inf`) of the lowest `J_inf` among those from
+    /// every stabilising start: the finite design's gain, the LQR fit `K_lqr C^+` and
+    /// K = 0 (when A is Hurwitz); `None` when no stabilising gain was found.
     pub infinite: Option<Phase>,
-    /// Which start the infinite-horizon design took (`finite design`, `LQR fit`, `zero`,
-    /// or `finite design from the LQR fit`).
+    /// Which start the kept infinite-horizon design took (`finite design`, `LQR fit`,
+    /// `zero`, or `finite design from the LQR fit`).
     pub infinite_start: String,
+    /// Every J_inf design's start and the `J_inf` it ended at (infinite where it left
+    /// the stabilising set), in the order they ran: the stabilising starts by their
+    /// `J_inf`, lowest first. `infinite` is the first of the lowest (see
+    /// [`BETTER_START`]).
+    pub infinite_tries: Vec<(String, f64)>,
     /// [`GLOBAL_MINIMUM`] when the infinite-horizon design's `J_inf` is at the LQR bound
     /// ([`BenchmarkRow::at_bound`]); else the certificate's verdict of the design on
     /// `J_inf` ([`crate::synthesis::certify_infinite_design`], the Hessian formed only
@@ -184,6 +198,18 @@ pub const NEGLIGIBLE_BOUND: f64 = 1e-9;
 /// 2.0e-12 on a bound that is round-off of zero (1.05e-12 from the Riccati equation);
 /// the next closest, CSE2 and CSE1, at 2.4e-9 and 6.0e-8.
 pub const GLOBAL_MINIMUM: &str = "global minimum";
+
+/// How much lower, relative, a later start's `J_inf` design must end than the kept one
+/// to replace it (beyond the row's round-off scale [`BenchmarkRow::round_off`]):
+/// designs that reach the same local minimum from two starts agree to round-off and
+/// the stationary rule's tolerance, and the first start (the one with the lowest
+/// `J_inf` of its own) is kept then, so that round-off does not decide which start a
+/// row names. Measured (`trajbench benchmark problems/compleib`, 2 cores): of the 27
+/// systems with two or three stabilising starts, those whose starts reach one minimum
+/// agree to 2.3e-11 relative or better (BDT1, HF1; most to 1e-14), IH's to its
+/// round-off scale (J_inf 1.6e-12 and 2.0e-12), TL's two at 1.409e16 to 4.8e-9; the
+/// distinct minima found differ by 7.0e-4 (JE1) to 0.81 (TL).
+pub const BETTER_START: f64 = 1e-9;
 
 /// Relative distance to the LQR bound within which a `J_inf` is at it: the tolerance
 /// [`BenchmarkRow::respects_bound`] allows below it.
@@ -321,6 +347,7 @@ pub fn benchmark_problem(p: &Problem, b: &BenchmarkSettings) -> BenchmarkRow {
         finite_gain: None,
         infinite_gain: None,
         infinite_start: String::new(),
+        infinite_tries: Vec::new(),
         verdict: String::new(),
         lqr_bound: None,
         bound_note: String::new(),
@@ -364,50 +391,74 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
     let ih = p.infinite_horizon(None)?;
     let at_finite = ih.evaluate(&fin.gain, None)?;
     row.reached_abscissa = at_finite.abscissa;
-    // The stabilising start with the lowest J_inf.
+    // Every stabilising start, the one with the lowest J_inf first.
     let mut candidates = vec![("finite design", fin.gain.clone())];
     if let Some(k) = &fit {
         candidates.push(("LQR fit", k.clone()));
     }
     candidates.push(("zero", zero));
-    let mut best: Option<(&str, ColMat, f64)> = None;
+    let mut starts: Vec<(&str, ColMat, f64)> = Vec::new();
     for (label, k) in candidates {
         let e = ih.evaluate(&k, None)?;
-        if !e.unstable() && best.as_ref().is_none_or(|b| e.total < b.2) {
-            best = Some((label, k, e.total));
+        if !e.unstable() {
+            starts.push((label, k, e.total));
         }
     }
-    if best.is_none() {
+    // (A stable sort: equal values keep the order above.)
+    starts.sort_by(|x, y| x.2.total_cmp(&y.2));
+    if starts.is_empty() {
         // Last try: a finite-horizon design from the LQR fit.
         if let Some(k) = &fit {
             let again = design(p, b.method, Starts::All, Some(k), &b.finite, &mut |_| {})?;
             let e = ih.evaluate(&again.gain, None)?;
             if !e.unstable() {
-                best = Some(("finite design from the LQR fit", again.gain, e.total));
+                starts.push(("finite design from the LQR fit", again.gain, e.total));
             }
         }
     }
-    if let Some((label, k, _)) = best {
-        let on_infinite = p.as_infinite()?;
+    let on_infinite = p.as_infinite()?;
+    let mut best: Option<(&str, crate::synthesis::Design)> = None;
+    for (label, k, _) in starts {
+        if b.stop().requested() && best.is_some() {
+            break;
+        }
         let inf = design(&on_infinite, b.method, Starts::All, Some(&k), &b.infinite, &mut |_| {})?;
         let e = inf
             .infinite
             .as_ref()
             .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))?;
-        row.reached_abscissa = e.abscissa;
-        if !e.unstable() {
-            row.infinite = Some(phase(&inf.outcome, e.total));
-            row.infinite_gain = Some(inf.gain.clone());
-            row.infinite_start = label.into();
-            row.verdict = if row.at_bound() {
-                GLOBAL_MINIMUM.into()
-            } else {
-                match certify_infinite_design(&on_infinite, &inf, Hessian::IfStationary, b.stop()) {
-                    Ok(c) => c.verdict.to_string(),
-                    Err(e) => format!("not certified: {e}"),
-                }
-            };
+        row.infinite_tries.push((label.to_string(), e.total));
+        if e.unstable() {
+            if best.is_none() {
+                row.reached_abscissa = e.abscissa;
+            }
+            continue;
         }
+        let better = |incumbent: &crate::synthesis::Design| {
+            let j = incumbent.infinite.as_ref().map_or(f64::INFINITY, |x| x.total);
+            e.total < j - BETTER_START * j.abs() - row.round_off
+        };
+        if best.as_ref().is_none_or(|(_, d)| better(d)) {
+            best = Some((label, inf));
+        }
+    }
+    if let Some((label, inf)) = best {
+        let e = inf
+            .infinite
+            .as_ref()
+            .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))?;
+        row.reached_abscissa = e.abscissa;
+        row.infinite = Some(phase(&inf.outcome, e.total));
+        row.infinite_gain = Some(inf.gain.clone());
+        row.infinite_start = label.into();
+        row.verdict = if row.at_bound() {
+            GLOBAL_MINIMUM.into()
+        } else {
+            match certify_infinite_design(&on_infinite, &inf, Hessian::IfStationary, b.stop()) {
+                Ok(c) => c.verdict.to_string(),
+                Err(e) => format!("not certified: {e}"),
+            }
+        };
     }
     Ok(())
 }
@@ -432,6 +483,7 @@ mod tests {
                 termination: "cost_change".into(),
             }),
             infinite_start: "zero".into(),
+            infinite_tries: vec![("zero".into(), j_inf)],
             verdict: String::new(),
             reached_abscissa: -1.0,
             finite_gain: None,
