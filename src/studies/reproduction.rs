@@ -143,7 +143,7 @@ pub fn run(inputs: &Inputs, sizes: Sizes, log: &dyn Fn(&str)) -> Result<Reproduc
         ),
         paper_rule.seconds,
     );
-    // At stationary points (|g|/J <= 1e-7 |g_0|/J_0; start 0: |g| <= 2.8e-9 |g_0|), so
+    // At stationary points (the stationary rule at 1e-7; start 0: |g| <= 2.8e-9 |g_0|), so
     // that the verdicts say what the designs are; bb rarely gets there within the
     // iteration limit (start 0: |g| 1.0 after 1000 iterations), bfgs in about 160
     // iterations (start 0: 161). At 1e-8 bfgs runs into round-off on start 0 (279
