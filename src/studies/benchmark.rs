@@ -150,7 +150,7 @@ pub struct BenchmarkRow {
     /// `zero`, or `finite design from the LQR fit`).
     pub infinite_start: String,
     /// Every J_inf design's start and the `J_inf` it ended at (infinite where it left
-    /// the stabilising set), in the order they ran: the stabilising starts by their
+    /// the stabilising set, NaN where the design failed), in the order they ran: the stabilising starts by their
     /// `J_inf`, lowest first. `infinite` is the first of the lowest (see
     /// [`BETTER_START`]).
     pub infinite_tries: Vec<(String, f64)>,
@@ -418,29 +418,45 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
     }
     let on_infinite = p.as_infinite()?;
     let mut best: Option<(&str, crate::synthesis::Design)> = None;
+    // A start whose design fails is a try of NaN; its error ends the row only when no
+    // start gave a design (what one start reached is not lost to another's failure).
+    let mut failure = None;
     for (label, k, _) in starts {
         if b.stop().requested() && best.is_some() {
             break;
         }
-        let inf = design(&on_infinite, b.method, Starts::All, Some(&k), &b.infinite, &mut |_| {})?;
-        let e = inf
-            .infinite
-            .as_ref()
-            .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))?;
-        row.infinite_tries.push((label.to_string(), e.total));
-        if e.unstable() {
+        let tried = design(&on_infinite, b.method, Starts::All, Some(&k), &b.infinite, &mut |_| {}).and_then(|d| {
+            d.infinite
+                .as_ref()
+                .map(|e| (e.total, e.abscissa, e.unstable()))
+                .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))
+                .map(|e| (d, e))
+        });
+        let (inf, (total, abscissa, unstable)) = match tried {
+            Ok(t) => t,
+            Err(e) => {
+                row.infinite_tries.push((label.to_string(), f64::NAN));
+                failure.get_or_insert(e);
+                continue;
+            }
+        };
+        row.infinite_tries.push((label.to_string(), total));
+        if unstable {
             if best.is_none() {
-                row.reached_abscissa = e.abscissa;
+                row.reached_abscissa = abscissa;
             }
             continue;
         }
         let better = |incumbent: &crate::synthesis::Design| {
             let j = incumbent.infinite.as_ref().map_or(f64::INFINITY, |x| x.total);
-            e.total < j - BETTER_START * j.abs() - row.round_off
+            total < j - BETTER_START * j.abs() - row.round_off
         };
         if best.as_ref().is_none_or(|(_, d)| better(d)) {
             best = Some((label, inf));
         }
+    }
+    if let (None, Some(e)) = (&best, failure) {
+        return Err(e);
     }
     if let Some((label, inf)) = best {
         let e = inf
