@@ -890,9 +890,11 @@ fn certify_objective<O: Objective>(
 /// 1.3e-13 and 1.1e-14 against `|J| / |p|` (J_inf 37.81 and 0.4774, |p| 8.5 and 3.3);
 /// their Hessians are positive (lambda_min 0.19 and 0.028). A `J_inf` phase that
 /// continues a finite design starts near its optimum too: on the same systems
-/// (`bash scripts/compleib-second-order.sh 20`), 7 gauss-newton designs end at 1.3e-6 to
-/// 1.2e-5 of first gradients that were already 6 to 410 times below `|J| / |p|`, and
-/// at 7e-9 to 4e-7 of `|J| / |p|`, with positive Hessians.
+/// (`bash scripts/compleib-second-order.sh 20`, when the stationary rule knew only the
+/// first gradient), 7 gauss-newton designs ended at 1.3e-6 to 1.2e-5 of first gradients
+/// that were already 6 to 410 times below `|J| / |p|`, and at 7e-9 to 4e-7 of
+/// `|J| / |p|`, with positive Hessians. The stationary rule now takes both references
+/// too (`solvers::StopRule::Stationary`).
 pub fn gradient_reference(first_gradient: Option<f64>, cost: f64, p: &[f64]) -> f64 {
     let scale = cost.abs() / dot(p, p).sqrt().max(1.0);
     match first_gradient {
