@@ -175,6 +175,24 @@ fn the_infinite_phase_keeps_the_lowest_of_every_stabilising_start() {
     assert_eq!(ac15.infinite_start, ac15.infinite_tries[0].0);
 }
 
+/// AC2's J_inf design ends with the eigenvalue 0 of a state that neither feeds back nor
+/// costs left in place (abscissa -2.2e-22): the row says its closed loop is on the
+/// stability boundary, and its verdict is no local minimum; AC15's is not marginal.
+#[test]
+fn a_closed_loop_on_the_stability_boundary_is_marked() {
+    let b = BenchmarkSettings::standard().unwrap();
+    let ac2 = benchmark_problem(&Problem::load(root().join("problems/compleib/AC2.toml")).unwrap(), &b);
+    assert!(ac2.infinite.is_some() && ac2.marginal, "{ac2:?}");
+    assert!(
+        ac2.reached_abscissa < 0.0 && ac2.reached_abscissa > -1e-15,
+        "{}",
+        ac2.reached_abscissa
+    );
+    assert_ne!(ac2.verdict, "local minimum");
+    let ac15 = benchmark_problem(&Problem::load(root().join("problems/compleib/AC15.toml")).unwrap(), &b);
+    assert!(ac15.infinite.is_some() && !ac15.marginal, "{ac15:?}");
+}
+
 /// A design at the LQR bound is a global minimum, whatever its gradient's size relative
 /// to a first gradient of round-off: AC16's C is invertible, so the LQR fit `K_lqr C^-1`
 /// is the full-state optimum. The benchmark starts its J_inf phase there, ends at the

@@ -33,6 +33,10 @@ pub struct BenchmarkRecord {
     #[serde(default)]
     pub verdict: String,
     pub reached_abscissa: Option<f64>,
+    /// The J_inf design's closed loop is on the stability boundary (false in files
+    /// written before it).
+    #[serde(default)]
+    pub marginal: bool,
     pub lqr_bound: Option<f64>,
     pub bound_note: String,
     pub ratio: Option<f64>,
@@ -77,6 +81,7 @@ impl From<&BenchmarkRow> for BenchmarkRecord {
                 .join("; "),
             verdict: r.verdict.clone(),
             reached_abscissa: finite(r.reached_abscissa),
+            marginal: r.marginal,
             lqr_bound: r.lqr_bound,
             bound_note: r.bound_note.clone(),
             ratio: r.ratio(),
@@ -167,6 +172,12 @@ fn notes(r: &BenchmarkRecord) -> String {
     if !r.infinite_start.is_empty() {
         n.push(format!("J_inf from {}", r.infinite_start));
     }
+    if r.marginal {
+        n.push(format!(
+            "closed loop on the stability boundary (abscissa {}, round-off of 0 beside |A|): J_inf's gradient and Hessian are not resolved",
+            r.reached_abscissa.map_or("—".into(), |a| format!("{a:.1e}"))
+        ));
+    }
     if r.infinite_tries.contains(';') {
         n.push(format!("J_inf from each start: {}", r.infinite_tries.replace("; ", ", ")));
     }
@@ -251,6 +262,14 @@ pub fn benchmark_findings(records: &[BenchmarkRecord]) -> Vec<String> {
         .collect();
     if !unstable.is_empty() {
         out.push(format!("No stabilising gain found: {}.", unstable.join(", ")));
+    }
+    let marginal: Vec<&str> = rows.iter().filter(|r| r.marginal).map(|r| r.name.as_str()).collect();
+    if !marginal.is_empty() {
+        out.push(format!(
+            "J_inf designs whose closed loop is on the stability boundary (abscissa within {:e} max |A_ij| of 0; counted as stabilising, J_inf finite, but no certificate can resolve them): {}.",
+            crate::studies::MARGINAL,
+            marginal.join(", ")
+        ));
     }
     out
 }

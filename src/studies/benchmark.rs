@@ -162,6 +162,9 @@ pub struct BenchmarkRow {
     pub verdict: String,
     /// Spectral abscissa of `A - B K C` at the last gain reached.
     pub reached_abscissa: f64,
+    /// The J_inf design's closed loop is on the stability boundary: its abscissa is
+    /// round-off of zero (at most [`MARGINAL`] `max |A_ij|` below it).
+    pub marginal: bool,
     /// The finite-horizon design's gain (`nu x ny`, from K = 0), when that phase ran.
     pub finite_gain: Option<ColMat>,
     /// The infinite-horizon design's gain, when it stabilises (beside `infinite`).
@@ -210,6 +213,18 @@ pub const GLOBAL_MINIMUM: &str = "global minimum";
 /// round-off scale (J_inf 1.6e-12 and 2.0e-12), TL's two at 1.409e16 to 4.8e-9; the
 /// distinct minima found differ by 7.0e-4 (JE1) to 0.81 (TL).
 pub const BETTER_START: f64 = 1e-9;
+
+/// A closed-loop abscissa at most `MARGINAL max |A_ij|` below zero is round-off of zero
+/// (about 4500 rounding units of A's largest entry): the closed loop is on the
+/// stability boundary, where `J_inf` and its gradient come from a nearly singular
+/// Lyapunov equation and no design can be certified. Measured (`trajbench benchmark
+/// problems/compleib`): AC2's J_inf design ends at abscissa -2.2e-22 with |A| = 1.13
+/// (1.9e-22 of it; K's entries on the output y1 = x1 are 1e-21, the state x1 feeds
+/// nothing back and the cost does not weight it, so its eigenvalue 0 stays; the
+/// certificate's gradient is 6.8e4 times its reference, the Hessian's largest
+/// eigenvalue 3.2e24). The next closest to the boundary relative to |A| are AC10 at
+/// 1.4e-9 (abscissa -0.022, |A| = 1.6e7) and BDT2 at 7.5e-8 (abscissa -1.3e-6).
+pub const MARGINAL: f64 = 1e-12;
 
 /// Relative distance to the LQR bound within which a `J_inf` is at it: the tolerance
 /// [`BenchmarkRow::respects_bound`] allows below it.
@@ -344,6 +359,7 @@ pub fn benchmark_problem(p: &Problem, b: &BenchmarkSettings) -> BenchmarkRow {
         finite: None,
         infinite: None,
         reached_abscissa: f64::NAN,
+        marginal: false,
         finite_gain: None,
         infinite_gain: None,
         infinite_start: String::new(),
@@ -464,6 +480,7 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
             .as_ref()
             .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))?;
         row.reached_abscissa = e.abscissa;
+        row.marginal = -e.abscissa <= MARGINAL * c.a.amax();
         row.infinite = Some(phase(&inf.outcome, e.total));
         row.infinite_gain = Some(inf.gain.clone());
         row.infinite_start = label.into();
@@ -502,6 +519,7 @@ mod tests {
             infinite_tries: vec![("zero".into(), j_inf)],
             verdict: String::new(),
             reached_abscissa: -1.0,
+            marginal: false,
             finite_gain: None,
             infinite_gain: None,
             lqr_bound: Some(bound),

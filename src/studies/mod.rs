@@ -19,5 +19,5 @@ pub mod variants;
 
 /// What a design is; computed in [`crate::synthesis`] (a sweep certifies each design).
 pub use crate::synthesis::certificate;
-pub use benchmark::{benchmark_all, benchmark_problem, lqr_bound, BenchmarkRow, BenchmarkSettings, Phase, BETTER_START};
+pub use benchmark::{benchmark_all, benchmark_problem, lqr_bound, BenchmarkRow, BenchmarkSettings, Phase, BETTER_START, MARGINAL};
 pub use comparison::{compare, CompareRow, CompareSettings, Comparison, Contender};
