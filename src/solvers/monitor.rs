@@ -115,8 +115,8 @@ impl<'a, S> Monitor<'a, S> {
     /// `|g| <= tol max(|g_0| min(J / J_0, 1), |J| / max(1, |p|))`: the gradient relative
     /// to the larger of two references, those of the certificate's relative gradient
     /// (`synthesis::certificate::gradient_reference`), the first gradient's lowered as
-    /// the cost falls below the first cost. So a run that ends on this
-    /// test has a certificate relative gradient of at most `tol`.
+    /// the cost falls below the first cost. So a run that ends on this test has a
+    /// certificate relative gradient of at most `tol`.
     ///
     /// - The first gradient, lowered by `J / J_0`: from a start whose closed loop grows
     ///   fast, `J_0` and `|g_0|` are huge together (an unstable 2-state plant from

@@ -150,9 +150,9 @@ pub struct BenchmarkRow {
     /// `zero`, or `finite design from the LQR fit`).
     pub infinite_start: String,
     /// Every J_inf design's start and the `J_inf` it ended at (infinite where it left
-    /// the stabilising set, NaN where the design failed), in the order they ran: the stabilising starts by their
-    /// `J_inf`, lowest first. `infinite` is the first of the lowest (see
-    /// [`BETTER_START`]).
+    /// the stabilising set, NaN where the design failed), in the order they ran: the
+    /// stabilising starts by their own `J_inf`, lowest first. `infinite` is the first of
+    /// the lowest (see [`BETTER_START`]).
     pub infinite_tries: Vec<(String, f64)>,
     /// [`GLOBAL_MINIMUM`] when the infinite-horizon design's `J_inf` is at the LQR bound
     /// ([`BenchmarkRow::at_bound`]); else the certificate's verdict of the design on
@@ -207,7 +207,7 @@ pub const GLOBAL_MINIMUM: &str = "global minimum";
 /// designs that reach the same local minimum from two starts agree to round-off and
 /// the stationary rule's tolerance, and the first start (the one with the lowest
 /// `J_inf` of its own) is kept then, so that round-off does not decide which start a
-/// row names. Measured (`trajbench benchmark problems/compleib`, 2 cores): of the 27
+/// row names. Measured (`trajbench benchmark problems/compleib`, 2 cores): of the 33
 /// systems with two or three stabilising starts, those whose starts reach one minimum
 /// agree to 2.3e-11 relative or better (BDT1, HF1; most to 1e-14), IH's to its
 /// round-off scale (J_inf 1.6e-12 and 2.0e-12), TL's two at 1.409e16 to 4.8e-9; the
