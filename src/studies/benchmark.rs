@@ -433,7 +433,8 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
         }
     }
     let on_infinite = p.as_infinite()?;
-    let mut best: Option<(&str, crate::synthesis::Design)> = None;
+    // The kept design: its start, the design, its J_inf and its closed loop's abscissa.
+    let mut best: Option<(&str, crate::synthesis::Design, f64, f64)> = None;
     // A start whose design fails is a try of NaN; its error ends the row only when no
     // start gave a design (what one start reached is not lost to another's failure).
     let mut failure = None;
@@ -442,13 +443,14 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
             break;
         }
         let tried = design(&on_infinite, b.method, Starts::All, Some(&k), &b.infinite, &mut |_| {}).and_then(|d| {
-            d.infinite
+            let e = d
+                .infinite
                 .as_ref()
-                .map(|e| (e.total, e.abscissa, e.unstable()))
-                .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))
-                .map(|e| (d, e))
+                .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))?;
+            let (total, abscissa, unstable) = (e.total, e.abscissa, e.unstable());
+            Ok((d, total, abscissa, unstable))
         });
-        let (inf, (total, abscissa, unstable)) = match tried {
+        let (inf, total, abscissa, unstable) = match tried {
             Ok(t) => t,
             Err(e) => {
                 row.infinite_tries.push((label.to_string(), f64::NAN));
@@ -463,25 +465,20 @@ fn run(p: &Problem, b: &BenchmarkSettings, row: &mut BenchmarkRow) -> Result<()>
             }
             continue;
         }
-        let better = |incumbent: &crate::synthesis::Design| {
-            let j = incumbent.infinite.as_ref().map_or(f64::INFINITY, |x| x.total);
-            total < j - BETTER_START * j.abs() - row.round_off
-        };
-        if best.as_ref().is_none_or(|(_, d)| better(d)) {
-            best = Some((label, inf));
+        if best
+            .as_ref()
+            .is_none_or(|&(_, _, j, _)| total < j - BETTER_START * j.abs() - row.round_off)
+        {
+            best = Some((label, inf, total, abscissa));
         }
     }
     if let (None, Some(e)) = (&best, failure) {
         return Err(e);
     }
-    if let Some((label, inf)) = best {
-        let e = inf
-            .infinite
-            .as_ref()
-            .ok_or_else(|| Error::Solver("the infinite-horizon design has no J_inf".into()))?;
-        row.reached_abscissa = e.abscissa;
-        row.marginal = -e.abscissa <= MARGINAL * c.a.amax();
-        row.infinite = Some(phase(&inf.outcome, e.total));
+    if let Some((label, inf, total, abscissa)) = best {
+        row.reached_abscissa = abscissa;
+        row.marginal = -abscissa <= MARGINAL * c.a.amax();
+        row.infinite = Some(phase(&inf.outcome, total));
         row.infinite_gain = Some(inf.gain.clone());
         row.infinite_start = label.into();
         row.verdict = if row.at_bound() {
