@@ -291,6 +291,14 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+/// The cost's own gradient scale at the point `p`, `|J| / max(1, |p|)`: the gradient
+/// norm of a cost that halves over a unit relative change of `p`. One of the two
+/// references of [`StopRule::Stationary`] and of a certificate's relative gradient
+/// (`synthesis::certificate::gradient_reference`), one function so that the two agree.
+pub fn gradient_scale(cost: f64, p: &[f64]) -> f64 {
+    cost.abs() / dot(p, p).sqrt().max(1.0)
+}
+
 /// The start of our own solvers' `init`: the point, its cost (evaluated unless the state
 /// has it) and its gradient (likewise).
 fn start_point<O>(

@@ -133,7 +133,7 @@ impl<'a, S> Monitor<'a, S> {
         } else {
             1.0
         };
-        let scale = self.cost.abs() / norm(&self.point).max(1.0);
+        let scale = super::gradient_scale(self.cost, &self.point);
         let reference = (self.first_gradient * fallen).max(scale);
         if norm(&self.grad) <= self.settings.tolerance() * reference {
             self.stop = Some(Termination::RelativeGradient);

@@ -896,7 +896,7 @@ fn certify_objective<O: Objective>(
 /// `|J| / |p|`, with positive Hessians. The stationary rule now takes both references
 /// too (`solvers::StopRule::Stationary`).
 pub fn gradient_reference(first_gradient: Option<f64>, cost: f64, p: &[f64]) -> f64 {
-    let scale = cost.abs() / dot(p, p).sqrt().max(1.0);
+    let scale = crate::solvers::gradient_scale(cost, p);
     match first_gradient {
         Some(r) if r > 0.0 => r.max(scale),
         _ => scale,
